@@ -1,0 +1,206 @@
+"""The design artifact: gains, certificate and settings, as JSON ``qpid.design/1``.
+
+A design is what the controller, the simulator and the FMU share: K and P of
+Theorem 2 (K = Y X^-1, P = X^-1), q of P_I = q I, the gamma it was certified
+or synthesised for, the dilation weights, the B scaling it assumes, the
+saturation of Eq. (52)-(53) (or none), whether the integral is on, the spec it
+was made for and a certificate summary.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from .coordinates import WEIGHTS
+from .params import DesignSpec, QuadrotorParams
+
+SCHEMA = "qpid.design/1"
+BUILTIN = ("paper-pid", "paper-sat")
+
+
+def _matrix(data: Any, name: str, shape: tuple[int, int]) -> np.ndarray:
+    try:
+        M = np.array(data, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"design field {name!r} is not a numeric matrix: {exc}") from None
+    if M.shape != shape:
+        raise ValueError(f"design field {name!r} has shape {M.shape}; expected {shape}")
+    if not np.all(np.isfinite(M)):
+        raise ValueError(f"design field {name!r} contains non-finite entries")
+    return M
+
+
+@dataclass(frozen=True)
+class Design:
+    """A controller design (Theorem 2 / Eq. 53).
+
+    Attributes
+    ----------
+    K : array (4, 12), gain on D_r(1/V) zeta; ubar in (N m, N m, m/s^2, N m).
+    P : array (12, 12), the implicit Lyapunov matrix of Eq. (27).
+    q : P_I = q I of Theorem 2 (sets the integral gain K_I).
+    gamma : the settling-time parameter, T <= 1/gamma.
+    weights : dilation weights r, shape (12,).
+    input_scaling : diagonal of B's lower block, (1/Ixx, 1/Iyy, 1, 1/Izz).
+    saturation : (V_a, V_b) of Eq. (52), or None.
+    integral : whether the integral term of Eq. (30) is on (False: implicit PD).
+    spec : the :class:`DesignSpec` (as a dict) the design was made for.
+    certificate : summary of the LMI certificate (solver, margins, blocks).
+    sample_time : the largest safe zero-order-hold period and how it was found.
+    """
+
+    name: str
+    K: np.ndarray
+    P: np.ndarray
+    q: float
+    gamma: float
+    weights: np.ndarray = field(default_factory=lambda: WEIGHTS.copy())
+    input_scaling: np.ndarray = field(default_factory=lambda: QuadrotorParams().input_scaling())
+    saturation: tuple[float, float] | None = None
+    integral: bool = True
+    spec: Mapping[str, Any] = field(default_factory=dict)
+    certificate: Mapping[str, Any] = field(default_factory=dict)
+    sample_time: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = 12
+        object.__setattr__(self, "K", _matrix(self.K, "K", (4, n)))
+        object.__setattr__(self, "P", _matrix(self.P, "P", (n, n)))
+        w = np.array(self.weights, dtype=float).reshape(-1)
+        if w.shape != (n,) or not np.all(np.isfinite(w)) or np.any(w <= 0):
+            raise ValueError(f"design field 'weights' = {w.tolist()}; expected 12 numbers > 0")
+        object.__setattr__(self, "weights", w)
+        b = np.array(self.input_scaling, dtype=float).reshape(-1)
+        if b.shape != (4,) or not np.all(np.isfinite(b)) or np.any(b <= 0):
+            raise ValueError(f"design field 'input_scaling' = {b.tolist()}; expected 4 numbers > 0")
+        object.__setattr__(self, "input_scaling", b)
+        P = self.P
+        if not np.allclose(P, P.T, rtol=1e-9, atol=0):
+            raise ValueError("design field 'P' is not symmetric")
+        for label, M in (("P", P), ("P H + H P", P @ np.diag(w) + np.diag(w) @ P)):
+            ev = np.linalg.eigvalsh(0.5 * (M + M.T))
+            if ev[0] <= 0:
+                raise ValueError(f"design field 'P': {label} is not positive definite "
+                                 f"(min eigenvalue {ev[0]:.3g})")
+        for label, v in (("q", self.q), ("gamma", self.gamma)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"design field {label!r} = {v!r}; expected a finite number > 0")
+        if self.saturation is not None:
+            sat = tuple(float(v) for v in self.saturation)
+            if len(sat) != 2 or not (0 < sat[0] < sat[1]) or not all(map(math.isfinite, sat)):
+                raise ValueError(f"design field 'saturation' = {self.saturation!r}; "
+                                 "expected [V_a, V_b] with 0 < V_a < V_b, or null")
+            object.__setattr__(self, "saturation", sat)
+        if not isinstance(self.integral, (bool, np.bool_)):
+            # a JSON string such as "false" would otherwise switch the integral on
+            raise ValueError(f"design field 'integral' = {self.integral!r}; expected true or false")
+        object.__setattr__(self, "integral", bool(self.integral))
+
+    # -- derived --------------------------------------------------------------
+    @property
+    def B(self) -> np.ndarray:
+        """Input matrix of Eq. (24), shape (12, 4)."""
+        B = np.zeros((12, 4))
+        B[8:, :] = np.diag(self.input_scaling)
+        return B
+
+    def design_spec(self) -> DesignSpec:
+        """The :class:`DesignSpec` this design was made for (Section 7's if none)."""
+        return DesignSpec.from_dict(self.spec) if self.spec else DesignSpec()
+
+    @property
+    def safe_dt(self) -> float | None:
+        """The largest safe zero-order-hold period, s, or None if not computed."""
+        v = self.sample_time.get("safe_dt") if self.sample_time else None
+        return None if v is None else float(v)
+
+    # -- JSON -----------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "schema": SCHEMA,
+            "name": self.name,
+            "K": self.K.tolist(),
+            "P": self.P.tolist(),
+            "q": self.q,
+            "gamma": self.gamma,
+            "weights": self.weights.tolist(),
+            "input_scaling": self.input_scaling.tolist(),
+            "saturation": None if self.saturation is None else list(self.saturation),
+            "integral": self.integral,
+            "spec": dict(self.spec),
+            "certificate": dict(self.certificate),
+            "sample_time": dict(self.sample_time),
+        }
+
+    def to_json(self, path: str | Path | None = None) -> str:
+        text = json.dumps(self.to_dict(), indent=1)
+        if path is not None:
+            Path(path).write_text(text + "\n")
+        return text
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "design") -> "Design":
+        if not isinstance(data, Mapping):
+            raise ValueError(f"{where}: expected a JSON object, found {type(data).__name__}")
+        schema = data.get("schema")
+        if schema != SCHEMA:
+            raise ValueError(f"{where}: schema is {schema!r}; expected {SCHEMA!r}")
+        required = ("K", "P", "q", "gamma")
+        missing = [k for k in required if k not in data]
+        if missing:
+            raise ValueError(f"{where}: missing field(s) {missing}")
+        known = {"schema", "name", "K", "P", "q", "gamma", "weights", "input_scaling", "saturation",
+                 "integral", "spec", "certificate", "sample_time"}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"{where}: unknown field(s) {unknown}")
+        kw: dict[str, Any] = {k: data[k] for k in known - {"schema"} if k in data}
+        kw.setdefault("name", Path(where).stem)
+        # "q": null or "saturation": 0.5 raise TypeError in the conversions;
+        # a loader reports them as ValueError naming the field
+        for key in ("q", "gamma"):
+            try:
+                kw[key] = float(kw[key])
+            except (TypeError, ValueError):
+                raise ValueError(f"{where}: design field {key!r} = {kw[key]!r}; "
+                                 "expected a finite number > 0") from None
+        if kw.get("saturation") is not None:
+            try:
+                kw["saturation"] = tuple(float(v) for v in kw["saturation"])
+            except (TypeError, ValueError):
+                raise ValueError(f"{where}: design field 'saturation' = {kw['saturation']!r}; "
+                                 "expected [V_a, V_b] with 0 < V_a < V_b, or null") from None
+        try:
+            return cls(**kw)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: {exc}") from None
+
+
+def builtin_path(name: str) -> Path:
+    return Path(str(resources.files("fmu_qpid") / "designs" / f"{name}.json"))
+
+
+def load_design(name_or_path: str | Path | Design) -> Design:
+    """A built-in design (``paper-pid``, ``paper-sat``) or a ``qpid.design/1`` JSON file."""
+    if isinstance(name_or_path, Design):
+        return name_or_path
+    s = str(name_or_path)
+    if s in BUILTIN:
+        path = builtin_path(s)
+    else:
+        path = Path(s)
+        if not path.is_file():
+            raise ValueError(f"design {s!r} is neither a built-in ({', '.join(BUILTIN)}) "
+                             "nor an existing JSON file")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"design file {s!r} is not valid JSON: {exc}") from None
+    return Design.from_dict(data, where=s)

@@ -1,0 +1,333 @@
+"""Quadrotor parameters (Table 1) and the constraint / design specification.
+
+Everything here is a frozen dataclass that validates itself on construction:
+a violation raises :class:`ValueError` naming the field, the value found and
+the admissible range.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Mapping
+
+import numpy as np
+
+#: Canonical state names in sigma order (Section 3): SI units, radians,
+#: ``phi_dot`` etc. are Euler-angle rates.
+STATE_NAMES: tuple[str, ...] = (
+    "x", "y", "vx", "vy", "phi", "theta", "z", "psi",
+    "phi_dot", "theta_dot", "vz", "psi_dot",
+)
+STATE_UNITS: tuple[str, ...] = (
+    "m", "m", "m/s", "m/s", "rad", "rad", "m", "rad",
+    "rad/s", "rad/s", "m/s", "rad/s",
+)
+#: Names of the four virtual inputs ubar of Eq. (21), with the inertia-scaled B
+#: of NOTES.md: torques in N*m and the vertical acceleration in m/s^2.
+INPUT_NAMES: tuple[str, ...] = ("tau_phi", "tau_theta", "a_z", "tau_psi")
+INPUT_UNITS: tuple[str, ...] = ("N*m", "N*m", "m/s^2", "N*m")
+
+#: Section 7's bounds, required by Lemma 1's convex embedding.
+SECTION7_BOUNDS: Mapping[str, float] = {"phi": math.pi / 6, "theta": math.pi / 6, "psi_dot": 0.9}
+#: Section 7's initial state, sigma order.
+SECTION7_SIGMA0: tuple[float, ...] = (0.23, -0.22, 0, 0, 0, 0, 0.4, 0.15, 0, 0, 0, 0)
+#: Section 7's constant disturbance d (enters as B(ubar + d)).
+SECTION7_DISTURBANCE: tuple[float, ...] = (0.1, 0.1, 0.65, 0.1)
+
+
+def _require(cond: bool, name: str, value: Any, expected: str) -> None:
+    if not cond:
+        raise ValueError(f"{name} = {value!r} is not admissible: expected {expected}")
+
+
+def _finite_positive(name: str, value: float) -> None:
+    _require(isinstance(value, (int, float)) and math.isfinite(value) and value > 0,
+             name, value, "a finite number > 0")
+
+
+@dataclass(frozen=True)
+class QuadrotorParams:
+    """Physical parameters of the quadrotor, Table 1 of the paper.
+
+    The rotor-speed limits are not in the paper; they are this project's
+    choice (documented in README): 0 to 20 000 RPM, i.e. up to about 2.9 mg of
+    total thrust with Table 1's thrust coefficient.
+    """
+
+    g: float = 9.8              # m/s^2, gravity
+    mass: float = 1.07          # kg
+    L_roll: float = 0.2136      # m, roll motor distance (lateral arm of each rotor)
+    L_pitch: float = 0.1758     # m, pitch motor distance (longitudinal arm)
+    Ixx: float = 6.85e-3        # kg m^2, roll inertia
+    Iyy: float = 6.62e-3        # kg m^2, pitch inertia
+    Izz: float = 1.29e-2        # kg m^2, yaw inertia
+    k_thrust: float = 1.93e-8   # N/RPM^2, f_i = k omega_i^2
+    c_drag: float = 0.26e-9     # N m/RPM^2, yaw drag torque c omega_i^2
+    rpm_min: float = 0.0        # RPM, lowest rotor speed
+    rpm_max: float = 20000.0    # RPM, highest rotor speed
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            if f.name == "rpm_min":
+                v = self.rpm_min
+                _require(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0,
+                         "rpm_min", v, "a finite number >= 0")
+            else:
+                _finite_positive(f.name, getattr(self, f.name))
+        _require(self.rpm_max > self.rpm_min, "rpm_max", self.rpm_max,
+                 f"a speed above rpm_min = {self.rpm_min}")
+
+    @property
+    def inertia(self) -> np.ndarray:
+        """Diagonal inertia (Ixx, Iyy, Izz), kg m^2, shape (3,)."""
+        return np.array([self.Ixx, self.Iyy, self.Izz])
+
+    def input_matrix(self) -> np.ndarray:
+        """B of Eq. (24), shape (12, 4): ``[0_8x4; diag(1/Ixx, 1/Iyy, 1, 1/Izz)]``.
+
+        This is the inertia-scaled B of NOTES.md (Eq. (21) suggests [0; I4],
+        under which the paper's first K is not stabilising).
+        """
+        B = np.zeros((12, 4))
+        B[8:, :] = np.diag(self.input_scaling())
+        return B
+
+    def input_scaling(self) -> np.ndarray:
+        """The diagonal of B's lower block, shape (4,): (1/Ixx, 1/Iyy, 1, 1/Izz)."""
+        return np.array([1.0 / self.Ixx, 1.0 / self.Iyy, 1.0, 1.0 / self.Izz])
+
+    def to_dict(self) -> dict[str, float]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "[params]") -> "QuadrotorParams":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown key(s) {unknown} in {where}; expected some of {sorted(known)}")
+        return cls(**{k: float(v) for k, v in data.items()})
+
+
+@dataclass(frozen=True)
+class Constraints:
+    """State constraints of Eq. (19), keyed by canonical state name.
+
+    ``bounds[name]`` is epsilon_j for |sigma_j| <= epsilon_j; ``xy`` and ``vxy``
+    are the radii epsilon_{1,2}, epsilon_{3,4} of the pairs (x, y), (vx, vy).
+    ``phi``, ``theta`` and ``psi_dot`` are always present: Lemma 1's vertices
+    need them. ``embedding_only`` names bounds used only for the embedding
+    (Lemma 1) and not imposed as LMIs (c) -- the second design of Section 7,
+    which "drops the state constraints".
+    """
+
+    bounds: Mapping[str, float] = field(default_factory=lambda: dict(SECTION7_BOUNDS))
+    xy: float | None = None        # m, radius of (x, y)
+    vxy: float | None = None       # m/s, radius of (vx, vy)
+    embedding_only: bool = False
+
+    def __post_init__(self) -> None:
+        b = dict(self.bounds)
+        for name in ("phi", "theta", "psi_dot"):
+            if name not in b:
+                raise ValueError(f"constraint {name!r} is missing: Lemma 1 needs bounds on phi, theta, psi_dot")
+        single = set(STATE_NAMES[4:])
+        for name, v in b.items():
+            if name not in single:
+                raise ValueError(
+                    f"unknown constraint {name!r}: single-state bounds exist for {sorted(single)}; "
+                    "use 'xy' and 'vxy' for the pair radii of x, y and vx, vy")
+            _finite_positive(f"constraints.{name}", v)
+        for name in ("phi", "theta"):
+            _require(b[name] < math.pi / 2, f"constraints.{name}", b[name], "a value in (0, pi/2)")
+        c = math.cos(b["phi"]) * math.cos(b["theta"])
+        _require(c >= 0.5, "cos(constraints.phi)*cos(constraints.theta)", round(c, 6),
+                 ">= 1/2 (Eq. 20)")
+        for name in ("xy", "vxy"):
+            v = getattr(self, name)
+            if v is not None:
+                _finite_positive(f"constraints.{name}", v)
+        object.__setattr__(self, "bounds", dict(sorted(b.items(), key=lambda kv: STATE_NAMES.index(kv[0]))))
+
+    @property
+    def eps_phi(self) -> float:
+        return float(self.bounds["phi"])
+
+    @property
+    def eps_theta(self) -> float:
+        return float(self.bounds["theta"])
+
+    @property
+    def eps_psi_dot(self) -> float:
+        return float(self.bounds["psi_dot"])
+
+    @property
+    def cos_product(self) -> float:
+        """cos(eps_5) cos(eps_6)."""
+        return math.cos(self.eps_phi) * math.cos(self.eps_theta)
+
+    def delta_range(self) -> tuple[float, float]:
+        """Theorem 2's admissible Delta: [1/(cos eps5 cos eps6) - 1, 1]."""
+        return (1.0 / self.cos_product - 1.0, 1.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = dict(self.bounds)
+        if self.xy is not None:
+            d["xy"] = self.xy
+        if self.vxy is not None:
+            d["vxy"] = self.vxy
+        if self.embedding_only:
+            d["embedding_only"] = True
+        return d
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "[constraints]",
+                  notice=None) -> "Constraints":
+        data = dict(data)
+        xy = data.pop("xy", None)
+        vxy = data.pop("vxy", None)
+        emb = bool(data.pop("embedding_only", False))
+        bounds = {k: float(v) for k, v in data.items()}
+        for name, default in SECTION7_BOUNDS.items():
+            if name not in bounds:
+                bounds[name] = default
+                if notice is not None:
+                    notice(f"{where}: {name} not given, using Section 7's {default:.6g} (Lemma 1 needs it)")
+        return cls(bounds=bounds, xy=None if xy is None else float(xy),
+                   vxy=None if vxy is None else float(vxy), embedding_only=emb)
+
+
+#: Delta and q of Section 7 are not printed. Our rule (REPRODUCTION.md):
+#: Delta = 0.5 is the largest value on a 0.05 grid for which the paper's first
+#: K certifies at its gamma = 0.21 with a margin (gamma_max = 0.2285; at 0.55
+#: gamma_max = 0.2100, at 0.7 the vertices A_i + BK + 0.21 H are already
+#: unstable). q = 2.0 is the smallest value on a 0.5 grid for which the
+#: thrust block (e) holds together with sigma_0 in {V <= 1} (at q = 1.5,
+#: tau^2 = 1.5006 barely exceeds q^-1/2 + q^-1 = 1.4832 and the two conflict);
+#: q ||d||^2 = 0.905 < 1.
+SECTION7_DELTA = 0.5
+SECTION7_Q = 2.0
+
+
+@dataclass(frozen=True)
+class DesignSpec:
+    """What a design or a certification must satisfy (Theorem 2).
+
+    Parameters
+    ----------
+    Delta : thrust margin, u1 in m g [1 - Delta, 1 + Delta]; in Theorem 2's range.
+    q : P_I = q I; q ||d||^2 < 1 is required.
+    disturbance : a bound on d, shape (4,), units of ubar (N m, N m, m/s^2, N m).
+    sigma0 : initial state in sigma order, shape (12,), or None.
+    gamma : a number > 0 or the string "max".
+    """
+
+    params: QuadrotorParams = field(default_factory=QuadrotorParams)
+    constraints: Constraints = field(default_factory=Constraints)
+    Delta: float | None = SECTION7_DELTA
+    q: float = SECTION7_Q
+    disturbance: tuple[float, ...] = SECTION7_DISTURBANCE
+    sigma0: tuple[float, ...] | None = None
+    gamma: float | str = "max"
+    #: "theorem2": block (f) as Eq. (32), w = D_r(1/(1 - q||d||^2)) zeta_0;
+    #: "inside": sigma_0 in {V <= 1} only (zeta_0^T P zeta_0 <= 1), the check
+    #: Section 7 itself prints (sigma_0^T P sigma_0 = 0.5766 < 1).
+    initial_condition: str = "theorem2"
+    #: impose the thrust block (e) (u1 in m g [1 - Delta, 1 + Delta]); the
+    #: vertices of Lemma 1 use Delta either way.
+    thrust: bool = True
+    extra: Mapping[str, Any] = field(default_factory=dict)  # keys later issues add
+
+    def __post_init__(self) -> None:
+        _finite_positive("design.q", self.q)
+        d = tuple(float(v) for v in self.disturbance)
+        _require(len(d) == 4 and all(math.isfinite(v) for v in d), "design.disturbance",
+                 self.disturbance, "4 finite numbers (tau_phi, tau_theta, a_z, tau_psi)")
+        object.__setattr__(self, "disturbance", d)
+        qd = self.q * sum(v * v for v in d)
+        _require(qd < 1, "design.q * ||design.disturbance||^2", round(qd, 6),
+                 "< 1 (Theorem 2: d^T P_I d < 1); lower q")
+        if self.Delta is not None:
+            lo, hi = self.constraints.delta_range()
+            _require(isinstance(self.Delta, (int, float)) and lo <= self.Delta <= hi,
+                     "design.Delta", self.Delta, f"a value in [{lo:.6g}, {hi:.6g}] (Theorem 2)")
+        if self.sigma0 is not None:
+            s = tuple(float(v) for v in self.sigma0)
+            _require(len(s) == 12 and all(math.isfinite(v) for v in s), "design.sigma0",
+                     self.sigma0, "12 finite numbers in sigma order " + ", ".join(STATE_NAMES))
+            object.__setattr__(self, "sigma0", s)
+        _require(self.initial_condition in ("theorem2", "inside"), "design.initial_condition",
+                 self.initial_condition, '"theorem2" (Eq. 32) or "inside" (zeta_0^T P zeta_0 <= 1)')
+        if isinstance(self.gamma, str):
+            _require(self.gamma == "max", "design.gamma", self.gamma, 'a number > 0 or "max"')
+        else:
+            _finite_positive("design.gamma", self.gamma)
+
+    @property
+    def delta_d(self) -> float:
+        """delta = q ||d||^2 of Eq. (32)."""
+        return self.q * float(np.dot(self.disturbance, self.disturbance))
+
+    @property
+    def initial_level(self) -> float:
+        """The level V(zeta_0) may not exceed: 1 - q||d||^2 (Eq. 36) or 1 ("inside")."""
+        return 1.0 - self.delta_d if self.initial_condition == "theorem2" else 1.0
+
+    @property
+    def thrust_tau(self) -> float | None:
+        """tau = g((1 + Delta) cos eps5 cos eps6 - 1), the bound on |ubar_3|."""
+        if self.Delta is None:
+            return None
+        return self.params.g * ((1 + self.Delta) * self.constraints.cos_product - 1)
+
+    def with_(self, **changes: Any) -> "DesignSpec":
+        return replace(self, **changes)
+
+    #: keys of ``[design]`` this version understands; anything else is an error.
+    DESIGN_KEYS = ("Delta", "q", "disturbance", "sigma0", "gamma", "initial_condition", "thrust")
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], notice=None) -> "DesignSpec":
+        """Build a spec from ``{"params": ..., "constraints": ..., "design": ...}``.
+
+        Missing sections take Section 7's setting; unknown sections or keys raise.
+        """
+        unknown = sorted(set(data) - {"params", "constraints", "design"})
+        if unknown:
+            raise ValueError(f"unknown section(s) {unknown}; expected [params], [constraints], [design]")
+        params = QuadrotorParams.from_dict(data.get("params", {}))
+        constraints = Constraints.from_dict(data.get("constraints", {}), notice=notice)
+        design = dict(data.get("design", {}))
+        bad = sorted(set(design) - set(cls.DESIGN_KEYS))
+        if bad:
+            raise ValueError(f"unknown key(s) {bad} in [design]; expected some of {list(cls.DESIGN_KEYS)}")
+        kw: dict[str, Any] = {}
+        for key in ("Delta", "q"):
+            if key in design:
+                # Delta = null (no Delta) is what to_dict writes for Delta=None
+                kw[key] = None if key == "Delta" and design[key] is None else float(design[key])
+        if "disturbance" in design:
+            kw["disturbance"] = tuple(design["disturbance"])
+        if "sigma0" in design:
+            kw["sigma0"] = None if design["sigma0"] is None else tuple(design["sigma0"])
+        if "thrust" in design:
+            if not isinstance(design["thrust"], bool):
+                raise ValueError(f"[design] thrust = {design['thrust']!r}; expected true or false")
+            kw["thrust"] = design["thrust"]
+        if "initial_condition" in design:
+            kw["initial_condition"] = str(design["initial_condition"])
+        if "gamma" in design:
+            g = design["gamma"]
+            kw["gamma"] = g if isinstance(g, str) else float(g)
+        return cls(params=params, constraints=constraints, **kw)
+
+    def to_dict(self) -> dict[str, Any]:
+        design: dict[str, Any] = {"q": self.q, "disturbance": list(self.disturbance),
+                                  "gamma": self.gamma, "thrust": self.thrust}
+        # Delta=None is written as null: omitting it would reload as the default
+        design["Delta"] = self.Delta
+        if self.sigma0 is not None:
+            design["sigma0"] = list(self.sigma0)
+            design["initial_condition"] = self.initial_condition
+        design.update(self.extra)
+        return {"params": self.params.to_dict(), "constraints": self.constraints.to_dict(), "design": design}

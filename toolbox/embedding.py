@@ -1,0 +1,59 @@
+"""Convex embedding of the quadrotor in zeta coordinates (Eq. 24-26, Lemma 1).
+
+zeta_dot = (A(E) + D) zeta + B (ubar + d) with, in 2x2 blocks,
+A(E): (1,2) = I, (2,3) = E, (3,5) = I, (4,6) = I; D = psi_dot blkdiag(S, S, 0...).
+E = (u1/m) diag(sin phi/phi, cos phi sin theta/theta) lies in the box whose
+corners are E_1, E_3, E_5, E_7 of Lemma 1 (the printed "sin(eps_0)" of E_3 is
+read as sin(eps_6)), and lambda D with lambda in [0, 1] between G = +-eps_12 S.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fmu_qpid.params import DesignSpec
+
+S = np.array([[0.0, 1.0], [-1.0, 0.0]])
+
+
+def system_matrix(E: np.ndarray, G: np.ndarray | None = None) -> np.ndarray:
+    """A(E) + blkdiag(G, G, 0, 0, 0, 0), shape (12, 12) (Eq. 24-25)."""
+    A = np.zeros((12, 12))
+    I2 = np.eye(2)
+    A[0:2, 2:4] = I2
+    A[2:4, 4:6] = E
+    A[4:6, 8:10] = I2
+    A[6:8, 10:12] = I2
+    if G is not None:
+        A[0:2, 0:2] += G
+        A[2:4, 2:4] += G
+    return A
+
+
+def e_corners(spec: DesignSpec) -> list[np.ndarray]:
+    """E_1, E_3, E_5, E_7 of Lemma 1 (2x2 diagonal), in that order."""
+    if spec.Delta is None:
+        raise ValueError("Lemma 1's vertices need Delta; the spec has none")
+    g, D = spec.params.g, spec.Delta
+    e5, e6 = spec.constraints.eps_phi, spec.constraints.eps_theta
+    hi = g * (1 + D)
+    lo1 = g * (1 - D) * math.sin(e5) / e5
+    lo2 = g * (1 - D) * math.sin(e6) * math.cos(e5) / e6
+    return [np.diag([hi, hi]), np.diag([hi, lo2]), np.diag([lo1, hi]), np.diag([lo1, lo2])]
+
+
+def vertices(spec: DesignSpec) -> list[np.ndarray]:
+    """A_1..A_8 of Lemma 1: each E corner with G = +eps_12 S, then -eps_12 S."""
+    eps12 = spec.constraints.eps_psi_dot
+    out = []
+    for E in e_corners(spec):
+        for sign in (1.0, -1.0):
+            out.append(system_matrix(E, sign * eps12 * S))
+    return out
+
+
+def input_matrix(spec: DesignSpec) -> np.ndarray:
+    """B of Eq. (24) for the spec's airframe, shape (12, 4)."""
+    return spec.params.input_matrix()

@@ -1,0 +1,400 @@
+"""The LMIs of Theorem 2 (Eq. 29, reconstructed in NOTES.md) and certification.
+
+Unknowns X = X^T (12x12), Y (4x12), gamma > 0; P = X^-1, K = Y X^-1.
+
+(a) A_i X + X A_i^T + B Y + Y^T B^T + (gamma + kappa)(X H + H X) <= 0, i = 1..8
+(b) X H + H X > 0,  X > 0
+(c) [[eps_j^2 X, X e_j], [e_j^T X, 1]] >= 0       (|sigma_j| <= eps_j, j = 5..12)
+(d) [[eps^2 X, X E_12], [E_12^T X, I_2]] >= 0     ((x, y) and (vx, vy) radii)
+(e) [[X, Y^T e3], [e3^T Y, (tau^2 - q^-1/2 - q^-1)/(1 + q^-1/2)]] >= 0   (thrust)
+(f) [[1, w^T], [w, X]] >= 0, w = D_r(1/(1 - q||d||^2)) zeta_0             (Eq. 32)
+
+The raw LMIs are badly scaled (B K reaches 1e5 against modes of 0.4 1/s), so
+the solver works on a diagonally balanced copy, X~ = S X S, A~ = S A S^-1,
+B~ = S B, Y~ = Y S, which leaves every block congruent to the original. The
+result is then re-checked block by block with numpy in the original
+coordinates (:func:`check_blocks`): a solver status alone is never trusted.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+import numpy as np
+import scipy.linalg
+
+from fmu_qpid.coordinates import H as H_QUAD, WEIGHTS, dilation, sigma_to_zeta
+from fmu_qpid.params import STATE_NAMES, DesignSpec
+
+from .embedding import input_matrix, vertices
+
+#: Relative margin that a block must show, min eig / norm, to count as held.
+HOLD_TOL = 0.0
+#: The solver sees the bounds of (c)-(f) tightened by this fraction, so that
+#: a solution on the boundary still passes the exact numpy check.
+TIGHTEN = 1e-6
+
+
+class InfeasibleError(RuntimeError):
+    """No certificate (or design) exists for the request; the message says which block."""
+
+
+# -- the blocks, numerically ----------------------------------------------------
+def thrust_bound(spec: DesignSpec) -> float | None:
+    """(tau^2 - q^-1/2 - q^-1)/(1 + q^-1/2) of block (e), or None without Delta."""
+    tau = spec.thrust_tau
+    if tau is None:
+        return None
+    q = spec.q
+    return (tau * tau - q ** -0.5 - 1.0 / q) / (1.0 + q ** -0.5)
+
+
+def initial_vector(spec: DesignSpec, weights: np.ndarray = WEIGHTS) -> np.ndarray | None:
+    """w = D_r(1/level) T(psi_0) sigma_0 of block (f), or None.
+
+    level = 1 - q||d||^2 (Eq. 32) or 1 for ``initial_condition = "inside"``.
+    """
+    if spec.sigma0 is None:
+        return None
+    zeta0 = sigma_to_zeta(np.array(spec.sigma0))
+    return dilation(1.0 / spec.initial_level, weights) @ zeta0
+
+
+#: Optional block groups: state bounds (c)+(d), thrust (e), initial condition (f).
+ALL_GROUPS = frozenset({"bounds", "thrust", "initial"})
+
+
+def default_groups(spec: DesignSpec) -> frozenset[str]:
+    """The optional blocks a spec asks for."""
+    g = set()
+    if not spec.constraints.embedding_only:
+        g.add("bounds")
+    if spec.Delta is not None and spec.thrust:
+        g.add("thrust")
+    if spec.sigma0 is not None:
+        g.add("initial")
+    return frozenset(g)
+
+
+def block_matrices(X: np.ndarray, Y: np.ndarray, gamma: float, spec: DesignSpec,
+                   kappa: float = 0.0, A_list: list[np.ndarray] | None = None,
+                   B: np.ndarray | None = None, groups: frozenset[str] | None = None
+                   ) -> dict[str, np.ndarray]:
+    """Every block of Eq. (29) that the spec asks for, each written as "M >= 0"."""
+    groups = default_groups(spec) if groups is None else groups
+    A_list = vertices(spec) if A_list is None else A_list
+    B = input_matrix(spec) if B is None else B
+    H = H_QUAD
+    XH = X @ H + H @ X
+    out: dict[str, np.ndarray] = {}
+    for i, A in enumerate(A_list, 1):
+        M = A @ X + X @ A.T + B @ Y + Y.T @ B.T + (gamma + kappa) * XH
+        out[f"a{i}"] = -M
+    out["b:XH+HX"] = XH
+    out["b:X"] = X
+    cons = spec.constraints
+    if "bounds" in groups:
+        for name, eps in cons.bounds.items():
+            j = STATE_NAMES.index(name)
+            e = np.zeros((12, 1)); e[j] = 1
+            out[f"c:{name}"] = np.block([[eps ** 2 * X, X @ e], [e.T @ X, np.ones((1, 1))]])
+        for name, eps, j in (("xy", cons.xy, 0), ("vxy", cons.vxy, 2)):
+            if eps is not None:
+                E = np.zeros((12, 2)); E[j, 0] = E[j + 1, 1] = 1
+                out[f"d:{name}"] = np.block([[eps ** 2 * X, X @ E], [E.T @ X, np.eye(2)]])
+    tb = thrust_bound(spec)
+    if tb is not None and "thrust" in groups:
+        e3 = np.array([[0.0], [0.0], [1.0], [0.0]])
+        v = Y.T @ e3
+        out["e:thrust"] = np.block([[X, v], [v.T, np.array([[tb]])]])
+    w = initial_vector(spec)
+    if w is not None and "initial" in groups:
+        out["f:initial"] = np.block([[np.ones((1, 1)), w[None, :]], [w[:, None], X]])
+    return out
+
+
+def relative_margin(M: np.ndarray) -> float:
+    """min eig(M) / ||M||_2 of a symmetric block (positive: the block holds strictly)."""
+    Ms = 0.5 * (M + M.T)
+    ev = np.linalg.eigvalsh(Ms)
+    norm = max(abs(ev[0]), abs(ev[-1]))
+    return float(ev[0] / norm) if norm > 0 else 0.0
+
+
+def check_blocks(blocks: Mapping[str, np.ndarray]) -> dict[str, dict[str, Any]]:
+    """Re-measure every block with numpy: {name: {"held": bool, "margin": float}}."""
+    res = {}
+    for name, M in blocks.items():
+        m = relative_margin(M)
+        res[name] = {"held": bool(m > HOLD_TOL), "margin": m}
+    return res
+
+
+# -- balancing -----------------------------------------------------------------
+def balancing_scale(M: np.ndarray) -> np.ndarray:
+    """Diagonal S (as a vector) with S M S^-1 balanced (scipy's matrix_balance).
+
+    Powers of two, so the similarity is exact in floating point.
+    """
+    _, (scale, _) = scipy.linalg.matrix_balance(M, permute=False, separate=True)
+    return 1.0 / scale
+
+
+# -- certification ---------------------------------------------------------------
+@dataclass(frozen=True)
+class Certificate:
+    """The result of certifying a fixed K (Theorem 2 with Y = K X).
+
+    ``blocks`` holds, for every block, whether it held and its relative margin
+    (min eig / norm) re-measured with numpy in the original coordinates;
+    ``certified`` is True only if every block held and the solver reported
+    an optimal (or an inaccurate-optimal that the numpy check confirms) point.
+    """
+
+    certified: bool
+    gamma: float
+    K: np.ndarray
+    X: np.ndarray | None
+    P: np.ndarray | None
+    spec: DesignSpec
+    solver: str
+    status: str
+    blocks: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    kappa: float = 0.0
+    wall_time_s: float = 0.0
+    gamma_history: tuple[tuple[float, bool], ...] = ()
+
+    @property
+    def min_margin(self) -> float:
+        return min((b["margin"] for b in self.blocks.values()), default=float("nan"))
+
+    def verify(self) -> bool:
+        """Re-check every block with numpy, independently of the solver."""
+        if self.X is None:
+            return False
+        blocks = block_matrices(self.X, self.K @ self.X, self.gamma, self.spec, self.kappa)
+        return all(b["held"] for b in check_blocks(blocks).values())
+
+    def certified_set(self) -> dict[str, Any]:
+        """Size of {zeta : zeta^T P zeta <= 1} = {V <= 1}: per-state extents and axes."""
+        if self.X is None:
+            return {}
+        ext = np.sqrt(np.diag(self.X))
+        ev = np.linalg.eigvalsh(self.P)
+        return {
+            "extent": {n: float(v) for n, v in zip(STATE_NAMES, ext)},
+            "semi_axis_min": float(1 / math.sqrt(ev[-1])),
+            "semi_axis_max": float(1 / math.sqrt(ev[0])),
+        }
+
+    def initial_state(self) -> dict[str, Any] | None:
+        """V(zeta_0) and Eq. (36)'s requirement V(0) <= 1 - q||d||^2."""
+        if self.spec.sigma0 is None or self.P is None:
+            return None
+        from fmu_qpid.homogeneous import solve_V
+        zeta0 = sigma_to_zeta(np.array(self.spec.sigma0))
+        V0 = float(solve_V(zeta0, self.P))
+        bound = self.spec.initial_level
+        return {"V0": V0, "bound": bound, "inside": bool(V0 <= bound),
+                "initial_condition": self.spec.initial_condition,
+                "theorem2_bound": 1.0 - self.spec.delta_d,
+                "sigma0_P_sigma0": float(zeta0 @ self.P @ zeta0)}
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "certified": self.certified,
+            "gamma": self.gamma,
+            "kappa": self.kappa,
+            "Delta": self.spec.Delta,
+            "q": self.spec.q,
+            "solver": self.solver,
+            "status": self.status,
+            "blocks": {k: dict(v) for k, v in self.blocks.items()},
+            "min_margin": self.min_margin,
+            "certified_set": self.certified_set(),
+            "initial_state": self.initial_state(),
+            "wall_time_s": self.wall_time_s,
+        }
+
+
+def _solve_certificate(K: np.ndarray, gamma: float, spec: DesignSpec, kappa: float,
+                       solver: str, A_list, B, groups: frozenset[str]
+                       ) -> tuple[str, np.ndarray | None]:
+    """One SDP: maximise a common margin t of the blocks of Eq. (29) with Y = K X."""
+    import cvxpy as cp
+
+    n = 12
+    s = balancing_scale(A_list[0] + B @ K)          # X~ = S X S / alpha
+    w = initial_vector(spec) if "initial" in groups else None
+    # alpha puts X~ on the scale (f) asks for: |S w| = 1 after scaling.
+    alpha = float(np.dot(s * w, s * w)) if w is not None and np.any(w) else 1.0
+    Sm, Si = np.diag(s), np.diag(1 / s)
+    At = [Sm @ A @ Si for A in A_list]
+    Kt = K @ Si
+    Xt = cp.Variable((n, n), symmetric=True)
+    t = cp.Variable()
+    H = H_QUAD
+    I = np.eye(n)
+    cons = []
+    for A in At:
+        Acl = A + (Sm @ B) @ Kt
+        M = Acl @ Xt + Xt @ Acl.T + (gamma + kappa) * (Xt @ H + H @ Xt)
+        cons.append(0.5 * (M + M.T) << -t * I)
+    cons += [Xt @ H + H @ Xt >> t * I, Xt >> t * I]
+    c = spec.constraints
+    if "bounds" in groups:
+        for name, eps in c.bounds.items():
+            j = STATE_NAMES.index(name)
+            cons.append(Xt[j, j] <= (1 - TIGHTEN) * (eps * s[j]) ** 2 / alpha)      # e_j^T X e_j <= eps^2
+        for eps, j in ((c.xy, 0), (c.vxy, 2)):
+            if eps is not None:
+                blk = Xt[j:j + 2, j:j + 2] / np.outer(s[j:j + 2], s[j:j + 2])
+                cons.append(0.5 * (blk + blk.T) << (1 - TIGHTEN) * (eps ** 2 / alpha) * np.eye(2))
+    tb = thrust_bound(spec)
+    if tb is not None and "thrust" in groups:
+        if tb <= 0:
+            raise InfeasibleError(
+                f"thrust block (e): tau^2 = {spec.thrust_tau ** 2:.4g} <= q^-1/2 + q^-1 = "
+                f"{spec.q ** -0.5 + 1 / spec.q:.4g}; raise Delta or q")
+        v = Xt @ Kt[2]
+        cons.append(cp.bmat([[Xt, v[:, None]], [v[None, :], np.array([[(1 - TIGHTEN) * tb / alpha]])]]) >> 0)
+    if w is not None:
+        wt = s * w / math.sqrt(alpha)
+        cons.append(cp.bmat([[np.full((1, 1), 1 - TIGHTEN), wt[None, :]], [wt[:, None], Xt]]) >> 0)
+    # (a), (b) are a cone: the cap on the margin t fixes the scale of X~ when
+    # no other block bounds it.
+    cons.append(t <= 1.0)
+    prob = cp.Problem(cp.Maximize(t), cons)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            prob.solve(solver=solver.upper())
+        except cp.error.SolverError:
+            return "solver_error", None
+    if Xt.value is None or t.value is None:
+        return prob.status, None
+    if t.value <= 0:
+        return "infeasible", None
+    X = alpha * (Si @ Xt.value @ Si)
+    return prob.status, 0.5 * (X + X.T)
+
+
+def certify(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float = 0.0,
+            solver: str = "clarabel", tol: float = 1e-3,
+            progress: Callable[[str], None] | None = None) -> Certificate:
+    """Find P certifying a fixed K for gamma (or the largest gamma, ``"max"``).
+
+    Raises
+    ------
+    InfeasibleError
+        When no certificate exists; the message names the blocks that fail.
+    """
+    t0 = time.perf_counter()
+    K = np.asarray(K, dtype=float)
+    if K.shape != (4, 12):
+        raise ValueError(f"K has shape {K.shape}; expected (4, 12)")
+    A_list = vertices(spec)
+    B = input_matrix(spec)
+    groups = default_groups(spec)
+
+    def attempt(g: float):
+        status, X = _solve_certificate(K, g, spec, kappa, solver, A_list, B, groups)
+        if X is None:
+            return False, status, None, {}
+        blocks = check_blocks(block_matrices(X, K @ X, g, spec, kappa, A_list, B, groups))
+        ok = status in ("optimal", "optimal_inaccurate") and all(b["held"] for b in blocks.values())
+        return ok, status, X, blocks
+
+    history: list[tuple[float, bool]] = []
+    if gamma == "max":
+        # gamma_max of K alone: the slowest closed-loop vertex mode bounds it.
+        lo, hi = 0.0, None
+        g = 0.05
+        best = None
+        while hi is None:
+            ok, status, X, blocks = attempt(g)
+            history.append((g, ok))
+            if progress:
+                progress(f"gamma = {g:.6g}: {'feasible' if ok else status}")
+            if ok:
+                lo, best = g, (g, status, X, blocks)
+                g *= 2
+                if g > 1e4:
+                    raise RuntimeError("gamma is unbounded: add an initial condition (f)")
+            else:
+                hi = g
+        if best is None:
+            # even gamma = 0.05 fails; try towards 0
+            hi = g
+            g = hi / 2
+            while best is None and g > 1e-6:
+                ok, status, X, blocks = attempt(g)
+                history.append((g, ok))
+                if ok:
+                    best = (g, status, X, blocks)
+                    lo = g
+                else:
+                    hi = g
+                    g /= 4
+            if best is None:
+                _raise_infeasible(K, 1e-6, spec, kappa, solver, A_list, B, groups)
+        while hi - lo > tol * hi:
+            g = 0.5 * (lo + hi)
+            ok, status, X, blocks = attempt(g)
+            history.append((g, ok))
+            if progress:
+                progress(f"gamma = {g:.6g}: {'feasible' if ok else status}  [{lo:.6g}, {hi:.6g}]")
+            if ok:
+                lo, best = g, (g, status, X, blocks)
+            else:
+                hi = g
+        g, status, X, blocks = best
+    else:
+        g = float(gamma)
+        if not (math.isfinite(g) and g > 0):
+            raise ValueError(f"gamma = {gamma!r}; expected a number > 0 or 'max'")
+        ok, status, X, blocks = attempt(g)
+        history.append((g, ok))
+        if not ok:
+            _raise_infeasible(K, g, spec, kappa, solver, A_list, B, groups, status, blocks)
+    P = np.linalg.inv(X)
+    P = 0.5 * (P + P.T)
+    return Certificate(True, g, K, X, P, spec, solver, status, blocks, kappa,
+                       time.perf_counter() - t0, tuple(history))
+
+
+def _raise_infeasible(K, gamma, spec, kappa, solver, A_list, B, groups, status=None, blocks=None):
+    """Find the culprit by relaxing the optional block groups (elimination)."""
+    if blocks:
+        failed = [k for k, b in blocks.items() if not b["held"]]
+        if failed:
+            raise InfeasibleError(
+                f"no certificate for gamma = {gamma:.6g}: the solver returned {status!r} "
+                f"but numpy finds block(s) {failed} violated "
+                f"(margins {', '.join(format(blocks[k]['margin'], '.3g') for k in failed)})")
+    labels = {"bounds": "state bounds (c)/(d)", "thrust": "thrust block (e)",
+              "initial": "initial condition (f)"}
+
+    def feasible(gs):
+        return _solve_certificate(K, gamma, spec, kappa, solver, A_list, B, frozenset(gs))[1] is not None
+
+    if not feasible(()):
+        raise InfeasibleError(
+            f"decrease LMI (a) with (b) is infeasible for this K at gamma = {gamma:.6g}: "
+            "K is not certifiable for that settling rate on Lemma 1's vertices; lower gamma")
+    alone = [g for g in sorted(groups) if not feasible((g,))]
+    if alone:
+        raise InfeasibleError(
+            f"no certificate for gamma = {gamma:.6g}: (a)+(b) hold, but adding "
+            f"{' or '.join(labels[g] for g in alone)} alone makes it infeasible")
+    pairs = [(a, b) for i, a in enumerate(sorted(groups)) for b in sorted(groups)[i + 1:]
+             if not feasible((a, b))]
+    culprit = (" ; ".join(f"{labels[a]} with {labels[b]}" for a, b in pairs)
+               if pairs else "all three groups together")
+    raise InfeasibleError(
+        f"no certificate for gamma = {gamma:.6g}: each block group holds with (a)+(b) alone, "
+        f"but {culprit} conflict jointly: shrink sigma0, relax the bounds, or raise Delta or q")

@@ -1,0 +1,352 @@
+"""Closed-loop simulation: continuous time (Section 7) and sampled data (ZOH).
+
+The controller is :class:`fmu_qpid.controller.ImplicitPID`, the same object
+the FMU wraps. In continuous time its law is evaluated inside an adaptive,
+stiff-capable integrator (scipy's Radau/LSODA), the integral state zeta_I
+being part of the ODE state; in sampled data ``step`` runs at every sample and
+the plant is integrated between samples by RK4 substeps under a zero-order hold.
+
+Disturbances: the constant d of Eq. (22) (``d``); the perturbations f1
+(Eq. 49) and f2 (Eq. 50), which enter zeta_dot elementwise (Eq. 42), i.e.
+sigma_dot += T(psi)^-1 F(t, zeta); and the delayed first-order actuator of
+Eq. (51), eps u~' = ubar(t - tau) - u~, solved by the method of steps.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from fmu_qpid.controller import ImplicitPID
+from fmu_qpid.coordinates import from_zeta_frame, sigma_to_zeta
+from fmu_qpid.dynamics import rhs as plant_rhs
+from fmu_qpid.params import STATE_NAMES
+
+#: Eq. (49)-(50): the perturbation direction, zeta order.
+F_VECTOR = np.array([0.05, 0.05, 0.01, 0.01, 0.01, 0.01, 0, 0, 0, 0, 0.01, 0.01])
+
+UBAR_NAMES = ("ubar_tau_phi", "ubar_tau_theta", "ubar_a_z", "ubar_tau_psi")
+ZETA_I_NAMES = ("zeta_I_tau_phi", "zeta_I_tau_theta", "zeta_I_a_z", "zeta_I_tau_psi")
+
+
+class SampleTimeError(ValueError):
+    """The sample time exceeds the design's safe sample time."""
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    """F(t, zeta) of Eq. (42): ``kind`` "f1" (f sin t, Eq. 49) or "f2" (f * zeta, Eq. 50)."""
+
+    kind: str
+    vector: tuple[float, ...] = tuple(F_VECTOR)
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("f1", "f2"):
+            raise ValueError(f"perturbation kind = {self.kind!r}; expected 'f1' or 'f2'")
+        if len(self.vector) != 12:
+            raise ValueError(f"perturbation vector has {len(self.vector)} entries; expected 12")
+
+    def __call__(self, t: float, zeta: np.ndarray) -> np.ndarray:
+        f = np.asarray(self.vector)
+        return f * math.sin(t) if self.kind == "f1" else f * zeta
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """Eq. (51): eps u~' = ubar(t - tau) - u~ (eps in s, tau in s)."""
+
+    eps: float = 1e-3
+    tau: float = 0.01
+
+    def __post_init__(self) -> None:
+        if not (self.eps > 0 and self.tau > 0):
+            raise ValueError(f"actuator eps = {self.eps}, tau = {self.tau}; expected both > 0")
+
+
+@dataclass
+class Result:
+    """Time + named signals; converts to fmpy-style structured arrays and CSV.
+
+    ``signals[name]`` has shape (N,) like ``t``; ``meta`` records how the run
+    was made (design, scenario, solver, floors, wall time).
+    """
+
+    t: np.ndarray
+    signals: dict[str, np.ndarray]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name == "time":
+            return self.t
+        try:
+            return self.signals[name]
+        except KeyError:
+            raise KeyError(f"no signal {name!r}; have {sorted(self.signals)}") from None
+
+    @property
+    def names(self) -> list[str]:
+        return list(self.signals)
+
+    def states(self) -> np.ndarray:
+        """sigma(t), shape (N, 12)."""
+        return np.column_stack([self.signals[n] for n in STATE_NAMES])
+
+    def to_structured(self) -> np.ndarray:
+        """A structured array with a 'time' field first, as fmpy's simulate_fmu returns."""
+        dtype = [("time", float)] + [(n, self.signals[n].dtype) for n in self.signals]
+        out = np.empty(len(self.t), dtype=dtype)
+        out["time"] = self.t
+        for n, v in self.signals.items():
+            out[n] = v
+        return out
+
+    def to_csv(self, path) -> None:
+        names = ["time"] + list(self.signals)
+        data = np.column_stack([self.t] + [np.asarray(self.signals[n], dtype=float) for n in self.signals])
+        np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.12g")
+
+    @classmethod
+    def from_csv(cls, path) -> "Result":
+        with open(path) as fh:
+            names = fh.readline().strip().split(",")
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        return cls(data[:, 0], {n: data[:, i] for i, n in enumerate(names) if i > 0})
+
+
+def _signals(ctrl: ImplicitPID, t: np.ndarray, sigma: np.ndarray, zeta_I: np.ndarray,
+             applied: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Re-evaluate the law along a trajectory to record V, ubar and the inputs."""
+    N = len(t)
+    out = {n: sigma[:, i] for i, n in enumerate(STATE_NAMES)}
+    V = np.empty(N); Vu = np.empty(N); ub = np.empty((N, 4))
+    u1 = np.empty(N); rpm = np.empty((N, 4)); sat = np.zeros(N, dtype=bool)
+    V0 = None
+    for k in range(N):
+        law = ctrl.law(ctrl.zeta(sigma[k]), zeta_I[k], V0)
+        V0 = law.V if law.V > 0 else V0
+        V[k], Vu[k] = law.V, law.V_used
+        ub[k] = law.ubar if applied is None else applied[k]
+        u1[k], _, r, sat[k] = ctrl.physical(ub[k], sigma[k, 4], sigma[k, 5])
+        rpm[k] = r
+    out.update({"V": V, "V_used": Vu, "u1": u1, "tau_phi": ub[:, 0], "tau_theta": ub[:, 1],
+                "tau_psi": ub[:, 3]})
+    for i, n in enumerate(UBAR_NAMES):
+        out[n] = ub[:, i]
+    for i, n in enumerate(ZETA_I_NAMES):
+        out[n] = zeta_I[:, i]
+    for i in range(4):
+        out[f"rotor_rpm_{i + 1}"] = rpm[:, i]
+    out["rotor_saturated"] = sat.astype(float)
+    out["outside_certificate"] = (V > 1).astype(float)
+    return out
+
+
+def _warn_outside(V: np.ndarray, t: np.ndarray, meta: dict) -> None:
+    out = V > 1.0
+    meta["max_V"] = float(V.max())
+    if np.any(out):
+        k = int(np.argmax(out))
+        msg = (f"the state left the certified set {{V <= 1}}: V = {V.max():.4g} at most, "
+               f"first at t = {t[k]:.4g} s")
+        meta["left_certified_set"] = True
+        warnings.warn(msg, RuntimeWarning, stacklevel=3)
+    else:
+        meta["left_certified_set"] = False
+
+
+def _plant_input(ctrl: ImplicitPID, ubar: Sequence[float], sigma: np.ndarray) -> np.ndarray:
+    p = ctrl.params
+    u1 = p.mass * (ubar[2] + p.g) / (math.cos(sigma[4]) * math.cos(sigma[5]))
+    return np.array([u1, ubar[0], ubar[1], ubar[3]])
+
+
+def simulate_continuous(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, *,
+                        d: Sequence[float] | None = None,
+                        perturbation: Perturbation | None = None,
+                        actuator: Actuator | None = None,
+                        model: str = "paper", method: str | None = None,
+                        rtol: float = 1e-6, atol: float = 1e-9,
+                        output_dt: float = 1e-3,
+                        progress: Callable[[float], None] | None = None) -> Result:
+    """Simulate the closed loop in continuous time (Section 7).
+
+    Parameters
+    ----------
+    ctrl : the controller (its ``state`` is not used or changed).
+    sigma0 : initial state, shape (12,), sigma order.
+    t_end : final time, s.
+    d : constant disturbance, shape (4,), units of ubar; enters as B(ubar + d).
+    perturbation : f1 / f2 of Eq. (49)-(50), or None.
+    actuator : the delayed first-order actuator of Eq. (51), or None.
+    model : "paper" (Eq. 17) or "rigid_body".
+    method : scipy integrator (default Radau; LSODA with the actuator).
+    output_dt : spacing of the recorded signals, s.
+    """
+    sigma0 = np.asarray(sigma0, dtype=float)
+    if sigma0.shape != (12,) or not np.all(np.isfinite(sigma0)):
+        raise ValueError(f"sigma0 = {sigma0!r}; expected 12 finite numbers")
+    if not (math.isfinite(t_end) and t_end > 0):
+        raise ValueError(f"t_end = {t_end!r}; expected a time > 0")
+    d = np.zeros(4) if d is None else np.asarray(d, dtype=float)
+    params = ctrl.params
+    warm = {"now": None, "delayed": None}
+    t_eval = np.arange(0.0, t_end + 0.5 * output_dt, output_dt)
+    wall = time.perf_counter()
+
+    def closed_loop(t, X, ubar_applied):
+        sigma = X[:12]
+        zeta = ctrl.zeta(sigma)
+        law = ctrl.law(zeta, X[12:16], warm["now"])
+        if law.V > 0:
+            warm["now"] = law.V
+        ub = law.ubar if ubar_applied is None else ubar_applied
+        dsig = plant_rhs(t, sigma, _plant_input(ctrl, ub, sigma), params, model=model, disturbance=d)
+        if perturbation is not None:
+            dsig = dsig + from_zeta_frame(perturbation(t, np.asarray(zeta)), sigma[7])
+        return dsig, law
+
+    if actuator is None:
+        def f(t, X):
+            dsig, law = closed_loop(t, X, None)
+            return np.concatenate([dsig, law.zeta_I_dot])
+
+        X0 = np.concatenate([sigma0, np.zeros(4)])
+        sol = solve_ivp(f, (0.0, t_end), X0, method=method or "Radau", rtol=rtol, atol=atol,
+                        t_eval=t_eval)
+        if not sol.success:
+            raise RuntimeError(f"integration failed at t = {sol.t[-1]:.6g} s: {sol.message}")
+        Y = sol.y.T
+        applied = None
+        nfev = sol.nfev
+    else:
+        Y, applied, nfev = _simulate_delayed(ctrl, closed_loop, sigma0, t_end, actuator,
+                                             t_eval, method or "LSODA", rtol, atol, warm, progress)
+    sig = _signals(ctrl, t_eval, Y[:, :12], Y[:, 12:16], applied)
+    meta = {"mode": "continuous", "method": method or ("Radau" if actuator is None else "LSODA"),
+            "rtol": rtol, "atol": atol, "nfev": int(nfev), "model": model,
+            "design": ctrl.design.name, "integral": ctrl.integral,
+            "saturation": ctrl.saturation, "V_floor": ctrl.V_floor,
+            "d": d.tolist(), "perturbation": None if perturbation is None else perturbation.kind,
+            "actuator": None if actuator is None else {"eps": actuator.eps, "tau": actuator.tau}}
+    _warn_outside(sig["V"], t_eval, meta)
+    meta["wall_time_s"] = time.perf_counter() - wall
+    return Result(t_eval, sig, meta)
+
+
+def _simulate_delayed(ctrl, closed_loop, sigma0, t_end, act, t_eval, method, rtol, atol,
+                      warm, progress):
+    """Method of steps on segments of length tau: ubar(t - tau) comes from the
+    dense output of the previous segment (ubar = 0 before t = 0)."""
+    tau, eps = act.tau, act.eps
+    X0 = np.concatenate([sigma0, np.zeros(4), np.zeros(4)])  # sigma, zeta_I, u~
+    prev = None   # dense output of the previous segment
+    t0 = 0.0
+    ts, ys, nfev = [], [], 0
+
+    def delayed_ubar(t):
+        if prev is None or t - tau < 0:
+            return (0.0, 0.0, 0.0, 0.0)
+        Xd = prev(t - tau)
+        law = ctrl.law(ctrl.zeta(Xd[:12]), Xd[12:16], warm["delayed"])
+        if law.V > 0:
+            warm["delayed"] = law.V
+        return law.ubar
+
+    while t0 < t_end - 1e-12:
+        t1 = min(t0 + tau, t_end)
+
+        def f(t, X):
+            u_tilde = X[16:20]
+            dsig, law = closed_loop(t, X, u_tilde)
+            ud = delayed_ubar(t)
+            return np.concatenate([dsig, law.zeta_I_dot, (np.asarray(ud) - u_tilde) / eps])
+
+        sol = solve_ivp(f, (t0, t1), X0, method=method, rtol=rtol, atol=atol, dense_output=True)
+        if not sol.success:
+            raise RuntimeError(f"integration failed at t = {sol.t[-1]:.6g} s: {sol.message}")
+        nfev += sol.nfev
+        mask = (t_eval >= t0 - 1e-12) & (t_eval < t1 - 1e-12) if t1 < t_end else (t_eval >= t0 - 1e-12)
+        if np.any(mask):
+            ts.append(t_eval[mask])
+            ys.append(sol.sol(t_eval[mask]).T)
+        prev = sol.sol
+        X0 = sol.y[:, -1]
+        t0 = t1
+        if progress:
+            progress(t0)
+    Y = np.vstack(ys)
+    return Y[:, :16], Y[:, 16:20], nfev
+
+
+def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, dt: float, *,
+                     d: Sequence[float] | None = None,
+                     perturbation: Perturbation | None = None,
+                     model: str = "paper", substeps: int = 4,
+                     setpoint: Sequence[float] | None = None,
+                     allow_unsafe: bool = False) -> Result:
+    """Sampled-data closed loop: ``ctrl.step`` every dt, ZOH, RK4 plant substeps.
+
+    Raises :class:`SampleTimeError` when dt exceeds the design's safe sample
+    time, unless ``allow_unsafe`` (then it warns, with the numbers).
+    The controller is reset first and left in its final state.
+    """
+    sigma = np.asarray(sigma0, dtype=float).copy()
+    if sigma.shape != (12,) or not np.all(np.isfinite(sigma)):
+        raise ValueError(f"sigma0 = {sigma0!r}; expected 12 finite numbers")
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ValueError(f"dt = {dt!r}; expected a sample time > 0")
+    safe = ctrl.design.safe_dt
+    if safe is not None and dt > safe:
+        msg = (f"sample time dt = {dt:.6g} s exceeds the design {ctrl.design.name!r}'s safe "
+               f"sample time {safe:.6g} s (zero-order hold over V in "
+               f"{ctrl.design.sample_time.get('V_range')})")
+        if not allow_unsafe:
+            raise SampleTimeError(msg)
+        warnings.warn(msg, RuntimeWarning, stacklevel=2)
+    d = np.zeros(4) if d is None else np.asarray(d, dtype=float)
+    params = ctrl.params
+    n = int(round(t_end / dt))
+    t = np.arange(n + 1) * dt
+    X = np.empty((n + 1, 12))
+    ZI = np.empty((n + 1, 4))
+    h = dt / substeps
+    wall = time.perf_counter()
+    ctrl.reset()
+
+    def f(tt, s, u):
+        ds = plant_rhs(tt, s, u, params, model=model, disturbance=d)
+        if perturbation is not None:
+            ds = ds + from_zeta_frame(perturbation(tt, sigma_to_zeta(s)), s[7])
+        return ds
+
+    for k in range(n + 1):
+        X[k] = sigma
+        cmd = ctrl.step(float(t[k]), sigma, setpoint)
+        ZI[k] = ctrl.state.zeta_I
+        if k == n:
+            break
+        u = np.array([cmd.u1, cmd.tau[0], cmd.tau[1], cmd.tau[2]])
+        tt = t[k]
+        for _ in range(substeps):
+            k1 = f(tt, sigma, u)
+            k2 = f(tt + h / 2, sigma + h / 2 * k1, u)
+            k3 = f(tt + h / 2, sigma + h / 2 * k2, u)
+            k4 = f(tt + h, sigma + h * k3, u)
+            sigma = sigma + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            tt += h
+        if not np.all(np.isfinite(sigma)):
+            raise RuntimeError(f"the sampled-data loop diverged at t = {tt:.6g} s (dt = {dt} s)")
+    sig = _signals(ctrl, t, X, ZI)
+    meta = {"mode": "sampled", "dt": dt, "substeps": substeps, "model": model,
+            "design": ctrl.design.name, "integral": ctrl.integral, "saturation": ctrl.saturation,
+            "V_floor": ctrl.V_floor, "d": d.tolist(),
+            "perturbation": None if perturbation is None else perturbation.kind}
+    _warn_outside(sig["V"], t, meta)
+    meta["wall_time_s"] = time.perf_counter() - wall
+    return Result(t, sig, meta)
