@@ -100,11 +100,18 @@ class ImplicitPID:
     params : QuadrotorParams, optional
         Airframe for the physical inputs and rotor speeds (default: the
         design spec's).
+    ki_denominator : "saturated" or "implicit"
+        Which V enters K_I's denominator y^T (PH + HP) y when the saturated
+        V differs from the implicit one (a V floor always keeps the implicit V). "saturated" (NOTES.md)
+        keeps Eq. (37)'s cancellation for V in [V_a, V_b], but below V_a the
+        integral rate grows like 1/|zeta| as zeta -> 0; "implicit" (Theorem 2's
+        K_I read literally, V solving Eq. 31) keeps it bounded.
     """
 
     def __init__(self, design: Design | str, *, integral: bool | None = None,
                  saturation: Sequence[float] | None | str = "design",
-                 V_floor: float | None = None, params: QuadrotorParams | None = None) -> None:
+                 V_floor: float | None = None, params: QuadrotorParams | None = None,
+                 ki_denominator: str = "saturated") -> None:
         self.design = load_design(design)
         d = self.design
         self.integral = d.integral if integral is None else bool(integral)
@@ -117,6 +124,9 @@ class ImplicitPID:
         if V_floor is not None and not (math.isfinite(V_floor) and V_floor > 0):
             raise ValueError(f"V_floor = {V_floor!r}; expected a finite number > 0 or None")
         self.V_floor = V_floor
+        if ki_denominator not in ("saturated", "implicit"):
+            raise ValueError(f"ki_denominator = {ki_denominator!r}; expected 'saturated' or 'implicit'")
+        self.ki_denominator = ki_denominator
         self.params = params if params is not None else d.design_spec().params
         self.lyapunov = ImplicitLyapunov(d.P, d.weights)
         # One mat-vec gives K y and P y.
@@ -183,7 +193,9 @@ class ImplicitPID:
         if not self.integral:
             return LawOutput(ub, (0.0, 0.0, 0.0, 0.0), V, Vu)
         Py = out[4:]
-        if Vu == V:
+        if Vu == V or self.saturation is None or self.ki_denominator == "implicit":
+            # (the V floor of an unsaturated law is a numerical device: it
+            # changes the gain only, K_I keeps Theorem 2's implicit V)
             den = slope  # y^T (PH+HP) y from the Newton iteration, y^T P y = 1
         else:
             den = 2.0 * math.fsum(p * r * yi for p, r, yi in zip(Py, self._weights, y))

@@ -246,7 +246,6 @@ def _simulate_delayed(ctrl, closed_loop, sigma0, t_end, act, t_eval, method, rto
     tau, eps = act.tau, act.eps
     X0 = np.concatenate([sigma0, np.zeros(4), np.zeros(4)])  # sigma, zeta_I, u~
     prev = None   # dense output of the previous segment
-    t0 = 0.0
     ts, ys, nfev = [], [], 0
 
     def delayed_ubar(t):
@@ -258,8 +257,11 @@ def _simulate_delayed(ctrl, closed_loop, sigma0, t_end, act, t_eval, method, rto
             warm["delayed"] = law.V
         return law.ubar
 
-    while t0 < t_end - 1e-12:
-        t1 = min(t0 + tau, t_end)
+    n_seg = max(1, int(math.ceil(t_end / tau - 1e-9)))
+    bounds = np.minimum(np.arange(n_seg + 1) * tau, t_end)
+    bounds[-1] = t_end
+    for k in range(n_seg):
+        t0, t1 = bounds[k], bounds[k + 1]
 
         def f(t, X):
             u_tilde = X[16:20]
@@ -271,15 +273,15 @@ def _simulate_delayed(ctrl, closed_loop, sigma0, t_end, act, t_eval, method, rto
         if not sol.success:
             raise RuntimeError(f"integration failed at t = {sol.t[-1]:.6g} s: {sol.message}")
         nfev += sol.nfev
-        mask = (t_eval >= t0 - 1e-12) & (t_eval < t1 - 1e-12) if t1 < t_end else (t_eval >= t0 - 1e-12)
+        last = k == n_seg - 1
+        mask = (t_eval >= t0) & ((t_eval < t1) | last)
         if np.any(mask):
             ts.append(t_eval[mask])
-            ys.append(sol.sol(t_eval[mask]).T)
+            ys.append(np.atleast_2d(sol.sol(t_eval[mask]).T))
         prev = sol.sol
         X0 = sol.y[:, -1]
-        t0 = t1
         if progress:
-            progress(t0)
+            progress(t1)
     Y = np.vstack(ys)
     return Y[:, :16], Y[:, 16:20], nfev
 

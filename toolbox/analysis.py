@@ -1,0 +1,62 @@
+"""Metrics of a closed-loop run, as ``metrics.json`` records them."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .simulate import Result
+
+#: Settling threshold on max(|x|, |y|, |z|, |psi|) (m, rad).
+SETTLE_TOL = 0.01
+
+
+def settling_time(res: Result, tol: float = SETTLE_TOL) -> float | None:
+    """First time after which max(|x|, |y|, |z|, |psi|) stays <= tol to the end, or None."""
+    m = np.max(np.abs(np.column_stack([res["x"], res["y"], res["z"], res["psi"]])), axis=1)
+    above = np.flatnonzero(m > tol)
+    if above.size == 0:
+        return 0.0
+    k = above[-1] + 1
+    return float(res.t[k]) if k < len(res.t) else None
+
+
+def oscillation(v: np.ndarray) -> dict[str, float]:
+    """Amplitude and number of direction changes of a signal (chattering measure)."""
+    dv = np.diff(v)
+    dv = dv[np.abs(dv) > 1e-12 * max(1.0, float(np.abs(v).max()))]
+    turns = int(np.count_nonzero(np.diff(np.sign(dv)) != 0)) if dv.size > 1 else 0
+    return {"amplitude": float(v.max() - v.min()), "turns": turns}
+
+
+def metrics(res: Result) -> dict[str, Any]:
+    t = res.t
+    last = t >= t[-1] - 1.0 - 1e-12
+    after3 = t >= 3.0
+    V = res["V"]
+    out: dict[str, Any] = {
+        "design": res.meta.get("design"),
+        "gamma": res.meta.get("gamma"),
+        "q": res.meta.get("q"),
+        "integral": res.meta.get("integral"),
+        "saturation": res.meta.get("saturation"),
+        "V_floor": res.meta.get("V_floor"),
+        "t_end": float(t[-1]),
+        "settling_time": settling_time(res),
+        "settle_tol": SETTLE_TOL,
+        "max_abs": {n: float(np.abs(res[n]).max()) for n in ("phi", "theta", "psi_dot")},
+        "final_error": {n: float(res[n][-1]) for n in ("x", "y", "z", "psi")},
+        "band_xy_after_3s": float(np.max(np.abs(np.concatenate([res["x"][after3], res["y"][after3]]))))
+        if np.any(after3) else None,
+        "V_last_second": [float(V[last].min()), float(V[last].max())],
+        "V_oscillation_last_second": oscillation(V[last]),
+        "V_max": float(V.max()),
+        "left_certified_set": bool(np.any(V > 1)),
+        "max_rotor_saturated_fraction": float(np.mean(res["rotor_saturated"])),
+        "u1_range": [float(res["u1"].min()), float(res["u1"].max())],
+        "wall_time_s": float(res.meta.get("wall_time_s", math.nan)),
+        "solver": {k: res.meta.get(k) for k in ("method", "rtol", "atol", "nfev")},
+    }
+    return out

@@ -1,0 +1,181 @@
+"""The ``qpid`` command line."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import click
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from fmu_qpid.design import BUILTIN, Design, load_design
+from fmu_qpid.params import DesignSpec
+
+err = Console(stderr=True)
+
+
+def _notice(msg: str) -> None:
+    err.print(f"[yellow]notice:[/yellow] {msg}")
+
+
+def _fail(msg: str, code: int = 2) -> None:
+    err.print(f"[red]error:[/red] {msg}")
+    sys.exit(code)
+
+
+def _load_K(name_or_json: str) -> tuple[np.ndarray, Design | None]:
+    """K from a built-in design, a design JSON, or a JSON holding {"K": ...} or a 4x12 list."""
+    if name_or_json in BUILTIN or Path(name_or_json).suffix == ".json":
+        try:
+            d = load_design(name_or_json)
+            return d.K, d
+        except ValueError as exc:
+            if name_or_json in BUILTIN or not Path(name_or_json).is_file():
+                raise
+            data = json.loads(Path(name_or_json).read_text())
+            K = np.array(data["K"] if isinstance(data, dict) and "K" in data else data, dtype=float)
+            if K.shape != (4, 12):
+                raise ValueError(f"{name_or_json}: K has shape {K.shape}; expected (4, 12)") from exc
+            return K, None
+    raise ValueError(f"--K {name_or_json!r}: expected a built-in design ({', '.join(BUILTIN)}) "
+                     "or a .json file")
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="fmu-qpid")
+def main() -> None:
+    """fmu-qpid: finite-time implicit PID control of quadrotors (Wang, Polyakov, Zheng 2022)."""
+
+
+@main.command()
+@click.option("--K", "K_arg", required=True, help="Built-in design name or JSON with K.")
+@click.option("--gamma", "gamma_arg", required=True, help='A number > 0 or "max".')
+@click.option("--spec", "spec_path", type=click.Path(dir_okay=False), help="TOML spec file.")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False), help="Write the design JSON.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@click.option("--solver", default="clarabel", show_default=True,
+              type=click.Choice(["clarabel", "scs"]))
+def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver) -> None:
+    """Certify a given K (Theorem 2 with Y = K X): find P, or the largest gamma."""
+    from toolbox.builtin import BUILTINS, PAPER_PID_V_FLOOR
+    from toolbox.lmi import InfeasibleError, certify as run_certify
+    from toolbox.sampling import safe_sample_time
+    from toolbox.spec import load_spec
+
+    try:
+        K, source = _load_K(K_arg)
+        if spec_path:
+            spec = load_spec(spec_path, notice=_notice)
+        elif source is not None and source.spec:
+            spec = source.design_spec()
+        else:
+            spec = BUILTINS["paper-pid"]["spec"]
+            _notice("no --spec: Section 7's setting (Delta, q by the rule in fmu_qpid.params)")
+        gamma = gamma_arg if gamma_arg == "max" else float(gamma_arg)
+    except ValueError as exc:
+        _fail(str(exc))
+    progress = None if as_json else (lambda s: err.print(f"  {s}"))
+    try:
+        cert = run_certify(K, gamma, spec, solver=solver, progress=progress)
+    except InfeasibleError as exc:
+        if as_json:
+            click.echo(json.dumps({"certified": False, "gamma": gamma_arg, "Delta": spec.Delta,
+                                   "q": spec.q, "solver": solver, "error": str(exc)}))
+        _fail(str(exc), 1)
+    summary = cert.summary()
+    if out_path:
+        sat = source.saturation if source is not None else None
+        design = Design(name=Path(out_path).stem, K=K, P=cert.P, q=spec.q, gamma=cert.gamma,
+                        input_scaling=spec.params.input_scaling(), saturation=sat,
+                        integral=True if source is None else source.integral,
+                        spec=spec.to_dict(), certificate=summary)
+        V_range = sat if sat is not None else (PAPER_PID_V_FLOOR, 1.0)
+        design = Design(**{**design.__dict__, "sample_time": safe_sample_time(design, V_range)})
+        design.to_json(out_path)
+        summary["out"] = str(out_path)
+        summary["safe_dt"] = design.safe_dt
+    if as_json:
+        click.echo(json.dumps(summary, default=float))
+        return
+    t = Table(title=f"certificate for K = {K_arg}")
+    t.add_column("block"); t.add_column("holds"); t.add_column("margin (min eig / norm)")
+    for name, b in summary["blocks"].items():
+        t.add_row(name, "yes" if b["held"] else "[red]NO[/red]", f"{b['margin']:.3g}")
+    Console().print(t)
+    init = summary["initial_state"]
+    click.echo(f"certified: {summary['certified']}  gamma = {cert.gamma:.6g} (T <= 1/gamma = "
+               f"{1 / cert.gamma:.3g} s)  Delta = {spec.Delta}  q = {spec.q}  solver = {solver}")
+    click.echo(f"min margin = {summary['min_margin']:.3g}; certified set extents: "
+               + ", ".join(f"{k} {v:.3g}" for k, v in summary["certified_set"]["extent"].items()))
+    if init:
+        click.echo(f"sigma0: V = {init['V0']:.4g}, inside the certified level {init['bound']:.4g}: "
+                   f"{init['inside']}")
+    if out_path:
+        click.echo(f"wrote {out_path} (safe sample time {summary['safe_dt']:.3g} s)")
+
+
+@main.command()
+@click.option("--out", "out_dir", default="results", show_default=True,
+              type=click.Path(file_okay=False))
+@click.option("--design", "design_arg", default=None,
+              help="A design JSON replacing both built-in designs.")
+@click.option("--jobs", default=2, show_default=True, help="Parallel processes.")
+@click.option("--no-q-sweep", is_flag=True, help="Skip the sensitivity runs over q.")
+def reproduce(out_dir, design_arg, jobs, no_q_sweep) -> None:
+    """Reproduce Section 7: figNN.png for Figs. 2-17 and metrics.json."""
+    _reproduce(out_dir, design_arg, jobs, not no_q_sweep)
+
+
+def _reproduce(out_dir, design_arg, jobs, q_sweep) -> None:
+    from rich.progress import Progress
+
+    from toolbox.reproduce import Q_SWEEP, Q_SWEEP_SCENARIOS, reproduce as run
+    from toolbox.scenarios import SCENARIOS
+
+    design = None
+    if design_arg:
+        try:
+            design = load_design(design_arg)
+        except ValueError as exc:
+            _fail(str(exc))
+    total = len(SCENARIOS) + (len(Q_SWEEP) * len(Q_SWEEP_SCENARIOS) if q_sweep else 0)
+    with Progress(console=err, transient=True) as bar:
+        task = bar.add_task("simulating Section 7", total=total)
+        doc = run(out_dir, design=design, workers=jobs, q_sweep=q_sweep,
+                  progress=lambda name: bar.advance(task))
+    t = Table(title="Section 7 claims")
+    t.add_column("claim"); t.add_column("paper"); t.add_column("measured"); t.add_column("holds")
+    for name, c in doc["claims"].items():
+        meas = c["measured"]
+        if isinstance(meas, float):
+            meas = f"{meas:.4g}"
+        elif isinstance(meas, dict):
+            meas = ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
+                             for k, v in meas.items())
+        t.add_row(name, c["paper"], str(meas), "yes" if c["holds"] else "[red]no[/red]")
+    Console().print(t)
+    click.echo(f"wrote {len(doc.get('figures', []))} figures and metrics.json to {out_dir} "
+               f"in {doc['wall_time_s']:.1f} s")
+
+
+@main.command()
+@click.option("--out", "out_dir", default="results", show_default=True,
+              type=click.Path(file_okay=False))
+@click.option("--jobs", default=2, show_default=True)
+def demo(out_dir, jobs) -> None:
+    """The main job: certify the paper's gains and reproduce Section 7 into --out."""
+    from toolbox.lmi import certify as run_certify
+
+    d = load_design("paper-pid")
+    cert = run_certify(d.K, d.gamma, d.design_spec())
+    click.echo(f"paper-pid: certified for gamma = {cert.gamma} (min margin {cert.min_margin:.3g}); "
+               f"safe sample time {d.safe_dt:.3g} s over V in {d.sample_time['V_range']}")
+    _reproduce(out_dir, None, jobs, True)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,255 @@
+"""Figures of Section 7 (Figs. 2-17) and controller comparisons.
+
+Headless and thread-safe: every figure is a :class:`matplotlib.figure.Figure`
+with its own Agg canvas (:class:`FigureCanvasAgg`); pyplot and its global
+state are never used, so nothing here depends on the configured backend.
+
+``FIGURES`` maps the paper's figure number to (scenario, kind, title);
+:func:`plot_figure` draws one figure from a :class:`toolbox.simulate.Result`,
+:func:`save_figures` writes ``figNN.png`` for every figure whose scenario is
+available, and :func:`plot_comparison` overlays signals of several results.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Callable, Mapping, Sequence
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+if TYPE_CHECKING:  # pragma: no cover
+    from toolbox.simulate import Result
+
+log = logging.getLogger(__name__)
+
+#: |phi|, |theta| <= pi/6 (rad) and |psi_dot| <= 0.9 (rad/s): the state constraints of Section 7.
+ANGLE_LIMIT = math.pi / 6
+PSI_DOT_LIMIT = 0.9
+
+#: v = (x, y, phi, theta, z, psi): the vector whose norm Fig. 5 shows.
+LOG_NORM_SIGNALS = ("x", "y", "phi", "theta", "z", "psi")
+
+_D = "implicit PID under d"
+_DS = "implicit PID with d and time-delay"
+
+#: Paper figure number -> (scenario name, kind, title), Section 7, Figs. 2-17.
+FIGURES: dict[int, tuple[str, str, str]] = {
+    2: ("pid_d", "position", f"Position: {_D}"),
+    3: ("pid_d", "attitude", f"Attitude: {_D}"),
+    4: ("pid_d", "psi_dot", f"psi_dot: {_D}"),
+    5: ("pid_d", "log_norm", f"log(||v||): {_D}"),
+    6: ("pd_d", "position", "Position: implicit PD under d"),
+    7: ("pd_d", "attitude", "Attitude: implicit PD under d"),
+    8: ("pid_d_f1", "position", "Position: implicit PID under d and f1"),
+    9: ("pid_d_f1", "attitude", "Attitude: implicit PID under d and f1"),
+    10: ("pid_d_f2", "position", "Position: implicit PID under d and f2"),
+    11: ("pid_d_f2", "attitude", "Attitude: implicit PID under d and f2"),
+    12: ("pid_delay", "V", "V: implicit PID with chattering"),
+    13: ("pid_delay_sat", "position", f"Position: {_DS}"),
+    14: ("pid_delay_sat", "attitude", f"Attitude: {_DS}"),
+    15: ("pid_delay_sat", "V", f"V: {_DS}"),
+    16: ("pid_delay_sat", "inputs", f"Inputs: {_DS}"),
+    17: ("pid_delay_sat", "thrust", f"Thrust u1: {_DS}"),
+}
+
+#: Units of the Result signals (for the y labels of plot_comparison).
+UNITS: dict[str, str] = {
+    **{n: "m" for n in ("x", "y", "z")},
+    **{n: "m/s" for n in ("vx", "vy", "vz")},
+    **{n: "rad" for n in ("phi", "theta", "psi")},
+    **{n: "rad/s" for n in ("phi_dot", "theta_dot", "psi_dot")},
+    "V": "-", "V_used": "-", "u1": "N",
+    "tau_phi": "N m", "tau_theta": "N m", "tau_psi": "N m",
+    "ubar_tau_phi": "N m", "ubar_tau_theta": "N m", "ubar_tau_psi": "N m",
+    "ubar_a_z": "m/s^2", "rotor_saturated": "-", "outside_certificate": "-",
+    **{f"rotor_rpm_{i}": "rpm" for i in range(1, 5)},
+}
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def _new_figure(nrows: int, height_per_row: float = 2.6) -> tuple[Figure, list]:
+    fig = Figure(figsize=(7.5, 1.3 + height_per_row * nrows), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(nrows, 1, sharex=True, squeeze=False)[:, 0]
+    return fig, list(axes)
+
+
+def _finish(ax, ylabel: str) -> None:
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.4)
+    ax.legend(loc="best", fontsize="small")
+
+
+def _limit_lines(ax, t: np.ndarray, limit: float, label: str) -> None:
+    for sign, lab in ((1, label), (-1, None)):
+        ax.plot(t[[0, -1]], [sign * limit, sign * limit], "k--", lw=1.0, label=lab)
+
+
+def _subtitle(result: "Result", scenario: str) -> str:
+    design = result.meta.get("design") if result.meta else None
+    return f"scenario: {scenario}   design: {design if design is not None else 'n/a'}"
+
+
+def log_norm(result: "Result") -> np.ndarray:
+    """log10 ||v||, v = (x, y, phi, theta, z, psi) (Fig. 5); -inf where v = 0."""
+    v = np.column_stack([np.asarray(result[n], dtype=float) for n in LOG_NORM_SIGNALS])
+    with np.errstate(divide="ignore"):
+        return np.log10(np.linalg.norm(v, axis=1))
+
+
+# ----------------------------------------------------------------------------- kinds
+
+def _position(fig: Figure, r: "Result") -> None:
+    ax1, ax2 = fig.axes
+    for n in ("x", "y", "z"):
+        ax1.plot(r.t, r[n], label=n)
+    _finish(ax1, "position (m)")
+    ax2.plot(r.t, r["psi"], label="psi", color="C3")
+    _finish(ax2, "psi (rad)")
+
+
+def _attitude(fig: Figure, r: "Result") -> None:
+    ax1, ax2 = fig.axes
+    for n in ("phi", "theta"):
+        ax1.plot(r.t, r[n], label=n)
+    _limit_lines(ax1, r.t, ANGLE_LIMIT, "+-pi/6")
+    _finish(ax1, "angle (rad)")
+    ax2.plot(r.t, r["psi_dot"], label="psi_dot", color="C3")
+    _finish(ax2, "psi_dot (rad/s)")
+
+
+def _psi_dot(fig: Figure, r: "Result") -> None:
+    (ax,) = fig.axes
+    ax.plot(r.t, r["psi_dot"], label="psi_dot")
+    _limit_lines(ax, r.t, PSI_DOT_LIMIT, f"+-{PSI_DOT_LIMIT}")
+    _finish(ax, "psi_dot (rad/s)")
+
+
+def _log_norm(fig: Figure, r: "Result") -> None:
+    (ax,) = fig.axes
+    ax.plot(r.t, log_norm(r), label="log10 ||v||, v = (x, y, phi, theta, z, psi)")
+    _finish(ax, "log10 ||v||")
+
+
+def _V(fig: Figure, r: "Result") -> None:
+    (ax,) = fig.axes
+    V = np.asarray(r["V"], dtype=float)
+    ax.plot(r.t, V, label="V")
+    if "V_used" in r.signals:
+        Vu = np.asarray(r["V_used"], dtype=float)
+        if not np.array_equal(V, Vu, equal_nan=True):
+            ax.plot(r.t, Vu, "--", label="V_used")
+    _finish(ax, "V (-)")
+
+
+def _inputs(fig: Figure, r: "Result") -> None:
+    ax1, ax2 = fig.axes
+    for n in ("tau_phi", "tau_theta", "tau_psi"):
+        ax1.plot(r.t, r[n], label=n)
+    _finish(ax1, "torque (N m)")
+    ax2.plot(r.t, r["ubar_a_z"], label="ubar_a_z", color="C3")
+    _finish(ax2, "ubar_a_z (m/s^2)")
+
+
+def _thrust(fig: Figure, r: "Result") -> None:
+    (ax,) = fig.axes
+    ax.plot(r.t, r["u1"], label="u1")
+    meta = r.meta or {}
+    if "mass" in meta and "g" in meta:
+        mg = float(meta["mass"]) * float(meta["g"])
+        ax.plot(r.t[[0, -1]], [mg, mg], "k--", lw=1.0, label=f"m g = {mg:.3g} N")
+    _finish(ax, "u1 (N)")
+
+
+#: kind -> (number of axes, drawing function).
+KINDS: dict[str, tuple[int, Callable[[Figure, "Result"], None]]] = {
+    "position": (2, _position),
+    "attitude": (2, _attitude),
+    "psi_dot": (1, _psi_dot),
+    "log_norm": (1, _log_norm),
+    "V": (1, _V),
+    "inputs": (2, _inputs),
+    "thrust": (1, _thrust),
+}
+
+
+# ----------------------------------------------------------------------------- API
+
+def plot_figure(num: int, result: "Result") -> Figure:
+    """Draw the paper's Fig. ``num`` (2-17) from ``result``; returns an Agg-backed Figure."""
+    try:
+        scenario, kind, title = FIGURES[num]
+    except KeyError:
+        raise ValueError(f"no figure {num!r}; expected one of {sorted(FIGURES)}") from None
+    nrows, draw = KINDS[kind]
+    fig, _ = _new_figure(nrows)
+    draw(fig, result)
+    fig.suptitle(f"Fig. {num}. {title}", fontsize="large")
+    # The small subtitle sits above the first axes so constrained layout makes room for it.
+    fig.axes[0].set_title(_subtitle(result, scenario), fontsize="small", loc="left", color="0.3")
+    return fig
+
+
+def save_figures(results: Mapping[str, "Result"], out_dir, dpi: int = 110, *,
+                 strict: bool = False, figures: Sequence[int] | None = None) -> list[Path]:
+    """Write ``out_dir/figNN.png`` for each figure whose scenario is in ``results``.
+
+    Figures whose scenario is missing are skipped (logged at INFO level), or,
+    with ``strict=True``, a ValueError naming the missing scenario(s) is raised
+    before anything is written. ``figures`` restricts to some numbers.
+    Returns the written paths in figure order.
+    """
+    nums = sorted(FIGURES) if figures is None else list(figures)
+    unknown = [n for n in nums if n not in FIGURES]
+    if unknown:
+        raise ValueError(f"no figure(s) {unknown}; expected numbers in {sorted(FIGURES)}")
+    missing = sorted({FIGURES[n][0] for n in nums} - set(results))
+    if missing and strict:
+        raise ValueError(f"missing scenario(s) {', '.join(missing)} for figures "
+                         f"{[n for n in nums if FIGURES[n][0] in missing]}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    for n in nums:
+        scenario = FIGURES[n][0]
+        if scenario not in results:
+            log.info("skipping Fig. %d: scenario %r not in results", n, scenario)
+            continue
+        fig = plot_figure(n, results[scenario])
+        path = out / f"fig{n:02d}.png"
+        fig.savefig(path, dpi=dpi)
+        written.append(path)
+    return written
+
+
+def plot_comparison(results: Mapping[str, "Result"], signals: Sequence[str] | str, out_path=None,
+                    *, title: str | None = None, dpi: int = 110) -> Figure:
+    """Overlay ``signals`` of several results: one axes per signal, legend by result key.
+
+    Writes the figure to ``out_path`` if given; returns the Figure either way.
+    """
+    if isinstance(signals, str):
+        signals = [signals]
+    signals = list(signals)
+    if not signals:
+        raise ValueError("no signals to compare")
+    if not results:
+        raise ValueError("no results to compare")
+    fig, axes = _new_figure(len(signals), height_per_row=2.2)
+    for ax, name in zip(axes, signals):
+        for key, r in results.items():
+            ax.plot(r.t, r[name], label=str(key))
+        unit = UNITS.get(name)
+        _finish(ax, f"{name} ({unit})" if unit else name)
+    fig.suptitle(title or "Comparison: " + ", ".join(signals), fontsize="medium")
+    if out_path is not None:
+        out_path = Path(out_path)
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out_path, dpi=dpi)
+    return fig

@@ -1,0 +1,74 @@
+"""Section 7's simulations as data.
+
+Every scenario starts from Section 7's sigma_0 with the constant d and runs
+6 s in continuous time. Choices the paper does not print are fields here and
+are recorded in ``metrics.json``:
+
+- ``V_floor``: the unsaturated law needs a lower bound on the V inside D_r to
+  run past the settling instant (NOTES.md); 0.05 is used and reported.
+- the delayed scenarios use the second K: the first cannot tolerate the 10 ms
+  delay of Eq. (51) (its roll and yaw modes, ~180 1/s and ~2.8e3 1/s at V = 1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from fmu_qpid.controller import ImplicitPID
+from fmu_qpid.design import Design, load_design
+from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
+
+from .builtin import PAPER_PID_V_FLOOR
+from .simulate import Actuator, Perturbation, Result, simulate_continuous
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One Section 7 simulation: which design, which law, which disturbances."""
+
+    name: str
+    design: str
+    figures: tuple[int, ...]
+    claim: str
+    integral: bool = True
+    saturated: bool = False
+    V_floor: float | None = PAPER_PID_V_FLOOR
+    perturbation: str | None = None
+    delay: bool = False
+    t_end: float = 6.0
+    sigma0: tuple[float, ...] = SECTION7_SIGMA0
+    d: tuple[float, ...] = SECTION7_DISTURBANCE
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+    def controller(self, design: Design | None = None) -> ImplicitPID:
+        d = load_design(self.design) if design is None else design
+        if self.overrides:
+            d = replace(d, **self.overrides)
+        sat = "design" if self.saturated else None
+        return ImplicitPID(d, integral=self.integral, saturation=sat,
+                           V_floor=None if self.saturated else self.V_floor)
+
+    def run(self, design: Design | None = None, progress=None) -> Result:
+        ctrl = self.controller(design)
+        res = simulate_continuous(
+            ctrl, self.sigma0, self.t_end, d=self.d,
+            perturbation=Perturbation(self.perturbation) if self.perturbation else None,
+            actuator=Actuator() if self.delay else None, progress=progress)
+        res.meta.update({"scenario": self.name, "q": ctrl.design.q, "gamma": ctrl.design.gamma,
+                         "mass": ctrl.params.mass, "g": ctrl.params.g})
+        return res
+
+
+SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
+    Scenario("pid_d", "paper-pid", (2, 3, 4, 5),
+             "settles before 1/gamma = 4.76 s within |phi|, |theta| <= pi/6, |psi_dot| <= 0.9"),
+    Scenario("pd_d", "paper-pid", (6, 7), "without integral action the position keeps an offset",
+             integral=False),
+    Scenario("pid_d_f1", "paper-pid", (8, 9), "x, y stay within +-0.0215 after about 3 s",
+             perturbation="f1"),
+    Scenario("pid_d_f2", "paper-pid", (10, 11), "converges before 3.5 s", perturbation="f2"),
+    Scenario("pid_delay", "paper-sat", (12,), "V chatters in (0.170, 0.370)", delay=True),
+    Scenario("pid_delay_sat", "paper-sat", (13, 14, 15, 16, 17),
+             "settles by t = 2 s without chattering", delay=True, saturated=True),
+)}
