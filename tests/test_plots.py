@@ -62,7 +62,7 @@ def test_save_figures_writes_all_sixteen(tmp_path, result):
 
 def test_missing_scenario_skips_or_raises(tmp_path, result):
     partial = {"pid_d": result}
-    written = plots.save_figures(partial, tmp_path)
+    written = plots.save_figures(partial, tmp_path, dpi=50)
     assert [p.name for p in written] == ["fig02.png", "fig03.png", "fig04.png", "fig05.png"]
     with pytest.raises(ValueError, match="pid_delay_sat"):
         plots.save_figures(partial, tmp_path / "strict", strict=True)

@@ -1,0 +1,160 @@
+"""The implicit PD / PID / saturated controller (Eq. 30, 31, 53)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from fmu_qpid.controller import ControllerState, ImplicitPID
+from fmu_qpid.coordinates import dilation, sigma_to_zeta
+from fmu_qpid.design import load_design
+from fmu_qpid.dynamics import inputs_from_rotor_speeds
+from fmu_qpid.homogeneous import solve_V
+from fmu_qpid.params import SECTION7_SIGMA0
+
+SIGMA0 = np.array(SECTION7_SIGMA0)
+
+
+@pytest.fixture(params=["paper-pid", "paper-sat"])
+def ctrl(request):
+    return ImplicitPID(request.param)
+
+
+def reference_law(design, sigma, zeta_I, sat=None):
+    """Eq. (30)/(53) written out with dense numpy matrices."""
+    zeta = sigma_to_zeta(sigma)
+    V = solve_V(zeta, design.P)
+    Vu = V if sat is None else min(max(V, sat[0]), sat[1])
+    y = dilation(1 / Vu) @ zeta
+    ubar = design.K @ y + zeta_I
+    PH = design.P @ np.diag(design.weights) + np.diag(design.weights) @ design.P
+    zdot = -design.B.T @ design.P @ y / design.q / (y @ PH @ y)
+    return ubar, zdot, V
+
+
+def test_law_matches_dense_reference(ctrl):
+    rng = np.random.default_rng(3)
+    d = ctrl.design
+    for _ in range(20):
+        sigma = SIGMA0 * rng.uniform(0.01, 2) + rng.normal(scale=0.01, size=12)
+        zI = rng.normal(scale=0.1, size=4)
+        law = ctrl.law(ctrl.zeta(sigma), zI)
+        ub, zd, V = reference_law(d, sigma, zI, ctrl.saturation)
+        np.testing.assert_allclose(law.ubar, ub, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(law.zeta_I_dot, zd, rtol=1e-7, atol=1e-12)
+        assert law.V == pytest.approx(V, rel=1e-12)
+
+
+def test_step_outputs_physical_inputs(ctrl):
+    cmd = ctrl.step(0.0, SIGMA0)
+    p = ctrl.params
+    u1 = p.mass * (cmd.ubar[2] + p.g) / (math.cos(SIGMA0[4]) * math.cos(SIGMA0[5]))
+    assert cmd.u1 == pytest.approx(u1)
+    assert cmd.tau == (cmd.ubar[0], cmd.ubar[1], cmd.ubar[3])
+    assert all(p.rpm_min <= w <= p.rpm_max for w in cmd.rotor_rpm)
+    if not cmd.saturated:  # the rotor speeds reproduce the command
+        np.testing.assert_allclose(inputs_from_rotor_speeds(np.array(cmd.rotor_rpm), p),
+                                   [cmd.u1, *cmd.tau], rtol=1e-9)
+
+
+def test_integral_advances_by_euler_and_state_roundtrip():
+    c = ImplicitPID("paper-pid")
+    c.step(0.0, SIGMA0)
+    rate = c.state.zeta_I_dot
+    saved = c.state
+    c.step(0.01, SIGMA0)
+    np.testing.assert_allclose(c.state.zeta_I, 0.01 * np.array(rate))
+    after = c.step(0.02, SIGMA0)
+    c.state = saved                     # roll back two steps
+    c.step(0.01, SIGMA0)
+    again = c.step(0.02, SIGMA0)
+    assert again == after
+    c.state = ControllerState.from_dict(saved.to_dict())
+    assert c.state == saved
+
+
+def test_nan_measurement_raises_and_keeps_state():
+    c = ImplicitPID("paper-sat")
+    c.step(0.0, SIGMA0)
+    before = c.state
+    bad = SIGMA0.copy(); bad[3] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        c.step(0.001, bad)
+    bad[3] = np.inf
+    with pytest.raises(ValueError, match="non-finite"):
+        c.step(0.001, bad)
+    assert c.state == before
+    with pytest.raises(ValueError, match="11 entries; expected 12"):
+        c.step(0.001, SIGMA0[:11])
+
+
+def test_time_going_backwards_is_refused():
+    c = ImplicitPID("paper-sat")
+    c.step(1.0, SIGMA0)
+    with pytest.raises(ValueError, match="before the previous step"):
+        c.step(0.5, SIGMA0)
+
+
+def test_pd_has_no_integral():
+    c = ImplicitPID("paper-pid", integral=False)
+    c.step(0.0, SIGMA0)
+    c.step(0.1, SIGMA0)
+    assert c.state.zeta_I == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_saturation_bounds_V_used():
+    c = ImplicitPID("paper-sat")
+    small = SIGMA0 * 1e-3
+    law = c.law(c.zeta(small), (0, 0, 0, 0))
+    assert law.V < 0.2 and law.V_used == 0.2
+    big = SIGMA0 * 30
+    law = c.law(c.zeta(big), (0, 0, 0, 0))
+    assert law.V > 1 and law.V_used == 1.0
+
+
+def test_outside_certificate_flag():
+    c = ImplicitPID("paper-pid")
+    assert not c.step(0.0, SIGMA0).outside_certificate      # V(sigma0) <= 1 by the certificate
+    c.reset()
+    assert c.step(0.0, SIGMA0 * 3).outside_certificate
+
+
+def test_rotor_saturation_flag():
+    c = ImplicitPID("paper-pid")
+    # the first K asks for several N m of yaw torque at sigma0: beyond any rotor
+    cmd = c.step(0.0, SIGMA0)
+    assert cmd.saturated
+    c2 = ImplicitPID("paper-sat")
+    assert not c2.step(0.0, SIGMA0 * 1e-3).saturated
+
+
+def test_setpoint_is_an_offset_and_psi_uses_measurement():
+    c = ImplicitPID("paper-sat")
+    ref = (0.5, -0.2, 1.0, 0.3)
+    sigma = SIGMA0.copy()
+    shifted = sigma.copy()
+    for i, v in zip((0, 1, 6, 7), ref):
+        shifted[i] += v
+    z_ref = c.zeta(shifted, ref)
+    z_err = np.array(sigma)
+    z_err[7] = sigma[7]
+    # R(psi) uses the measured psi (shifted[7]), not the yaw error
+    psi = shifted[7]
+    s, co = math.sin(psi), math.cos(psi)
+    np.testing.assert_allclose(z_ref[0:2], [s * sigma[0] - co * sigma[1], co * sigma[0] + s * sigma[1]])
+    assert z_ref[7] == pytest.approx(sigma[7])
+
+
+def test_zero_state_gives_zero_command_and_no_integration():
+    c = ImplicitPID("paper-pid")
+    law = c.law([0.0] * 12, (0.1, 0.2, 0.3, 0.4))
+    assert law.V == 0 and law.ubar == (0.1, 0.2, 0.3, 0.4) and law.zeta_I_dot == (0, 0, 0, 0)
+
+
+def test_bad_options():
+    with pytest.raises(ValueError, match="saturation"):
+        ImplicitPID("paper-pid", saturation=(1.0, 0.2))
+    with pytest.raises(ValueError, match="V_floor"):
+        ImplicitPID("paper-pid", V_floor=-1)
+    with pytest.raises(ValueError, match="ki_denominator"):
+        ImplicitPID("paper-pid", ki_denominator="x")
