@@ -50,6 +50,7 @@ def metrics(res: Result) -> dict[str, Any]:
         "final_error": {n: float(res[n][-1]) for n in ("x", "y", "z", "psi")},
         "band_xy_after_3s": float(np.max(np.abs(np.concatenate([res["x"][after3], res["y"][after3]]))))
         if np.any(after3) else None,
+        "band_xy_last_second": float(np.max(np.abs(np.concatenate([res["x"][last], res["y"][last]])))),
         "V_last_second": [float(V[last].min()), float(V[last].max())],
         "V_oscillation_last_second": oscillation(V[last]),
         "V_max": float(V.max()),

@@ -81,7 +81,8 @@ def evaluate_claims(m: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
     if "pid_d_f1" in m:
         b = m["pid_d_f1"]["band_xy_after_3s"]
         c["pid_d_f1_band"] = {"paper": "x, y within +-0.0215 after about 3 s", "measured": b,
-                              "holds": bool(b is not None and b <= 0.0215 * 1.1)}
+                              "holds": bool(b is not None and b <= 0.0215 * 1.1),
+                              "band_xy_last_second": m["pid_d_f1"]["band_xy_last_second"]}
     if "pid_d_f2" in m:
         s = m["pid_d_f2"]["settling_time"]
         c["pid_d_f2_settles_before_3_5s"] = {"paper": "converges before t = 3.5 s", "measured": s,

@@ -1,0 +1,95 @@
+"""Runtime speed: V solve, controller step (against an LQR-style step), and a
+6 s continuous closed loop. Prints a markdown table for BENCHMARKS.md.
+
+    python benchmarks/bench_runtime.py
+
+Figures are medians of repeated timing runs in one process; comparisons are
+ratios measured in the same run.
+"""
+
+from __future__ import annotations
+
+import platform
+import statistics
+import time
+import warnings
+
+import numpy as np
+
+from fmu_qpid.controller import ImplicitPID
+from fmu_qpid.coordinates import sigma_to_zeta
+from fmu_qpid.design import load_design
+from fmu_qpid.homogeneous import ImplicitLyapunov
+from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
+
+
+def per_call(fn, n=20000, repeat=7) -> float:
+    """Median seconds per call."""
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        times.append((time.perf_counter() - t0) / n)
+    return statistics.median(times)
+
+
+def main() -> None:
+    design = load_design("paper-sat")
+    lyap = ImplicitLyapunov(design.P)
+    sigma = np.array(SECTION7_SIGMA0) * 0.5
+    zeta = sigma_to_zeta(sigma)
+    V = lyap(zeta)
+    rows = []
+    cold = per_call(lambda: lyap(zeta))
+    warm = per_call(lambda: lyap(zeta, V * 1.001))
+    rows.append(("V solve, cold start", cold))
+    rows.append(("V solve, warm start (previous V off by 0.1 %)", warm))
+
+    ctrl = ImplicitPID(design)
+    state = {"t": 0.0}
+
+    def step():
+        state["t"] += 1e-3
+        ctrl.step(state["t"], sigma)
+
+    ctrl.step(0.0, sigma)
+    t_step = per_call(step)
+    rows.append(("implicit PID step (paper-sat, 1 ms samples)", t_step))
+
+    K = design.K
+    zI = np.zeros(4)
+
+    def lqr_step():  # u = -K x + integral, the classical 4x12 mat-vec step
+        return K @ sigma + zI
+
+    t_lqr = per_call(lqr_step)
+    rows.append(("LQR-style step (4x12 mat-vec)", t_lqr))
+
+    loops = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from toolbox.simulate import simulate_continuous
+        for name, kw in (("paper-pid", dict(V_floor=0.05)), ("paper-sat", {})):
+            c = ImplicitPID(name, **kw)
+            walls = []
+            for _ in range(3):
+                t0 = time.perf_counter()
+                simulate_continuous(c, SECTION7_SIGMA0, 6.0, d=SECTION7_DISTURBANCE, method="LSODA")
+                walls.append(time.perf_counter() - t0)
+            loops.append((name, statistics.median(walls)))
+
+    print(f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}, "
+          f"numpy {np.__version__}")
+    print()
+    print("| what | time |")
+    print("|---|---|")
+    for label, t in rows:
+        print(f"| {label} | {t * 1e6:.2f} µs |")
+    print(f"| ratio implicit step / LQR step | {t_step / t_lqr:.1f} |")
+    for name, w in loops:
+        print(f"| 6 s continuous closed loop, {name}, d of Section 7 (LSODA, rtol 1e-6) | {w:.2f} s |")
+
+
+if __name__ == "__main__":
+    main()

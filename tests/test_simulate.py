@@ -1,0 +1,137 @@
+"""Closed-loop simulation: Theorem 2's decrease, sampled vs continuous, disturbances."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from fmu_qpid.controller import ImplicitPID
+from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
+from toolbox.analysis import metrics, settling_time
+from toolbox.simulate import (Actuator, Perturbation, Result, SampleTimeError,
+                              simulate_continuous, simulate_sampled)
+
+SIGMA0 = np.array(SECTION7_SIGMA0)
+
+
+def vbar(res, q):
+    ZI = np.column_stack([res[n] for n in res.names if n.startswith("zeta_I")])
+    return res["V"] + q * np.sum(ZI ** 2, axis=1)
+
+
+# paper-sat stops at 3 s: by then V < V_a and, with the saturated V in K_I's
+# denominator and d = 0, the integral rate grows like 1/|zeta| and an adaptive
+# integrator crawls (REPRODUCTION.md).
+@pytest.mark.parametrize("name,floor,lo,t_end", [("paper-pid", 0.05, 0.05, 6.0),
+                                                 ("paper-sat", None, 0.2, 3.0)])
+def test_theorem2_extended_V_decreases_at_rate_gamma(name, floor, lo, t_end):
+    """Eq. (37): d Vbar/dt <= -gamma while the certificate applies (d = 0, so
+    Vbar(0) = V(0) <= 1), hence Vbar(t) <= Vbar(0) - gamma t; the settling time
+    is at most V(0)/gamma <= 1/gamma (Eq. 39)."""
+    c = ImplicitPID(name, V_floor=floor)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # must not leave {V <= 1}
+        res = simulate_continuous(c, SIGMA0, t_end, method="LSODA")
+    g, q = c.design.gamma, c.design.q
+    Vb = vbar(res, q)
+    active = res["V"] > lo
+    assert Vb[0] <= 1
+    assert np.all(Vb[active] <= Vb[0] - g * res.t[active] + 1e-6)
+    assert res["V"][res.t >= min(Vb[0] / g, t_end)].max() <= lo + 1e-6
+
+
+def test_paper_pid_respects_state_constraints_with_d():
+    c = ImplicitPID("paper-pid", V_floor=0.05)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = simulate_continuous(c, SIGMA0, 4.0, d=SECTION7_DISTURBANCE)
+    m = metrics(res)
+    assert m["max_abs"]["phi"] <= np.pi / 6 and m["max_abs"]["theta"] <= np.pi / 6
+    assert m["max_abs"]["psi_dot"] <= 0.9
+
+
+def test_sampled_matches_continuous_at_small_dt():
+    """ZOH at 1 ms against the continuous loop, saturated design: O(dt) agreement."""
+    c = ImplicitPID("paper-sat")
+    cont = simulate_continuous(c, SIGMA0, 2.0, d=SECTION7_DISTURBANCE, rtol=1e-8, atol=1e-10)
+    samp = simulate_sampled(c, SIGMA0, 2.0, 1e-3, d=SECTION7_DISTURBANCE)
+    err = np.abs(cont.states() - samp.states()).max()
+    assert err < 0.02, err
+    samp2 = simulate_sampled(c, SIGMA0, 2.0, 5e-4, d=SECTION7_DISTURBANCE)
+    err2 = np.abs(cont.states() - samp2.states()[::2]).max()
+    assert err2 < 0.7 * err  # halving dt moves towards the continuous loop
+
+
+def test_sample_time_beyond_safe_is_refused():
+    c = ImplicitPID("paper-pid", V_floor=0.05)
+    assert c.design.safe_dt < 1e-3
+    with pytest.raises(SampleTimeError, match="safe sample time"):
+        simulate_sampled(c, SIGMA0, 0.1, 1e-3)
+    with pytest.warns(RuntimeWarning, match="safe sample time"):
+        res = simulate_sampled(c, SIGMA0, 2.0, 1e-3, allow_unsafe=True)
+    # NOTES.md: under a 1 ms hold the first K is unstable at V = 1; the loop does
+    # not settle, V grows past the certified level and |psi_dot| breaks its bound
+    assert res["V"][-1] > 1.5 * res["V"][0]
+    assert np.abs(res["psi_dot"]).max() > 0.9
+
+
+def test_integral_rejects_d_and_pd_does_not():
+    kw = dict(d=SECTION7_DISTURBANCE, rtol=1e-6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        pid = simulate_continuous(ImplicitPID("paper-sat"), SIGMA0, 6.0, **kw)
+        pd = simulate_continuous(ImplicitPID("paper-sat", integral=False), SIGMA0, 6.0, **kw)
+    # the integral converges to -d (ubar + d = 0 at rest)
+    zI = np.array([pid[n][-1] for n in pid.names if n.startswith("zeta_I")])
+    assert zI[2] == pytest.approx(-SECTION7_DISTURBANCE[2], rel=0.02)
+    assert abs(pd["z"][-1]) > 20 * abs(pid["z"][-1])
+
+
+def test_perturbations_enter_zeta_dot():
+    f1 = Perturbation("f1")
+    z = np.arange(12.0)
+    np.testing.assert_allclose(f1(np.pi / 2, z), f1.vector)
+    np.testing.assert_allclose(Perturbation("f2")(0.3, z), np.array(f1.vector) * z)
+    with pytest.raises(ValueError):
+        Perturbation("f3")
+
+
+def test_delayed_actuator_lags_the_command():
+    c = ImplicitPID("paper-sat")
+    res = simulate_continuous(c, SIGMA0, 0.05, d=SECTION7_DISTURBANCE, actuator=Actuator())
+    # before tau = 10 ms the actuator has received nothing: ubar_applied = 0, hover thrust
+    early = res.t < 0.0099
+    assert np.allclose(res["ubar_a_z"][early], 0.0)
+    assert not np.allclose(res["ubar_a_z"][res.t > 0.03], 0.0)
+
+
+def test_result_csv_and_structured_roundtrip(tmp_path):
+    c = ImplicitPID("paper-sat")
+    res = simulate_sampled(c, SIGMA0, 0.05, 1e-3)
+    res.to_csv(tmp_path / "r.csv")
+    back = Result.from_csv(tmp_path / "r.csv")
+    np.testing.assert_allclose(back.t, res.t)
+    np.testing.assert_allclose(back["x"], res["x"], rtol=1e-11)
+    s = res.to_structured()
+    assert s.dtype.names[0] == "time" and "psi_dot" in s.dtype.names
+    with pytest.raises(KeyError, match="no signal"):
+        res["nope"]
+
+
+def test_settling_time_definition():
+    t = np.linspace(0, 1, 11)
+    sig = {n: np.zeros(11) for n in ("x", "y", "z", "psi")}
+    sig["x"][:4] = 0.5
+    assert settling_time(Result(t, sig)) == pytest.approx(0.4)
+    sig["z"][-1] = 0.5
+    assert settling_time(Result(t, sig)) is None
+
+
+def test_bad_inputs():
+    c = ImplicitPID("paper-sat")
+    with pytest.raises(ValueError, match="sigma0"):
+        simulate_continuous(c, SIGMA0[:5], 1.0)
+    with pytest.raises(ValueError, match="t_end"):
+        simulate_continuous(c, SIGMA0, -1.0)
+    with pytest.raises(ValueError, match="dt"):
+        simulate_sampled(c, SIGMA0, 1.0, 0.0)
