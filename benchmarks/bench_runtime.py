@@ -69,13 +69,12 @@ def main() -> None:
     loops = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        from toolbox.simulate import simulate_continuous
-        for name, kw in (("paper-pid", dict(V_floor=0.05)), ("paper-sat", {})):
-            c = ImplicitPID(name, **kw)
+        from toolbox.scenarios import SCENARIOS
+        for name in ("pid_d", "pid_delay_sat"):
             walls = []
             for _ in range(3):
                 t0 = time.perf_counter()
-                simulate_continuous(c, SECTION7_SIGMA0, 6.0, d=SECTION7_DISTURBANCE, method="LSODA")
+                SCENARIOS[name].run()
                 walls.append(time.perf_counter() - t0)
             loops.append((name, statistics.median(walls)))
 
@@ -88,7 +87,7 @@ def main() -> None:
         print(f"| {label} | {t * 1e6:.2f} µs |")
     print(f"| ratio implicit step / LQR step | {t_step / t_lqr:.1f} |")
     for name, w in loops:
-        print(f"| 6 s continuous closed loop, {name}, d of Section 7 (LSODA, rtol 1e-6) | {w:.2f} s |")
+        print(f"| 6 s continuous closed loop, scenario {name} (rtol 1e-6) | {w:.2f} s |")
 
 
 if __name__ == "__main__":

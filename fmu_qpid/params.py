@@ -236,6 +236,12 @@ class DesignSpec:
     #: impose the thrust block (e) (u1 in m g [1 - Delta, 1 + Delta]); the
     #: vertices of Lemma 1 use Delta either way.
     thrust: bool = True
+    #: synthesis options (issue 3): Corollary 1's margin kappa (gamma + kappa in
+    #: (a)), gain structure, SDP solver, back-off fraction beta from gamma_max.
+    kappa: float = 0.0
+    structure: str = "full"
+    solver: str = "clarabel"
+    backoff: float = 0.05
     extra: Mapping[str, Any] = field(default_factory=dict)  # keys later issues add
 
     def __post_init__(self) -> None:
@@ -258,6 +264,14 @@ class DesignSpec:
             object.__setattr__(self, "sigma0", s)
         _require(self.initial_condition in ("theorem2", "inside"), "design.initial_condition",
                  self.initial_condition, '"theorem2" (Eq. 32) or "inside" (zeta_0^T P zeta_0 <= 1)')
+        _require(math.isfinite(self.kappa) and self.kappa >= 0, "design.kappa", self.kappa,
+                 "a finite number >= 0 (Corollary 1)")
+        _require(self.structure in ("full", "decoupled"), "design.structure", self.structure,
+                 '"full" or "decoupled"')
+        _require(self.solver in ("clarabel", "scs"), "design.solver", self.solver,
+                 '"clarabel" or "scs"')
+        _require(math.isfinite(self.backoff) and 0 <= self.backoff < 1, "design.backoff",
+                 self.backoff, "a fraction in [0, 1)")
         if isinstance(self.gamma, str):
             _require(self.gamma == "max", "design.gamma", self.gamma, 'a number > 0 or "max"')
         else:
@@ -284,7 +298,8 @@ class DesignSpec:
         return replace(self, **changes)
 
     #: keys of ``[design]`` this version understands; anything else is an error.
-    DESIGN_KEYS = ("Delta", "q", "disturbance", "sigma0", "gamma", "initial_condition", "thrust")
+    DESIGN_KEYS = ("Delta", "q", "disturbance", "sigma0", "gamma", "initial_condition", "thrust",
+                   "kappa", "structure", "solver", "backoff")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], notice=None) -> "DesignSpec":
@@ -310,6 +325,12 @@ class DesignSpec:
             kw["disturbance"] = tuple(design["disturbance"])
         if "sigma0" in design:
             kw["sigma0"] = None if design["sigma0"] is None else tuple(design["sigma0"])
+        for key in ("kappa", "backoff"):
+            if key in design:
+                kw[key] = float(design[key])
+        for key in ("structure", "solver"):
+            if key in design:
+                kw[key] = str(design[key])
         if "thrust" in design:
             if not isinstance(design["thrust"], bool):
                 raise ValueError(f"[design] thrust = {design['thrust']!r}; expected true or false")
@@ -323,7 +344,9 @@ class DesignSpec:
 
     def to_dict(self) -> dict[str, Any]:
         design: dict[str, Any] = {"q": self.q, "disturbance": list(self.disturbance),
-                                  "gamma": self.gamma, "thrust": self.thrust}
+                                  "gamma": self.gamma, "thrust": self.thrust,
+                                  "kappa": self.kappa, "structure": self.structure,
+                                  "solver": self.solver, "backoff": self.backoff}
         # Delta=None is written as null: omitting it would reload as the default
         design["Delta"] = self.Delta
         if self.sigma0 is not None:

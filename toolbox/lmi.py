@@ -86,33 +86,36 @@ def block_matrices(X: np.ndarray, Y: np.ndarray, gamma: float, spec: DesignSpec,
                    ) -> dict[str, np.ndarray]:
     """Every block of Eq. (29) that the spec asks for, each written as "M >= 0"."""
     groups = default_groups(spec) if groups is None else groups
-    A_list = vertices(spec) if A_list is None else A_list
-    B = input_matrix(spec) if B is None else B
-    H = H_QUAD
+    data = quadrotor_data(spec, gamma, groups, kappa=kappa, A_list=A_list, B=B)
+    return lmi_blocks(data, X, Y, STATE_NAMES, ["thrust"])
+
+
+def lmi_blocks(data: LMIData, X: np.ndarray, Y: np.ndarray,
+               state_names: Sequence[str] | None = None,
+               input_names: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    """Every block of ``data`` at (X, Y), each written as "M >= 0" (numpy only)."""
+    n = X.shape[0]
+    H = np.diag(data.weights)
     XH = X @ H + H @ X
+    g = data.gamma + data.kappa
+    names = list(state_names) if state_names is not None else [f"s{j}" for j in range(n)]
     out: dict[str, np.ndarray] = {}
-    for i, A in enumerate(A_list, 1):
-        M = A @ X + X @ A.T + B @ Y + Y.T @ B.T + (gamma + kappa) * XH
-        out[f"a{i}"] = -M
+    for i, A in enumerate(data.A_list, 1):
+        out[f"a{i}"] = -(A @ X + X @ A.T + data.B @ Y + Y.T @ data.B.T + g * XH)
     out["b:XH+HX"] = XH
     out["b:X"] = X
-    cons = spec.constraints
-    if "bounds" in groups:
-        for name, eps in cons.bounds.items():
-            j = STATE_NAMES.index(name)
-            e = np.zeros((12, 1)); e[j] = 1
-            out[f"c:{name}"] = np.block([[eps ** 2 * X, X @ e], [e.T @ X, np.ones((1, 1))]])
-        for name, eps, j in (("xy", cons.xy, 0), ("vxy", cons.vxy, 2)):
-            if eps is not None:
-                E = np.zeros((12, 2)); E[j, 0] = E[j + 1, 1] = 1
-                out[f"d:{name}"] = np.block([[eps ** 2 * X, X @ E], [E.T @ X, np.eye(2)]])
-    tb = thrust_bound(spec)
-    if tb is not None and "thrust" in groups:
-        e3 = np.array([[0.0], [0.0], [1.0], [0.0]])
-        v = Y.T @ e3
-        out["e:thrust"] = np.block([[X, v], [v.T, np.array([[tb]])]])
-    w = initial_vector(spec)
-    if w is not None and "initial" in groups:
+    for j, eps in data.state_bounds:
+        e = np.zeros((n, 1)); e[j] = 1
+        out[f"c:{names[j]}"] = np.block([[eps ** 2 * X, X @ e], [e.T @ X, np.ones((1, 1))]])
+    for j, eps in data.pair_bounds:
+        E = np.zeros((n, 2)); E[j, 0] = E[j + 1, 1] = 1
+        out[f"d:{names[j]},{names[j + 1]}"] = np.block([[eps ** 2 * X, X @ E], [E.T @ X, np.eye(2)]])
+    for k, (c_row, b) in enumerate(data.input_bounds):
+        v = (np.asarray(c_row) @ Y)[:, None]
+        label = input_names[k] if input_names else f"input{k}"
+        out[f"e:{label}"] = np.block([[X, v], [v.T, np.array([[b]])]])
+    if data.w is not None:
+        w = data.w
         out["f:initial"] = np.block([[np.ones((1, 1)), w[None, :]], [w[:, None], X]])
     return out
 
@@ -221,66 +224,166 @@ class Certificate:
         }
 
 
-def _solve_certificate(K: np.ndarray, gamma: float, spec: DesignSpec, kappa: float,
-                       solver: str, A_list, B, groups: frozenset[str]
-                       ) -> tuple[str, np.ndarray | None]:
-    """One SDP: maximise a common margin t of the blocks of Eq. (29) with Y = K X."""
+@dataclass(frozen=True)
+class LMIData:
+    """The numbers of one SDP of Eq. (29), for any system given by vertices.
+
+    ``K`` given: certification (Y = K X); ``K`` None: synthesis (Y free).
+    ``state_bounds``: (index j, eps) for e_j^T X e_j <= eps^2 (block c);
+    ``pair_bounds``: (index j, eps) for the pair (j, j+1) (block d);
+    ``input_bounds``: (row vector c of length m, b) for c^T Y X^-1 Y^T c <= b
+    (block e); ``w``: the vector of block (f); ``channels``: index groups of a
+    block-diagonal X (and a Y with matching rows), or None for full matrices.
+    """
+
+    A_list: tuple
+    B: np.ndarray
+    weights: np.ndarray
+    gamma: float
+    kappa: float = 0.0
+    K: np.ndarray | None = None
+    state_bounds: tuple = ()
+    pair_bounds: tuple = ()
+    input_bounds: tuple = ()
+    w: np.ndarray | None = None
+    channels: tuple | None = None
+    input_channels: tuple | None = None
+
+
+def solve_lmi(data: LMIData, solver: str = "clarabel", scale: np.ndarray | None = None,
+              gain_bound: bool = False, solver_opts: Mapping[str, Any] | None = None
+              ) -> tuple[str, np.ndarray | None, np.ndarray | None, float | None]:
+    """Solve one SDP of Eq. (29) in balanced coordinates; return (status, X, Y, objective).
+
+    Objective: maximise a common margin t of (a) and (b) (capped at 1), or with
+    ``gain_bound`` minimise mu with K~ X~ K~^T <= mu I, i.e. bound the control
+    effort over the certified set, at margin >= 1e-6.
+    """
     import cvxpy as cp
 
-    n = 12
-    s = balancing_scale(A_list[0] + B @ K)          # X~ = S X S / alpha
-    w = initial_vector(spec) if "initial" in groups else None
-    # alpha puts X~ on the scale (f) asks for: |S w| = 1 after scaling.
+    n = data.B.shape[0]
+    m = data.B.shape[1]
+    H = np.diag(data.weights)
+    if scale is None:
+        ref = data.A_list[0] + (data.B @ data.K if data.K is not None else 0)
+        scale = balancing_scale(ref)
+    s = np.asarray(scale, dtype=float)
+    w = data.w
     alpha = float(np.dot(s * w, s * w)) if w is not None and np.any(w) else 1.0
     Sm, Si = np.diag(s), np.diag(1 / s)
-    At = [Sm @ A @ Si for A in A_list]
-    Kt = K @ Si
-    Xt = cp.Variable((n, n), symmetric=True)
+    Bt = Sm @ data.B
+    if data.channels is None:
+        Xt = cp.Variable((n, n), symmetric=True)
+    else:
+        blocks = [cp.Variable((len(ch), len(ch)), symmetric=True) for ch in data.channels]
+        Xt = _assemble(blocks, data.channels, n)
+    if data.K is not None:
+        Yt = (data.K @ Si) @ Xt
+    elif data.channels is None:
+        Yt = cp.Variable((m, n))
+    else:
+        rows = []
+        ych = data.input_channels
+        Yv = [cp.Variable((len(ich), len(ch))) for ich, ch in zip(ych, data.channels)]
+        Yt = _assemble_rect(Yv, ych, data.channels, m, n)
     t = cp.Variable()
-    H = H_QUAD
     I = np.eye(n)
+    g = data.gamma + data.kappa
     cons = []
-    for A in At:
-        Acl = A + (Sm @ B) @ Kt
-        M = Acl @ Xt + Xt @ Acl.T + (gamma + kappa) * (Xt @ H + H @ Xt)
+    for A in data.A_list:
+        At = Sm @ A @ Si
+        M = At @ Xt + Xt @ At.T + Bt @ Yt + (Bt @ Yt).T + g * (Xt @ H + H @ Xt)
         cons.append(0.5 * (M + M.T) << -t * I)
     cons += [Xt @ H + H @ Xt >> t * I, Xt >> t * I]
+    for j, eps in data.state_bounds:
+        cons.append(Xt[j, j] <= (1 - TIGHTEN) * (eps * s[j]) ** 2 / alpha)
+    for j, eps in data.pair_bounds:
+        blk = Xt[j:j + 2, j:j + 2] / np.outer(s[j:j + 2], s[j:j + 2])
+        cons.append(0.5 * (blk + blk.T) << (1 - TIGHTEN) * (eps ** 2 / alpha) * np.eye(2))
+    for c_row, b in data.input_bounds:
+        v = cp.reshape(np.asarray(c_row) @ Yt, (1, n), order="C")
+        cons.append(cp.bmat([[Xt, v.T], [v, np.array([[(1 - TIGHTEN) * b / alpha]])]]) >> 0)
+    if w is not None:
+        wt = s * w / math.sqrt(alpha)
+        cons.append(cp.bmat([[np.full((1, 1), 1 - TIGHTEN), wt[None, :]], [wt[:, None], Xt]]) >> 0)
+    if gain_bound:
+        mu = cp.Variable()
+        cons += [t >= 1e-6, t <= 1.0,
+                 cp.bmat([[mu * np.eye(m), Yt], [Yt.T, Xt]]) >> 0]
+        prob = cp.Problem(cp.Minimize(mu), cons)
+    else:
+        # (a), (b) are a cone: the cap on the margin t fixes the scale of X~
+        # when no other block bounds it.
+        cons.append(t <= 1.0)
+        prob = cp.Problem(cp.Maximize(t), cons)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            prob.solve(solver=solver.upper(), **dict(solver_opts or {}))
+        except cp.error.SolverError:
+            return "solver_error", None, None, None
+    Xv = Xt.value
+    if Xv is None or t.value is None or prob.status not in ("optimal", "optimal_inaccurate"):
+        return prob.status, None, None, None
+    if t.value <= 0:
+        return "infeasible", None, None, None
+    X = alpha * (Si @ Xv @ Si)
+    X = 0.5 * (X + X.T)
+    Y = None if data.K is not None else alpha * (np.asarray(Yt.value) @ Si)
+    return prob.status, X, Y, float(prob.value)
+
+
+def _assemble(blocks, channels, n):
+    import cvxpy as cp
+    X = 0
+    for blk, ch in zip(blocks, channels):
+        E = np.zeros((n, len(ch)))
+        E[list(ch), range(len(ch))] = 1
+        X = X + E @ blk @ E.T
+    return X
+
+
+def _assemble_rect(blocks, row_channels, col_channels, m, n):
+    Y = 0
+    for blk, rch, cch in zip(blocks, row_channels, col_channels):
+        L = np.zeros((m, len(rch)))
+        L[list(rch), range(len(rch))] = 1
+        R = np.zeros((n, len(cch)))
+        R[list(cch), range(len(cch))] = 1
+        Y = Y + L @ blk @ R.T
+    return Y
+
+
+def quadrotor_data(spec: DesignSpec, gamma: float, groups: frozenset[str], *,
+                   K: np.ndarray | None = None, kappa: float = 0.0,
+                   A_list=None, B=None, channels=None, input_channels=None) -> LMIData:
+    """The blocks of Eq. (29) that ``groups`` selects, for the quadrotor spec."""
+    A_list = tuple(vertices(spec) if A_list is None else A_list)
+    B = input_matrix(spec) if B is None else B
     c = spec.constraints
+    sb, pb, ib = [], [], []
     if "bounds" in groups:
-        for name, eps in c.bounds.items():
-            j = STATE_NAMES.index(name)
-            cons.append(Xt[j, j] <= (1 - TIGHTEN) * (eps * s[j]) ** 2 / alpha)      # e_j^T X e_j <= eps^2
-        for eps, j in ((c.xy, 0), (c.vxy, 2)):
-            if eps is not None:
-                blk = Xt[j:j + 2, j:j + 2] / np.outer(s[j:j + 2], s[j:j + 2])
-                cons.append(0.5 * (blk + blk.T) << (1 - TIGHTEN) * (eps ** 2 / alpha) * np.eye(2))
+        sb = [(STATE_NAMES.index(name), eps) for name, eps in c.bounds.items()]
+        pb = [(j, eps) for eps, j in ((c.xy, 0), (c.vxy, 2)) if eps is not None]
     tb = thrust_bound(spec)
     if tb is not None and "thrust" in groups:
         if tb <= 0:
             raise InfeasibleError(
-                f"thrust block (e): tau^2 = {spec.thrust_tau ** 2:.4g} <= q^-1/2 + q^-1 = "
-                f"{spec.q ** -0.5 + 1 / spec.q:.4g}; raise Delta or q")
-        v = Xt @ Kt[2]
-        cons.append(cp.bmat([[Xt, v[:, None]], [v[None, :], np.array([[(1 - TIGHTEN) * tb / alpha]])]]) >> 0)
-    if w is not None:
-        wt = s * w / math.sqrt(alpha)
-        cons.append(cp.bmat([[np.full((1, 1), 1 - TIGHTEN), wt[None, :]], [wt[:, None], Xt]]) >> 0)
-    # (a), (b) are a cone: the cap on the margin t fixes the scale of X~ when
-    # no other block bounds it.
-    cons.append(t <= 1.0)
-    prob = cp.Problem(cp.Maximize(t), cons)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            prob.solve(solver=solver.upper())
-        except cp.error.SolverError:
-            return "solver_error", None
-    if Xt.value is None or t.value is None:
-        return prob.status, None
-    if t.value <= 0:
-        return "infeasible", None
-    X = alpha * (Si @ Xt.value @ Si)
-    return prob.status, 0.5 * (X + X.T)
+                f"thrust margin: tau^2 = {spec.thrust_tau ** 2:.3g} <= q^-1/2 + q^-1 = "
+                f"{spec.q ** -0.5 + 1 / spec.q:.3g} (block e) - raise Delta or q")
+        ib = [(np.array([0.0, 0.0, 1.0, 0.0]), tb)]
+    w = initial_vector(spec) if "initial" in groups else None
+    return LMIData(A_list, B, WEIGHTS, gamma, kappa, K, tuple(sb), tuple(pb), tuple(ib), w,
+                   channels, input_channels)
+
+
+def _solve_certificate(K: np.ndarray, gamma: float, spec: DesignSpec, kappa: float,
+                       solver: str, A_list, B, groups: frozenset[str]
+                       ) -> tuple[str, np.ndarray | None]:
+    """One SDP: maximise a common margin t of the blocks of Eq. (29) with Y = K X."""
+    data = quadrotor_data(spec, gamma, groups, K=K, kappa=kappa, A_list=A_list, B=B)
+    status, X, _, _ = solve_lmi(data, solver)
+    return status, X
 
 
 def certify(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float = 0.0,

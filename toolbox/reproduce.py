@@ -99,9 +99,11 @@ def evaluate_claims(m: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
         st = s["settling_time"]
         c["pid_delay_sat_settles_by_2s"] = {"paper": "settles by t = 2 s", "measured": st,
                                             "holds": bool(st is not None and st <= 2.0)}
+        # "no chattering": V's peak-to-peak swing over the last second stays
+        # below 0.01 (the unsaturated law swings by ~0.14 there)
         c["pid_delay_sat_no_chattering"] = {
-            "paper": "no chattering", "measured": osc,
-            "holds": bool(osc["amplitude"] < 0.05 or osc["turns"] < 4)}
+            "paper": "no chattering (V peak-to-peak < 0.01 over the last second)",
+            "measured": osc, "holds": bool(osc["amplitude"] < 0.01 or osc["turns"] < 4)}
     return c
 
 
