@@ -119,6 +119,90 @@ def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver) -> None:
 
 
 @main.command()
+@click.option("--spec", "spec_path", type=click.Path(dir_okay=False),
+              help="TOML spec file (default: Section 7's setting).")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False), help="Write the design JSON.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@click.option("--cross-check", is_flag=True, help="Solve with Clarabel and SCS, report both.")
+@click.option("--tol", default=1e-3, show_default=True, help="Relative bisection tolerance on gamma.")
+def design(spec_path, out_path, as_json, cross_check, tol) -> None:
+    """Synthesise K (Theorem 2): gamma fixed or maximised, with back-off."""
+    import time
+
+    from rich.progress import Progress
+
+    from toolbox.lmi import InfeasibleError
+    from toolbox.sampling import safe_sample_time
+    from toolbox.spec import load_spec
+    from toolbox.synthesis import synthesize
+
+    try:
+        spec = load_spec(spec_path, notice=_notice) if spec_path else DesignSpec()
+    except ValueError as exc:
+        if as_json:
+            click.echo(json.dumps({"feasible": False, "error": str(exc)}))
+        _fail(str(exc))
+    solvers = ["clarabel", "scs"] if cross_check else [spec.solver]
+    results = {}
+    for solver in solvers:
+        t0 = time.perf_counter()
+        try:
+            with Progress(console=err, transient=True, disable=as_json) as bar:
+                task = bar.add_task(f"gamma bisection ({solver})", total=None)
+
+                def progress(g, ok, lo, hi):
+                    bar.update(task, description=f"{solver}: gamma = {g:.5g} "
+                                                 f"{'feasible' if ok else 'infeasible'}")
+                res = synthesize(spec, solver=solver, tol=tol, progress=progress)
+        except InfeasibleError as exc:
+            if as_json:
+                click.echo(json.dumps({"feasible": False, "solver": solver, "error": str(exc),
+                                       "wall_time_s": time.perf_counter() - t0}))
+            _fail(str(exc), 1)
+        results[solver] = (res, time.perf_counter() - t0)
+    res, wall = results[solvers[0]]
+    d = Design(name=Path(out_path).stem if out_path else "design", K=res.K, P=res.P, q=spec.q,
+               gamma=res.gamma, input_scaling=spec.params.input_scaling(), integral=True,
+               spec=spec.to_dict(), certificate=res.summary())
+    from toolbox.builtin import PAPER_PID_V_FLOOR
+    d = Design(**{**d.__dict__, "sample_time": safe_sample_time(d, (PAPER_PID_V_FLOOR, 1.0))})
+    summary = {**res.summary(), "wall_time_s": wall, "safe_dt": d.safe_dt,
+               "sample_time": dict(d.sample_time)}
+    if cross_check:
+        (a, ta), (b, tb) = results["clarabel"], results["scs"]
+        summary["cross_check"] = {
+            "clarabel": {"gamma_max": a.gamma_max, "wall_time_s": ta},
+            "scs": {"gamma_max": b.gamma_max, "wall_time_s": tb},
+            "relative_difference": abs(a.gamma_max - b.gamma_max) / a.gamma_max}
+    if out_path:
+        d.to_json(out_path)
+        summary["out"] = str(out_path)
+    if as_json:
+        click.echo(json.dumps(summary, default=float))
+        return
+    t = Table(title="implicit PID design")
+    t.add_column("quantity"); t.add_column("value")
+    rows = [("gamma (used)", f"{res.gamma:.5g}"), ("gamma_max", f"{res.gamma_max:.5g}"),
+            ("settling bound 1/gamma", f"{1 / res.gamma:.3g} s"), ("Delta", str(spec.Delta)),
+            ("q", str(spec.q)), ("back-off beta", str(res.backoff)),
+            ("binding blocks", ", ".join(res.binding())),
+            ("max |K|", f"{summary['max_abs_K']:.4g}"),
+            ("fastest mode at V = 1", f"{summary['fastest_mode_V1']:.4g} 1/s"),
+            ("safe sample time", f"{d.safe_dt:.3g} s over V in {d.sample_time['V_range']}"),
+            ("min margin", f"{res.min_margin:.3g}"), ("solver", res.solver),
+            ("time", f"{wall:.2f} s")]
+    if cross_check:
+        cc = summary["cross_check"]
+        rows.append(("cross-check", f"Clarabel {cc['clarabel']['gamma_max']:.5g} / SCS "
+                     f"{cc['scs']['gamma_max']:.5g} (diff {cc['relative_difference']:.2%})"))
+    for k, v in rows:
+        t.add_row(k, v)
+    Console().print(t)
+    if out_path:
+        click.echo(f"wrote {out_path}")
+
+
+@main.command()
 @click.option("--out", "out_dir", default="results", show_default=True,
               type=click.Path(file_okay=False))
 @click.option("--design", "design_arg", default=None,

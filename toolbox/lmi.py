@@ -250,87 +250,146 @@ class LMIData:
     input_channels: tuple | None = None
 
 
-def solve_lmi(data: LMIData, solver: str = "clarabel", scale: np.ndarray | None = None,
-              gain_bound: bool = False, solver_opts: Mapping[str, Any] | None = None
-              ) -> tuple[str, np.ndarray | None, np.ndarray | None, float | None]:
-    """Solve one SDP of Eq. (29) in balanced coordinates; return (status, X, Y, objective).
+class LMIProblem:
+    """One SDP of Eq. (29) in balanced coordinates, compiled once; gamma is a
+    cvxpy Parameter, so a bisection re-solves without re-canonicalising.
 
     Objective: maximise a common margin t of (a) and (b) (capped at 1), or with
     ``gain_bound`` minimise mu with K~ X~ K~^T <= mu I, i.e. bound the control
     effort over the certified set, at margin >= 1e-6.
     """
-    import cvxpy as cp
 
-    n = data.B.shape[0]
-    m = data.B.shape[1]
-    H = np.diag(data.weights)
-    if scale is None:
-        ref = data.A_list[0] + (data.B @ data.K if data.K is not None else 0)
-        scale = balancing_scale(ref)
-    s = np.asarray(scale, dtype=float)
-    w = data.w
-    alpha = float(np.dot(s * w, s * w)) if w is not None and np.any(w) else 1.0
-    Sm, Si = np.diag(s), np.diag(1 / s)
-    Bt = Sm @ data.B
-    if data.channels is None:
-        Xt = cp.Variable((n, n), symmetric=True)
-    else:
-        blocks = [cp.Variable((len(ch), len(ch)), symmetric=True) for ch in data.channels]
-        Xt = _assemble(blocks, data.channels, n)
-    if data.K is not None:
-        Yt = (data.K @ Si) @ Xt
-    elif data.channels is None:
-        Yt = cp.Variable((m, n))
-    else:
-        rows = []
-        ych = data.input_channels
-        Yv = [cp.Variable((len(ich), len(ch))) for ich, ch in zip(ych, data.channels)]
-        Yt = _assemble_rect(Yv, ych, data.channels, m, n)
-    t = cp.Variable()
-    I = np.eye(n)
-    g = data.gamma + data.kappa
-    cons = []
-    for A in data.A_list:
-        At = Sm @ A @ Si
-        M = At @ Xt + Xt @ At.T + Bt @ Yt + (Bt @ Yt).T + g * (Xt @ H + H @ Xt)
-        cons.append(0.5 * (M + M.T) << -t * I)
-    cons += [Xt @ H + H @ Xt >> t * I, Xt >> t * I]
-    for j, eps in data.state_bounds:
-        cons.append(Xt[j, j] <= (1 - TIGHTEN) * (eps * s[j]) ** 2 / alpha)
-    for j, eps in data.pair_bounds:
-        blk = Xt[j:j + 2, j:j + 2] / np.outer(s[j:j + 2], s[j:j + 2])
-        cons.append(0.5 * (blk + blk.T) << (1 - TIGHTEN) * (eps ** 2 / alpha) * np.eye(2))
-    for c_row, b in data.input_bounds:
-        v = cp.reshape(np.asarray(c_row) @ Yt, (1, n), order="C")
-        cons.append(cp.bmat([[Xt, v.T], [v, np.array([[(1 - TIGHTEN) * b / alpha]])]]) >> 0)
-    if w is not None:
-        wt = s * w / math.sqrt(alpha)
-        cons.append(cp.bmat([[np.full((1, 1), 1 - TIGHTEN), wt[None, :]], [wt[:, None], Xt]]) >> 0)
-    if gain_bound:
-        mu = cp.Variable()
-        cons += [t >= 1e-6, t <= 1.0,
-                 cp.bmat([[mu * np.eye(m), Yt], [Yt.T, Xt]]) >> 0]
-        prob = cp.Problem(cp.Minimize(mu), cons)
-    else:
-        # (a), (b) are a cone: the cap on the margin t fixes the scale of X~
-        # when no other block bounds it.
-        cons.append(t <= 1.0)
-        prob = cp.Problem(cp.Maximize(t), cons)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            prob.solve(solver=solver.upper(), **dict(solver_opts or {}))
-        except cp.error.SolverError:
-            return "solver_error", None, None, None
-    Xv = Xt.value
-    if Xv is None or t.value is None or prob.status not in ("optimal", "optimal_inaccurate"):
-        return prob.status, None, None, None
-    if t.value <= 0:
-        return "infeasible", None, None, None
-    X = alpha * (Si @ Xv @ Si)
-    X = 0.5 * (X + X.T)
-    Y = None if data.K is not None else alpha * (np.asarray(Yt.value) @ Si)
-    return prob.status, X, Y, float(prob.value)
+    def __init__(self, data: LMIData, solver: str = "clarabel", scale: np.ndarray | None = None,
+                 gain_bound: bool = False, solver_opts: Mapping[str, Any] | None = None) -> None:
+        import cvxpy as cp
+
+        self.data, self.solver, self.solver_opts = data, solver, dict(solver_opts or {})
+        n, m = data.B.shape
+        H = np.diag(data.weights)
+        if scale is None:
+            ref = data.A_list[0] + (data.B @ data.K if data.K is not None else 0)
+            scale = balancing_scale(ref)
+        s = np.asarray(scale, dtype=float)
+        w = data.w
+        self.alpha = alpha = float(np.dot(s * w, s * w)) if w is not None and np.any(w) else 1.0
+        Sm, self.Si = np.diag(s), np.diag(1 / s)
+        Bt = Sm @ data.B
+        if data.channels is None:
+            Xt = cp.Variable((n, n), symmetric=True)
+        else:
+            blocks = [cp.Variable((len(ch), len(ch)), symmetric=True) for ch in data.channels]
+            Xt = _assemble(blocks, data.channels, n)
+        if data.K is not None:
+            Yt = (data.K @ self.Si) @ Xt
+        elif data.channels is None:
+            Yt = cp.Variable((m, n))
+        else:
+            Yv = [cp.Variable((len(ich), len(ch)))
+                  for ich, ch in zip(data.input_channels, data.channels)]
+            Yt = _assemble_rect(Yv, data.input_channels, data.channels, m, n)
+        self.gamma = cp.Parameter(nonneg=True, value=data.gamma + data.kappa)
+        t = cp.Variable()
+        I = np.eye(n)
+        cons = []
+        for A in data.A_list:
+            At = Sm @ A @ self.Si
+            M = At @ Xt + Xt @ At.T + Bt @ Yt + (Bt @ Yt).T + self.gamma * (Xt @ H + H @ Xt)
+            cons.append(0.5 * (M + M.T) << -t * I)
+        cons += [Xt @ H + H @ Xt >> t * I, Xt >> t * I]
+        for j, eps in data.state_bounds:
+            cons.append(Xt[j, j] <= (1 - TIGHTEN) * (eps * s[j]) ** 2 / alpha)
+        for j, eps in data.pair_bounds:
+            blk = Xt[j:j + 2, j:j + 2] / np.outer(s[j:j + 2], s[j:j + 2])
+            cons.append(0.5 * (blk + blk.T) << (1 - TIGHTEN) * (eps ** 2 / alpha) * np.eye(2))
+        for c_row, b in data.input_bounds:
+            v = cp.reshape(np.asarray(c_row) @ Yt, (1, n), order="C")
+            cons.append(cp.bmat([[Xt, v.T], [v, np.array([[(1 - TIGHTEN) * b / alpha]])]]) >> 0)
+        if w is not None:
+            wt = s * w / math.sqrt(alpha)
+            cons.append(cp.bmat([[np.full((1, 1), 1 - TIGHTEN), wt[None, :]],
+                                 [wt[:, None], Xt]]) >> 0)
+        if gain_bound:
+            mu = cp.Variable()
+            cons += [t >= 1e-6, t <= 1.0, cp.bmat([[mu * np.eye(m), Yt], [Yt.T, Xt]]) >> 0]
+            self.problem = cp.Problem(cp.Minimize(mu), cons)
+        else:
+            # (a), (b) are a cone: the cap on the margin t fixes the scale of X~
+            # when no other block bounds it.
+            cons.append(t <= 1.0)
+            self.problem = cp.Problem(cp.Maximize(t), cons)
+        self.Xt, self.Yt, self.t = Xt, Yt, t
+
+    def solve(self, gamma: float | None = None
+              ) -> tuple[str, np.ndarray | None, np.ndarray | None, float | None]:
+        """(status, X, Y, objective) in the original coordinates; X None if infeasible."""
+        import cvxpy as cp
+
+        if gamma is not None:
+            self.gamma.value = gamma + self.data.kappa
+        self.last_X, self.margin = None, None
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                self.problem.solve(solver=self.solver.upper(), **self.solver_opts)
+            except cp.error.SolverError:
+                return "solver_error", None, None, None
+        prob = self.problem
+        Xv = self.Xt.value
+        self.last_X = None if Xv is None else self.alpha * (self.Si @ Xv @ self.Si)
+        self.margin = None if self.t.value is None else float(self.t.value)
+        if Xv is None or self.t.value is None or prob.status not in ("optimal", "optimal_inaccurate"):
+            return prob.status, None, None, None
+        if self.t.value <= 0:
+            return "infeasible", None, None, None
+        X = self.alpha * (self.Si @ Xv @ self.Si)
+        X = 0.5 * (X + X.T)
+        Y = None if self.data.K is not None else self.alpha * (np.asarray(self.Yt.value) @ self.Si)
+        return prob.status, X, Y, float(prob.value)
+
+
+def solve_lmi(data: LMIData, solver: str = "clarabel", scale: np.ndarray | None = None,
+              gain_bound: bool = False, solver_opts: Mapping[str, Any] | None = None
+              ) -> tuple[str, np.ndarray | None, np.ndarray | None, float | None]:
+    """Solve one SDP of Eq. (29) (see :class:`LMIProblem`)."""
+    return LMIProblem(data, solver, scale, gain_bound, solver_opts).solve()
+
+
+def rescaled(problem: LMIProblem) -> np.ndarray | None:
+    """A diagonal scale S with S X S of unit diagonal, from the problem's last X.
+
+    The margin t is absolute in the solver's coordinates; with X~ of unit
+    diagonal it becomes a relative margin, and a barely-feasible solve
+    (t ~ 1e-7) typically returns t ~ 0.5 after one or two such passes.
+    """
+    X = problem.last_X
+    if X is None:
+        return None
+    d = np.abs(np.diag(X))
+    if not np.all(np.isfinite(d)) or np.any(d <= 0):
+        return None
+    return 1.0 / np.sqrt(d)
+
+
+def solve_with_rescaling(data: LMIData, solver: str = "clarabel", scale=None, gain_bound=False,
+                         solver_opts=None, passes: int = 3, good_margin: float = 1e-2):
+    """Solve, then re-solve with the scale of the last X until the margin is good.
+
+    Returns (status, X, Y, objective, problem) of the best pass.
+    """
+    best = None
+    for _ in range(passes):
+        prob = LMIProblem(data, solver, scale, gain_bound, solver_opts)
+        out = prob.solve()
+        if out[1] is not None and (best is None or (prob.margin or 0) > (best[4].margin or 0)):
+            best = (*out, prob)
+        if out[1] is not None and (prob.margin or 0) >= good_margin:
+            break
+        scale = rescaled(prob)
+        if scale is None:
+            break
+    if best is None:
+        return (*out, prob)
+    return best
 
 
 def _assemble(blocks, channels, n):
@@ -382,7 +441,7 @@ def _solve_certificate(K: np.ndarray, gamma: float, spec: DesignSpec, kappa: flo
                        ) -> tuple[str, np.ndarray | None]:
     """One SDP: maximise a common margin t of the blocks of Eq. (29) with Y = K X."""
     data = quadrotor_data(spec, gamma, groups, K=K, kappa=kappa, A_list=A_list, B=B)
-    status, X, _, _ = solve_lmi(data, solver)
+    status, X, _, _, _ = solve_with_rescaling(data, solver)
     return status, X
 
 
@@ -403,9 +462,9 @@ def certify(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float
     A_list = vertices(spec)
     B = input_matrix(spec)
     groups = default_groups(spec)
-
     def attempt(g: float):
-        status, X = _solve_certificate(K, g, spec, kappa, solver, A_list, B, groups)
+        data = quadrotor_data(spec, g, groups, K=K, kappa=kappa, A_list=A_list, B=B)
+        status, X, _, _, _ = solve_with_rescaling(data, solver)
         if X is None:
             return False, status, None, {}
         blocks = check_blocks(block_matrices(X, K @ X, g, spec, kappa, A_list, B, groups))

@@ -40,6 +40,9 @@ class Scenario:
     sigma0: tuple[float, ...] = SECTION7_SIGMA0
     d: tuple[float, ...] = SECTION7_DISTURBANCE
     overrides: dict[str, Any] = field(default_factory=dict)
+    #: scipy integrator; LSODA switches between Adams and BDF as the loop
+    #: stiffens near settling (Radau was seen to stall there at some q).
+    method: str = "LSODA"
 
     def controller(self, design: Design | None = None) -> ImplicitPID:
         d = load_design(self.design) if design is None else design
@@ -54,7 +57,7 @@ class Scenario:
         res = simulate_continuous(
             ctrl, self.sigma0, self.t_end, d=self.d,
             perturbation=Perturbation(self.perturbation) if self.perturbation else None,
-            actuator=Actuator() if self.delay else None, progress=progress)
+            actuator=Actuator() if self.delay else None, progress=progress, method=self.method)
         res.meta.update({"scenario": self.name, "q": ctrl.design.q, "gamma": ctrl.design.gamma,
                          "mass": ctrl.params.mass, "g": ctrl.params.g})
         return res

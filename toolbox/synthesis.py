@@ -25,8 +25,9 @@ import scipy.linalg
 from fmu_qpid.params import STATE_NAMES, DesignSpec
 
 from .embedding import input_matrix, vertices
-from .lmi import (InfeasibleError, LMIData, balancing_scale, check_blocks, default_groups,
-                  lmi_blocks, quadrotor_data, solve_lmi)
+from .lmi import (InfeasibleError, LMIData, LMIProblem, balancing_scale, check_blocks,
+                  default_groups, lmi_blocks, quadrotor_data, rescaled, solve_lmi,
+                  solve_with_rescaling)
 
 #: Channels of the "decoupled" structure (sigma indices): x-chain, y-chain, z, psi.
 CHANNELS = ((0, 2, 4, 8), (1, 3, 5, 9), (6, 10), (7, 11))
@@ -57,9 +58,10 @@ class Synthesis:
     def min_margin(self) -> float:
         return min(b["margin"] for b in self.blocks.values())
 
-    def binding(self, tol: float = 1e-3) -> list[str]:
-        """Blocks whose relative margin is within ``tol`` of zero (the active ones)."""
-        return sorted(k for k, b in self.blocks.items() if b["margin"] < tol)
+    def binding(self, factor: float = 10.0) -> list[str]:
+        """The active blocks: relative margin within ``factor`` of the smallest one."""
+        m = self.min_margin
+        return sorted(k for k, b in self.blocks.items() if b["margin"] <= factor * max(m, 0))
 
     def verify(self) -> bool:
         """Re-check every block with numpy, independently of the solver."""
@@ -139,12 +141,17 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
     if scale is None:
         scale = reference_scale(d0.A_list[0], d0.B)
 
+    # A scale from a well-posed solve at a small gamma, then one compiled problem
+    # (gamma a parameter) for the whole bisection.
+    *_, first = solve_with_rescaling(make_data(0.01), solver, scale, solver_opts=solver_opts)
+    scale = rescaled(first) if first.last_X is not None else scale
+    problem = LMIProblem(d0, solver, scale, solver_opts=solver_opts)
+
     def feasible(g: float) -> bool:
-        status, X, Y, _ = solve_lmi(make_data(g), solver, scale, solver_opts=solver_opts)
+        status, X, Y, _ = problem.solve(g)
         if X is None:
             return False
-        data = make_data(g)
-        return all(b["held"] for b in check_blocks(lmi_blocks(data, X, Y)).values())
+        return all(b["held"] for b in check_blocks(lmi_blocks(make_data(g), X, Y)).values())
 
     if gamma == "max":
         gmax, history = _bisect(feasible, tol, progress)
@@ -158,9 +165,10 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
         gmax, history = math.nan, ()
         backoff = 0.0
     data = make_data(g)
-    status, X, Y, mu = solve_lmi(data, solver, scale, gain_bound=backoff > 0, solver_opts=solver_opts)
+    status, X, Y, mu, _ = solve_with_rescaling(data, solver, scale, gain_bound=backoff > 0,
+                                               solver_opts=solver_opts)
     if X is None and backoff > 0:  # the gain-bounded solve failed: keep the plain one
-        status, X, Y, mu = solve_lmi(data, solver, scale, solver_opts=solver_opts)
+        status, X, Y, mu, _ = solve_with_rescaling(data, solver, scale, solver_opts=solver_opts)
     if X is None:
         raise InfeasibleError(diagnose(g) if diagnose else f"infeasible at gamma = {g:.6g}")
     blocks = check_blocks(lmi_blocks(data, X, Y, state_names, input_names))
@@ -221,7 +229,7 @@ def _quad_diagnose(spec: DesignSpec, groups, kappa, A_list, B, channels, input_c
     def feasible(g, gs):
         data = quadrotor_data(spec, g, frozenset(gs), kappa=kappa, A_list=A_list, B=B,
                               channels=channels, input_channels=input_channels)
-        return solve_lmi(data, solver, scale)[1] is not None
+        return solve_with_rescaling(data, solver, scale, passes=2)[1] is not None
 
     def diagnose(g):
         if spec.sigma0 is not None and "bounds" in groups:
