@@ -181,8 +181,10 @@ def test_bad_gamma_rejected(gamma):
 def test_design_spec_from_dict_rejects_unknown_sections_and_keys():
     with pytest.raises(ValueError, match="solver"):
         DesignSpec.from_dict({"solver": {}})
+    with pytest.raises(ValueError, match="kapa"):
+        DesignSpec.from_dict({"design": {"kapa": 0.1}})
     with pytest.raises(ValueError, match="kappa"):
-        DesignSpec.from_dict({"design": {"kappa": 0.1}})
+        DesignSpec.from_dict({"design": {"kappa": -0.1}})
     with pytest.raises(ValueError, match="gamma"):
         DesignSpec.from_dict({"design": {"gamma": "fast"}})
 

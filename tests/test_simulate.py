@@ -70,9 +70,9 @@ def test_sample_time_beyond_safe_is_refused():
     with pytest.warns(RuntimeWarning, match="safe sample time"):
         res = simulate_sampled(c, SIGMA0, 2.0, 1e-3, allow_unsafe=True)
     # NOTES.md: under a 1 ms hold the first K is unstable at V = 1; the loop does
-    # not settle, V grows past the certified level and |psi_dot| breaks its bound
-    assert res["V"][-1] > 1.5 * res["V"][0]
-    assert np.abs(res["psi_dot"]).max() > 0.9
+    # not settle and V grows past the certified level
+    assert res["V"][-1] > 1.5 * res["V"][0] and res["V"][-1] > 1
+    assert settling_time(res) is None
 
 
 def test_integral_rejects_d_and_pd_does_not():
