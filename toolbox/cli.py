@@ -143,6 +143,8 @@ def design(spec_path, out_path, as_json, cross_check, tol) -> None:
             click.echo(json.dumps({"feasible": False, "error": str(exc)}))
         _fail(str(exc))
     solvers = ["clarabel", "scs"] if cross_check else [spec.solver]
+    if cross_check and spec.gamma != "max":
+        _fail("--cross-check compares gamma_max: use gamma = \"max\" in the spec")
     results = {}
     for solver in solvers:
         t0 = time.perf_counter()
@@ -153,7 +155,12 @@ def design(spec_path, out_path, as_json, cross_check, tol) -> None:
                 def progress(g, ok, lo, hi):
                     bar.update(task, description=f"{solver}: gamma = {g:.5g} "
                                                  f"{'feasible' if ok else 'infeasible'}")
-                res = synthesize(spec, solver=solver, tol=tol, progress=progress)
+                # SCS (slow here) bisects within +-5 % of Clarabel's gamma_max to 0.5 %
+                first = results.get("clarabel")
+                bracket = None if first is None else (0.95 * first[0].gamma_max,
+                                                      1.05 * first[0].gamma_max)
+                res = synthesize(spec, solver=solver, tol=tol if first is None else 5e-3,
+                                 progress=progress, bracket=bracket)
         except InfeasibleError as exc:
             if as_json:
                 click.echo(json.dumps({"feasible": False, "solver": solver, "error": str(exc),

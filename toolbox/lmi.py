@@ -290,24 +290,29 @@ class LMIProblem:
         self.gamma = cp.Parameter(nonneg=True, value=data.gamma + data.kappa)
         t = cp.Variable()
         I = np.eye(n)
-        cons = []
-        for A in data.A_list:
+        cons, names = [], []
+        for i, A in enumerate(data.A_list, 1):
             At = Sm @ A @ self.Si
             M = At @ Xt + Xt @ At.T + Bt @ Yt + (Bt @ Yt).T + self.gamma * (Xt @ H + H @ Xt)
-            cons.append(0.5 * (M + M.T) << -t * I)
-        cons += [Xt @ H + H @ Xt >> t * I, Xt >> t * I]
+            cons.append(0.5 * (M + M.T) << -t * I); names.append(f"a{i}")
+        cons += [Xt @ H + H @ Xt >> t * I, Xt >> t * I]; names += ["b:XH+HX", "b:X"]
         for j, eps in data.state_bounds:
             cons.append(Xt[j, j] <= (1 - TIGHTEN) * (eps * s[j]) ** 2 / alpha)
+            names.append(f"c:{j}")
         for j, eps in data.pair_bounds:
             blk = Xt[j:j + 2, j:j + 2] / np.outer(s[j:j + 2], s[j:j + 2])
             cons.append(0.5 * (blk + blk.T) << (1 - TIGHTEN) * (eps ** 2 / alpha) * np.eye(2))
-        for c_row, b in data.input_bounds:
+            names.append(f"d:{j}")
+        for k, (c_row, b) in enumerate(data.input_bounds):
             v = cp.reshape(np.asarray(c_row) @ Yt, (1, n), order="C")
             cons.append(cp.bmat([[Xt, v.T], [v, np.array([[(1 - TIGHTEN) * b / alpha]])]]) >> 0)
+            names.append(f"e:{k}")
         if w is not None:
             wt = s * w / math.sqrt(alpha)
             cons.append(cp.bmat([[np.full((1, 1), 1 - TIGHTEN), wt[None, :]],
                                  [wt[:, None], Xt]]) >> 0)
+            names.append("f:initial")
+        self.constraints, self.names = list(cons), names
         if gain_bound:
             mu = cp.Variable()
             cons += [t >= 1e-6, t <= 1.0, cp.bmat([[mu * np.eye(m), Yt], [Yt.T, Xt]]) >> 0]
@@ -318,6 +323,18 @@ class LMIProblem:
             cons.append(t <= 1.0)
             self.problem = cp.Problem(cp.Maximize(t), cons)
         self.Xt, self.Yt, self.t = Xt, Yt, t
+
+    def active(self, rel: float = 1e-6) -> list[str]:
+        """Blocks with a non-negligible dual after the last solve (the binding ones).
+
+        Names: a<i>, b:..., c:<state index>, d:<index>, e:<input bound>, f:initial.
+        """
+        duals = []
+        for c in self.constraints:
+            dv = c.dual_value
+            duals.append(0.0 if dv is None else float(np.linalg.norm(np.atleast_1d(dv))))
+        top = max(duals, default=0.0)
+        return [n for n, d in zip(self.names, duals) if top > 0 and d > rel * top]
 
     def solve(self, gamma: float | None = None
               ) -> tuple[str, np.ndarray | None, np.ndarray | None, float | None]:

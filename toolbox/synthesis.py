@@ -58,10 +58,9 @@ class Synthesis:
     def min_margin(self) -> float:
         return min(b["margin"] for b in self.blocks.values())
 
-    def binding(self, factor: float = 10.0) -> list[str]:
-        """The active blocks: relative margin within ``factor`` of the smallest one."""
-        m = self.min_margin
-        return sorted(k for k, b in self.blocks.items() if b["margin"] <= factor * max(m, 0))
+    def binding(self) -> list[str]:
+        """The binding blocks at the returned gamma: non-negligible duals of the SDP."""
+        return list(self.extra.get("binding", []))
 
     def verify(self) -> bool:
         """Re-check every block with numpy, independently of the solver."""
@@ -76,7 +75,7 @@ class Synthesis:
     def summary(self) -> dict[str, Any]:
         return {"feasible": self.feasible, "gamma": self.gamma, "gamma_max": self.gamma_max,
                 "backoff": self.backoff, "min_margin": self.min_margin, "solver": self.solver,
-                "status": self.status, "binding": self.binding(),
+                "status": self.status,
                 "blocks": {k: dict(v) for k, v in self.blocks.items()},
                 **self.closed_loop(), "wall_time_s": self.wall_time_s, **self.extra}
 
@@ -90,10 +89,29 @@ def reference_scale(A: np.ndarray, B: np.ndarray) -> np.ndarray:
         return balancing_scale(A + np.eye(A.shape[0]))
 
 
-def _bisect(attempt: Callable[[float], bool], tol: float, progress, g0: float = 0.05):
-    """Largest gamma with attempt(gamma) True, to relative tol; returns (gamma, history)."""
+def _bisect(attempt: Callable[[float], bool], tol: float, progress, g0: float = 0.05,
+            bracket: tuple[float, float] | None = None):
+    """Largest gamma with attempt(gamma) True, to relative tol; returns (gamma, history).
+
+    ``bracket`` (lo, hi) starts from a guess (e.g. another solver's gamma_max);
+    it is checked and widened when wrong.
+    """
     history = []
     lo, hi, g = 0.0, None, g0
+    if bracket is not None:
+        a, b = bracket
+        if attempt(a):
+            history.append((a, True))
+            lo = a
+            ok_b = attempt(b)
+            history.append((b, ok_b))
+            if ok_b:
+                lo, g = b, 2 * b
+            else:
+                hi = b
+        else:
+            history.append((a, False))
+            g = a / 2
     while hi is None:
         ok = attempt(g)
         history.append((g, ok))
@@ -134,7 +152,8 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
                     solver: str = "clarabel", backoff: float = 0.05, tol: float = 1e-3,
                     scale: np.ndarray | None = None, state_names=None, input_names=None,
                     progress=None, diagnose: Callable[[float], str] | None = None,
-                    solver_opts: Mapping[str, Any] | None = None) -> Synthesis:
+                    solver_opts: Mapping[str, Any] | None = None,
+                    bracket: tuple[float, float] | None = None) -> Synthesis:
     """Synthesis on any LMIData factory gamma -> data (the generic core)."""
     t0 = time.perf_counter()
     d0 = make_data(1.0)
@@ -154,7 +173,7 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
         return all(b["held"] for b in check_blocks(lmi_blocks(make_data(g), X, Y)).values())
 
     if gamma == "max":
-        gmax, history = _bisect(feasible, tol, progress)
+        gmax, history = _bisect(feasible, tol, progress, bracket=bracket)
         if gmax is None:
             raise InfeasibleError(diagnose(1e-6) if diagnose else "infeasible for every gamma > 0")
         g = (1 - backoff) * gmax
@@ -165,6 +184,11 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
         gmax, history = math.nan, ()
         backoff = 0.0
     data = make_data(g)
+    # binding blocks: the optional blocks (c)-(f) with active duals in the plain
+    # problem at the chosen gamma ((a), (b) always bind when the margin is maximised)
+    plain = LMIProblem(data, solver, scale, solver_opts=solver_opts)
+    plain.solve()
+    active = [a for a in plain.active() if not a.startswith(("a", "b:"))]
     status, X, Y, mu, _ = solve_with_rescaling(data, solver, scale, gain_bound=backoff > 0,
                                                solver_opts=solver_opts)
     if X is None and backoff > 0:  # the gain-bounded solve failed: keep the plain one
@@ -179,9 +203,22 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
     P = np.linalg.inv(X)
     P = 0.5 * (P + P.T)
     K = Y @ P
+    names = list(state_names) if state_names is not None else None
+    binding = [_block_label(a, names, input_names) for a in active]
     return Synthesis(True, g, gmax, K, P, X, Y, blocks, solver, status, backoff,
                      tuple(history), time.perf_counter() - t0, data,
-                     {"effort_bound_mu": mu if backoff > 0 else None})
+                     {"effort_bound_mu": mu if backoff > 0 else None, "binding": binding})
+
+
+def _block_label(name: str, state_names, input_names) -> str:
+    """a3, c:4 -> c:phi, e:0 -> e:thrust (the labels of lmi_blocks)."""
+    kind, _, idx = name.partition(":")
+    if kind in ("c", "d") and idx.isdigit() and state_names:
+        j = int(idx)
+        return f"c:{state_names[j]}" if kind == "c" else f"d:{state_names[j]},{state_names[j + 1]}"
+    if kind == "e" and idx.isdigit() and input_names:
+        return f"e:{input_names[int(idx)]}"
+    return name
 
 
 def synthesize_generic(A_list: Sequence[np.ndarray], B: np.ndarray, weights: Sequence[float], *,
@@ -267,7 +304,8 @@ def _hint(groups, spec):
 def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: float | None = None,
                structure: str | None = None, solver: str | None = None,
                backoff: float | None = None, tol: float = 1e-3, progress=None,
-               params=None, solver_opts: Mapping[str, Any] | None = None) -> Synthesis:
+               params=None, solver_opts: Mapping[str, Any] | None = None,
+               bracket: tuple[float, float] | None = None) -> Synthesis:
     """Synthesise K for a quadrotor spec (Eq. 29 in full); options default to the spec's."""
     gamma = spec.gamma if gamma is None else gamma
     kappa = spec.kappa if kappa is None else kappa
@@ -281,7 +319,8 @@ def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: flo
     B = input_matrix(spec)
     ch, ich = (CHANNELS, INPUT_CHANNELS) if structure == "decoupled" else (None, None)
     if solver == "scs" and solver_opts is None:
-        solver_opts = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000}
+        # SCS's defaults (1e-4) move gamma_max by several per cent here
+        solver_opts = {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iters": 100000}
 
     def make(g):
         return quadrotor_data(spec, g, groups, kappa=kappa, A_list=A_list, B=B, channels=ch,
@@ -291,6 +330,6 @@ def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: flo
     res = synthesize_data(make, gamma=gamma, solver=solver, backoff=backoff, tol=tol,
                           state_names=STATE_NAMES, input_names=["thrust"], progress=progress,
                           diagnose=_quad_diagnose(spec, groups, kappa, A_list, B, ch, ich, solver),
-                          solver_opts=solver_opts)
+                          solver_opts=solver_opts, bracket=bracket)
     return replace(res, extra={**res.extra, "structure": structure, "kappa": kappa,
                                "Delta": spec.Delta, "q": spec.q})
