@@ -19,3 +19,16 @@ def test_simulate_paper_designs(monkeypatch, capsys):
     assert pid["max_abs"]["phi"] <= 0.5236 and pid["max_abs"]["psi_dot"] <= 0.9
     assert abs(pd["final_error"]["z"]) > 100 * abs(pid["final_error"]["z"])
     assert "settling time" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_design_section7_flies_within_the_constraints(capsys):
+    """Issue 3: a design synthesised for Section 7's spec keeps |phi|, |theta| <= pi/6,
+    |psi_dot| <= 0.9 and the thrust in m g [1 - Delta, 1 + Delta] on the full
+    rigid-body model, and settles before its 1/gamma."""
+    mod = runpy.run_path(str(EXAMPLES / "design_section7.py"))
+    out = mod["main"](model="rigid_body")
+    m, syn = out["metrics"], out["synthesis"]
+    assert m["constraints_hold"] and m["thrust_within_Delta"]
+    assert m["settling_time"] is not None and m["settling_time"] <= 1 / syn.gamma
+    assert syn.verify()

@@ -22,6 +22,9 @@ from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
 from .builtin import PAPER_PID_V_FLOOR
 from .simulate import Actuator, Perturbation, Result, simulate_continuous
 
+#: V_a, V_b of Section 7's saturated law (Eq. 52).
+SECTION7_SATURATION = (0.2, 1.0)
+
 
 @dataclass(frozen=True)
 class Scenario:
@@ -48,7 +51,8 @@ class Scenario:
         d = load_design(self.design) if design is None else design
         if self.overrides:
             d = replace(d, **self.overrides)
-        sat = "design" if self.saturated else None
+        # a design without a saturation of its own takes Section 7's (0.2, 1)
+        sat = (d.saturation or SECTION7_SATURATION) if self.saturated else None
         return ImplicitPID(d, integral=self.integral, saturation=sat,
                            V_floor=None if self.saturated else self.V_floor)
 
