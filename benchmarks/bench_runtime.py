@@ -61,7 +61,7 @@ def main() -> None:
     zI = np.zeros(4)
 
     def lqr_step():  # u = -K x + integral, the classical 4x12 mat-vec step
-        return K @ sigma + zI
+        return K.dot(sigma) + zI
 
     t_lqr = per_call(lqr_step)
     rows.append(("LQR-style step (4x12 mat-vec)", t_lqr))

@@ -132,6 +132,8 @@ class ImplicitPID:
         # One mat-vec gives K y and P y.
         self._KP = np.vstack([d.K, d.P])
         self._weights = d.weights.tolist()
+        w_int = [int(r) for r in self._weights]
+        self._int_weights = w_int if w_int == self._weights else None
         self._iq = 1.0 / d.q
         self._bscale = d.input_scaling.tolist()
         self._state = ControllerState()
@@ -187,8 +189,15 @@ class ImplicitPID:
         if Vu == 0.0:  # zeta = 0 exactly: no error, no integration
             return LawOutput((zI[0], zI[1], zI[2], zI[3]), (0.0, 0.0, 0.0, 0.0), 0.0, 0.0)
         lam = 1.0 / Vu
-        y = [z * lam ** r for z, r in zip(zeta, self._weights)]
-        out = (self._KP @ np.array(y)).tolist()
+        if self._int_weights is not None:
+            l2 = lam * lam
+            pw = (1.0, lam, l2, l2 * lam, l2 * l2)
+            pw = [pw[r] for r in self._int_weights] if max(self._int_weights) <= 4 else \
+                [lam ** r for r in self._int_weights]
+        else:
+            pw = [lam ** r for r in self._weights]
+        y = [z * p for z, p in zip(zeta, pw)]
+        out = self._KP.dot(y).tolist()
         ub = (out[0] + zI[0], out[1] + zI[1], out[2] + zI[2], out[3] + zI[3])
         if not self.integral:
             return LawOutput(ub, (0.0, 0.0, 0.0, 0.0), V, Vu)

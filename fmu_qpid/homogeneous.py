@@ -37,17 +37,26 @@ _HALLEY_TOL = 2e-5
 def _horner_sums(k0: int, k1: int):
     """A function (c, x) -> (sum c_k x^k, sum k c_k x^k, sum k^2 c_k x^k), k0..k1.
 
-    Generated once per exponent range with the Horner scheme unrolled: in
-    CPython a loop over seven coefficients costs more than the arithmetic.
+    Generated once per exponent range with the Horner scheme unrolled and the
+    coefficients in locals: in CPython a loop (or indexing) over seven
+    coefficients costs more than the arithmetic.
     """
+    ks = list(range(k0, k1 + 1))
+    names = [f"c{k}" for k in ks]
+
     def horner(mult):
-        expr = f"{mult(k1)}*c[{k1 - k0}]"
+        expr = f"{mult(k1)}*c{k1}"
         for k in range(k1 - 1, k0 - 1, -1):
-            expr = f"({expr})*x + {mult(k)}*c[{k - k0}]"
-        return f"({expr})*xk0"
-    src = (f"lambda c, x: (lambda xk0: ({horner(lambda k: 1)}, {horner(lambda k: k)}, "
-           f"{horner(lambda k: k * k)}))(x**{k0})")
-    return eval(src, {})  # noqa: S307 - the source is built above from two ints
+            expr = f"({expr})*x + {mult(k)}*c{k}"
+        return expr
+    src = (f"def sums(c, x):\n"
+           f"    {', '.join(names)}, = c\n"
+           f"    xk0 = x**{k0}\n"
+           f"    return (({horner(lambda k: 1)})*xk0, ({horner(lambda k: k)})*xk0, "
+           f"({horner(lambda k: k * k)})*xk0)\n")
+    ns: dict = {}
+    exec(src, ns)  # noqa: S102 - the source is built above from two ints
+    return ns["sums"]
 
 
 class ImplicitLyapunov:
@@ -132,7 +141,11 @@ class ImplicitLyapunov:
             # Fast path: integer exponents, raw coefficients, polynomial in lam.
             # (for |zeta| beyond ~1e150 numpy warns of overflow here and the
             # normalised path below takes over)
-            c = (zeta @ (zeta @ self._W3).reshape(self._n, -1)).tolist()
+            c = zeta.dot(zeta.dot(self._W3).reshape(self._n, -1)).tolist()
+            if V0 is not None and 1e-25 < V0 < 1e25:
+                out = self._warm_halley(c, -math.log(V0))
+                if out is not None:
+                    return out
             try:
                 csum = math.fsum(c)
             except (ValueError, OverflowError):  # inf - inf, or overflow, in fsum
@@ -159,6 +172,36 @@ class ImplicitLyapunov:
         c = (self._W @ np.outer(y, y).ravel()).tolist()
         t, slope = self._newton(c)
         return math.exp(-(s0 + t)), slope
+
+    def _warm_halley(self, c: list[float], s: float) -> tuple[float, float] | None:
+        """Up to two unguarded Halley steps from a warm start (the previous sample).
+
+        Accepted only if the steps shrink cubically to below the tolerance;
+        anything else (a poor start, overflow, a non-finite input) returns None
+        and the bracketed iteration takes over.
+        """
+        sums = self._sums
+        step_prev = math.inf
+        try:
+            for _ in range(3):
+                S0, S1, S2 = sums(c, math.exp(s))
+                if not S0 > 0.0:
+                    return None
+                g = math.log(S0)
+                d1 = S1 / S0
+                d2 = S2 / S0 - d1 * d1
+                den = 2.0 * d1 * d1 - g * d2
+                if not den > 0.0:
+                    return None
+                step = -2.0 * g * d1 / den
+                s += step
+                a = abs(step)
+                if a < _HALLEY_TOL and a < 0.5 * step_prev:
+                    return (math.exp(-s), d1 + d2 * step) if abs(s) <= self._poly_lnV_max else None
+                step_prev = a
+        except (OverflowError, ValueError):
+            return None
+        return None
 
     def _newton_poly(self, c: list[float], s: float) -> tuple[float, float] | None:
         """Root of ln p(e^s), p(lam) = sum_k c_k lam^k; Halley steps in a bracket.

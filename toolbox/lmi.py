@@ -462,6 +462,65 @@ def _solve_certificate(K: np.ndarray, gamma: float, spec: DesignSpec, kappa: flo
     return status, X
 
 
+def bisect_gamma(attempt: Callable[[float], bool], tol: float, progress, g0: float = 0.05,
+            bracket: tuple[float, float] | None = None):
+    """Largest gamma with attempt(gamma) True, to relative tol; returns (gamma, history).
+
+    ``bracket`` (lo, hi) starts from a guess (e.g. another solver's gamma_max);
+    it is checked and widened when wrong.
+    """
+    history = []
+    lo, hi, g = 0.0, None, g0
+    if bracket is not None:
+        a, b = bracket
+        if attempt(a):
+            history.append((a, True))
+            lo = a
+            ok_b = attempt(b)
+            history.append((b, ok_b))
+            if ok_b:
+                lo, g = b, 2 * b
+            else:
+                hi = b
+        else:
+            history.append((a, False))
+            g = a / 2
+    while hi is None:
+        ok = attempt(g)
+        history.append((g, ok))
+        if progress:
+            progress(g, ok, lo, hi)
+        if ok:
+            lo = g
+            g *= 2
+            if g > 1e4:
+                raise InfeasibleError("gamma is unbounded: give an initial state (block f)")
+        else:
+            hi = g
+    if lo == 0.0:
+        g = hi
+        while lo == 0.0 and g > 1e-6:
+            g /= 4
+            ok = attempt(g)
+            history.append((g, ok))
+            if progress:
+                progress(g, ok, lo, hi)
+            if ok:
+                lo = g
+            else:
+                hi = g
+        if lo == 0.0:
+            return None, history
+    while hi - lo > tol * hi:
+        g = 0.5 * (lo + hi)
+        ok = attempt(g)
+        history.append((g, ok))
+        if progress:
+            progress(g, ok, lo, hi)
+        lo, hi = (g, hi) if ok else (lo, g)
+    return lo, history
+
+
 def certify(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float = 0.0,
             solver: str = "clarabel", tol: float = 1e-3,
             progress: Callable[[str], None] | None = None) -> Certificate:
@@ -490,48 +549,23 @@ def certify(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float
 
     history: list[tuple[float, bool]] = []
     if gamma == "max":
-        # gamma_max of K alone: the slowest closed-loop vertex mode bounds it.
-        lo, hi = 0.0, None
-        g = 0.05
-        best = None
-        while hi is None:
+        found: dict[float, tuple] = {}
+
+        def feasible(g: float) -> bool:
             ok, status, X, blocks = attempt(g)
-            history.append((g, ok))
-            if progress:
-                progress(f"gamma = {g:.6g}: {'feasible' if ok else status}")
             if ok:
-                lo, best = g, (g, status, X, blocks)
-                g *= 2
-                if g > 1e4:
-                    raise RuntimeError("gamma is unbounded: add an initial condition (f)")
-            else:
-                hi = g
-        if best is None:
-            # even gamma = 0.05 fails; try towards 0
-            hi = g
-            g = hi / 2
-            while best is None and g > 1e-6:
-                ok, status, X, blocks = attempt(g)
-                history.append((g, ok))
-                if ok:
-                    best = (g, status, X, blocks)
-                    lo = g
-                else:
-                    hi = g
-                    g /= 4
-            if best is None:
-                _raise_infeasible(K, 1e-6, spec, kappa, solver, A_list, B, groups)
-        while hi - lo > tol * hi:
-            g = 0.5 * (lo + hi)
-            ok, status, X, blocks = attempt(g)
-            history.append((g, ok))
+                found[g] = (g, status, X, blocks)
+            return ok
+
+        def report(g, ok, lo, hi):
             if progress:
-                progress(f"gamma = {g:.6g}: {'feasible' if ok else status}  [{lo:.6g}, {hi:.6g}]")
-            if ok:
-                lo, best = g, (g, status, X, blocks)
-            else:
-                hi = g
-        g, status, X, blocks = best
+                progress(f"gamma = {g:.6g}: {'feasible' if ok else 'infeasible'}"
+                         + (f"  [{lo:.6g}, {hi:.6g}]" if hi is not None else ""))
+
+        gbest, history = bisect_gamma(feasible, tol, report)
+        if gbest is None:
+            _raise_infeasible(K, 1e-6, spec, kappa, solver, A_list, B, groups)
+        g, status, X, blocks = found[gbest]
     else:
         g = float(gamma)
         if not (math.isfinite(g) and g > 0):

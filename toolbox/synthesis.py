@@ -26,8 +26,8 @@ from fmu_qpid.params import STATE_NAMES, DesignSpec
 
 from .embedding import input_matrix, vertices
 from .lmi import (InfeasibleError, LMIData, LMIProblem, balancing_scale, check_blocks,
-                  default_groups, lmi_blocks, quadrotor_data, rescaled, solve_lmi,
-                  solve_with_rescaling)
+                  bisect_gamma, default_groups, lmi_blocks, quadrotor_data, rescaled,
+                  solve_lmi, solve_with_rescaling)
 
 #: Channels of the "decoupled" structure (sigma indices): x-chain, y-chain, z, psi.
 CHANNELS = ((0, 2, 4, 8), (1, 3, 5, 9), (6, 10), (7, 11))
@@ -89,65 +89,6 @@ def reference_scale(A: np.ndarray, B: np.ndarray) -> np.ndarray:
         return balancing_scale(A + np.eye(A.shape[0]))
 
 
-def _bisect(attempt: Callable[[float], bool], tol: float, progress, g0: float = 0.05,
-            bracket: tuple[float, float] | None = None):
-    """Largest gamma with attempt(gamma) True, to relative tol; returns (gamma, history).
-
-    ``bracket`` (lo, hi) starts from a guess (e.g. another solver's gamma_max);
-    it is checked and widened when wrong.
-    """
-    history = []
-    lo, hi, g = 0.0, None, g0
-    if bracket is not None:
-        a, b = bracket
-        if attempt(a):
-            history.append((a, True))
-            lo = a
-            ok_b = attempt(b)
-            history.append((b, ok_b))
-            if ok_b:
-                lo, g = b, 2 * b
-            else:
-                hi = b
-        else:
-            history.append((a, False))
-            g = a / 2
-    while hi is None:
-        ok = attempt(g)
-        history.append((g, ok))
-        if progress:
-            progress(g, ok, lo, hi)
-        if ok:
-            lo = g
-            g *= 2
-            if g > 1e4:
-                raise InfeasibleError("gamma is unbounded: give an initial state (block f)")
-        else:
-            hi = g
-    if lo == 0.0:
-        g = hi
-        while lo == 0.0 and g > 1e-6:
-            g /= 4
-            ok = attempt(g)
-            history.append((g, ok))
-            if progress:
-                progress(g, ok, lo, hi)
-            if ok:
-                lo = g
-            else:
-                hi = g
-        if lo == 0.0:
-            return None, history
-    while hi - lo > tol * hi:
-        g = 0.5 * (lo + hi)
-        ok = attempt(g)
-        history.append((g, ok))
-        if progress:
-            progress(g, ok, lo, hi)
-        lo, hi = (g, hi) if ok else (lo, g)
-    return lo, history
-
-
 def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str = "max",
                     solver: str = "clarabel", backoff: float = 0.05, tol: float = 1e-3,
                     scale: np.ndarray | None = None, state_names=None, input_names=None,
@@ -173,7 +114,7 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
         return all(b["held"] for b in check_blocks(lmi_blocks(make_data(g), X, Y)).values())
 
     if gamma == "max":
-        gmax, history = _bisect(feasible, tol, progress, bracket=bracket)
+        gmax, history = bisect_gamma(feasible, tol, progress, bracket=bracket)
         if gmax is None:
             raise InfeasibleError(diagnose(1e-6) if diagnose else "infeasible for every gamma > 0")
         g = (1 - backoff) * gmax
