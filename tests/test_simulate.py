@@ -69,10 +69,14 @@ def test_sample_time_beyond_safe_is_refused():
         simulate_sampled(c, SIGMA0, 0.1, 1e-3)
     with pytest.warns(RuntimeWarning, match="safe sample time"):
         res = simulate_sampled(c, SIGMA0, 2.0, 1e-3, allow_unsafe=True)
-    # NOTES.md: under a 1 ms hold the first K is unstable at V = 1; the loop does
-    # not settle and V grows past the certified level
-    assert res["V"][-1] > 1.5 * res["V"][0] and res["V"][-1] > 1
-    assert settling_time(res) is None
+    # NOTES.md: under a 1 ms hold the first K is unstable at V = 1: the loop
+    # leaves the certified set {V <= 1} at once, while in continuous time (and
+    # under a hold shorter than the safe sample time) V only decreases
+    assert res["V"].max() > 1.5
+    cont = simulate_continuous(c, SIGMA0, 2.0, method="LSODA")
+    assert cont["V"].max() <= cont["V"][0] + 1e-9
+    fine = simulate_sampled(c, SIGMA0, 2.0, 2e-5)
+    assert np.abs(fine["V"] - cont["V"]).max() < 1e-3
 
 
 def test_integral_rejects_d_and_pd_does_not():

@@ -12,12 +12,16 @@ import math
 import random
 import subprocess
 import sys
-import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "examples" / "specs" / "paper.toml"
@@ -225,6 +229,8 @@ def test_paper_gamma_max_independent(paper_design):
     assert 0.97 * lo <= gmax <= 1.03 * hi, (
         f"qpid design gamma_max = {gmax:.5g}; independent SDP brackets [{lo:.5g}, {hi:.5g}] "
         f"({sdp.calls} solves)")
+    print(f"gamma_max: qpid design {gmax:.5g}, independent SDP in [{lo:.5g}, {hi:.5g}]; "
+          f"Clarabel wall time {summary['wall_time_s']:.1f} s")
 
 
 @pytest.mark.slow

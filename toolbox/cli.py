@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 import numpy as np
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from fmu_qpid.design import BUILTIN, Design, load_design
@@ -19,11 +20,11 @@ err = Console(stderr=True)
 
 
 def _notice(msg: str) -> None:
-    err.print(f"[yellow]notice:[/yellow] {msg}")
+    err.print(f"[yellow]notice:[/yellow] {escape(msg)}")
 
 
 def _fail(msg: str, code: int = 2) -> None:
-    err.print(f"[red]error:[/red] {msg}")
+    err.print(f"[red]error:[/red] {escape(msg)}")
     sys.exit(code)
 
 

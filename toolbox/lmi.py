@@ -256,11 +256,12 @@ class LMIProblem:
 
     Objective: maximise a common margin t of (a) and (b) (capped at 1), or with
     ``gain_bound`` minimise mu with K~ X~ K~^T <= mu I, i.e. bound the control
-    effort over the certified set, at margin >= 1e-6.
+    effort over the certified set, at margin t >= ``margin_floor``.
     """
 
     def __init__(self, data: LMIData, solver: str = "clarabel", scale: np.ndarray | None = None,
-                 gain_bound: bool = False, solver_opts: Mapping[str, Any] | None = None) -> None:
+                 gain_bound: bool = False, solver_opts: Mapping[str, Any] | None = None,
+                 margin_floor: float = 1e-6) -> None:
         import cvxpy as cp
 
         self.data, self.solver, self.solver_opts = data, solver, dict(solver_opts or {})
@@ -269,7 +270,7 @@ class LMIProblem:
         if scale is None:
             ref = data.A_list[0] + (data.B @ data.K if data.K is not None else 0)
             scale = balancing_scale(ref)
-        s = np.asarray(scale, dtype=float)
+        s = self.scale = np.asarray(scale, dtype=float)
         w = data.w
         self.alpha = alpha = float(np.dot(s * w, s * w)) if w is not None and np.any(w) else 1.0
         Sm, self.Si = np.diag(s), np.diag(1 / s)
@@ -315,7 +316,7 @@ class LMIProblem:
         self.constraints, self.names = list(cons), names
         if gain_bound:
             mu = cp.Variable()
-            cons += [t >= 1e-6, t <= 1.0, cp.bmat([[mu * np.eye(m), Yt], [Yt.T, Xt]]) >> 0]
+            cons += [t >= margin_floor, t <= 1.0, cp.bmat([[mu * np.eye(m), Yt], [Yt.T, Xt]]) >> 0]
             self.problem = cp.Problem(cp.Minimize(mu), cons)
         else:
             # (a), (b) are a cone: the cap on the margin t fixes the scale of X~

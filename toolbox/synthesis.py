@@ -125,15 +125,20 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
         gmax, history = math.nan, ()
         backoff = 0.0
     data = make_data(g)
-    # binding blocks: the optional blocks (c)-(f) with active duals in the plain
-    # problem at the chosen gamma ((a), (b) always bind when the margin is maximised)
-    plain = LMIProblem(data, solver, scale, solver_opts=solver_opts)
-    plain.solve()
-    active = [a for a in plain.active() if not a.startswith(("a", "b:"))]
-    status, X, Y, mu, _ = solve_with_rescaling(data, solver, scale, gain_bound=backoff > 0,
-                                               solver_opts=solver_opts)
-    if X is None and backoff > 0:  # the gain-bounded solve failed: keep the plain one
-        status, X, Y, mu, _ = solve_with_rescaling(data, solver, scale, solver_opts=solver_opts)
+    # The plain (max-margin) problem at the chosen gamma, rescaled until its
+    # margin t means something; its duals name the binding blocks ((a), (b)
+    # always bind when the margin is maximised, so only (c)-(f) are reported).
+    status, X, Y, _, plain = solve_with_rescaling(data, solver, scale, solver_opts=solver_opts)
+    mu = None
+    active = [a for a in plain.active() if not a.startswith(("a", "b:"))] if X is not None else []
+    if X is not None and backoff > 0:
+        # Bound the control effort, keeping half of the plain margin so that the
+        # backed-off design keeps room in (a) rather than sitting on its edge.
+        gb = LMIProblem(data, solver, plain.scale, gain_bound=True, solver_opts=solver_opts,
+                        margin_floor=0.5 * plain.margin)
+        out = gb.solve()
+        if out[1] is not None:
+            status, X, Y, mu = out
     if X is None:
         raise InfeasibleError(diagnose(g) if diagnose else f"infeasible at gamma = {g:.6g}")
     blocks = check_blocks(lmi_blocks(data, X, Y, state_names, input_names))
@@ -148,7 +153,7 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
     binding = [_block_label(a, names, input_names) for a in active]
     return Synthesis(True, g, gmax, K, P, X, Y, blocks, solver, status, backoff,
                      tuple(history), time.perf_counter() - t0, data,
-                     {"effort_bound_mu": mu if backoff > 0 else None, "binding": binding})
+                     {"effort_bound_mu": mu, "binding": binding})
 
 
 def _block_label(name: str, state_names, input_names) -> str:
