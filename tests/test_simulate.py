@@ -76,7 +76,7 @@ def test_sample_time_beyond_safe_is_refused():
     cont = simulate_continuous(c, SIGMA0, 2.0, method="LSODA")
     assert cont["V"].max() <= cont["V"][0] + 1e-9
     fine = simulate_sampled(c, SIGMA0, 2.0, 2e-5)
-    assert np.abs(fine["V"] - cont["V"]).max() < 1e-3
+    assert np.abs(fine["V"][::50] - cont["V"]).max() < 1e-3
 
 
 def test_integral_rejects_d_and_pd_does_not():
