@@ -18,7 +18,7 @@ from typing import Any, Mapping, NamedTuple, Sequence
 import numpy as np
 
 from .design import Design, load_design
-from .dynamics import rotor_speeds
+from .dynamics import rotor_speeds_list
 from .homogeneous import ImplicitLyapunov
 from .params import QuadrotorParams
 
@@ -132,8 +132,7 @@ class ImplicitPID:
         # One mat-vec gives K y and P y.
         self._KP = np.vstack([d.K, d.P])
         self._weights = d.weights.tolist()
-        w_int = [int(r) for r in self._weights]
-        self._int_weights = w_int if w_int == self._weights else None
+        self._w_arr = d.weights.copy()
         self._iq = 1.0 / d.q
         self._bscale = d.input_scaling.tolist()
         self._state = ControllerState()
@@ -160,7 +159,7 @@ class ImplicitPID:
         if len(s) != 12:
             raise ValueError(f"sigma has {len(s)} entries; expected 12 "
                              "(x, y, vx, vy, phi, theta, z, psi, phi_dot, theta_dot, vz, psi_dot)")
-        if not math.isfinite(math.fsum(map(abs, s))):
+        if not math.isfinite(sum(s)) and not all(map(math.isfinite, s)):
             raise ValueError(f"sigma contains non-finite entries: {s}")
         psi = s[7]
         if setpoint is not None:
@@ -178,7 +177,8 @@ class ImplicitPID:
     def law(self, zeta: Sequence[float], zeta_I: Sequence[float],
             V0: float | None = None) -> LawOutput:
         """Evaluate Eq. (30)/(53) at zeta (list or array, shape (12,)); pure."""
-        V, slope = self.lyapunov.solve(np.asarray(zeta, dtype=float), V0)
+        za = zeta if isinstance(zeta, np.ndarray) else np.array(zeta, dtype=float)
+        V, slope = self.lyapunov.solve(za, V0)
         if self.saturation is not None:
             Vu = min(max(V, self.saturation[0]), self.saturation[1])
         elif self.V_floor is not None:
@@ -189,14 +189,7 @@ class ImplicitPID:
         if Vu == 0.0:  # zeta = 0 exactly: no error, no integration
             return LawOutput((zI[0], zI[1], zI[2], zI[3]), (0.0, 0.0, 0.0, 0.0), 0.0, 0.0)
         lam = 1.0 / Vu
-        if self._int_weights is not None:
-            l2 = lam * lam
-            pw = (1.0, lam, l2, l2 * lam, l2 * l2)
-            pw = [pw[r] for r in self._int_weights] if max(self._int_weights) <= 4 else \
-                [lam ** r for r in self._int_weights]
-        else:
-            pw = [lam ** r for r in self._weights]
-        y = [z * p for z, p in zip(zeta, pw)]
+        y = za * lam ** self._w_arr
         out = self._KP.dot(y).tolist()
         ub = (out[0] + zI[0], out[1] + zI[1], out[2] + zI[2], out[3] + zI[3])
         if not self.integral:
@@ -207,7 +200,7 @@ class ImplicitPID:
             # changes the gain only, K_I keeps Theorem 2's implicit V)
             den = slope  # y^T (PH+HP) y from the Newton iteration, y^T P y = 1
         else:
-            den = 2.0 * math.fsum(p * r * yi for p, r, yi in zip(Py, self._weights, y))
+            den = 2.0 * math.fsum(p * r * yi for p, r, yi in zip(Py, self._weights, y.tolist()))
         g = -self._iq / den
         b = self._bscale
         zdot = (g * b[0] * Py[8], g * b[1] * Py[9], g * b[2] * Py[10], g * b[3] * Py[11])
@@ -219,7 +212,7 @@ class ImplicitPID:
         p = self.params
         u1 = p.mass * (ubar[2] + p.g) / (math.cos(phi) * math.cos(theta))
         tau = (ubar[0], ubar[1], ubar[3])
-        rpm, sat = rotor_speeds((u1, tau[0], tau[1], tau[2]), p)
+        rpm, sat = rotor_speeds_list(u1, tau[0], tau[1], tau[2], p)
         return u1, tau, tuple(rpm), sat
 
     def step(self, t: float, sigma: Sequence[float], setpoint: Sequence[float] | None = None

@@ -438,12 +438,19 @@ def rotor_speeds(u, params: QuadrotorParams) -> tuple[np.ndarray, bool]:
     u = np.asarray(u, dtype=float)
     if u.shape != (4,):
         raise ValueError(f"u has shape {u.shape}; expected (4,)")
+    out, saturated = rotor_speeds_list(*u.tolist(), params)
+    return np.array(out), saturated
+
+
+def rotor_speeds_list(a: float, b: float, c: float, d: float, params: QuadrotorParams
+                      ) -> tuple[list[float], bool]:
+    """:func:`rotor_speeds` on Python floats (u1, tau_phi, tau_theta, tau_psi):
+    the controller's hot path, without array conversions."""
     last_params, cached = _last_mixing[0]
     if last_params is not params:
         cached = _mixing_inverse(params)
         _last_mixing[0] = (params, cached)
     Minv, lo, hi = cached
-    a, b, c, d = u.tolist()
     saturated = False
     out = []
     for r0, r1, r2, r3 in Minv:
@@ -453,7 +460,7 @@ def rotor_speeds(u, params: QuadrotorParams) -> tuple[np.ndarray, bool]:
         elif w2 > hi:
             w2, saturated = hi, True
         out.append(math.sqrt(w2))
-    return np.array(out), saturated
+    return out, saturated
 
 
 def inputs_from_rotor_speeds(rpm, params: QuadrotorParams) -> np.ndarray:

@@ -143,32 +143,42 @@ def design(spec_path, out_path, as_json, cross_check, tol) -> None:
         if as_json:
             click.echo(json.dumps({"feasible": False, "error": str(exc)}))
         _fail(str(exc))
-    solvers = ["clarabel", "scs"] if cross_check else [spec.solver]
     if cross_check and spec.gamma != "max":
         _fail("--cross-check compares gamma_max: use gamma = \"max\" in the spec")
-    results = {}
-    for solver in solvers:
-        t0 = time.perf_counter()
-        try:
-            with Progress(console=err, transient=True, disable=as_json) as bar:
-                task = bar.add_task(f"gamma bisection ({solver})", total=None)
+    t0 = time.perf_counter()
+    try:
+        with Progress(console=err, transient=True, disable=as_json) as bar:
+            task = bar.add_task(f"gamma bisection ({spec.solver})", total=None)
 
-                def progress(g, ok, lo, hi):
-                    bar.update(task, description=f"{solver}: gamma = {g:.5g} "
-                                                 f"{'feasible' if ok else 'infeasible'}")
-                # SCS (slow here) bisects within +-5 % of Clarabel's gamma_max to 0.5 %
-                first = results.get("clarabel")
-                bracket = None if first is None else (0.95 * first[0].gamma_max,
-                                                      1.05 * first[0].gamma_max)
-                res = synthesize(spec, solver=solver, tol=tol if first is None else 5e-3,
-                                 progress=progress, bracket=bracket)
-        except InfeasibleError as exc:
-            if as_json:
-                click.echo(json.dumps({"feasible": False, "solver": solver, "error": str(exc),
-                                       "wall_time_s": time.perf_counter() - t0}))
-            _fail(str(exc), 1)
-        results[solver] = (res, time.perf_counter() - t0)
-    res, wall = results[solvers[0]]
+            def progress(g, ok, lo, hi):
+                bar.update(task, description=f"{spec.solver}: gamma = {g:.5g} "
+                                             f"{'feasible' if ok else 'infeasible'}")
+            res = synthesize(spec, tol=tol, progress=progress)
+    except InfeasibleError as exc:
+        if as_json:
+            click.echo(json.dumps({"feasible": False, "solver": spec.solver, "error": str(exc),
+                                   "wall_time_s": time.perf_counter() - t0}))
+        _fail(str(exc), 1)
+    wall = time.perf_counter() - t0
+    cross = None
+    if cross_check:
+        # The other solver's gamma_max by its own statuses (SCS is slow here:
+        # it bisects within +-5 % of the first one's, to 0.5 %).
+        from toolbox.synthesis import gamma_max_by_status
+        other = "scs" if spec.solver == "clarabel" else "clarabel"
+        t1 = time.perf_counter()
+        g_other, _ = gamma_max_by_status(spec, other, bracket=(0.95 * res.gamma_max,
+                                                                1.05 * res.gamma_max))
+        t_other = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        g_same, _ = gamma_max_by_status(spec, spec.solver, bracket=(0.95 * res.gamma_max,
+                                                                     1.05 * res.gamma_max))
+        t_same = time.perf_counter() - t2
+        cross = {spec.solver: {"gamma_max": g_same, "wall_time_s": t_same},
+                 other: {"gamma_max": g_other, "wall_time_s": t_other},
+                 "relative_difference": (abs(g_same - g_other) / g_same
+                                         if g_same and g_other else None),
+                 "method": "bisection on solver status within +-5 % of gamma_max, to 0.5 %"}
     d = Design(name=Path(out_path).stem if out_path else "design", K=res.K, P=res.P, q=spec.q,
                gamma=res.gamma, input_scaling=spec.params.input_scaling(), integral=True,
                spec=spec.to_dict(), certificate=res.summary())
@@ -176,12 +186,8 @@ def design(spec_path, out_path, as_json, cross_check, tol) -> None:
     d = Design(**{**d.__dict__, "sample_time": safe_sample_time(d, (PAPER_PID_V_FLOOR, 1.0))})
     summary = {**res.summary(), "wall_time_s": wall, "safe_dt": d.safe_dt,
                "sample_time": dict(d.sample_time)}
-    if cross_check:
-        (a, ta), (b, tb) = results["clarabel"], results["scs"]
-        summary["cross_check"] = {
-            "clarabel": {"gamma_max": a.gamma_max, "wall_time_s": ta},
-            "scs": {"gamma_max": b.gamma_max, "wall_time_s": tb},
-            "relative_difference": abs(a.gamma_max - b.gamma_max) / a.gamma_max}
+    if cross is not None:
+        summary["cross_check"] = cross
     if out_path:
         d.to_json(out_path)
         summary["out"] = str(out_path)
@@ -199,10 +205,11 @@ def design(spec_path, out_path, as_json, cross_check, tol) -> None:
             ("safe sample time", f"{d.safe_dt:.3g} s over V in {d.sample_time['V_range']}"),
             ("min margin", f"{res.min_margin:.3g}"), ("solver", res.solver),
             ("time", f"{wall:.2f} s")]
-    if cross_check:
-        cc = summary["cross_check"]
-        rows.append(("cross-check", f"Clarabel {cc['clarabel']['gamma_max']:.5g} / SCS "
-                     f"{cc['scs']['gamma_max']:.5g} (diff {cc['relative_difference']:.2%})"))
+    if cross is not None:
+        cc = cross
+        diff = cc["relative_difference"]
+        rows.append(("cross-check", f"Clarabel {cc['clarabel']['gamma_max']} / SCS "
+                     f"{cc['scs']['gamma_max']} (diff {diff if diff is None else f'{diff:.2%}'})"))
     for k, v in rows:
         t.add_row(k, v)
     Console().print(t)

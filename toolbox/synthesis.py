@@ -247,6 +247,27 @@ def _hint(groups, spec):
     return " - raise Delta or q"
 
 
+def gamma_max_by_status(spec: DesignSpec, solver: str, *, tol: float = 5e-3,
+                        bracket: tuple[float, float] | None = None, progress=None,
+                        solver_opts: Mapping[str, Any] | None = None) -> tuple[float, list]:
+    """gamma_max as one solver sees it: feasible = status optimal(_inaccurate)
+    with margin t > 0, no numpy check (for cross-checking solvers; no gains)."""
+    groups = default_groups(spec)
+    A_list = tuple(vertices(spec))
+    B = input_matrix(spec)
+    if solver == "scs" and solver_opts is None:
+        solver_opts = {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iters": 100000}
+
+    def make(g):
+        return quadrotor_data(spec, g, groups, A_list=A_list, B=B)
+
+    *_, first = solve_with_rescaling(make(0.01), "clarabel")
+    problem = LMIProblem(make(1.0), solver, rescaled(first), solver_opts=solver_opts)
+    gmax, history = bisect_gamma(lambda g: problem.solve(g)[1] is not None, tol, progress,
+                                 bracket=bracket)
+    return gmax, history
+
+
 def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: float | None = None,
                structure: str | None = None, solver: str | None = None,
                backoff: float | None = None, tol: float = 1e-3, progress=None,
