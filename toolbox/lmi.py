@@ -471,54 +471,49 @@ def bisect_gamma(attempt: Callable[[float], bool], tol: float, progress, g0: flo
     it is checked and widened when wrong.
     """
     history = []
-    lo, hi, g = 0.0, None, g0
-    if bracket is not None:
-        a, b = bracket
-        if attempt(a):
-            history.append((a, True))
-            lo = a
-            ok_b = attempt(b)
-            history.append((b, ok_b))
-            if ok_b:
-                lo, g = b, 2 * b
-            else:
-                hi = b
-        else:
-            history.append((a, False))
-            g = a / 2
-    while hi is None:
+    lo, hi = 0.0, None
+
+    def probe(g: float) -> bool:
         ok = attempt(g)
         history.append((g, ok))
         if progress:
             progress(g, ok, lo, hi)
-        if ok:
+        return ok
+
+    g = g0
+    if bracket is not None:
+        a, b = bracket
+        if probe(a):
+            lo = a
+            if probe(b):
+                lo, g = b, 2 * b
+            else:
+                hi = b
+        else:
+            g = a / 2
+    while hi is None:              # grow until infeasible
+        if probe(g):
             lo = g
             g *= 2
             if g > 1e4:
                 raise InfeasibleError("gamma is unbounded: give an initial state (block f)")
         else:
             hi = g
+    g = hi
+    while lo == 0.0 and g > 1e-6:  # even the first guess failed: shrink
+        g /= 4
+        if probe(g):
+            lo = g
+        else:
+            hi = g
     if lo == 0.0:
-        g = hi
-        while lo == 0.0 and g > 1e-6:
-            g /= 4
-            ok = attempt(g)
-            history.append((g, ok))
-            if progress:
-                progress(g, ok, lo, hi)
-            if ok:
-                lo = g
-            else:
-                hi = g
-        if lo == 0.0:
-            return None, history
-    while hi - lo > tol * hi:
+        return None, history
+    while hi - lo > tol * hi:      # bisect
         g = 0.5 * (lo + hi)
-        ok = attempt(g)
-        history.append((g, ok))
-        if progress:
-            progress(g, ok, lo, hi)
-        lo, hi = (g, hi) if ok else (lo, g)
+        if probe(g):
+            lo = g
+        else:
+            hi = g
     return lo, history
 
 
