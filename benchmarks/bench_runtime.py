@@ -57,6 +57,21 @@ def main() -> None:
     t_step = per_call(step)
     rows.append(("implicit PID step (paper-sat, 1 ms samples)", t_step))
 
+    # along a real closed-loop trajectory (1 ms samples): the warm start is the
+    # extrapolation of the last two V, as in the FMU
+    from toolbox.simulate import simulate_sampled
+    traj = simulate_sampled(ImplicitPID(design), SECTION7_SIGMA0, 2.0, 1e-3)
+    S, T = traj.states(), traj.t
+    along = []
+    for _ in range(5):
+        ctrl.reset()
+        t0 = time.perf_counter()
+        for k in range(len(T)):
+            ctrl.step(T[k], S[k])
+        along.append((time.perf_counter() - t0) / len(T))
+    rows.append(("implicit PID step along a 2 s closed-loop trajectory (paper-sat, 1 ms)",
+                 statistics.median(along)))
+
     K = design.K
     zI = np.zeros(4)
 

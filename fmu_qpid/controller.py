@@ -58,16 +58,25 @@ class Command(NamedTuple):
 
 @dataclass
 class ControllerState:
-    """The controller's memory: integral state, its pending rate, time, V warm start."""
+    """The controller's memory: integral state, its pending rate, time, and the
+    last two V (the warm start of the next solve extrapolates them)."""
 
     zeta_I: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     zeta_I_dot: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     t: float | None = None
     V: float | None = None
+    V_prev: float | None = None
+
+    def warm_start(self) -> float | None:
+        """2 V - V_prev (a linear extrapolation over one sample), kept within [V/2, 2V]."""
+        V, Vp = self.V, self.V_prev
+        if V is None or Vp is None:
+            return V
+        return min(max(2.0 * V - Vp, 0.5 * V), 2.0 * V)
 
     def to_dict(self) -> dict[str, Any]:
         return {"zeta_I": list(self.zeta_I), "zeta_I_dot": list(self.zeta_I_dot),
-                "t": self.t, "V": self.V}
+                "t": self.t, "V": self.V, "V_prev": self.V_prev}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "ControllerState":
@@ -76,10 +85,15 @@ class ControllerState:
             if len(v) != 4 or not all(map(math.isfinite, v)):
                 raise ValueError(f"controller state {key!r} = {v!r}; expected 4 finite numbers")
             return v
-        t = d.get("t")
-        V = d.get("V")
-        return cls(vec("zeta_I"), vec("zeta_I_dot"), None if t is None else float(t),
-                   None if V is None else float(V))
+        def opt(key):
+            v = d.get(key)
+            if v is None:
+                return None
+            v = float(v)
+            if not math.isfinite(v):
+                raise ValueError(f"controller state {key!r} = {v!r}; expected a finite number")
+            return v
+        return cls(vec("zeta_I"), vec("zeta_I_dot"), opt("t"), opt("V"), opt("V_prev"))
 
 
 class ImplicitPID:
@@ -235,7 +249,8 @@ class ImplicitPID:
                                  "restore a saved state to roll back")
             zd = st.zeta_I_dot
             zI = (zI[0] + h * zd[0], zI[1] + h * zd[1], zI[2] + h * zd[2], zI[3] + h * zd[3])
-        out = self.law(zeta, zI, st.V)
+        out = self.law(zeta, zI, st.warm_start())
         u1, tau, rpm, sat = self.physical(out.ubar, float(sigma[4]), float(sigma[5]))
-        self._state = ControllerState(zI, out.zeta_I_dot, float(t), out.V if out.V > 0 else st.V)
+        V_new = out.V if out.V > 0 else st.V
+        self._state = ControllerState(zI, out.zeta_I_dot, float(t), V_new, st.V)
         return Command(float(t), out.ubar, u1, tau, rpm, out.V, out.V_used, out.V > 1.0, sat)
