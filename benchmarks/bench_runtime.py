@@ -20,7 +20,7 @@ from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.coordinates import sigma_to_zeta
 from fmu_qpid.design import load_design
 from fmu_qpid.homogeneous import ImplicitLyapunov
-from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
+from fmu_qpid.params import SECTION7_SIGMA0
 
 
 def per_call(fn, n=20000, repeat=7) -> float:

@@ -36,7 +36,6 @@ D_r(1/max(V, V_FLOOR)) x lies in {y^T P y <= 1}.
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 from scipy.integrate import solve_ivp

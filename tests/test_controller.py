@@ -7,7 +7,6 @@ import pytest
 
 from fmu_qpid.controller import ControllerState, ImplicitPID
 from fmu_qpid.coordinates import dilation, sigma_to_zeta
-from fmu_qpid.design import load_design
 from fmu_qpid.dynamics import inputs_from_rotor_speeds
 from fmu_qpid.homogeneous import solve_V
 from fmu_qpid.params import SECTION7_SIGMA0
@@ -136,8 +135,6 @@ def test_setpoint_is_an_offset_and_psi_uses_measurement():
     for i, v in zip((0, 1, 6, 7), ref):
         shifted[i] += v
     z_ref = c.zeta(shifted, ref)
-    z_err = np.array(sigma)
-    z_err[7] = sigma[7]
     # R(psi) uses the measured psi (shifted[7]), not the yaw error
     psi = shifted[7]
     s, co = math.sin(psi), math.cos(psi)

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from fmu_qpid.coordinates import H, WEIGHTS, dilation, sigma_to_zeta
+from fmu_qpid.coordinates import H, sigma_to_zeta
 from fmu_qpid.design import load_design
 from fmu_qpid.params import SECTION7_SIGMA0, Constraints, DesignSpec
 from toolbox.builtin import PAPER_K1, PAPER_K2

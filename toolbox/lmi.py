@@ -22,12 +22,12 @@ import math
 import time
 import warnings
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import scipy.linalg
 
-from fmu_qpid.coordinates import H as H_QUAD, WEIGHTS, dilation, sigma_to_zeta
+from fmu_qpid.coordinates import WEIGHTS, dilation, sigma_to_zeta
 from fmu_qpid.params import STATE_NAMES, DesignSpec
 
 from .embedding import input_matrix, vertices
@@ -365,13 +365,6 @@ class LMIProblem:
         return prob.status, X, Y, float(prob.value)
 
 
-def solve_lmi(data: LMIData, solver: str = "clarabel", scale: np.ndarray | None = None,
-              gain_bound: bool = False, solver_opts: Mapping[str, Any] | None = None
-              ) -> tuple[str, np.ndarray | None, np.ndarray | None, float | None]:
-    """Solve one SDP of Eq. (29) (see :class:`LMIProblem`)."""
-    return LMIProblem(data, solver, scale, gain_bound, solver_opts).solve()
-
-
 def rescaled(problem: LMIProblem) -> np.ndarray | None:
     """A diagonal scale S with S X S of unit diagonal, from the problem's last X.
 
@@ -411,7 +404,6 @@ def solve_with_rescaling(data: LMIData, solver: str = "clarabel", scale=None, ga
 
 
 def _assemble(blocks, channels, n):
-    import cvxpy as cp
     X = 0
     for blk, ch in zip(blocks, channels):
         E = np.zeros((n, len(ch)))

@@ -27,7 +27,7 @@ from fmu_qpid.params import STATE_NAMES, DesignSpec
 from .embedding import input_matrix, vertices
 from .lmi import (InfeasibleError, LMIData, LMIProblem, balancing_scale, check_blocks,
                   bisect_gamma, default_groups, lmi_blocks, quadrotor_data, rescaled,
-                  solve_lmi, solve_with_rescaling)
+                  solve_with_rescaling)
 
 #: Channels of the "decoupled" structure (sigma indices): x-chain, y-chain, z, psi.
 CHANNELS = ((0, 2, 4, 8), (1, 3, 5, 9), (6, 10), (7, 11))
