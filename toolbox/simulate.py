@@ -24,7 +24,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from fmu_qpid.controller import ImplicitPID
-from fmu_qpid.coordinates import from_zeta_frame, sigma_to_zeta
+from fmu_qpid.coordinates import from_zeta_frame, sigma_to_zeta, transform
 from fmu_qpid.dynamics import rhs as plant_rhs
 from fmu_qpid.params import STATE_NAMES
 
@@ -216,9 +216,25 @@ def simulate_continuous(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float
             dsig, law = closed_loop(t, X, None)
             return np.concatenate([dsig, law.zeta_I_dot])
 
+        def plant(t, sigma, ub):
+            """Plant right-hand side for a batch: sigma (N, 12), ubar (N, 4)."""
+            p = params
+            u = np.column_stack([p.mass * (ub[:, 2] + p.g) / (np.cos(sigma[:, 4]) * np.cos(sigma[:, 5])),
+                                 ub[:, 0], ub[:, 1], ub[:, 3]])
+            ds = plant_rhs(t, sigma, u, params, model=model, disturbance=d)
+            if perturbation is not None:
+                F = np.broadcast_to(perturbation(t, sigma_to_zeta(sigma)), sigma.shape)
+                ds = ds + from_zeta_frame(F, sigma[:, 7])
+            return ds
+
+        def jac(t, X):
+            return closed_loop_jacobian(ctrl, plant, t, X, warm["now"])
+
         X0 = np.concatenate([sigma0, np.zeros(4)])
-        sol = solve_ivp(f, (0.0, t_end), X0, method=method or "Radau", rtol=rtol, atol=atol,
-                        t_eval=t_eval)
+        method = method or "LSODA"
+        kw = {"jac": jac} if method in ("LSODA", "Radau", "BDF") else {}
+        sol = solve_ivp(f, (0.0, t_end), X0, method=method, rtol=rtol, atol=atol,
+                        t_eval=t_eval, **kw)
         if not sol.success:
             raise RuntimeError(f"integration failed at t = {sol.t[-1]:.6g} s: {sol.message}")
         Y = sol.y.T
@@ -228,7 +244,7 @@ def simulate_continuous(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float
         Y, applied, nfev = _simulate_delayed(ctrl, closed_loop, sigma0, t_end, actuator,
                                              t_eval, method or "LSODA", rtol, atol, warm, progress)
     sig = _signals(ctrl, t_eval, Y[:, :12], Y[:, 12:16], applied)
-    meta = {"mode": "continuous", "method": method or ("Radau" if actuator is None else "LSODA"),
+    meta = {"mode": "continuous", "method": method or "LSODA",
             "rtol": rtol, "atol": atol, "nfev": int(nfev), "model": model,
             "design": ctrl.design.name, "integral": ctrl.integral,
             "saturation": ctrl.saturation, "V_floor": ctrl.V_floor,
@@ -237,6 +253,55 @@ def simulate_continuous(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float
     _warn_outside(sig["V"], t_eval, meta)
     meta["wall_time_s"] = time.perf_counter() - wall
     return Result(t_eval, sig, meta)
+
+
+def closed_loop_jacobian(ctrl: ImplicitPID, plant: Callable, t: float, X: np.ndarray,
+                         V0: float | None = None) -> np.ndarray:
+    """Jacobian of (sigma_dot, zeta_I_dot) w.r.t. (sigma, zeta_I), shape (16, 16).
+
+    The plant part by forward differences (one batched plant call), the law part
+    analytically: y = D_r(1/V) zeta with dV/dzeta = 2 V y^T P D_r(1/V) /
+    y^T (PH + HP) y from Eq. (27) (implicit differentiation; zero where the
+    saturation or the floor holds V), and T(psi) frozen. An adaptive stiff
+    integrator only needs it for its Newton iterations: without it LSODA spent
+    ~80 % of its right-hand sides on finite-difference Jacobians of the law.
+    """
+    d = ctrl.design
+    sigma, zI = X[:12], X[12:16]
+    zeta = np.asarray(ctrl.zeta(sigma))
+    law = ctrl.law(zeta, zI, V0)
+    ub = np.asarray(law.ubar)
+    # forward differences of the plant in one batched call: rows 1..12 perturb
+    # sigma, rows 13..16 perturb ubar, row 0 is the base point
+    hs = 1e-7 * np.maximum(1.0, np.abs(sigma))
+    hu = 1e-7 * np.maximum(1.0, np.abs(ub))
+    S = np.tile(sigma, (17, 1))
+    U = np.tile(ub, (17, 1))
+    S[1:13] += np.diag(hs)
+    U[13:] += np.diag(hu)
+    F = plant(t, S, U)
+    Js = ((F[1:13] - F[0]) / hs[:, None]).T
+    Ju = ((F[13:] - F[0]) / hu[:, None]).T
+    J = np.zeros((16, 16))
+    J[:12, 12:] = Ju
+    if law.V_used == 0.0:
+        J[:12, :12] = Js
+        return J
+    r = d.weights
+    Dinv = np.power(1.0 / law.V_used, r)
+    y = Dinv * zeta
+    dy = np.diag(Dinv)
+    Py = d.P @ y
+    den = 2.0 * float(Py @ (r * y))
+    if law.V_used == law.V:          # V moves with zeta
+        dV = 2.0 * law.V * (Py * Dinv) / den
+        dy = dy - np.outer(r * y / law.V, dV)
+    T = transform(float(sigma[7]))
+    dy_dsigma = dy @ T
+    J[:12, :12] = Js + Ju @ (d.K @ dy_dsigma)
+    if ctrl.integral:
+        J[12:, :12] = -(d.B.T @ d.P @ dy_dsigma) / (d.q * den)
+    return J
 
 
 def _simulate_delayed(ctrl, closed_loop, sigma0, t_end, act, t_eval, method, rtol, atol,
