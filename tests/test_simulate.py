@@ -140,3 +140,36 @@ def test_bad_inputs():
         simulate_continuous(c, SIGMA0, -1.0)
     with pytest.raises(ValueError, match="dt"):
         simulate_sampled(c, SIGMA0, 1.0, 0.0)
+
+
+def test_closed_loop_jacobian_matches_finite_differences():
+    """The law part of the Jacobian is analytic (dV/dzeta from Eq. 27); against
+    central differences of the full right-hand side, sigma rows, every column
+    but psi (T(psi) is frozen there)."""
+    from fmu_qpid.dynamics import rhs as plant_rhs
+    from toolbox.simulate import _plant_input, closed_loop_jacobian
+
+    c = ImplicitPID("paper-pid")
+    X = np.concatenate([SIGMA0 * 0.7, [0.01, -0.02, 0.1, 0.03]])
+    p = c.params
+
+    def plant(t, S, U):
+        return np.array([plant_rhs(t, s, _plant_input(c, u, s), p) for s, u in zip(S, U)])
+
+    def f(X):
+        law = c.law(c.zeta(X[:12]), X[12:])
+        return np.concatenate([plant_rhs(0.0, X[:12], _plant_input(c, law.ubar, X[:12]), p),
+                               law.zeta_I_dot])
+
+    J = closed_loop_jacobian(c, plant, 0.0, X)
+    Jfd = np.empty((16, 16))
+    for j in range(16):
+        h = 1e-6 * max(1.0, abs(X[j]))
+        e = np.zeros(16); e[j] = h
+        Jfd[:, j] = (f(X + e) - f(X - e)) / (2 * h)
+    cols = [j for j in range(16) if j != 7]
+    scale = np.abs(Jfd[:12, cols]).max()
+    assert np.abs(J[:12, cols] - Jfd[:12, cols]).max() < 1e-5 * scale
+    # the integral rows hold the frozen-denominator approximation: same sign pattern
+    # and size, not equality
+    assert np.abs(J[12:, :12] - Jfd[12:, :12]).max() < 0.5 * np.abs(Jfd[12:, :12]).max()
