@@ -163,3 +163,12 @@ def test_builtin_designs_are_reproducible():
         np.testing.assert_array_equal(shipped.K, fresh.K)
         assert shipped.gamma == fresh.gamma
         assert shipped.safe_dt == pytest.approx(fresh.safe_dt, rel=1e-2)
+
+
+def test_certification_is_monotone_in_gamma():
+    """Feasibility of (a) is monotone in gamma (X H + H X > 0): every gamma below
+    the paper's 0.21 certifies too, and gamma = 'max' lands above 0.21."""
+    spec = load_design("paper-pid").design_spec()
+    for g in (0.1, 0.15, 0.2):
+        assert certify(PAPER_K1, g, spec).certified
+    assert 0.21 < certify(PAPER_K1, "max", spec, tol=1e-2).gamma < 0.25

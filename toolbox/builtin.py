@@ -5,8 +5,10 @@
 ``paper-sat``: the second printed K (state constraints dropped, Lemma 1's
 embedding kept), gamma = 0.1, saturation V_a = 0.2, V_b = 1.
 
-Regenerate with ``python -m toolbox.builtin`` (the tests check the shipped
-files against a fresh certification).
+Regenerate with ``python -m toolbox.builtin``. The tests check the shipped
+files against a fresh certification on the invariants (K, gamma, certified,
+safe sample time); the P of a fresh run need not be the shipped one, since a
+certificate is not unique, and REPRODUCTION.md's numbers are for the shipped P.
 """
 
 from __future__ import annotations

@@ -526,9 +526,18 @@ def certify(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float
     A_list = vertices(spec)
     B = input_matrix(spec)
     groups = default_groups(spec)
+    # A scale from a well-posed solve at a small gamma, reused at every gamma:
+    # starting each solve from the bare balancing scale let some feasible gamma
+    # fail (the solver reported infeasible with no X to rescale from).
+    *_, first = solve_with_rescaling(
+        quadrotor_data(spec, 0.01, groups, K=K, kappa=kappa, A_list=A_list, B=B), solver)
+    base_scale = rescaled(first) if first.last_X is not None else None
+
     def attempt(g: float):
         data = quadrotor_data(spec, g, groups, K=K, kappa=kappa, A_list=A_list, B=B)
-        status, X, _, _, _ = solve_with_rescaling(data, solver)
+        status, X, _, _, _ = solve_with_rescaling(data, solver, base_scale)
+        if X is None and base_scale is not None:   # second chance from balancing
+            status, X, _, _, _ = solve_with_rescaling(data, solver)
         if X is None:
             return False, status, None, {}
         blocks = check_blocks(block_matrices(X, K @ X, g, spec, kappa, A_list, B, groups))
