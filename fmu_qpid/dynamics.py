@@ -480,6 +480,9 @@ def inputs_from_rotor_speeds(rpm, params: QuadrotorParams) -> np.ndarray:
     return (rpm * rpm) @ mixing_matrix(params).T
 
 
+_REAL = (int, float)
+
+
 def thrust_from_ubar(ubar3, phi, theta, params: QuadrotorParams):
     """Total thrust u1 = m (ubar3 + g) / (cos phi cos theta), N (NOTES.md, Eq. 21).
 
@@ -499,13 +502,14 @@ def thrust_from_ubar(ubar3, phi, theta, params: QuadrotorParams):
     ValueError
         If cos(phi) cos(theta) <= 0 (thrust cannot produce a_z there).
     """
-    if np.ndim(ubar3) == 0 and np.ndim(phi) == 0 and np.ndim(theta) == 0:
+    if isinstance(ubar3, _REAL) and isinstance(phi, _REAL) and isinstance(theta, _REAL):
+        # scalars (numpy float64 included): the per-step path, kept to math
         c = math.cos(phi) * math.cos(theta)
         if not c > 0:
             raise ValueError(f"cos(phi)*cos(theta) = {c!r} with phi = {phi!r}, theta = {theta!r}; "
                              "expected > 0 (|phi|, |theta| < pi/2)")
         return params.mass * (float(ubar3) + params.g) / c
-    c = np.cos(np.asarray(phi, dtype=float)) * np.cos(np.asarray(theta, dtype=float))
-    if not np.all(c > 0):
+    c = np.cos(phi) * np.cos(theta)
+    if not (c > 0).all():
         raise ValueError("cos(phi)*cos(theta) <= 0 somewhere; expected > 0 (|phi|, |theta| < pi/2)")
     return params.mass * (np.asarray(ubar3, dtype=float) + params.g) / c

@@ -147,18 +147,17 @@ def test_closed_loop_jacobian_matches_finite_differences():
     central differences of the full right-hand side, sigma rows, every column
     but psi (T(psi) is frozen there)."""
     from fmu_qpid.dynamics import rhs as plant_rhs
-    from toolbox.simulate import _plant_input, closed_loop_jacobian
+    from toolbox.simulate import _plant_input, closed_loop_jacobian, make_plant
 
     c = ImplicitPID("paper-pid")
     X = np.concatenate([SIGMA0 * 0.7, [0.01, -0.02, 0.1, 0.03]])
     p = c.params
 
-    def plant(t, S, U):
-        return np.array([plant_rhs(t, s, _plant_input(c, u, s), p) for s, u in zip(S, U)])
+    plant = make_plant(p, "paper", np.zeros(4), None)
 
     def f(X):
         law = c.law(c.zeta(X[:12]), X[12:])
-        return np.concatenate([plant_rhs(0.0, X[:12], _plant_input(c, law.ubar, X[:12]), p),
+        return np.concatenate([plant_rhs(0.0, X[:12], _plant_input(p, law.ubar, X[:12]), p),
                                law.zeta_I_dot])
 
     J = closed_loop_jacobian(c, plant, 0.0, X)

@@ -25,7 +25,7 @@ from scipy.integrate import solve_ivp
 
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.coordinates import from_zeta_frame, sigma_to_zeta, transform
-from fmu_qpid.dynamics import rhs as plant_rhs
+from fmu_qpid.dynamics import rhs as plant_rhs, thrust_from_ubar
 from fmu_qpid.params import STATE_NAMES
 
 #: Eq. (49)-(50): the perturbation direction, zeta order.
@@ -160,10 +160,38 @@ def _warn_outside(V: np.ndarray, t: np.ndarray, meta: dict) -> None:
         meta["left_certified_set"] = False
 
 
-def _plant_input(ctrl: ImplicitPID, ubar: Sequence[float], sigma: np.ndarray) -> np.ndarray:
-    p = ctrl.params
-    u1 = p.mass * (ubar[2] + p.g) / (math.cos(sigma[4]) * math.cos(sigma[5]))
-    return np.array([u1, ubar[0], ubar[1], ubar[3]])
+def _plant_input(params, ubar: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """(u1, tau_phi, tau_theta, tau_psi) from ubar at sigma; (4,) or batched (N, 4).
+
+    sigma (12,) or (N, 12) and ubar (4,) or (N, 4), numpy arrays.
+    """
+    if np.ndim(sigma) == 1:  # the integrator's hot path: floats, no stacking
+        u1 = thrust_from_ubar(ubar[2], sigma[4], sigma[5], params)
+        return np.array([u1, ubar[0], ubar[1], ubar[3]], dtype=float)
+    u1 = thrust_from_ubar(ubar[:, 2], sigma[:, 4], sigma[:, 5], params)
+    return np.column_stack([u1, ubar[:, 0], ubar[:, 1], ubar[:, 3]])
+
+
+def make_plant(params, model: str, d: np.ndarray, perturbation: Perturbation | None):
+    """The plant under ubar: (t, sigma, ubar) -> sigma_dot, single state or batch.
+
+    ubar becomes u1 with the current attitude (continuous time); F(t, zeta)
+    of Eq. (42) is added as T(psi)^-1 F.
+    """
+    def plant(t, sigma, ubar):
+        return perturbed(plant_rhs(t, sigma, _plant_input(params, ubar, sigma), params,
+                                   model=model, disturbance=d), t, sigma, perturbation)
+    return plant
+
+
+def perturbed(dsigma: np.ndarray, t: float, sigma: np.ndarray,
+              perturbation: Perturbation | None) -> np.ndarray:
+    """dsigma + T(psi)^-1 F(t, zeta) (Eq. 42); single state or batch."""
+    if perturbation is None:
+        return dsigma
+    sigma = np.asarray(sigma, dtype=float)
+    F = np.broadcast_to(perturbation(t, sigma_to_zeta(sigma)), sigma.shape)
+    return dsigma + from_zeta_frame(F, sigma[..., 7])
 
 
 def simulate_continuous(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, *,
@@ -199,33 +227,20 @@ def simulate_continuous(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float
     t_eval = np.arange(0.0, t_end + 0.5 * output_dt, output_dt)
     wall = time.perf_counter()
 
+    plant = make_plant(params, model, d, perturbation)
+
     def closed_loop(t, X, ubar_applied):
         sigma = X[:12]
-        zeta = ctrl.zeta(sigma)
-        law = ctrl.law(zeta, X[12:16], warm["now"])
+        law = ctrl.law(ctrl.zeta(sigma), X[12:16], warm["now"])
         if law.V > 0:
             warm["now"] = law.V
         ub = law.ubar if ubar_applied is None else ubar_applied
-        dsig = plant_rhs(t, sigma, _plant_input(ctrl, ub, sigma), params, model=model, disturbance=d)
-        if perturbation is not None:
-            dsig = dsig + from_zeta_frame(perturbation(t, np.asarray(zeta)), sigma[7])
-        return dsig, law
+        return plant(t, sigma, ub), law
 
     if actuator is None:
         def f(t, X):
             dsig, law = closed_loop(t, X, None)
             return np.concatenate([dsig, law.zeta_I_dot])
-
-        def plant(t, sigma, ub):
-            """Plant right-hand side for a batch: sigma (N, 12), ubar (N, 4)."""
-            p = params
-            u = np.column_stack([p.mass * (ub[:, 2] + p.g) / (np.cos(sigma[:, 4]) * np.cos(sigma[:, 5])),
-                                 ub[:, 0], ub[:, 1], ub[:, 3]])
-            ds = plant_rhs(t, sigma, u, params, model=model, disturbance=d)
-            if perturbation is not None:
-                F = np.broadcast_to(perturbation(t, sigma_to_zeta(sigma)), sigma.shape)
-                ds = ds + from_zeta_frame(F, sigma[:, 7])
-            return ds
 
         def jac(t, X):
             return closed_loop_jacobian(ctrl, plant, t, X, warm["now"])
@@ -386,11 +401,9 @@ def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, d
     wall = time.perf_counter()
     ctrl.reset()
 
-    def f(tt, s, u):
-        ds = plant_rhs(tt, s, u, params, model=model, disturbance=d)
-        if perturbation is not None:
-            ds = ds + from_zeta_frame(perturbation(tt, sigma_to_zeta(s)), s[7])
-        return ds
+    def f(tt, s, u):  # u = the held physical input of the sample
+        return perturbed(plant_rhs(tt, s, u, params, model=model, disturbance=d), tt, s,
+                         perturbation)
 
     for k in range(n + 1):
         X[k] = sigma
