@@ -13,7 +13,8 @@ import argparse
 import time
 from pathlib import Path
 
-from toolbox.lmi import LMIProblem, default_groups, quadrotor_data, rescaled, solve_with_rescaling
+from toolbox.lmi import (LMIProblem, default_groups, quadrotor_data, scale_from_small_gamma,
+                         solver_options)
 from toolbox.spec import load_spec
 from toolbox.synthesis import synthesize
 
@@ -23,14 +24,11 @@ SPEC = Path(__file__).resolve().parents[1] / "examples" / "specs" / "paper.toml"
 def main(scs: bool = True) -> None:
     spec = load_spec(SPEC)
     groups = default_groups(spec)
-    *_, first = solve_with_rescaling(quadrotor_data(spec, 0.01, groups), "clarabel")
-    scale = rescaled(first)
+    scale = scale_from_small_gamma(quadrotor_data(spec, 0.01, groups), "clarabel")
     rows = []
-    for solver, opts in (("clarabel", None),
-                         ("scs", {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iters": 100000})):
-        if solver == "scs" and not scs:
-            continue
-        prob = LMIProblem(quadrotor_data(spec, 0.2, groups), solver, scale, solver_opts=opts)
+    for solver in ("clarabel", "scs") if scs else ("clarabel",):
+        prob = LMIProblem(quadrotor_data(spec, 0.2, groups), solver, scale,
+                          solver_opts=solver_options(solver))
         prob.solve(0.2)  # compile
         t0 = time.perf_counter()
         status = prob.solve(0.2)[0]

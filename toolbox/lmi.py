@@ -359,8 +359,7 @@ class LMIProblem:
             return prob.status, None, None, None
         if self.t.value <= 0:
             return "infeasible", None, None, None
-        X = self.alpha * (self.Si @ Xv @ self.Si)
-        X = 0.5 * (X + X.T)
+        X = 0.5 * (self.last_X + self.last_X.T)
         Y = None if self.data.K is not None else self.alpha * (np.asarray(self.Yt.value) @ self.Si)
         return prob.status, X, Y, float(prob.value)
 
@@ -379,6 +378,29 @@ def rescaled(problem: LMIProblem) -> np.ndarray | None:
     if not np.all(np.isfinite(d)) or np.any(d <= 0):
         return None
     return 1.0 / np.sqrt(d)
+
+
+#: SCS's defaults (1e-4) move gamma_max by several per cent on these LMIs.
+SCS_OPTIONS = {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iters": 100000}
+
+
+def solver_options(solver: str, solver_opts: Mapping[str, Any] | None = None) -> dict:
+    """The options a solve uses: the given ones, else SCS_OPTIONS for SCS."""
+    if solver_opts is not None:
+        return dict(solver_opts)
+    return dict(SCS_OPTIONS) if solver == "scs" else {}
+
+
+def scale_from_small_gamma(data: LMIData, solver: str = "clarabel", scale=None,
+                           solver_opts=None) -> np.ndarray | None:
+    """A diagonal scale from a well-posed solve of ``data`` (built at a small
+    gamma), to reuse at every gamma of a bisection; None if that solve gave no X.
+
+    Starting each solve from the bare balancing scale let feasible gammas fail
+    spuriously (the solver reported infeasible with no X to rescale from).
+    """
+    *_, first = solve_with_rescaling(data, solver, scale, solver_opts=solver_opts)
+    return rescaled(first) if first.last_X is not None else None
 
 
 def solve_with_rescaling(data: LMIData, solver: str = "clarabel", scale=None, gain_bound=False,
@@ -526,12 +548,8 @@ def certify(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float
     A_list = vertices(spec)
     B = input_matrix(spec)
     groups = default_groups(spec)
-    # A scale from a well-posed solve at a small gamma, reused at every gamma:
-    # starting each solve from the bare balancing scale let some feasible gamma
-    # fail (the solver reported infeasible with no X to rescale from).
-    *_, first = solve_with_rescaling(
+    base_scale = scale_from_small_gamma(
         quadrotor_data(spec, 0.01, groups, K=K, kappa=kappa, A_list=A_list, B=B), solver)
-    base_scale = rescaled(first) if first.last_X is not None else None
 
     def attempt(g: float):
         data = quadrotor_data(spec, g, groups, K=K, kappa=kappa, A_list=A_list, B=B)
@@ -540,7 +558,7 @@ def certify(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float
             status, X, _, _, _ = solve_with_rescaling(data, solver)
         if X is None:
             return False, status, None, {}
-        blocks = check_blocks(block_matrices(X, K @ X, g, spec, kappa, A_list, B, groups))
+        blocks = check_blocks(lmi_blocks(data, X, K @ X, STATE_NAMES, ["thrust"]))
         ok = status in ("optimal", "optimal_inaccurate") and all(b["held"] for b in blocks.values())
         return ok, status, X, blocks
 

@@ -26,8 +26,8 @@ from fmu_qpid.params import STATE_NAMES, DesignSpec
 
 from .embedding import input_matrix, vertices
 from .lmi import (InfeasibleError, LMIData, LMIProblem, balancing_scale, check_blocks,
-                  bisect_gamma, default_groups, lmi_blocks, quadrotor_data, rescaled,
-                  solve_with_rescaling)
+                  bisect_gamma, default_groups, lmi_blocks, quadrotor_data,
+                  scale_from_small_gamma, solve_with_rescaling, solver_options)
 
 #: Channels of the "decoupled" structure (sigma indices): x-chain, y-chain, z, psi.
 CHANNELS = ((0, 2, 4, 8), (1, 3, 5, 9), (6, 10), (7, 11))
@@ -97,14 +97,15 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
                     bracket: tuple[float, float] | None = None) -> Synthesis:
     """Synthesis on any LMIData factory gamma -> data (the generic core)."""
     t0 = time.perf_counter()
+    solver_opts = solver_options(solver, solver_opts)
     d0 = make_data(1.0)
     if scale is None:
         scale = reference_scale(d0.A_list[0], d0.B)
 
     # A scale from a well-posed solve at a small gamma, then one compiled problem
     # (gamma a parameter) for the whole bisection.
-    *_, first = solve_with_rescaling(make_data(0.01), solver, scale, solver_opts=solver_opts)
-    scale = rescaled(first) if first.last_X is not None else scale
+    small = scale_from_small_gamma(make_data(0.01), solver, scale, solver_opts)
+    scale = scale if small is None else small
     problem = LMIProblem(d0, solver, scale, solver_opts=solver_opts)
 
     def feasible(g: float) -> bool:
@@ -255,14 +256,11 @@ def gamma_max_by_status(spec: DesignSpec, solver: str, *, tol: float = 5e-3,
     groups = default_groups(spec)
     A_list = tuple(vertices(spec))
     B = input_matrix(spec)
-    if solver == "scs" and solver_opts is None:
-        solver_opts = {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iters": 100000}
-
     def make(g):
         return quadrotor_data(spec, g, groups, A_list=A_list, B=B)
 
-    *_, first = solve_with_rescaling(make(0.01), "clarabel")
-    problem = LMIProblem(make(1.0), solver, rescaled(first), solver_opts=solver_opts)
+    problem = LMIProblem(make(1.0), solver, scale_from_small_gamma(make(0.01), "clarabel"),
+                         solver_opts=solver_options(solver, solver_opts))
     gmax, history = bisect_gamma(lambda g: problem.solve(g)[1] is not None, tol, progress,
                                  bracket=bracket)
     return gmax, history
@@ -285,9 +283,6 @@ def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: flo
     A_list = tuple(vertices(spec))
     B = input_matrix(spec)
     ch, ich = (CHANNELS, INPUT_CHANNELS) if structure == "decoupled" else (None, None)
-    if solver == "scs" and solver_opts is None:
-        # SCS's defaults (1e-4) move gamma_max by several per cent here
-        solver_opts = {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iters": 100000}
 
     def make(g):
         return quadrotor_data(spec, g, groups, kappa=kappa, A_list=A_list, B=B, channels=ch,
