@@ -105,23 +105,27 @@ def log_norm(result: "Result") -> np.ndarray:
 
 # ----------------------------------------------------------------------------- kinds
 
-def _position(fig: Figure, r: "Result") -> None:
-    ax1, ax2 = fig.axes
-    for n in ("x", "y", "z"):
-        ax1.plot(r.t, r[n], label=n)
-    _finish(ax1, "position (m)")
-    ax2.plot(r.t, r["psi"], label="psi", color="C3")
-    _finish(ax2, "psi (rad)")
+def _two_panels(top: tuple[str, ...], top_label: str, bottom: str, bottom_label: str,
+                limit: tuple[float, str] | None = None):
+    """A kind drawing ``top`` signals in the first axes (with +-limit lines if
+    given) and ``bottom`` in the second."""
+    def draw(fig: Figure, r: "Result") -> None:
+        ax1, ax2 = fig.axes
+        for n in top:
+            ax1.plot(r.t, r[n], label=n)
+        if limit is not None:
+            _limit_lines(ax1, r.t, *limit)
+        _finish(ax1, top_label)
+        ax2.plot(r.t, r[bottom], label=bottom, color="C3")
+        _finish(ax2, bottom_label)
+    return draw
 
 
-def _attitude(fig: Figure, r: "Result") -> None:
-    ax1, ax2 = fig.axes
-    for n in ("phi", "theta"):
-        ax1.plot(r.t, r[n], label=n)
-    _limit_lines(ax1, r.t, ANGLE_LIMIT, "+-pi/6")
-    _finish(ax1, "angle (rad)")
-    ax2.plot(r.t, r["psi_dot"], label="psi_dot", color="C3")
-    _finish(ax2, "psi_dot (rad/s)")
+_position = _two_panels(("x", "y", "z"), "position (m)", "psi", "psi (rad)")
+_attitude = _two_panels(("phi", "theta"), "angle (rad)", "psi_dot", "psi_dot (rad/s)",
+                        limit=(ANGLE_LIMIT, "+-pi/6"))
+_inputs = _two_panels(("tau_phi", "tau_theta", "tau_psi"), "torque (N m)",
+                      "ubar_a_z", "ubar_a_z (m/s^2)")
 
 
 def _psi_dot(fig: Figure, r: "Result") -> None:
@@ -146,15 +150,6 @@ def _V(fig: Figure, r: "Result") -> None:
         if not np.array_equal(V, Vu, equal_nan=True):
             ax.plot(r.t, Vu, "--", label="V_used")
     _finish(ax, "V (-)")
-
-
-def _inputs(fig: Figure, r: "Result") -> None:
-    ax1, ax2 = fig.axes
-    for n in ("tau_phi", "tau_theta", "tau_psi"):
-        ax1.plot(r.t, r[n], label=n)
-    _finish(ax1, "torque (N m)")
-    ax2.plot(r.t, r["ubar_a_z"], label="ubar_a_z", color="C3")
-    _finish(ax2, "ubar_a_z (m/s^2)")
 
 
 def _thrust(fig: Figure, r: "Result") -> None:
