@@ -200,7 +200,7 @@ class ImplicitPID:
         else:
             Vu = V
         zI = list(zeta_I)
-        if Vu == 0.0:  # zeta = 0 exactly: no error, no integration
+        if V == 0.0:  # zeta = 0 exactly: no error, no integration (whatever the floor)
             return LawOutput((zI[0], zI[1], zI[2], zI[3]), (0.0, 0.0, 0.0, 0.0), 0.0, 0.0)
         lam = 1.0 / Vu
         y = za * lam ** self._w_arr
