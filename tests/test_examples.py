@@ -32,3 +32,16 @@ def test_design_section7_flies_within_the_constraints(capsys):
     assert m["constraints_hold"] and m["thrust_within_Delta"]
     assert m["settling_time"] is not None and m["settling_time"] <= 1 / syn.gamma
     assert syn.verify()
+
+
+@pytest.mark.fmu
+def test_cosim_external_plant(tmp_path, capsys):
+    """Issue 4: the controller FMU stabilises a plant FMU of other names and units
+    through the map file alone, within Section 7's constraints."""
+    pytest.importorskip("fmpy")
+    pytest.importorskip("pymoca")
+    mod = runpy.run_path(str(EXAMPLES / "cosim_external_plant.py"))
+    out = mod["main"](tmp_path, t_end=3.0)
+    assert out["constraints_hold"] and not out["rotor_clipped"]
+    assert out["V_end"] < 0.3 * out["V_start"]
+    assert (tmp_path / "result.csv").is_file() and "V:" in capsys.readouterr().out

@@ -275,5 +275,75 @@ def demo(out_dir, jobs) -> None:
     _reproduce(out_dir, None, jobs, True)
 
 
+@main.command("build-fmu")
+@click.option("--design", "design_arg", required=True,
+              help="Built-in design name (paper-pid, paper-sat) or design JSON.")
+@click.option("--out", "out_path", default="QPID.fmu", show_default=True,
+              type=click.Path(dir_okay=False))
+def build_fmu(design_arg, out_path) -> None:
+    """Build the controller as an FMI 2.0 co-simulation FMU (PythonFMU)."""
+    from toolbox.controller_fmu import build_controller_fmu
+
+    try:
+        d = load_design(design_arg)
+        path = build_controller_fmu(d, out_path)
+    except (ValueError, OSError, RuntimeError) as exc:
+        _fail(str(exc))
+    click.echo(f"wrote {path} (design {d.name!r}, safe sample time {d.safe_dt:.4g} s); "
+               "passes fmpy's validation")
+
+
+@main.command("build-plant")
+@click.option("--out", "out_path", default="Quadrotor.fmu", show_default=True,
+              type=click.Path(dir_okay=False))
+@click.option("--model", default="paper", show_default=True,
+              type=click.Choice(["paper", "rigid_body", "rotor_input"]),
+              help="paper: Eq. (17) as the paper simulates it; rigid_body: the full "
+                   "Euler-Lagrange model; rotor_input: Eq. (17) behind the rotor mixer with "
+                   "other names and units (rev/min in, degrees out).")
+def build_plant(out_path, model) -> None:
+    """Build the quadrotor plant FMU from modelica/ (pymoca -> CasADi C -> gcc)."""
+    from toolbox.plant_fmu import build_plant_fmu
+
+    try:
+        path = build_plant_fmu(out_path, model=model)
+    except (ValueError, OSError, RuntimeError) as exc:
+        _fail(str(exc))
+    click.echo(f"wrote {path} ({model} model); passes fmpy's validation")
+
+
+@main.command()
+@click.option("--controller", "controller_arg", required=True,
+              help="Controller FMU (.fmu), built-in design name or design JSON (in-process).")
+@click.option("--plant", "plant_path", required=True, type=click.Path(dir_okay=False),
+              help="Plant FMU (FMI 2.0 co-simulation).")
+@click.option("--map", "map_path", type=click.Path(dir_okay=False),
+              help="TOML map file (see README); default: connect same-named variables.")
+@click.option("--t-end", required=True, type=float, help="Stop time (s).")
+@click.option("--dt", required=True, type=float, help="Communication step (s).")
+@click.option("--coupling", default="feedthrough", show_default=True,
+              type=click.Choice(["feedthrough", "delayed"]),
+              help="feedthrough: no delay; delayed: the plant holds the previous sample's command.")
+@click.option("--out", "out_path", default="result.csv", show_default=True,
+              type=click.Path(dir_okay=False))
+def cosim(controller_arg, plant_path, map_path, t_end, dt, coupling, out_path) -> None:
+    """Fixed-step co-simulation of the controller with a plant FMU (fmpy)."""
+    from toolbox.cosim import CosimError, cosimulate
+
+    try:
+        res = cosimulate(controller_arg, plant_path, t_end=t_end, dt=dt, cosim_map=map_path,
+                         coupling=coupling)
+    except (CosimError, ValueError, OSError) as exc:
+        _fail(str(exc), code=1)
+    res.to_csv(out_path)
+    if res.meta["unconnected_plant_inputs"]:
+        _notice("plant inputs left at their start values: "
+                + ", ".join(res.meta["unconnected_plant_inputs"]))
+    V = res["V"] if "V" in res.signals else None
+    tail = f"; V from {V[0]:.3g} to {V[-1]:.3g}" if V is not None else ""
+    click.echo(f"wrote {out_path}: {len(res.t)} samples of {len(res.signals)} signals, "
+               f"{res.meta['wall_time_s']:.2f} s wall{tail}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

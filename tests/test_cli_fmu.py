@@ -1,0 +1,57 @@
+"""The FMI commands of the qpid CLI: build-fmu, build-plant, cosim (issue 4)."""
+
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+pytest.importorskip("fmpy")
+pytest.importorskip("pymoca")
+
+from fmpy.validation import validate_fmu  # noqa: E402
+
+from toolbox.cli import main  # noqa: E402
+from toolbox.simulate import Result  # noqa: E402
+
+pytestmark = pytest.mark.fmu
+MAPS = Path(__file__).resolve().parents[1] / "examples" / "maps"
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def test_build_and_cosim_commands(tmp_path):
+    c, p = tmp_path / "QPID.fmu", tmp_path / "Quadrotor.fmu"
+    r = run("build-fmu", "--design", "paper-sat", "--out", c)
+    assert r.exit_code == 0, r.output
+    assert "safe sample time 0.03196 s" in r.output and validate_fmu(str(c)) == []
+    r = run("build-plant", "--out", p)
+    assert r.exit_code == 0, r.output
+    assert validate_fmu(str(p)) == []
+    out = tmp_path / "result.csv"
+    r = run("cosim", "--controller", c, "--plant", p, "--map", MAPS / "quadrotor.toml",
+            "--t-end", "0.5", "--dt", "0.001", "--out", out)
+    assert r.exit_code == 0, r.output
+    res = Result.from_csv(out)
+    assert len(res.t) == 501 and res["V"][-1] < res["V"][0]
+    assert res["z"][0] == 0.4 and res["psi"][0] == 0.15           # sigma0 from the map
+
+    # paper-pid cannot hold 1 ms: refused before the first step, exit 1
+    r = run("cosim", "--controller", "paper-pid", "--plant", p, "--t-end", "0.01",
+            "--dt", "0.001", "--out", tmp_path / "no.csv")
+    assert r.exit_code == 1 and "safe sample time" in r.output
+    assert not (tmp_path / "no.csv").exists()
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[to_controller]\nphi = "roll"\n')
+    r = run("cosim", "--controller", "paper-sat", "--plant", p, "--map", bad,
+            "--t-end", "0.01", "--dt", "0.001", "--out", tmp_path / "no.csv")
+    assert r.exit_code == 1 and "'roll' does not exist" in r.output and "theta_dot" in r.output
+
+
+def test_build_fmu_rejects_bad_input(tmp_path):
+    r = run("build-fmu", "--design", "no-such-design", "--out", tmp_path / "x.fmu")
+    assert r.exit_code != 0 and "no-such-design" in r.output
+    r = run("build-fmu", "--design", "paper-sat", "--out", tmp_path / "x.zip")
+    assert r.exit_code != 0 and ".fmu" in r.output

@@ -1,0 +1,148 @@
+"""The co-simulation master (toolbox.cosim) with the controller and plant FMUs (issue 4).
+
+Cross-checks: QPID.fmu + Quadrotor.fmu reproduce the in-process sampled-data
+loop (simulate_sampled) at the same sample time to 1e-6 on every state; a
+plant of foreign names and units is stabilised through a map file alone; the
+one-step delay of a delayed coupling costs the convergence of a loop that
+converges without it.
+"""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("fmpy")
+pytest.importorskip("pymoca")
+
+from fmu_qpid.controller import ImplicitPID  # noqa: E402
+from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0  # noqa: E402
+from fmu_qpid.slave import STATE_INPUTS  # noqa: E402
+from toolbox.controller_fmu import build_controller_fmu  # noqa: E402
+from toolbox.cosim import CosimError, CosimMap, cosimulate  # noqa: E402
+from toolbox.plant_fmu import build_plant_fmu  # noqa: E402
+from toolbox.simulate import Result, simulate_sampled  # noqa: E402
+
+pytestmark = pytest.mark.fmu
+
+MAPS = Path(__file__).resolve().parents[1] / "examples" / "maps"
+STATES = [n for n, _ in STATE_INPUTS]
+DT = 1e-3
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cosim")
+    return {"controller": build_controller_fmu("paper-sat", d / "QPID.fmu"),
+            "plant": build_plant_fmu(d / "Quadrotor.fmu", model="paper"),
+            "foreign": build_plant_fmu(d / "RotorInputPlant.fmu", model="rotor_input")}
+
+
+def section7_map(**extra):
+    start = {f"{n}_start": v for n, v in zip(STATES, SECTION7_SIGMA0)}
+    return CosimMap.from_dict({"plant": {"start": start,
+                                         "parameters": {"rk4_max_step": DT / 4}, **extra}})
+
+
+@pytest.mark.parametrize("controller", ["fmu", "in-process"])
+def test_cosim_reproduces_the_in_process_sampled_loop(fmus, controller):
+    """Same sample time, same RK4 substeps (4 per sample), constant d: agree to 1e-6."""
+    ctrl = fmus["controller"] if controller == "fmu" else "paper-sat"
+    d = dict(zip(("d_tau_phi", "d_tau_theta", "d_a_z", "d_tau_psi"), SECTION7_DISTURBANCE))
+    res = cosimulate(ctrl, fmus["plant"], t_end=2.0, dt=DT, cosim_map=section7_map(inputs=d))
+    ref = simulate_sampled(ImplicitPID("paper-sat"), SECTION7_SIGMA0, 2.0, DT,
+                           d=SECTION7_DISTURBANCE, substeps=4)
+    np.testing.assert_allclose(res.t, ref.t, atol=1e-12)
+    err = np.abs(res.states() - ref.states()).max(axis=0)
+    assert err.max() < 1e-6, dict(zip(STATES, err))
+    np.testing.assert_allclose(res["u1"], ref["u1"], atol=1e-6)
+    np.testing.assert_allclose(res["V"], ref["V"], atol=1e-6)
+    assert res["V"][-1] < 0.5 * res["V"][0]          # and it is a converging run
+    assert res.meta["unconnected_plant_inputs"] == []
+
+
+def test_paper_pid_is_refused_at_1ms_before_the_first_step(fmus, tmp_path):
+    pid_fmu = build_controller_fmu("paper-pid", tmp_path / "PID.fmu")
+    for ctrl in (pid_fmu, "paper-pid"):
+        with pytest.raises(CosimError, match=r"exceeds the controller's safe sample time 3\.58"):
+            cosimulate(ctrl, fmus["plant"], t_end=0.01, dt=DT, cosim_map=section7_map())
+
+
+def test_one_step_delay_destabilises_a_loop_that_converges_without_it(fmus):
+    """paper-sat at dt = 25 ms (safe sample time 32 ms): without delay V falls from 0.60
+    to ~0.16; with the plant holding the previous sample's command it never settles: V
+    swings between ~0.6 and ~1.1, leaving the certified set {V <= 1} again and again (a
+    limit cycle; the saturation bounds the gains, so it does not blow up)."""
+    runs = {c: cosimulate("paper-sat", fmus["plant"], t_end=8.0, dt=0.025,
+                          cosim_map=section7_map(), coupling=c)
+            for c in ("feedthrough", "delayed")}
+    V, Vd = runs["feedthrough"]["V"], runs["delayed"]["V"]
+    last = runs["feedthrough"].t > 6.0
+    assert V.max() == V[0] and V[last].max() < 0.25
+    assert Vd[last].max() > 1.0 and runs["delayed"]["outside_certificate"][last].any()
+    assert Vd[last].min() > 2 * V[last].max()
+
+
+def test_foreign_plant_is_stabilised_through_the_map_alone(fmus):
+    """Rotor speeds in, degrees out, other names: the map of examples/maps does it all,
+    and the trajectory is our plant's (the rotor speeds reproduce u1 and tau exactly
+    while no rotor is clipped)."""
+    res = cosimulate(fmus["controller"], fmus["foreign"], t_end=3.0, dt=DT,
+                     cosim_map=MAPS / "rotor_input_plant.toml")
+    ref = cosimulate("paper-sat", fmus["plant"], t_end=3.0, dt=DT, cosim_map=section7_map())
+    assert not res["saturated"].any()
+    np.testing.assert_allclose(res.states(), ref.states(), atol=1e-6)
+    np.testing.assert_allclose(np.deg2rad(res["roll_deg"]), res["phi"], atol=1e-12)
+    assert res["V"][-1] < 0.3 * res["V"][0]
+    assert np.abs(res["phi"]).max() < math.pi / 6 and np.abs(res["psi_dot"]).max() < 0.9
+
+
+def test_wiring_errors_fail_before_the_first_step_and_list_what_exists(fmus, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[to_controller]\nphi = "roll"\ntheta = { from = "pitch_deg", scale = 2 }\n'
+                   'psi = "rotor1_speed"\n[to_plant]\nrotor1_speed = "thrust"\n')
+    with pytest.raises(CosimError) as err:
+        cosimulate("paper-sat", fmus["foreign"], t_end=0.01, dt=DT, cosim_map=bad)
+    msg = str(err.value)
+    assert "source 'roll' does not exist" in msg and "roll_deg" in msg      # lists outputs
+    assert "'rotor1_speed' has causality 'input'; expected output" in msg
+    assert "source 'thrust' does not exist" in msg and "rotor_rpm_1" in msg
+    assert "controller inputs not connected: x, y, vx, vy" in msg            # required inputs
+    with pytest.raises(ValueError, match="sign = 2.0; expected"):
+        CosimMap.from_dict({"to_plant": {"u1": {"from": "u1", "sign": 2}}})
+    with pytest.raises(ValueError, match="unknown key.*'gain'"):
+        CosimMap.from_dict({"to_plant": {"u1": {"from": "u1", "gain": 2}}})
+    with pytest.raises(ValueError, match="unknown table"):
+        CosimMap.from_dict({"connections": {}})
+    with pytest.raises(CosimError, match="parameter 'mass' does not exist"):
+        cosimulate("paper-sat", fmus["foreign"], t_end=0.01, dt=DT,
+                   cosim_map=CosimMap.from_dict({"plant": {"parameters": {"mass": 1.0}}}))
+
+
+def test_plant_failure_is_reported_with_time_and_status(fmus):
+    """An infinite thrust (a scale that overflows) makes the plant refuse: the master
+    stops with the time and the status, and the host survives."""
+    m = CosimMap.from_dict({"to_plant": {"u1": {"from": "u1", "scale": 1e308}}})
+    with pytest.raises(CosimError, match=r"plant .*(setReal|doStep at t = 0 s).* error"):
+        cosimulate("paper-sat", fmus["plant"], t_end=0.01, dt=DT, cosim_map=m)
+
+
+def test_result_opens_with_fmpy_and_pandas(fmus, tmp_path):
+    pd = pytest.importorskip("pandas")
+    from fmpy.util import plot_result, read_csv
+
+    res = cosimulate(fmus["controller"], fmus["plant"], t_end=0.05, dt=DT,
+                     cosim_map=MAPS / "quadrotor.toml")
+    path = tmp_path / "result.csv"
+    res.to_csv(path)
+    traj = read_csv(str(path))
+    assert traj.dtype.names[0] == "time" and len(traj) == 51
+    np.testing.assert_allclose(traj["psi"], res["psi"], rtol=1e-11)
+    plot_result(traj, names=["z", "V"], filename=str(tmp_path / "result.png"))
+    assert (tmp_path / "result.png").stat().st_size > 0
+    df = pd.read_csv(path)
+    assert list(df.columns[:13]) == ["time", *STATES] and len(df) == 51
+    back = Result.from_csv(path)
+    np.testing.assert_allclose(back["u1"], res["u1"], rtol=1e-11)
+    assert "plant.x" not in res.signals                   # identical copies not repeated

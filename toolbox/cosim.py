@@ -1,0 +1,543 @@
+"""A fixed-step co-simulation master over fmpy's ``FMU2Slave``.
+
+``qpid cosim --controller QPID.fmu|NAME|design.json --plant PLANT.fmu
+[--map MAP.toml] --t-end T --dt DT --out result.csv`` runs :func:`cosimulate`.
+
+Timing rule (``coupling="feedthrough"``, the default), at every
+communication point t_k = t_0 + k dt:
+
+1. read the plant's outputs at t_k;
+2. set the controller's inputs from them (through the map);
+3. read the controller's outputs: the command evaluated at t_k from the
+   sample at t_k (the controller has direct feedthrough);
+4. set the plant's inputs from them;
+5. ``doStep(t_k, dt)`` on the controller, then on the plant: the command is
+   held constant (zero-order hold) over [t_k, t_k + dt].
+
+This is the sampled-data loop of :func:`toolbox.simulate.simulate_sampled`:
+no delay. ``coupling="delayed"`` reads the controller's outputs *before*
+holds over [t_k, t_k + dt] the command computed from the sample at t_{k-1}
+(the first one at t_0): a one-step delay, as a Jacobi-type exchange of
+outputs gives, which can destabilise a stiff loop that is stable without it.
+
+The map file (TOML) connects variables by name, with ``value = sign * scale *
+source + offset``::
+
+    [to_controller]              # controller input = f(plant output)
+    x   = "pos_north"            # a plain rename
+    phi = { from = "roll_deg", scale = 0.017453292519943295 }
+    [to_plant]                   # plant input = f(controller output)
+    omega_1 = { from = "rotor_rpm_1", scale = 0.10471975511965977 }
+    [plant.parameters]           # set before initialisation
+    mass = 0.6
+    [plant.start]                # start values (states, inputs, parameters)
+    z = -1.0
+    [plant.inputs]               # constant inputs (disturbances, ...)
+    d_z = 0.0
+    [controller.parameters]
+    integral = true
+    [setpoint]                   # constant references x_ref, y_ref, z_ref, psi_ref
+    z_ref = 0.0
+
+Whatever the map leaves out is connected by name: a controller input from
+the plant output of the same name, a plant input from the controller output
+of the same name. All 12 measured states of the controller must end up
+connected; a plant input left unconnected keeps its start value and is
+listed in the result's ``meta``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fmu_qpid.design import BUILTIN, Design
+from fmu_qpid.slave import STATE_INPUTS, ControllerAdapter
+
+from .simulate import Result
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+STATE_NAMES = tuple(n for n, _ in STATE_INPUTS)
+COUPLINGS = ("feedthrough", "delayed")
+
+
+class CosimError(RuntimeError):
+    """The co-simulation cannot start or a component failed during it."""
+
+
+# -- the map file ---------------------------------------------------------------
+@dataclass(frozen=True)
+class Connection:
+    """target = sign * scale * source + offset."""
+
+    source: str
+    target: str
+    scale: float = 1.0
+    offset: float = 0.0
+    sign: float = 1.0
+
+    def __call__(self, value: float) -> float:
+        return self.sign * self.scale * value + self.offset
+
+
+@dataclass(frozen=True)
+class CosimMap:
+    to_controller: tuple[Connection, ...] = ()
+    to_plant: tuple[Connection, ...] = ()
+    plant_parameters: Mapping[str, Any] = field(default_factory=dict)
+    plant_start: Mapping[str, Any] = field(default_factory=dict)
+    plant_inputs: Mapping[str, float] = field(default_factory=dict)
+    controller_parameters: Mapping[str, Any] = field(default_factory=dict)
+    setpoint: Mapping[str, float] = field(default_factory=dict)
+    source: str = "default (same names)"
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> CosimMap:
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise ValueError(f"map file {path}: {exc}") from None
+        return cls.from_dict(data, where=str(path))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "map") -> CosimMap:
+        allowed = {"to_controller", "to_plant", "plant", "controller", "setpoint"}
+        unknown = sorted(set(data) - allowed)
+        if unknown:
+            raise ValueError(f"{where}: unknown table(s) {unknown}; expected {sorted(allowed)}")
+        plant = dict(data.get("plant", {}))
+        bad = sorted(set(plant) - {"parameters", "start", "inputs"})
+        if bad:
+            raise ValueError(f"{where}: unknown key(s) {bad} in [plant]; "
+                             "expected parameters, start, inputs")
+        ctrl = dict(data.get("controller", {}))
+        bad = sorted(set(ctrl) - {"parameters"})
+        if bad:
+            raise ValueError(f"{where}: unknown key(s) {bad} in [controller]; expected parameters")
+        return cls(
+            to_controller=_connections(data.get("to_controller", {}), "to_controller", where),
+            to_plant=_connections(data.get("to_plant", {}), "to_plant", where),
+            plant_parameters=_scalars(plant.get("parameters", {}), "plant.parameters", where),
+            plant_start=_scalars(plant.get("start", {}), "plant.start", where),
+            plant_inputs=_scalars(plant.get("inputs", {}), "plant.inputs", where, real=True),
+            controller_parameters=_scalars(ctrl.get("parameters", {}), "controller.parameters",
+                                           where),
+            setpoint=_scalars(data.get("setpoint", {}), "setpoint", where, real=True),
+            source=where)
+
+
+def _scalars(table: Any, name: str, where: str, real: bool = False) -> dict[str, Any]:
+    if not isinstance(table, Mapping):
+        raise ValueError(f"{where}: [{name}] must be a table of name = value")
+    out = {}
+    for k, v in table.items():
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) if real else \
+            isinstance(v, (int, float, bool))
+        if not ok or (not isinstance(v, bool) and not math.isfinite(v)):
+            raise ValueError(f"{where}: {name}.{k} = {v!r}; expected a finite number"
+                             + ("" if real else " or a boolean"))
+        out[k] = v
+    return out
+
+
+def _connections(table: Any, name: str, where: str) -> tuple[Connection, ...]:
+    if not isinstance(table, Mapping):
+        raise ValueError(f"{where}: [{name}] must be a table of target = source")
+    out = []
+    for target, spec in table.items():
+        if isinstance(spec, str):
+            spec = {"from": spec}
+        if not isinstance(spec, Mapping) or "from" not in spec:
+            raise ValueError(f"{where}: {name}.{target} = {spec!r}; expected a source name or "
+                             "{ from = NAME, scale = .., offset = .., sign = +1|-1 }")
+        bad = sorted(set(spec) - {"from", "scale", "offset", "sign"})
+        if bad:
+            raise ValueError(f"{where}: {name}.{target} has unknown key(s) {bad}; "
+                             "expected from, scale, offset, sign")
+        vals = {}
+        for key in ("scale", "offset", "sign"):
+            if key in spec:
+                v = spec[key]
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                    raise ValueError(f"{where}: {name}.{target}.{key} = {v!r}; expected a number")
+                vals[key] = float(v)
+        if vals.get("sign", 1.0) not in (1.0, -1.0):
+            raise ValueError(f"{where}: {name}.{target}.sign = {vals['sign']}; expected +1 or -1")
+        if vals.get("scale", 1.0) == 0.0:
+            raise ValueError(f"{where}: {name}.{target}.scale = 0; a connection needs a scale != 0")
+        out.append(Connection(str(spec["from"]), str(target), **vals))
+    return tuple(out)
+
+
+# -- components -------------------------------------------------------------------
+@dataclass(frozen=True)
+class Var:
+    name: str
+    causality: str
+    type: str
+    unit: str | None = None
+
+
+class Component:
+    """A co-simulation component with variables addressed by name."""
+
+    kind = "component"
+    variables: dict[str, Var]
+
+    def names(self, causality: str) -> list[str]:
+        return [n for n, v in self.variables.items() if v.causality == causality]
+
+    def describe(self, causality: str) -> str:
+        names = self.names(causality)
+        return ", ".join(names) if names else "(none)"
+
+
+class FMUComponent(Component):
+    """An FMI 2.0 co-simulation FMU through fmpy's ``FMU2Slave``."""
+
+    kind = "FMU"
+
+    def __init__(self, path: str | Path, instance_name: str) -> None:
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise CosimError(f"{instance_name}: no FMU at {self.path}")
+        md = read_model_description(str(self.path))
+        if md.fmiVersion != "2.0" or md.coSimulation is None:
+            raise CosimError(f"{self.path.name}: expected an FMI 2.0 co-simulation FMU, found "
+                             f"FMI {md.fmiVersion} without co-simulation"
+                             if md.coSimulation is None else
+                             f"{self.path.name}: expected FMI 2.0, found FMI {md.fmiVersion}")
+        self.md = md
+        self.variables = {v.name: Var(v.name, v.causality, v.type, v.unit or v.declaredType and
+                                      getattr(v.declaredType, "unit", None))
+                          for v in md.modelVariables}
+        self._vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.messages: list[str] = []
+        self._unzip = extract(str(self.path))
+        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzip,
+                             modelIdentifier=md.coSimulation.modelIdentifier,
+                             instanceName=instance_name)
+        self.instance_name = instance_name
+
+        def log(env, name, status, category, message):
+            self.messages.append(message.decode("utf-8", "replace") if message else "")
+
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(log)
+        from fmpy.fmi2 import (
+            calloc,
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            free,
+        )
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:
+            from ctypes import byref
+
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(byref(self._callbacks))
+        except Exception:  # noqa: BLE001 - without the proxy, messages are unformatted
+            pass
+        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        self._alive = True
+
+    def _call(self, what: str, fn, *args):
+        try:
+            return fn(*args)
+        except Exception as exc:  # fmpy raises FMICallException on status > warning
+            status = getattr(exc, "status", None)
+            label = {2: "discard", 3: "error", 4: "fatal"}.get(status, str(status))
+            logged = "; ".join(m for m in self.messages[-5:] if m)
+            raise CosimError(f"{self.instance_name} ({self.path.name}): {what} returned "
+                             f"{label}" + (f" — {logged}" if logged else "")) from exc
+
+    def setup(self, start_time: float, parameters: Mapping[str, Any]) -> None:
+        self._call("setupExperiment", lambda: self.fmu.setupExperiment(startTime=start_time))
+        self.set_many(parameters)
+        self._call("enterInitializationMode", self.fmu.enterInitializationMode)
+        self._call("exitInitializationMode", self.fmu.exitInitializationMode)
+
+    def set_many(self, values: Mapping[str, Any]) -> None:
+        reals = [(self._vr[n], float(v)) for n, v in values.items()
+                 if self.variables[n].type == "Real"]
+        bools = [(self._vr[n], bool(v)) for n, v in values.items()
+                 if self.variables[n].type == "Boolean"]
+        ints = [(self._vr[n], int(v)) for n, v in values.items()
+                if self.variables[n].type in ("Integer", "Enumeration")]
+        if reals:
+            self._call("setReal", self.fmu.setReal, [r for r, _ in reals], [v for _, v in reals])
+        if bools:
+            self._call("setBoolean", self.fmu.setBoolean, [r for r, _ in bools],
+                       [v for _, v in bools])
+        if ints:
+            self._call("setInteger", self.fmu.setInteger, [r for r, _ in ints],
+                       [v for _, v in ints])
+
+    def get_many(self, names: Iterable[str]) -> dict[str, float]:
+        names = list(names)
+        out: dict[str, float] = {}
+        reals = [n for n in names if self.variables[n].type == "Real"]
+        if reals:
+            vals = self._call("getReal", self.fmu.getReal, [self._vr[n] for n in reals])
+            out.update(zip(reals, vals))
+        bools = [n for n in names if self.variables[n].type == "Boolean"]
+        if bools:
+            vals = self._call("getBoolean", self.fmu.getBoolean, [self._vr[n] for n in bools])
+            out.update((n, float(bool(v))) for n, v in zip(bools, vals))
+        ints = [n for n in names if self.variables[n].type in ("Integer", "Enumeration")]
+        if ints:
+            vals = self._call("getInteger", self.fmu.getInteger, [self._vr[n] for n in ints])
+            out.update((n, float(v)) for n, v in zip(ints, vals))
+        return out
+
+    def do_step(self, t: float, h: float) -> None:
+        self._call(f"doStep at t = {t:.9g} s (step {h:.6g} s)", self.fmu.doStep, t, h)
+
+    def close(self) -> None:
+        if self._alive:
+            self._alive = False
+            try:
+                self.fmu.terminate()
+            except Exception:  # noqa: BLE001 - a failed FMU may refuse to terminate
+                pass
+            self.fmu.freeInstance()
+
+
+class AdapterComponent(Component):
+    """The controller in-process: the same :class:`ControllerAdapter` the FMU runs."""
+
+    kind = "in-process"
+
+    def __init__(self, design: Design | str | Path, instance_name: str = "controller") -> None:
+        self.adapter = ControllerAdapter(design)
+        self.instance_name = instance_name
+        self.variables = {v.name: Var(v.name, v.causality, v.type, v.unit)
+                          for v in self.adapter.variables}
+
+    def setup(self, start_time: float, parameters: Mapping[str, Any]) -> None:
+        self.adapter.setup(start_time)
+        self.set_many(parameters)
+        try:
+            self.adapter.exit_initialization()
+        except ValueError as exc:
+            raise CosimError(f"controller parameters: {exc}") from None
+
+    def set_many(self, values: Mapping[str, Any]) -> None:
+        for n, v in values.items():
+            self.adapter.set(n, v)
+
+    def get_many(self, names: Iterable[str]) -> dict[str, float]:
+        out = {n: float(self.adapter.get(n)) for n in names}
+        msgs = self.adapter.drain_messages()
+        if msgs:
+            raise CosimError("controller: " + "; ".join(m for _, m in msgs))
+        return out
+
+    def do_step(self, t: float, h: float) -> None:
+        if not self.adapter.do_step(t, h):
+            raise CosimError("controller: doStep at t = {:.9g} s refused — {}".format(
+                t, "; ".join(m for _, m in self.adapter.drain_messages())))
+
+    def close(self) -> None:
+        pass
+
+
+def open_controller(spec: str | Path | Design) -> Component:
+    """An FMU path (``*.fmu``), a built-in design name or a design JSON."""
+    if isinstance(spec, Design):
+        return AdapterComponent(spec)
+    s = str(spec)
+    if s.endswith(".fmu"):
+        return FMUComponent(s, "controller")
+    if s in BUILTIN or s.endswith(".json"):
+        try:
+            return AdapterComponent(s)
+        except (OSError, ValueError) as exc:
+            raise CosimError(f"--controller {s!r}: {exc}") from None
+    raise CosimError(f"--controller {s!r}: expected a .fmu, a design .json or a built-in "
+                     f"design ({', '.join(BUILTIN)})")
+
+
+# -- checking the wiring ------------------------------------------------------------
+def default_map(plant: Component, controller: Component,
+                given: CosimMap | None = None) -> CosimMap:
+    """Complete ``given`` (or an empty map) with same-named connections.
+
+    A controller input that no connection targets is fed from the plant
+    output of the same name, if there is one; a plant input that is neither
+    targeted nor set constant is fed from the controller output of the same
+    name, if there is one.
+    """
+    m = given if given is not None else CosimMap()
+    p_out, c_out = set(plant.names("output")), set(controller.names("output"))
+    have_c = {c.target for c in m.to_controller}
+    have_p = {c.target for c in m.to_plant} | set(m.plant_inputs)
+    to_c = m.to_controller + tuple(Connection(n, n) for n in controller.names("input")
+                                   if n not in have_c and n in p_out)
+    to_p = m.to_plant + tuple(Connection(n, n) for n in plant.names("input")
+                              if n not in have_p and n in c_out)
+    return replace(m, to_controller=to_c, to_plant=to_p)
+
+
+def check_wiring(m: CosimMap, plant: Component, controller: Component) -> list[str]:
+    """Every problem of the map against the two components (empty: ready to run)."""
+    problems = []
+
+    def need(comp: Component, name: str, causalities: tuple[str, ...], role: str, what: str):
+        v = comp.variables.get(name)
+        if v is None:
+            problems.append(f"{role}: {what} {name!r} does not exist; the {role} has "
+                            f"{'/'.join(causalities)}s: "
+                            + "; ".join(comp.describe(c) for c in causalities))
+        elif v.causality not in causalities:
+            problems.append(f"{role}: {what} {name!r} has causality {v.causality!r}; expected "
+                            f"{' or '.join(causalities)} (the {role} has "
+                            f"{causalities[0]}s: {comp.describe(causalities[0])})")
+
+    for c in m.to_controller:
+        need(plant, c.source, ("output",), "plant", "source")
+        need(controller, c.target, ("input",), "controller", "target")
+    for c in m.to_plant:
+        need(controller, c.source, ("output",), "controller", "source")
+        need(plant, c.target, ("input",), "plant", "target")
+    for targets, role in ((m.to_controller, "controller"), (m.to_plant, "plant")):
+        seen = [c.target for c in targets]
+        dup = sorted({t for t in seen if seen.count(t) > 1})
+        if dup:
+            problems.append(f"{role} input(s) {dup} are driven by more than one connection")
+    for name in m.plant_parameters:
+        need(plant, name, ("parameter",), "plant", "parameter")
+    for name in m.plant_start:
+        if name not in plant.variables:
+            problems.append(f"plant: start value for {name!r}, which does not exist "
+                            f"(plant variables: {', '.join(plant.variables)})")
+    for name in m.plant_inputs:
+        need(plant, name, ("input",), "plant", "constant input")
+        if name in {c.target for c in m.to_plant}:
+            problems.append(f"plant input {name!r} is both connected and set constant")
+    for name in m.controller_parameters:
+        need(controller, name, ("parameter",), "controller", "parameter")
+    refs = {"x_ref", "y_ref", "z_ref", "psi_ref"}
+    for name in m.setpoint:
+        if name not in refs:
+            problems.append(f"setpoint {name!r}: expected one of {sorted(refs)}")
+    connected = {c.target for c in m.to_controller}
+    missing = [n for n in STATE_NAMES if n not in connected]
+    if missing:
+        problems.append(
+            f"controller inputs not connected: {', '.join(missing)} (all 12 measured states are "
+            f"required); the plant has outputs: {plant.describe('output')} — add them to "
+            "[to_controller] in a map file")
+    if not m.to_plant:
+        problems.append("nothing drives the plant: no controller output is connected to a plant "
+                        f"input (controller outputs: {controller.describe('output')}; plant "
+                        f"inputs: {plant.describe('input')}) — add [to_plant] to a map file")
+    return problems
+
+
+# -- the master -----------------------------------------------------------------------
+def cosimulate(controller: str | Path | Design | Component, plant: str | Path | Component, *,
+               t_end: float, dt: float, cosim_map: CosimMap | str | Path | None = None,
+               t_start: float = 0.0, coupling: str = "feedthrough") -> Result:
+    """Fixed-step co-simulation of a controller and a plant (timing in the module doc).
+
+    Returns a :class:`toolbox.simulate.Result` sampled at the communication
+    points: the 12 states as the controller received them (canonical names),
+    the controller's outputs, and the plant's outputs (``plant.NAME`` when the
+    name is taken). Raises :class:`CosimError` before the first step when the
+    wiring is wrong, and with the time and status when a component fails.
+    """
+    if coupling not in COUPLINGS:
+        raise ValueError(f"coupling = {coupling!r}; expected one of {COUPLINGS}")
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt = {dt!r}; expected a communication step > 0")
+    if not (math.isfinite(t_end) and t_end > t_start):
+        raise ValueError(f"t_end = {t_end!r}; expected a time after t_start = {t_start}")
+    n = int(round((t_end - t_start) / dt))
+    if abs(n * dt - (t_end - t_start)) > 1e-9 * max(1.0, t_end):
+        raise ValueError(f"t_end - t_start = {t_end - t_start} is not a whole number of "
+                         f"steps dt = {dt}")
+    owned = []
+    try:
+        ctrl = controller if isinstance(controller, Component) else open_controller(controller)
+        if ctrl is not controller:
+            owned.append(ctrl)
+        plnt = plant if isinstance(plant, Component) else FMUComponent(plant, "plant")
+        if plnt is not plant:
+            owned.append(plnt)
+        if cosim_map is None or isinstance(cosim_map, CosimMap):
+            m = default_map(plnt, ctrl, cosim_map)
+        else:
+            m = default_map(plnt, ctrl, CosimMap.from_toml(cosim_map))
+        problems = check_wiring(m, plnt, ctrl)
+        if problems:
+            raise CosimError(f"the co-simulation cannot start ({m.source}):\n  - "
+                             + "\n  - ".join(problems))
+        safe = ctrl.get_many(["safe_dt"])["safe_dt"] if "safe_dt" in ctrl.variables else 0.0
+        if safe > 0 and dt > safe * (1 + 1e-9):
+            raise CosimError(f"dt = {dt:.6g} s exceeds the controller's safe sample time "
+                             f"{safe:.6g} s; the controller refuses it (choose dt <= {safe:.6g})")
+        return _run(m, ctrl, plnt, t_start, dt, n, coupling)
+    finally:
+        for comp in owned:
+            comp.close()
+
+
+def _run(m: CosimMap, ctrl: Component, plant: Component, t0: float, dt: float, n: int,
+         coupling: str) -> Result:
+    wall = time.perf_counter()
+    driven = {c.target for c in m.to_plant} | set(m.plant_inputs)
+    unconnected = [p for p in plant.names("input") if p not in driven]
+    plant.setup(t0, {**m.plant_start, **m.plant_parameters, **m.plant_inputs})
+    ctrl.setup(t0, dict(m.controller_parameters))
+    if m.setpoint:
+        ctrl.set_many(dict(m.setpoint))
+
+    p_out = plant.names("output")
+    c_out = ctrl.names("output")
+    names_c = list(STATE_NAMES) + [x for x in c_out if x not in STATE_NAMES]
+    same = {c.source for c in m.to_controller
+            if c.source == c.target and (c.scale, c.offset, c.sign) == (1.0, 0.0, 1.0)}
+    p_rec = [x for x in p_out if x not in same]   # (identical copies are not recorded twice)
+    names_p = [x if x not in names_c else f"plant.{x}" for x in p_rec]
+    rows = np.empty((n + 1, len(names_c) + len(names_p)))
+    previous = None  # the command of sample k-1 (delayed coupling)
+    for k in range(n + 1):
+        t = t0 + k * dt
+        y = plant.get_many(p_out)
+        received = {c.target: c(y[c.source]) for c in m.to_controller}
+        ctrl.set_many(received)
+        u = ctrl.get_many(c_out)
+        rows[k, :12] = [received[x] for x in STATE_NAMES]
+        rows[k, 12:len(names_c)] = [u[x] for x in names_c[12:]]
+        rows[k, len(names_c):] = [y[x] for x in p_rec]
+        if k == n:
+            break
+        held = previous if coupling == "delayed" and previous is not None else u
+        previous = u
+        plant.set_many({c.target: c(held[c.source]) for c in m.to_plant})
+        ctrl.do_step(t, dt)
+        plant.do_step(t, dt)
+    t = t0 + dt * np.arange(n + 1)
+    signals = {name: rows[:, i] for i, name in enumerate(names_c + names_p)}
+    meta = {"mode": "cosim", "dt": dt, "coupling": coupling,
+            "controller": getattr(ctrl, "path", None) and str(ctrl.path) or ctrl.kind,
+            "plant": str(getattr(plant, "path", plant.kind)), "map": m.source,
+            "unconnected_plant_inputs": unconnected,
+            "wall_time_s": time.perf_counter() - wall}
+    return Result(t, signals, meta)
