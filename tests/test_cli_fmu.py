@@ -55,3 +55,15 @@ def test_build_fmu_rejects_bad_input(tmp_path):
     assert r.exit_code != 0 and "no-such-design" in r.output
     r = run("build-fmu", "--design", "paper-sat", "--out", tmp_path / "x.zip")
     assert r.exit_code != 0 and ".fmu" in r.output
+
+
+def test_demo_cosimulation_step(tmp_path, capsys):
+    """The co-simulation part of `qpid demo` agrees with the in-process loop."""
+    import re
+
+    from toolbox.cli import _demo_cosim
+
+    _demo_cosim(tmp_path)
+    out = capsys.readouterr().out
+    err = float(re.search(r"max \|state - in-process\| = ([0-9.e+-]+)", out).group(1))
+    assert err < 1e-6 and (tmp_path / "cosim.csv").is_file()

@@ -265,7 +265,8 @@ def _reproduce(out_dir, design_arg, jobs, q_sweep) -> None:
               type=click.Path(file_okay=False))
 @click.option("--jobs", default=2, show_default=True)
 def demo(out_dir, jobs) -> None:
-    """The main job: certify the paper's gains and reproduce Section 7 into --out."""
+    """The main job: certify the paper's gains, reproduce Section 7 into --out, and
+    co-simulate the controller FMU with the plant FMU (into --out/cosim)."""
     from toolbox.lmi import certify as run_certify
 
     d = load_design("paper-pid")
@@ -273,6 +274,34 @@ def demo(out_dir, jobs) -> None:
     click.echo(f"paper-pid: certified for gamma = {cert.gamma} (min margin {cert.min_margin:.3g}); "
                f"safe sample time {d.safe_dt:.3g} s over V in {d.sample_time['V_range']}")
     _reproduce(out_dir, None, jobs, True)
+    _demo_cosim(Path(out_dir) / "cosim")
+
+
+def _demo_cosim(out: Path) -> None:
+    """Build both FMUs, co-simulate them, and compare with the in-process sampled loop."""
+    try:
+        from toolbox.controller_fmu import build_controller_fmu
+        from toolbox.cosim import cosimulate
+        from toolbox.plant_fmu import build_plant_fmu
+    except ImportError as exc:  # pragma: no cover - the fmi extra is missing
+        _notice(f"co-simulation skipped: {exc} (pip install 'fmu-qpid[fmi]')")
+        return
+    from fmu_qpid.controller import ImplicitPID
+    from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
+    from toolbox.simulate import simulate_sampled
+
+    out.mkdir(parents=True, exist_ok=True)
+    ctrl = build_controller_fmu("paper-sat", out / "QPID.fmu")
+    plant = build_plant_fmu(out / "Quadrotor.fmu", model="paper")
+    maps = Path(__file__).resolve().parents[1] / "examples" / "maps" / "quadrotor.toml"
+    res = cosimulate(ctrl, plant, t_end=5.0, dt=1e-3, cosim_map=maps)
+    res.to_csv(out / "cosim.csv")
+    ref = simulate_sampled(ImplicitPID("paper-sat"), SECTION7_SIGMA0, 5.0, 1e-3,
+                           d=SECTION7_DISTURBANCE, substeps=4)
+    err = float(np.abs(res.states() - ref.states()).max())
+    click.echo(f"co-simulation QPID.fmu + Quadrotor.fmu (paper-sat, 1 ms, 5 s, fmpy): "
+               f"V {res['V'][0]:.3f} -> {res['V'][-1]:.3f}, max |state - in-process| = "
+               f"{err:.1e}; wrote {out}/cosim.csv in {res.meta['wall_time_s']:.2f} s")
 
 
 @main.command("build-fmu")
