@@ -89,9 +89,9 @@ def main() -> None:
             walls = []
             for _ in range(3):
                 t0 = time.perf_counter()
-                SCENARIOS[name].run()
+                res = SCENARIOS[name].run()
                 walls.append(time.perf_counter() - t0)
-            loops.append((name, statistics.median(walls)))
+            loops.append((name, statistics.median(walls), res.meta["nfev"]))
 
     print(f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}, "
           f"numpy {np.__version__}")
@@ -101,8 +101,12 @@ def main() -> None:
     for label, t in rows:
         print(f"| {label} | {t * 1e6:.2f} µs |")
     print(f"| ratio implicit step / LQR step | {t_step / t_lqr:.1f} |")
-    for name, w in loops:
-        print(f"| 6 s continuous closed loop, scenario {name} (rtol 1e-6) | {w:.2f} s |")
+    # (the number of right-hand sides moves by ~10 % with round-off: a relative
+    # change of 1e-15 in ubar changes LSODA's steps; the trajectory stays within
+    # the integration tolerance)
+    for name, w, nfev in loops:
+        print(f"| 6 s continuous closed loop, scenario {name} (rtol 1e-6; {nfev} right-hand sides) "
+              f"| {w:.2f} s |")
 
 
 if __name__ == "__main__":

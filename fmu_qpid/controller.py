@@ -12,18 +12,45 @@ the cancellation of Eq. (37) still holds, in K_I's denominator too.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, NamedTuple, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from .design import Design, load_design
 from .dynamics import rotor_speeds_list
-from .homogeneous import ImplicitLyapunov
+from .homogeneous import ImplicitLyapunov, _quadratic_forms
 from .params import QuadrotorParams
 
 #: sigma indices of the setpoint channels x, y, z, psi.
 SETPOINT_INDEX = (0, 1, 6, 7)
+
+_tuple_new = tuple.__new__  # NamedTuple(...) without its Python-level __new__ (same object)
+_FLOAT = np.dtype(float)
+
+
+def _dilation_kernel(w_max: int, n_out: int, skip: int = 0):
+    """A function (a, lam) -> (sum_{w=1..w_max} lam^w a[skip + (w_max - w) n_out + i], i < n_out).
+
+    With the columns of a matrix M grouped by weight, M D_r(lam) zeta =
+    sum_w lam^w (M_w zeta_w): the parts M_w zeta_w are linear in zeta (one
+    mat-vec before V is known) and the dilation of Eq. (28) is a polynomial in
+    lam, evaluated here by Horner, unrolled, on Python floats.
+    """
+    names = [f"a{k}" for k in range(w_max * n_out)]
+    outs = []
+    for i in range(n_out):
+        expr = f"a{i}"
+        for w in range(1, w_max):
+            expr = f"({expr})*lam + a{w * n_out + i}"
+        outs.append(f"({expr})*lam")
+    src = (f"def dilate(a, lam):\n"
+           f"    {', '.join(names)}, = a[{skip}:]\n"
+           f"    return ({', '.join(outs)},)\n")
+    ns: dict = {}
+    exec(src, ns)  # noqa: S102 - the source is built above from three ints
+    return ns["dilate"]
 
 
 class LawOutput(NamedTuple):
@@ -79,7 +106,7 @@ class ControllerState:
                 "t": self.t, "V": self.V, "V_prev": self.V_prev}
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "ControllerState":
+    def from_dict(cls, d: Mapping[str, Any]) -> ControllerState:
         def vec(key):
             v = tuple(float(x) for x in d.get(key, (0.0,) * 4))
             if len(v) != 4 or not all(map(math.isfinite, v)):
@@ -142,14 +169,31 @@ class ImplicitPID:
             raise ValueError(f"ki_denominator = {ki_denominator!r}; expected 'saturated' or 'implicit'")
         self.ki_denominator = ki_denominator
         self.params = params if params is not None else d.design_spec().params
-        self.lyapunov = ImplicitLyapunov(d.P, d.weights)
-        # One mat-vec gives K y and P y.
-        self._KP = np.vstack([d.K, d.P])
-        self._weights = d.weights.tolist()
-        self._w_arr = d.weights.copy()
+        self.lyapunov = lyap = ImplicitLyapunov(d.P, d.weights)
         self._iq = 1.0 / d.q
-        self._bscale = d.input_scaling.tolist()
         self._state = ControllerState()
+        r = d.weights
+        # Fast path (integer weights, the paper's (4,4,3,3,2,...,1) among them):
+        # two mat-vecs give the coefficients c_k = zeta^T W_k zeta of the V
+        # polynomial and, per weight w, the parts K_w zeta_w and b P_w zeta_w of
+        # K y and of B^T P y (rows 9..12 of P y scaled by B's diagonal b): y =
+        # D_r(1/V) zeta enters through powers of 1/V only, after the solve.
+        self._forms = None
+        w_max = int(r.max())
+        if lyap._poly is not None and np.all(r == np.round(r)) and w_max <= 16:
+            M = np.vstack([d.K, d.input_scaling[:, None] * d.P[8:12]])  # (8, 12)
+            lin = np.zeros((w_max, 8, 12))  # lin[w_max - w] = M_w (columns of weight w)
+            for j, w in enumerate(r.astype(int)):
+                lin[w_max - w, :, j] = M[:, j]
+            self._n_c = lyap._Wk.shape[0]
+            self._forms = _quadratic_forms(lyap._Wk, lin.reshape(-1, 12))
+            self._dilate = _dilation_kernel(w_max, 8, self._n_c)
+        # any weights (and zeta arrays other than float, shape (12,)): y = D_r(1/V) zeta,
+        # then one mat-vec gives K y and P y
+        self._KP = np.vstack([d.K, d.P])
+        self._weights = r.tolist()
+        self._w_arr = r.copy()
+        self._bscale = d.input_scaling.tolist()
 
     # -- state ----------------------------------------------------------------
     def reset(self) -> None:
@@ -192,6 +236,45 @@ class ImplicitPID:
             V0: float | None = None) -> LawOutput:
         """Evaluate Eq. (30)/(53) at zeta (list or array, shape (12,)); pure."""
         za = zeta if isinstance(zeta, np.ndarray) else np.array(zeta, dtype=float)
+        zI0, zI1, zI2, zI3 = zeta_I.tolist() if isinstance(zeta_I, np.ndarray) else zeta_I
+        if self._forms is None or za.dtype is not _FLOAT or za.shape != (12,):
+            return self._law_general(za, (zI0, zI1, zI2, zI3), V0)
+        lyap = self.lyapunov
+        # c_k0..c_k1 of y^T P y = sum_k c_k lam^k (Eq. 27), then the linear parts
+        forms = self._forms(za)
+        c = forms[:self._n_c]
+        out = lyap._warm_halley(c, V0) or lyap._solve_poly(c, V0)
+        V, slope = lyap._solve_normalised(za) if out is None else out
+        sat = self.saturation
+        if sat is not None:
+            Vu = min(max(V, sat[0]), sat[1])
+        elif self.V_floor is not None:
+            Vu = max(V, self.V_floor)
+        else:
+            Vu = V
+        if V == 0.0:  # zeta = 0 exactly: no error, no integration (whatever the floor)
+            return _tuple_new(LawOutput, ((zI0, zI1, zI2, zI3), (0.0, 0.0, 0.0, 0.0), 0.0, 0.0))
+        lam = 1.0 / Vu
+        # K y and b * (P y)[8:12] at y = D_r(lam) zeta
+        k0, k1, k2, k3, p0, p1, p2, p3 = self._dilate(forms, lam)
+        ub = (k0 + zI0, k1 + zI1, k2 + zI2, k3 + zI3)
+        if not self.integral:
+            return _tuple_new(LawOutput, (ub, (0.0, 0.0, 0.0, 0.0), V, Vu))
+        if Vu == V or sat is None or self.ki_denominator == "implicit":
+            # (the V floor of an unsaturated law is a numerical device: it
+            # changes the gain only, K_I keeps Theorem 2's implicit V)
+            den = slope  # y^T (PH+HP) y from the Newton iteration, y^T P y = 1
+        else:
+            # y^T (PH + HP) y at y = D_r(lam) zeta: sum_k k c_k lam^k
+            den = lyap._slope_sum(c, lam)
+            if not 0.0 < den < math.inf:  # under- or overflow at extreme scales
+                return self._law_general(za, (zI0, zI1, zI2, zI3), V0)
+        g = -self._iq / den
+        return _tuple_new(LawOutput, (ub, (g * p0, g * p1, g * p2, g * p3), V, Vu))
+
+    def _law_general(self, za: np.ndarray, zI: tuple[float, float, float, float],
+                     V0: float | None) -> LawOutput:
+        """:meth:`law` for any weights: y = D_r(1/V) zeta, then K y and P y."""
         V, slope = self.lyapunov.solve(za, V0)
         if self.saturation is not None:
             Vu = min(max(V, self.saturation[0]), self.saturation[1])
@@ -199,9 +282,8 @@ class ImplicitPID:
             Vu = max(V, self.V_floor)
         else:
             Vu = V
-        zI = list(zeta_I)
         if V == 0.0:  # zeta = 0 exactly: no error, no integration (whatever the floor)
-            return LawOutput((zI[0], zI[1], zI[2], zI[3]), (0.0, 0.0, 0.0, 0.0), 0.0, 0.0)
+            return LawOutput(zI, (0.0, 0.0, 0.0, 0.0), 0.0, 0.0)
         lam = 1.0 / Vu
         y = za * lam ** self._w_arr
         out = self._KP.dot(y).tolist()
@@ -210,8 +292,6 @@ class ImplicitPID:
             return LawOutput(ub, (0.0, 0.0, 0.0, 0.0), V, Vu)
         Py = out[4:]
         if Vu == V or self.saturation is None or self.ki_denominator == "implicit":
-            # (the V floor of an unsaturated law is a numerical device: it
-            # changes the gain only, K_I keeps Theorem 2's implicit V)
             den = slope  # y^T (PH+HP) y from the Newton iteration, y^T P y = 1
         else:
             den = 2.0 * math.fsum(p * r * yi for p, r, yi in zip(Py, self._weights, y.tolist()))
@@ -239,6 +319,7 @@ class ImplicitPID:
         """
         if not math.isfinite(t):
             raise ValueError(f"t = {t!r}; expected a finite time")
+        t = float(t)  # (a numpy scalar would make all the float arithmetic below slower)
         zeta = self.zeta(sigma, setpoint)
         st = self._state
         zI = st.zeta_I
@@ -249,8 +330,19 @@ class ImplicitPID:
                                  "restore a saved state to roll back")
             zd = st.zeta_I_dot
             zI = (zI[0] + h * zd[0], zI[1] + h * zd[1], zI[2] + h * zd[2], zI[3] + h * zd[3])
-        out = self.law(zeta, zI, st.warm_start())
-        u1, tau, rpm, sat = self.physical(out.ubar, float(sigma[4]), float(sigma[5]))
-        V_new = out.V if out.V > 0 else st.V
-        self._state = ControllerState(zI, out.zeta_I_dot, float(t), V_new, st.V)
-        return Command(float(t), out.ubar, u1, tau, rpm, out.V, out.V_used, out.V > 1.0, sat)
+        # st.warm_start(), inline
+        V, Vp = st.V, st.V_prev
+        V0 = V if V is None or Vp is None else min(max(2.0 * V - Vp, 0.5 * V), 2.0 * V)
+        ub, zdot, V_law, V_used = self.law(zeta, zI, V0)
+        # self.physical(ub, phi, theta), inline; zeta[4:6] = sigma[4:6] = (phi, theta)
+        p = self.params
+        u1 = p.mass * (ub[2] + p.g) / (math.cos(zeta[4]) * math.cos(zeta[5]))
+        rpm, sat = rotor_speeds_list(u1, ub[0], ub[1], ub[3], p)
+        # the new state (in place: self.state hands out copies only)
+        st.zeta_I, st.zeta_I_dot, st.t = zI, zdot, t
+        if V_law > 0:
+            st.V, st.V_prev = V_law, V
+        else:
+            st.V_prev = V
+        return _tuple_new(Command, (t, ub, u1, (ub[0], ub[1], ub[3]), tuple(rpm), V_law, V_used,
+                                    V_law > 1.0, sat))

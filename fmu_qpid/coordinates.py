@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: Homogeneity weights r_i in sigma order (Eq. 28): D_r(lam) = diag(lam**r_i).
@@ -59,7 +61,8 @@ def from_zeta_frame(v: np.ndarray, psi: float | np.ndarray) -> np.ndarray:
 def transform(psi: float) -> np.ndarray:
     """T(psi) of Eq. (23), shape (12, 12)."""
     T = np.eye(12)
-    Rt = rotation(psi).T
-    T[0:2, 0:2] = Rt
-    T[2:4, 2:4] = Rt
+    s, c = math.sin(psi), math.cos(psi)  # (floats: cheaper than rotation(psi).T)
+    T[0, 0] = T[1, 1] = T[2, 2] = T[3, 3] = s    # R^T = [[s, -c], [c, s]]
+    T[0, 1] = T[2, 3] = -c
+    T[1, 0] = T[3, 2] = c
     return T

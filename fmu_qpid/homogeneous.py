@@ -34,29 +34,124 @@ _MAX_ITER = 200
 _HALLEY_TOL = 2e-5
 
 
-def _horner_sums(k0: int, k1: int):
-    """A function (c, x) -> (sum c_k x^k, sum k c_k x^k, sum k^2 c_k x^k), k0..k1.
+def _horner_source(d: int, second: bool = True) -> list[str]:
+    """Source lines: q = sum_{j<=d} a_j x^j, dq = q'(x) and hq = q''(x)/2 by Horner.
 
-    Generated once per exponent range with the Horner scheme unrolled and the
-    coefficients in locals: in CPython a loop (or indexing) over seven
-    coefficients costs more than the arithmetic.
+    The three recurrences run together (hq <- hq x + dq, dq <- dq x + q,
+    q <- q x + a_j, in this order), unrolled, with the coefficients a0..ad in
+    locals: in CPython a loop (or indexing) over seven coefficients costs more
+    than the arithmetic. Terms that are still zero are left out; hq only if
+    ``second``.
     """
-    ks = list(range(k0, k1 + 1))
-    names = [f"c{k}" for k in ks]
+    lines = [f"q = a{d}"]
+    for j in range(d - 1, -1, -1):
+        if second and j <= d - 3:
+            lines.append("hq = hq*x + dq")
+        elif second and j == d - 2:
+            lines.append("hq = dq")
+        lines.append("dq = dq*x + q" if j <= d - 2 else "dq = q")
+        lines.append(f"q = q*x + a{j}")
+    if d < 1:
+        lines.append("dq = 0.0")
+    if second and d < 2:
+        lines.append("hq = 0.0")
+    return lines
 
-    def horner(mult):
-        expr = f"{mult(k1)}*c{k1}"
-        for k in range(k1 - 1, k0 - 1, -1):
-            expr = f"({expr})*x + {mult(k)}*c{k}"
-        return expr
-    src = (f"def sums(c, x):\n"
-           f"    {', '.join(names)}, = c\n"
-           f"    xk0 = x**{k0}\n"
-           f"    return (({horner(lambda k: 1)})*xk0, ({horner(lambda k: k)})*xk0, "
-           f"({horner(lambda k: k * k)})*xk0)\n")
-    ns: dict = {}
-    exec(src, ns)  # noqa: S102 - the source is built above from two ints
-    return ns["sums"]
+
+def _poly_kernels(k0: int, k1: int, halley_tol: float, lnV_max: float):
+    """Three functions of the coefficients c = [c_k0, ..., c_k1] (a list of floats)
+    of f(s) = sum_k c_k e^{ks} = y^T P y, y = D_r(e^s) zeta (Eq. 27), with
+    x = e^s = 1/V and f = x^k0 q(x), q(x) = sum_j c_{k0+j} x^j:
+
+    ``log_derivatives(c, s)``: (g, d1, d2) = (ln f, (ln f)', (ln f)'') at s,
+    or None where f <= 0; with u = x q'/q and w = x^2 q''/q,
+    ln f = k0 s + ln q, (ln f)' = k0 + u and (ln f)'' = u + w - u^2.
+
+    ``warm_halley(c, V0)``: up to three unguarded Halley steps on ln f from a
+    warm start s = -ln V0, the evaluation inlined; (V, slope) when the steps
+    shrink cubically below ``halley_tol``, else None (no V0 or one outside
+    (1e-25, 1e25), a poor start, f <= 0, overflow, a root with |ln V| >
+    ``lnV_max``): the bracketed iteration (:meth:`ImplicitLyapunov._solve_poly`)
+    takes over. The slope is d1 at the last iterate moved to the root by
+    d2 * step, as in :meth:`ImplicitLyapunov._newton_poly`.
+
+    ``slope_sum(c, x)``: sum_k k c_k x^k = x^k0 (k0 q + x q'), i.e.
+    y^T (PH + HP) y at lam = x.
+    """
+    d = k1 - k0
+    unpack = f"{', '.join(f'a{j}' for j in range(d + 1))}, = c"
+
+    def block(lines: list[str], n: int) -> str:
+        return "".join(" " * n + line + "\n" for line in lines)
+
+    evaluate = _horner_source(d) + [
+        "if not q > 0.0:",
+        "    return None",
+        "u = x*dq/q",
+        f"g = {float(k0)!r}*s + log(q)",  # (float literals: CPython's fast float ops)
+        f"d1 = {float(k0)!r} + u",
+        "d2 = u + 2.0*x*x*hq/q - u*u",
+    ]
+    src = ("def log_derivatives(c, s):\n"
+           + block([unpack, "x = exp(s)"] + evaluate + ["return g, d1, d2"], 4)
+           + "\ndef warm_halley(c, V0):\n"
+           + block(["if V0 is None or not 1e-25 < V0 < 1e25:",
+                    "    return None",
+                    unpack,
+                    "s = -log(V0)",
+                    "step_prev = inf",
+                    "try:",
+                    "    for _ in range(3):",
+                    "        x = exp(s)"], 4)
+           + block(evaluate + [
+               "den = 2.0*d1*d1 - g*d2",
+               "if not den > 0.0:",
+               "    return None",
+               "step = -2.0*g*d1/den",
+               "s += step",
+               "a = abs(step)",
+               f"if a < {halley_tol!r} and a < 0.5*step_prev:",
+               f"    return (exp(-s), d1 + d2*step) if abs(s) <= {lnV_max!r} else None",
+               "step_prev = a"], 12)
+           + block(["except (OverflowError, ValueError):",
+                    "    return None",
+                    "return None"], 4)
+           + "\ndef slope_sum(c, x):\n"
+           + block([unpack] + _horner_source(d, second=False)
+                   + [f"return x**{k0} * ({float(k0)!r}*q + x*dq)"], 4))
+    ns: dict = {"exp": math.exp, "log": math.log, "inf": math.inf}
+    exec(src, ns)  # noqa: S102 - the source is built above from integers and floats
+    return ns["log_derivatives"], ns["warm_halley"], ns["slope_sum"]
+
+
+def _quadratic_forms(A: np.ndarray, L: np.ndarray | None = None):
+    """A function z -> [z^T A_0 z, ..., z^T A_{m-1} z, (L z)_0, ..., (L z)_{p-1}] (floats).
+
+    A has shape (m, n, n), L shape (p, n); z must be a float array of shape
+    (n,). Two BLAS calls and no temporaries: the first writes the rows
+    M_k = z^T A_k into the head of a scratch matrix R = [M; L], the second is
+    R z. (Here a numpy call costs ~1 us, more than the arithmetic; a reshape,
+    a slice or a second ``tolist`` each cost nearly as much.) Scratch matrices
+    are borrowed from a pool, so concurrent calls from several threads never
+    share one (list.pop and list.append are atomic).
+    """
+    m, n, _ = A.shape
+    # W[i, k n + j] = A_k[i, j]: z.dot(W) is M flattened row by row
+    W = np.ascontiguousarray(np.transpose(A, (1, 0, 2)).reshape(n, m * n))
+    L = np.zeros((0, n)) if L is None else np.array(L, dtype=float)
+    pool: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def forms(z: np.ndarray) -> list[float]:
+        try:
+            R, head = pool.pop()
+        except IndexError:
+            R = np.vstack([np.zeros((m, n)), L])
+            head = R.reshape(-1)[:m * n]
+        z.dot(W, head)
+        out = R.dot(z).tolist()
+        pool.append((R, head))
+        return out
+    return forms
 
 
 class ImplicitLyapunov:
@@ -106,22 +201,22 @@ class ImplicitLyapunov:
         self._W = np.stack([np.where(sums == e, P, 0.0).ravel() for e in self.exponents])
         self._exps = self.exponents.tolist()
         self._n = n
+        self._shape = (n,)
         # Integer exponents (every integer weight vector): Horner on a polynomial
-        # in lam, coefficients zeta^T W3_k zeta from two mat-vecs.
+        # in lam, coefficients zeta^T W_k zeta from two mat-vecs.
         self._poly: int | None = None
         if np.all(self.exponents == np.round(self.exponents)):
             k0, k1 = int(self.exponents[0]), int(self.exponents[-1])
-            W3 = np.zeros((n, n, k1 - k0 + 1))
-            for i in range(n):
-                for j in range(n):
-                    W3[i, j, int(sums[i, j]) - k0] = P[i, j]
-            self._W3 = np.ascontiguousarray(W3.reshape(n, -1))
+            #: W_k: the entries P_ij with r_i + r_j = k, k = k0..k1; c_k = zeta^T W_k zeta
+            self._Wk = np.stack([np.where(sums == k, P, 0.0) for k in range(k0, k1 + 1)])
+            self._coefficients = _quadratic_forms(self._Wk)
             self._poly = k0
-            self._sums = _horner_sums(k0, k1)
             # Accept the fast path's root only for |ln V| <= this: then a term
             # P_ij zeta_i zeta_j lost to underflow (< 1e-292) weighs < 1e-92 at
             # the root, and lam^k cannot overflow.
             self._poly_lnV_max = math.log(1e200) / max(k1, 1)
+            self._log_derivatives, self._warm_halley, self._slope_sum = _poly_kernels(
+                k0, k1, _HALLEY_TOL, self._poly_lnV_max)
 
     # -- scalar ---------------------------------------------------------------
     def __call__(self, zeta: np.ndarray, V0: float | None = None) -> float:
@@ -135,32 +230,43 @@ class ImplicitLyapunov:
         Eq. (31); it comes out of the Newton iteration for free.
         """
         zeta = np.asarray(zeta, dtype=float)
-        if zeta.shape != self.weights.shape:
+        if zeta.shape != self._shape:
             raise ValueError(f"zeta has shape {zeta.shape}; expected {self.weights.shape}")
         if self._poly is not None:
             # Fast path: integer exponents, raw coefficients, polynomial in lam.
             # (for |zeta| beyond ~1e150 numpy warns of overflow here and the
             # normalised path below takes over)
-            c = zeta.dot(zeta.dot(self._W3).reshape(self._n, -1)).tolist()
-            if V0 is not None and 1e-25 < V0 < 1e25:
-                out = self._warm_halley(c, -math.log(V0))
-                if out is not None:
-                    return out
-            try:
-                csum = math.fsum(c)
-            except (ValueError, OverflowError):  # inf - inf, or overflow, in fsum
-                csum = math.nan
-            if math.isfinite(csum) and csum > 0.0:
-                # The root lies between -ln(csum)/mu_max and -ln(csum)/mu_min.
-                g0 = math.log(csum)
-                b1, b2 = -g0 / self.mu_min, -g0 / self.mu_max
-                s0 = b1  # cold start: coarse; the bracket fixes it
-                if V0 is not None and V0 > 0.0 and math.isfinite(V0):
-                    # warm start, clamped into the bracket (a wild V0 would overflow)
-                    s0 = min(max(-math.log(V0), min(b1, b2)), max(b1, b2))
-                out = self._newton_poly(c, s0)
-                if out is not None:
-                    return out
+            c = self._coefficients(zeta)
+            out = self._warm_halley(c, V0) or self._solve_poly(c, V0)  # (V, slope) or None
+            if out is not None:
+                return out
+        return self._solve_normalised(zeta)
+
+    def _solve_poly(self, c: list[float], V0: float | None) -> tuple[float, float] | None:
+        """(V, slope) from the coefficients c_k0..c_k1 of f(s) = sum_k c_k e^{ks}.
+
+        The bracketed iteration, from V0 if given (callers try the unguarded
+        ``self._warm_halley(c, V0)`` first). None where raw coefficients do not
+        do (f not positive or not finite, zeta = 0, a root too extreme): the
+        caller then takes :meth:`_solve_normalised`.
+        """
+        try:
+            csum = math.fsum(c)
+        except (ValueError, OverflowError):  # inf - inf, or overflow, in fsum
+            return None
+        if not (math.isfinite(csum) and csum > 0.0):
+            return None
+        # The root lies between -ln(csum)/mu_max and -ln(csum)/mu_min.
+        g0 = math.log(csum)
+        b1, b2 = -g0 / self.mu_min, -g0 / self.mu_max
+        s0 = b1  # cold start: coarse; the bracket fixes it
+        if V0 is not None and V0 > 0.0 and math.isfinite(V0):
+            # warm start, clamped into the bracket (a wild V0 would overflow)
+            s0 = min(max(-math.log(V0), min(b1, b2)), max(b1, b2))
+        return self._newton_poly(c, s0)
+
+    def _solve_normalised(self, zeta: np.ndarray) -> tuple[float, float]:
+        """(V, slope) for any finite zeta, overflow-free; (0, 0) at zeta = 0."""
         a = np.abs(zeta)
         amax = a.max()
         if not math.isfinite(amax):
@@ -173,55 +279,26 @@ class ImplicitLyapunov:
         t, slope = self._newton(c)
         return math.exp(-(s0 + t)), slope
 
-    def _warm_halley(self, c: list[float], s: float) -> tuple[float, float] | None:
-        """Up to two unguarded Halley steps from a warm start (the previous sample).
-
-        Accepted only if the steps shrink cubically to below the tolerance;
-        anything else (a poor start, overflow, a non-finite input) returns None
-        and the bracketed iteration takes over.
-        """
-        sums = self._sums
-        step_prev = math.inf
-        try:
-            for _ in range(3):
-                S0, S1, S2 = sums(c, math.exp(s))
-                if not S0 > 0.0:
-                    return None
-                g = math.log(S0)
-                d1 = S1 / S0
-                d2 = S2 / S0 - d1 * d1
-                den = 2.0 * d1 * d1 - g * d2
-                if not den > 0.0:
-                    return None
-                step = -2.0 * g * d1 / den
-                s += step
-                a = abs(step)
-                if a < _HALLEY_TOL and a < 0.5 * step_prev:
-                    return (math.exp(-s), d1 + d2 * step) if abs(s) <= self._poly_lnV_max else None
-                step_prev = a
-        except (OverflowError, ValueError):
-            return None
-        return None
-
     def _newton_poly(self, c: list[float], s: float) -> tuple[float, float] | None:
         """Root of ln p(e^s), p(lam) = sum_k c_k lam^k; Halley steps in a bracket.
 
         Returns (V, slope), or None when p overflows or the root is too extreme
         for raw coefficients (the caller falls back to the normalised path).
         """
-        sums = self._sums
+        log_derivatives = self._log_derivatives
         mu_min, mu_max = self.mu_min, self.mu_max
         lo = hi = None
         step_old = step_older = math.inf
         for _ in range(_MAX_ITER):
             try:
-                S0, S1, S2 = sums(c, math.exp(s))
-            except OverflowError:  # Python floats raise instead of returning inf
+                out = log_derivatives(c, s)
+            except OverflowError:  # exp(s): Python floats raise instead of returning inf
                 return None
-            if not (S0 > 0.0 and math.isfinite(S0) and math.isfinite(S2)):
+            if out is None:  # p(e^s) <= 0
                 return None
-            g = math.log(S0)
-            d1 = S1 / S0
+            g, d1, d2 = out
+            if not (math.isfinite(g) and math.isfinite(d2)):
+                return None
             if g == 0.0:
                 return (math.exp(-s), d1) if abs(s) <= self._poly_lnV_max else None
             if lo is None:
@@ -232,10 +309,9 @@ class ImplicitLyapunov:
                 lo -= 1e-12 * abs(lo) + 1e-300
                 hi += 1e-12 * abs(hi) + 1e-300
             elif g > 0:
-                hi = s if s < hi else hi
+                hi = min(hi, s)
             else:
-                lo = s if s > lo else lo
-            d2 = S2 / S0 - d1 * d1
+                lo = max(lo, s)
             den = 2.0 * d1 * d1 - g * d2
             step = -2.0 * g * d1 / den if den > 0.0 else -g / d1
             s_new = s + step
@@ -250,9 +326,9 @@ class ImplicitLyapunov:
             s = s_new
             if (not bisect and abs(step) < _HALLEY_TOL) or hi - lo <= 1e-15 * (1.0 + abs(s)):
                 # The last step leaves an error ~ C |step|^3 (C <= ~100 here).
-                # The slope d ln f/ds = S1/S0 was evaluated at the previous
-                # iterate, an O(step) ~ 1e-5 error; a first-order Taylor step
-                # (d2 = its derivative) moves it to the returned root, O(step^2).
+                # The slope d ln f/ds was evaluated at the previous iterate, an
+                # O(step) ~ 1e-5 error; a first-order Taylor step (d2 = its
+                # derivative) moves it to the returned root, O(step^2).
                 if abs(s) > self._poly_lnV_max:
                     return None  # roots this extreme go to the normalised path
                 return math.exp(-s), d1 + d2 * step
@@ -387,7 +463,7 @@ class ImplicitLyapunov:
         return V
 
 
-_CACHE: "OrderedDict[tuple, ImplicitLyapunov]" = OrderedDict()
+_CACHE: OrderedDict[tuple, ImplicitLyapunov] = OrderedDict()
 
 
 def implicit_lyapunov(P: np.ndarray, weights: np.ndarray | None = None) -> ImplicitLyapunov:

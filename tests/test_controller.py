@@ -155,3 +155,42 @@ def test_bad_options():
         ImplicitPID("paper-pid", V_floor=-1)
     with pytest.raises(ValueError, match="ki_denominator"):
         ImplicitPID("paper-pid", ki_denominator="x")
+
+
+@pytest.mark.parametrize("kw", [{}, {"V_floor": 0.05}, {"saturation": (0.2, 1.0)},
+                                {"saturation": (0.2, 1.0), "ki_denominator": "implicit"},
+                                {"integral": False}])
+def test_fast_law_matches_the_dilated_state_path(kw):
+    """The law for integer weights (coefficients of the V polynomial and the
+    weight-grouped parts of K y, B^T P y from two mat-vecs; D_r(1/V) as powers
+    of 1/V on floats) against y = D_r(1/V) zeta with K y, P y as arrays (the
+    path for any weights), below, inside and above (V_a, V_b) = (0.2, 1)."""
+    c = ImplicitPID("paper-pid", **kw)
+    d = c.design
+    rng = np.random.default_rng(7)
+    V0 = None
+    for scale in (1e-3, 0.05, 0.3, 1.0, 30.0):
+        for _ in range(5):
+            z = c.zeta(SIGMA0 * scale * rng.uniform(0.5, 1.5, 12))
+            zI = tuple(rng.normal(scale=0.1, size=4))
+            fast = c.law(z, zI, V0)
+            ref = c._law_general(np.array(z), zI, None)
+            V0 = fast.V
+            assert fast.V == pytest.approx(ref.V, rel=1e-12)
+            assert fast.V_used == pytest.approx(ref.V_used, rel=1e-12)
+            y = np.abs(np.array(z)) / fast.V_used ** d.weights
+            size = np.abs(d.K) @ y + np.abs(zI)   # the size of the terms summed
+            assert np.all(np.abs(np.subtract(fast.ubar, ref.ubar)) <= 1e-13 * size)
+            zd = np.abs(ref.zeta_I_dot).max()
+            np.testing.assert_allclose(fast.zeta_I_dot, ref.zeta_I_dot, rtol=0, atol=1e-9 * zd)
+
+
+def test_zero_state_with_saturation_or_floor():
+    """At zeta = 0 exactly the saturated law and the floored one hold the
+    integral and add nothing (K_I's 0/0 is not evaluated), on both paths."""
+    for c in (ImplicitPID("paper-sat"), ImplicitPID("paper-pid", V_floor=0.05)):
+        law = c.law([0.0] * 12, (0.1, 0.2, 0.3, 0.4))
+        assert law.V == 0 and law.ubar == (0.1, 0.2, 0.3, 0.4) and law.zeta_I_dot == (0, 0, 0, 0)
+        assert c._law_general(np.zeros(12), (0.1, 0.2, 0.3, 0.4), None) == law
+        cmd = c.step(0.0, np.zeros(12))
+        assert cmd.V == 0 and cmd.ubar == (0.0, 0.0, 0.0, 0.0)

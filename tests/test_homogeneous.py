@@ -453,3 +453,31 @@ def test_solve_returns_slope(weights):
             expected = y @ (P @ H + H @ P) @ y
             assert slope == pytest.approx(expected, rel=1e-9)
             assert lyap.mu_min - 1e-9 <= slope <= lyap.mu_max + 1e-9
+
+
+def test_coefficients_from_pooled_scratch_are_exact_and_thread_safe():
+    """c_k = zeta^T W_k zeta (the polynomial in lam = 1/V of Eq. 27) from the
+    two-mat-vec kernel with pooled scratch matrices: equal to the plain numpy
+    quadratic forms, also when several threads call one solver at once."""
+    import threading
+
+    rng = np.random.default_rng(21)
+    lyap = ImplicitLyapunov(random_P(rng))
+    Z = rng.normal(size=(300, 12))
+    ref = np.einsum("ni,kij,nj->nk", Z, lyap._Wk, Z)
+    V_ref = [lyap(z) for z in Z]
+    bad = []
+
+    def worker():
+        for _ in range(5):
+            for z, r, v in zip(Z, ref, V_ref):
+                c = lyap._coefficients(z)
+                if not np.allclose(c, r, rtol=1e-13, atol=1e-13 * np.abs(r).max()) or lyap(z) != v:
+                    bad.append(z)
+
+    threads = [threading.Thread(target=worker) for _ in range(4)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert not bad

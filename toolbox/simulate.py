@@ -23,7 +23,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from fmu_qpid.controller import ImplicitPID
+from fmu_qpid.controller import ControllerState, ImplicitPID
 from fmu_qpid.coordinates import from_zeta_frame, sigma_to_zeta, transform
 from fmu_qpid.dynamics import rhs as plant_rhs, thrust_from_ubar
 from fmu_qpid.params import STATE_NAMES
@@ -122,18 +122,22 @@ class Result:
 def _signals(ctrl: ImplicitPID, t: np.ndarray, sigma: np.ndarray, zeta_I: np.ndarray,
              applied: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Re-evaluate the law along a trajectory to record V, ubar and the inputs."""
-    N = len(t)
     out = {n: sigma[:, i] for i, n in enumerate(STATE_NAMES)}
-    V = np.empty(N); Vu = np.empty(N); ub = np.empty((N, 4))
-    u1 = np.empty(N); rpm = np.empty((N, 4)); sat = np.zeros(N, dtype=bool)
-    V0 = None
-    for k in range(N):
-        law = ctrl.law(ctrl.zeta(sigma[k]), zeta_I[k], V0)
-        V0 = law.V if law.V > 0 else V0
-        V[k], Vu[k] = law.V, law.V_used
-        ub[k] = law.ubar if applied is None else applied[k]
-        u1[k], _, r, sat[k] = ctrl.physical(ub[k], sigma[k, 4], sigma[k, 5])
-        rpm[k] = r
+    # Python lists in the loop, one array at the end (row-wise array writes cost
+    # more than the law here)
+    rows = []
+    warm = ControllerState()  # the warm start of the V solve, as in ctrl.step
+    zI = zeta_I.tolist()
+    ub_applied = None if applied is None else applied.tolist()
+    for k, s in enumerate(sigma.tolist()):
+        law = ctrl.law(ctrl.zeta(s), zI[k], warm.warm_start())
+        if law.V > 0:
+            warm.V, warm.V_prev = law.V, warm.V
+        u = law.ubar if ub_applied is None else ub_applied[k]
+        u1, _, r, saturated = ctrl.physical(u, s[4], s[5])
+        rows.append((law.V, law.V_used, *u, u1, *r, saturated))
+    A = np.array(rows, dtype=float).reshape(len(t), 12)
+    V, Vu, ub, u1, rpm, sat = A[:, 0], A[:, 1], A[:, 2:6], A[:, 6], A[:, 7:11], A[:, 11]
     out.update({"V": V, "V_used": Vu, "u1": u1, "tau_phi": ub[:, 0], "tau_theta": ub[:, 1],
                 "tau_psi": ub[:, 3]})
     for i, n in enumerate(UBAR_NAMES):
@@ -142,7 +146,7 @@ def _signals(ctrl: ImplicitPID, t: np.ndarray, sigma: np.ndarray, zeta_I: np.nda
         out[n] = zeta_I[:, i]
     for i in range(4):
         out[f"rotor_rpm_{i + 1}"] = rpm[:, i]
-    out["rotor_saturated"] = sat.astype(float)
+    out["rotor_saturated"] = sat
     out["outside_certificate"] = (V > 1).astype(float)
     return out
 
@@ -282,41 +286,53 @@ def closed_loop_jacobian(ctrl: ImplicitPID, plant: Callable, t: float, X: np.nda
     ~80 % of its right-hand sides on finite-difference Jacobians of the law.
     """
     d = ctrl.design
-    sigma, zI = X[:12], X[12:16]
-    zeta = np.asarray(ctrl.zeta(sigma))
-    law = ctrl.law(zeta, zI, V0)
-    ub = np.asarray(law.ubar)
-    # forward differences of the plant in one batched call: rows 1..12 perturb
-    # sigma, rows 13..16 perturb ubar, row 0 is the base point
-    hs = 1e-7 * np.maximum(1.0, np.abs(sigma))
-    hu = 1e-7 * np.maximum(1.0, np.abs(ub))
-    S = np.tile(sigma, (17, 1))
-    U = np.tile(ub, (17, 1))
-    S[1:13] += np.diag(hs)
-    U[13:] += np.diag(hu)
-    F = plant(t, S, U)
-    Js = ((F[1:13] - F[0]) / hs[:, None]).T
-    Ju = ((F[13:] - F[0]) / hu[:, None]).T
+    sigma = X[:12]
+    zeta = np.array(ctrl.zeta(sigma))
+    law = ctrl.law(zeta, X[12:16], V0)
+    # forward differences of the plant in one batched call: row 1 + i perturbs
+    # entry i of (sigma, ubar), row 0 is the base point
+    base = np.concatenate([sigma, law.ubar])
+    h = 1e-7 * np.maximum(1.0, np.abs(base))
+    SU = np.zeros((17, 16))
+    SU.ravel()[16::17] = h           # SU[1 + i, i] = h[i]
+    SU += base
+    F = plant(t, SU[:, :12], SU[:, 12:])
     J = np.zeros((16, 16))
-    J[:12, 12:] = Ju
+    J[:12] = ((F[1:] - F[0]) / h[:, None]).T      # [d plant/d sigma, d plant/d ubar]
     if law.V_used == 0.0:
-        J[:12, :12] = Js
         return J
     r = d.weights
     Dinv = np.power(1.0 / law.V_used, r)
     y = Dinv * zeta
-    dy = np.diag(Dinv)
-    Py = d.P @ y
-    den = 2.0 * float(Py @ (r * y))
+    # the law's rows: ubar = K y + zeta_I and zeta_I_dot = -B^T P y / (q den)
+    M = _law_rows(d)
+    Py = d.P.dot(y)
+    ry = r * y
+    den = 2.0 * float(Py.dot(ry))
+    # M dy/dzeta, dy/dzeta = D_r(1/V) - (r y) dV^T / V
+    Mdy = M * Dinv
     if law.V_used == law.V:          # V moves with zeta
         dV = 2.0 * law.V * (Py * Dinv) / den
-        dy = dy - np.outer(r * y / law.V, dV)
-    T = transform(float(sigma[7]))
-    dy_dsigma = dy @ T
-    J[:12, :12] = Js + Ju @ (d.K @ dy_dsigma)
+        Mdy -= (M.dot(ry) / law.V)[:, None] * dV
+    Mdy_dsigma = Mdy.dot(transform(float(sigma[7])))
+    J[:12, :12] += J[:12, 12:].dot(Mdy_dsigma[:4])
     if ctrl.integral:
-        J[12:, :12] = -(d.B.T @ d.P @ dy_dsigma) / (d.q * den)
+        J[12:, :12] = Mdy_dsigma[4:] / (-d.q * den)
     return J
+
+
+_last_law_rows: tuple = (None, None)
+
+
+def _law_rows(design) -> np.ndarray:
+    """[K; B^T P], shape (8, 12), for the last design asked (B^T P = b * rows 9..12
+    of P, since B = [0; diag(b)], Eq. 24)."""
+    global _last_law_rows
+    d, M = _last_law_rows
+    if d is not design:
+        M = np.vstack([design.K, design.input_scaling[:, None] * design.P[8:]])
+        _last_law_rows = (design, M)
+    return M
 
 
 def _simulate_delayed(ctrl, closed_loop, sigma0, t_end, act, t_eval, method, rtol, atol,
