@@ -36,7 +36,8 @@ def fmus(tmp_path_factory):
     d = tmp_path_factory.mktemp("cosim")
     return {"controller": build_controller_fmu("paper-sat", d / "QPID.fmu"),
             "plant": build_plant_fmu(d / "Quadrotor.fmu", model="paper"),
-            "foreign": build_plant_fmu(d / "RotorInputPlant.fmu", model="rotor_input")}
+            "foreign": build_plant_fmu(d / "RotorInputPlant.fmu", model="rotor_input"),
+            "rigid_body": build_plant_fmu(d / "RigidBody.fmu", model="rigid_body")}
 
 
 def section7_map(**extra):
@@ -45,14 +46,16 @@ def section7_map(**extra):
                                          "parameters": {"rk4_max_step": DT / 4}, **extra}})
 
 
-@pytest.mark.parametrize("controller", ["fmu", "in-process"])
-def test_cosim_reproduces_the_in_process_sampled_loop(fmus, controller):
+@pytest.mark.parametrize("controller, model", [("fmu", "paper"), ("in-process", "paper"),
+                                               ("in-process", "rigid_body")])
+def test_cosim_reproduces_the_in_process_sampled_loop(fmus, controller, model):
     """Same sample time, same RK4 substeps (4 per sample), constant d: agree to 1e-6."""
     ctrl = fmus["controller"] if controller == "fmu" else "paper-sat"
+    plant = fmus["plant" if model == "paper" else model]
     d = dict(zip(("d_tau_phi", "d_tau_theta", "d_a_z", "d_tau_psi"), SECTION7_DISTURBANCE))
-    res = cosimulate(ctrl, fmus["plant"], t_end=2.0, dt=DT, cosim_map=section7_map(inputs=d))
+    res = cosimulate(ctrl, plant, t_end=2.0, dt=DT, cosim_map=section7_map(inputs=d))
     ref = simulate_sampled(ImplicitPID("paper-sat"), SECTION7_SIGMA0, 2.0, DT,
-                           d=SECTION7_DISTURBANCE, substeps=4)
+                           d=SECTION7_DISTURBANCE, substeps=4, model=model)
     np.testing.assert_allclose(res.t, ref.t, atol=1e-12)
     err = np.abs(res.states() - ref.states()).max(axis=0)
     assert err.max() < 1e-6, dict(zip(STATES, err))
@@ -121,16 +124,24 @@ def test_wiring_errors_fail_before_the_first_step_and_list_what_exists(fmus, tmp
 
 
 def test_plant_failure_is_reported_with_time_and_status(fmus):
-    """An infinite thrust (a scale that overflows) makes the plant refuse: the master
-    stops with the time and the status, and the host survives."""
-    m = CosimMap.from_dict({"to_plant": {"u1": {"from": "u1", "scale": 1e308}}})
-    with pytest.raises(CosimError, match=r"plant .*(setReal|doStep at t = 0 s).* error"):
+    """A thrust of 1e307 N (finite) makes the plant's RK4 overflow inside doStep; an
+    infinite one (a scale that overflows) is refused by setReal. Either way the master
+    stops with the time, the call and the status, and the host survives."""
+    m = CosimMap.from_dict({"to_plant": {"u1": {"from": "u1", "scale": 1e307}}})
+    with pytest.raises(CosimError,
+                       match=r"plant .*doStep at t = 0 s \(step 0.001 s\) returned error"
+                             r".*became non-finite"):
         cosimulate("paper-sat", fmus["plant"], t_end=0.01, dt=DT, cosim_map=m)
+    m = CosimMap.from_dict({"to_plant": {"u1": {"from": "u1", "scale": 1e308}}})
+    with pytest.raises(CosimError, match=r"plant .*setReal returned error.*not finite"):
+        cosimulate("paper-sat", fmus["plant"], t_end=0.01, dt=DT, cosim_map=m)
+    ok = cosimulate("paper-sat", fmus["plant"], t_end=0.01, dt=DT, cosim_map=section7_map())
+    assert np.isfinite(ok.states()).all()
 
 
 def test_result_opens_with_fmpy_and_pandas(fmus, tmp_path):
-    pd = pytest.importorskip("pandas")
-    from fmpy.util import plot_result, read_csv
+    import pandas as pd
+    from fmpy.util import create_plotly_figure, read_csv
 
     res = cosimulate(fmus["controller"], fmus["plant"], t_end=0.05, dt=DT,
                      cosim_map=MAPS / "quadrotor.toml")
@@ -139,10 +150,37 @@ def test_result_opens_with_fmpy_and_pandas(fmus, tmp_path):
     traj = read_csv(str(path))
     assert traj.dtype.names[0] == "time" and len(traj) == 51
     np.testing.assert_allclose(traj["psi"], res["psi"], rtol=1e-11)
-    plot_result(traj, names=["z", "V"], filename=str(tmp_path / "result.png"))
-    assert (tmp_path / "result.png").stat().st_size > 0
+    # plot_result(traj) = create_plotly_figure(traj).show(); an image file would need kaleido
+    fig = create_plotly_figure(traj, names=["z", "V"])
+    fig.write_html(tmp_path / "result.html")
+    assert len(fig.data) == 2 and (tmp_path / "result.html").stat().st_size > 0
     df = pd.read_csv(path)
     assert list(df.columns[:13]) == ["time", *STATES] and len(df) == 51
     back = Result.from_csv(path)
     np.testing.assert_allclose(back["u1"], res["u1"], rtol=1e-11)
     assert "plant.x" not in res.signals                   # identical copies not repeated
+
+
+def test_master_leaves_fmpy_logging_safe_for_other_fmus(fmus):
+    """fmpy's C log proxy holds one Python logger per process; the master's must outlive
+    its components, or the next FMU that logs (here through fmpy's default callbacks)
+    crashes the host. This once segfaulted the test process."""
+    import gc
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import FMU2Slave
+
+    cosimulate(fmus["controller"], fmus["plant"], t_end=0.01, dt=DT, cosim_map=section7_map())
+    gc.collect()
+    md = read_model_description(str(fmus["controller"]))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmus["controller"])),
+                    modelIdentifier="QPID", instanceName="after")
+    fmu.instantiate(loggingOn=True)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode(); fmu.exitInitializationMode()
+    fmu.setReal([vr["phi"]], [math.nan])
+    with pytest.raises(FMICallException):
+        fmu.doStep(0.0, DT)                         # logs an error through the proxy
+    fmu.terminate(); fmu.freeInstance()

@@ -203,6 +203,49 @@ class Component:
         return ", ".join(names) if names else "(none)"
 
 
+# fmpy's C logger proxy (which formats the variadic FMI log messages) keeps ONE
+# Python logger per process, in a static variable: whoever calls addLoggerProxy
+# last owns it, and if that ctypes callback is freed the next message from any
+# FMU crashes the process. So this module installs one logger, kept for the
+# life of the process, and routes messages by componentEnvironment.
+_LOG_SINKS: dict[int, list[str]] = {}
+_LOGGER: Any = None
+_NEXT_ENV = iter(range(1, 1 << 62))
+
+
+def _dispatch_log(env, instance_name, status, category, message) -> None:
+    sink = _LOG_SINKS.get(env or 0)
+    if sink is None:  # an FMU instantiated with someone else's callbacks: fmpy's default
+        from fmpy.fmi1 import printLogMessage
+        printLogMessage(env, instance_name, status, category, message)
+    else:
+        sink.append(message.decode("utf-8", "replace") if message else "")
+
+
+def _callbacks_for(sink: list[str]):
+    """fmi2 callbacks whose log messages land in ``sink`` (formatted by fmpy's proxy)."""
+    from ctypes import byref
+
+    from fmpy.fmi2 import (calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
+    global _LOGGER
+    if _LOGGER is None:
+        _LOGGER = fmi2CallbackLoggerTYPE(_dispatch_log)
+    cb = fmi2CallbackFunctions()
+    cb.logger = _LOGGER
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    env = next(_NEXT_ENV)
+    cb.componentEnvironment = env
+    _LOG_SINKS[env] = sink
+    try:
+        from fmpy.logging import addLoggerProxy
+        addLoggerProxy(byref(cb))   # sets the proxy's one logger to _LOGGER (immortal)
+    except (ImportError, OSError, AttributeError):  # no proxy: messages arrive unformatted
+        pass
+    return cb
+
+
 class FMUComponent(Component):
     """An FMI 2.0 co-simulation FMU through fmpy's ``FMU2Slave``."""
 
@@ -210,7 +253,7 @@ class FMUComponent(Component):
 
     def __init__(self, path: str | Path, instance_name: str) -> None:
         from fmpy import extract, read_model_description
-        from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+        from fmpy.fmi2 import FMU2Slave
 
         self.path = Path(path)
         if not self.path.is_file():
@@ -233,26 +276,7 @@ class FMUComponent(Component):
                              instanceName=instance_name)
         self.instance_name = instance_name
 
-        def log(env, name, status, category, message):
-            self.messages.append(message.decode("utf-8", "replace") if message else "")
-
-        self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2CallbackLoggerTYPE(log)
-        from fmpy.fmi2 import (
-            calloc,
-            fmi2CallbackAllocateMemoryTYPE,
-            fmi2CallbackFreeMemoryTYPE,
-            free,
-        )
-        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        try:
-            from ctypes import byref
-
-            from fmpy.logging import addLoggerProxy
-            addLoggerProxy(byref(self._callbacks))
-        except Exception:  # noqa: BLE001 - without the proxy, messages are unformatted
-            pass
+        self._callbacks = _callbacks_for(self.messages)
         self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
         self._alive = True
 
@@ -316,6 +340,7 @@ class FMUComponent(Component):
             except Exception:  # noqa: BLE001 - a failed FMU may refuse to terminate
                 pass
             self.fmu.freeInstance()
+            _LOG_SINKS.pop(self._callbacks.componentEnvironment, None)
 
 
 class AdapterComponent(Component):
