@@ -161,8 +161,8 @@ def design(spec_path, out_path, as_json, cross_check, tol) -> None:
     wall = time.perf_counter() - t0
     cross = None
     if cross_check:
-        # The other solver's gamma_max by its own statuses (SCS is slow here:
-        # it bisects within +-5 % of the first one's, to 0.5 %).
+        # Each solver's own gamma_max, verified with numpy (SCS is slow here:
+        # it searches within +-5 % of the first one's).
         from toolbox.synthesis import gamma_max_by_status
         other = "scs" if spec.solver == "clarabel" else "clarabel"
         t1 = time.perf_counter()
@@ -177,7 +177,9 @@ def design(spec_path, out_path, as_json, cross_check, tol) -> None:
                  other: {"gamma_max": g_other, "wall_time_s": t_other},
                  "relative_difference": (abs(g_same - g_other) / g_same
                                          if g_same and g_other else None),
-                 "method": "bisection on solver status within +-5 % of gamma_max, to 0.5 %"}
+                 "method": ("the largest gamma that numpy certifies at a point each solver "
+                            "returns (interior margin 1e-4 on every block), searched within "
+                            "+-5 % of gamma_max; the solver's status alone decides nothing")}
     d = Design(name=Path(out_path).stem if out_path else "design", K=res.K, P=res.P, q=spec.q,
                gamma=res.gamma, input_scaling=spec.params.input_scaling(), integral=True,
                spec=spec.to_dict(), certificate=res.summary())
@@ -223,27 +225,34 @@ def design(spec_path, out_path, as_json, cross_check, tol) -> None:
               help="A design JSON replacing both built-in designs.")
 @click.option("--jobs", default=2, show_default=True, help="Parallel processes.")
 @click.option("--no-q-sweep", is_flag=True, help="Skip the sensitivity runs over q.")
-def reproduce(out_dir, design_arg, jobs, no_q_sweep) -> None:
+@click.option("--scenario", "scenarios", multiple=True,
+              help="Run only this scenario (repeatable; default: all of Section 7).")
+def reproduce(out_dir, design_arg, jobs, no_q_sweep, scenarios) -> None:
     """Reproduce Section 7: figNN.png for Figs. 2-17 and metrics.json."""
-    _reproduce(out_dir, design_arg, jobs, not no_q_sweep)
+    _reproduce(out_dir, design_arg, jobs, not no_q_sweep, scenarios or None)
 
 
-def _reproduce(out_dir, design_arg, jobs, q_sweep) -> None:
+def _reproduce(out_dir, design_arg, jobs, q_sweep, names=None) -> None:
     from rich.progress import Progress
 
     from toolbox.reproduce import Q_SWEEP, Q_SWEEP_SCENARIOS, reproduce as run
     from toolbox.scenarios import SCENARIOS
 
+    unknown = [n for n in names or () if n not in SCENARIOS]
+    if unknown:
+        _fail(f"--scenario {', '.join(unknown)}: expected one of {', '.join(SCENARIOS)}")
     design = None
     if design_arg:
         try:
             design = load_design(design_arg)
         except ValueError as exc:
             _fail(str(exc))
-    total = len(SCENARIOS) + (len(Q_SWEEP) * len(Q_SWEEP_SCENARIOS) if q_sweep else 0)
+    chosen = list(names or SCENARIOS)
+    swept = [n for n in Q_SWEEP_SCENARIOS if n in chosen] if q_sweep else []
+    total = len(chosen) + len(Q_SWEEP) * len(swept)
     with Progress(console=err, transient=True) as bar:
         task = bar.add_task("simulating Section 7", total=total)
-        doc = run(out_dir, design=design, workers=jobs, q_sweep=q_sweep,
+        doc = run(out_dir, design=design, workers=jobs, q_sweep=q_sweep, names=names,
                   progress=lambda name: bar.advance(task))
     t = Table(title="Section 7 claims")
     t.add_column("claim"); t.add_column("paper"); t.add_column("measured"); t.add_column("holds")

@@ -10,10 +10,16 @@ Unknowns X = X^T (12x12), Y (4x12), gamma > 0; P = X^-1, K = Y X^-1.
 (f) [[1, w^T], [w, X]] >= 0, w = D_r(1/(1 - q||d||^2)) zeta_0             (Eq. 32)
 
 The raw LMIs are badly scaled (B K reaches 1e5 against modes of 0.4 1/s), so
-the solver works on a diagonally balanced copy, X~ = S X S, A~ = S A S^-1,
-B~ = S B, Y~ = Y S, which leaves every block congruent to the original. The
-result is then re-checked block by block with numpy in the original
+the solver works in congruent coordinates X = T X~ T^T, Y = Y~ T^T: first a
+diagonal balancing T, then T = chol(X) of an earlier solution, so that
+X~ = I there (:class:`LMIProblem`). Every block stays congruent to the
+original. The result is re-checked block by block with numpy in the original
 coordinates (:func:`check_blocks`): a solver status alone is never trusted.
+
+gamma_max (Theorem 2: settling before 1/gamma) is the largest gamma with a
+verified point; :func:`search_gamma_max` finds it with Newton steps on the
+solver's margin, each verified point certifying every gamma up to its own
+generalised eigenvalue (:func:`gamma_of_point`).
 """
 
 from __future__ import annotations
@@ -21,11 +27,13 @@ from __future__ import annotations
 import math
 import time
 import warnings
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse
 
 from fmu_qpid.coordinates import WEIGHTS, dilation, sigma_to_zeta
 from fmu_qpid.params import STATE_NAMES, DesignSpec
@@ -147,6 +155,15 @@ def balancing_scale(M: np.ndarray) -> np.ndarray:
     return 1.0 / scale
 
 
+def reference_scale(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A diagonal scaling for synthesis: balance A + B K_lqr (K_lqr: LQR with Q = I, R = I)."""
+    try:
+        Pc = scipy.linalg.solve_continuous_are(A, B, np.eye(A.shape[0]), np.eye(B.shape[1]))
+        return balancing_scale(A - B @ (B.T @ Pc))
+    except (np.linalg.LinAlgError, ValueError):
+        return balancing_scale(A + np.eye(A.shape[0]))
+
+
 # -- certification ---------------------------------------------------------------
 @dataclass(frozen=True)
 class Certificate:
@@ -250,138 +267,333 @@ class LMIData:
     input_channels: tuple | None = None
 
 
-class LMIProblem:
-    """One SDP of Eq. (29) in balanced coordinates, compiled once; gamma is a
-    cvxpy Parameter, so a bisection re-solves without re-canonicalising.
+SQRT2 = math.sqrt(2.0)
 
-    Objective: maximise a common margin t of (a) and (b) (capped at 1), or with
-    ``gain_bound`` minimise mu with K~ X~ K~^T <= mu I, i.e. bound the control
-    effort over the certified set, at margin t >= ``margin_floor``.
+#: Clarabel settings for these SDPs (measured on Section 7's spec, BENCHMARKS.md):
+#: one thread (the machines have 2 cores, shared; faer's second thread cost
+#: more than it gained), no chordal decomposition (it split one cone and slowed
+#: every iteration), no presolve (keeps the data updatable between gammas),
+#: explicit zeros kept (they steer the fill-reducing ordering, see LMIProblem),
+#: iterative refinement to 1e-8 instead of 1e-13 (same iterates, 15 % faster).
+CLARABEL_SETTINGS = {"max_threads": 1, "chordal_decomposition_enable": False,
+                     "presolve_enable": False, "input_sparse_dropzeros": False,
+                     "iterative_refinement_reltol": 1e-8, "iterative_refinement_abstol": 1e-8}
+
+#: SCS's defaults (1e-4) move gamma_max by several per cent on these LMIs.
+SCS_OPTIONS = {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iters": 100000}
+
+_CLARABEL_STATUS = {"Solved": "optimal", "AlmostSolved": "optimal_inaccurate",
+                    "PrimalInfeasible": "infeasible", "AlmostPrimalInfeasible": "infeasible_inaccurate",
+                    "DualInfeasible": "unbounded", "AlmostDualInfeasible": "unbounded_inaccurate",
+                    "MaxIterations": "user_limit", "MaxTime": "user_limit",
+                    "NumericalError": "solver_error", "InsufficientProgress": "solver_error"}
+#: SCS's status_val (scs.h): 2 is also "reached max_iters with a usable point".
+_SCS_STATUS = {1: "optimal", 2: "optimal_inaccurate", -2: "infeasible",
+               -7: "infeasible_inaccurate", -1: "unbounded", -6: "unbounded_inaccurate"}
+
+
+def _svec(k: int, solver: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, cols, weights) of the vectorised k x k symmetric cone, off-diagonals times sqrt 2.
+
+    Clarabel stores the upper triangle by columns, SCS the lower one by columns;
+    for a symmetric matrix these are the lower (upper) triangle by rows.
+    """
+    r, c = np.tril_indices(k) if solver == "clarabel" else np.triu_indices(k)
+    return r, c, np.where(r == c, 1.0, SQRT2)
+
+
+def _channel_transform(X: np.ndarray, channels) -> np.ndarray:
+    """Lower-triangular T with T T^T = X, block by block over ``channels`` (all of X if None)."""
+    n = X.shape[0]
+    if channels is None:
+        return np.linalg.cholesky(X)
+    T = np.zeros((n, n))
+    for ch in channels:
+        ix = np.ix_(list(ch), list(ch))
+        T[ix] = np.linalg.cholesky(X[ix])
+    return T
+
+
+class LMIProblem:
+    """One SDP of Eq. (29) in congruent coordinates, as conic data built with numpy.
+
+    Coordinates: X = T X~ T^T, Y = Y~ T^T. Each n x n block M of (a), (b) is
+    seen as T^-1 M T^-T, so with A~ = T^-1 A T, B~ = T^-1 B, H~ = T^-1 H T
+
+        (a) A~ X~ + X~ A~^T + B~ Y~ + Y~^T B~^T + (gamma + kappa)(H~ X~ + X~ H~^T) <= -t I
+        (b) H~ X~ + X~ H~^T >= t I  (X > 0 follows: -H is Hurwitz, Lyapunov)
+        (c) r_j^T X~ r_j <= eps_j^2 (r_j = T^T e_j);  (d) R^T X~ R <= eps^2 I_2
+        (e) [[X~, Y~^T c], [c^T Y~, b]] >= 0;  (f) [[1, w~^T], [w~, X~]] >= 0, w~ = T^-1 w
+
+    (Eq. 29 a-f; every block congruent to the original one, so feasibility is unchanged;
+    the bounds of (c)-(f) are tightened by ``tighten`` and the blocks (e), (f)
+    must exceed ``block_margin`` I, so that a point within the solver's
+    accuracy of them still passes the exact numpy check).
+    Objective: maximise the common margin t <= ``margin_cap`` (t >=
+    ``margin_floor`` if given), or with ``gain_bound`` minimise mu with
+    Y X^-1 Y^T <= mu I ([[mu I, Y~], [Y~^T, X~]] >= 0), the control effort over
+    {V <= 1}, at t >= ``margin_floor``.
+
+    T comes from a previous solution (:func:`rescaled`: X~ = I there), which
+    keeps the blocks well conditioned, or from a diagonal ``scale`` s (X~ = S X S
+    up to a factor making w~ a unit vector). gamma enters (a) affinely, so the
+    data are A0 + gamma A1: a search re-solves by updating the solver's data,
+    with no canonicalisation (building this object takes ~5 ms; cvxpy's
+    canonicalisation was not the bottleneck, Clarabel's factorisations were).
+
+    Clarabel factors one sparse KKT matrix per iteration, each PSD cone a dense
+    block; its AMD ordering eliminated the variables early and filled the
+    factor almost densely (5.1e5 entries). Explicit zeros that make the X~, Y~
+    columns dense over the first rows make the variables look dense, so they
+    are ordered last and each cone is eliminated on its own (1.5e5 entries,
+    2-3 times less work per iteration).
     """
 
     def __init__(self, data: LMIData, solver: str = "clarabel", scale: np.ndarray | None = None,
                  gain_bound: bool = False, solver_opts: Mapping[str, Any] | None = None,
-                 margin_floor: float = 1e-6) -> None:
-        import cvxpy as cp
-
+                 margin_floor: float | None = None, margin_cap: float = 1.0,
+                 tighten: float = TIGHTEN, block_margin: float = 0.0) -> None:
+        if solver not in ("clarabel", "scs"):
+            raise ValueError(f"solver = {solver!r}; expected 'clarabel' or 'scs'")
         self.data, self.solver, self.solver_opts = data, solver, dict(solver_opts or {})
+        self.gain_bound = gain_bound
         n, m = data.B.shape
-        H = np.diag(data.weights)
         if scale is None:
-            ref = data.A_list[0] + (data.B @ data.K if data.K is not None else 0)
-            scale = balancing_scale(ref)
-        s = self.scale = np.asarray(scale, dtype=float)
-        w = data.w
-        self.alpha = alpha = float(np.dot(s * w, s * w)) if w is not None and np.any(w) else 1.0
-        Sm, self.Si = np.diag(s), np.diag(1 / s)
-        Bt = Sm @ data.B
-        if data.channels is None:
-            Xt = cp.Variable((n, n), symmetric=True)
+            scale = (balancing_scale(data.A_list[0] + data.B @ data.K) if data.K is not None
+                     else reference_scale(data.A_list[0], data.B))
+        scale = np.asarray(scale, dtype=float)
+        if scale.ndim == 1:
+            w = data.w
+            alpha = float(np.dot(scale * w, scale * w)) if w is not None and np.any(w) else 1.0
+            T = math.sqrt(alpha) * np.diag(1.0 / scale)
         else:
-            blocks = [cp.Variable((len(ch), len(ch)), symmetric=True) for ch in data.channels]
-            Xt = _assemble(blocks, data.channels, n)
-        if data.K is not None:
-            Yt = (data.K @ self.Si) @ Xt
-        elif data.channels is None:
-            Yt = cp.Variable((m, n))
-        else:
-            Yv = [cp.Variable((len(ich), len(ch)))
-                  for ich, ch in zip(data.input_channels, data.channels)]
-            Yt = _assemble_rect(Yv, data.input_channels, data.channels, m, n)
-        self.gamma = cp.Parameter(nonneg=True, value=data.gamma + data.kappa)
-        t = cp.Variable()
+            T = scale
+        self.scale = self.T = T
+        Ti = np.linalg.inv(T)
+        Xb, Yb = self._basis(T)
+        nv = Xb.shape[0]
+        self.Xb, self.Yb = Xb, Yb
+        self.it = nv                                   # index of t, then of mu
+        self.nvar = nv + (2 if gain_bound else 1)
+        H = np.diag(data.weights)
+        At = [Ti @ A @ T for A in data.A_list]
+        Bt, Ht = Ti @ data.B, Ti @ H @ T
+        G = Ht @ Xb + Xb @ Ht.T                                   # H~ X~ + X~ H~^T
         I = np.eye(n)
-        cons, names = [], []
-        for i, A in enumerate(data.A_list, 1):
-            At = Sm @ A @ self.Si
-            M = At @ Xt + Xt @ At.T + Bt @ Yt + (Bt @ Yt).T + self.gamma * (Xt @ H + H @ Xt)
-            cons.append(0.5 * (M + M.T) << -t * I); names.append(f"a{i}")
-        cons += [Xt @ H + H @ Xt >> t * I, Xt >> t * I]; names += ["b:XH+HX", "b:X"]
+        lp: list[tuple[np.ndarray, float, str]] = []    # coef . x <= rhs
+        psd: list[tuple[np.ndarray, np.ndarray, np.ndarray | None, str]] = []  # F0 + F x (+ gamma F1 x) >= 0
+
+        def full(F, t=None, mu=None):
+            k = F.shape[-1]
+            out = np.zeros((self.nvar, k, k))
+            out[:nv] = F
+            if t is not None:
+                out[self.it] = t
+            if mu is not None:
+                out[self.it + 1] = mu
+            return out
+
+        BY = Bt @ Yb
+        for i, A in enumerate(At, 1):
+            L = A @ Xb + np.swapaxes(A @ Xb, 1, 2) + BY + np.swapaxes(BY, 1, 2)
+            psd.append((np.zeros((n, n)), full(-(L + data.kappa * G), t=-I), full(-G), f"a{i}"))
+        # X > 0 is implied (Lyapunov's inertia theorem: -H is Hurwitz and
+        # (-H) X + X (-H) < 0), so only H X + X H carries the margin; numpy
+        # still checks X > 0.
+        psd.append((np.zeros((n, n)), full(G, t=-I), None, "b:XH+HX"))
         for j, eps in data.state_bounds:
-            cons.append(Xt[j, j] <= (1 - TIGHTEN) * (eps * s[j]) ** 2 / alpha)
-            names.append(f"c:{j}")
+            r = T[j]
+            coef = np.zeros(self.nvar)
+            coef[:nv] = np.einsum("i,kij,j->k", r, Xb, r)
+            lp.append((coef, (1 - tighten) * eps ** 2, f"c:{j}"))
         for j, eps in data.pair_bounds:
-            blk = Xt[j:j + 2, j:j + 2] / np.outer(s[j:j + 2], s[j:j + 2])
-            cons.append(0.5 * (blk + blk.T) << (1 - TIGHTEN) * (eps ** 2 / alpha) * np.eye(2))
-            names.append(f"d:{j}")
+            R = T[j:j + 2].T
+            psd.append(((1 - tighten) * eps ** 2 * np.eye(2), full(-(R.T @ Xb @ R)), None,
+                        f"d:{j}"))
         for k, (c_row, b) in enumerate(data.input_bounds):
-            v = cp.reshape(np.asarray(c_row) @ Yt, (1, n), order="C")
-            cons.append(cp.bmat([[Xt, v.T], [v, np.array([[(1 - TIGHTEN) * b / alpha]])]]) >> 0)
-            names.append(f"e:{k}")
-        if w is not None:
-            wt = s * w / math.sqrt(alpha)
-            cons.append(cp.bmat([[np.full((1, 1), 1 - TIGHTEN), wt[None, :]],
-                                 [wt[:, None], Xt]]) >> 0)
-            names.append("f:initial")
-        self.constraints, self.names = list(cons), names
+            v = np.einsum("i,kij->kj", np.asarray(c_row, dtype=float), Yb)
+            F = np.zeros((nv, n + 1, n + 1))
+            F[:, :n, :n], F[:, :n, n], F[:, n, :n] = Xb, v, v
+            F0 = -block_margin * np.eye(n + 1)
+            F0[n, n] += (1 - tighten) * b
+            psd.append((F0, full(F), None, f"e:{k}"))
+        if data.w is not None:
+            wt = Ti @ data.w
+            F = np.zeros((nv, n + 1, n + 1))
+            F[:, 1:, 1:] = Xb
+            F0 = -block_margin * np.eye(n + 1)
+            F0[0, 0] += 1 - tighten
+            F0[0, 1:], F0[1:, 0] = wt, wt
+            psd.append((F0, full(F), None, "f:initial"))
+        cap = np.zeros(self.nvar)
+        cap[self.it] = 1.0
+        # (a), (b) are a cone: the cap on t fixes the scale of X~ when no other
+        # block bounds it.
+        lp.append((cap, margin_cap, "t<=cap"))
+        if gain_bound and margin_floor is None:
+            margin_floor = 1e-6
+        if margin_floor is not None:
+            lp.append((-cap, -margin_floor, "t>=floor"))
         if gain_bound:
-            mu = cp.Variable()
-            cons += [t >= margin_floor, t <= 1.0, cp.bmat([[mu * np.eye(m), Yt], [Yt.T, Xt]]) >> 0]
-            self.problem = cp.Problem(cp.Minimize(mu), cons)
+            F = np.zeros((nv, m + n, m + n))
+            F[:, m:, m:], F[:, :m, m:], F[:, m:, :m] = Xb, Yb, np.swapaxes(Yb, 1, 2)
+            Fmu = np.zeros((m + n, m + n))
+            Fmu[:m, :m] = np.eye(m)
+            psd.append((np.zeros((m + n, m + n)), full(F, mu=Fmu), None, "mu"))
+        self.names = [name for *_, name in lp] + [name for *_, name in psd]
+        rows0 = [np.array([c for c, _, _ in lp])]
+        rows1 = [np.zeros((len(lp), self.nvar))]
+        b = [np.array([r for _, r, _ in lp])]
+        self.cone_slices = [slice(i, i + 1) for i in range(len(lp))]
+        self.psd_sizes: list[int] = []
+        off = len(lp)
+        for F0, F, F1, _ in psd:
+            k = F0.shape[0]
+            r, c, wgt = _svec(k, solver)
+            rows0.append(-(F[:, r, c] * wgt).T)
+            rows1.append(np.zeros_like(rows0[-1]) if F1 is None else -(F1[:, r, c] * wgt).T)
+            b.append(F0[r, c] * wgt)
+            self.cone_slices.append(slice(off, off + len(r)))
+            self.psd_sizes.append(k)
+            off += len(r)
+        self.n_lp = len(lp)
+        self.A0, self.A1, self.b = np.vstack(rows0), np.vstack(rows1), np.concatenate(b)
+        self.c = np.zeros(self.nvar)
+        self.c[self.it + 1 if gain_bound else self.it] = 1.0 if gain_bound else -1.0
+        pattern = (self.A0 != 0) | (self.A1 != 0)
+        if solver == "clarabel":
+            k = self.psd_sizes[0]                                   # the cones of (a)
+            first = self.n_lp + 3 * k * (k + 1) // 4               # 1.5 cones' rows
+            pattern[:first, :nv] = True                            # the ordering hint above
+        cols, rows = np.nonzero(pattern.T)                         # column-major = CSC order
+        self._csc = (rows, np.searchsorted(cols, np.arange(self.nvar + 1)))
+        self._a0, self._a1 = self.A0[rows, cols], self.A1[rows, cols]
+        self._clarabel, self.error = None, None
+        self.gamma = data.gamma + data.kappa
+        self.last_X = self.margin = self.duals = self.x = None
+        self.iterations = 0
+
+    def _basis(self, T):
+        """Basis of X~ (symmetric, per channel) and Y~ (free, per channel, or K T X~)."""
+        data = self.data
+        n, m = data.B.shape
+        channels = data.channels or (tuple(range(n)),)
+        pairs = [(i, j) for ch in channels for a, i in enumerate(ch) for j in ch[a:]]
+        Xb = np.zeros((len(pairs), n, n))
+        for k, (i, j) in enumerate(pairs):
+            Xb[k, i, j] = Xb[k, j, i] = 1.0
+        if data.K is not None:
+            return Xb, (data.K @ T) @ Xb
+        if data.channels is None:
+            entries = [(i, j) for i in range(m) for j in range(n)]
         else:
-            # (a), (b) are a cone: the cap on the margin t fixes the scale of X~
-            # when no other block bounds it.
-            cons.append(t <= 1.0)
-            self.problem = cp.Problem(cp.Maximize(t), cons)
-        self.Xt, self.Yt, self.t = Xt, Yt, t
+            entries = [(i, j) for ich, ch in zip(data.input_channels, data.channels)
+                       for i in ich for j in ch]
+        Yb = np.zeros((len(pairs) + len(entries), m, n))
+        for k, (i, j) in enumerate(entries):
+            Yb[len(pairs) + k, i, j] = 1.0
+        Xb = np.concatenate([Xb, np.zeros((len(entries), n, n))])
+        return Xb, Yb
 
     def active(self, rel: float = 1e-6) -> list[str]:
         """Blocks with a non-negligible dual after the last solve (the binding ones).
 
         Names: a<i>, b:..., c:<state index>, d:<index>, e:<input bound>, f:initial.
         """
-        duals = []
-        for c in self.constraints:
-            dv = c.dual_value
-            duals.append(0.0 if dv is None else float(np.linalg.norm(np.atleast_1d(dv))))
-        top = max(duals, default=0.0)
-        return [n for n, d in zip(self.names, duals) if top > 0 and d > rel * top]
+        if self.duals is None:
+            return []
+        norms = [float(np.linalg.norm(self.duals[s])) for s in self.cone_slices]
+        top = max(norms, default=0.0)
+        return [n for n, d in zip(self.names, norms)
+                if top > 0 and d > rel * top and n not in ("t<=cap", "t>=floor", "mu")]
+
+    def margin_slope(self) -> float | None:
+        """dt*/dgamma at the last solve: -z^T A1 x, the sensitivity of the optimal
+        value of min -t to the data A0 + gamma A1 (envelope theorem); None
+        without a solution or with ``gain_bound``."""
+        if self.gain_bound or self.duals is None or self.x is None:
+            return None
+        return float(-(self.duals @ (self.A1 @ self.x)))
+
+    def _solve_clarabel(self, gamma: float):
+        import clarabel
+
+        values = self._a0 + gamma * self._a1
+        if self._clarabel is None:
+            Asp = scipy.sparse.csc_matrix((values, *self._csc), shape=self.A0.shape)
+            settings = clarabel.DefaultSettings()
+            settings.verbose = False
+            for k, v in {**CLARABEL_SETTINGS, **self.solver_opts}.items():
+                setattr(settings, k, v)
+            cones = [clarabel.NonnegativeConeT(self.n_lp)] + [
+                clarabel.PSDTriangleConeT(k) for k in self.psd_sizes]
+            P = scipy.sparse.csc_matrix((self.nvar, self.nvar))
+            self._clarabel = clarabel.DefaultSolver(P, self.c, Asp, self.b, cones, settings)
+        else:
+            self._clarabel.update(A=values)
+        sol = self._clarabel.solve()
+        status = _CLARABEL_STATUS.get(str(sol.status), "solver_error")
+        return status, np.asarray(sol.x), np.asarray(sol.z), sol.iterations
+
+    def _solve_scs(self, gamma: float):
+        import scs
+
+        opts = {"verbose": False, **self.solver_opts}
+        cone = {"l": self.n_lp, "s": list(self.psd_sizes)}
+        A = scipy.sparse.csc_matrix(self.A0 + gamma * self.A1)
+        solver = scs.SCS({"A": A, "b": self.b, "c": self.c}, cone, **opts)
+        sol = solver.solve()
+        status = _SCS_STATUS.get(sol["info"]["status_val"], "solver_error")
+        return status, np.asarray(sol["x"]), np.asarray(sol["y"]), sol["info"]["iter"]
 
     def solve(self, gamma: float | None = None
               ) -> tuple[str, np.ndarray | None, np.ndarray | None, float | None]:
         """(status, X, Y, objective) in the original coordinates; X None if infeasible."""
-        import cvxpy as cp
-
         if gamma is not None:
-            self.gamma.value = gamma + self.data.kappa
-        self.last_X, self.margin = None, None
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            try:
-                self.problem.solve(solver=self.solver.upper(), **self.solver_opts)
-            except cp.error.SolverError:
-                return "solver_error", None, None, None
-        prob = self.problem
-        Xv = self.Xt.value
-        self.last_X = None if Xv is None else self.alpha * (self.Si @ Xv @ self.Si)
-        self.margin = None if self.t.value is None else float(self.t.value)
-        if Xv is None or self.t.value is None or prob.status not in ("optimal", "optimal_inaccurate"):
-            return prob.status, None, None, None
-        if self.t.value <= 0:
+            self.gamma = gamma + self.data.kappa
+        g = self.gamma - self.data.kappa
+        self.last_X = self.margin = self.duals = self.x = None
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                if self.solver == "clarabel":
+                    status, x, z, self.iterations = self._solve_clarabel(g)
+                else:
+                    status, x, z, self.iterations = self._solve_scs(g)
+        except Exception as exc:  # noqa: BLE001 - a solver failure is an outcome here
+            self.error = f"{type(exc).__name__}: {exc}"
+            return "solver_error", None, None, None
+        if not np.all(np.isfinite(x)):
+            return status, None, None, None
+        nv = self.Xb.shape[0]
+        Xt = np.tensordot(x[:nv], self.Xb, axes=1)
+        X = self.T @ Xt @ self.T.T
+        self.last_X = 0.5 * (X + X.T)
+        self.margin = float(x[self.it])
+        self.duals, self.x = z, x
+        if status not in ("optimal", "optimal_inaccurate"):
+            return status, None, None, None
+        if self.margin <= 0:
             return "infeasible", None, None, None
-        X = 0.5 * (self.last_X + self.last_X.T)
-        Y = None if self.data.K is not None else self.alpha * (np.asarray(self.Yt.value) @ self.Si)
-        return prob.status, X, Y, float(prob.value)
+        Y = np.tensordot(x[:nv], self.Yb, axes=1) @ self.T.T
+        obj = float(x[self.it + 1]) if self.gain_bound else self.margin
+        return status, self.last_X, Y, obj
 
 
 def rescaled(problem: LMIProblem) -> np.ndarray | None:
-    """A diagonal scale S with S X S of unit diagonal, from the problem's last X.
+    """The transform T = chol(X) of the problem's last X (per channel), or None.
 
-    The margin t is absolute in the solver's coordinates; with X~ of unit
-    diagonal it becomes a relative margin, and a barely-feasible solve
-    (t ~ 1e-7) typically returns t ~ 0.5 after one or two such passes.
+    In the coordinates of T the last solution is X~ = I: the margin t becomes
+    relative to it, the blocks are well conditioned, and a barely-feasible
+    solve (t ~ 1e-7) typically returns a margin of 0.1-1 once re-solved.
     """
     X = problem.last_X
-    if X is None:
+    if X is None or not np.all(np.isfinite(X)):
         return None
-    d = np.abs(np.diag(X))
-    if not np.all(np.isfinite(d)) or np.any(d <= 0):
+    try:
+        return _channel_transform(X, problem.data.channels)
+    except np.linalg.LinAlgError:
         return None
-    return 1.0 / np.sqrt(d)
-
-
-#: SCS's defaults (1e-4) move gamma_max by several per cent on these LMIs.
-SCS_OPTIONS = {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iters": 100000}
 
 
 def solver_options(solver: str, solver_opts: Mapping[str, Any] | None = None) -> dict:
@@ -392,20 +604,29 @@ def solver_options(solver: str, solver_opts: Mapping[str, Any] | None = None) ->
 
 
 def scale_from_small_gamma(data: LMIData, solver: str = "clarabel", scale=None,
-                           solver_opts=None) -> np.ndarray | None:
-    """A diagonal scale from a well-posed solve of ``data`` (built at a small
-    gamma), to reuse at every gamma of a bisection; None if that solve gave no X.
+                           solver_opts=None, passes: int = 3) -> np.ndarray | None:
+    """A transform T = chol(X) from a well-posed solve of ``data`` (built at a
+    small gamma), to reuse at every gamma of a bisection; None if no solve gave X.
 
+    The first solve that returns an X decides: re-solving in its coordinates
+    again and again lets the max-margin X drift towards the bounds (cond(X)
+    grew from 1e4 to 1e7 in three passes) and the later solves slow down.
     Starting each solve from the bare balancing scale let feasible gammas fail
     spuriously (the solver reported infeasible with no X to rescale from).
     """
-    *_, first = solve_with_rescaling(data, solver, scale, solver_opts=solver_opts)
-    return rescaled(first) if first.last_X is not None else None
+    for _ in range(passes):
+        prob = LMIProblem(data, solver, scale, solver_opts=solver_opts)
+        if prob.solve()[1] is not None:
+            return rescaled(prob)
+        scale = rescaled(prob)
+        if scale is None:
+            return None
+    return None
 
 
 def solve_with_rescaling(data: LMIData, solver: str = "clarabel", scale=None, gain_bound=False,
                          solver_opts=None, passes: int = 3, good_margin: float = 1e-2):
-    """Solve, then re-solve with the scale of the last X until the margin is good.
+    """Solve, then re-solve in the coordinates of the last X until the margin is good.
 
     Returns (status, X, Y, objective, problem) of the best pass.
     """
@@ -423,26 +644,6 @@ def solve_with_rescaling(data: LMIData, solver: str = "clarabel", scale=None, ga
     if best is None:
         return (*out, prob)
     return best
-
-
-def _assemble(blocks, channels, n):
-    X = 0
-    for blk, ch in zip(blocks, channels):
-        E = np.zeros((n, len(ch)))
-        E[list(ch), range(len(ch))] = 1
-        X = X + E @ blk @ E.T
-    return X
-
-
-def _assemble_rect(blocks, row_channels, col_channels, m, n):
-    Y = 0
-    for blk, rch, cch in zip(blocks, row_channels, col_channels):
-        L = np.zeros((m, len(rch)))
-        L[list(rch), range(len(rch))] = 1
-        R = np.zeros((n, len(cch)))
-        R[list(cch), range(len(cch))] = 1
-        Y = Y + L @ blk @ R.T
-    return Y
 
 
 def quadrotor_data(spec: DesignSpec, gamma: float, groups: frozenset[str], *,
@@ -477,57 +678,139 @@ def _solve_certificate(K: np.ndarray, gamma: float, spec: DesignSpec, kappa: flo
     return status, X
 
 
-def bisect_gamma(attempt: Callable[[float], bool], tol: float, progress, g0: float = 0.05,
-            bracket: tuple[float, float] | None = None):
-    """Largest gamma with attempt(gamma) True, to relative tol; returns (gamma, history).
+def gamma_of_point(data: LMIData, X: np.ndarray, Y: np.ndarray) -> float:
+    """The largest gamma for which (a) holds at this (X, Y), -inf if X H + H X is not > 0.
 
-    ``bracket`` (lo, hi) starts from a guess (e.g. another solver's gamma_max);
-    it is checked and widened when wrong.
+    (a) reads -L_i >= (gamma + kappa) G with L_i = A_i X + X A_i^T + B Y + Y^T B^T
+    and G = X H + H X > 0: a generalised eigenvalue problem (Boyd et al., LMIs in
+    System and Control Theory, 1994, Sec. 2.2.3), so
+    gamma(X, Y) = min_i lambda_min(C^-1 (-L_i) C^-T) - kappa with G = C C^T.
+    (b)-(f) do not involve gamma: a verified point certifies every gamma up to it.
     """
-    history = []
-    lo, hi = 0.0, None
+    H = np.diag(data.weights)
+    try:
+        Ci = np.linalg.inv(np.linalg.cholesky(X @ H + H @ X))
+    except np.linalg.LinAlgError:
+        return -math.inf
+    out = math.inf
+    for A in data.A_list:
+        L = A @ X + X @ A.T + data.B @ Y + Y.T @ data.B.T
+        W = Ci @ (-L) @ Ci.T
+        out = min(out, float(np.linalg.eigvalsh(0.5 * (W + W.T))[0]))
+    return out - data.kappa
 
-    def probe(g: float) -> bool:
-        ok = attempt(g)
-        history.append((g, ok))
+
+@dataclass(frozen=True)
+class Probe:
+    """One SDP of a gamma search: the solver's margin t* and its slope dt*/dgamma,
+    and whether numpy verified the point; ``certified`` >= ``gamma`` is the
+    largest gamma verified at that point (:func:`gamma_of_point`)."""
+
+    gamma: float
+    feasible: bool
+    certified: float | None = None
+    margin: float | None = None
+    slope: float | None = None
+    status: str = ""
+
+
+def probe_problem(problem: LMIProblem, make_data: Callable[[float], LMIData], gamma: float,
+                  state_names=None, input_names=None) -> tuple[Probe, tuple | None]:
+    """Solve ``problem`` at gamma and verify its point with numpy.
+
+    Returns the Probe and, if verified, (gamma_verified, status, X, Y, blocks):
+    the point is checked at the gamma it certifies (slightly inside), else at
+    the probe's gamma; gains from an unverified solve are never returned.
+    """
+    status, X, Y, _ = problem.solve(gamma)
+    margin, slope = problem.margin, problem.margin_slope()
+    if X is None:
+        return Probe(gamma, False, None, margin, slope, status), None
+    g_hat = gamma_of_point(make_data(gamma), X, Y)
+    for g in ((gamma + 0.999 * (g_hat - gamma), gamma) if g_hat > gamma else (gamma,)):
+        blocks = check_blocks(lmi_blocks(make_data(g), X, Y, state_names, input_names))
+        if all(b["held"] for b in blocks.values()):
+            return Probe(gamma, True, g, margin, slope, status), (g, status, X, Y, blocks)
+    return Probe(gamma, False, None, margin, slope, status), None
+
+
+def search_gamma_max(probe: Callable[[float], Probe], tol: float, progress=None,
+                     g0: float = 0.05, bracket: tuple[float, float] | None = None,
+                     grow: float = 4.0, lo0: float = 0.0
+                     ) -> tuple[float | None, list[tuple[float, bool]]]:
+    """Largest gamma with a verified point, to relative ``tol``: (gamma_max, history).
+
+    Feasibility is monotone in gamma (X H + H X > 0), and the solver's best
+    margin t*(gamma) of (a), (b) decreases through zero at gamma_max. The
+    search keeps a bracket [lo, hi]: lo the largest *certified* gamma (every
+    feasible point certifies up to gamma_of_point >= its probe), hi the
+    smallest gamma found infeasible. Inside it, it takes Newton steps on
+    t*(gamma) whose derivative is the dual's sensitivity (LMIProblem.margin_slope),
+    safeguarded by bisection as in rtsafe (Press et al., Numerical Recipes,
+    Sec. 9.4): a step that leaves the bracket is replaced by the midpoint, and
+    so is a fourth Newton step in a row if the three before did not halve it.
+    When ``probe`` solves in the coordinates of the last verified point, t* is
+    nearly linear in gamma around gamma_max: on Section 7's spec the search
+    takes 6 SDPs where bisection to 1e-3 took 14 (BENCHMARKS.md).
+
+    ``bracket`` (a, b) starts from a guess (e.g. another solver's gamma_max);
+    it is checked and widened when wrong. ``lo0`` > 0: a gamma already
+    certified (the search then starts from grow * lo0). Raises InfeasibleError
+    when gamma grows past 1e4 (nothing bounds it: give an initial state, block f).
+    """
+    history: list[tuple[float, bool]] = []
+    lo, hi = lo0, None
+    last: Probe | None = None
+
+    def run(g: float) -> Probe:
+        nonlocal lo, hi, last
+        p = probe(g)
+        history.append((g, p.feasible))
+        if p.feasible:
+            lo = max(lo, p.certified)
+        elif hi is None or g < hi:
+            hi = g
+        last = p
         if progress:
-            progress(g, ok, lo, hi)
-        return ok
+            progress(g, p.feasible, lo, hi)
+        return p
 
-    g = g0
+    def newton(p: Probe | None) -> float | None:
+        if p is None or p.margin is None or not p.slope or p.slope >= 0:
+            return None
+        g = p.gamma - p.margin / p.slope
+        return g if math.isfinite(g) else None
+
+    g = grow * lo0 if lo0 > 0 else g0
     if bracket is not None:
         a, b = bracket
-        if probe(a):
-            lo = a
-            if probe(b):
-                lo, g = b, 2 * b
-            else:
-                hi = b
+        if run(a).feasible:
+            g = b if not run(b).feasible else grow * b
         else:
-            g = a / 2
-    while hi is None:              # grow until infeasible
-        if probe(g):
-            lo = g
-            g *= 2
-            if g > 1e4:
+            g = a / grow
+    while hi is None:                       # grow until infeasible
+        run(g)
+        if hi is None:
+            if lo > 1e4:
                 raise InfeasibleError("gamma is unbounded: give an initial state (block f)")
-        else:
-            hi = g
+            g = max(grow * lo, newton(last) or 0.0)
     g = hi
-    while lo == 0.0 and g > 1e-6:  # even the first guess failed: shrink
-        g /= 4
-        if probe(g):
-            lo = g
-        else:
-            hi = g
+    while lo == 0.0 and g > 1e-6:           # even the first guess failed: shrink
+        g /= grow
+        run(g)
     if lo == 0.0:
         return None, history
-    while hi - lo > tol * hi:      # bisect
-        g = 0.5 * (lo + hi)
-        if probe(g):
-            lo = g
+    newton_steps, width = 0, hi - lo        # Newton steps in a row, bracket before them
+    while hi - lo > tol * hi:
+        g = newton(last)
+        if g is None or not (lo < g < hi) or (newton_steps >= 3 and hi - lo > 0.5 * width):
+            g, newton_steps, width = 0.5 * (lo + hi), 0, hi - lo   # bisection
         else:
-            hi = g
+            newton_steps += 1
+        # a probe closer than the tolerance to either end decides nothing; one
+        # at lo (1 + 0.9 tol) that fails ends the search
+        g = min(max(g, lo * (1 + 0.9 * tol)), hi * (1 - 0.5 * tol))
+        run(g)
     return lo, history
 
 
@@ -564,23 +847,28 @@ def certify(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float
 
     history: list[tuple[float, bool]] = []
     if gamma == "max":
+        # one problem in the coordinates of the small-gamma solve for the whole search
+        def make(g: float) -> LMIData:
+            return quadrotor_data(spec, g, groups, K=K, kappa=kappa, A_list=A_list, B=B)
+
+        problem = LMIProblem(make(1.0), solver, base_scale)
         found: dict[float, tuple] = {}
 
-        def feasible(g: float) -> bool:
-            ok, status, X, blocks = attempt(g)
-            if ok:
-                found[g] = (g, status, X, blocks)
-            return ok
+        def probe(g: float) -> Probe:
+            p, point = probe_problem(problem, make, g, STATE_NAMES, ["thrust"])
+            if point is not None:
+                found[point[0]] = point
+            return p
 
         def report(g, ok, lo, hi):
             if progress:
                 progress(f"gamma = {g:.6g}: {'feasible' if ok else 'infeasible'}"
                          + (f"  [{lo:.6g}, {hi:.6g}]" if hi is not None else ""))
 
-        gbest, history = bisect_gamma(feasible, tol, report)
+        gbest, history = search_gamma_max(probe, tol, report)
         if gbest is None:
             _raise_infeasible(K, 1e-6, spec, kappa, solver, A_list, B, groups)
-        g, status, X, blocks = found[gbest]
+        g, status, X, _, blocks = found[gbest]
     else:
         g = float(gamma)
         if not (math.isfinite(g) and g > 0):

@@ -1,12 +1,16 @@
 """LMI synthesis of the implicit PID gains (Theorem 2, Corollary 1).
 
 Find X, Y with the blocks of Eq. (29) (K = Y X^-1, P = X^-1), gamma fixed or
-maximised by bisection. gamma X is bilinear, so gamma_max comes from a
-bisection on feasibility, which is monotone in gamma (X H + H X > 0).
+maximised. gamma X is bilinear, but feasibility is monotone in gamma
+(X H + H X > 0) and (a) is a generalised eigenvalue condition, so gamma_max
+comes from a one-dimensional search (:func:`toolbox.lmi.search_gamma_max`:
+Newton on the solver's margin, safeguarded by bisection, lower end certified
+by numpy), each solve in the coordinates of the last verified point.
 
 Close to gamma_max the gains blow up, so by default the result backs off to
-gamma = (1 - beta) gamma_max and a second solve minimises mu with
-K X K^T <= mu I: the largest control effort over the certified set {V <= 1}.
+gamma = (1 - beta) gamma_max, and a last solve minimises mu with
+K X K^T <= mu I (the largest control effort over the certified set {V <= 1})
+while (a) holds at (1 - beta/2) gamma_max: half the back-off stays as room.
 
 The same machinery serves any system given as vertex matrices A_i, an input
 matrix B and dilation weights r (:func:`synthesize_generic`).
@@ -16,18 +20,32 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
-import scipy.linalg
 
 from fmu_qpid.params import STATE_NAMES, DesignSpec
 
 from .embedding import input_matrix, vertices
-from .lmi import (InfeasibleError, LMIData, LMIProblem, balancing_scale, check_blocks,
-                  bisect_gamma, default_groups, lmi_blocks, quadrotor_data,
-                  scale_from_small_gamma, solve_with_rescaling, solver_options)
+from .lmi import (
+    InfeasibleError,
+    LMIData,
+    LMIProblem,
+    Probe,
+    check_blocks,
+    default_groups,
+    lmi_blocks,
+    probe_problem,
+    quadrotor_data,
+    reference_scale,
+    rescaled,
+    scale_from_small_gamma,
+    search_gamma_max,
+    solve_with_rescaling,
+    solver_options,
+)
 
 #: Channels of the "decoupled" structure (sigma indices): x-chain, y-chain, z, psi.
 CHANNELS = ((0, 2, 4, 8), (1, 3, 5, 9), (6, 10), (7, 11))
@@ -80,42 +98,48 @@ class Synthesis:
                 **self.closed_loop(), "wall_time_s": self.wall_time_s, **self.extra}
 
 
-def reference_scale(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """A diagonal scaling for synthesis: balance A + B K_lqr (K_lqr: LQR with Q = I, R = I)."""
-    try:
-        Pc = scipy.linalg.solve_continuous_are(A, B, np.eye(A.shape[0]), np.eye(B.shape[1]))
-        return balancing_scale(A - B @ (B.T @ Pc))
-    except (np.linalg.LinAlgError, ValueError):
-        return balancing_scale(A + np.eye(A.shape[0]))
-
-
 def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str = "max",
                     solver: str = "clarabel", backoff: float = 0.05, tol: float = 1e-3,
                     scale: np.ndarray | None = None, state_names=None, input_names=None,
                     progress=None, diagnose: Callable[[float], str] | None = None,
                     solver_opts: Mapping[str, Any] | None = None,
                     bracket: tuple[float, float] | None = None) -> Synthesis:
-    """Synthesis on any LMIData factory gamma -> data (the generic core)."""
+    """Synthesis on any LMIData factory gamma -> data (the generic core).
+
+    SDPs: one at gamma = 0.01 (its X gives the coordinates), the probes of the
+    gamma search (each verified with numpy), and one effort-bounded solve at the
+    backed-off gamma (or one max-margin solve for a fixed gamma). The returned
+    design is re-checked block by block with numpy; InfeasibleError otherwise.
+    """
     t0 = time.perf_counter()
     solver_opts = solver_options(solver, solver_opts)
     d0 = make_data(1.0)
     if scale is None:
         scale = reference_scale(d0.A_list[0], d0.B)
 
-    # A scale from a well-posed solve at a small gamma, then one compiled problem
-    # (gamma a parameter) for the whole bisection.
-    small = scale_from_small_gamma(make_data(0.01), solver, scale, solver_opts)
-    scale = scale if small is None else small
-    problem = LMIProblem(d0, solver, scale, solver_opts=solver_opts)
+    # A transform from a well-posed solve at a small gamma, then one problem
+    # (gamma enters affinely) for the whole search; the small-gamma point, once
+    # verified, is the search's first lower bound.
+    small = LMIProblem(make_data(0.01), solver, scale, solver_opts=solver_opts)
+    first, _ = probe_problem(small, make_data, 0.01, state_names, input_names)
+    T = rescaled(small)
+    coords = [(0.01, scale if T is None else T)]     # (gamma of a verified point, its T)
+    problem = LMIProblem(d0, solver, coords[0][1], solver_opts=solver_opts)
 
-    def feasible(g: float) -> bool:
-        status, X, Y, _ = problem.solve(g)
-        if X is None:
-            return False
-        return all(b["held"] for b in check_blocks(lmi_blocks(make_data(g), X, Y)).values())
+    def probe(g: float) -> Probe:
+        # each verified point becomes the coordinates of the next solves
+        # (X~ = I there): the margin is then nearly linear in gamma around
+        # gamma_max, and a Newton step from it lands within 1e-3 of gamma_max
+        nonlocal problem
+        p, point = probe_problem(problem, make_data, g, state_names, input_names)
+        if point is not None and (T := rescaled(problem)) is not None:
+            coords.append((g, T))
+            problem = LMIProblem(d0, solver, T, solver_opts=solver_opts)
+        return p
 
     if gamma == "max":
-        gmax, history = bisect_gamma(feasible, tol, progress, bracket=bracket)
+        lo0 = first.certified if first.feasible else 0.0
+        gmax, history = search_gamma_max(probe, tol, progress, bracket=bracket, lo0=lo0)
         if gmax is None:
             raise InfeasibleError(diagnose(1e-6) if diagnose else "infeasible for every gamma > 0")
         g = (1 - backoff) * gmax
@@ -126,20 +150,37 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
         gmax, history = math.nan, ()
         backoff = 0.0
     data = make_data(g)
-    # The plain (max-margin) problem at the chosen gamma, rescaled until its
-    # margin t means something; its duals name the binding blocks ((a), (b)
-    # always bind when the margin is maximised, so only (c)-(f) are reported).
-    status, X, Y, _, plain = solve_with_rescaling(data, solver, scale, solver_opts=solver_opts)
-    mu = None
-    active = [a for a in plain.active() if not a.startswith(("a", "b:"))] if X is not None else []
-    if X is not None and backoff > 0:
-        # Bound the control effort, keeping half of the plain margin so that the
-        # backed-off design keeps room in (a) rather than sitting on its edge.
-        gb = LMIProblem(data, solver, plain.scale, gain_bound=True, solver_opts=solver_opts,
-                        margin_floor=0.5 * plain.margin)
+
+    def coords_below(gamma: float) -> np.ndarray:
+        """The coordinates of the verified point of the largest gamma <= gamma
+        (those of a point near gamma_max make X~ = I extreme and the solve slow)."""
+        return max((c for c in coords if c[0] <= gamma), key=lambda c: c[0],
+                   default=coords[0])[1]
+
+    status, X, Y, mu, active = "", None, None, None, []
+    if backoff > 0:
+        # Bound the control effort (min mu, Y X^-1 Y^T <= mu I) with (a) held at
+        # (1 - backoff/2) gamma_max: the design at gamma = (1 - backoff) gamma_max
+        # keeps half the back-off as room in (a) (its certified gamma is at least
+        # that) rather than sitting on its edge. The blocks (c)-(f) with
+        # non-negligible duals are the binding ones.
+        g_room = (1 - 0.5 * backoff) * gmax
+        gb = LMIProblem(make_data(g_room), solver, coords_below(g_room), gain_bound=True,
+                        solver_opts=solver_opts, margin_floor=1e-4)
         out = gb.solve()
-        if out[1] is not None:
+        if out[1] is not None and all(
+                b["held"] for b in check_blocks(lmi_blocks(data, out[1], out[2])).values()):
             status, X, Y, mu = out
+            active = [a for a in gb.active() if not a.startswith(("a", "b:"))]
+    if X is None:
+        # The plain (max-margin) problem at the chosen gamma (also the fallback
+        # when the effort-bounded solve is not verified); its duals name the
+        # binding blocks ((a), (b) always bind when the margin is maximised, so
+        # only (c)-(f) are reported).
+        status, X, Y, _, plain = solve_with_rescaling(data, solver, coords_below(g),
+                                                      solver_opts=solver_opts, passes=2)
+        if X is not None:
+            active = [a for a in plain.active() if not a.startswith(("a", "b:"))]
     if X is None:
         raise InfeasibleError(diagnose(g) if diagnose else f"infeasible at gamma = {g:.6g}")
     blocks = check_blocks(lmi_blocks(data, X, Y, state_names, input_names))
@@ -248,22 +289,58 @@ def _hint(groups, spec):
     return " - raise Delta or q"
 
 
+#: The strict interior margin of :func:`gamma_max_by_status`: the solver's point
+#: must keep every block this far inside (t >= CROSS_CHECK_MARGIN for (a), (b)),
+#: well above a first-order solver's accuracy, so that its inexact points
+#: still pass the exact numpy check.
+CROSS_CHECK_MARGIN = 1e-4
+#: SCS for the cross-check: eps 1e-6 and at most 20 000 iterations per solve
+#: (its point is verified with numpy anyway; at eps 1e-8 it ran into its cap of
+#: 100 000 iterations near gamma_max and still ended inaccurate).
+CROSS_CHECK_SCS_OPTIONS = {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iters": 20000}
+
+
 def gamma_max_by_status(spec: DesignSpec, solver: str, *, tol: float = 5e-3,
                         bracket: tuple[float, float] | None = None, progress=None,
-                        solver_opts: Mapping[str, Any] | None = None) -> tuple[float, list]:
-    """gamma_max as one solver sees it: feasible = status optimal(_inaccurate)
-    with margin t > 0, no numpy check (for cross-checking solvers; no gains)."""
+                        solver_opts: Mapping[str, Any] | None = None,
+                        margin: float = CROSS_CHECK_MARGIN) -> tuple[float, list]:
+    """gamma_max as one solver finds it, for cross-checking solvers (no gains).
+
+    The largest gamma certified (:func:`toolbox.lmi.gamma_of_point`, verified
+    with numpy) by a point the solver returns, whatever its status, from the
+    same search as the design (:func:`toolbox.lmi.search_gamma_max`) started
+    in the coordinates of one Clarabel solve at gamma = 0.01. The solver sees
+    the problem with a strict interior margin (t >= ``margin``, (c), (d)
+    tightened by ``margin``, (e), (f) >= ``margin`` I in those coordinates),
+    which makes an inexact point of a first-order solver such as SCS exactly
+    feasible; a status alone decided nothing near gamma_max (SCS ended
+    "inaccurate" at its iteration cap there, its points failing the check).
+    """
     groups = default_groups(spec)
     A_list = tuple(vertices(spec))
     B = input_matrix(spec)
+
     def make(g):
         return quadrotor_data(spec, g, groups, A_list=A_list, B=B)
 
-    problem = LMIProblem(make(1.0), solver, scale_from_small_gamma(make(0.01), "clarabel"),
-                         solver_opts=solver_options(solver, solver_opts))
-    gmax, history = bisect_gamma(lambda g: problem.solve(g)[1] is not None, tol, progress,
-                                 bracket=bracket)
-    return gmax, history
+    if solver_opts is None and solver == "scs":
+        solver_opts = CROSS_CHECK_SCS_OPTIONS
+    opts = solver_options(solver, solver_opts)
+
+    def build(T):
+        return LMIProblem(make(1.0), solver, T, solver_opts=opts, margin_floor=margin,
+                          tighten=margin, block_margin=margin)
+
+    problem = build(scale_from_small_gamma(make(0.01), "clarabel"))
+
+    def probe(g: float) -> Probe:
+        nonlocal problem
+        p, point = probe_problem(problem, make, g)
+        if point is not None and (T := rescaled(problem)) is not None:
+            problem = build(T)   # as in the design: next solves in this point's coordinates
+        return p
+
+    return search_gamma_max(probe, tol, progress, bracket=bracket)
 
 
 def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: float | None = None,
