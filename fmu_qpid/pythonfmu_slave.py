@@ -15,7 +15,7 @@ an error status instead.
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Status
 
-from fmu_qpid.slave import ControllerAdapter
+from fmu_qpid.slave import BOOLEAN_OUTPUT_VR, N_INPUTS, REAL_OUTPUT_VR, ControllerAdapter
 
 _CAUSALITY = {"input": Fmi2Causality.input, "output": Fmi2Causality.output,
               "parameter": Fmi2Causality.parameter,
@@ -66,13 +66,40 @@ class QPID(Fmi2Slave):
         except Exception as exc:  # noqa: BLE001 - never let an exception kill the host
             self.adapter.messages.append(("error", f"doStep failed: {exc!r}"))
             ok = False
-        self._flush()
+        if self.adapter.messages:
+            self._flush()
         return ok
 
+    # Hot paths: a master sets the 16 inputs and reads the outputs every step, so
+    # these skip PythonFMU's per-variable lambdas (value reference = position in
+    # ControllerAdapter.variables); anything else takes PythonFMU's general path.
+    def set_real(self, vrs, values):
+        if vrs and max(vrs) < N_INPUTS:
+            self.adapter.set_inputs(vrs, values)
+        else:
+            super().set_real(vrs, values)
+
     def get_real(self, vrs):
-        out = super().get_real(vrs)
-        self._flush()
-        return out
+        lo, hi = REAL_OUTPUT_VR.start, REAL_OUTPUT_VR.stop
+        if vrs and min(vrs) >= lo and max(vrs) < hi:
+            out = self.adapter.real_outputs()
+            values = [out[vr - lo] for vr in vrs]
+        else:
+            values = super().get_real(vrs)
+        if self.adapter.messages:
+            self._flush()
+        return values
+
+    def get_boolean(self, vrs):
+        lo, hi = BOOLEAN_OUTPUT_VR.start, BOOLEAN_OUTPUT_VR.stop
+        if vrs and min(vrs) >= lo and max(vrs) < hi:
+            flags = self.adapter.boolean_outputs()
+            values = [bool(flags[vr - lo]) for vr in vrs]
+        else:
+            values = super().get_boolean(vrs)
+        if self.adapter.messages:
+            self._flush()
+        return values
 
     def _get_fmu_state(self):
         return self.adapter.get_state()

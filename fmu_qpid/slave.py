@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -47,6 +47,12 @@ REAL_OUTPUTS = (("u1", "N", "total thrust"),
                 ("V_used", "1", "V inside D_r (saturated or floored)"))
 BOOLEAN_OUTPUTS = (("outside_certificate", "V > 1: outside the certified set {V <= 1}"),
                    ("saturated", "a rotor speed was clipped to its limits"))
+
+N_INPUTS = len(STATE_INPUTS) + len(SETPOINT_INPUTS)
+_STATE_VRS = list(range(len(STATE_INPUTS)))
+#: value references of the real and Boolean outputs
+REAL_OUTPUT_VR = range(N_INPUTS, N_INPUTS + len(REAL_OUTPUTS))
+BOOLEAN_OUTPUT_VR = range(REAL_OUTPUT_VR.stop, REAL_OUTPUT_VR.stop + len(BOOLEAN_OUTPUTS))
 
 #: relative slack on the safe sample time (a master's float step of 1e-3 is 1e-3).
 _DT_SLACK = 1e-9
@@ -109,7 +115,11 @@ class ControllerAdapter:
         d = self.design
         self.variables = variables(d)
         self.by_name = {v.name: v for v in self.variables}
-        self.inputs = {n: 0.0 for n, _ in STATE_INPUTS + SETPOINT_INPUTS}
+        #: value reference (position in :attr:`variables`) of every name
+        self.index = {v.name: i for i, v in enumerate(self.variables)}
+        self._in = [0.0] * N_INPUTS           # inputs by value reference 0..15
+        self._out = [0.0] * len(REAL_OUTPUTS)  # real outputs of the last evaluation
+        self._flags = [False] * len(BOOLEAN_OUTPUTS)
         sat = d.saturation
         v_range = d.sample_time.get("V_range") or [0.0, 1.0]
         self.parameters: dict[str, Any] = {
@@ -127,7 +137,18 @@ class ControllerAdapter:
         self._command: Command | None = None
         self._dirty = True
         self._reported: tuple | None = None
-        self.fault: str | None = None   # set by a host that could not initialise
+        self.fault = None   # (also sets _h_max, the longest step accepted)
+
+    @property
+    def fault(self) -> str | None:
+        """Why the controller cannot step (set by a host that could not initialise it)."""
+        return self._fault
+
+    @fault.setter
+    def fault(self, why: str | None) -> None:
+        self._fault = why
+        self._h_max = -1.0 if why is not None else (
+            math.inf if self.safe_dt is None else self.safe_dt * (1 + _DT_SLACK))
 
     @classmethod
     def from_resources(cls, resources: str | Path) -> ControllerAdapter:
@@ -166,35 +187,62 @@ class ControllerAdapter:
             raise KeyError(f"the controller has no variable {name!r}; it has "
                            f"{', '.join(self.by_name)}") from None
 
+    @property
+    def inputs(self) -> dict[str, float]:
+        """The current inputs by name (a copy)."""
+        return {v.name: x for v, x in zip(self.variables, self._in)}
+
     def set(self, name: str, value: Any) -> None:
         """Set an input or a parameter (inputs may be non-finite: checked at evaluation)."""
         v = self._variable(name)
         if v.causality == "input":
-            self.inputs[name] = float(value)
+            self._in[self.index[name]] = float(value)
             self._dirty = True
         elif v.causality == "parameter":
             self.parameters[name] = bool(value) if v.type == "Boolean" else float(value)
         else:
             raise ValueError(f"{name!r} is a {v.causality}; only inputs and parameters can be set")
 
+    def set_inputs(self, vrs: Sequence[int], values: Sequence[float]) -> None:
+        """Set inputs by value reference (the hot path of a host; vrs must be inputs)."""
+        x = self._in
+        if vrs == _STATE_VRS:          # (the usual call: the 12 measured states in order)
+            x[:12] = values
+        else:
+            for vr, value in zip(vrs, values):
+                x[vr] = value
+        self._dirty = True
+
     def get(self, name: str) -> Any:
         v = self._variable(name)
         if v.causality == "input":
-            return self.inputs[name]
+            return self._in[self.index[name]]
         if v.causality == "parameter":
             return self.parameters[name]
         if name == "safe_dt":
             return self.safe_dt if self.safe_dt is not None else 0.0
-        cmd = self.command()
-        if cmd is None:  # no valid evaluation yet (non-finite inputs): hold zeros
-            return False if v.type == "Boolean" else 0.0
-        return _output(cmd, name)
+        self.command()  # (before any valid evaluation, outputs hold zeros)
+        i = self.index[name]
+        return (self._out[i - N_INPUTS] if v.type == "Real"
+                else self._flags[i - BOOLEAN_OUTPUT_VR.start])
+
+    def real_outputs(self) -> list[float]:
+        """u1, tau_phi, tau_theta, tau_psi, rotor_rpm_1..4, V, V_used (REAL_OUTPUTS order)."""
+        if self._dirty:
+            self.command()
+        return self._out
+
+    def boolean_outputs(self) -> list[bool]:
+        """outside_certificate, saturated."""
+        if self._dirty:
+            self.command()
+        return self._flags
 
     def sigma(self) -> list[float]:
-        return [self.inputs[n] for n, _ in STATE_INPUTS]
+        return self._in[:12]
 
     def setpoint(self) -> list[float]:
-        return [self.inputs[n] for n, _ in SETPOINT_INPUTS]
+        return self._in[12:16]
 
     def command(self) -> Command | None:
         """The command for the current inputs at the current time (evaluated once)."""
@@ -202,7 +250,7 @@ class ControllerAdapter:
             try:
                 self._evaluate()
             except ValueError as exc:
-                seen = (self.t, tuple(map(repr, self.inputs.values())))
+                seen = (self.t, tuple(map(repr, self._in)))
                 if seen != self._reported:  # once per bad input set, not once per output read
                     self._reported = seen
                     self.messages.append(("error", f"t = {self.t:.9g} s: {exc}; outputs keep "
@@ -210,15 +258,16 @@ class ControllerAdapter:
         return self._command
 
     def _evaluate(self) -> None:
-        sigma = self.sigma()
-        ref = self.setpoint()
-        bad = [n for n, v in zip((n for n, _ in STATE_INPUTS + SETPOINT_INPUTS), sigma + ref)
-               if not math.isfinite(v)]
-        if bad:
-            raise ValueError("non-finite input " + ", ".join(
-                f"{n} = {self.inputs[n]!r}" for n in bad))
+        x = self._in
+        if not math.isfinite(sum(x)):  # (one test; the names only when it fails)
+            bad = [f"{v.name} = {value!r}" for v, value in zip(self.variables, x)
+                   if not math.isfinite(value)]
+            if bad:  # (else a finite sum overflowed: the controller checks magnitudes)
+                raise ValueError("non-finite input " + ", ".join(bad))
         self.controller.state = self._committed
-        self._command = self.controller.step(self.t, sigma, ref)
+        c = self._command = self.controller.step(self.t, x[:12], x[12:16])
+        self._out = [c.u1, *c.tau, *c.rotor_rpm, c.V, c.V_used]
+        self._flags = [c.outside_certificate, c.saturated]
         self._dirty = False
 
     # -- stepping ---------------------------------------------------------------
@@ -229,24 +278,10 @@ class ControllerAdapter:
         when the step is longer than the safe sample time, the time does not
         match, or the inputs are not finite.
         """
-        if self.fault is not None:
-            self.messages.append(("error", f"the controller is not usable: {self.fault}"))
-            return False
         h = float(step_size)
-        if not (math.isfinite(h) and h > 0):
-            self.messages.append(("error", f"communication step {step_size!r}; expected > 0"))
-            return False
-        if self.safe_dt is not None and h > self.safe_dt * (1 + _DT_SLACK):
-            self.messages.append((
-                "error",
-                f"communication step {h:.6g} s exceeds the design {self.design.name!r}'s safe "
-                f"sample time {self.safe_dt:.6g} s (zero-order hold over V in "
-                f"{self.design.sample_time.get('V_range')}); the step is refused"))
-            return False
-        if abs(float(current_time) - self.t) > 1e-9 * max(1.0, abs(self.t)):
-            self.messages.append(("error", f"doStep at t = {current_time!r} but the controller "
-                                           f"is at t = {self.t!r}"))
-            return False
+        t = float(current_time)
+        if not (0.0 < h <= self._h_max and abs(t - self.t) <= 1e-9 * max(1.0, abs(self.t))):
+            return self._refuse(t, h)        # (one test on the hot path, the reasons below)
         try:
             if self._dirty:
                 self._evaluate()
@@ -254,10 +289,26 @@ class ControllerAdapter:
             self.messages.append(("error", f"t = {self.t:.9g} s: {exc}; the step is refused and "
                                            "the controller state is unchanged"))
             return False
-        self._committed = self.controller.state
-        self.t = float(current_time) + h
+        # commit: the controller's own state object becomes the committed one; the next
+        # evaluation hands the controller a copy of it (ImplicitPID.step mutates its state)
+        self._committed = self.controller._state
+        self.t = t + h
         self._dirty = True
         return True
+
+    def _refuse(self, t: float, h: float) -> bool:
+        if self.fault is not None:
+            msg = f"the controller is not usable: {self.fault}"
+        elif not (math.isfinite(h) and h > 0):
+            msg = f"communication step {h!r}; expected a finite step > 0"
+        elif h > self._h_max:
+            msg = (f"communication step {h:.6g} s exceeds the design {self.design.name!r}'s safe "
+                   f"sample time {self.safe_dt:.6g} s (zero-order hold over V in "
+                   f"{self.design.sample_time.get('V_range')}); the step is refused")
+        else:
+            msg = f"doStep at t = {t!r} but the controller is at t = {self.t!r}"
+        self.messages.append(("error", msg))
+        return False
 
     def drain_messages(self) -> list[tuple[str, str]]:
         out, self.messages = self.messages, []
@@ -266,14 +317,15 @@ class ControllerAdapter:
     # -- FMU state (get/set FMU state, rollback) ----------------------------------
     def get_state(self) -> dict[str, Any]:
         """Everything a rollback needs, JSON-serialisable."""
-        return {"t": self.t, "inputs": dict(self.inputs), "parameters": dict(self.parameters),
+        return {"t": self.t, "inputs": self.inputs, "parameters": dict(self.parameters),
                 "controller": self._committed.to_dict(),
                 "command": None if self._command is None else list(self._command_tuple()),
                 "dirty": self._dirty}
 
     def set_state(self, state: Mapping[str, Any]) -> None:
         self.t = float(state["t"])
-        self.inputs.update({k: float(v) for k, v in state["inputs"].items()})
+        for k, v in state["inputs"].items():
+            self._in[self.index[k]] = float(v)
         params = dict(state["parameters"])
         if params != self.parameters:
             self.parameters.update(params)
@@ -282,6 +334,10 @@ class ControllerAdapter:
         self.controller.state = self._committed
         cmd = state.get("command")
         self._command = None if cmd is None else _command_from_list(cmd)
+        if self._command is not None:
+            c = self._command
+            self._out = [c.u1, *c.tau, *c.rotor_rpm, c.V, c.V_used]
+            self._flags = [c.outside_certificate, c.saturated]
         self._dirty = bool(state["dirty"])
 
     def _command_tuple(self) -> tuple:
@@ -296,17 +352,3 @@ class ControllerAdapter:
 def _command_from_list(c: list) -> Command:
     return Command(float(c[0]), tuple(c[1]), float(c[2]), tuple(c[3]), tuple(c[4]),
                    float(c[5]), float(c[6]), bool(c[7]), bool(c[8]))
-
-
-def _output(cmd: Command, name: str) -> Any:
-    if name == "u1":
-        return cmd.u1
-    if name.startswith("tau_"):
-        return cmd.tau[("tau_phi", "tau_theta", "tau_psi").index(name)]
-    if name.startswith("rotor_rpm_"):
-        return cmd.rotor_rpm[int(name[-1]) - 1]
-    if name == "outside_certificate":
-        return bool(cmd.outside_certificate)
-    if name == "saturated":
-        return bool(cmd.saturated)
-    return getattr(cmd, name)

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import math
 import time
+from operator import itemgetter
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -332,6 +333,106 @@ class FMUComponent(Component):
     def do_step(self, t: float, h: float) -> None:
         self._call(f"doStep at t = {t:.9g} s (step {h:.6g} s)", self.fmu.doStep, t, h)
 
+    # -- the hot path: raw FMI calls on arrays allocated once ------------------------
+    def _fail(self, what: str, status: int) -> None:
+        label = {2: "discard", 3: "error", 4: "fatal"}.get(status, str(status))
+        logged = "; ".join(m for m in self.messages[-5:] if m)
+        raise CosimError(f"{self.instance_name} ({self.path.name}): {what} returned {label}"
+                         + (f" — {logged}" if logged else ""))
+
+    def _groups(self, names: list[str]):
+        from ctypes import c_double, c_int, c_uint
+
+        groups = []
+        for kinds, ctype, fn in ((("Real",), c_double, "Real"), (("Boolean",), c_int, "Boolean"),
+                                 (("Integer", "Enumeration"), c_int, "Integer")):
+            pos = [i for i, n in enumerate(names) if self.variables[n].type in kinds]
+            if pos:
+                vrs = (c_uint * len(pos))(*(self._vr[names[i]] for i in pos))
+                groups.append((fn, pos, vrs, (ctype * len(pos))()))
+        return groups
+
+    def reader(self, names: list[str]):
+        """A function returning the values of ``names`` (floats, in that order)."""
+        comp, dll, fail = self.fmu.component, self.fmu.dll, self._fail
+        groups = [(getattr(dll, f"fmi2Get{fn}"), f"get{fn}", pos, vrs, buf)
+                  for fn, pos, vrs, buf in self._groups(list(names))]
+        if len(groups) == 1 and groups[0][2] == list(range(len(names))):
+            f, what, _, vrs, buf = groups[0]
+            n = len(names)
+
+            def read_one_type() -> list[float]:
+                status = f(comp, vrs, n, buf)
+                if status > 1:
+                    fail(what, status)
+                return buf[:]
+            return read_one_type
+
+        if [i for g in groups for i in g[2]] == list(range(len(names))):
+            # consecutive blocks by type (e.g. real outputs, then Boolean flags)
+            calls = [(f, what, len(pos), vrs, buf, what != "getReal")
+                     for f, what, pos, vrs, buf in groups]
+
+            def read_blocks() -> list[float]:
+                out: list[float] = []
+                for f, what, n, vrs, buf, integral in calls:
+                    status = f(comp, vrs, n, buf)
+                    if status > 1:
+                        fail(what, status)
+                    out += [float(v) for v in buf] if integral else buf[:]
+                return out
+            return read_blocks
+
+        size = len(names)
+
+        def read() -> list[float]:
+            out = [0.0] * size
+            for f, what, pos, vrs, buf in groups:
+                status = f(comp, vrs, len(pos), buf)
+                if status > 1:
+                    fail(what, status)
+                for j, i in enumerate(pos):
+                    out[i] = float(buf[j])
+            return out
+        return read
+
+    def writer(self, names: list[str]):
+        """A function setting ``names`` to a sequence of values (in that order)."""
+        comp, dll, fail = self.fmu.component, self.fmu.dll, self._fail
+        groups = [(getattr(dll, f"fmi2Set{fn}"), f"set{fn}", pos, vrs, buf, fn != "Real")
+                  for fn, pos, vrs, buf in self._groups(list(names))]
+
+        if len(groups) == 1 and not groups[0][5] and groups[0][2] == list(range(len(names))):
+            f, what, _, vrs, buf, _ = groups[0]
+            n = len(names)
+
+            def write_reals(values) -> None:
+                buf[:] = values
+                status = f(comp, vrs, n, buf)
+                if status > 1:
+                    fail(what, status)
+            return write_reals
+
+        def write(values) -> None:
+            for f, what, pos, vrs, buf, integral in groups:
+                if integral:
+                    buf[:] = [int(round(values[i])) for i in pos]
+                else:
+                    buf[:] = [values[i] for i in pos]
+                status = f(comp, vrs, len(pos), buf)
+                if status > 1:
+                    fail(what, status)
+        return write
+
+    def stepper(self):
+        comp, f, fail = self.fmu.component, self.fmu.dll.fmi2DoStep, self._fail
+
+        def step(t: float, h: float) -> None:
+            status = f(comp, t, h, 1)
+            if status > 1:
+                fail(f"doStep at t = {t:.9g} s (step {h:.6g} s)", status)
+        return step
+
     def close(self) -> None:
         if self._alive:
             self._alive = False
@@ -372,6 +473,30 @@ class AdapterComponent(Component):
         if msgs:
             raise CosimError("controller: " + "; ".join(m for _, m in msgs))
         return out
+
+    def _raise_messages(self) -> None:
+        raise CosimError("controller: " + "; ".join(m for _, m in self.adapter.drain_messages()))
+
+    def reader(self, names: list[str]):
+        a = self.adapter
+        if list(names) == [v.name for v in a.variables if v.causality == "output"]:
+            def read_outputs() -> list[float]:
+                out = a.real_outputs() + [float(b) for b in a.boolean_outputs()]
+                if a.messages:
+                    self._raise_messages()
+                return out
+            return read_outputs
+        return lambda: list(self.get_many(names).values())
+
+    def writer(self, names: list[str]):
+        a = self.adapter
+        vrs = [a.index[n] for n in names]
+        if all(a.variables[vr].causality == "input" for vr in vrs):
+            return lambda values: a.set_inputs(vrs, values)
+        return lambda values: self.set_many(dict(zip(names, values)))
+
+    def stepper(self):
+        return self.do_step
 
     def do_step(self, t: float, h: float) -> None:
         if not self.adapter.do_step(t, h):
@@ -435,7 +560,7 @@ def check_wiring(m: CosimMap, plant: Component, controller: Component) -> list[s
                             f"{causalities[0]}s: {comp.describe(causalities[0])})")
 
     for c in m.to_controller:
-        need(plant, c.source, ("output",), "plant", "source")
+        need(plant, c.source, ("output", "local"), "plant", "source")
         need(controller, c.target, ("input",), "controller", "target")
     for c in m.to_plant:
         need(controller, c.source, ("output",), "controller", "source")
@@ -523,6 +648,14 @@ def cosimulate(controller: str | Path | Design | Component, plant: str | Path | 
             comp.close()
 
 
+def _affine(terms: list[tuple[float, int, float]]):
+    """values -> [gain * values[i] + offset, ...]; a plain gather when every map is the identity."""
+    if all(g == 1.0 and b == 0.0 for g, _, b in terms):
+        idx = [i for _, i, _ in terms]
+        return itemgetter(*idx) if len(idx) > 1 else (lambda v, i=idx[0]: (v[i],))
+    return lambda v: [g * v[i] + b for g, i, b in terms]
+
+
 def _run(m: CosimMap, ctrl: Component, plant: Component, t0: float, dt: float, n: int,
          coupling: str) -> Result:
     wall = time.perf_counter()
@@ -535,29 +668,43 @@ def _run(m: CosimMap, ctrl: Component, plant: Component, t0: float, dt: float, n
 
     p_out = plant.names("output")
     c_out = ctrl.names("output")
-    names_c = list(STATE_NAMES) + [x for x in c_out if x not in STATE_NAMES]
-    same = {c.source for c in m.to_controller
+    to_c, to_p = list(m.to_controller), list(m.to_plant)
+    p_read = p_out + [x for x in dict.fromkeys(c.source for c in to_c) if x not in p_out]
+    read_plant = plant.reader(p_read)
+    write_ctrl = ctrl.writer([c.target for c in to_c])
+    read_ctrl = ctrl.reader(c_out)
+    write_plant = plant.writer([c.target for c in to_p])
+    step_ctrl, step_plant = ctrl.stepper(), plant.stepper()
+    # value = gain * source + offset, sources by position
+    map_c = _affine([(c.sign * c.scale, p_read.index(c.source), c.offset) for c in to_c])
+    map_p = _affine([(c.sign * c.scale, c_out.index(c.source), c.offset) for c in to_p])
+    targets = [c.target for c in to_c]
+    states_of = itemgetter(*(targets.index(x) for x in STATE_NAMES))
+
+    same = {c.source for c in to_c
             if c.source == c.target and (c.scale, c.offset, c.sign) == (1.0, 0.0, 1.0)}
-    p_rec = [x for x in p_out if x not in same]   # (identical copies are not recorded twice)
-    names_p = [x if x not in names_c else f"plant.{x}" for x in p_rec]
-    rows = np.empty((n + 1, len(names_c) + len(names_p)))
+    p_rec = [i for i, x in enumerate(p_out) if x not in same]   # (no identical copies)
+    names_c = list(STATE_NAMES) + list(c_out)
+    names_p = [p_out[i] if p_out[i] not in names_c else f"plant.{p_out[i]}" for i in p_rec]
+    recorded_of = (lambda y: ()) if not p_rec else (
+        itemgetter(*p_rec) if len(p_rec) > 1 else (lambda y, i=p_rec[0]: (y[i],)))
+    rows = []
     previous = None  # the command of sample k-1 (delayed coupling)
     for k in range(n + 1):
         t = t0 + k * dt
-        y = plant.get_many(p_out)
-        received = {c.target: c(y[c.source]) for c in m.to_controller}
-        ctrl.set_many(received)
-        u = ctrl.get_many(c_out)
-        rows[k, :12] = [received[x] for x in STATE_NAMES]
-        rows[k, 12:len(names_c)] = [u[x] for x in names_c[12:]]
-        rows[k, len(names_c):] = [y[x] for x in p_rec]
+        y = read_plant()
+        received = map_c(y)
+        write_ctrl(received)
+        u = read_ctrl()
+        rows.append((*states_of(received), *u, *recorded_of(y)))
         if k == n:
             break
         held = previous if coupling == "delayed" and previous is not None else u
         previous = u
-        plant.set_many({c.target: c(held[c.source]) for c in m.to_plant})
-        ctrl.do_step(t, dt)
-        plant.do_step(t, dt)
+        write_plant(map_p(held))
+        step_ctrl(t, dt)
+        step_plant(t, dt)
+    rows = np.array(rows, dtype=float)
     t = t0 + dt * np.arange(n + 1)
     signals = {name: rows[:, i] for i, name in enumerate(names_c + names_p)}
     meta = {"mode": "cosim", "dt": dt, "coupling": coupling,
