@@ -184,3 +184,103 @@ def test_master_leaves_fmpy_logging_safe_for_other_fmus(fmus):
     with pytest.raises(FMICallException):
         fmu.doStep(0.0, DT)                         # logs an error through the proxy
     fmu.terminate(); fmu.freeInstance()
+
+
+NED_PLANT = '''within QuadrotorQPID;
+model NedPlant "PaperPlant seen in NED axes (x north, y east, z down), as a foreign tool exports it"
+  parameter Real north_start = 0;
+  parameter Real east_start = 0;
+  parameter Real down_start = 0;
+  parameter Real yaw_start = 0;
+  input Real thrust(unit="N", start=0);
+  input Real torque_x(unit="N.m", start=0);
+  input Real torque_y(unit="N.m", start=0);
+  input Real torque_z(unit="N.m", start=0);
+  output Real north(unit="m");
+  output Real east(unit="m");
+  output Real down(unit="m");
+  output Real v_north(unit="m/s");
+  output Real v_east(unit="m/s");
+  output Real v_down(unit="m/s");
+  output Real roll(unit="rad");
+  output Real pitch(unit="rad");
+  output Real yaw(unit="rad");
+  output Real roll_rate(unit="rad/s");
+  output Real pitch_rate(unit="rad/s");
+  output Real yaw_rate(unit="rad/s");
+  PaperPlant plant(x_start=north_start, y_start=-east_start, z_start=-down_start,
+                   psi_start=-yaw_start);
+equation
+  plant.u1 = thrust;
+  plant.tau_phi = torque_x;
+  plant.tau_theta = -torque_y;
+  plant.tau_psi = -torque_z;
+  plant.d_tau_phi = 0;
+  plant.d_tau_theta = 0;
+  plant.d_a_z = 0;
+  plant.d_tau_psi = 0;
+  north = plant.x;
+  east = -plant.y;
+  down = -plant.z;
+  v_north = plant.vx;
+  v_east = -plant.vy;
+  v_down = -plant.vz;
+  roll = plant.phi;
+  pitch = -plant.theta;
+  yaw = -plant.psi;
+  roll_rate = plant.phi_dot;
+  pitch_rate = -plant.theta_dot;
+  yaw_rate = -plant.psi_dot;
+end NedPlant;
+'''
+
+NED_MAP = '''# written from the NED plant's model description and the README's rules alone
+[to_controller]
+x = "north"
+y = { from = "east", sign = -1 }
+z = { from = "down", sign = -1 }
+vx = "v_north"
+vy = { from = "v_east", sign = -1 }
+vz = { from = "v_down", sign = -1 }
+phi = "roll"
+theta = { from = "pitch", sign = -1 }
+psi = { from = "yaw", sign = -1 }
+phi_dot = "roll_rate"
+theta_dot = { from = "pitch_rate", sign = -1 }
+psi_dot = { from = "yaw_rate", sign = -1 }
+[to_plant]
+thrust = "u1"
+torque_x = "tau_phi"
+torque_y = { from = "tau_theta", sign = -1 }
+torque_z = { from = "tau_psi", sign = -1 }
+[plant.start]
+north_start = 0.23
+east_start = 0.22
+down_start = -0.4
+yaw_start = -0.15
+[plant.parameters]
+rk4_max_step = 0.00025
+'''
+
+
+def test_ned_plant_follows_the_readme_sign_rules(fmus, tmp_path):
+    """A plant in NED axes with other names, coupled by the README's rules (signs
+    only): it flies exactly our plant's trajectory, within the constraints."""
+    import shutil
+
+    from toolbox.plant_fmu import modelica_path
+
+    pkg = tmp_path / "QuadrotorQPID"
+    shutil.copytree(modelica_path(), pkg)
+    (pkg / "NedPlant.mo").write_text(NED_PLANT)
+    with open(pkg / "package.order", "a") as fh:
+        fh.write("NedPlant\n")
+    ned = build_plant_fmu(tmp_path / "Ned.fmu", model="QuadrotorQPID.NedPlant", source=pkg)
+    (tmp_path / "ned.toml").write_text(NED_MAP)
+    res = cosimulate(fmus["controller"], ned, t_end=3.0, dt=DT, cosim_map=tmp_path / "ned.toml")
+    ref = cosimulate("paper-sat", fmus["plant"], t_end=3.0, dt=DT, cosim_map=section7_map())
+    np.testing.assert_allclose(res.states(), ref.states(), atol=1e-9)
+    np.testing.assert_allclose(res["down"], -res["z"], atol=1e-15)
+    assert res["V"][-1] < 0.3 * res["V"][0]
+    assert max(np.abs(res["phi"]).max(), np.abs(res["theta"]).max()) < math.pi / 6
+    assert np.abs(res["psi_dot"]).max() < 0.9

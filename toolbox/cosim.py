@@ -291,8 +291,10 @@ class FMUComponent(Component):
             raise CosimError(f"{self.instance_name} ({self.path.name}): {what} returned "
                              f"{label}" + (f" — {logged}" if logged else "")) from exc
 
-    def setup(self, start_time: float, parameters: Mapping[str, Any]) -> None:
-        self._call("setupExperiment", lambda: self.fmu.setupExperiment(startTime=start_time))
+    def setup(self, start_time: float, parameters: Mapping[str, Any],
+              stop_time: float | None = None) -> None:
+        self._call("setupExperiment", lambda: self.fmu.setupExperiment(startTime=start_time,
+                                                                         stopTime=stop_time))
         self.set_many(parameters)
         self._call("enterInitializationMode", self.fmu.enterInitializationMode)
         self._call("exitInitializationMode", self.fmu.exitInitializationMode)
@@ -455,7 +457,8 @@ class AdapterComponent(Component):
         self.variables = {v.name: Var(v.name, v.causality, v.type, v.unit)
                           for v in self.adapter.variables}
 
-    def setup(self, start_time: float, parameters: Mapping[str, Any]) -> None:
+    def setup(self, start_time: float, parameters: Mapping[str, Any],
+              stop_time: float | None = None) -> None:
         self.adapter.setup(start_time)
         self.set_many(parameters)
         try:
@@ -661,8 +664,8 @@ def _run(m: CosimMap, ctrl: Component, plant: Component, t0: float, dt: float, n
     wall = time.perf_counter()
     driven = {c.target for c in m.to_plant} | set(m.plant_inputs)
     unconnected = [p for p in plant.names("input") if p not in driven]
-    plant.setup(t0, {**m.plant_start, **m.plant_parameters, **m.plant_inputs})
-    ctrl.setup(t0, dict(m.controller_parameters))
+    plant.setup(t0, {**m.plant_start, **m.plant_parameters, **m.plant_inputs}, t0 + n * dt)
+    ctrl.setup(t0, dict(m.controller_parameters), t0 + n * dt)
     if m.setpoint:
         ctrl.set_many(dict(m.setpoint))
 
