@@ -10,7 +10,7 @@ by numpy), each solve in the coordinates of the last verified point.
 Close to gamma_max the gains blow up, so by default the result backs off to
 gamma = (1 - beta) gamma_max, and a last solve minimises mu with
 K X K^T <= mu I (the largest control effort over the certified set {V <= 1})
-while (a) holds at (1 - beta/2) gamma_max: half the back-off stays as room.
+while (a) holds at (1 - 0.8 beta) gamma_max: a fifth of the back-off stays as room.
 
 The same machinery serves any system given as vertex matrices A_i, an input
 matrix B and dilation weights r (:func:`synthesize_generic`).
@@ -160,11 +160,13 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
     status, X, Y, mu, active = "", None, None, None, []
     if backoff > 0:
         # Bound the control effort (min mu, Y X^-1 Y^T <= mu I) with (a) held at
-        # (1 - backoff/2) gamma_max: the design at gamma = (1 - backoff) gamma_max
-        # keeps half the back-off as room in (a) (its certified gamma is at least
-        # that) rather than sitting on its edge. The blocks (c)-(f) with
+        # (1 - 0.8 backoff) gamma_max: the design at gamma = (1 - backoff) gamma_max
+        # keeps a fifth of the back-off as room in (a) (its certified gamma is at
+        # least that) rather than sitting on its edge; the rest buys small gains
+        # (paper.toml: max |K| 41 -> 19, safe sample time 0.13 -> 0.46 ms against
+        # half the back-off as room). The blocks (c)-(f) with
         # non-negligible duals are the binding ones.
-        g_room = (1 - 0.5 * backoff) * gmax
+        g_room = (1 - 0.8 * backoff) * gmax
         gb = LMIProblem(make_data(g_room), solver, coords_below(g_room), gain_bound=True,
                         solver_opts=solver_opts, margin_floor=1e-4)
         out = gb.solve()
