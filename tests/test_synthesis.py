@@ -429,3 +429,18 @@ def test_kappa_shifts_gamma_max(spec, paper_design):
     # the design holds for gamma + kappa in (a): Corollary 1
     check_design_P_form(model(paper_dict()), res.K, res.P, res.gamma + 0.05)
     print(f"gamma_max: kappa=0 {g0:.5g}, kappa=0.05 {res.gamma_max:.5g}")
+
+
+@pytest.mark.slow
+def test_clarabel_and_scs_agree_on_gamma_max(spec, paper_design):
+    """Issue 3: the two solvers' gamma_max (each the largest gamma numpy certifies at a
+    point that solver returns) agree within 2 % on the paper spec (~30 s for SCS)."""
+    from toolbox.synthesis import gamma_max_by_status
+
+    gmax = paper_design[0]["gamma_max"]
+    bracket = (0.95 * gmax, 1.05 * gmax)
+    g_clarabel, _ = gamma_max_by_status(spec, "clarabel", bracket=bracket)
+    g_scs, _ = gamma_max_by_status(spec, "scs", bracket=bracket)
+    assert g_clarabel and g_scs
+    assert abs(g_clarabel - g_scs) <= 0.02 * g_clarabel, (g_clarabel, g_scs)
+    assert g_scs <= gmax * (1 + 1e-3)            # nobody certifies beyond the design's search
