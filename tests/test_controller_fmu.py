@@ -205,3 +205,32 @@ def test_second_master_fmpy_simulate_fmu_open_loop(qpid_fmu):
     got = np.column_stack([res[x] for x in ("u1", "tau_phi", "tau_theta", "tau_psi", "V")])
     assert len(res) == n + 1
     np.testing.assert_allclose(got[1:], want, rtol=1e-12, atol=1e-12)
+
+
+def test_fmu_runs_its_own_runtime_in_a_clean_host(qpid_fmu, tmp_path):
+    """A host that has not imported fmu_qpid runs the copy in the FMU's resources
+    (numpy is all it needs), with the same outputs as the in-process adapter."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(f'''
+        import sys
+        from fmpy import simulate_fmu
+        r = simulate_fmu({str(qpid_fmu)!r}, stop_time=0.01, step_size=0.001,
+                         start_values={{"z": 0.3, "psi": 0.1}})
+        import fmu_qpid
+        print(fmu_qpid.__file__)
+        print(repr(float(r["u1"][-1])))
+        print("toolbox" in sys.modules)
+    ''')
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       cwd=tmp_path, timeout=120)
+    assert p.returncode == 0, p.stderr
+    path, u1, toolbox_loaded = p.stdout.split()[-3:]
+    assert "/resources/fmu_qpid/" in path and toolbox_loaded == "False"
+    ref = ControllerAdapter("paper-sat"); ref.exit_initialization()
+    ref.set("z", 0.3); ref.set("psi", 0.1)
+    for k in range(10):
+        assert ref.do_step(k * DT, DT)
+    assert float(u1) == pytest.approx(ref.get("u1"), rel=1e-12)
