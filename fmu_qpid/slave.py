@@ -265,7 +265,8 @@ class ControllerAdapter:
             if bad:  # (else a finite sum overflowed: the controller checks magnitudes)
                 raise ValueError("non-finite input " + ", ".join(bad))
         self.controller.state = self._committed
-        c = self._command = self.controller.step(self.t, x[:12], x[12:16])
+        ref = x[12:16]
+        c = self._command = self.controller.step(self.t, x[:12], ref if any(ref) else None)
         self._out = [c.u1, *c.tau, *c.rotor_rpm, c.V, c.V_used]
         self._flags = [c.outside_certificate, c.saturated]
         self._dirty = False
