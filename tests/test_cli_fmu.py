@@ -33,6 +33,7 @@ def test_build_and_cosim_commands(tmp_path):
     r = run("cosim", "--controller", c, "--plant", p, "--map", MAPS / "quadrotor.toml",
             "--t-end", "0.5", "--dt", "0.001", "--out", out)
     assert r.exit_code == 0, r.output
+    assert "peaks: |phi| = " in r.output and "no flags raised" in r.output
     res = Result.from_csv(out)
     assert len(res.t) == 501 and res["V"][-1] < res["V"][0]
     assert res["z"][0] == 0.4 and res["psi"][0] == 0.15           # sigma0 from the map

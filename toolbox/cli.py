@@ -381,6 +381,13 @@ def cosim(controller_arg, plant_path, map_path, t_end, dt, coupling, out_path) -
     tail = f"; V from {V[0]:.3g} to {V[-1]:.3g}" if V is not None else ""
     click.echo(f"wrote {out_path}: {len(res.t)} samples of {len(res.signals)} signals, "
                f"{res.meta['wall_time_s']:.2f} s wall{tail}")
+    bounds = {"phi": np.pi / 6, "theta": np.pi / 6, "psi_dot": 0.9}
+    peaks = {k: float(np.abs(res[k]).max()) for k in bounds}
+    flags = [f"{k} at {int(res[k].sum())} samples" for k in ("outside_certificate", "saturated")
+             if k in res.signals and res[k].any()]
+    click.echo("peaks: " + ", ".join(f"|{k}| = {v:.3f} (bound {bounds[k]:.3f})"
+                                     for k, v in peaks.items())
+               + (f"; flags: {', '.join(flags)}" if flags else "; no flags raised"))
 
 
 if __name__ == "__main__":  # pragma: no cover
