@@ -121,6 +121,11 @@ def test_wiring_errors_fail_before_the_first_step_and_list_what_exists(fmus, tmp
     with pytest.raises(CosimError, match="parameter 'mass' does not exist"):
         cosimulate("paper-sat", fmus["foreign"], t_end=0.01, dt=DT,
                    cosim_map=CosimMap.from_dict({"plant": {"parameters": {"mass": 1.0}}}))
+    with pytest.raises(CosimError, match="'heavy' does not fit the plant's Real variable 'mass'"):
+        cosimulate("paper-sat", fmus["plant"], t_end=0.01, dt=DT,
+                   cosim_map=CosimMap.from_dict({"plant": {"parameters": {"mass": "heavy"}}}))
+    with pytest.raises(ValueError, match="d_a_z = 'x'; expected a finite number$"):
+        CosimMap.from_dict({"plant": {"inputs": {"d_a_z": "x"}}})
 
 
 def test_plant_failure_is_reported_with_time_and_status(fmus):

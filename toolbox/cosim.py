@@ -139,15 +139,16 @@ class CosimMap:
 
 
 def _scalars(table: Any, name: str, where: str, real: bool = False) -> dict[str, Any]:
+    """name = value pairs; ``real``: finite numbers only, else also booleans and strings."""
     if not isinstance(table, Mapping):
         raise ValueError(f"{where}: [{name}] must be a table of name = value")
     out = {}
     for k, v in table.items():
-        ok = isinstance(v, (int, float)) and not isinstance(v, bool) if real else \
-            isinstance(v, (int, float, bool))
-        if not ok or (not isinstance(v, bool) and not math.isfinite(v)):
+        number = isinstance(v, (int, float)) and not isinstance(v, bool)
+        ok = number if real else (number or isinstance(v, (bool, str)))
+        if not ok or (number and not math.isfinite(v)):
             raise ValueError(f"{where}: {name}.{k} = {v!r}; expected a finite number"
-                             + ("" if real else " or a boolean"))
+                             + ("" if real else ", a boolean or a string"))
         out[k] = v
     return out
 
@@ -314,6 +315,11 @@ class FMUComponent(Component):
         if ints:
             self._call("setInteger", self.fmu.setInteger, [r for r, _ in ints],
                        [v for _, v in ints])
+        strings = [(self._vr[n], str(v).encode("utf-8")) for n, v in values.items()
+                   if self.variables[n].type == "String"]
+        if strings:
+            self._call("setString", self.fmu.setString, [r for r, _ in strings],
+                       [v for _, v in strings])
 
     def get_many(self, names: Iterable[str]) -> dict[str, float]:
         names = list(names)
@@ -583,6 +589,13 @@ def check_wiring(m: CosimMap, plant: Component, controller: Component) -> list[s
         need(plant, name, ("input",), "plant", "constant input")
         if name in {c.target for c in m.to_plant}:
             problems.append(f"plant input {name!r} is both connected and set constant")
+    for table, what in ((m.plant_parameters, "plant.parameters"), (m.plant_start, "plant.start"),
+                        (m.plant_inputs, "plant.inputs")):
+        for name, value in table.items():
+            v = plant.variables.get(name)
+            if v is not None and not _fits(v.type, value):
+                problems.append(f"{what}.{name} = {value!r} does not fit the plant's {v.type} "
+                                f"variable {name!r}")
     for name in m.controller_parameters:
         need(controller, name, ("parameter",), "controller", "parameter")
     refs = {"x_ref", "y_ref", "z_ref", "psi_ref"}
@@ -601,6 +614,19 @@ def check_wiring(m: CosimMap, plant: Component, controller: Component) -> list[s
                         f"input (controller outputs: {controller.describe('output')}; plant "
                         f"inputs: {plant.describe('input')}) — add [to_plant] to a map file")
     return problems
+
+
+def _fits(kind: str, value: Any) -> bool:
+    """Whether a map value can be set into an FMI variable of type ``kind``."""
+    if kind == "String":
+        return isinstance(value, str)
+    if isinstance(value, str):
+        return False
+    if kind == "Boolean":
+        return isinstance(value, bool) or value in (0, 1)
+    if kind in ("Integer", "Enumeration"):
+        return not isinstance(value, bool) and float(value).is_integer()
+    return not isinstance(value, bool) or kind != "Real"
 
 
 # -- the master -----------------------------------------------------------------------
