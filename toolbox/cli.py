@@ -124,7 +124,7 @@ def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver) -> None:
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), help="Write the design JSON.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 @click.option("--cross-check", is_flag=True, help="Solve with Clarabel and SCS, report both.")
-@click.option("--tol", default=1e-3, show_default=True, help="Relative bisection tolerance on gamma.")
+@click.option("--tol", default=1e-3, show_default=True, help="Relative tolerance of the gamma_max search.")
 def design(spec_path, out_path, as_json, cross_check, tol) -> None:
     """Synthesise K (Theorem 2): gamma fixed or maximised, with back-off."""
     import time
@@ -147,7 +147,7 @@ def design(spec_path, out_path, as_json, cross_check, tol) -> None:
     t0 = time.perf_counter()
     try:
         with Progress(console=err, transient=True, disable=as_json) as bar:
-            task = bar.add_task(f"gamma bisection ({spec.solver})", total=None)
+            task = bar.add_task(f"gamma_max search ({spec.solver})", total=None)
 
             def progress(g, ok, lo, hi):
                 bar.update(task, description=f"{spec.solver}: gamma = {g:.5g} "
