@@ -15,7 +15,12 @@ an error status instead.
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Status
 
-from fmu_qpid.slave import BOOLEAN_OUTPUT_VR, N_INPUTS, REAL_OUTPUT_VR, ControllerAdapter
+from fmu_qpid.slave import (
+    BOOLEAN_OUTPUT_VR,
+    N_INPUTS,
+    REAL_OUTPUT_VR,
+    ControllerAdapter,
+)
 
 _CAUSALITY = {"input": Fmi2Causality.input, "output": Fmi2Causality.output,
               "parameter": Fmi2Causality.parameter,

@@ -15,10 +15,10 @@ communication point t_k = t_0 + k dt:
    held constant (zero-order hold) over [t_k, t_k + dt].
 
 This is the sampled-data loop of :func:`toolbox.simulate.simulate_sampled`:
-no delay. ``coupling="delayed"`` reads the controller's outputs *before*
-holds over [t_k, t_k + dt] the command computed from the sample at t_{k-1}
-(the first one at t_0): a one-step delay, as a Jacobi-type exchange of
-outputs gives, which can destabilise a stiff loop that is stable without it.
+no delay. With ``coupling="delayed"`` the plant holds over [t_k, t_k + dt]
+the command computed from the sample at t_{k-1} (the first one at t_0): a
+one-step delay, as a Jacobi-type exchange of outputs gives, which can
+destabilise a loop that is stable without it.
 
 The map file (TOML) connects variables by name, with ``value = sign * scale *
 source + offset``::
@@ -50,9 +50,9 @@ from __future__ import annotations
 
 import math
 import time
-from operator import itemgetter
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -228,8 +228,14 @@ def _callbacks_for(sink: list[str]):
     """fmi2 callbacks whose log messages land in ``sink`` (formatted by fmpy's proxy)."""
     from ctypes import byref
 
-    from fmpy.fmi2 import (calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
+    from fmpy.fmi2 import (
+        calloc,
+        fmi2CallbackAllocateMemoryTYPE,
+        fmi2CallbackFreeMemoryTYPE,
+        fmi2CallbackFunctions,
+        fmi2CallbackLoggerTYPE,
+        free,
+    )
     global _LOGGER
     if _LOGGER is None:
         _LOGGER = fmi2CallbackLoggerTYPE(_dispatch_log)
