@@ -27,6 +27,7 @@ _CAUSALITY = {"input": Fmi2Causality.input, "output": Fmi2Causality.output,
               "calculatedParameter": Fmi2Causality.calculatedParameter}
 _VARIABILITY = {"continuous": Fmi2Variability.continuous, "discrete": Fmi2Variability.discrete,
                 "fixed": Fmi2Variability.fixed}
+_ALL_REAL_OUTPUTS = list(REAL_OUTPUT_VR)
 _STATUS = {"warning": Fmi2Status.warning, "error": Fmi2Status.error}
 
 
@@ -86,7 +87,9 @@ class QPID(Fmi2Slave):
 
     def get_real(self, vrs):
         lo, hi = REAL_OUTPUT_VR.start, REAL_OUTPUT_VR.stop
-        if vrs and min(vrs) >= lo and max(vrs) < hi:
+        if vrs == _ALL_REAL_OUTPUTS:      # (what a master reads every step)
+            values = self.adapter.real_outputs()
+        elif vrs and min(vrs) >= lo and max(vrs) < hi:
             out = self.adapter.real_outputs()
             values = [out[vr - lo] for vr in vrs]
         else:

@@ -43,6 +43,10 @@ REAL_OUTPUTS = (("u1", "N", "total thrust"),
                 ("rotor_rpm_2", "rev/min", "rotor 2 speed"),
                 ("rotor_rpm_3", "rev/min", "rotor 3 speed"),
                 ("rotor_rpm_4", "rev/min", "rotor 4 speed"),
+                ("rotor_thrust_1", "N", "rotor 1 thrust k_thrust * rotor_rpm_1^2"),
+                ("rotor_thrust_2", "N", "rotor 2 thrust"),
+                ("rotor_thrust_3", "N", "rotor 3 thrust"),
+                ("rotor_thrust_4", "N", "rotor 4 thrust"),
                 ("V", "1", "implicit Lyapunov function, Eq. (27)"),
                 ("V_used", "1", "V inside D_r (saturated or floored)"))
 BOOLEAN_OUTPUTS = (("outside_certificate", "V > 1: outside the certified set {V <= 1}"),
@@ -133,6 +137,7 @@ class ControllerAdapter:
         self.messages: list[tuple[str, str]] = []   # (status, text), drained by the host
         self.t = 0.0
         self.controller = self._make_controller()
+        self._k_thrust = self.controller.params.k_thrust
         self._committed = self.controller.state
         self._command: Command | None = None
         self._dirty = True
@@ -227,7 +232,7 @@ class ControllerAdapter:
                 else self._flags[i - BOOLEAN_OUTPUT_VR.start])
 
     def real_outputs(self) -> list[float]:
-        """u1, tau_phi, tau_theta, tau_psi, rotor_rpm_1..4, V, V_used (REAL_OUTPUTS order)."""
+        """u1, tau_phi, tau_theta, tau_psi, rotor_rpm_1..4, rotor_thrust_1..4, V, V_used."""
         if self._dirty:
             self.command()
         return self._out
@@ -267,9 +272,15 @@ class ControllerAdapter:
         self.controller.state = self._committed
         ref = x[12:16]
         c = self._command = self.controller.step(self.t, x[:12], ref if any(ref) else None)
-        self._out = [c.u1, *c.tau, *c.rotor_rpm, c.V, c.V_used]
+        self._out = self._real_outputs(c)
         self._flags = [c.outside_certificate, c.saturated]
         self._dirty = False
+
+    def _real_outputs(self, c: Command) -> list[float]:
+        k = self._k_thrust
+        w1, w2, w3, w4 = c.rotor_rpm
+        return [c.u1, *c.tau, w1, w2, w3, w4, k * w1 * w1, k * w2 * w2, k * w3 * w3,
+                k * w4 * w4, c.V, c.V_used]
 
     # -- stepping ---------------------------------------------------------------
     def do_step(self, current_time: float, step_size: float) -> bool:
@@ -337,7 +348,7 @@ class ControllerAdapter:
         self._command = None if cmd is None else _command_from_list(cmd)
         if self._command is not None:
             c = self._command
-            self._out = [c.u1, *c.tau, *c.rotor_rpm, c.V, c.V_used]
+            self._out = self._real_outputs(c)
             self._flags = [c.outside_certificate, c.saturated]
         self._dirty = bool(state["dirty"])
 

@@ -41,7 +41,8 @@ def test_outputs_are_the_controller_steps():
     c = ImplicitPID("paper-sat")
     for k, s in enumerate(sig):
         cmd = c.step(k * DT, s, (0.1, -0.2, 0.3, 0.05))
-        want = [cmd.u1, *cmd.tau, *cmd.rotor_rpm, cmd.V, cmd.V_used,
+        thrust = [c.params.k_thrust * w ** 2 for w in cmd.rotor_rpm]
+        want = [cmd.u1, *cmd.tau, *cmd.rotor_rpm, *thrust, cmd.V, cmd.V_used,
                 cmd.outside_certificate, cmd.saturated]
         # (the adapter's clock is t_k + h, not (k+1) h: times differ in the last bit)
         np.testing.assert_allclose(got[k], np.array(want, dtype=float), rtol=1e-14, atol=1e-15)
@@ -133,3 +134,15 @@ def test_hover_at_the_origin(name):
     assert a.get("V") == 0.0 and a.get("tau_phi") == 0.0
     assert a.do_step(0.0, min(DT, a.safe_dt))
     assert a.controller.state.zeta_I_dot == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_rotor_thrusts_add_up_to_u1():
+    """f_i = k_thrust * omega_i^2 and, with no rotor clipped, sum f_i = u1 (the mixer)."""
+    a = ControllerAdapter("paper-sat"); a.exit_initialization()
+    for n, v in zip(STATES, trajectory(1)[0]):
+        a.set(n, v)
+    assert not a.get("saturated")
+    f = [a.get(f"rotor_thrust_{i}") for i in range(1, 5)]
+    assert sum(f) == pytest.approx(a.get("u1"), rel=1e-12)
+    k = a.controller.params.k_thrust
+    assert f[0] == pytest.approx(k * a.get("rotor_rpm_1") ** 2, rel=1e-15)
