@@ -288,15 +288,18 @@ class FMUComponent(Component):
         self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
         self._alive = True
 
+    def _error(self, what: str, status: int | None) -> CosimError:
+        """The error of an FMI call that returned ``status``, with the FMU's last messages."""
+        label = {2: "discard", 3: "error", 4: "fatal"}.get(status, str(status))
+        logged = "; ".join(m for m in self.messages[-5:] if m)
+        return CosimError(f"{self.instance_name} ({self.path.name}): {what} returned {label}"
+                          + (f" — {logged}" if logged else ""))
+
     def _call(self, what: str, fn, *args):
         try:
             return fn(*args)
         except Exception as exc:  # fmpy raises FMICallException on status > warning
-            status = getattr(exc, "status", None)
-            label = {2: "discard", 3: "error", 4: "fatal"}.get(status, str(status))
-            logged = "; ".join(m for m in self.messages[-5:] if m)
-            raise CosimError(f"{self.instance_name} ({self.path.name}): {what} returned "
-                             f"{label}" + (f" — {logged}" if logged else "")) from exc
+            raise self._error(what, getattr(exc, "status", None)) from exc
 
     def setup(self, start_time: float, parameters: Mapping[str, Any],
               stop_time: float | None = None) -> None:
@@ -307,52 +310,24 @@ class FMUComponent(Component):
         self._call("exitInitializationMode", self.fmu.exitInitializationMode)
 
     def set_many(self, values: Mapping[str, Any]) -> None:
-        reals = [(self._vr[n], float(v)) for n, v in values.items()
-                 if self.variables[n].type == "Real"]
-        bools = [(self._vr[n], bool(v)) for n, v in values.items()
-                 if self.variables[n].type == "Boolean"]
-        ints = [(self._vr[n], int(v)) for n, v in values.items()
-                if self.variables[n].type in ("Integer", "Enumeration")]
-        if reals:
-            self._call("setReal", self.fmu.setReal, [r for r, _ in reals], [v for _, v in reals])
-        if bools:
-            self._call("setBoolean", self.fmu.setBoolean, [r for r, _ in bools],
-                       [v for _, v in bools])
-        if ints:
-            self._call("setInteger", self.fmu.setInteger, [r for r, _ in ints],
-                       [v for _, v in ints])
-        strings = [(self._vr[n], str(v).encode("utf-8")) for n, v in values.items()
-                   if self.variables[n].type == "String"]
+        names = [n for n in values if self.variables[n].type != "String"]
+        if names:
+            self.writer(names)([values[n] for n in names])
+        strings = [n for n in values if self.variables[n].type == "String"]
         if strings:
-            self._call("setString", self.fmu.setString, [r for r, _ in strings],
-                       [v for _, v in strings])
+            self._call("setString", self.fmu.setString, [self._vr[n] for n in strings],
+                       [str(values[n]).encode("utf-8") for n in strings])
 
     def get_many(self, names: Iterable[str]) -> dict[str, float]:
         names = list(names)
-        out: dict[str, float] = {}
-        reals = [n for n in names if self.variables[n].type == "Real"]
-        if reals:
-            vals = self._call("getReal", self.fmu.getReal, [self._vr[n] for n in reals])
-            out.update(zip(reals, vals))
-        bools = [n for n in names if self.variables[n].type == "Boolean"]
-        if bools:
-            vals = self._call("getBoolean", self.fmu.getBoolean, [self._vr[n] for n in bools])
-            out.update((n, float(bool(v))) for n, v in zip(bools, vals))
-        ints = [n for n in names if self.variables[n].type in ("Integer", "Enumeration")]
-        if ints:
-            vals = self._call("getInteger", self.fmu.getInteger, [self._vr[n] for n in ints])
-            out.update((n, float(v)) for n, v in zip(ints, vals))
-        return out
+        return dict(zip(names, self.reader(names)()))
 
     def do_step(self, t: float, h: float) -> None:
-        self._call(f"doStep at t = {t:.9g} s (step {h:.6g} s)", self.fmu.doStep, t, h)
+        self.stepper()(t, h)
 
     # -- the hot path: raw FMI calls on arrays allocated once ------------------------
     def _fail(self, what: str, status: int) -> None:
-        label = {2: "discard", 3: "error", 4: "fatal"}.get(status, str(status))
-        logged = "; ".join(m for m in self.messages[-5:] if m)
-        raise CosimError(f"{self.instance_name} ({self.path.name}): {what} returned {label}"
-                         + (f" — {logged}" if logged else ""))
+        raise self._error(what, status)
 
     def _groups(self, names: list[str]):
         from ctypes import c_double, c_int, c_uint
