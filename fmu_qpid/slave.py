@@ -20,7 +20,6 @@ re-evaluates from the committed state, so a master may iterate at t_k.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -243,12 +242,6 @@ class ControllerAdapter:
             self.command()
         return self._flags
 
-    def sigma(self) -> list[float]:
-        return self._in[:12]
-
-    def setpoint(self) -> list[float]:
-        return self._in[12:16]
-
     def command(self) -> Command | None:
         """The command for the current inputs at the current time (evaluated once)."""
         if self._dirty:
@@ -356,9 +349,6 @@ class ControllerAdapter:
         c = self._command
         return (c.t, list(c.ubar), c.u1, list(c.tau), list(c.rotor_rpm), c.V, c.V_used,
                 c.outside_certificate, c.saturated)
-
-    def state_json(self) -> str:
-        return json.dumps(self.get_state())
 
 
 def _command_from_list(c: list) -> Command:
