@@ -232,14 +232,12 @@ class ControllerAdapter:
 
     def real_outputs(self) -> list[float]:
         """u1, tau_phi, tau_theta, tau_psi, rotor_rpm_1..4, rotor_thrust_1..4, V, V_used."""
-        if self._dirty:
-            self.command()
+        self.command()
         return self._out
 
     def boolean_outputs(self) -> list[bool]:
         """outside_certificate, saturated."""
-        if self._dirty:
-            self.command()
+        self.command()
         return self._flags
 
     def command(self) -> Command | None:

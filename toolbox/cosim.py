@@ -87,8 +87,13 @@ class Connection:
     offset: float = 0.0
     sign: float = 1.0
 
-    def __call__(self, value: float) -> float:
-        return self.sign * self.scale * value + self.offset
+    @property
+    def gain(self) -> float:
+        return self.sign * self.scale
+
+    @property
+    def identity(self) -> bool:
+        return self.gain == 1.0 and self.offset == 0.0
 
 
 @dataclass(frozen=True)
@@ -346,19 +351,8 @@ class FMUComponent(Component):
         comp, dll, fail = self.fmu.component, self.fmu.dll, self._fail
         groups = [(getattr(dll, f"fmi2Get{fn}"), f"get{fn}", pos, vrs, buf)
                   for fn, pos, vrs, buf in self._groups(list(names))]
-        if len(groups) == 1 and groups[0][2] == list(range(len(names))):
-            f, what, _, vrs, buf = groups[0]
-            n = len(names)
-
-            def read_one_type() -> list[float]:
-                status = f(comp, vrs, n, buf)
-                if status > 1:
-                    fail(what, status)
-                return buf[:]
-            return read_one_type
-
         if [i for g in groups for i in g[2]] == list(range(len(names))):
-            # consecutive blocks by type (e.g. real outputs, then Boolean flags)
+            # consecutive blocks by type (all reals, or real outputs then Boolean flags)
             calls = [(f, what, len(pos), vrs, buf, what != "getReal")
                      for f, what, pos, vrs, buf in groups]
 
@@ -459,9 +453,8 @@ class AdapterComponent(Component):
 
     def get_many(self, names: Iterable[str]) -> dict[str, float]:
         out = {n: float(self.adapter.get(n)) for n in names}
-        msgs = self.adapter.drain_messages()
-        if msgs:
-            raise CosimError("controller: " + "; ".join(m for _, m in msgs))
+        if self.adapter.messages:
+            self._raise_messages()
         return out
 
     def _raise_messages(self) -> None:
@@ -658,11 +651,12 @@ def cosimulate(controller: str | Path | Design | Component, plant: str | Path | 
             comp.close()
 
 
-def _affine(terms: list[tuple[float, int, float]]):
-    """values -> [gain * values[i] + offset, ...]; a plain gather when every map is the identity."""
-    if all(g == 1.0 and b == 0.0 for g, _, b in terms):
-        idx = [i for _, i, _ in terms]
+def _affine(connections: list[Connection], sources: list[str]):
+    """values -> [gain * values[source] + offset, ...]; a plain gather for identities."""
+    idx = [sources.index(c.source) for c in connections]
+    if all(c.identity for c in connections):
         return itemgetter(*idx) if len(idx) > 1 else (lambda v, i=idx[0]: (v[i],))
+    terms = [(c.gain, i, c.offset) for c, i in zip(connections, idx)]
     return lambda v: [g * v[i] + b for g, i, b in terms]
 
 
@@ -686,13 +680,12 @@ def _run(m: CosimMap, ctrl: Component, plant: Component, t0: float, dt: float, n
     write_plant = plant.writer([c.target for c in to_p])
     step_ctrl, step_plant = ctrl.stepper(), plant.stepper()
     # value = gain * source + offset, sources by position
-    map_c = _affine([(c.sign * c.scale, p_read.index(c.source), c.offset) for c in to_c])
-    map_p = _affine([(c.sign * c.scale, c_out.index(c.source), c.offset) for c in to_p])
+    map_c = _affine(to_c, p_read)
+    map_p = _affine(to_p, c_out)
     targets = [c.target for c in to_c]
     states_of = itemgetter(*(targets.index(x) for x in STATE_NAMES))
 
-    same = {c.source for c in to_c
-            if c.source == c.target and (c.scale, c.offset, c.sign) == (1.0, 0.0, 1.0)}
+    same = {c.source for c in to_c if c.source == c.target and c.identity}
     p_rec = [i for i, x in enumerate(p_out) if x not in same]   # (no identical copies)
     names_c = list(STATE_NAMES) + list(c_out)
     names_p = [p_out[i] if p_out[i] not in names_c else f"plant.{p_out[i]}" for i in p_rec]
