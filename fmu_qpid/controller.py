@@ -243,8 +243,7 @@ class ImplicitPID:
         # c_k0..c_k1 of y^T P y = sum_k c_k lam^k (Eq. 27), then the linear parts
         forms = self._forms(za)
         c = forms[:self._n_c]
-        out = lyap._warm_halley(c, V0) or lyap._solve_poly(c, V0)
-        V, slope = lyap._solve_normalised(za) if out is None else out
+        V, slope, _ = lyap._warm_halley(c, V0) or lyap.solve_coefficients(c, za, V0)
         sat = self.saturation
         if sat is not None:
             Vu = min(max(V, sat[0]), sat[1])

@@ -15,23 +15,37 @@ two constants computed once per P: one evaluation of ln f gives a bracket
 of the root, and a Newton iteration on ln f in s = -ln V, safeguarded by that
 bracket, converges from any start (the approach of Polyakov's HCS toolbox,
 Newton in ln V with a warm start).
+
+The same slope bound gives the stopping rule: |s - s*| <= |g| / mu_min at
+any point where g = ln f, so an iterate with |g| <= mu_min * HALLEY_TOL is
+within HALLEY_TOL of the root, and one more Halley step (cubic) lands on it
+to rounding. That test looks at the residual only, never at whether an
+iterate sits on a bracket end, so a warm start already at the root (a
+residual of one ulp) is accepted at once. :func:`safeguarded_newton` is the
+one bracketed iteration; the warm-start fast path of the controller and the
+vectorised first pass of :meth:`ImplicitLyapunov.batch` use the same test
+and hand whatever they do not settle to it.
 """
 
 from __future__ import annotations
 
 import math
 from collections import OrderedDict
+from functools import partial
 
 import numpy as np
 
 from .coordinates import WEIGHTS
 
-#: |Delta ln V| below which an iteration counts as converged; the next step
-#: would change V by ~1e-20 relative (quadratic convergence).
-_STEP_TOL = 1e-10
-_MAX_ITER = 200
-#: Halley's method is cubic: a step below this leaves an error ~1e-15.
-_HALLEY_TOL = 2e-5
+#: Converged when |s - s*| <= HALLEY_TOL is guaranteed (|g| <= mu_min * HALLEY_TOL):
+#: the final Halley step then leaves an error ~C * HALLEY_TOL^3 ~ 1e-14 (C <= ~100).
+HALLEY_TOL = 2e-5
+#: Iterations of the bracketed solve: each one at least halves the bracket
+#: (rtsafe's rule), so 200 covers any bracket of floats.
+MAX_ITER = 200
+#: Vectorised Halley passes of :meth:`ImplicitLyapunov.batch` before the rows
+#: still unsettled go to :func:`safeguarded_newton` one by one.
+BATCH_PASSES = 8
 
 
 def _horner_source(d: int, second: bool = True) -> list[str]:
@@ -58,22 +72,22 @@ def _horner_source(d: int, second: bool = True) -> list[str]:
     return lines
 
 
-def _poly_kernels(k0: int, k1: int, halley_tol: float, lnV_max: float):
+def _poly_kernels(k0: int, k1: int, g_tol: float, lnV_max: float):
     """Three functions of the coefficients c = [c_k0, ..., c_k1] (a list of floats)
     of f(s) = sum_k c_k e^{ks} = y^T P y, y = D_r(e^s) zeta (Eq. 27), with
     x = e^s = 1/V and f = x^k0 q(x), q(x) = sum_j c_{k0+j} x^j:
 
     ``log_derivatives(c, s)``: (g, d1, d2) = (ln f, (ln f)', (ln f)'') at s,
-    or None where f <= 0; with u = x q'/q and w = x^2 q''/q,
+    or None where f <= 0 or e^s overflows; with u = x q'/q and w = x^2 q''/q,
     ln f = k0 s + ln q, (ln f)' = k0 + u and (ln f)'' = u + w - u^2.
 
     ``warm_halley(c, V0)``: up to three unguarded Halley steps on ln f from a
-    warm start s = -ln V0, the evaluation inlined; (V, slope) when the steps
-    shrink cubically below ``halley_tol``, else None (no V0 or one outside
-    (1e-25, 1e25), a poor start, f <= 0, overflow, a root with |ln V| >
-    ``lnV_max``): the bracketed iteration (:meth:`ImplicitLyapunov._solve_poly`)
-    takes over. The slope is d1 at the last iterate moved to the root by
-    d2 * step, as in :meth:`ImplicitLyapunov._newton_poly`.
+    warm start s = -ln V0, the evaluation inlined; (V, slope, evaluations)
+    as soon as an iterate passes the root test |g| <= ``g_tol`` (the final
+    Halley step taken), else None (no V0 or one outside (1e-25, 1e25), a poor
+    start, f <= 0, overflow, a root with |ln V| > ``lnV_max``):
+    :func:`safeguarded_newton` takes over. The slope is d1 moved to the
+    root by d2 * step.
 
     ``slope_sum(c, x)``: sum_k k c_k x^k = x^k0 (k0 q + x q'), i.e.
     y^T (PH + HP) y at lam = x.
@@ -93,15 +107,15 @@ def _poly_kernels(k0: int, k1: int, halley_tol: float, lnV_max: float):
         "d2 = u + 2.0*x*x*hq/q - u*u",
     ]
     src = ("def log_derivatives(c, s):\n"
-           + block([unpack, "x = exp(s)"] + evaluate + ["return g, d1, d2"], 4)
+           + block([unpack, "try:", "    x = exp(s)", "except OverflowError:",
+                    "    return None"] + evaluate + ["return g, d1, d2"], 4)
            + "\ndef warm_halley(c, V0):\n"
            + block(["if V0 is None or not 1e-25 < V0 < 1e25:",
                     "    return None",
                     unpack,
                     "s = -log(V0)",
-                    "step_prev = inf",
                     "try:",
-                    "    for _ in range(3):",
+                    "    for it in range(1, 4):",
                     "        x = exp(s)"], 4)
            + block(evaluate + [
                "den = 2.0*d1*d1 - g*d2",
@@ -109,19 +123,93 @@ def _poly_kernels(k0: int, k1: int, halley_tol: float, lnV_max: float):
                "    return None",
                "step = -2.0*g*d1/den",
                "s += step",
-               "a = abs(step)",
-               f"if a < {halley_tol!r} and a < 0.5*step_prev:",
-               f"    return (exp(-s), d1 + d2*step) if abs(s) <= {lnV_max!r} else None",
-               "step_prev = a"], 12)
+               f"if abs(g) <= {g_tol!r}:",
+               f"    return (exp(-s), d1 + d2*step, it) if abs(s) <= {lnV_max!r} else None"], 12)
            + block(["except (OverflowError, ValueError):",
                     "    return None",
                     "return None"], 4)
            + "\ndef slope_sum(c, x):\n"
            + block([unpack] + _horner_source(d, second=False)
                    + [f"return x**{k0} * ({float(k0)!r}*q + x*dq)"], 4))
-    ns: dict = {"exp": math.exp, "log": math.log, "inf": math.inf}
+    ns: dict = {"exp": math.exp, "log": math.log}
     exec(src, ns)  # noqa: S102 - the source is built above from integers and floats
     return ns["log_derivatives"], ns["warm_halley"], ns["slope_sum"]
+
+
+def safeguarded_newton(evaluate, s: float, mu_min: float, mu_max: float
+                       ) -> tuple[float, float, int] | None:
+    """The root s* of g(s) = ln f(s), f increasing with (ln f)' in [mu_min, mu_max].
+
+    Halley steps (Newton where Halley's denominator is not positive) inside a
+    bracket, with rtsafe's safeguard (Press et al., Numerical Recipes, Sec.
+    9.4): a step that leaves the bracket, or is not half the step before
+    last, is replaced by the midpoint. Some c_k may be negative, so ln f
+    need not be convex and Newton or Halley alone can cycle.
+
+    Every evaluation tightens the bracket by the slope bounds (the root lies
+    in [s - g/mu_min, s - g/mu_max] for g > 0, mirrored for g < 0), and the
+    root test is on the residual alone: |g| <= mu_min * HALLEY_TOL means
+    |s - s*| <= HALLEY_TOL, and the Halley step from there is returned.
+
+    Parameters
+    ----------
+    evaluate : callable
+        s -> (g, d1, d2) = (ln f, (ln f)', (ln f)'') at s, or None where f is
+        not positive or not finite.
+    s : float
+        Start (any real; a warm start where there is one).
+    mu_min, mu_max : float
+        Bounds of (ln f)', mu_min > 0.
+
+    Returns
+    -------
+    (s*, slope, evaluations), slope = (ln f)'(s*) = y^T (PH + HP) y at the
+    root; None where ``evaluate`` returned None or a non-finite value.
+    """
+    g_tol = mu_min * HALLEY_TOL
+    lo, hi = -math.inf, math.inf
+    step_old = step_older = math.inf
+    for it in range(1, MAX_ITER + 1):
+        out = evaluate(s)
+        if out is None:
+            return None
+        g, d1, d2 = out
+        if not (math.isfinite(g) and math.isfinite(d1) and math.isfinite(d2)):
+            return None
+        den = 2.0 * d1 * d1 - g * d2
+        step = -2.0 * g * d1 / den if den > 0.0 else -g / d1
+        if abs(g) <= g_tol:
+            return s + step, d1 + d2 * step, it
+        # the slope bounds bracket the root; widened by a few ulps for rounding
+        a, b = (s - g / mu_min, s - g / mu_max) if g > 0 else (s - g / mu_max, s - g / mu_min)
+        slack = 4e-16 * (abs(a) + abs(b)) + 1e-300
+        lo, hi = max(lo, a - slack), min(hi, b + slack)
+        s_new = s + step
+        if not lo <= s_new <= hi or abs(step) > 0.5 * abs(step_older):
+            s_new = 0.5 * (lo + hi)
+            step = s_new - s
+        step_older, step_old = step_old, step
+        if hi - lo <= 1e-15 * (1.0 + abs(s_new)):
+            return s_new, d1 + d2 * step, it
+        s = s_new
+    raise RuntimeError(f"implicit Lyapunov solve did not converge in {MAX_ITER} iterations "
+                       f"(bracket [{lo!r}, {hi!r}])")
+
+
+def _exp_sum_derivatives(c: list[float], exps: list[float]):
+    """s -> (ln f, (ln f)', (ln f)'') of f(s) = sum_k c_k e^{e_k s} (any real exponents)."""
+    def evaluate(s: float):
+        try:
+            terms = [ck * math.exp(e * s) for ck, e in zip(c, exps)]
+        except OverflowError:
+            return None
+        f = math.fsum(terms)
+        if not 0.0 < f < math.inf:
+            return None
+        m1 = math.fsum(e * term for e, term in zip(exps, terms)) / f
+        m2 = math.fsum(e * e * term for e, term in zip(exps, terms)) / f
+        return math.log(f), m1, m2 - m1 * m1
+    return evaluate
 
 
 def _quadratic_forms(A: np.ndarray, L: np.ndarray | None = None):
@@ -216,123 +304,93 @@ class ImplicitLyapunov:
             # the root, and lam^k cannot overflow.
             self._poly_lnV_max = math.log(1e200) / max(k1, 1)
             self._log_derivatives, self._warm_halley, self._slope_sum = _poly_kernels(
-                k0, k1, _HALLEY_TOL, self._poly_lnV_max)
+                k0, k1, self.mu_min * HALLEY_TOL, self._poly_lnV_max)
 
     # -- scalar ---------------------------------------------------------------
     def __call__(self, zeta: np.ndarray, V0: float | None = None) -> float:
         """V(zeta) for one state, shape (n,); V0 is an optional warm start."""
         return self.solve(zeta, V0)[0]
 
-    def solve(self, zeta: np.ndarray, V0: float | None = None) -> tuple[float, float]:
+    def solve(self, zeta: np.ndarray, V0: float | None = None, *,
+              full_output: bool = False) -> tuple[float, float] | tuple[float, float, int]:
         """V(zeta) and the slope y^T (PH + HP) y at y = D_r(1/V) zeta.
 
         The slope is d/ds of y^T P y at the root, i.e. the denominator of K_I in
-        Eq. (31); it comes out of the Newton iteration for free.
+        Eq. (31); it comes out of the Newton iteration for free. With
+        ``full_output``, also the number of evaluations of ln f the solve took
+        (0 at zeta = 0).
         """
         zeta = np.asarray(zeta, dtype=float)
         if zeta.shape != self._shape:
             raise ValueError(f"zeta has shape {zeta.shape}; expected {self.weights.shape}")
         if self._poly is not None:
-            # Fast path: integer exponents, raw coefficients, polynomial in lam.
-            # (for |zeta| beyond ~1e150 numpy warns of overflow here and the
-            # normalised path below takes over)
             c = self._coefficients(zeta)
-            out = self._warm_halley(c, V0) or self._solve_poly(c, V0)  # (V, slope) or None
-            if out is not None:
-                return out
-        return self._solve_normalised(zeta)
+            out = self._warm_halley(c, V0) or self.solve_coefficients(c, zeta, V0)
+        else:
+            out = self._solve_normalised(zeta, V0)
+        return out if full_output else out[:2]
 
-    def _solve_poly(self, c: list[float], V0: float | None) -> tuple[float, float] | None:
-        """(V, slope) from the coefficients c_k0..c_k1 of f(s) = sum_k c_k e^{ks}.
+    def solve_coefficients(self, c: list[float], zeta: np.ndarray, V0: float | None
+                           ) -> tuple[float, float, int]:
+        """(V, slope, evaluations) from the polynomial coefficients c_k0..c_k1 of
+        y^T P y in lam = 1/V (integer weights), bracketed; the overflow-free
+        normalised path where raw coefficients do not do (f not positive or not
+        finite, zeta = 0, |ln V| beyond ``_poly_lnV_max``: for |zeta| beyond
+        ~1e150 numpy warns of overflow in the coefficients)."""
+        out = self._solve_poly(c, V0)
+        return self._solve_normalised(zeta, V0) if out is None else out
 
-        The bracketed iteration, from V0 if given (callers try the unguarded
-        ``self._warm_halley(c, V0)`` first). None where raw coefficients do not
-        do (f not positive or not finite, zeta = 0, a root too extreme): the
-        caller then takes :meth:`_solve_normalised`.
-        """
+    def _solve_poly(self, c: list[float], V0: float | None) -> tuple[float, float, int] | None:
+        """:func:`safeguarded_newton` on the polynomial, from V0 or a cold start."""
         try:
             csum = math.fsum(c)
         except (ValueError, OverflowError):  # inf - inf, or overflow, in fsum
             return None
         if not (math.isfinite(csum) and csum > 0.0):
             return None
-        # The root lies between -ln(csum)/mu_max and -ln(csum)/mu_min.
-        g0 = math.log(csum)
-        b1, b2 = -g0 / self.mu_min, -g0 / self.mu_max
-        s0 = b1  # cold start: coarse; the bracket fixes it
+        # ln f(0) = ln(csum): the root lies between -ln(csum)/mu_max and -ln(csum)/mu_min
+        b1, b2 = sorted((-math.log(csum) / self.mu_min, -math.log(csum) / self.mu_max))
+        s0 = b1
         if V0 is not None and V0 > 0.0 and math.isfinite(V0):
-            # warm start, clamped into the bracket (a wild V0 would overflow)
-            s0 = min(max(-math.log(V0), min(b1, b2)), max(b1, b2))
-        return self._newton_poly(c, s0)
+            s0 = min(max(-math.log(V0), b1), b2)  # a wild V0 would overflow
+        out = safeguarded_newton(partial(self._log_derivatives, c), s0, self.mu_min, self.mu_max)
+        if out is None or abs(out[0]) > self._poly_lnV_max:
+            return None
+        s, slope, it = out
+        return math.exp(-s), slope, it
 
-    def _solve_normalised(self, zeta: np.ndarray) -> tuple[float, float]:
-        """(V, slope) for any finite zeta, overflow-free; (0, 0) at zeta = 0."""
+    def _solve_normalised(self, zeta: np.ndarray, V0: float | None = None
+                          ) -> tuple[float, float, int]:
+        """(V, slope, evaluations) for any finite zeta, overflow-free; (0, 0, 0) at zeta = 0.
+
+        zeta is first scaled by the dilation to y = D_r(e^s0) zeta with
+        max_i |y_i| = 1, then :func:`safeguarded_newton` solves for t = s - s0
+        on f(t) = sum_k c_k e^{e_k t} (any real exponents).
+        """
         a = np.abs(zeta)
         amax = a.max()
         if not math.isfinite(amax):
             raise ValueError(f"zeta contains non-finite entries: {zeta!r}")
         if amax == 0.0:
-            return 0.0, 0.0
-        # Robust path for extreme scales: normalise by the homogeneous norm first.
+            return 0.0, 0.0, 0
         s0, y = self._normalise(zeta, a)
         c = (self._W @ np.outer(y, y).ravel()).tolist()
-        t, slope = self._newton(c)
-        return math.exp(-(s0 + t)), slope
+        return self._solve_exp_sum(c, s0, V0)
 
-    def _newton_poly(self, c: list[float], s: float) -> tuple[float, float] | None:
-        """Root of ln p(e^s), p(lam) = sum_k c_k lam^k; Halley steps in a bracket.
-
-        Returns (V, slope), or None when p overflows or the root is too extreme
-        for raw coefficients (the caller falls back to the normalised path).
-        """
-        log_derivatives = self._log_derivatives
-        mu_min, mu_max = self.mu_min, self.mu_max
-        lo = hi = None
-        step_old = step_older = math.inf
-        for _ in range(_MAX_ITER):
-            try:
-                out = log_derivatives(c, s)
-            except OverflowError:  # exp(s): Python floats raise instead of returning inf
-                return None
-            if out is None:  # p(e^s) <= 0
-                return None
-            g, d1, d2 = out
-            if not (math.isfinite(g) and math.isfinite(d2)):
-                return None
-            if g == 0.0:
-                return (math.exp(-s), d1) if abs(s) <= self._poly_lnV_max else None
-            if lo is None:
-                if g > 0:
-                    lo, hi = s - g / mu_min, s - g / mu_max
-                else:
-                    lo, hi = s - g / mu_max, s - g / mu_min
-                lo -= 1e-12 * abs(lo) + 1e-300
-                hi += 1e-12 * abs(hi) + 1e-300
-            elif g > 0:
-                hi = min(hi, s)
-            else:
-                lo = max(lo, s)
-            den = 2.0 * d1 * d1 - g * d2
-            step = -2.0 * g * d1 / den if den > 0.0 else -g / d1
-            s_new = s + step
-            # Safeguard as in rtsafe: bisect when the step leaves the open bracket
-            # or is not half the step before last. Some c_k may be negative, so
-            # ln f need not be convex in s and Newton/Halley alone can cycle.
-            bisect = not lo < s_new < hi or abs(step) > 0.5 * abs(step_older)
-            if bisect:
-                s_new = 0.5 * (lo + hi)
-                step = s_new - s
-            step_older, step_old = step_old, step
-            s = s_new
-            if (not bisect and abs(step) < _HALLEY_TOL) or hi - lo <= 1e-15 * (1.0 + abs(s)):
-                # The last step leaves an error ~ C |step|^3 (C <= ~100 here).
-                # The slope d ln f/ds was evaluated at the previous iterate, an
-                # O(step) ~ 1e-5 error; a first-order Taylor step (d2 = its
-                # derivative) moves it to the returned root, O(step^2).
-                if abs(s) > self._poly_lnV_max:
-                    return None  # roots this extreme go to the normalised path
-                return math.exp(-s), d1 + d2 * step
-        raise RuntimeError(f"implicit Lyapunov solve did not converge in {_MAX_ITER} iterations")
+    def _solve_exp_sum(self, c: list[float], s0: float, V0: float | None = None
+                       ) -> tuple[float, float, int]:
+        t0 = 0.0
+        if V0 is not None and 0.0 < V0 < math.inf:
+            t0 = -math.log(V0) - s0
+        out = safeguarded_newton(_exp_sum_derivatives(c, self._exps), t0, self.mu_min,
+                                 self.mu_max)
+        if out is None and t0 != 0.0:  # a wild warm start: from the normalised point
+            out = safeguarded_newton(_exp_sum_derivatives(c, self._exps), 0.0, self.mu_min,
+                                     self.mu_max)
+        if out is None:  # only reachable through round-off at absurd scales
+            raise FloatingPointError("implicit Lyapunov equation lost positivity")
+        t, slope, it = out
+        return math.exp(-(s0 + t)), slope, it
 
     def _normalise(self, zeta, a):
         """s0 with max_i |zeta_i| e^{r_i s0} = 1 and y = D_r(e^s0) zeta, overflow-free."""
@@ -342,54 +400,19 @@ class ImplicitLyapunov:
         y = np.sign(zeta) * np.exp(la + self.weights * s0)
         return s0, y
 
-    def _newton(self, c: list[float]) -> tuple[float, float]:
-        """Root t of ln(sum_k c_k e^{e_k t}) = 0 (any real exponents), safeguarded Newton."""
-        exps = self._exps
-        t = 0.0
-        lo = hi = None
-        step_old = step_older = math.inf
-        for _ in range(_MAX_ITER):
-            terms = [ck * math.exp(e * t) for ck, e in zip(c, exps)]
-            f = math.fsum(terms)
-            if not f > 0.0:  # only reachable through round-off at absurd scales
-                raise FloatingPointError("implicit Lyapunov equation lost positivity")
-            df = sum(e * term for e, term in zip(exps, terms)) / f
-            g = math.log(f)
-            if g == 0.0:
-                return t, df
-            if lo is None:
-                # Slope of ln f lies in [mu_min, mu_max]: a guaranteed bracket.
-                if g > 0:
-                    lo, hi = -g / self.mu_min, -g / self.mu_max
-                else:
-                    lo, hi = -g / self.mu_max, -g / self.mu_min
-                lo, hi = lo - 1e-12 * abs(lo) - 1e-300, hi + 1e-12 * abs(hi) + 1e-300
-            elif g > 0:
-                hi = min(hi, t)
-            else:
-                lo = max(lo, t)
-            step = -g / df
-            t_new = t + step
-            bisect = not lo < t_new < hi or abs(step) > 0.5 * abs(step_older)  # as above
-            if bisect:
-                t_new = 0.5 * (lo + hi)
-                step = t_new - t
-            step_older, step_old = step_old, step
-            t = t_new
-            if (not bisect and abs(step) < _STEP_TOL) or hi - lo <= 1e-15 * (1.0 + abs(t)):
-                # slope d ln f/dt at the returned root (f = y^T P y = 1 there)
-                terms = [ck * math.exp(e * t) for ck, e in zip(c, exps)]
-                f = math.fsum(terms)
-                return t, math.fsum(e * term for e, term in zip(exps, terms)) / f
-        raise RuntimeError("implicit Lyapunov solve did not converge in "
-                           f"{_MAX_ITER} iterations (bracket [{lo}, {hi}])")
-
     # -- batch ----------------------------------------------------------------
-    def batch(self, zeta: np.ndarray, V0: np.ndarray | float | None = None) -> np.ndarray:
-        """V for a batch of states, shape (N, n) -> (N,); vectorised Newton.
+    def batch(self, zeta: np.ndarray, V0: np.ndarray | float | None = None, *,
+              full_output: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """V for a batch of states, shape (N, n) -> (N,).
 
-        V0 (scalar or shape (N,)) is an optional warm start; entries that are
-        not finite and > 0 are ignored (cold start for that row).
+        Vectorised Halley passes on the normalised coefficients (as in
+        :meth:`_solve_normalised`) with the root test of
+        :func:`safeguarded_newton`; the rows still unsettled after
+        ``BATCH_PASSES`` passes (or whose iterate left the floats) are solved
+        one by one by :func:`safeguarded_newton`. V0 (scalar or shape (N,)) is
+        an optional warm start; entries that are not finite and > 0 are
+        ignored (cold start for that row). With ``full_output``, also the
+        evaluations of ln f per row, shape (N,) (0 where zeta = 0).
         """
         zeta = np.asarray(zeta, dtype=float)
         if zeta.ndim != 2 or zeta.shape[1] != self.weights.shape[0]:
@@ -397,70 +420,66 @@ class ImplicitLyapunov:
         if not np.all(np.isfinite(zeta)):
             raise ValueError("zeta contains non-finite entries")
         N = zeta.shape[0]
-        if V0 is not None:
-            V0 = np.broadcast_to(np.asarray(V0, dtype=float), (N,))
         V = np.zeros(N)
+        evaluations = np.zeros(N, dtype=int)
         a = np.abs(zeta)
-        nz = a.max(axis=1) > 0
-        if not np.any(nz):
-            return V
-        z, a = zeta[nz], a[nz]
-        with np.errstate(divide="ignore"):
-            la = np.log(a)
-        s0 = -np.max(la / self.weights, axis=1)
-        y = np.sign(z) * np.exp(la + self.weights * s0[:, None])
-        c = np.einsum("kp,np->nk", self._W, (y[:, :, None] * y[:, None, :]).reshape(len(z), -1))
-        e = self.exponents
-        t = np.zeros(len(z))
-        lo = np.full(len(z), -np.inf)
-        hi = np.full(len(z), np.inf)
-        active = np.ones(len(z), dtype=bool)
-        step_old = np.full(len(z), np.inf)
-        step_older = np.full(len(z), np.inf)
-        for it in range(_MAX_ITER):
-            idx = np.flatnonzero(active)
-            if idx.size == 0:
-                break
-            terms = c[idx] * np.exp(np.outer(t[idx], e))
-            f = terms.sum(axis=1)
-            g = np.log(f)
-            df = (terms * e).sum(axis=1) / f
-            if it == 0:
-                lo[idx] = np.where(g > 0, -g / self.mu_min, -g / self.mu_max)
-                hi[idx] = np.where(g > 0, -g / self.mu_max, -g / self.mu_min)
-                lo[idx] -= 1e-12 * np.abs(lo[idx]) + 1e-300
-                hi[idx] += 1e-12 * np.abs(hi[idx]) + 1e-300
-            else:
-                hi[idx] = np.where(g > 0, np.minimum(hi[idx], t[idx]), hi[idx])
-                lo[idx] = np.where(g <= 0, np.maximum(lo[idx], t[idx]), lo[idx])
-            t_new = t[idx] - g / df
-            if it == 0 and V0 is not None:
-                # warm start (t is relative to the normalisation s0); bisected below
-                # if it falls outside the bracket
-                v0 = V0[nz]
+        nz = np.flatnonzero(a.max(axis=1) > 0)
+        if nz.size:
+            z, a = zeta[nz], a[nz]
+            with np.errstate(divide="ignore"):
+                la = np.log(a)
+            s0 = -np.max(la / self.weights, axis=1)
+            y = np.sign(z) * np.exp(la + self.weights * s0[:, None])
+            c = np.einsum("kp,np->nk", self._W, (y[:, :, None] * y[:, None, :]).reshape(len(z), -1))
+            t = np.zeros(len(z))
+            if V0 is not None:
+                v0 = np.broadcast_to(np.asarray(V0, dtype=float), (N,))[nz]
                 ok = np.isfinite(v0) & (v0 > 0)
                 with np.errstate(divide="ignore", invalid="ignore"):
-                    tw = -np.log(np.where(ok, v0, 1.0)) - s0
-                t_new = np.where(ok, tw, t_new)
-            root = g == 0
-            t_new[root] = t[idx][root]
-            # safeguard of the scalar paths: bisect when outside the open bracket
-            # or when the step is not half the step before last
-            lo_i, hi_i = lo[idx], hi[idx]
-            bad = ~((lo_i < t_new) & (t_new < hi_i)) | (
-                np.abs(t_new - t[idx]) > 0.5 * np.abs(step_older[idx]))
-            bad &= ~root
-            t_new[bad] = 0.5 * (lo_i[bad] + hi_i[bad])
-            step = t_new - t[idx]
-            step_older[idx] = step_old[idx]
-            step_old[idx] = step
-            t[idx] = t_new
-            active[idx] = ~(root | (~bad & (np.abs(step) < _STEP_TOL))
-                            | (hi_i - lo_i <= 1e-15 * (1.0 + np.abs(t_new))))
-        else:
-            raise RuntimeError("batched implicit Lyapunov solve did not converge")
-        V[nz] = np.exp(-(s0 + t))
-        return V
+                    t = np.where(ok, -np.log(np.where(ok, v0, 1.0)) - s0, 0.0)
+            t, it, settled = self._batch_halley(c, t)
+            Vz = np.exp(-(s0 + t))
+            for i in np.flatnonzero(~settled):   # the safeguarded iteration, row by row
+                Vz[i], _, n_i = self._solve_exp_sum(c[i].tolist(), float(s0[i]), float(Vz[i]))
+                it[i] += n_i
+            V[nz] = Vz
+            evaluations[nz] = it
+        return (V, evaluations) if full_output else V
+
+    def _batch_halley(self, c: np.ndarray, t: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Unguarded Halley passes on f(t) = sum_k c_k e^{e_k t}, rows (N, K) of c.
+
+        Returns t, the evaluations per row, and which rows passed the root
+        test |g| <= mu_min * HALLEY_TOL (their final Halley step taken).
+        """
+        e = self.exponents
+        g_tol = self.mu_min * HALLEY_TOL
+        n = len(t)
+        t = t.copy()
+        it = np.zeros(n, dtype=int)
+        settled = np.zeros(n, dtype=bool)
+        active = np.arange(n)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            for _ in range(BATCH_PASSES):
+                if active.size == 0:
+                    break
+                terms = c[active] * np.exp(np.outer(t[active], e))
+                f = terms.sum(axis=1)
+                m1 = (terms * e).sum(axis=1) / f
+                m2 = (terms * (e * e)).sum(axis=1) / f
+                g, d2 = np.log(f), m2 - m1 * m1
+                den = 2.0 * m1 * m1 - g * d2
+                step = np.where(den > 0, -2.0 * g * m1 / den, -g / m1)
+                it[active] += 1
+                t[active] += step
+                finite = np.isfinite(step) & (f > 0)
+                done = finite & (np.abs(g) <= g_tol)
+                settled[active[done]] = True
+                # rows that left the floats go to the safeguarded iteration as they stand
+                active = active[finite & ~done]
+        t[~np.isfinite(t)] = 0.0
+        return t, it, settled
 
 
 _CACHE: OrderedDict[tuple, ImplicitLyapunov] = OrderedDict()

@@ -7,8 +7,6 @@ Q(V) = zeta^T D_r(1/V) P D_r(1/V) zeta - 1 with plain numpy matrices.
 from __future__ import annotations
 
 import math
-from unittest import mock
-
 import numpy as np
 import pytest
 
@@ -149,34 +147,60 @@ def test_no_newton_cycle():
     np.testing.assert_allclose(res, 1.0, rtol=1e-12)
 
 
-def test_batch_warm_start_is_used():
-    """A warm start at the root leaves the batch Newton nothing to do."""
+def test_warm_start_at_the_root_is_accepted_at_once():
+    """A warm start at the root leaves every path one evaluation of ln f.
+
+    Regression: there the residual is about one ulp, and the old safeguard
+    moved the bracket end onto the iterate, found the Newton step below its
+    ulp, took the unchanged iterate for one outside the open bracket and
+    bisected some rows ~35 times back (the batch then did more work warm than
+    cold). The counts are the solver's own (``full_output``).
+    """
     rng = np.random.default_rng(21)
     P = random_P(rng)
     Z = random_states(rng, 50)
-    V = solve_V(Z, P)
     lyap = implicit_lyapunov(P)
-    calls = []
-    real_exp = np.exp
-
-    def counting_exp(x, *a, **k):
-        calls.append(1)
-        return real_exp(x, *a, **k)
-
-    with mock.patch.object(hom.np, "exp", counting_exp):
-        lyap.batch(Z)
-        cold = len(calls)
-        calls.clear()
-        Vw = lyap.batch(Z, V0=V)
-        warm = len(calls)
+    V, cold = lyap.batch(Z, full_output=True)
+    Vw, warm = lyap.batch(Z, V0=V, full_output=True)
     np.testing.assert_allclose(Vw, V, rtol=1e-12, atol=0)
-    assert warm < cold
+    assert np.all(warm == 1), warm
+    assert np.all(cold >= 2) and warm.sum() < cold.sum()
+    for z, v in zip(Z, V):
+        Vs, _, n = lyap.solve(z, v, full_output=True)          # the warm fast path
+        assert n == 1 and Vs == pytest.approx(v, rel=1e-12, abs=0)
+        # the bracketed polynomial iteration, given the same warm start
+        Vs, _, n = lyap.solve_coefficients(lyap._coefficients(z), z, v)
+        assert n == 1 and Vs == pytest.approx(v, rel=1e-12, abs=0)
     # a scalar V0 broadcasts; non-positive / non-finite entries fall back to cold
     np.testing.assert_allclose(lyap.batch(Z, V0=1.0), V, rtol=1e-10, atol=0)
     V0 = V.copy()
     V0[::3] = np.nan
     V0[1::3] = -1.0
-    np.testing.assert_allclose(lyap.batch(Z, V0=V0), V, rtol=1e-10, atol=0)
+    Vc, n = lyap.batch(Z, V0=V0, full_output=True)
+    np.testing.assert_allclose(Vc, V, rtol=1e-10, atol=0)
+    np.testing.assert_array_equal(n[::3], cold[::3])
+
+
+def test_safeguarded_newton_stops_on_the_residual_not_on_the_bracket():
+    """g(s) = ln f with f = e^{2s}(1 + e^{2s})/2: root s* = 0, slope in [2, 4].
+
+    Started one ulp above the root, the residual is ~1e-16: the root test
+    accepts it with no bisection; started far away the bracket of the slope
+    bounds keeps Halley safe and the count stays small.
+    """
+    def evaluate(s):
+        x = math.exp(2 * s)
+        f = x * (1 + x) / 2
+        d1 = 2 + 2 * x / (1 + x)
+        d2 = 4 * x / (1 + x) ** 2
+        return math.log(f), d1, d2
+
+    s, slope, n = hom.safeguarded_newton(evaluate, math.ulp(0.5), 2.0, 4.0)
+    assert n == 1 and abs(s) < 1e-15 and slope == pytest.approx(3.0, rel=1e-14)
+    for s0 in (-50.0, -3.0, 0.7, 40.0):
+        s, _, n = hom.safeguarded_newton(evaluate, s0, 2.0, 4.0)
+        assert abs(s) < 1e-14 and n <= 12, (s0, s, n)
+    assert hom.safeguarded_newton(lambda s: None, 0.0, 2.0, 4.0) is None
 
 
 # -- homogeneity and the unit level set --------------------------------------------
