@@ -63,6 +63,27 @@ def test_sampled_matches_continuous_at_small_dt():
 
 
 @pytest.mark.slow
+def test_sampled_run_records_what_the_controller_returned_with_a_setpoint():
+    """Regression: the recorded V, u1, ubar, rotor speeds and flags were re-evaluated
+    without the setpoint (V 0.598 recorded against 0.615 commanded)."""
+    sp = (0.5, 0.0, 1.0, 0.0)
+    res = simulate_sampled(ImplicitPID("paper-sat"), SIGMA0, 0.5, 1e-3,
+                           d=SECTION7_DISTURBANCE, setpoint=sp)
+    ctrl = ImplicitPID("paper-sat")
+    cmds = [ctrl.step(t, s, sp) for t, s in zip(res.t, res.states())]
+    np.testing.assert_array_equal(res["V"], [c.V for c in cmds])
+    np.testing.assert_array_equal(res["V_used"], [c.V_used for c in cmds])
+    np.testing.assert_array_equal(res["u1"], [c.u1 for c in cmds])
+    np.testing.assert_array_equal(res["ubar_a_z"], [c.ubar[2] for c in cmds])
+    np.testing.assert_array_equal(res["rotor_rpm_3"], [c.rotor_rpm[2] for c in cmds])
+    np.testing.assert_array_equal(res["rotor_saturated"], [c.saturated for c in cmds])
+    # and the setpoint matters: without it the same states give another V
+    free = ImplicitPID("paper-sat")
+    V_free = [free.step(t, s).V for t, s in zip(res.t, res.states())]
+    assert np.abs(np.array(V_free) - res["V"]).max() > 1e-2
+    assert res.meta["setpoint"] == list(sp)
+
+
 def test_sample_time_beyond_safe_is_refused():
     c = ImplicitPID("paper-pid", V_floor=0.05)
     assert c.design.safe_dt < 1e-3

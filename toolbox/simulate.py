@@ -23,7 +23,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from fmu_qpid.controller import ControllerState, ImplicitPID
+from fmu_qpid.controller import Command, ControllerState, ImplicitPID
 from fmu_qpid.coordinates import from_zeta_frame, sigma_to_zeta, transform
 from fmu_qpid.dynamics import rhs as plant_rhs, thrust_from_ubar
 from fmu_qpid.params import STATE_NAMES
@@ -121,8 +121,8 @@ class Result:
 
 def _signals(ctrl: ImplicitPID, t: np.ndarray, sigma: np.ndarray, zeta_I: np.ndarray,
              applied: np.ndarray | None = None) -> dict[str, np.ndarray]:
-    """Re-evaluate the law along a trajectory to record V, ubar and the inputs."""
-    out = {n: sigma[:, i] for i, n in enumerate(STATE_NAMES)}
+    """Re-evaluate the law along a continuous-time trajectory to record V, ubar
+    and the inputs (``applied``: the actuator's output where there is one)."""
     # Python lists in the loop, one array at the end (row-wise array writes cost
     # more than the law here)
     rows = []
@@ -136,7 +136,21 @@ def _signals(ctrl: ImplicitPID, t: np.ndarray, sigma: np.ndarray, zeta_I: np.nda
         u = law.ubar if ub_applied is None else ub_applied[k]
         u1, _, r, saturated = ctrl.physical(u, s[4], s[5])
         rows.append((law.V, law.V_used, *u, u1, *r, saturated))
-    A = np.array(rows, dtype=float).reshape(len(t), 12)
+    return _record(sigma, zeta_I, rows)
+
+
+def _command_signals(sigma: np.ndarray, zeta_I: np.ndarray,
+                     commands: Sequence[Command]) -> dict[str, np.ndarray]:
+    """The signals of a sampled run: what ``ctrl.step`` returned at each sample."""
+    rows = [(c.V, c.V_used, *c.ubar, c.u1, *c.rotor_rpm, c.saturated) for c in commands]
+    return _record(sigma, zeta_I, rows)
+
+
+def _record(sigma: np.ndarray, zeta_I: np.ndarray, rows: list) -> dict[str, np.ndarray]:
+    """Named signals from the states, the integral states and rows of
+    (V, V_used, ubar (4), u1, rotor_rpm (4), saturated)."""
+    out = {n: sigma[:, i] for i, n in enumerate(STATE_NAMES)}
+    A = np.array(rows, dtype=float).reshape(len(sigma), 12)
     V, Vu, ub, u1, rpm, sat = A[:, 0], A[:, 1], A[:, 2:6], A[:, 6], A[:, 7:11], A[:, 11]
     out.update({"V": V, "V_used": Vu, "u1": u1, "tau_phi": ub[:, 0], "tau_theta": ub[:, 1],
                 "tau_psi": ub[:, 3]})
@@ -421,9 +435,11 @@ def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, d
         return perturbed(plant_rhs(tt, s, u, params, model=model, disturbance=d), tt, s,
                          perturbation)
 
+    commands = []
     for k in range(n + 1):
         X[k] = sigma
         cmd = ctrl.step(float(t[k]), sigma, setpoint)
+        commands.append(cmd)
         ZI[k] = ctrl.state.zeta_I
         if k == n:
             break
@@ -438,10 +454,11 @@ def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, d
             tt += h
         if not np.all(np.isfinite(sigma)):
             raise RuntimeError(f"the sampled-data loop diverged at t = {tt:.6g} s (dt = {dt} s)")
-    sig = _signals(ctrl, t, X, ZI)
+    sig = _command_signals(X, ZI, commands)
     meta = {"mode": "sampled", "dt": dt, "substeps": substeps, "model": model,
             "design": ctrl.design.name, "integral": ctrl.integral, "saturation": ctrl.saturation,
             "V_floor": ctrl.V_floor, "d": d.tolist(),
+            "setpoint": None if setpoint is None else [float(v) for v in setpoint],
             "perturbation": None if perturbation is None else perturbation.kind}
     _warn_outside(sig["V"], t, meta)
     meta["wall_time_s"] = time.perf_counter() - wall
