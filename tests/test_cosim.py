@@ -144,6 +144,24 @@ def test_plant_failure_is_reported_with_time_and_status(fmus):
     assert np.isfinite(ok.states()).all()
 
 
+def test_cosimulate_removes_the_extracted_fmus(fmus, tmp_path, monkeypatch):
+    """Regression: every run with FMUs left two extracted folders in the temporary
+    directory (the controller's with a copy of fmu_qpid), failed runs too."""
+    import tempfile
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    cosimulate(fmus["controller"], fmus["plant"], t_end=0.01, dt=DT, cosim_map=section7_map())
+    assert list(scratch.iterdir()) == []
+    m = CosimMap.from_dict({"to_plant": {"u1": {"from": "u1", "scale": 1e307}}})
+    with pytest.raises(CosimError):
+        cosimulate(fmus["controller"], fmus["plant"], t_end=0.01, dt=DT, cosim_map=m)
+    with pytest.raises(CosimError):      # the wiring fails after both FMUs are open
+        cosimulate(fmus["controller"], fmus["plant"], t_end=0.01, dt=DT,
+                   cosim_map=CosimMap.from_dict({"to_plant": {"nope": "u1"}}))
+    assert list(scratch.iterdir()) == []
+
+
 def test_result_opens_with_fmpy_and_pandas(fmus, tmp_path):
     import pandas as pd
     from fmpy.util import create_plotly_figure, read_csv

@@ -49,6 +49,8 @@ listed in the result's ``meta``.
 from __future__ import annotations
 
 import math
+import shutil
+import tempfile
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
@@ -283,14 +285,20 @@ class FMUComponent(Component):
                           for v in md.modelVariables}
         self._vr = {v.name: v.valueReference for v in md.modelVariables}
         self.messages: list[str] = []
-        self._unzip = extract(str(self.path))
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzip,
-                             modelIdentifier=md.coSimulation.modelIdentifier,
-                             instanceName=instance_name)
         self.instance_name = instance_name
-
-        self._callbacks = _callbacks_for(self.messages)
-        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        self._alive = False
+        # the extracted FMU is ours to remove (close(), or here if it cannot start)
+        self._unzip = tempfile.mkdtemp(prefix=f"qpid_{instance_name}_")
+        try:
+            extract(str(self.path), unzipdir=self._unzip)
+            self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzip,
+                                 modelIdentifier=md.coSimulation.modelIdentifier,
+                                 instanceName=instance_name)
+            self._callbacks = _callbacks_for(self.messages)
+            self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        except BaseException:
+            shutil.rmtree(self._unzip, ignore_errors=True)
+            raise
         self._alive = True
 
     def _error(self, what: str, status: int | None) -> CosimError:
@@ -417,14 +425,16 @@ class FMUComponent(Component):
         return step
 
     def close(self) -> None:
+        """Terminate and free the instance, then remove the extracted FMU."""
         if self._alive:
             self._alive = False
             try:
                 self.fmu.terminate()
             except Exception:  # noqa: BLE001 - a failed FMU may refuse to terminate
                 pass
-            self.fmu.freeInstance()
+            self.fmu.freeInstance()     # (also unloads the shared library)
             _LOG_SINKS.pop(self._callbacks.componentEnvironment, None)
+            shutil.rmtree(self._unzip, ignore_errors=True)
 
 
 class AdapterComponent(Component):
