@@ -18,6 +18,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from .certificate import certificate_problem, require_certificate
 from .design import Design, load_design
 from .dynamics import rotor_speeds_list
 from .homogeneous import ImplicitLyapunov, _quadratic_forms
@@ -147,14 +148,33 @@ class ImplicitPID:
         keeps Eq. (37)'s cancellation for V in [V_a, V_b], but below V_a the
         integral rate grows like 1/|zeta| as zeta -> 0; "implicit" (Theorem 2's
         K_I read literally, V solving Eq. 31) keeps it bounded.
+    allow_uncertified : bool
+        The design's certificate is re-checked in numpy first
+        (:func:`fmu_qpid.certificate.require_certificate`) and a design whose
+        certificate does not hold is refused with
+        :class:`~fmu_qpid.certificate.CertificateError` naming the blocks;
+        True flies it anyway, and :attr:`certified` says False.
+
+    Attributes
+    ----------
+    certified : bool
+        Whether the design's certificate holds (always True unless
+        ``allow_uncertified``).
     """
 
     def __init__(self, design: Design | str, *, integral: bool | None = None,
                  saturation: Sequence[float] | None | str = "design",
                  V_floor: float | None = None, params: QuadrotorParams | None = None,
-                 ki_denominator: str = "saturated") -> None:
+                 ki_denominator: str = "saturated", allow_uncertified: bool = False) -> None:
         self.design = load_design(design)
         d = self.design
+        if allow_uncertified is not True and allow_uncertified is not False:
+            raise TypeError(f"allow_uncertified = {allow_uncertified!r}; expected True or False")
+        if allow_uncertified:
+            self.certified = certificate_problem(d) is None
+        else:
+            require_certificate(d)
+            self.certified = True
         self.integral = d.integral if integral is None else bool(integral)
         sat = d.saturation if isinstance(saturation, str) and saturation == "design" else saturation
         if sat is not None:
@@ -194,6 +214,23 @@ class ImplicitPID:
         self._weights = r.tolist()
         self._w_arr = r.copy()
         self._bscale = d.input_scaling.tolist()
+
+    # -- sample time -----------------------------------------------------------
+    @property
+    def V_range(self) -> tuple[float, float]:
+        """The range of the V inside D_r: [V_a, V_b] saturated, [V_floor, 1] floored,
+        [0, 1] otherwise (above 1 the gains only get smaller)."""
+        if self.saturation is not None:
+            return self.saturation
+        return (self.V_floor or 0.0, 1.0)
+
+    @property
+    def safe_dt(self) -> float:
+        """The largest safe zero-order-hold period (s) of this configuration, from the
+        design's sample-time table (:meth:`fmu_qpid.design.Design.safe_dt_for`);
+        0.0 for the unsaturated law without a V floor."""
+        lo, hi = self.V_range
+        return self.design.safe_dt_for(lo, max(lo, hi))
 
     # -- state ----------------------------------------------------------------
     def reset(self) -> None:

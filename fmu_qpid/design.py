@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any, Mapping
 
 import numpy as np
@@ -23,6 +24,11 @@ from .params import DesignSpec, QuadrotorParams
 
 SCHEMA = "qpid.design/1"
 BUILTIN = ("paper-pid", "paper-sat")
+
+
+class SampleTimeError(ValueError):
+    """A sample time beyond the safe one, or a design whose sample-time record is
+    missing or inconsistent."""
 
 
 def _matrix(data: Any, name: str, shape: tuple[int, int]) -> np.ndarray:
@@ -102,6 +108,8 @@ class Design:
             # a JSON string such as "false" would otherwise switch the integral on
             raise ValueError(f"design field 'integral' = {self.integral!r}; expected true or false")
         object.__setattr__(self, "integral", bool(self.integral))
+        if self.sample_time:
+            _check_sample_time(self)
 
     # -- derived --------------------------------------------------------------
     @property
@@ -117,9 +125,37 @@ class Design:
 
     @property
     def safe_dt(self) -> float | None:
-        """The largest safe zero-order-hold period, s, or None if not computed."""
+        """The largest safe zero-order-hold period of the design's own V range, s,
+        or None if not computed."""
         v = self.sample_time.get("safe_dt") if self.sample_time else None
         return None if v is None else float(v)
+
+    @property
+    def V_range(self) -> tuple[float, float] | None:
+        """The V range of :attr:`safe_dt`: [V_a, V_b] saturated, [V_floor, 1] otherwise."""
+        r = self.sample_time.get("V_range") if self.sample_time else None
+        return None if r is None else (float(r[0]), float(r[1]))
+
+    def safe_dt_for(self, V_lo: float, V_hi: float) -> float:
+        """The safe zero-order-hold period (s) of a law whose V inside D_r stays in
+        [V_lo, V_hi], from the stored table h*(V) (``sample_time["table"]``).
+
+        The minimum of h*(V) over the rows from the last one at or below V_lo up
+        to V_hi (h* grows with V, so the row below V_lo is the conservative
+        one); 0.0 when V_lo lies below the table: no hold period is known to be
+        safe there (the unsaturated law without a V floor, gains ~ V^-r).
+
+        Raises
+        ------
+        SampleTimeError
+            If the design has no table (it was not analysed).
+        """
+        table = (self.sample_time or {}).get("table")
+        if not table:
+            raise SampleTimeError(f"design {self.name!r} has no sample-time table "
+                                  "(sample_time.table): its safe sample time is unknown; "
+                                  "re-certify it with qpid certify --out or qpid design --out")
+        return table_safe_dt(table, V_lo, V_hi)
 
     # -- JSON -----------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -181,6 +217,43 @@ class Design:
             return cls(**kw)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{where}: {exc}") from None
+
+
+def table_safe_dt(table: Sequence[Sequence[float]], V_lo: float, V_hi: float) -> float:
+    """The rule of :meth:`Design.safe_dt_for` on a table of rows [V, h*(V)] (V increasing)."""
+    Vs = [row[0] for row in table]
+    if V_lo < Vs[0]:
+        return 0.0
+    start = max(i for i, V in enumerate(Vs) if V <= V_lo)
+    return min(h for V, h in table[start:] if V <= max(V_hi, Vs[start]))
+
+
+def _check_sample_time(design: Design) -> None:
+    """The sample-time record is well formed and its safe_dt is its table's value."""
+    st = design.sample_time
+    where = "design field 'sample_time'"
+    table = st.get("table")
+    if table is None:
+        return          # not analysed: safe_dt_for refuses (a safe_dt alone is not trusted)
+    ok = isinstance(table, (list, tuple)) and len(table) > 0 and all(
+        isinstance(row, (list, tuple)) and len(row) == 2
+        and all(_is_real(v) and math.isfinite(v) and v > 0 for v in row) for row in table)
+    if not ok or any(a[0] >= b[0] for a, b in zip(table, table[1:])):
+        raise ValueError(f"{where}.table = {table!r}; expected rows [V, h] of finite numbers > 0 "
+                         "by increasing V")
+    rng = st.get("V_range")
+    if not (isinstance(rng, (list, tuple)) and len(rng) == 2 and all(map(_is_real, rng))
+            and 0 < rng[0] <= rng[1] < math.inf):
+        raise ValueError(f"{where}.V_range = {rng!r}; expected [V_lo, V_hi] with 0 < V_lo <= V_hi")
+    safe = st.get("safe_dt")
+    expected = design.safe_dt_for(*rng)
+    if not (_is_real(safe) and abs(safe - expected) <= 1e-9 * expected):
+        raise ValueError(f"{where}.safe_dt = {safe!r} does not match its table, which gives "
+                         f"{expected!r} s over V in {list(rng)}; the file was edited")
+
+
+def _is_real(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def builtin_path(name: str) -> Path:

@@ -285,7 +285,13 @@ class DesignSpec:
     @property
     def initial_level(self) -> float:
         """The level V(zeta_0) may not exceed: 1 - q||d||^2 (Eq. 36) or 1 ("inside")."""
-        return 1.0 - self.delta_d if self.initial_condition == "theorem2" else 1.0
+        return self.initial_level_at(self.q)
+
+    def initial_level_at(self, q: float) -> float:
+        """:attr:`initial_level` for another q (a design may fly the spec's P with its own q)."""
+        if self.initial_condition != "theorem2":
+            return 1.0
+        return 1.0 - q * float(np.dot(self.disturbance, self.disturbance))
 
     @property
     def thrust_tau(self) -> float | None:
@@ -293,6 +299,15 @@ class DesignSpec:
         if self.Delta is None:
             return None
         return self.params.g * ((1 + self.Delta) * self.constraints.cos_product - 1)
+
+    def thrust_bound(self, q: float | None = None) -> float | None:
+        """b = (tau^2 - q^-1/2 - q^-1)/(1 + q^-1/2), the right-hand side of block (e)
+        (c^T K P^-1 K^T c <= b), or None without Delta; q defaults to the spec's."""
+        tau = self.thrust_tau
+        if tau is None:
+            return None
+        q = self.q if q is None else q
+        return (tau * tau - q ** -0.5 - 1.0 / q) / (1.0 + q ** -0.5)
 
     def with_(self, **changes: Any) -> "DesignSpec":
         return replace(self, **changes)

@@ -13,8 +13,9 @@ from fmu_qpid.coordinates import H, sigma_to_zeta
 from fmu_qpid.design import load_design
 from fmu_qpid.params import SECTION7_SIGMA0, Constraints, DesignSpec
 from toolbox.builtin import PAPER_K1, PAPER_K2
-from toolbox.embedding import e_corners, system_matrix, vertices
-from toolbox.lmi import InfeasibleError, certify, relative_margin
+from fmu_qpid.embedding import e_corners, system_matrix, vertices
+from toolbox.lmi import InfeasibleError, certify
+from fmu_qpid.certificate import CERTIFY_MARGIN
 
 
 def independent_vertices(spec):
@@ -77,7 +78,6 @@ def test_k1_certified_at_paper_gamma_independent_check(k1_cert):
     spec = k1_cert.spec
     P = k1_cert.P
     B = spec.params.input_matrix()
-    assert k1_cert.certified
     for A in independent_vertices(spec):
         Acl = A + B @ PAPER_K1
         M = P @ Acl + Acl.T @ P + 0.21 * (P @ H + H @ P)
@@ -98,9 +98,13 @@ def test_k1_certified_at_paper_gamma_independent_check(k1_cert):
 
 
 def test_min_margin_is_the_smallest_block_margin(k1_cert):
+    """Every block keeps the stated room, binding ones included (the thrust block binds)."""
     s = k1_cert.summary()
-    assert s["min_margin"] == min(b["margin"] for b in s["blocks"].values())
-    assert s["min_margin"] > 0 and k1_cert.verify()
+    rooms = {k: b["margin"] for k, b in s["blocks"].items()}
+    assert s["min_margin"] == min(rooms.values())
+    assert min(v for k, v in rooms.items() if not k.startswith("b:")) >= CERTIFY_MARGIN
+    assert rooms["e:thrust"] < 1e-4          # binding: on its (tightened) bound
+    assert k1_cert.verify()
 
 
 def test_gamma_too_large_is_refused_naming_block_a():
@@ -120,11 +124,6 @@ def test_gamma_max_brackets_the_vertex_eigenvalue_bound():
     bound = brentq(f, 0, 1)
     assert 0.5 * bound < cert.gamma <= bound
     assert cert.verify()
-
-
-def test_relative_margin_sign():
-    assert relative_margin(np.diag([1.0, 2.0])) == pytest.approx(0.5)
-    assert relative_margin(np.diag([-1.0, 2.0])) < 0
 
 
 def test_cli_certify_json_and_out(tmp_path):
@@ -170,5 +169,6 @@ def test_certification_is_monotone_in_gamma():
     the paper's 0.21 certifies too, and gamma = 'max' lands above 0.21."""
     spec = load_design("paper-pid").design_spec()
     for g in (0.1, 0.15, 0.2):
-        assert certify(PAPER_K1, g, spec).certified
+        cert = certify(PAPER_K1, g, spec)
+        assert cert.gamma == g and cert.verify()
     assert 0.21 < certify(PAPER_K1, "max", spec, tol=1e-2).gamma < 0.25

@@ -38,6 +38,7 @@ def metrics(res: Result) -> dict[str, Any]:
     V = res["V"]
     out: dict[str, Any] = {
         "design": res.meta.get("design"),
+        "certified": res.meta.get("certified"),
         "gamma": res.meta.get("gamma"),
         "q": res.meta.get("q"),
         "integral": res.meta.get("integral"),

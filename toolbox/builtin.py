@@ -5,20 +5,24 @@
 ``paper-sat``: the second printed K (state constraints dropped, Lemma 1's
 embedding kept), gamma = 0.1, saturation V_a = 0.2, V_b = 1.
 
-Regenerate with ``python -m toolbox.builtin``. The tests check the shipped
-files against a fresh certification on the invariants (K, gamma, certified,
-safe sample time); the P of a fresh run need not be the shipped one, since a
-certificate is not unique, and REPRODUCTION.md's numbers are for the shipped P.
+Regenerate with ``python -m toolbox.builtin`` (``--fresh`` to solve again).
+The tests check the shipped files against a fresh certification on the
+invariants (gamma, every block's room, the safe sample time); the P of a
+fresh run need not be the shipped one, since a certificate is not unique,
+and REPRODUCTION.md's numbers are for the shipped P.
 """
 
 from __future__ import annotations
+
+import contextlib
+import json
 
 import numpy as np
 
 from fmu_qpid.design import Design, builtin_path
 from fmu_qpid.params import SECTION7_SIGMA0, Constraints, DesignSpec
 
-from .lmi import certify
+from .lmi import InfeasibleError, certificate_of, certify
 from .sampling import safe_sample_time
 
 
@@ -58,10 +62,17 @@ BUILTINS = {
 }
 
 
-def build(name: str, progress=None) -> Design:
-    """Certify a built-in K and return the design (with P and the safe sample time)."""
+def build(name: str, progress=None, P: np.ndarray | None = None) -> Design:
+    """Certify a built-in K and return the design (with P and the safe sample time).
+
+    ``P`` given: keep that certificate (checked in P-form, no solve), as
+    ``main`` does for the shipped files while their P still holds with room.
+    """
     b = BUILTINS[name]
-    cert = certify(b["K"], b["gamma"], b["spec"], progress=progress)
+    if P is None:
+        cert = certify(b["K"], b["gamma"], b["spec"], progress=progress)
+    else:
+        cert = certificate_of(b["K"], P, b["gamma"], b["spec"])
     design = Design(name=name, K=b["K"], P=cert.P, q=b["spec"].q, gamma=b["gamma"],
                     input_scaling=b["spec"].params.input_scaling(), saturation=b["saturation"],
                     integral=True, spec=b["spec"].to_dict(), certificate=cert.summary())
@@ -69,11 +80,23 @@ def build(name: str, progress=None) -> Design:
     return Design(**{**design.__dict__, "sample_time": st})
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """Rewrite the shipped designs: their P is kept while it still certifies K with the
+    stated room (a certificate is not unique, and REPRODUCTION.md's numbers are for
+    the shipped P); ``--fresh`` solves again."""
+    import sys
+    fresh = "--fresh" in (sys.argv[1:] if argv is None else argv)
     for name in BUILTINS:
-        d = build(name)
+        P = None
+        if not fresh:
+            with contextlib.suppress(ValueError, OSError):
+                P = Design.from_dict(json.loads(builtin_path(name).read_text())).P
+        try:
+            d = build(name, P=P)
+        except InfeasibleError:
+            d = build(name)
         d.to_json(builtin_path(name))
-        print(f"{name}: certified gamma = {d.gamma}, min margin "
+        print(f"{name}: certified gamma = {d.gamma} ({d.certificate['solver']}), min margin "
               f"{d.certificate['min_margin']:.3g}, safe dt = {d.safe_dt:.3g} s")
 
 

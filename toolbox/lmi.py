@@ -13,8 +13,10 @@ The raw LMIs are badly scaled (B K reaches 1e5 against modes of 0.4 1/s), so
 the solver works in congruent coordinates X = T X~ T^T, Y = Y~ T^T: first a
 diagonal balancing T, then T = chol(X) of an earlier solution, so that
 X~ = I there (:class:`LMIProblem`). Every block stays congruent to the
-original. The result is re-checked block by block with numpy in the original
-coordinates (:func:`check_blocks`): a solver status alone is never trusted.
+original. The result is re-checked block by block with numpy, in P-form on the
+P = X^-1 and K = Y P a design stores (:func:`point_blocks`, the load-time
+check of :mod:`fmu_qpid.certificate`): a solver status alone is never trusted,
+and every block must keep the relative room CERTIFY_MARGIN.
 
 gamma_max (Theorem 2: settling before 1/gamma) is the largest gamma with a
 verified point; :func:`search_gamma_max` finds it with Newton steps on the
@@ -35,49 +37,22 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse
 
-from fmu_qpid.coordinates import WEIGHTS, dilation, sigma_to_zeta
+from fmu_qpid.certificate import CERTIFY_MARGIN, Block, block_rooms, initial_vector
+from fmu_qpid.coordinates import WEIGHTS, sigma_to_zeta
+from fmu_qpid.embedding import vertices
 from fmu_qpid.params import STATE_NAMES, DesignSpec
 
-from .embedding import input_matrix, vertices
-
-#: Relative margin that a block must show, min eig / norm, to count as held.
-HOLD_TOL = 0.0
-#: The solver sees the bounds of (c)-(f) tightened by this fraction, so that
-#: a solution on the boundary still passes the exact numpy check.
-TIGHTEN = 1e-6
+#: The solver sees the bounds of (c)-(f) tightened by this fraction, so that a
+#: point on a bound still keeps the room CERTIFY_MARGIN in the exact P-form check.
+TIGHTEN = 2 * CERTIFY_MARGIN
 
 
 class InfeasibleError(RuntimeError):
     """No certificate (or design) exists for the request; the message says which block."""
 
 
-# -- the blocks, numerically ----------------------------------------------------
-def thrust_bound(spec: DesignSpec) -> float | None:
-    """(tau^2 - q^-1/2 - q^-1)/(1 + q^-1/2) of block (e), or None without Delta."""
-    tau = spec.thrust_tau
-    if tau is None:
-        return None
-    q = spec.q
-    return (tau * tau - q ** -0.5 - 1.0 / q) / (1.0 + q ** -0.5)
-
-
-def initial_vector(spec: DesignSpec, weights: np.ndarray = WEIGHTS) -> np.ndarray | None:
-    """w = D_r(1/level) T(psi_0) sigma_0 of block (f), or None.
-
-    level = 1 - q||d||^2 (Eq. 32) or 1 for ``initial_condition = "inside"``.
-    """
-    if spec.sigma0 is None:
-        return None
-    zeta0 = sigma_to_zeta(np.array(spec.sigma0))
-    return dilation(1.0 / spec.initial_level, weights) @ zeta0
-
-
-#: Optional block groups: state bounds (c)+(d), thrust (e), initial condition (f).
-ALL_GROUPS = frozenset({"bounds", "thrust", "initial"})
-
-
 def default_groups(spec: DesignSpec) -> frozenset[str]:
-    """The optional blocks a spec asks for."""
+    """The optional blocks a spec asks for: "bounds" (c)/(d), "thrust" (e), "initial" (f)."""
     g = set()
     if not spec.constraints.embedding_only:
         g.add("bounds")
@@ -88,61 +63,33 @@ def default_groups(spec: DesignSpec) -> frozenset[str]:
     return frozenset(g)
 
 
-def block_matrices(X: np.ndarray, Y: np.ndarray, gamma: float, spec: DesignSpec,
-                   kappa: float = 0.0, A_list: list[np.ndarray] | None = None,
-                   B: np.ndarray | None = None, groups: frozenset[str] | None = None
-                   ) -> dict[str, np.ndarray]:
-    """Every block of Eq. (29) that the spec asks for, each written as "M >= 0"."""
-    groups = default_groups(spec) if groups is None else groups
-    data = quadrotor_data(spec, gamma, groups, kappa=kappa, A_list=A_list, B=B)
-    return lmi_blocks(data, X, Y, STATE_NAMES, ["thrust"])
+def point_blocks(data: LMIData, X: np.ndarray, Y: np.ndarray,
+                 state_names: Sequence[str] | None = None,
+                 input_names: Sequence[str] | None = None,
+                 tol: float = CERTIFY_MARGIN) -> dict[str, Block]:
+    """Every block of ``data`` at the solver's point (X, Y), re-measured in P-form.
+
+    P = X^-1 and K = Y P are what a design stores, so this is the check the
+    design will pass at load time (:func:`fmu_qpid.certificate.block_rooms`),
+    here with the design-time room ``tol``.
+    """
+    P = np.linalg.inv(X)
+    P = 0.5 * (P + P.T)
+    return block_rooms(data.A_list, data.B, data.weights, Y @ P, P, data.gamma,
+                       kappa=data.kappa, state_bounds=data.state_bounds,
+                       pair_bounds=data.pair_bounds, input_bounds=data.input_bounds, w=data.w,
+                       state_names=state_names, input_names=input_names, tol=tol)
 
 
-def lmi_blocks(data: LMIData, X: np.ndarray, Y: np.ndarray,
-               state_names: Sequence[str] | None = None,
-               input_names: Sequence[str] | None = None) -> dict[str, np.ndarray]:
-    """Every block of ``data`` at (X, Y), each written as "M >= 0" (numpy only)."""
-    n = X.shape[0]
-    H = np.diag(data.weights)
-    XH = X @ H + H @ X
-    g = data.gamma + data.kappa
-    names = list(state_names) if state_names is not None else [f"s{j}" for j in range(n)]
-    out: dict[str, np.ndarray] = {}
-    for i, A in enumerate(data.A_list, 1):
-        out[f"a{i}"] = -(A @ X + X @ A.T + data.B @ Y + Y.T @ data.B.T + g * XH)
-    out["b:XH+HX"] = XH
-    out["b:X"] = X
-    for j, eps in data.state_bounds:
-        e = np.zeros((n, 1)); e[j] = 1
-        out[f"c:{names[j]}"] = np.block([[eps ** 2 * X, X @ e], [e.T @ X, np.ones((1, 1))]])
-    for j, eps in data.pair_bounds:
-        E = np.zeros((n, 2)); E[j, 0] = E[j + 1, 1] = 1
-        out[f"d:{names[j]},{names[j + 1]}"] = np.block([[eps ** 2 * X, X @ E], [E.T @ X, np.eye(2)]])
-    for k, (c_row, b) in enumerate(data.input_bounds):
-        v = (np.asarray(c_row) @ Y)[:, None]
-        label = input_names[k] if input_names else f"input{k}"
-        out[f"e:{label}"] = np.block([[X, v], [v.T, np.array([[b]])]])
-    if data.w is not None:
-        w = data.w
-        out["f:initial"] = np.block([[np.ones((1, 1)), w[None, :]], [w[:, None], X]])
-    return out
+#: How the ``margin`` of each block in a certificate's summary is measured.
+MARGIN_RULE = ("relative room re-measured in P-form with numpy: (a) (gamma_P - gamma)/gamma, "
+               "gamma_P the largest gamma the same K and P certify; (b) lambda_min/lambda_max; "
+               "(c)-(f) 1 - value/bound")
 
 
-def relative_margin(M: np.ndarray) -> float:
-    """min eig(M) / ||M||_2 of a symmetric block (positive: the block holds strictly)."""
-    Ms = 0.5 * (M + M.T)
-    ev = np.linalg.eigvalsh(Ms)
-    norm = max(abs(ev[0]), abs(ev[-1]))
-    return float(ev[0] / norm) if norm > 0 else 0.0
-
-
-def check_blocks(blocks: Mapping[str, np.ndarray]) -> dict[str, dict[str, Any]]:
-    """Re-measure every block with numpy: {name: {"held": bool, "margin": float}}."""
-    res = {}
-    for name, M in blocks.items():
-        m = relative_margin(M)
-        res[name] = {"held": bool(m > HOLD_TOL), "margin": m}
-    return res
+def blocks_summary(blocks: Mapping[str, Block]) -> dict[str, dict[str, Any]]:
+    """{name: {held, margin, value, bound}}: the certificate's ``blocks`` in JSON."""
+    return {k: b.to_dict() for k, b in blocks.items()}
 
 
 # -- balancing -----------------------------------------------------------------
@@ -169,35 +116,37 @@ def reference_scale(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 class Certificate:
     """The result of certifying a fixed K (Theorem 2 with Y = K X).
 
-    ``blocks`` holds, for every block, whether it held and its relative margin
-    (min eig / norm) re-measured with numpy in the original coordinates;
-    ``certified`` is True only if every block held and the solver reported
-    an optimal (or an inaccurate-optimal that the numpy check confirms) point.
+    ``blocks`` holds every block re-measured with numpy in P-form on the
+    returned P (:func:`point_blocks`): its relative room, at least
+    CERTIFY_MARGIN for every block of a returned certificate. A certificate
+    is only returned when the solver reported an optimal (or an
+    inaccurate-optimal that the numpy check confirms) point and every block
+    held; otherwise :func:`certify` raises :class:`InfeasibleError`.
     """
 
-    certified: bool
     gamma: float
     K: np.ndarray
-    X: np.ndarray | None
-    P: np.ndarray | None
+    X: np.ndarray
+    P: np.ndarray
     spec: DesignSpec
     solver: str
     status: str
-    blocks: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    blocks: Mapping[str, Block] = field(default_factory=dict)
     kappa: float = 0.0
     wall_time_s: float = 0.0
     gamma_history: tuple[tuple[float, bool], ...] = ()
 
     @property
     def min_margin(self) -> float:
-        return min((b["margin"] for b in self.blocks.values()), default=float("nan"))
+        """The smallest relative room over the blocks."""
+        return min((b.room for b in self.blocks.values()), default=float("nan"))
 
-    def verify(self) -> bool:
-        """Re-check every block with numpy, independently of the solver."""
-        if self.X is None:
-            return False
-        blocks = block_matrices(self.X, self.K @ self.X, self.gamma, self.spec, self.kappa)
-        return all(b["held"] for b in check_blocks(blocks).values())
+    def verify(self, tol: float = CERTIFY_MARGIN) -> bool:
+        """Re-check every block with numpy in P-form, independently of the solver."""
+        data = quadrotor_data(self.spec, self.gamma, default_groups(self.spec), K=self.K,
+                              kappa=self.kappa)
+        return all(b.held for b in point_blocks(data, self.X, self.K @ self.X, STATE_NAMES,
+                                                ["thrust"], tol).values())
 
     def certified_set(self) -> dict[str, Any]:
         """Size of {zeta : zeta^T P zeta <= 1} = {V <= 1}: per-state extents and axes."""
@@ -225,16 +174,18 @@ class Certificate:
                 "sigma0_P_sigma0": float(zeta0 @ self.P @ zeta0)}
 
     def summary(self) -> dict[str, Any]:
+        """The certificate as the design JSON and ``qpid certify --json`` record it."""
         return {
-            "certified": self.certified,
+            "certified": True,
             "gamma": self.gamma,
             "kappa": self.kappa,
             "Delta": self.spec.Delta,
             "q": self.spec.q,
             "solver": self.solver,
             "status": self.status,
-            "blocks": {k: dict(v) for k, v in self.blocks.items()},
+            "blocks": blocks_summary(self.blocks),
             "min_margin": self.min_margin,
+            "margin_rule": MARGIN_RULE,
             "certified_set": self.certified_set(),
             "initial_state": self.initial_state(),
             "wall_time_s": self.wall_time_s,
@@ -651,13 +602,13 @@ def quadrotor_data(spec: DesignSpec, gamma: float, groups: frozenset[str], *,
                    A_list=None, B=None, channels=None, input_channels=None) -> LMIData:
     """The blocks of Eq. (29) that ``groups`` selects, for the quadrotor spec."""
     A_list = tuple(vertices(spec) if A_list is None else A_list)
-    B = input_matrix(spec) if B is None else B
+    B = spec.params.input_matrix() if B is None else B
     c = spec.constraints
     sb, pb, ib = [], [], []
     if "bounds" in groups:
         sb = [(STATE_NAMES.index(name), eps) for name, eps in c.bounds.items()]
         pb = [(j, eps) for eps, j in ((c.xy, 0), (c.vxy, 2)) if eps is not None]
-    tb = thrust_bound(spec)
+    tb = spec.thrust_bound()
     if tb is not None and "thrust" in groups:
         if tb <= 0:
             raise InfeasibleError(
@@ -726,11 +677,12 @@ def probe_problem(problem: LMIProblem, make_data: Callable[[float], LMIData], ga
     margin, slope = problem.margin, problem.margin_slope()
     if X is None:
         return Probe(gamma, False, None, margin, slope, status), None
-    g_hat = gamma_of_point(make_data(gamma), X, Y)
-    for g in ((gamma + 0.999 * (g_hat - gamma), gamma) if g_hat > gamma else (gamma,)):
-        blocks = check_blocks(lmi_blocks(make_data(g), X, Y, state_names, input_names))
-        if all(b["held"] for b in blocks.values()):
-            return Probe(gamma, True, g, margin, slope, status), (g, status, X, Y, blocks)
+    # the point certifies every gamma up to g_hat; it is claimed a little below,
+    # so that (a) keeps the room CERTIFY_MARGIN like every other block
+    g = max(gamma, gamma_of_point(make_data(gamma), X, Y) / (1 + 2 * CERTIFY_MARGIN))
+    blocks = point_blocks(make_data(g), X, Y, state_names, input_names)
+    if all(b.held for b in blocks.values()):
+        return Probe(gamma, True, g, margin, slope, status), (g, status, X, Y, blocks)
     return Probe(gamma, False, None, margin, slope, status), None
 
 
@@ -829,7 +781,7 @@ def certify(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float
     if K.shape != (4, 12):
         raise ValueError(f"K has shape {K.shape}; expected (4, 12)")
     A_list = vertices(spec)
-    B = input_matrix(spec)
+    B = spec.params.input_matrix()
     groups = default_groups(spec)
     base_scale = scale_from_small_gamma(
         quadrotor_data(spec, 0.01, groups, K=K, kappa=kappa, A_list=A_list, B=B), solver)
@@ -841,8 +793,8 @@ def certify(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float
             status, X, _, _, _ = solve_with_rescaling(data, solver)
         if X is None:
             return False, status, None, {}
-        blocks = check_blocks(lmi_blocks(data, X, K @ X, STATE_NAMES, ["thrust"]))
-        ok = status in ("optimal", "optimal_inaccurate") and all(b["held"] for b in blocks.values())
+        blocks = point_blocks(data, X, K @ X, STATE_NAMES, ["thrust"])
+        ok = status in ("optimal", "optimal_inaccurate") and all(b.held for b in blocks.values())
         return ok, status, X, blocks
 
     history: list[tuple[float, bool]] = []
@@ -879,19 +831,39 @@ def certify(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float
             _raise_infeasible(K, g, spec, kappa, solver, A_list, B, groups, status, blocks)
     P = np.linalg.inv(X)
     P = 0.5 * (P + P.T)
-    return Certificate(True, g, K, X, P, spec, solver, status, blocks, kappa,
+    return Certificate(g, K, X, P, spec, solver, status, blocks, kappa,
                        time.perf_counter() - t0, tuple(history))
+
+
+def certificate_of(K: np.ndarray, P: np.ndarray, gamma: float, spec: DesignSpec, *,
+                   kappa: float = 0.0) -> Certificate:
+    """The certificate a given P makes for K at gamma, checked in P-form, no solve.
+
+    For a P certified earlier (a shipped design): every block of the spec must
+    keep the room CERTIFY_MARGIN, else InfeasibleError names the blocks.
+    """
+    t0 = time.perf_counter()
+    X = np.linalg.inv(P)
+    X = 0.5 * (X + X.T)
+    data = quadrotor_data(spec, gamma, default_groups(spec), K=K, kappa=kappa)
+    blocks = point_blocks(data, X, K @ X, STATE_NAMES, ["thrust"])
+    failed = [k for k, b in blocks.items() if not b.held]
+    if failed:
+        raise InfeasibleError(f"the given P does not certify K at gamma = {gamma:.6g}: block(s) "
+                              f"{failed} without the room {CERTIFY_MARGIN:g}")
+    return Certificate(gamma, np.asarray(K, dtype=float), X, np.asarray(P, dtype=float), spec,
+                       "given P", "checked", blocks, kappa, time.perf_counter() - t0)
 
 
 def _raise_infeasible(K, gamma, spec, kappa, solver, A_list, B, groups, status=None, blocks=None):
     """Find the culprit by relaxing the optional block groups (elimination)."""
     if blocks:
-        failed = [k for k, b in blocks.items() if not b["held"]]
+        failed = [k for k, b in blocks.items() if not b.held]
         if failed:
             raise InfeasibleError(
                 f"no certificate for gamma = {gamma:.6g}: the solver returned {status!r} "
-                f"but numpy finds block(s) {failed} violated "
-                f"(margins {', '.join(format(blocks[k]['margin'], '.3g') for k in failed)})")
+                f"but numpy finds block(s) {failed} without the room {CERTIFY_MARGIN:g} "
+                f"(rooms {', '.join(format(blocks[k].room, '.3g') for k in failed)})")
     labels = {"bounds": "state bounds (c)/(d)", "thrust": "thrust block (e)",
               "initial": "initial condition (f)"}
 

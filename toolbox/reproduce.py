@@ -126,7 +126,8 @@ def reproduce(out_dir: str | Path, *, design: Design | None = None, workers: int
             if name not in {s.name for s in chosen}:
                 continue
             for q in Q_SWEEP:
-                s = replace(SCENARIOS[name], overrides={"q": q})
+                # the design's P with another q: (e) and (f) may no longer hold
+                s = replace(SCENARIOS[name], overrides={"q": q}, allow_uncertified=True)
                 jobs.append((s, design))
                 sweep_keys.append((name, q))
     results = run_jobs(jobs, workers, progress)
@@ -141,7 +142,8 @@ def reproduce(out_dir: str | Path, *, design: Design | None = None, workers: int
             mm = metrics(r)
             sens.setdefault(name, {})[str(q)] = {
                 "settling_time": mm["settling_time"], "final_error": mm["final_error"],
-                "V_max": mm["V_max"], "max_abs": mm["max_abs"]}
+                "V_max": mm["V_max"], "max_abs": mm["max_abs"],
+                "certified": r.meta["certified"]}
         doc["q_sensitivity"] = sens
     doc["choices"] = {
         "Delta_q_rule": "see fmu_qpid.params (SECTION7_DELTA, SECTION7_Q) and REPRODUCTION.md",

@@ -1,24 +1,43 @@
-"""The largest safe zero-order-hold period of a design.
+"""The largest safe zero-order-hold period of a design, as a function of V.
 
 Frozen at a value V, the closed loop zeta_dot = (A_i + B K D_r(1/V)) zeta is
 linear; under a zero-order hold of period h it becomes
-zeta_{k+1} = (Phi(h) + Gamma(h) K D_r(1/V)) zeta_k. The safe period is the
-largest h for which that map has spectral radius < 1 on every vertex A_i of
-Lemma 1 and every V of the range the design meets ([V_a, V_b] for the
-saturated law, [V_floor, 1] otherwise). Since D_r(1/V) A D_r(V) = A/V, the
-rates grow like 1/V and the smallest V binds. The integral state, much
-slower, is left out.
+zeta_{k+1} = (Phi(h) + Gamma(h) K D_r(1/V)) zeta_k. Its safe period h*(V) is
+the largest h for which that map has spectral radius < 1 on every vertex A_i
+of Lemma 1. Since D_r(1/V) A(E) D_r(V) = A(E)/V and D_r(1/V) B = B/V while
+the psi_dot coupling G is of degree 0, the frozen loop is similar to
+(A(E) + B K)/V + G: its rates grow like 1/V and the smallest V binds.
+
+A design stores h*(V) on a grid of V (``sample_time["table"]``, computed here
+with scipy) so that the runtime, which has no scipy, can find the safe
+period of any configuration it is switched to (a saturation [V_a, V_b], a V
+floor): :meth:`fmu_qpid.design.Design.safe_dt_for`. Where scipy is at hand
+(build-fmu, cosim, simulate) :func:`verify_sample_time` recomputes the table
+and refuses a design whose stored one disagrees. The integral state, much
+slower, is left out; a frozen-V analysis is not a proof for the
+time-varying loop.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import scipy.linalg
 
 from fmu_qpid.coordinates import dilation
-from fmu_qpid.design import Design
+from fmu_qpid.design import Design, SampleTimeError, table_safe_dt
+from fmu_qpid.embedding import vertices
 
-from .embedding import vertices
+#: The V grid of the stored table (4 points a decade), joined with the ends of
+#: the design's own V range.
+TABLE_GRID = tuple(float(v) for v in np.geomspace(1e-3, 1.0, 13))
+#: Relative accuracy of each h*(V) (bisection).
+REL_TOL = 1e-3
+#: A recomputed table must agree with the stored one to this (a few bisection steps).
+AGREEMENT = 2e-2
+METHOD = ("ZOH of A_i + B K D_r(1/V) on Lemma 1's vertices, spectral radius < 1; "
+          "h*(V) tabulated over V, the integral state left out")
 
 
 def _zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -31,48 +50,94 @@ def _zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray
 
 
 def spectral_radius(A: np.ndarray, B: np.ndarray, KV: np.ndarray, h: float) -> float:
+    """Spectral radius of Phi(h) + Gamma(h) KV, the held loop over one period h (s)."""
     Phi, Gam = _zoh(A, B, h)
     return float(np.abs(np.linalg.eigvals(Phi + Gam @ KV)).max())
 
 
-def safe_sample_time(design: Design, V_range: tuple[float, float], n_V: int = 5,
-                     rel_tol: float = 1e-3) -> dict:
-    """Largest h with spectral radius < 1 at every vertex and V in V_range.
+def _largest_stable_h(A: np.ndarray, B: np.ndarray, KV: np.ndarray, rate: float,
+                      rel_tol: float) -> float:
+    """The largest h (s) with spectral radius < 1: scan up from a surely stable h, bisect."""
+    lo = 0.01 / rate
+    if spectral_radius(A, B, KV, lo) >= 1:
+        lo = 1e-3 / rate
+    hi = lo
+    while spectral_radius(A, B, KV, hi) < 1:
+        lo, hi = hi, hi * 1.5
+        if hi > 100:
+            return lo
+    while hi - lo > rel_tol * lo:
+        mid = 0.5 * (lo + hi)
+        if spectral_radius(A, B, KV, mid) < 1:
+            lo = mid
+        else:
+            hi = mid
+    return lo
 
-    Returns a dict for ``Design.sample_time``: ``safe_dt`` (s), ``V_range``,
-    ``binding`` (vertex, V) and the fastest frozen closed-loop mode at the
-    smallest V (1/s).
+
+def frozen_safe_dt(design: Design, V: float, rel_tol: float = REL_TOL) -> dict:
+    """h*(V): the safe hold period at a frozen V, over the vertices.
+
+    Returns ``{"V", "safe_dt" (s), "vertex" (binding, 1-based), "fastest_mode" (1/s)}``.
     """
-    spec = design.design_spec()
-    A_list = vertices(spec)
+    A_list = vertices(design.design_spec())
     B = design.B
-    Vs = np.geomspace(V_range[0], V_range[1], n_V) if V_range[1] > V_range[0] else [V_range[0]]
-    best = np.inf
-    binding = None
-    fastest = 0.0
-    for V in Vs:
-        KV = design.K @ dilation(1.0 / V, design.weights)
-        for i, A in enumerate(A_list, 1):
-            Acl = A + B @ KV
-            rate = float(np.abs(np.linalg.eigvals(Acl)).max())
-            fastest = max(fastest, rate)
-            # scan up geometrically from a surely stable h, then bisect
-            lo = 0.01 / rate
-            if spectral_radius(A, B, KV, lo) >= 1:
-                lo = 1e-3 / rate
-            hi = lo
-            while spectral_radius(A, B, KV, hi) < 1:
-                lo, hi = hi, hi * 1.5
-                if hi > 100:
-                    break
-            while hi - lo > rel_tol * lo:
-                mid = 0.5 * (lo + hi)
-                if spectral_radius(A, B, KV, mid) < 1:
-                    lo = mid
-                else:
-                    hi = mid
-            if lo < best:
-                best, binding = lo, {"vertex": i, "V": float(V)}
-    return {"safe_dt": float(best), "V_range": [float(V_range[0]), float(V_range[1])],
-            "binding": binding, "fastest_mode": fastest,
-            "method": "ZOH of A_i + B K D_r(1/V), spectral radius < 1, integral state left out"}
+    KV = design.K @ dilation(1.0 / V, design.weights)
+    best, binding, fastest = math.inf, None, 0.0
+    for i, A in enumerate(A_list, 1):
+        rate = float(np.abs(np.linalg.eigvals(A + B @ KV)).max())
+        fastest = max(fastest, rate)
+        h = _largest_stable_h(A, B, KV, rate, rel_tol)
+        if h < best:
+            best, binding = h, i
+    return {"V": float(V), "safe_dt": float(best), "vertex": binding, "fastest_mode": fastest}
+
+
+def safe_sample_time(design: Design, V_range: tuple[float, float],
+                     grid: tuple[float, ...] = TABLE_GRID, rel_tol: float = REL_TOL) -> dict:
+    """The ``sample_time`` record of a design: h*(V) tabulated, and the safe period
+    of the design's own V range (``[V_a, V_b]`` saturated, ``[V_floor, 1]`` otherwise).
+
+    Returns a dict for ``Design.sample_time``: ``safe_dt`` (s, the table's
+    value for ``V_range``), ``V_range``, ``table`` (rows [V, h*(V)] by
+    increasing V), ``binding`` (vertex, V), ``fastest_mode`` (1/s, at the
+    smallest V of the range) and ``method``.
+    """
+    lo, hi = float(V_range[0]), float(V_range[1])
+    if not (0 < lo <= hi and math.isfinite(hi)):
+        raise ValueError(f"V_range = {V_range!r}; expected 0 < V_lo <= V_hi")
+    Vs = sorted(set(grid) | {lo, hi})
+    rows = [frozen_safe_dt(design, V, rel_tol) for V in Vs]
+    table = [[r["V"], r["safe_dt"]] for r in rows]
+    record = {"table": table, "V_range": [lo, hi], "method": METHOD}
+    safe = table_safe_dt(table, lo, hi)
+    inside = [r for r in rows if lo <= r["V"] <= hi]
+    bind = min(inside, key=lambda r: r["safe_dt"])
+    return {"safe_dt": safe, **record, "binding": {"vertex": bind["vertex"], "V": bind["V"]},
+            "fastest_mode": max(r["fastest_mode"] for r in inside)}
+
+
+_VERIFIED: set[tuple] = set()
+
+
+def verify_sample_time(design: Design) -> None:
+    """Recompute the design's stored h*(V) table with scipy; raise SampleTimeError if
+    a row disagrees (beyond :data:`AGREEMENT`), the table is missing, or the stored
+    ``safe_dt`` is not the table's value for the stored ``V_range``."""
+    key = (design.K.tobytes(), design.weights.tobytes(), design.input_scaling.tobytes(),
+           repr(design.spec), repr(design.sample_time))
+    if key in _VERIFIED:
+        return
+    st = design.sample_time or {}
+    if not st.get("table"):
+        raise SampleTimeError(f"design {design.name!r} has no sample-time table "
+                              "(sample_time.table); re-certify it with qpid certify --out")
+    design.safe_dt_for(*st["V_range"])    # (stored safe_dt against the table: the design checks)
+    for V, h in st["table"]:
+        fresh = frozen_safe_dt(design, V)["safe_dt"]
+        if abs(fresh - h) > AGREEMENT * fresh:
+            raise SampleTimeError(
+                f"design {design.name!r}: its sample-time table gives h*({V:.4g}) = {h:.6g} s, "
+                f"but the zero-order-hold analysis of its K gives {fresh:.6g} s - the table or K "
+                "was changed after it was computed")
+    _VERIFIED.add(key)

@@ -46,6 +46,9 @@ class Scenario:
     #: scipy integrator; LSODA switches between Adams and BDF as the loop
     #: stiffens near settling (Radau was seen to stall there at some q).
     method: str = "LSODA"
+    #: fly the design even if its certificate does not hold (a sensitivity run
+    #: that reuses a P with another q); the result's meta says "certified": False
+    allow_uncertified: bool = False
 
     def controller(self, design: Design | None = None) -> ImplicitPID:
         d = load_design(self.design) if design is None else design
@@ -54,7 +57,8 @@ class Scenario:
         # a design without a saturation of its own takes Section 7's (0.2, 1)
         sat = (d.saturation or SECTION7_SATURATION) if self.saturated else None
         return ImplicitPID(d, integral=self.integral, saturation=sat,
-                           V_floor=None if self.saturated else self.V_floor)
+                           V_floor=None if self.saturated else self.V_floor,
+                           allow_uncertified=self.allow_uncertified)
 
     def run(self, design: Design | None = None, progress=None) -> Result:
         ctrl = self.controller(design)

@@ -14,10 +14,12 @@ Eq. (51), eps u~' = ubar(t - tau) - u~, solved by the method of steps.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 import warnings
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -25,18 +27,17 @@ from scipy.integrate import solve_ivp
 
 from fmu_qpid.controller import Command, ControllerState, ImplicitPID
 from fmu_qpid.coordinates import from_zeta_frame, sigma_to_zeta, transform
+from fmu_qpid.design import SampleTimeError
 from fmu_qpid.dynamics import rhs as plant_rhs, thrust_from_ubar
 from fmu_qpid.params import STATE_NAMES
+
+from .sampling import verify_sample_time
 
 #: Eq. (49)-(50): the perturbation direction, zeta order.
 F_VECTOR = np.array([0.05, 0.05, 0.01, 0.01, 0.01, 0.01, 0, 0, 0, 0, 0.01, 0.01])
 
 UBAR_NAMES = ("ubar_tau_phi", "ubar_tau_theta", "ubar_a_z", "ubar_tau_psi")
 ZETA_I_NAMES = ("zeta_I_tau_phi", "zeta_I_tau_theta", "zeta_I_a_z", "zeta_I_tau_psi")
-
-
-class SampleTimeError(ValueError):
-    """The sample time exceeds the design's safe sample time."""
 
 
 @dataclass(frozen=True)
@@ -106,10 +107,19 @@ class Result:
             out[n] = v
         return out
 
-    def to_csv(self, path) -> None:
+    def to_csv(self, path) -> Path:
+        """Write the signals as CSV (a ``time`` column first) and :attr:`meta` beside
+        it as ``<stem>.meta.json`` (how the run was made, ``certified`` among it).
+
+        Returns the path of the metadata file.
+        """
+        path = Path(path)
         names = ["time"] + list(self.signals)
         data = np.column_stack([self.t] + [np.asarray(self.signals[n], dtype=float) for n in self.signals])
         np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.12g")
+        meta_path = path.with_suffix(".meta.json")
+        meta_path.write_text(json.dumps(self.meta, indent=1, default=str) + "\n")
+        return meta_path
 
     @classmethod
     def from_csv(cls, path) -> "Result":
@@ -279,7 +289,7 @@ def simulate_continuous(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float
     sig = _signals(ctrl, t_eval, Y[:, :12], Y[:, 12:16], applied)
     meta = {"mode": "continuous", "method": method or "LSODA",
             "rtol": rtol, "atol": atol, "nfev": int(nfev), "model": model,
-            "design": ctrl.design.name, "integral": ctrl.integral,
+            "design": ctrl.design.name, "certified": ctrl.certified, "integral": ctrl.integral,
             "saturation": ctrl.saturation, "V_floor": ctrl.V_floor,
             "d": d.tolist(), "perturbation": None if perturbation is None else perturbation.kind,
             "actuator": None if actuator is None else {"eps": actuator.eps, "tau": actuator.tau}}
@@ -413,11 +423,12 @@ def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, d
         raise ValueError(f"sigma0 = {sigma0!r}; expected 12 finite numbers")
     if not (dt > 0 and math.isfinite(dt)):
         raise ValueError(f"dt = {dt!r}; expected a sample time > 0")
-    safe = ctrl.design.safe_dt
-    if safe is not None and dt > safe:
-        msg = (f"sample time dt = {dt:.6g} s exceeds the design {ctrl.design.name!r}'s safe "
-               f"sample time {safe:.6g} s (zero-order hold over V in "
-               f"{ctrl.design.sample_time.get('V_range')})")
+    verify_sample_time(ctrl.design)
+    safe = ctrl.safe_dt
+    if dt > safe * (1 + 1e-9):
+        msg = (f"sample time dt = {dt:.6g} s exceeds the safe sample time {safe:.6g} s of "
+               f"design {ctrl.design.name!r} with V inside D_r in {list(ctrl.V_range)} "
+               "(zero-order hold of the frozen-V loop)")
         if not allow_unsafe:
             raise SampleTimeError(msg)
         warnings.warn(msg, RuntimeWarning, stacklevel=2)
@@ -456,8 +467,8 @@ def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, d
             raise RuntimeError(f"the sampled-data loop diverged at t = {tt:.6g} s (dt = {dt} s)")
     sig = _command_signals(X, ZI, commands)
     meta = {"mode": "sampled", "dt": dt, "substeps": substeps, "model": model,
-            "design": ctrl.design.name, "integral": ctrl.integral, "saturation": ctrl.saturation,
-            "V_floor": ctrl.V_floor, "d": d.tolist(),
+            "design": ctrl.design.name, "certified": ctrl.certified, "integral": ctrl.integral,
+            "saturation": ctrl.saturation, "V_floor": ctrl.V_floor, "d": d.tolist(),
             "setpoint": None if setpoint is None else [float(v) for v in setpoint],
             "perturbation": None if perturbation is None else perturbation.kind}
     _warn_outside(sig["V"], t, meta)

@@ -26,17 +26,19 @@ from typing import Any
 
 import numpy as np
 
+from fmu_qpid.certificate import CERTIFY_MARGIN, Block
 from fmu_qpid.params import STATE_NAMES, DesignSpec
 
-from .embedding import input_matrix, vertices
+from fmu_qpid.embedding import vertices
 from .lmi import (
+    MARGIN_RULE,
     InfeasibleError,
     LMIData,
     LMIProblem,
     Probe,
-    check_blocks,
+    blocks_summary,
     default_groups,
-    lmi_blocks,
+    point_blocks,
     probe_problem,
     quadrotor_data,
     reference_scale,
@@ -63,7 +65,7 @@ class Synthesis:
     P: np.ndarray
     X: np.ndarray
     Y: np.ndarray
-    blocks: Mapping[str, Mapping[str, Any]]
+    blocks: Mapping[str, Block]
     solver: str
     status: str
     backoff: float
@@ -74,7 +76,8 @@ class Synthesis:
 
     @property
     def min_margin(self) -> float:
-        return min(b["margin"] for b in self.blocks.values())
+        """The smallest relative room over the blocks (P-form, :func:`toolbox.lmi.point_blocks`)."""
+        return min(b.room for b in self.blocks.values())
 
     def binding(self) -> list[str]:
         """The binding blocks at the returned gamma: non-negligible duals of the SDP."""
@@ -82,7 +85,7 @@ class Synthesis:
 
     def verify(self) -> bool:
         """Re-check every block with numpy, independently of the solver."""
-        return all(b["held"] for b in check_blocks(lmi_blocks(self.data, self.X, self.Y)).values())
+        return all(b.held for b in point_blocks(self.data, self.X, self.Y).values())
 
     def closed_loop(self) -> dict[str, float]:
         """max |K|, the fastest frozen closed-loop mode at V = 1 over the vertices (1/s)."""
@@ -94,7 +97,7 @@ class Synthesis:
         return {"feasible": self.feasible, "gamma": self.gamma, "gamma_max": self.gamma_max,
                 "backoff": self.backoff, "min_margin": self.min_margin, "solver": self.solver,
                 "status": self.status,
-                "blocks": {k: dict(v) for k, v in self.blocks.items()},
+                "blocks": blocks_summary(self.blocks), "margin_rule": MARGIN_RULE,
                 **self.closed_loop(), "wall_time_s": self.wall_time_s, **self.extra}
 
 
@@ -171,7 +174,7 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
                         solver_opts=solver_opts, margin_floor=1e-4)
         out = gb.solve()
         if out[1] is not None and all(
-                b["held"] for b in check_blocks(lmi_blocks(data, out[1], out[2])).values()):
+                b.held for b in point_blocks(data, out[1], out[2]).values()):
             status, X, Y, mu = out
             active = [a for a in gb.active() if not a.startswith(("a", "b:"))]
     if X is None:
@@ -185,11 +188,12 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
             active = [a for a in plain.active() if not a.startswith(("a", "b:"))]
     if X is None:
         raise InfeasibleError(diagnose(g) if diagnose else f"infeasible at gamma = {g:.6g}")
-    blocks = check_blocks(lmi_blocks(data, X, Y, state_names, input_names))
-    failed = [k for k, b in blocks.items() if not b["held"]]
+    blocks = point_blocks(data, X, Y, state_names, input_names)
+    failed = [k for k, b in blocks.items() if not b.held]
     if failed:
         raise InfeasibleError(f"the solver returned {status!r} at gamma = {g:.6g} but numpy finds "
-                              f"block(s) {failed} violated; no gains are returned")
+                              f"block(s) {failed} without the room {CERTIFY_MARGIN:g} "
+                              "(P-form re-check); no gains are returned")
     P = np.linalg.inv(X)
     P = 0.5 * (P + P.T)
     K = Y @ P
@@ -320,7 +324,7 @@ def gamma_max_by_status(spec: DesignSpec, solver: str, *, tol: float = 5e-3,
     """
     groups = default_groups(spec)
     A_list = tuple(vertices(spec))
-    B = input_matrix(spec)
+    B = spec.params.input_matrix()
 
     def make(g):
         return quadrotor_data(spec, g, groups, A_list=A_list, B=B)
@@ -360,7 +364,7 @@ def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: flo
         raise ValueError(f"structure = {structure!r}; expected 'full' or 'decoupled'")
     groups = default_groups(spec)
     A_list = tuple(vertices(spec))
-    B = input_matrix(spec)
+    B = spec.params.input_matrix()
     ch, ich = (CHANNELS, INPUT_CHANNELS) if structure == "decoupled" else (None, None)
 
     def make(g):

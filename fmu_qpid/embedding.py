@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from fmu_qpid.params import DesignSpec
+from .params import DesignSpec
 
 S = np.array([[0.0, 1.0], [-1.0, 0.0]])
 
@@ -52,8 +52,3 @@ def vertices(spec: DesignSpec) -> list[np.ndarray]:
         for sign in (1.0, -1.0):
             out.append(system_matrix(E, sign * eps12 * S))
     return out
-
-
-def input_matrix(spec: DesignSpec) -> np.ndarray:
-    """B of Eq. (24) for the spec's airframe, shape (12, 4)."""
-    return spec.params.input_matrix()
