@@ -132,7 +132,6 @@ def design(spec_path, out_path, as_json, cross_check, tol) -> None:
     from rich.progress import Progress
 
     from toolbox.lmi import InfeasibleError
-    from toolbox.sampling import safe_sample_time
     from toolbox.spec import load_spec
     from toolbox.synthesis import synthesize
 
@@ -180,11 +179,7 @@ def design(spec_path, out_path, as_json, cross_check, tol) -> None:
                  "method": ("the largest gamma that numpy certifies at a point each solver "
                             "returns (interior margin 1e-4 on every block), searched within "
                             "+-5 % of gamma_max; the solver's status alone decides nothing")}
-    d = Design(name=Path(out_path).stem if out_path else "design", K=res.K, P=res.P, q=spec.q,
-               gamma=res.gamma, input_scaling=spec.params.input_scaling(), integral=True,
-               spec=spec.to_dict(), certificate=res.summary())
-    from toolbox.builtin import PAPER_PID_V_FLOOR
-    d = Design(**{**d.__dict__, "sample_time": safe_sample_time(d, (PAPER_PID_V_FLOOR, 1.0))})
+    d = _synthesised_design(spec, res, Path(out_path).stem if out_path else "design")
     summary = {**res.summary(), "wall_time_s": wall, "safe_dt": d.safe_dt,
                "sample_time": dict(d.sample_time)}
     if cross is not None:
@@ -216,6 +211,64 @@ def design(spec_path, out_path, as_json, cross_check, tol) -> None:
     Console().print(t)
     if out_path:
         click.echo(f"wrote {out_path}")
+
+
+def _synthesised_design(spec: DesignSpec, res, name: str) -> Design:
+    """The design artifact of a synthesis result, with its safe sample time."""
+    from toolbox.builtin import PAPER_PID_V_FLOOR
+    from toolbox.sampling import safe_sample_time
+
+    d = Design(name=name, K=res.K, P=res.P, q=spec.q, gamma=res.gamma,
+               input_scaling=spec.params.input_scaling(), integral=True,
+               spec=spec.to_dict(), certificate=res.summary())
+    return Design(**{**d.__dict__, "sample_time": safe_sample_time(d, (PAPER_PID_V_FLOOR, 1.0))})
+
+
+@main.command("verify")
+@click.option("--design", "design_arg", required=True,
+              help="Built-in design name (paper-pid, paper-sat) or design JSON.")
+@click.option("--spec", "spec_path", type=click.Path(dir_okay=False),
+              help="TOML spec replacing the design's own (the claims are judged against it).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@click.option("--seed", default=0, show_default=True, help="Base seed of the multistart searches.")
+@click.option("--starts", default=6, show_default=True, help="Random starts per search.")
+def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
+    """Check V, the law and every claim of a design with casadi (exit 1 if a claim fails)."""
+    def bad(msg: str) -> None:
+        if as_json:
+            click.echo(json.dumps({"ok": False, "error": msg}))
+        _fail(msg)
+
+    try:
+        from toolbox.verify import format_report, load_for_verify, verify
+    except ImportError as exc:
+        bad(f"qpid verify needs casadi: {exc} (pip install 'fmu-qpid[symbolic]')")
+    from toolbox.claims import design_claims
+    from toolbox.spec import load_spec
+
+    if starts < 1:
+        bad(f"--starts {starts}: expected at least 1")
+    try:
+        spec = load_spec(spec_path, notice=_notice) if spec_path else None
+        design = load_for_verify(design_arg, spec)
+        design_claims(design)            # a certificate that does not fit its spec is bad input
+    except ValueError as exc:
+        bad(str(exc))
+    progress = None if as_json else (lambda s: err.print(f"  {s}"))
+    rep = verify(design, seed=seed, starts=starts, progress=progress)
+    if as_json:
+        click.echo(rep.to_json())
+    else:
+        click.echo(f"qpid verify {design.name}: {len(rep.claims)} claims, "
+                   f"{sum(c.claim for c in rep.checks)} deciding checks "
+                   f"(seed {seed}, {starts} starts per search)")
+        for line in format_report(rep):
+            click.echo(line)
+        click.echo(f"{'all claims hold' if rep.ok else 'CLAIMS FAIL'}; "
+                   f"{rep.wall_time_s:.1f} s")
+    if not rep.ok:
+        _fail("claim(s) that do not hold: " + ", ".join(
+            f"{c.name} [block {c.block}]" if c.block else c.name for c in rep.failed()), 1)
 
 
 @main.command()
@@ -274,16 +327,49 @@ def _reproduce(out_dir, design_arg, jobs, q_sweep, names=None) -> None:
               type=click.Path(file_okay=False))
 @click.option("--jobs", default=2, show_default=True)
 def demo(out_dir, jobs) -> None:
-    """The main job: certify the paper's gains, reproduce Section 7 into --out, and
-    co-simulate the controller FMU with the plant FMU (into --out/cosim)."""
+    """The main job: certify the paper's gains, verify paper-pid and the design of
+    examples/specs/paper.toml with casadi (into --out/verify), reproduce Section 7
+    into --out, and co-simulate the controller FMU with the plant FMU (into --out/cosim)."""
     from toolbox.lmi import certify as run_certify
 
     d = load_design("paper-pid")
     cert = run_certify(d.K, d.gamma, d.design_spec())
     click.echo(f"paper-pid: certified for gamma = {cert.gamma} (min margin {cert.min_margin:.3g}); "
                f"safe sample time {d.safe_dt:.3g} s over V in {d.sample_time['V_range']}")
+    _demo_verify(Path(out_dir) / "verify")
     _reproduce(out_dir, None, jobs, True)
     _demo_cosim(Path(out_dir) / "cosim")
+
+
+def _demo_verify(out: Path) -> None:
+    """qpid verify for paper-pid and for the design of examples/specs/paper.toml."""
+    try:
+        from toolbox.verify import verify
+    except ImportError as exc:  # pragma: no cover - casadi is missing
+        _notice(f"qpid verify skipped: {exc} (pip install 'fmu-qpid[symbolic]')")
+        return
+    from toolbox.spec import load_spec
+    from toolbox.synthesis import synthesize
+
+    out.mkdir(parents=True, exist_ok=True)
+    spec_file = Path(__file__).resolve().parents[1] / "examples" / "specs" / "paper.toml"
+    spec = load_spec(spec_file)
+    designs = [("paper-pid", "paper-pid"),
+               ("paper.toml", _synthesised_design(spec, synthesize(spec), "paper-toml"))]
+    for label, design in designs:
+        rep = verify(design)
+        doc = rep.to_dict()
+        (out / f"{doc['design']}.json").write_text(json.dumps(doc, indent=1) + "\n")
+        fails = ", ".join(f"{c.name} [{c.block}]" for c in rep.failed()) or "none"
+        click.echo(f"verify {label}: claims {'hold' if rep.ok else 'FAIL'} (failed: {fails}); "
+                   f"worst dV/dt + gamma: vertex models {doc['worst_Vdot_plus_gamma_linear']:.3g}, "
+                   f"Eq. (17) {_fmt(doc['worst_Vdot_plus_gamma_nonlinear'])}, rigid body "
+                   f"{_fmt(doc['worst_Vdot_plus_gamma_rigid_body'])}; {rep.wall_time_s:.1f} s")
+    click.echo(f"wrote the verify reports to {out}")
+
+
+def _fmt(v) -> str:
+    return "skipped" if v is None else f"{v:.3g}"
 
 
 def _demo_cosim(out: Path) -> None:
