@@ -334,7 +334,9 @@ def symbolic_checks(design: Design, spec: DesignSpec, seed: int = SEED,
                          detail=det))
     # the runtime's batched path on the same states (a finding, not a claim)
     try:
-        V_b = solve_V(Z, P, r)
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)
+            V_b = solve_V(Z, P, r)
         batch = "ok" if np.allclose(V_b[ok], V_np[ok], rtol=1e-10, atol=0) else "disagrees"
     except (RuntimeError, FloatingPointError, ValueError) as exc:
         batch = f"{type(exc).__name__}: {exc}"

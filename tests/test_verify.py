@@ -1,0 +1,579 @@
+"""qpid verify (issue 12): the casadi graph of V and of the controller step
+(toolbox.symbolic), the claims of a design (toolbox.claims) and their checks by
+optimisation (toolbox.verify).
+
+The references are independent computations: Eq. (27) written with dense
+numpy matrices, a bisection on ln V, central differences of the runtime's
+solve_V, the runtime's ImplicitPID.step, scipy's generalised eigenvalues and
+toolbox.lmi.gamma_of_point, sqrt(X_jj) from numpy's inverse, and random
+samples of the certified set.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import warnings
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ca = pytest.importorskip("casadi")
+
+from click.testing import CliRunner  # noqa: E402
+
+from fmu_qpid.controller import ImplicitPID  # noqa: E402
+from fmu_qpid.coordinates import WEIGHTS, sigma_to_zeta  # noqa: E402
+from fmu_qpid.design import Design, load_design  # noqa: E402
+from fmu_qpid.dynamics import rhs_paper, rhs_rigid_body  # noqa: E402
+from fmu_qpid.homogeneous import solve_V  # noqa: E402
+from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0, STATE_NAMES  # noqa: E402
+from toolbox import symbolic as sym  # noqa: E402
+from toolbox.claims import KINDS, design_claims  # noqa: E402
+from toolbox.cli import main  # noqa: E402
+from toolbox.embedding import S, vertices  # noqa: E402
+from toolbox.lmi import default_groups, gamma_of_point, quadrotor_data  # noqa: E402
+
+from test_homogeneous import random_P, random_states  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = ROOT / "examples" / "specs" / "paper.toml"
+EPS = np.finfo(float).eps
+
+
+# -- helpers and fixtures -------------------------------------------------------------
+def bisection_V(zeta, P, r=WEIGHTS, iters=200):
+    """Independent reference: bisection on ln V of y^T P y - 1, y = D_r(1/V) zeta in log space."""
+    a = np.abs(zeta)
+    nz = a > 0
+    if not nz.any():
+        return 0.0
+    la, sg, rr, Pn = np.log(a[nz]), np.sign(zeta[nz]), np.asarray(r)[nz], P[np.ix_(nz, nz)]
+
+    def F(lnV):
+        with np.errstate(over="ignore", invalid="ignore"):
+            y = sg * np.exp(la - rr * lnV)
+            v = y @ Pn @ y
+        return v - 1 if np.isfinite(v) else np.inf
+
+    c = float(np.max(la / rr))
+    lo, hi = c - 40, c + 40
+    while F(lo) <= 0:
+        lo -= 40
+    while F(hi) >= 0:
+        hi += 40
+    for _ in range(iters):
+        m = 0.5 * (lo + hi)
+        lo, hi = (m, hi) if F(m) > 0 else (lo, m)
+    return math.exp(0.5 * (lo + hi))
+
+
+def wide_states(rng, n):
+    """|zeta| log-uniform over 1e-8 .. 1e6, random directions."""
+    Z = rng.normal(size=(n, 12))
+    return Z * 10.0 ** rng.uniform(-8, 6, size=(n, 1)) / np.linalg.norm(Z, axis=1, keepdims=True)
+
+
+@pytest.fixture(scope="module")
+def synth():
+    """The design `qpid design --spec examples/specs/paper.toml` writes (~1 s)."""
+    from toolbox.cli import _synthesised_design
+    from toolbox.spec import load_spec
+    from toolbox.synthesis import synthesize
+
+    spec = load_spec(SPEC)
+    return _synthesised_design(spec, synthesize(spec), "paper-toml")
+
+
+@pytest.fixture(scope="module")
+def pid_report():
+    from toolbox.verify import verify
+    return verify("paper-pid")
+
+
+def closed_loop(design, t_end=2.0, dt=0.01, **kw):
+    from toolbox.simulate import simulate_continuous
+    floor = None if design.saturation or kw.get("saturation") else 0.05
+    ctrl = ImplicitPID(design, V_floor=floor, **kw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = simulate_continuous(ctrl, SECTION7_SIGMA0, t_end, d=SECTION7_DISTURBANCE,
+                                  output_dt=dt)
+    return res.t, res.states(), ctrl
+
+
+# -- Eq. (27) and its derivatives ---------------------------------------------------------
+@pytest.mark.parametrize("name", ["paper-pid", "paper-sat"])
+def test_Q_is_eq27_and_dQdV_is_its_closed_form(name):
+    """Q(V, zeta) = zeta^T D_r(1/V) P D_r(1/V) zeta - 1 (Eq. 27); dQ/dV by AD equals
+    -V^-1 y^T (PH + HP) y (proof of Theorem 2) to 1e-12."""
+    d = load_design(name)
+    H = np.diag(d.weights)
+    lyap = sym.Lyapunov(d.P, d.weights)
+    part = lyap.partials()
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        zeta = rng.normal(size=12) * 10.0 ** rng.uniform(-2, 2)
+        V = 10.0 ** rng.uniform(-2, 1)
+        D = np.diag(V ** -d.weights)
+        Q, QV, Qz = part(V, zeta)
+        y = D @ zeta
+        assert float(Q) == pytest.approx(zeta @ D @ d.P @ D @ zeta - 1, rel=1e-12, abs=1e-12)
+        assert float(QV) == pytest.approx(-(y @ (d.P @ H + H @ d.P) @ y) / V, rel=1e-12)
+        np.testing.assert_allclose(np.array(Qz).ravel(), 2 * y @ d.P @ D, rtol=1e-11)
+
+
+def test_dVdzeta_against_finite_differences_along_a_trajectory():
+    """dV/dzeta = -(dQ/dV)^-1 dQ/dzeta against central differences of the runtime's
+    solve_V at states of a closed loop (paper-sat), relative 1e-6 (issue 12)."""
+    d = load_design("paper-sat")
+    part = sym.Lyapunov(d.P, d.weights).partials()
+    _, X, _ = closed_loop(d, t_end=3.0)
+    for sigma in X[::15]:
+        zeta = sigma_to_zeta(sigma)
+        V = float(solve_V(zeta, d.P))
+        _, QV, Qz = part(V, zeta)
+        g = -np.array(Qz).ravel() / float(QV)
+        h = 1e-5 * V ** d.weights
+        fd = np.array([(solve_V(zeta + h[i] * np.eye(12)[i], d.P)
+                        - solve_V(zeta - h[i] * np.eye(12)[i], d.P)) / (2 * h[i])
+                       for i in range(12)])
+        scale = V ** d.weights          # each zeta_i on its own homogeneous scale
+        err = np.abs((fd - g) * scale).max() / np.abs(g * scale).max()
+        assert err < 1e-6
+
+
+# -- the two V nodes --------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["paper-pid", "paper-sat"])
+def test_V_nodes_match_solve_V_from_1e_minus_8_to_1e6(name):
+    """Both V nodes against the runtime's solve_V for |zeta| in [1e-8, 1e6]: 1e-10 relative."""
+    d = load_design(name)
+    lyap = sym.Lyapunov(d.P, d.weights)
+    Z = wide_states(np.random.default_rng(1), 500)
+    ref = np.array([solve_V(z, d.P) for z in Z])
+    V_nw = np.array(lyap.newton_function().map(len(Z))(Z.T)[0]).ravel()
+    V_rf, inside = (np.array(v).ravel() for v in lyap.rootfinder_function().map(len(Z))(Z.T))
+    assert np.abs(V_nw / ref - 1).max() < 1e-10
+    assert np.abs(V_rf / ref - 1).max() < 1e-10
+    assert inside.min() == 1.0                   # every root inside its bracket
+    assert ref.max() / ref.min() > 1e6           # the range is really covered
+
+
+def test_V_nodes_at_zero_and_their_residual():
+    """V(0) = 0 (by definition), and Q(V(zeta), zeta) = 0 to round-off."""
+    d = load_design("paper-pid")
+    lyap = sym.Lyapunov(d.P, d.weights)
+    Vn, Vr = lyap.newton_function(), lyap.rootfinder_function()
+    assert float(Vn(np.zeros(12))[0]) == 0.0 and float(Vn(np.zeros(12))[1]) == 0.0
+    assert float(Vr(np.zeros(12))[0]) == 0.0
+    part = lyap.partials()
+    for zeta in wide_states(np.random.default_rng(2), 50):
+        V = float(Vn(zeta)[0])
+        assert abs(float(part(V, zeta)[0])) < 1e-13
+
+
+def test_V_nodes_match_bisection_where_the_slope_bound_is_tiny(synth):
+    """The synthesised design has mu_min ~ 1e-4, so the slope bracket alone is useless;
+    with the eigenvalue bracket both nodes match an independent bisection to 1e-13,
+    and 8 Newton steps already do (the NEWTON_ITERATIONS margin in symbolic.py)."""
+    rng = np.random.default_rng(3)
+    Ps = [synth.P] + [random_P(rng, cond=c) for c in (10.0, 1e5)]
+    assert sym.Lyapunov(synth.P, WEIGHTS).mu_min < 1e-3
+    for P in Ps:
+        lyap = sym.Lyapunov(P, WEIGHTS)
+        Z = np.vstack([random_states(rng, 150, lo=-8, hi=6), wide_states(rng, 150)])
+        ref = np.array([bisection_V(z, P) for z in Z])
+        for fn in (lyap.newton_function(), lyap.newton_function(8), lyap.rootfinder_function()):
+            V = np.array(fn.map(len(Z))(Z.T)[0]).ravel()
+            assert np.abs(V / ref - 1).max() < 1e-13
+
+
+# -- the homogeneity identities (Section 5) --------------------------------------------
+def test_homogeneity_of_the_vertex_matrices_and_B_is_exact():
+    """D_r(l) A(E) D_r(l)^-1 = l A(E) for the A(E) part of each vertex, D_r(l) G D_r(l)^-1 = G
+    (G = +-eps_12 S, degree 0) and D_r(l) B = l B, bit for bit for l a power of two."""
+    d = load_design("paper-pid")
+    spec = d.design_spec()
+    lam = ca.SX.sym("lam")
+    M = ca.SX.sym("M", 12, 12)
+    conj = ca.Function("conj", [lam, M], [ca.mtimes([sym.dilation(lam, WEIGHTS), M,
+                                                     sym.dilation(1 / lam, WEIGHTS)])])
+    G = spec.constraints.eps_psi_dot * S
+    B = sym.input_matrix(d.input_scaling)
+    np.testing.assert_array_equal(B, d.B)
+    for A in vertices(spec):
+        AE = A.copy()
+        AE[0:2, 0:2] = 0.0       # the psi_dot coupling of the vertex
+        AE[2:4, 2:4] = 0.0
+        np.testing.assert_array_equal(sym.system_matrix(E=A[2:4, 4:6]), AE)
+        for k in range(-20, 21):
+            l = 2.0 ** k
+            np.testing.assert_array_equal(np.array(conj(l, AE)), l * AE)
+    for sign in (1.0, -1.0):
+        Gm = sym.system_matrix(G=sign * G)
+        for k in range(-20, 21):
+            np.testing.assert_array_equal(np.array(conj(2.0 ** k, Gm)), Gm)
+    for k in range(-20, 21):
+        l = 2.0 ** k
+        np.testing.assert_array_equal(np.array(ca.evalf(ca.mtimes(sym.dilation(ca.DM(l), WEIGHTS),
+                                                                  ca.DM(B)))), l * B)
+
+
+def test_V_is_homogeneous_of_degree_one_to_the_last_bit():
+    """V(D_r(s) zeta) = s V(zeta) for s = 2^p on both nodes: exact (the normalisation is by
+    a power of two), at most a few ulps where the floor picking it rounds differently."""
+    d = load_design("paper-sat")
+    lyap = sym.Lyapunov(d.P, d.weights)
+    rng = np.random.default_rng(4)
+    Z = rng.normal(size=(200, 12)) * 10.0 ** rng.uniform(-4, 3, size=(200, 1))
+    for fn in (lyap.newton_function(), lyap.rootfinder_function()):
+        f = fn.map(len(Z))
+        V0 = np.array(f(Z.T)[0]).ravel()
+        exact = 0
+        for p in (-13, -4, 1, 6, 11):
+            s = 2.0 ** p
+            Vs = np.array(f((Z * s ** d.weights).T)[0]).ravel()
+            ulps = np.abs(Vs - s * V0) / (EPS * s * V0)
+            assert ulps.max() <= 4
+            exact += int(np.sum(ulps == 0))
+        assert exact >= 0.95 * 5 * len(Z)
+
+
+def test_proportional_law_is_homogeneous_of_degree_zero():
+    """K D_r(1/V) zeta, taken from the step graph, unchanged under zeta -> D_r(s) zeta."""
+    d = load_design("paper-pid")
+    F = sym.step_function(d)
+    T0 = np.array(ca.evalf(sym.transform(ca.SX(0.0))))
+    rng = np.random.default_rng(5)
+
+    def u_P(zeta):
+        sigma = np.linalg.solve(T0, zeta)     # psi measured 0: T(0) is exact, the psi error
+        sigma[7] = 0.0                       # goes in through the setpoint
+        return np.array(F(sigma, [0, 0, 0, -zeta[7]], np.zeros(4), np.zeros(4), 0.0,
+                          0, 0, 1, 1, 0)[0]).ravel()
+    for _ in range(30):
+        zeta = rng.normal(size=12) * 10.0 ** rng.uniform(-3, 2)
+        u0 = u_P(zeta)
+        V = solve_V(zeta, d.P)
+        np.testing.assert_allclose(u0, d.K @ (zeta * V ** -d.weights), rtol=1e-12,
+                                   atol=1e-12 * np.abs(d.K).max() * np.abs(zeta * V ** -d.weights).max())
+        scale = (np.abs(d.K) @ np.abs(zeta * V ** -d.weights)).max()
+        for p in (-9, -2, 3, 8):
+            assert np.abs(u_P(zeta * (2.0 ** p) ** d.weights) - u0).max() <= 4 * EPS * scale
+
+
+# -- the controller step ----------------------------------------------------------------
+STEP_CASES = {
+    "pid_floor": ("paper-pid", {}, None),
+    "sat": ("paper-sat", {}, None),
+    "sat_pd": ("paper-sat", {"integral": False}, None),
+    "pid_sat_setpoint": ("paper-pid", {"saturation": (0.3, 1.0)}, (0.05, -0.02, 0.1, 0.2)),
+    "sat_implicit_den": ("paper-sat", {"ki_denominator": "implicit"}, None),
+}
+
+
+@pytest.mark.parametrize("case", sorted(STEP_CASES))
+def test_step_graph_matches_ImplicitPID_step(case):
+    """The graph of the whole step against ImplicitPID.step along a closed loop, each sample
+    from the runtime's own previous state: 1e-10 relative on every output; zeta_I_dot
+    against Eq. (31) evaluated exactly at the runtime's V (dense numpy) to 1e-10."""
+    name, kw, setpoint = STEP_CASES[case]
+    d = load_design(name)
+    t, X, _ = closed_loop(d, t_end=2.0, saturation=kw.get("saturation", "design"))
+    ctrl = ImplicitPID(d, **kw, V_floor=None if (d.saturation or "saturation" in kw) else 0.05)
+    F = sym.step_function(d, ki_denominator=kw.get("ki_denominator", "saturated"))
+    sat = ctrl.saturation
+    pars = (1 if ctrl.integral else 0, 1 if sat else 0, *(sat or (0.0, 0.0)), ctrl.V_floor or 0.0)
+    sp = np.zeros(4) if setpoint is None else np.array(setpoint)
+    H = np.diag(d.weights)
+    PH = d.P @ H + H @ d.P
+    zI, zd, t_prev = np.zeros(4), np.zeros(4), None
+    for tk, s in zip(t, X):
+        h = 0.0 if t_prev is None else tk - t_prev
+        out = [np.array(o).ravel() for o in F(s, sp, zI, zd, h, *pars)]
+        cmd = ctrl.step(tk, s, setpoint)
+        st = ctrl.state
+        for got, ref in zip(out[:7], (cmd.ubar, [cmd.u1], cmd.tau, cmd.rotor_rpm, [cmd.V],
+                                      [cmd.V_used], st.zeta_I)):
+            ref = np.asarray(ref, dtype=float)
+            assert np.abs(got - ref).max() <= 1e-10 * max(np.abs(ref).max(), 1e-300)
+        assert out[8][0] == float(cmd.outside_certificate)
+        assert out[9][0] == float(cmd.saturated)
+        # zeta_I_dot: Eq. (31) with numpy at the runtime's V
+        zeta = np.array(ctrl.zeta(s, setpoint))
+        if ctrl.integral and cmd.V > 0:
+            Vden = cmd.V_used if (sat and kw.get("ki_denominator") != "implicit") else cmd.V
+            y, yd = zeta * cmd.V_used ** -d.weights, zeta * Vden ** -d.weights
+            exact = -(d.B.T @ d.P @ y) / (d.q * (yd @ PH @ yd))
+            assert np.abs(out[7] - exact).max() <= 1e-10 * np.abs(exact).max()
+            # the runtime's own rate carries its approximate K_I denominator (~1e-9)
+            assert np.abs(out[7] - st.zeta_I_dot).max() <= 2e-9 * np.abs(exact).max()
+        else:
+            assert np.all(out[7] == 0.0)
+        zI, zd, t_prev = np.array(st.zeta_I), np.array(st.zeta_I_dot), tk
+
+
+def test_step_graph_at_the_origin_and_rotor_clipping():
+    """zeta = 0: V = 0, ubar = zeta_I and no integration (as the runtime); a thrust no rotor
+    can give is clipped and flagged."""
+    d = load_design("paper-pid")
+    F = sym.step_function(d)
+    out = F(np.zeros(12), np.zeros(4), [0.1, -0.2, 0.3, 0.05], np.zeros(4), 0.0, 1, 0, 0, 0, 0.05)
+    out = [np.array(o).ravel() for o in out]
+    assert out[4][0] == 0.0 and out[5][0] == 0.0
+    np.testing.assert_array_equal(out[0], [0.1, -0.2, 0.3, 0.05])
+    np.testing.assert_array_equal(out[7], np.zeros(4))
+    assert np.all(np.isfinite(np.concatenate(out)))
+    big = F(np.zeros(12), np.zeros(4), [0, 0, 80.0, 0], np.zeros(4), 0.0, 1, 0, 0, 0, 0)
+    p = d.design_spec().params
+    assert float(big[9]) == 1.0 and np.array(big[3]).max() == pytest.approx(p.rpm_max)
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+def test_step_graph_generates_c_that_compiles(tmp_path):
+    """The step is plain SX: casadi generates C from it and gcc compiles it (the compiled
+    controller builds on this)."""
+    F = sym.step_function(load_design("paper-sat"))
+    assert F.is_a("SXFunction") and F.name_in() == list(sym.STEP_INPUTS)
+    src = tmp_path / "qpid_step.c"
+    F.generate(str(src.name), {"with_header": True})
+    shutil.move(src.name, src)
+    shutil.move("qpid_step.h", tmp_path / "qpid_step.h")
+    res = subprocess.run(["gcc", "-c", "-O1", str(src), "-o", str(tmp_path / "qpid_step.o")],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+
+
+def test_paper_rhs_is_eq17():
+    """symbolic.paper_rhs (written from Eq. 17) against fmu_qpid.dynamics.rhs_paper."""
+    p = load_design("paper-pid").design_spec().params
+    s, u, dd = ca.SX.sym("s", 12), ca.SX.sym("u", 4), ca.SX.sym("d", 4)
+    f = ca.Function("f", [s, u, dd], [sym.paper_rhs(s, u, dd, p)])
+    rng = np.random.default_rng(6)
+    for _ in range(20):
+        sig, uu, d = rng.normal(size=12), rng.normal(size=4) + [10, 0, 0, 0], rng.normal(size=4)
+        np.testing.assert_allclose(np.array(f(sig, uu, d)).ravel(), rhs_paper(0, sig, uu, p, d),
+                                   rtol=1e-13, atol=1e-13)
+
+
+# -- claims ---------------------------------------------------------------------------------
+def test_claims_of_the_builtin_designs():
+    pid = {c.name: c for c in design_claims(load_design("paper-pid"))}
+    assert [f"decrease:a{i}" for i in range(1, 9)] == [n for n in pid if n.startswith("decrease")]
+    assert pid["decrease:a1"].bound == 0.21 and pid["decrease:a1"].block == "a1"
+    assert pid["bound:phi"].bound == pytest.approx(math.pi / 6) and pid["bound:phi"].block == "c:phi"
+    spec = load_design("paper-pid").design_spec()
+    mg = spec.params.mass * spec.params.g
+    assert pid["thrust"].bound == pytest.approx((0.5 * mg, 1.5 * mg))
+    assert pid["initial_set"].bound == 1.0          # "inside"
+    # Vbar(0) = 0.94 + 0.905 > 1: no settling claim with d, only for d = 0
+    assert "settling" not in pid and pid["settling_d0"].bound == pytest.approx(
+        solve_V(sigma_to_zeta(np.array(SECTION7_SIGMA0)), load_design("paper-pid").P) / 0.21)
+    sat = {c.kind for c in design_claims(load_design("paper-sat"))}
+    assert "state_bound" not in sat and "thrust" not in sat     # no (c), no (e)
+    assert [c.kind for c in design_claims(load_design("paper-pid"))] == sorted(
+        (c.kind for c in design_claims(load_design("paper-pid"))), key=KINDS.index)
+
+
+def test_claims_of_a_theorem2_design(synth):
+    c = {x.name: x for x in design_claims(synth)}
+    spec = synth.design_spec()
+    assert c["initial_set"].bound == pytest.approx(1 - spec.q * np.dot(SECTION7_DISTURBANCE,
+                                                                       SECTION7_DISTURBANCE))
+    V0 = float(solve_V(sigma_to_zeta(np.array(spec.sigma0)), synth.P))
+    assert c["settling"].bound == pytest.approx((V0 + spec.delta_d) / synth.gamma)
+    assert c["settling"].bound <= 1 / synth.gamma * (1 + 1e-9)
+
+
+def test_claims_follow_the_certificate_not_the_spec():
+    d = load_design("paper-pid")
+    assert design_claims(replace(d, certificate={})) == ()
+    blocks = dict(d.certificate["blocks"])
+    blocks["d:x,y"] = {"held": True, "margin": 0.1}      # a radius the spec does not give
+    with pytest.raises(ValueError, match="radius"):
+        design_claims(replace(d, certificate={**d.certificate, "blocks": blocks}))
+
+
+# -- the claims by optimisation (paper-pid) ------------------------------------------------
+def test_paper_pid_verifies(pid_report):
+    rep = pid_report
+    assert rep.ok, [c.name for c in rep.failed()]
+    doc = rep.to_dict()
+    for key in ("V_rootfinder_agreement", "dVdzeta_fd_agreement", "homogeneity_ok",
+                "step_graph_agreement", "worst_Vdot_plus_gamma_linear",
+                "worst_Vdot_plus_gamma_nonlinear", "worst_Vdot_plus_gamma_rigid_body",
+                "checks", "wall_time_s"):
+        assert key in doc
+    assert doc["V_rootfinder_agreement"] <= 1e-10 and doc["dVdzeta_fd_agreement"] <= 1e-6
+    assert doc["homogeneity_ok"] and doc["step_graph_agreement"] <= 1e-10
+    assert all({"value", "bound", "held", "state"} <= set(c) for c in doc["checks"].values())
+    json.dumps(doc)                      # plain JSON
+    assert doc["wall_time_s"] < 30
+
+
+def test_vertex_search_meets_the_generalised_eigenvalue(pid_report):
+    """(i): IPOPT's max of dV/dt + gamma over {V = 1} equals the largest generalised eigenvalue,
+    which is gamma - gamma_of_point of the LMI module (two routes, one number)."""
+    d = load_design("paper-pid")
+    spec = d.design_spec()
+    X = np.linalg.inv(d.P)
+    g_point = gamma_of_point(quadrotor_data(spec, d.gamma, default_groups(spec)), X, d.K @ X)
+    worst = max(pid_report.check(f"decrease:a{i}").value for i in range(1, 9))
+    assert worst == pytest.approx(d.gamma - g_point, abs=1e-9)
+    for i in range(1, 9):
+        c = pid_report.check(f"decrease:a{i}")
+        assert c.detail["meets_exact"] and c.claim and c.held
+        assert c.detail["seed"][0] == 0 and c.detail["starts"] >= 1
+
+
+def _numpy_Vbar_dot(design, state, rhs):
+    """dV/dt (+ 2 q w^T zeta_I_dot) at a reported state: the runtime's law, numpy's plant,
+    central differences of solve_V along sigma_dot."""
+    sig = np.array([state[n] for n in STATE_NAMES])
+    p = design.design_spec().params
+    w = np.array(state.get("zeta_I_plus_d", np.zeros(4)))
+    dist = np.array(state.get("d", np.zeros(4)))
+    law = ImplicitPID(design).law(sigma_to_zeta(sig), w - dist)
+    ub = np.array(law.ubar)
+    u = np.array([p.mass * (ub[2] + p.g) / (math.cos(sig[4]) * math.cos(sig[5])), ub[0], ub[1], ub[3]])
+    sd = rhs(0, sig, u, p, dist)
+    h = 1e-7
+    Vdot = (solve_V(sigma_to_zeta(sig + h * sd), design.P)
+            - solve_V(sigma_to_zeta(sig - h * sd), design.P)) / (2 * h)
+    return Vdot + (2 * design.q * w @ np.array(law.zeta_I_dot) if "zeta_I_plus_d" in state else 0.0)
+
+
+def test_nonlinear_findings_come_with_states_that_reproduce_them(pid_report):
+    """(ii) Eq. (17) under the bounds lies in Lemma 1's hull: its worst is at most the vertex
+    worst; (iii) the rigid body violates the decrease for paper-pid (a finding), and numpy
+    reproduces the reported value at the reported state."""
+    d = load_design("paper-pid")
+    vertex = max(pid_report.check(f"decrease:a{i}").value for i in range(1, 9))
+    for name, rhs in (("decrease:paper", rhs_paper), ("decrease_integral:paper", rhs_paper),
+                      ("decrease:rigid_body", rhs_rigid_body),
+                      ("decrease_integral:rigid_body", rhs_rigid_body)):
+        c = pid_report.check(name)
+        assert not c.claim and c.state is not None and c.detail["worst_state_within_bounds"]
+        assert c.value == pytest.approx(_numpy_Vbar_dot(d, c.state, rhs) + d.gamma,
+                                        rel=1e-5, abs=1e-6)
+        if "paper" in name:
+            assert c.value <= vertex + 1e-9
+    assert pid_report.check("decrease:rigid_body").value > 100       # plainly violated
+
+
+def test_state_bounds_meet_sqrt_Xjj(pid_report):
+    d = load_design("paper-pid")
+    X = np.linalg.inv(d.P)
+    for name in ("phi", "theta", "psi_dot"):
+        c = pid_report.check(f"bound:{name}")
+        j = STATE_NAMES.index(name)
+        assert c.value == pytest.approx(math.sqrt(X[j, j]), rel=1e-7)
+        assert c.held and c.block == f"c:{name}"
+
+
+def test_thrust_range_against_samples_of_the_set(pid_report):
+    """The acting ubar_3 + d_3 found: sup = sqrt(K_3 X K_3^T) + q^-1/2 (numpy), and no random
+    point of {Vbar <= 1} exceeds what IPOPT found (acting or u1)."""
+    d = load_design("paper-pid")
+    spec = d.design_spec()
+    p = spec.params
+    X = np.linalg.inv(d.P)
+    acting = pid_report.check("thrust:acting")
+    sup = math.sqrt(d.K[2] @ X @ d.K[2]) + 1 / math.sqrt(d.q)
+    assert acting.value[1] == pytest.approx(sup, rel=1e-7) and acting.held
+    rng = np.random.default_rng(7)
+    L = np.linalg.cholesky(d.P)
+    U = rng.normal(size=(12, 20000))
+    Y = np.linalg.solve(L.T, U / np.linalg.norm(U, axis=0)).T
+    V = rng.uniform(0, 1, size=20000)
+    w3 = rng.uniform(-1, 1, size=20000) * np.sqrt((1 - V) / d.q)
+    Z = Y * V[:, None] ** d.weights
+    a3 = Y @ d.K[2] + w3
+    ok = (np.abs(Z[:, 4]) <= spec.constraints.eps_phi) & (np.abs(Z[:, 5]) <= spec.constraints.eps_theta)
+    u1 = p.mass * (a3 + p.g) / (np.cos(Z[:, 4]) * np.cos(Z[:, 5]))
+    thrust = pid_report.check("thrust")
+    assert np.abs(a3).max() <= acting.value[1] + 1e-12
+    assert u1[ok].max() <= thrust.value[1] + 1e-9 and u1[ok].min() >= thrust.value[0] - 1e-9
+    assert thrust.bound[0] <= thrust.value[0] and thrust.value[1] <= thrust.bound[1]
+
+
+def test_initial_set(pid_report):
+    d = load_design("paper-pid")
+    c = pid_report.check("initial_set")
+    assert c.value == pytest.approx(float(solve_V(sigma_to_zeta(np.array(SECTION7_SIGMA0)), d.P)),
+                                    rel=1e-12)
+    assert c.claim and c.held and c.bound == 1.0
+    vbar = pid_report.check("initial_set:Vbar0")
+    assert not vbar.claim and not vbar.held      # "inside": Theorem 2's Vbar(0) <= 1 not claimed
+
+
+# -- the CLI -------------------------------------------------------------------------------
+def run(*args):
+    """The CLI in-process; ``.stdout`` is the JSON, ``.output`` adds stderr."""
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def test_cli_rejects_bad_input(tmp_path):
+    assert run("verify", "--design", tmp_path / "missing.json").exit_code == 2
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    assert run("verify", "--design", bad).exit_code == 2
+    spec = tmp_path / "spec.toml"
+    spec.write_text("[design]\nnonsense = 1\n")
+    res = run("verify", "--design", "paper-pid", "--spec", spec, "--json")
+    assert res.exit_code == 2 and json.loads(res.stdout)["ok"] is False
+    assert run("verify", "--design", "paper-pid", "--starts", 0).exit_code == 2
+
+
+@pytest.mark.slow
+def test_broken_paper_pid_fails_naming_the_thrust_block(tmp_path):
+    """K scaled by 1.5 with the old P: the vertex decrease survives (paper-pid's margin), the
+    thrust block does not: |K_3 y + (zeta_I + d)_3| reaches 1.33 > tau = 1.225."""
+    d = load_design("paper-pid")
+    path = tmp_path / "broken.json"
+    replace(d, K=1.5 * d.K, name="broken").to_json(path)
+    res = run("verify", "--design", path, "--json")
+    assert res.exit_code == 1
+    doc = json.loads(res.stdout)
+    assert {f["block"] for f in doc["failed"]} == {"e:thrust"}
+    assert doc["checks"]["thrust:acting"]["value"][1] > 1.3
+    assert "block e:thrust" in res.output          # the message on stderr names it too
+
+
+@pytest.mark.slow
+def test_synthesised_design_verifies_and_its_broken_twin_fails(synth, tmp_path):
+    """The design of examples/specs/paper.toml: every claim holds, the vertex searches meet
+    their exact values, Vbar(0) <= 1 (Theorem 2); with K x 1.5 and the old P the decrease
+    blocks a1..a8 and the thrust block fail, by name, exit 1."""
+    from toolbox.verify import verify
+    rep = verify(synth)
+    assert rep.ok, [c.name for c in rep.failed()]
+    assert all(rep.check(f"decrease:a{i}").detail["meets_exact"] for i in range(1, 9))
+    assert rep.check("initial_set:Vbar0").claim and rep.check("initial_set:Vbar0").held
+    assert rep.wall_time_s < 30
+    # the runtime's failures the report lists are real
+    for f in rep.check("solve_V_robustness").detail["scalar_failures"]:
+        with pytest.raises((RuntimeError, FloatingPointError)):
+            solve_V(np.array(f["zeta"]), synth.P)
+    path = tmp_path / "broken.json"
+    replace(synth, K=1.5 * synth.K, name="broken").to_json(path)
+    res = run("verify", "--design", path, "--json")
+    assert res.exit_code == 1
+    blocks = {f["block"] for f in json.loads(res.stdout)["failed"]}
+    assert blocks == {f"a{i}" for i in range(1, 9)} | {"e:thrust"}
+
+
+@pytest.mark.slow
+def test_demo_verify_step(tmp_path, capsys):
+    """The verify part of `qpid demo`: paper-pid and the design of paper.toml, reports written."""
+    from toolbox.cli import _demo_verify
+    _demo_verify(tmp_path)
+    out = capsys.readouterr().out
+    assert out.count("claims hold") == 2
+    docs = [json.loads(p.read_text()) for p in sorted(tmp_path.glob("*.json"))]
+    assert {d["design"] for d in docs} == {"paper-pid", "paper-toml"}
+    assert all(d["ok"] for d in docs)
