@@ -454,6 +454,7 @@ def test_nonlinear_findings_come_with_states_that_reproduce_them(pid_report):
     d = load_design("paper-pid")
     vertex = max(pid_report.check(f"decrease:a{i}").value for i in range(1, 9))
     for name, rhs in (("decrease:paper", rhs_paper), ("decrease_integral:paper", rhs_paper),
+                      ("decrease:paper+lemma1", rhs_paper),
                       ("decrease:rigid_body", rhs_rigid_body),
                       ("decrease_integral:rigid_body", rhs_rigid_body)):
         c = pid_report.check(name)
@@ -463,6 +464,25 @@ def test_nonlinear_findings_come_with_states_that_reproduce_them(pid_report):
         if "paper" in name:
             assert c.value <= vertex + 1e-9
     assert pid_report.check("decrease:rigid_body").value > 100       # plainly violated
+    assert pid_report.check("decrease:paper+lemma1").value <= vertex + 1e-9
+
+
+def test_paper_sat_eq17_finding_is_its_thrust():
+    """paper-sat claims no thrust range (no block e): on Eq. (17) over {V <= 1} within the
+    attitude bounds the decrease fails where the law asks for a thrust outside
+    m g [1 - Delta, 1 + Delta]; adding that range (all of Lemma 1's hypotheses) brings the
+    worst back under the vertex maximum, as Lemma 1 says it must."""
+    from toolbox.verify import verify
+    rep = verify("paper-sat", models=("paper",), starts=4)
+    assert rep.ok
+    spec = load_design("paper-sat").design_spec()
+    mg = spec.params.mass * spec.params.g
+    c = rep.check("decrease:paper")
+    assert c.value > 0 and not c.claim
+    u1 = c.detail["thrust_at_worst"]
+    assert not (1 - spec.Delta) * mg <= u1 <= (1 + spec.Delta) * mg
+    vertex = max(rep.check(f"decrease:a{i}").value for i in range(1, 9))
+    assert rep.check("decrease:paper+lemma1").value <= vertex + 1e-9
 
 
 def test_state_bounds_meet_sqrt_Xjj(pid_report):

@@ -28,7 +28,11 @@ Two parts, both on the casadi graph of :mod:`toolbox.symbolic`:
      same set. With the integral: max dVbar/dt + rate over {Vbar <= 1} on each
      model, d free in the ball ||d|| <= ||d_spec||. Only (i) is a claim; (ii)
      and (iii) are findings, reported with the state where the worst value
-     occurs;
+     occurs. Beside (ii), ``decrease:paper+lemma1`` adds the thrust range
+     u1 in m g [1 - Delta, 1 + Delta] to the constraints: under all of
+     Lemma 1's hypotheses Eq. (17) is inside the embedding, so its worst
+     value may not exceed the vertex maximum (a consistency check, and the
+     cause when (ii) fails for a design without block (e));
    - state bounds (c)/(d): max |sigma_j| (pair radii) over {V <= 1} against
      eps_j, exact reference sqrt(X_jj) (sqrt of lambda_max of X's pair block);
    - thrust (e): the range of the acting ubar_3 + d_3 = K_3 y + (zeta_I + d)_3
@@ -756,7 +760,12 @@ def _decrease_nonlinear(cs: ClaimSearch, model: str, rate: float, rng_for, start
     gb, lbb, ubb = cs.state_bound_constraints(zeta)
     dnorm = float(np.linalg.norm(cs.spec.disturbance))
     checks = []
-    for integral in (False, True):
+    variants = [(False, False), (True, False)] + ([(False, True)] if model == "paper" else [])
+    mg = cs.spec.params.mass * cs.spec.params.g
+    Delta = cs.spec.Delta
+    for integral, lemma1 in variants:
+        if lemma1 and Delta is None:
+            continue
         if integral:
             w = ca.SX.sym("w", 4)          # zeta_I + d
             dd = ca.SX.sym("d", 4)
@@ -770,7 +779,12 @@ def _decrease_nonlinear(cs: ClaimSearch, model: str, rate: float, rng_for, start
             x = ca.vertcat(lnV, y)
             extra_g, extra_lb, extra_ub = [], [], []
             dist = ca.DM.zeros(4)
-        sdot = rhs(sigma, cs.physical_input(ubar, sigma), dist)
+        u = cs.physical_input(ubar, sigma)
+        if lemma1:       # all of Lemma 1's hypotheses: the thrust range too
+            extra_g.append(u[0])
+            extra_lb.append((1 - Delta) * mg)
+            extra_ub.append((1 + Delta) * mg)
+        sdot = rhs(sigma, u, dist)
         zdot = cs.zeta_dot(sigma, sdot)
         obj = cs.Vdot(V, zeta, zdot) + rate
         if integral:
@@ -778,8 +792,10 @@ def _decrease_nonlinear(cs: ClaimSearch, model: str, rate: float, rng_for, start
         g = ca.vertcat(cs.ellipsoid(y), *gb, *extra_g)
         lbg = [1.0, *lbb, *extra_lb]
         ubg = [1.0, *ubb, *extra_ub]
-        tag = ("decrease_integral:" if integral else "decrease:") + model
-        search = _Search(x, ca.SX.sym("p", 0), obj, g, lbg, ubg, tag.replace(":", "_"))
+        tag = ("decrease_integral:" if integral else "decrease:") + model + (
+            "+lemma1" if lemma1 else "")
+        search = _Search(x, ca.SX.sym("p", 0), obj, g, lbg, ubg,
+                         tag.replace(":", "_").replace("+", "_"))
         rng = rng_for(tag)
         n = x.numel()
         lbx = -np.inf * np.ones(n)
@@ -830,7 +846,9 @@ def _decrease_nonlinear(cs: ClaimSearch, model: str, rate: float, rng_for, start
             detail={"quantity": ("max dVbar/dt + rate over {Vbar <= 1}" if integral else
                                  "max dV/dt + rate over 0 < V <= 1, PD part, d = 0")
                     + (", Eq. (17)" if model == "paper" else ", rigid-body model (Modelica)")
-                    + ", within the spec's state bounds", "rate": rate,
+                    + ", within the spec's state bounds"
+                    + (" and u1 in m g [1 - Delta, 1 + Delta] (all of Lemma 1's hypotheses: "
+                       "at most the vertex maximum)" if lemma1 else ""), "rate": rate,
                     "V_min": V_MIN, "seed": [cs.seed, tag], "starts": len(x0),
                     "solved": solved, "worst_state_within_bounds": bool(ok_bounds),
                     "thrust_at_worst": _thrust_at(cs, xb, integral)}))
