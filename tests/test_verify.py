@@ -91,8 +91,10 @@ def synth():
 
 @pytest.fixture(scope="module")
 def pid_report():
+    """verify("paper-pid") with 3 starts per search (12 on the nonlinear plants), ~4 s;
+    the default configuration runs in the slow CLI tests."""
     from toolbox.verify import verify
-    return verify("paper-pid")
+    return verify("paper-pid", starts=3)
 
 
 def closed_loop(design, t_end=2.0, dt=0.01, **kw):

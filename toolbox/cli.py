@@ -231,7 +231,8 @@ def _synthesised_design(spec: DesignSpec, res, name: str) -> Design:
               help="TOML spec replacing the design's own (the claims are judged against it).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 @click.option("--seed", default=0, show_default=True, help="Base seed of the multistart searches.")
-@click.option("--starts", default=6, show_default=True, help="Random starts per search.")
+@click.option("--starts", default=6, show_default=True,
+              help="Random starts per search (four times as many on the nonlinear plants).")
 def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
     """Check V, the law and every claim of a design with casadi (exit 1 if a claim fails)."""
     def bad(msg: str) -> None:

@@ -96,8 +96,13 @@ TOL_BOUND = 1e-9
 TOL_MEET = 1e-7
 #: Smallest V searched on the nonlinear plants (V = 0 is zeta = 0).
 V_MIN = 1e-4
-#: Default multistart: random starts per search, base seed.
+#: Default multistart: random starts per search, base seed. The searches on the
+#: nonlinear plants are not concave and get NONLINEAR_FACTOR times as many (with 6,
+#: paper-pid's rigid-body worst moved by 3 % with the seed and one search missed it;
+#: with 24 four seeds agree to 1e-4). Their values are lower bounds on the true
+#: worst; the vertex, bound and thrust searches meet their exact values.
 STARTS = 6
+NONLINEAR_FACTOR = 4
 SEED = 0
 
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False,
@@ -1049,7 +1054,8 @@ def claim_checks(design: Design, spec: DesignSpec, claims: Sequence[Claim], *,
     for model in models:
         t0 = time.perf_counter()
         try:
-            out.extend(_decrease_nonlinear(cs, model, rate, rng_for, starts))
+            out.extend(_decrease_nonlinear(cs, model, rate, rng_for,
+                                           NONLINEAR_FACTOR * starts))
         except ImportError as exc:          # pymoca missing: no rigid-body model
             out.append(Check(f"decrease:{model}", "decrease", None, 0.0, True, TOL_DECREASE,
                              False, detail={"skipped": str(exc)}))
