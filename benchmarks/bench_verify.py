@@ -3,7 +3,8 @@ for the design synthesised from examples/specs/paper.toml.
 
     python benchmarks/bench_verify.py [--repeat N]
 
-In-process: the minimum over N runs of :func:`toolbox.verify.verify`, with its
+In-process: the minimum over N runs of :func:`toolbox.verify.verify` (wall and
+CPU time: the machines are shared, and the load moves the wall time), with its
 parts (closed-loop trajectory, the graph against the runtime, the IPOPT
 searches on the vertex models, Eq. 17, the rigid body, bounds/thrust/initial
 set). End to end: one ``qpid verify --design ... --json`` in a fresh process
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -37,9 +39,11 @@ def main(repeat: int = 3) -> None:
         path = Path(tmp) / "paper-toml.json"
         synth.to_json(path)
         for label, arg in (("paper-pid", "paper-pid"), ("design of paper.toml", str(path))):
-            best, rep = float("inf"), None
+            best, rep, cpu = float("inf"), None, float("inf")
             for _ in range(repeat):
+                c0 = time.process_time()
                 r = verify(arg)
+                cpu = min(cpu, time.process_time() - c0)
                 if r.wall_time_s < best:
                     best, rep = r.wall_time_s, r
             parts = ", ".join(f"{k} {v:.2f}" for k, v in rep.timings.items())
@@ -48,11 +52,15 @@ def main(repeat: int = 3) -> None:
                                    "--json"], capture_output=True, text=True)
             cli = time.perf_counter() - t0
             ok = json.loads(proc.stdout)["ok"] if proc.stdout else None
-            rows.append((label, best, parts, cli, proc.returncode, ok, len(rep.checks)))
-    print("| design | verify() in-process | parts (s) | `qpid verify --json`, fresh process | exit | checks |")
+            rows.append((label, best, cpu, parts, cli, proc.returncode, ok, len(rep.checks)))
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"load average at the end: {load:.1f} ({os.cpu_count()} CPUs)")
+    print("| design | verify() in-process, wall (CPU) | parts, wall (s) | "
+          "`qpid verify --json`, fresh process | exit | checks |")
     print("|---|---|---|---|---|---|")
-    for label, best, parts, cli, code, ok, n in rows:
-        print(f"| {label} | {best:.2f} s | {parts} | {cli:.2f} s | {code} (ok: {ok}) | {n} |")
+    for label, best, cpu, parts, cli, code, ok, n in rows:
+        print(f"| {label} | {best:.2f} s ({cpu:.2f} s) | {parts} | {cli:.2f} s | "
+              f"{code} (ok: {ok}) | {n} |")
 
 
 if __name__ == "__main__":
