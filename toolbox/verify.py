@@ -99,8 +99,9 @@ V_MIN = 1e-4
 #: Default multistart: random starts per search, base seed. The searches on the
 #: nonlinear plants are not concave and get NONLINEAR_FACTOR times as many (with 6,
 #: paper-pid's rigid-body worst moved by 3 % with the seed and one search missed it;
-#: with 24 four seeds agree to 1e-4). Their values are lower bounds on the true
-#: worst; the vertex, bound and thrust searches meet their exact values.
+#: with 24 four seeds agree to 1e-7, and to 2e-3 for the paper.toml design). Their
+#: values are lower bounds on the true worst; the vertex, bound and thrust searches
+#: meet their exact values.
 STARTS = 6
 NONLINEAR_FACTOR = 4
 SEED = 0
