@@ -84,9 +84,10 @@ TOL_QV = 1e-12
 #: Homogeneity identities: ulps allowed (exact ones are 0 ulps in practice).
 TOL_ULPS = 4
 #: The runtime's K_I denominator y^T (PH + HP) y is a first-order-corrected
-#: Halley slope (fmu_qpid.homogeneous: error O(step^2), step < 2e-5), measured
-#: up to 3.5e-10 relative: zeta_I_dot is compared with that tolerance, and
-#: with TOL_STEP against Eq. (31) evaluated exactly at the runtime's V.
+#: Halley slope (fmu_qpid.homogeneous at 4a2fa2f: error O(step^2), step < 2e-5),
+#: measured up to 9.3e-10 relative: zeta_I_dot is compared with this tolerance,
+#: and with TOL_STEP against Eq. (31) evaluated exactly at the runtime's V. The
+#: V solve of main's 3f3a314 returns it to 7e-15: then this can be TOL_STEP.
 TOL_STEP_KI = 2e-9
 #: A claim holds if the worst value found exceeds its bound by at most this
 #: (absolute for decrease rates in 1/s; relative to the bound otherwise).
