@@ -549,6 +549,28 @@ def test_cli_rejects_bad_input(tmp_path):
     res = run("verify", "--design", "paper-pid", "--spec", spec, "--json")
     assert res.exit_code == 2 and json.loads(res.stdout)["ok"] is False
     assert run("verify", "--design", "paper-pid", "--starts", 0).exit_code == 2
+    no_delta = tmp_path / "no_delta.json"
+    d = load_design("paper-pid")
+    replace(d, spec={**d.spec, "design": {**d.spec["design"], "Delta": None},
+                     "constraints": {**d.spec["constraints"]}}).to_json(no_delta)
+    res = run("verify", "--design", no_delta)
+    assert res.exit_code == 2 and "Delta" in res.output
+
+
+def test_trajectory_falls_back_to_states_of_the_set(monkeypatch):
+    """A loop that cannot be integrated (a broken design) still gets states to compare on:
+    seeded states of {V <= 1}, and the note says so."""
+    import toolbox.simulate
+    from toolbox.verify import trajectory
+
+    def fail(*a, **k):
+        raise RuntimeError("integration failed at t = 0.1 s")
+    monkeypatch.setattr(toolbox.simulate, "simulate_continuous", fail)
+    d = load_design("paper-pid")
+    t, X, note = trajectory(d, d.design_spec())
+    assert "random states" in note and "integration failed" in note
+    V = np.array([solve_V(sigma_to_zeta(s), d.P) for s in X])
+    assert X.shape == (len(t), 12) and V.max() <= 1 + 1e-12 and V.min() >= 0.05 - 1e-12
 
 
 @pytest.mark.slow

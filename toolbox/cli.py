@@ -241,10 +241,9 @@ def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
         _fail(msg)
 
     try:
-        from toolbox.verify import format_report, load_for_verify, verify
+        from toolbox.verify import format_report, load_for_verify, preflight, verify
     except ImportError as exc:
         bad(f"qpid verify needs casadi: {exc} (pip install 'fmu-qpid[symbolic]')")
-    from toolbox.claims import design_claims
     from toolbox.spec import load_spec
 
     if starts < 1:
@@ -252,7 +251,7 @@ def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
     try:
         spec = load_spec(spec_path, notice=_notice) if spec_path else None
         design = load_for_verify(design_arg, spec)
-        design_claims(design)            # a certificate that does not fit its spec is bad input
+        preflight(design)                # a certificate that does not fit its spec is bad input
     except ValueError as exc:
         bad(str(exc))
     progress = None if as_json else (lambda s: err.print(f"  {s}"))

@@ -127,6 +127,19 @@ def load_for_verify(name_or_path: str | Design, spec: DesignSpec | None = None) 
     return d
 
 
+def preflight(design: Design) -> tuple[Claim, ...]:
+    """The design's claims, or ValueError if it cannot be verified (bad input).
+
+    Raises when a certificate block does not fit the spec (:func:`design_claims`)
+    or the spec has no Delta (Lemma 1's vertices need it).
+    """
+    claims = design_claims(design)
+    if design.design_spec().Delta is None:
+        raise ValueError(f"design {design.name!r}: its spec has no Delta, and Lemma 1's "
+                         "vertices (and the thrust range) need one; give --spec")
+    return claims
+
+
 # -- results ---------------------------------------------------------------------
 def _jsonable(v: Any) -> Any:
     if isinstance(v, (np.floating, np.integer)):
@@ -1088,7 +1101,7 @@ def verify(design: Design | str, spec: DesignSpec | None = None, *, seed: int = 
     wall = time.perf_counter()
     d = load_for_verify(design, spec)
     spec = d.design_spec()
-    claims = design_claims(d)
+    claims = preflight(d)
     timings: dict[str, float] = {}
     say = progress or (lambda s: None)
     say("simulating the closed loop for the agreements")
