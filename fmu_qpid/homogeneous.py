@@ -91,6 +91,10 @@ def _poly_kernels(k0: int, k1: int, g_tol: float, lnV_max: float):
 
     ``slope_sum(c, x)``: sum_k k c_k x^k = x^k0 (k0 q + x q'), i.e.
     y^T (PH + HP) y at lam = x.
+
+    ``log_slope(c, x)``: (ln f)' = k0 + x q'/q at lam = x, the slope of
+    :meth:`ImplicitLyapunov.solve` (= y^T (PH + HP) y at the root, where f = 1),
+    evaluated at the returned root rather than extrapolated to it.
     """
     d = k1 - k0
     unpack = f"{', '.join(f'a{j}' for j in range(d + 1))}, = c"
@@ -124,16 +128,24 @@ def _poly_kernels(k0: int, k1: int, g_tol: float, lnV_max: float):
                "step = -2.0*g*d1/den",
                "s += step",
                f"if abs(g) <= {g_tol!r}:",
-               f"    return (exp(-s), d1 + d2*step, it) if abs(s) <= {lnV_max!r} else None"], 12)
+               f"    if abs(s) > {lnV_max!r}:",
+               "        return None",
+               "    x = exp(s)"]
+               # the slope (ln f)' = k0 + x q'/q evaluated again at the root
+               + ["    " + line for line in _horner_source(d, second=False)]
+               + [f"    return 1.0/x, {float(k0)!r} + x*dq/q, it"], 12)
            + block(["except (OverflowError, ValueError):",
                     "    return None",
                     "return None"], 4)
            + "\ndef slope_sum(c, x):\n"
            + block([unpack] + _horner_source(d, second=False)
-                   + [f"return x**{k0} * ({float(k0)!r}*q + x*dq)"], 4))
+                   + [f"return x**{k0} * ({float(k0)!r}*q + x*dq)"], 4)
+           + "\ndef log_slope(c, x):\n"
+           + block([unpack] + _horner_source(d, second=False)
+                   + [f"return {float(k0)!r} + x*dq/q"], 4))
     ns: dict = {"exp": math.exp, "log": math.log}
     exec(src, ns)  # noqa: S102 - the source is built above from integers and floats
-    return ns["log_derivatives"], ns["warm_halley"], ns["slope_sum"]
+    return ns["log_derivatives"], ns["warm_halley"], ns["slope_sum"], ns["log_slope"]
 
 
 def safeguarded_newton(evaluate, s: float, mu_min: float, mu_max: float
@@ -303,7 +315,8 @@ class ImplicitLyapunov:
             # P_ij zeta_i zeta_j lost to underflow (< 1e-292) weighs < 1e-92 at
             # the root, and lam^k cannot overflow.
             self._poly_lnV_max = math.log(1e200) / max(k1, 1)
-            self._log_derivatives, self._warm_halley, self._slope_sum = _poly_kernels(
+            (self._log_derivatives, self._warm_halley, self._slope_sum,
+             self._log_slope) = _poly_kernels(
                 k0, k1, self.mu_min * HALLEY_TOL, self._poly_lnV_max)
 
     # -- scalar ---------------------------------------------------------------
@@ -356,8 +369,9 @@ class ImplicitLyapunov:
         out = safeguarded_newton(partial(self._log_derivatives, c), s0, self.mu_min, self.mu_max)
         if out is None or abs(out[0]) > self._poly_lnV_max:
             return None
-        s, slope, it = out
-        return math.exp(-s), slope, it
+        s, _, it = out
+        x = math.exp(s)
+        return 1.0 / x, self._log_slope(c, x), it
 
     def _solve_normalised(self, zeta: np.ndarray, V0: float | None = None
                           ) -> tuple[float, float, int]:

@@ -35,7 +35,7 @@ from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0, STATE_NAMES  
 from toolbox import symbolic as sym  # noqa: E402
 from toolbox.claims import KINDS, design_claims  # noqa: E402
 from toolbox.cli import main  # noqa: E402
-from toolbox.embedding import S, vertices  # noqa: E402
+from fmu_qpid.embedding import S, vertices  # noqa: E402
 from toolbox.lmi import default_groups, gamma_of_point, quadrotor_data  # noqa: E402
 
 from test_homogeneous import random_P, random_states  # noqa: E402
@@ -313,7 +313,7 @@ def test_step_graph_matches_ImplicitPID_step(case):
             exact = -(d.B.T @ d.P @ y) / (d.q * (yd @ PH @ yd))
             assert np.abs(out[7] - exact).max() <= 1e-10 * np.abs(exact).max()
             # the runtime's own rate carries its approximate K_I denominator (~1e-9)
-            assert np.abs(out[7] - st.zeta_I_dot).max() <= 2e-9 * np.abs(exact).max()
+            assert np.abs(out[7] - st.zeta_I_dot).max() <= 1e-10 * np.abs(exact).max()
         else:
             assert np.all(out[7] == 0.0)
         zI, zd, t_prev = np.array(st.zeta_I), np.array(st.zeta_I_dot), tk

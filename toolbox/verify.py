@@ -72,7 +72,7 @@ from fmu_qpid.params import SECTION7_SIGMA0, STATE_NAMES, DesignSpec
 
 from . import symbolic as sym
 from .claims import Claim, design_claims
-from .embedding import S, vertices
+from fmu_qpid.embedding import S, vertices
 
 #: Tolerances of part 1 (the issue's): V nodes against solve_V, relative;
 #: dV/dzeta against finite differences, relative; the step graph, relative;
@@ -83,12 +83,6 @@ TOL_STEP = 1e-10
 TOL_QV = 1e-12
 #: Homogeneity identities: ulps allowed (exact ones are 0 ulps in practice).
 TOL_ULPS = 4
-#: The runtime's K_I denominator y^T (PH + HP) y is a first-order-corrected
-#: Halley slope (fmu_qpid.homogeneous at 4a2fa2f: error O(step^2), step < 2e-5),
-#: measured up to 9.3e-10 relative: zeta_I_dot is compared with this tolerance,
-#: and with TOL_STEP against Eq. (31) evaluated exactly at the runtime's V. The
-#: V solve of main's 3f3a314 returns it to 7e-15: then this can be TOL_STEP.
-TOL_STEP_KI = 2e-9
 #: A claim holds if the worst value found exceeds its bound by at most this
 #: (absolute for decrease rates in 1/s; relative to the bound otherwise).
 TOL_DECREASE = 1e-9
@@ -264,7 +258,9 @@ def _state(zeta: np.ndarray, **extra) -> dict:
 def _controller(design: Design) -> ImplicitPID:
     """The design's law for the trajectory: its saturation, else the documented V floor."""
     from .builtin import PAPER_PID_V_FLOOR
-    return ImplicitPID(design, V_floor=None if design.saturation else PAPER_PID_V_FLOOR)
+    # (judging a design is the point: its certificate may not hold)
+    return ImplicitPID(design, V_floor=None if design.saturation else PAPER_PID_V_FLOOR,
+                       allow_uncertified=True)
 
 
 def trajectory(design: Design, spec: DesignSpec, t_end: float = 3.0, dt: float = 0.01
@@ -558,8 +554,8 @@ def _step_checks(design: Design, traj) -> list[Check]:
               detail={"per_output": worst, "samples": len(t), "trajectory": note, "law": law,
                       "norm": "max |graph - runtime| / max |runtime| per output vector",
                       "own_state_zeta_I_drift": drift}),
-        Check("step_graph:zeta_I_dot", "agreement", worst_kd, TOL_STEP_KI,
-              bool(worst_kd <= TOL_STEP_KI and worst_exact <= TOL_STEP), TOL_STEP_KI, True,
+        Check("step_graph:zeta_I_dot", "agreement", worst_kd, TOL_STEP,
+              bool(worst_kd <= TOL_STEP and worst_exact <= TOL_STEP), TOL_STEP, True,
               detail={"against_exact_eq31": worst_exact, "exact_tol": TOL_STEP,
                       "why": "the runtime's y^T (PH + HP) y is a first-order-corrected Halley "
                              "slope, O(step^2) with step < 2e-5"}),
