@@ -22,7 +22,9 @@ from .certificate import certificate_problem, require_certificate
 from .design import Design, load_design
 from .dynamics import rotor_speeds_list
 from .homogeneous import ImplicitLyapunov, _quadratic_forms
-from .params import QuadrotorParams
+from . import validate as val
+from .params import INPUT_NAMES, STATE_NAMES, QuadrotorParams
+from .validate import InputError
 
 #: sigma indices of the setpoint channels x, y, z, psi.
 SETPOINT_INDEX = (0, 1, 6, 7)
@@ -106,22 +108,24 @@ class ControllerState:
         return {"zeta_I": list(self.zeta_I), "zeta_I_dot": list(self.zeta_I_dot),
                 "t": self.t, "V": self.V, "V_prev": self.V_prev}
 
+    #: The keys of :meth:`to_dict`, all required by :meth:`from_dict`.
+    KEYS = ("zeta_I", "zeta_I_dot", "t", "V", "V_prev")
+
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> ControllerState:
-        def vec(key):
-            v = tuple(float(x) for x in d.get(key, (0.0,) * 4))
-            if len(v) != 4 or not all(map(math.isfinite, v)):
-                raise ValueError(f"controller state {key!r} = {v!r}; expected 4 finite numbers")
-            return v
-        def opt(key):
-            v = d.get(key)
-            if v is None:
-                return None
-            v = float(v)
-            if not math.isfinite(v):
-                raise ValueError(f"controller state {key!r} = {v!r}; expected a finite number")
-            return v
-        return cls(vec("zeta_I"), vec("zeta_I_dot"), opt("t"), opt("V"), opt("V_prev"))
+    def from_dict(cls, d: Mapping[str, Any], where: str = "controller state") -> ControllerState:
+        """The state :meth:`to_dict` wrote; every key required, none unknown, no coercion
+        (an unknown or missing key would otherwise silently reset the controller)."""
+        d = val.table(d, "state", where)
+        val.known_keys(d, cls.KEYS, where)
+        missing = [k for k in cls.KEYS if k not in d]
+        if missing:
+            raise InputError(f"{where}: missing key(s) {missing}; expected all of {list(cls.KEYS)}")
+
+        def opt(key, lo=None):
+            return None if d[key] is None else val.real(d[key], key, where, lo=lo)
+        return cls(val.vector(d["zeta_I"], "zeta_I", where, 4, names=INPUT_NAMES),
+                   val.vector(d["zeta_I_dot"], "zeta_I_dot", where, 4, names=INPUT_NAMES),
+                   opt("t"), opt("V", 0.0), opt("V_prev", 0.0))
 
 
 class ImplicitPID:
@@ -168,26 +172,24 @@ class ImplicitPID:
                  ki_denominator: str = "saturated", allow_uncertified: bool = False) -> None:
         self.design = load_design(design)
         d = self.design
-        if allow_uncertified is not True and allow_uncertified is not False:
-            raise TypeError(f"allow_uncertified = {allow_uncertified!r}; expected True or False")
-        if allow_uncertified:
+        w = "ImplicitPID"
+        if val.boolean(allow_uncertified, "allow_uncertified", w):
             self.certified = certificate_problem(d) is None
         else:
             require_certificate(d)
             self.certified = True
-        self.integral = d.integral if integral is None else bool(integral)
+        self.integral = d.integral if integral is None else val.boolean(integral, "integral", w)
         sat = d.saturation if isinstance(saturation, str) and saturation == "design" else saturation
         if sat is not None:
-            sat = tuple(float(v) for v in sat)
-            if len(sat) != 2 or not 0 < sat[0] < sat[1]:
-                raise ValueError(f"saturation = {sat!r}; expected (V_a, V_b) with 0 < V_a < V_b")
+            sat = val.vector(sat, "saturation", w, 2, lo=0.0, lo_open=True)
+            if not sat[0] < sat[1]:
+                raise val.fail(w, "saturation", saturation, "(V_a, V_b) with 0 < V_a < V_b, or None")
         self.saturation = sat
-        if V_floor is not None and not (math.isfinite(V_floor) and V_floor > 0):
-            raise ValueError(f"V_floor = {V_floor!r}; expected a finite number > 0 or None")
-        self.V_floor = V_floor
-        if ki_denominator not in ("saturated", "implicit"):
-            raise ValueError(f"ki_denominator = {ki_denominator!r}; expected 'saturated' or 'implicit'")
-        self.ki_denominator = ki_denominator
+        self.V_floor = None if V_floor is None else val.positive(V_floor, "V_floor", w)
+        self.ki_denominator = val.text(ki_denominator, "ki_denominator", w,
+                                     choices=("saturated", "implicit"))
+        if params is not None and not isinstance(params, QuadrotorParams):
+            raise val.fail(w, "params", params, "a QuadrotorParams or None")
         self.params = params if params is not None else d.design_spec().params
         self.lyapunov = lyap = ImplicitLyapunov(d.P, d.weights)
         self._iq = 1.0 / d.q
@@ -249,18 +251,23 @@ class ImplicitPID:
 
     # -- the law --------------------------------------------------------------
     def zeta(self, sigma: Sequence[float], setpoint: Sequence[float] | None = None) -> list[float]:
-        """zeta = T(psi) (sigma - sigma_ref) as a list; R(psi) uses the measured psi."""
-        s = list(map(float, sigma)) if not isinstance(sigma, np.ndarray) else sigma.tolist()
-        if len(s) != 12:
-            raise ValueError(f"sigma has {len(s)} entries; expected 12 "
-                             "(x, y, vx, vy, phi, theta, z, psi, phi_dot, theta_dot, vz, psi_dot)")
+        """zeta = T(psi) (sigma - sigma_ref) as a list; R(psi) uses the measured psi.
+
+        sigma: 12 finite numbers (a float array, or a list of int/float; no
+        strings or Booleans); setpoint: 4 finite numbers (x, y, z, psi) or None.
+        """
+        if (type(sigma) is np.ndarray and sigma.dtype is _FLOAT and sigma.shape == (12,)):
+            s = sigma.tolist()       # (the hot path: a float array, numbers by construction)
+        else:
+            s = list(val.vector(sigma, "sigma", "ImplicitPID.step", 12, names=STATE_NAMES))
         if not math.isfinite(sum(s)) and not all(map(math.isfinite, s)):
-            raise ValueError(f"sigma contains non-finite entries: {s}")
+            raise InputError("ImplicitPID.step: sigma contains non-finite entries: "
+                             + ", ".join(f"{n} = {v!r}" for n, v in zip(STATE_NAMES, s)
+                                         if not math.isfinite(v)))
         psi = s[7]
         if setpoint is not None:
-            sp = [float(v) for v in setpoint]
-            if len(sp) != 4 or not all(map(math.isfinite, sp)):
-                raise ValueError(f"setpoint = {setpoint!r}; expected 4 finite numbers (x, y, z, psi)")
+            sp = val.vector(setpoint, "setpoint", "ImplicitPID.step", 4,
+                          names=("x_ref", "y_ref", "z_ref", "psi_ref"))
             for i, v in zip(SETPOINT_INDEX, sp):
                 s[i] -= v
         sn, cs = math.sin(psi), math.cos(psi)
@@ -336,6 +343,17 @@ class ImplicitPID:
         zdot = (g * b[0] * Py[8], g * b[1] * Py[9], g * b[2] * Py[10], g * b[3] * Py[11])
         return LawOutput(ub, zdot, V, Vu)
 
+    def _not_finite(self, t: float, sigma, zI, h: float) -> InputError:
+        """Why a finite measurement gave a command that is not finite (nothing is changed)."""
+        big = max(abs(float(v)) for v in (sigma.tolist() if isinstance(sigma, np.ndarray)
+                                          else sigma))
+        why = (f"the integral state reached {max(map(abs, zI)):.3g} over a gap of {h:.3g} s "
+               "since the previous step" if not all(map(math.isfinite, zI)) or
+               max(map(abs, zI)) > 1e150 else
+               f"the measured state is too large to evaluate the law (max |sigma_i| = {big:.3g})")
+        return InputError(f"ImplicitPID.step: t = {t!r}: the command is not finite: {why}; "
+                          "the controller state is unchanged")
+
     def physical(self, ubar: Sequence[float], phi: float, theta: float
                  ) -> tuple[float, tuple[float, float, float], tuple[float, ...], bool]:
         """u1 = m (ubar_3 + g)/(cos phi cos theta), tau = (ubar_1, ubar_2, ubar_4), rotor speeds."""
@@ -353,27 +371,35 @@ class ImplicitPID:
         the rate of the previous sample. A non-finite measurement raises
         ValueError and leaves the state untouched.
         """
-        if not math.isfinite(t):
-            raise ValueError(f"t = {t!r}; expected a finite time")
-        t = float(t)  # (a numpy scalar would make all the float arithmetic below slower)
+        if type(t) is not float:
+            t = val.real(t, "t", "ImplicitPID.step")  # (also: numpy scalars make the arithmetic slower)
+        elif not math.isfinite(t):
+            raise InputError(f"ImplicitPID.step: t = {t!r}: expected a finite time")
         zeta = self.zeta(sigma, setpoint)
         st = self._state
         zI = st.zeta_I
+        h = 0.0
         if st.t is not None:
             h = t - st.t
             if h < 0:
-                raise ValueError(f"t = {t} is before the previous step's t = {st.t}; "
-                                 "restore a saved state to roll back")
+                raise InputError(f"ImplicitPID.step: t = {t!r} is before the previous step's "
+                                 f"t = {st.t!r}; restore a saved state to roll back")
             zd = st.zeta_I_dot
             zI = (zI[0] + h * zd[0], zI[1] + h * zd[1], zI[2] + h * zd[2], zI[3] + h * zd[3])
         # st.warm_start(), inline
         V, Vp = st.V, st.V_prev
         V0 = V if V is None or Vp is None else min(max(2.0 * V - Vp, 0.5 * V), 2.0 * V)
-        ub, zdot, V_law, V_used = self.law(zeta, zI, V0)
-        # self.physical(ub, phi, theta), inline; zeta[4:6] = sigma[4:6] = (phi, theta)
-        p = self.params
-        u1 = p.mass * (ub[2] + p.g) / (math.cos(zeta[4]) * math.cos(zeta[5]))
-        rpm, sat = rotor_speeds_list(u1, ub[0], ub[1], ub[3], p)
+        try:
+            ub, zdot, V_law, V_used = self.law(zeta, zI, V0)
+            # self.physical(ub, phi, theta), inline; zeta[4:6] = sigma[4:6] = (phi, theta)
+            p = self.params
+            u1 = p.mass * (ub[2] + p.g) / (math.cos(zeta[4]) * math.cos(zeta[5]))
+            rpm, sat = rotor_speeds_list(u1, ub[0], ub[1], ub[3], p)
+            finite = math.isfinite(u1 + ub[0] + ub[1] + ub[3] + sum(zdot) + sum(rpm) + V_law)
+        except (OverflowError, FloatingPointError, ZeroDivisionError):
+            finite = False
+        if not finite:
+            raise self._not_finite(t, sigma, zI, h)
         # the new state (in place: self.state hands out copies only)
         st.zeta_I, st.zeta_I_dot, st.t = zI, zdot, t
         if V_law > 0:

@@ -20,7 +20,9 @@ from typing import Any, Mapping
 import numpy as np
 
 from .coordinates import WEIGHTS
+from . import validate as V
 from .params import DesignSpec, QuadrotorParams
+from .validate import InputError
 
 SCHEMA = "qpid.design/1"
 BUILTIN = ("paper-pid", "paper-sat")
@@ -29,18 +31,6 @@ BUILTIN = ("paper-pid", "paper-sat")
 class SampleTimeError(ValueError):
     """A sample time beyond the safe one, or a design whose sample-time record is
     missing or inconsistent."""
-
-
-def _matrix(data: Any, name: str, shape: tuple[int, int]) -> np.ndarray:
-    try:
-        M = np.array(data, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"design field {name!r} is not a numeric matrix: {exc}") from None
-    if M.shape != shape:
-        raise ValueError(f"design field {name!r} has shape {M.shape}; expected {shape}")
-    if not np.all(np.isfinite(M)):
-        raise ValueError(f"design field {name!r} contains non-finite entries")
-    return M
 
 
 @dataclass(frozen=True)
@@ -76,38 +66,38 @@ class Design:
     sample_time: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        n = 12
-        object.__setattr__(self, "K", _matrix(self.K, "K", (4, n)))
-        object.__setattr__(self, "P", _matrix(self.P, "P", (n, n)))
-        w = np.array(self.weights, dtype=float).reshape(-1)
-        if w.shape != (n,) or not np.all(np.isfinite(w)) or np.any(w <= 0):
-            raise ValueError(f"design field 'weights' = {w.tolist()}; expected 12 numbers > 0")
-        object.__setattr__(self, "weights", w)
-        b = np.array(self.input_scaling, dtype=float).reshape(-1)
-        if b.shape != (4,) or not np.all(np.isfinite(b)) or np.any(b <= 0):
-            raise ValueError(f"design field 'input_scaling' = {b.tolist()}; expected 4 numbers > 0")
-        object.__setattr__(self, "input_scaling", b)
-        P = self.P
+        n, w = 12, "design"
+        set_ = object.__setattr__
+        set_(self, "name", V.text(self.name, "name", w))
+        set_(self, "K", V.matrix(self.K, "K", w, (4, n)))
+        set_(self, "P", V.matrix(self.P, "P", w, (n, n)))
+        set_(self, "weights", np.array(V.vector(self.weights, "weights", w, n, lo=0.0,
+                                                lo_open=True)))
+        set_(self, "input_scaling", np.array(V.vector(self.input_scaling, "input_scaling", w, 4,
+                                                      lo=0.0, lo_open=True)))
+        P, r = self.P, self.weights
         if not np.allclose(P, P.T, rtol=1e-9, atol=0):
-            raise ValueError("design field 'P' is not symmetric")
-        for label, M in (("P", P), ("P H + H P", P @ np.diag(w) + np.diag(w) @ P)):
+            raise InputError(f"{w} 'P' is not symmetric (max |P - P^T| = "
+                             f"{np.abs(P - P.T).max():.3g})")
+        for label, M in (("P", P), ("P H + H P", P @ np.diag(r) + np.diag(r) @ P)):
             ev = np.linalg.eigvalsh(0.5 * (M + M.T))
             if ev[0] <= 0:
-                raise ValueError(f"design field 'P': {label} is not positive definite "
+                raise InputError(f"{w} 'P': {label} is not positive definite "
                                  f"(min eigenvalue {ev[0]:.3g})")
-        for label, v in (("q", self.q), ("gamma", self.gamma)):
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"design field {label!r} = {v!r}; expected a finite number > 0")
+        set_(self, "q", V.positive(self.q, "q", w))
+        set_(self, "gamma", V.positive(self.gamma, "gamma", w))
         if self.saturation is not None:
-            sat = tuple(float(v) for v in self.saturation)
-            if len(sat) != 2 or not (0 < sat[0] < sat[1]) or not all(map(math.isfinite, sat)):
-                raise ValueError(f"design field 'saturation' = {self.saturation!r}; "
-                                 "expected [V_a, V_b] with 0 < V_a < V_b, or null")
-            object.__setattr__(self, "saturation", sat)
-        if not isinstance(self.integral, (bool, np.bool_)):
-            # a JSON string such as "false" would otherwise switch the integral on
-            raise ValueError(f"design field 'integral' = {self.integral!r}; expected true or false")
-        object.__setattr__(self, "integral", bool(self.integral))
+            sat = V.vector(self.saturation, "saturation", w, 2, lo=0.0, lo_open=True)
+            if not sat[0] < sat[1]:
+                raise V.fail(w, "saturation", self.saturation,
+                             "[V_a, V_b] with 0 < V_a < V_b, or null")
+            set_(self, "saturation", sat)
+        # (a JSON string such as "false" would otherwise switch the integral on)
+        set_(self, "integral", V.boolean(self.integral, "integral", w))
+        for key in ("spec", "certificate", "sample_time"):
+            V.table(getattr(self, key), key, w)
+        if self.spec:
+            DesignSpec.from_dict(self.spec, where=f"{w} 'spec'")
         if self.sample_time:
             _check_sample_time(self)
 
@@ -183,40 +173,27 @@ class Design:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "design") -> "Design":
+        """A design from its JSON object; InputError naming ``where`` (the file), the
+        field and the value for anything missing, unknown or of the wrong type."""
         if not isinstance(data, Mapping):
-            raise ValueError(f"{where}: expected a JSON object, found {type(data).__name__}")
+            raise InputError(f"{where}: expected a JSON object, found {type(data).__name__}")
         schema = data.get("schema")
         if schema != SCHEMA:
-            raise ValueError(f"{where}: schema is {schema!r}; expected {SCHEMA!r}")
-        required = ("K", "P", "q", "gamma")
-        missing = [k for k in required if k not in data]
+            raise InputError(f"{where}: schema = {schema!r}: expected {SCHEMA!r}")
+        missing = [k for k in ("K", "P", "q", "gamma") if k not in data]
         if missing:
-            raise ValueError(f"{where}: missing field(s) {missing}")
-        known = {"schema", "name", "K", "P", "q", "gamma", "weights", "input_scaling", "saturation",
-                 "integral", "spec", "certificate", "sample_time"}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"{where}: unknown field(s) {unknown}")
-        kw: dict[str, Any] = {k: data[k] for k in known - {"schema"} if k in data}
+            raise InputError(f"{where}: missing field(s) {missing}")
+        known = ("schema", "name", "K", "P", "q", "gamma", "weights", "input_scaling",
+                 "saturation", "integral", "spec", "certificate", "sample_time")
+        V.known_keys(data, known, where)
+        kw: dict[str, Any] = {k: data[k] for k in known[1:] if k in data}
         kw.setdefault("name", Path(where).stem)
-        # "q": null or "saturation": 0.5 raise TypeError in the conversions;
-        # a loader reports them as ValueError naming the field
-        for key in ("q", "gamma"):
-            try:
-                kw[key] = float(kw[key])
-            except (TypeError, ValueError):
-                raise ValueError(f"{where}: design field {key!r} = {kw[key]!r}; "
-                                 "expected a finite number > 0") from None
-        if kw.get("saturation") is not None:
-            try:
-                kw["saturation"] = tuple(float(v) for v in kw["saturation"])
-            except (TypeError, ValueError):
-                raise ValueError(f"{where}: design field 'saturation' = {kw['saturation']!r}; "
-                                 "expected [V_a, V_b] with 0 < V_a < V_b, or null") from None
         try:
             return cls(**kw)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{where}: {exc}") from None
+        except ValueError as exc:
+            msg = str(exc)
+            raise InputError(f"{where}: {msg[len('design: '):] if msg.startswith('design: ') else msg}"
+                             ) from None
 
 
 def table_safe_dt(table: Sequence[Sequence[float]], V_lo: float, V_hi: float) -> float:
@@ -261,19 +238,24 @@ def builtin_path(name: str) -> Path:
 
 
 def load_design(name_or_path: str | Path | Design) -> Design:
-    """A built-in design (``paper-pid``, ``paper-sat``) or a ``qpid.design/1`` JSON file."""
+    """A built-in design (``paper-pid``, ``paper-sat``) or a ``qpid.design/1`` JSON file.
+
+    The file is checked field by field (:meth:`Design.from_dict`); whether its
+    certificate holds is checked by what flies it (:class:`fmu_qpid.controller.ImplicitPID`).
+    """
     if isinstance(name_or_path, Design):
         return name_or_path
+    if not isinstance(name_or_path, (str, Path)):
+        raise InputError(f"design = {name_or_path!r}: expected a built-in name "
+                         f"({', '.join(BUILTIN)}), a JSON path or a Design")
     s = str(name_or_path)
-    if s in BUILTIN:
-        path = builtin_path(s)
-    else:
-        path = Path(s)
-        if not path.is_file():
-            raise ValueError(f"design {s!r} is neither a built-in ({', '.join(BUILTIN)}) "
-                             "nor an existing JSON file")
+    path = builtin_path(s) if s in BUILTIN else Path(s)
+    if s not in BUILTIN and not path.exists():
+        raise InputError(f"design {s!r} is neither a built-in ({', '.join(BUILTIN)}) "
+                         "nor an existing JSON file")
+    text = V.read_text(path, "design file")
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise ValueError(f"design file {s!r} is not valid JSON: {exc}") from None
-    return Design.from_dict(data, where=s)
+        raise InputError(f"design file {s!r} is not valid JSON: {exc}") from None
+    return Design.from_dict(data, where=f"design file {s!r}")

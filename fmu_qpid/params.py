@@ -8,10 +8,13 @@ the admissible range.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields
 from typing import Any, Mapping
 
 import numpy as np
+
+from . import validate as V
+from .validate import InputError
 
 #: Canonical state names in sigma order (Section 3): SI units, radians,
 #: ``phi_dot`` etc. are Euler-angle rates.
@@ -38,12 +41,7 @@ SECTION7_DISTURBANCE: tuple[float, ...] = (0.1, 0.1, 0.65, 0.1)
 
 def _require(cond: bool, name: str, value: Any, expected: str) -> None:
     if not cond:
-        raise ValueError(f"{name} = {value!r} is not admissible: expected {expected}")
-
-
-def _finite_positive(name: str, value: float) -> None:
-    _require(isinstance(value, (int, float)) and math.isfinite(value) and value > 0,
-             name, value, "a finite number > 0")
+        raise InputError(f"{name} = {value!r} is not admissible: expected {expected}")
 
 
 @dataclass(frozen=True)
@@ -69,12 +67,12 @@ class QuadrotorParams:
 
     def __post_init__(self) -> None:
         for f in fields(self):
+            v = getattr(self, f.name)
             if f.name == "rpm_min":
-                v = self.rpm_min
-                _require(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0,
-                         "rpm_min", v, "a finite number >= 0")
+                v = V.real(v, f.name, lo=0.0)
             else:
-                _finite_positive(f.name, getattr(self, f.name))
+                v = V.positive(v, f.name)
+            object.__setattr__(self, f.name, v)
         _require(self.rpm_max > self.rpm_min, "rpm_max", self.rpm_max,
                  f"a speed above rpm_min = {self.rpm_min}")
 
@@ -102,11 +100,12 @@ class QuadrotorParams:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "[params]") -> "QuadrotorParams":
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown key(s) {unknown} in {where}; expected some of {sorted(known)}")
-        return cls(**{k: float(v) for k, v in data.items()})
+        data = V.table(data, "[params]", where)
+        V.known_keys(data, [f.name for f in fields(cls)], where)
+        try:
+            return cls(**data)
+        except InputError as exc:
+            raise InputError(f"{where}: {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -127,17 +126,18 @@ class Constraints:
     embedding_only: bool = False
 
     def __post_init__(self) -> None:
-        b = dict(self.bounds)
+        b = dict(V.table(self.bounds, "constraints", ""))
         for name in ("phi", "theta", "psi_dot"):
             if name not in b:
-                raise ValueError(f"constraint {name!r} is missing: Lemma 1 needs bounds on phi, theta, psi_dot")
+                raise InputError(f"constraint {name!r} is missing: Lemma 1 needs bounds on phi, "
+                                 "theta, psi_dot")
         single = set(STATE_NAMES[4:])
         for name, v in b.items():
             if name not in single:
-                raise ValueError(
+                raise InputError(
                     f"unknown constraint {name!r}: single-state bounds exist for {sorted(single)}; "
                     "use 'xy' and 'vxy' for the pair radii of x, y and vx, vy")
-            _finite_positive(f"constraints.{name}", v)
+            b[name] = V.positive(v, f"constraints.{name}")
         for name in ("phi", "theta"):
             _require(b[name] < math.pi / 2, f"constraints.{name}", b[name], "a value in (0, pi/2)")
         c = math.cos(b["phi"]) * math.cos(b["theta"])
@@ -146,7 +146,9 @@ class Constraints:
         for name in ("xy", "vxy"):
             v = getattr(self, name)
             if v is not None:
-                _finite_positive(f"constraints.{name}", v)
+                object.__setattr__(self, name, V.positive(v, f"constraints.{name}"))
+        object.__setattr__(self, "embedding_only",
+                           V.boolean(self.embedding_only, "constraints.embedding_only"))
         object.__setattr__(self, "bounds", dict(sorted(b.items(), key=lambda kv: STATE_NAMES.index(kv[0]))))
 
     @property
@@ -183,18 +185,20 @@ class Constraints:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "[constraints]",
                   notice=None) -> "Constraints":
-        data = dict(data)
+        data = dict(V.table(data, "[constraints]", where))
         xy = data.pop("xy", None)
         vxy = data.pop("vxy", None)
-        emb = bool(data.pop("embedding_only", False))
-        bounds = {k: float(v) for k, v in data.items()}
+        emb = data.pop("embedding_only", False)
+        bounds = dict(data)
         for name, default in SECTION7_BOUNDS.items():
             if name not in bounds:
                 bounds[name] = default
                 if notice is not None:
                     notice(f"{where}: {name} not given, using Section 7's {default:.6g} (Lemma 1 needs it)")
-        return cls(bounds=bounds, xy=None if xy is None else float(xy),
-                   vxy=None if vxy is None else float(vxy), embedding_only=emb)
+        try:
+            return cls(bounds=bounds, xy=xy, vxy=vxy, embedding_only=emb)
+        except InputError as exc:
+            raise InputError(f"{where}: {exc}") from None
 
 
 #: Delta and q of Section 7 are not printed. Our rule (REPRODUCTION.md):
@@ -245,37 +249,40 @@ class DesignSpec:
     extra: Mapping[str, Any] = field(default_factory=dict)  # keys later issues add
 
     def __post_init__(self) -> None:
-        _finite_positive("design.q", self.q)
-        d = tuple(float(v) for v in self.disturbance)
-        _require(len(d) == 4 and all(math.isfinite(v) for v in d), "design.disturbance",
-                 self.disturbance, "4 finite numbers (tau_phi, tau_theta, a_z, tau_psi)")
+        if not isinstance(self.params, QuadrotorParams):
+            raise InputError(f"params = {self.params!r}: expected a QuadrotorParams")
+        if not isinstance(self.constraints, Constraints):
+            raise InputError(f"constraints = {self.constraints!r}: expected a Constraints")
+        q = V.positive(self.q, "design.q")
+        object.__setattr__(self, "q", q)
+        d = V.vector(self.disturbance, "design.disturbance", n=4, names=INPUT_NAMES)
         object.__setattr__(self, "disturbance", d)
-        qd = self.q * sum(v * v for v in d)
+        qd = q * sum(v * v for v in d)
         _require(qd < 1, "design.q * ||design.disturbance||^2", round(qd, 6),
                  "< 1 (Theorem 2: d^T P_I d < 1); lower q")
         if self.Delta is not None:
             lo, hi = self.constraints.delta_range()
-            _require(isinstance(self.Delta, (int, float)) and lo <= self.Delta <= hi,
-                     "design.Delta", self.Delta, f"a value in [{lo:.6g}, {hi:.6g}] (Theorem 2)")
+            object.__setattr__(self, "Delta", V.real(
+                self.Delta, "design.Delta", lo=lo, hi=hi,
+                expected=f"a value in [{lo:.6g}, {hi:.6g}] (Theorem 2)"))
         if self.sigma0 is not None:
-            s = tuple(float(v) for v in self.sigma0)
-            _require(len(s) == 12 and all(math.isfinite(v) for v in s), "design.sigma0",
-                     self.sigma0, "12 finite numbers in sigma order " + ", ".join(STATE_NAMES))
-            object.__setattr__(self, "sigma0", s)
-        _require(self.initial_condition in ("theorem2", "inside"), "design.initial_condition",
-                 self.initial_condition, '"theorem2" (Eq. 32) or "inside" (zeta_0^T P zeta_0 <= 1)')
-        _require(math.isfinite(self.kappa) and self.kappa >= 0, "design.kappa", self.kappa,
-                 "a finite number >= 0 (Corollary 1)")
-        _require(self.structure in ("full", "decoupled"), "design.structure", self.structure,
-                 '"full" or "decoupled"')
-        _require(self.solver in ("clarabel", "scs"), "design.solver", self.solver,
-                 '"clarabel" or "scs"')
-        _require(math.isfinite(self.backoff) and 0 <= self.backoff < 1, "design.backoff",
-                 self.backoff, "a fraction in [0, 1)")
+            object.__setattr__(self, "sigma0", V.vector(self.sigma0, "design.sigma0", n=12,
+                                                        names=STATE_NAMES))
+        V.text(self.initial_condition, "design.initial_condition",
+               choices=("theorem2", "inside"))
+        object.__setattr__(self, "thrust", V.boolean(self.thrust, "design.thrust"))
+        object.__setattr__(self, "kappa", V.real(self.kappa, "design.kappa", lo=0.0,
+                                                 expected="a finite number >= 0 (Corollary 1)"))
+        V.text(self.structure, "design.structure", choices=("full", "decoupled"))
+        V.text(self.solver, "design.solver", choices=("clarabel", "scs"))
+        object.__setattr__(self, "backoff", V.real(self.backoff, "design.backoff", lo=0.0, hi=1.0,
+                                                   hi_open=True, expected="a fraction in [0, 1)"))
         if isinstance(self.gamma, str):
-            _require(self.gamma == "max", "design.gamma", self.gamma, 'a number > 0 or "max"')
+            V.text(self.gamma, "design.gamma", choices=("max",))
         else:
-            _finite_positive("design.gamma", self.gamma)
+            object.__setattr__(self, "gamma", V.real(self.gamma, "design.gamma", lo=0.0,
+                                                     lo_open=True,
+                                                     expected='a number > 0 or "max"'))
 
     @property
     def delta_d(self) -> float:
@@ -309,53 +316,30 @@ class DesignSpec:
         q = self.q if q is None else q
         return (tau * tau - q ** -0.5 - 1.0 / q) / (1.0 + q ** -0.5)
 
-    def with_(self, **changes: Any) -> "DesignSpec":
-        return replace(self, **changes)
-
     #: keys of ``[design]`` this version understands; anything else is an error.
     DESIGN_KEYS = ("Delta", "q", "disturbance", "sigma0", "gamma", "initial_condition", "thrust",
                    "kappa", "structure", "solver", "backoff")
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any], notice=None) -> "DesignSpec":
+    def from_dict(cls, data: Mapping[str, Any], notice=None, where: str = "spec") -> "DesignSpec":
         """Build a spec from ``{"params": ..., "constraints": ..., "design": ...}``.
 
-        Missing sections take Section 7's setting; unknown sections or keys raise.
+        Missing sections take Section 7's setting; unknown sections or keys
+        raise, and so does every value of the wrong type (no coercion).
+        ``where`` (e.g. the file) prefixes every message.
         """
-        unknown = sorted(set(data) - {"params", "constraints", "design"})
-        if unknown:
-            raise ValueError(f"unknown section(s) {unknown}; expected [params], [constraints], [design]")
-        params = QuadrotorParams.from_dict(data.get("params", {}))
-        constraints = Constraints.from_dict(data.get("constraints", {}), notice=notice)
-        design = dict(data.get("design", {}))
-        bad = sorted(set(design) - set(cls.DESIGN_KEYS))
-        if bad:
-            raise ValueError(f"unknown key(s) {bad} in [design]; expected some of {list(cls.DESIGN_KEYS)}")
-        kw: dict[str, Any] = {}
-        for key in ("Delta", "q"):
-            if key in design:
-                # Delta = null (no Delta) is what to_dict writes for Delta=None
-                kw[key] = None if key == "Delta" and design[key] is None else float(design[key])
-        if "disturbance" in design:
-            kw["disturbance"] = tuple(design["disturbance"])
-        if "sigma0" in design:
-            kw["sigma0"] = None if design["sigma0"] is None else tuple(design["sigma0"])
-        for key in ("kappa", "backoff"):
-            if key in design:
-                kw[key] = float(design[key])
-        for key in ("structure", "solver"):
-            if key in design:
-                kw[key] = str(design[key])
-        if "thrust" in design:
-            if not isinstance(design["thrust"], bool):
-                raise ValueError(f"[design] thrust = {design['thrust']!r}; expected true or false")
-            kw["thrust"] = design["thrust"]
-        if "initial_condition" in design:
-            kw["initial_condition"] = str(design["initial_condition"])
-        if "gamma" in design:
-            g = design["gamma"]
-            kw["gamma"] = g if isinstance(g, str) else float(g)
-        return cls(params=params, constraints=constraints, **kw)
+        data = V.table(data, "spec", where)
+        V.known_keys(data, ("params", "constraints", "design"), where)
+        params = QuadrotorParams.from_dict(data.get("params", {}), where=f"{where} [params]")
+        constraints = Constraints.from_dict(data.get("constraints", {}),
+                                            where=f"{where} [constraints]", notice=notice)
+        design = dict(V.table(data.get("design", {}), "[design]", where))
+        V.known_keys(design, cls.DESIGN_KEYS, f"{where} [design]")
+        # Delta = null (no Delta) and sigma0 = null are what to_dict writes for None
+        try:
+            return cls(params=params, constraints=constraints, **design)
+        except InputError as exc:
+            raise InputError(f"{where}: {exc}") from None
 
     def to_dict(self) -> dict[str, Any]:
         design: dict[str, Any] = {"q": self.q, "disturbance": list(self.disturbance),

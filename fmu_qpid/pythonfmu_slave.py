@@ -3,14 +3,23 @@
 This file is copied into the FMU's resources as ``QPID.py``; PythonFMU's
 binary imports it and instantiates the class below, whose only job is to
 expose :class:`fmu_qpid.slave.ControllerAdapter` through PythonFMU's
-variables. The design is read from ``resources/design.json``; the
-``fmu_qpid`` package travels in the resources too (numpy must be importable
-in the host's Python).
+variables. The design is read from ``resources/design.json`` and the build
+options from ``resources/fmu.json``; the ``fmu_qpid`` package travels in the
+resources too (numpy must be importable in the host's Python).
 
-Any Python exception inside an FMI call becomes fmi2Fatal in PythonFMU, so
-every entry point here catches the adapter's errors, logs them and returns
-an error status instead.
+PythonFMU 0.7 turns any Python exception inside an FMI call into fmi2Fatal,
+and a host that calls the instance again after two fatal calls crashes. So
+no exception leaves an FMI call here: a misuse (a call out of order, a value
+of the wrong type, a state that cannot be restored) is logged as an error
+and changes nothing, a refused ``doStep`` returns fmi2Discard (the only
+non-OK status PythonFMU lets Python return), and a getter always returns one
+value per value reference. The one exception is instantiation: a design
+whose certificate does not hold is refused there (fmi2Instantiate returns
+NULL with the reason logged), unless the FMU was built with
+``--allow-uncertified``.
 """
+
+import math
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Status
@@ -26,7 +35,7 @@ _CAUSALITY = {"input": Fmi2Causality.input, "output": Fmi2Causality.output,
               "parameter": Fmi2Causality.parameter,
               "calculatedParameter": Fmi2Causality.calculatedParameter}
 _VARIABILITY = {"continuous": Fmi2Variability.continuous, "discrete": Fmi2Variability.discrete,
-                "fixed": Fmi2Variability.fixed}
+                "fixed": Fmi2Variability.fixed, "constant": Fmi2Variability.constant}
 _ALL_REAL_OUTPUTS = list(REAL_OUTPUT_VR)
 _STATUS = {"warning": Fmi2Status.warning, "error": Fmi2Status.error}
 
@@ -49,68 +58,116 @@ class QPID(Fmi2Slave):
                        setter=(None if v.causality in ("output", "calculatedParameter")
                                else (lambda value, n=v.name: self.adapter.set(n, value))))
             self.register_variable(var, nested=False)
+        self._types = {i: v.type for i, v in enumerate(self.adapter.variables)}
 
+    # -- messages and guarded calls ------------------------------------------------
     def _flush(self) -> None:
         for status, text in self.adapter.drain_messages():
             self.log(text, _STATUS.get(status, Fmi2Status.error))
 
-    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        self.adapter.setup(start_time)
-
-    def exit_initialization_mode(self):
+    def _guard(self, call: str, fn, *args):
+        """Run an FMI call; any exception is logged as an error (never raised). Returns
+        (ok, result)."""
         try:
-            self.adapter.exit_initialization()
-        except ValueError as exc:
-            # PythonFMU has no error return here; the next doStep refuses instead.
-            self.adapter.fault = f"invalid parameters: {exc}"
-            self.adapter.messages.append(("error", self.adapter.fault))
-        self._flush()
-
-    def do_step(self, current_time, step_size):
-        try:
-            ok = self.adapter.do_step(current_time, step_size)
-        except Exception as exc:  # noqa: BLE001 - never let an exception kill the host
-            self.adapter.messages.append(("error", f"doStep failed: {exc!r}"))
-            ok = False
+            out = fn(*args)
+        except Exception as exc:  # noqa: BLE001 - an exception here would make the call fatal
+            self.adapter.messages.append(("error", f"{call}: {exc}"))
+            self._flush()
+            return False, None
         if self.adapter.messages:
             self._flush()
-        return ok
+        return True, out
 
-    # Hot paths: a master sets the 16 inputs and reads the outputs every step, so
-    # these skip PythonFMU's per-variable lambdas (value reference = position in
-    # ControllerAdapter.variables); anything else takes PythonFMU's general path.
+    def _check_vrs(self, call: str, vrs, kind: str) -> bool:
+        bad = [vr for vr in vrs if self._types.get(vr) != kind]
+        if bad:
+            self.adapter.messages.append((
+                "error", f"{call}: value reference(s) {bad} are not {kind} variables of this "
+                         f"FMU (it has {len(self._types)}: 0..{len(self._types) - 1})"))
+            self._flush()
+        return not bad
+
+    # -- lifecycle -------------------------------------------------------------------
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._guard("setupExperiment", self.adapter.setup, start_time)
+
+    def enter_initialization_mode(self):
+        self._guard("enterInitializationMode", self.adapter.enter_initialization)
+
+    def exit_initialization_mode(self):
+        # PythonFMU has no error return here; a fault makes every doStep refuse instead
+        self._guard("exitInitializationMode", self.adapter.exit_initialization)
+
+    def do_step(self, current_time, step_size):
+        ok, out = self._guard("doStep", self.adapter.do_step, current_time, step_size)
+        return bool(ok and out)
+
+    def terminate(self):
+        self._guard("terminate", self.adapter.terminate)
+
+    # -- variables: the hot paths skip PythonFMU's per-variable lambdas (value
+    # reference = position in ControllerAdapter.variables) -----------------------------
     def set_real(self, vrs, values):
-        if vrs and max(vrs) < N_INPUTS:
-            self.adapter.set_inputs(vrs, values)
-        else:
-            super().set_real(vrs, values)
+        if vrs and max(vrs) < N_INPUTS and min(vrs) >= 0:
+            self._guard("setReal", self.adapter.set_inputs, vrs, values)
+        elif self._check_vrs("setReal", vrs, "Real"):
+            self._guard("setReal", super().set_real, vrs, values)
+
+    def set_boolean(self, vrs, values):
+        if self._check_vrs("setBoolean", vrs, "Boolean"):
+            self._guard("setBoolean", super().set_boolean, vrs, values)
+
+    def set_integer(self, vrs, values):
+        self._check_vrs("setInteger", vrs, "Integer")
+
+    def set_string(self, vrs, values):
+        self._check_vrs("setString", vrs, "String")
 
     def get_real(self, vrs):
         lo, hi = REAL_OUTPUT_VR.start, REAL_OUTPUT_VR.stop
         if vrs == _ALL_REAL_OUTPUTS:      # (what a master reads every step)
-            values = self.adapter.real_outputs()
+            ok, values = self._guard("getReal", self.adapter.real_outputs)
         elif vrs and min(vrs) >= lo and max(vrs) < hi:
-            out = self.adapter.real_outputs()
-            values = [out[vr - lo] for vr in vrs]
+            ok, out = self._guard("getReal", self.adapter.real_outputs)
+            values = [out[vr - lo] for vr in vrs] if ok else None
+        elif self._check_vrs("getReal", vrs, "Real"):
+            ok, values = self._guard("getReal", super().get_real, vrs)
         else:
-            values = super().get_real(vrs)
-        if self.adapter.messages:
-            self._flush()
-        return values
+            ok = False
+        if not ok or values is None or len(values) != len(vrs):
+            return [0.0] * len(vrs)   # (logged above: one value per reference, never NaN)
+        return [v if math.isfinite(v) else 0.0 for v in values]
 
     def get_boolean(self, vrs):
         lo, hi = BOOLEAN_OUTPUT_VR.start, BOOLEAN_OUTPUT_VR.stop
         if vrs and min(vrs) >= lo and max(vrs) < hi:
-            flags = self.adapter.boolean_outputs()
-            values = [bool(flags[vr - lo]) for vr in vrs]
+            ok, flags = self._guard("getBoolean", self.adapter.boolean_outputs)
+            values = [bool(flags[vr - lo]) for vr in vrs] if ok else None
+        elif self._check_vrs("getBoolean", vrs, "Boolean"):
+            ok, values = self._guard("getBoolean", super().get_boolean, vrs)
         else:
-            values = super().get_boolean(vrs)
-        if self.adapter.messages:
-            self._flush()
-        return values
+            ok = False
+        return list(values) if ok and values is not None else [False] * len(vrs)
 
+    def get_integer(self, vrs):
+        self._check_vrs("getInteger", vrs, "Integer")
+        return [0] * len(vrs)
+
+    def get_string(self, vrs):
+        self._check_vrs("getString", vrs, "String")
+        return [""] * len(vrs)
+
+    # -- FMU state ---------------------------------------------------------------------
     def _get_fmu_state(self):
-        return self.adapter.get_state()
+        ok, state = self._guard("getFMUstate", self.adapter.get_state)
+        return state if ok else {"invalid": "getFMUstate failed"}
 
     def _set_fmu_state(self, state):
-        self.adapter.set_state(state)
+        self._guard("setFMUstate", self.adapter.set_state, state)
+
+    @staticmethod
+    def _fmu_state_from_bytes(state):
+        try:
+            return Fmi2Slave._fmu_state_from_bytes(state)
+        except Exception as exc:  # noqa: BLE001 - garbage bytes: set_state then refuses it
+            return {"invalid": f"the serialized FMU state cannot be read ({exc})"}

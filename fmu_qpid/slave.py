@@ -20,14 +20,17 @@ re-evaluates from the committed state, so a master may iterate at t_k.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from . import validate as val
 from .controller import Command, ControllerState, ImplicitPID
-from .design import Design, load_design
+from .design import Design, SampleTimeError, load_design
+from .validate import InputError
 
 #: the 12 measured states in sigma order, with SI units (Section 2 of the paper).
 STATE_INPUTS = (("x", "m"), ("y", "m"), ("vx", "m/s"), ("vy", "m/s"),
@@ -49,7 +52,9 @@ REAL_OUTPUTS = (("u1", "N", "total thrust"),
                 ("V", "1", "implicit Lyapunov function, Eq. (27)"),
                 ("V_used", "1", "V inside D_r (saturated or floored)"))
 BOOLEAN_OUTPUTS = (("outside_certificate", "V > 1: outside the certified set {V <= 1}"),
-                   ("saturated", "a rotor speed was clipped to its limits"))
+                   ("saturated", "a rotor speed was clipped to its limits"),
+                   ("certified", "the design's LMI certificate holds (false: flown uncertified "
+                                 "on purpose, --allow-uncertified)"))
 
 N_INPUTS = len(STATE_INPUTS) + len(SETPOINT_INPUTS)
 _STATE_VRS = list(range(len(STATE_INPUTS)))
@@ -73,14 +78,16 @@ class Variable:
     variability: str = "continuous"   # "fixed" for parameters
 
 
-def variables(design: Design) -> tuple[Variable, ...]:
-    """The controller's interface, in value-reference order."""
+def variables() -> tuple[Variable, ...]:
+    """The controller's interface, in value-reference order (the same for every design)."""
     out = [Variable(n, "input", "Real", u, "measured state (canonical name, SI)")
            for n, u in STATE_INPUTS]
     out += [Variable(n, "input", "Real", u, "setpoint passed to ImplicitPID.step")
             for n, u in SETPOINT_INPUTS]
     out += [Variable(n, "output", "Real", u, d) for n, u, d in REAL_OUTPUTS]
     out += [Variable(n, "output", "Boolean", None, d, "discrete") for n, d in BOOLEAN_OUTPUTS]
+    # (certified is an output that never changes: "constant" in FMI terms)
+    out[-1] = Variable(out[-1].name, "output", "Boolean", None, out[-1].description, "constant")
     out += [
         Variable("integral", "parameter", "Boolean", None,
                  "integral term of Eq. (30) on (false: implicit PD)", "fixed"),
@@ -91,10 +98,15 @@ def variables(design: Design) -> tuple[Variable, ...]:
         Variable("V_floor", "parameter", "Real", "1",
                  "unsaturated law only: lower bound on the V inside D_r (0: none)", "fixed"),
         Variable("safe_dt", "calculatedParameter", "Real", "s",
-                 "the design's largest safe zero-order-hold period; longer steps are refused",
+                 "the largest safe zero-order-hold period of the configuration in force "
+                 "(the design's until exitInitializationMode); longer steps are refused",
                  "fixed"),
     ]
     return tuple(out)
+
+
+#: FMI 2.0 co-simulation modes the adapter tracks (the state machine of the standard).
+MODES = ("instantiated", "initialization", "step", "terminated")
 
 
 class ControllerAdapter:
@@ -103,20 +115,31 @@ class ControllerAdapter:
     Parameters
     ----------
     design : Design, built-in name or JSON path
+    allow_uncertified : bool
+        Fly a design whose certificate does not hold (the ``certified``
+        output then says false); otherwise such a design is refused here.
 
     Notes
     -----
     Parameters (``integral``, ``saturation``, ``V_a``, ``V_b``, ``V_floor``)
-    take effect at :meth:`exit_initialization`; K, P and q are not exposed.
+    can be set until :meth:`exit_initialization`, where they take effect and
+    the safe sample time of that configuration is looked up in the design's
+    table; later a parameter is refused. K, P and q are not exposed.
     ``V_floor`` defaults, for an unsaturated design, to the lower end of the V
     range over which the safe sample time was computed: below it the hold is
     not certified and the gains grow like V^-r.
+
+    Misuse (a call out of the FMI 2.0 order, a value of the wrong type, a
+    state that cannot be restored) raises :class:`InputError` and changes
+    nothing; the FMU wrapper turns it into a logged error.
     """
 
-    def __init__(self, design: Design | str | Path) -> None:
+    def __init__(self, design: Design | str | Path, allow_uncertified: bool = False) -> None:
         self.design = load_design(design)
         d = self.design
-        self.variables = variables(d)
+        self.allow_uncertified = val.boolean(allow_uncertified, "allow_uncertified",
+                                             "ControllerAdapter")
+        self.variables = VARIABLES
         self.by_name = {v.name: v for v in self.variables}
         #: value reference (position in :attr:`variables`) of every name
         self.index = {v.name: i for i, v in enumerate(self.variables)}
@@ -124,7 +147,7 @@ class ControllerAdapter:
         self._out = [0.0] * len(REAL_OUTPUTS)  # real outputs of the last evaluation
         self._flags = [False] * len(BOOLEAN_OUTPUTS)
         sat = d.saturation
-        v_range = d.sample_time.get("V_range") or [0.0, 1.0]
+        v_range = d.V_range or (0.0, 1.0)
         self.parameters: dict[str, Any] = {
             "integral": bool(d.integral),
             "saturation": sat is not None,
@@ -132,56 +155,106 @@ class ControllerAdapter:
             "V_b": float(sat[1]) if sat else 0.0,
             "V_floor": 0.0 if sat else float(v_range[0]),
         }
-        self.safe_dt = d.safe_dt
         self.messages: list[tuple[str, str]] = []   # (status, text), drained by the host
         self.t = 0.0
+        self.mode = "instantiated"
         self.controller = self._make_controller()
+        self.certified = self.controller.certified
         self._k_thrust = self.controller.params.k_thrust
         self._committed = self.controller.state
         self._command: Command | None = None
         self._dirty = True
         self._reported: tuple | None = None
         self.fault = None   # (also sets _h_max, the longest step accepted)
+        self.safe_dt = self._safe_dt()
+        self.fault = self._sample_time_fault
 
     @property
     def fault(self) -> str | None:
-        """Why the controller cannot step (set by a host that could not initialise it)."""
+        """Why the controller cannot step (invalid parameters, no safe sample time)."""
         return self._fault
 
     @fault.setter
     def fault(self, why: str | None) -> None:
         self._fault = why
-        self._h_max = -1.0 if why is not None else (
-            math.inf if self.safe_dt is None else self.safe_dt * (1 + _DT_SLACK))
+        self._h_max = -1.0 if why is not None or self.mode != "step" else (
+            self.safe_dt * (1 + _DT_SLACK))
+
+    def _safe_dt(self) -> float:
+        """The configuration's safe sample time (s) from the design's table; 0.0 if none is
+        known (then every step is refused, and :attr:`_sample_time_fault` says why)."""
+        try:
+            safe = self.controller.safe_dt
+        except SampleTimeError as exc:
+            self._sample_time_fault = str(exc)
+            return 0.0
+        self._sample_time_fault = None if safe > 0 else (
+            f"no hold period is safe for this configuration (V inside D_r in "
+            f"{list(self.controller.V_range)}: the unsaturated law needs a V floor >= "
+            f"{self.design.sample_time['table'][0][0]:g}, the lowest V of the design's "
+            "sample-time table)")
+        return safe
 
     @classmethod
     def from_resources(cls, resources: str | Path) -> ControllerAdapter:
-        """The adapter of an FMU whose resources folder holds ``design.json``."""
-        path = Path(resources) / "design.json"
+        """The adapter of an FMU whose resources folder holds ``design.json`` (and the
+        build options ``fmu.json``)."""
+        folder = Path(resources)
+        path = folder / "design.json"
         if not path.is_file():
             raise FileNotFoundError(f"controller FMU resources have no design.json (looked in {path})")
-        return cls(path)
+        options = {}
+        if (folder / "fmu.json").is_file():
+            options = json.loads(val.read_text(folder / "fmu.json", "FMU options file"))
+        return cls(path, allow_uncertified=bool(options.get("allow_uncertified", False)))
 
     # -- lifecycle ------------------------------------------------------------
     def _make_controller(self) -> ImplicitPID:
         p = self.parameters
         saturation = None
         if p["saturation"]:
-            saturation = (float(p["V_a"]), float(p["V_b"]))
-        floor = float(p["V_floor"])
-        if not (math.isfinite(floor) and floor >= 0):
-            raise ValueError(f"V_floor = {floor!r}; expected a number >= 0 (0: no floor)")
-        return ImplicitPID(self.design, integral=bool(p["integral"]), saturation=saturation,
-                           V_floor=floor if floor > 0 and saturation is None else None)
+            saturation = (p["V_a"], p["V_b"])
+        floor = p["V_floor"]
+        return ImplicitPID(self.design, integral=p["integral"], saturation=saturation,
+                           V_floor=floor if floor > 0 and saturation is None else None,
+                           allow_uncertified=self.allow_uncertified)
+
+    def _require_mode(self, call: str, *modes: str) -> None:
+        if self.mode not in modes:
+            raise InputError(f"{call} in {self.mode} mode: FMI 2.0 allows it only in "
+                             f"{' or '.join(modes)} mode")
 
     def setup(self, start_time: float) -> None:
-        self.t = float(start_time)
+        """setupExperiment: the start time (s), before initialisation."""
+        self._require_mode("setupExperiment", "instantiated")
+        self.t = val.real(start_time, "startTime", "setupExperiment")
+
+    def enter_initialization(self) -> None:
+        """enterInitializationMode."""
+        self._require_mode("enterInitializationMode", "instantiated")
+        self.mode = "initialization"
 
     def exit_initialization(self) -> None:
-        """Build the controller with the parameters as set (raises ValueError if invalid)."""
-        self.controller = self._make_controller()
+        """Build the controller with the parameters as set, look up the safe sample time
+        of that configuration and enter step mode (raises InputError if a parameter is
+        invalid; the adapter then refuses every step)."""
+        self._require_mode("exitInitializationMode", "instantiated", "initialization")
+        self.mode = "step"
+        try:
+            self.controller = self._make_controller()
+        except ValueError as exc:
+            self.fault = f"invalid parameters: {exc}"
+            raise InputError(self.fault) from None
         self._committed = self.controller.state
         self._dirty = True
+        self.safe_dt = self._safe_dt()
+        self.fault = self._sample_time_fault
+
+    def terminate(self) -> None:
+        """terminate: no more steps."""
+        self._require_mode("terminate", "step")
+        self.mode = "terminated"
+        self.fault = "the instance was terminated"
 
     # -- variables --------------------------------------------------------------
     def _variable(self, name: str) -> Variable:
@@ -197,15 +270,29 @@ class ControllerAdapter:
         return {v.name: x for v, x in zip(self.variables, self._in)}
 
     def set(self, name: str, value: Any) -> None:
-        """Set an input or a parameter (inputs may be non-finite: checked at evaluation)."""
+        """Set an input (any number; a non-finite one is refused at evaluation) or a
+        parameter (before :meth:`exit_initialization` only, of its own type)."""
         v = self._variable(name)
         if v.causality == "input":
+            self._require_mode(f"setting input {name!r}", "instantiated", "initialization", "step")
+            if not val.is_number(value):
+                raise val.fail("controller", name, value, "a number (Real input)")
             self._in[self.index[name]] = float(value)
             self._dirty = True
         elif v.causality == "parameter":
-            self.parameters[name] = bool(value) if v.type == "Boolean" else float(value)
+            if self.mode not in ("instantiated", "initialization"):
+                raise InputError(f"parameter {name!r} = {value!r} set in {self.mode} mode: "
+                                 "parameters are fixed after exitInitializationMode; the value "
+                                 f"in force stays {self.parameters[name]!r}")
+            if v.type == "Boolean":
+                self.parameters[name] = val.boolean(value, name, "controller parameter")
+            elif name == "V_floor":
+                self.parameters[name] = val.real(value, name, "controller parameter", lo=0.0,
+                                                 expected="a finite number >= 0 (0: no floor)")
+            else:
+                self.parameters[name] = val.positive(value, name, "controller parameter")
         else:
-            raise ValueError(f"{name!r} is a {v.causality}; only inputs and parameters can be set")
+            raise InputError(f"{name!r} is a {v.causality}; only inputs and parameters can be set")
 
     def set_inputs(self, vrs: Sequence[int], values: Sequence[float]) -> None:
         """Set inputs by value reference (the hot path of a host; vrs must be inputs)."""
@@ -218,14 +305,17 @@ class ControllerAdapter:
         self._dirty = True
 
     def get(self, name: str) -> Any:
+        """The value of any variable by name (an output: the command at the current time)."""
         v = self._variable(name)
         if v.causality == "input":
             return self._in[self.index[name]]
         if v.causality == "parameter":
             return self.parameters[name]
         if name == "safe_dt":
-            return self.safe_dt if self.safe_dt is not None else 0.0
-        self.command()  # (before any valid evaluation, outputs hold zeros)
+            return self.safe_dt
+        if name == "certified":
+            return self.certified
+        self.command()
         i = self.index[name]
         return (self._out[i - N_INPUTS] if v.type == "Real"
                 else self._flags[i - BOOLEAN_OUTPUT_VR.start])
@@ -236,22 +326,36 @@ class ControllerAdapter:
         return self._out
 
     def boolean_outputs(self) -> list[bool]:
-        """outside_certificate, saturated."""
+        """outside_certificate, saturated, certified."""
         self.command()
         return self._flags
 
     def command(self) -> Command | None:
-        """The command for the current inputs at the current time (evaluated once)."""
+        """The command for the current inputs at the current time (evaluated once).
+
+        Outputs are defined from initialisation on; read before it, they are
+        evaluated all the same and an error is logged. Inputs that cannot be
+        evaluated (non-finite, or a command that would not be finite) log an
+        error and leave the outputs at the last valid command (the hover
+        command of the zero state before any); the next doStep is refused.
+        """
         if self._dirty:
+            if self.mode == "instantiated":
+                self._report("error", "outputs read before enterInitializationMode (FMI 2.0 "
+                                      "defines them from initialisation on)")
             try:
                 self._evaluate()
             except ValueError as exc:
-                seen = (self.t, tuple(map(repr, self._in)))
-                if seen != self._reported:  # once per bad input set, not once per output read
-                    self._reported = seen
-                    self.messages.append(("error", f"t = {self.t:.9g} s: {exc}; outputs keep "
-                                                   "their last values"))
+                self._report("error", f"t = {self.t:.9g} s: {exc}; outputs keep their last "
+                                      "valid values and the next doStep is refused")
         return self._command
+
+    def _report(self, status: str, text: str) -> None:
+        """Queue a message once per (time, inputs), not once per output read."""
+        seen = (self.t, tuple(map(repr, self._in)), text[:40])
+        if seen != self._reported:
+            self._reported = seen
+            self.messages.append((status, text))
 
     def _evaluate(self) -> None:
         x = self._in
@@ -262,9 +366,10 @@ class ControllerAdapter:
                 raise ValueError("non-finite input " + ", ".join(bad))
         self.controller.state = self._committed
         ref = x[12:16]
-        c = self._command = self.controller.step(self.t, x[:12], ref if any(ref) else None)
+        c = self.controller.step(self.t, x[:12], ref if any(ref) else None)
+        self._command = c
         self._out = self._real_outputs(c)
-        self._flags = [c.outside_certificate, c.saturated]
+        self._flags = [c.outside_certificate, c.saturated, self.certified]
         self._dirty = False
 
     def _real_outputs(self, c: Command) -> list[float]:
@@ -281,8 +386,11 @@ class ControllerAdapter:
         when the step is longer than the safe sample time, the time does not
         match, or the inputs are not finite.
         """
-        h = float(step_size)
-        t = float(current_time)
+        h, t = step_size, current_time
+        if not (type(h) is float and type(t) is float):      # (floats on the hot path)
+            if not (val.is_number(h) and val.is_number(t)):
+                return self._refuse(t, h)
+            h, t = float(h), float(t)
         if not (0.0 < h <= self._h_max and abs(t - self.t) <= 1e-9 * max(1.0, abs(self.t))):
             return self._refuse(t, h)        # (one test on the hot path, the reasons below)
         try:
@@ -299,15 +407,19 @@ class ControllerAdapter:
         self._dirty = True
         return True
 
-    def _refuse(self, t: float, h: float) -> bool:
-        if self.fault is not None:
+    def _refuse(self, t: Any, h: Any) -> bool:
+        if self.mode != "step":
+            msg = f"doStep in {self.mode} mode: FMI 2.0 allows it only in step mode"
+        elif self.fault is not None:
             msg = f"the controller is not usable: {self.fault}"
-        elif not (math.isfinite(h) and h > 0):
+        elif not (val.is_number(h) and math.isfinite(h) and h > 0):
             msg = f"communication step {h!r}; expected a finite step > 0"
+        elif not (val.is_number(t) and math.isfinite(t)):
+            msg = f"doStep at t = {t!r}; expected a finite time"
         elif h > self._h_max:
-            msg = (f"communication step {h:.6g} s exceeds the design {self.design.name!r}'s safe "
-                   f"sample time {self.safe_dt:.6g} s (zero-order hold over V in "
-                   f"{self.design.sample_time.get('V_range')}); the step is refused")
+            msg = (f"communication step {h:.6g} s exceeds the safe sample time "
+                   f"{self.safe_dt:.6g} s of design {self.design.name!r} with V inside D_r in "
+                   f"{list(self.controller.V_range)} (zero-order hold); the step is refused")
         else:
             msg = f"doStep at t = {t!r} but the controller is at t = {self.t!r}"
         self.messages.append(("error", msg))
@@ -326,22 +438,47 @@ class ControllerAdapter:
                 "dirty": self._dirty}
 
     def set_state(self, state: Mapping[str, Any]) -> None:
-        self.t = float(state["t"])
-        for k, v in state["inputs"].items():
-            self._in[self.index[k]] = float(v)
-        params = dict(state["parameters"])
-        if params != self.parameters:
-            self.parameters.update(params)
-            self.controller = self._make_controller()
-        self._committed = ControllerState.from_dict(state["controller"])
-        self.controller.state = self._committed
+        """Restore :meth:`get_state`; everything is checked before anything changes."""
+        w = "FMU state"
+        state = val.table(state, "state", w)
+        val.known_keys(state, ("t", "inputs", "parameters", "controller", "command", "dirty"), w)
+        missing = [k for k in ("t", "inputs", "parameters", "controller", "dirty") if k not in state]
+        if missing:
+            raise InputError(f"{w}: missing key(s) {missing}")
+        t = val.real(state["t"], "t", w)
+        inputs = val.table(state["inputs"], "inputs", w)
+        val.known_keys(inputs, [v.name for v in self.variables[:N_INPUTS]], f"{w} inputs")
+        new_in = list(self._in)
+        for k, v in inputs.items():
+            if not val.is_number(v):
+                raise val.fail(f"{w} inputs", k, v, "a number")
+            new_in[self.index[k]] = float(v)
+        params = dict(val.table(state["parameters"], "parameters", w))
+        val.known_keys(params, list(self.parameters), f"{w} parameters")
+        committed = ControllerState.from_dict(state["controller"], where=f"{w} controller")
         cmd = state.get("command")
-        self._command = None if cmd is None else _command_from_list(cmd)
-        if self._command is not None:
-            c = self._command
-            self._out = self._real_outputs(c)
-            self._flags = [c.outside_certificate, c.saturated]
-        self._dirty = bool(state["dirty"])
+        command = None if cmd is None else _command_from_list(cmd, f"{w} command")
+        dirty = val.boolean(state["dirty"], "dirty", w)
+        controller = self.controller
+        if {**self.parameters, **params} != self.parameters:
+            saved = dict(self.parameters)
+            self.parameters.update(params)
+            try:
+                controller = self._make_controller()
+            except ValueError:
+                self.parameters = saved
+                raise
+        # all checked: commit
+        self.t, self._in, self.controller = t, new_in, controller
+        self._committed = committed
+        self.controller.state = committed
+        self._command = command
+        if command is not None:
+            self._out = self._real_outputs(command)
+            self._flags = [command.outside_certificate, command.saturated, self.certified]
+        self._dirty = dirty
+        self.safe_dt = self._safe_dt()
+        self.fault = self._sample_time_fault
 
     def _command_tuple(self) -> tuple:
         c = self._command
@@ -349,6 +486,17 @@ class ControllerAdapter:
                 c.outside_certificate, c.saturated)
 
 
-def _command_from_list(c: list) -> Command:
-    return Command(float(c[0]), tuple(c[1]), float(c[2]), tuple(c[3]), tuple(c[4]),
-                   float(c[5]), float(c[6]), bool(c[7]), bool(c[8]))
+def _command_from_list(c: Any, where: str) -> Command:
+    """A Command from the list :meth:`ControllerAdapter.get_state` wrote, checked."""
+    if not (isinstance(c, (list, tuple)) and len(c) == 9):
+        raise val.fail(where, "command", c, "the 9 fields of a Command")
+    return Command(val.real(c[0], "t", where), val.vector(c[1], "ubar", where, 4),
+                   val.real(c[2], "u1", where), val.vector(c[3], "tau", where, 3),
+                   val.vector(c[4], "rotor_rpm", where, 4), val.real(c[5], "V", where, lo=0.0),
+                   val.real(c[6], "V_used", where, lo=0.0),
+                   val.boolean(c[7], "outside_certificate", where),
+                   val.boolean(c[8], "saturated", where))
+
+
+#: The interface, in value-reference order (the same for every design).
+VARIABLES = variables()

@@ -83,7 +83,7 @@ def test_nan_measurement_raises_and_keeps_state():
     with pytest.raises(ValueError, match="non-finite"):
         c.step(0.001, bad)
     assert c.state == before
-    with pytest.raises(ValueError, match="11 entries; expected 12"):
+    with pytest.raises(ValueError, match=r"sigma = \[.*\]: expected 12 finite numbers"):
         c.step(0.001, SIGMA0[:11])
 
 

@@ -76,7 +76,9 @@ def test_model_description_validates_and_is_complete(qpid_fmu):
     assert by_name["saturated"].type == by_name["outside_certificate"].type == "Boolean"
     params = {v.name for v in md.modelVariables if v.causality == "parameter"}
     assert params == {"integral", "saturation", "V_a", "V_b", "V_floor"}   # no K, P, q
-    assert len(md.initialUnknowns) == len(md.outputs) + 1          # + safe_dt
+    # every output but the constant `certified`, plus safe_dt
+    assert len(md.initialUnknowns) == len(md.outputs)
+    assert by_name["certified"].variability == "constant" and by_name["certified"].start == "true"
     assert md.coSimulation.canGetAndSetFMUstate
     assert float(md.defaultExperiment.stepSize) == 1e-3
 

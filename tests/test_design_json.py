@@ -100,29 +100,39 @@ def _bad(mutate):
 
 
 @pytest.mark.parametrize("mutate, match", [
-    (lambda d: d.update(schema="qpid.design/2"), r"schema is 'qpid.design/2'; expected 'qpid.design/1'"),
-    (lambda d: d.pop("schema"), "schema is None"),
+    (lambda d: d.update(schema="qpid.design/2"), r"schema = 'qpid.design/2': expected 'qpid.design/1'"),
+    (lambda d: d.pop("schema"), "schema = None: expected"),
     (lambda d: d.pop("K"), r"missing field\(s\) \['K'\]"),
     (lambda d: d.pop("P"), r"missing field\(s\) \['P'\]"),
-    (lambda d: d.update(K=np.zeros((4, 11)).tolist()), r"'K' has shape \(4, 11\); expected \(4, 12\)"),
-    (lambda d: d.update(K=np.zeros((12, 4)).tolist()), r"'K' has shape \(12, 4\)"),
-    (lambda d: d.update(K=[[1.0] * 12] * 3 + [[1.0] * 11]), "'K'"),
-    (lambda d: d.update(K=[["a"] * 12] * 4), "'K' is not a numeric matrix"),
-    (lambda d: d["K"][0].__setitem__(0, float("nan")), "'K' contains non-finite"),
+    (lambda d: d.update(K=np.zeros((4, 11)).tolist()), r"K = .*: expected a 4 x 12 matrix .*found 4 x 11"),
+    (lambda d: d.update(K=np.zeros((12, 4)).tolist()), r"K = .*found 12 x 4"),
+    (lambda d: d.update(K=[[1.0] * 12] * 3 + [[1.0] * 11]), "K = .*: expected a 4 x 12 matrix"),
+    (lambda d: d.update(K=[["a"] * 12] * 4), "K = .*: expected a 4 x 12 matrix of finite numbers"),
+    (lambda d: d.update(K=[[True] * 12] * 4), "K = .*: expected a 4 x 12 matrix of finite numbers"),
+    (lambda d: d["K"][0].__setitem__(0, float("nan")), "K = .*: expected a 4 x 12 matrix of finite"),
     (lambda d: d.update(P=(-np.eye(12)).tolist()), r"'P': P is not positive definite"),
     (lambda d: d.update(P=(np.eye(12) + np.triu(np.ones((12, 12)), 1) * 0.1).tolist()),
      "'P' is not symmetric"),
-    (lambda d: d.update(bogus=1), r"unknown field\(s\) \['bogus'\]"),
-    (lambda d: d.update(saturation=[1, 0.5]), "'saturation'"),
-    (lambda d: d.update(saturation=[0.2, 0.5, 1.0]), "'saturation'"),
-    (lambda d: d.update(saturation=[0.0, 1.0]), "'saturation'"),
-    (lambda d: d.update(saturation=0.5), "saturation"),
-    (lambda d: d.update(q=-1.0), "'q'"),
-    (lambda d: d.update(q=None), "q"),
-    (lambda d: d.update(gamma=0.0), "'gamma'"),
-    (lambda d: d.update(weights=[1.0] * 11), "'weights'"),
-    (lambda d: d.update(input_scaling=[1.0, 1.0, -1.0, 1.0]), "'input_scaling'"),
-    (lambda d: d.update(integral="false"), "'integral'"),
+    (lambda d: d.update(bogus=1), r"unknown key\(s\) \['bogus'\]"),
+    (lambda d: d.update(saturation=[1, 0.5]), r"saturation = \[1, 0.5\]: expected \[V_a, V_b\]"),
+    (lambda d: d.update(saturation=[0.2, 0.5, 1.0]), "saturation = .*: expected 2 finite numbers"),
+    (lambda d: d.update(saturation=[0.0, 1.0]), "saturation = .*: expected 2 finite numbers, each > 0"),
+    (lambda d: d.update(saturation=0.5), "saturation = 0.5: expected 2"),
+    (lambda d: d.update(saturation=["0.2", 1.0]), "saturation = .*: expected 2"),
+    (lambda d: d.update(q=-1.0), "q = -1.0: expected a finite number > 0"),
+    (lambda d: d.update(q=None), "q = None: expected a finite number > 0"),
+    (lambda d: d.update(q="2.0"), "q = '2.0': expected a finite number > 0"),
+    (lambda d: d.update(q=True), "q = True: expected a finite number > 0"),
+    (lambda d: d.update(gamma=0.0), "gamma = 0.0: expected"),
+    (lambda d: d.update(weights=[1.0] * 11), "weights = .*: expected 12 finite numbers"),
+    (lambda d: d.update(weights=["4"] * 12), "weights = .*: expected 12 finite numbers"),
+    (lambda d: d.update(input_scaling=[1.0, 1.0, -1.0, 1.0]), "input_scaling = .*: expected 4"),
+    (lambda d: d.update(integral="false"), "integral = 'false': expected true or false"),
+    (lambda d: d.update(integral=0), "integral = 0: expected true or false"),
+    (lambda d: d.update(spec=[1]), r"spec = \[1\]: expected a table"),
+    (lambda d: d.update(spec={"params": {"mass": "heavy"}}), "mass = 'heavy': expected a finite number > 0"),
+    (lambda d: d.update(sample_time=[1e-3]), r"sample_time = \[0.001\]: expected a table"),
+    (lambda d: d.update(name=3), "name = 3: expected a string"),
 ])
 def test_load_errors(mutate, match):
     data = _bad(mutate)
@@ -170,7 +180,7 @@ def test_load_design_reports_where(tmp_path):
     data = valid_dict()
     data["K"] = [[0.0] * 12] * 3
     path.write_text(json.dumps(data))
-    with pytest.raises(ValueError, match=r"wrong\.json.*'K' has shape \(3, 12\)"):
+    with pytest.raises(ValueError, match=r"wrong\.json'?: K = .*found 3 x 12"):
         load_design(path)
 
 

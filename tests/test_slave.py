@@ -43,7 +43,7 @@ def test_outputs_are_the_controller_steps():
         cmd = c.step(k * DT, s, (0.1, -0.2, 0.3, 0.05))
         thrust = [c.params.k_thrust * w ** 2 for w in cmd.rotor_rpm]
         want = [cmd.u1, *cmd.tau, *cmd.rotor_rpm, *thrust, cmd.V, cmd.V_used,
-                cmd.outside_certificate, cmd.saturated]
+                cmd.outside_certificate, cmd.saturated, True]      # (certified)
         # (the adapter's clock is t_k + h, not (k+1) h: times differ in the last bit)
         np.testing.assert_allclose(got[k], np.array(want, dtype=float), rtol=1e-14, atol=1e-15)
     np.testing.assert_allclose(a.controller.state.zeta_I, c.state.zeta_I, rtol=1e-13)

@@ -16,6 +16,7 @@ validation rejects), a default experiment at a safe step.
 
 from __future__ import annotations
 
+import json
 import shutil
 import tempfile
 import zipfile
@@ -23,8 +24,12 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 import fmu_qpid
+from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.design import Design, load_design
 from fmu_qpid.slave import variables
+from fmu_qpid.validate import output_path
+
+from .sampling import verify_sample_time
 
 MODEL_IDENTIFIER = "QPID"
 
@@ -42,9 +47,9 @@ UNITS = {
 }
 
 
-def _complete_model_description(xml_text: bytes, design: Design) -> bytes:
+def _complete_model_description(xml_text: bytes, design: Design, certified: bool) -> bytes:
     root = ET.fromstring(xml_text)
-    spec = {v.name: v for v in variables(design)}
+    spec = {v.name: v for v in variables()}
     model_vars = root.find("ModelVariables")
     names = []
     for sv in model_vars.findall("ScalarVariable"):
@@ -58,6 +63,10 @@ def _complete_model_description(xml_text: bytes, design: Design) -> bytes:
             sv.set("initial", "calculated")
             for child in sv:
                 child.attrib.pop("start", None)
+        if v.variability == "constant":          # the certified output: its value is known
+            sv.set("variability", "constant")
+            sv.set("initial", "exact")
+            sv[0].set("start", "true" if certified else "false")
     used = sorted({v.unit for v in spec.values() if v.unit})
     units = ET.Element("UnitDefinitions")
     for u in used:
@@ -88,7 +97,7 @@ def _complete_model_description(xml_text: bytes, design: Design) -> bytes:
         v = spec[name]
         if v.causality == "output":
             ET.SubElement(outputs, "Unknown", index=str(i))
-        if v.causality in ("output", "calculatedParameter"):
+        if v.causality in ("output", "calculatedParameter") and v.variability != "constant":
             ET.SubElement(initial, "Unknown", index=str(i))
     for el in root.iter():
         el.text = el.text if el.text and el.text.strip() else None
@@ -97,17 +106,27 @@ def _complete_model_description(xml_text: bytes, design: Design) -> bytes:
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, "UTF-8")
 
 
-def build_controller_fmu(design: Design | str | Path, out: str | Path) -> Path:
+def build_controller_fmu(design: Design | str | Path, out: str | Path, *,
+                         allow_uncertified: bool = False) -> Path:
     """Build the controller FMU for ``design`` at ``out`` and validate it with fmpy.
+
+    The design's certificate is re-checked (numpy, P-form) and its sample-time
+    table recomputed (scipy) before anything is built; a design that fails
+    either is refused, unless ``allow_uncertified`` (the certificate only: the
+    FMU then reports ``certified = false``). The FMU is assembled in a
+    temporary folder and moved to ``out`` only once fmpy validates it.
 
     Parameters
     ----------
     design : Design, built-in name (``paper-pid``, ``paper-sat``) or design JSON
-    out : path of the ``.fmu`` to write
+    out : path of the ``.fmu`` to write (its folder must exist)
+    allow_uncertified : bool
+        Build a design whose certificate does not hold.
 
     Returns
     -------
-    The path written. Raises RuntimeError when fmpy's validation finds problems.
+    The path written. Raises InputError (bad output path), CertificateError,
+    SampleTimeError, or RuntimeError when fmpy's validation finds problems.
     """
     try:
         from pythonfmu.builder import FmuBuilder
@@ -116,33 +135,35 @@ def build_controller_fmu(design: Design | str | Path, out: str | Path) -> Path:
                            "(pip install 'fmu-qpid[fmi]')") from exc
     from fmpy.validation import validate_fmu
 
+    out = output_path(out, "--out", suffix=".fmu")
     d = load_design(design)
-    out = Path(out)
-    if out.suffix != ".fmu":
-        raise ValueError(f"--out {str(out)!r}: expected a file name ending in .fmu")
-    out.parent.mkdir(parents=True, exist_ok=True)
+    certified = ImplicitPID(d, allow_uncertified=allow_uncertified).certified
+    verify_sample_time(d)
     runtime = Path(fmu_qpid.__file__).parent
     with tempfile.TemporaryDirectory(prefix="qpid_fmu_") as tmp:
         tmp = Path(tmp)
         script = tmp / f"{MODEL_IDENTIFIER}.py"
         shutil.copy2(runtime / "pythonfmu_slave.py", script)
         (tmp / "design.json").write_text(d.to_json())
+        (tmp / "fmu.json").write_text(json.dumps({"allow_uncertified": bool(allow_uncertified)}))
         pkg = tmp / "fmu_qpid"
         shutil.copytree(runtime, pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
         built = FmuBuilder.build_FMU(
             script, dest=tmp / "build" / f"{MODEL_IDENTIFIER}.fmu",
-            project_files=[tmp / "design.json", pkg],
+            project_files=[tmp / "design.json", tmp / "fmu.json", pkg],
             canGetAndSetFMUstate=True, canSerializeFMUstate=True,
             canHandleVariableCommunicationStepSize=True,
             canBeInstantiatedOnlyOncePerProcess=False, needsExecutionTool=False)
-        with zipfile.ZipFile(built) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
+        staged = tmp / "staged.fmu"
+        with zipfile.ZipFile(built) as src, zipfile.ZipFile(staged, "w", zipfile.ZIP_DEFLATED) as dst:
             for item in src.infolist():
                 data = src.read(item.filename)
                 if item.filename == "modelDescription.xml":
-                    data = _complete_model_description(data, d)
+                    data = _complete_model_description(data, d, certified)
                 dst.writestr(item, data)
-    problems = validate_fmu(str(out))
-    if problems:
-        raise RuntimeError(f"the controller FMU {out} fails fmpy's validation:\n  "
-                           + "\n  ".join(problems))
+        problems = validate_fmu(str(staged))
+        if problems:
+            raise RuntimeError(f"the controller FMU for {d.name!r} fails fmpy's validation "
+                               "(nothing written):\n  " + "\n  ".join(problems))
+        shutil.move(str(staged), out)
     return out
