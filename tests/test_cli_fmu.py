@@ -38,17 +38,17 @@ def test_build_and_cosim_commands(tmp_path):
     assert len(res.t) == 501 and res["V"][-1] < res["V"][0]
     assert res["z"][0] == 0.4 and res["psi"][0] == 0.15           # sigma0 from the map
 
-    # paper-pid cannot hold 1 ms: refused before the first step, exit 1
+    # paper-pid cannot hold 1 ms: refused before the first step, exit 2 (bad input)
     r = run("cosim", "--controller", "paper-pid", "--plant", p, "--t-end", "0.01",
             "--dt", "0.001", "--out", tmp_path / "no.csv")
-    assert r.exit_code == 1 and "safe sample time" in r.output
+    assert r.exit_code == 2 and "safe sample time" in r.output
     assert not (tmp_path / "no.csv").exists()
 
     bad = tmp_path / "bad.toml"
     bad.write_text('[to_controller]\nphi = "roll"\n')
     r = run("cosim", "--controller", "paper-sat", "--plant", p, "--map", bad,
             "--t-end", "0.01", "--dt", "0.001", "--out", tmp_path / "no.csv")
-    assert r.exit_code == 1 and "'roll' does not exist" in r.output and "theta_dot" in r.output
+    assert r.exit_code == 2 and "'roll' does not exist" in r.output and "theta_dot" in r.output
 
 
 def test_build_fmu_rejects_bad_input(tmp_path):

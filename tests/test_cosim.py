@@ -112,7 +112,7 @@ def test_wiring_errors_fail_before_the_first_step_and_list_what_exists(fmus, tmp
     assert "'rotor1_speed' has causality 'input'; expected output" in msg
     assert "source 'thrust' does not exist" in msg and "rotor_rpm_1" in msg
     assert "controller inputs not connected: x, y, vx, vy" in msg            # required inputs
-    with pytest.raises(ValueError, match="sign = 2.0; expected"):
+    with pytest.raises(ValueError, match=r"to_plant.u1.sign = 2: expected \+1 or -1"):
         CosimMap.from_dict({"to_plant": {"u1": {"from": "u1", "sign": 2}}})
     with pytest.raises(ValueError, match="unknown key.*'gain'"):
         CosimMap.from_dict({"to_plant": {"u1": {"from": "u1", "gain": 2}}})

@@ -50,6 +50,13 @@ PAPER_K2 = _K({0: {1: -0.19, 3: -0.23, 5: -0.82, 9: -0.087},
 #: fixes the V range of its safe sample time.
 PAPER_PID_V_FLOOR = 0.05
 
+#: Section 7's setting for synthesis (``qpid design`` without ``--spec``, and
+#: ``examples/specs/paper.toml``, which a test checks against it): the paper's
+#: airframe, bounds, d and sigma0; Delta = 0.7, q = 0.25 (Delta and q are not
+#: printed; REPRODUCTION.md), Theorem 2's initial block (f) as Eq. (32).
+SYNTHESIS_SPEC = DesignSpec(Delta=0.7, q=0.25, sigma0=SECTION7_SIGMA0,
+                            initial_condition="theorem2")
+
 BUILTINS = {
     "paper-pid": dict(K=PAPER_K1, gamma=0.21, saturation=None,
                       spec=DesignSpec(sigma0=SECTION7_SIGMA0, initial_condition="inside"),

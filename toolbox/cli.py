@@ -13,49 +13,126 @@ from rich.markup import escape
 from rich.table import Table
 
 from fmu_qpid.design import BUILTIN, Design, load_design
-from fmu_qpid.params import DesignSpec
+from fmu_qpid import validate as val
+from fmu_qpid.params import SECTION7_BOUNDS, DesignSpec
 
 err = Console(stderr=True)
+
+#: Exit codes of every qpid command (README, "Errors").
+EXIT_DONE, EXIT_DOES_NOT_HOLD, EXIT_BAD_INPUT = 0, 1, 2
 
 
 def _notice(msg: str) -> None:
     err.print(f"[yellow]notice:[/yellow] {escape(msg)}")
 
 
-def _fail(msg: str, code: int = 2) -> None:
+def _fail(msg: str, code: int = EXIT_BAD_INPUT) -> None:
     err.print(f"[red]error:[/red] {escape(msg)}")
     sys.exit(code)
 
 
+def exit_code(exc: BaseException) -> int | None:
+    """The exit code of an exception a command lets through: 1 for a result that
+    does not hold (infeasible, a failed check, a run that failed), 2 for bad input
+    (every ValueError: the strict layer's InputError, a refused certificate or
+    sample time; a file that cannot be read), None for a bug."""
+    from toolbox.lmi import InfeasibleError
+
+    if isinstance(exc, ValueError) or isinstance(exc, (OSError, TypeError, KeyError)):
+        return EXIT_BAD_INPUT
+    if isinstance(exc, (InfeasibleError, RuntimeError)):
+        return EXIT_DOES_NOT_HOLD
+    return None
+
+
+class _Qpid(click.Group):
+    """The command group: no traceback ever reaches the user (exit-code rule above)."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except (click.exceptions.Exit, click.ClickException, click.Abort):
+            raise
+        except Exception as exc:  # noqa: BLE001 - every failure becomes one message
+            code = exit_code(exc)
+            msg = str(exc) or type(exc).__name__
+            if code is None:
+                msg = (f"internal error ({type(exc).__name__}): {msg} - this is a bug in "
+                       "fmu-qpid; please report it with the command that made it")
+                code = EXIT_DOES_NOT_HOLD
+            _fail(msg, code)
+
+
+# -- option checks (the strict layer of fmu_qpid.validate) -------------------------
+def _opt(param: click.Parameter) -> str:
+    return "--" + param.name.replace("_", "-") if param.name else "option"
+
+
+def _positive(ctx, param, value):
+    return None if value is None else val.positive(value, _opt(param), "qpid")
+
+
+def _gamma(ctx, param, value):
+    if value is None or value == "max":
+        return value
+    try:
+        g = float(value)
+    except ValueError:
+        g = value
+    return val.real(g, "--gamma", "qpid", lo=0.0, lo_open=True, expected='a number > 0 or "max"')
+
+
+def _tol(ctx, param, value):
+    return val.real(value, "--tol", "qpid", lo=1e-9, hi=0.1,
+                    expected="a relative tolerance in [1e-9, 0.1]")
+
+
+def _out_file(suffix: str):
+    def check(ctx, param, value):
+        return None if value is None else val.output_path(value, _opt(param), suffix=suffix)
+    return check
+
+
+def _out_dir(ctx, param, value):
+    return val.output_path(value, _opt(param), directory=True)
+
+
 def _load_K(name_or_json: str) -> tuple[np.ndarray, Design | None]:
     """K from a built-in design, a design JSON, or a JSON holding {"K": ...} or a 4x12 list."""
-    if name_or_json in BUILTIN or Path(name_or_json).suffix == ".json":
-        try:
-            d = load_design(name_or_json)
-            return d.K, d
-        except ValueError as exc:
-            if name_or_json in BUILTIN or not Path(name_or_json).is_file():
-                raise
-            data = json.loads(Path(name_or_json).read_text())
-            K = np.array(data["K"] if isinstance(data, dict) and "K" in data else data, dtype=float)
-            if K.shape != (4, 12):
-                raise ValueError(f"{name_or_json}: K has shape {K.shape}; expected (4, 12)") from exc
-            return K, None
-    raise ValueError(f"--K {name_or_json!r}: expected a built-in design ({', '.join(BUILTIN)}) "
-                     "or a .json file")
+    if name_or_json in BUILTIN:
+        d = load_design(name_or_json)
+        return d.K, d
+    path = Path(name_or_json)
+    if path.suffix != ".json" or not path.exists():
+        raise val.InputError(f"--K {name_or_json!r}: expected a built-in design "
+                             f"({', '.join(BUILTIN)}) or an existing .json file")
+    try:
+        data = json.loads(val.read_text(path, "--K file"))
+    except json.JSONDecodeError as exc:
+        raise val.InputError(f"--K file {name_or_json!r} is not valid JSON: {exc}") from None
+    if isinstance(data, dict) and "schema" in data:
+        d = load_design(path)
+        return d.K, d
+    K = data["K"] if isinstance(data, dict) and set(data) == {"K"} else data
+    return val.matrix(K, "K", f"--K file {name_or_json!r}", (4, 12)), None
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(cls=_Qpid, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="fmu-qpid")
 def main() -> None:
-    """fmu-qpid: finite-time implicit PID control of quadrotors (Wang, Polyakov, Zheng 2022)."""
+    """fmu-qpid: finite-time implicit PID control of quadrotors (Wang, Polyakov, Zheng 2022).
+
+    Exit codes: 0 done, 1 a result that does not hold (not certified,
+    infeasible, a failed check or run), 2 bad input.
+    """
 
 
 @main.command()
 @click.option("--K", "K_arg", required=True, help="Built-in design name or JSON with K.")
-@click.option("--gamma", "gamma_arg", required=True, help='A number > 0 or "max".')
+@click.option("--gamma", "gamma_arg", required=True, callback=_gamma, help='A number > 0 or "max".')
 @click.option("--spec", "spec_path", type=click.Path(dir_okay=False), help="TOML spec file.")
-@click.option("--out", "out_path", type=click.Path(dir_okay=False), help="Write the design JSON.")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False), callback=_out_file(".json"),
+              help="Write the design JSON (its folder must exist).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 @click.option("--solver", default="clarabel", show_default=True,
               type=click.Choice(["clarabel", "scs"]))
@@ -75,9 +152,11 @@ def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver) -> None:
         else:
             spec = BUILTINS["paper-pid"]["spec"]
             _notice("no --spec: Section 7's setting (Delta, q by the rule in fmu_qpid.params)")
-        gamma = gamma_arg if gamma_arg == "max" else float(gamma_arg)
     except ValueError as exc:
-        _fail(str(exc))
+        if as_json:
+            click.echo(json.dumps({"certified": False, "error": str(exc)}))
+        raise
+    gamma = gamma_arg
     progress = None if as_json else (lambda s: err.print(f"  {s}"))
     try:
         cert = run_certify(K, gamma, spec, solver=solver, progress=progress)
@@ -85,7 +164,7 @@ def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver) -> None:
         if as_json:
             click.echo(json.dumps({"certified": False, "gamma": gamma_arg, "Delta": spec.Delta,
                                    "q": spec.q, "solver": solver, "error": str(exc)}))
-        _fail(str(exc), 1)
+        raise
     summary = cert.summary()
     if out_path:
         sat = source.saturation if source is not None else None
@@ -120,29 +199,42 @@ def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver) -> None:
 
 @main.command()
 @click.option("--spec", "spec_path", type=click.Path(dir_okay=False),
-              help="TOML spec file (default: Section 7's setting).")
-@click.option("--out", "out_path", type=click.Path(dir_okay=False), help="Write the design JSON.")
+              help="TOML spec file (default: Section 7's synthesis setting, "
+                   "examples/specs/paper.toml).")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False), callback=_out_file(".json"),
+              help="Write the design JSON (its folder must exist).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 @click.option("--cross-check", is_flag=True, help="Solve with Clarabel and SCS, report both.")
-@click.option("--tol", default=1e-3, show_default=True, help="Relative tolerance of the gamma_max search.")
+@click.option("--tol", default=1e-3, show_default=True, type=float, callback=_tol,
+              help="Relative tolerance of the gamma_max search.")
 def design(spec_path, out_path, as_json, cross_check, tol) -> None:
     """Synthesise K (Theorem 2): gamma fixed or maximised, with back-off."""
     import time
 
     from rich.progress import Progress
 
+    from toolbox.builtin import SYNTHESIS_SPEC
     from toolbox.lmi import InfeasibleError
     from toolbox.spec import load_spec
     from toolbox.synthesis import synthesize
 
-    try:
-        spec = load_spec(spec_path, notice=_notice) if spec_path else DesignSpec()
-    except ValueError as exc:
+    def failed(exc: Exception, **extra) -> None:
         if as_json:
-            click.echo(json.dumps({"feasible": False, "error": str(exc)}))
-        _fail(str(exc))
-    if cross_check and spec.gamma != "max":
-        _fail("--cross-check compares gamma_max: use gamma = \"max\" in the spec")
+            click.echo(json.dumps({"feasible": False, "error": str(exc), **extra}))
+        raise exc
+
+    try:
+        if spec_path:
+            spec = load_spec(spec_path, notice=_notice)
+        else:
+            spec = SYNTHESIS_SPEC
+            _notice("no --spec: synthesising for Section 7's setting of "
+                    "examples/specs/paper.toml (Delta = 0.7, q = 0.25, Theorem 2's initial "
+                    "block (f) for Section 7's sigma0, gamma = max)")
+        if cross_check and spec.gamma != "max":
+            raise val.InputError("--cross-check compares gamma_max: use gamma = \"max\" in the spec")
+    except ValueError as exc:
+        failed(exc)
     t0 = time.perf_counter()
     try:
         with Progress(console=err, transient=True, disable=as_json) as bar:
@@ -152,11 +244,8 @@ def design(spec_path, out_path, as_json, cross_check, tol) -> None:
                 bar.update(task, description=f"{spec.solver}: gamma = {g:.5g} "
                                              f"{'feasible' if ok else 'infeasible'}")
             res = synthesize(spec, tol=tol, progress=progress)
-    except InfeasibleError as exc:
-        if as_json:
-            click.echo(json.dumps({"feasible": False, "solver": spec.solver, "error": str(exc),
-                                   "wall_time_s": time.perf_counter() - t0}))
-        _fail(str(exc), 1)
+    except (InfeasibleError, ValueError) as exc:
+        failed(exc, solver=spec.solver, wall_time_s=time.perf_counter() - t0)
     wall = time.perf_counter() - t0
     cross = None
     if cross_check:
@@ -230,8 +319,9 @@ def _synthesised_design(spec: DesignSpec, res, name: str) -> Design:
 @click.option("--spec", "spec_path", type=click.Path(dir_okay=False),
               help="TOML spec replacing the design's own (the claims are judged against it).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-@click.option("--seed", default=0, show_default=True, help="Base seed of the multistart searches.")
-@click.option("--starts", default=6, show_default=True,
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2**32 - 1),
+              help="Base seed of the multistart searches.")
+@click.option("--starts", default=6, show_default=True, type=click.IntRange(1, 1000),
               help="Random starts per search (four times as many on the nonlinear plants).")
 def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
     """Check V, the law and every claim of a design with casadi (exit 1 if a claim fails)."""
@@ -246,8 +336,6 @@ def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
         bad(f"qpid verify needs casadi: {exc} (pip install 'fmu-qpid[symbolic]')")
     from toolbox.spec import load_spec
 
-    if starts < 1:
-        bad(f"--starts {starts}: expected at least 1")
     try:
         spec = load_spec(spec_path, notice=_notice) if spec_path else None
         design = load_for_verify(design_arg, spec)
@@ -273,10 +361,11 @@ def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
 
 @main.command()
 @click.option("--out", "out_dir", default="results", show_default=True,
-              type=click.Path(file_okay=False))
+              type=click.Path(file_okay=False), callback=_out_dir)
 @click.option("--design", "design_arg", default=None,
               help="A design JSON replacing both built-in designs.")
-@click.option("--jobs", default=2, show_default=True, help="Parallel processes.")
+@click.option("--jobs", default=2, show_default=True, type=click.IntRange(1, 64),
+              help="Parallel processes.")
 @click.option("--no-q-sweep", is_flag=True, help="Skip the sensitivity runs over q.")
 @click.option("--scenario", "scenarios", multiple=True,
               help="Run only this scenario (repeatable; default: all of Section 7).")
@@ -288,18 +377,18 @@ def reproduce(out_dir, design_arg, jobs, no_q_sweep, scenarios) -> None:
 def _reproduce(out_dir, design_arg, jobs, q_sweep, names=None) -> None:
     from rich.progress import Progress
 
+    from fmu_qpid.certificate import require_certificate
     from toolbox.reproduce import Q_SWEEP, Q_SWEEP_SCENARIOS, reproduce as run
     from toolbox.scenarios import SCENARIOS
 
     unknown = [n for n in names or () if n not in SCENARIOS]
     if unknown:
-        _fail(f"--scenario {', '.join(unknown)}: expected one of {', '.join(SCENARIOS)}")
+        raise val.InputError(f"--scenario {', '.join(unknown)}: expected one of "
+                             f"{', '.join(SCENARIOS)}")
     design = None
     if design_arg:
-        try:
-            design = load_design(design_arg)
-        except ValueError as exc:
-            _fail(str(exc))
+        design = load_design(design_arg)
+        require_certificate(design)     # (before the worker processes start)
     chosen = list(names or SCENARIOS)
     swept = [n for n in Q_SWEEP_SCENARIOS if n in chosen] if q_sweep else []
     total = len(chosen) + len(Q_SWEEP) * len(swept)
@@ -324,8 +413,8 @@ def _reproduce(out_dir, design_arg, jobs, q_sweep, names=None) -> None:
 
 @main.command()
 @click.option("--out", "out_dir", default="results", show_default=True,
-              type=click.Path(file_okay=False))
-@click.option("--jobs", default=2, show_default=True)
+              type=click.Path(file_okay=False), callback=_out_dir)
+@click.option("--jobs", default=2, show_default=True, type=click.IntRange(1, 64))
 def demo(out_dir, jobs) -> None:
     """The main job: certify the paper's gains, verify paper-pid and the design of
     examples/specs/paper.toml with casadi (into --out/verify), reproduce Section 7
@@ -403,23 +492,25 @@ def _demo_cosim(out: Path) -> None:
 @click.option("--design", "design_arg", required=True,
               help="Built-in design name (paper-pid, paper-sat) or design JSON.")
 @click.option("--out", "out_path", default="QPID.fmu", show_default=True,
-              type=click.Path(dir_okay=False))
-def build_fmu(design_arg, out_path) -> None:
+              type=click.Path(dir_okay=False), callback=_out_file(".fmu"))
+@click.option("--allow-uncertified", is_flag=True,
+              help="Build a design whose certificate does not hold (the FMU's certified "
+                   "output then says false).")
+def build_fmu(design_arg, out_path, allow_uncertified) -> None:
     """Build the controller as an FMI 2.0 co-simulation FMU (PythonFMU)."""
     from toolbox.controller_fmu import build_controller_fmu
 
-    try:
-        d = load_design(design_arg)
-        path = build_controller_fmu(d, out_path)
-    except (ValueError, OSError, RuntimeError) as exc:
-        _fail(str(exc))
-    click.echo(f"wrote {path} (design {d.name!r}, safe sample time {d.safe_dt:.4g} s); "
+    d = load_design(design_arg)
+    path = build_controller_fmu(d, out_path, allow_uncertified=allow_uncertified)
+    from fmu_qpid.certificate import certificate_problem
+    label = "" if certificate_problem(d) is None else "; UNCERTIFIED (--allow-uncertified)"
+    click.echo(f"wrote {path} (design {d.name!r}, safe sample time {d.safe_dt:.4g} s{label}); "
                "passes fmpy's validation")
 
 
 @main.command("build-plant")
 @click.option("--out", "out_path", default="Quadrotor.fmu", show_default=True,
-              type=click.Path(dir_okay=False))
+              type=click.Path(dir_okay=False), callback=_out_file(".fmu"))
 @click.option("--model", default="paper", show_default=True,
               type=click.Choice(["paper", "rigid_body", "rotor_input"]),
               help="paper: Eq. (17) as the paper simulates it; rigid_body: the full "
@@ -429,10 +520,7 @@ def build_plant(out_path, model) -> None:
     """Build the quadrotor plant FMU from modelica/ (pymoca -> CasADi C -> gcc)."""
     from toolbox.plant_fmu import build_plant_fmu
 
-    try:
-        path = build_plant_fmu(out_path, model=model)
-    except (ValueError, OSError, RuntimeError) as exc:
-        _fail(str(exc))
+    path = build_plant_fmu(out_path, model=model)
     click.echo(f"wrote {path} ({model} model); passes fmpy's validation")
 
 
@@ -443,22 +531,24 @@ def build_plant(out_path, model) -> None:
               help="Plant FMU (FMI 2.0 co-simulation).")
 @click.option("--map", "map_path", type=click.Path(dir_okay=False),
               help="TOML map file (see README); default: connect same-named variables.")
-@click.option("--t-end", required=True, type=float, help="Stop time (s).")
-@click.option("--dt", required=True, type=float, help="Communication step (s).")
+@click.option("--t-end", required=True, type=float, callback=_positive, help="Stop time (s).")
+@click.option("--dt", required=True, type=float, callback=_positive,
+              help="Communication step (s).")
 @click.option("--coupling", default="feedthrough", show_default=True,
               type=click.Choice(["feedthrough", "delayed"]),
               help="feedthrough: no delay; delayed: the plant holds the previous sample's command.")
 @click.option("--out", "out_path", default="result.csv", show_default=True,
-              type=click.Path(dir_okay=False))
-def cosim(controller_arg, plant_path, map_path, t_end, dt, coupling, out_path) -> None:
+              type=click.Path(dir_okay=False), callback=_out_file(".csv"))
+@click.option("--allow-uncertified", is_flag=True,
+              help="Fly an in-process design whose certificate does not hold (labelled "
+                   "uncertified in the result).")
+def cosim(controller_arg, plant_path, map_path, t_end, dt, coupling, out_path,
+          allow_uncertified) -> None:
     """Fixed-step co-simulation of the controller with a plant FMU (fmpy)."""
-    from toolbox.cosim import CosimError, cosimulate
+    from toolbox.cosim import cosimulate
 
-    try:
-        res = cosimulate(controller_arg, plant_path, t_end=t_end, dt=dt, cosim_map=map_path,
-                         coupling=coupling)
-    except (CosimError, ValueError, OSError) as exc:
-        _fail(str(exc), code=1)
+    res = cosimulate(controller_arg, plant_path, t_end=t_end, dt=dt, cosim_map=map_path,
+                     coupling=coupling, allow_uncertified=allow_uncertified)
     res.to_csv(out_path)
     if res.meta["unconnected_plant_inputs"]:
         _notice("plant inputs left at their start values: "
@@ -467,13 +557,14 @@ def cosim(controller_arg, plant_path, map_path, t_end, dt, coupling, out_path) -
     tail = f"; V from {V[0]:.3g} to {V[-1]:.3g}" if V is not None else ""
     click.echo(f"wrote {out_path}: {len(res.t)} samples of {len(res.signals)} signals, "
                f"{res.meta['wall_time_s']:.2f} s wall{tail}")
-    bounds = {"phi": np.pi / 6, "theta": np.pi / 6, "psi_dot": 0.9}
-    peaks = {k: float(np.abs(res[k]).max()) for k in bounds}
+    peaks = {k: float(np.abs(res[k]).max()) for k in SECTION7_BOUNDS}
     flags = [f"{k} at {int(res[k].sum())} samples" for k in ("outside_certificate", "saturated")
              if k in res.signals and res[k].any()]
-    click.echo("peaks: " + ", ".join(f"|{k}| = {v:.3f} (bound {bounds[k]:.3f})"
+    click.echo("peaks: " + ", ".join(f"|{k}| = {v:.3f} (bound {SECTION7_BOUNDS[k]:.3f})"
                                      for k, v in peaks.items())
-               + (f"; flags: {', '.join(flags)}" if flags else "; no flags raised"))
+               + (f"; flags: {', '.join(flags)}" if flags else "; no flags raised")
+               + ("" if res.meta.get("certified", True) else
+                  "; the controller flew UNCERTIFIED (its design's certificate does not hold)"))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -60,22 +60,27 @@ from typing import Any
 
 import numpy as np
 
+from fmu_qpid import validate as val
 from fmu_qpid.design import BUILTIN, Design
-from fmu_qpid.slave import STATE_INPUTS, ControllerAdapter
+from fmu_qpid.params import STATE_NAMES
+from fmu_qpid.slave import ControllerAdapter
 
+from .sampling import verify_sample_time
 from .simulate import Result
+from .spec import read_toml
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
-
-STATE_NAMES = tuple(n for n, _ in STATE_INPUTS)
 COUPLINGS = ("feedthrough", "delayed")
+#: The longest run the master accepts (communication steps; every sample is recorded).
+MAX_STEPS = 50_000_000
 
 
 class CosimError(RuntimeError):
-    """The co-simulation cannot start or a component failed during it."""
+    """A component failed during the co-simulation (a result that does not hold: exit 1)."""
+
+
+class CosimSetupError(CosimError, ValueError):
+    """The co-simulation cannot start: a component cannot be opened, or the map does not
+    fit the components (bad input: exit 2)."""
 
 
 # -- the map file ---------------------------------------------------------------
@@ -111,28 +116,18 @@ class CosimMap:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> CosimMap:
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise ValueError(f"map file {path}: {exc}") from None
-        return cls.from_dict(data, where=str(path))
+        """A map file (TOML); InputError naming the file, the table, the key and the value."""
+        return cls.from_dict(read_toml(path, "map file"), where=f"map file {str(path)!r}")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "map") -> CosimMap:
-        allowed = {"to_controller", "to_plant", "plant", "controller", "setpoint"}
-        unknown = sorted(set(data) - allowed)
-        if unknown:
-            raise ValueError(f"{where}: unknown table(s) {unknown}; expected {sorted(allowed)}")
-        plant = dict(data.get("plant", {}))
-        bad = sorted(set(plant) - {"parameters", "start", "inputs"})
-        if bad:
-            raise ValueError(f"{where}: unknown key(s) {bad} in [plant]; "
-                             "expected parameters, start, inputs")
-        ctrl = dict(data.get("controller", {}))
-        bad = sorted(set(ctrl) - {"parameters"})
-        if bad:
-            raise ValueError(f"{where}: unknown key(s) {bad} in [controller]; expected parameters")
+        data = val.table(data, "map", where)
+        val.known_keys(data, ("to_controller", "to_plant", "plant", "controller", "setpoint"),
+                       where)
+        plant = dict(val.table(data.get("plant", {}), "[plant]", where))
+        val.known_keys(plant, ("parameters", "start", "inputs"), f"{where} [plant]")
+        ctrl = dict(val.table(data.get("controller", {}), "[controller]", where))
+        val.known_keys(ctrl, ("parameters",), f"{where} [controller]")
         return cls(
             to_controller=_connections(data.get("to_controller", {}), "to_controller", where),
             to_plant=_connections(data.get("to_plant", {}), "to_plant", where),
@@ -146,46 +141,35 @@ class CosimMap:
 
 
 def _scalars(table: Any, name: str, where: str, real: bool = False) -> dict[str, Any]:
-    """name = value pairs; ``real``: finite numbers only, else also booleans and strings."""
-    if not isinstance(table, Mapping):
-        raise ValueError(f"{where}: [{name}] must be a table of name = value")
+    """name = value pairs; ``real``: finite numbers only, else also Booleans and strings
+    (each value is checked against the variable's FMI type before the first step)."""
+    table = val.table(table, f"[{name}]", where)
     out = {}
     for k, v in table.items():
-        number = isinstance(v, (int, float)) and not isinstance(v, bool)
-        ok = number if real else (number or isinstance(v, (bool, str)))
-        if not ok or (number and not math.isfinite(v)):
-            raise ValueError(f"{where}: {name}.{k} = {v!r}; expected a finite number"
-                             + ("" if real else ", a boolean or a string"))
+        if real or not isinstance(v, (bool, str)):
+            v = val.real(v, f"{name}.{k}", where,
+                         expected="a finite number" + ("" if real else ", a Boolean or a string"))
         out[k] = v
     return out
 
 
 def _connections(table: Any, name: str, where: str) -> tuple[Connection, ...]:
-    if not isinstance(table, Mapping):
-        raise ValueError(f"{where}: [{name}] must be a table of target = source")
+    table = val.table(table, f"[{name}]", where)
     out = []
     for target, spec in table.items():
         if isinstance(spec, str):
             spec = {"from": spec}
-        if not isinstance(spec, Mapping) or "from" not in spec:
-            raise ValueError(f"{where}: {name}.{target} = {spec!r}; expected a source name or "
-                             "{ from = NAME, scale = .., offset = .., sign = +1|-1 }")
-        bad = sorted(set(spec) - {"from", "scale", "offset", "sign"})
-        if bad:
-            raise ValueError(f"{where}: {name}.{target} has unknown key(s) {bad}; "
-                             "expected from, scale, offset, sign")
-        vals = {}
-        for key in ("scale", "offset", "sign"):
-            if key in spec:
-                v = spec[key]
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                    raise ValueError(f"{where}: {name}.{target}.{key} = {v!r}; expected a number")
-                vals[key] = float(v)
+        if not isinstance(spec, Mapping) or not isinstance(spec.get("from"), str):
+            raise val.fail(where, f"{name}.{target}", spec, "a source name or { from = NAME, "
+                           "scale = .., offset = .., sign = +1|-1 }")
+        val.known_keys(spec, ("from", "scale", "offset", "sign"), f"{where} {name}.{target}")
+        vals = {key: val.real(spec[key], f"{name}.{target}.{key}", where)
+                for key in ("scale", "offset", "sign") if key in spec}
         if vals.get("sign", 1.0) not in (1.0, -1.0):
-            raise ValueError(f"{where}: {name}.{target}.sign = {vals['sign']}; expected +1 or -1")
+            raise val.fail(where, f"{name}.{target}.sign", spec["sign"], "+1 or -1")
         if vals.get("scale", 1.0) == 0.0:
-            raise ValueError(f"{where}: {name}.{target}.scale = 0; a connection needs a scale != 0")
-        out.append(Connection(str(spec["from"]), str(target), **vals))
+            raise val.fail(where, f"{name}.{target}.scale", spec["scale"], "a scale != 0")
+        out.append(Connection(spec["from"], str(target), **vals))
     return tuple(out)
 
 
@@ -272,13 +256,17 @@ class FMUComponent(Component):
 
         self.path = Path(path)
         if not self.path.is_file():
-            raise CosimError(f"{instance_name}: no FMU at {self.path}")
-        md = read_model_description(str(self.path))
+            raise CosimSetupError(f"{instance_name}: no FMU at {str(self.path)!r}")
+        try:
+            md = read_model_description(str(self.path))
+        except Exception as exc:  # noqa: BLE001 - not a zip, no or broken modelDescription.xml
+            raise CosimSetupError(f"{instance_name}: {str(self.path)!r} is not a readable FMU "
+                                  f"({type(exc).__name__}: {exc})") from None
         if md.fmiVersion != "2.0" or md.coSimulation is None:
-            raise CosimError(f"{self.path.name}: expected an FMI 2.0 co-simulation FMU, found "
-                             f"FMI {md.fmiVersion} without co-simulation"
-                             if md.coSimulation is None else
-                             f"{self.path.name}: expected FMI 2.0, found FMI {md.fmiVersion}")
+            raise CosimSetupError(
+                f"{self.path.name}: expected an FMI 2.0 co-simulation FMU, found "
+                f"FMI {md.fmiVersion} without co-simulation" if md.coSimulation is None else
+                f"{self.path.name}: expected FMI 2.0, found FMI {md.fmiVersion}")
         self.md = md
         self.variables = {v.name: Var(v.name, v.causality, v.type, v.unit or v.declaredType and
                                       getattr(v.declaredType, "unit", None))
@@ -296,8 +284,13 @@ class FMUComponent(Component):
                                  instanceName=instance_name)
             self._callbacks = _callbacks_for(self.messages)
             self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
-        except BaseException:
+        except BaseException as exc:
             shutil.rmtree(self._unzip, ignore_errors=True)
+            if isinstance(exc, Exception):
+                logged = "; ".join(m for m in self.messages[-5:] if m)
+                raise CosimSetupError(f"{instance_name} ({self.path.name}) cannot be "
+                                      f"instantiated: {exc}" + (f" — {logged}" if logged else "")
+                                      ) from None
             raise
         self._alive = True
 
@@ -442,20 +435,23 @@ class AdapterComponent(Component):
 
     kind = "in-process"
 
-    def __init__(self, design: Design | str | Path, instance_name: str = "controller") -> None:
-        self.adapter = ControllerAdapter(design)
+    def __init__(self, design: Design | str | Path, instance_name: str = "controller", *,
+                 allow_uncertified: bool = False) -> None:
+        self.adapter = ControllerAdapter(design, allow_uncertified=allow_uncertified)
+        verify_sample_time(self.adapter.design)     # (scipy is at hand here)
         self.instance_name = instance_name
         self.variables = {v.name: Var(v.name, v.causality, v.type, v.unit)
                           for v in self.adapter.variables}
 
     def setup(self, start_time: float, parameters: Mapping[str, Any],
               stop_time: float | None = None) -> None:
-        self.adapter.setup(start_time)
-        self.set_many(parameters)
         try:
+            self.adapter.setup(start_time)
+            self.set_many(parameters)
+            self.adapter.enter_initialization()
             self.adapter.exit_initialization()
         except ValueError as exc:
-            raise CosimError(f"controller parameters: {exc}") from None
+            raise CosimSetupError(f"controller: {exc}") from None
 
     def set_many(self, values: Mapping[str, Any]) -> None:
         for n, v in values.items():
@@ -500,20 +496,21 @@ class AdapterComponent(Component):
         pass
 
 
-def open_controller(spec: str | Path | Design) -> Component:
-    """An FMU path (``*.fmu``), a built-in design name or a design JSON."""
+def open_controller(spec: str | Path | Design, allow_uncertified: bool = False) -> Component:
+    """An FMU path (``*.fmu``), a built-in design name or a design JSON (in-process;
+    ``allow_uncertified`` flies a design whose certificate does not hold)."""
     if isinstance(spec, Design):
-        return AdapterComponent(spec)
+        return AdapterComponent(spec, allow_uncertified=allow_uncertified)
     s = str(spec)
     if s.endswith(".fmu"):
         return FMUComponent(s, "controller")
     if s in BUILTIN or s.endswith(".json"):
         try:
-            return AdapterComponent(s)
-        except (OSError, ValueError) as exc:
-            raise CosimError(f"--controller {s!r}: {exc}") from None
-    raise CosimError(f"--controller {s!r}: expected a .fmu, a design .json or a built-in "
-                     f"design ({', '.join(BUILTIN)})")
+            return AdapterComponent(s, allow_uncertified=allow_uncertified)
+        except ValueError as exc:
+            raise CosimSetupError(f"--controller {s!r}: {exc}") from None
+    raise CosimSetupError(f"--controller {s!r}: expected a .fmu, a design .json or a built-in "
+                          f"design ({', '.join(BUILTIN)})")
 
 
 # -- checking the wiring ------------------------------------------------------------
@@ -573,12 +570,15 @@ def check_wiring(m: CosimMap, plant: Component, controller: Component) -> list[s
         need(plant, name, ("input",), "plant", "constant input")
         if name in {c.target for c in m.to_plant}:
             problems.append(f"plant input {name!r} is both connected and set constant")
-    for table, what in ((m.plant_parameters, "plant.parameters"), (m.plant_start, "plant.start"),
-                        (m.plant_inputs, "plant.inputs")):
+    for table, what, comp, role in (
+            (m.plant_parameters, "plant.parameters", plant, "plant"),
+            (m.plant_start, "plant.start", plant, "plant"),
+            (m.plant_inputs, "plant.inputs", plant, "plant"),
+            (m.controller_parameters, "controller.parameters", controller, "controller")):
         for name, value in table.items():
-            v = plant.variables.get(name)
+            v = comp.variables.get(name)
             if v is not None and not _fits(v.type, value):
-                problems.append(f"{what}.{name} = {value!r} does not fit the plant's {v.type} "
+                problems.append(f"{what}.{name} = {value!r} does not fit the {role}'s {v.type} "
                                 f"variable {name!r}")
     for name in m.controller_parameters:
         need(controller, name, ("parameter",), "controller", "parameter")
@@ -601,23 +601,27 @@ def check_wiring(m: CosimMap, plant: Component, controller: Component) -> list[s
 
 
 def _fits(kind: str, value: Any) -> bool:
-    """Whether a map value can be set into an FMI variable of type ``kind``."""
+    """Whether a map value can be set into an FMI variable of type ``kind`` as it is
+    (no coercion: a Boolean needs true or false, a Real a number, a String a string)."""
     if kind == "String":
         return isinstance(value, str)
-    if isinstance(value, str):
-        return False
     if kind == "Boolean":
-        return isinstance(value, bool) or value in (0, 1)
+        return isinstance(value, bool)
     if kind in ("Integer", "Enumeration"):
-        return not isinstance(value, bool) and float(value).is_integer()
-    return not isinstance(value, bool) or kind != "Real"
+        return val.is_number(value) and float(value).is_integer()
+    return val.is_number(value)
 
 
 # -- the master -----------------------------------------------------------------------
 def cosimulate(controller: str | Path | Design | Component, plant: str | Path | Component, *,
                t_end: float, dt: float, cosim_map: CosimMap | str | Path | None = None,
-               t_start: float = 0.0, coupling: str = "feedthrough") -> Result:
+               t_start: float = 0.0, coupling: str = "feedthrough",
+               allow_uncertified: bool = False) -> Result:
     """Fixed-step co-simulation of a controller and a plant (timing in the module doc).
+
+    ``allow_uncertified`` flies an in-process design whose certificate does not
+    hold (an FMU decides that when it is built); ``meta["certified"]`` says
+    which it was.
 
     Returns a :class:`toolbox.simulate.Result` sampled at the communication
     points: the 12 states as the controller received them (canonical names),
@@ -625,19 +629,23 @@ def cosimulate(controller: str | Path | Design | Component, plant: str | Path | 
     name is taken). Raises :class:`CosimError` before the first step when the
     wiring is wrong, and with the time and status when a component fails.
     """
-    if coupling not in COUPLINGS:
-        raise ValueError(f"coupling = {coupling!r}; expected one of {COUPLINGS}")
-    if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt = {dt!r}; expected a communication step > 0")
-    if not (math.isfinite(t_end) and t_end > t_start):
-        raise ValueError(f"t_end = {t_end!r}; expected a time after t_start = {t_start}")
+    where = "cosimulate"
+    val.text(coupling, "coupling", where, choices=COUPLINGS)
+    dt = val.positive(dt, "dt", where)
+    t_start = val.real(t_start, "t_start", where)
+    t_end = val.real(t_end, "t_end", where, lo=t_start, lo_open=True,
+                     expected=f"a finite time after t_start = {t_start:g}")
     n = int(round((t_end - t_start) / dt))
-    if abs(n * dt - (t_end - t_start)) > 1e-9 * max(1.0, t_end):
-        raise ValueError(f"t_end - t_start = {t_end - t_start} is not a whole number of "
-                         f"steps dt = {dt}")
+    if abs(n * dt - (t_end - t_start)) > 1e-9 * max(1.0, abs(t_end)):
+        raise val.InputError(f"{where}: t_end - t_start = {t_end - t_start:g} s is not a whole "
+                             f"number of steps dt = {dt:g} s")
+    if n > MAX_STEPS:
+        raise val.InputError(f"{where}: (t_end - t_start)/dt = {n} steps; expected at most "
+                             f"{MAX_STEPS} (the result is kept in memory)")
     owned = []
     try:
-        ctrl = controller if isinstance(controller, Component) else open_controller(controller)
+        ctrl = (controller if isinstance(controller, Component)
+                else open_controller(controller, allow_uncertified))
         if ctrl is not controller:
             owned.append(ctrl)
         plnt = plant if isinstance(plant, Component) else FMUComponent(plant, "plant")
@@ -649,12 +657,8 @@ def cosimulate(controller: str | Path | Design | Component, plant: str | Path | 
             m = default_map(plnt, ctrl, CosimMap.from_toml(cosim_map))
         problems = check_wiring(m, plnt, ctrl)
         if problems:
-            raise CosimError(f"the co-simulation cannot start ({m.source}):\n  - "
-                             + "\n  - ".join(problems))
-        safe = ctrl.get_many(["safe_dt"])["safe_dt"] if "safe_dt" in ctrl.variables else 0.0
-        if safe > 0 and dt > safe * (1 + 1e-9):
-            raise CosimError(f"dt = {dt:.6g} s exceeds the controller's safe sample time "
-                             f"{safe:.6g} s; the controller refuses it (choose dt <= {safe:.6g})")
+            raise CosimSetupError(f"the co-simulation cannot start ({m.source}):\n  - "
+                                  + "\n  - ".join(problems))
         return _run(m, ctrl, plnt, t_start, dt, n, coupling)
     finally:
         for comp in owned:
@@ -677,6 +681,12 @@ def _run(m: CosimMap, ctrl: Component, plant: Component, t0: float, dt: float, n
     unconnected = [p for p in plant.names("input") if p not in driven]
     plant.setup(t0, {**m.plant_start, **m.plant_parameters, **m.plant_inputs}, t0 + n * dt)
     ctrl.setup(t0, dict(m.controller_parameters), t0 + n * dt)
+    if "safe_dt" in ctrl.variables:     # the configuration's own, known after initialisation
+        safe = ctrl.get_many(["safe_dt"])["safe_dt"]
+        if dt > safe * (1 + 1e-9):
+            raise CosimSetupError(
+                f"dt = {dt:.6g} s exceeds the controller's safe sample time {safe:.6g} s for "
+                f"the parameters in force; the controller refuses it (choose dt <= {safe:.6g})")
     if m.setpoint:
         ctrl.set_many(dict(m.setpoint))
 
@@ -720,7 +730,8 @@ def _run(m: CosimMap, ctrl: Component, plant: Component, t0: float, dt: float, n
     rows = np.array(rows, dtype=float)
     t = t0 + dt * np.arange(n + 1)
     signals = {name: rows[:, i] for i, name in enumerate(names_c + names_p)}
-    meta = {"mode": "cosim", "dt": dt, "coupling": coupling,
+    certified = bool(signals["certified"][0]) if "certified" in signals else None
+    meta = {"mode": "cosim", "dt": dt, "coupling": coupling, "certified": certified,
             "controller": getattr(ctrl, "path", None) and str(ctrl.path) or ctrl.kind,
             "plant": str(getattr(plant, "path", plant.kind)), "map": m.source,
             "unconnected_plant_inputs": unconnected,

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from fmu_qpid.certificate import CERTIFY_MARGIN, Block
+from fmu_qpid.validate import InputError
 from fmu_qpid.params import STATE_NAMES, DesignSpec
 
 from fmu_qpid.embedding import vertices
@@ -117,6 +118,10 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
     t0 = time.perf_counter()
     solver_opts = solver_options(solver, solver_opts)
     d0 = make_data(1.0)
+    if gamma == "max" and d0.w is None:
+        raise InputError('gamma = "max" needs the initial-condition block (f) (an initial '
+                         "state sigma0 / x0): without it the LMIs are scale-free and gamma "
+                         "is unbounded; give sigma0, or a number for gamma")
     if scale is None:
         scale = reference_scale(d0.A_list[0], d0.B)
 
