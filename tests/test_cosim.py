@@ -116,7 +116,7 @@ def test_wiring_errors_fail_before_the_first_step_and_list_what_exists(fmus, tmp
         CosimMap.from_dict({"to_plant": {"u1": {"from": "u1", "sign": 2}}})
     with pytest.raises(ValueError, match="unknown key.*'gain'"):
         CosimMap.from_dict({"to_plant": {"u1": {"from": "u1", "gain": 2}}})
-    with pytest.raises(ValueError, match="unknown table"):
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['connections'\]"):
         CosimMap.from_dict({"connections": {}})
     with pytest.raises(CosimError, match="parameter 'mass' does not exist"):
         cosimulate("paper-sat", fmus["foreign"], t_end=0.01, dt=DT,
@@ -124,7 +124,7 @@ def test_wiring_errors_fail_before_the_first_step_and_list_what_exists(fmus, tmp
     with pytest.raises(CosimError, match="'heavy' does not fit the plant's Real variable 'mass'"):
         cosimulate("paper-sat", fmus["plant"], t_end=0.01, dt=DT,
                    cosim_map=CosimMap.from_dict({"plant": {"parameters": {"mass": "heavy"}}}))
-    with pytest.raises(ValueError, match="d_a_z = 'x'; expected a finite number$"):
+    with pytest.raises(ValueError, match="^map: plant.inputs.d_a_z = 'x': expected a finite number$"):
         CosimMap.from_dict({"plant": {"inputs": {"d_a_z": "x"}}})
 
 
