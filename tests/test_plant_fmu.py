@@ -320,6 +320,66 @@ def test_nan_input_is_an_error_and_the_host_survives(fmus, capsys):
     assert "parameter mass = nan is not finite" in capsys.readouterr().out
 
 
+def test_parameters_outside_their_modelica_bounds_are_refused(fmus, capsys):
+    """mass(min=1e-3, max=1e4): -1, 0 and 1e308 kg are refused by setReal (the value in force
+    stays), and the model description declares the range."""
+    path, unzip = fmus["paper"]
+    md = read_model_description(str(path))
+    mass = next(v for v in md.modelVariables if v.name == "mass")
+    assert (float(mass.min), float(mass.max)) == (1e-3, 1e4)
+    s = Slave(path, unzip)
+    for bad in (-1.0, 0.0, 1e308):
+        with pytest.raises(FMICallException) as exc:
+            s.set(["mass"], [bad])
+        assert exc.value.status == 3
+    assert s.get(["mass"])[0] == P.mass
+    s.init(sigma_starts(SIGMA0))                  # the valid value in force initialises
+    s.free()
+    assert "mass = -1; expected a value in [0.001, 10000] (the value in force stays 1.07)" in (
+        capsys.readouterr().out)
+
+
+@pytest.mark.parametrize("max_step, h", [(1e-300, DT), (1e-9, 0.1), (1e-3, 1e10)])
+def test_a_step_of_too_many_rk4_substeps_is_refused(fmus, capsys, max_step, h):
+    """ceil(h / rk4_max_step) beyond 1e7 substeps: refused at once with the numbers, not run
+    for hours (or, below ~1e-290, miscounted as one step by an overflowing cast)."""
+    path, unzip = fmus["paper"]
+    s = Slave(path, unzip)
+    if max_step < plant_fmu.MIN_MAX_STEP:
+        with pytest.raises(FMICallException):
+            s.set(["rk4_max_step"], [max_step])
+        s.init(sigma_starts(SIGMA0))
+        assert s.get(["rk4_max_step"])[0] == 1e-3       # the default stays in force
+        s.free()
+        return
+    s.set(["rk4_max_step"], [max_step])
+    s.init(sigma_starts(SIGMA0))
+    before = s.get(STATE_NAMES)
+    with pytest.raises(FMICallException) as exc:
+        s.fmu.doStep(0.0, h)
+    assert exc.value.status == 3
+    np.testing.assert_array_equal(s.get(STATE_NAMES), before)
+    s.free()
+    assert "RK4 steps of at most" in capsys.readouterr().out
+
+
+def test_do_step_at_the_wrong_time_and_garbage_states_are_refused(fmus, capsys):
+    path, unzip = fmus["paper"]
+    s = Slave(path, unzip)
+    s.init(sigma_starts(SIGMA0))
+    s.fmu.doStep(0.0, DT)
+    with pytest.raises(FMICallException):
+        s.fmu.doStep(7.0, DT)                 # the plant is at t = DT
+    assert "but the plant is at t = 0.01" in capsys.readouterr().out
+    blob = bytearray(s.fmu.serializeFMUstate(s.fmu.getFMUstate()))
+    blob[-40:] = b"\xff" * 40                  # a valid header, a NaN body
+    with pytest.raises(FMICallException):
+        s.fmu.deSerializeFMUstate(bytes(blob))
+    assert "the bytes hold no valid state" in capsys.readouterr().out
+    s.fmu.doStep(DT, DT)                      # still usable
+    s.free()
+
+
 def test_two_instances_and_two_fmus_in_one_process(fmus):
     (pp, pu), (rp, ru) = fmus["paper"], fmus["rigid_body"]
     a, b, c = Slave(pp, pu, "a"), Slave(pp, pu, "b"), Slave(rp, ru, "c")

@@ -176,10 +176,14 @@ def _connections(table: Any, name: str, where: str) -> tuple[Connection, ...]:
 # -- components -------------------------------------------------------------------
 @dataclass(frozen=True)
 class Var:
+    """A variable of a component: FMI causality and type, unit and declared min/max."""
+
     name: str
     causality: str
     type: str
     unit: str | None = None
+    min: float | None = None
+    max: float | None = None
 
 
 class Component:
@@ -268,8 +272,12 @@ class FMUComponent(Component):
                 f"FMI {md.fmiVersion} without co-simulation" if md.coSimulation is None else
                 f"{self.path.name}: expected FMI 2.0, found FMI {md.fmiVersion}")
         self.md = md
+        def bound(v, key):
+            b = getattr(v, key, None)
+            return None if b in (None, "") else float(b)
         self.variables = {v.name: Var(v.name, v.causality, v.type, v.unit or v.declaredType and
-                                      getattr(v.declaredType, "unit", None))
+                                      getattr(v.declaredType, "unit", None),
+                                      bound(v, "min"), bound(v, "max"))
                           for v in md.modelVariables}
         self._vr = {v.name: v.valueReference for v in md.modelVariables}
         self.messages: list[str] = []
@@ -580,6 +588,10 @@ def check_wiring(m: CosimMap, plant: Component, controller: Component) -> list[s
             if v is not None and not _fits(v.type, value):
                 problems.append(f"{what}.{name} = {value!r} does not fit the {role}'s {v.type} "
                                 f"variable {name!r}")
+            elif v is not None and val.is_number(value) and not (
+                    (v.min is None or value >= v.min) and (v.max is None or value <= v.max)):
+                problems.append(f"{what}.{name} = {value!r} lies outside the {role}'s declared "
+                                f"range [{v.min}, {v.max}] of {name!r}")
     for name in m.controller_parameters:
         need(controller, name, ("parameter",), "controller", "parameter")
     refs = {"x_ref", "y_ref", "z_ref", "psi_ref"}

@@ -71,6 +71,10 @@ PLANT_MODELS: Mapping[str, str] = {
 
 #: Name of the FMU parameter bounding the internal RK4 step, s.
 MAX_STEP_NAME = "rk4_max_step"
+#: Its smallest admissible value (s), and the most RK4 steps one fmi2DoStep may take:
+#: beyond them a step is refused rather than run for hours (or miscounted).
+MIN_MAX_STEP = 1e-9
+MAX_SUBSTEPS = 1e7
 
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 
@@ -123,12 +127,15 @@ def modelica_path() -> Path:
 
 @dataclass(frozen=True)
 class PlantVariable:
-    """A model variable: Modelica name, unit, description (comment) and start value."""
+    """A model variable: Modelica name, unit, description (comment), start value and the
+    Modelica min/max bounds (None where not declared)."""
 
     name: str
     unit: str | None = None
     description: str = ""
     start: float | None = None
+    min: float | None = None
+    max: float | None = None
 
 
 @dataclass
@@ -295,7 +302,14 @@ def translate_modelica(class_name: str, source: str | os.PathLike | None = None)
         s = symbols.get(name)
         unit = getattr(getattr(s, "unit", None), "value", None)
         comment = (getattr(s, "comment", "") or "").strip()
-        return PlantVariable(name, unit or None, comment, start)
+        bounds = [getattr(getattr(s, key, None), "value", None) for key in ("min", "max")]
+        lo, hi = (None if b is None or isinstance(b, str) else _float(b) for b in bounds)
+        lo = None if lo is None or math.isinf(lo) else lo
+        hi = None if hi is None or math.isinf(hi) else hi
+        if start is not None and not ((lo is None or start >= lo) and (hi is None or start <= hi)):
+            raise ValueError(f"{class_name}: {name} = {start!r} lies outside its min/max "
+                             f"[{lo}, {hi}]")
+        return PlantVariable(name, unit or None, comment, start, lo, hi)
 
     def public(name: str) -> bool:
         s = symbols.get(name)
@@ -448,6 +462,8 @@ class _FmuVar:
     unit: str | None
     description: str
     start: float | None
+    min: float | None = None
+    max: float | None = None
 
 
 def _model_description(model: PlantModel, fmu_vars: list[_FmuVar], identifier: str, guid: str,
@@ -488,6 +504,8 @@ def _model_description(model: PlantModel, fmu_vars: list[_FmuVar], identifier: s
         head = (f"    <ScalarVariable name={quoteattr(v.name)} valueReference=\"{vr}\""
                 + (f" description={quoteattr(v.description)}" if v.description else ""))
         unit = f" unit={quoteattr(v.unit)}" if v.unit else ""
+        unit += (f' min="{v.min!r}"' if v.min is not None else "") + (
+            f' max="{v.max!r}"' if v.max is not None else "")
         if v.causality == "input":
             lines.append(head + ' causality="input" variability="continuous">')
             lines.append(f'      <Real{unit} start="{v.start!r}"/>')
@@ -557,6 +575,17 @@ $var_names
 static const double VAR_START[NR] = {
 $var_starts
 };
+
+/* Modelica min/max (+-INFINITY where none is declared): checked by fmi2SetReal */
+static const double VAR_MIN[NR] = {
+$var_mins
+};
+
+static const double VAR_MAX[NR] = {
+$var_maxs
+};
+
+#define MAX_SUBSTEPS $max_substeps
 
 enum { MODE_INSTANTIATED, MODE_INIT, MODE_STEP, MODE_TERMINATED };
 
@@ -632,15 +661,20 @@ static int first_nonfinite(const Plant *p, int from, int to) {
     return -1;
 }
 
+static int in_range(int i, double v) { return v >= VAR_MIN[i] && v <= VAR_MAX[i]; }
+
 static fmi2Status check_parameters(Plant *p, const char *where) {
     int i = first_nonfinite(p, VR_P, NR);
     if (i >= 0) {
         LOG(p, fmi2Error, "%s: parameter %s = %g is not finite", where, VAR_NAME[i], p->s.r[i]);
         return fmi2Error;
     }
-    if (!(p->s.r[VR_STEP] > 0)) {
-        LOG(p, fmi2Error, "%s: rk4_max_step = %g; expected > 0", where, p->s.r[VR_STEP]);
-        return fmi2Error;
+    for (i = VR_P; i < NR; i++) {
+        if (!in_range(i, p->s.r[i])) {
+            LOG(p, fmi2Error, "%s: parameter %s = %g; expected a value in [%g, %g]", where,
+                VAR_NAME[i], p->s.r[i], VAR_MIN[i], VAR_MAX[i]);
+            return fmi2Error;
+        }
     }
     return fmi2OK;
 }
@@ -819,6 +853,12 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
                 "fmi2ExitInitializationMode (or after fmi2Reset)", VAR_NAME[r]);
             return fmi2Error;
         }
+        if (isfinite(value[i]) && !in_range((int)r, value[i])) {
+            LOG(p, fmi2Error, "fmi2SetReal: %s = %g; expected a value in [%g, %g] (the value in "
+                "force stays %g)", VAR_NAME[r], value[i], VAR_MIN[r], VAR_MAX[r], p->s.r[r]);
+            status = fmi2Error;
+            continue;
+        }
         /* stored even if non-finite, so that no later step runs on a stale value */
         p->s.r[r] = value[i];
         p->s.outputs_valid = 0;
@@ -915,11 +955,25 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
         LOG(p, fmi2Error, "fmi2DeSerializeFMUstate: the bytes are not a state of this FMU");
         return fmi2Error;
     }
-    if (!*FMUstate) {
-        *FMUstate = calloc(1, sizeof(PlantState));
-        if (!*FMUstate) return fmi2Error;
+    {
+        PlantState st;
+        int i, ok;
+        memcpy(&st, serializedState + sizeof head, sizeof st);
+        ok = st.mode >= MODE_INSTANTIATED && st.mode <= MODE_TERMINATED && isfinite(st.time)
+             && (st.outputs_valid == 0 || st.outputs_valid == 1);
+        for (i = 0; ok && i < NX; i++) ok = isfinite(st.x[i]);
+        for (i = VR_P; ok && i < NR; i++) ok = isfinite(st.r[i]) && in_range(i, st.r[i]);
+        if (!ok) {
+            LOG(p, fmi2Error, "fmi2DeSerializeFMUstate: the bytes hold no valid state of this FMU "
+                "(a mode, time, state or parameter out of range)");
+            return fmi2Error;
+        }
+        if (!*FMUstate) {
+            *FMUstate = calloc(1, sizeof(PlantState));
+            if (!*FMUstate) return fmi2Error;
+        }
+        memcpy(*FMUstate, &st, sizeof st);
     }
-    memcpy(*FMUstate, serializedState + sizeof head, sizeof(PlantState));
     return fmi2OK;
 }
 
@@ -954,7 +1008,7 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
-    double h = communicationStepSize, dt, x_before[NX];
+    double h = communicationStepSize, dt, nd, x_before[NX];
     long long n, k;
     int i;
     CHECK_INSTANCE(c, "fmi2DoStep")
@@ -975,9 +1029,20 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
         return fmi2Error;
     }
     if (check_parameters(p, "fmi2DoStep") != fmi2OK) return fmi2Error;
+    if (fabs(currentCommunicationPoint - p->s.time) > 1e-9 * fmax(1.0, fabs(p->s.time))) {
+        LOG(p, fmi2Error, "fmi2DoStep at t = %.17g, but the plant is at t = %.17g; the step is "
+            "not taken (restore a saved FMU state to go back)", currentCommunicationPoint, p->s.time);
+        return fmi2Error;
+    }
     /* the 1e-12 keeps h = 10 * rk4_max_step from rounding up to 11 steps */
-    n = (long long)ceil(h / p->s.r[VR_STEP] * (1.0 - 1e-12));
-    if (n < 1) n = 1;
+    nd = ceil(h / p->s.r[VR_STEP] * (1.0 - 1e-12));
+    if (!(nd <= MAX_SUBSTEPS)) {
+        LOG(p, fmi2Error, "fmi2DoStep at t = %g: the step %g s needs %g RK4 steps of at most "
+            "rk4_max_step = %g s; at most %g are taken in one call - raise rk4_max_step or shorten "
+            "the step", currentCommunicationPoint, h, nd, p->s.r[VR_STEP], MAX_SUBSTEPS);
+        return fmi2Error;
+    }
+    n = nd < 1.0 ? 1 : (long long)nd;
     dt = h / (double)n;
     memcpy(x_before, p->s.x, sizeof x_before);
     if (h > 0) {
@@ -1159,13 +1224,15 @@ def build_plant_fmu(out_path: str | os.PathLike, model: str = "paper", *,
     plant = translate_modelica(class_name, source)
 
     # the FMU's variables, in value-reference order
-    fmu_vars = ([_FmuVar(v.name, v.name, "input", v.unit, v.description, v.start) for v in plant.inputs]
+    fmu_vars = ([_FmuVar(v.name, v.name, "input", v.unit, v.description, v.start, v.min, v.max)
+                 for v in plant.inputs]
                 + [_FmuVar(v.name, v.name, "output", v.unit, v.description, None) for v in plant.outputs]
-                + [_FmuVar(v.name, v.name, "parameter", v.unit, v.description, v.start)
-                   for v in plant.parameters]
+                + [_FmuVar(v.name, v.name, "parameter", v.unit, v.description, v.start, v.min,
+                           v.max) for v in plant.parameters]
                 + [_FmuVar(MAX_STEP_NAME, MAX_STEP_NAME, "parameter", "s",
                            "Longest internal RK4 step; each communication step of length h is "
-                           "split into ceil(h/rk4_max_step) equal steps", float(max_step))])
+                           f"split into ceil(h/rk4_max_step) equal steps (at most "
+                           f"{MAX_SUBSTEPS:.0e})", float(max_step), MIN_MAX_STEP)])
     names = [v.source for v in fmu_vars]
     if len(set(names)) != len(names):
         raise ValueError(f"{class_name} already has a variable named {MAX_STEP_NAME!r}")
@@ -1182,8 +1249,14 @@ def build_plant_fmu(out_path: str | os.PathLike, model: str = "paper", *,
     if bad:
         raise ValueError(f"rename: {bad} are not variables of {class_name}; expected some of {names}")
     fmu_vars = [_FmuVar(rename.get(v.source, v.source), v.source, v.causality, v.unit, v.description,
-                        float(parameters.get(v.source, v.start)) if v.start is not None else None)
+                        float(parameters.get(v.source, v.start)) if v.start is not None else None,
+                        v.min, v.max)
                 for v in fmu_vars]
+    for v in fmu_vars:
+        if v.start is not None and not ((v.min is None or v.start >= v.min)
+                                        and (v.max is None or v.start <= v.max)):
+            raise ValueError(f"parameters[{v.source!r}] = {v.start!r} lies outside its "
+                             f"min/max [{v.min}, {v.max}]")
     new_names = [v.name for v in fmu_vars]
     dup = sorted({n for n in new_names if new_names.count(n) > 1})
     if dup or any(not n or not n.isprintable() for n in new_names):
@@ -1231,6 +1304,11 @@ def build_plant_fmu(out_path: str | os.PathLike, model: str = "paper", *,
                 sz_arg=sizes["arg"], sz_res=sizes["res"], sz_iw=sizes["iw"], sz_w=sizes["w"],
                 fn_rhs=cfuns[0].name(), fn_out=cfuns[1].name(), fn_init=cfuns[2].name(),
                 var_names=",\n".join(f"    {_c_string(v.name)}" for v in fmu_vars),
+                var_mins=",\n".join(f"    {_c_double(v.min if v.min is not None else -math.inf)}"
+                                    for v in fmu_vars),
+                var_maxs=",\n".join(f"    {_c_double(v.max if v.max is not None else math.inf)}"
+                                    for v in fmu_vars),
+                max_substeps=_c_double(MAX_SUBSTEPS),
                 var_starts=",\n".join(f"    {_c_double(v.start if v.start is not None else 0.0)}"
                                       for v in fmu_vars))
 
