@@ -28,8 +28,9 @@ from scipy.integrate import solve_ivp
 from fmu_qpid.controller import Command, ControllerState, ImplicitPID
 from fmu_qpid.coordinates import from_zeta_frame, sigma_to_zeta, transform
 from fmu_qpid.design import SampleTimeError
-from fmu_qpid.dynamics import rhs as plant_rhs, thrust_from_ubar
-from fmu_qpid.params import STATE_NAMES
+from fmu_qpid import validate as val
+from fmu_qpid.dynamics import MODELS as PLANT_MODELS, rhs as plant_rhs, thrust_from_ubar
+from fmu_qpid.params import INPUT_NAMES, STATE_NAMES
 
 from .sampling import verify_sample_time
 
@@ -48,10 +49,8 @@ class Perturbation:
     vector: tuple[float, ...] = tuple(F_VECTOR)
 
     def __post_init__(self) -> None:
-        if self.kind not in ("f1", "f2"):
-            raise ValueError(f"perturbation kind = {self.kind!r}; expected 'f1' or 'f2'")
-        if len(self.vector) != 12:
-            raise ValueError(f"perturbation vector has {len(self.vector)} entries; expected 12")
+        val.text(self.kind, "kind", "Perturbation", choices=("f1", "f2"))
+        object.__setattr__(self, "vector", val.vector(self.vector, "vector", "Perturbation", 12))
 
     def __call__(self, t: float, zeta: np.ndarray) -> np.ndarray:
         f = np.asarray(self.vector)
@@ -66,8 +65,8 @@ class Actuator:
     tau: float = 0.01
 
     def __post_init__(self) -> None:
-        if not (self.eps > 0 and self.tau > 0):
-            raise ValueError(f"actuator eps = {self.eps}, tau = {self.tau}; expected both > 0")
+        object.__setattr__(self, "eps", val.positive(self.eps, "eps", "Actuator"))
+        object.__setattr__(self, "tau", val.positive(self.tau, "tau", "Actuator"))
 
 
 @dataclass
@@ -229,7 +228,8 @@ def simulate_continuous(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float
                         model: str = "paper", method: str | None = None,
                         rtol: float = 1e-6, atol: float = 1e-9,
                         output_dt: float = 1e-3,
-                        progress: Callable[[float], None] | None = None) -> Result:
+                        progress: Callable[[float], None] | None = None,
+                        max_rhs: int = 5_000_000) -> Result:
     """Simulate the closed loop in continuous time (Section 7).
 
     Parameters
@@ -241,15 +241,18 @@ def simulate_continuous(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float
     perturbation : f1 / f2 of Eq. (49)-(50), or None.
     actuator : the delayed first-order actuator of Eq. (51), or None.
     model : "paper" (Eq. 17) or "rigid_body".
-    method : scipy integrator (default Radau; LSODA with the actuator).
+    method : scipy integrator (default LSODA, which switches between Adams and BDF).
     output_dt : spacing of the recorded signals, s.
+    max_rhs : the most right-hand-side evaluations before the run is stopped with
+        RuntimeError (an adaptive integrator can crawl near settling, where the
+        loop is not Lipschitz; see NOTES.md).
     """
-    sigma0 = np.asarray(sigma0, dtype=float)
-    if sigma0.shape != (12,) or not np.all(np.isfinite(sigma0)):
-        raise ValueError(f"sigma0 = {sigma0!r}; expected 12 finite numbers")
-    if not (math.isfinite(t_end) and t_end > 0):
-        raise ValueError(f"t_end = {t_end!r}; expected a time > 0")
-    d = np.zeros(4) if d is None else np.asarray(d, dtype=float)
+    w = "simulate_continuous"
+    sigma0, d = _run_arguments(w, ctrl, sigma0, d, model)
+    t_end = val.positive(t_end, "t_end", w)
+    output_dt = val.positive(output_dt, "output_dt", w)
+    rtol, atol = val.positive(rtol, "rtol", w), val.positive(atol, "atol", w)
+    max_rhs = val.integer(max_rhs, "max_rhs", w, lo=1)
     params = ctrl.params
     warm = {"now": None, "delayed": None}
     t_eval = np.arange(0.0, t_end + 0.5 * output_dt, output_dt)
@@ -257,7 +260,14 @@ def simulate_continuous(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float
 
     plant = make_plant(params, model, d, perturbation)
 
+    calls = [0]
+
     def closed_loop(t, X, ubar_applied):
+        calls[0] += 1
+        if calls[0] > max_rhs:
+            raise RuntimeError(f"the integrator stalled at t = {t:.6g} s of {t_end:g} s after "
+                               f"{max_rhs} right-hand sides (max_rhs); near settling the loop "
+                               "is not Lipschitz: a V floor or a saturation lets it run on")
         sigma = X[:12]
         law = ctrl.law(ctrl.zeta(sigma), X[12:16], warm["now"])
         if law.V > 0:
@@ -296,6 +306,16 @@ def simulate_continuous(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float
     _warn_outside(sig["V"], t_eval, meta)
     meta["wall_time_s"] = time.perf_counter() - wall
     return Result(t_eval, sig, meta)
+
+
+def _run_arguments(where: str, ctrl, sigma0, d, model) -> tuple[np.ndarray, np.ndarray]:
+    """The checked arguments every simulation takes: (sigma0, d) as arrays."""
+    if not isinstance(ctrl, ImplicitPID):
+        raise val.fail(where, "ctrl", ctrl, "an ImplicitPID")
+    sigma0 = np.array(val.vector(sigma0, "sigma0", where, 12, names=STATE_NAMES))
+    d = np.zeros(4) if d is None else np.array(val.vector(d, "d", where, 4, names=INPUT_NAMES))
+    val.text(model, "model", where, choices=PLANT_MODELS)
+    return sigma0, d
 
 
 def closed_loop_jacobian(ctrl: ImplicitPID, plant: Callable, t: float, X: np.ndarray,
@@ -418,11 +438,16 @@ def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, d
     time, unless ``allow_unsafe`` (then it warns, with the numbers).
     The controller is reset first and left in its final state.
     """
-    sigma = np.asarray(sigma0, dtype=float).copy()
-    if sigma.shape != (12,) or not np.all(np.isfinite(sigma)):
-        raise ValueError(f"sigma0 = {sigma0!r}; expected 12 finite numbers")
-    if not (dt > 0 and math.isfinite(dt)):
-        raise ValueError(f"dt = {dt!r}; expected a sample time > 0")
+    w = "simulate_sampled"
+    sigma, d = _run_arguments(w, ctrl, sigma0, d, model)
+    dt = val.positive(dt, "dt", w)
+    t_end = val.positive(t_end, "t_end", w)
+    substeps = val.integer(substeps, "substeps", w, lo=1, hi=10_000)
+    val.boolean(allow_unsafe, "allow_unsafe", w)
+    n = int(round(t_end / dt))
+    if abs(n * dt - t_end) > 1e-9 * max(1.0, t_end) or n < 1:
+        raise val.InputError(f"{w}: t_end = {t_end:g} s is not a whole number of samples "
+                             f"dt = {dt:g} s")
     verify_sample_time(ctrl.design)
     safe = ctrl.safe_dt
     if dt > safe * (1 + 1e-9):
@@ -432,9 +457,7 @@ def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, d
         if not allow_unsafe:
             raise SampleTimeError(msg)
         warnings.warn(msg, RuntimeWarning, stacklevel=2)
-    d = np.zeros(4) if d is None else np.asarray(d, dtype=float)
     params = ctrl.params
-    n = int(round(t_end / dt))
     t = np.arange(n + 1) * dt
     X = np.empty((n + 1, 12))
     ZI = np.empty((n + 1, 4))
