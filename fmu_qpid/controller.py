@@ -396,8 +396,8 @@ class ImplicitPID:
             u1 = p.mass * (ub[2] + p.g) / (math.cos(zeta[4]) * math.cos(zeta[5]))
             rpm, sat = rotor_speeds_list(u1, ub[0], ub[1], ub[3], p)
             finite = math.isfinite(u1 + ub[0] + ub[1] + ub[3] + sum(zdot) + sum(rpm) + V_law)
-        except (OverflowError, FloatingPointError, ZeroDivisionError):
-            finite = False
+        except (OverflowError, FloatingPointError, ZeroDivisionError, ValueError):
+            finite = False      # (ValueError: math domain errors, fsum of inf - inf)
         if not finite:
             raise self._not_finite(t, sigma, zI, h)
         # the new state (in place: self.state hands out copies only)

@@ -213,13 +213,13 @@ def _exp_sum_derivatives(c: list[float], exps: list[float]):
     def evaluate(s: float):
         try:
             terms = [ck * math.exp(e * s) for ck, e in zip(c, exps)]
-        except OverflowError:
+            f = math.fsum(terms)
+            if not 0.0 < f < math.inf:
+                return None
+            m1 = math.fsum(e * term for e, term in zip(exps, terms)) / f
+            m2 = math.fsum(e * e * term for e, term in zip(exps, terms)) / f
+        except (OverflowError, ValueError):    # (fsum of inf - inf)
             return None
-        f = math.fsum(terms)
-        if not 0.0 < f < math.inf:
-            return None
-        m1 = math.fsum(e * term for e, term in zip(exps, terms)) / f
-        m2 = math.fsum(e * e * term for e, term in zip(exps, terms)) / f
         return math.log(f), m1, m2 - m1 * m1
     return evaluate
 

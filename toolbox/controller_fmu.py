@@ -29,7 +29,7 @@ from fmu_qpid.design import Design, load_design
 from fmu_qpid.slave import variables
 from fmu_qpid.validate import output_path
 
-from .sampling import verify_sample_time
+from .sampling import flyable
 
 MODEL_IDENTIFIER = "QPID"
 
@@ -138,7 +138,7 @@ def build_controller_fmu(design: Design | str | Path, out: str | Path, *,
     out = output_path(out, "--out", suffix=".fmu")
     d = load_design(design)
     certified = ImplicitPID(d, allow_uncertified=allow_uncertified).certified
-    verify_sample_time(d)
+    d = flyable(d, recompute=not certified)
     runtime = Path(fmu_qpid.__file__).parent
     with tempfile.TemporaryDirectory(prefix="qpid_fmu_") as tmp:
         tmp = Path(tmp)

@@ -65,7 +65,7 @@ from fmu_qpid.design import BUILTIN, Design
 from fmu_qpid.params import STATE_NAMES
 from fmu_qpid.slave import ControllerAdapter
 
-from .sampling import verify_sample_time
+from .sampling import flyable
 from .simulate import Result
 from .spec import read_toml
 
@@ -445,8 +445,9 @@ class AdapterComponent(Component):
 
     def __init__(self, design: Design | str | Path, instance_name: str = "controller", *,
                  allow_uncertified: bool = False) -> None:
-        self.adapter = ControllerAdapter(design, allow_uncertified=allow_uncertified)
-        verify_sample_time(self.adapter.design)     # (scipy is at hand here)
+        a = ControllerAdapter(design, allow_uncertified=allow_uncertified)
+        fresh = flyable(a.design, recompute=not a.certified)   # (scipy is at hand here)
+        self.adapter = a if fresh is a.design else ControllerAdapter(fresh, allow_uncertified)
         self.instance_name = instance_name
         self.variables = {v.name: Var(v.name, v.causality, v.type, v.unit)
                           for v in self.adapter.variables}
@@ -590,8 +591,10 @@ def check_wiring(m: CosimMap, plant: Component, controller: Component) -> list[s
                                 f"variable {name!r}")
             elif v is not None and val.is_number(value) and not (
                     (v.min is None or value >= v.min) and (v.max is None or value <= v.max)):
+                rng = (f"[{v.min:g}, {v.max:g}]" if v.min is not None and v.max is not None
+                       else f">= {v.min:g}" if v.min is not None else f"<= {v.max:g}")
                 problems.append(f"{what}.{name} = {value!r} lies outside the {role}'s declared "
-                                f"range [{v.min}, {v.max}] of {name!r}")
+                                f"range {rng} of {name!r}")
     for name in m.controller_parameters:
         need(controller, name, ("parameter",), "controller", "parameter")
     refs = {"x_ref", "y_ref", "z_ref", "psi_ref"}

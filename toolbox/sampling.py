@@ -21,6 +21,7 @@ time-varying loop.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import scipy.linalg
@@ -141,3 +142,20 @@ def verify_sample_time(design: Design) -> None:
                 f"but the zero-order-hold analysis of its K gives {fresh:.6g} s - the table or K "
                 "was changed after it was computed")
     _VERIFIED.add(key)
+
+
+def flyable(design: Design, *, recompute: bool = False) -> Design:
+    """The design with a sample-time table that holds for its K: the stored table,
+    verified (:func:`verify_sample_time`); or, with ``recompute`` (a design flown
+    uncertified on purpose, whose K and table may no longer match), a table
+    computed here, the stored ``V_range`` kept."""
+    try:
+        verify_sample_time(design)
+        return design
+    except SampleTimeError:
+        if not recompute:
+            raise
+    V_range = design.V_range or (design.saturation or (TABLE_GRID[0], 1.0))
+    st = safe_sample_time(design, V_range)
+    return replace(design, sample_time={**st, "method": st["method"] + "; recomputed for an "
+                                        "uncertified design"})

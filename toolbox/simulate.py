@@ -32,7 +32,7 @@ from fmu_qpid import validate as val
 from fmu_qpid.dynamics import MODELS as PLANT_MODELS, rhs as plant_rhs, thrust_from_ubar
 from fmu_qpid.params import INPUT_NAMES, STATE_NAMES
 
-from .sampling import verify_sample_time
+from .sampling import flyable
 
 #: Eq. (49)-(50): the perturbation direction, zeta order.
 F_VECTOR = np.array([0.05, 0.05, 0.01, 0.01, 0.01, 0.01, 0, 0, 0, 0, 0.01, 0.01])
@@ -448,8 +448,8 @@ def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, d
     if abs(n * dt - t_end) > 1e-9 * max(1.0, t_end) or n < 1:
         raise val.InputError(f"{w}: t_end = {t_end:g} s is not a whole number of samples "
                              f"dt = {dt:g} s")
-    verify_sample_time(ctrl.design)
-    safe = ctrl.safe_dt
+    design = flyable(ctrl.design, recompute=not ctrl.certified)
+    safe = design.safe_dt_for(*ctrl.V_range)
     if dt > safe * (1 + 1e-9):
         msg = (f"sample time dt = {dt:.6g} s exceeds the safe sample time {safe:.6g} s of "
                f"design {ctrl.design.name!r} with V inside D_r in {list(ctrl.V_range)} "
