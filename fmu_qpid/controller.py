@@ -327,19 +327,25 @@ class ImplicitPID:
             Vu = V
         if V == 0.0:  # zeta = 0 exactly: no error, no integration (whatever the floor)
             return LawOutput(zI, (0.0, 0.0, 0.0, 0.0), 0.0, 0.0)
-        lam = 1.0 / Vu
-        y = za * lam ** self._w_arr
+        # y = D_r(1/V_used) zeta in log space (lam^r under- or overflows at extreme scales)
+        with np.errstate(divide="ignore"):
+            y = np.sign(za) * np.exp(np.log(np.abs(za)) + self._w_arr * -math.log(Vu))
         out = self._KP.dot(y).tolist()
         ub = (out[0] + zI[0], out[1] + zI[1], out[2] + zI[2], out[3] + zI[3])
         if not self.integral:
             return LawOutput(ub, (0.0, 0.0, 0.0, 0.0), V, Vu)
-        Py = out[4:]
-        if Vu == V or self.saturation is None or self.ki_denominator == "implicit":
-            den = slope  # y^T (PH+HP) y from the Newton iteration, y^T P y = 1
-        else:
-            den = 2.0 * math.fsum(p * r * yi for p, r, yi in zip(Py, self._weights, y.tolist()))
-        g = -self._iq / den
         b = self._bscale
+        if Vu == V or self.saturation is None or self.ki_denominator == "implicit":
+            Py = out[4:]
+            g = -self._iq / slope  # y^T (PH+HP) y from the Newton iteration, y^T P y = 1
+        else:
+            # B^T P y / y^T (PH + HP) y with y = s u, max |u_i| = 1: = B^T P u / (s u^T (PH+HP) u),
+            # so neither the numerator (~ s) nor the denominator (~ s^2) underflows
+            scale = float(np.abs(y).max())
+            u = y / scale
+            Pu = (self._KP[4:].dot(u)).tolist()
+            den = 2.0 * math.fsum(p * r * ui for p, r, ui in zip(Pu, self._weights, u.tolist()))
+            Py, g = Pu, -self._iq / (scale * den)
         zdot = (g * b[0] * Py[8], g * b[1] * Py[9], g * b[2] * Py[10], g * b[3] * Py[11])
         return LawOutput(ub, zdot, V, Vu)
 
