@@ -80,6 +80,7 @@ __all__ = [
     "rhs",
     "rhs_paper",
     "rhs_rigid_body",
+    "rhs_components",
     "euler_inertia",
     "coriolis_vector",
     "rotational_energy",
@@ -282,6 +283,40 @@ def rhs(t, sigma, u, params: QuadrotorParams, model: str = "paper", disturbance=
     if model == "rigid_body":
         return rhs_rigid_body(t, sigma, u, params, disturbance)
     raise ValueError(f"model = {model!r} is unknown; expected one of {list(MODELS)}")
+
+
+def rhs_components(sigma, u, params: QuadrotorParams, model: str = "paper",
+                   disturbance=None) -> list:
+    """dsigma/dt component by component: the structure-of-arrays form of :func:`rhs`.
+
+    For batched simulation with states stored as rows (12, N): no stacking,
+    no copies of the inputs; the same expressions as :func:`rhs_paper` and
+    :func:`rhs_rigid_body`.
+
+    Parameters
+    ----------
+    sigma : sequence of 12 floats or broadcasting arrays
+        The state components in sigma order (SI units, rad).
+    u : sequence of 4 floats or arrays
+        (u1 [N], tau_phi, tau_theta, tau_psi [N m]).
+    params : QuadrotorParams
+    model : "paper" or "rigid_body"
+    disturbance : sequence of 4 floats or arrays, optional
+        Constant d in units of ubar (N m, N m, m/s^2, N m).
+
+    Returns
+    -------
+    list of 12 arrays (or floats)
+        dsigma/dt in sigma order; entries 0, 1, 4, 5, 6, 7 are the velocity
+        components of ``sigma`` themselves (the same objects).
+    """
+    if model not in MODELS:
+        raise ValueError(f"model = {model!r} is unknown; expected one of {list(MODELS)}")
+    if len(sigma) != 12 or len(u) != 4 or (disturbance is not None and len(disturbance) != 4):
+        raise ValueError(f"sigma, u, disturbance have {len(sigma)}, {len(u)}, "
+                         f"{None if disturbance is None else len(disturbance)} components; "
+                         "expected 12, 4, 4")
+    return _derivative(sigma, u, disturbance, params, model == "rigid_body", np.sin, np.cos)
 
 
 # ---------------------------------------------------------------------------
