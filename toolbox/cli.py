@@ -313,6 +313,114 @@ def _demo_cosim(out: Path) -> None:
                f"{err:.1e}; wrote {out}/cosim.csv in {res.meta['wall_time_s']:.2f} s")
 
 
+@main.command()
+@click.option("--design", "design_arg", help="Built-in design name or design JSON.")
+@click.option("--n", "n_runs", type=int, help="Number of runs.")
+@click.option("--controller", default="design", show_default=True,
+              type=click.Choice(["design", "pid", "pid-sat", "pd"]),
+              help="design: the design's own law; pid: unsaturated Eq. (30) with the V floor; "
+                   "pid-sat: the saturated law Eq. (53); pd: no integral.")
+@click.option("--plant", default="paper", show_default=True, type=click.Choice(["paper", "rigid_body"]))
+@click.option("--mismatch", default=0.0, show_default=True, type=float,
+              help="Plant mass and inertia factors 1 + e, e uniform in [-F, F] per run.")
+@click.option("--noise", default=0.0, show_default=True, type=float,
+              help="Standard deviation of white measurement noise on every state (SI units).")
+@click.option("--dt", type=float, help="Sample time, s (default: the largest of 1, 0.5, 0.4, "
+                                        "0.25, 0.2, 0.1 ms ... at most the design's safe one).")
+@click.option("--t-end", type=float, help="Horizon, s (default 1.25/gamma).")
+@click.option("--scheduler", help="Address of a running dask scheduler (default: a LocalCluster).")
+@click.option("--workers", type=int, help="LocalCluster worker processes (default: the cores).")
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--chunk-size", type=int, help="Runs per chunk (default ceil(n/8) within [16, 500]).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Campaign directory.")
+@click.option("--replay", "replay_dir", type=click.Path(file_okay=False),
+              help="Re-run one run of the campaign in this directory (with --run).")
+@click.option("--run", "run_index", type=int, help="The run to replay.")
+def campaign(design_arg, n_runs, controller, plant, mismatch, noise, dt, t_end, scheduler, workers,
+             seed, chunk_size, out_dir, replay_dir, run_index) -> None:
+    """Monte Carlo campaign of a design's claims on dask (resumable), or --replay one run.
+
+    Exit status: 0 done with no violation among covered runs, 1 a covered run
+    violates a claim, 2 bad input, 130 interrupted (rerun the same command to resume).
+    """
+    from toolbox import campaign as camp
+
+    if replay_dir is not None:
+        if run_index is None:
+            _fail("--replay needs --run K")
+        try:
+            r = camp.replay(replay_dir, run_index)
+        except ValueError as exc:
+            _fail(str(exc))
+        click.echo(f"run {r['run']} (chunk {r['chunk']}): sigma0 = "
+                   f"{np.round(r['sigma0'], 4).tolist()}, d = {np.round(r['d'], 4).tolist()}")
+        click.echo("stored:   " + ", ".join(f"{k} {v}" for k, v in r["stored"].items()))
+        click.echo("replayed: " + ", ".join(f"{k} {v}" for k, v in r["replayed"].items())
+                   + f"  (max difference {r['max_difference']:.2g})")
+        click.echo(f"wrote {r['csv']} and {len(r['figures'])} figures")
+        return
+    if design_arg is None or n_runs is None or out_dir is None:
+        _fail("qpid campaign needs --design, --n and --out (or --replay DIR --run K)")
+    try:
+        cfg = camp.CampaignConfig.make(design_arg, n_runs, seed=seed, controller=controller,
+                                       plant=plant, mismatch=mismatch, noise=noise, dt=dt,
+                                       t_end=t_end, chunk=chunk_size)
+    except ValueError as exc:
+        _fail(str(exc))
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                               TimeElapsedColumn, TimeRemainingColumn)
+
+    safe = cfg.design_obj().safe_dt
+    _notice(f"{cfg.n} runs in {cfg.n_chunks} chunks of {cfg.chunk}, dt = {cfg.dt:g} s (safe "
+            f"{safe:.3g} s), horizon {cfg.t_end:g} s, "
+            + ("covered by the certificate" if cfg.covered()
+               else "NOT covered: " + "; ".join(camp._why_not(cfg))))
+    columns = (TextColumn("[bold]campaign"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("runs · violations {task.fields[viol]}"), TimeElapsedColumn(),
+               TextColumn("ETA"), TimeRemainingColumn())
+    try:
+        with Progress(*columns, console=err, transient=False) as bar:
+            task = bar.add_task("runs", total=cfg.n, viol=0)
+
+            def progress(p):
+                bar.update(task, completed=p.runs_done, viol=p.violations)
+            rep = camp.run_campaign(cfg, out_dir, scheduler=scheduler, workers=workers,
+                                    progress=progress)
+    except camp.CampaignInterrupted as exc:
+        err.print(f"[yellow]{escape(str(exc))}[/yellow]")
+        sys.exit(130)
+    except ValueError as exc:
+        _fail(str(exc))
+    from toolbox.report import write_campaign_report
+
+    R = camp.load_results(out_dir, cfg)
+    write_campaign_report(cfg, R, rep, out_dir)
+    _print_campaign(rep)
+    click.echo(f"wrote {out_dir}/report.json and figures/ ({rep['chunks_resumed']} of "
+               f"{rep['n_chunks']} chunks were on disk already) in {rep['wall_time_s']:.1f} s")
+    if rep["violations_covered"]:
+        sys.exit(1)
+
+
+def _print_campaign(rep) -> None:
+    t = Table(title=f"claims of {rep['design']} on {rep['n']} runs "
+                    f"({'covered' if rep['covered'] else 'not covered: findings'})")
+    for col in ("claim", "block", "violations covered", "uncovered", "largest margin", "notes"):
+        t.add_column(col)
+    for name, c in rep["claims"].items():
+        note = ""
+        if c["kind"] == "settling":
+            r = c["ratio_to_bound"]
+            note = (f"T/bound max {r['max']:.3g}, median {r['median']:.3g}" if r["max"] is not None
+                    else "none settled") + (f"; {c['undecided']} undecided" if c.get("undecided") else "")
+        mm = c["max_margin"]
+        t.add_row(name, c["block"], str(c["violations_covered"]), str(c["violations_uncovered"]),
+                  "-" if mm is None else f"{mm:.3g}", note)
+    Console().print(t)
+    click.echo(f"left the certified set: {rep['left_certified_set']['runs']} runs; rotor speeds "
+               f"clipped: {rep['rotor_saturated']['runs']} runs; diverged: {rep['diverged']}")
+
+
 @main.command("build-fmu")
 @click.option("--design", "design_arg", required=True,
               help="Built-in design name (paper-pid, paper-sat) or design JSON.")

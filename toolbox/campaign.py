@@ -1,0 +1,647 @@
+"""Monte Carlo campaigns on dask: the claims of a design tested on many runs.
+
+A campaign draws n initial conditions (sigma_0, d) in Theorem 2's set
+(:func:`toolbox.sampling_sets.sample_initial_set`), simulates them in
+sampled data with the batch simulator (:func:`toolbox.batch.simulate_batch`)
+in fixed chunks on a dask cluster, and checks every claim the design makes
+(:func:`toolbox.claims.design_claims`) on every run.
+
+Reproducibility and resume:
+
+* the chunk size follows from n alone (:func:`chunk_size`), and run k draws
+  its sample (and its measurement noise) from (seed, k) alone, so the
+  results do not depend on the number of workers or on which worker ran a
+  chunk;
+* each finished chunk is written by the client to
+  ``DIR/chunks/chunk-NNNNN.npz`` through a temporary file and a rename, with
+  the campaign's hash, seed and chunk index inside; ``DIR/campaign.json``
+  holds the configuration. Running the same command again loads the chunks
+  on disk (a file that does not load, or of another campaign, counts as
+  missing) and computes only the others: an interrupted client, a killed
+  worker (dask reschedules its task) or a killed client lose at most the
+  chunks in flight and repeat none that was written.
+
+A run counts as **covered** by the certificate when it is what Theorem 2
+speaks of: the unsaturated law with the integral (the V floor of
+:data:`toolbox.builtin.PAPER_PID_V_FLOOR` below the design's V range only),
+the paper plant of Eq. (17) without mismatch or noise, a sample time at most
+the design's safe one, zeta_I(0) = 0 and Vbar(0) <= 1. Violations among
+covered runs contradict the certificate; among the others they are findings.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import socket
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from fmu_qpid.design import Design, load_design
+
+__all__ = ["CampaignConfig", "chunk_size", "default_dt", "run_chunk", "run_campaign",
+           "load_results", "evaluate", "CONTROLLERS", "CampaignInterrupted", "replay"]
+
+#: --controller choices: the law each run uses (the design's gains throughout).
+CONTROLLERS = {
+    "design": "the law the design names (its saturation, its integral switch)",
+    "pid": "the unsaturated implicit PID of Eq. (30) with the design's V floor",
+    "pid-sat": "the saturated law of Eq. (53), (V_a, V_b) of the design or (0.2, 1)",
+    "pd": "the implicit PD (no integral), saturation as the design",
+}
+#: grid of default sample times (s): the largest at most the safe one is used
+_DT_GRID = (1e-3, 5e-4, 4e-4, 2.5e-4, 2e-4, 1e-4, 5e-5, 4e-5, 2.5e-5, 2e-5, 1e-5)
+#: tolerances of the checks (round-off of the simulation, not slack)
+TOL_BOUND = 1e-9
+TOL_DECREASE = 1e-9
+
+
+class CampaignInterrupted(RuntimeError):
+    """The campaign stopped before all chunks were written (Ctrl-C); rerun to resume."""
+
+
+def chunk_size(n: int) -> int:
+    """Runs per chunk for a campaign of n runs: ceil(n / 8) within [16, 500].
+
+    The batch simulator costs ~250 us of fixed overhead per sample plus
+    ~0.6 us per run (BENCHMARKS.md), so chunks of a few hundred runs use it
+    well; eight or more chunks keep two to eight workers busy and bound what
+    an interruption can lose; beyond 500 runs a chunk gains little and takes
+    minutes.
+    """
+    if n < 1:
+        raise ValueError(f"n = {n!r}; expected at least 1 run")
+    return int(min(500, max(16, math.ceil(n / 8))))
+
+
+def default_dt(design: Design) -> float:
+    """The largest of 1 ms, 0.5 ms, 0.4 ms, 0.25 ms, ... at most the design's safe sample time."""
+    safe = design.safe_dt
+    if safe is None:
+        return _DT_GRID[0]
+    for h in _DT_GRID:
+        if h <= safe:
+            return h
+    return safe
+
+
+@dataclass(frozen=True)
+class CampaignConfig:
+    """Everything that decides a campaign's results (and nothing else).
+
+    ``design`` is the design as a ``qpid.design/1`` dict (it travels to the
+    workers); ``t_end`` and ``dt`` in s; ``noise`` the standard deviation of
+    the measurement noise (sigma units); ``mismatch`` the half-width of the
+    plant's mass and inertia factors.
+    """
+
+    design: Mapping[str, Any]
+    n: int
+    seed: int = 0
+    controller: str = "design"
+    plant: str = "paper"
+    mismatch: float = 0.0
+    noise: float = 0.0
+    dt: float = 1e-3
+    t_end: float = 5.0
+    chunk: int = 16
+    boundary_fraction: float = 0.5
+    V_floor: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.n, int) and self.n >= 1):
+            raise ValueError(f"n = {self.n!r}; expected an integer >= 1")
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"controller = {self.controller!r}; expected one of {list(CONTROLLERS)}")
+        if self.plant not in ("paper", "rigid_body"):
+            raise ValueError(f"plant = {self.plant!r}; expected 'paper' or 'rigid_body'")
+        if not 0 <= self.mismatch < 1:
+            raise ValueError(f"mismatch = {self.mismatch!r}; expected a fraction in [0, 1)")
+        if not (math.isfinite(self.noise) and self.noise >= 0):
+            raise ValueError(f"noise = {self.noise!r}; expected a standard deviation >= 0")
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt = {self.dt!r}; expected a sample time > 0")
+        if not (math.isfinite(self.t_end) and self.t_end >= self.dt):
+            raise ValueError(f"t_end = {self.t_end!r}; expected a horizon >= dt")
+        if not (isinstance(self.chunk, int) and self.chunk >= 1):
+            raise ValueError(f"chunk = {self.chunk!r}; expected an integer >= 1")
+
+    @classmethod
+    def make(cls, design: str | Design, n: int, **kw) -> "CampaignConfig":
+        """A config with the defaults that follow from the design: dt, horizon, chunk, V floor."""
+        d = load_design(design)
+        if kw.get("dt") is None:
+            kw["dt"] = default_dt(d)
+        if kw.get("t_end") is None:
+            kw["t_end"] = round(1.25 / d.gamma, 3)
+        if kw.get("chunk") is None:
+            kw["chunk"] = chunk_size(n)
+        if "V_floor" not in kw or kw["V_floor"] is None:
+            vr = (d.sample_time or {}).get("V_range")
+            kw["V_floor"] = float(vr[0]) if vr else None
+        return cls(design=d.to_dict(), n=int(n), **{k: v for k, v in kw.items() if v is not None
+                                                     or k == "V_floor"})
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.n // self.chunk)
+
+    def chunk_runs(self, index: int) -> np.ndarray:
+        """The global run indices of chunk ``index``."""
+        return np.arange(index * self.chunk, min(self.n, (index + 1) * self.chunk))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: (dict(v) if k == "design" else v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "CampaignConfig":
+        return cls(**dict(data))
+
+    def digest(self) -> str:
+        """A hash of the configuration: chunks of another campaign are never mixed in."""
+        text = json.dumps(self.to_dict(), sort_keys=True, default=float)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def design_obj(self) -> Design:
+        return Design.from_dict(self.design, where=str(self.design.get("name", "design")))
+
+    def controller_obj(self):
+        from fmu_qpid.controller import ImplicitPID
+
+        d = self.design_obj()
+        if self.controller == "design":
+            return ImplicitPID(d, V_floor=None if d.saturation else self.V_floor)
+        if self.controller == "pid":
+            return ImplicitPID(d, saturation=None, V_floor=self.V_floor, integral=True)
+        if self.controller == "pid-sat":
+            return ImplicitPID(d, saturation=d.saturation or (0.2, 1.0), integral=True)
+        return ImplicitPID(d, integral=False, V_floor=None if d.saturation else self.V_floor)
+
+    def covered(self) -> bool:
+        """Whether the runs of this campaign are what Theorem 2 speaks of (module docstring)."""
+        c = self.controller_obj()
+        safe = c.design.safe_dt
+        return bool(c.saturation is None and c.integral and self.plant == "paper"
+                    and self.mismatch == 0 and self.noise == 0
+                    and safe is not None and self.dt <= safe)
+
+
+# ---------------------------------------------------------------------------
+# one chunk (runs on a worker)
+# ---------------------------------------------------------------------------
+
+def run_chunk(config: Mapping[str, Any], index: int) -> dict[str, np.ndarray]:
+    """Sample and simulate chunk ``index`` of the campaign ``config`` (a dict).
+
+    Returns flat numpy arrays, one entry per run (what the chunk file holds):
+    the sample (run, sigma0, d, boundary, V0, Vbar0, mass_scale,
+    inertia_scale) and the statistics of :class:`toolbox.batch.BatchResult`.
+    """
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    import warnings
+
+    from .batch import GaussianNoise, simulate_batch
+    from .sampling_sets import sample_initial_set
+
+    cfg = CampaignConfig.from_dict(config)
+    ctrl = cfg.controller_obj()
+    runs = cfg.chunk_runs(index)
+    t0 = time.perf_counter()
+    s = sample_initial_set(ctrl.design, runs, cfg.seed, boundary_fraction=cfg.boundary_fraction,
+                           mismatch=cfg.mismatch)
+    scale = ({"mass": s.mass_scale, "inertia": s.inertia_scale} if cfg.mismatch > 0 else None)
+    noise = GaussianNoise(cfg.noise, cfg.seed, runs) if cfg.noise > 0 else None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")   # a dt above the safe one is a finding, not an error
+        res = simulate_batch(ctrl, s.sigma0, cfg.t_end, cfg.dt, d=s.d, model=cfg.plant,
+                             noise=noise, plant_scale=scale, allow_unsafe=True)
+    out = {"run": s.run, "sigma0": s.sigma0, "d": s.d, "boundary": s.boundary, "V0_sample": s.V0,
+           "Vbar0_sample": s.Vbar0, "mass_scale": s.mass_scale, "inertia_scale": s.inertia_scale}
+    out.update({k: np.asarray(v) for k, v in res.stats.items()})
+    out["chunk"] = np.array(index)
+    out["seed"] = np.array(cfg.seed)
+    out["wall_time_s"] = np.array(time.perf_counter() - t0)
+    out["worker"] = np.array(f"{socket.gethostname()}:{os.getpid()}")
+    return out
+
+
+# ---------------------------------------------------------------------------
+# the directory
+# ---------------------------------------------------------------------------
+
+def _chunk_path(out: Path, index: int) -> Path:
+    return out / "chunks" / f"chunk-{index:05d}.npz"
+
+
+def write_chunk(out: Path, cfg_digest: str, index: int, data: Mapping[str, np.ndarray]) -> Path:
+    """Write a chunk atomically: a temporary file in the same directory, then a rename."""
+    path = _chunk_path(out, index)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, campaign=np.array(cfg_digest), **data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def read_chunk(out: Path, cfg_digest: str, index: int) -> dict[str, np.ndarray] | None:
+    """The chunk's arrays, or None if absent, unreadable or of another campaign."""
+    path = _chunk_path(out, index)
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except Exception:  # noqa: BLE001 - a torn or foreign file counts as missing
+        return None
+    if str(data.get("campaign")) != cfg_digest or int(data.get("chunk", -1)) != index:
+        return None
+    return data
+
+
+def prepare_dir(out: Path, cfg: CampaignConfig) -> None:
+    """Create DIR (or check that it holds this campaign) and drop stale temporary files."""
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = out / "campaign.json"
+    if manifest.is_file():
+        old = json.loads(manifest.read_text())
+        if old.get("digest") != cfg.digest():
+            prev = old.get("config", {})
+            diff = sorted(k for k in set(prev) | set(cfg.to_dict())
+                          if prev.get(k) != cfg.to_dict().get(k))
+            raise ValueError(f"{out} holds another campaign (it differs in {', '.join(diff)}); "
+                             "use another --out or the same options")
+    else:
+        tmp = manifest.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps({"schema": "qpid.campaign/1", "digest": cfg.digest(),
+                                   "config": cfg.to_dict()}, indent=1, default=float) + "\n")
+        os.replace(tmp, manifest)
+    for stale in (out / "chunks").glob(".*.tmp") if (out / "chunks").is_dir() else ():
+        stale.unlink(missing_ok=True)
+
+
+def load_config(out: Path) -> CampaignConfig:
+    manifest = Path(out) / "campaign.json"
+    if not manifest.is_file():
+        raise ValueError(f"{out} is not a campaign directory (no campaign.json)")
+    return CampaignConfig.from_dict(json.loads(manifest.read_text())["config"])
+
+
+# ---------------------------------------------------------------------------
+# the campaign
+# ---------------------------------------------------------------------------
+
+@dataclass
+class Progress:
+    """What the progress callback receives after each chunk."""
+
+    runs_done: int
+    runs_total: int
+    violations: int
+    chunks_done: int
+    chunks_total: int
+    resumed: int
+    elapsed_s: float
+    events: list = field(default_factory=list)
+
+
+def _violations(cfg: CampaignConfig, claims, data: Mapping[str, np.ndarray]) -> int:
+    ev = evaluate_claims(cfg, claims, data)
+    bad = np.zeros(len(data["run"]), dtype=bool)
+    for c in ev.values():
+        bad |= c["violated"]
+    return int(bad.sum())
+
+
+def run_campaign(cfg: CampaignConfig, out: str | Path, *, scheduler: str | None = None,
+                 workers: int | None = None,
+                 progress: Callable[[Progress], None] | None = None) -> dict[str, Any]:
+    """Run (or resume) the campaign into ``out``; returns :func:`evaluate`'s report.
+
+    ``scheduler``: the address of a running ``dask scheduler``; otherwise a
+    ``LocalCluster`` of ``workers`` single-threaded worker processes (default:
+    the machine's cores). Raises :class:`CampaignInterrupted` on Ctrl-C, after
+    cancelling what is in flight (the written chunks stay).
+    """
+    from .claims import design_claims
+
+    out = Path(out)
+    prepare_dir(out, cfg)
+    digest = cfg.digest()
+    claims = design_claims(cfg.design_obj())
+    t0 = time.perf_counter()
+    done: dict[int, dict] = {}
+    for i in range(cfg.n_chunks):
+        data = read_chunk(out, digest, i)
+        if data is not None:
+            done[i] = data
+    resumed = len(done)
+    viol = sum(_violations(cfg, claims, d) for d in done.values())
+
+    def report(events=()):
+        if progress is not None:
+            progress(Progress(sum(len(d["run"]) for d in done.values()), cfg.n, viol, len(done),
+                              cfg.n_chunks, resumed, time.perf_counter() - t0, list(events)))
+
+    report()
+    pending = [i for i in range(cfg.n_chunks) if i not in done]
+    if pending:
+        from distributed import Client, LocalCluster, as_completed
+
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        cluster = None
+        client = None
+        futures = []
+        try:
+            if scheduler:
+                client = Client(scheduler, timeout="30s")
+            else:
+                cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
+                                       threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=40)
+                client = Client(cluster)
+            conf = cfg.to_dict()
+            futures = client.map(run_chunk, [conf] * len(pending), pending, pure=False,
+                                 key=[f"qpid-campaign-{digest}-{i}" for i in pending])
+            for fut in as_completed(futures):
+                data = fut.result()
+                i = int(data["chunk"])
+                write_chunk(out, digest, i, data)
+                done[i] = data
+                viol += _violations(cfg, claims, data)
+                report([f"chunk {i} by {data['worker']}"])
+        except KeyboardInterrupt:
+            for f in futures:
+                f.cancel()
+            raise CampaignInterrupted(
+                f"interrupted: {len(done)} of {cfg.n_chunks} chunks are in {out}; "
+                "run the same command again to resume") from None
+        finally:
+            if client is not None:
+                client.close()
+            if cluster is not None:
+                cluster.close()
+    rep = evaluate(cfg, load_results(out, cfg), claims)
+    rep["wall_time_s"] = time.perf_counter() - t0
+    rep["chunks_resumed"] = resumed
+    return rep
+
+
+def load_results(out: str | Path, cfg: CampaignConfig | None = None) -> dict[str, np.ndarray]:
+    """All chunks of the campaign in ``out``, concatenated in run order."""
+    out = Path(out)
+    cfg = cfg or load_config(out)
+    digest = cfg.digest()
+    parts = []
+    for i in range(cfg.n_chunks):
+        d = read_chunk(out, digest, i)
+        if d is None:
+            raise ValueError(f"{out}: chunk {i} of {cfg.n_chunks} is missing; run the campaign again")
+        parts.append(d)
+    keys = [k for k in parts[0] if parts[0][k].ndim >= 1]
+    res = {k: np.concatenate([p[k] for p in parts]) for k in keys}
+    res["chunk_wall_time_s"] = np.array([float(p["wall_time_s"]) for p in parts])
+    res["chunk_worker"] = np.array([str(p["worker"]) for p in parts])
+    return res
+
+
+# ---------------------------------------------------------------------------
+# claims against runs
+# ---------------------------------------------------------------------------
+
+_STATE_INDEX = {n: i for i, n in enumerate(("x", "y", "vx", "vy", "phi", "theta", "z", "psi",
+                                            "phi_dot", "theta_dot", "vz", "psi_dot"))}
+
+
+def evaluate_claims(cfg: CampaignConfig, claims, R: Mapping[str, np.ndarray]
+                    ) -> dict[str, dict[str, Any]]:
+    """Per claim: the measured value of each run, its bound, and which runs violate it.
+
+    Returns ``{name: {"kind", "block", "value" (N,), "bound" (N,) or pair,
+    "margin" (N,) value/bound - 1 (> 0: violated), "violated" (N,) bool,
+    "claims" [names]}}``; the decrease claims of the eight vertices are one
+    entry, since a trajectory does not tell which vertex it is on.
+    """
+    gamma = float(cfg.design["gamma"])
+    N = len(R["run"])
+    out: dict[str, dict[str, Any]] = {}
+    dec = [c for c in claims if c.kind == "decrease"]
+    if dec:
+        rate = float(dec[0].bound)
+        # decrease_excess is measured against the design's gamma; with kappa the
+        # claimed rate is gamma + kappa, the excess grows by kappa t at most
+        val = R["decrease_excess"]
+        out["decrease"] = {"kind": "decrease", "block": "+".join(c.block for c in dec),
+                           "claims": [c.name for c in dec], "bound": np.full(N, rate),
+                           "value": val, "margin": val, "violated": val > TOL_DECREASE,
+                           "what": "max over samples (while V > the law's lower V) of "
+                                   "Vbar(t) - (Vbar(0) - gamma t)", "rate": rate,
+                           "kappa_ignored": rate - gamma}
+    for c in claims:
+        if c.kind == "state_bound":
+            name = c.block.split(":", 1)[1] if ":" in c.block else c.name.split(":", 1)[-1]
+            val = R["max_abs"][:, _STATE_INDEX[name]]
+            b = float(c.bound)
+            out[c.name] = {"kind": c.kind, "block": c.block, "claims": [c.name],
+                           "bound": np.full(N, b), "value": val, "margin": val / b - 1,
+                           "violated": val > b + TOL_BOUND, "what": f"max |{name}|"}
+        elif c.kind == "pair_bound":
+            pair = c.block.split(":", 1)[1] if ":" in c.block else c.name.split(":", 1)[-1]
+            key = {"x,y": "max_xy", "vx,vy": "max_vxy"}[pair]
+            val = R[key]
+            b = float(c.bound)
+            out[c.name] = {"kind": c.kind, "block": c.block, "claims": [c.name],
+                           "bound": np.full(N, b), "value": val, "margin": val / b - 1,
+                           "violated": val > b + TOL_BOUND, "what": f"max radius of ({pair})"}
+        elif c.kind == "thrust":
+            lo, hi = (float(v) for v in c.bound)
+            vmin, vmax = R["u1_eff_min"], R["u1_eff_max"]
+            margin = np.maximum((lo - vmin) / lo, (vmax - hi) / hi)
+            out[c.name] = {"kind": c.kind, "block": c.block, "claims": [c.name],
+                           "bound": (lo, hi), "value": np.column_stack([vmin, vmax]),
+                           "margin": margin,
+                           "violated": (vmin < lo - TOL_BOUND * hi) | (vmax > hi + TOL_BOUND * hi),
+                           "what": "range of m (ubar_3 + d_3 + g)/(cos phi cos theta), N"}
+        elif c.kind == "initial_set":
+            # each run's own Theorem 2 condition V(zeta_0) <= 1 - q ||d||^2
+            val = R["Vbar0"]
+            out[c.name] = {"kind": c.kind, "block": c.block, "claims": [c.name],
+                           "bound": np.ones(N), "value": val, "margin": val - 1,
+                           "violated": val > 1 + TOL_BOUND,
+                           "what": "Vbar(0) = V(zeta_0) + q ||d||^2 of the run (<= 1 by sampling)",
+                           "spec_level": float(c.bound),
+                           "above_spec_level": int(np.sum(R["V0"] > float(c.bound)))}
+        elif c.kind == "settling":
+            bound = R["Vbar0"] / gamma
+            st = R["settling_time"]
+            unsettled = np.isnan(st)
+            # not settled by t_end: a violation only if t_end reaches the bound
+            decided = ~unsettled | (cfg.t_end >= bound)
+            margin = np.where(unsettled, np.where(decided, np.inf, np.nan), st / bound - 1)
+            out[c.name] = {"kind": c.kind, "block": c.block, "claims": [c.name],
+                           "bound": bound, "value": st, "margin": margin,
+                           "undecided": int(np.sum(~decided)),
+                           "violated": (unsettled & decided) | (st > bound + 1e-12),
+                           "what": "settling time (toolbox.analysis.settling_time on the samples) "
+                                   "against the run's Vbar(0)/gamma, s",
+                           "design_bound": float(c.bound)}
+    return out
+
+
+def evaluate(cfg: CampaignConfig, R: Mapping[str, np.ndarray], claims=None,
+             worst: int = 5) -> dict[str, Any]:
+    """The campaign report: per claim violations, worst cases, fractions; JSON-ready."""
+    from .claims import design_claims
+
+    claims = design_claims(cfg.design_obj()) if claims is None else claims
+    ev = evaluate_claims(cfg, claims, R)
+    covered_cfg = cfg.covered()
+    covered = np.full(len(R["run"]), covered_cfg) & (R["Vbar0"] <= 1 + TOL_BOUND)
+    per: dict[str, Any] = {}
+    any_bad = np.zeros(len(R["run"]), dtype=bool)
+    for name, e in ev.items():
+        bad = e["violated"]
+        any_bad |= bad
+        order = np.argsort(-np.nan_to_num(e["margin"], nan=-np.inf, posinf=1e300))[:worst]
+        wc = []
+        for i in order:
+            v = e["value"][i]
+            wc.append({"run": int(R["run"][i]), "value": v.tolist() if np.ndim(v) else _f(v),
+                       "bound": (list(e["bound"]) if isinstance(e["bound"], tuple)
+                                 else _f(e["bound"][i])),
+                       "margin": _f(e["margin"][i]), "violated": bool(bad[i]),
+                       "sigma0": R["sigma0"][i].tolist(), "d": R["d"][i].tolist(),
+                       "Vbar0": _f(R["Vbar0"][i]), "covered": bool(covered[i]),
+                       "replay": f"qpid campaign --replay DIR --run {int(R['run'][i])}"})
+        per[name] = {"kind": e["kind"], "block": e["block"], "claims": e["claims"], "what": e["what"],
+                     "violations_covered": int(np.sum(bad & covered)),
+                     "violations_uncovered": int(np.sum(bad & ~covered)),
+                     "max_margin": _f(np.nanmax(np.where(np.isinf(e["margin"]), np.nan, e["margin"]))
+                                      if np.any(np.isfinite(e["margin"])) else math.nan),
+                     "worst": wc}
+        for k in ("spec_level", "above_spec_level", "design_bound", "rate", "undecided"):
+            if k in e:
+                per[name][k] = e[k]
+        if e["kind"] == "settling":
+            st, b = e["value"], e["bound"]
+            ok = ~np.isnan(st)
+            per[name]["settled"] = int(ok.sum())
+            per[name]["ratio_to_bound"] = {
+                "max": _f(np.max(st[ok] / b[ok])) if ok.any() else None,
+                "median": _f(np.median(st[ok] / b[ok])) if ok.any() else None}
+            per[name]["settling_time_s"] = {"max": _f(np.max(st[ok])) if ok.any() else None,
+                                            "median": _f(np.median(st[ok])) if ok.any() else None}
+            per[name]["bound_s"] = {"max": _f(np.max(b)), "median": _f(np.median(b))}
+    left = ~np.isnan(R["t_left"])
+    rep = {
+        "schema": "qpid.campaign-report/1",
+        "design": cfg.design.get("name"), "n": int(len(R["run"])), "seed": cfg.seed,
+        "controller": cfg.controller, "plant": cfg.plant, "mismatch": cfg.mismatch,
+        "noise": cfg.noise, "dt": cfg.dt, "safe_dt": cfg.design_obj().safe_dt, "t_end": cfg.t_end,
+        "chunk": cfg.chunk, "n_chunks": cfg.n_chunks, "covered": bool(covered_cfg),
+        "covered_runs": int(covered.sum()),
+        "why_not_covered": None if covered_cfg else _why_not(cfg),
+        "claims": per,
+        "runs_with_violations": int(any_bad.sum()),
+        "violations_covered": int(np.sum(any_bad & covered)),
+        "left_certified_set": {"runs": int(left.sum()), "fraction": _f(left.mean())},
+        "rotor_saturated": {"runs": int(np.sum(R["rotor_saturated_samples"] > 0)),
+                            "fraction": _f(np.mean(R["rotor_saturated_samples"] > 0))},
+        "diverged": int(np.sum(R["diverged"])),
+        "boundary_runs": int(np.sum(R["boundary"])),
+        "compute_s": _f(np.sum(R["chunk_wall_time_s"])) if "chunk_wall_time_s" in R else None,
+        "workers": sorted(set(R["chunk_worker"].tolist())) if "chunk_worker" in R else None,
+    }
+    return rep
+
+
+def _why_not(cfg: CampaignConfig) -> list[str]:
+    c = cfg.controller_obj()
+    why = []
+    if c.saturation is not None:
+        why.append(f"saturated law {c.saturation} (Theorem 2 is for the unsaturated law)")
+    if not c.integral:
+        why.append("no integral (implicit PD)")
+    if cfg.plant != "paper":
+        why.append(f"plant {cfg.plant!r} (the certificate covers Eq. 17 under Lemma 1)")
+    if cfg.mismatch:
+        why.append(f"plant mismatch +-{cfg.mismatch:g}")
+    if cfg.noise:
+        why.append(f"measurement noise {cfg.noise:g}")
+    safe = c.design.safe_dt
+    if safe is None or cfg.dt > safe:
+        why.append(f"dt = {cfg.dt:g} s above the safe sample time {safe}")
+    return why
+
+
+def _f(v) -> float | None:
+    v = float(v)
+    return None if math.isnan(v) else v
+
+
+# ---------------------------------------------------------------------------
+# replay one run
+# ---------------------------------------------------------------------------
+
+def replay(out: str | Path, run: int, dest: str | Path | None = None) -> dict[str, Any]:
+    """Re-run run ``run`` of the campaign in ``out`` alone, with its trajectory recorded.
+
+    Writes ``DEST/run-K.csv`` (the :class:`toolbox.simulate.Result` signals)
+    and ``run-K-position.png``, ``run-K-attitude.png``, ``run-K-V.png`` (V and u1)
+    (default DEST: ``out/replay``); returns the run's numbers as stored and as
+    replayed.
+    """
+    import warnings
+
+    from .batch import GaussianNoise, simulate_batch
+    from .plots import plot_comparison
+
+    out = Path(out)
+    cfg = load_config(out)
+    if not 0 <= run < cfg.n:
+        raise ValueError(f"--run {run}: the campaign has runs 0..{cfg.n - 1}")
+    index = run // cfg.chunk
+    data = read_chunk(out, cfg.digest(), index)
+    if data is None:
+        raise ValueError(f"{out}: chunk {index} (run {run}) is not on disk; run the campaign first")
+    j = int(np.flatnonzero(data["run"] == run)[0])
+    ctrl = cfg.controller_obj()
+    scale = ({"mass": data["mass_scale"][j:j + 1], "inertia": data["inertia_scale"][j:j + 1]}
+             if cfg.mismatch > 0 else None)
+    noise = GaussianNoise(cfg.noise, cfg.seed, [run]) if cfg.noise > 0 else None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = simulate_batch(ctrl, data["sigma0"][j:j + 1], cfg.t_end, cfg.dt,
+                             d=data["d"][j:j + 1], model=cfg.plant, noise=noise,
+                             plant_scale=scale, allow_unsafe=True, record=True)
+    dest = Path(dest) if dest is not None else out / "replay"
+    dest.mkdir(parents=True, exist_ok=True)
+    r = res.result(0)
+    r.meta.update({"campaign": str(out), "run": run, "seed": cfg.seed})
+    r.to_csv(dest / f"run-{run}.csv")
+    figs = []
+    for kind, signals in (("position", ("x", "y", "z", "psi")),
+                          ("attitude", ("phi", "theta", "psi_dot")),
+                          ("V", ("V", "u1"))):
+        p = dest / f"run-{run}-{kind}.png"
+        plot_comparison({f"run {run}": r}, signals, p, dpi=90,
+                        title=f"campaign {out.name}, run {run}: {kind}")
+        figs.append(str(p))
+    stored = {k: data[k][j] for k in ("settling_time", "V_max", "decrease_excess", "u1_eff_max",
+                                      "u1_eff_min", "Vbar0")}
+    again = {k: res.stats[k][0] for k in stored}
+    diff = max(abs(float(stored[k]) - float(again[k])) for k in stored
+               if np.isfinite(stored[k]) and np.isfinite(again[k]))
+    return {"run": run, "chunk": index, "csv": str(dest / f"run-{run}.csv"), "figures": figs,
+            "sigma0": data["sigma0"][j].tolist(), "d": data["d"][j].tolist(),
+            "stored": {k: _f(v) for k, v in stored.items()},
+            "replayed": {k: _f(v) for k, v in again.items()}, "max_difference": diff}
