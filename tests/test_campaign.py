@@ -1,0 +1,258 @@
+"""Campaigns: the sampler of Theorem 2's set, chunks, resume, a real dask cluster."""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from fmu_qpid.controller import ImplicitPID
+from fmu_qpid.design import load_design
+from toolbox import campaign as camp
+from toolbox.cli import main
+from toolbox.sampling_sets import sample_initial_set
+
+ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+QPID = str(Path(sys.executable).with_name("qpid"))
+DASK = str(Path(sys.executable).with_name("dask"))
+#: a small campaign whose chunks take about a second each (paper-sat, 1 ms, 2 s)
+SMALL = ["--design", "paper-sat", "--n", "36", "--chunk-size", "4", "--t-end", "2.0", "--seed", "7"]
+
+# -- the sampler ---------------------------------------------------------------
+
+
+def test_samples_lie_in_theorem2_set_and_on_its_boundary():
+    d = load_design("paper-sat")
+    s = sample_initial_set(d, 400, seed=3)
+    c = ImplicitPID(d)
+    V = np.array([c.lyapunov(np.array(c.zeta(x))) for x in s.sigma0])   # independent solve
+    Vbar = V + d.q * np.sum(s.d ** 2, axis=1)
+    assert np.all(Vbar <= 1 + 1e-12)
+    assert np.allclose(Vbar[s.boundary], 1.0, atol=1e-12)
+    assert np.all(Vbar[~s.boundary] < 1)
+    assert np.all(np.abs(s.d) <= np.abs(np.array(d.design_spec().disturbance)))
+    assert 0.4 < s.boundary.mean() < 0.6
+    assert np.allclose(s.V0, V, rtol=1e-12)
+
+
+def test_a_run_depends_on_seed_and_index_only():
+    d = load_design("paper-sat")
+    a = sample_initial_set(d, 12, seed=5, mismatch=0.2)
+    b = sample_initial_set(d, [11, 3], seed=5, mismatch=0.2)
+    assert np.array_equal(b.sigma0, a.sigma0[[11, 3]]) and np.array_equal(b.d, a.d[[11, 3]])
+    assert np.array_equal(b.mass_scale, a.mass_scale[[11, 3]])
+    assert np.all(np.abs(a.mass_scale - 1) <= 0.2) and np.any(a.mass_scale != 1)
+    assert not np.array_equal(sample_initial_set(d, 12, seed=6).sigma0, a.sigma0)
+
+
+def test_uniform_in_the_set():
+    """Uniform in {V(zeta) + q||d||^2 <= 1}: given d, V(zeta)/(1 - q||d||^2) has the CDF
+    x^trH (vol{V <= x} = x^trH vol{V <= 1}); and the d marginal, checked against an
+    importance-sampling estimate from uniform d in the box."""
+    d = load_design("paper-sat")
+    n = 3000
+    s = sample_initial_set(d, n, seed=11, boundary_fraction=0.0)
+    trH = float(d.weights.sum())
+    qd = s.Vbar0 - s.V0
+    u = np.sort((s.V0 / (1 - qd)) ** trH)
+    ks = np.max(np.abs(u - np.arange(1, n + 1) / n))
+    assert ks < 1.63 / math.sqrt(n)                     # Kolmogorov-Smirnov at 1 %
+    dbar = np.abs(np.array(d.design_spec().disturbance))
+    rng = np.random.default_rng(0)
+    D = rng.uniform(-dbar, dbar, size=(400_000, 4))
+    w = np.clip(1 - d.q * np.sum(D * D, axis=1), 0, None) ** trH
+    for j in (2, 0):
+        ref = np.sum(w * D[:, j] ** 2) / np.sum(w)
+        est = np.mean(s.d[:, j] ** 2)
+        assert abs(est - ref) < 5 * np.std(s.d[:, j] ** 2) / math.sqrt(n), (j, est, ref)
+
+
+# -- configuration and files ---------------------------------------------------
+
+
+def test_chunk_rule_and_campaign_identity(tmp_path):
+    assert [camp.chunk_size(n) for n in (1, 100, 2000, 10**6)] == [16, 16, 250, 500]
+    a = camp.CampaignConfig.make("paper-sat", 40, seed=1, t_end=1.0)
+    assert a.dt == 1e-3 and a.chunk == 16 and a.n_chunks == 3
+    assert a.chunk_runs(2).tolist() == list(range(32, 40))
+    assert a.digest() == camp.CampaignConfig.make("paper-sat", 40, seed=1, t_end=1.0).digest()
+    assert a.digest() != camp.CampaignConfig.make("paper-sat", 40, seed=2, t_end=1.0).digest()
+    assert not a.covered()                                   # the saturated law
+    camp.prepare_dir(tmp_path / "c", a)
+    with pytest.raises(ValueError, match="seed"):
+        camp.prepare_dir(tmp_path / "c", camp.CampaignConfig.make("paper-sat", 40, seed=2, t_end=1.0))
+    # a torn file or a file of another campaign counts as missing
+    camp.write_chunk(tmp_path / "c", a.digest(), 0, {"run": np.arange(3), "chunk": np.array(0)})
+    assert camp.read_chunk(tmp_path / "c", a.digest(), 0) is not None
+    assert camp.read_chunk(tmp_path / "c", "another", 0) is None
+    (tmp_path / "c" / "chunks" / "chunk-00001.npz").write_bytes(b"PK\x03\x04 torn")
+    assert camp.read_chunk(tmp_path / "c", a.digest(), 1) is None
+    assert not list((tmp_path / "c" / "chunks").glob("*.tmp"))
+
+
+def test_cli_bad_input_exits_2(tmp_path):
+    r = CliRunner().invoke(main, ["campaign", "--design", "nope", "--n", "3", "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "nope" in r.output
+    r = CliRunner().invoke(main, ["campaign", "--replay", str(tmp_path), "--run", "0"])
+    assert r.exit_code == 2 and "campaign.json" in r.output
+
+
+# -- running on dask -------------------------------------------------------------
+
+
+def _chunks(d: Path) -> dict[str, np.ndarray]:
+    cfg = camp.load_config(d)
+    R = camp.load_results(d, cfg)
+    return {k: v for k, v in R.items() if not k.startswith("chunk_")}
+
+
+def _same(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), k
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory):
+    """SMALL on a LocalCluster of two workers, through the CLI."""
+    out = tmp_path_factory.mktemp("local") / "c"
+    p = subprocess.run([QPID, "campaign", *SMALL, "--workers", "2", "--out", str(out)],
+                       env=ENV, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr + p.stdout      # paper-sat is not covered: findings only
+    return out
+
+
+@pytest.mark.slow
+def test_local_campaign_report_and_replay(local_run):
+    rep = json.loads((local_run / "report.json").read_text())
+    assert rep["n"] == 36 and rep["n_chunks"] == 9 and not rep["covered"]
+    assert "saturated law" in " ".join(rep["why_not_covered"])
+    assert len(rep["workers"]) == 2
+    for f in rep["figures"]:
+        assert (local_run / f).stat().st_size > 1000
+    # the report's numbers from the chunks, recomputed
+    R = camp.load_results(local_run)
+    for name, c in rep["claims"].items():
+        assert c["violations_covered"] == 0
+    st = rep["claims"]["initial_set"]
+    assert st["violations_uncovered"] == 0 and st["max_margin"] < 1e-12
+    # a worst case replays alone with the same numbers
+    run = rep["claims"]["initial_set"]["worst"][0]["run"]
+    r = CliRunner().invoke(main, ["campaign", "--replay", str(local_run), "--run", str(run)])
+    assert r.exit_code == 0, r.output
+    assert (local_run / "replay" / f"run-{run}.csv").is_file()
+    assert (local_run / "replay" / f"run-{run}-V.png").is_file()
+    out = camp.replay(local_run, run)
+    assert out["max_difference"] < 1e-9
+    j = int(np.flatnonzero(R["run"] == run)[0])
+    assert out["sigma0"] == R["sigma0"][j].tolist()
+
+
+def _wait_for_chunks(d: Path, k: int, proc, timeout=120):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if len(list((d / "chunks").glob("chunk-*.npz"))) >= k if (d / "chunks").is_dir() else False:
+            return
+        if proc.poll() is not None:
+            raise AssertionError(f"the campaign ended before {k} chunks: {proc.stderr.read()}")
+        time.sleep(0.05)
+    raise AssertionError("timed out waiting for chunks")
+
+
+@pytest.mark.slow
+def test_interrupted_client_resumes_without_redoing_chunks(local_run, tmp_path):
+    out = tmp_path / "c"
+    p = subprocess.Popen([QPID, "campaign", *SMALL, "--workers", "2", "--out", str(out)], env=ENV,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for_chunks(out, 2, p)
+        p.send_signal(signal.SIGINT)                   # Ctrl-C
+        _, stderr = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, stderr
+    assert "resume" in stderr
+    first = {f.name: (f.stat().st_ino, f.stat().st_mtime_ns)
+             for f in (out / "chunks").glob("chunk-*.npz")}
+    assert 2 <= len(first) < 9
+    q = subprocess.run([QPID, "campaign", *SMALL, "--workers", "2", "--out", str(out)], env=ENV,
+                       capture_output=True, text=True, timeout=300)
+    assert q.returncode == 0, q.stderr
+    assert f"({len(first)} of 9 chunks were on disk already)" in q.stdout
+    for f in (out / "chunks").glob("chunk-*.npz"):
+        if f.name in first:                            # not redone, not rewritten
+            assert (f.stat().st_ino, f.stat().st_mtime_ns) == first[f.name]
+    _same(_chunks(out), _chunks(local_run))             # nothing lost, nothing different
+
+
+@pytest.mark.slow
+def test_real_scheduler_two_workers_one_killed(local_run, tmp_path):
+    """`dask scheduler` and two `dask worker` processes on loopback; one worker is
+    killed mid-run; the campaign completes with the LocalCluster run's results."""
+    sched_file = tmp_path / "scheduler.json"
+    procs = []
+    try:
+        procs.append(subprocess.Popen(
+            [DASK, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+             "--scheduler-file", str(sched_file)], env=ENV, stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL))
+        t0 = time.time()
+        while not sched_file.is_file() and time.time() - t0 < 60:
+            time.sleep(0.1)
+        address = json.loads(sched_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        for _ in range(2):
+            procs.append(subprocess.Popen(
+                [DASK, "worker", address, "--nthreads", "1", "--no-nanny", "--no-dashboard",
+                 "--host", "127.0.0.1"], env=ENV, stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL))
+        out = tmp_path / "c"
+        client = subprocess.Popen([QPID, "campaign", *SMALL, "--scheduler", address, "--out",
+                                   str(out)], env=ENV, stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True)
+        procs.append(client)
+        _wait_for_chunks(out, 2, client)
+        procs[1].kill()                                  # one worker dies mid-run
+        procs[1].wait(timeout=30)
+        stdout, stderr = client.communicate(timeout=300)
+        assert client.returncode == 0, stderr
+        rep = json.loads((out / "report.json").read_text())
+        assert rep["n"] == 36
+        _same(_chunks(out), _chunks(local_run))
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+
+
+@pytest.mark.slow
+def test_covered_campaign_on_the_paper_toml_design(tmp_path):
+    """A few covered runs of the design paper.toml makes, sampled within its safe
+    sample time over the whole horizon: no claim is violated, every run settles
+    before its Vbar(0)/gamma."""
+    spec = Path(__file__).resolve().parents[1] / "examples" / "specs" / "paper.toml"
+    dj = tmp_path / "d.json"
+    r = CliRunner().invoke(main, ["design", "--spec", str(spec), "--out", str(dj), "--json"])
+    assert r.exit_code == 0, r.output
+    cfg = camp.CampaignConfig.make(str(dj), 12, seed=4, chunk=12)
+    assert cfg.covered() and cfg.dt <= cfg.design_obj().safe_dt and cfg.t_end * cfg.design["gamma"] > 1
+    R = camp.run_chunk(cfg.to_dict(), 0)
+    R["chunk_wall_time_s"] = np.array([float(R["wall_time_s"])])
+    rep = camp.evaluate(cfg, R)
+    assert rep["covered_runs"] == 12 and rep["violations_covered"] == 0, rep["claims"]
+    s = rep["claims"]["settling"]
+    assert s["settled"] == 12 and s["ratio_to_bound"]["max"] < 1
+    assert set(rep["claims"]) >= {"decrease", "bound:phi", "bound:theta", "bound:psi_dot",
+                                  "thrust", "initial_set", "settling"}
