@@ -256,3 +256,22 @@ def test_covered_campaign_on_the_paper_toml_design(tmp_path):
     assert s["settled"] == 12 and s["ratio_to_bound"]["max"] < 1
     assert set(rep["claims"]) >= {"decrease", "bound:phi", "bound:theta", "bound:psi_dot",
                                   "thrust", "initial_set", "settling"}
+
+
+@pytest.mark.slow
+def test_demo_report_is_self_contained(local_run, tmp_path):
+    """report.html embeds every figure (no external reference) and says what is missing."""
+    import re
+
+    from toolbox.report import demo_report
+
+    (tmp_path / "fig02.png").write_bytes((local_run / "figures" / "settling.png").read_bytes())
+    (tmp_path / "metrics.json").write_text(json.dumps(
+        {"claims": {"pid_d_settles": {"paper": "settles before 1/gamma", "measured": 3.2,
+                                      "holds": True}}}))
+    p = demo_report(tmp_path, certificate=None, cosim=None, campaign_dir=local_run)
+    text = p.read_text()
+    n_fig = len(json.loads((local_run / "report.json").read_text())["figures"])
+    assert text.count("<img") == n_fig + 1 == len(re.findall("src='data:image/png;base64,", text))
+    assert "http" not in text and "pid_d_settles" in text
+    assert "Certification" in text and "not run" in text          # absent parts are named

@@ -274,19 +274,72 @@ def _reproduce(out_dir, design_arg, jobs, q_sweep, names=None) -> None:
               type=click.Path(file_okay=False))
 @click.option("--jobs", default=2, show_default=True)
 def demo(out_dir, jobs) -> None:
-    """The main job: certify the paper's gains, reproduce Section 7 into --out, and
-    co-simulate the controller FMU with the plant FMU (into --out/cosim)."""
+    """The main job: certify the paper's gains, reproduce Section 7 into --out, co-simulate
+    the controller FMU with the plant FMU (into --out/cosim), run a small campaign on the
+    design examples/specs/paper.toml makes (into --out/campaign), and gather all of it in
+    --out/report.html."""
+    import time
+
     from toolbox.lmi import certify as run_certify
 
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
     d = load_design("paper-pid")
     cert = run_certify(d.K, d.gamma, d.design_spec())
     click.echo(f"paper-pid: certified for gamma = {cert.gamma} (min margin {cert.min_margin:.3g}); "
                f"safe sample time {d.safe_dt:.3g} s over V in {d.sample_time['V_range']}")
+    certificate = {"design": "paper-pid", **cert.summary(), "safe_dt": d.safe_dt,
+                   "sample_time": dict(d.sample_time)}
+    (out / "certificate.json").write_text(json.dumps(certificate, indent=1, default=float) + "\n")
     _reproduce(out_dir, None, jobs, True)
-    _demo_cosim(Path(out_dir) / "cosim")
+    cosim = _demo_cosim(out / "cosim")
+    campaign_dir = _demo_campaign(out / "campaign", jobs)
+    from toolbox.report import demo_report
+
+    path = demo_report(out, certificate=certificate, cosim=cosim, campaign_dir=campaign_dir,
+                       wall_time_s=time.perf_counter() - t0)
+    click.echo(f"wrote {path} (self-contained, figures inline) after "
+               f"{time.perf_counter() - t0:.0f} s")
 
 
-def _demo_cosim(out: Path) -> None:
+def _demo_campaign(out: Path, workers: int) -> Path | None:
+    """A small covered campaign: 64 runs of the design examples/specs/paper.toml makes."""
+    from toolbox import campaign as camp
+    from toolbox.lmi import InfeasibleError
+    from toolbox.report import write_campaign_report
+    from toolbox.sampling import safe_sample_time
+    from toolbox.spec import load_spec
+    from toolbox.synthesis import synthesize
+    from toolbox.builtin import PAPER_PID_V_FLOOR
+
+    spec_path = Path(__file__).resolve().parents[1] / "examples" / "specs" / "paper.toml"
+    out.mkdir(parents=True, exist_ok=True)
+    design_path = out / "paper_toml_design.json"
+    if not design_path.is_file():
+        spec = load_spec(spec_path)
+        try:
+            res = synthesize(spec)
+        except InfeasibleError as exc:  # pragma: no cover - the shipped spec is feasible
+            _notice(f"campaign skipped: {exc}")
+            return None
+        dd = Design(name="paper_toml_design", K=res.K, P=res.P, q=spec.q, gamma=res.gamma,
+                    input_scaling=spec.params.input_scaling(), integral=True,
+                    spec=spec.to_dict(), certificate=res.summary())
+        dd = Design(**{**dd.__dict__, "sample_time": safe_sample_time(dd, (PAPER_PID_V_FLOOR, 1.0))})
+        dd.to_json(design_path)
+    cfg = camp.CampaignConfig.make(str(design_path), 64, seed=0, chunk=16)
+    rep = camp.run_campaign(cfg, out / "runs", workers=workers)
+    R = camp.load_results(out / "runs", cfg)
+    write_campaign_report(cfg, R, rep, out / "runs")
+    click.echo(f"campaign: {rep['n']} runs of {design_path.name} at dt = {cfg.dt:g} s "
+               f"(safe {cfg.design_obj().safe_dt:.3g} s), {rep['violations_covered']} covered runs "
+               f"with a violation, settling time / bound at most "
+               f"{rep['claims']['settling']['ratio_to_bound']['max']}; {rep['wall_time_s']:.1f} s")
+    return out / "runs"
+
+
+def _demo_cosim(out: Path) -> dict | None:
     """Build both FMUs, co-simulate them, and compare with the in-process sampled loop."""
     try:
         from toolbox.controller_fmu import build_controller_fmu
@@ -294,9 +347,10 @@ def _demo_cosim(out: Path) -> None:
         from toolbox.plant_fmu import build_plant_fmu
     except ImportError as exc:  # pragma: no cover - the fmi extra is missing
         _notice(f"co-simulation skipped: {exc} (pip install 'fmu-qpid[fmi]')")
-        return
+        return None
     from fmu_qpid.controller import ImplicitPID
     from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
+    from toolbox.plots import plot_comparison
     from toolbox.simulate import simulate_sampled
 
     out.mkdir(parents=True, exist_ok=True)
@@ -308,9 +362,15 @@ def _demo_cosim(out: Path) -> None:
     ref = simulate_sampled(ImplicitPID("paper-sat"), SECTION7_SIGMA0, 5.0, 1e-3,
                            d=SECTION7_DISTURBANCE, substeps=4)
     err = float(np.abs(res.states() - ref.states()).max())
+    plot_comparison({"FMUs (fmpy)": res, "in-process": ref}, ("x", "y", "z", "psi", "V"),
+                    out / "cosim.png", title="co-simulation against the in-process loop")
     click.echo(f"co-simulation QPID.fmu + Quadrotor.fmu (paper-sat, 1 ms, 5 s, fmpy): "
                f"V {res['V'][0]:.3f} -> {res['V'][-1]:.3f}, max |state - in-process| = "
                f"{err:.1e}; wrote {out}/cosim.csv in {res.meta['wall_time_s']:.2f} s")
+    return {"controller": "QPID.fmu (paper-sat)", "plant": "Quadrotor.fmu (Eq. 17)",
+            "dt": 1e-3, "t_end": 5.0, "V_start": float(res["V"][0]), "V_end": float(res["V"][-1]),
+            "max_state_difference": err, "wall_time_s": float(res.meta["wall_time_s"]),
+            "csv": "cosim/cosim.csv", "figure": str(out / "cosim.png")}
 
 
 @main.command()

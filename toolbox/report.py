@@ -137,7 +137,8 @@ def html_report(sections: Sequence[tuple[str, str]], title: str, path: str | Pat
         parts.append(f"<h2>{html.escape(head)}</h2>{body}")
     parts.append("</body></html>")
     path = Path(path)
-    path.write_text("\n".join(parts))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(parts), encoding="utf-8")
     return path
 
 
@@ -188,3 +189,64 @@ def campaign_section(campaign_dir: str | Path) -> str:
             + "<p>Worst cases (re-run one alone with <code>qpid campaign --replay DIR --run K</code>):</p>"
             + _table(worst, ("claim", "run", "value", "bound", "violated", "Vbar(0)", "sigma0", "d"))
             + _figures_html(figs))
+
+
+def demo_report(out_dir: str | Path, *, certificate: Mapping[str, Any] | None = None,
+                cosim: Mapping[str, Any] | None = None, campaign_dir: str | Path | None = None,
+                wall_time_s: float | None = None) -> Path:
+    """``out_dir/report.html``: what ``qpid demo`` ran, every number from this run.
+
+    Sections: the certification of ``paper-pid``, the Section 7 claims and
+    figures (``metrics.json``, ``figNN.png``), the co-simulation of the two
+    FMUs against the in-process loop, and the campaign. A part the demo did
+    not produce is reported as missing, not left out silently.
+    """
+    out = Path(out_dir)
+    sections: list[tuple[str, str]] = []
+    if certificate:
+        c = certificate
+        blocks = [(k, b.get("held"), b.get("margin")) for k, b in c.get("blocks", {}).items()]
+        init = c.get("initial_state") or {}
+        head = [("design", c.get("design")), ("certified", c.get("certified")),
+                ("gamma", c.get("gamma")), ("settling bound 1/gamma (s)",
+                                            1 / c["gamma"] if c.get("gamma") else None),
+                ("Delta", c.get("Delta")), ("q", c.get("q")), ("solver", c.get("solver")),
+                ("min margin (min eig / norm)", c.get("min_margin")),
+                ("safe sample time (s)", c.get("safe_dt")),
+                ("V(sigma_0), its bound", [init.get("V0"), init.get("bound")])]
+        sections.append(("Certification of the paper's first gain (Eq. 29, numpy re-check)",
+                         _table(head, ("quantity", "value"))
+                         + _table(blocks, ("block", "holds", "margin"))))
+    else:
+        sections.append(("Certification", "<p class='bad'>not run</p>"))
+    mpath = out / "metrics.json"
+    if mpath.is_file():
+        m = json.loads(mpath.read_text())
+        rows = [(k, c["paper"], c["measured"], c["holds"]) for k, c in m.get("claims", {}).items()]
+        figs = sorted(out.glob("fig*.png"), key=lambda p: p.name)
+        sens = m.get("q_sensitivity", {})
+        srows = [(name, q, v.get("settling_time"), v.get("V_max"))
+                 for name, qs in sens.items() for q, v in qs.items()]
+        sections.append(("Section 7: the paper's claims (metrics.json)",
+                         _table(rows, ("claim", "paper", "measured", "holds"))
+                         + (_table(srows, ("scenario", "q", "settling time (s)", "max V"))
+                            if srows else "")
+                         + _figures_html(figs)))
+    else:
+        sections.append(("Section 7", "<p class='bad'>metrics.json missing</p>"))
+    if cosim:
+        rows = [(k, v) for k, v in cosim.items() if k != "figure"]
+        sections.append(("Co-simulation of the controller and plant FMUs (fmpy)",
+                         _table(rows, ("quantity", "value"))
+                         + _figures_html([cosim["figure"]] if cosim.get("figure") else [])))
+    else:
+        sections.append(("Co-simulation", "<p class='bad'>not run (the fmi extra is missing?)</p>"))
+    if campaign_dir is not None and (Path(campaign_dir) / "report.json").is_file():
+        sections.append(("Monte Carlo campaign of a synthesised design's claims (qpid campaign)",
+                         campaign_section(campaign_dir)))
+    else:
+        sections.append(("Campaign", "<p class='bad'>not run</p>"))
+    if wall_time_s is not None:
+        sections.append(("Run", _table([("wall time of qpid demo up to this page (s)", wall_time_s)],
+                                       ("quantity", "value"))))
+    return html_report(sections, "fmu-qpid: what qpid demo ran", out / "report.html")
