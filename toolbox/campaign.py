@@ -353,6 +353,7 @@ def run_campaign(cfg: CampaignConfig, out: str | Path, *, scheduler: str | None 
 
     report()
     pending = [i for i in range(cfg.n_chunks) if i not in done]
+    timing: dict[str, float] = {}
     if pending:
         from distributed import Client, LocalCluster, as_completed
 
@@ -362,6 +363,7 @@ def run_campaign(cfg: CampaignConfig, out: str | Path, *, scheduler: str | None 
         client = None
         futures = []
         try:
+            t_start = time.perf_counter()
             if scheduler:
                 client = Client(scheduler, timeout="30s")
             else:
@@ -369,6 +371,8 @@ def run_campaign(cfg: CampaignConfig, out: str | Path, *, scheduler: str | None 
                                        threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=40)
                 client = Client(cluster)
+            timing["cluster_start_s"] = time.perf_counter() - t_start
+            t_start = time.perf_counter()
             conf = cfg.to_dict()
             futures = client.map(run_chunk, [conf] * len(pending), pending, pure=False,
                                  key=[f"qpid-campaign-{digest}-{i}" for i in pending])
@@ -379,6 +383,7 @@ def run_campaign(cfg: CampaignConfig, out: str | Path, *, scheduler: str | None 
                 done[i] = data
                 viol += _violations(cfg, claims, data)
                 report([f"chunk {i} by {data['worker']}"])
+            timing["tasks_s"] = time.perf_counter() - t_start
         except KeyboardInterrupt:
             for f in futures:
                 f.cancel()
@@ -393,6 +398,7 @@ def run_campaign(cfg: CampaignConfig, out: str | Path, *, scheduler: str | None 
     rep = evaluate(cfg, load_results(out, cfg), claims)
     rep["wall_time_s"] = time.perf_counter() - t0
     rep["chunks_resumed"] = resumed
+    rep["timing"] = timing
     return rep
 
 

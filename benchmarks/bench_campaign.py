@@ -1,0 +1,113 @@
+"""Campaign speed: the batch simulator against simulate_sampled, and 1 -> 2 dask workers.
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_campaign.py [--repeat 3]
+
+Prints markdown rows for BENCHMARKS.md. Every figure is a median over the
+repeats with the range beside it; ratios are taken within one repeat.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import tempfile
+import time
+import warnings
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from fmu_qpid.controller import ImplicitPID  # noqa: E402
+from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0  # noqa: E402
+from toolbox.batch import simulate_batch  # noqa: E402
+from toolbox.sampling_sets import sample_initial_set  # noqa: E402
+from toolbox.simulate import simulate_sampled  # noqa: E402
+
+
+def _spread(xs):
+    return f"{statistics.median(xs):,.0f} ({min(xs):,.0f}–{max(xs):,.0f})"
+
+
+def bench_batch(repeat: int, N: int = 1000, t_end: float = 2.0, dt: float = 1e-3):
+    """Simulated seconds per wall second: batch (N runs) and simulate_sampled (one run)."""
+    c = ImplicitPID("paper-sat")
+    s = sample_initial_set(c.design, N, seed=0)
+    rows = {"batch exact_hold": [], "batch rk4": [], "batch rigid_body rk4": [],
+            "simulate_sampled": [], "ratio": [], "ratio rk4": []}
+    for _ in range(repeat):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            t0 = time.perf_counter()
+            simulate_sampled(c, SECTION7_SIGMA0, t_end, dt, d=SECTION7_DISTURBANCE)
+            ref = t_end / (time.perf_counter() - t0)
+            out = {}
+            for label, kw in (("batch exact_hold", {}), ("batch rk4", {"integrator": "rk4"}),
+                              ("batch rigid_body rk4", {"model": "rigid_body"})):
+                t0 = time.perf_counter()
+                simulate_batch(c, s.sigma0, t_end, dt, d=s.d, **kw)
+                out[label] = N * t_end / (time.perf_counter() - t0)
+        rows["simulate_sampled"].append(ref)
+        for k, v in out.items():
+            rows[k].append(v)
+        rows["ratio"].append(out["batch exact_hold"] / ref)
+        rows["ratio rk4"].append(out["batch rk4"] / ref)
+    return rows
+
+
+def bench_dask(repeat: int, n: int = 4000, chunk: int = 250, t_end: float = 3.0):
+    """Wall time of one campaign on a LocalCluster of 1 and of 2 workers."""
+    from toolbox.campaign import CampaignConfig, run_campaign
+
+    cfg = CampaignConfig.make("paper-sat", n, seed=0, t_end=t_end, chunk=chunk)
+    res = {1: [], 2: []}
+    tasks = {1: [], 2: []}
+    for _ in range(repeat):
+        for w in (1, 2):
+            with tempfile.TemporaryDirectory() as d:
+                t0 = time.perf_counter()
+                rep = run_campaign(cfg, d, workers=w)
+                res[w].append(time.perf_counter() - t0)
+                tasks[w].append(rep["timing"]["tasks_s"])
+    return cfg, res, tasks
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--skip-dask", action="store_true")
+    args = ap.parse_args()
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}, numpy {np.__version__}, load "
+          f"{os.getloadavg()[0]:.2f}")
+    rows = bench_batch(args.repeat)
+    print("\n| what (paper-sat, h = 1 ms, 2 s, N = 1000 samples of Theorem 2's set; one core) "
+          "| simulated s per wall s, median (range) |\n|---|---|")
+    for k, v in rows.items():
+        if not k.startswith("ratio"):
+            print(f"| {k} | {_spread(v)} |")
+    print(f"| ratio batch exact_hold / simulate_sampled (same repeat) | "
+          f"{statistics.median(rows['ratio']):.0f} ({min(rows['ratio']):.0f}–{max(rows['ratio']):.0f}) |")
+    print(f"| ratio batch rk4 / simulate_sampled (same repeat) | "
+          f"{statistics.median(rows['ratio rk4']):.0f} ({min(rows['ratio rk4']):.0f}–"
+          f"{max(rows['ratio rk4']):.0f}) |")
+    if args.skip_dask:
+        return
+    cfg, res, tasks = bench_dask(args.repeat)
+    sp = [a / b for a, b in zip(res[1], res[2])]
+    spt = [a / b for a, b in zip(tasks[1], tasks[2])]
+    print(f"\n| campaign ({cfg.n} runs of paper-sat, {cfg.n_chunks} chunks of {cfg.chunk}, "
+          f"{cfg.t_end:g} s at {cfg.dt:g} s), LocalCluster | 1 worker | 2 workers | speed-up |"
+          "\n|---|---|---|---|")
+    f = lambda xs: f"{statistics.median(xs):.1f} s ({min(xs):.1f}–{max(xs):.1f})"  # noqa: E731
+    g = lambda xs: f"{statistics.median(xs):.2f} ({min(xs):.2f}–{max(xs):.2f})"  # noqa: E731
+    print(f"| wall time of run_campaign (cluster start included) | {f(res[1])} | {f(res[2])} | {g(sp)} |")
+    print(f"| from submitting the chunks to the last one written | {f(tasks[1])} | {f(tasks[2])} | "
+          f"{g(spt)} |")
+
+
+if __name__ == "__main__":
+    main()
