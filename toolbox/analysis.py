@@ -11,11 +11,13 @@ from .simulate import Result
 
 #: Settling threshold on max(|x|, |y|, |z|, |psi|) (m, rad).
 SETTLE_TOL = 0.01
+#: The signals whose largest magnitude settling_time watches (the regulated outputs).
+SETTLE_SIGNALS = ("x", "y", "z", "psi")
 
 
 def settling_time(res: Result, tol: float = SETTLE_TOL) -> float | None:
     """First time after which max(|x|, |y|, |z|, |psi|) stays <= tol to the end, or None."""
-    m = np.max(np.abs(np.column_stack([res["x"], res["y"], res["z"], res["psi"]])), axis=1)
+    m = np.max(np.abs(np.column_stack([res[n] for n in SETTLE_SIGNALS])), axis=1)
     above = np.flatnonzero(m > tol)
     if above.size == 0:
         return 0.0

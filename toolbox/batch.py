@@ -42,9 +42,9 @@ import numpy as np
 
 from fmu_qpid.controller import SETPOINT_INDEX, ImplicitPID
 from fmu_qpid.dynamics import MODELS, mixing_matrix, rhs_components
-from fmu_qpid.params import QuadrotorParams
+from fmu_qpid.params import STATE_NAMES, QuadrotorParams
 
-from .analysis import SETTLE_TOL
+from .analysis import SETTLE_SIGNALS, SETTLE_TOL
 from .simulate import Perturbation, SampleTimeError
 
 __all__ = ["BatchResult", "BatchLaw", "ExplicitEulerLaw", "LAWS", "batch_law",
@@ -53,8 +53,8 @@ __all__ = ["BatchResult", "BatchLaw", "ExplicitEulerLaw", "LAWS", "batch_law",
 #: sigma indices of (phi, theta, psi) and of their rates.
 _ANGLES = (4, 5, 7)
 _RATES = (8, 9, 11)
-#: sigma indices (x, y, z, psi) that settling_time watches (toolbox.analysis).
-_SETTLE = (0, 1, 6, 7)
+#: sigma indices of the signals toolbox.analysis.settling_time watches
+_SETTLE = tuple(STATE_NAMES.index(n) for n in SETTLE_SIGNALS)
 
 
 # ---------------------------------------------------------------------------
@@ -594,8 +594,6 @@ class BatchResult:
 
     def result(self, i: int):
         """Run i as a :class:`toolbox.simulate.Result` with simulate_sampled's signals."""
-        from fmu_qpid.params import STATE_NAMES
-
         from .simulate import UBAR_NAMES, ZETA_I_NAMES, Result
 
         if self.traj is None:

@@ -44,6 +44,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from fmu_qpid.design import Design, load_design
+from fmu_qpid.params import STATE_NAMES
 
 __all__ = ["CampaignConfig", "chunk_size", "default_dt", "run_chunk", "run_campaign",
            "load_results", "evaluate", "CONTROLLERS", "CampaignInterrupted", "replay"]
@@ -424,8 +425,7 @@ def load_results(out: str | Path, cfg: CampaignConfig | None = None) -> dict[str
 # claims against runs
 # ---------------------------------------------------------------------------
 
-_STATE_INDEX = {n: i for i, n in enumerate(("x", "y", "vx", "vy", "phi", "theta", "z", "psi",
-                                            "phi_dot", "theta_dot", "vz", "psi_dot"))}
+_STATE_INDEX = {n: i for i, n in enumerate(STATE_NAMES)}
 
 
 def evaluate_claims(cfg: CampaignConfig, claims, R: Mapping[str, np.ndarray]
