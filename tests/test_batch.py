@@ -145,6 +145,12 @@ def test_mismatch_and_noise_against_an_independent_loop():
                        plant_scale=scale)
     assert E.meta["integrator"] == "exact_hold"
     assert np.abs(E.traj["sigma"] - B.traj["sigma"]).max() < 1e-10
+    # the statistics are of the true state: V(sigma_0), not the V of the noisy sample
+    V_true = [c.lyapunov(np.array(c.zeta(s))) for s in S0]
+    assert np.allclose(E.stats["V0"], V_true, rtol=1e-12)
+    assert np.all(np.abs(E.traj["V"][:, 0] - V_true) > 1e-6)
+    V_all = [[c.lyapunov(np.array(c.zeta(s))) for s in E.traj["sigma"][i]] for i in range(3)]
+    assert np.allclose(E.stats["V_max"], np.max(V_all, axis=1), rtol=1e-12)
     # a run's noise does not depend on its batch
     alone = simulate_batch(c, S0[1:2], 0.3, 1e-3, d=D[1:2], record=True,
                            noise=GaussianNoise(1e-3, 5, [3]),

@@ -240,10 +240,31 @@ class BatchLaw:
 
     def __init__(self, ctrl: ImplicitPID) -> None:
         self.ctrl = ctrl
+        self.V = BatchLyapunov(ctrl.lyapunov)
 
     @classmethod
     def supports(cls, ctrl: ImplicitPID) -> bool:  # pragma: no cover - interface
         raise NotImplementedError
+
+    @staticmethod
+    def zeta(sigma: np.ndarray, setpoint: np.ndarray | None) -> np.ndarray:
+        """T(psi) (sigma - sigma_ref) for sigma of shape (12, N); R(psi) at the measured psi."""
+        z = sigma.copy()
+        if setpoint is not None:
+            z[list(SETPOINT_INDEX)] -= setpoint[:, None]
+        psi = sigma[7]
+        sn, cs = np.sin(psi), np.cos(psi)
+        for i in (0, 2):
+            a, b = z[i].copy(), z[i + 1].copy()
+            z[i] = sn * a - cs * b          # R(psi)^T (a, b), as ImplicitPID.zeta
+            z[i + 1] = cs * a + sn * b
+        return z
+
+    def true_V(self, sigma: np.ndarray, setpoint: np.ndarray | None, V0: np.ndarray | None
+               ) -> np.ndarray:
+        """V(T(psi)(sigma - sigma_ref)) of states (12, N): the certificate's V of the true
+        state, when the controller measures another (noise)."""
+        return self.V.solve(self.zeta(sigma, setpoint), V0)[0]
 
     def reset(self, N: int) -> None:  # pragma: no cover - interface
         raise NotImplementedError
@@ -276,7 +297,6 @@ class ExplicitEulerLaw(BatchLaw):
     def __init__(self, ctrl: ImplicitPID) -> None:
         super().__init__(ctrl)
         d = ctrl.design
-        self.V = BatchLyapunov(ctrl.lyapunov)
         self.weights = np.asarray(d.weights, dtype=float)
         self._wi = self.weights.astype(int)
         self._wmax = int(self._wi.max())
@@ -299,20 +319,6 @@ class ExplicitEulerLaw(BatchLaw):
         self.t_prev: float | None = None
         self.V_last = np.full(N, np.nan)
         self.V_prev = np.full(N, np.nan)
-
-    @staticmethod
-    def zeta(sigma: np.ndarray, setpoint: np.ndarray | None) -> np.ndarray:
-        """T(psi) (sigma - sigma_ref) for sigma of shape (12, N); R(psi) at the measured psi."""
-        z = sigma.copy()
-        if setpoint is not None:
-            z[list(SETPOINT_INDEX)] -= setpoint[:, None]
-        psi = sigma[7]
-        sn, cs = np.sin(psi), np.cos(psi)
-        for i in (0, 2):
-            a, b = z[i].copy(), z[i + 1].copy()
-            z[i] = sn * a - cs * b          # R(psi)^T (a, b), as ImplicitPID.zeta
-            z[i + 1] = cs * a + sn * b
-        return z
 
     def step(self, t: float, sigma: np.ndarray, setpoint: np.ndarray | None = None
              ) -> dict[str, np.ndarray]:
@@ -563,7 +569,9 @@ def _hold_exact_paper(plant: _Plant, S: np.ndarray, dt: float) -> np.ndarray:
 class BatchResult:
     """What a batch run keeps: per-run numbers, and trajectories if recorded.
 
-    ``stats[name]`` has a leading axis of length N (one entry per run):
+    ``stats[name]`` has a leading axis of length N (one entry per run); every
+    number is of the true state (with measurement noise, V too is solved again
+    for it):
 
     ``V0`` V(sigma_0); ``Vbar0`` V(sigma_0) + q ||d||^2 (zeta_I(0) = 0);
     ``V_max``; ``t_left`` first sample time with V > 1 (NaN: never);
@@ -579,7 +587,8 @@ class BatchResult:
     and ``t_diverged``.
 
     ``traj`` (``record=True``): ``sigma`` (N, n+1, 12), ``zeta_I`` (N, n+1, 4),
-    ``ubar`` (N, n+1, 4), ``u1``, ``V``, ``V_used`` (N, n+1), ``rotor_w2``
+    ``ubar`` (N, n+1, 4), ``u1``, ``V``, ``V_used`` (N, n+1; the controller's,
+    as simulate_sampled records them), ``rotor_w2``
     (N, n+1, 4) omega^2 before clipping (RPM^2), ``saturated`` (N, n+1).
     """
 
@@ -756,6 +765,7 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
     rec: dict[str, list] | None = {k: [] for k in keys} if record else None
     mass, g = float(params.mass), float(params.g)
     noise_buf, noise_pos = None, 0
+    V_true = None
     settle_rows = list(_SETTLE)
     wall = time.perf_counter()
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
@@ -767,7 +777,10 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
                 meas = S + noise_buf[noise_pos]
                 noise_pos += 1
             out = law.step(float(t[k]), meas, sp)
-            V, ub, U, zI = out["V"], out["ubar"], out["U"], out["zeta_I"]
+            ub, U, zI = out["ubar"], out["U"], out["zeta_I"]
+            # the certificate's V is that of the true state; under noise the law's is another
+            V = out["V"] if noise is None else law.true_V(S, sp, V_true)
+            V_true = V
             # -- the running numbers, on the true state
             np.maximum(max_abs, np.abs(S), out=max_abs)
             np.maximum(st["max_xy"], np.hypot(S[0], S[1]), out=st["max_xy"])
@@ -794,7 +807,7 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
             err = np.abs(S[settle_rows]).max(axis=0)
             last_above[err > settle_tol] = k
             if rec is not None:
-                for key, v in (("sigma", S), ("zeta_I", zI), ("ubar", ub), ("u1", u1), ("V", V),
+                for key, v in (("sigma", S), ("zeta_I", zI), ("ubar", ub), ("u1", u1), ("V", out["V"]),
                                ("V_used", out["V_used"]), ("rotor_w2", out["rotor_w2"]),
                                ("saturated", out["saturated"])):
                     rec[key].append(np.array(v, copy=True))

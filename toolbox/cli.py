@@ -432,7 +432,7 @@ def campaign(design_arg, n_runs, controller, plant, mismatch, noise, dt, t_end, 
 
     safe = cfg.design_obj().safe_dt
     _notice(f"{cfg.n} runs in {cfg.n_chunks} chunks of {cfg.chunk}, dt = {cfg.dt:g} s (safe "
-            f"{safe:.3g} s), horizon {cfg.t_end:g} s, "
+            f"{'unknown' if safe is None else f'{safe:.3g} s'}), horizon {cfg.t_end:g} s, "
             + ("covered by the certificate" if cfg.covered()
                else "NOT covered: " + "; ".join(camp._why_not(cfg))))
     columns = (TextColumn("[bold]campaign"), BarColumn(), MofNCompleteColumn(),
