@@ -58,6 +58,23 @@ def bench_batch(repeat: int, N: int = 1000, t_end: float = 2.0, dt: float = 1e-3
     return rows
 
 
+def bench_chunk(repeat: int, sizes=(16, 64, 250, 500, 1000), t_end: float = 0.5, dt: float = 1e-3):
+    """Wall time per sample of the batch simulator against the batch size N (paper-sat)."""
+    c = ImplicitPID("paper-sat")
+    out = {}
+    for N in sizes:
+        s = sample_initial_set(c.design, N, seed=0)
+        ts = []
+        for _ in range(repeat):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                t0 = time.perf_counter()
+                simulate_batch(c, s.sigma0, t_end, dt, d=s.d)
+                ts.append((time.perf_counter() - t0) / round(t_end / dt) * 1e6)
+        out[N] = ts
+    return out
+
+
 def bench_dask(repeat: int, n: int = 4000, chunk: int = 250, t_end: float = 3.0):
     """Wall time of one campaign on a LocalCluster of 1 and of 2 workers."""
     from toolbox.campaign import CampaignConfig, run_campaign
@@ -94,6 +111,12 @@ def main() -> None:
     print(f"| ratio batch rk4 / simulate_sampled (same repeat) | "
           f"{statistics.median(rows['ratio rk4']):.0f} ({min(rows['ratio rk4']):.0f}–"
           f"{max(rows['ratio rk4']):.0f}) |")
+    chunks = bench_chunk(args.repeat)
+    print("\n| batch size N (paper-sat, h = 1 ms) | µs per sample, median (range) | µs per run and sample |"
+          "\n|---|---|---|")
+    for N, ts in chunks.items():
+        m = statistics.median(ts)
+        print(f"| {N} | {m:,.0f} ({min(ts):,.0f}–{max(ts):,.0f}) | {m / N:.2f} |")
     if args.skip_dask:
         return
     cfg, res, tasks = bench_dask(args.repeat)
