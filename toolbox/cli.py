@@ -313,21 +313,23 @@ def _demo_campaign(out: Path, workers: int) -> Path | None:
     from toolbox.synthesis import synthesize
     from toolbox.builtin import PAPER_PID_V_FLOOR
 
+    import shutil
+
     spec_path = Path(__file__).resolve().parents[1] / "examples" / "specs" / "paper.toml"
+    shutil.rmtree(out, ignore_errors=True)   # the demo reports this run's numbers, not a resumed one
     out.mkdir(parents=True, exist_ok=True)
     design_path = out / "paper_toml_design.json"
-    if not design_path.is_file():
-        spec = load_spec(spec_path)
-        try:
-            res = synthesize(spec)
-        except InfeasibleError as exc:  # pragma: no cover - the shipped spec is feasible
-            _notice(f"campaign skipped: {exc}")
-            return None
-        dd = Design(name="paper_toml_design", K=res.K, P=res.P, q=spec.q, gamma=res.gamma,
-                    input_scaling=spec.params.input_scaling(), integral=True,
-                    spec=spec.to_dict(), certificate=res.summary())
-        dd = Design(**{**dd.__dict__, "sample_time": safe_sample_time(dd, (PAPER_PID_V_FLOOR, 1.0))})
-        dd.to_json(design_path)
+    spec = load_spec(spec_path)
+    try:
+        res = synthesize(spec)
+    except InfeasibleError as exc:  # pragma: no cover - the shipped spec is feasible
+        _notice(f"campaign skipped: {exc}")
+        return None
+    dd = Design(name="paper_toml_design", K=res.K, P=res.P, q=spec.q, gamma=res.gamma,
+                input_scaling=spec.params.input_scaling(), integral=True,
+                spec=spec.to_dict(), certificate=res.summary())
+    dd = Design(**{**dd.__dict__, "sample_time": safe_sample_time(dd, (PAPER_PID_V_FLOOR, 1.0))})
+    dd.to_json(design_path)
     cfg = camp.CampaignConfig.make(str(design_path), 64, seed=0, chunk=16)
     rep = camp.run_campaign(cfg, out / "runs", workers=workers)
     R = camp.load_results(out / "runs", cfg)
