@@ -220,3 +220,19 @@ def test_zero_state_and_pd_variant():
     assert B.traj["V"][0, 0] == 0.0
     for i in range(2):
         assert np.abs(B.result(i).states() - ref[i].states()).max() < 1e-12
+
+
+def test_rhs_components_is_rhs_row_by_row():
+    """The structure-of-arrays form of the plant equals rhs on (N, 12) batches, both models."""
+    from fmu_qpid.dynamics import rhs_components
+
+    rng = np.random.default_rng(2)
+    S = rng.normal(scale=0.3, size=(7, 12))
+    U = np.column_stack([rng.uniform(5, 15, 7), rng.normal(scale=0.05, size=(7, 3))])
+    D = rng.normal(scale=0.1, size=(7, 4))
+    p = QuadrotorParams()
+    for model in ("paper", "rigid_body"):
+        F = np.array(rhs_components(list(S.T), list(U.T), p, model, list(D.T)))
+        assert np.array_equal(F.T, rhs(0.0, S, U, p, model=model, disturbance=D))
+    with pytest.raises(ValueError, match="components"):
+        rhs_components(list(S.T)[:11], list(U.T), p)
