@@ -82,14 +82,18 @@ def bench_dask(repeat: int, n: int = 4000, chunk: int = 250, t_end: float = 3.0)
     cfg = CampaignConfig.make("paper-sat", n, seed=0, t_end=t_end, chunk=chunk)
     res = {1: [], 2: []}
     tasks = {1: [], 2: []}
+    chunk_s = {1: [], 2: []}
+    load = []
     for _ in range(repeat):
         for w in (1, 2):
             with tempfile.TemporaryDirectory() as d:
+                load.append(os.getloadavg()[0])
                 t0 = time.perf_counter()
                 rep = run_campaign(cfg, d, workers=w)
                 res[w].append(time.perf_counter() - t0)
                 tasks[w].append(rep["timing"]["tasks_s"])
-    return cfg, res, tasks
+                chunk_s[w].append(rep["compute_s"] / cfg.n_chunks)
+    return cfg, res, tasks, chunk_s, load
 
 
 def main() -> None:
@@ -119,7 +123,7 @@ def main() -> None:
         print(f"| {N} | {m:,.0f} ({min(ts):,.0f}–{max(ts):,.0f}) | {m / N:.2f} |")
     if args.skip_dask:
         return
-    cfg, res, tasks = bench_dask(args.repeat)
+    cfg, res, tasks, chunk_s, load = bench_dask(args.repeat)
     sp = [a / b for a, b in zip(res[1], res[2])]
     spt = [a / b for a, b in zip(tasks[1], tasks[2])]
     print(f"\n| campaign ({cfg.n} runs of paper-sat, {cfg.n_chunks} chunks of {cfg.chunk}, "
@@ -130,6 +134,9 @@ def main() -> None:
     print(f"| wall time of run_campaign (cluster start included) | {f(res[1])} | {f(res[2])} | {g(sp)} |")
     print(f"| from submitting the chunks to the last one written | {f(tasks[1])} | {f(tasks[2])} | "
           f"{g(spt)} |")
+    print(f"| one chunk's own wall time on its worker (mean) | {f(chunk_s[1])} | {f(chunk_s[2])} | "
+          "(equal when each worker has a core of its own) |")
+    print(f"\nload average (1 min) before each campaign: {', '.join(f'{x:.2f}' for x in load)}")
 
 
 if __name__ == "__main__":
