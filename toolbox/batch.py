@@ -23,8 +23,8 @@ substeps of any plant of :data:`fmu_qpid.dynamics.MODELS`) or, for Eq. (17)
 hold the angular accelerations of Eq. (17) are constant: the attitude is an
 exact quadratic in time and the translational accelerations, the thrust
 direction times u1/m, are integrated by 4-point Gauss-Lobatto quadrature
-(exact for degree 5; its error at h = 1 ms is below round-off here). The
-tests check both against ``simulate_sampled``.
+(exact for degree 5). The tests check both against ``simulate_sampled``,
+whose RK4 the exact hold matches to ~1e-10 over seconds.
 
 Runs are not stored as trajectories unless asked (``record=True``): each run
 keeps the running numbers a campaign needs (:class:`BatchResult`).
