@@ -26,9 +26,18 @@ def reference(ctrl, S0, D, t_end, dt, **kw):
     return out
 
 
+def roundoff_sensitivity(ctrl, s0, d, t_end, dt, ref):
+    """max |simulate_sampled(sigma0 (1 + 1e-15)) - ref|: the reference's own round-off scale."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r2 = simulate_sampled(ctrl, s0 * (1 + 1e-15), t_end, dt, d=d)
+    return float(np.abs(r2.states() - ref.states()).max())
+
+
 # paper-sat, 3 s at 1 ms: Section 7's run, a larger and a smaller one, one
 # that starts outside the certified set {V <= 1} and one that saturates the
-# rotors for about 200 samples
+# rotors for about 200 samples; the first and third fall below V_a with d != 0,
+# where the loop is ill-conditioned (below)
 CASES_SAT = (np.vstack([SIGMA0, 1.5 * SIGMA0, 0.3 * SIGMA0 + 0.01, 3.0 * SIGMA0, 10.0 * SIGMA0]),
              np.vstack([D0, 0.5 * D0, -D0, D0, 0.3 * D0]))
 
@@ -44,9 +53,14 @@ def test_agrees_with_simulate_sampled_paper_sat(integrator):
     assert any(r["rotor_saturated"].sum() > 50 for r in refs)  # and one that saturates
     for i, r in enumerate(refs):
         R = B.result(i)
-        assert np.abs(R.states() - r.states()).max() < 1e-9
+        # Below V_a the saturated law's K_I denominator makes the integral rate grow
+        # like 1/|zeta| (REPRODUCTION.md) and the loop amplifies round-off ~1e5-fold:
+        # simulate_sampled itself moves by ~2e-10 in 3 s when sigma0 changes by 1e-15
+        # relative, so two correct implementations agree to a few times that there.
+        tol = max(1e-9, 20 * roundoff_sensitivity(c, S0[i], D[i], 3.0, 1e-3, r))
+        assert np.abs(R.states() - r.states()).max() < tol
         for name in ("V", "V_used", "u1", "tau_phi", "tau_psi", "zeta_I_a_z"):
-            assert np.abs(R[name] - r[name]).max() <= 1e-9 * max(1.0, np.abs(r[name]).max()), name
+            assert np.abs(R[name] - r[name]).max() <= tol * max(1.0, np.abs(r[name]).max()), name
         assert np.array_equal(R["rotor_saturated"], r["rotor_saturated"])
         assert np.abs(R["rotor_rpm_1"] - r["rotor_rpm_1"]).max() < 1e-9 * r["rotor_rpm_1"].max()
         # the running numbers are those of the trajectory
