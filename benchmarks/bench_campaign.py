@@ -99,11 +99,13 @@ def bench_dask(repeat: int, n: int = 4000, chunk: int = 250, t_end: float = 3.0)
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--skip-dask", action="store_true")
+    ap.add_argument("--part", choices=("all", "batch", "dask"), default="all")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"Python {platform.python_version()}, numpy {np.__version__}, load "
           f"{os.getloadavg()[0]:.2f}")
+    if args.part == "dask":
+        return _dask_table(args.repeat)
     rows = bench_batch(args.repeat)
     print("\n| what (paper-sat, h = 1 ms, 2 s, N = 1000 samples of Theorem 2's set; one core) "
           "| simulated s per wall s, median (range) |\n|---|---|")
@@ -121,9 +123,13 @@ def main() -> None:
     for N, ts in chunks.items():
         m = statistics.median(ts)
         print(f"| {N} | {m:,.0f} ({min(ts):,.0f}–{max(ts):,.0f}) | {m / N:.2f} |")
-    if args.skip_dask:
+    if args.part == "batch":
         return
-    cfg, res, tasks, chunk_s, load = bench_dask(args.repeat)
+    _dask_table(args.repeat)
+
+
+def _dask_table(repeat: int) -> None:
+    cfg, res, tasks, chunk_s, load = bench_dask(repeat)
     sp = [a / b for a, b in zip(res[1], res[2])]
     spt = [a / b for a, b in zip(tasks[1], tasks[2])]
     print(f"\n| campaign ({cfg.n} runs of paper-sat, {cfg.n_chunks} chunks of {cfg.chunk}, "

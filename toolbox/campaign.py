@@ -370,7 +370,8 @@ def run_campaign(cfg: CampaignConfig, out: str | Path, *, scheduler: str | None 
             else:
                 cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
                                        threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=40)
+                                       dashboard_address=None,
+                                       silence_logs=50)  # workers' shutdown chatter; failures raise
                 client = Client(cluster)
             timing["cluster_start_s"] = time.perf_counter() - t_start
             t_start = time.perf_counter()
