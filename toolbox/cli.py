@@ -334,10 +334,12 @@ def _demo_campaign(out: Path, workers: int) -> Path | None:
     rep = camp.run_campaign(cfg, out / "runs", workers=workers)
     R = camp.load_results(out / "runs", cfg)
     write_campaign_report(cfg, R, rep, out / "runs")
+    settle = rep["claims"].get("settling", {}).get("ratio_to_bound", {}).get("max")
+    ratio = "-" if settle is None else f"{settle:.3g}"
     click.echo(f"campaign: {rep['n']} runs of {design_path.name} at dt = {cfg.dt:g} s "
                f"(safe {cfg.design_obj().safe_dt:.3g} s), {rep['violations_covered']} covered runs "
-               f"with a violation, settling time / bound at most "
-               f"{rep['claims']['settling']['ratio_to_bound']['max']}; {rep['wall_time_s']:.1f} s")
+               f"with a violation, settling time / bound at most {ratio}; "
+               f"{rep['wall_time_s']:.1f} s")
     return out / "runs"
 
 
