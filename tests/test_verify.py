@@ -614,10 +614,14 @@ def test_synthesised_design_verifies_and_its_broken_twin_fails(synth, tmp_path):
 @pytest.mark.slow
 def test_demo_verify_step(tmp_path, capsys):
     """The verify part of `qpid demo`: paper-pid and the design of paper.toml, reports written."""
-    from toolbox.cli import _demo_verify
-    _demo_verify(tmp_path)
+    from toolbox.builtin import SYNTHESIS_SPEC
+    from toolbox.cli import _demo_verify, _synthesised_design
+    from toolbox.synthesis import synthesize
+    design = _synthesised_design(SYNTHESIS_SPEC, synthesize(SYNTHESIS_SPEC), "paper_toml_design")
+    returned = _demo_verify(tmp_path, design)
     out = capsys.readouterr().out
     assert out.count("claims hold") == 2
     docs = [json.loads(p.read_text()) for p in sorted(tmp_path.glob("*.json"))]
-    assert {d["design"] for d in docs} == {"paper-pid", "paper-toml"}
-    assert all(d["ok"] for d in docs)
+    assert {d["design"] for d in docs} == {"paper-pid", "paper_toml_design"}
+    assert all(d["ok"] for d in docs) and sorted(d["design"] for d in returned) == sorted(
+        d["design"] for d in docs)

@@ -416,38 +416,57 @@ def _reproduce(out_dir, design_arg, jobs, q_sweep, names=None) -> None:
               type=click.Path(file_okay=False), callback=_out_dir)
 @click.option("--jobs", default=2, show_default=True, type=click.IntRange(1, 64))
 def demo(out_dir, jobs) -> None:
-    """The main job: certify the paper's gains, verify paper-pid and the design of
-    examples/specs/paper.toml with casadi (into --out/verify), reproduce Section 7
-    into --out, and co-simulate the controller FMU with the plant FMU (into --out/cosim)."""
-    from toolbox.lmi import certify as run_certify
+    """The main job: certify the paper's gains, synthesise the design of
+    examples/specs/paper.toml, verify both with casadi (into --out/verify), reproduce
+    Section 7 into --out, co-simulate the controller FMU with the plant FMU (into
+    --out/cosim), run a small campaign on the synthesised design (into --out/campaign),
+    and gather all of it in --out/report.html."""
+    import time
 
+    from toolbox.builtin import SYNTHESIS_SPEC
+    from toolbox.lmi import certify as run_certify
+    from toolbox.synthesis import synthesize
+
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
     d = load_design("paper-pid")
     cert = run_certify(d.K, d.gamma, d.design_spec())
     click.echo(f"paper-pid: certified for gamma = {cert.gamma} (min margin {cert.min_margin:.3g}); "
                f"safe sample time {d.safe_dt:.3g} s over V in {d.sample_time['V_range']}")
-    _demo_verify(Path(out_dir) / "verify")
+    certificate = {"design": "paper-pid", **cert.summary(), "safe_dt": d.safe_dt,
+                   "sample_time": dict(d.sample_time)}
+    (out / "certificate.json").write_text(json.dumps(certificate, indent=1, default=float) + "\n")
+    synthesised = _synthesised_design(SYNTHESIS_SPEC, synthesize(SYNTHESIS_SPEC),
+                                      "paper_toml_design")
+    click.echo(f"examples/specs/paper.toml: synthesised gamma = {synthesised.gamma:.5g}, "
+               f"safe sample time {synthesised.safe_dt:.3g} s")
+    verify = _demo_verify(out / "verify", synthesised)
     _reproduce(out_dir, None, jobs, True)
-    _demo_cosim(Path(out_dir) / "cosim")
+    cosim = _demo_cosim(out / "cosim")
+    campaign_dir = _demo_campaign(out / "campaign", jobs, synthesised)
+    from toolbox.report import demo_report
+
+    path = demo_report(out, certificate=certificate, cosim=cosim, campaign_dir=campaign_dir,
+                       verify=verify, wall_time_s=time.perf_counter() - t0)
+    click.echo(f"wrote {path} (self-contained, figures inline) after "
+               f"{time.perf_counter() - t0:.0f} s")
 
 
-def _demo_verify(out: Path) -> None:
-    """qpid verify for paper-pid and for the design of examples/specs/paper.toml."""
+def _demo_verify(out: Path, synthesised: Design) -> list[dict] | None:
+    """qpid verify for paper-pid and for the design of examples/specs/paper.toml; the
+    reports (JSON) as a list, None without casadi."""
     try:
         from toolbox.verify import verify
     except ImportError as exc:  # pragma: no cover - casadi is missing
         _notice(f"qpid verify skipped: {exc} (pip install 'fmu-qpid[symbolic]')")
-        return
-    from toolbox.spec import load_spec
-    from toolbox.synthesis import synthesize
-
+        return None
     out.mkdir(parents=True, exist_ok=True)
-    spec_file = Path(__file__).resolve().parents[1] / "examples" / "specs" / "paper.toml"
-    spec = load_spec(spec_file)
-    designs = [("paper-pid", "paper-pid"),
-               ("paper.toml", _synthesised_design(spec, synthesize(spec), "paper-toml"))]
-    for label, design in designs:
+    docs = []
+    for label, design in (("paper-pid", "paper-pid"), ("paper.toml", synthesised)):
         rep = verify(design)
         doc = rep.to_dict()
+        docs.append(doc)
         (out / f"{doc['design']}.json").write_text(json.dumps(doc, indent=1) + "\n")
         fails = ", ".join(f"{c.name} [{c.block}]" for c in rep.failed()) or "none"
         click.echo(f"verify {label}: claims {'hold' if rep.ok else 'FAIL'} (failed: {fails}); "
@@ -455,13 +474,38 @@ def _demo_verify(out: Path) -> None:
                    f"Eq. (17) {_fmt(doc['worst_Vdot_plus_gamma_nonlinear'])}, rigid body "
                    f"{_fmt(doc['worst_Vdot_plus_gamma_rigid_body'])}; {rep.wall_time_s:.1f} s")
     click.echo(f"wrote the verify reports to {out}")
+    return docs
 
 
 def _fmt(v) -> str:
     return "skipped" if v is None else f"{v:.3g}"
 
 
-def _demo_cosim(out: Path) -> None:
+def _demo_campaign(out: Path, workers: int, design: Design) -> Path | None:
+    """A small covered campaign: 64 runs of the design examples/specs/paper.toml makes."""
+    import shutil
+
+    from toolbox import campaign as camp
+    from toolbox.report import write_campaign_report
+
+    shutil.rmtree(out, ignore_errors=True)   # the demo reports this run's numbers, not a resumed one
+    out.mkdir(parents=True, exist_ok=True)
+    design_path = out / "paper_toml_design.json"
+    design.to_json(design_path)
+    cfg = camp.CampaignConfig.make(str(design_path), 64, seed=0, chunk=16)
+    rep = camp.run_campaign(cfg, out / "runs", workers=workers)
+    R = camp.load_results(out / "runs", cfg)
+    write_campaign_report(cfg, R, rep, out / "runs")
+    settle = rep["claims"].get("settling", {}).get("ratio_to_bound", {}).get("max")
+    ratio = "-" if settle is None else f"{settle:.3g}"
+    click.echo(f"campaign: {rep['n']} runs of {design_path.name} at dt = {cfg.dt:g} s "
+               f"(safe {cfg.design_obj().safe_dt:.3g} s), {rep['violations_covered']} covered runs "
+               f"with a violation, settling time / bound at most {ratio}; "
+               f"{rep['wall_time_s']:.1f} s")
+    return out / "runs"
+
+
+def _demo_cosim(out: Path) -> dict | None:
     """Build both FMUs, co-simulate them, and compare with the in-process sampled loop."""
     try:
         from toolbox.controller_fmu import build_controller_fmu
@@ -469,9 +513,10 @@ def _demo_cosim(out: Path) -> None:
         from toolbox.plant_fmu import build_plant_fmu
     except ImportError as exc:  # pragma: no cover - the fmi extra is missing
         _notice(f"co-simulation skipped: {exc} (pip install 'fmu-qpid[fmi]')")
-        return
+        return None
     from fmu_qpid.controller import ImplicitPID
     from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
+    from toolbox.plots import plot_comparison
     from toolbox.simulate import simulate_sampled
 
     out.mkdir(parents=True, exist_ok=True)
@@ -483,9 +528,123 @@ def _demo_cosim(out: Path) -> None:
     ref = simulate_sampled(ImplicitPID("paper-sat"), SECTION7_SIGMA0, 5.0, 1e-3,
                            d=SECTION7_DISTURBANCE, substeps=4)
     err = float(np.abs(res.states() - ref.states()).max())
+    plot_comparison({"FMUs (fmpy)": res, "in-process": ref}, ("x", "y", "z", "psi", "V"),
+                    out / "cosim.png", title="co-simulation against the in-process loop")
     click.echo(f"co-simulation QPID.fmu + Quadrotor.fmu (paper-sat, 1 ms, 5 s, fmpy): "
                f"V {res['V'][0]:.3f} -> {res['V'][-1]:.3f}, max |state - in-process| = "
                f"{err:.1e}; wrote {out}/cosim.csv in {res.meta['wall_time_s']:.2f} s")
+    return {"controller": "QPID.fmu (paper-sat)", "plant": "Quadrotor.fmu (Eq. 17)",
+            "dt": 1e-3, "t_end": 5.0, "V_start": float(res["V"][0]), "V_end": float(res["V"][-1]),
+            "max_state_difference": err, "wall_time_s": float(res.meta["wall_time_s"]),
+            "csv": "cosim/cosim.csv", "figure": str(out / "cosim.png")}
+
+
+@main.command()
+@click.option("--design", "design_arg", help="Built-in design name or design JSON.")
+@click.option("--n", "n_runs", type=int, help="Number of runs.")
+@click.option("--controller", default="design", show_default=True,
+              type=click.Choice(["design", "pid", "pid-sat", "pd"]),
+              help="design: the design's own law; pid: unsaturated Eq. (30) with the V floor; "
+                   "pid-sat: the saturated law Eq. (53); pd: no integral.")
+@click.option("--plant", default="paper", show_default=True, type=click.Choice(["paper", "rigid_body"]))
+@click.option("--mismatch", default=0.0, show_default=True, type=float,
+              help="Plant mass and inertia factors 1 + e, e uniform in [-F, F] per run.")
+@click.option("--noise", default=0.0, show_default=True, type=float,
+              help="Standard deviation of white measurement noise on every state (SI units).")
+@click.option("--dt", type=float, help="Sample time, s (default: the largest of 1, 0.5, 0.4, "
+                                        "0.25, 0.2, 0.1 ms ... at most the design's safe one).")
+@click.option("--t-end", type=float, help="Horizon, s (default 1.25/gamma).")
+@click.option("--scheduler", help="Address of a running dask scheduler (default: a LocalCluster).")
+@click.option("--workers", type=int, help="LocalCluster worker processes (default: the cores).")
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--chunk-size", type=int, help="Runs per chunk (default ceil(n/8) within [16, 500]).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Campaign directory.")
+@click.option("--replay", "replay_dir", type=click.Path(file_okay=False),
+              help="Re-run one run of the campaign in this directory (with --run).")
+@click.option("--run", "run_index", type=int, help="The run to replay.")
+def campaign(design_arg, n_runs, controller, plant, mismatch, noise, dt, t_end, scheduler, workers,
+             seed, chunk_size, out_dir, replay_dir, run_index) -> None:
+    """Monte Carlo campaign of a design's claims on dask (resumable), or --replay one run.
+
+    Exit status: 0 done with no violation among covered runs, 1 a covered run
+    violates a claim, 2 bad input, 130 interrupted (rerun the same command to resume).
+    """
+    from toolbox import campaign as camp
+
+    if replay_dir is not None:
+        if run_index is None:
+            _fail("--replay needs --run K")
+        try:
+            r = camp.replay(replay_dir, run_index)
+        except ValueError as exc:
+            _fail(str(exc))
+        click.echo(f"run {r['run']} (chunk {r['chunk']}): sigma0 = "
+                   f"{np.round(r['sigma0'], 4).tolist()}, d = {np.round(r['d'], 4).tolist()}")
+        click.echo("stored:   " + ", ".join(f"{k} {v}" for k, v in r["stored"].items()))
+        click.echo("replayed: " + ", ".join(f"{k} {v}" for k, v in r["replayed"].items())
+                   + f"  (max difference {r['max_difference']:.2g})")
+        click.echo(f"wrote {r['csv']} and {len(r['figures'])} figures")
+        return
+    if design_arg is None or n_runs is None or out_dir is None:
+        _fail("qpid campaign needs --design, --n and --out (or --replay DIR --run K)")
+    try:
+        cfg = camp.CampaignConfig.make(design_arg, n_runs, seed=seed, controller=controller,
+                                       plant=plant, mismatch=mismatch, noise=noise, dt=dt,
+                                       t_end=t_end, chunk=chunk_size)
+    except ValueError as exc:
+        _fail(str(exc))
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                               TimeElapsedColumn, TimeRemainingColumn)
+
+    safe = cfg.design_obj().safe_dt
+    _notice(f"{cfg.n} runs in {cfg.n_chunks} chunks of {cfg.chunk}, dt = {cfg.dt:g} s (safe "
+            f"{'unknown' if safe is None else f'{safe:.3g} s'}), horizon {cfg.t_end:g} s, "
+            + ("covered by the certificate" if cfg.covered()
+               else "NOT covered: " + "; ".join(camp._why_not(cfg))))
+    columns = (TextColumn("[bold]campaign"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("runs · violations {task.fields[viol]}"), TimeElapsedColumn(),
+               TextColumn("ETA"), TimeRemainingColumn())
+    try:
+        with Progress(*columns, console=err, transient=False) as bar:
+            task = bar.add_task("runs", total=cfg.n, viol=0)
+
+            def progress(p):
+                bar.update(task, completed=p.runs_done, viol=p.violations)
+            rep = camp.run_campaign(cfg, out_dir, scheduler=scheduler, workers=workers,
+                                    progress=progress)
+    except camp.CampaignInterrupted as exc:
+        err.print(f"[yellow]{escape(str(exc))}[/yellow]")
+        sys.exit(130)
+    except ValueError as exc:
+        _fail(str(exc))
+    from toolbox.report import write_campaign_report
+
+    R = camp.load_results(out_dir, cfg)
+    write_campaign_report(cfg, R, rep, out_dir)
+    _print_campaign(rep)
+    click.echo(f"wrote {out_dir}/report.json and figures/ ({rep['chunks_resumed']} of "
+               f"{rep['n_chunks']} chunks were on disk already) in {rep['wall_time_s']:.1f} s")
+    if rep["violations_covered"]:
+        sys.exit(1)
+
+
+def _print_campaign(rep) -> None:
+    t = Table(title=f"claims of {rep['design']} on {rep['n']} runs "
+                    f"({'covered' if rep['covered'] else 'not covered: findings'})")
+    for col in ("claim", "block", "violations covered", "uncovered", "largest margin", "notes"):
+        t.add_column(col)
+    for name, c in rep["claims"].items():
+        note = ""
+        if c["kind"] == "settling":
+            r = c["ratio_to_bound"]
+            note = (f"T/bound max {r['max']:.3g}, median {r['median']:.3g}" if r["max"] is not None
+                    else "none settled") + (f"; {c['undecided']} undecided" if c.get("undecided") else "")
+        mm = c["max_margin"]
+        t.add_row(name, c["block"], str(c["violations_covered"]), str(c["violations_uncovered"]),
+                  "-" if mm is None else f"{mm:.3g}", note)
+    Console().print(t)
+    click.echo(f"left the certified set: {rep['left_certified_set']['runs']} runs; rotor speeds "
+               f"clipped: {rep['rotor_saturated']['runs']} runs; diverged: {rep['diverged']}")
 
 
 @main.command("build-fmu")
