@@ -18,9 +18,9 @@ from pathlib import Path
 
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
-from toolbox.controller_fmu import build_controller_fmu
-from toolbox.cosim import CosimMap, cosimulate
-from toolbox.plant_fmu import build_plant_fmu
+from toolbox.fmi.controller_fmu import build_controller_fmu
+from toolbox.fmi.cosim import CosimMap, cosimulate
+from toolbox.fmi.plant_fmu import build_plant_fmu
 from toolbox.simulate import simulate_sampled
 
 MAP = Path(__file__).resolve().parents[1] / "examples" / "maps" / "quadrotor.toml"

@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from toolbox.controller_fmu import build_controller_fmu
-from toolbox.cosim import cosimulate
-from toolbox.plant_fmu import build_plant_fmu
+from toolbox.fmi.controller_fmu import build_controller_fmu
+from toolbox.fmi.cosim import cosimulate
+from toolbox.fmi.plant_fmu import build_plant_fmu
 
 HERE = Path(__file__).resolve().parent
 

@@ -3,7 +3,7 @@
 :class:`ControllerAdapter` is the thin layer between :class:`ImplicitPID` and
 any co-simulation host. It is pure Python + numpy, so the same object runs
 inside the PythonFMU controller FMU (``fmu_qpid/pythonfmu_slave.py``) and
-in-process under the master of :mod:`toolbox.cosim`; there is one controller
+in-process under the master of :mod:`toolbox.fmi.cosim`; there is one controller
 implementation.
 
 Timing (FMI 2.0 co-simulation, communication points t_k):

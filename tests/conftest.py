@@ -12,7 +12,7 @@ import pytest
 def controller_fmu(tmp_path_factory):
     """QPID.fmu of paper-sat (PythonFMU), built once."""
     pytest.importorskip("pythonfmu")
-    from toolbox.controller_fmu import build_controller_fmu
+    from toolbox.fmi.controller_fmu import build_controller_fmu
     return build_controller_fmu("paper-sat", tmp_path_factory.mktemp("ctrl_fmu") / "QPID.fmu")
 
 
@@ -22,7 +22,7 @@ def plant_fmu(tmp_path_factory):
     pytest.importorskip("pymoca")
     if shutil.which("gcc") is None:
         pytest.skip("the plant FMU needs gcc")
-    from toolbox.plant_fmu import build_plant_fmu
+    from toolbox.fmi.plant_fmu import build_plant_fmu
     return build_plant_fmu(tmp_path_factory.mktemp("plant_fmu") / "Quadrotor.fmu", model="paper")
 
 

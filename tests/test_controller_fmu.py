@@ -16,7 +16,7 @@ from fmpy.fmi2 import FMU2Slave  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 
 from fmu_qpid.slave import STATE_INPUTS, ControllerAdapter  # noqa: E402
-from toolbox.controller_fmu import build_controller_fmu  # noqa: E402
+from toolbox.fmi.controller_fmu import build_controller_fmu  # noqa: E402
 
 from test_slave import DT, OUTPUTS, STATES, drive, trajectory  # noqa: E402
 

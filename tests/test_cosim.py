@@ -1,4 +1,4 @@
-"""The co-simulation master (toolbox.cosim) with the controller and plant FMUs (issue 4).
+"""The co-simulation master (toolbox.fmi.cosim) with the controller and plant FMUs (issue 4).
 
 Cross-checks: QPID.fmu + Quadrotor.fmu reproduce the in-process sampled-data
 loop (simulate_sampled) at the same sample time to 1e-6 on every state; a
@@ -19,9 +19,9 @@ pytest.importorskip("pymoca")
 from fmu_qpid.controller import ImplicitPID  # noqa: E402
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0  # noqa: E402
 from fmu_qpid.slave import STATE_INPUTS  # noqa: E402
-from toolbox.controller_fmu import build_controller_fmu  # noqa: E402
-from toolbox.cosim import CosimError, CosimMap, cosimulate  # noqa: E402
-from toolbox.plant_fmu import build_plant_fmu  # noqa: E402
+from toolbox.fmi.controller_fmu import build_controller_fmu  # noqa: E402
+from toolbox.fmi.cosim import CosimError, CosimMap, cosimulate  # noqa: E402
+from toolbox.fmi.plant_fmu import build_plant_fmu  # noqa: E402
 from toolbox.simulate import Result, simulate_sampled  # noqa: E402
 
 pytestmark = pytest.mark.fmu
@@ -291,7 +291,7 @@ def test_ned_plant_follows_the_readme_sign_rules(fmus, tmp_path):
     only): it flies exactly our plant's trajectory, within the constraints."""
     import shutil
 
-    from toolbox.plant_fmu import modelica_path
+    from toolbox.fmi.plant_fmu import modelica_path
 
     pkg = tmp_path / "QuadrotorQPID"
     shutil.copytree(modelica_path(), pkg)

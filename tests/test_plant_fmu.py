@@ -1,4 +1,4 @@
-"""The plant FMU (toolbox.plant_fmu): Modelica -> pymoca -> CasADi -> C -> FMI 2.0 CS.
+"""The plant FMU (toolbox.fmi.plant_fmu): Modelica -> pymoca -> CasADi -> C -> FMI 2.0 CS.
 
 Each FMU is built once per session into a temporary directory and driven
 through fmpy's FMU2Slave; the references are fmu_qpid.dynamics integrated
@@ -26,8 +26,8 @@ from scipy.integrate import solve_ivp
 
 from fmu_qpid import dynamics
 from fmu_qpid.params import STATE_NAMES, QuadrotorParams
-from toolbox import plant_fmu
-from toolbox.plant_fmu import build_plant_fmu, pymoca_division_shim, translate_modelica
+from toolbox.fmi import plant_fmu
+from toolbox.fmi.plant_fmu import build_plant_fmu, pymoca_division_shim, translate_modelica
 
 pytestmark = [
     pytest.mark.fmu,
@@ -317,7 +317,8 @@ def test_nan_input_is_an_error_and_the_host_survives(fmus, capsys):
     with pytest.raises(FMICallException):
         s.init()
     s.fmu.freeInstance()
-    assert "parameter mass = nan is not finite" in capsys.readouterr().out
+    assert "parameter mass = nan; expected a finite value in [0.001, 10000]" in (
+        capsys.readouterr().out)
 
 
 def test_parameters_outside_their_modelica_bounds_are_refused(fmus, capsys):
@@ -370,7 +371,7 @@ def test_do_step_at_the_wrong_time_and_garbage_states_are_refused(fmus, capsys):
     s.fmu.doStep(0.0, DT)
     with pytest.raises(FMICallException):
         s.fmu.doStep(7.0, DT)                 # the plant is at t = DT
-    assert "but the plant is at t = 0.01" in capsys.readouterr().out
+    assert "but the FMU is at t = 0.01" in capsys.readouterr().out
     blob = bytearray(s.fmu.serializeFMUstate(s.fmu.getFMUstate()))
     blob[-40:] = b"\xff" * 40                  # a valid header, a NaN body
     with pytest.raises(FMICallException):
@@ -461,7 +462,7 @@ def test_builder_rejects_bad_arguments(tmp_path):
         build_plant_fmu(tmp_path / "a.fmu", "paper", rename={"phi": "theta"})
     with pytest.raises(RuntimeError, match="not found on PATH"):
         build_plant_fmu(tmp_path / "a.fmu", "paper", cc="no-such-compiler-qpid")
-    with pytest.raises(RuntimeError, match="compiling the plant FMU failed"):
+    with pytest.raises(RuntimeError, match="compiling the FMU failed"):
         build_plant_fmu(tmp_path / "a.fmu", "paper", cc="false")
     assert not list(tmp_path.glob("*.fmu*"))           # nothing half-written
 

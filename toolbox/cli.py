@@ -508,9 +508,9 @@ def _demo_campaign(out: Path, workers: int, design: Design) -> Path | None:
 def _demo_cosim(out: Path) -> dict | None:
     """Build both FMUs, co-simulate them, and compare with the in-process sampled loop."""
     try:
-        from toolbox.controller_fmu import build_controller_fmu
-        from toolbox.cosim import cosimulate
-        from toolbox.plant_fmu import build_plant_fmu
+        from toolbox.fmi.controller_fmu import build_controller_fmu
+        from toolbox.fmi.cosim import cosimulate
+        from toolbox.fmi.plant_fmu import build_plant_fmu
     except ImportError as exc:  # pragma: no cover - the fmi extra is missing
         _notice(f"co-simulation skipped: {exc} (pip install 'fmu-qpid[fmi]')")
         return None
@@ -657,7 +657,7 @@ def _print_campaign(rep) -> None:
                    "output then says false).")
 def build_fmu(design_arg, out_path, allow_uncertified) -> None:
     """Build the controller as an FMI 2.0 co-simulation FMU (PythonFMU)."""
-    from toolbox.controller_fmu import build_controller_fmu
+    from toolbox.fmi.controller_fmu import build_controller_fmu
 
     d = load_design(design_arg)
     path = build_controller_fmu(d, out_path, allow_uncertified=allow_uncertified)
@@ -677,7 +677,7 @@ def build_fmu(design_arg, out_path, allow_uncertified) -> None:
                    "other names and units (rev/min in, degrees out).")
 def build_plant(out_path, model) -> None:
     """Build the quadrotor plant FMU from modelica/ (pymoca -> CasADi C -> gcc)."""
-    from toolbox.plant_fmu import build_plant_fmu
+    from toolbox.fmi.plant_fmu import build_plant_fmu
 
     path = build_plant_fmu(out_path, model=model)
     click.echo(f"wrote {path} ({model} model); passes fmpy's validation")
@@ -704,7 +704,7 @@ def build_plant(out_path, model) -> None:
 def cosim(controller_arg, plant_path, map_path, t_end, dt, coupling, out_path,
           allow_uncertified) -> None:
     """Fixed-step co-simulation of the controller with a plant FMU (fmpy)."""
-    from toolbox.cosim import cosimulate
+    from toolbox.fmi.cosim import cosimulate
 
     res = cosimulate(controller_arg, plant_path, t_end=t_end, dt=dt, cosim_map=map_path,
                      coupling=coupling, allow_uncertified=allow_uncertified)

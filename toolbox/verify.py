@@ -24,7 +24,7 @@ Two parts, both on the casadi graph of :mod:`toolbox.symbolic`:
      generalised eigenvalue of (P A_cl + A_cl^T P, PH + HP), reported beside
      it; (ii) Eq. (17) with the spec's state bounds over 0 < V <= 1
      (V >= :data:`V_MIN`); (iii) the rigid-body model (the casadi model that
-     the Modelica translation of :mod:`toolbox.plant_fmu` produces) over the
+     the Modelica translation of :mod:`toolbox.fmi.plant_fmu` produces) over the
      same set. With the integral: max dVbar/dt + rate over {Vbar <= 1} on each
      model, d free in the ball ||d|| <= ||d_spec||. Only (i) is a claim; (ii)
      and (iii) are findings, reported with the state where the worst value

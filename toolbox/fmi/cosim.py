@@ -65,9 +65,9 @@ from fmu_qpid.design import BUILTIN, Design
 from fmu_qpid.params import STATE_NAMES
 from fmu_qpid.slave import ControllerAdapter
 
-from .sampling import flyable
-from .simulate import Result
-from .spec import read_toml
+from ..sampling import flyable
+from ..simulate import Result
+from ..spec import read_toml
 
 COUPLINGS = ("feedthrough", "delayed")
 #: The longest run the master accepts (communication steps; every sample is recorded).

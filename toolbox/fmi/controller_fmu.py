@@ -29,7 +29,7 @@ from fmu_qpid.design import Design, load_design
 from fmu_qpid.slave import variables
 from fmu_qpid.validate import output_path
 
-from .sampling import flyable
+from ..sampling import flyable
 
 MODEL_IDENTIFIER = "QPID"
 

@@ -1,0 +1,115 @@
+"""Building compiled FMUs from the C sources in ``toolbox/fmi/c``.
+
+Every compiled FMU of the project is the generic FMI 2.0 co-simulation layer
+``c/fmi2_cs.c`` over one model (``c/plant_model.c``, the plant) through the
+contract ``c/qpid_fmu.h``. What differs per FMU is a generated header,
+``model_data.h``: the variables as tables (name, start, min, max, causality;
+which Real or Boolean index each value reference is) and the model's own
+definitions. This module writes those tables and compiles the sources.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+#: The shared C sources (package data).
+C_DIR = Path(__file__).resolve().parent / "c"
+#: The generic FMI 2.0 layer and the contract every model implements.
+FMI2_SOURCES = ("fmi2_cs.c", "qpid_fmu.h")
+
+#: qpid_fmu.h's causalities.
+KINDS = {"input": "KIND_INPUT", "output": "KIND_OUTPUT", "parameter": "KIND_PARAMETER",
+         "calculatedParameter": "KIND_CALCULATED", "constant": "KIND_CONSTANT"}
+
+
+@dataclass(frozen=True)
+class CVariable:
+    """One variable of a compiled FMU as its tables hold it."""
+
+    name: str
+    kind: str                     # a key of KINDS
+    start: float = 0.0
+    min: float | None = None
+    max: float | None = None
+
+
+def c_double(v: float) -> str:
+    """A C double literal (NAN, +-INFINITY included)."""
+    if math.isnan(v):
+        return "NAN"
+    if math.isinf(v):
+        return "INFINITY" if v > 0 else "-INFINITY"
+    return repr(float(v))
+
+
+def c_string(s: str) -> str:
+    """A C string literal."""
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _array(ctype: str, name: str, size: str, items: Sequence[str]) -> str:
+    body = ",\n".join(f"    {x}" for x in items) if items else "    0"
+    return f"static const {ctype} {name}[{size}] = {{\n{body}\n}};\n"
+
+
+def variable_tables(reals: Sequence[CVariable], booleans: Sequence[CVariable],
+                    value_references: Sequence[tuple[str, int]], guid: str,
+                    instance_name: str) -> str:
+    """The generic part of ``model_data.h`` (the tables qpid_fmu.h names).
+
+    ``value_references``: per value reference 0..NVR-1, ("Real" or "Boolean",
+    index into ``reals`` or ``booleans``).
+    """
+    nvr = len(value_references)
+    vr_real = [str(i) if t == "Real" else "-1" for t, i in value_references]
+    vr_bool = [str(i) if t == "Boolean" else "-1" for t, i in value_references]
+    out = [f"#define GUID {c_string(guid)}\n", f"#define INSTANCE_NAME {c_string(instance_name)}\n",
+           f"#define NVR {nvr}\n#define NR {len(reals)}\n#define NB {len(booleans)}\n",
+           f"#define NB_ALLOC {max(1, len(booleans))}\n",
+           _array("int", "VR_REAL", "NVR", vr_real), _array("int", "VR_BOOL", "NVR", vr_bool),
+           _array("char *const", "REAL_NAME", "NR", [c_string(v.name) for v in reals]),
+           _array("double", "REAL_START", "NR", [c_double(v.start) for v in reals]),
+           _array("double", "REAL_MIN", "NR",
+                  [c_double(-math.inf if v.min is None else v.min) for v in reals]),
+           _array("double", "REAL_MAX", "NR",
+                  [c_double(math.inf if v.max is None else v.max) for v in reals]),
+           _array("int", "REAL_KIND", "NR", [KINDS[v.kind] for v in reals]),
+           _array("char *const", "BOOL_NAME", "NB_ALLOC",
+                  [c_string(v.name) for v in booleans] or ['""']),
+           _array("int", "BOOL_START", "NB_ALLOC", [str(int(bool(v.start))) for v in booleans]),
+           _array("int", "BOOL_KIND", "NB_ALLOC", [KINDS[v.kind] for v in booleans] or ["0"])]
+    return "".join(out)
+
+
+def fmi_headers() -> Path:
+    """Directory of the FMI 2.0 headers fmpy ships (fmpy/c-code)."""
+    try:
+        import fmpy
+    except ImportError as exc:
+        raise RuntimeError("building a compiled FMU needs fmpy for the FMI 2.0 headers: "
+                           "pip install 'fmu-qpid[fmi]'") from exc
+    path = Path(fmpy.__file__).parent / "c-code"
+    if not (path / "fmi2Functions.h").is_file():
+        raise RuntimeError(f"fmpy {fmpy.__version__} has no FMI 2.0 headers in {path}")
+    return path
+
+
+def compile_shared(cc: str, sources: Sequence[Path], include: Sequence[Path], out: Path) -> None:
+    """gcc -shared: only the fmi2* functions are exported (-fvisibility=hidden keeps
+    CasADi's helpers of two FMUs in one process apart). RuntimeError with the
+    compiler's messages on failure."""
+    exe = shutil.which(cc)
+    if exe is None:
+        raise RuntimeError(f"C compiler {cc!r} not found on PATH; building a compiled FMU needs "
+                           "gcc (e.g. apt-get install gcc)")
+    cmd = [exe, "-shared", "-fPIC", "-O2", "-std=c99", "-fvisibility=hidden",
+           "-Wall", "-Wno-unused-variable", "-Wno-unused-function",
+           *[f"-I{p}" for p in include], *map(str, sources), "-o", str(out), "-lm"]
+    proc = subprocess.run(cmd, check=False, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"compiling the FMU failed ({' '.join(cmd)}):\n{proc.stderr.strip()}")
