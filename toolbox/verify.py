@@ -654,7 +654,7 @@ class ClaimSearch:
         p = self.spec.params
         if model == "paper":
             return lambda s, u, d: sym.paper_rhs(s, u, d, p)
-        from .plant_fmu import PLANT_MODELS, translate_modelica
+        from .fmi.plant_fmu import PLANT_MODELS, translate_modelica
         m = translate_modelica(PLANT_MODELS[model])
         to_model = [STATE_NAMES.index(n) for n in m.states]      # model state i = sigma[...]
         to_sigma = [m.states.index(n) for n in STATE_NAMES]
