@@ -21,6 +21,7 @@ import numpy as np
 from .certificate import certificate_problem, require_certificate
 from .design import Design, load_design
 from .dynamics import rotor_speeds_list
+from .embedding import hover_matrix
 from .homogeneous import ImplicitLyapunov, _quadratic_forms
 from . import validate as val
 from .params import INPUT_NAMES, STATE_NAMES, QuadrotorParams
@@ -28,6 +29,8 @@ from .validate import InputError
 
 #: sigma indices of the setpoint channels x, y, z, psi.
 SETPOINT_INDEX = (0, 1, 6, 7)
+#: How the law is evaluated at a sample (:class:`ImplicitPID`, ``discretization``).
+DISCRETIZATIONS = ("explicit", "semi_implicit")
 
 _tuple_new = tuple.__new__  # NamedTuple(...) without its Python-level __new__ (same object)
 _FLOAT = np.dtype(float)
@@ -128,6 +131,63 @@ class ControllerState:
                    opt("t"), opt("V", 0.0), opt("V_prev", 0.0))
 
 
+class SemiImplicit:
+    """The semi-implicit evaluation of the law (HCS Toolbox ``si_hpc``; Polyakov, Efimov,
+    Brogliato, SIAM J. Control Optim. 2019).
+
+    With the gain frozen at the sample, K_h = K D_r(1/V), the proportional part
+    is the gain applied to the implicit-Euler prediction of the frozen hover loop:
+
+        ubar_P = K_h (I - h (A_0 + B K_h))^-1 zeta = K (I - s F)^-1 y,
+        s = h / V,  F = A_0 + B K,  y = D_r(1/V) zeta,
+
+    since D_r(1/V) A_0 D_r(V) = A_0 / V and D_r(1/V) B = B / V (A_0 is the hover
+    model, the centre of Lemma 1's box). As V -> 0, (I - sF)^-1 y ~ -(V/h) F^-1 y:
+    the command goes to zero smoothly instead of jumping (the explicit K y is
+    homogeneous of degree 0, discontinuous at the origin, and chatters under a
+    hold). F is fixed per design, so it is diagonalised once, F = W diag(l) W^-1,
+    and each sample costs two small complex mat-vecs: (I - sF)^-1 = W diag(1/(1 - s l)) W^-1
+    (a defective or ill-conditioned W falls back to a linear solve).
+
+    The integral takes the same prediction: zeta_I' = -q^-1 B^T P x / den with
+    x = (I - sF)^-1 y (see :class:`ImplicitPID`).
+
+    Parameters
+    ----------
+    design : Design
+    h : float
+        The declared hold period, s.
+    """
+
+    def __init__(self, design: Design, h: float) -> None:
+        c = design.semi_implicit_c
+        if c is None:
+            raise InputError(f"design {design.name!r} has no semi-implicit sample-time analysis "
+                             "(sample_time.semi_implicit); re-certify it (qpid certify --out, "
+                             "qpid design --out) to use discretization='semi_implicit'")
+        self.c = c
+        #: the floor on V inside D_r: the frozen loop is stable for h/V <= c (sampling.py)
+        self.V_min = h / c
+        F = hover_matrix(design.design_spec()) + design.B @ design.K
+        self.F = F
+        Z = np.vstack([design.K, design.input_scaling[:, None] * design.P[8:12]])   # (8, 12)
+        self._Z = Z
+        lam, W = np.linalg.eig(F)
+        if np.linalg.cond(W) < 1e6:
+            self._lam, self._Wi, self._ZW = lam, np.linalg.inv(W), Z @ W
+        else:                       # (a near-defective F: a solve per sample instead)
+            self._lam = None
+
+    def parts(self, y: np.ndarray, s: float) -> list[float]:
+        """[K x, b * (P x)[8:12]] at x = (I - sF)^-1 y: 8 floats; y shape (12,), s = h/V."""
+        if self._lam is None:
+            x = np.linalg.solve(np.eye(12) - s * self.F, y)
+            return self._Z.dot(x).tolist()
+        m = self._Wi.dot(y)
+        m /= 1.0 - s * self._lam
+        return self._ZW.dot(m).real.tolist()
+
+
 class ImplicitPID:
     """The implicit PID controller of Eq. (30), with the variants of the paper.
 
@@ -152,6 +212,16 @@ class ImplicitPID:
         keeps Eq. (37)'s cancellation for V in [V_a, V_b], but below V_a the
         integral rate grows like 1/|zeta| as zeta -> 0; "implicit" (Theorem 2's
         K_I read literally, V solving Eq. 31) keeps it bounded.
+    discretization : "explicit" or "semi_implicit"
+        How the law is evaluated at a sample: "explicit" (the paper's Eq. 30,
+        the default) or "semi_implicit" (:class:`SemiImplicit`: K y replaced by
+        K (I - (h/V) F)^-1 y, and V inside D_r floored at h/c, the bound of the
+        frozen-V analysis, so the law stays stable and continuous at the
+        origin under a zero-order hold of period h).
+    sample_time : float, optional
+        The nominal hold period h (s). Required by "semi_implicit" (the
+        command is computed before a feedthrough host knows the step's
+        length); each step is then checked against it.
     allow_uncertified : bool
         The design's certificate is re-checked in numpy first
         (:func:`fmu_qpid.certificate.require_certificate`) and a design whose
@@ -169,7 +239,8 @@ class ImplicitPID:
     def __init__(self, design: Design | str, *, integral: bool | None = None,
                  saturation: Sequence[float] | None | str = "design",
                  V_floor: float | None = None, params: QuadrotorParams | None = None,
-                 ki_denominator: str = "saturated", allow_uncertified: bool = False) -> None:
+                 ki_denominator: str = "saturated", allow_uncertified: bool = False,
+                 discretization: str = "explicit", sample_time: float | None = None) -> None:
         self.design = load_design(design)
         d = self.design
         w = "ImplicitPID"
@@ -191,6 +262,17 @@ class ImplicitPID:
         if params is not None and not isinstance(params, QuadrotorParams):
             raise val.fail(w, "params", params, "a QuadrotorParams or None")
         self.params = params if params is not None else d.design_spec().params
+        self.discretization = val.text(discretization, "discretization", w,
+                                       choices=DISCRETIZATIONS)
+        self.sample_time = None if sample_time is None else val.positive(sample_time,
+                                                                         "sample_time", w)
+        self._semi: SemiImplicit | None = None
+        self._h = self.sample_time or 0.0
+        if self.discretization == "semi_implicit":
+            if self.sample_time is None:
+                raise val.fail(w, "sample_time", None, 'the hold period h in s (the '
+                               '"semi_implicit" law is built for it)')
+            self._semi = SemiImplicit(d, self.sample_time)
         self.lyapunov = lyap = ImplicitLyapunov(d.P, d.weights)
         self._iq = 1.0 / d.q
         self._state = ControllerState()
@@ -221,18 +303,30 @@ class ImplicitPID:
     @property
     def V_range(self) -> tuple[float, float]:
         """The range of the V inside D_r: [V_a, V_b] saturated, [V_floor, 1] floored,
-        [0, 1] otherwise (above 1 the gains only get smaller)."""
-        if self.saturation is not None:
-            return self.saturation
-        return (self.V_floor or 0.0, 1.0)
+        [0, 1] otherwise (above 1 the gains only get smaller); the semi-implicit law
+        raises the lower end to its floor h/c."""
+        lo, hi = self.saturation if self.saturation is not None else (self.V_floor or 0.0, 1.0)
+        if self._semi is not None:
+            lo = max(lo, self._semi.V_min)
+        return lo, hi
 
     @property
     def safe_dt(self) -> float:
-        """The largest safe zero-order-hold period (s) of this configuration, from the
-        design's sample-time table (:meth:`fmu_qpid.design.Design.safe_dt_for`);
-        0.0 for the unsaturated law without a V floor."""
+        """The largest safe zero-order-hold period (s) of this configuration: from the
+        design's sample-time table for the explicit law
+        (:meth:`fmu_qpid.design.Design.safe_dt_for`; 0.0 for the unsaturated law
+        without a V floor); c V_hi for the semi-implicit law (its floor h/c then
+        stays within the analysed range)."""
+        return self.safe_dt_by(self.design)
+
+    def safe_dt_by(self, design: Design) -> float:
+        """:attr:`safe_dt` from another copy of the design's sample-time record (one
+        recomputed for an uncertified design flown on purpose)."""
         lo, hi = self.V_range
-        return self.design.safe_dt_for(lo, max(lo, hi))
+        if self._semi is not None:
+            c = design.semi_implicit_c
+            return (self._semi.c if c is None else c) * hi
+        return design.safe_dt_for(lo, max(lo, hi))
 
     # -- state ----------------------------------------------------------------
     def reset(self) -> None:
@@ -278,16 +372,27 @@ class ImplicitPID:
 
     def law(self, zeta: Sequence[float], zeta_I: Sequence[float],
             V0: float | None = None) -> LawOutput:
-        """Evaluate Eq. (30)/(53) at zeta (list or array, shape (12,)); pure."""
-        za = zeta if isinstance(zeta, np.ndarray) else np.array(zeta, dtype=float)
+        """Evaluate Eq. (30)/(53) at zeta (list or array, shape (12,)); pure.
+
+        Explicit: ubar = K y + zeta_I, y = D_r(1/V_used) zeta; semi-implicit: y
+        replaced by its implicit-Euler prediction x = (I - (h/V_used) F)^-1 y
+        (:class:`SemiImplicit`). The integral rate is K_I applied the same way:
+        -q^-1 B^T P y (or x) / den.
+        """
+        za = zeta if type(zeta) is np.ndarray and zeta.dtype is _FLOAT else np.asarray(
+            zeta, dtype=float)
         zI0, zI1, zI2, zI3 = zeta_I.tolist() if isinstance(zeta_I, np.ndarray) else zeta_I
-        if self._forms is None or za.dtype is not _FLOAT or za.shape != (12,):
-            return self._law_general(za, (zI0, zI1, zI2, zI3), V0)
         lyap = self.lyapunov
-        # c_k0..c_k1 of y^T P y = sum_k c_k lam^k (Eq. 27), then the linear parts
-        forms = self._forms(za)
-        c = forms[:self._n_c]
-        V, slope, _ = lyap._warm_halley(c, V0) or lyap.solve_coefficients(c, za, V0)
+        fast = self._forms is not None and za.shape == (12,)
+        if fast:
+            # c_k0..c_k1 of y^T P y = sum_k c_k lam^k (Eq. 27), then the linear parts
+            forms = self._forms(za)
+            c = forms[:self._n_c]
+            V, slope, _ = lyap._warm_halley(c, V0) or lyap.solve_coefficients(c, za, V0)
+        else:
+            V, slope = lyap.solve(za, V0)
+        if V == 0.0:  # zeta = 0 exactly: no error, no integration (whatever the floor)
+            return _tuple_new(LawOutput, ((zI0, zI1, zI2, zI3), (0.0, 0.0, 0.0, 0.0), 0.0, 0.0))
         sat = self.saturation
         if sat is not None:
             Vu = min(max(V, sat[0]), sat[1])
@@ -295,59 +400,54 @@ class ImplicitPID:
             Vu = max(V, self.V_floor)
         else:
             Vu = V
-        if V == 0.0:  # zeta = 0 exactly: no error, no integration (whatever the floor)
-            return _tuple_new(LawOutput, ((zI0, zI1, zI2, zI3), (0.0, 0.0, 0.0, 0.0), 0.0, 0.0))
-        lam = 1.0 / Vu
-        # K y and b * (P y)[8:12] at y = D_r(lam) zeta
-        k0, k1, k2, k3, p0, p1, p2, p3 = self._dilate(forms, lam)
+        # the V floor of an unsaturated law (and the semi-implicit law's h/c) is a
+        # numerical device: it changes the gain only, K_I keeps Theorem 2's implicit V
+        implicit_den = Vu == V or sat is None or self.ki_denominator == "implicit"
+        si = self._semi
+        if si is not None:
+            Vu = max(Vu, si.V_min)
+            # (V_used >= h/c > 0 keeps 1/V_used^r finite: no log-space dilation needed)
+            k0, k1, k2, k3, p0, p1, p2, p3 = si.parts(za * np.power(1.0 / Vu, self._w_arr),
+                                                      self._h / Vu)
+            den = slope
+        elif fast:
+            # K y and b * (P y)[8:12] at y = D_r(lam) zeta
+            lam = 1.0 / Vu
+            k0, k1, k2, k3, p0, p1, p2, p3 = self._dilate(forms, lam)
+            # y^T (PH + HP) y at y = D_r(lam) zeta: sum_k k c_k lam^k
+            den = slope if implicit_den or not self.integral else lyap._slope_sum(c, lam)
+            if not 0.0 < den < math.inf:  # under- or overflow at extreme scales
+                fast = False
+        if si is None and not fast:
+            k0, k1, k2, k3, p0, p1, p2, p3, den = self._general_parts(za, Vu, slope, implicit_den)
         ub = (k0 + zI0, k1 + zI1, k2 + zI2, k3 + zI3)
         if not self.integral:
             return _tuple_new(LawOutput, (ub, (0.0, 0.0, 0.0, 0.0), V, Vu))
-        if Vu == V or sat is None or self.ki_denominator == "implicit":
-            # (the V floor of an unsaturated law is a numerical device: it
-            # changes the gain only, K_I keeps Theorem 2's implicit V)
-            den = slope  # y^T (PH+HP) y from the Newton iteration, y^T P y = 1
-        else:
-            # y^T (PH + HP) y at y = D_r(lam) zeta: sum_k k c_k lam^k
-            den = lyap._slope_sum(c, lam)
-            if not 0.0 < den < math.inf:  # under- or overflow at extreme scales
-                return self._law_general(za, (zI0, zI1, zI2, zI3), V0)
         g = -self._iq / den
         return _tuple_new(LawOutput, (ub, (g * p0, g * p1, g * p2, g * p3), V, Vu))
 
-    def _law_general(self, za: np.ndarray, zI: tuple[float, float, float, float],
-                     V0: float | None) -> LawOutput:
-        """:meth:`law` for any weights: y = D_r(1/V) zeta, then K y and P y."""
-        V, slope = self.lyapunov.solve(za, V0)
-        if self.saturation is not None:
-            Vu = min(max(V, self.saturation[0]), self.saturation[1])
-        elif self.V_floor is not None:
-            Vu = max(V, self.V_floor)
-        else:
-            Vu = V
-        if V == 0.0:  # zeta = 0 exactly: no error, no integration (whatever the floor)
-            return LawOutput(zI, (0.0, 0.0, 0.0, 0.0), 0.0, 0.0)
-        # y = D_r(1/V_used) zeta in log space (lam^r under- or overflows at extreme scales)
+    def _dilated(self, za: np.ndarray, Vu: float) -> np.ndarray:
+        """y = D_r(1/V_used) zeta in log space (lam^r under- or overflows at extreme scales)."""
         with np.errstate(divide="ignore"):
-            y = np.sign(za) * np.exp(np.log(np.abs(za)) + self._w_arr * -math.log(Vu))
+            return np.sign(za) * np.exp(np.log(np.abs(za)) + self._w_arr * -math.log(Vu))
+
+    def _general_parts(self, za: np.ndarray, Vu: float, slope: float, implicit_den: bool
+                       ) -> tuple[float, ...]:
+        """(K y, b * (P y)[8:12], den) for any weights and any scale of zeta."""
+        y = self._dilated(za, Vu)
         out = self._KP.dot(y).tolist()
-        ub = (out[0] + zI[0], out[1] + zI[1], out[2] + zI[2], out[3] + zI[3])
-        if not self.integral:
-            return LawOutput(ub, (0.0, 0.0, 0.0, 0.0), V, Vu)
         b = self._bscale
-        if Vu == V or self.saturation is None or self.ki_denominator == "implicit":
-            Py = out[4:]
-            g = -self._iq / slope  # y^T (PH+HP) y from the Newton iteration, y^T P y = 1
+        if implicit_den:
+            Py, den = out[4:], slope   # y^T (PH+HP) y from the Newton iteration, y^T P y = 1
         else:
             # B^T P y / y^T (PH + HP) y with y = s u, max |u_i| = 1: = B^T P u / (s u^T (PH+HP) u),
             # so neither the numerator (~ s) nor the denominator (~ s^2) underflows
             scale = float(np.abs(y).max())
             u = y / scale
-            Pu = (self._KP[4:].dot(u)).tolist()
-            den = 2.0 * math.fsum(p * r * ui for p, r, ui in zip(Pu, self._weights, u.tolist()))
-            Py, g = Pu, -self._iq / (scale * den)
-        zdot = (g * b[0] * Py[8], g * b[1] * Py[9], g * b[2] * Py[10], g * b[3] * Py[11])
-        return LawOutput(ub, zdot, V, Vu)
+            Py = self._KP[4:].dot(u).tolist()
+            den = scale * 2.0 * math.fsum(p * r * ui for p, r, ui in
+                                          zip(Py, self._weights, u.tolist()))
+        return (*out[:4], b[0] * Py[8], b[1] * Py[9], b[2] * Py[10], b[3] * Py[11], den)
 
     def _not_finite(self, t: float, sigma, zI, h: float) -> InputError:
         """Why a finite measurement gave a command that is not finite (nothing is changed)."""
@@ -390,6 +490,10 @@ class ImplicitPID:
             if h < 0:
                 raise InputError(f"ImplicitPID.step: t = {t!r} is before the previous step's "
                                  f"t = {st.t!r}; restore a saved state to roll back")
+            if self._semi is not None and h > self._h * (1 + 1e-9):
+                raise InputError(f"ImplicitPID.step: t = {t!r} comes {h:.6g} s after the "
+                                 f"previous step, but the semi-implicit law was built for a "
+                                 f"hold of sample_time = {self._h:.6g} s")
             zd = st.zeta_I_dot
             zI = (zI[0] + h * zd[0], zI[1] + h * zd[1], zI[2] + h * zd[2], zI[3] + h * zd[3])
         # st.warm_start(), inline

@@ -126,6 +126,13 @@ class Design:
         r = self.sample_time.get("V_range") if self.sample_time else None
         return None if r is None else (float(r[0]), float(r[1]))
 
+    @property
+    def semi_implicit_c(self) -> float | None:
+        """c of the semi-implicit law's rule h <= c V (1/1: s per unit V), or None if the
+        design was not analysed for it (``sample_time["semi_implicit"]["c"]``)."""
+        semi = (self.sample_time or {}).get("semi_implicit")
+        return None if not semi else float(semi["c"])
+
     def safe_dt_for(self, V_lo: float, V_hi: float) -> float:
         """The safe zero-order-hold period (s) of a law whose V inside D_r stays in
         [V_lo, V_hi], from the stored table h*(V) (``sample_time["table"]``).
@@ -222,6 +229,20 @@ def _check_sample_time(design: Design) -> None:
     if not (isinstance(rng, (list, tuple)) and len(rng) == 2 and all(map(_is_real, rng))
             and 0 < rng[0] <= rng[1] < math.inf):
         raise ValueError(f"{where}.V_range = {rng!r}; expected [V_lo, V_hi] with 0 < V_lo <= V_hi")
+    semi = st.get("semi_implicit")
+    if semi is not None:
+        rows = semi.get("table") if isinstance(semi, Mapping) else None
+        ok = isinstance(rows, (list, tuple)) and len(rows) > 0 and all(
+            isinstance(row, (list, tuple)) and len(row) == 2
+            and all(_is_real(v) and math.isfinite(v) and v > 0 for v in row) for row in rows)
+        c = semi.get("c") if isinstance(semi, Mapping) else None
+        if not ok or not (_is_real(c) and 0 < c < math.inf):
+            raise ValueError(f"{where}.semi_implicit = {semi!r}; expected a table of rows "
+                             "[V, h] of finite numbers > 0 and c > 0")
+        smallest = min(h / V for V, h in rows)
+        if abs(smallest - c) > 1e-9 * smallest:
+            raise ValueError(f"{where}.semi_implicit.c = {c!r} is not its table's smallest "
+                             f"h/V = {smallest!r}; the file was edited")
     safe = st.get("safe_dt")
     expected = design.safe_dt_for(*rng)
     if not (_is_real(safe) and abs(safe - expected) <= 1e-9 * expected):

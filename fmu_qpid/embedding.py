@@ -52,3 +52,10 @@ def vertices(spec: DesignSpec) -> list[np.ndarray]:
         for sign in (1.0, -1.0):
             out.append(system_matrix(E, sign * eps12 * S))
     return out
+
+
+def hover_matrix(spec: DesignSpec) -> np.ndarray:
+    """A_0 of the semi-implicit law: the centre of Lemma 1's box at hover, E = g I_2 and
+    psi_dot = 0 (no G), shape (12, 12)."""
+    g = spec.params.g
+    return system_matrix(np.diag([g, g]))

@@ -21,7 +21,7 @@ NULL with the reason logged), unless the FMU was built with
 
 import math
 
-from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
 from pythonfmu.enums import Fmi2Status
 
 from fmu_qpid.slave import (
@@ -50,7 +50,7 @@ class QPID(Fmi2Slave):
         super().__init__(**kwargs)
         self.adapter = ControllerAdapter.from_resources(self.resources)
         for v in self.adapter.variables:
-            kind = Real if v.type == "Real" else Boolean
+            kind = {"Real": Real, "Boolean": Boolean, "String": String}[v.type]
             var = kind(v.name, causality=_CAUSALITY[v.causality],
                        variability=_VARIABILITY[v.variability],
                        description=v.description or None,
@@ -121,7 +121,8 @@ class QPID(Fmi2Slave):
         self._check_vrs("setInteger", vrs, "Integer")
 
     def set_string(self, vrs, values):
-        self._check_vrs("setString", vrs, "String")
+        if self._check_vrs("setString", vrs, "String"):
+            self._guard("setString", super().set_string, vrs, values)
 
     def get_real(self, vrs):
         lo, hi = REAL_OUTPUT_VR.start, REAL_OUTPUT_VR.stop
@@ -154,7 +155,10 @@ class QPID(Fmi2Slave):
         return [0] * len(vrs)
 
     def get_string(self, vrs):
-        self._check_vrs("getString", vrs, "String")
+        if self._check_vrs("getString", vrs, "String"):
+            ok, values = self._guard("getString", super().get_string, vrs)
+            if ok and values is not None:
+                return list(values)
         return [""] * len(vrs)
 
     # -- FMU state ---------------------------------------------------------------------

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from . import validate as val
-from .controller import Command, ControllerState, ImplicitPID
+from .controller import DISCRETIZATIONS, Command, ControllerState, ImplicitPID
 from .design import Design, SampleTimeError, load_design
 from .validate import InputError
 
@@ -97,6 +97,12 @@ def variables() -> tuple[Variable, ...]:
         Variable("V_b", "parameter", "Real", "1", "upper saturation level of V, Eq. (52)", "fixed"),
         Variable("V_floor", "parameter", "Real", "1",
                  "unsaturated law only: lower bound on the V inside D_r (0: none)", "fixed"),
+        Variable("discretization", "parameter", "String", None,
+                 'how the law is evaluated at a sample: "explicit" (Eq. 30) or "semi_implicit" '
+                 "(K (I - (h/V) F)^-1 y, V floored at h/c; needs sample_time)", "fixed"),
+        Variable("sample_time", "parameter", "Real", "s",
+                 "the declared hold period h of the semi-implicit law (0: none declared); "
+                 "longer communication steps are refused", "fixed"),
         Variable("safe_dt", "calculatedParameter", "Real", "s",
                  "the largest safe zero-order-hold period of the configuration in force "
                  "(the design's until exitInitializationMode); longer steps are refused",
@@ -154,6 +160,8 @@ class ControllerAdapter:
             "V_a": float(sat[0]) if sat else 0.0,
             "V_b": float(sat[1]) if sat else 0.0,
             "V_floor": 0.0 if sat else float(v_range[0]),
+            "discretization": "explicit",
+            "sample_time": 0.0,
         }
         self.messages: list[tuple[str, str]] = []   # (status, text), drained by the host
         self.t = 0.0
@@ -188,6 +196,8 @@ class ControllerAdapter:
         except SampleTimeError as exc:
             self._sample_time_fault = str(exc)
             return 0.0
+        if self.controller.sample_time is not None:     # (no step longer than the declared h)
+            safe = min(safe, self.controller.sample_time)
         self._sample_time_fault = None if safe > 0 else (
             f"no hold period is safe for this configuration (V inside D_r in "
             f"{list(self.controller.V_range)}: the unsaturated law needs a V floor >= "
@@ -217,7 +227,9 @@ class ControllerAdapter:
         floor = p["V_floor"]
         return ImplicitPID(self.design, integral=p["integral"], saturation=saturation,
                            V_floor=floor if floor > 0 and saturation is None else None,
-                           allow_uncertified=self.allow_uncertified)
+                           allow_uncertified=self.allow_uncertified,
+                           discretization=p["discretization"],
+                           sample_time=p["sample_time"] or None)
 
     def _require_mode(self, call: str, *modes: str) -> None:
         if self.mode not in modes:
@@ -284,13 +296,16 @@ class ControllerAdapter:
                 raise InputError(f"parameter {name!r} = {value!r} set in {self.mode} mode: "
                                  "parameters are fixed after exitInitializationMode; the value "
                                  f"in force stays {self.parameters[name]!r}")
+            w = "controller parameter"
             if v.type == "Boolean":
-                self.parameters[name] = val.boolean(value, name, "controller parameter")
-            elif name == "V_floor":
-                self.parameters[name] = val.real(value, name, "controller parameter", lo=0.0,
-                                                 expected="a finite number >= 0 (0: no floor)")
+                self.parameters[name] = val.boolean(value, name, w)
+            elif v.type == "String":
+                self.parameters[name] = val.text(value, name, w, choices=DISCRETIZATIONS)
+            elif name in ("V_floor", "sample_time"):
+                self.parameters[name] = val.real(value, name, w, lo=0.0,
+                                                 expected="a finite number >= 0 (0: none)")
             else:
-                self.parameters[name] = val.positive(value, name, "controller parameter")
+                self.parameters[name] = val.positive(value, name, w)
         else:
             raise InputError(f"{name!r} is a {v.causality}; only inputs and parameters can be set")
 
@@ -417,9 +432,13 @@ class ControllerAdapter:
         elif not (val.is_number(t) and math.isfinite(t)):
             msg = f"doStep at t = {t!r}; expected a finite time"
         elif h > self._h_max:
+            semi = self.controller.discretization == "semi_implicit"
             msg = (f"communication step {h:.6g} s exceeds the safe sample time "
                    f"{self.safe_dt:.6g} s of design {self.design.name!r} with V inside D_r in "
-                   f"{list(self.controller.V_range)} (zero-order hold); the step is refused")
+                   f"{list(self.controller.V_range)} (zero-order hold, "
+                   f"{self.controller.discretization} law); the step is refused"
+                   + ("" if semi else "; the semi-implicit law (parameters discretization = "
+                      "\"semi_implicit\" and sample_time = the step) holds longer steps"))
         else:
             msg = f"doStep at t = {t!r} but the controller is at t = {self.t!r}"
         self.messages.append(("error", msg))

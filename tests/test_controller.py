@@ -157,15 +157,37 @@ def test_bad_options():
         ImplicitPID("paper-pid", ki_denominator="x")
 
 
+def dense_law(c, z, zI):
+    """Eq. (30)/(53) written out with dense numpy (the reference of the runtime's law):
+    y = D_r(1/V_used) zeta, ubar = K y + zeta_I, zeta_I_dot = -q^-1 B^T P y / den with den
+    = y^T (PH + HP) y at the implicit V, or at the saturated one (NOTES.md's reading)."""
+    d = c.design
+    z = np.array(z, dtype=float)
+    V = float(solve_V(z, d.P))
+    if c.saturation is not None:
+        Vu = min(max(V, c.saturation[0]), c.saturation[1])
+    else:
+        Vu = max(V, c.V_floor or 0.0)
+    H = np.diag(d.weights)
+    y = z / Vu ** d.weights
+    ub = d.K @ y + np.array(zI)
+    y_den = z / V ** d.weights if (c.saturation is None or c.ki_denominator == "implicit") else y
+    den = y_den @ (d.P @ H + H @ d.P) @ y_den
+    zdot = -(d.B.T @ d.P @ y) / (d.q * den) if c.integral else np.zeros(4)
+    return V, Vu, ub, zdot
+
+
 @pytest.mark.parametrize("kw", [{}, {"V_floor": 0.05}, {"saturation": (0.2, 1.0)},
                                 {"saturation": (0.2, 1.0), "ki_denominator": "implicit"},
                                 {"integral": False}])
-def test_fast_law_matches_the_dilated_state_path(kw):
-    """The law for integer weights (coefficients of the V polynomial and the
-    weight-grouped parts of K y, B^T P y from two mat-vecs; D_r(1/V) as powers
-    of 1/V on floats) against y = D_r(1/V) zeta with K y, P y as arrays (the
-    path for any weights), below, inside and above (V_a, V_b) = (0.2, 1)."""
+def test_law_matches_the_dense_formula(kw):
+    """The runtime's law (coefficients of the V polynomial and the weight-grouped parts
+    of K y, B^T P y from two mat-vecs; D_r(1/V) as powers of 1/V on floats) against the
+    dense formula, below, inside and above (V_a, V_b) = (0.2, 1); and the general path
+    (any array dtype) against the same."""
     c = ImplicitPID("paper-pid", **kw)
+    general = ImplicitPID("paper-pid", **kw)
+    general._forms = None          # the path for any weights: y = D_r(1/V) zeta, then K y, P y
     d = c.design
     rng = np.random.default_rng(7)
     V0 = None
@@ -173,16 +195,16 @@ def test_fast_law_matches_the_dilated_state_path(kw):
         for _ in range(5):
             z = c.zeta(SIGMA0 * scale * rng.uniform(0.5, 1.5, 12))
             zI = tuple(rng.normal(scale=0.1, size=4))
-            fast = c.law(z, zI, V0)
-            ref = c._law_general(np.array(z), zI, None)
-            V0 = fast.V
-            assert fast.V == pytest.approx(ref.V, rel=1e-12)
-            assert fast.V_used == pytest.approx(ref.V_used, rel=1e-12)
-            y = np.abs(np.array(z)) / fast.V_used ** d.weights
-            size = np.abs(d.K) @ y + np.abs(zI)   # the size of the terms summed
-            assert np.all(np.abs(np.subtract(fast.ubar, ref.ubar)) <= 1e-13 * size)
-            zd = np.abs(ref.zeta_I_dot).max()
-            np.testing.assert_allclose(fast.zeta_I_dot, ref.zeta_I_dot, rtol=0, atol=1e-9 * zd)
+            V, Vu, ub, zdot = dense_law(c, z, zI)
+            for law in (c.law(z, zI, V0), general.law(z, zI)):
+                assert law.V == pytest.approx(V, rel=1e-12)
+                assert law.V_used == pytest.approx(Vu, rel=1e-12)
+                y = np.abs(np.array(z)) / Vu ** d.weights
+                size = np.abs(d.K) @ y + np.abs(zI)   # the size of the terms summed
+                assert np.all(np.abs(np.subtract(law.ubar, ub)) <= 1e-12 * size)
+                np.testing.assert_allclose(law.zeta_I_dot, zdot, rtol=0,
+                                           atol=1e-10 * max(np.abs(zdot).max(), 1e-300))
+            V0 = V
 
 
 def test_zero_state_with_saturation_or_floor():
@@ -191,6 +213,8 @@ def test_zero_state_with_saturation_or_floor():
     for c in (ImplicitPID("paper-sat"), ImplicitPID("paper-pid", V_floor=0.05)):
         law = c.law([0.0] * 12, (0.1, 0.2, 0.3, 0.4))
         assert law.V == 0 and law.ubar == (0.1, 0.2, 0.3, 0.4) and law.zeta_I_dot == (0, 0, 0, 0)
-        assert c._law_general(np.zeros(12), (0.1, 0.2, 0.3, 0.4), None) == law
+        c._forms = None            # (the general path)
+        assert c.law(np.zeros(12), (0.1, 0.2, 0.3, 0.4)) == law
+        c._forms = ImplicitPID(c.design)._forms
         cmd = c.step(0.0, np.zeros(12))
         assert cmd.V == 0 and cmd.ubar == (0.0, 0.0, 0.0, 0.0)

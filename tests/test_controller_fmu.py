@@ -75,7 +75,9 @@ def test_model_description_validates_and_is_complete(qpid_fmu):
     assert {by_name[n].causality for n in OUTPUTS} == {"output"}
     assert by_name["saturated"].type == by_name["outside_certificate"].type == "Boolean"
     params = {v.name for v in md.modelVariables if v.causality == "parameter"}
-    assert params == {"integral", "saturation", "V_a", "V_b", "V_floor"}   # no K, P, q
+    assert params == {"integral", "saturation", "V_a", "V_b", "V_floor", "discretization",
+                      "sample_time"}   # no K, P, q
+    assert by_name["discretization"].type == "String" and by_name["discretization"].start == "explicit"
     # every output but the constant `certified`, plus safe_dt
     assert len(md.initialUnknowns) == len(md.outputs)
     assert by_name["certified"].variability == "constant" and by_name["certified"].start == "true"

@@ -109,7 +109,8 @@ def test_rollback_with_get_and_set_state():
 def test_parameters():
     a = ControllerAdapter("paper-pid")
     assert a.parameters == {"integral": True, "saturation": False, "V_a": 0.0, "V_b": 0.0,
-                            "V_floor": 0.05}   # the V range of the safe sample time
+                            "V_floor": 0.05,   # the V range of the safe sample time
+                            "discretization": "explicit", "sample_time": 0.0}
     a.set("integral", False)
     a.exit_initialization()
     assert not a.controller.integral and a.controller.V_floor == 0.05

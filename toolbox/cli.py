@@ -701,13 +701,20 @@ def build_plant(out_path, model) -> None:
 @click.option("--allow-uncertified", is_flag=True,
               help="Fly an in-process design whose certificate does not hold (labelled "
                    "uncertified in the result).")
+@click.option("--discretization", type=click.Choice(["explicit", "semi_implicit"]),
+              help="How the controller evaluates its law (sets its parameters discretization "
+                   "and sample_time = --dt over the map's).")
 def cosim(controller_arg, plant_path, map_path, t_end, dt, coupling, out_path,
-          allow_uncertified) -> None:
+          allow_uncertified, discretization) -> None:
     """Fixed-step co-simulation of the controller with a plant FMU (fmpy)."""
     from toolbox.fmi.cosim import cosimulate
 
+    params = None if discretization is None else {
+        "discretization": discretization,
+        "sample_time": dt if discretization == "semi_implicit" else 0.0}
     res = cosimulate(controller_arg, plant_path, t_end=t_end, dt=dt, cosim_map=map_path,
-                     coupling=coupling, allow_uncertified=allow_uncertified)
+                     coupling=coupling, allow_uncertified=allow_uncertified,
+                     controller_parameters=params)
     res.to_csv(out_path)
     if res.meta["unconnected_plant_inputs"]:
         _notice("plant inputs left at their start values: "

@@ -28,7 +28,7 @@ import scipy.linalg
 
 from fmu_qpid.coordinates import dilation
 from fmu_qpid.design import Design, SampleTimeError, table_safe_dt
-from fmu_qpid.embedding import vertices
+from fmu_qpid.embedding import hover_matrix, vertices
 
 #: The V grid of the stored table (4 points a decade), joined with the ends of
 #: the design's own V range.
@@ -56,20 +56,20 @@ def spectral_radius(A: np.ndarray, B: np.ndarray, KV: np.ndarray, h: float) -> f
     return float(np.abs(np.linalg.eigvals(Phi + Gam @ KV)).max())
 
 
-def _largest_stable_h(A: np.ndarray, B: np.ndarray, KV: np.ndarray, rate: float,
-                      rel_tol: float) -> float:
-    """The largest h (s) with spectral radius < 1: scan up from a surely stable h, bisect."""
-    lo = 0.01 / rate
-    if spectral_radius(A, B, KV, lo) >= 1:
-        lo = 1e-3 / rate
+def _largest_stable_h(radius, h0: float, rel_tol: float) -> float:
+    """The largest h (s) with radius(h) < 1: scan up by 1.5 from h0, then bisect
+    (h0 is lowered tenfold first if it is not stable itself)."""
+    lo = h0
+    if radius(lo) >= 1:
+        lo = 0.1 * h0
     hi = lo
-    while spectral_radius(A, B, KV, hi) < 1:
+    while radius(hi) < 1:
         lo, hi = hi, hi * 1.5
         if hi > 100:
             return lo
     while hi - lo > rel_tol * lo:
         mid = 0.5 * (lo + hi)
-        if spectral_radius(A, B, KV, mid) < 1:
+        if radius(mid) < 1:
             lo = mid
         else:
             hi = mid
@@ -77,7 +77,7 @@ def _largest_stable_h(A: np.ndarray, B: np.ndarray, KV: np.ndarray, rate: float,
 
 
 def frozen_safe_dt(design: Design, V: float, rel_tol: float = REL_TOL) -> dict:
-    """h*(V): the safe hold period at a frozen V, over the vertices.
+    """h*(V): the safe hold period at a frozen V, over the vertices (explicit law).
 
     Returns ``{"V", "safe_dt" (s), "vertex" (binding, 1-based), "fastest_mode" (1/s)}``.
     """
@@ -88,10 +88,61 @@ def frozen_safe_dt(design: Design, V: float, rel_tol: float = REL_TOL) -> dict:
     for i, A in enumerate(A_list, 1):
         rate = float(np.abs(np.linalg.eigvals(A + B @ KV)).max())
         fastest = max(fastest, rate)
-        h = _largest_stable_h(A, B, KV, rate, rel_tol)
+        h = _largest_stable_h(lambda h: spectral_radius(A, B, KV, h), 0.01 / rate, rel_tol)
         if h < best:
             best, binding = h, i
     return {"V": float(V), "safe_dt": float(best), "vertex": binding, "fastest_mode": fastest}
+
+
+def semi_implicit_radius(A: np.ndarray, B: np.ndarray, KV: np.ndarray, A0: np.ndarray,
+                         h: float) -> float:
+    """Spectral radius of the held loop of the semi-implicit law over one period h (s):
+    zeta_{k+1} = (Phi(h) + Gamma(h) K_h (I - h (A_0 + B K_h))^-1) zeta_k, K_h = KV, the
+    plant A (a vertex), the law built on the hover model A_0."""
+    Phi, Gam = _zoh(A, B, h)
+    n = A.shape[0]
+    M = np.linalg.solve(np.eye(n) - h * (A0 + B @ KV), np.eye(n))
+    return float(np.abs(np.linalg.eigvals(Phi + Gam @ KV @ M)).max())
+
+
+def semi_implicit_safe_dt(design: Design, V: float, rel_tol: float = REL_TOL) -> dict:
+    """h*(V) of the semi-implicit law at a frozen V: over the vertices, and for the hover
+    plant alone (which depends on h/V only, by homogeneity).
+
+    Returns ``{"V", "safe_dt" (s, vertices), "vertex" (binding), "hover_safe_dt" (s)}``.
+    """
+    spec = design.design_spec()
+    A0 = hover_matrix(spec)
+    B = design.B
+    KV = design.K @ dilation(1.0 / V, design.weights)
+    rate = float(np.abs(np.linalg.eigvals(A0 + B @ KV)).max())
+    best, binding = math.inf, None
+    for i, A in enumerate(vertices(spec), 1):
+        h = _largest_stable_h(lambda h: semi_implicit_radius(A, B, KV, A0, h), 0.01 / rate,
+                              rel_tol)
+        if h < best:
+            best, binding = h, i
+    hover = _largest_stable_h(lambda h: semi_implicit_radius(A0, B, KV, A0, h), 0.01 / rate,
+                              rel_tol)
+    return {"V": float(V), "safe_dt": float(best), "vertex": binding,
+            "hover_safe_dt": float(hover)}
+
+
+SEMI_METHOD = ("ZOH of the semi-implicit law K_h (I - h (A_0 + B K_h))^-1, K_h = K D_r(1/V), "
+               "built on the hover model A_0, on Lemma 1's vertices; spectral radius < 1; "
+               "c = min over V of h*(V)/V; the integral state left out")
+
+
+def semi_implicit_record(design: Design, grid: tuple[float, ...]) -> dict:
+    """The ``sample_time["semi_implicit"]`` record: h*(V) tabulated over ``grid``, the
+    constant c of h <= c V (the smallest h*(V)/V, vertices) and c of the hover plant."""
+    rows = [semi_implicit_safe_dt(design, V) for V in grid]
+    ratio = [r["safe_dt"] / r["V"] for r in rows]
+    k = int(np.argmin(ratio))
+    return {"c": float(ratio[k]),
+            "c_hover": float(min(r["hover_safe_dt"] / r["V"] for r in rows)),
+            "binding": {"vertex": rows[k]["vertex"], "V": rows[k]["V"]},
+            "table": [[r["V"], r["safe_dt"]] for r in rows], "method": SEMI_METHOD}
 
 
 def safe_sample_time(design: Design, V_range: tuple[float, float],
@@ -115,7 +166,8 @@ def safe_sample_time(design: Design, V_range: tuple[float, float],
     inside = [r for r in rows if lo <= r["V"] <= hi]
     bind = min(inside, key=lambda r: r["safe_dt"])
     return {"safe_dt": safe, **record, "binding": {"vertex": bind["vertex"], "V": bind["V"]},
-            "fastest_mode": max(r["fastest_mode"] for r in inside)}
+            "fastest_mode": max(r["fastest_mode"] for r in inside),
+            "semi_implicit": semi_implicit_record(design, tuple(Vs))}
 
 
 _VERIFIED: set[tuple] = set()
@@ -141,6 +193,19 @@ def verify_sample_time(design: Design) -> None:
                 f"design {design.name!r}: its sample-time table gives h*({V:.4g}) = {h:.6g} s, "
                 f"but the zero-order-hold analysis of its K gives {fresh:.6g} s - the table or K "
                 "was changed after it was computed")
+    semi = st.get("semi_implicit")
+    if semi is not None:
+        for V, h in semi["table"]:
+            fresh = semi_implicit_safe_dt(design, V)["safe_dt"]
+            if abs(fresh - h) > AGREEMENT * fresh:
+                raise SampleTimeError(
+                    f"design {design.name!r}: its semi-implicit table gives h*({V:.4g}) = "
+                    f"{h:.6g} s, but the analysis of its K gives {fresh:.6g} s - the table or K "
+                    "was changed after it was computed")
+        c = min(h / V for V, h in semi["table"])
+        if abs(c - semi["c"]) > 1e-9 * c:
+            raise SampleTimeError(f"design {design.name!r}: sample_time.semi_implicit.c = "
+                                  f"{semi['c']!r} is not its table's smallest h*(V)/V = {c!r}")
     _VERIFIED.add(key)
 
 

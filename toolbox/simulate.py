@@ -448,12 +448,18 @@ def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, d
     if abs(n * dt - t_end) > 1e-9 * max(1.0, t_end) or n < 1:
         raise val.InputError(f"{w}: t_end = {t_end:g} s is not a whole number of samples "
                              f"dt = {dt:g} s")
-    design = flyable(ctrl.design, recompute=not ctrl.certified)
-    safe = design.safe_dt_for(*ctrl.V_range)
+    safe = ctrl.safe_dt_by(flyable(ctrl.design, recompute=not ctrl.certified))
+    if ctrl.sample_time is not None and dt > ctrl.sample_time * (1 + 1e-9):
+        raise SampleTimeError(f"sample time dt = {dt:.6g} s is longer than the controller's "
+                              f"declared sample_time = {ctrl.sample_time:.6g} s")
     if dt > safe * (1 + 1e-9):
         msg = (f"sample time dt = {dt:.6g} s exceeds the safe sample time {safe:.6g} s of "
                f"design {ctrl.design.name!r} with V inside D_r in {list(ctrl.V_range)} "
-               "(zero-order hold of the frozen-V loop)")
+               f"(zero-order hold of the frozen-V loop, {ctrl.discretization} law)"
+               + (f"; the semi-implicit law holds up to c V_hi = "
+                  f"{ctrl.design.semi_implicit_c * ctrl.V_range[1]:.3g} s: "
+                  "ImplicitPID(..., discretization='semi_implicit', sample_time=dt)"
+                  if ctrl.discretization == "explicit" and ctrl.design.semi_implicit_c else ""))
         if not allow_unsafe:
             raise SampleTimeError(msg)
         warnings.warn(msg, RuntimeWarning, stacklevel=2)

@@ -631,12 +631,15 @@ def _fits(kind: str, value: Any) -> bool:
 def cosimulate(controller: str | Path | Design | Component, plant: str | Path | Component, *,
                t_end: float, dt: float, cosim_map: CosimMap | str | Path | None = None,
                t_start: float = 0.0, coupling: str = "feedthrough",
-               allow_uncertified: bool = False) -> Result:
+               allow_uncertified: bool = False,
+               controller_parameters: Mapping[str, Any] | None = None) -> Result:
     """Fixed-step co-simulation of a controller and a plant (timing in the module doc).
 
     ``allow_uncertified`` flies an in-process design whose certificate does not
     hold (an FMU decides that when it is built); ``meta["certified"]`` says
-    which it was.
+    which it was. ``controller_parameters`` are set over the map's
+    ``[controller.parameters]`` (e.g. ``{"discretization": "semi_implicit",
+    "sample_time": dt}``).
 
     Returns a :class:`toolbox.simulate.Result` sampled at the communication
     points: the 12 states as the controller received them (canonical names),
@@ -670,6 +673,9 @@ def cosimulate(controller: str | Path | Design | Component, plant: str | Path | 
             m = default_map(plnt, ctrl, cosim_map)
         else:
             m = default_map(plnt, ctrl, CosimMap.from_toml(cosim_map))
+        if controller_parameters:
+            m = replace(m, controller_parameters={**m.controller_parameters,
+                                                  **controller_parameters})
         problems = check_wiring(m, plnt, ctrl)
         if problems:
             raise CosimSetupError(f"the co-simulation cannot start ({m.source}):\n  - "
@@ -701,7 +707,12 @@ def _run(m: CosimMap, ctrl: Component, plant: Component, t0: float, dt: float, n
         if dt > safe * (1 + 1e-9):
             raise CosimSetupError(
                 f"dt = {dt:.6g} s exceeds the controller's safe sample time {safe:.6g} s for "
-                f"the parameters in force; the controller refuses it (choose dt <= {safe:.6g})")
+                f"the parameters in force; the controller refuses it (choose dt <= {safe:.6g}"
+                + (", or the semi-implicit law: --discretization semi_implicit, or "
+                   "discretization = \"semi_implicit\" and sample_time in the map's "
+                   "[controller.parameters]"
+                   if m.controller_parameters.get("discretization", "explicit") == "explicit"
+                   and "discretization" in ctrl.variables else "") + ")")
     if m.setpoint:
         ctrl.set_many(dict(m.setpoint))
 
