@@ -246,25 +246,46 @@ def is_claimed_certified(design: Design) -> bool:
 
 
 def check_design(design: Design, tol: float = VERIFY_MARGIN) -> dict[str, Block]:
-    """Re-measure every block the design's certificate claims, at its K, P, gamma and q.
+    """Re-measure every block of Eq. (29) the design's spec asks for, at its K, P, gamma
+    and q.
 
-    The vertices and bounds come from the design's spec; q is the design's
-    (it may differ from the spec's in a sensitivity run, which changes (e),
-    (f)); kappa is the certificate's. Raises :class:`CertificateError` when
-    the certificate lists a block the spec cannot form.
+    The blocks are the spec's (a), (b), and the optional ones it asks for, not
+    the certificate's list: a certificate may not drop a block (one that lists
+    fewer, or others, is refused). The vertices and bounds come from the spec;
+    q is the design's (it may differ from the spec's in a sensitivity run,
+    which changes (e), (f)); kappa is the certificate's if given (>= 0), else
+    the spec's. The LMIs are the quadrotor's: the weights must be r =
+    (4,4,3,3,2,2,2,2,1,1,1,1) and B the spec's airframe. Raises
+    :class:`CertificateError` otherwise.
     """
+    name = design.name
     spec = design.design_spec()
-    claimed = claimed_blocks(design)
-    kappa = float((design.certificate or {}).get("kappa") or 0.0)
-    kw = spec_bounds(spec, claimed, q=design.q)
+    if not np.array_equal(design.weights, WEIGHTS):
+        raise CertificateError(f"design {name!r}: weights {design.weights.tolist()} are not the "
+                               f"quadrotor's {WEIGHTS.tolist()}, for which Lemma 1's vertices "
+                               "are homogeneous; its certificate does not apply")
+    b = spec.params.input_scaling()
+    if not np.allclose(design.input_scaling, b, rtol=1e-12, atol=0):
+        raise CertificateError(f"design {name!r}: input_scaling {design.input_scaling.tolist()} "
+                               f"is not its spec's airframe (1/Ixx, 1/Iyy, 1, 1/Izz) = {b.tolist()}")
+    kappa = (design.certificate or {}).get("kappa", spec.kappa)
+    kappa = spec.kappa if kappa is None else kappa
+    if not (isinstance(kappa, (int, float)) and not isinstance(kappa, bool)
+            and math.isfinite(kappa) and kappa >= 0):
+        raise CertificateError(f"design {name!r}: certificate kappa = {kappa!r}; expected a "
+                               "finite number >= 0 (Corollary 1)")
     rooms = block_rooms(vertices(spec), design.B, design.weights, design.K, design.P,
-                        design.gamma, kappa=kappa, tol=tol, **kw)
-    if claimed is not None:
-        unknown = [b for b in claimed if b not in rooms]
-        if unknown:
-            raise CertificateError(f"design {design.name!r}: its certificate lists block(s) "
-                                   f"{unknown} that its spec does not define")
-        rooms = {k: v for k, v in rooms.items() if k in claimed}
+                        design.gamma, kappa=float(kappa), tol=tol,
+                        **spec_bounds(spec, None, q=design.q))
+    claimed = claimed_blocks(design)
+    if claimed is not None and set(claimed) != set(rooms):
+        missing = sorted(set(rooms) - set(claimed))
+        extra = sorted(set(claimed) - set(rooms))
+        raise CertificateError(
+            f"design {name!r}: its certificate lists the blocks {sorted(claimed)}, but its spec "
+            "asks for exactly " + str(sorted(rooms))
+            + (f" (missing: {missing})" if missing else "")
+            + (f" (not defined by the spec: {extra})" if extra else ""))
     return rooms
 
 

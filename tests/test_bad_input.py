@@ -145,6 +145,24 @@ def test_a_changed_gain_with_the_old_certificate_is_refused(tmp_path, change, bl
     assert a.get("certified") is False
 
 
+@pytest.mark.parametrize("change, message", [
+    # a zero K with the certificate's list trimmed to the block it still passes
+    (dict(K=lambda K: np.zeros((4, 12)).tolist(),
+          certificate=lambda c: {**c, "blocks": {"f:initial": c["blocks"]["f:initial"]}}),
+     r"lists the blocks \['f:initial'\], but its spec asks for exactly"),
+    (dict(K=lambda K: (3 * np.array(K)).tolist(), certificate=lambda c: {**c, "kappa": -5.0}),
+     "kappa = -5.0; expected a finite number >= 0"),
+    (dict(certificate=lambda c: {**c, "kappa": "abc"}), "kappa = 'abc'"),
+    (dict(weights=lambda w: [2.0 * v for v in w]), "are not the quadrotor's"),
+    (dict(input_scaling=lambda b: [2.0 * v for v in b]), "is not its spec's airframe"),
+])
+def test_a_certificate_cannot_be_weakened_by_editing_it(tmp_path, change, message):
+    """The blocks checked are the spec's, not the certificate's list; kappa, the weights
+    and the airframe must be those the LMIs were written for."""
+    with pytest.raises(CertificateError, match=message):
+        ImplicitPID(str(tampered(tmp_path, **change)))
+
+
 def test_tampered_designs_are_refused_by_build_fmu_and_cosim(tmp_path, qpid):
     p = tampered(tmp_path, K=lambda K: (1.5 * np.array(K)).tolist())
     code, out = qpid("build-fmu", "--design", p, "--out", tmp_path / "Q.fmu")

@@ -431,12 +431,18 @@ def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, d
                      perturbation: Perturbation | None = None,
                      model: str = "paper", substeps: int = 4,
                      setpoint: Sequence[float] | None = None,
-                     allow_unsafe: bool = False) -> Result:
+                     allow_unsafe: bool = False,
+                     actuator: Actuator | None = None) -> Result:
     """Sampled-data closed loop: ``ctrl.step`` every dt, ZOH, RK4 plant substeps.
 
     Raises :class:`SampleTimeError` when dt exceeds the design's safe sample
     time, unless ``allow_unsafe`` (then it warns, with the numbers).
     The controller is reset first and left in its final state.
+
+    With ``actuator`` (Eq. 51), the held ubar reaches the plant delayed by tau
+    and through the first-order lag eps u~' = ubar(t - tau) - u~ (u~ integrated
+    with the plant, its RK4 step kept <= eps/2), u1 formed from u~ at the
+    current attitude; the recorded ubar is the controller's command.
     """
     w = "simulate_sampled"
     sigma, d = _run_arguments(w, ctrl, sigma0, d, model)
@@ -463,22 +469,43 @@ def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, d
         if not allow_unsafe:
             raise SampleTimeError(msg)
         warnings.warn(msg, RuntimeWarning, stacklevel=2)
+    if actuator is not None and not isinstance(actuator, Actuator):
+        raise val.fail(w, "actuator", actuator, "an Actuator or None")
     params = ctrl.params
     t = np.arange(n + 1) * dt
     X = np.empty((n + 1, 12))
     ZI = np.empty((n + 1, 4))
+    if actuator is not None:
+        substeps = max(substeps, math.ceil(2 * dt / actuator.eps))
     h = dt / substeps
     wall = time.perf_counter()
     ctrl.reset()
+    commands = []
 
     def f(tt, s, u):  # u = the held physical input of the sample
         return perturbed(plant_rhs(tt, s, u, params, model=model, disturbance=d), tt, s,
                          perturbation)
 
-    commands = []
+    if actuator is not None:
+        plant = make_plant(params, model, d, perturbation)
+        lag, delay = actuator.eps, actuator.tau
+        zero = np.zeros(4)
+
+        def delayed(tt):    # the held command at tt - tau (0 before t = 0)
+            j = int(math.floor((tt - delay) / dt + 1e-9))
+            return zero if j < 0 else np.asarray(commands[min(j, len(commands) - 1)].ubar)
+
+        def f_act(tt, xs, u):   # xs = (sigma, u~); u unused: the actuator drives the plant
+            return np.concatenate([plant(tt, xs[:12], xs[12:]), (delayed(tt) - xs[12:]) / lag])
+
+        state = np.concatenate([sigma, zero])
+        rhs = f_act
+    else:
+        state, rhs = sigma, f
+
     for k in range(n + 1):
-        X[k] = sigma
-        cmd = ctrl.step(float(t[k]), sigma, setpoint)
+        X[k] = state[:12]
+        cmd = ctrl.step(float(t[k]), state[:12], setpoint)
         commands.append(cmd)
         ZI[k] = ctrl.state.zeta_I
         if k == n:
@@ -486,20 +513,22 @@ def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, d
         u = np.array([cmd.u1, cmd.tau[0], cmd.tau[1], cmd.tau[2]])
         tt = t[k]
         for _ in range(substeps):
-            k1 = f(tt, sigma, u)
-            k2 = f(tt + h / 2, sigma + h / 2 * k1, u)
-            k3 = f(tt + h / 2, sigma + h / 2 * k2, u)
-            k4 = f(tt + h, sigma + h * k3, u)
-            sigma = sigma + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            k1 = rhs(tt, state, u)
+            k2 = rhs(tt + h / 2, state + h / 2 * k1, u)
+            k3 = rhs(tt + h / 2, state + h / 2 * k2, u)
+            k4 = rhs(tt + h, state + h * k3, u)
+            state = state + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             tt += h
-        if not np.all(np.isfinite(sigma)):
+        if not np.all(np.isfinite(state)):
             raise RuntimeError(f"the sampled-data loop diverged at t = {tt:.6g} s (dt = {dt} s)")
     sig = _command_signals(X, ZI, commands)
     meta = {"mode": "sampled", "dt": dt, "substeps": substeps, "model": model,
             "design": ctrl.design.name, "certified": ctrl.certified, "integral": ctrl.integral,
             "saturation": ctrl.saturation, "V_floor": ctrl.V_floor, "d": d.tolist(),
             "setpoint": None if setpoint is None else [float(v) for v in setpoint],
-            "perturbation": None if perturbation is None else perturbation.kind}
+            "perturbation": None if perturbation is None else perturbation.kind,
+            "discretization": ctrl.discretization, "sample_time": ctrl.sample_time,
+            "actuator": None if actuator is None else {"eps": actuator.eps, "tau": actuator.tau}}
     _warn_outside(sig["V"], t, meta)
     meta["wall_time_s"] = time.perf_counter() - wall
     return Result(t, sig, meta)
