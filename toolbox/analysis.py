@@ -33,6 +33,17 @@ def oscillation(v: np.ndarray) -> dict[str, float]:
     return {"amplitude": float(v.max() - v.min()), "turns": turns}
 
 
+#: The virtual inputs ubar as a Result records them (N m, N m, m/s^2, N m).
+UBAR_SIGNALS = ("ubar_tau_phi", "ubar_tau_theta", "ubar_a_z", "ubar_tau_psi")
+
+
+def chattering(res: Result, window: float = 1.0) -> dict[str, float]:
+    """The chattering index: the total variation of each component of ubar over the last
+    ``window`` seconds (N m or m/s^2), sum_k |ubar_i(t_k+1) - ubar_i(t_k)|."""
+    last = res.t >= res.t[-1] - window - 1e-12
+    return {n: float(np.abs(np.diff(res[n][last])).sum()) for n in UBAR_SIGNALS}
+
+
 def metrics(res: Result) -> dict[str, Any]:
     t = res.t
     last = t >= t[-1] - 1.0 - 1e-12

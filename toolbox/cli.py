@@ -369,9 +369,38 @@ def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
 @click.option("--no-q-sweep", is_flag=True, help="Skip the sensitivity runs over q.")
 @click.option("--scenario", "scenarios", multiple=True,
               help="Run only this scenario (repeatable; default: all of Section 7).")
-def reproduce(out_dir, design_arg, jobs, no_q_sweep, scenarios) -> None:
-    """Reproduce Section 7: figNN.png for Figs. 2-17 and metrics.json."""
+@click.option("--digital", is_flag=True,
+              help="Instead: the law under a zero-order hold, explicit against semi-implicit, "
+                   "at 0.5-20 ms (into --out/digital).")
+def reproduce(out_dir, design_arg, jobs, no_q_sweep, scenarios, digital) -> None:
+    """Reproduce Section 7: figNN.png for Figs. 2-17 and metrics.json (or, with --digital,
+    the sampled-data study of the explicit and semi-implicit laws)."""
+    if digital:
+        if design_arg or scenarios:
+            raise val.InputError("--digital runs the built-in designs' study; it takes no "
+                                 "--design or --scenario")
+        _digital(Path(out_dir) / "digital", jobs)
+        return
     _reproduce(out_dir, design_arg, jobs, not no_q_sweep, scenarios or None)
+
+
+def _digital(out: Path, jobs: int) -> dict:
+    from rich.progress import Progress
+
+    from toolbox.digital import digital, runs
+
+    with Progress(console=err, transient=True) as bar:
+        task = bar.add_task("explicit vs semi-implicit under a hold", total=len(runs()))
+        doc = digital(out, workers=jobs, progress=lambda s: bar.advance(task))
+    ok = [r for r in doc["rows"] if r["design"] == "paper-pid" and r["law"] == "semi_implicit"
+          and r["setting"] == "d" and r["h"] in (1e-3, 10e-3)]
+    for r in ok:
+        click.echo(f"paper-pid semi-implicit, h = {r['h'] * 1e3:g} ms, d: settles at "
+                   f"{r['settling_time']} s, chattering {r['chattering_max']:.3g}, within "
+                   f"bounds: {r['within_bounds']}")
+    click.echo(f"wrote {out}/digital.json, digital.md and {len(doc['figures'])} figures in "
+               f"{doc['wall_time_s']:.1f} s")
+    return doc
 
 
 def _reproduce(out_dir, design_arg, jobs, q_sweep, names=None) -> None:

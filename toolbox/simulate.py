@@ -512,13 +512,17 @@ def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, d
             break
         u = np.array([cmd.u1, cmd.tau[0], cmd.tau[1], cmd.tau[2]])
         tt = t[k]
-        for _ in range(substeps):
-            k1 = rhs(tt, state, u)
-            k2 = rhs(tt + h / 2, state + h / 2 * k1, u)
-            k3 = rhs(tt + h / 2, state + h / 2 * k2, u)
-            k4 = rhs(tt + h, state + h * k3, u)
-            state = state + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            tt += h
+        try:
+            for _ in range(substeps):
+                k1 = rhs(tt, state, u)
+                k2 = rhs(tt + h / 2, state + h / 2 * k1, u)
+                k3 = rhs(tt + h / 2, state + h / 2 * k2, u)
+                k4 = rhs(tt + h, state + h * k3, u)
+                state = state + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                tt += h
+        except ValueError as exc:    # (thrust_from_ubar: the quadrotor turned over)
+            raise RuntimeError(f"the sampled-data loop diverged at t = {tt:.6g} s "
+                               f"(dt = {dt} s): {exc}") from None
         if not np.all(np.isfinite(state)):
             raise RuntimeError(f"the sampled-data loop diverged at t = {tt:.6g} s (dt = {dt} s)")
     sig = _command_signals(X, ZI, commands)
