@@ -223,12 +223,12 @@ def _check_sample_time(design: Design) -> None:
         isinstance(row, (list, tuple)) and len(row) == 2
         and all(_is_real(v) and math.isfinite(v) and v > 0 for v in row) for row in table)
     if not ok or any(a[0] >= b[0] for a, b in zip(table, table[1:])):
-        raise ValueError(f"{where}.table = {table!r}; expected rows [V, h] of finite numbers > 0 "
+        raise InputError(f"{where}.table = {table!r}; expected rows [V, h] of finite numbers > 0 "
                          "by increasing V")
     rng = st.get("V_range")
     if not (isinstance(rng, (list, tuple)) and len(rng) == 2 and all(map(_is_real, rng))
             and 0 < rng[0] <= rng[1] < math.inf):
-        raise ValueError(f"{where}.V_range = {rng!r}; expected [V_lo, V_hi] with 0 < V_lo <= V_hi")
+        raise InputError(f"{where}.V_range = {rng!r}; expected [V_lo, V_hi] with 0 < V_lo <= V_hi")
     semi = st.get("semi_implicit")
     if semi is not None:
         rows = semi.get("table") if isinstance(semi, Mapping) else None
@@ -237,16 +237,16 @@ def _check_sample_time(design: Design) -> None:
             and all(_is_real(v) and math.isfinite(v) and v > 0 for v in row) for row in rows)
         c = semi.get("c") if isinstance(semi, Mapping) else None
         if not ok or not (_is_real(c) and 0 < c < math.inf):
-            raise ValueError(f"{where}.semi_implicit = {semi!r}; expected a table of rows "
+            raise InputError(f"{where}.semi_implicit = {semi!r}; expected a table of rows "
                              "[V, h] of finite numbers > 0 and c > 0")
         smallest = min(h / V for V, h in rows)
         if abs(smallest - c) > 1e-9 * smallest:
-            raise ValueError(f"{where}.semi_implicit.c = {c!r} is not its table's smallest "
+            raise InputError(f"{where}.semi_implicit.c = {c!r} is not its table's smallest "
                              f"h/V = {smallest!r}; the file was edited")
     safe = st.get("safe_dt")
     expected = design.safe_dt_for(*rng)
     if not (_is_real(safe) and abs(safe - expected) <= 1e-9 * expected):
-        raise ValueError(f"{where}.safe_dt = {safe!r} does not match its table, which gives "
+        raise InputError(f"{where}.safe_dt = {safe!r} does not match its table, which gives "
                          f"{expected!r} s over V in {list(rng)}; the file was edited")
 
 

@@ -330,7 +330,7 @@ class FMUComponent(Component):
         strings = [n for n in values if self.variables[n].type == "String"]
         if strings:
             self._call("setString", self.fmu.setString, [self._vr[n] for n in strings],
-                       [str(values[n]).encode("utf-8") for n in strings])
+                       [str(values[n]) for n in strings])   # (fmpy encodes them)
 
     def get_many(self, names: Iterable[str]) -> dict[str, float]:
         names = list(names)
