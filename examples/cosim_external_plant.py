@@ -13,22 +13,31 @@ What an engineer does with their own plant FMU, step by step:
    (``examples/maps/rotor_input_plant.toml``);
 4. co-simulate with fmpy underneath (``qpid cosim``) and check the result.
 
-The same run from the shell::
+It flies two controllers: ``paper-sat`` (the saturated law, explicit, safe up
+to 32 ms) and ``paper-pid`` (the paper's main gain, whose explicit law is safe
+only up to 36 us) with the semi-implicit law at 1 ms, selected through the
+controller FMU's parameters ``discretization`` and ``sample_time``.
+
+The same runs from the shell::
 
     qpid build-fmu --design paper-sat --out QPID.fmu
     qpid build-plant --model rotor_input --out RotorInputPlant.fmu
     qpid cosim --controller QPID.fmu --plant RotorInputPlant.fmu \\
                --map examples/maps/rotor_input_plant.toml --t-end 5 --dt 0.001 --out result.csv
+    qpid build-fmu --design paper-pid --out PID.fmu
+    qpid cosim --controller PID.fmu --plant RotorInputPlant.fmu --discretization semi_implicit \\
+               --map examples/maps/rotor_input_plant.toml --t-end 5 --dt 0.001 --out pid.csv
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 import numpy as np
 
+from fmu_qpid.params import SECTION7_BOUNDS
+from toolbox.analysis import settling_time
 from toolbox.fmi.controller_fmu import build_controller_fmu
 from toolbox.fmi.cosim import cosimulate
 from toolbox.fmi.plant_fmu import build_plant_fmu
@@ -36,34 +45,46 @@ from toolbox.fmi.plant_fmu import build_plant_fmu
 HERE = Path(__file__).resolve().parent
 
 
-def main(out: str | Path = "results/cosim", t_end: float = 5.0, dt: float = 1e-3) -> dict:
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    controller = build_controller_fmu("paper-sat", out / "QPID.fmu")
-    plant = build_plant_fmu(out / "RotorInputPlant.fmu", model="rotor_input")
+def fly(design: str, plant: Path, out: Path, t_end: float, dt: float,
+        parameters: dict | None = None) -> dict:
+    """Build the controller FMU of ``design``, co-simulate it with ``plant`` through the
+    map, write ``<design>.csv`` and print a summary."""
+    controller = build_controller_fmu(design, out / f"{design}.fmu")
     res = cosimulate(controller, plant, t_end=t_end, dt=dt,
-                     cosim_map=HERE / "maps" / "rotor_input_plant.toml")
-    res.to_csv(out / "result.csv")
-
-    bounds = {"phi": math.pi / 6, "theta": math.pi / 6, "psi_dot": 0.9}
-    peak = {k: float(np.abs(res[k]).max()) for k in bounds}
+                     cosim_map=HERE / "maps" / "rotor_input_plant.toml",
+                     controller_parameters=parameters)
+    csv = out / f"{design}.csv"
+    res.to_csv(csv)
+    peak = {k: float(np.abs(res[k]).max()) for k in SECTION7_BOUNDS}
     summary = {
         "V_start": float(res["V"][0]), "V_end": float(res["V"][-1]),
-        "peak": peak, "constraints_hold": all(peak[k] <= b for k, b in bounds.items()),
+        "peak": peak, "constraints_hold": all(peak[k] <= b for k, b in SECTION7_BOUNDS.items()),
+        "settling_time": settling_time(res),
         "final_position": {k: float(res[k][-1]) for k in ("x", "y", "z")},
-        "rotor_clipped": bool(res["saturated"].any()),
-        "wall_time_s": res.meta["wall_time_s"], "csv": str(out / "result.csv"),
+        "rotor_clipped_fraction": float(res["saturated"].mean()),
+        "wall_time_s": res.meta["wall_time_s"], "csv": str(csv),
     }
-    print(f"controller {controller.name} + plant {plant.name} through "
-          f"{Path(res.meta['map']).name}, dt = {dt * 1e3:g} ms, {t_end:g} s "
-          f"in {summary['wall_time_s']:.2f} s")
-    print(f"  V: {summary['V_start']:.3f} -> {summary['V_end']:.3f} (certified set V <= 1)")
-    print("  peaks: " + ", ".join(f"|{k}| = {v:.3f} (bound {bounds[k]:.3f})"
+    law = (parameters or {}).get("discretization", "explicit")
+    print(f"{design} ({law}) FMU + plant {plant.name} through {Path(res.meta['map']).name}, "
+          f"dt = {dt * 1e3:g} ms, {t_end:g} s in {summary['wall_time_s']:.2f} s")
+    print(f"  V: {summary['V_start']:.3f} -> {summary['V_end']:.3f} (certified set V <= 1); "
+          f"settles at {summary['settling_time']} s")
+    print("  peaks: " + ", ".join(f"|{k}| = {v:.3f} (bound {SECTION7_BOUNDS[k]:.3f})"
                                   for k, v in peak.items()))
     print("  final position: " + ", ".join(f"{k} = {v:+.4f} m"
                                           for k, v in summary["final_position"].items()))
-    print(f"  wrote {summary['csv']} (opens with fmpy.util.read_csv and pandas.read_csv)")
+    print(f"  rotor speed clipped in {summary['rotor_clipped_fraction']:.1%} of the samples; "
+          f"wrote {csv}")
     return summary
+
+
+def main(out: str | Path = "results/cosim", t_end: float = 5.0, dt: float = 1e-3) -> dict:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    plant = build_plant_fmu(out / "RotorInputPlant.fmu", model="rotor_input")
+    return {"paper-sat": fly("paper-sat", plant, out, t_end, dt),
+            "paper-pid": fly("paper-pid", plant, out, t_end, dt,
+                             {"discretization": "semi_implicit", "sample_time": dt})}
 
 
 if __name__ == "__main__":

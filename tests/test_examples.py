@@ -35,13 +35,18 @@ def test_design_section7_flies_within_the_constraints(capsys):
 
 
 @pytest.mark.fmu
+@pytest.mark.slow
 def test_cosim_external_plant(tmp_path, capsys):
     """Issue 4: the controller FMU stabilises a plant FMU of other names and units
     through the map file alone, within Section 7's constraints."""
     pytest.importorskip("fmpy")
     pytest.importorskip("pymoca")
     mod = runpy.run_path(str(EXAMPLES / "cosim_external_plant.py"))
-    out = mod["main"](tmp_path, t_end=3.0)
-    assert out["constraints_hold"] and not out["rotor_clipped"]
-    assert out["V_end"] < 0.3 * out["V_start"]
-    assert (tmp_path / "result.csv").is_file() and "V:" in capsys.readouterr().out
+    out = mod["main"](tmp_path, t_end=4.0)
+    sat, pid = out["paper-sat"], out["paper-pid"]
+    assert sat["constraints_hold"] and sat["rotor_clipped_fraction"] == 0
+    assert sat["V_end"] < 0.3 * sat["V_start"]
+    # paper-pid at 1 ms (its explicit law is safe up to 36 us): the semi-implicit law settles
+    assert pid["constraints_hold"] and pid["settling_time"] is not None
+    assert pid["V_end"] < 0.05 * pid["V_start"]
+    assert (tmp_path / "paper-pid.csv").is_file() and "V:" in capsys.readouterr().out
