@@ -45,7 +45,8 @@ from fmu_qpid.dynamics import MODELS, mixing_matrix, rhs_components
 from fmu_qpid.params import STATE_NAMES, QuadrotorParams
 
 from .analysis import SETTLE_SIGNALS, SETTLE_TOL
-from .simulate import Perturbation, SampleTimeError
+from .sampling import flyable
+from .simulate import MAX_SAMPLES, Perturbation, SampleTimeError
 
 __all__ = ["BatchResult", "BatchLaw", "ExplicitEulerLaw", "LAWS", "batch_law",
            "simulate_batch", "GaussianNoise"]
@@ -716,11 +717,15 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
                          f"perturbation only; found model = {model!r}, perturbation = "
                          f"{None if perturbation is None else perturbation.kind!r}")
     design = ctrl.design
-    safe = design.safe_dt
-    if safe is not None and dt > safe:
-        msg = (f"sample time dt = {dt:.6g} s exceeds the design {design.name!r}'s safe "
-               f"sample time {safe:.6g} s (zero-order hold over V in "
-               f"{design.sample_time.get('V_range')})")
+    if not t_end / dt <= MAX_SAMPLES:
+        raise ValueError(f"t_end / dt = {t_end / dt:.3g} samples; expected at most "
+                         f"{MAX_SAMPLES:.0e}")
+    # the safe period of the configuration flown, from a table checked against K
+    safe = ctrl.safe_dt_by(flyable(design, recompute=not ctrl.certified))
+    if dt > safe * (1 + 1e-9):
+        msg = (f"sample time dt = {dt:.6g} s exceeds the safe sample time {safe:.6g} s of "
+               f"design {design.name!r} with V inside D_r in {list(ctrl.V_range)} "
+               "(zero-order hold of the frozen-V loop)")
         if not allow_unsafe:
             raise SampleTimeError(msg)
         warnings.warn(msg, RuntimeWarning, stacklevel=2)

@@ -37,7 +37,7 @@ import math
 import os
 import socket
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
@@ -45,6 +45,10 @@ import numpy as np
 
 from fmu_qpid.design import Design, load_design
 from fmu_qpid.params import STATE_NAMES
+from fmu_qpid.validate import InputError
+
+from .sampling import flyable
+from .simulate import MAX_SAMPLES
 
 __all__ = ["CampaignConfig", "chunk_size", "default_dt", "run_chunk", "run_campaign",
            "load_results", "evaluate", "CONTROLLERS", "CampaignInterrupted", "replay"]
@@ -81,11 +85,9 @@ def chunk_size(n: int) -> int:
     return int(min(500, max(16, math.ceil(n / 8))))
 
 
-def default_dt(design: Design) -> float:
-    """The largest of 1 ms, 0.5 ms, 0.4 ms, 0.25 ms, ... at most the design's safe sample time."""
-    safe = design.safe_dt
-    if safe is None:
-        return _DT_GRID[0]
+def default_dt(safe: float) -> float:
+    """The largest of 1 ms, 0.5 ms, 0.4 ms, 0.25 ms, ... at most the safe sample time ``safe``
+    (s) of the controller the campaign flies."""
     for h in _DT_GRID:
         if h <= safe:
             return h
@@ -136,9 +138,7 @@ class CampaignConfig:
     @classmethod
     def make(cls, design: str | Design, n: int, **kw) -> "CampaignConfig":
         """A config with the defaults that follow from the design: dt, horizon, chunk, V floor."""
-        d = load_design(design)
-        if kw.get("dt") is None:
-            kw["dt"] = default_dt(d)
+        d = flyable(load_design(design))    # (its sample-time table recomputed and compared)
         if kw.get("t_end") is None:
             kw["t_end"] = round(1.25 / d.gamma, 3)
         if kw.get("chunk") is None:
@@ -146,8 +146,16 @@ class CampaignConfig:
         if "V_floor" not in kw or kw["V_floor"] is None:
             vr = (d.sample_time or {}).get("V_range")
             kw["V_floor"] = float(vr[0]) if vr else None
-        return cls(design=d.to_dict(), n=int(n), **{k: v for k, v in kw.items() if v is not None
-                                                     or k == "V_floor"})
+        dt_given = kw.get("dt")
+        kw["dt"] = 1.0 if dt_given is None else dt_given
+        cfg = cls(design=d.to_dict(), n=int(n), **{k: v for k, v in kw.items() if v is not None
+                                                    or k == "V_floor"})
+        if dt_given is None:         # the default dt: within the safe period of what it flies
+            cfg = replace(cfg, dt=default_dt(cfg.controller_obj().safe_dt))
+        if not cfg.t_end / cfg.dt <= MAX_SAMPLES:
+            raise InputError(f"campaign: t_end / dt = {cfg.t_end / cfg.dt:.3g} samples a run; "
+                             f"expected at most {MAX_SAMPLES:.0e}")
+        return cfg
 
     @property
     def n_chunks(self) -> int:
@@ -185,12 +193,12 @@ class CampaignConfig:
         return ImplicitPID(d, integral=False, V_floor=None if d.saturation else self.V_floor)
 
     def covered(self) -> bool:
-        """Whether the runs of this campaign are what Theorem 2 speaks of (module docstring)."""
+        """Whether the runs of this campaign are what Theorem 2 speaks of (module docstring):
+        sampled within the safe sample time of the controller flown (its configuration's)."""
         c = self.controller_obj()
-        safe = c.design.safe_dt
         return bool(c.saturation is None and c.integral and self.plant == "paper"
                     and self.mismatch == 0 and self.noise == 0
-                    and safe is not None and self.dt <= safe)
+                    and self.dt <= c.safe_dt * (1 + 1e-9))
 
 
 # ---------------------------------------------------------------------------
@@ -553,7 +561,7 @@ def evaluate(cfg: CampaignConfig, R: Mapping[str, np.ndarray], claims=None,
         "schema": "qpid.campaign-report/1",
         "design": cfg.design.get("name"), "n": int(len(R["run"])), "seed": cfg.seed,
         "controller": cfg.controller, "plant": cfg.plant, "mismatch": cfg.mismatch,
-        "noise": cfg.noise, "dt": cfg.dt, "safe_dt": cfg.design_obj().safe_dt, "t_end": cfg.t_end,
+        "noise": cfg.noise, "dt": cfg.dt, "safe_dt": cfg.controller_obj().safe_dt, "t_end": cfg.t_end,
         "chunk": cfg.chunk, "n_chunks": cfg.n_chunks, "covered": bool(covered_cfg),
         "covered_runs": int(covered.sum()),
         "why_not_covered": None if covered_cfg else _why_not(cfg),
@@ -584,9 +592,9 @@ def _why_not(cfg: CampaignConfig) -> list[str]:
         why.append(f"plant mismatch +-{cfg.mismatch:g}")
     if cfg.noise:
         why.append(f"measurement noise {cfg.noise:g}")
-    safe = c.design.safe_dt
-    if safe is None or cfg.dt > safe:
-        why.append(f"dt = {cfg.dt:g} s above the safe sample time {safe}")
+    safe = c.safe_dt
+    if cfg.dt > safe * (1 + 1e-9):
+        why.append(f"dt = {cfg.dt:g} s above the safe sample time {safe:.3g} s of the law flown")
     return why
 
 

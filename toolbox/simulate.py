@@ -38,6 +38,8 @@ from .sampling import flyable
 F_VECTOR = np.array([0.05, 0.05, 0.01, 0.01, 0.01, 0.01, 0, 0, 0, 0, 0.01, 0.01])
 
 UBAR_NAMES = ("ubar_tau_phi", "ubar_tau_theta", "ubar_a_z", "ubar_tau_psi")
+#: The longest sampled run accepted (samples; every sample is recorded in memory).
+MAX_SAMPLES = 50_000_000
 ZETA_I_NAMES = ("zeta_I_tau_phi", "zeta_I_tau_theta", "zeta_I_a_z", "zeta_I_tau_psi")
 
 
@@ -450,6 +452,9 @@ def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, d
     t_end = val.positive(t_end, "t_end", w)
     substeps = val.integer(substeps, "substeps", w, lo=1, hi=10_000)
     val.boolean(allow_unsafe, "allow_unsafe", w)
+    if not t_end / dt <= MAX_SAMPLES:
+        raise val.InputError(f"{w}: t_end / dt = {t_end / dt:.3g} samples; expected at most "
+                             f"{MAX_SAMPLES:.0e} (every sample is recorded)")
     n = int(round(t_end / dt))
     if abs(n * dt - t_end) > 1e-9 * max(1.0, t_end) or n < 1:
         raise val.InputError(f"{w}: t_end = {t_end:g} s is not a whole number of samples "

@@ -66,12 +66,10 @@ from fmu_qpid.params import STATE_NAMES
 from fmu_qpid.slave import ControllerAdapter
 
 from ..sampling import flyable
-from ..simulate import Result
+from ..simulate import MAX_SAMPLES, Result
 from ..spec import read_toml
 
 COUPLINGS = ("feedthrough", "delayed")
-#: The longest run the master accepts (communication steps; every sample is recorded).
-MAX_STEPS = 50_000_000
 
 
 class CosimError(RuntimeError):
@@ -657,9 +655,9 @@ def cosimulate(controller: str | Path | Design | Component, plant: str | Path | 
     if abs(n * dt - (t_end - t_start)) > 1e-9 * max(1.0, abs(t_end)):
         raise val.InputError(f"{where}: t_end - t_start = {t_end - t_start:g} s is not a whole "
                              f"number of steps dt = {dt:g} s")
-    if n > MAX_STEPS:
+    if n > MAX_SAMPLES:
         raise val.InputError(f"{where}: (t_end - t_start)/dt = {n} steps; expected at most "
-                             f"{MAX_STEPS} (the result is kept in memory)")
+                             f"{MAX_SAMPLES} (the result is kept in memory)")
     owned = []
     try:
         ctrl = (controller if isinstance(controller, Component)
