@@ -339,9 +339,10 @@ class ImplicitPID:
 
     @state.setter
     def state(self, value: ControllerState | Mapping[str, Any]) -> None:
-        if not isinstance(value, ControllerState):
-            value = ControllerState.from_dict(value)
-        self._state = ControllerState(**value.__dict__)
+        """Restore a state (a ControllerState or its dict), checked like a file's."""
+        if isinstance(value, ControllerState):
+            value = value.to_dict()
+        self._state = ControllerState.from_dict(value)
 
     # -- the law --------------------------------------------------------------
     def zeta(self, sigma: Sequence[float], setpoint: Sequence[float] | None = None) -> list[float]:
@@ -449,14 +450,20 @@ class ImplicitPID:
                                           zip(Py, self._weights, u.tolist()))
         return (*out[:4], b[0] * Py[8], b[1] * Py[9], b[2] * Py[10], b[3] * Py[11], den)
 
-    def _not_finite(self, t: float, sigma, zI, h: float) -> InputError:
-        """Why a finite measurement gave a command that is not finite (nothing is changed)."""
-        big = max(abs(float(v)) for v in (sigma.tolist() if isinstance(sigma, np.ndarray)
-                                          else sigma))
-        why = (f"the integral state reached {max(map(abs, zI)):.3g} over a gap of {h:.3g} s "
-               "since the previous step" if not all(map(math.isfinite, zI)) or
-               max(map(abs, zI)) > 1e150 else
-               f"the measured state is too large to evaluate the law (max |sigma_i| = {big:.3g})")
+    def _not_finite(self, t: float, zeta: list[float], zI, h: float) -> InputError:
+        """Why a finite measurement gave a command that is not finite (nothing is changed):
+        the error zeta = T(psi)(sigma - sigma_ref), the integral over the gap, or else the
+        law or the airframe at this state."""
+        big = max(abs(v) for v in zeta) if all(map(math.isfinite, zeta)) else math.inf
+        if not all(map(math.isfinite, zI)) or max(map(abs, zI)) > 1e150:
+            why = (f"the integral state reached {max(map(abs, zI)):.3g} over a gap of {h:.3g} s "
+                   "since the previous step")
+        elif big > 1e100:
+            why = (f"the error zeta = T(psi)(sigma - sigma_ref) is too large to evaluate the law "
+                   f"(max |zeta_i| = {big:.3g}: the state or the setpoint)")
+        else:
+            why = (f"the law overflows at this state (max |zeta_i| = {big:.3g}) with the "
+                   "airframe and saturation in force")
         return InputError(f"ImplicitPID.step: t = {t!r}: the command is not finite: {why}; "
                           "the controller state is unchanged")
 
@@ -509,7 +516,7 @@ class ImplicitPID:
         except (OverflowError, FloatingPointError, ZeroDivisionError, ValueError):
             finite = False      # (ValueError: math domain errors, fsum of inf - inf)
         if not finite:
-            raise self._not_finite(t, sigma, zI, h)
+            raise self._not_finite(t, zeta, zI, h)
         # the new state (in place: self.state hands out copies only)
         st.zeta_I, st.zeta_I_dot, st.t = zI, zdot, t
         if V_law > 0:

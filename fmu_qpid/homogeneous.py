@@ -404,6 +404,9 @@ class ImplicitLyapunov:
         if out is None:  # only reachable through round-off at absurd scales
             raise FloatingPointError("implicit Lyapunov equation lost positivity")
         t, slope, it = out
+        if -(s0 + t) > 709.7:    # exp overflows: V itself is beyond the floats
+            raise ValueError(f"V = exp({-(s0 + t):.6g}) is beyond the largest float: the state "
+                             "is too large (max |zeta_i| near the float limit)")
         return math.exp(-(s0 + t)), slope, it
 
     def _normalise(self, zeta, a):

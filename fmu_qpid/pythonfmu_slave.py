@@ -107,14 +107,24 @@ class QPID(Fmi2Slave):
 
     # -- variables: the hot paths skip PythonFMU's per-variable lambdas (value
     # reference = position in ControllerAdapter.variables) -----------------------------
+    def _check_settable(self, call: str, vrs) -> bool:
+        fixed = [self.adapter.variables[vr].name for vr in vrs
+                 if self.adapter.variables[vr].causality in ("output", "calculatedParameter")]
+        if fixed:
+            self.adapter.messages.append(("error", f"{call}: {fixed} cannot be set (outputs and "
+                                                   "calculated parameters are computed)"))
+            self._flush()
+        return not fixed
+
     def set_real(self, vrs, values):
         if vrs and max(vrs) < N_INPUTS and min(vrs) >= 0:
             self._guard("setReal", self.adapter.set_inputs, vrs, values)
-        elif self._check_vrs("setReal", vrs, "Real"):
+        elif self._check_vrs("setReal", vrs, "Real") and self._check_settable("setReal", vrs):
             self._guard("setReal", super().set_real, vrs, values)
 
     def set_boolean(self, vrs, values):
-        if self._check_vrs("setBoolean", vrs, "Boolean"):
+        if self._check_vrs("setBoolean", vrs, "Boolean") and self._check_settable("setBoolean",
+                                                                                   vrs):
             self._guard("setBoolean", super().set_boolean, vrs, values)
 
     def set_integer(self, vrs, values):
@@ -137,6 +147,12 @@ class QPID(Fmi2Slave):
             ok = False
         if not ok or values is None or len(values) != len(vrs):
             return [0.0] * len(vrs)   # (logged above: one value per reference, never NaN)
+        bad = [self.adapter.variables[vr].name for vr, v in zip(vrs, values)
+               if not math.isfinite(v)]
+        if bad:                       # (only an input read back can be: as it was set)
+            self.adapter.messages.append(("error", f"getReal: {bad} hold a non-finite value as "
+                                                   "set; 0.0 is returned in its place"))
+            self._flush()
         return [v if math.isfinite(v) else 0.0 for v in values]
 
     def get_boolean(self, vrs):
@@ -167,6 +183,11 @@ class QPID(Fmi2Slave):
         return state if ok else {"invalid": "getFMUstate failed"}
 
     def _set_fmu_state(self, state):
+        if isinstance(state, dict) and set(state) == {"invalid"}:
+            self.adapter.messages.append(("error", f"setFMUstate: {state['invalid']}; the "
+                                                   "state is unchanged"))
+            self._flush()
+            return
         self._guard("setFMUstate", self.adapter.set_state, state)
 
     @staticmethod

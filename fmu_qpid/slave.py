@@ -296,21 +296,28 @@ class ControllerAdapter:
                 raise InputError(f"parameter {name!r} = {value!r} set in {self.mode} mode: "
                                  "parameters are fixed after exitInitializationMode; the value "
                                  f"in force stays {self.parameters[name]!r}")
-            w = "controller parameter"
-            if v.type == "Boolean":
-                self.parameters[name] = val.boolean(value, name, w)
-            elif v.type == "String":
-                self.parameters[name] = val.text(value, name, w, choices=DISCRETIZATIONS)
-            elif name in ("V_floor", "sample_time"):
-                self.parameters[name] = val.real(value, name, w, lo=0.0,
-                                                 expected="a finite number >= 0 (0: none)")
-            else:
-                self.parameters[name] = val.positive(value, name, w)
+            self.parameters[name] = self._parameter_value(name, value, "controller parameter")
         else:
             raise InputError(f"{name!r} is a {v.causality}; only inputs and parameters can be set")
 
+    def _parameter_value(self, name: str, value: Any, where: str) -> Any:
+        """A parameter's value checked against its type and range."""
+        v = self.by_name[name]
+        if v.type == "Boolean":
+            return val.boolean(value, name, where)
+        if v.type == "String":
+            return val.text(value, name, where, choices=DISCRETIZATIONS)
+        if name in ("V_floor", "sample_time"):
+            return val.real(value, name, where, lo=0.0, expected="a finite number >= 0 (0: none)")
+        if name in ("V_a", "V_b") and value == 0.0 and not self.parameters["saturation"]:
+            return 0.0                       # (the levels of a law without saturation)
+        return val.positive(value, name, where)
+
     def set_inputs(self, vrs: Sequence[int], values: Sequence[float]) -> None:
         """Set inputs by value reference (the hot path of a host; vrs must be inputs)."""
+        if self.mode == "terminated":
+            raise InputError("setting inputs in terminated mode: FMI 2.0 allows it only "
+                             "before fmi2Terminate")
         x = self._in
         if vrs == _STATE_VRS:          # (the usual call: the 12 measured states in order)
             x[:12] = values
@@ -474,6 +481,8 @@ class ControllerAdapter:
             new_in[self.index[k]] = float(v)
         params = dict(val.table(state["parameters"], "parameters", w))
         val.known_keys(params, list(self.parameters), f"{w} parameters")
+        for k, v in params.items():          # the rules of set(), before anything changes
+            params[k] = self._parameter_value(k, v, f"{w} parameters")
         committed = ControllerState.from_dict(state["controller"], where=f"{w} controller")
         cmd = state.get("command")
         command = None if cmd is None else _command_from_list(cmd, f"{w} command")

@@ -304,8 +304,8 @@ def test_huge_tiny_and_odd_states():
     c = ImplicitPID("paper-sat")
     c.step(0.0, SIGMA0)
     before = c.state
-    with pytest.raises(InputError, match="the command is not finite: the measured state is "
-                                         "too large") as exc:
+    with pytest.raises(InputError, match=r"the command is not finite: the error zeta = "
+                                         r"T\(psi\)\(sigma - sigma_ref\) is too large") as exc:
         c.step(0.001, np.full(12, 1e308))
     assert "unchanged" in str(exc.value) and c.state == before
     far = ImplicitPID("paper-sat").step(0.0, [1e308] + [0.0] * 11)   # finite and flagged
@@ -322,6 +322,11 @@ def test_huge_tiny_and_odd_states():
     assert all(math.isfinite(v) for v in (tiny.u1, *tiny.tau, *tiny.rotor_rpm, tiny.V))
     with pytest.raises(InputError, match="setpoint = .*: expected 4 finite numbers"):
         c.step(0.002, SIGMA0, (0.0, 0.0, float("nan"), 0.0))
+    with pytest.raises(InputError, match="the state or the setpoint"):
+        ImplicitPID("paper-sat").step(0.0, SIGMA0, (1e308, -1e308, 0.0, 0.0))
+    with pytest.raises(ValueError, match="beyond the largest float"):
+        from fmu_qpid.homogeneous import solve_V
+        solve_V(np.full(12, 1e308), c.design.P)
     with pytest.raises(InputError, match="t = True: expected a finite number"):
         c.step(True, SIGMA0)
 

@@ -204,6 +204,7 @@ class Component:
 # FMU crashes the process. So this module installs one logger, kept for the
 # life of the process, and routes messages by componentEnvironment.
 _LOG_SINKS: dict[int, list[str]] = {}
+_ERRORS: dict[int, int] = {}         # errors logged, by componentEnvironment
 _LOGGER: Any = None
 _NEXT_ENV = iter(range(1, 1 << 62))
 
@@ -215,6 +216,8 @@ def _dispatch_log(env, instance_name, status, category, message) -> None:
         printLogMessage(env, instance_name, status, category, message)
     else:
         sink.append(message.decode("utf-8", "replace") if message else "")
+        if status is not None and status >= 3:          # fmi2Error, fmi2Fatal
+            _ERRORS[env or 0] = _ERRORS.get(env or 0, 0) + 1
 
 
 def _callbacks_for(sink: list[str]):
@@ -315,11 +318,20 @@ class FMUComponent(Component):
 
     def setup(self, start_time: float, parameters: Mapping[str, Any],
               stop_time: float | None = None) -> None:
+        """setupExperiment, the parameters and start values, initialisation. An error the
+        FMU logs meanwhile (a PythonFMU can only log a refused value, its call returns OK)
+        stops the co-simulation before the first step."""
+        env = self._callbacks.componentEnvironment
+        before, seen = _ERRORS.get(env, 0), len(self.messages)
         self._call("setupExperiment", lambda: self.fmu.setupExperiment(startTime=start_time,
                                                                          stopTime=stop_time))
         self.set_many(parameters)
         self._call("enterInitializationMode", self.fmu.enterInitializationMode)
         self._call("exitInitializationMode", self.fmu.exitInitializationMode)
+        if _ERRORS.get(env, 0) > before:
+            logged = "; ".join(m for m in self.messages[seen:] if m)
+            raise CosimSetupError(f"{self.instance_name} ({self.path.name}) logged errors while "
+                                  f"it was set up: {logged}")
 
     def set_many(self, values: Mapping[str, Any]) -> None:
         names = [n for n in values if self.variables[n].type != "String"]
@@ -433,6 +445,7 @@ class FMUComponent(Component):
                 pass
             self.fmu.freeInstance()     # (also unloads the shared library)
             _LOG_SINKS.pop(self._callbacks.componentEnvironment, None)
+            _ERRORS.pop(self._callbacks.componentEnvironment, None)
             shutil.rmtree(self._unzip, ignore_errors=True)
 
 
@@ -569,6 +582,10 @@ def check_wiring(m: CosimMap, plant: Component, controller: Component) -> list[s
             problems.append(f"{role} input(s) {dup} are driven by more than one connection")
     for name in m.plant_parameters:
         need(plant, name, ("parameter",), "plant", "parameter")
+    twice = sorted(set(m.plant_parameters) & set(m.plant_start))
+    if twice:
+        problems.append(f"plant variable(s) {twice} set in both [plant.parameters] and "
+                        "[plant.start]; set each once")
     for name in m.plant_start:
         if name not in plant.variables:
             problems.append(f"plant: start value for {name!r}, which does not exist "
@@ -702,6 +719,11 @@ def _run(m: CosimMap, ctrl: Component, plant: Component, t0: float, dt: float, n
     ctrl.setup(t0, dict(m.controller_parameters), t0 + n * dt)
     if "safe_dt" in ctrl.variables:     # the configuration's own, known after initialisation
         safe = ctrl.get_many(["safe_dt"])["safe_dt"]
+        if safe <= 0:
+            raise CosimSetupError(
+                "the controller has no safe sample time for the parameters in force (the "
+                "unsaturated law without a V floor: its gains grow like V^-r); set V_floor, "
+                "the saturation, or discretization = \"semi_implicit\" with sample_time")
         if dt > safe * (1 + 1e-9):
             raise CosimSetupError(
                 f"dt = {dt:.6g} s exceeds the controller's safe sample time {safe:.6g} s for "
