@@ -326,7 +326,7 @@ def test_huge_tiny_and_odd_states():
         ImplicitPID("paper-sat").step(0.0, SIGMA0, (1e308, -1e308, 0.0, 0.0))
     with pytest.raises(ValueError, match="beyond the largest float"):
         from fmu_qpid.homogeneous import solve_V
-        solve_V(np.full(12, 1e308), c.design.P)
+        solve_V(np.full(12, 1e308), load_design("paper-pid").P)
     with pytest.raises(InputError, match="t = True: expected a finite number"):
         c.step(True, SIGMA0)
 
