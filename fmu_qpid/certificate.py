@@ -258,21 +258,20 @@ def check_design(design: Design, tol: float = VERIFY_MARGIN) -> dict[str, Block]
     (4,4,3,3,2,2,2,2,1,1,1,1) and B the spec's airframe. Raises
     :class:`CertificateError` otherwise.
     """
-    name = design.name
     spec = design.design_spec()
     if not np.array_equal(design.weights, WEIGHTS):
-        raise CertificateError(f"design {name!r}: weights {design.weights.tolist()} are not the "
+        raise CertificateError(f"{design.label}: weights {design.weights.tolist()} are not the "
                                f"quadrotor's {WEIGHTS.tolist()}, for which Lemma 1's vertices "
                                "are homogeneous; its certificate does not apply")
     b = spec.params.input_scaling()
     if not np.allclose(design.input_scaling, b, rtol=1e-12, atol=0):
-        raise CertificateError(f"design {name!r}: input_scaling {design.input_scaling.tolist()} "
+        raise CertificateError(f"{design.label}: input_scaling {design.input_scaling.tolist()} "
                                f"is not its spec's airframe (1/Ixx, 1/Iyy, 1, 1/Izz) = {b.tolist()}")
     kappa = (design.certificate or {}).get("kappa", spec.kappa)
     kappa = spec.kappa if kappa is None else kappa
     if not (isinstance(kappa, (int, float)) and not isinstance(kappa, bool)
             and math.isfinite(kappa) and kappa >= 0):
-        raise CertificateError(f"design {name!r}: certificate kappa = {kappa!r}; expected a "
+        raise CertificateError(f"{design.label}: certificate kappa = {kappa!r}; expected a "
                                "finite number >= 0 (Corollary 1)")
     rooms = block_rooms(vertices(spec), design.B, design.weights, design.K, design.P,
                         design.gamma, kappa=float(kappa), tol=tol,
@@ -282,7 +281,7 @@ def check_design(design: Design, tol: float = VERIFY_MARGIN) -> dict[str, Block]
         missing = sorted(set(rooms) - set(claimed))
         extra = sorted(set(claimed) - set(rooms))
         raise CertificateError(
-            f"design {name!r}: its certificate lists the blocks {sorted(claimed)}, but its spec "
+            f"{design.label}: its certificate lists the blocks {sorted(claimed)}, but its spec "
             "asks for exactly " + str(sorted(rooms))
             + (f" (missing: {missing})" if missing else "")
             + (f" (not defined by the spec: {extra})" if extra else ""))
@@ -309,7 +308,9 @@ def _fingerprint(design: Design) -> str:
     h = hashlib.sha256()
     for a in (design.K, design.P, design.weights, design.input_scaling):
         h.update(a.tobytes())
-    h.update(json.dumps([design.name, design.q, design.gamma, design.spec, design.certificate],
+    # the source too: the cached message names the file
+    h.update(json.dumps([design.name, design.source, design.q, design.gamma, design.spec,
+                         design.certificate],
                         sort_keys=True, default=str).encode())
     return h.hexdigest()
 
@@ -325,7 +326,7 @@ def certificate_problem(design: Design) -> str | None:
     if hit is not None:
         return hit[1] or None
     if not is_claimed_certified(design):
-        why = (f"design {design.name!r} does not claim a certificate (its \"certificate\" has "
+        why = (f"{design.label} does not claim a certificate (its \"certificate\" has "
                "no \"certified\": true and no list of blocks)")
     else:
         try:
@@ -335,7 +336,7 @@ def certificate_problem(design: Design) -> str | None:
         else:
             failed = [b for b in rooms.values() if not b.held]
             why = "" if not failed else (
-                f"design {design.name!r}: its certificate does not hold: "
+                f"{design.label}: its certificate does not hold: "
                 + "; ".join(_describe(b) for b in failed)
                 + " - K, P, gamma, q or the spec differ from what was certified")
     if len(_VERIFIED) > 256:

@@ -162,7 +162,7 @@ class SemiImplicit:
     def __init__(self, design: Design, h: float) -> None:
         c = design.semi_implicit_c
         if c is None:
-            raise InputError(f"design {design.name!r} has no semi-implicit sample-time analysis "
+            raise InputError(f"{design.label} has no semi-implicit sample-time analysis "
                              "(sample_time.semi_implicit); re-certify it (qpid certify --out, "
                              "qpid design --out) to use discretization='semi_implicit'")
         self.c = c

@@ -50,6 +50,8 @@ class Design:
     spec : the :class:`DesignSpec` (as a dict) the design was made for.
     certificate : summary of the LMI certificate (solver, margins, blocks).
     sample_time : the largest safe zero-order-hold period and how it was found.
+    source : the file the design was read from (None if built in or made in memory);
+        not part of the design, only of its messages (:attr:`label`).
     """
 
     name: str
@@ -64,6 +66,7 @@ class Design:
     spec: Mapping[str, Any] = field(default_factory=dict)
     certificate: Mapping[str, Any] = field(default_factory=dict)
     sample_time: Mapping[str, Any] = field(default_factory=dict)
+    source: str | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         n, w = 12, "design"
@@ -102,6 +105,11 @@ class Design:
             _check_sample_time(self)
 
     # -- derived --------------------------------------------------------------
+    @property
+    def label(self) -> str:
+        """How messages name the design: ``design 'NAME'``, with the file it came from."""
+        return f"design {self.name!r}" + (f" (file {self.source!r})" if self.source else "")
+
     @property
     def B(self) -> np.ndarray:
         """Input matrix of Eq. (24), shape (12, 4)."""
@@ -149,7 +157,7 @@ class Design:
         """
         table = (self.sample_time or {}).get("table")
         if not table:
-            raise SampleTimeError(f"design {self.name!r} has no sample-time table "
+            raise SampleTimeError(f"{self.label} has no sample-time table "
                                   "(sample_time.table): its safe sample time is unknown; "
                                   "re-certify it with qpid certify --out or qpid design --out")
         return table_safe_dt(table, V_lo, V_hi)
@@ -179,9 +187,11 @@ class Design:
         return text
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any], where: str = "design") -> "Design":
+    def from_dict(cls, data: Mapping[str, Any], where: str = "design",
+                  source: str | None = None) -> "Design":
         """A design from its JSON object; InputError naming ``where`` (the file), the
-        field and the value for anything missing, unknown or of the wrong type."""
+        field and the value for anything missing, unknown or of the wrong type.
+        ``source`` is the file's path, kept for messages (:attr:`label`)."""
         if not isinstance(data, Mapping):
             raise InputError(f"{where}: expected a JSON object, found {type(data).__name__}")
         schema = data.get("schema")
@@ -194,7 +204,8 @@ class Design:
                  "saturation", "integral", "spec", "certificate", "sample_time")
         V.known_keys(data, known, where)
         kw: dict[str, Any] = {k: data[k] for k in known[1:] if k in data}
-        kw.setdefault("name", Path(where).stem)
+        kw.setdefault("name", Path(source).stem if source else "design")
+        kw["source"] = source
         try:
             return cls(**kw)
         except ValueError as exc:
@@ -279,4 +290,5 @@ def load_design(name_or_path: str | Path | Design) -> Design:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise InputError(f"design file {s!r} is not valid JSON: {exc}") from None
-    return Design.from_dict(data, where=f"design file {s!r}")
+    return Design.from_dict(data, where=f"design file {s!r}",
+                            source=None if s in BUILTIN else s)

@@ -44,6 +44,25 @@ def _require(cond: bool, name: str, value: Any, expected: str) -> None:
         raise InputError(f"{name} = {value!r} is not admissible: expected {expected}")
 
 
+#: Plausibility bounds [lo, hi] of each QuadrotorParams field (units as there), for any
+#: multirotor; a zero mass, inertia, arm or rotor coefficient would divide by zero in the
+#: mixer or the dynamics. The plant's Modelica parameters declare the same min/max
+#: (modelica/QuadrotorQPID/PlantBase.mo; a test holds them equal).
+PLAUSIBLE_BOUNDS: dict[str, tuple[float, float]] = {
+    "g": (0.1, 100.0),
+    "mass": (1e-3, 1e4),
+    "L_roll": (1e-3, 100.0),
+    "L_pitch": (1e-3, 100.0),
+    "Ixx": (1e-9, 1e4),
+    "Iyy": (1e-9, 1e4),
+    "Izz": (1e-9, 1e4),
+    "k_thrust": (1e-15, 1.0),
+    "c_drag": (1e-18, 1.0),
+    "rpm_min": (0.0, 1e6),
+    "rpm_max": (1.0, 1e6),
+}
+
+
 @dataclass(frozen=True)
 class QuadrotorParams:
     """Physical parameters of the quadrotor, Table 1 of the paper.
@@ -67,11 +86,8 @@ class QuadrotorParams:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name == "rpm_min":
-                v = V.real(v, f.name, lo=0.0)
-            else:
-                v = V.positive(v, f.name)
+            lo, hi = PLAUSIBLE_BOUNDS[f.name]
+            v = V.real(getattr(self, f.name), f.name, lo=lo, hi=hi)
             object.__setattr__(self, f.name, v)
         _require(self.rpm_max > self.rpm_min, "rpm_max", self.rpm_max,
                  f"a speed above rpm_min = {self.rpm_min}")

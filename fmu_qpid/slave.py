@@ -441,7 +441,7 @@ class ControllerAdapter:
         elif h > self._h_max:
             semi = self.controller.discretization == "semi_implicit"
             msg = (f"communication step {h:.6g} s exceeds the safe sample time "
-                   f"{self.safe_dt:.6g} s of design {self.design.name!r} with V inside D_r in "
+                   f"{self.safe_dt:.6g} s of {self.design.label} with V inside D_r in "
                    f"{list(self.controller.V_range)} (zero-order hold, "
                    f"{self.controller.discretization} law); the step is refused"
                    + ("" if semi else "; the semi-implicit law (parameters discretization = "

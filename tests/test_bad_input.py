@@ -7,6 +7,7 @@ state machine."""
 from __future__ import annotations
 
 import json
+import re
 import math
 import os
 import subprocess
@@ -39,12 +40,12 @@ def write(tmp_path, name, text):
 
 # -- spec TOML ------------------------------------------------------------------------
 @pytest.mark.parametrize("table, line, message", [
-    ("params", 'mass = "1.07"', "[params]: mass = '1.07': expected a finite number > 0"),
-    ("params", "mass = true", "[params]: mass = True: expected a finite number > 0"),
-    ("params", "mass = [1.07]", "[params]: mass = [1.07]: expected a finite number > 0"),
-    ("params", "mass = nan", "[params]: mass = nan: expected a finite number > 0"),
-    ("params", "Ixx = inf", "[params]: Ixx = inf: expected a finite number > 0"),
-    ("params", "mass = -1", "[params]: mass = -1: expected a finite number > 0"),
+    ("params", 'mass = "1.07"', "[params]: mass = '1.07': expected a number in [0.001, 10000]"),
+    ("params", "mass = true", "[params]: mass = True: expected a number in [0.001, 10000]"),
+    ("params", "mass = [1.07]", "[params]: mass = [1.07]: expected a number in [0.001, 10000]"),
+    ("params", "mass = nan", "[params]: mass = nan: expected a number in [0.001, 10000]"),
+    ("params", "Ixx = inf", "[params]: Ixx = inf: expected a number in [1e-09, 10000]"),
+    ("params", "mass = -1", "[params]: mass = -1: expected a number in [0.001, 10000]"),
     ("params", "bogus = 1", "[params]: unknown key(s) ['bogus']"),
     ("constraints", 'embedding_only = "false"',
      "constraints.embedding_only = 'false': expected true or false"),
@@ -161,6 +162,25 @@ def test_a_certificate_cannot_be_weakened_by_editing_it(tmp_path, change, messag
     and the airframe must be those the LMIs were written for."""
     with pytest.raises(CertificateError, match=message):
         ImplicitPID(str(tampered(tmp_path, **change)))
+
+
+def test_refusals_name_the_design_file_not_only_its_json_name(tmp_path):
+    """A file copied from a built-in keeps its JSON name; the message names the file."""
+    p = tampered(tmp_path, K=lambda K: (1.5 * np.array(K)).tolist())
+    with pytest.raises(CertificateError, match=rf"design 'paper-pid' \(file '{re.escape(str(p))}'\)"):
+        ImplicitPID(str(p))
+    assert load_design("paper-pid").label == "design 'paper-pid'"     # a built-in is its name
+
+
+def test_verify_refuses_a_listed_block_the_spec_cannot_form(tmp_path, qpid):
+    """f:initial without sigma0 in the spec is bad input, not a silently dropped claim."""
+    def drop_sigma0(spec):
+        spec["design"].pop("sigma0")
+        return spec
+    p = tampered(tmp_path, name="paper-sat", spec=drop_sigma0)
+    code, out = qpid("verify", "--design", p)
+    assert code == 2 and "'f:initial' but the spec has no sigma0" in out.replace("\n", " ")
+    assert p.name in out.replace("\n", "")
 
 
 def test_tampered_designs_are_refused_by_build_fmu_and_cosim(tmp_path, qpid):
@@ -374,7 +394,7 @@ def test_runtime_arguments():
                         ({"allow_uncertified": 1}, "allow_uncertified = 1: expected true or false")):
         with pytest.raises(InputError, match=message):
             ImplicitPID("paper-sat", **kw)
-    with pytest.raises(InputError, match="mass = True: expected a finite number > 0"):
+    with pytest.raises(InputError, match=re.escape("mass = True: expected a number in [0.001, 10000]")):
         DesignSpec.from_dict({"params": {"mass": True}})
 
 

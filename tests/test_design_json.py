@@ -130,7 +130,8 @@ def _bad(mutate):
     (lambda d: d.update(integral="false"), "integral = 'false': expected true or false"),
     (lambda d: d.update(integral=0), "integral = 0: expected true or false"),
     (lambda d: d.update(spec=[1]), r"spec = \[1\]: expected a table"),
-    (lambda d: d.update(spec={"params": {"mass": "heavy"}}), "mass = 'heavy': expected a finite number > 0"),
+    (lambda d: d.update(spec={"params": {"mass": "heavy"}}),
+     r"mass = 'heavy': expected a number in \[0.001, 10000\]"),
     (lambda d: d.update(sample_time=[1e-3]), r"sample_time = \[0.001\]: expected a table"),
     (lambda d: d.update(name=3), "name = 3: expected a string"),
 ])

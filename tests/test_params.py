@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
 
 from fmu_qpid import coordinates as co
 from fmu_qpid.params import (SECTION7_BOUNDS, SECTION7_DISTURBANCE, SECTION7_SIGMA0, Constraints,
-                             DesignSpec, QuadrotorParams)
+                             PLAUSIBLE_BOUNDS, DesignSpec, QuadrotorParams)
 
 
 # -- QuadrotorParams ----------------------------------------------------------------
@@ -26,10 +27,35 @@ def test_defaults_are_table_1():
 @pytest.mark.parametrize("field, value", [
     ("mass", -1.0), ("mass", 0.0), ("Ixx", math.nan), ("Izz", math.inf), ("g", -9.8),
     ("k_thrust", 0.0), ("c_drag", math.nan), ("L_roll", -0.2), ("rpm_min", -1.0),
+    ("mass", 1e5), ("g", 981.0), ("Ixx", 6.85e3 * 1e3), ("L_pitch", 175.8), ("rpm_max", 2e7),
 ])
 def test_bad_params_raise_naming_the_field(field, value):
     with pytest.raises(ValueError, match=rf"\b{field}\b"):
         QuadrotorParams(**{field: value})
+
+
+def test_plausibility_bounds_are_inclusive_and_cover_table_1():
+    table1 = QuadrotorParams()
+    for name, (lo, hi) in PLAUSIBLE_BOUNDS.items():
+        assert lo <= getattr(table1, name) <= hi, name
+        if name != "rpm_min":   # rpm_max must stay above it
+            assert getattr(QuadrotorParams(**{name: hi}), name) == hi
+        if name != "rpm_max":
+            assert getattr(QuadrotorParams(**{name: lo}), name) == lo
+        with pytest.raises(ValueError, match=rf"{name} = .*{re.escape(f'[{lo:g}, {hi:g}]')}"):
+            QuadrotorParams(**{name: hi * 1.01 + 1e-9})
+    assert set(PLAUSIBLE_BOUNDS) == set(table1.to_dict())
+
+
+def test_modelica_plant_declares_the_same_bounds():
+    pytest.importorskip("pymoca")
+    from toolbox.fmi.plant_fmu import translate_modelica
+
+    plant = translate_modelica("QuadrotorQPID.PaperPlant")
+    declared = {v.name: (v.min, v.max) for v in plant.parameters if v.name in PLAUSIBLE_BOUNDS}
+    assert set(declared) == set(PLAUSIBLE_BOUNDS) - {"rpm_min", "rpm_max"}
+    for name, bounds in declared.items():
+        assert bounds == PLAUSIBLE_BOUNDS[name], name
 
 
 @pytest.mark.parametrize("lo, hi", [(1000.0, 1000.0), (1000.0, 500.0)])

@@ -724,7 +724,7 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
     safe = ctrl.safe_dt_by(flyable(design, recompute=not ctrl.certified))
     if dt > safe * (1 + 1e-9):
         msg = (f"sample time dt = {dt:.6g} s exceeds the safe sample time {safe:.6g} s of "
-               f"design {design.name!r} with V inside D_r in {list(ctrl.V_range)} "
+               f"{design.label} with V inside D_r in {list(ctrl.V_range)} "
                "(zero-order hold of the frozen-V loop)")
         if not allow_unsafe:
             raise SampleTimeError(msg)

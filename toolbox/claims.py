@@ -105,8 +105,8 @@ def design_claims(design: Design) -> tuple[Claim, ...]:
     Raises
     ------
     ValueError
-        If a block names a state or pair the spec has no bound for, or (e) is
-        listed for a spec without Delta.
+        If a block names a state or pair the spec has no bound for, (e) is
+        listed for a spec without Delta or (f) for one without sigma0.
     """
     blocks = _blocks(design)
     spec = design.design_spec()
@@ -127,7 +127,8 @@ def design_claims(design: Design) -> tuple[Claim, ...]:
         if k.startswith("c:"):
             name = k[2:]
             if name not in cons.bounds:
-                raise ValueError(f"certificate block {k!r}: the spec has no bound on {name!r}")
+                raise ValueError(f"{design.label}: certificate block {k!r}: the spec has no "
+                                 f"bound on {name!r}")
             eps = float(cons.bounds[name])
             out.append(Claim(f"bound:{name}", k, "state_bound", eps,
                              f"|{name}| <= {eps:.6g} on the certified set {{V <= 1}} (any plant)"))
@@ -136,12 +137,14 @@ def design_claims(design: Design) -> tuple[Claim, ...]:
             pair = k[2:]
             radius = {"x,y": cons.xy, "vx,vy": cons.vxy}.get(pair)
             if radius is None:
-                raise ValueError(f"certificate block {k!r}: the spec has no radius for ({pair})")
+                raise ValueError(f"{design.label}: certificate block {k!r}: the spec has no "
+                                 f"radius for ({pair})")
             out.append(Claim(f"bound:{pair}", k, "pair_bound", float(radius),
                              f"the radius of ({pair}) <= {radius:.6g} on {{V <= 1}} (any plant)"))
     if "e:thrust" in blocks:
         if spec.Delta is None:
-            raise ValueError("certificate block 'e:thrust' but the spec has no Delta")
+            raise ValueError(f"{design.label}: certificate block 'e:thrust' but the spec has "
+                             "no Delta")
         mg = spec.params.mass * spec.params.g
         lo, hi = (1.0 - spec.Delta) * mg, (1.0 + spec.Delta) * mg
         out.append(Claim(
@@ -149,7 +152,10 @@ def design_claims(design: Design) -> tuple[Claim, ...]:
             f"m (ubar_3 + d_3 + g)/(cos phi cos theta) in [{lo:.6g}, {hi:.6g}] N on "
             f"{{Vbar <= 1}} with |phi| <= {cons.eps_phi:.6g}, |theta| <= {cons.eps_theta:.6g} "
             f"(the acting ubar_3 + d_3 within +-tau = {spec.thrust_tau:.6g} m/s^2)"))
-    if "f:initial" in blocks and spec.sigma0 is not None:
+    if "f:initial" in blocks and spec.sigma0 is None:
+        raise ValueError(f"{design.label}: certificate block 'f:initial' but the spec has no "
+                         "sigma0")
+    if "f:initial" in blocks:
         level = spec.initial_level
         out.append(Claim(
             "initial_set", "f:initial", "initial_set", float(level),

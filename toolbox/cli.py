@@ -528,7 +528,7 @@ def _demo_campaign(out: Path, workers: int, design: Design) -> Path | None:
     settle = rep["claims"].get("settling", {}).get("ratio_to_bound", {}).get("max")
     ratio = "-" if settle is None else f"{settle:.3g}"
     click.echo(f"campaign: {rep['n']} runs of {design_path.name} at dt = {cfg.dt:g} s "
-               f"(safe {cfg.design_obj().safe_dt:.3g} s), {rep['violations_covered']} covered runs "
+               f"(safe {cfg.controller_obj().safe_dt:.3g} s), {rep['violations_covered']} covered runs "
                f"with a violation, settling time / bound at most {ratio}; "
                f"{rep['wall_time_s']:.1f} s")
     return out / "runs"
@@ -570,7 +570,7 @@ def _demo_cosim(out: Path) -> dict | None:
 
 @main.command()
 @click.option("--design", "design_arg", help="Built-in design name or design JSON.")
-@click.option("--n", "n_runs", type=int, help="Number of runs.")
+@click.option("--n", "n_runs", type=click.IntRange(1, None), help="Number of runs.")
 @click.option("--controller", default="design", show_default=True,
               type=click.Choice(["design", "pid", "pid-sat", "pd"]),
               help="design: the design's own law; pid: unsaturated Eq. (30) with the V floor; "
@@ -584,13 +584,15 @@ def _demo_cosim(out: Path) -> dict | None:
                                         "0.25, 0.2, 0.1 ms ... at most the design's safe one).")
 @click.option("--t-end", type=float, help="Horizon, s (default 1.25/gamma).")
 @click.option("--scheduler", help="Address of a running dask scheduler (default: a LocalCluster).")
-@click.option("--workers", type=int, help="LocalCluster worker processes (default: the cores).")
-@click.option("--seed", default=0, show_default=True, type=int)
-@click.option("--chunk-size", type=int, help="Runs per chunk (default ceil(n/8) within [16, 500]).")
+@click.option("--workers", type=click.IntRange(1, 64),
+              help="LocalCluster worker processes (default: the cores).")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2**32 - 1))
+@click.option("--chunk-size", type=click.IntRange(1, None),
+              help="Runs per chunk (default ceil(n/8) within [16, 500]).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Campaign directory.")
 @click.option("--replay", "replay_dir", type=click.Path(file_okay=False),
               help="Re-run one run of the campaign in this directory (with --run).")
-@click.option("--run", "run_index", type=int, help="The run to replay.")
+@click.option("--run", "run_index", type=click.IntRange(0, None), help="The run to replay.")
 def campaign(design_arg, n_runs, controller, plant, mismatch, noise, dt, t_end, scheduler, workers,
              seed, chunk_size, out_dir, replay_dir, run_index) -> None:
     """Monte Carlo campaign of a design's claims on dask (resumable), or --replay one run.
@@ -625,7 +627,7 @@ def campaign(design_arg, n_runs, controller, plant, mismatch, noise, dt, t_end, 
     from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
                                TimeElapsedColumn, TimeRemainingColumn)
 
-    safe = cfg.design_obj().safe_dt
+    safe = cfg.controller_obj().safe_dt
     _notice(f"{cfg.n} runs in {cfg.n_chunks} chunks of {cfg.chunk}, dt = {cfg.dt:g} s (safe "
             f"{'unknown' if safe is None else f'{safe:.3g} s'}), horizon {cfg.t_end:g} s, "
             + ("covered by the certificate" if cfg.covered()

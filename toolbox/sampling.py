@@ -183,14 +183,14 @@ def verify_sample_time(design: Design) -> None:
         return
     st = design.sample_time or {}
     if not st.get("table"):
-        raise SampleTimeError(f"design {design.name!r} has no sample-time table "
+        raise SampleTimeError(f"{design.label} has no sample-time table "
                               "(sample_time.table); re-certify it with qpid certify --out")
     design.safe_dt_for(*st["V_range"])    # (stored safe_dt against the table: the design checks)
     for V, h in st["table"]:
         fresh = frozen_safe_dt(design, V)["safe_dt"]
         if abs(fresh - h) > AGREEMENT * fresh:
             raise SampleTimeError(
-                f"design {design.name!r}: its sample-time table gives h*({V:.4g}) = {h:.6g} s, "
+                f"{design.label}: its sample-time table gives h*({V:.4g}) = {h:.6g} s, "
                 f"but the zero-order-hold analysis of its K gives {fresh:.6g} s - the table or K "
                 "was changed after it was computed")
     semi = st.get("semi_implicit")
@@ -199,12 +199,12 @@ def verify_sample_time(design: Design) -> None:
             fresh = semi_implicit_safe_dt(design, V)["safe_dt"]
             if abs(fresh - h) > AGREEMENT * fresh:
                 raise SampleTimeError(
-                    f"design {design.name!r}: its semi-implicit table gives h*({V:.4g}) = "
+                    f"{design.label}: its semi-implicit table gives h*({V:.4g}) = "
                     f"{h:.6g} s, but the analysis of its K gives {fresh:.6g} s - the table or K "
                     "was changed after it was computed")
         c = min(h / V for V, h in semi["table"])
         if abs(c - semi["c"]) > 1e-9 * c:
-            raise SampleTimeError(f"design {design.name!r}: sample_time.semi_implicit.c = "
+            raise SampleTimeError(f"{design.label}: sample_time.semi_implicit.c = "
                                   f"{semi['c']!r} is not its table's smallest h*(V)/V = {c!r}")
     _VERIFIED.add(key)
 

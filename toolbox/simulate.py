@@ -465,7 +465,7 @@ def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, d
                               f"declared sample_time = {ctrl.sample_time:.6g} s")
     if dt > safe * (1 + 1e-9):
         msg = (f"sample time dt = {dt:.6g} s exceeds the safe sample time {safe:.6g} s of "
-               f"design {ctrl.design.name!r} with V inside D_r in {list(ctrl.V_range)} "
+               f"{ctrl.design.label} with V inside D_r in {list(ctrl.V_range)} "
                f"(zero-order hold of the frozen-V loop, {ctrl.discretization} law)"
                + (f"; the semi-implicit law holds up to c V_hi = "
                   f"{ctrl.design.semi_implicit_c * ctrl.V_range[1]:.3g} s: "

@@ -129,7 +129,7 @@ def preflight(design: Design) -> tuple[Claim, ...]:
     """
     claims = design_claims(design)
     if design.design_spec().Delta is None:
-        raise ValueError(f"design {design.name!r}: its spec has no Delta, and Lemma 1's "
+        raise ValueError(f"{design.label}: its spec has no Delta, and Lemma 1's "
                          "vertices (and the thrust range) need one; give --spec")
     return claims
 

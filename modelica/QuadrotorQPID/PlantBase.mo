@@ -3,16 +3,16 @@ partial model PlantBase
   "Quadrotor states, inputs, Table 1 parameters and the translational dynamics of Eq. (17)"
 
   // Table 1 of the paper (names as in fmu_qpid.params.QuadrotorParams); min/max are
-  // plausibility bounds for a multirotor (a zero mass or inertia would divide by zero)
-  parameter Real g(unit="m/s2", min=0, max=100) = 9.8 "Gravity";
+  // the plausibility bounds of fmu_qpid.params.PLAUSIBLE_BOUNDS (a test holds them equal)
+  parameter Real g(unit="m/s2", min=0.1, max=100) = 9.8 "Gravity";
   parameter Real mass(unit="kg", min=1e-3, max=1e4) = 1.07 "Mass";
   parameter Real L_roll(unit="m", min=1e-3, max=100) = 0.2136 "Roll motor distance (lateral arm of each rotor)";
   parameter Real L_pitch(unit="m", min=1e-3, max=100) = 0.1758 "Pitch motor distance (longitudinal arm)";
   parameter Real Ixx(unit="kg.m2", min=1e-9, max=1e4) = 6.85e-3 "Roll inertia";
   parameter Real Iyy(unit="kg.m2", min=1e-9, max=1e4) = 6.62e-3 "Pitch inertia";
   parameter Real Izz(unit="kg.m2", min=1e-9, max=1e4) = 1.29e-2 "Yaw inertia";
-  parameter Real k_thrust(unit="N.min2/rev2", min=0, max=1) = 1.93e-8 "Thrust coefficient, f_i = k_thrust*omega_i^2 (omega in rev/min)";
-  parameter Real c_drag(unit="N.m.min2/rev2", min=0, max=1) = 0.26e-9 "Yaw drag coefficient, c_drag*omega_i^2 (omega in rev/min)";
+  parameter Real k_thrust(unit="N.min2/rev2", min=1e-15, max=1) = 1.93e-8 "Thrust coefficient, f_i = k_thrust*omega_i^2 (omega in rev/min)";
+  parameter Real c_drag(unit="N.m.min2/rev2", min=1e-18, max=1) = 0.26e-9 "Yaw drag coefficient, c_drag*omega_i^2 (omega in rev/min)";
 
   // Initial state (sigma order)
   parameter Real x_start(unit="m") = 0 "Initial x";
