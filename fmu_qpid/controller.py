@@ -24,6 +24,7 @@ from .dynamics import rotor_speeds_list
 from .homogeneous import ImplicitLyapunov, _quadratic_forms
 from . import validate as val
 from .params import INPUT_NAMES, STATE_NAMES, QuadrotorParams
+from .protocol import IMPLICIT_INTERNAL_NAMES, IMPLICIT_SIGNAL_NAMES, ContinuousOutput
 from .validate import InputError
 
 #: sigma indices of the setpoint channels x, y, z, psi.
@@ -414,3 +415,33 @@ class ImplicitPID:
             st.V_prev = V
         return _tuple_new(Command, (t, ub, u1, (ub[0], ub[1], ub[3]), tuple(rpm), V_law, V_used,
                                     V_law > 1.0, sat))
+
+    # -- the controller protocol (fmu_qpid.protocol) ----------------------------------
+    kind = "implicit"
+    internal_names = IMPLICIT_INTERNAL_NAMES
+    signal_names = IMPLICIT_SIGNAL_NAMES
+
+    @property
+    def name(self) -> str:
+        return self.design.name
+
+    def internal_initial(self) -> np.ndarray:
+        """The internal state at t = 0: zeta_I = 0, shape (4,)."""
+        return np.zeros(4)
+
+    def internal_vector(self) -> np.ndarray:
+        """The integral state zeta_I after the last step, shape (4,), units of ubar."""
+        return np.array(self._state.zeta_I)
+
+    def continuous(self, t: float, sigma: Sequence[float], x: Sequence[float],
+                   setpoint: Sequence[float] | None = None, warm: list | None = None
+                   ) -> ContinuousOutput:
+        """Eq. (30)/(53) at (sigma, zeta_I = x): ubar, d zeta_I/dt and (V, V_used); pure.
+
+        ``warm``: a one-element list holding the V warm start of the solve (updated
+        with the root found; the root does not depend on it).
+        """
+        law = self.law(self.zeta(sigma, setpoint), x, None if warm is None else warm[0])
+        if warm is not None and law.V > 0:
+            warm[0] = law.V
+        return ContinuousOutput(law.ubar, law.zeta_I_dot, (law.V, law.V_used))

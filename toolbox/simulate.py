@@ -29,8 +29,9 @@ from fmu_qpid.controller import Command, ControllerState, ImplicitPID
 from fmu_qpid.coordinates import from_zeta_frame, sigma_to_zeta, transform
 from fmu_qpid.design import SampleTimeError
 from fmu_qpid import validate as val
-from fmu_qpid.dynamics import MODELS as PLANT_MODELS, rhs as plant_rhs, thrust_from_ubar
-from fmu_qpid.params import INPUT_NAMES, STATE_NAMES
+from fmu_qpid.dynamics import MODELS as PLANT_MODELS, mixing_matrix, rhs as plant_rhs, thrust_from_ubar
+from fmu_qpid.params import INPUT_NAMES, STATE_NAMES, QuadrotorParams
+from fmu_qpid.protocol import IMPLICIT_INTERNAL_NAMES, is_controller
 
 from .sampling import flyable
 
@@ -38,7 +39,7 @@ from .sampling import flyable
 F_VECTOR = np.array([0.05, 0.05, 0.01, 0.01, 0.01, 0.01, 0, 0, 0, 0, 0.01, 0.01])
 
 UBAR_NAMES = ("ubar_tau_phi", "ubar_tau_theta", "ubar_a_z", "ubar_tau_psi")
-ZETA_I_NAMES = ("zeta_I_tau_phi", "zeta_I_tau_theta", "zeta_I_a_z", "zeta_I_tau_psi")
+ZETA_I_NAMES = IMPLICIT_INTERNAL_NAMES
 
 
 @dataclass(frozen=True)
@@ -128,53 +129,67 @@ class Result:
         return cls(data[:, 0], {n: data[:, i] for i, n in enumerate(names) if i > 0})
 
 
-def _signals(ctrl: ImplicitPID, t: np.ndarray, sigma: np.ndarray, zeta_I: np.ndarray,
+def _signals(ctrl, t: np.ndarray, sigma: np.ndarray, internal: np.ndarray,
              applied: np.ndarray | None = None) -> dict[str, np.ndarray]:
-    """Re-evaluate the law along a continuous-time trajectory to record V, ubar
-    and the inputs (``applied``: the actuator's output where there is one)."""
+    """Re-evaluate the law along a continuous-time trajectory to record ubar, the inputs
+    and the controller's own signals (``applied``: the actuator's output where there is
+    one); ``internal`` is the controller's internal state, shape (N, n)."""
     # Python lists in the loop, one array at the end (row-wise array writes cost
     # more than the law here)
     rows = []
-    warm = ControllerState()  # the warm start of the V solve, as in ctrl.step
-    zI = zeta_I.tolist()
+    warm = [None]  # the warm start of an implicit V solve
+    xs = internal.tolist()
     ub_applied = None if applied is None else applied.tolist()
     for k, s in enumerate(sigma.tolist()):
-        law = ctrl.law(ctrl.zeta(s), zI[k], warm.warm_start())
-        if law.V > 0:
-            warm.V, warm.V_prev = law.V, warm.V
-        u = law.ubar if ub_applied is None else ub_applied[k]
+        out = ctrl.continuous(float(t[k]), s, xs[k], warm=warm)
+        u = out.ubar if ub_applied is None else ub_applied[k]
         u1, _, r, saturated = ctrl.physical(u, s[4], s[5])
-        rows.append((law.V, law.V_used, *u, u1, *r, saturated))
-    return _record(sigma, zeta_I, rows)
+        rows.append((*u, u1, *r, saturated, *out.signals))
+    return _record(ctrl, sigma, internal, rows)
 
 
-def _command_signals(sigma: np.ndarray, zeta_I: np.ndarray,
+def _command_signals(ctrl, sigma: np.ndarray, internal: np.ndarray,
                      commands: Sequence[Command]) -> dict[str, np.ndarray]:
     """The signals of a sampled run: what ``ctrl.step`` returned at each sample."""
-    rows = [(c.V, c.V_used, *c.ubar, c.u1, *c.rotor_rpm, c.saturated) for c in commands]
-    return _record(sigma, zeta_I, rows)
+    implicit = getattr(ctrl, "kind", None) == "implicit"
+    rows = [(*c.ubar, c.u1, *c.rotor_rpm, c.saturated) + ((c.V, c.V_used) if implicit else ())
+            for c in commands]
+    return _record(ctrl, sigma, internal, rows)
 
 
-def _record(sigma: np.ndarray, zeta_I: np.ndarray, rows: list) -> dict[str, np.ndarray]:
-    """Named signals from the states, the integral states and rows of
-    (V, V_used, ubar (4), u1, rotor_rpm (4), saturated)."""
+def _record(ctrl, sigma: np.ndarray, internal: np.ndarray, rows: list) -> dict[str, np.ndarray]:
+    """Named signals from the states, the controller's internal states and rows of
+    (ubar (4), u1, rotor_rpm (4), saturated, the controller's signal_names ...).
+
+    An implicit design adds V, V_used and outside_certificate (V > 1); a baseline
+    has no such signals.
+    """
     out = {n: sigma[:, i] for i, n in enumerate(STATE_NAMES)}
-    A = np.array(rows, dtype=float).reshape(len(sigma), 12)
-    V, Vu, ub, u1, rpm, sat = A[:, 0], A[:, 1], A[:, 2:6], A[:, 6], A[:, 7:11], A[:, 11]
-    out.update({"V": V, "V_used": Vu, "u1": u1, "tau_phi": ub[:, 0], "tau_theta": ub[:, 1],
-                "tau_psi": ub[:, 3]})
+    names = tuple(ctrl.signal_names)
+    A = np.array(rows, dtype=float).reshape(len(sigma), 10 + len(names))
+    ub, u1, rpm, sat = A[:, 0:4], A[:, 4], A[:, 5:9], A[:, 9]
+    extra = {n: A[:, 10 + i] for i, n in enumerate(names)}
+    if "V" in extra:
+        out.update({"V": extra["V"], "V_used": extra["V_used"]})
+    out.update({"u1": u1, "tau_phi": ub[:, 0], "tau_theta": ub[:, 1], "tau_psi": ub[:, 3]})
     for i, n in enumerate(UBAR_NAMES):
         out[n] = ub[:, i]
-    for i, n in enumerate(ZETA_I_NAMES):
-        out[n] = zeta_I[:, i]
+    for i, n in enumerate(ctrl.internal_names):
+        out[n] = internal[:, i]
     for i in range(4):
         out[f"rotor_rpm_{i + 1}"] = rpm[:, i]
     out["rotor_saturated"] = sat
-    out["outside_certificate"] = (V > 1).astype(float)
+    if "V" in extra:
+        out["outside_certificate"] = (extra["V"] > 1).astype(float)
+    for n, v in extra.items():
+        if n not in out:
+            out[n] = v
     return out
 
 
-def _warn_outside(V: np.ndarray, t: np.ndarray, meta: dict) -> None:
+def _warn_outside(V: np.ndarray | None, t: np.ndarray, meta: dict) -> None:
+    if V is None:       # a baseline: no certified set to leave
+        return
     out = V > 1.0
     meta["max_V"] = float(V.max())
     if np.any(out):
@@ -199,15 +214,33 @@ def _plant_input(params, ubar: np.ndarray, sigma: np.ndarray) -> np.ndarray:
     return np.column_stack([u1, ubar[:, 0], ubar[:, 1], ubar[:, 3]])
 
 
-def make_plant(params, model: str, d: np.ndarray, perturbation: Perturbation | None):
+def clip_to_rotors(params, u: np.ndarray) -> np.ndarray:
+    """The physical input the rotors can realise: u = M clip(M^-1 u, rpm_min^2, rpm_max^2)
+    (:func:`fmu_qpid.dynamics.mixing_matrix`); u shape (4,) or (N, 4)."""
+    M = mixing_matrix(params)
+    w2 = np.clip(np.linalg.solve(M, np.asarray(u, dtype=float).T).T,
+                 params.rpm_min ** 2, params.rpm_max ** 2)
+    return w2 @ M.T
+
+
+def make_plant(params, model: str, d: np.ndarray, perturbation: Perturbation | None,
+               plant_params=None, rotor_limits: bool = False):
     """The plant under ubar: (t, sigma, ubar) -> sigma_dot, single state or batch.
 
-    ubar becomes u1 with the current attitude (continuous time); F(t, zeta)
-    of Eq. (42) is added as T(psi)^-1 F.
+    ubar becomes u1 with the current attitude and the controller's airframe
+    ``params`` (continuous time); the plant itself has ``plant_params`` (default the
+    same: a mismatch scenario gives it others); ``rotor_limits`` passes the input
+    through the rotor-speed limits first (:func:`clip_to_rotors`); F(t, zeta) of
+    Eq. (42) is added as T(psi)^-1 F.
     """
+    pp = params if plant_params is None else plant_params
+
     def plant(t, sigma, ubar):
-        return perturbed(plant_rhs(t, sigma, _plant_input(params, ubar, sigma), params,
-                                   model=model, disturbance=d), t, sigma, perturbation)
+        u = _plant_input(params, ubar, sigma)
+        if rotor_limits:
+            u = clip_to_rotors(pp, u)
+        return perturbed(plant_rhs(t, sigma, u, pp, model=model, disturbance=d), t, sigma,
+                         perturbation)
     return plant
 
 
@@ -221,7 +254,7 @@ def perturbed(dsigma: np.ndarray, t: float, sigma: np.ndarray,
     return dsigma + from_zeta_frame(F, sigma[..., 7])
 
 
-def simulate_continuous(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, *,
+def simulate_continuous(ctrl, sigma0: Sequence[float], t_end: float, *,
                         d: Sequence[float] | None = None,
                         perturbation: Perturbation | None = None,
                         actuator: Actuator | None = None,
@@ -229,12 +262,17 @@ def simulate_continuous(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float
                         rtol: float = 1e-6, atol: float = 1e-9,
                         output_dt: float = 1e-3,
                         progress: Callable[[float], None] | None = None,
-                        max_rhs: int = 5_000_000) -> Result:
+                        max_rhs: int = 5_000_000,
+                        plant_params: QuadrotorParams | None = None,
+                        rotor_limits: bool = False) -> Result:
     """Simulate the closed loop in continuous time (Section 7).
 
     Parameters
     ----------
-    ctrl : the controller (its ``state`` is not used or changed).
+    ctrl : any controller of the protocol (:mod:`fmu_qpid.protocol`): ImplicitPID or a
+        baseline; its ``state`` is not used or changed. Its internal state vector x
+        (``ctrl.internal_names``; zeta_I for ImplicitPID) is integrated with sigma from
+        ``ctrl.internal_initial()``, with dx/dt from ``ctrl.continuous``.
     sigma0 : initial state, shape (12,), sigma order.
     t_end : final time, s.
     d : constant disturbance, shape (4,), units of ubar; enters as B(ubar + d).
@@ -246,6 +284,10 @@ def simulate_continuous(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float
     max_rhs : the most right-hand-side evaluations before the run is stopped with
         RuntimeError (an adaptive integrator can crawl near settling, where the
         loop is not Lipschitz; see NOTES.md).
+    plant_params : the plant's airframe (default the controller's ``params``): a
+        mass or inertia mismatch between design and plant.
+    rotor_limits : pass the commanded input through the rotor-speed limits before the
+        plant (the rotor-input model), instead of applying it as commanded.
     """
     w = "simulate_continuous"
     sigma0, d = _run_arguments(w, ctrl, sigma0, d, model)
@@ -253,12 +295,17 @@ def simulate_continuous(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float
     output_dt = val.positive(output_dt, "output_dt", w)
     rtol, atol = val.positive(rtol, "rtol", w), val.positive(atol, "atol", w)
     max_rhs = val.integer(max_rhs, "max_rhs", w, lo=1)
+    val.boolean(rotor_limits, "rotor_limits", w)
+    if plant_params is not None and not isinstance(plant_params, QuadrotorParams):
+        raise val.fail(w, "plant_params", plant_params, "a QuadrotorParams or None")
     params = ctrl.params
-    warm = {"now": None, "delayed": None}
+    implicit = isinstance(ctrl, ImplicitPID)
+    n_x = len(ctrl.internal_names)
+    warm = {"now": [None], "delayed": [None]}
     t_eval = np.arange(0.0, t_end + 0.5 * output_dt, output_dt)
     wall = time.perf_counter()
 
-    plant = make_plant(params, model, d, perturbation)
+    plant = make_plant(params, model, d, perturbation, plant_params, rotor_limits)
 
     calls = [0]
 
@@ -269,23 +316,22 @@ def simulate_continuous(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float
                                f"{max_rhs} right-hand sides (max_rhs); near settling the loop "
                                "is not Lipschitz: a V floor or a saturation lets it run on")
         sigma = X[:12]
-        law = ctrl.law(ctrl.zeta(sigma), X[12:16], warm["now"])
-        if law.V > 0:
-            warm["now"] = law.V
+        law = ctrl.continuous(t, sigma, X[12:12 + n_x], warm=warm["now"])
         ub = law.ubar if ubar_applied is None else ubar_applied
-        return plant(t, sigma, ub), law
+        return plant(t, sigma, np.asarray(ub)), law
 
     if actuator is None:
         def f(t, X):
             dsig, law = closed_loop(t, X, None)
-            return np.concatenate([dsig, law.zeta_I_dot])
+            return np.concatenate([dsig, law.x_dot])
 
-        def jac(t, X):
-            return closed_loop_jacobian(ctrl, plant, t, X, warm["now"])
-
-        X0 = np.concatenate([sigma0, np.zeros(4)])
+        kw = {}
         method = method or "LSODA"
-        kw = {"jac": jac} if method in ("LSODA", "Radau", "BDF") else {}
+        if implicit and method in ("LSODA", "Radau", "BDF"):
+            def jac(t, X):
+                return closed_loop_jacobian(ctrl, plant, t, X, warm["now"][0])
+            kw = {"jac": jac}
+        X0 = np.concatenate([sigma0, ctrl.internal_initial()])
         sol = solve_ivp(f, (0.0, t_end), X0, method=method, rtol=rtol, atol=atol,
                         t_eval=t_eval, **kw)
         if not sol.success:
@@ -296,22 +342,29 @@ def simulate_continuous(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float
     else:
         Y, applied, nfev = _simulate_delayed(ctrl, closed_loop, sigma0, t_end, actuator,
                                              t_eval, method or "LSODA", rtol, atol, warm, progress)
-    sig = _signals(ctrl, t_eval, Y[:, :12], Y[:, 12:16], applied)
+    if not np.all(np.isfinite(Y)):
+        raise RuntimeError("the continuous-time loop diverged (non-finite state)")
+    sig = _signals(ctrl, t_eval, Y[:, :12], Y[:, 12:12 + n_x], applied)
     meta = {"mode": "continuous", "method": method or "LSODA",
             "rtol": rtol, "atol": atol, "nfev": int(nfev), "model": model,
-            "design": ctrl.design.name, "certified": ctrl.certified, "integral": ctrl.integral,
-            "saturation": ctrl.saturation, "V_floor": ctrl.V_floor,
+            "design": ctrl.name, "controller_kind": ctrl.kind, "certified": ctrl.certified,
+            "integral": getattr(ctrl, "integral", None),
+            "saturation": getattr(ctrl, "saturation", None),
+            "V_floor": getattr(ctrl, "V_floor", None),
             "d": d.tolist(), "perturbation": None if perturbation is None else perturbation.kind,
-            "actuator": None if actuator is None else {"eps": actuator.eps, "tau": actuator.tau}}
-    _warn_outside(sig["V"], t_eval, meta)
+            "actuator": None if actuator is None else {"eps": actuator.eps, "tau": actuator.tau},
+            "plant_params": None if plant_params is None else plant_params.to_dict(),
+            "rotor_limits": rotor_limits}
+    _warn_outside(sig.get("V"), t_eval, meta)
     meta["wall_time_s"] = time.perf_counter() - wall
     return Result(t_eval, sig, meta)
 
 
 def _run_arguments(where: str, ctrl, sigma0, d, model) -> tuple[np.ndarray, np.ndarray]:
     """The checked arguments every simulation takes: (sigma0, d) as arrays."""
-    if not isinstance(ctrl, ImplicitPID):
-        raise val.fail(where, "ctrl", ctrl, "an ImplicitPID")
+    if not is_controller(ctrl):
+        raise val.fail(where, "ctrl", ctrl, "a controller (ImplicitPID or a baseline of "
+                       "fmu_qpid.baselines)")
     sigma0 = np.array(val.vector(sigma0, "sigma0", where, 12, names=STATE_NAMES))
     d = np.zeros(4) if d is None else np.array(val.vector(d, "d", where, 4, names=INPUT_NAMES))
     val.text(model, "model", where, choices=PLANT_MODELS)
@@ -384,7 +437,8 @@ def _simulate_delayed(ctrl, closed_loop, sigma0, t_end, act, t_eval, method, rto
     """Method of steps on segments of length tau: ubar(t - tau) comes from the
     dense output of the previous segment (ubar = 0 before t = 0)."""
     tau, eps = act.tau, act.eps
-    X0 = np.concatenate([sigma0, np.zeros(4), np.zeros(4)])  # sigma, zeta_I, u~
+    n_x = len(ctrl.internal_names)
+    X0 = np.concatenate([sigma0, ctrl.internal_initial(), np.zeros(4)])  # sigma, x, u~
     prev = None   # dense output of the previous segment
     ts, ys, nfev = [], [], 0
 
@@ -392,10 +446,7 @@ def _simulate_delayed(ctrl, closed_loop, sigma0, t_end, act, t_eval, method, rto
         if prev is None or t - tau < 0:
             return (0.0, 0.0, 0.0, 0.0)
         Xd = prev(t - tau)
-        law = ctrl.law(ctrl.zeta(Xd[:12]), Xd[12:16], warm["delayed"])
-        if law.V > 0:
-            warm["delayed"] = law.V
-        return law.ubar
+        return ctrl.continuous(t - tau, Xd[:12], Xd[12:12 + n_x], warm=warm["delayed"]).ubar
 
     n_seg = max(1, int(math.ceil(t_end / tau - 1e-9)))
     bounds = np.minimum(np.arange(n_seg + 1) * tau, t_end)
@@ -404,10 +455,10 @@ def _simulate_delayed(ctrl, closed_loop, sigma0, t_end, act, t_eval, method, rto
         t0, t1 = bounds[k], bounds[k + 1]
 
         def f(t, X):
-            u_tilde = X[16:20]
+            u_tilde = X[12 + n_x:16 + n_x]
             dsig, law = closed_loop(t, X, u_tilde)
             ud = delayed_ubar(t)
-            return np.concatenate([dsig, law.zeta_I_dot, (np.asarray(ud) - u_tilde) / eps])
+            return np.concatenate([dsig, law.x_dot, (np.asarray(ud) - u_tilde) / eps])
 
         sol = solve_ivp(f, (t0, t1), X0, method=method, rtol=rtol, atol=atol, dense_output=True)
         if not sol.success:
@@ -423,20 +474,31 @@ def _simulate_delayed(ctrl, closed_loop, sigma0, t_end, act, t_eval, method, rto
         if progress:
             progress(t1)
     Y = np.vstack(ys)
-    return Y[:, :16], Y[:, 16:20], nfev
+    return Y[:, :12 + n_x], Y[:, 12 + n_x:16 + n_x], nfev
 
 
-def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, dt: float, *,
+def simulate_sampled(ctrl, sigma0: Sequence[float], t_end: float, dt: float, *,
                      d: Sequence[float] | None = None,
                      perturbation: Perturbation | None = None,
                      model: str = "paper", substeps: int = 4,
                      setpoint: Sequence[float] | None = None,
-                     allow_unsafe: bool = False) -> Result:
+                     allow_unsafe: bool = False,
+                     noise: np.ndarray | None = None,
+                     plant_params: QuadrotorParams | None = None,
+                     rotor_limits: bool = False) -> Result:
     """Sampled-data closed loop: ``ctrl.step`` every dt, ZOH, RK4 plant substeps.
 
-    Raises :class:`SampleTimeError` when dt exceeds the design's safe sample
-    time, unless ``allow_unsafe`` (then it warns, with the numbers).
+    ``ctrl`` is any controller of the protocol (ImplicitPID or a baseline).
+    Raises :class:`SampleTimeError` when dt exceeds the controller's safe sample
+    time (an implicit design's from its table, a baseline's from its artifact),
+    unless ``allow_unsafe`` (then it warns, with the numbers).
     The controller is reset first and left in its final state.
+
+    noise : array (n + 1, 12), optional
+        Added to the state the controller measures at each sample (SI units); the
+        recorded states are the plant's.
+    plant_params, rotor_limits : as in :func:`simulate_continuous` (the rotor limits
+        clip the held input before the plant).
     """
     w = "simulate_sampled"
     sigma, d = _run_arguments(w, ctrl, sigma0, d, model)
@@ -444,40 +506,56 @@ def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, d
     t_end = val.positive(t_end, "t_end", w)
     substeps = val.integer(substeps, "substeps", w, lo=1, hi=10_000)
     val.boolean(allow_unsafe, "allow_unsafe", w)
+    val.boolean(rotor_limits, "rotor_limits", w)
+    if plant_params is not None and not isinstance(plant_params, QuadrotorParams):
+        raise val.fail(w, "plant_params", plant_params, "a QuadrotorParams or None")
     n = int(round(t_end / dt))
     if abs(n * dt - t_end) > 1e-9 * max(1.0, t_end) or n < 1:
         raise val.InputError(f"{w}: t_end = {t_end:g} s is not a whole number of samples "
                              f"dt = {dt:g} s")
-    design = flyable(ctrl.design, recompute=not ctrl.certified)
-    safe = design.safe_dt_for(*ctrl.V_range)
+    if noise is not None:
+        noise = np.asarray(noise, dtype=float)
+        if noise.shape != (n + 1, 12) or not np.all(np.isfinite(noise)):
+            raise val.InputError(f"{w}: noise has shape {noise.shape}; expected ({n + 1}, 12) "
+                                 "finite numbers (one row per sample)")
+    if isinstance(ctrl, ImplicitPID):
+        design = flyable(ctrl.design, recompute=not ctrl.certified)
+        safe = design.safe_dt_for(*ctrl.V_range)
+        where = (f"design {ctrl.design.name!r} with V inside D_r in {list(ctrl.V_range)} "
+                 "(zero-order hold of the frozen-V loop)")
+    else:
+        safe = ctrl.safe_dt
+        where = f"baseline {ctrl.name!r} (zero-order hold of its sampled hover loop)"
     if dt > safe * (1 + 1e-9):
-        msg = (f"sample time dt = {dt:.6g} s exceeds the safe sample time {safe:.6g} s of "
-               f"design {ctrl.design.name!r} with V inside D_r in {list(ctrl.V_range)} "
-               "(zero-order hold of the frozen-V loop)")
+        msg = f"sample time dt = {dt:.6g} s exceeds the safe sample time {safe:.6g} s of {where}"
         if not allow_unsafe:
             raise SampleTimeError(msg)
         warnings.warn(msg, RuntimeWarning, stacklevel=2)
     params = ctrl.params
+    pp = params if plant_params is None else plant_params
     t = np.arange(n + 1) * dt
     X = np.empty((n + 1, 12))
-    ZI = np.empty((n + 1, 4))
+    ZI = np.empty((n + 1, len(ctrl.internal_names)))
     h = dt / substeps
     wall = time.perf_counter()
     ctrl.reset()
 
     def f(tt, s, u):  # u = the held physical input of the sample
-        return perturbed(plant_rhs(tt, s, u, params, model=model, disturbance=d), tt, s,
+        return perturbed(plant_rhs(tt, s, u, pp, model=model, disturbance=d), tt, s,
                          perturbation)
 
     commands = []
     for k in range(n + 1):
         X[k] = sigma
-        cmd = ctrl.step(float(t[k]), sigma, setpoint)
+        measured = sigma if noise is None else sigma + noise[k]
+        cmd = ctrl.step(float(t[k]), measured, setpoint)
         commands.append(cmd)
-        ZI[k] = ctrl.state.zeta_I
+        ZI[k] = ctrl.internal_vector()
         if k == n:
             break
         u = np.array([cmd.u1, cmd.tau[0], cmd.tau[1], cmd.tau[2]])
+        if rotor_limits:
+            u = clip_to_rotors(pp, u)
         tt = t[k]
         for _ in range(substeps):
             k1 = f(tt, sigma, u)
@@ -488,12 +566,17 @@ def simulate_sampled(ctrl: ImplicitPID, sigma0: Sequence[float], t_end: float, d
             tt += h
         if not np.all(np.isfinite(sigma)):
             raise RuntimeError(f"the sampled-data loop diverged at t = {tt:.6g} s (dt = {dt} s)")
-    sig = _command_signals(X, ZI, commands)
+    sig = _command_signals(ctrl, X, ZI, commands)
     meta = {"mode": "sampled", "dt": dt, "substeps": substeps, "model": model,
-            "design": ctrl.design.name, "certified": ctrl.certified, "integral": ctrl.integral,
-            "saturation": ctrl.saturation, "V_floor": ctrl.V_floor, "d": d.tolist(),
+            "design": ctrl.name, "controller_kind": ctrl.kind, "certified": ctrl.certified,
+            "integral": getattr(ctrl, "integral", None),
+            "saturation": getattr(ctrl, "saturation", None),
+            "V_floor": getattr(ctrl, "V_floor", None), "d": d.tolist(),
             "setpoint": None if setpoint is None else [float(v) for v in setpoint],
-            "perturbation": None if perturbation is None else perturbation.kind}
-    _warn_outside(sig["V"], t, meta)
+            "perturbation": None if perturbation is None else perturbation.kind,
+            "noise": noise is not None,
+            "plant_params": None if plant_params is None else plant_params.to_dict(),
+            "rotor_limits": rotor_limits}
+    _warn_outside(sig.get("V"), t, meta)
     meta["wall_time_s"] = time.perf_counter() - wall
     return Result(t, sig, meta)

@@ -1,0 +1,688 @@
+"""Classical baselines at runtime: LTI controllers (LQR with integral action, H-infinity)
+and the PX4-style cascade PID, with their artifact ``qpid.baseline/1``.
+
+The gains are computed at design time in :mod:`toolbox.classical` (python-control,
+slycot) and stored as JSON; this module only runs them (numpy). Every class here
+implements the controller protocol of :mod:`fmu_qpid.protocol`, like
+:class:`fmu_qpid.controller.ImplicitPID`.
+
+Artifact (``schema = "qpid.baseline/1"``)::
+
+    {"schema", "name", "kind": "lti" | "cascade" | "implicit", "description",
+     "params": {Table 1}, "controller": {...}, "sample_time": {"safe_dt", "method"},
+     "tuning": {the rule, the weights, the scalar and its probes}, "provenance": {...}}
+
+- ``lti``: ``controller = {"A" (n, n), "B" (n, 12), "C" (4, n), "D" (4, 12),
+  "internal_names" (n), "discretization": "tustin"}``: dx/dt = A x + B zeta,
+  ubar = C x + D zeta with zeta = T(psi)(sigma - sigma_ref) (Eq. 23).
+- ``cascade``: ``controller = {gains and limits of CascadePID}``.
+- ``implicit``: ``controller = {"design": a qpid.design/1 object}``: the
+  homogenised LQR is an implicit design and flies as :class:`ImplicitPID`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import validate as val
+from .controller import Command, ImplicitPID
+from .design import BUILTIN, Design, load_design
+from .dynamics import rotor_speeds_list, thrust_from_ubar
+from .params import STATE_NAMES, QuadrotorParams
+from .protocol import SETPOINT_INDEX, ContinuousOutput, check_time, tracking_zeta
+from .validate import InputError
+
+SCHEMA = "qpid.baseline/1"
+KINDS = ("lti", "cascade", "implicit")
+#: The shipped baselines (``fmu_qpid/designs/<name>.json``): their names join the
+#: built-in design names of :data:`fmu_qpid.design.BUILTIN`.
+BASELINE_NAMES = ("lqr", "hinf", "cascade-pid", "hlqr")
+
+
+def builtin_names() -> tuple[str, ...]:
+    """Every built-in controller name: the implicit designs, then the baselines.
+
+    Raises InputError if a baseline name is also a built-in design name (the
+    two registries must not clash: a name has to say which controller it is).
+    """
+    clash = sorted(set(BUILTIN) & set(BASELINE_NAMES))
+    if clash:
+        raise InputError(f"controller name clash: {clash} are both built-in designs "
+                         f"({', '.join(BUILTIN)}) and baselines ({', '.join(BASELINE_NAMES)})")
+    return tuple(BUILTIN) + tuple(BASELINE_NAMES)
+
+
+def baseline_path(name: str) -> Path:
+    return Path(str(resources.files("fmu_qpid") / "designs" / f"{name}.json"))
+
+
+# -- the artifact -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Baseline:
+    """A classical baseline's gains and how they were found (``qpid.baseline/1``)."""
+
+    name: str
+    kind: str
+    controller: Mapping[str, Any]
+    params: QuadrotorParams = field(default_factory=QuadrotorParams)
+    description: str = ""
+    sample_time: Mapping[str, Any] = field(default_factory=dict)
+    tuning: Mapping[str, Any] = field(default_factory=dict)
+    provenance: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        w = "baseline"
+        val.text(self.name, "name", w)
+        val.text(self.kind, "kind", w, choices=KINDS)
+        for key in ("controller", "sample_time", "tuning", "provenance"):
+            val.table(getattr(self, key), key, w)
+        if not isinstance(self.params, QuadrotorParams):
+            raise val.fail(w, "params", self.params, "a QuadrotorParams")
+        if self.kind != "implicit":
+            safe = self.sample_time.get("safe_dt")
+            if safe is not None:
+                val.positive(safe, "sample_time.safe_dt", w)
+        _check_controller(self)
+
+    @property
+    def safe_dt(self) -> float | None:
+        v = self.sample_time.get("safe_dt")
+        return None if v is None else float(v)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"schema": SCHEMA, "name": self.name, "kind": self.kind,
+                "description": self.description, "params": self.params.to_dict(),
+                "controller": _jsonable(self.controller), "sample_time": _jsonable(self.sample_time),
+                "tuning": _jsonable(self.tuning), "provenance": _jsonable(self.provenance)}
+
+    def to_json(self, path: str | Path | None = None) -> str:
+        text = json.dumps(self.to_dict(), indent=1)
+        if path is not None:
+            Path(path).write_text(text + "\n")
+        return text
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "baseline") -> Baseline:
+        if not isinstance(data, Mapping):
+            raise InputError(f"{where}: expected a JSON object, found {type(data).__name__}")
+        if data.get("schema") != SCHEMA:
+            raise InputError(f"{where}: schema = {data.get('schema')!r}: expected {SCHEMA!r}")
+        known = ("schema", "name", "kind", "description", "params", "controller",
+                 "sample_time", "tuning", "provenance")
+        val.known_keys(data, known, where)
+        missing = [k for k in ("name", "kind", "controller") if k not in data]
+        if missing:
+            raise InputError(f"{where}: missing field(s) {missing}")
+        kw = {k: data[k] for k in known[1:] if k in data}
+        if "params" in kw:
+            kw["params"] = QuadrotorParams.from_dict(kw["params"], where=f"{where} 'params'")
+        try:
+            return cls(**kw)
+        except InputError as exc:
+            raise InputError(f"{where}: {exc}") from None
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Mapping):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    return obj
+
+
+def _check_controller(b: Baseline) -> None:
+    c, w = b.controller, f"baseline {b.name!r} controller"
+    if b.kind == "lti":
+        val.known_keys(c, ("A", "B", "C", "D", "internal_names", "discretization"), w)
+        A = val.matrix(c.get("A"), "A", w)
+        n = A.shape[0]
+        if A.shape != (n, n):
+            raise val.fail(w, "A", "...", f"a square matrix (found {A.shape})")
+        val.matrix(c.get("B"), "B", w, (n, 12))
+        val.matrix(c.get("C"), "C", w, (4, n))
+        val.matrix(c.get("D"), "D", w, (4, 12))
+        names = c.get("internal_names")
+        if not (isinstance(names, list) and len(names) == n and all(isinstance(s, str) for s in names)):
+            raise val.fail(w, "internal_names", names, f"{n} names")
+        val.text(c.get("discretization"), "discretization", w, choices=("tustin",))
+    elif b.kind == "cascade":
+        val.known_keys(c, CASCADE_KEYS, w)
+        missing = [k for k in CASCADE_KEYS if k not in c]
+        if missing:
+            raise InputError(f"{w}: missing key(s) {missing}")
+        for k in CASCADE_KEYS:
+            v = c[k]
+            if isinstance(v, list):
+                val.vector(v, k, w, 3, lo=0.0)
+            else:
+                val.real(v, k, w, lo=0.0)
+    else:
+        val.known_keys(c, ("design",), w)
+        Design.from_dict(c.get("design"), where=f"{w} design")
+
+
+def load_baseline(name_or_path: str | Path | Baseline) -> Baseline:
+    """A shipped baseline (:data:`BASELINE_NAMES`) or a ``qpid.baseline/1`` JSON file."""
+    if isinstance(name_or_path, Baseline):
+        return name_or_path
+    s = str(name_or_path)
+    builtin_names()
+    path = baseline_path(s) if s in BASELINE_NAMES else Path(s)
+    if s not in BASELINE_NAMES and not path.exists():
+        raise InputError(f"baseline {s!r} is neither a shipped baseline "
+                         f"({', '.join(BASELINE_NAMES)}) nor an existing JSON file")
+    text = val.read_text(path, "baseline file")
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"baseline file {s!r} is not valid JSON: {exc}") from None
+    return Baseline.from_dict(data, where=f"baseline file {s!r}")
+
+
+def artifact_schema(name_or_path: str | Path) -> str:
+    """"qpid.design/1" or "qpid.baseline/1": which artifact a name or JSON path is."""
+    s = str(name_or_path)
+    names = builtin_names()
+    if s in BUILTIN:
+        return "qpid.design/1"
+    if s in BASELINE_NAMES:
+        return SCHEMA
+    path = Path(s)
+    if not path.is_file():
+        raise InputError(f"controller {s!r} is neither a built-in ({', '.join(names)}) nor an "
+                         "existing JSON file")
+    try:
+        data = json.loads(val.read_text(path, "controller file"))
+    except json.JSONDecodeError as exc:
+        raise InputError(f"controller file {s!r} is not valid JSON: {exc}") from None
+    schema = data.get("schema") if isinstance(data, Mapping) else None
+    if schema not in ("qpid.design/1", SCHEMA):
+        raise InputError(f"controller file {s!r}: schema = {schema!r}: expected "
+                         f"'qpid.design/1' or {SCHEMA!r}")
+    return schema
+
+
+def load_controller(spec: Any, **options: Any):
+    """Any controller of the project by name, JSON path or object.
+
+    A built-in design name or a ``qpid.design/1`` file (or a Design) gives an
+    :class:`ImplicitPID` (``options`` go to it); a baseline name or a
+    ``qpid.baseline/1`` file (or a Baseline) gives its runtime class
+    (:class:`LinearController`, :class:`CascadePID`, or ImplicitPID for the
+    homogenised LQR).
+    """
+    if isinstance(spec, Design):
+        return ImplicitPID(spec, **options)
+    if isinstance(spec, Baseline):
+        b = spec
+    elif artifact_schema(spec) == "qpid.design/1":
+        return ImplicitPID(load_design(spec), **options)
+    else:
+        b = load_baseline(spec)
+    if b.kind == "implicit":
+        return ImplicitPID(implicit_design(b), **options)
+    if options:
+        raise InputError(f"baseline {b.name!r} ({b.kind}) takes no options; found "
+                         f"{sorted(options)}")
+    return LinearController(b) if b.kind == "lti" else CascadePID(b)
+
+
+def implicit_design(b: Baseline) -> Design:
+    """The qpid.design/1 an ``implicit`` baseline carries (the homogenised LQR)."""
+    d = dict(b.controller["design"])
+    d.setdefault("name", b.name)
+    return Design.from_dict(d, where=f"baseline {b.name!r} design")
+
+
+# -- the runtime state -----------------------------------------------------------------------
+@dataclass
+class BaselineState:
+    """A baseline's memory: internal state x, what its update needs from the previous
+    sample (``memory``: the last zeta for an LTI controller, the last dx/dt for the
+    cascade) and the time of the last step."""
+
+    x: tuple[float, ...]
+    memory: tuple[float, ...] | None = None
+    t: float | None = None
+
+    KEYS = ("x", "memory", "t")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"x": list(self.x), "memory": None if self.memory is None else list(self.memory),
+                "t": self.t}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], n: int, n_memory: int,
+                  where: str = "controller state") -> BaselineState:
+        d = val.table(d, "state", where)
+        val.known_keys(d, cls.KEYS, where)
+        missing = [k for k in cls.KEYS if k not in d]
+        if missing:
+            raise InputError(f"{where}: missing key(s) {missing}; expected all of {list(cls.KEYS)}")
+        mem = None if d["memory"] is None else val.vector(d["memory"], "memory", where, n_memory)
+        t = None if d["t"] is None else val.real(d["t"], "t", where)
+        return cls(val.vector(d["x"], "x", where, n), mem, t)
+
+
+def _physical(params: QuadrotorParams, ub: Sequence[float], phi: float, theta: float):
+    u1 = thrust_from_ubar(float(ub[2]), phi, theta, params)
+    tau = (float(ub[0]), float(ub[1]), float(ub[3]))
+    rpm, sat = rotor_speeds_list(u1, tau[0], tau[1], tau[2], params)
+    return u1, tau, tuple(rpm), sat
+
+
+class _BaselineBase:
+    """What every baseline shares: the protocol's bookkeeping and the command."""
+
+    kind = "baseline"
+    certified = None
+    signal_names: tuple[str, ...] = ()
+    _n_memory = 0
+
+    def __init__(self, baseline: Baseline | str | Path, params: QuadrotorParams | None = None
+                 ) -> None:
+        self.baseline = load_baseline(baseline)
+        if params is not None and not isinstance(params, QuadrotorParams):
+            raise val.fail(type(self).__name__, "params", params, "a QuadrotorParams or None")
+        self.params = params if params is not None else self.baseline.params
+        self._state = BaselineState(tuple(self.internal_initial().tolist()))
+
+    @property
+    def name(self) -> str:
+        return self.baseline.name
+
+    @property
+    def safe_dt(self) -> float:
+        """The longest zero-order-hold period the baseline's analysis accepts, s
+        (:mod:`toolbox.classical`; 0.0 if none was computed)."""
+        return self.baseline.safe_dt or 0.0
+
+    def internal_initial(self) -> np.ndarray:
+        return np.zeros(len(self.internal_names))
+
+    def internal_vector(self) -> np.ndarray:
+        return np.array(self._state.x)
+
+    def reset(self) -> None:
+        self._state = BaselineState(tuple(self.internal_initial().tolist()))
+
+    @property
+    def state(self) -> BaselineState:
+        s = self._state
+        return BaselineState(s.x, s.memory, s.t)
+
+    @state.setter
+    def state(self, value: BaselineState | Mapping[str, Any]) -> None:
+        if not isinstance(value, BaselineState):
+            value = BaselineState.from_dict(value, len(self.internal_names), self._n_memory)
+        elif len(value.x) != len(self.internal_names):
+            raise InputError(f"{type(self).__name__}.state: x has {len(value.x)} entries; "
+                             f"expected {len(self.internal_names)}")
+        self._state = BaselineState(tuple(value.x), value.memory, value.t)
+
+    def physical(self, ubar: Sequence[float], phi: float, theta: float):
+        """u1 = m (ubar_3 + g)/(cos phi cos theta), tau = (ubar_1, ubar_2, ubar_4), rotor speeds."""
+        return _physical(self.params, ubar, phi, theta)
+
+    def _command(self, t: float, ub, sigma: list[float], where: str) -> Command:
+        try:
+            u1, tau, rpm, sat = _physical(self.params, ub, sigma[4], sigma[5])
+            finite = math.isfinite(u1 + sum(tau) + sum(rpm))
+        except (OverflowError, ValueError, ZeroDivisionError):
+            finite = False
+        if not finite:
+            raise InputError(f"{where}: t = {t!r}: the command is not finite (max |sigma_i| = "
+                             f"{max(map(abs, sigma)):.3g}); the controller state is unchanged")
+        ub = tuple(float(v) for v in ub)
+        return Command(t, ub, u1, tau, rpm, None, None, None, sat)
+
+
+class LinearController(_BaselineBase):
+    """An LTI baseline: dx/dt = A x + B zeta, ubar = C x + D zeta (module docstring).
+
+    ``step`` advances x by the trapezoidal rule (Tustin) over the time since the
+    previous step, with the previous and the current zeta::
+
+        x_k = (I - h A/2)^-1 [(I + h A/2) x_{k-1} + (h/2) B (zeta_{k-1} + zeta_k)]
+
+    then returns ubar_k = C x_k + D zeta_k. This is the bilinear discretisation of
+    the controller at the sample time h (the same map as ``scipy.signal.cont2discrete``
+    with ``method="bilinear"``, in the controller's own coordinates), recomputed
+    when h changes; it is A-stable, so fast controller poles stay stable at any h.
+    """
+
+    _n_memory = 12
+
+    def __init__(self, baseline: Baseline | str | Path, params: QuadrotorParams | None = None
+                 ) -> None:
+        b = load_baseline(baseline)
+        if b.kind != "lti":
+            raise InputError(f"LinearController: baseline {b.name!r} is of kind {b.kind!r}, not 'lti'")
+        c = b.controller
+        self.A = np.array(c["A"], dtype=float)
+        self.B = np.array(c["B"], dtype=float)
+        self.C = np.array(c["C"], dtype=float)
+        self.D = np.array(c["D"], dtype=float)
+        self.internal_names = tuple(c["internal_names"])
+        self._CD = np.hstack([self.C, self.D])
+        self._AB = np.hstack([self.A, self.B])
+        self._h = None
+        super().__init__(b, params)
+
+    def _tustin(self, h: float) -> tuple[np.ndarray, np.ndarray]:
+        if h != self._h:
+            n = self.A.shape[0]
+            M = np.linalg.inv(np.eye(n) - 0.5 * h * self.A)
+            self._Ax = M @ (np.eye(n) + 0.5 * h * self.A)
+            self._Bx = 0.5 * h * (M @ self.B)
+            self._h = h
+        return self._Ax, self._Bx
+
+    def continuous(self, t, sigma, x, setpoint=None, warm=None) -> ContinuousOutput:
+        zeta = tracking_zeta(sigma, setpoint, "LinearController")
+        xz = np.concatenate([np.asarray(x, dtype=float), zeta])
+        return ContinuousOutput(tuple(self._CD.dot(xz).tolist()), tuple(self._AB.dot(xz).tolist()))
+
+    def step(self, t: float, sigma: Sequence[float], setpoint: Sequence[float] | None = None
+             ) -> Command:
+        """One sample (class docstring); a non-finite input raises and changes nothing."""
+        w = "LinearController.step"
+        st = self._state
+        t, h = check_time(t, st.t, w)
+        s = list(sigma.tolist() if isinstance(sigma, np.ndarray) else sigma)
+        zeta = tracking_zeta(sigma, setpoint, w)
+        x = np.array(st.x)
+        if st.t is not None and h > 0:
+            Ax, Bx = self._tustin(h)
+            x = Ax.dot(x) + Bx.dot(np.asarray(st.memory) + zeta)
+        ub = self._CD.dot(np.concatenate([x, zeta]))
+        cmd = self._command(t, ub.tolist(), s, w)
+        if not np.all(np.isfinite(x)):
+            raise InputError(f"{w}: t = {t!r}: the controller state is not finite")
+        self._state = BaselineState(tuple(x.tolist()), tuple(zeta.tolist()), t)
+        return cmd
+
+
+# -- the cascade PID -------------------------------------------------------------------------
+#: The cascade's parameters (units in :class:`CascadePID`'s docstring); 3-vectors are
+#: (x, y, z) or (roll, pitch, yaw).
+CASCADE_KEYS = ("pos_p", "vel_p", "vel_i", "vel_d", "vel_max_xy", "vel_max_up", "vel_max_down",
+                "vel_d_cutoff_hz", "tilt_max", "thrust_min", "thrust_max", "att_p", "yaw_weight",
+                "rate_max", "rate_p", "rate_i", "rate_d", "rate_int_lim", "rate_d_cutoff_hz",
+                "torque_scale")
+
+_CASCADE_INTERNAL = ("vel_int_x", "vel_int_y", "vel_int_z", "rate_int_p", "rate_int_q",
+                     "rate_int_r", "vel_filt_x", "vel_filt_y", "vel_filt_z", "rate_filt_p",
+                     "rate_filt_q", "rate_filt_r")
+
+
+def _qmul(a, b):
+    a0, a1, a2, a3 = a
+    b0, b1, b2, b3 = b
+    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3, a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1, a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
+
+
+def _qinv(q):
+    return (q[0], -q[1], -q[2], -q[3])
+
+
+def _qnorm(q):
+    n = math.sqrt(sum(v * v for v in q))
+    return tuple(v / n for v in q)
+
+
+def _qcanon(q):
+    return q if q[0] >= 0 else tuple(-v for v in q)
+
+
+def _q_from_euler(phi, theta, psi):
+    """q = q_z(psi) q_y(theta) q_x(phi): body (FLU) to world (z up), ZYX angles (Eq. 17)."""
+    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
+    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+    return (cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr,
+            cy * sp * cr + sy * cp * sr, sy * cp * cr - cy * sp * sr)
+
+
+def _q_dcm_z(q):
+    """R(q) e_3, the body z axis in the world frame."""
+    w, x, y, z = q
+    return (2 * (x * z + w * y), 2 * (y * z - w * x), w * w - x * x - y * y + z * z)
+
+
+def _q_between(u, v):
+    """The shortest rotation taking unit vector u to unit vector v."""
+    c = (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
+    d = u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+    if d < -1 + 1e-12:   # opposite: any perpendicular axis
+        ax = (1.0, 0.0, 0.0) if abs(u[0]) < 0.9 else (0.0, 1.0, 0.0)
+        c = (u[1] * ax[2] - u[2] * ax[1], u[2] * ax[0] - u[0] * ax[2], u[0] * ax[1] - u[1] * ax[0])
+        return _qnorm((0.0, *c))
+    return _qnorm((1.0 + d, *c))
+
+
+def _q_from_dcm(R):
+    """Quaternion of a rotation matrix (rows of 3), w >= 0."""
+    tr = R[0][0] + R[1][1] + R[2][2]
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = (0.25 * s, (R[2][1] - R[1][2]) / s, (R[0][2] - R[2][0]) / s, (R[1][0] - R[0][1]) / s)
+    elif R[0][0] > R[1][1] and R[0][0] > R[2][2]:
+        s = 2.0 * math.sqrt(1.0 + R[0][0] - R[1][1] - R[2][2])
+        q = ((R[2][1] - R[1][2]) / s, 0.25 * s, (R[0][1] + R[1][0]) / s, (R[0][2] + R[2][0]) / s)
+    elif R[1][1] > R[2][2]:
+        s = 2.0 * math.sqrt(1.0 + R[1][1] - R[0][0] - R[2][2])
+        q = ((R[0][2] - R[2][0]) / s, (R[0][1] + R[1][0]) / s, 0.25 * s, (R[1][2] + R[2][1]) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + R[2][2] - R[0][0] - R[1][1])
+        q = ((R[1][0] - R[0][1]) / s, (R[0][2] + R[2][0]) / s, (R[1][2] + R[2][1]) / s, 0.25 * s)
+    return _qcanon(_qnorm(q))
+
+
+def _bodyz_to_attitude(bz, yaw):
+    """PX4's bodyzToAttitude in a z-up frame: body z along ``bz`` and the body x axis
+    in the vertical plane of heading ``yaw``."""
+    yc = (-math.sin(yaw), math.cos(yaw), 0.0)
+    bx = (yc[1] * bz[2] - yc[2] * bz[1], yc[2] * bz[0] - yc[0] * bz[2], yc[0] * bz[1] - yc[1] * bz[0])
+    n = math.sqrt(sum(v * v for v in bx))
+    bx = tuple(v / n for v in bx)
+    by = (bz[1] * bx[2] - bz[2] * bx[1], bz[2] * bx[0] - bz[0] * bx[2], bz[0] * bx[1] - bz[1] * bx[0])
+    R = [[bx[i], by[i], bz[i]] for i in range(3)]
+    return _q_from_dcm(R)
+
+
+class CascadePID(_BaselineBase):
+    """A cascade PID as PX4 flies a multicopter, on the project's airframe.
+
+    Structure (PX4 ``PositionControl``, ``AttitudeControl``, ``RateControl``)::
+
+        position P -> velocity setpoint (limited: vel_max_xy, vel_max_up/down, m/s)
+        velocity PID -> acceleration setpoint a_sp (m/s^2): vel_p (1/s) e_v + integral
+                        - vel_d (-) dv/dt, dv/dt from a first-order filter (vel_d_cutoff_hz)
+        acceleration -> thrust vector: body z along (a_x, a_y, g), tilt limited to tilt_max
+                        (rad); collective thrust m (a_z + g)/cos(tilt), its vertical part
+                        clamped to [thrust_min, thrust_max] (N), the horizontal part to
+                        sqrt(thrust_max^2 - T_z^2); vertical anti-windup stops the z integral
+                        when the clamp holds it, horizontal anti-windup by tracking
+                        (e_v - 2/vel_p (T_xy,sat - T_xy)/m)
+        attitude P  -> body-rate setpoint: quaternion error with PX4's reduced attitude and
+                        yaw weight (att_p, 1/s; the yaw gain divided by yaw_weight), limited
+                        to rate_max (rad/s)
+        rate PID    -> normalised torque: rate_p e + integral - rate_d dω/dt (dω/dt from a
+                        first-order filter, rate_d_cutoff_hz); the integral freezes in a
+                        saturated direction (|torque| > 1), is scaled by PX4's i-factor
+                        1 - (e / 400 deg/s)^2 and clamped to rate_int_lim
+        torque (N m) = torque_scale * normalised torque, converted from body axes to the
+                        Euler-angle torques of Eq. (5)-(14) (tau_eta = W^T tau_body).
+
+    ubar = (tau_phi, tau_theta, u1 cos(phi) cos(theta)/m - g, tau_psi), so the plant sees
+    exactly the thrust u1 the cascade commands.
+
+    Internal state (12): the velocity and rate integrals and the two derivative filters.
+    ``step`` advances it by explicit Euler with the rate of the previous sample (as
+    PX4's "first order method"), the filters exactly (first-order, e^(-h/T)).
+    """
+
+    internal_names = _CASCADE_INTERNAL
+    _n_memory = 12
+
+    def __init__(self, baseline: Baseline | str | Path, params: QuadrotorParams | None = None
+                 ) -> None:
+        b = load_baseline(baseline)
+        if b.kind != "cascade":
+            raise InputError(f"CascadePID: baseline {b.name!r} is of kind {b.kind!r}, not 'cascade'")
+        g = {k: (tuple(float(x) for x in v) if isinstance(v, list) else float(v))
+             for k, v in b.controller.items()}
+        self.gains = g
+        self._Tv = 1.0 / (2 * math.pi * g["vel_d_cutoff_hz"])
+        self._Tr = 1.0 / (2 * math.pi * g["rate_d_cutoff_hz"])
+        super().__init__(b, params)
+
+    # the law: (ubar, x_dot) at (sigma, x)
+    def _law(self, s: list[float], x: Sequence[float], sp: Sequence[float] | None):
+        g, p = self.gains, self.params
+        m, grav = p.mass, p.g
+        xr, yr, zr, psir = (0.0, 0.0, 0.0, 0.0) if sp is None else sp
+        px, py, vx, vy, phi, theta, pz, psi, phd, thd, vz, psd = s
+        vi, ri, vf, rf = x[0:3], x[3:6], x[6:9], x[9:12]
+        # position P -> velocity setpoint (limited)
+        kp = g["pos_p"]
+        vsp = [kp[0] * (xr - px), kp[1] * (yr - py), kp[2] * (zr - pz)]
+        nxy = math.hypot(vsp[0], vsp[1])
+        if nxy > g["vel_max_xy"]:
+            vsp[0] *= g["vel_max_xy"] / nxy
+            vsp[1] *= g["vel_max_xy"] / nxy
+        vsp[2] = min(max(vsp[2], -g["vel_max_down"]), g["vel_max_up"])
+        vel = (vx, vy, vz)
+        ev = [vsp[i] - vel[i] for i in range(3)]
+        vdot = [(vel[i] - vf[i]) / self._Tv for i in range(3)]
+        acc = [g["vel_p"][i] * ev[i] + vi[i] - g["vel_d"][i] * vdot[i] for i in range(3)]
+        # acceleration -> thrust vector (tilt limit, thrust clamp)
+        bz = (acc[0], acc[1], grav)
+        n = math.sqrt(bz[0] ** 2 + bz[1] ** 2 + bz[2] ** 2)
+        bz = (bz[0] / n, bz[1] / n, bz[2] / n)
+        tilt = math.acos(min(1.0, bz[2]))
+        if tilt > g["tilt_max"]:
+            hn = math.hypot(bz[0], bz[1])
+            st, ct = math.sin(g["tilt_max"]), math.cos(g["tilt_max"])
+            bz = (bz[0] / hn * st, bz[1] / hn * st, ct)
+        T = m * (acc[2] + grav) / bz[2]
+        thr = [bz[0] * T, bz[1] * T, bz[2] * T]
+        tmin, tmax = g["thrust_min"], g["thrust_max"]
+        if (thr[2] >= tmax and ev[2] >= 0) or (thr[2] <= tmin and ev[2] <= 0):
+            ev_z_int = 0.0
+        else:
+            ev_z_int = ev[2]
+        thr[2] = min(max(thr[2], tmin), tmax)
+        txy_max = math.sqrt(max(tmax * tmax - thr[2] * thr[2], 0.0))
+        txy = math.hypot(thr[0], thr[1])
+        sat_xy = [thr[0], thr[1]]
+        if txy > txy_max:
+            sat_xy = [thr[0] / txy * txy_max, thr[1] / txy * txy_max]
+        arw = 2.0 / g["vel_p"][0]
+        ev_int = [ev[0] - arw * (sat_xy[0] - thr[0]) / m, ev[1] - arw * (sat_xy[1] - thr[1]) / m,
+                  ev_z_int]
+        thr = [sat_xy[0], sat_xy[1], thr[2]]
+        u1 = math.sqrt(thr[0] ** 2 + thr[1] ** 2 + thr[2] ** 2)
+        bz_d = (thr[0] / u1, thr[1] / u1, thr[2] / u1)
+        # attitude P (PX4 AttitudeControl::update) -> body-rate setpoint
+        q = _q_from_euler(phi, theta, psi)
+        qd = _bodyz_to_attitude(bz_d, psir)
+        ez, ezd = _q_dcm_z(q), _q_dcm_z(qd)
+        qred = _q_between(ez, ezd)
+        if abs(qred[1]) > 1 - 1e-5 or abs(qred[2]) > 1 - 1e-5:
+            qred = qd
+        else:
+            qred = _qmul(qred, q)
+        qmix = _qcanon(_qmul(_qinv(qred), qd))
+        w0 = min(max(qmix[0], -1.0), 1.0)
+        w3 = min(max(qmix[3], -1.0), 1.0)
+        yw = g["yaw_weight"]
+        qd = _qmul(qred, (math.cos(yw * math.acos(w0)), 0.0, 0.0, math.sin(yw * math.asin(w3))))
+        qe = _qcanon(_qmul(_qinv(q), qd))
+        ap = g["att_p"]
+        gains = (ap[0], ap[1], ap[2] / yw if yw > 1e-4 else ap[2])
+        rmax = g["rate_max"]
+        rsp = [min(max(2.0 * qe[i + 1] * gains[i], -rmax[i]), rmax[i]) for i in range(3)]
+        # body rates (ZYX): omega = W(phi, theta) eta_dot
+        sph, cph, sth, cth = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
+        om = (phd - sth * psd, cph * thd + sph * cth * psd, -sph * thd + cph * cth * psd)
+        er = [rsp[i] - om[i] for i in range(3)]
+        odot = [(om[i] - rf[i]) / self._Tr for i in range(3)]
+        tn = [g["rate_p"][i] * er[i] + ri[i] - g["rate_d"][i] * odot[i] for i in range(3)]
+        ri_dot = []
+        for i in range(3):
+            e = er[i]
+            if tn[i] > 1.0:
+                e = min(e, 0.0)
+            elif tn[i] < -1.0:
+                e = max(e, 0.0)
+            f = e / math.radians(400.0)
+            rate = max(0.0, 1.0 - f * f) * g["rate_i"][i] * e
+            lim = g["rate_int_lim"][i]
+            if (ri[i] >= lim and rate > 0) or (ri[i] <= -lim and rate < 0):
+                rate = 0.0
+            ri_dot.append(rate)
+        ts = g["torque_scale"]
+        tb = [ts[i] * tn[i] for i in range(3)]
+        # Euler-angle torques of Eq. (5)-(14): tau_eta = W^T tau_body
+        t_phi = tb[0]
+        t_theta = cph * tb[1] - sph * tb[2]
+        t_psi = -sth * tb[0] + sph * cth * tb[1] + cph * cth * tb[2]
+        ub = (t_phi, t_theta, u1 * cph * cth / m - grav, t_psi)
+        vi_dot = [g["vel_i"][i] * ev_int[i] for i in range(3)]
+        vf_dot = [(vel[i] - vf[i]) / self._Tv for i in range(3)]
+        rf_dot = [(om[i] - rf[i]) / self._Tr for i in range(3)]
+        return ub, vi_dot + ri_dot + vf_dot + rf_dot, (vel, om)
+
+    def _sigma_setpoint(self, sigma, setpoint, where):
+        from .protocol import measured_sigma
+        s = measured_sigma(sigma, where)
+        sp = None if setpoint is None else val.vector(setpoint, "setpoint", where, 4)
+        return s, sp
+
+    def continuous(self, t, sigma, x, setpoint=None, warm=None) -> ContinuousOutput:
+        s, sp = self._sigma_setpoint(sigma, setpoint, "CascadePID")
+        ub, xdot, _ = self._law(s, list(x), sp)
+        return ContinuousOutput(ub, tuple(xdot))
+
+    def step(self, t: float, sigma: Sequence[float], setpoint: Sequence[float] | None = None
+             ) -> Command:
+        """One sample: the integrals move by explicit Euler with the previous sample's rate,
+        the filters exactly over the elapsed time, then the law is evaluated."""
+        w = "CascadePID.step"
+        st = self._state
+        t, h = check_time(t, st.t, w)
+        s, sp = self._sigma_setpoint(sigma, setpoint, w)
+        x = list(st.x)
+        if st.t is not None and h > 0 and st.memory is not None:
+            xd = st.memory
+            x[:6] = [x[i] + h * xd[i] for i in range(6)]
+            av, ar = math.exp(-h / self._Tv), math.exp(-h / self._Tr)
+            # the filter inputs of the previous sample, recovered from its rates
+            x[6:9] = [x[i] + (1 - av) * self._Tv * xd[i] for i in range(6, 9)]
+            x[9:12] = [x[i] + (1 - ar) * self._Tr * xd[i] for i in range(9, 12)]
+        ub, xdot, _ = self._law(s, x, sp)
+        cmd = self._command(t, ub, s, w)
+        if not all(map(math.isfinite, xdot)):
+            raise InputError(f"{w}: t = {t!r}: the controller state rate is not finite")
+        self._state = BaselineState(tuple(x), tuple(xdot), t)
+        return cmd
+
+
+__all__ = ["SCHEMA", "BASELINE_NAMES", "Baseline", "BaselineState", "LinearController",
+           "CascadePID", "load_baseline", "load_controller", "builtin_names", "artifact_schema",
+           "implicit_design", "SETPOINT_INDEX", "STATE_NAMES"]

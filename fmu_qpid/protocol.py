@@ -1,0 +1,154 @@
+"""The controller protocol: what every controller of the project implements.
+
+:class:`fmu_qpid.controller.ImplicitPID` and the classical baselines of
+:mod:`fmu_qpid.baselines` (LQR with integral action, H-infinity, the PX4-style
+cascade PID) all offer the same face, so that the simulators
+(:mod:`toolbox.simulate`), the FMU adapter (:mod:`fmu_qpid.slave`) and the
+comparison (:mod:`toolbox.compare`) need not know which one they drive:
+
+- ``step(t, sigma, setpoint=None) -> Command`` -- one sample: the controller's
+  internal state advances over the time since the previous step, the law is
+  evaluated at the measured state sigma (shape (12,), sigma order, SI units)
+  and the command to hold until the next sample is returned;
+- ``reset()`` and a readable/settable ``state`` (a copy; ``to_dict`` /
+  ``from_dict`` round-trip through JSON, which is what an FMU state holds);
+- for continuous-time simulation, the controller's own internal state vector
+  x (``internal_names``, shape (n,)) and the pure function
+  ``continuous(t, sigma, x, setpoint=None, warm=None) -> ContinuousOutput``
+  giving ubar and dx/dt at (sigma, x) -- for ImplicitPID x is the integral
+  state zeta_I (4), for an LTI baseline its controller state, for the
+  cascade its integrators and derivative filters;
+- ``physical(ubar, phi, theta)``: thrust, torques, rotor speeds;
+- ``kind`` ("implicit" or "baseline"), ``name``, ``params`` (the airframe the
+  controller assumes), ``certified`` (True/False for implicit designs, None
+  for a baseline, which has no certificate), ``signal_names`` (extra
+  recorded signals: V and V_used for implicit designs only) and ``safe_dt``
+  (the longest zero-order-hold period its analysis accepts, s).
+
+A baseline's :class:`~fmu_qpid.controller.Command` has ``V``, ``V_used`` and
+``outside_certificate`` set to None: there is no implicit Lyapunov function,
+so there is nothing to report (neither NaN nor a false "inside").
+
+numpy only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, NamedTuple, Protocol, runtime_checkable
+
+import numpy as np
+
+from . import validate as val
+from .params import INPUT_NAMES, STATE_NAMES, QuadrotorParams
+from .validate import InputError
+
+#: sigma indices of the setpoint channels x, y, z, psi (also ImplicitPID's).
+SETPOINT_INDEX = (0, 1, 6, 7)
+SETPOINT_NAMES = ("x_ref", "y_ref", "z_ref", "psi_ref")
+#: The internal state of ImplicitPID: the integral state zeta_I, units of ubar.
+IMPLICIT_INTERNAL_NAMES = tuple(f"zeta_I_{n}" for n in INPUT_NAMES)
+#: The extra signals an implicit design reports (Eq. 27 and the V inside D_r).
+IMPLICIT_SIGNAL_NAMES = ("V", "V_used")
+
+
+class ContinuousOutput(NamedTuple):
+    """A controller's law evaluated at (t, sigma, x); nothing is changed.
+
+    ``ubar`` (4,) the virtual input of Eq. (21) (N m, N m, m/s^2, N m);
+    ``x_dot`` (n,) the rate of the internal state; ``signals`` the values
+    of the controller's ``signal_names`` (empty for a baseline).
+    """
+
+    ubar: tuple[float, float, float, float]
+    x_dot: tuple[float, ...]
+    signals: tuple[float, ...] = ()
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """The face every controller shows (module docstring)."""
+
+    kind: str
+    params: QuadrotorParams
+    certified: bool | None
+    internal_names: tuple[str, ...]
+    signal_names: tuple[str, ...]
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def safe_dt(self) -> float: ...
+
+    def reset(self) -> None: ...
+
+    def step(self, t: float, sigma: Sequence[float], setpoint: Sequence[float] | None = None
+             ) -> Any: ...
+
+    def internal_initial(self) -> np.ndarray: ...
+
+    def internal_vector(self) -> np.ndarray: ...
+
+    def continuous(self, t: float, sigma: Sequence[float], x: Sequence[float],
+                   setpoint: Sequence[float] | None = None, warm: list | None = None
+                   ) -> ContinuousOutput: ...
+
+    def physical(self, ubar: Sequence[float], phi: float, theta: float) -> tuple: ...
+
+
+def is_controller(obj: Any) -> bool:
+    """Whether ``obj`` implements the protocol (duck-typed, as runtime_checkable does)."""
+    return isinstance(obj, Controller)
+
+
+def measured_sigma(sigma: Any, where: str) -> list[float]:
+    """sigma as a list of 12 finite floats; InputError naming the non-finite entries."""
+    if type(sigma) is np.ndarray and sigma.dtype == np.float64 and sigma.shape == (12,):
+        s = sigma.tolist()
+    else:
+        s = list(val.vector(sigma, "sigma", where, 12, names=STATE_NAMES))
+    if not all(map(math.isfinite, s)):
+        raise InputError(f"{where}: sigma contains non-finite entries: "
+                         + ", ".join(f"{n} = {v!r}" for n, v in zip(STATE_NAMES, s)
+                                     if not math.isfinite(v)))
+    return s
+
+
+def tracking_zeta(sigma: Any, setpoint: Any, where: str) -> np.ndarray:
+    """zeta = T(psi) (sigma - sigma_ref), shape (12,), with R(psi) from the measured psi
+    (the coordinates of Eq. 23, :func:`fmu_qpid.coordinates.sigma_to_zeta`)."""
+    s = measured_sigma(sigma, where)
+    psi = s[7]
+    if setpoint is not None:
+        sp = val.vector(setpoint, "setpoint", where, 4, names=SETPOINT_NAMES)
+        for i, v in zip(SETPOINT_INDEX, sp):
+            s[i] -= v
+    return _rotate(np.array(s), psi)
+
+
+def _rotate(s: np.ndarray, psi: float) -> np.ndarray:
+    """T(psi) s with the given psi (s[7] is the yaw error, not the angle of the rotation)."""
+    out = s.copy()
+    sn, cs = math.sin(psi), math.cos(psi)
+    for i in (0, 2):
+        a, b = s[i], s[i + 1]
+        out[i], out[i + 1] = sn * a - cs * b, cs * a + sn * b
+    return out
+
+
+def check_time(t: Any, previous: float | None, where: str) -> tuple[float, float]:
+    """(t, elapsed time since ``previous``) for a step at t; InputError for a non-finite t
+    or one before the previous step."""
+    if type(t) is not float:
+        t = val.real(t, "t", where)
+    elif not math.isfinite(t):
+        raise InputError(f"{where}: t = {t!r}: expected a finite time")
+    if previous is None:
+        return t, 0.0
+    h = t - previous
+    if h < 0:
+        raise InputError(f"{where}: t = {t!r} is before the previous step's t = {previous!r}; "
+                         "restore a saved state to roll back")
+    return t, h
