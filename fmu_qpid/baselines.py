@@ -538,6 +538,10 @@ class CascadePID(_BaselineBase):
 
     internal_names = _CASCADE_INTERNAL
     _n_memory = 12
+    #: The integrator a continuous-time simulation should use: the law switches (limits,
+    #: anti-windup), where an explicit Runge-Kutta with step rejection copes and a stiff
+    #: multistep one crawls.
+    preferred_method = "RK45"
 
     def __init__(self, baseline: Baseline | str | Path, params: QuadrotorParams | None = None
                  ) -> None:

@@ -140,6 +140,8 @@ class ControllerAdapter:
         self.allow_uncertified = val.boolean(allow_uncertified, "allow_uncertified",
                                              "ControllerAdapter")
         self.variables = VARIABLES
+        #: value references of the real and Boolean outputs (this layout)
+        self.real_output_vr, self.boolean_output_vr = REAL_OUTPUT_VR, BOOLEAN_OUTPUT_VR
         self.by_name = {v.name: v for v in self.variables}
         #: value reference (position in :attr:`variables`) of every name
         self.index = {v.name: i for i, v in enumerate(self.variables)}
@@ -318,7 +320,7 @@ class ControllerAdapter:
         self.command()
         i = self.index[name]
         return (self._out[i - N_INPUTS] if v.type == "Real"
-                else self._flags[i - BOOLEAN_OUTPUT_VR.start])
+                else self._flags[i - self.boolean_output_vr.start])
 
     def real_outputs(self) -> list[float]:
         """u1, tau_phi, tau_theta, tau_psi, rotor_rpm_1..4, rotor_thrust_1..4, V, V_used."""
@@ -369,8 +371,11 @@ class ControllerAdapter:
         c = self.controller.step(self.t, x[:12], ref if any(ref) else None)
         self._command = c
         self._out = self._real_outputs(c)
-        self._flags = [c.outside_certificate, c.saturated, self.certified]
+        self._flags = self._flags_of(c)
         self._dirty = False
+
+    def _flags_of(self, c: Command) -> list[bool]:
+        return [c.outside_certificate, c.saturated, self.certified]
 
     def _real_outputs(self, c: Command) -> list[float]:
         k = self._k_thrust
@@ -418,12 +423,16 @@ class ControllerAdapter:
             msg = f"doStep at t = {t!r}; expected a finite time"
         elif h > self._h_max:
             msg = (f"communication step {h:.6g} s exceeds the safe sample time "
-                   f"{self.safe_dt:.6g} s of design {self.design.name!r} with V inside D_r in "
-                   f"{list(self.controller.V_range)} (zero-order hold); the step is refused")
+                   f"{self.safe_dt:.6g} s of {self._configuration()} (zero-order hold); the "
+                   "step is refused")
         else:
             msg = f"doStep at t = {t!r} but the controller is at t = {self.t!r}"
         self.messages.append(("error", msg))
         return False
+
+    def _configuration(self) -> str:
+        return (f"design {self.design.name!r} with V inside D_r in "
+                f"{list(self.controller.V_range)}")
 
     def drain_messages(self) -> list[tuple[str, str]]:
         out, self.messages = self.messages, []
@@ -455,9 +464,9 @@ class ControllerAdapter:
             new_in[self.index[k]] = float(v)
         params = dict(val.table(state["parameters"], "parameters", w))
         val.known_keys(params, list(self.parameters), f"{w} parameters")
-        committed = ControllerState.from_dict(state["controller"], where=f"{w} controller")
+        committed = self._state_from_dict(state["controller"], f"{w} controller")
         cmd = state.get("command")
-        command = None if cmd is None else _command_from_list(cmd, f"{w} command")
+        command = None if cmd is None else self._command_from_list(cmd, f"{w} command")
         dirty = val.boolean(state["dirty"], "dirty", w)
         controller = self.controller
         if {**self.parameters, **params} != self.parameters:
@@ -475,10 +484,16 @@ class ControllerAdapter:
         self._command = command
         if command is not None:
             self._out = self._real_outputs(command)
-            self._flags = [command.outside_certificate, command.saturated, self.certified]
+            self._flags = self._flags_of(command)
         self._dirty = dirty
         self.safe_dt = self._safe_dt()
         self.fault = self._sample_time_fault
+
+    def _state_from_dict(self, d: Any, where: str) -> ControllerState:
+        return ControllerState.from_dict(d, where=where)
+
+    def _command_from_list(self, c: Any, where: str) -> Command:
+        return _command_from_list(c, where)
 
     def _command_tuple(self) -> tuple:
         c = self._command

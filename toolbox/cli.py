@@ -647,6 +647,72 @@ def _print_campaign(rep) -> None:
                f"clipped: {rep['rotor_saturated']['runs']} runs; diverged: {rep['diverged']}")
 
 
+@main.command("compare")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
+              callback=_out_dir, help="Folder for comparison.csv/.md, traces/ and figures/.")
+@click.option("--controllers", "controllers_arg", default=None,
+              help="Comma-separated controllers: implicit (the --design), built-in designs, "
+                   "baselines (lqr, hinf, cascade-pid, hlqr) or JSON files "
+                   "(default: implicit,lqr,hinf,cascade-pid,hlqr).")
+@click.option("--scenarios", "scenarios_arg", default=None,
+              help="Comma-separated scenarios (default: all; see toolbox/compare.py).")
+@click.option("--design", "design_arg", default="paper-pid", show_default=True,
+              help="The implicit design (built-in name or design JSON).")
+def compare_cmd(out_dir, controllers_arg, scenarios_arg, design_arg) -> None:
+    """Every controller on every scenario of the nonlinear plant: comparison.csv/.md, figures.
+
+    Exit status: 0 every row ran, 1 a controller could not be built or diverged (its
+    row says why; the rest is written), 2 bad input.
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from toolbox.compare import DEFAULT_CONTROLLERS, DEFAULT_SCENARIOS, compare
+
+    def split(arg, default, what):
+        if arg is None:
+            return list(default)
+        items = [x.strip() for x in arg.split(",")]
+        if not all(items):
+            raise val.InputError(f"--{what} {arg!r}: expected comma-separated names")
+        return items
+
+    controllers = split(controllers_arg, DEFAULT_CONTROLLERS, "controllers")
+    scenarios = split(scenarios_arg, DEFAULT_SCENARIOS, "scenarios")
+    load_design(design_arg)
+    command = " ".join(["qpid compare", f"--out {out_dir}"]
+                       + ([f"--controllers {controllers_arg}"] if controllers_arg else [])
+                       + ([f"--scenarios {scenarios_arg}"] if scenarios_arg else [])
+                       + ([f"--design {design_arg}"] if design_arg != "paper-pid" else []))
+    columns = (TextColumn("[bold]compare"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("{task.description}"), TimeElapsedColumn())
+    with Progress(*columns, console=err, transient=False) as bar:
+        task = bar.add_task("", total=len(controllers) * len(scenarios))
+
+        def progress(done, total, label):
+            bar.update(task, completed=done, description=label)
+        res = compare(out_dir, controllers=controllers, scenarios=scenarios, design=design_arg,
+                      progress=progress, command=command)
+    t = Table(title=f"comparison ({len(res.rows)} rows)")
+    for col in ("controller", "scenario", "settling (s)", "max |phi|", "violations",
+                "IAE pos", "effort", "final error", "status"):
+        t.add_column(col)
+
+    def f(v, d=3):
+        return "-" if v is None else (f"{v:.{d}g}" if isinstance(v, float) else str(v))
+    for r in res.rows:
+        t.add_row(r["controller"], r["scenario"], f(r.get("settling_time_s")),
+                  f(r.get("max_abs_phi")), f(r.get("violations")), f(r.get("iae_position")),
+                  f(r.get("effort")), f(r.get("final_error")),
+                  "ok" if r["status"] == "ok" else f"[red]{escape(r['status'][:60])}[/red]")
+    Console().print(t)
+    click.echo(f"wrote {res.files['csv']}, {res.files['md']}, {out_dir}/traces/ and "
+               f"{out_dir}/figures/")
+    if res.failures:
+        _fail(f"{len(res.failures)} row(s) did not run: "
+              + "; ".join(f"{r['controller']}/{r['scenario']}: {r['status'][:100]}"
+                          for r in res.failures), EXIT_DOES_NOT_HOLD)
+
+
 @main.command("build-fmu")
 @click.option("--design", "design_arg", required=True,
               help="Built-in design name (paper-pid, paper-sat) or design JSON.")

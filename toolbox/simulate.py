@@ -279,7 +279,8 @@ def simulate_continuous(ctrl, sigma0: Sequence[float], t_end: float, *,
     perturbation : f1 / f2 of Eq. (49)-(50), or None.
     actuator : the delayed first-order actuator of Eq. (51), or None.
     model : "paper" (Eq. 17) or "rigid_body".
-    method : scipy integrator (default LSODA, which switches between Adams and BDF).
+    method : scipy integrator (default: the controller's ``preferred_method`` if it has one,
+        else LSODA, which switches between Adams and BDF).
     output_dt : spacing of the recorded signals, s.
     max_rhs : the most right-hand-side evaluations before the run is stopped with
         RuntimeError (an adaptive integrator can crawl near settling, where the
@@ -291,6 +292,7 @@ def simulate_continuous(ctrl, sigma0: Sequence[float], t_end: float, *,
     """
     w = "simulate_continuous"
     sigma0, d = _run_arguments(w, ctrl, sigma0, d, model)
+    method = method or getattr(ctrl, "preferred_method", None)
     t_end = val.positive(t_end, "t_end", w)
     output_dt = val.positive(output_dt, "output_dt", w)
     rtol, atol = val.positive(rtol, "rtol", w), val.positive(atol, "atol", w)

@@ -1,0 +1,619 @@
+"""``qpid compare``: the implicit PID and the classical baselines on the same nonlinear plant.
+
+Every controller of the protocol (:mod:`fmu_qpid.protocol`) flies every scenario of
+:data:`SCENARIOS` through the project's simulators (:mod:`toolbox.simulate`); one row per
+(controller, scenario) goes to ``DIR/comparison.csv`` and ``DIR/comparison.md``, every
+trajectory to ``DIR/traces/SCENARIO__CONTROLLER.csv`` (with its ``.meta.json``), an overlay
+figure per scenario to ``DIR/figures/SCENARIO.png`` and a summary figure to
+``DIR/figures/summary.png``.
+
+Which law an implicit row flies (the ``law`` column says it for every row):
+
+- continuous-time scenarios: the design's own law (an unsaturated design with the V floor
+  of Section 7's simulations, 0.05);
+- the delayed actuator (Eq. 51): Section 7's choice, the saturated law of the second K
+  (``paper-sat``) for ``paper-pid`` (the first K cannot tolerate the delay, NOTES.md);
+  another unsaturated design flies its own saturated law (V_a, V_b) = (0.2, 1);
+- sampled-data scenarios: :data:`SAMPLED_IMPLICIT_LAW`, the one switch (below).
+
+Metrics (per run; a scenario of several runs reports the worst or the mean, as named):
+``settling_time_s`` (:func:`toolbox.analysis.settling_time`, the project's one definition:
+empty for a run still outside the band at its end), ``max_abs_*``, ``viol_*`` (recorded
+samples beyond each bound of the reference spec: |phi|, |theta| > pi/6, |psi_dot| > 0.9,
+u1 outside m g [1 - Delta, 1 + Delta]; ``violations`` counts samples with any),
+``iae_position`` (int |x| + |y| + |z| dt, m s), ``effort`` (int sum_i (ubar_i /
+ubar_i,max)^2 dt, s, ubar_max the rotors' authority at hover of
+:func:`toolbox.classical.input_authority`), ``peak_thrust_N``, ``rotor_saturated_fraction``
+(samples with a rotor clipped), ``chattering`` (total variation of ubar_i / ubar_i,max
+summed over i, per second, over the last second), ``final_error`` (max |x|, |y|, |z|,
+|psi| at the end), ``step_us`` (median time of one ``step`` call, measured in the same run
+as the LQR's, interleaved) and ``step_ratio_lqr``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import statistics
+import time
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fmu_qpid import validate as val
+from fmu_qpid.baselines import BASELINE_NAMES, Baseline, builtin_names, load_baseline, load_controller
+from fmu_qpid.controller import ImplicitPID
+from fmu_qpid.design import BUILTIN, Design, SampleTimeError, load_design
+from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0, DesignSpec
+from fmu_qpid.protocol import is_controller
+
+from .analysis import SETTLE_SIGNALS, settling_time
+from .builtin import PAPER_PID_V_FLOOR
+from .classical import NOISE_LEVELS, input_authority
+from .scenarios import SECTION7_SATURATION
+from .simulate import Actuator, Perturbation, Result, simulate_continuous, simulate_sampled
+
+#: THE switch for the sampled-data rows of an implicit design (one place; the table says
+#: which law flew). "explicit": the explicit law of today (ImplicitPID.step) -- the
+#: design saturated at Section 7's (V_a, V_b) = (0.2, 1) when that is safe at the sample
+#: time, else Section 7's saturated second K ``paper-sat`` (``paper-pid``'s safe sample
+#: time is 36 us: it cannot be sampled at 1 ms). "semi-implicit": the semi-implicit
+#: discretisation (``ImplicitPID(design, discretization="semi_implicit",
+#: sample_time=dt)``), to switch on once that is merged.
+SAMPLED_IMPLICIT_LAW = "explicit"
+
+#: The horizon of every scenario (s): long enough for the slowest baseline to settle.
+T_END = 25.0
+#: Seed of the noise scenario and of the initial-set draw.
+SEED = 0
+#: Runs of the initial-set scenario (states drawn from the design's certified set).
+INITIAL_SET_RUNS = 4
+#: Recorded sample spacing of continuous-time runs (s).
+OUTPUT_DT = 1e-3
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One comparison scenario (all on Section 7's sigma_0 and d unless stated)."""
+
+    name: str
+    description: str
+    mode: str = "continuous"            # or "sampled"
+    dt: float | None = None             # sample time of a sampled scenario, s
+    perturbation: str | None = None     # "f1" / "f2" (Eq. 49-50)
+    delay: bool = False                 # the delayed actuator of Eq. (51)
+    model: str = "paper"                # "paper" (Eq. 17) or "rigid_body"
+    mismatch: float = 0.0               # plant mass and inertia = (1 + mismatch) x design's
+    rotor_limits: bool = False          # the rotor-speed limits applied in the plant
+    noise: bool = False                 # measurement noise NOISE_LEVELS (sampled)
+    initial_set: int = 0                # runs from the certified set (0: Section 7's sigma_0)
+    t_end: float = T_END
+
+
+SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
+    Scenario("d", "Section 7: constant d (Figs. 2-5)"),
+    Scenario("f1", "Section 7: d and f1 = f sin t (Eq. 49, Figs. 8-9)", perturbation="f1"),
+    Scenario("f2", "Section 7: d and f2 = f * zeta (Eq. 50, Figs. 10-11)", perturbation="f2"),
+    Scenario("delay", "Section 7: d and the delayed actuator eps = 1e-3, tau = 0.01 s (Eq. 51)",
+             delay=True),
+    Scenario("noise", "sampled at 1 ms with white Gaussian measurement noise (levels in the "
+                      "report, seed 0) and d", mode="sampled", dt=1e-3, noise=True),
+    Scenario("mass+20", "plant mass and inertia +20 % of the design's, d", mismatch=0.2),
+    Scenario("mass-20", "plant mass and inertia -20 % of the design's, d", mismatch=-0.2),
+    Scenario("rigid_body", "the full rigid-body plant (Eq. 5-14) instead of Eq. (17), d",
+             model="rigid_body"),
+    Scenario("rotor_limits", "rotor-speed limits applied in the plant (the rotor-input "
+                             "model: commanded speeds clipped to [rpm_min, rpm_max]), d",
+             rotor_limits=True),
+    Scenario("hold_1ms", "sample-and-hold at 1 ms, d", mode="sampled", dt=1e-3),
+    Scenario("hold_10ms", "sample-and-hold at 10 ms, d", mode="sampled", dt=1e-2),
+    Scenario("initial_set", f"{INITIAL_SET_RUNS} initial states and d drawn from the implicit "
+                            "design's certified set (toolbox.sampling_sets, seed 0)",
+             initial_set=INITIAL_SET_RUNS),
+)}
+DEFAULT_SCENARIOS = tuple(SCENARIOS)
+DEFAULT_CONTROLLERS = ("implicit",) + BASELINE_NAMES
+
+COLUMNS = ("controller", "scenario", "law", "status", "runs", "settling_time_s",
+           "max_abs_phi", "max_abs_theta", "max_abs_psi_dot", "viol_phi", "viol_theta",
+           "viol_psi_dot", "viol_thrust", "violations", "iae_position", "effort",
+           "peak_thrust_N", "rotor_saturated_fraction", "chattering", "final_error",
+           "step_us", "step_ratio_lqr")
+
+
+# -- which controller flies a row ----------------------------------------------------------
+@dataclass
+class Entry:
+    """A controller of the comparison: its label and how to build it for a scenario."""
+
+    label: str
+    source: Any                       # a name, a path, a Design, a Baseline or an object
+    design: Design | None = None      # for implicit designs
+    obj: Any = None                   # a ready controller object (the Python API)
+
+
+def _implicit_design_of(entry: Entry) -> Design | None:
+    if entry.design is not None:
+        return entry.design
+    return None
+
+
+def build_for(entry: Entry, sc: Scenario) -> tuple[Any, str]:
+    """(controller, law text) for one row; raises ValueError/RuntimeError if it cannot be
+    built for that scenario (the row then carries the reason)."""
+    if entry.obj is not None:
+        return entry.obj, getattr(entry.obj, "name", entry.label)
+    d = entry.design
+    if d is None:
+        b = load_baseline(entry.source) if not isinstance(entry.source, Baseline) else entry.source
+        return load_controller(b), f"{b.name} ({b.kind})"
+    sat = d.saturation
+    if sc.mode == "sampled":
+        return sampled_implicit(d, sc.dt)
+    if sc.delay and sat is None:
+        if d.name == "paper-pid":
+            c = ImplicitPID("paper-sat")
+            return c, ("paper-sat, Eq. (53) with V in [0.2, 1]: Section 7's delayed scenario "
+                       "(the first K cannot tolerate the delay)")
+        return (ImplicitPID(d, saturation=SECTION7_SATURATION),
+                f"{d.name}, its saturated law V in [0.2, 1] (delayed actuator)")
+    if sat is None:
+        return (ImplicitPID(d, V_floor=PAPER_PID_V_FLOOR),
+                f"{d.name}, Eq. (30) with V floor {PAPER_PID_V_FLOOR:g}")
+    return ImplicitPID(d), f"{d.name}, Eq. (53) with V in [{sat[0]:g}, {sat[1]:g}]"
+
+
+def sampled_implicit(design: Design, dt: float) -> tuple[ImplicitPID, str]:
+    """The implicit law of a sampled row (:data:`SAMPLED_IMPLICIT_LAW`) and its description."""
+    if SAMPLED_IMPLICIT_LAW == "semi-implicit":
+        floor = None if design.saturation else PAPER_PID_V_FLOOR
+        c = ImplicitPID(design, discretization="semi_implicit", sample_time=dt, V_floor=floor)
+        return c, f"{design.name}, semi-implicit discretisation at {dt:g} s"
+    if design.saturation is not None:
+        candidates = [(design, design.saturation)]
+    else:
+        candidates = [(design, SECTION7_SATURATION)]
+    for d, sat in candidates:
+        c = ImplicitPID(d, saturation=sat)
+        if dt <= c.safe_dt * (1 + 1e-9):
+            return c, (f"{d.name}, Eq. (53) with V in [{sat[0]:g}, {sat[1]:g}] (explicit law; "
+                       f"safe sample time {c.safe_dt:.3g} s)")
+    c = ImplicitPID("paper-sat")
+    return c, (f"paper-sat, Eq. (53) with V in [0.2, 1]: {design.name}'s law is not safe at "
+               f"{dt:g} s and the semi-implicit law is not merged yet")
+
+
+def make_entries(controllers: Sequence[Any], design: str | Design) -> list[Entry]:
+    """The controllers to compare: names ("implicit" is ``design``), JSON paths, Designs,
+    Baselines or controller objects. InputError for an unknown name."""
+    ref = load_design(design) if not isinstance(design, Design) else design
+    out = []
+    names = builtin_names()
+    for c in controllers:
+        if is_controller(c):
+            out.append(Entry(getattr(c, "name", type(c).__name__), c, obj=c))
+        elif isinstance(c, Design):
+            out.append(Entry(c.name, c, design=c))
+        elif isinstance(c, Baseline):
+            e = Entry(c.name, c)
+            if c.kind == "implicit":
+                from fmu_qpid.baselines import implicit_design
+                e.design = implicit_design(c)
+            out.append(e)
+        elif c == "implicit":
+            out.append(Entry(ref.name, ref, design=ref))
+        elif isinstance(c, (str, Path)):
+            s = str(c)
+            if s in BUILTIN or (s.endswith(".json") and _schema(s) == "qpid.design/1"):
+                d = load_design(s)
+                out.append(Entry(d.name, d, design=d))
+            elif s in BASELINE_NAMES or s.endswith(".json"):
+                b = load_baseline(s)
+                e = Entry(b.name, b)
+                if b.kind == "implicit":
+                    from fmu_qpid.baselines import implicit_design
+                    e.design = implicit_design(b)
+                out.append(e)
+            else:
+                raise val.InputError(f"--controllers: {s!r} is not a controller; expected "
+                                     f"'implicit', one of {', '.join(names)} or a JSON file")
+        else:
+            raise val.InputError(f"controllers: {c!r} is not a controller")
+    labels = [e.label for e in out]
+    dup = sorted({x for x in labels if labels.count(x) > 1})
+    if dup:
+        raise val.InputError(f"--controllers names {dup} more than once")
+    return out
+
+
+def _schema(path: str) -> str:
+    from fmu_qpid.baselines import artifact_schema
+    return artifact_schema(path)
+
+
+# -- one run --------------------------------------------------------------------------------
+def _initial_conditions(sc: Scenario, design: Design) -> list[tuple[np.ndarray, np.ndarray]]:
+    if sc.initial_set:
+        from .sampling_sets import sample_initial_set
+        s = sample_initial_set(design, sc.initial_set, SEED)
+        return [(s.sigma0[i], s.d[i]) for i in range(len(s))]
+    return [(np.array(SECTION7_SIGMA0), np.array(SECTION7_DISTURBANCE))]
+
+
+def noise_samples(n: int, seed: int = SEED) -> np.ndarray:
+    """The noise scenario's measurement noise, shape (n, 12): N(0, NOISE_LEVELS^2), one
+    stream from ``numpy.random.default_rng(seed)``, the same for every controller."""
+    return np.random.default_rng(seed).standard_normal((n, 12)) * np.asarray(NOISE_LEVELS)
+
+
+def run_one(ctrl, sc: Scenario, sigma0, d) -> Result:
+    """Fly one scenario (one initial condition); RuntimeError if the loop diverges."""
+    pp = None
+    if sc.mismatch:
+        p = ctrl.params
+        k = 1 + sc.mismatch
+        from dataclasses import replace as _r
+        pp = _r(p, mass=p.mass * k, Ixx=p.Ixx * k, Iyy=p.Iyy * k, Izz=p.Izz * k)
+    pert = Perturbation(sc.perturbation) if sc.perturbation else None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)    # (leaving {V <= 1} is a metric)
+        if sc.mode == "sampled":
+            n = int(round(sc.t_end / sc.dt))
+            noise = noise_samples(n + 1) if sc.noise else None
+            # (flown even beyond the controller's safe sample time: the law column says so)
+            return simulate_sampled(ctrl, sigma0, sc.t_end, sc.dt, d=d, perturbation=pert,
+                                    model=sc.model, noise=noise, plant_params=pp,
+                                    rotor_limits=sc.rotor_limits, allow_unsafe=True)
+        return simulate_continuous(ctrl, sigma0, sc.t_end, d=d, perturbation=pert,
+                                   actuator=Actuator() if sc.delay else None, model=sc.model,
+                                   output_dt=OUTPUT_DT, plant_params=pp,
+                                   rotor_limits=sc.rotor_limits, max_rhs=2_000_000)
+
+
+def bounds(spec: DesignSpec) -> dict[str, Any]:
+    """The bounds the violation counts use: the reference spec's (no margin)."""
+    c, p = spec.constraints, spec.params
+    D = spec.Delta if spec.Delta is not None else 1.0
+    return {"phi": c.eps_phi, "theta": c.eps_theta, "psi_dot": c.eps_psi_dot,
+            "u1": (p.mass * p.g * (1 - D), p.mass * p.g * (1 + D))}
+
+
+def run_metrics(res: Result, lim: Mapping[str, Any], ubar_max: np.ndarray) -> dict[str, Any]:
+    """The metrics of one run (module docstring)."""
+    t = res.t
+    out: dict[str, Any] = {"settling_time_s": settling_time(res)}
+    viol_any = np.zeros(len(t), dtype=bool)
+    for n in ("phi", "theta", "psi_dot"):
+        a = np.abs(res[n])
+        out[f"max_abs_{n}"] = float(a.max())
+        v = a > lim[n]
+        out[f"viol_{n}"] = int(v.sum())
+        viol_any |= v
+    u1 = res["u1"]
+    v = (u1 < lim["u1"][0]) | (u1 > lim["u1"][1])
+    out["viol_thrust"] = int(v.sum())
+    out["violations"] = int((viol_any | v).sum())
+    pos = np.abs(res["x"]) + np.abs(res["y"]) + np.abs(res["z"])
+    out["iae_position"] = float(np.trapezoid(pos, t))
+    U = np.column_stack([res[n] for n in ("ubar_tau_phi", "ubar_tau_theta", "ubar_a_z",
+                                           "ubar_tau_psi")]) / ubar_max
+    out["effort"] = float(np.trapezoid(np.sum(U * U, axis=1), t))
+    out["peak_thrust_N"] = float(u1.max())
+    out["rotor_saturated_fraction"] = float(np.mean(res["rotor_saturated"]))
+    last = t >= t[-1] - 1.0 - 1e-12
+    span = float(t[last][-1] - t[last][0]) or 1.0
+    out["chattering"] = float(np.abs(np.diff(U[last], axis=0)).sum() / span)
+    out["final_error"] = float(max(abs(res[n][-1]) for n in SETTLE_SIGNALS))
+    return out
+
+
+def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Several runs of one row: the worst settling time (empty if any run is unsettled),
+    peaks and final error; summed violation counts; mean integrals and fractions."""
+    if len(runs) == 1:
+        return dict(runs[0])
+    out: dict[str, Any] = {}
+    st = [r["settling_time_s"] for r in runs]
+    out["settling_time_s"] = None if any(s is None for s in st) else max(st)
+    for k in ("max_abs_phi", "max_abs_theta", "max_abs_psi_dot", "peak_thrust_N",
+              "final_error"):
+        out[k] = max(r[k] for r in runs)
+    for k in ("viol_phi", "viol_theta", "viol_psi_dot", "viol_thrust", "violations"):
+        out[k] = sum(r[k] for r in runs)
+    for k in ("iae_position", "effort", "rotor_saturated_fraction", "chattering"):
+        out[k] = float(np.mean([r[k] for r in runs]))
+    return out
+
+
+# -- compute time --------------------------------------------------------------------------
+def step_times(ctrls: Mapping[str, Any], design: Design, n: int = 400, rounds: int = 5
+               ) -> dict[str, float]:
+    """Median time (us) of one ``step`` per controller on the same n states drawn from the
+    design's certified set, the controllers interleaved round by round (so that a change
+    of load hits all of them); the best round counts."""
+    from .sampling_sets import sample_initial_set
+    states = sample_initial_set(design, n, SEED + 1).sigma0
+    best: dict[str, float] = {k: math.inf for k in ctrls}
+    for _ in range(rounds):
+        for k, c in ctrls.items():
+            c.reset()
+            times = []
+            tk = 0.0
+            for s in states:
+                t0 = time.perf_counter()
+                try:
+                    c.step(tk, s)
+                except ValueError:
+                    pass
+                times.append(time.perf_counter() - t0)
+                tk += 1e-3
+            best[k] = min(best[k], statistics.median(times) * 1e6)
+    return best
+
+
+# -- the comparison ------------------------------------------------------------------------
+@dataclass
+class Comparison:
+    """What :func:`compare` returns: the rows, the results by (scenario, controller), the
+    paths written and the failures (rows with a reason)."""
+
+    rows: list[dict[str, Any]]
+    results: dict[tuple[str, str], list[Result]] = field(default_factory=dict)
+    files: dict[str, Path] = field(default_factory=dict)
+    command: str = ""
+
+    @property
+    def failures(self) -> list[dict[str, Any]]:
+        return [r for r in self.rows if r["status"] != "ok"]
+
+    def table(self) -> list[dict[str, Any]]:
+        return self.rows
+
+
+def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = DEFAULT_CONTROLLERS,
+            scenarios: Sequence[str] = DEFAULT_SCENARIOS, design: str | Design = "paper-pid",
+            progress: Callable[[int, int, str], None] | None = None, command: str = "",
+            figures: bool = True, timing: bool = True,
+            scenario_overrides: Mapping[str, Scenario] | None = None) -> Comparison:
+    """Run every controller on every scenario and write the outputs (module docstring).
+
+    Parameters
+    ----------
+    out_dir : folder for comparison.csv/.md, traces/ and figures/ (None: write nothing).
+    controllers : names ("implicit" = ``design``; built-in designs, baselines), JSON paths,
+        Designs, Baselines or controller objects.
+    scenarios : names of :data:`SCENARIOS` (or of ``scenario_overrides``).
+    design : the implicit design (name or JSON): the "implicit" row and the certified set of
+        the initial-set scenario; its spec's bounds count the violations.
+    progress : called as progress(done, total, label) after each row.
+    """
+    ref = load_design(design) if not isinstance(design, Design) else design
+    table = dict(SCENARIOS)
+    table.update(scenario_overrides or {})
+    unknown = [s for s in scenarios if s not in table]
+    if unknown:
+        raise val.InputError(f"--scenarios: unknown {unknown}; expected some of {list(table)}")
+    entries = make_entries(controllers, ref)
+    out = None if out_dir is None else Path(out_dir)
+    if out is not None:
+        (out / "traces").mkdir(parents=True, exist_ok=True)
+        if figures:
+            (out / "figures").mkdir(parents=True, exist_ok=True)
+    spec = ref.design_spec()
+    lim = bounds(spec)
+    umax = input_authority(spec.params)
+    rows: list[dict[str, Any]] = []
+    results: dict[tuple[str, str], list[Result]] = {}
+    timed: dict[str, Any] = {}
+    total, done = len(entries) * len(scenarios), 0
+    for sname in scenarios:
+        sc = table[sname]
+        ics = _initial_conditions(sc, ref)
+        for e in entries:
+            row: dict[str, Any] = {"controller": e.label, "scenario": sname, "law": "",
+                                   "status": "ok", "runs": len(ics)}
+            try:
+                ctrl, law = build_for(e, sc)
+                if sc.mode == "sampled" and sc.dt > _safe_dt(ctrl) * (1 + 1e-9):
+                    law += (f" [dt = {sc.dt:g} s beyond its safe sample time "
+                            f"{_safe_dt(ctrl):.3g} s]")
+                row["law"] = law
+                timed.setdefault(e.label, ctrl)
+            except (ValueError, RuntimeError, SampleTimeError) as exc:
+                row["status"] = f"not built: {exc}"
+                ctrl = None
+            if ctrl is not None:
+                ms, rs = [], []
+                try:
+                    for k, (s0, dd) in enumerate(ics):
+                        res = run_one(ctrl, sc, s0, dd)
+                        res.meta.update({"scenario": sname, "controller": e.label, "law": law,
+                                         "run": k})
+                        rs.append(res)
+                        ms.append(run_metrics(res, lim, umax))
+                        if out is not None:
+                            suffix = f"__run{k}" if len(ics) > 1 else ""
+                            res.to_csv(out / "traces" / f"{sname}__{_safe(e.label)}{suffix}.csv")
+                except (RuntimeError, ValueError, ArithmeticError) as exc:
+                    row["status"] = f"diverged: {exc}"
+                else:
+                    row.update(aggregate(ms))
+                    results[(sname, e.label)] = rs
+            rows.append(row)
+            done += 1
+            if progress:
+                progress(done, total, f"{sname}: {e.label}")
+    if timing and timed:
+        ctrls = dict(timed)
+        if "lqr" not in ctrls:
+            ctrls["lqr"] = load_controller("lqr")
+        us = step_times(ctrls, ref)
+        for r in rows:
+            if r["controller"] in us and r["status"] == "ok":
+                r["step_us"] = us[r["controller"]]
+                r["step_ratio_lqr"] = us[r["controller"]] / us["lqr"]
+    cmp_ = Comparison(rows, results, command=command)
+    if out is not None:
+        cmp_.files["csv"] = write_csv(rows, out / "comparison.csv")
+        cmp_.files["md"] = write_markdown(cmp_, out / "comparison.md", ref, scenarios, table)
+        if figures:
+            cmp_.files.update(write_figures(cmp_, out / "figures", scenarios))
+    return cmp_
+
+
+def _safe_dt(ctrl) -> float:
+    try:
+        return float(ctrl.safe_dt)
+    except (ValueError, TypeError):
+        return 0.0
+
+
+def _safe(label: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_+." else "_" for ch in label)
+
+
+def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if r.get(k) is None else r.get(k, "")) for k in COLUMNS})
+    return path
+
+
+def read_csv(path: str | Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _fmt(v: Any, digits: int = 3) -> str:
+    if v is None or v == "":
+        return "–"
+    if isinstance(v, bool):
+        return str(v)
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return str(v)
+        return f"{v:.{digits}g}"
+    return str(v)
+
+
+MD_COLUMNS = (("controller", "controller"), ("scenario", "scenario"),
+              ("settling_time_s", "settling (s)"), ("max_abs_phi", "max |φ|"),
+              ("max_abs_theta", "max |θ|"), ("max_abs_psi_dot", "max |ψ̇|"),
+              ("violations", "violations"), ("iae_position", "IAE pos (m·s)"),
+              ("effort", "effort (s)"), ("peak_thrust_N", "peak u1 (N)"),
+              ("rotor_saturated_fraction", "rotor sat."), ("chattering", "chattering (1/s)"),
+              ("final_error", "final error"), ("step_us", "step (µs)"),
+              ("step_ratio_lqr", "× LQR"))
+
+
+def markdown_table(rows: list[dict[str, Any]]) -> str:
+    head = "| " + " | ".join(h for _, h in MD_COLUMNS) + " |"
+    sep = "|" + "---|" * len(MD_COLUMNS)
+    lines = [head, sep]
+    for r in rows:
+        if r["status"] != "ok":
+            cells = [r["controller"], r["scenario"], f"**{r['status'][:120]}**"] + [""] * (
+                len(MD_COLUMNS) - 3)
+        else:
+            cells = [_fmt(r.get(k)) for k, _ in MD_COLUMNS]
+        lines.append("| " + " | ".join(c.replace("|", "/") for c in cells) + " |")
+    return "\n".join(lines)
+
+
+def write_markdown(c: Comparison, path: Path, ref: Design, scenarios, table) -> Path:
+    lim = bounds(ref.design_spec())
+    laws = sorted({(r["controller"], r["scenario"], r["law"]) for r in c.rows if r["law"]})
+    by_ctrl: dict[str, dict[str, list[str]]] = {}
+    for ctrl, sc, law in laws:
+        by_ctrl.setdefault(ctrl, {}).setdefault(law, []).append(sc)
+    text = [f"# Controller comparison\n", f"Made by: `{c.command or 'toolbox.compare.compare'}`\n",
+            f"Reference design: `{ref.name}` (its spec's bounds count the violations: |φ|, |θ| "
+            f"> {lim['phi']:.4g}, |ψ̇| > {lim['psi_dot']:.3g}, u1 outside "
+            f"[{lim['u1'][0]:.4g}, {lim['u1'][1]:.4g}] N).\n", markdown_table(c.rows), "",
+            "## Scenarios\n"]
+    text += [f"- `{s}`: {table[s].description}" for s in scenarios]
+    text += ["", "## Which law flew\n"]
+    for ctrl, laws_ in by_ctrl.items():
+        for law, scs in laws_.items():
+            text.append(f"- `{ctrl}` in {', '.join(scs)}: {law}")
+    text += ["", f"Sampled rows of an implicit design: switch `SAMPLED_IMPLICIT_LAW = "
+                 f"{SAMPLED_IMPLICIT_LAW!r}` in `toolbox/compare.py`.", "",
+             "## Definitions\n", __doc__.split("Metrics (")[1].split("\n\n")[0].join(
+                 ["Metrics (", ""]) if "Metrics (" in __doc__ else "",
+             "", f"Noise scenario: standard deviations per state (σ order, SI) "
+                 f"{list(NOISE_LEVELS)}, numpy default_rng({SEED}).",
+             "", "## Tuning of the baselines\n"]
+    from .classical import TUNING_RULE
+    text.append(f"Rule (`toolbox/classical.py`): {TUNING_RULE}.\n")
+    for name in BASELINE_NAMES:
+        try:
+            b = load_baseline(name)
+        except ValueError:
+            continue
+        t = b.tuning
+        keys = {k: t[k] for k in ("rho", "lambda", "gamma", "gamma_max", "V_sigma0")
+                if k in t}
+        text.append(f"- `{name}`: " + ", ".join(f"{k} = {_fmt(v, 4)}" for k, v in keys.items())
+                    + (f"; safe sample time {_fmt(b.safe_dt, 3)} s" if b.safe_dt else ""))
+    fails = c.failures
+    if fails:
+        text += ["", "## Rows with a reason\n"]
+        text += [f"- `{r['controller']}` / `{r['scenario']}`: {r['status']}" for r in fails]
+    path.write_text("\n".join(text) + "\n")
+    return path
+
+
+def write_figures(c: Comparison, folder: Path, scenarios) -> dict[str, Path]:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from .plots import plot_comparison
+
+    out = {}
+    for s in scenarios:
+        res = {ctrl: rs[0] for (sc, ctrl), rs in c.results.items() if sc == s}
+        if not res:
+            continue
+        p = folder / f"{s}.png"
+        fig = plot_comparison(res, ("x", "y", "z", "psi", "phi", "u1"), p,
+                              title=f"scenario {s}")
+        del fig
+        out[f"figure:{s}"] = p
+    ok = [r for r in c.rows if r["status"] == "ok"]
+    ctrls = list(dict.fromkeys(r["controller"] for r in c.rows))
+    fig = Figure(figsize=(11, 7))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, 1)
+    width = 0.8 / max(1, len(ctrls))
+    for ax, key, label in ((axes[0], "settling_time_s", "settling time (s; × = not settled)"),
+                           (axes[1], "iae_position", "IAE of position (m s)")):
+        for j, ctrl in enumerate(ctrls):
+            xs, ys, miss = [], [], []
+            for i, s in enumerate(scenarios):
+                r = next((r for r in ok if r["controller"] == ctrl and r["scenario"] == s), None)
+                if r is None or r.get(key) is None:
+                    miss.append(i + j * width)
+                    continue
+                xs.append(i + j * width)
+                ys.append(r[key])
+            ax.bar(xs, ys, width, label=ctrl)
+            ax.plot(miss, [0] * len(miss), "kx")
+        ax.set_xticks([i + 0.4 - width / 2 for i in range(len(scenarios))])
+        ax.set_xticklabels(scenarios, rotation=20, fontsize="small")
+        ax.set_ylabel(label)
+        ax.grid(True, axis="y", alpha=0.3)
+    axes[0].legend(fontsize="small", ncol=len(ctrls))
+    fig.suptitle("summary: every controller on every scenario")
+    fig.tight_layout()
+    p = folder / "summary.png"
+    fig.savefig(p, dpi=110)
+    out["figure:summary"] = p
+    return out
