@@ -24,19 +24,14 @@ import math
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Status
 
-from fmu_qpid.slave import (
-    BOOLEAN_OUTPUT_VR,
-    N_INPUTS,
-    REAL_OUTPUT_VR,
-    ControllerAdapter,
-)
+from fmu_qpid.baseline_slave import open_adapter
+from fmu_qpid.slave import N_INPUTS
 
 _CAUSALITY = {"input": Fmi2Causality.input, "output": Fmi2Causality.output,
               "parameter": Fmi2Causality.parameter,
               "calculatedParameter": Fmi2Causality.calculatedParameter}
 _VARIABILITY = {"continuous": Fmi2Variability.continuous, "discrete": Fmi2Variability.discrete,
                 "fixed": Fmi2Variability.fixed, "constant": Fmi2Variability.constant}
-_ALL_REAL_OUTPUTS = list(REAL_OUTPUT_VR)
 _STATUS = {"warning": Fmi2Status.warning, "error": Fmi2Status.error}
 
 
@@ -48,7 +43,9 @@ class QPID(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.adapter = ControllerAdapter.from_resources(self.resources)
+        # design.json (an implicit design) or baseline.json (a classical baseline)
+        self.adapter = open_adapter(self.resources)
+        self._all_real_outputs = list(self.adapter.real_output_vr)
         for v in self.adapter.variables:
             kind = Real if v.type == "Real" else Boolean
             var = kind(v.name, causality=_CAUSALITY[v.causality],
@@ -124,8 +121,8 @@ class QPID(Fmi2Slave):
         self._check_vrs("setString", vrs, "String")
 
     def get_real(self, vrs):
-        lo, hi = REAL_OUTPUT_VR.start, REAL_OUTPUT_VR.stop
-        if vrs == _ALL_REAL_OUTPUTS:      # (what a master reads every step)
+        lo, hi = self.adapter.real_output_vr.start, self.adapter.real_output_vr.stop
+        if vrs == self._all_real_outputs:      # (what a master reads every step)
             ok, values = self._guard("getReal", self.adapter.real_outputs)
         elif vrs and min(vrs) >= lo and max(vrs) < hi:
             ok, out = self._guard("getReal", self.adapter.real_outputs)
@@ -139,7 +136,7 @@ class QPID(Fmi2Slave):
         return [v if math.isfinite(v) else 0.0 for v in values]
 
     def get_boolean(self, vrs):
-        lo, hi = BOOLEAN_OUTPUT_VR.start, BOOLEAN_OUTPUT_VR.stop
+        lo, hi = self.adapter.boolean_output_vr.start, self.adapter.boolean_output_vr.stop
         if vrs and min(vrs) >= lo and max(vrs) < hi:
             ok, flags = self._guard("getBoolean", self.adapter.boolean_outputs)
             values = [bool(flags[vr - lo]) for vr in vrs] if ok else None

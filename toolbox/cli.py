@@ -715,7 +715,8 @@ def compare_cmd(out_dir, controllers_arg, scenarios_arg, design_arg) -> None:
 
 @main.command("build-fmu")
 @click.option("--design", "design_arg", required=True,
-              help="Built-in design name (paper-pid, paper-sat) or design JSON.")
+              help="Built-in design (paper-pid, paper-sat), baseline (lqr, hinf, cascade-pid, "
+                   "hlqr) or a design/baseline JSON.")
 @click.option("--out", "out_path", default="QPID.fmu", show_default=True,
               type=click.Path(dir_okay=False), callback=_out_file(".fmu"))
 @click.option("--allow-uncertified", is_flag=True,
@@ -723,9 +724,20 @@ def compare_cmd(out_dir, controllers_arg, scenarios_arg, design_arg) -> None:
                    "output then says false).")
 def build_fmu(design_arg, out_path, allow_uncertified) -> None:
     """Build the controller as an FMI 2.0 co-simulation FMU (PythonFMU)."""
+    from fmu_qpid.baselines import artifact_schema, load_baseline
     from toolbox.fmi.controller_fmu import build_controller_fmu
 
-    d = load_design(design_arg)
+    if artifact_schema(design_arg) == "qpid.baseline/1" and load_baseline(design_arg).kind != "implicit":
+        b = load_baseline(design_arg)
+        path = build_controller_fmu(b, out_path)
+        click.echo(f"wrote {path} (baseline {b.name!r}, {b.kind}, safe sample time "
+                   f"{b.safe_dt:.4g} s; no certificate outputs); passes fmpy's validation")
+        return
+    if artifact_schema(design_arg) == "qpid.baseline/1":
+        from fmu_qpid.baselines import implicit_design
+        d = implicit_design(load_baseline(design_arg))
+    else:
+        d = load_design(design_arg)
     path = build_controller_fmu(d, out_path, allow_uncertified=allow_uncertified)
     from fmu_qpid.certificate import certificate_problem
     label = "" if certificate_problem(d) is None else "; UNCERTIFIED (--allow-uncertified)"
@@ -751,7 +763,8 @@ def build_plant(out_path, model) -> None:
 
 @main.command()
 @click.option("--controller", "controller_arg", required=True,
-              help="Controller FMU (.fmu), built-in design name or design JSON (in-process).")
+              help="Controller FMU (.fmu), built-in design or baseline name, or a design/baseline "
+                   "JSON (in-process).")
 @click.option("--plant", "plant_path", required=True, type=click.Path(dir_okay=False),
               help="Plant FMU (FMI 2.0 co-simulation).")
 @click.option("--map", "map_path", type=click.Path(dir_okay=False),
@@ -788,7 +801,7 @@ def cosim(controller_arg, plant_path, map_path, t_end, dt, coupling, out_path,
     click.echo("peaks: " + ", ".join(f"|{k}| = {v:.3f} (bound {SECTION7_BOUNDS[k]:.3f})"
                                      for k, v in peaks.items())
                + (f"; flags: {', '.join(flags)}" if flags else "; no flags raised")
-               + ("" if res.meta.get("certified", True) else
+               + ("" if res.meta.get("certified") is not False else
                   "; the controller flew UNCERTIFIED (its design's certificate does not hold)"))
 
 

@@ -47,9 +47,10 @@ UNITS = {
 }
 
 
-def _complete_model_description(xml_text: bytes, design: Design, certified: bool) -> bytes:
+def _complete_model_description(xml_text: bytes, design: Design | None, certified: bool,
+                                variable_list=None, safe_dt: float | None = None) -> bytes:
     root = ET.fromstring(xml_text)
-    spec = {v.name: v for v in variables()}
+    spec = {v.name: v for v in (variable_list or variables())}
     model_vars = root.find("ModelVariables")
     names = []
     for sv in model_vars.findall("ScalarVariable"):
@@ -81,7 +82,7 @@ def _complete_model_description(xml_text: bytes, design: Design, certified: bool
     children = list(root)
     root.insert(children.index(root.find("CoSimulation")) + 1, units)
 
-    safe = design.safe_dt
+    safe = design.safe_dt if design is not None else safe_dt
     step = 1e-3 if safe is None or safe >= 1e-3 else safe
     for old in root.findall("DefaultExperiment"):
         root.remove(old)
@@ -136,6 +137,13 @@ def build_controller_fmu(design: Design | str | Path, out: str | Path, *,
     from fmpy.validation import validate_fmu
 
     out = output_path(out, "--out", suffix=".fmu")
+    from fmu_qpid.baselines import Baseline, artifact_schema, implicit_design, load_baseline
+    if isinstance(design, Baseline) or (not isinstance(design, Design)
+                                         and artifact_schema(design) == "qpid.baseline/1"):
+        b = load_baseline(design)
+        if b.kind != "implicit":
+            return _build_baseline_fmu(b, out)
+        design = implicit_design(b)
     d = load_design(design)
     certified = ImplicitPID(d, allow_uncertified=allow_uncertified).certified
     d = flyable(d, recompute=not certified)
@@ -165,5 +173,45 @@ def build_controller_fmu(design: Design | str | Path, out: str | Path, *,
         if problems:
             raise RuntimeError(f"the controller FMU for {d.name!r} fails fmpy's validation "
                                "(nothing written):\n  " + "\n  ".join(problems))
+        shutil.move(str(staged), out)
+    return out
+
+
+def _build_baseline_fmu(b, out: Path) -> Path:
+    """The FMU of an LTI or cascade baseline: ``resources/baseline.json`` instead of
+    ``design.json``; the interface of :mod:`fmu_qpid.baseline_slave` (no certificate
+    outputs)."""
+    from pythonfmu.builder import FmuBuilder
+    from fmpy.validation import validate_fmu
+
+    from fmu_qpid.baseline_slave import BASELINE_VARIABLES, BaselineAdapter
+
+    adapter = BaselineAdapter(b)        # (refuses an artifact that does not load)
+    runtime = Path(fmu_qpid.__file__).parent
+    with tempfile.TemporaryDirectory(prefix="qpid_fmu_") as tmp:
+        tmp = Path(tmp)
+        script = tmp / f"{MODEL_IDENTIFIER}.py"
+        shutil.copy2(runtime / "pythonfmu_slave.py", script)
+        (tmp / "baseline.json").write_text(b.to_json())
+        pkg = tmp / "fmu_qpid"
+        shutil.copytree(runtime, pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        built = FmuBuilder.build_FMU(
+            script, dest=tmp / "build" / f"{MODEL_IDENTIFIER}.fmu",
+            project_files=[tmp / "baseline.json", pkg],
+            canGetAndSetFMUstate=True, canSerializeFMUstate=True,
+            canHandleVariableCommunicationStepSize=True,
+            canBeInstantiatedOnlyOncePerProcess=False, needsExecutionTool=False)
+        staged = tmp / "staged.fmu"
+        with zipfile.ZipFile(built) as src, zipfile.ZipFile(staged, "w", zipfile.ZIP_DEFLATED) as dst:
+            for item in src.infolist():
+                data = src.read(item.filename)
+                if item.filename == "modelDescription.xml":
+                    data = _complete_model_description(data, None, False, BASELINE_VARIABLES,
+                                                       adapter.safe_dt)
+                dst.writestr(item, data)
+        problems = validate_fmu(str(staged))
+        if problems:
+            raise RuntimeError(f"the controller FMU for baseline {b.name!r} fails fmpy's "
+                               "validation (nothing written):\n  " + "\n  ".join(problems))
         shutil.move(str(staged), out)
     return out

@@ -445,9 +445,13 @@ class AdapterComponent(Component):
 
     def __init__(self, design: Design | str | Path, instance_name: str = "controller", *,
                  allow_uncertified: bool = False) -> None:
-        a = ControllerAdapter(design, allow_uncertified=allow_uncertified)
-        fresh = flyable(a.design, recompute=not a.certified)   # (scipy is at hand here)
-        self.adapter = a if fresh is a.design else ControllerAdapter(fresh, allow_uncertified)
+        from fmu_qpid.baseline_slave import open_adapter
+
+        a = open_adapter(design, allow_uncertified=allow_uncertified)
+        if a.design is not None:       # an implicit design: its sample-time table, checked
+            fresh = flyable(a.design, recompute=not a.certified)   # (scipy is at hand here)
+            a = a if fresh is a.design else ControllerAdapter(fresh, allow_uncertified)
+        self.adapter = a
         self.instance_name = instance_name
         self.variables = {v.name: Var(v.name, v.causality, v.type, v.unit)
                           for v in self.adapter.variables}
@@ -513,13 +517,15 @@ def open_controller(spec: str | Path | Design, allow_uncertified: bool = False) 
     s = str(spec)
     if s.endswith(".fmu"):
         return FMUComponent(s, "controller")
-    if s in BUILTIN or s.endswith(".json"):
+    from fmu_qpid.baselines import BASELINE_NAMES, builtin_names
+
+    if s in BUILTIN or s in BASELINE_NAMES or s.endswith(".json"):
         try:
             return AdapterComponent(s, allow_uncertified=allow_uncertified)
         except ValueError as exc:
             raise CosimSetupError(f"--controller {s!r}: {exc}") from None
-    raise CosimSetupError(f"--controller {s!r}: expected a .fmu, a design .json or a built-in "
-                          f"design ({', '.join(BUILTIN)})")
+    raise CosimSetupError(f"--controller {s!r}: expected a .fmu, a design or baseline .json or "
+                          f"a built-in controller ({', '.join(builtin_names())})")
 
 
 # -- checking the wiring ------------------------------------------------------------
