@@ -45,3 +45,22 @@ def test_cosim_external_plant(tmp_path, capsys):
     assert out["constraints_hold"] and not out["rotor_clipped"]
     assert out["V_end"] < 0.3 * out["V_start"]
     assert (tmp_path / "result.csv").is_file() and "V:" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_compare_controllers_notebook_runs_and_the_knob_changes_the_table():
+    """Issue 11: the course notebook executes top to bottom (nbclient, ipykernel) and the
+    LQR weight it turns changes the table (faster position, more thrust)."""
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    pytest.importorskip("ipykernel")
+    nb = nbformat.read(EXAMPLES / "compare_controllers.ipynb", as_version=4)
+    client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
+                                     resources={"metadata": {"path": str(EXAMPLES)}})
+    client.execute()
+    outputs = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
+                      for o in c.get("outputs", []))
+    assert "peak thrust" in outputs and "->" in outputs
+    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
+              if o.get("output_type") == "error"]
+    assert not errors

@@ -67,13 +67,16 @@ from .simulate import Actuator, Perturbation, Result, simulate_continuous, simul
 SAMPLED_IMPLICIT_LAW = "explicit"
 
 #: The horizon of every scenario (s): long enough for the slowest baseline to settle.
-T_END = 25.0
+T_END = 20.0
 #: Seed of the noise scenario and of the initial-set draw.
 SEED = 0
 #: Runs of the initial-set scenario (states drawn from the design's certified set).
 INITIAL_SET_RUNS = 4
-#: Recorded sample spacing of continuous-time runs (s).
-OUTPUT_DT = 1e-3
+#: Recorded sample spacing of continuous-time runs (s); sampled runs record every sample.
+OUTPUT_DT = 5e-3
+#: The signals a trace CSV keeps: what every metric is computed from.
+TRACE_SIGNALS = ("x", "y", "z", "psi", "phi", "theta", "psi_dot", "u1", "ubar_tau_phi",
+                 "ubar_tau_theta", "ubar_a_z", "ubar_tau_psi", "rotor_saturated")
 
 
 @dataclass(frozen=True)
@@ -271,7 +274,7 @@ def run_one(ctrl, sc: Scenario, sigma0, d) -> Result:
         return simulate_continuous(ctrl, sigma0, sc.t_end, d=d, perturbation=pert,
                                    actuator=Actuator() if sc.delay else None, model=sc.model,
                                    output_dt=OUTPUT_DT, plant_params=pp,
-                                   rotor_limits=sc.rotor_limits, max_rhs=2_000_000)
+                                   rotor_limits=sc.rotor_limits, max_rhs=1_000_000)
 
 
 def bounds(spec: DesignSpec) -> dict[str, Any]:
@@ -437,7 +440,8 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
                         ms.append(run_metrics(res, lim, umax))
                         if out is not None:
                             suffix = f"__run{k}" if len(ics) > 1 else ""
-                            res.to_csv(out / "traces" / f"{sname}__{_safe(e.label)}{suffix}.csv")
+                            write_trace(res, out / "traces" /
+                                        f"{sname}__{_safe(e.label)}{suffix}.csv")
                 except (RuntimeError, ValueError, ArithmeticError) as exc:
                     row["status"] = f"diverged: {exc}"
                 else:
@@ -474,6 +478,14 @@ def _safe_dt(ctrl) -> float:
 
 def _safe(label: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_+." else "_" for ch in label)
+
+
+def write_trace(res: Result, path: Path) -> Path:
+    """The run's :data:`TRACE_SIGNALS` (and V where there is one) as CSV with a ``time``
+    column, and its meta beside it (``.meta.json``), as :meth:`Result.to_csv` writes."""
+    keep = [n for n in TRACE_SIGNALS + ("V",) if n in res.signals]
+    Result(res.t, {n: res.signals[n] for n in keep}, res.meta).to_csv(path)
+    return path
 
 
 def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
