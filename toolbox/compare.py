@@ -527,7 +527,7 @@ MD_COLUMNS = (("controller", "controller"), ("scenario", "scenario"),
 
 
 def markdown_table(rows: list[dict[str, Any]]) -> str:
-    head = "| " + " | ".join(h for _, h in MD_COLUMNS) + " |"
+    head = "| " + " | ".join(h.replace("|", "\\|") for _, h in MD_COLUMNS) + " |"
     sep = "|" + "---|" * len(MD_COLUMNS)
     lines = [head, sep]
     for r in rows:
