@@ -261,3 +261,40 @@ def test_a_baseline_fmu_validates_and_flies_cosim_against_the_plant_fmu(tmp_path
     ref = simulate_sampled(load_controller("lqr"), SECTION7_SIGMA0, 2.0, 1e-3, substeps=4)
     assert np.abs(res.states() - ref.states()).max() < 1e-6
     assert "V" not in res.signals
+
+
+def test_baseline_adapter_state_holds_the_controllers_internal_state():
+    """The FMU state of a baseline (here the 16-state H-infinity) holds its internal state
+    and the last zeta: a rollback replays the same command; parameters do not exist."""
+    from fmu_qpid.baseline_slave import BASELINE_VARIABLES, BaselineAdapter, open_adapter
+
+    a = open_adapter("hinf")
+    assert isinstance(a, BaselineAdapter)
+    assert not {v.name for v in BASELINE_VARIABLES} & {"V", "V_used", "outside_certificate",
+                                                        "certified"}
+    a.setup(0.0)
+    a.enter_initialization()
+    a.exit_initialization()
+    for n, v in zip(("x", "y", "z", "psi"), (0.23, -0.22, 0.4, 0.15)):
+        a.set(n, v)
+    for k in range(5):
+        assert a.do_step(k * 1e-3, 1e-3)
+    saved = json.loads(json.dumps(a.get_state()))
+    assert len(saved["controller"]["x"]) == 16 and len(saved["controller"]["memory"]) == 12
+    u = a.real_outputs()[:4]
+    a.do_step(5e-3, 1e-3)
+    a.set_state(saved)
+    assert a.real_outputs()[:4] == u
+    assert not a.do_step(5e-3, 0.05)               # beyond its safe sample time: refused
+    assert "safe sample time" in a.drain_messages()[-1][1]
+    with pytest.raises(KeyError, match="no variable 'integral'"):
+        a.set("integral", True)
+    assert isinstance(open_adapter("hlqr").controller, ImplicitPID)
+
+
+@pytest.mark.fmu
+def test_qpid_cosim_flies_a_baseline_in_process(qpid, plant_fmu, tmp_path):
+    code, out = qpid("cosim", "--controller", "cascade-pid", "--plant", plant_fmu,
+                     "--t-end", "0.5", "--dt", "0.001", "--out", tmp_path / "r.csv")
+    assert code == 0, out
+    assert "UNCERTIFIED" not in out and "peaks:" in out
