@@ -98,9 +98,21 @@ class Controller(Protocol):
     def physical(self, ubar: Sequence[float], phi: float, theta: float) -> tuple: ...
 
 
+#: What :func:`is_controller` looks for.
+PROTOCOL_MEMBERS = ("kind", "params", "certified", "internal_names", "signal_names", "name",
+                    "safe_dt", "reset", "step", "state", "internal_initial", "internal_vector",
+                    "continuous", "physical")
+
+
 def is_controller(obj: Any) -> bool:
-    """Whether ``obj`` implements the protocol (duck-typed, as runtime_checkable does)."""
-    return isinstance(obj, Controller)
+    """Whether ``obj`` implements the protocol: every member of :data:`PROTOCOL_MEMBERS`
+    exists, found without evaluating properties (``safe_dt`` of a design without a
+    sample-time table raises; that is not the question here)."""
+    import inspect
+
+    missing = object()
+    return not isinstance(obj, type) and all(
+        inspect.getattr_static(obj, m, missing) is not missing for m in PROTOCOL_MEMBERS)
 
 
 def measured_sigma(sigma: Any, where: str) -> list[float]:

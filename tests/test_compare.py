@@ -104,7 +104,7 @@ def test_a_controller_that_cannot_be_built_or_diverges_gets_its_row(tmp_path, qp
     class Exploding:
         """A protocol controller whose law blows up after 0.1 s."""
         kind, certified, internal_names, signal_names = "baseline", None, (), ()
-        name, safe_dt = "exploding", 1.0
+        name, safe_dt, state = "exploding", 1.0, None
 
         def __init__(self):
             self.inner = load_controller("lqr")
