@@ -622,6 +622,7 @@ def write_figures(c: Comparison, folder: Path, scenarios) -> dict[str, Path]:
         ax.set_xticklabels(scenarios, rotation=20, fontsize="small")
         ax.set_ylabel(label)
         ax.grid(True, axis="y", alpha=0.3)
+    axes[1].set_yscale("log")        # (one diverging row would flatten the others)
     axes[0].legend(fontsize="small", ncol=len(ctrls))
     fig.suptitle("summary: every controller on every scenario")
     fig.tight_layout()
