@@ -678,9 +678,76 @@ def _print_campaign(rep) -> None:
                f"clipped: {rep['rotor_saturated']['runs']} runs; diverged: {rep['diverged']}")
 
 
+@main.command("compare")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
+              callback=_out_dir, help="Folder for comparison.csv/.md, traces/ and figures/.")
+@click.option("--controllers", "controllers_arg", default=None,
+              help="Comma-separated controllers: implicit (the --design), built-in designs, "
+                   "baselines (lqr, hinf, cascade-pid, hlqr) or JSON files "
+                   "(default: implicit,lqr,hinf,cascade-pid,hlqr).")
+@click.option("--scenarios", "scenarios_arg", default=None,
+              help="Comma-separated scenarios (default: all; see toolbox/compare.py).")
+@click.option("--design", "design_arg", default="paper-pid", show_default=True,
+              help="The implicit design (built-in name or design JSON).")
+def compare_cmd(out_dir, controllers_arg, scenarios_arg, design_arg) -> None:
+    """Every controller on every scenario of the nonlinear plant: comparison.csv/.md, figures.
+
+    Exit status: 0 every row ran, 1 a controller could not be built or diverged (its
+    row says why; the rest is written), 2 bad input.
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from toolbox.compare import DEFAULT_CONTROLLERS, DEFAULT_SCENARIOS, compare
+
+    def split(arg, default, what):
+        if arg is None:
+            return list(default)
+        items = [x.strip() for x in arg.split(",")]
+        if not all(items):
+            raise val.InputError(f"--{what} {arg!r}: expected comma-separated names")
+        return items
+
+    controllers = split(controllers_arg, DEFAULT_CONTROLLERS, "controllers")
+    scenarios = split(scenarios_arg, DEFAULT_SCENARIOS, "scenarios")
+    load_design(design_arg)
+    command = " ".join(["qpid compare", f"--out {out_dir}"]
+                       + ([f"--controllers {controllers_arg}"] if controllers_arg else [])
+                       + ([f"--scenarios {scenarios_arg}"] if scenarios_arg else [])
+                       + ([f"--design {design_arg}"] if design_arg != "paper-pid" else []))
+    columns = (TextColumn("[bold]compare"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("{task.description}"), TimeElapsedColumn())
+    with Progress(*columns, console=err, transient=False) as bar:
+        task = bar.add_task("", total=len(controllers) * len(scenarios))
+
+        def progress(done, total, label):
+            bar.update(task, completed=done, description=label)
+        res = compare(out_dir, controllers=controllers, scenarios=scenarios, design=design_arg,
+                      progress=progress, command=command)
+    t = Table(title=f"comparison ({len(res.rows)} rows)")
+    for col in ("controller", "scenario", "settling (s)", "max |phi|", "violations",
+                "IAE pos", "effort", "final error", "status"):
+        t.add_column(col)
+
+    def f(v, d=3):
+        return "-" if v is None else (f"{v:.{d}g}" if isinstance(v, float) else str(v))
+    for r in res.rows:
+        t.add_row(r["controller"], r["scenario"], f(r.get("settling_time_s")),
+                  f(r.get("max_abs_phi")), f(r.get("violations")), f(r.get("iae_position")),
+                  f(r.get("effort")), f(r.get("final_error")),
+                  "ok" if r["status"] == "ok" else f"[red]{escape(r['status'][:60])}[/red]")
+    Console().print(t)
+    click.echo(f"wrote {res.files['csv']}, {res.files['md']}, {out_dir}/traces/ and "
+               f"{out_dir}/figures/")
+    if res.failures:
+        _fail(f"{len(res.failures)} row(s) did not run: "
+              + "; ".join(f"{r['controller']}/{r['scenario']}: {r['status'][:100]}"
+                          for r in res.failures), EXIT_DOES_NOT_HOLD)
+
+
 @main.command("build-fmu")
 @click.option("--design", "design_arg", required=True,
-              help="Built-in design name (paper-pid, paper-sat) or design JSON.")
+              help="Built-in design (paper-pid, paper-sat), baseline (lqr, hinf, cascade-pid, "
+                   "hlqr) or a design/baseline JSON.")
 @click.option("--out", "out_path", default="QPID.fmu", show_default=True,
               type=click.Path(dir_okay=False), callback=_out_file(".fmu"))
 @click.option("--allow-uncertified", is_flag=True,
@@ -688,9 +755,20 @@ def _print_campaign(rep) -> None:
                    "output then says false).")
 def build_fmu(design_arg, out_path, allow_uncertified) -> None:
     """Build the controller as an FMI 2.0 co-simulation FMU (PythonFMU)."""
+    from fmu_qpid.baselines import artifact_schema, load_baseline
     from toolbox.fmi.controller_fmu import build_controller_fmu
 
-    d = load_design(design_arg)
+    if artifact_schema(design_arg) == "qpid.baseline/1" and load_baseline(design_arg).kind != "implicit":
+        b = load_baseline(design_arg)
+        path = build_controller_fmu(b, out_path)
+        click.echo(f"wrote {path} (baseline {b.name!r}, {b.kind}, safe sample time "
+                   f"{b.safe_dt:.4g} s; no certificate outputs); passes fmpy's validation")
+        return
+    if artifact_schema(design_arg) == "qpid.baseline/1":
+        from fmu_qpid.baselines import implicit_design
+        d = implicit_design(load_baseline(design_arg))
+    else:
+        d = load_design(design_arg)
     path = build_controller_fmu(d, out_path, allow_uncertified=allow_uncertified)
     from fmu_qpid.certificate import certificate_problem
     label = "" if certificate_problem(d) is None else "; UNCERTIFIED (--allow-uncertified)"
@@ -716,7 +794,8 @@ def build_plant(out_path, model) -> None:
 
 @main.command()
 @click.option("--controller", "controller_arg", required=True,
-              help="Controller FMU (.fmu), built-in design name or design JSON (in-process).")
+              help="Controller FMU (.fmu), built-in design or baseline name, or a design/baseline "
+                   "JSON (in-process).")
 @click.option("--plant", "plant_path", required=True, type=click.Path(dir_okay=False),
               help="Plant FMU (FMI 2.0 co-simulation).")
 @click.option("--map", "map_path", type=click.Path(dir_okay=False),
@@ -760,7 +839,7 @@ def cosim(controller_arg, plant_path, map_path, t_end, dt, coupling, out_path,
     click.echo("peaks: " + ", ".join(f"|{k}| = {v:.3f} (bound {SECTION7_BOUNDS[k]:.3f})"
                                      for k, v in peaks.items())
                + (f"; flags: {', '.join(flags)}" if flags else "; no flags raised")
-               + ("" if res.meta.get("certified", True) else
+               + ("" if res.meta.get("certified") is not False else
                   "; the controller flew UNCERTIFIED (its design's certificate does not hold)"))
 
 
