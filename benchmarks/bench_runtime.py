@@ -57,6 +57,22 @@ def main() -> None:
     t_step = per_call(step)
     rows.append(("implicit PID step (paper-sat, 1 ms samples)", t_step))
 
+    # the semi-implicit law of the same design at the same 1 ms samples, interleaved
+    # with the explicit step so that the ratio comes from one stretch of machine time
+    semi = ImplicitPID(design, discretization="semi_implicit", sample_time=1e-3)
+    state_s = {"t": 0.0}
+
+    def semi_step():
+        state_s["t"] += 1e-3
+        semi.step(state_s["t"], sigma)
+
+    semi.step(0.0, sigma)
+    pairs = [(per_call(step, n=5000, repeat=1), per_call(semi_step, n=5000, repeat=1))
+             for _ in range(7)]
+    t_semi = statistics.median(b for _, b in pairs)
+    semi_ratio = statistics.median(b / a for a, b in pairs)
+    rows.append(("semi-implicit step (paper-sat, h = 1 ms)", t_semi))
+
     # along a real closed-loop trajectory (1 ms samples): the warm start is the
     # extrapolation of the last two V, as in the FMU
     from toolbox.simulate import simulate_sampled
@@ -101,6 +117,7 @@ def main() -> None:
     for label, t in rows:
         print(f"| {label} | {t * 1e6:.2f} µs |")
     print(f"| ratio implicit step / LQR step | {t_step / t_lqr:.1f} |")
+    print(f"| ratio semi-implicit step / explicit step (interleaved pairs) | {semi_ratio:.2f} |")
     # (the number of right-hand sides moves by ~10 % with round-off: a relative
     # change of 1e-15 in ubar changes LSODA's steps; the trajectory stays within
     # the integration tolerance)
