@@ -22,14 +22,16 @@ STATE_NAMES: tuple[str, ...] = (
     "x", "y", "vx", "vy", "phi", "theta", "z", "psi",
     "phi_dot", "theta_dot", "vz", "psi_dot",
 )
+#: Units of the states, sigma order, in Modelica/FMI unit syntax (``.`` multiplies,
+#: ``s2`` is s^2), the syntax of every unit string of the project.
 STATE_UNITS: tuple[str, ...] = (
     "m", "m", "m/s", "m/s", "rad", "rad", "m", "rad",
     "rad/s", "rad/s", "m/s", "rad/s",
 )
 #: Names of the four virtual inputs ubar of Eq. (21), with the inertia-scaled B
-#: of NOTES.md: torques in N*m and the vertical acceleration in m/s^2.
+#: of NOTES.md: torques in N m and the vertical acceleration in m/s^2.
 INPUT_NAMES: tuple[str, ...] = ("tau_phi", "tau_theta", "a_z", "tau_psi")
-INPUT_UNITS: tuple[str, ...] = ("N*m", "N*m", "m/s^2", "N*m")
+INPUT_UNITS: tuple[str, ...] = ("N.m", "N.m", "m/s2", "N.m")
 
 #: Section 7's bounds, required by Lemma 1's convex embedding.
 SECTION7_BOUNDS: Mapping[str, float] = {"phi": math.pi / 6, "theta": math.pi / 6, "psi_dot": 0.9}

@@ -30,12 +30,11 @@ from typing import Any
 from . import validate as val
 from .controller import DISCRETIZATIONS, Command, ControllerState, ImplicitPID
 from .design import Design, SampleTimeError, load_design
+from .params import STATE_NAMES, STATE_UNITS
 from .validate import InputError
 
 #: the 12 measured states in sigma order, with SI units (Section 2 of the paper).
-STATE_INPUTS = (("x", "m"), ("y", "m"), ("vx", "m/s"), ("vy", "m/s"),
-                ("phi", "rad"), ("theta", "rad"), ("z", "m"), ("psi", "rad"),
-                ("phi_dot", "rad/s"), ("theta_dot", "rad/s"), ("vz", "m/s"), ("psi_dot", "rad/s"))
+STATE_INPUTS = tuple(zip(STATE_NAMES, STATE_UNITS))
 SETPOINT_INPUTS = (("x_ref", "m"), ("y_ref", "m"), ("z_ref", "m"), ("psi_ref", "rad"))
 REAL_OUTPUTS = (("u1", "N", "total thrust"),
                 ("tau_phi", "N.m", "roll torque"),

@@ -13,7 +13,6 @@ available, and :func:`plot_comparison` overlays signals of several results.
 from __future__ import annotations
 
 import logging
-import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Mapping, Sequence
 
@@ -21,14 +20,16 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from fmu_qpid.params import INPUT_NAMES, INPUT_UNITS, SECTION7_BOUNDS, STATE_NAMES, STATE_UNITS
+
 if TYPE_CHECKING:  # pragma: no cover
     from toolbox.simulate import Result
 
 log = logging.getLogger(__name__)
 
 #: |phi|, |theta| <= pi/6 (rad) and |psi_dot| <= 0.9 (rad/s): the state constraints of Section 7.
-ANGLE_LIMIT = math.pi / 6
-PSI_DOT_LIMIT = 0.9
+ANGLE_LIMIT = SECTION7_BOUNDS["phi"]
+PSI_DOT_LIMIT = SECTION7_BOUNDS["psi_dot"]
 
 #: v = (x, y, phi, theta, z, psi): the vector whose norm Fig. 5 shows.
 LOG_NORM_SIGNALS = ("x", "y", "phi", "theta", "z", "psi")
@@ -58,15 +59,12 @@ FIGURES: dict[int, tuple[str, str, str]] = {
 
 #: Units of the Result signals (for the y labels of plot_comparison).
 UNITS: dict[str, str] = {
-    **{n: "m" for n in ("x", "y", "z")},
-    **{n: "m/s" for n in ("vx", "vy", "vz")},
-    **{n: "rad" for n in ("phi", "theta", "psi")},
-    **{n: "rad/s" for n in ("phi_dot", "theta_dot", "psi_dot")},
-    "V": "-", "V_used": "-", "u1": "N",
-    "tau_phi": "N m", "tau_theta": "N m", "tau_psi": "N m",
-    "ubar_tau_phi": "N m", "ubar_tau_theta": "N m", "ubar_tau_psi": "N m",
-    "ubar_a_z": "m/s^2", "rotor_saturated": "-", "outside_certificate": "-",
-    **{f"rotor_rpm_{i}": "rpm" for i in range(1, 5)},
+    **dict(zip(STATE_NAMES, STATE_UNITS)),
+    **{f"ubar_{n}": u for n, u in zip(INPUT_NAMES, INPUT_UNITS)},
+    "V": "1", "V_used": "1", "u1": "N",
+    "tau_phi": "N.m", "tau_theta": "N.m", "tau_psi": "N.m",
+    "rotor_saturated": "1", "outside_certificate": "1",
+    **{f"rotor_rpm_{i}": "rev/min" for i in range(1, 5)},
 }
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 from fmu_qpid.design import Design
+from fmu_qpid.params import SECTION7_BOUNDS
 
 from .analysis import metrics
 from .scenarios import SCENARIOS, Scenario
@@ -63,8 +64,7 @@ def evaluate_claims(m: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
         s = m["pid_d"]
         bound = 1.0 / s["gamma"]
         ok_t = s["settling_time"] is not None and s["settling_time"] <= bound
-        ok_c = (s["max_abs"]["phi"] <= math.pi / 6 and s["max_abs"]["theta"] <= math.pi / 6
-                and s["max_abs"]["psi_dot"] <= 0.9)
+        ok_c = all(s["max_abs"][n] <= eps for n, eps in SECTION7_BOUNDS.items())
         c["pid_d_settles_before_1_over_gamma"] = {
             "paper": f"settles before 1/gamma = {bound:.3g} s", "measured": s["settling_time"],
             "holds": bool(ok_t)}
