@@ -42,16 +42,27 @@ Two V nodes:
   Eq. (27), in t = ln(1/V), started from the middle of the bracket; the
   result carries a flag saying whether the root lies in the bracket.
 * :meth:`Lyapunov.newton`: ``iterations`` safeguarded Newton steps on ln f
-  as a plain SX graph (the polynomial in x = e^t by Horner, one ``exp`` per
-  step). Each step either takes the Newton step, if it lands strictly inside
-  the current bracket and is at most half the step before last, or bisects
-  the bracket (the rule of rtsafe, Press et al., Numerical Recipes, Sec. 9.4);
-  once a Newton step is below 1e-12 (1 + |t|) the iterate is frozen, so later
-  steps cannot move it on round-off. The cost is fixed; the accuracy is
-  measured (``tests/test_verify.py``): 8 steps reach 1e-14 relative on
-  every state and P tried (|zeta| over 14 decades, entries spread over 12,
-  P of condition up to 1e5, mu_min down to 1.4e-4), so
-  :data:`NEWTON_ITERATIONS` leaves a margin of 32 steps.
+  as a plain SX graph (the polynomial in x = e^t by Horner, one ``exp`` and
+  one ``log`` per step), from the Newton step at t = 0 (where f and its
+  slope are the sums of the c_k, no exp). Each step either takes the Newton
+  step, if it lands strictly inside the current bracket and is at most half
+  the step before last, or bisects the bracket (the rule of rtsafe, Press et
+  al., Numerical Recipes, Sec. 9.4); once a Newton step is below
+  1e-12 (1 + |t|) the iterate is frozen, so later steps cannot move it on
+  round-off. Optionally (:meth:`Lyapunov.newton_solve`, ``polish``) a few
+  Newton steps on the polynomial f(x) - 1 itself follow, in x and kept in
+  the bracket: quadratic near the root with no exp or log, the cheap end
+  of the generated C (:mod:`toolbox.codegen`). The cost is fixed; the
+  accuracy is measured (``tests/test_verify.py``, ``tests/test_compiled.py``):
+  5 steps reach 1e-15 relative on every state and P tried (|zeta| over 14
+  decades, entries spread over 12, P of condition up to 1e5, mu_min down to
+  1.4e-4), so :data:`NEWTON_ITERATIONS` leaves a wide margin; 3 steps and 3
+  polynomial steps do the same.
+
+The normalisation takes one log per distinct weight, and the dilations of
+the step are taken in the normalised coordinates,
+D_r(1/W) zeta = D_r(2^-k / W) y0, as products of powers of O(1) numbers
+(integer weights), so no power of a tiny or huge V appears.
 
 The controller step
 -------------------
@@ -113,7 +124,8 @@ _LN2 = math.log(2.0)
 STEP_INPUTS = ("sigma", "setpoint", "zeta_I", "zeta_I_dot", "h",
                "integral", "saturation", "V_a", "V_b", "V_floor")
 STEP_OUTPUTS = ("ubar", "u1", "tau", "rotor_rpm", "V", "V_used",
-                "zeta_I_next", "zeta_I_dot_next", "outside_certificate", "saturated")
+                "zeta_I_next", "zeta_I_dot_next", "outside_certificate", "saturated",
+                "V_error")
 
 
 # -- Eq. (23), (24), (28) as casadi expressions ------------------------------------
@@ -198,6 +210,27 @@ def paper_rhs(sigma, u, d, params: QuadrotorParams):
 
 # -- V ----------------------------------------------------------------------------
 @dataclass(frozen=True)
+class NewtonSolve:
+    """What :meth:`Lyapunov.newton_solve` returns, casadi expressions of zeta.
+
+    ``V`` and ``slope`` as :meth:`Lyapunov.newton`; ``zero`` 1 where zeta = 0;
+    ``y0`` = D_r(2^k) zeta, the normalised state, and ``inv_scale`` = 2^-k, so that
+    D_r(1/W) zeta = D_r(2^-k / W) y0 for any W > 0 (no power of a large or small
+    number appears); ``c`` the coefficients c_k of y0 (:meth:`Lyapunov.coefficients`);
+    ``error`` the next Newton step at the last iterate, i.e. the relative error of
+    V to first order.
+    """
+
+    V: object
+    slope: object
+    zero: object
+    y0: object
+    inv_scale: object
+    c: list
+    error: object
+
+
+@dataclass(frozen=True)
 class Lyapunov:
     """Eq. (27) for one P and weights r, with the constants its graphs need.
 
@@ -242,6 +275,8 @@ class Lyapunov:
         object.__setattr__(self, "_blocks", [np.where(sums == e, P, 0.0) for e in exps])
         integer = bool(np.all(exps == np.round(exps)))
         object.__setattr__(self, "_integer", integer)
+        object.__setattr__(self, "_integer_weights",
+                           bool(np.all(r == np.round(r)) and r.max() <= 16))
 
     # -- the pieces ------------------------------------------------------------
     @property
@@ -265,20 +300,44 @@ class Lyapunov:
         """(k, y0, zero): y0 = D_r(2^k) zeta with max_j |y0_j|^(1/r_j) in [1, 2), integer k.
 
         ``zero`` is 1 where zeta = 0 (then y0 is a harmless placeholder).
+        The maximum is taken per weight first (one log per distinct weight),
+        and for integer weights 2^(r k) is a product of 2^k (exact: powers of
+        two, |r k| <= 1000).
         """
+        k, _, scales, zero = self._binary_scale(zeta)
+        safe = ca.if_else(zero, ca.DM.ones(self.n), zeta)
+        y0 = ca.vertcat(*[safe[j] * scales[float(self.weights[j])] for j in range(self.n)])
+        return k, y0, zero
+
+    def _binary_scale(self, zeta):
+        """(k, 2^k, {r: 2^(r k)} for each distinct weight r, zero) of :meth:`normalise`."""
         absz = ca.fabs(zeta)
         zero = ca.mmax(absz) == 0
-        safe = ca.if_else(zero, ca.DM.ones(self.n), zeta)
-        logs = [ca.log(ca.fmax(ca.fabs(safe[j]), 1e-300)) / (self.weights[j] * _LN2)
-                for j in range(self.n)]
-        m = logs[0]
-        for v in logs[1:]:
-            m = ca.fmax(m, v)
+        m = None
+        for w in np.unique(self.weights):
+            idx = [j for j in range(self.n) if self.weights[j] == w]
+            a = absz[idx[0]]
+            for j in idx[1:]:
+                a = ca.fmax(a, absz[j])
+            lw = ca.log(ca.fmax(a, 1e-300)) / (float(w) * _LN2)
+            m = lw if m is None else ca.fmax(m, lw)
         kmax = math.floor(_MAX_BINARY_EXPONENT / float(self.weights.max()))
-        k = ca.fmin(ca.fmax(-ca.floor(m), -kmax), kmax)
-        y0 = ca.vertcat(*[safe[j] * ca.power(2.0, float(self.weights[j]) * k)
-                          for j in range(self.n)])
-        return k, y0, zero
+        k = ca.if_else(zero, 0.0, ca.fmin(ca.fmax(-ca.floor(m), -kmax), kmax))
+        p = ca.power(2.0, k)
+        return k, p, self.powers(p, k), zero
+
+    def powers(self, base, log2_base=None) -> dict:
+        """{r: base^r} for each distinct weight r: products for integer weights (exact
+        for a power of two), else ``pow`` (of 2 when ``log2_base`` is given)."""
+        ws = np.unique(self.weights)
+        if self._integer_weights:
+            out, p = {}, {1: base}
+            for e in range(2, int(ws.max()) + 1):
+                p[e] = p[e - 1] * base
+            return {float(w): p[int(w)] for w in ws}
+        if log2_base is not None:
+            return {float(w): ca.power(2.0, float(w) * log2_base) for w in ws}
+        return {float(w): ca.power(base, float(w)) for w in ws}
 
     def coefficients(self, y0) -> list:
         """[c_k for each exponent]: c_k = sum_{r_i + r_j = k} P_ij y0_i y0_j."""
@@ -303,11 +362,12 @@ class Lyapunov:
         df = sum((float(k) * tk for k, tk in zip(e[1:], terms[1:])), float(e[0]) * terms[0])
         return ca.log(f), df / f
 
-    def bracket(self, c: list, y0):
+    def bracket(self, c: list, y0, g0=None):
         """(lo, hi) around the root t of ln f = 0 (module docstring: the intersection
         of the slope bracket from g0 = ln f(0) = ln sum_k c_k and the eigenvalue
-        bracket from |y0|^2), for a normalised y0."""
-        g0 = ca.log(sum(c[1:], c[0]))
+        bracket from |y0|^2), for a normalised y0 (``g0`` if the caller has it)."""
+        if g0 is None:
+            g0 = ca.log(sum(c[1:], c[0]))
         a, b = -g0 / self.mu_min, -g0 / self.mu_max
         lo, hi = ca.fmin(a, b), ca.fmax(a, b)
         rmin, rmax = float(self.weights.min()), float(self.weights.max())
@@ -326,10 +386,42 @@ class Lyapunov:
         ``slope`` = y^T (PH + HP) y at y = D_r(1/V) zeta (the denominator of K_I in
         Theorem 2, since y^T P y = 1 there); both are 0 at zeta = 0.
         """
-        k, y0, zero = self.normalise(zeta)
+        s = self.newton_solve(zeta, iterations)
+        return s.V, s.slope
+
+    def polynomial(self, c: list, x):
+        """(f, x df/dx) at x = e^t for integer exponents: f = sum_k c_k x^k by Horner."""
+        e = self.exponents
+        k0 = int(e[0])
+        full = {int(k): ck for k, ck in zip(e, c)}
+        q = dq = 0
+        for k in range(int(e[-1]), k0 - 1, -1):
+            ck = full.get(k, 0)
+            q = q * x + ck
+            dq = dq * x + k * ck
+        xk = x ** k0 if k0 > 1 else x
+        return xk * q, xk * dq
+
+    def newton_solve(self, zeta, iterations: int = NEWTON_ITERATIONS,
+                     polish: int = 0) -> NewtonSolve:
+        """:meth:`newton` with the pieces a caller can reuse (:class:`NewtonSolve`).
+
+        ``iterations`` safeguarded Newton steps on ln f in t, from the Newton
+        step at t = 0 (where f and its slope are sums of the c_k: no exp); then,
+        for integer exponents, ``polish`` Newton steps on the polynomial
+        f(x) - 1 in x = e^t (quadratic near the root and no exp or log), kept
+        in the bracket [e^lo, e^hi].
+        """
+        _, p, scales, zero = self._binary_scale(zeta)
+        safe = ca.if_else(zero, ca.DM.ones(self.n), zeta)
+        y0 = ca.vertcat(*[safe[j] * scales[float(self.weights[j])] for j in range(self.n)])
         c = self.coefficients(y0)
-        lo, hi = self.bracket(c, y0)
-        t = 0.5 * (lo + hi)
+        f0 = sum(c[1:], c[0])
+        g0 = ca.log(f0)
+        lo, hi = self.bracket(c, y0, g0)
+        df0 = sum((float(k) * ck for k, ck in zip(self.exponents[1:], c[1:])),
+                  float(self.exponents[0]) * c[0])
+        t = ca.fmin(ca.fmax(-g0 * f0 / df0, lo), hi)
         done = ca.SX(0) if isinstance(zeta, ca.SX) else ca.MX(0)
         step_old = step_older = ca.inf
         for _ in range(iterations):
@@ -345,9 +437,35 @@ class Lyapunov:
             step_older, step_old = step_old, t_next - t
             t = t_next
             done = ca.logic_or(done, small)
-        _, slope = self.log_f(c, t)
-        V = ca.power(2.0, -k) * ca.exp(-t)
-        return ca.if_else(zero, 0.0, V), ca.if_else(zero, 0.0, slope)
+        inv_scale = 1.0 / p     # 2^-k, exact: V(D_r(2^s) zeta) = 2^s V(zeta) to the last bit
+        if polish and self._integer:
+            x, x_lo, x_hi = ca.exp(t), ca.exp(lo), ca.exp(hi)
+            for _ in range(polish):
+                f, xdf = self.polynomial(c, x)
+                x_hi = ca.if_else(f > 1, ca.fmin(x_hi, x), x_hi)
+                x_lo = ca.if_else(f > 1, x_lo, ca.fmax(x_lo, x))
+                xn = x - x * (f - 1) / xdf
+                x = ca.if_else(ca.logic_and(xn >= x_lo, xn <= x_hi), xn, 0.5 * (x_lo + x_hi))
+            f, xdf = self.polynomial(c, x)
+            V, slope, error = inv_scale / x, xdf / f, ca.fabs((f - 1) / xdf)
+        else:
+            g, slope = self.log_f(c, t)
+            V, error = inv_scale * ca.exp(-t), ca.fabs(g / slope)
+        return NewtonSolve(V=ca.if_else(zero, 0.0, V), slope=ca.if_else(zero, 0.0, slope),
+                           zero=zero, y0=y0, inv_scale=inv_scale, c=c,
+                           error=ca.if_else(zero, 0.0, error))
+
+    def slope_at(self, c: list, mu):
+        """y^T (PH + HP) y at y = D_r(mu) y0, i.e. sum_k k c_k mu^k (c_k of y0)."""
+        e = self.exponents
+        if self._integer:
+            k0 = int(e[0])
+            full = {int(k): ck for k, ck in zip(e, c)}
+            dq = 0
+            for k in range(int(e[-1]), k0 - 1, -1):
+                dq = dq * mu + k * full.get(k, 0)
+            return dq * (mu ** k0 if k0 > 1 else mu)
+        return sum(float(k) * ck * ca.power(mu, float(k)) for k, ck in zip(e, c))
 
     def newton_function(self, iterations: int = NEWTON_ITERATIONS) -> ca.Function:
         """SX Function ``V_newton(zeta) -> (V, slope)`` (:meth:`newton`)."""
@@ -381,8 +499,8 @@ class Lyapunov:
 
 # -- the controller step ----------------------------------------------------------
 def step_function(design: Design, params: QuadrotorParams | None = None, *,
-                  iterations: int = NEWTON_ITERATIONS, ki_denominator: str = "saturated",
-                  name: str = "qpid_step") -> ca.Function:
+                  iterations: int = NEWTON_ITERATIONS, polish: int = 0,
+                  ki_denominator: str = "saturated", name: str = "qpid_step") -> ca.Function:
     """One controller sample (Eq. 30/31/53) as an SX Function, K, P, q and the airframe baked in.
 
     Parameters
@@ -391,8 +509,9 @@ def step_function(design: Design, params: QuadrotorParams | None = None, *,
         K (4, 12), P (12, 12), q, weights and B's scaling become constants.
     params : QuadrotorParams, optional
         Airframe for u1 and the rotor speeds (default: the design spec's).
-    iterations : int
-        Newton steps of the V node (:meth:`Lyapunov.newton`).
+    iterations, polish : int
+        Newton steps of the V node in t and on the polynomial
+        (:meth:`Lyapunov.newton_solve`).
     ki_denominator : "saturated" or "implicit"
         Which V enters y^T (PH + HP) y under a saturation (as
         :class:`fmu_qpid.controller.ImplicitPID`).
@@ -411,7 +530,8 @@ def step_function(design: Design, params: QuadrotorParams | None = None, *,
         m/s^2, N m); ``u1`` N; ``tau`` (3,) N m; ``rotor_rpm`` (4,) RPM;
         ``V``, ``V_used``; ``zeta_I_next``, ``zeta_I_dot_next`` (4,) the new
         controller state; ``outside_certificate`` (V > 1) and ``saturated``
-        (a rotor speed clipped), 1/0.
+        (a rotor speed clipped), 1/0; ``V_error`` the relative error of V to first
+        order (:class:`NewtonSolve`), for a caller to check the iteration count.
     """
     if ki_denominator not in ("saturated", "implicit"):
         raise ValueError(f"ki_denominator = {ki_denominator!r}; expected 'saturated' or 'implicit'")
@@ -419,7 +539,6 @@ def step_function(design: Design, params: QuadrotorParams | None = None, *,
     lyap = Lyapunov(design.P, design.weights)
     r = design.weights
     H = np.diag(r)
-    PHHP = ca.DM(design.P @ H + H @ design.P)
     K = ca.DM(design.K)
     BtP = ca.DM(input_matrix(design.input_scaling).T @ design.P)
     Minv = ca.DM(np.linalg.inv(mixing_matrix(p)))
@@ -435,15 +554,19 @@ def step_function(design: Design, params: QuadrotorParams | None = None, *,
         ref[j] = sp[i]
     zeta = ca.mtimes(transform(sigma[7]), sigma - ref)   # R(psi) from the measured psi
     zI = zI_prev + h * zd_prev
-    V, slope = lyap.newton(zeta, iterations)
-    zero = V == 0
+    sol = lyap.newton_solve(zeta, iterations, polish)
+    V, slope, zero = sol.V, sol.slope, sol.zero
     sat_on = saturation != 0
     Vu = ca.if_else(sat_on, ca.fmin(ca.fmax(V, Va), Vb), ca.fmax(V, Vfloor))
     Vu_safe = ca.if_else(zero, 1.0, Vu)
-    y = ca.vertcat(*[zeta[i] * Vu_safe ** (-float(r[i])) for i in range(12)])
+    # y = D_r(1/V_used) zeta = D_r(mu) y0, mu = 2^-k / V_used: O(1) numbers raised to the r_i
+    mu = sol.inv_scale / Vu_safe
+    mu_r = lyap.powers(mu)
+    y = ca.vertcat(*[sol.y0[i] * mu_r[float(r[i])] for i in range(12)])
     ubar = ca.mtimes(K, y) + zI
     if ki_denominator == "saturated":
-        den = ca.if_else(ca.logic_and(sat_on, Vu != V), ca.mtimes([y.T, PHHP, y]), slope)
+        # y^T (PH + HP) y = sum_k k c_k mu^k with the c_k of y0
+        den = ca.if_else(ca.logic_and(sat_on, Vu != V), lyap.slope_at(sol.c, mu), slope)
     else:
         den = slope
     den = ca.if_else(zero, 1.0, den)
@@ -462,5 +585,5 @@ def step_function(design: Design, params: QuadrotorParams | None = None, *,
     return ca.Function(
         name,
         [sigma, sp, zI_prev, zd_prev, h, integral, saturation, Va, Vb, Vfloor],
-        [ubar, u1, tau, rpm, V, Vu, zI, zdot, V > 1, saturated],
+        [ubar, u1, tau, rpm, V, Vu, zI, zdot, V > 1, saturated, sol.error],
         list(STEP_INPUTS), list(STEP_OUTPUTS))
