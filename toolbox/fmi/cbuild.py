@@ -99,17 +99,27 @@ def fmi_headers() -> Path:
     return path
 
 
-def compile_shared(cc: str, sources: Sequence[Path], include: Sequence[Path], out: Path) -> None:
-    """gcc -shared: only the fmi2* functions are exported (-fvisibility=hidden keeps
-    CasADi's helpers of two FMUs in one process apart). RuntimeError with the
-    compiler's messages on failure."""
+def find_compiler(cc: str = "gcc", what: str = "a compiled FMU") -> str:
+    """The path of the C compiler ``cc``; RuntimeError saying what needs it if there is none."""
     exe = shutil.which(cc)
     if exe is None:
-        raise RuntimeError(f"C compiler {cc!r} not found on PATH; building a compiled FMU needs "
-                           "gcc (e.g. apt-get install gcc)")
+        raise RuntimeError(f"C compiler {cc!r} not found on PATH; building {what} needs gcc "
+                           "(e.g. apt-get install gcc)")
+    return exe
+
+
+def compile_shared(cc: str, sources: Sequence[Path], include: Sequence[Path], out: Path, *,
+                   defines: Sequence[str] = (), what: str = "the FMU") -> None:
+    """gcc -shared: only the functions marked for export are (-fvisibility=hidden keeps
+    CasADi's helpers of two FMUs in one process apart; the FMI headers mark the
+    fmi2*/fmi3* functions). ISO C99, so gcc contracts no a*b + c into a fused
+    multiply-add (the arithmetic is the source's, on any x86-64; libm's exp and
+    log are the machine's). RuntimeError with the compiler's messages on failure."""
+    exe = find_compiler(cc, what)
     cmd = [exe, "-shared", "-fPIC", "-O2", "-std=c99", "-fvisibility=hidden",
            "-Wall", "-Wno-unused-variable", "-Wno-unused-function",
-           *[f"-I{p}" for p in include], *map(str, sources), "-o", str(out), "-lm"]
+           *[f"-D{d}" for d in defines], *[f"-I{p}" for p in include], *map(str, sources),
+           "-o", str(out), "-lm"]
     proc = subprocess.run(cmd, check=False, capture_output=True, text=True)
     if proc.returncode != 0:
-        raise RuntimeError(f"compiling the FMU failed ({' '.join(cmd)}):\n{proc.stderr.strip()}")
+        raise RuntimeError(f"compiling {what} failed ({' '.join(cmd)}):\n{proc.stderr.strip()}")

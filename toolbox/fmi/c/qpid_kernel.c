@@ -1,0 +1,34 @@
+/* fmu-qpid: the entry point of the generated controller step (qpid_kernel.h). */
+#include <math.h>
+
+#include "qpid_kernel.h"
+
+int qpid_kernel_step(const double *in, double *out) {
+    const casadi_real *arg[KERNEL_SZ_ARG];
+    casadi_real *res[KERNEL_SZ_RES];
+    casadi_int iw[KERNEL_SZ_IW];
+    casadi_real w[KERNEL_SZ_W];
+    int i;
+    for (i = 0; i < KERNEL_N_IN; i++)
+        if (!isfinite(in[i])) return QPID_KERNEL_BAD_INPUT;
+    arg[0] = in;
+    res[0] = out;
+    if (KERNEL_FN(arg, res, iw, w, 0)) return QPID_KERNEL_FAILED;
+    for (i = 0; i < KERNEL_N_OUT; i++)
+        if (!isfinite(out[i])) return QPID_KERNEL_NOT_FINITE;
+    if (!(out[KO_V_ERROR] <= KERNEL_V_ERROR_LIMIT)) return QPID_KERNEL_NOT_CONVERGED;
+    return QPID_KERNEL_OK;
+}
+
+int qpid_kernel_advance(double *in, double *out) {
+    int i, status = qpid_kernel_step(in, out);
+    if (status == QPID_KERNEL_OK) {
+        for (i = 0; i < 4; i++) {
+            in[KI_ZETA_I + i] = out[KO_ZETA_I_NEXT + i];
+            in[KI_ZETA_I_DOT + i] = out[KO_ZETA_I_DOT_NEXT + i];
+        }
+    }
+    return status;
+}
+
+const char *qpid_kernel_info(void) { return KERNEL_INFO; }
