@@ -12,6 +12,7 @@ the cancellation of Eq. (37) still holds, in K_I's denominator too.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -22,6 +23,7 @@ from .certificate import certificate_problem, require_certificate
 from .design import Design, load_design
 from .dynamics import rotor_speeds_list
 from .homogeneous import ImplicitLyapunov, _quadratic_forms
+from .kernel import IN, KERNEL_STATUS, OUT, CompiledKernel, parameter_vector
 from . import validate as val
 from .params import INPUT_NAMES, STATE_NAMES, QuadrotorParams
 from .validate import InputError
@@ -54,6 +56,24 @@ def _dilation_kernel(w_max: int, n_out: int, skip: int = 0):
     ns: dict = {}
     exec(src, ns)  # noqa: S102 - the source is built above from three ints
     return ns["dilate"]
+
+
+def _measurement(sigma: Sequence[float]) -> list[float]:
+    """sigma as a list of 12 finite floats, or InputError naming the entries that are not."""
+    if (type(sigma) is np.ndarray and sigma.dtype is _FLOAT and sigma.shape == (12,)):
+        s = sigma.tolist()       # (the hot path: a float array, numbers by construction)
+    else:
+        s = list(val.vector(sigma, "sigma", "ImplicitPID.step", 12, names=STATE_NAMES))
+    if not math.isfinite(sum(s)) and not all(map(math.isfinite, s)):
+        raise InputError("ImplicitPID.step: sigma contains non-finite entries: "
+                         + ", ".join(f"{n} = {v!r}" for n, v in zip(STATE_NAMES, s)
+                                     if not math.isfinite(v)))
+    return s
+
+
+def _setpoint(setpoint: Sequence[float]) -> tuple[float, ...]:
+    return val.vector(setpoint, "setpoint", "ImplicitPID.step", 4,
+                      names=("x_ref", "y_ref", "z_ref", "psi_ref"))
 
 
 class LawOutput(NamedTuple):
@@ -158,6 +178,16 @@ class ImplicitPID:
         certificate does not hold is refused with
         :class:`~fmu_qpid.certificate.CertificateError` naming the blocks;
         True flies it anyway, and :attr:`certified` says False.
+    kernel : path, optional
+        A kernel library built for this design (``qpid build-kernel``,
+        :func:`toolbox.codegen.kernel_path`): :meth:`step` then runs the
+        generated C of the whole step through ctypes
+        (:class:`fmu_qpid.kernel.CompiledKernel`; V is solved cold, with the
+        fixed iteration count of the generated Newton); :meth:`law`,
+        :meth:`zeta` and everything else stay numpy, the reference. A library
+        made for another design, airframe or ``ki_denominator`` is refused
+        (:class:`fmu_qpid.kernel.KernelError`). The configuration (integral,
+        saturation, V floor) is the one given here.
 
     Attributes
     ----------
@@ -169,7 +199,8 @@ class ImplicitPID:
     def __init__(self, design: Design | str, *, integral: bool | None = None,
                  saturation: Sequence[float] | None | str = "design",
                  V_floor: float | None = None, params: QuadrotorParams | None = None,
-                 ki_denominator: str = "saturated", allow_uncertified: bool = False) -> None:
+                 ki_denominator: str = "saturated", allow_uncertified: bool = False,
+                 kernel: str | os.PathLike | None = None) -> None:
         self.design = load_design(design)
         d = self.design
         w = "ImplicitPID"
@@ -216,6 +247,21 @@ class ImplicitPID:
         self._weights = r.tolist()
         self._w_arr = r.copy()
         self._bscale = d.input_scaling.tolist()
+        self.kernel = None
+        if kernel is not None:
+            self.kernel = CompiledKernel(kernel, d, self.params, self.ki_denominator)
+            self.kernel.inputs[IN["parameters"]] = parameter_vector(
+                self.integral, self.saturation, self.V_floor)
+            self._k_sigma = self.kernel.inputs_array[IN["sigma"]]
+            self._k_h = IN["h"].start
+            self._k_state = None        # the state object whose values are in the inputs
+            self._k_setpoint = True     # (setpoint slots not known to be zero)
+            self.step = self._step_compiled     # (an instance attribute: one call less)
+            out = OUT
+            self._k_out = (out["ubar"].start, out["u1"].start, out["tau"].start,
+                           out["rotor_rpm"].start, out["V"].start, out["V_used"].start,
+                           out["outside_certificate"].start, out["saturated"].start,
+                           out["zeta_I_next"].start, out["zeta_I_dot_next"].start)
 
     # -- sample time -----------------------------------------------------------
     @property
@@ -256,18 +302,10 @@ class ImplicitPID:
         sigma: 12 finite numbers (a float array, or a list of int/float; no
         strings or Booleans); setpoint: 4 finite numbers (x, y, z, psi) or None.
         """
-        if (type(sigma) is np.ndarray and sigma.dtype is _FLOAT and sigma.shape == (12,)):
-            s = sigma.tolist()       # (the hot path: a float array, numbers by construction)
-        else:
-            s = list(val.vector(sigma, "sigma", "ImplicitPID.step", 12, names=STATE_NAMES))
-        if not math.isfinite(sum(s)) and not all(map(math.isfinite, s)):
-            raise InputError("ImplicitPID.step: sigma contains non-finite entries: "
-                             + ", ".join(f"{n} = {v!r}" for n, v in zip(STATE_NAMES, s)
-                                         if not math.isfinite(v)))
+        s = _measurement(sigma)
         psi = s[7]
         if setpoint is not None:
-            sp = val.vector(setpoint, "setpoint", "ImplicitPID.step", 4,
-                          names=("x_ref", "y_ref", "z_ref", "psi_ref"))
+            sp = _setpoint(setpoint)
             for i, v in zip(SETPOINT_INDEX, sp):
                 s[i] -= v
         sn, cs = math.sin(psi), math.cos(psi)
@@ -414,3 +452,68 @@ class ImplicitPID:
             st.V_prev = V
         return _tuple_new(Command, (t, ub, u1, (ub[0], ub[1], ub[3]), tuple(rpm), V_law, V_used,
                                     V_law > 1.0, sat))
+
+    def _step_compiled(self, t: float, sigma: Sequence[float],
+                       setpoint: Sequence[float] | None = None) -> Command:
+        """:meth:`step` through the kernel library: the same checks, state and Command.
+
+        The kernel's input vector keeps the controller state of the object
+        ``self._state`` it was last written from (the C function moves the new
+        state in after each successful step); any other state object (after
+        :meth:`reset` or a ``state`` assignment) is written in first.
+        """
+        if type(t) is not float:
+            t = val.real(t, "t", "ImplicitPID.step")
+        elif not math.isfinite(t):
+            raise InputError(f"ImplicitPID.step: t = {t!r}: expected a finite time")
+        k = self.kernel
+        kin = k.inputs
+        if type(sigma) is np.ndarray and sigma.dtype is _FLOAT and sigma.shape == (12,):
+            self._k_sigma[:] = sigma            # (NaN or inf: refused by the C function)
+        else:
+            kin[0:12] = _measurement(sigma)
+        st = self._state
+        h = 0.0
+        if st.t is not None:
+            h = t - st.t
+            if h < 0:
+                raise InputError(f"ImplicitPID.step: t = {t!r} is before the previous step's "
+                                 f"t = {st.t!r}; restore a saved state to roll back")
+        kin[self._k_h] = h
+        if setpoint is not None:
+            kin[12:16] = _setpoint(setpoint)
+            self._k_setpoint = True
+        elif self._k_setpoint:
+            kin[12:16] = _ZERO4
+            self._k_setpoint = False
+        if st is not self._k_state:
+            kin[16:24] = (*st.zeta_I, *st.zeta_I_dot)
+            self._k_state = st
+        status = k._advance(*k._args)
+        if status:
+            self._k_state = None                # (the input vector is rewritten next time)
+            zI, zd = st.zeta_I, st.zeta_I_dot
+            if status == 4:
+                _measurement(sigma)             # names the entries that are not finite
+                _setpoint(setpoint) if setpoint is not None else None
+            if status in (2, 4):
+                raise self._not_finite(t, sigma, [a + h * b for a, b in zip(zI, zd)], h)
+            raise InputError(f"ImplicitPID.step: t = {t!r}: the compiled step failed: "
+                             f"{KERNEL_STATUS.get(status, status)}; the controller state is "
+                             "unchanged")
+        o = k.outputs_array.tolist()
+        iu, i1, it, ir, iv, ivu, ioc, isat, izi, izd = self._k_out
+        V = o[iv]
+        st.zeta_I = tuple(o[izi:izi + 4])
+        st.zeta_I_dot = tuple(o[izd:izd + 4])
+        st.t = t
+        if V > 0:
+            st.V, st.V_prev = V, st.V
+        else:
+            st.V_prev = st.V
+        return _tuple_new(Command, (t, tuple(o[iu:iu + 4]), o[i1], tuple(o[it:it + 3]),
+                                    tuple(o[ir:ir + 4]), V, o[ivu], o[ioc] != 0.0,
+                                    o[isat] != 0.0))
+
+
+_ZERO4 = [0.0, 0.0, 0.0, 0.0]
