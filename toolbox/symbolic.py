@@ -331,7 +331,7 @@ class Lyapunov:
         for a power of two), else ``pow`` (of 2 when ``log2_base`` is given)."""
         ws = np.unique(self.weights)
         if self._integer_weights:
-            out, p = {}, {1: base}
+            p = {1: base}
             for e in range(2, int(ws.max()) + 1):
                 p[e] = p[e - 1] * base
             return {float(w): p[int(w)] for w in ws}
@@ -538,7 +538,6 @@ def step_function(design: Design, params: QuadrotorParams | None = None, *,
     p = design.design_spec().params if params is None else params
     lyap = Lyapunov(design.P, design.weights)
     r = design.weights
-    H = np.diag(r)
     K = ca.DM(design.K)
     BtP = ca.DM(input_matrix(design.input_scaling).T @ design.P)
     Minv = ca.DM(np.linalg.inv(mixing_matrix(p)))
