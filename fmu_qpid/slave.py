@@ -63,7 +63,7 @@ REAL_OUTPUT_VR = range(N_INPUTS, N_INPUTS + len(REAL_OUTPUTS))
 BOOLEAN_OUTPUT_VR = range(REAL_OUTPUT_VR.stop, REAL_OUTPUT_VR.stop + len(BOOLEAN_OUTPUTS))
 
 #: relative slack on the safe sample time (a master's float step of 1e-3 is 1e-3).
-_DT_SLACK = 1e-9
+DT_SLACK = 1e-9
 
 
 @dataclass(frozen=True)
@@ -76,6 +76,7 @@ class Variable:
     unit: str | None = None
     description: str = ""
     variability: str = "continuous"   # "fixed" for parameters
+    min: float | None = None          # declared lower bound (Real parameters)
 
 
 def variables() -> tuple[Variable, ...]:
@@ -93,16 +94,33 @@ def variables() -> tuple[Variable, ...]:
                  "integral term of Eq. (30) on (false: implicit PD)", "fixed"),
         Variable("saturation", "parameter", "Boolean", None,
                  "saturated law of Eq. (53) on, with V_a and V_b", "fixed"),
-        Variable("V_a", "parameter", "Real", "1", "lower saturation level of V, Eq. (52)", "fixed"),
-        Variable("V_b", "parameter", "Real", "1", "upper saturation level of V, Eq. (52)", "fixed"),
+        Variable("V_a", "parameter", "Real", "1", "lower saturation level of V, Eq. (52)", "fixed",
+                 0.0),
+        Variable("V_b", "parameter", "Real", "1", "upper saturation level of V, Eq. (52)", "fixed",
+                 0.0),
         Variable("V_floor", "parameter", "Real", "1",
-                 "unsaturated law only: lower bound on the V inside D_r (0: none)", "fixed"),
+                 "unsaturated law only: lower bound on the V inside D_r (0: none)", "fixed", 0.0),
         Variable("safe_dt", "calculatedParameter", "Real", "s",
                  "the largest safe zero-order-hold period of the configuration in force "
                  "(the design's until exitInitializationMode); longer steps are refused",
                  "fixed"),
     ]
     return tuple(out)
+
+
+def default_parameters(design: Design) -> dict[str, Any]:
+    """The parameters' start values for a design: its integral switch and saturation;
+    for an unsaturated design, V_floor = the lower end of the V range over which its
+    safe sample time was computed (below it the hold is not certified)."""
+    sat = design.saturation
+    v_range = design.V_range or (0.0, 1.0)
+    return {
+        "integral": bool(design.integral),
+        "saturation": sat is not None,
+        "V_a": float(sat[0]) if sat else 0.0,
+        "V_b": float(sat[1]) if sat else 0.0,
+        "V_floor": 0.0 if sat else float(v_range[0]),
+    }
 
 
 #: FMI 2.0 co-simulation modes the adapter tracks (the state machine of the standard).
@@ -146,15 +164,7 @@ class ControllerAdapter:
         self._in = [0.0] * N_INPUTS           # inputs by value reference 0..15
         self._out = [0.0] * len(REAL_OUTPUTS)  # real outputs of the last evaluation
         self._flags = [False] * len(BOOLEAN_OUTPUTS)
-        sat = d.saturation
-        v_range = d.V_range or (0.0, 1.0)
-        self.parameters: dict[str, Any] = {
-            "integral": bool(d.integral),
-            "saturation": sat is not None,
-            "V_a": float(sat[0]) if sat else 0.0,
-            "V_b": float(sat[1]) if sat else 0.0,
-            "V_floor": 0.0 if sat else float(v_range[0]),
-        }
+        self.parameters: dict[str, Any] = default_parameters(d)
         self.messages: list[tuple[str, str]] = []   # (status, text), drained by the host
         self.t = 0.0
         self.mode = "instantiated"
@@ -178,7 +188,7 @@ class ControllerAdapter:
     def fault(self, why: str | None) -> None:
         self._fault = why
         self._h_max = -1.0 if why is not None or self.mode != "step" else (
-            self.safe_dt * (1 + _DT_SLACK))
+            self.safe_dt * (1 + DT_SLACK))
 
     def _safe_dt(self) -> float:
         """The configuration's safe sample time (s) from the design's table; 0.0 if none is

@@ -155,6 +155,7 @@ def write_kernel_sources(design: Design | str, folder: str | os.PathLike,
     for prefix, layout in (("KI", KERNEL_INPUTS), ("KO", KERNEL_OUTPUTS)):
         for name, s in offsets(layout).items():
             lines.append(f"#define {prefix}_{_macro(name)} {s.start}")
+    lines.append(f"#define KERNEL_N_PARAMETERS {len(KERNEL_PARAMETERS)}")
     for i, name in enumerate(KERNEL_PARAMETERS):
         lines.append(f"#define KP_{_macro(name)} {i}")
     lines += [f"#define KERNEL_FN {GENERATED_FUNCTION}",

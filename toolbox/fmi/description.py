@@ -1,0 +1,193 @@
+"""The controller FMU's model description, one generator for every backend and FMI version.
+
+The interface is :data:`fmu_qpid.slave.VARIABLES` (names, causalities, types,
+units, descriptions, value reference = position); the start values of the
+parameters come from :func:`fmu_qpid.slave.default_parameters`. The Python
+FMU (PythonFMU's binary, which reads the variables from the Python class, not
+from this file) and the compiled FMUs (FMI 2.0 and 3.0) get the same
+description from :func:`controller_model_description`, so they have the same
+variables, value references, units, feedthrough and default experiment.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from xml.sax.saxutils import quoteattr
+
+from fmu_qpid.design import Design
+from fmu_qpid.slave import VARIABLES, default_parameters
+
+__all__ = ["UNITS", "MODEL_IDENTIFIER", "controller_model_description", "default_step"]
+
+MODEL_IDENTIFIER = "QPID"
+
+#: Unit definitions: exponents of SI base units (rad counts as a base unit).
+UNITS = {
+    "m": {"m": "1"},
+    "m/s": {"m": "1", "s": "-1"},
+    "rad": {"rad": "1"},
+    "rad/s": {"rad": "1", "s": "-1"},
+    "N": {"kg": "1", "m": "1", "s": "-2"},
+    "N.m": {"kg": "1", "m": "2", "s": "-2"},
+    "rev/min": {"rad": "1", "s": "-1", "factor": repr(2 * 3.141592653589793 / 60)},
+    "s": {"s": "1"},
+    "1": {},
+}
+_BASE_ORDER = ("kg", "m", "s", "A", "K", "mol", "cd", "rad", "factor")
+
+#: Log categories (the compiled layers log logStatusError and logAll; PythonFMU all five).
+LOG_CATEGORIES = (("logStatusWarning", "Log messages with warning status."),
+                  ("logStatusDiscard", "Log messages with discard status."),
+                  ("logStatusError", "Log messages with error status: refused calls, "
+                                     "non-finite values, steps beyond the safe sample time."),
+                  ("logStatusFatal", "Log messages with fatal status."),
+                  ("logAll", "Log all messages."))
+
+DESCRIPTION = ("Finite-time implicit PID controller of a quadrotor (Wang, Polyakov, Zheng 2022), "
+               "Eq. (30)/(53)")
+
+
+def default_step(design: Design) -> float:
+    """The default experiment's step: 1 ms, or the design's safe sample time if shorter."""
+    safe = design.safe_dt
+    return 1e-3 if safe is None or safe >= 1e-3 else safe
+
+
+def _units_xml() -> list[str]:
+    used = sorted({v.unit for v in VARIABLES if v.unit})
+    lines = ["  <UnitDefinitions>"]
+    for u in used:
+        base = UNITS[u]
+        attrs = "".join(f" {k}={quoteattr(base[k])}" for k in _BASE_ORDER if k in base)
+        lines.append(f"    <Unit name={quoteattr(u)}><BaseUnit{attrs}/></Unit>")
+    lines.append("  </UnitDefinitions>")
+    return lines
+
+
+def _start(v, defaults, certified: bool) -> str | None:
+    if v.causality == "input":
+        return "0.0"
+    if v.causality == "parameter":
+        value = defaults[v.name]
+        return ("true" if value else "false") if v.type == "Boolean" else repr(float(value))
+    if v.variability == "constant":
+        return "true" if certified else "false"
+    return None
+
+
+def controller_model_description(design: Design, *, certified: bool, guid: str,
+                                 fmi_version: str = "2.0",
+                                 model_identifier: str = MODEL_IDENTIFIER,
+                                 generation_tool: str = "fmu-qpid",
+                                 source_files: Sequence[str] = (),
+                                 needs_execution_tool: bool = False) -> str:
+    """modelDescription.xml of the controller FMU for ``design``.
+
+    Parameters
+    ----------
+    design : the design flown (its name, default parameters, safe sample time)
+    certified : the start value of the constant ``certified`` output
+    guid : the GUID (FMI 2.0) or instantiation token (FMI 3.0)
+    fmi_version : "2.0" or "3.0"
+    source_files : C files listed under CoSimulation/SourceFiles (FMI 2.0) or in
+        the description only (FMI 3.0 lists them in sources/buildDescription.xml)
+    """
+    if fmi_version not in ("2.0", "3.0"):
+        raise ValueError(f"fmi_version = {fmi_version!r}; expected '2.0' or '3.0'")
+    fmi3 = fmi_version == "3.0"
+    defaults = default_parameters(design)
+    step = default_step(design)
+    head = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        f'<fmiModelDescription fmiVersion="{fmi_version}" modelName={quoteattr(MODEL_IDENTIFIER)}',
+        f'  {"instantiationToken" if fmi3 else "guid"}={quoteattr(guid)}',
+        f"  description={quoteattr(DESCRIPTION + ', design ' + repr(design.name))}",
+        f'  author="fmu-qpid" generationTool={quoteattr(generation_tool)}',
+        '  variableNamingConvention="flat"' + ("" if fmi3 else ' numberOfEventIndicators="0"')
+        + ">",
+    ]
+    if fmi3:
+        cs = [f'  <CoSimulation modelIdentifier={quoteattr(model_identifier)}'
+              ' canHandleVariableCommunicationStepSize="true" canGetAndSetFMUState="true"'
+              ' canSerializeFMUState="true" providesDirectionalDerivatives="false"'
+              ' providesAdjointDerivatives="false" providesIntermediateUpdate="false"'
+              ' canReturnEarlyAfterIntermediateUpdate="false" hasEventMode="false"'
+              ' needsExecutionTool="false" canBeInstantiatedOnlyOncePerProcess="false"/>']
+    else:
+        attrs = (f'  <CoSimulation modelIdentifier={quoteattr(model_identifier)}'
+                 f' needsExecutionTool="{str(needs_execution_tool).lower()}"'
+                 ' canHandleVariableCommunicationStepSize="true" canInterpolateInputs="false"'
+                 ' maxOutputDerivativeOrder="0" canRunAsynchronuously="false"'
+                 ' canBeInstantiatedOnlyOncePerProcess="false"'
+                 ' canNotUseMemoryManagementFunctions="true" canGetAndSetFMUstate="true"'
+                 ' canSerializeFMUstate="true" providesDirectionalDerivative="false"')
+        if source_files:
+            cs = [attrs + ">", "    <SourceFiles>",
+                  *[f"      <File name={quoteattr(f)}/>" for f in source_files],
+                  "    </SourceFiles>", "  </CoSimulation>"]
+        else:
+            cs = [attrs + "/>"]
+    lines = head + cs + _units_xml()
+    lines.append("  <LogCategories>")
+    lines += [f"    <Category name={quoteattr(n)} description={quoteattr(d)}/>"
+              for n, d in LOG_CATEGORIES]
+    lines.append("  </LogCategories>")
+    lines.append(f'  <DefaultExperiment startTime="0.0" stopTime="5.0" stepSize={quoteattr(repr(step))}/>')
+    lines.append("  <ModelVariables>")
+    for vr, v in enumerate(VARIABLES):
+        start = _start(v, defaults, certified)
+        attrs = (f"name={quoteattr(v.name)} valueReference=\"{vr}\""
+                 + (f" description={quoteattr(v.description)}" if v.description else "")
+                 + f' causality="{v.causality}" variability="{v.variability}"')
+        if v.causality == "calculatedParameter":
+            attrs += ' initial="calculated"'
+        elif v.variability == "constant" or v.causality == "parameter":
+            attrs += ' initial="exact"'
+        typed = (f" unit={quoteattr(v.unit)}" if v.unit else "") + (
+            f' min="{v.min!r}"' if v.min is not None else "") + (
+            f" start={quoteattr(start)}" if start is not None else "")
+        if fmi3:
+            kind = "Float64" if v.type == "Real" else "Boolean"
+            lines.append(f"    <{kind} {attrs}{typed}/>")
+        else:
+            lines.append(f"    <!-- index {vr + 1} -->")
+            lines.append(f"    <ScalarVariable {attrs}>")
+            lines.append(f"      <{v.type}{typed}/>")
+            lines.append("    </ScalarVariable>")
+    lines.append("  </ModelVariables>")
+    lines += _structure(fmi3)
+    lines.append("</fmiModelDescription>")
+    return "\n".join(lines) + "\n"
+
+
+def _structure(fmi3: bool) -> list[str]:
+    """ModelStructure: every output depends on the 16 inputs (direct feedthrough); at
+    initialisation on them and on the parameters; safe_dt on the V range parameters."""
+    ref = (lambda vr: f'valueReference="{vr}"') if fmi3 else (lambda vr: f'index="{vr + 1}"')
+    num = (lambda vr: str(vr)) if fmi3 else (lambda vr: str(vr + 1))
+    inputs = [vr for vr, v in enumerate(VARIABLES) if v.causality == "input"]
+    params = [vr for vr, v in enumerate(VARIABLES) if v.causality == "parameter"]
+    v_range = [vr for vr, v in enumerate(VARIABLES) if v.name in ("saturation", "V_a", "V_b",
+                                                                   "V_floor")]
+    outputs = [vr for vr, v in enumerate(VARIABLES) if v.causality == "output"]
+    lines = ["  <ModelStructure>"]
+    out_tag, init_tag = ("Output", "InitialUnknown") if fmi3 else ("Unknown", "Unknown")
+    dep_out = " ".join(num(i) for i in inputs)
+    dep_init = " ".join(num(i) for i in inputs + params)
+    if not fmi3:
+        lines.append("    <Outputs>")
+    for vr in outputs:
+        deps = "" if VARIABLES[vr].variability == "constant" else dep_out
+        lines.append(f'    {"  " if not fmi3 else ""}<{out_tag} {ref(vr)} dependencies="{deps}"/>')
+    if not fmi3:
+        lines.append("    </Outputs>")
+        lines.append("    <InitialUnknowns>")
+    unknowns = [(vr, dep_init) for vr in outputs if VARIABLES[vr].variability != "constant"]
+    unknowns += [(vr, " ".join(num(i) for i in v_range)) for vr, v in enumerate(VARIABLES)
+                 if v.causality == "calculatedParameter"]
+    for vr, deps in sorted(unknowns):
+        lines.append(f'    {"  " if not fmi3 else ""}<{init_tag} {ref(vr)} dependencies="{deps}"/>')
+    if not fmi3:
+        lines.append("    </InitialUnknowns>")
+    lines.append("  </ModelStructure>")
+    return lines
