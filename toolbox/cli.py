@@ -650,21 +650,51 @@ def _print_campaign(rep) -> None:
 @main.command("build-fmu")
 @click.option("--design", "design_arg", required=True,
               help="Built-in design name (paper-pid, paper-sat) or design JSON.")
+@click.option("--backend", default="python", show_default=True, type=click.Choice(["python", "c"]),
+              help="python: PythonFMU around the numpy runtime (the host needs libpython and "
+                   "numpy); c: the step generated as C by casadi, compiled with gcc (no Python).")
+@click.option("--fmi", "fmi_version", default="2", show_default=True, type=click.Choice(["2", "3"]),
+              help="FMI version of the co-simulation FMU (3 needs --backend c).")
 @click.option("--out", "out_path", default="QPID.fmu", show_default=True,
               type=click.Path(dir_okay=False), callback=_out_file(".fmu"))
 @click.option("--allow-uncertified", is_flag=True,
               help="Build a design whose certificate does not hold (the FMU's certified "
                    "output then says false).")
-def build_fmu(design_arg, out_path, allow_uncertified) -> None:
-    """Build the controller as an FMI 2.0 co-simulation FMU (PythonFMU)."""
+def build_fmu(design_arg, backend, fmi_version, out_path, allow_uncertified) -> None:
+    """Build the controller as a co-simulation FMU (FMI 2.0 PythonFMU, or compiled C)."""
     from toolbox.fmi.controller_fmu import build_controller_fmu
 
     d = load_design(design_arg)
-    path = build_controller_fmu(d, out_path, allow_uncertified=allow_uncertified)
+    path = build_controller_fmu(d, out_path, backend=backend, fmi_version=fmi_version,
+                                allow_uncertified=allow_uncertified)
     from fmu_qpid.certificate import certificate_problem
     label = "" if certificate_problem(d) is None else "; UNCERTIFIED (--allow-uncertified)"
-    click.echo(f"wrote {path} (design {d.name!r}, safe sample time {d.safe_dt:.4g} s{label}); "
-               "passes fmpy's validation")
+    kind = "PythonFMU" if backend == "python" else "compiled C"
+    click.echo(f"wrote {path} (FMI {fmi_version}.0, {kind}, design {d.name!r}, safe sample time "
+               f"{d.safe_dt:.4g} s{label}); passes fmpy's validation")
+
+
+@main.command("build-kernel")
+@click.option("--design", "design_arg", required=True,
+              help="Built-in design name (paper-pid, paper-sat) or design JSON.")
+@click.option("--out", "out_path", default=None, type=click.Path(dir_okay=False),
+              callback=_out_file(".so"),
+              help="Shared library to write [default: the user's cache folder, keyed by the "
+                   "design's content].")
+@click.option("--ki-denominator", default="saturated", show_default=True,
+              type=click.Choice(["saturated", "implicit"]),
+              help="As ImplicitPID's ki_denominator (baked into the kernel).")
+def build_kernel_cmd(design_arg, out_path, ki_denominator) -> None:
+    """Compile the generated controller step into a shared library for
+    ImplicitPID(design, kernel=PATH)."""
+    from toolbox.codegen import build_kernel, kernel_path
+
+    d = load_design(design_arg)
+    path = (build_kernel(d, out_path, ki_denominator=ki_denominator) if out_path else
+            kernel_path(d, ki_denominator=ki_denominator))
+    click.echo(f"{path}")
+    _notice(f"kernel of design {d.name!r} (ki_denominator = {ki_denominator}); use it with "
+            f"ImplicitPID(design, kernel={str(path)!r})")
 
 
 @main.command("build-plant")
