@@ -304,3 +304,332 @@ def test_parameter_vector_follows_the_names():
                                                "V_b": 1.0, "V_floor": 0.0}
     v = parameter_vector(True, None, 0.05)
     assert dict(zip(KERNEL_PARAMETERS, v))["V_floor"] == 0.05
+
+
+# -- the C controller FMU (FMI 2.0) ---------------------------------------------------------
+MAPS = ROOT / "examples" / "maps"
+
+
+@pytest.fixture(scope="module")
+def c_fmu(tmp_path_factory):
+    """QPID.fmu of paper-sat, compiled C (FMI 2.0), built once."""
+    pytest.importorskip("fmpy")
+    from toolbox.fmi.controller_fmu import build_controller_fmu
+    return build_controller_fmu("paper-sat", tmp_path_factory.mktemp("c_fmu") / "QPID.fmu",
+                                backend="c")
+
+
+class Fmu2:
+    """A controller FMU instance through fmpy's FMU2Slave (the calls a host makes)."""
+
+    def __init__(self, path, name="c", parameters=None):
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+
+        self.md = read_model_description(str(path))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.types = {v.name: v.type for v in self.md.modelVariables}
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=extract(str(path)),
+                             modelIdentifier="QPID", instanceName=name)
+        self.log = []
+        self.fmu.instantiate(loggingOn=True, callbacks=None)
+        self.fmu.setupExperiment(startTime=0.0)
+        for k, v in (parameters or {}).items():
+            self.set(k, v)
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+
+    def set(self, name, value):
+        if self.types[name] == "Boolean":
+            self.fmu.setBoolean([self.vr[name]], [value])
+        else:
+            self.fmu.setReal([self.vr[name]], [value])
+
+    def get(self, name):
+        if self.types[name] == "Boolean":
+            return float(self.fmu.getBoolean([self.vr[name]])[0])
+        return self.fmu.getReal([self.vr[name]])[0]
+
+    def close(self):
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+
+
+def fmu_outputs(inst, names, sigmas, t0=0.0, dt=1e-3):
+    from test_slave import STATES
+    out = []
+    for k, s in enumerate(sigmas):
+        for n, v in zip(STATES, s):
+            inst.set(n, float(v))
+        out.append([inst.get(n) for n in names])
+        inst.fmu.doStep(t0 + k * dt, dt)
+    return np.array(out)
+
+
+@pytest.mark.fmu
+def test_c_fmu_validates_and_carries_no_python(c_fmu, tmp_path):
+    """fmpy validates it; its binary needs libc and libm only (ldd); no Python file
+    anywhere in the archive, the resources hold the design JSON alone."""
+    import subprocess
+    import zipfile
+
+    from fmpy.validation import validate_fmu
+
+    assert validate_fmu(str(c_fmu)) == []
+    with zipfile.ZipFile(c_fmu) as z:
+        names = z.namelist()
+        z.extractall(tmp_path)
+    assert not [n for n in names if n.endswith((".py", ".pyc"))]
+    assert [n for n in names if n.startswith("resources/")] == ["resources/design.json"]
+    so = tmp_path / "binaries" / "linux64" / "QPID.so"
+    if shutil.which("ldd") is None:
+        pytest.skip("ldd is not installed")
+    ldd = subprocess.run(["ldd", str(so)], capture_output=True, text=True, check=True).stdout
+    assert "python" not in ldd.lower()
+    libs = {line.split()[0] for line in ldd.splitlines() if "=>" in line}
+    assert libs <= {"libm.so.6", "libc.so.6"}, ldd
+
+
+@pytest.mark.fmu
+def test_c_and_python_fmus_have_one_model_description(c_fmu, controller_fmu):
+    """The same variables, value references, causalities, variabilities, units, starts,
+    bounds, feedthrough and default experiment (one generator); only the GUID, the
+    generation tool and the C sources differ."""
+    from fmpy import read_model_description
+
+    a, b = (read_model_description(str(p)) for p in (c_fmu, controller_fmu))
+
+    def variables(md):
+        return [(v.name, v.valueReference, v.causality, v.variability, v.type, v.unit, v.start,
+                 v.min, v.max, v.initial, v.description) for v in md.modelVariables]
+
+    def structure(md):
+        return ([(u.variable.name, [d.name for d in u.dependencies]) for u in md.outputs],
+                [(u.variable.name, [d.name for d in u.dependencies]) for u in md.initialUnknowns])
+    assert variables(a) == variables(b)
+    assert structure(a) == structure(b)
+    assert (a.defaultExperiment.stepSize, a.defaultExperiment.stopTime) == (
+        b.defaultExperiment.stepSize, b.defaultExperiment.stopTime)
+    assert [u.name for u in a.unitDefinitions] == [u.name for u in b.unitDefinitions]
+    assert a.guid != b.guid and a.coSimulation.canGetAndSetFMUstate
+    assert b.coSimulation.needsExecutionTool is False or b.coSimulation.needsExecutionTool == "false"
+
+
+@pytest.mark.fmu
+def test_c_fmu_outputs_are_the_adapter_outputs(c_fmu):
+    """Open loop, the calling sequence of a host (inputs at t_k, outputs, doStep), plain and
+    with a setpoint and the PD law, two instances interleaved in one process: every output
+    of the Python FMU's adapter within 1e-9 relative (1e-12 absolute)."""
+    from test_slave import OUTPUTS, drive, trajectory
+
+    from fmu_qpid.slave import ControllerAdapter
+
+    sig = trajectory(60)
+    ref = ControllerAdapter("paper-sat")
+    ref.exit_initialization()
+    want = drive(ref, sig)
+    ref_pd = ControllerAdapter("paper-sat")
+    ref_pd.set("integral", False)
+    ref_pd.exit_initialization()
+    want_pd = drive(ref_pd, [s * 0.5 for s in sig], setpoint=(0.1, -0.1, 0.2, 0.3))
+    a, b = Fmu2(c_fmu, "a"), Fmu2(c_fmu, "b", {"integral": False})
+    try:
+        for n, v in zip(("x_ref", "y_ref", "z_ref", "psi_ref"), (0.1, -0.1, 0.2, 0.3)):
+            b.set(n, v)
+        from test_slave import STATES
+        got_a, got_b = [], []
+        for k, s in enumerate(sig):
+            for n, v in zip(STATES, s):
+                a.set(n, float(v))
+                b.set(n, 0.5 * float(v))
+            got_a.append([a.get(n) for n in OUTPUTS])
+            got_b.append([b.get(n) for n in OUTPUTS])
+            a.fmu.doStep(k * 1e-3, 1e-3)
+            b.fmu.doStep(k * 1e-3, 1e-3)
+        assert_agree(np.ravel(got_a), want.ravel(), "paper-sat")
+        assert_agree(np.ravel(got_b), want_pd.ravel(), "paper-sat PD with a setpoint")
+    finally:
+        a.close()
+        b.close()
+
+
+@pytest.mark.fmu
+def test_c_fmu_nan_input_is_an_error_and_a_rollback_continues(c_fmu):
+    """A NaN input: fmi2Error from setReal, from reading an output and from doStep, with a
+    message naming it; the controller state is intact: after restoring the FMU state saved
+    before (as FMI asks after an error) the run equals one that never saw the NaN."""
+    from fmpy.fmi1 import FMICallException
+    from test_slave import trajectory
+
+    names = [n for n, _, _ in REAL_OUTPUTS]
+    sig = trajectory(30)
+    ref = Fmu2(c_fmu, "ref")
+    a = Fmu2(c_fmu, "nan")
+    try:
+        want = fmu_outputs(ref, names, sig)
+        got = list(fmu_outputs(a, names, sig[:10]))
+        saved = a.fmu.getFMUstate()
+        for what in ("setReal", "getReal", "doStep"):
+            with pytest.raises(FMICallException) as err:
+                if what == "setReal":
+                    a.set("theta", math.nan)
+                elif what == "getReal":
+                    a.get("u1")
+                else:
+                    a.fmu.doStep(10e-3, 1e-3)
+            assert err.value.status == 3, what           # fmi2Error
+        a.fmu.setFMUstate(saved)
+        got += list(fmu_outputs(a, names, sig[10:], t0=10e-3))
+        np.testing.assert_array_equal(np.array(got), want)
+        a.fmu.freeFMUstate(saved)
+    finally:
+        ref.close()
+        a.close()
+
+
+@pytest.mark.fmu
+def test_c_fmu_state_rolls_back_and_serializes(c_fmu):
+    from test_slave import trajectory
+
+    names = [n for n, _, _ in REAL_OUTPUTS]
+    sig = trajectory(40)
+    a = Fmu2(c_fmu, "rollback")
+    try:
+        fmu_outputs(a, names, sig[:15])
+        state = a.fmu.getFMUstate()
+        first = fmu_outputs(a, names, sig[15:], t0=15e-3)
+        a.fmu.setFMUstate(state)
+        np.testing.assert_array_equal(fmu_outputs(a, names, sig[15:], t0=15e-3), first)
+        blob = a.fmu.serializeFMUstate(state)
+        a.fmu.setFMUstate(a.fmu.deSerializeFMUstate(blob))
+        np.testing.assert_array_equal(fmu_outputs(a, names, sig[15:], t0=15e-3), first)
+        from fmpy.fmi1 import FMICallException
+        real_index = [v.name for v in a.md.modelVariables if v.type == "Real"].index("V_a")
+        at = 16 + 8 * real_index                     # (a 16-byte header, then the Reals)
+        assert np.frombuffer(blob[at:at + 8], dtype=float)[0] == 0.2
+        bad = bytearray(blob)
+        bad[at:at + 8] = np.array([math.nan]).tobytes()      # V_a = NaN
+        with pytest.raises(FMICallException):
+            a.fmu.deSerializeFMUstate(bytes(bad))
+        a.fmu.freeFMUstate(state)
+    finally:
+        a.close()
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("parameters", [
+    {}, {"saturation": False, "V_floor": 0.05}, {"saturation": False, "V_floor": 0.3},
+    {"saturation": True, "V_a": 0.3, "V_b": 0.9}, {"integral": False},
+    {"saturation": False, "V_floor": 0.0},
+], ids=["design", "floor_0.05", "floor_0.3", "sat_0.3_0.9", "pd", "no_floor"])
+def test_c_fmu_safe_sample_time_is_the_configurations(c_fmu, parameters):
+    """safe_dt after initialisation is the adapter's for the same parameters (the design's
+    table, embedded); a step beyond it is fmi2Error, one at it passes; without a V floor
+    no step is safe."""
+    from fmpy.fmi1 import FMICallException
+
+    from fmu_qpid.slave import ControllerAdapter
+
+    ref = ControllerAdapter("paper-sat")
+    for k, v in parameters.items():
+        ref.set(k, v)
+    ref.exit_initialization()
+    a = Fmu2(c_fmu, "dt", parameters)
+    try:
+        safe = a.get("safe_dt")
+        assert safe == ref.safe_dt
+        if safe == 0.0:
+            with pytest.raises(FMICallException):
+                a.fmu.doStep(0.0, 1e-6)
+            return
+        with pytest.raises(FMICallException) as err:
+            a.fmu.doStep(0.0, 1.5 * safe)
+        assert err.value.status == 3
+        a.fmu.doStep(0.0, safe)                    # still usable
+    finally:
+        a.close()
+
+
+@pytest.mark.fmu
+def test_c_fmu_refuses_parameters_after_initialisation_and_bad_ones(c_fmu):
+    from fmpy import extract, read_model_description
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import FMU2Slave
+
+    a = Fmu2(c_fmu, "late")
+    try:
+        for name, value in (("V_a", 0.3), ("integral", False)):
+            with pytest.raises(FMICallException) as err:
+                a.set(name, value)
+            assert err.value.status == 3
+        assert a.get("V_a") == 0.2 and a.get("integral") == 1.0   # the values in force stay
+        with pytest.raises(FMICallException):
+            a.set("u1", 1.0)                                  # an output
+    finally:
+        a.close()
+    md = read_model_description(str(c_fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    f = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(c_fmu)), modelIdentifier="QPID",
+                  instanceName="bad")
+    f.instantiate()
+    try:
+        f.setupExperiment(startTime=0.0)
+        with pytest.raises(FMICallException):
+            f.setReal([vr["V_a"]], [-0.1])                    # below the declared min
+        f.setReal([vr["V_a"]], [0.9])
+        f.setReal([vr["V_b"]], [0.5])                         # V_a >= V_b: refused at exit
+        f.enterInitializationMode()
+        with pytest.raises(FMICallException):
+            f.exitInitializationMode()
+    finally:
+        f.freeInstance()
+
+
+@pytest.mark.fmu
+def test_c_fmu_under_fmpy_simulate_fmu(c_fmu):
+    """fmpy's own master, with an input table: the outputs of the Python FMU's adapter."""
+    from fmpy import simulate_fmu
+    from test_slave import STATES, trajectory
+
+    from fmu_qpid.slave import ControllerAdapter
+
+    n, DT = 200, 1e-3
+    sig = np.array([np.array(s) for s in trajectory(n + 1)])
+    table = np.zeros(n + 1, dtype=[("time", float)] + [(s, float) for s in STATES])
+    table["time"] = np.arange(n + 1) * DT
+    for i, s in enumerate(STATES):
+        table[s] = sig[:, i]
+    outs = ["u1", "tau_phi", "tau_theta", "tau_psi", "V", "rotor_thrust_2"]
+    res = simulate_fmu(str(c_fmu), start_time=0.0, stop_time=n * DT, step_size=DT,
+                       output_interval=DT, input=table, output=outs)
+    ref = ControllerAdapter("paper-sat")
+    ref.exit_initialization()
+    want = []
+    for k in range(n):
+        for name, v in zip(STATES, sig[k]):
+            ref.set(name, v)
+        assert ref.do_step(k * DT, DT)
+        want.append([ref.get(x) for x in outs])
+    got = np.column_stack([res[x] for x in outs])
+    assert_agree(got[1:].ravel(), np.array(want).ravel(), "simulate_fmu")
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_c_fmu_cosim_matches_the_python_fmu(c_fmu, controller_fmu, plant_fmu):
+    """qpid cosim's master, Section 7's map (sigma0, d, RK4 at 0.25 ms), 5 s at 1 ms:
+    every signal of the C FMU's run within 1e-9 of its peak of the Python FMU's. (The
+    saturated loop below V_a amplifies round-off: a change of sigma0 by one ulp moves
+    tau_theta by 2e-10 of its peak around t = 3 s; the two controllers differ per step
+    by a few ulps.)"""
+    from toolbox.fmi.cosim import cosimulate
+
+    runs = [cosimulate(str(f), plant_fmu, t_end=5.0, dt=1e-3, cosim_map=MAPS / "quadrotor.toml")
+            for f in (c_fmu, controller_fmu)]
+    c, py = runs
+    assert list(c.signals) == list(py.signals)
+    for name in py.signals:
+        scale = np.abs(py[name]).max()
+        err = np.abs(c[name] - py[name]).max()
+        assert err <= 1e-9 * scale + 1e-300, (name, err, scale)
+    assert c.meta["certified"] is True and py["V"][-1] < 0.1
