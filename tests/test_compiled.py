@@ -633,3 +633,114 @@ def test_c_fmu_cosim_matches_the_python_fmu(c_fmu, controller_fmu, plant_fmu):
         err = np.abs(c[name] - py[name]).max()
         assert err <= 1e-9 * scale + 1e-300, (name, err, scale)
     assert c.meta["certified"] is True and py["V"][-1] < 0.1
+
+
+# -- a C host: the closed loop with no Python in the process ---------------------------------
+HOST = ROOT / "examples" / "c_host" / "cosim_host.c"
+
+
+@pytest.fixture(scope="module")
+def c_host(tmp_path_factory):
+    """examples/c_host/cosim_host.c compiled with gcc against the FMI 2.0 headers fmpy ships."""
+    import subprocess
+
+    from toolbox.fmi.cbuild import fmi_headers
+
+    exe = tmp_path_factory.mktemp("host") / "cosim_host"
+    p = subprocess.run(["gcc", "-O2", "-std=c99", "-Wall", "-Werror", f"-I{fmi_headers()}",
+                        str(HOST), "-o", str(exe), "-ldl"], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    return exe
+
+
+def run_host(exe, controller, plant, folder, cosim_map, t_end, dt=1e-3):
+    """The host over the two FMUs (a clean environment: no Python variables), its CSV and
+    its loop rate."""
+    import subprocess
+
+    import pandas as pd
+
+    from toolbox.fmi.cosim import write_host_config
+
+    cfg = write_host_config(controller, plant, folder, t_end=t_end, dt=dt, cosim_map=cosim_map)
+    out = folder / "host.csv"
+    p = subprocess.run([str(exe), str(cfg), str(out)], capture_output=True, text=True, env={},
+                       timeout=120)
+    assert p.returncode == 0, p.stderr
+    rate = float(p.stdout.split("steps_per_s")[1])
+    return pd.read_csv(out), rate
+
+
+def assert_same_run(host, res, what, rel=1e-9):
+    """Every column of the host's CSV within rel of its peak of the master's Result."""
+    np.testing.assert_allclose(host["time"].to_numpy(), res.t, rtol=0, atol=1e-12)
+    for name in host.columns[1:]:
+        ref = np.asarray(res[name], dtype=float)
+        err = np.abs(host[name].to_numpy() - ref).max()
+        assert err <= rel * np.abs(ref).max() + 1e-300, (what, name, err)
+
+
+@pytest.mark.fmu
+def test_c_host_flies_the_closed_loop_without_python(c_host, c_fmu, controller_fmu, plant_fmu,
+                                                     tmp_path, qpid):
+    """The C host loads the C controller FMU and the plant FMU of qpid build-plant with
+    dlopen and runs Section 7's closed loop (map quadrotor.toml, 5 s at 1 ms) in a process
+    without Python: its trajectory is the master's with the same FMUs bit for bit, and
+    qpid cosim's (its CSV) with the C FMU and with the Python FMU to 1e-9 of each
+    signal's peak."""
+    import subprocess
+
+    from toolbox.simulate import Result
+
+    from toolbox.fmi.cosim import cosimulate
+
+    m = MAPS / "quadrotor.toml"
+    host, rate = run_host(c_host, c_fmu, plant_fmu, tmp_path, m, 5.0)
+    same = cosimulate(str(c_fmu), plant_fmu, t_end=5.0, dt=1e-3, cosim_map=m)
+    assert_same_run(host, same, "host vs cosimulate (C FMU)", 0.0)
+    for fmu, name in ((c_fmu, "c"), (controller_fmu, "python")):
+        out = tmp_path / f"cosim_{name}.csv"      # (the CSV keeps 12 significant digits)
+        code, text = qpid("cosim", "--controller", fmu, "--plant", plant_fmu, "--map", m,
+                          "--t-end", "5", "--dt", "0.001", "--out", out)
+        assert code == 0, text
+        assert_same_run(host, Result.from_csv(out), f"host vs qpid cosim ({name} FMU)", 1e-9)
+    assert host["V"].iloc[-1] < 0.1 and host["certified"].eq(1.0).all()
+    if shutil.which("ldd"):
+        ldd = subprocess.run(["ldd", str(c_host)], capture_output=True, text=True).stdout
+        assert "python" not in ldd.lower()
+    assert rate > 0
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_c_fmu_flies_a_foreign_plant_through_a_map(c_host, c_fmu, controller_fmu, tmp_path):
+    """The plant of qpid build-plant --model rotor_input (rotor speeds in, degrees out, other
+    names) through examples/maps/rotor_input_plant.toml alone, 5 s at 1 ms: the C FMU under
+    qpid cosim's master equals the Python FMU's run to 1e-9 of each signal's peak while
+    V > 0.085 (t < 2.6 s); later the saturated loop, V_used = V_a on a state of 1e-4,
+    amplifies round-off ~1e6-fold in 0.4 s: there the two differ by less than the Python
+    FMU's run differs from itself under a one-ulp change of x(0). The C host's run is the
+    master's bit for bit."""
+    import math
+    from dataclasses import replace
+
+    pytest.importorskip("pymoca")
+    from toolbox.fmi.cosim import CosimMap, cosimulate
+    from toolbox.fmi.plant_fmu import build_plant_fmu
+
+    plant = build_plant_fmu(tmp_path / "Rotor.fmu", model="rotor_input")
+    m = CosimMap.from_toml(MAPS / "rotor_input_plant.toml")
+    c, py = (cosimulate(str(f), plant, t_end=5.0, dt=1e-3, cosim_map=m)
+             for f in (c_fmu, controller_fmu))
+    nudged = replace(m, plant_start={**m.plant_start,
+                                     "pos_x_start": math.nextafter(m.plant_start["pos_x_start"], 1)})
+    py_ulp = cosimulate(str(controller_fmu), plant, t_end=5.0, dt=1e-3, cosim_map=nudged)
+    early = py["V"] > 0.085
+    assert early[:2500].all() and not early.all()
+    for name in py.signals:
+        peak = np.abs(py[name]).max() + 1e-300
+        err = np.abs(c[name] - py[name])
+        assert err[early].max() <= 1e-9 * peak, (name, err[early].max() / peak)
+        assert err.max() <= max(1e-9 * peak, np.abs(py_ulp[name] - py[name]).max()), name
+    host, _ = run_host(c_host, c_fmu, plant, tmp_path / "host", m, 5.0)
+    assert_same_run(host, c, "host vs cosim, rotor_input plant", 0.0)

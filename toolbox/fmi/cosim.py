@@ -505,6 +505,90 @@ class AdapterComponent(Component):
         pass
 
 
+class DescribedFMU(Component):
+    """An FMU's variables from its model description alone (nothing is loaded): for
+    checking a map and writing a host's configuration."""
+
+    kind = "FMU"
+
+    def __init__(self, path: str | Path, instance_name: str) -> None:
+        from fmpy import read_model_description
+
+        self.path = Path(path)
+        try:
+            self.md = read_model_description(str(self.path))
+        except Exception as exc:  # noqa: BLE001 - not a zip, no or broken modelDescription.xml
+            raise CosimSetupError(f"{instance_name}: {str(self.path)!r} is not a readable FMU "
+                                  f"({type(exc).__name__}: {exc})") from None
+        self.instance_name = instance_name
+        self.variables = {v.name: Var(v.name, v.causality, v.type, v.unit)
+                          for v in self.md.modelVariables}
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+
+
+def write_host_config(controller: str | Path, plant: str | Path, folder: str | Path, *,
+                      t_end: float, dt: float, cosim_map: CosimMap | str | Path | None = None,
+                      t_start: float = 0.0) -> Path:
+    """Extract two FMI 2.0 co-simulation FMUs into ``folder`` and write ``folder/host.cfg``
+    for the C host ``examples/c_host/cosim_host.c``: the same wiring (the map, completed by
+    name, checked), start values, parameters, constant inputs, setpoint and steps as
+    :func:`cosimulate`, so the host's CSV (time, the 12 states as the controller received
+    them, the controller's outputs) is comparable with its result. Returns the path."""
+    from fmpy import extract
+
+    folder = Path(folder)
+    n = int(round((t_end - t_start) / dt))
+    ctrl, plnt = DescribedFMU(controller, "controller"), DescribedFMU(plant, "plant")
+    if isinstance(cosim_map, (str, Path)):
+        cosim_map = CosimMap.from_toml(cosim_map)
+    m = default_map(plnt, ctrl, cosim_map)
+    problems = check_wiring(m, plnt, ctrl)
+    if problems:
+        raise CosimSetupError("the co-simulation cannot start:\n  - " + "\n  - ".join(problems))
+    lines = [f"# written by toolbox.fmi.cosim.write_host_config ({m.source})"]
+    for role, comp in (("controller", ctrl), ("plant", plnt)):
+        unzip = folder / role
+        extract(str(comp.path), unzipdir=str(unzip))
+        lib = unzip / "binaries" / "linux64" / f"{comp.md.coSimulation.modelIdentifier}.so"
+        if any(c.isspace() for c in str(lib)):
+            raise CosimSetupError(f"host configuration: {str(lib)!r} contains white space")
+        lines.append(f"fmu {role} {lib} {comp.md.guid} {(unzip / 'resources').as_uri()}")
+    lines.append(f"time {t_start!r} {dt!r} {n}")
+    for comp, role, values in ((plnt, "plant", {**m.plant_start, **m.plant_parameters,
+                                                **m.plant_inputs}),
+                               (ctrl, "controller", {**m.controller_parameters, **m.setpoint})):
+        for name, value in values.items():
+            kind = comp.variables[name].type
+            if kind not in ("Real", "Boolean"):
+                raise CosimSetupError(f"host configuration: {role} variable {name!r} is "
+                                      f"{kind}; the C host sets Real and Boolean variables")
+            lines.append(f"set {role} {'bool' if kind == 'Boolean' else 'real'} "
+                         f"{comp.vr[name]} {float(value)!r}")
+    sources = list(dict.fromkeys(c.source for c in m.to_controller))
+    lines += [f"read_plant {plnt.vr[name]}" for name in sources]
+    outputs = ctrl.names("output")
+    reals = [x for x in outputs if ctrl.variables[x].type == "Real"]
+    lines += [f"read_controller real {ctrl.vr[x]} {x}" for x in reals]
+    lines += [f"read_controller bool {ctrl.vr[x]} {x}" for x in outputs
+              if ctrl.variables[x].type == "Boolean"]
+    targets = []
+    for c in m.to_controller:
+        targets.append(c.target)
+        lines.append(f"to_controller {ctrl.vr[c.target]} {sources.index(c.source)} "
+                     f"{c.gain!r} {c.offset!r} {c.target}")
+    for c in m.to_plant:
+        if c.source not in reals:
+            raise CosimSetupError(f"host configuration: plant input {c.target!r} is driven by "
+                                  f"{c.source!r}; the C host drives plant inputs from Real "
+                                  "controller outputs")
+        lines.append(f"to_plant {plnt.vr[c.target]} {reals.index(c.source)} {c.gain!r} "
+                     f"{c.offset!r}")
+    lines += [f"record_input {targets.index(x)}" for x in STATE_NAMES]
+    cfg = folder / "host.cfg"
+    cfg.write_text("\n".join(lines) + "\n")
+    return cfg
+
+
 def open_controller(spec: str | Path | Design, allow_uncertified: bool = False) -> Component:
     """An FMU path (``*.fmu``), a built-in design name or a design JSON (in-process;
     ``allow_uncertified`` flies a design whose certificate does not hold)."""
