@@ -1,8 +1,9 @@
 """Building compiled FMUs from the C sources in ``toolbox/fmi/c``.
 
-Every compiled FMU of the project is the generic FMI 2.0 co-simulation layer
-``c/fmi2_cs.c`` over one model (``c/plant_model.c``, the plant) through the
-contract ``c/qpid_fmu.h``. What differs per FMU is a generated header,
+Every compiled FMU of the project is a generic FMI co-simulation layer
+(``c/fmi2_cs.c``, or ``c/fmi3_cs.c`` for FMI 3.0, both over ``c/fmu_core.h``)
+over one model (``c/plant_model.c``, the plant; ``c/controller_model.c``, the
+compiled controller) through the contract ``c/qpid_fmu.h``. What differs per FMU is a generated header,
 ``model_data.h``: the variables as tables (name, start, min, max, causality;
 which Real or Boolean index each value reference is) and the model's own
 definitions. This module writes those tables and compiles the sources.
@@ -19,8 +20,11 @@ from pathlib import Path
 
 #: The shared C sources (package data).
 C_DIR = Path(__file__).resolve().parent / "c"
-#: The generic FMI 2.0 layer and the contract every model implements.
-FMI2_SOURCES = ("fmi2_cs.c", "qpid_fmu.h")
+#: The generic FMI 2.0 layer, what it shares with the FMI 3.0 layer, and the contract
+#: every model implements.
+FMI2_SOURCES = ("fmi2_cs.c", "fmu_core.h", "qpid_fmu.h")
+#: The same for FMI 3.0.
+FMI3_SOURCES = ("fmi3_cs.c", "fmu_core.h", "qpid_fmu.h")
 
 #: qpid_fmu.h's causalities.
 KINDS = {"input": "KIND_INPUT", "output": "KIND_OUTPUT", "parameter": "KIND_PARAMETER",

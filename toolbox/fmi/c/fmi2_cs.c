@@ -14,16 +14,10 @@
  *     finite and >= 0;
  *   - a serialized state that is not one of this FMU's.
  */
-#include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
 
-#include "qpid_fmu.h"
-
-#define STATE_MAGIC 0x51504944u /* "QPID" */
-#define SERIALIZED_SIZE (4 * sizeof(unsigned) + sizeof(FmuState))
+#include "fmu_core.h"
 
 void fmu_log(const Instance *p, fmi2Status status, const char *fmt, ...) {
     char msg[768], esc[1536];
@@ -41,45 +35,6 @@ void fmu_log(const Instance *p, fmi2Status status, const char *fmt, ...) {
     esc[j] = '\0';
     p->logger(p->env, p->name ? p->name : INSTANCE_NAME, status,
               status >= fmi2Error ? "logStatusError" : "logAll", esc);
-}
-
-static void reset_state(Instance *p) {
-    int i;
-    memset(&p->s, 0, sizeof p->s);
-    for (i = 0; i < NR; i++) p->s.r[i] = REAL_START[i];
-    for (i = 0; i < NB; i++) p->s.b[i] = BOOL_START[i];
-    p->s.mode = MODE_INSTANTIATED;
-}
-
-static int in_range(int i, double v) { return v >= REAL_MIN[i] && v <= REAL_MAX[i]; }
-
-static int settable(const Instance *p, int kind) {
-    if (kind == KIND_INPUT) return 1;
-    if (kind == KIND_PARAMETER) return p->s.mode == MODE_INSTANTIATED || p->s.mode == MODE_INIT;
-    return 0;
-}
-
-static const char *const KIND_WORD[] = {"input", "output", "parameter", "calculated parameter",
-                                        "constant"};
-
-static fmi2Status check_parameters(Instance *p, const char *where) {
-    int i;
-    for (i = 0; i < NR; i++) {
-        if (REAL_KIND[i] != KIND_PARAMETER) continue;
-        if (!isfinite(p->s.r[i]) || !in_range(i, p->s.r[i])) {
-            LOG(p, fmi2Error, "%s: parameter %s = %g; expected a finite value in [%g, %g]", where,
-                REAL_NAME[i], p->s.r[i], REAL_MIN[i], REAL_MAX[i]);
-            return fmi2Error;
-        }
-    }
-    return fmi2OK;
-}
-
-static fmi2Status update_outputs(Instance *p) {
-    if (p->s.outputs_valid) return fmi2OK;
-    if (model_outputs(p) != fmi2OK) return fmi2Error;
-    p->s.outputs_valid = 1;
-    return fmi2OK;
 }
 
 #define CHECK_INSTANCE(c) \
@@ -165,15 +120,7 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     CHECK_INSTANCE(c)
-    if (p->s.mode != MODE_INIT) {
-        LOG(p, fmi2Error, "fmi2ExitInitializationMode: not in initialization mode");
-        return fmi2Error;
-    }
-    if (check_parameters(p, "fmi2ExitInitializationMode") != fmi2OK) return fmi2Error;
-    if (model_initialize(p) != fmi2OK) return fmi2Error;
-    p->s.mode = MODE_STEP;
-    p->s.outputs_valid = 0;
-    return fmi2OK;
+    return exit_initialization(p, "fmi2ExitInitializationMode");
 }
 
 fmi2Status fmi2Terminate(fmi2Component c) {
@@ -191,100 +138,26 @@ fmi2Status fmi2Reset(fmi2Component c) {
 /* ------------------------------------------------------------------ variables */
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
-    size_t i;
     CHECK_INSTANCE(c)
-    if (nvr > 0 && (!vr || !value)) return fmi2Error;
-    for (i = 0; i < nvr; i++) {
-        int k = vr[i] < NVR ? VR_REAL[vr[i]] : -1;
-        if (k < 0) {
-            LOG(p, fmi2Error, "fmi2GetReal: value reference %u is not a Real variable of this FMU",
-                (unsigned)vr[i]);
-            return fmi2Error;
-        }
-        if (REAL_KIND[k] == KIND_OUTPUT && update_outputs(p) != fmi2OK) return fmi2Error;
-        value[i] = p->s.r[k];
-    }
-    return fmi2OK;
+    return get_reals(p, "fmi2GetReal", "Real", vr, nvr, value);
 }
 
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
-    size_t i;
-    fmi2Status status = fmi2OK;
     CHECK_INSTANCE(c)
-    if (nvr > 0 && (!vr || !value)) return fmi2Error;
-    for (i = 0; i < nvr; i++) {
-        int k = vr[i] < NVR ? VR_REAL[vr[i]] : -1;
-        if (k < 0) {
-            LOG(p, fmi2Error, "fmi2SetReal: value reference %u is not a Real variable of this FMU",
-                (unsigned)vr[i]);
-            return fmi2Error;
-        }
-        if (!settable(p, REAL_KIND[k])) {
-            LOG(p, fmi2Error, REAL_KIND[k] == KIND_PARAMETER
-                ? "fmi2SetReal: parameter %s is fixed after fmi2ExitInitializationMode (the value "
-                  "in force stays; fmi2Reset to change it)"
-                : "fmi2SetReal: %s is an %s and cannot be set", REAL_NAME[k], KIND_WORD[REAL_KIND[k]]);
-            return fmi2Error;
-        }
-        if (isfinite(value[i]) && !in_range(k, value[i])) {
-            LOG(p, fmi2Error, "fmi2SetReal: %s = %g; expected a value in [%g, %g] (the value in "
-                "force stays %g)", REAL_NAME[k], value[i], REAL_MIN[k], REAL_MAX[k], p->s.r[k]);
-            status = fmi2Error;
-            continue;
-        }
-        /* stored even if non-finite, so that no later step runs on a stale value */
-        p->s.r[k] = value[i];
-        p->s.outputs_valid = 0;
-        if (!isfinite(value[i])) {
-            LOG(p, fmi2Error, "fmi2SetReal: %s = %g is not finite; fmi2DoStep fails until it is",
-                REAL_NAME[k], value[i]);
-            status = fmi2Error;
-        }
-    }
-    return status;
+    return set_reals(p, "fmi2SetReal", "Real", vr, nvr, value);
 }
 
+/* (fmi2Boolean is an int: the core's Booleans as they are) */
 fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                           fmi2Boolean value[]) {
-    size_t i;
     CHECK_INSTANCE(c)
-    if (nvr > 0 && (!vr || !value)) return fmi2Error;
-    for (i = 0; i < nvr; i++) {
-        int k = vr[i] < NVR ? VR_BOOL[vr[i]] : -1;
-        if (k < 0) {
-            LOG(p, fmi2Error, "fmi2GetBoolean: value reference %u is not a Boolean variable of "
-                "this FMU", (unsigned)vr[i]);
-            return fmi2Error;
-        }
-        if (BOOL_KIND[k] == KIND_OUTPUT && update_outputs(p) != fmi2OK) return fmi2Error;
-        value[i] = p->s.b[k] ? fmi2True : fmi2False;
-    }
-    return fmi2OK;
+    return get_bools(p, "fmi2GetBoolean", vr, nvr, value);
 }
 
 fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                           const fmi2Boolean value[]) {
-    size_t i;
     CHECK_INSTANCE(c)
-    if (nvr > 0 && (!vr || !value)) return fmi2Error;
-    for (i = 0; i < nvr; i++) {
-        int k = vr[i] < NVR ? VR_BOOL[vr[i]] : -1;
-        if (k < 0) {
-            LOG(p, fmi2Error, "fmi2SetBoolean: value reference %u is not a Boolean variable of "
-                "this FMU", (unsigned)vr[i]);
-            return fmi2Error;
-        }
-        if (!settable(p, BOOL_KIND[k])) {
-            LOG(p, fmi2Error, BOOL_KIND[k] == KIND_PARAMETER
-                ? "fmi2SetBoolean: parameter %s is fixed after fmi2ExitInitializationMode (the "
-                  "value in force stays; fmi2Reset to change it)"
-                : "fmi2SetBoolean: %s is an %s and cannot be set", BOOL_NAME[k], KIND_WORD[BOOL_KIND[k]]);
-            return fmi2Error;
-        }
-        p->s.b[k] = value[i] ? 1 : 0;
-        p->s.outputs_valid = 0;
-    }
-    return fmi2OK;
+    return set_bools(p, "fmi2SetBoolean", vr, nvr, value);
 }
 
 #define NO_VARIABLES(fname, type, qual)                                                       \
@@ -303,37 +176,14 @@ NO_VARIABLES(fmi2SetString, fmi2String, const)
 
 /* ------------------------------------------------------------------ FMU state */
 
-static int state_valid(const FmuState *st) {
-    int i, ok = st->mode >= MODE_INSTANTIATED && st->mode <= MODE_TERMINATED
-                && isfinite(st->time) && (st->outputs_valid == 0 || st->outputs_valid == 1);
-    for (i = 0; ok && i < NR; i++)
-        if (REAL_KIND[i] == KIND_PARAMETER) ok = isfinite(st->r[i]) && in_range(i, st->r[i]);
-    for (i = 0; ok && i < NB; i++) ok = st->b[i] == 0 || st->b[i] == 1;
-    return ok && model_state_valid(st);
-}
-
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     CHECK_INSTANCE(c)
-    if (!FMUstate) return fmi2Error;
-    if (!*FMUstate) {
-        *FMUstate = calloc(1, sizeof(FmuState));
-        if (!*FMUstate) {
-            LOG(p, fmi2Error, "fmi2GetFMUstate: out of memory");
-            return fmi2Error;
-        }
-    }
-    memcpy(*FMUstate, &p->s, sizeof(FmuState));
-    return fmi2OK;
+    return get_state(p, "fmi2GetFMUstate", FMUstate);
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     CHECK_INSTANCE(c)
-    if (!FMUstate) {
-        LOG(p, fmi2Error, "fmi2SetFMUstate: state is NULL");
-        return fmi2Error;
-    }
-    memcpy(&p->s, FMUstate, sizeof(FmuState));
-    return fmi2OK;
+    return set_state(p, "fmi2SetFMUstate", FMUstate);
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
@@ -353,43 +203,16 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, si
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[],
                                  size_t size) {
-    unsigned head[4] = {STATE_MAGIC, NR, NB, (unsigned)sizeof(ModelState)};
     CHECK_INSTANCE(c)
-    if (!FMUstate || !serializedState || size < SERIALIZED_SIZE) {
-        LOG(p, fmi2Error, "fmi2SerializeFMUstate: need a state and %u bytes", (unsigned)SERIALIZED_SIZE);
-        return fmi2Error;
-    }
-    memcpy(serializedState, head, sizeof head);
-    memcpy(serializedState + sizeof head, FMUstate, sizeof(FmuState));
-    return fmi2OK;
+    return serialize_state(p, "fmi2SerializeFMUstate", FMUstate, (unsigned char *)serializedState,
+                           size);
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate *FMUstate) {
-    unsigned head[4];
-    FmuState st;
     CHECK_INSTANCE(c)
-    if (!serializedState || !FMUstate || size != SERIALIZED_SIZE) {
-        LOG(p, fmi2Error, "fmi2DeSerializeFMUstate: expected %u bytes", (unsigned)SERIALIZED_SIZE);
-        return fmi2Error;
-    }
-    memcpy(head, serializedState, sizeof head);
-    if (head[0] != STATE_MAGIC || head[1] != NR || head[2] != NB || head[3] != sizeof(ModelState)) {
-        LOG(p, fmi2Error, "fmi2DeSerializeFMUstate: the bytes are not a state of this FMU");
-        return fmi2Error;
-    }
-    memcpy(&st, serializedState + sizeof head, sizeof st);
-    if (!state_valid(&st)) {
-        LOG(p, fmi2Error, "fmi2DeSerializeFMUstate: the bytes hold no valid state of this FMU "
-            "(a mode, time, state or parameter out of range)");
-        return fmi2Error;
-    }
-    if (!*FMUstate) {
-        *FMUstate = calloc(1, sizeof(FmuState));
-        if (!*FMUstate) return fmi2Error;
-    }
-    memcpy(*FMUstate, &st, sizeof st);
-    return fmi2OK;
+    return deserialize_state(p, "fmi2DeSerializeFMUstate", (const unsigned char *)serializedState,
+                             size, FMUstate);
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],
@@ -423,35 +246,9 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
-    double t = currentCommunicationPoint, h = communicationStepSize;
-    int i;
     CHECK_INSTANCE(c)
     (void)noSetFMUStatePriorToCurrentPoint;
-    if (p->s.mode != MODE_STEP) {
-        LOG(p, fmi2Error, "fmi2DoStep: call fmi2ExitInitializationMode first");
-        return fmi2Error;
-    }
-    if (!(h >= 0) || !isfinite(h) || !isfinite(t)) {
-        LOG(p, fmi2Error, "fmi2DoStep: step size %g at t = %g; expected a finite h >= 0", h, t);
-        return fmi2Error;
-    }
-    if (fabs(t - p->s.time) > 1e-9 * fmax(1.0, fabs(p->s.time))) {
-        LOG(p, fmi2Error, "fmi2DoStep at t = %.17g, but the FMU is at t = %.17g; the step is "
-            "not taken (restore a saved FMU state to go back)", t, p->s.time);
-        return fmi2Error;
-    }
-    for (i = 0; i < NR; i++) {
-        if (REAL_KIND[i] == KIND_INPUT && !isfinite(p->s.r[i])) {
-            LOG(p, fmi2Error, "fmi2DoStep at t = %g: input %s = %g is not finite; the step is not "
-                "taken", t, REAL_NAME[i], p->s.r[i]);
-            return fmi2Error;
-        }
-    }
-    if (check_parameters(p, "fmi2DoStep") != fmi2OK) return fmi2Error;
-    if (model_do_step(p, t, h) != fmi2OK) return fmi2Error;
-    p->s.time = t + h;
-    p->s.outputs_valid = 0;
-    return fmi2OK;
+    return do_step(p, "fmi2DoStep", currentCommunicationPoint, communicationStepSize);
 }
 
 fmi2Status fmi2CancelStep(fmi2Component c) {

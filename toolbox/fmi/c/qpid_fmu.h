@@ -1,6 +1,7 @@
-/* fmu-qpid: the contract between the generic FMI 2.0 co-simulation layer
- * (fmi2_cs.c) and one model (plant_model.c: a plant integrated by fixed-step
- * RK4; a compiled controller next).
+/* fmu-qpid: the contract between the generic FMI co-simulation layers
+ * (fmi2_cs.c, fmi3_cs.c, sharing fmu_core.h) and one model (plant_model.c: a
+ * plant integrated by fixed-step RK4; controller_model.c: the compiled
+ * controller).
  *
  * The generated header model_data.h gives the model's variables as tables:
  *   NVR                      value references 0 .. NVR-1
@@ -17,7 +18,13 @@
 
 #include <stddef.h>
 
+/* The model's hooks speak fmi2Status (its values are fmi3Status's too): an FMI 3.0
+ * build (-DQPID_FMI3, fmi3_cs.c) takes the FMI 2.0 types only, not its functions. */
+#ifdef QPID_FMI3
+#include "fmi2FunctionTypes.h"
+#else
 #include "fmi2Functions.h"
+#endif
 
 enum { MODE_INSTANTIATED, MODE_INIT, MODE_STEP, MODE_TERMINATED };
 /* causality of a variable: inputs and parameters can be set (parameters until

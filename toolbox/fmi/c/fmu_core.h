@@ -1,0 +1,282 @@
+/* fmu-qpid: what the FMI 2.0 and FMI 3.0 co-simulation layers (fmi2_cs.c,
+ * fmi3_cs.c) share, as static functions: the instance's start state, the
+ * variables by value reference with their causality and min/max, the
+ * parameters' check, the outputs' cache, exitInitializationMode and doStep
+ * around the model's hooks, and the FMU state's validation and byte format.
+ * Each layer adds its own API, logger and type conversions (fmi3Boolean is a
+ * bool, fmi2Boolean an int); statuses are fmi2Status, whose values are
+ * fmi3Status's.
+ *
+ * Every misuse is answered with fmi2Error and a logged message naming the
+ * call (``fn``, whose first four letters, fmi2 or fmi3, name the other calls
+ * a message mentions), and leaves the instance as it was (see fmi2_cs.c).
+ */
+#ifndef QPID_FMU_CORE_H
+#define QPID_FMU_CORE_H
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "qpid_fmu.h"
+
+#define STATE_MAGIC 0x51504944u /* "QPID" */
+#define SERIALIZED_SIZE (4 * sizeof(unsigned) + sizeof(FmuState))
+
+static void reset_state(Instance *p) {
+    int i;
+    memset(&p->s, 0, sizeof p->s);
+    for (i = 0; i < NR; i++) p->s.r[i] = REAL_START[i];
+    for (i = 0; i < NB; i++) p->s.b[i] = BOOL_START[i];
+    p->s.mode = MODE_INSTANTIATED;
+}
+
+static int in_range(int i, double v) { return v >= REAL_MIN[i] && v <= REAL_MAX[i]; }
+
+static int settable(const Instance *p, int kind) {
+    if (kind == KIND_INPUT) return 1;
+    if (kind == KIND_PARAMETER) return p->s.mode == MODE_INSTANTIATED || p->s.mode == MODE_INIT;
+    return 0;
+}
+
+static const char *const KIND_WORD[] = {"input", "output", "parameter", "calculated parameter",
+                                        "constant"};
+
+static fmi2Status check_parameters(Instance *p, const char *where) {
+    int i;
+    for (i = 0; i < NR; i++) {
+        if (REAL_KIND[i] != KIND_PARAMETER) continue;
+        if (!isfinite(p->s.r[i]) || !in_range(i, p->s.r[i])) {
+            LOG(p, fmi2Error, "%s: parameter %s = %g; expected a finite value in [%g, %g]", where,
+                REAL_NAME[i], p->s.r[i], REAL_MIN[i], REAL_MAX[i]);
+            return fmi2Error;
+        }
+    }
+    return fmi2OK;
+}
+
+static fmi2Status update_outputs(Instance *p) {
+    if (p->s.outputs_valid) return fmi2OK;
+    if (model_outputs(p) != fmi2OK) return fmi2Error;
+    p->s.outputs_valid = 1;
+    return fmi2OK;
+}
+
+/* ---- variables: ``type`` names the variables' type in the layer's words ------------ */
+
+static fmi2Status get_reals(Instance *p, const char *fn, const char *type,
+                            const unsigned int vr[], size_t nvr, double value[]) {
+    size_t i;
+    if (nvr > 0 && (!vr || !value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        int k = vr[i] < NVR ? VR_REAL[vr[i]] : -1;
+        if (k < 0) {
+            LOG(p, fmi2Error, "%s: value reference %u is not a %s variable of this FMU", fn,
+                (unsigned)vr[i], type);
+            return fmi2Error;
+        }
+        if (REAL_KIND[k] == KIND_OUTPUT && update_outputs(p) != fmi2OK) return fmi2Error;
+        value[i] = p->s.r[k];
+    }
+    return fmi2OK;
+}
+
+static fmi2Status set_reals(Instance *p, const char *fn, const char *type,
+                            const unsigned int vr[], size_t nvr, const double value[]) {
+    size_t i;
+    fmi2Status status = fmi2OK;
+    if (nvr > 0 && (!vr || !value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        int k = vr[i] < NVR ? VR_REAL[vr[i]] : -1;
+        if (k < 0) {
+            LOG(p, fmi2Error, "%s: value reference %u is not a %s variable of this FMU", fn,
+                (unsigned)vr[i], type);
+            return fmi2Error;
+        }
+        if (!settable(p, REAL_KIND[k])) {
+            if (REAL_KIND[k] == KIND_PARAMETER)
+                LOG(p, fmi2Error, "%s: parameter %s is fixed after %.4sExitInitializationMode (the "
+                    "value in force stays; %.4sReset to change it)", fn, REAL_NAME[k], fn, fn);
+            else
+                LOG(p, fmi2Error, "%s: %s is an %s and cannot be set", fn, REAL_NAME[k],
+                    KIND_WORD[REAL_KIND[k]]);
+            return fmi2Error;
+        }
+        if (isfinite(value[i]) && !in_range(k, value[i])) {
+            LOG(p, fmi2Error, "%s: %s = %g; expected a value in [%g, %g] (the value in "
+                "force stays %g)", fn, REAL_NAME[k], value[i], REAL_MIN[k], REAL_MAX[k], p->s.r[k]);
+            status = fmi2Error;
+            continue;
+        }
+        /* stored even if non-finite, so that no later step runs on a stale value */
+        p->s.r[k] = value[i];
+        p->s.outputs_valid = 0;
+        if (!isfinite(value[i])) {
+            LOG(p, fmi2Error, "%s: %s = %g is not finite; %.4sDoStep fails until it is", fn,
+                REAL_NAME[k], value[i], fn);
+            status = fmi2Error;
+        }
+    }
+    return status;
+}
+
+/* Booleans as ints 0/1 */
+static fmi2Status get_bools(Instance *p, const char *fn, const unsigned int vr[], size_t nvr,
+                            int value[]) {
+    size_t i;
+    if (nvr > 0 && (!vr || !value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        int k = vr[i] < NVR ? VR_BOOL[vr[i]] : -1;
+        if (k < 0) {
+            LOG(p, fmi2Error, "%s: value reference %u is not a Boolean variable of this FMU", fn,
+                (unsigned)vr[i]);
+            return fmi2Error;
+        }
+        if (BOOL_KIND[k] == KIND_OUTPUT && update_outputs(p) != fmi2OK) return fmi2Error;
+        value[i] = p->s.b[k] ? 1 : 0;
+    }
+    return fmi2OK;
+}
+
+static fmi2Status set_bools(Instance *p, const char *fn, const unsigned int vr[], size_t nvr,
+                            const int value[]) {
+    size_t i;
+    if (nvr > 0 && (!vr || !value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        int k = vr[i] < NVR ? VR_BOOL[vr[i]] : -1;
+        if (k < 0) {
+            LOG(p, fmi2Error, "%s: value reference %u is not a Boolean variable of this FMU", fn,
+                (unsigned)vr[i]);
+            return fmi2Error;
+        }
+        if (!settable(p, BOOL_KIND[k])) {
+            if (BOOL_KIND[k] == KIND_PARAMETER)
+                LOG(p, fmi2Error, "%s: parameter %s is fixed after %.4sExitInitializationMode (the "
+                    "value in force stays; %.4sReset to change it)", fn, BOOL_NAME[k], fn, fn);
+            else
+                LOG(p, fmi2Error, "%s: %s is an %s and cannot be set", fn, BOOL_NAME[k],
+                    KIND_WORD[BOOL_KIND[k]]);
+            return fmi2Error;
+        }
+        p->s.b[k] = value[i] ? 1 : 0;
+        p->s.outputs_valid = 0;
+    }
+    return fmi2OK;
+}
+
+/* ---- the lifecycle around the model's hooks ------------------------------------------ */
+
+static fmi2Status exit_initialization(Instance *p, const char *fn) {
+    if (p->s.mode != MODE_INIT) {
+        LOG(p, fmi2Error, "%s: not in initialization mode", fn);
+        return fmi2Error;
+    }
+    if (check_parameters(p, fn) != fmi2OK) return fmi2Error;
+    if (model_initialize(p) != fmi2OK) return fmi2Error;
+    p->s.mode = MODE_STEP;
+    p->s.outputs_valid = 0;
+    return fmi2OK;
+}
+
+static fmi2Status do_step(Instance *p, const char *fn, double t, double h) {
+    int i;
+    if (p->s.mode != MODE_STEP) {
+        LOG(p, fmi2Error, "%s: call %.4sExitInitializationMode first", fn, fn);
+        return fmi2Error;
+    }
+    if (!(h >= 0) || !isfinite(h) || !isfinite(t)) {
+        LOG(p, fmi2Error, "%s: step size %g at t = %g; expected a finite h >= 0", fn, h, t);
+        return fmi2Error;
+    }
+    if (fabs(t - p->s.time) > 1e-9 * fmax(1.0, fabs(p->s.time))) {
+        LOG(p, fmi2Error, "%s at t = %.17g, but the FMU is at t = %.17g; the step is "
+            "not taken (restore a saved FMU state to go back)", fn, t, p->s.time);
+        return fmi2Error;
+    }
+    for (i = 0; i < NR; i++) {
+        if (REAL_KIND[i] == KIND_INPUT && !isfinite(p->s.r[i])) {
+            LOG(p, fmi2Error, "%s at t = %g: input %s = %g is not finite; the step is not "
+                "taken", fn, t, REAL_NAME[i], p->s.r[i]);
+            return fmi2Error;
+        }
+    }
+    if (check_parameters(p, fn) != fmi2OK) return fmi2Error;
+    if (model_do_step(p, t, h) != fmi2OK) return fmi2Error;
+    p->s.time = t + h;
+    p->s.outputs_valid = 0;
+    return fmi2OK;
+}
+
+/* ---- the FMU state -------------------------------------------------------------------- */
+
+static int state_valid(const FmuState *st) {
+    int i, ok = st->mode >= MODE_INSTANTIATED && st->mode <= MODE_TERMINATED
+                && isfinite(st->time) && (st->outputs_valid == 0 || st->outputs_valid == 1);
+    for (i = 0; ok && i < NR; i++)
+        if (REAL_KIND[i] == KIND_PARAMETER) ok = isfinite(st->r[i]) && in_range(i, st->r[i]);
+    for (i = 0; ok && i < NB; i++) ok = st->b[i] == 0 || st->b[i] == 1;
+    return ok && model_state_valid(st);
+}
+
+static fmi2Status get_state(Instance *p, const char *fn, void **state) {
+    if (!state) return fmi2Error;
+    if (!*state) {
+        *state = calloc(1, sizeof(FmuState));
+        if (!*state) {
+            LOG(p, fmi2Error, "%s: out of memory", fn);
+            return fmi2Error;
+        }
+    }
+    memcpy(*state, &p->s, sizeof(FmuState));
+    return fmi2OK;
+}
+
+static fmi2Status set_state(Instance *p, const char *fn, const void *state) {
+    if (!state) {
+        LOG(p, fmi2Error, "%s: state is NULL", fn);
+        return fmi2Error;
+    }
+    memcpy(&p->s, state, sizeof(FmuState));
+    return fmi2OK;
+}
+
+static fmi2Status serialize_state(Instance *p, const char *fn, const void *state,
+                                  unsigned char *bytes, size_t size) {
+    unsigned head[4] = {STATE_MAGIC, NR, NB, (unsigned)sizeof(ModelState)};
+    if (!state || !bytes || size < SERIALIZED_SIZE) {
+        LOG(p, fmi2Error, "%s: need a state and %u bytes", fn, (unsigned)SERIALIZED_SIZE);
+        return fmi2Error;
+    }
+    memcpy(bytes, head, sizeof head);
+    memcpy(bytes + sizeof head, state, sizeof(FmuState));
+    return fmi2OK;
+}
+
+static fmi2Status deserialize_state(Instance *p, const char *fn, const unsigned char *bytes,
+                                    size_t size, void **state) {
+    unsigned head[4];
+    FmuState st;
+    if (!bytes || !state || size != SERIALIZED_SIZE) {
+        LOG(p, fmi2Error, "%s: expected %u bytes", fn, (unsigned)SERIALIZED_SIZE);
+        return fmi2Error;
+    }
+    memcpy(head, bytes, sizeof head);
+    if (head[0] != STATE_MAGIC || head[1] != NR || head[2] != NB || head[3] != sizeof(ModelState)) {
+        LOG(p, fmi2Error, "%s: the bytes are not a state of this FMU", fn);
+        return fmi2Error;
+    }
+    memcpy(&st, bytes + sizeof head, sizeof st);
+    if (!state_valid(&st)) {
+        LOG(p, fmi2Error, "%s: the bytes hold no valid state of this FMU "
+            "(a mode, time, state or parameter out of range)", fn);
+        return fmi2Error;
+    }
+    if (!*state) {
+        *state = calloc(1, sizeof(FmuState));
+        if (!*state) return fmi2Error;
+    }
+    memcpy(*state, &st, sizeof st);
+    return fmi2OK;
+}
+
+#endif
