@@ -744,3 +744,187 @@ def test_c_fmu_flies_a_foreign_plant_through_a_map(c_host, c_fmu, controller_fmu
         assert err.max() <= max(1e-9 * peak, np.abs(py_ulp[name] - py[name]).max()), name
     host, _ = run_host(c_host, c_fmu, plant, tmp_path / "host", m, 5.0)
     assert_same_run(host, c, "host vs cosim, rotor_input plant", 0.0)
+
+
+# -- FMI 3.0 -------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def c_fmu3(tmp_path_factory):
+    """QPID.fmu of paper-sat, compiled C, FMI 3.0 (qpid build-fmu --backend c --fmi 3)."""
+    pytest.importorskip("fmpy")
+    from toolbox.fmi.controller_fmu import build_controller_fmu
+    return build_controller_fmu("paper-sat", tmp_path_factory.mktemp("c_fmu3") / "QPID.fmu",
+                                backend="c", fmi_version="3")
+
+
+@pytest.mark.fmu
+def test_fmi3_fmu_validates_and_has_the_same_interface(c_fmu3, c_fmu):
+    import zipfile
+
+    from fmpy import read_model_description
+    from fmpy.validation import validate_fmu
+
+    assert validate_fmu(str(c_fmu3)) == []
+    a, b = read_model_description(str(c_fmu3)), read_model_description(str(c_fmu))
+    assert a.fmiVersion == "3.0" and a.coSimulation is not None and a.modelExchange is None
+    va = [(v.name, v.valueReference, v.causality, v.variability, v.unit, v.start)
+          for v in a.modelVariables if v.name != "time"]
+    vb = [(v.name, v.valueReference, v.causality, v.variability, v.unit, v.start)
+          for v in b.modelVariables]
+    assert va == vb
+    assert {v.type for v in a.modelVariables} == {"Float64", "Boolean"}
+    time = next(v for v in a.modelVariables if v.name == "time")
+    assert time.causality == "independent" and time.valueReference == len(vb)
+    with zipfile.ZipFile(c_fmu3) as z:
+        names = z.namelist()
+    assert "binaries/x86_64-linux/QPID.so" in names
+    assert not [n for n in names if n.endswith((".py", ".pyc"))]
+
+
+@pytest.mark.fmu
+def test_fmi3_fmu_under_fmpy_equals_the_fmi2_fmu(c_fmu3, c_fmu):
+    """fmpy's simulate_fmu with an input table: the FMI 3.0 FMU's outputs are the FMI 2.0
+    FMU's (the same C), which are the adapter's (test_c_fmu_under_fmpy_simulate_fmu)."""
+    from fmpy import simulate_fmu
+    from test_slave import STATES, trajectory
+
+    n, DT = 200, 1e-3
+    sig = np.array([np.array(s) for s in trajectory(n + 1)])
+    table = np.zeros(n + 1, dtype=[("time", float)] + [(s, float) for s in STATES])
+    table["time"] = np.arange(n + 1) * DT
+    for i, s in enumerate(STATES):
+        table[s] = sig[:, i]
+    outs = [n for n, _, _ in REAL_OUTPUTS] + ["saturated", "certified", "safe_dt"]
+    r3, r2 = (simulate_fmu(str(f), start_time=0.0, stop_time=n * DT, step_size=DT,
+                           output_interval=DT, input=table, output=outs)
+              for f in (c_fmu3, c_fmu))
+    for name in outs:
+        np.testing.assert_array_equal(r3[name].astype(float), r2[name].astype(float))
+    assert r3["certified"].all() and r3["safe_dt"][-1] == pytest.approx(0.031955159550928335)
+
+
+@pytest.mark.fmu
+def test_fmi3_fmu_errors_rollback_and_safe_step(c_fmu3):
+    """Through fmpy's FMU3Slave: a NaN input is fmi3Error (setFloat64, getFloat64, doStep)
+    and a restored FMU state continues as if it never came; serialised states; a step
+    beyond the safe sample time is fmi3Error; parameters are fixed after initialisation;
+    event mode is refused."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi3 import FMU3Slave
+    from test_slave import STATES, trajectory
+
+    md = read_model_description(str(c_fmu3))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    outs = [vr[n] for n, _, _ in REAL_OUTPUTS]
+    unzip = extract(str(c_fmu3))
+
+    def start(name):
+        f = FMU3Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="QPID",
+                      instanceName=name)
+        f.instantiate()
+        f.enterInitializationMode(startTime=0.0)
+        f.exitInitializationMode()
+        return f
+
+    def run(f, sig, k0):
+        rows = []
+        for k, s in enumerate(sig, k0):
+            f.setFloat64([vr[n] for n in STATES], [float(v) for v in s])
+            rows.append(f.getFloat64(outs))
+            f.doStep(k * 1e-3, 1e-3)
+        return np.array(rows)
+
+    sig = trajectory(30)
+    ref, f = start("ref"), start("nan")
+    try:
+        want = run(ref, sig, 0)
+        got = [run(f, sig[:10], 0)]
+        saved = f.getFMUState()
+        with pytest.raises(FMICallException) as err:
+            f.setFloat64([vr["phi"]], [math.nan])
+        assert err.value.status == 3
+        for call in (lambda: f.getFloat64(outs), lambda: f.doStep(10e-3, 1e-3)):
+            with pytest.raises(FMICallException):
+                call()
+        f.setFMUState(saved)
+        got.append(run(f, sig[10:], 10))
+        np.testing.assert_array_equal(np.vstack(got), want)
+        blob = f.serializeFMUState(saved)
+        f.setFMUState(f.deserializeFMUState(blob))
+        np.testing.assert_array_equal(run(f, sig[10:], 10), want[10:])
+        assert f.getFloat64([vr["time"]])[0] == pytest.approx(30e-3)
+        safe = f.getFloat64([vr["safe_dt"]])[0]
+        with pytest.raises(FMICallException):
+            f.doStep(30e-3, 1.5 * safe)
+        f.doStep(30e-3, safe)
+        with pytest.raises(FMICallException):
+            f.setFloat64([vr["V_a"]], [0.3])
+        with pytest.raises(FMICallException):
+            f.setFloat64([vr["time"]], [1.0])
+        assert f.getBoolean([vr["certified"]]) == [True]
+    finally:
+        for x in (ref, f):
+            x.terminate()
+            x.freeInstance()
+    g = FMU3Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="QPID", instanceName="ev")
+    with pytest.raises(Exception):
+        g.instantiate(eventModeUsed=True)
+
+
+@pytest.mark.fmu
+def test_build_fmu_command_backends(tmp_path, qpid, synth_json):
+    """qpid build-fmu --backend c [--fmi 3] for a built-in and a synthesised design (which
+    then flies like its Python FMU), the Python backend's FMI 3 refusal, and an
+    uncertified design refused unless flown on purpose (certified = false)."""
+    import json
+
+    from fmpy import read_model_description
+
+    code, out = qpid("build-fmu", "--backend", "c", "--design", "paper-sat", "--out",
+                     tmp_path / "a.fmu")
+    assert code == 0 and "FMI 2.0, compiled C" in out and "0.03196 s" in out, out
+    code, out = qpid("build-fmu", "--backend", "c", "--fmi", "3", "--design", synth_json,
+                     "--out", tmp_path / "b.fmu")
+    assert code == 0 and "FMI 3.0" in out, out
+    md = read_model_description(str(tmp_path / "b.fmu"))
+    assert md.fmiVersion == "3.0"
+    assert next(v for v in md.modelVariables if v.name == "V_floor").start == "0.05"
+    code, out = qpid("build-fmu", "--fmi", "3", "--design", "paper-sat", "--out",
+                     tmp_path / "c.fmu")
+    assert code == 2 and "--backend c" in out and not (tmp_path / "c.fmu").exists()
+    d = json.loads((ROOT / "fmu_qpid" / "designs" / "paper-pid.json").read_text())
+    d["K"] = (1.5 * np.array(d["K"])).tolist()
+    bad = tmp_path / "tampered.json"
+    bad.write_text(json.dumps(d))
+    code, out = qpid("build-fmu", "--backend", "c", "--design", bad, "--out", tmp_path / "u.fmu")
+    assert code == 2 and "e:thrust" in out and not (tmp_path / "u.fmu").exists()
+    code, out = qpid("build-fmu", "--backend", "c", "--design", bad, "--allow-uncertified",
+                     "--out", tmp_path / "u.fmu")
+    assert code == 0 and "UNCERTIFIED" in out
+    md = read_model_description(str(tmp_path / "u.fmu"))
+    assert next(v for v in md.modelVariables if v.name == "certified").start == "false"
+    f = Fmu2(tmp_path / "u.fmu", "u", {"V_floor": 0.05})
+    try:
+        assert f.get("certified") == 0.0
+    finally:
+        f.close()
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_synthesised_design_c_fmu_flies_like_its_python_fmu(synth_json, plant_fmu, tmp_path):
+    """The design of qpid design --spec examples/specs/paper.toml: its C FMU and its Python
+    FMU under qpid cosim's master (Section 7's sigma0 and d, 2 s at 0.4 ms, inside its safe
+    sample time) agree to 1e-9 of each signal's peak."""
+    from toolbox.fmi.controller_fmu import build_controller_fmu
+    from toolbox.fmi.cosim import cosimulate
+
+    c = build_controller_fmu(synth_json, tmp_path / "c.fmu", backend="c")
+    py = build_controller_fmu(synth_json, tmp_path / "py.fmu")
+    runs = [cosimulate(str(f), plant_fmu, t_end=2.0, dt=4e-4,
+                       cosim_map=MAPS / "quadrotor.toml") for f in (c, py)]
+    for name in runs[1].signals:
+        ref = runs[1][name]
+        err = np.abs(runs[0][name] - ref).max()
+        assert err <= 1e-9 * np.abs(ref).max() + 1e-300, (name, err)
+    assert runs[1]["V"][-1] < runs[1]["V"][0]

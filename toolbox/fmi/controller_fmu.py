@@ -45,16 +45,16 @@ from fmu_qpid.slave import DT_SLACK, VARIABLES, ControllerAdapter, default_param
 from fmu_qpid.validate import InputError, output_path
 
 from ..sampling import flyable
-from .cbuild import C_DIR, CVariable, c_double, c_string, compile_shared, fmi_headers, \
-    find_compiler, variable_tables
+from .cbuild import C_DIR, FMI2_SOURCES, FMI3_SOURCES, CVariable, c_double, c_string, \
+    compile_shared, fmi_headers, find_compiler, variable_tables
 from .description import MODEL_IDENTIFIER, controller_model_description
 
 __all__ = ["BACKENDS", "FMI_VERSIONS", "MODEL_IDENTIFIER", "build_controller_fmu"]
 
 BACKENDS = ("python", "c")
 FMI_VERSIONS = ("2", "3")
-#: the FMI layer of each version, and where its binary goes
-_LAYERS = {"2": ("fmi2_cs.c", "linux64"), "3": ("fmi3_cs.c", "x86_64-linux")}
+#: the FMI layer of each version (its C first), and where its binary goes
+_LAYERS = {"2": (FMI2_SOURCES, "linux64"), "3": (FMI3_SOURCES, "x86_64-linux")}
 
 
 def build_controller_fmu(design: Design | str | Path, out: str | Path, *,
@@ -234,9 +234,9 @@ def _stage_c(d: Design, certified: bool, allow_uncertified: bool, fmi_version: s
     src = tmp / "sources"
     src.mkdir()
     kernel_files = write_kernel_sources(d, src)
-    for name in (layer, "qpid_fmu.h", "controller_model.c"):
+    for name in (*layer, "controller_model.c"):
         shutil.copy2(C_DIR / name, src / name)
-    c_files = [layer, "controller_model.c"] + [f for f in kernel_files if f.endswith(".c")]
+    c_files = [layer[0], "controller_model.c"] + [f for f in kernel_files if f.endswith(".c")]
     md_version = f"{fmi_version}.0"
 
     def description(guid: str) -> str:

@@ -43,6 +43,9 @@ LOG_CATEGORIES = (("logStatusWarning", "Log messages with warning status."),
                   ("logStatusFatal", "Log messages with fatal status."),
                   ("logAll", "Log all messages."))
 
+#: FMI 3.0's independent variable ``time`` (value reference after the interface's).
+TIME_VR = len(VARIABLES)
+
 DESCRIPTION = ("Finite-time implicit PID controller of a quadrotor (Wang, Polyakov, Zheng 2022), "
                "Eq. (30)/(53)")
 
@@ -134,6 +137,9 @@ def controller_model_description(design: Design, *, certified: bool, guid: str,
     lines.append("  </LogCategories>")
     lines.append(f'  <DefaultExperiment startTime="0.0" stopTime="5.0" stepSize={quoteattr(repr(step))}/>')
     lines.append("  <ModelVariables>")
+    if fmi3:      # (FMI 3.0 needs the independent variable; its value reference follows the rest)
+        lines.append(f'    <Float64 name="time" valueReference="{TIME_VR}" causality="independent" '
+                     'variability="continuous" description="simulation time" unit="s"/>')
     for vr, v in enumerate(VARIABLES):
         start = _start(v, defaults, certified)
         attrs = (f"name={quoteattr(v.name)} valueReference=\"{vr}\""
