@@ -209,6 +209,19 @@ def paper_rhs(sigma, u, d, params: QuadrotorParams):
 
 
 # -- V ----------------------------------------------------------------------------
+def _estrin(a: list, x):
+    """sum_i a[i] x^i by Estrin's scheme: pairs a[2i] + a[2i+1] x, then pairs of those
+    with x^2, x^4, ... (depth ceil(log2 len a) instead of Horner's len a - 1)."""
+    a = list(a)
+    p = x
+    while len(a) > 1:
+        if len(a) % 2:
+            a.append(0)
+        a = [a[2 * i] + a[2 * i + 1] * p for i in range(len(a) // 2)]
+        p = p * p
+    return a[0]
+
+
 @dataclass(frozen=True)
 class NewtonSolve:
     """What :meth:`Lyapunov.newton_solve` returns, casadi expressions of zeta.
@@ -340,23 +353,24 @@ class Lyapunov:
         return {float(w): ca.power(base, float(w)) for w in ws}
 
     def coefficients(self, y0) -> list:
-        """[c_k for each exponent]: c_k = sum_{r_i + r_j = k} P_ij y0_i y0_j."""
-        return [ca.mtimes([y0.T, ca.DM(W), y0]) for W in self._blocks]
+        """[c_k for each exponent]: c_k = sum_{r_i + r_j = k} P_ij y0_i y0_j, over the
+        pairs i <= j (P symmetric: 2 P_ij off the diagonal), each product y0_i y0_j once."""
+        n, r, P = self.n, self.weights, self.P
+        out = []
+        for e in self.exponents:
+            terms = [(2.0 if i < j else 1.0) * P[i, j] * (y0[i] * y0[j])
+                     for i in range(n) for j in range(i, n)
+                     if r[i] + r[j] == e and P[i, j] != 0.0]
+            out.append(sum(terms[1:], terms[0]) if terms else ca.SX(0.0) * y0[0])
+        return out
 
     def log_f(self, c: list, t):
         """(ln f, d ln f/dt) at t for f(t) = sum_k c_k e^{k t} (= y^T P y, y = D_r(e^t) y0)."""
         e = self.exponents
         if self._integer:
-            # f = x^k0 q(x), x = e^t; q and sum_k k c_k x^(k - k0) by Horner
-            k0 = int(e[0])
-            full = {int(k): ck for k, ck in zip(e, c)}
-            x = ca.exp(t)
-            q = dq = 0
-            for k in range(int(e[-1]), k0 - 1, -1):
-                ck = full.get(k, 0)
-                q = q * x + ck
-                dq = dq * x + k * ck
-            return k0 * t + ca.log(q), dq / q
+            # f = x^k0 q(x), x = e^t
+            q, dq = self._q_dq(c, ca.exp(t))
+            return int(e[0]) * t + ca.log(q), dq / q
         terms = [ck * ca.exp(float(k) * t) for k, ck in zip(e, c)]
         f = sum(terms[1:], terms[0])
         df = sum((float(k) * tk for k, tk in zip(e[1:], terms[1:])), float(e[0]) * terms[0])
@@ -389,16 +403,21 @@ class Lyapunov:
         s = self.newton_solve(zeta, iterations)
         return s.V, s.slope
 
-    def polynomial(self, c: list, x):
-        """(f, x df/dx) at x = e^t for integer exponents: f = sum_k c_k x^k by Horner."""
+    def _q_dq(self, c: list, x):
+        """(q, dq) with f = x^k0 q(x), x df/dx = x^k0 dq(x): q = sum_k c_k x^(k - k0) and
+        dq = sum_k k c_k x^(k - k0), integer exponents, by Estrin's scheme (half the
+        dependency depth of Horner's: the V solve is a chain of these)."""
         e = self.exponents
         k0 = int(e[0])
         full = {int(k): ck for k, ck in zip(e, c)}
-        q = dq = 0
-        for k in range(int(e[-1]), k0 - 1, -1):
-            ck = full.get(k, 0)
-            q = q * x + ck
-            dq = dq * x + k * ck
+        ks = range(k0, int(e[-1]) + 1)
+        return (_estrin([full.get(k, 0) for k in ks], x),
+                _estrin([k * full[k] if k in full else 0 for k in ks], x))
+
+    def polynomial(self, c: list, x):
+        """(f, x df/dx) at x = e^t for integer exponents: f = sum_k c_k x^k."""
+        k0 = int(self.exponents[0])
+        q, dq = self._q_dq(c, x)
         xk = x ** k0 if k0 > 1 else x
         return xk * q, xk * dq
 
@@ -459,12 +478,7 @@ class Lyapunov:
         """y^T (PH + HP) y at y = D_r(mu) y0, i.e. sum_k k c_k mu^k (c_k of y0)."""
         e = self.exponents
         if self._integer:
-            k0 = int(e[0])
-            full = {int(k): ck for k, ck in zip(e, c)}
-            dq = 0
-            for k in range(int(e[-1]), k0 - 1, -1):
-                dq = dq * mu + k * full.get(k, 0)
-            return dq * (mu ** k0 if k0 > 1 else mu)
+            return self.polynomial(c, mu)[1]
         return sum(float(k) * ck * ca.power(mu, float(k)) for k, ck in zip(e, c))
 
     def newton_function(self, iterations: int = NEWTON_ITERATIONS) -> ca.Function:

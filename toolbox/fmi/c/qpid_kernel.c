@@ -1,21 +1,31 @@
 /* fmu-qpid: the entry point of the generated controller step (qpid_kernel.h). */
-#include <math.h>
+#include <stdint.h>
+#include <string.h>
 
 #include "qpid_kernel.h"
+
+/* whether n doubles are all finite: no exponent field all ones (a branch-free loop
+ * the compiler can vectorise) */
+static int all_finite(const double *x, int n) {
+    uint64_t bits, bad = 0;
+    int i;
+    for (i = 0; i < n; i++) {
+        memcpy(&bits, &x[i], sizeof bits);
+        bad |= (uint64_t)((bits & 0x7ff0000000000000ull) == 0x7ff0000000000000ull);
+    }
+    return bad == 0;
+}
 
 int qpid_kernel_step(const double *in, double *out) {
     const casadi_real *arg[KERNEL_SZ_ARG];
     casadi_real *res[KERNEL_SZ_RES];
     casadi_int iw[KERNEL_SZ_IW];
     casadi_real w[KERNEL_SZ_W];
-    int i;
-    for (i = 0; i < KERNEL_N_IN; i++)
-        if (!isfinite(in[i])) return QPID_KERNEL_BAD_INPUT;
+    if (!all_finite(in, KERNEL_N_IN)) return QPID_KERNEL_BAD_INPUT;
     arg[0] = in;
     res[0] = out;
     if (KERNEL_FN(arg, res, iw, w, 0)) return QPID_KERNEL_FAILED;
-    for (i = 0; i < KERNEL_N_OUT; i++)
-        if (!isfinite(out[i])) return QPID_KERNEL_NOT_FINITE;
+    if (!all_finite(out, KERNEL_N_OUT)) return QPID_KERNEL_NOT_FINITE;
     if (!(out[KO_V_ERROR] <= KERNEL_V_ERROR_LIMIT)) return QPID_KERNEL_NOT_CONVERGED;
     return QPID_KERNEL_OK;
 }
