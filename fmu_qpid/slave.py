@@ -136,6 +136,9 @@ class ControllerAdapter:
     allow_uncertified : bool
         Fly a design whose certificate does not hold (the ``certified``
         output then says false); otherwise such a design is refused here.
+    kernel : path, optional
+        A kernel library of the design (``qpid build-kernel``): the controller
+        steps through it (``ImplicitPID(design, kernel=PATH)``).
 
     Notes
     -----
@@ -152,11 +155,13 @@ class ControllerAdapter:
     nothing; the FMU wrapper turns it into a logged error.
     """
 
-    def __init__(self, design: Design | str | Path, allow_uncertified: bool = False) -> None:
+    def __init__(self, design: Design | str | Path, allow_uncertified: bool = False, *,
+                 kernel: str | Path | None = None) -> None:
         self.design = load_design(design)
         d = self.design
         self.allow_uncertified = val.boolean(allow_uncertified, "allow_uncertified",
                                              "ControllerAdapter")
+        self.kernel = kernel
         self.variables = VARIABLES
         self.by_name = {v.name: v for v in self.variables}
         #: value reference (position in :attr:`variables`) of every name
@@ -227,7 +232,7 @@ class ControllerAdapter:
         floor = p["V_floor"]
         return ImplicitPID(self.design, integral=p["integral"], saturation=saturation,
                            V_floor=floor if floor > 0 and saturation is None else None,
-                           allow_uncertified=self.allow_uncertified)
+                           allow_uncertified=self.allow_uncertified, kernel=self.kernel)
 
     def _require_mode(self, call: str, *modes: str) -> None:
         if self.mode not in modes:

@@ -953,3 +953,42 @@ def test_synthesised_design_c_fmu_flies_like_its_python_fmu(synth_json, plant_fm
         err = np.abs(runs[0][name] - ref).max()
         assert err <= 1e-9 * np.abs(ref).max() + 1e-300, (name, err)
     assert runs[1]["V"][-1] < runs[1]["V"][0]
+
+
+# -- simulations take the speed ---------------------------------------------------------------
+def test_simulate_sampled_with_the_kernel(kernels):
+    """simulate_sampled flies ImplicitPID(design, kernel=PATH) as the numpy controller: the
+    same states to a few ulps of their peaks while V >= V_AMPLIFIED (4 s of Section 7)."""
+    from toolbox.simulate import simulate_sampled
+
+    d, lib = kernels["paper-sat"]
+    a, b = (simulate_sampled(ImplicitPID(d, kernel=k), SECTION7_SIGMA0, 4.0, 1e-3,
+                             d=SECTION7_DISTURBANCE) for k in (None, lib))
+    calm = np.cumprod(a["V"] >= V_AMPLIFIED).astype(bool)
+    assert calm[:2000].all()
+    for name in a.signals:
+        peak = np.abs(a[name]).max() + 1e-300
+        assert np.abs(a[name] - b[name])[calm].max() <= 1e-12 * peak, name
+
+
+@pytest.mark.fmu
+def test_cosim_command_with_the_kernel(tmp_path, monkeypatch, plant_fmu, c_fmu, qpid):
+    """qpid cosim --kernel: the in-process design through its cached kernel, as the C FMU
+    flies it (the same generated step: bit for bit); refused for an FMU controller."""
+    from toolbox.simulate import Result
+
+    monkeypatch.setenv("QPID_CACHE_DIR", str(tmp_path / "cache"))
+    m = MAPS / "quadrotor.toml"
+    outs = {}
+    for name, ctrl, extra in (("kernel", "paper-sat", ["--kernel"]), ("fmu", c_fmu, [])):
+        out = tmp_path / f"{name}.csv"
+        code, text = qpid("cosim", "--controller", ctrl, "--plant", plant_fmu, "--map", m,
+                          "--t-end", "2", "--dt", "0.001", "--out", out, *extra)
+        assert code == 0, text
+        outs[name] = Result.from_csv(out)
+    for k in outs["fmu"].signals:
+        np.testing.assert_array_equal(outs["kernel"][k], outs["fmu"][k])
+    assert list((tmp_path / "cache").glob("paper-sat-*.so"))
+    code, text = qpid("cosim", "--controller", c_fmu, "--plant", plant_fmu, "--kernel",
+                      "--t-end", "0.01", "--dt", "0.001", "--out", tmp_path / "no.csv")
+    assert code == 2 and "--kernel applies to an in-process controller" in " ".join(text.split())

@@ -731,13 +731,16 @@ def build_plant(out_path, model) -> None:
 @click.option("--allow-uncertified", is_flag=True,
               help="Fly an in-process design whose certificate does not hold (labelled "
                    "uncertified in the result).")
+@click.option("--kernel", is_flag=True,
+              help="Step an in-process design through its compiled kernel (qpid build-kernel; "
+                   "built on first use into the user's cache folder).")
 def cosim(controller_arg, plant_path, map_path, t_end, dt, coupling, out_path,
-          allow_uncertified) -> None:
+          allow_uncertified, kernel) -> None:
     """Fixed-step co-simulation of the controller with a plant FMU (fmpy)."""
     from toolbox.fmi.cosim import cosimulate
 
     res = cosimulate(controller_arg, plant_path, t_end=t_end, dt=dt, cosim_map=map_path,
-                     coupling=coupling, allow_uncertified=allow_uncertified)
+                     coupling=coupling, allow_uncertified=allow_uncertified, kernel=kernel)
     res.to_csv(out_path)
     if res.meta["unconnected_plant_inputs"]:
         _notice("plant inputs left at their start values: "

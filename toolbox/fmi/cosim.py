@@ -444,9 +444,12 @@ class AdapterComponent(Component):
     kind = "in-process"
 
     def __init__(self, design: Design | str | Path, instance_name: str = "controller", *,
-                 allow_uncertified: bool = False) -> None:
+                 allow_uncertified: bool = False, kernel: bool = False) -> None:
         a = ControllerAdapter(design, allow_uncertified=allow_uncertified)
         fresh = flyable(a.design, recompute=not a.certified)   # (scipy is at hand here)
+        if kernel:     # the compiled step of the design as flown (built on first use)
+            from ..codegen import kernel_path
+            a = ControllerAdapter(fresh, allow_uncertified, kernel=kernel_path(fresh))
         self.adapter = a if fresh is a.design else ControllerAdapter(fresh, allow_uncertified)
         self.instance_name = instance_name
         self.variables = {v.name: Var(v.name, v.causality, v.type, v.unit)
@@ -589,17 +592,22 @@ def write_host_config(controller: str | Path, plant: str | Path, folder: str | P
     return cfg
 
 
-def open_controller(spec: str | Path | Design, allow_uncertified: bool = False) -> Component:
+def open_controller(spec: str | Path | Design, allow_uncertified: bool = False,
+                    kernel: bool = False) -> Component:
     """An FMU path (``*.fmu``), a built-in design name or a design JSON (in-process;
-    ``allow_uncertified`` flies a design whose certificate does not hold)."""
+    ``allow_uncertified`` flies a design whose certificate does not hold; ``kernel``
+    steps it through its compiled kernel, :func:`toolbox.codegen.kernel_path`)."""
     if isinstance(spec, Design):
-        return AdapterComponent(spec, allow_uncertified=allow_uncertified)
+        return AdapterComponent(spec, allow_uncertified=allow_uncertified, kernel=kernel)
     s = str(spec)
     if s.endswith(".fmu"):
+        if kernel:
+            raise CosimSetupError(f"--controller {s!r}: --kernel applies to an in-process "
+                                  "controller (a design name or JSON); an FMU brings its own code")
         return FMUComponent(s, "controller")
     if s in BUILTIN or s.endswith(".json"):
         try:
-            return AdapterComponent(s, allow_uncertified=allow_uncertified)
+            return AdapterComponent(s, allow_uncertified=allow_uncertified, kernel=kernel)
         except ValueError as exc:
             raise CosimSetupError(f"--controller {s!r}: {exc}") from None
     raise CosimSetupError(f"--controller {s!r}: expected a .fmu, a design .json or a built-in "
@@ -715,12 +723,13 @@ def _fits(kind: str, value: Any) -> bool:
 def cosimulate(controller: str | Path | Design | Component, plant: str | Path | Component, *,
                t_end: float, dt: float, cosim_map: CosimMap | str | Path | None = None,
                t_start: float = 0.0, coupling: str = "feedthrough",
-               allow_uncertified: bool = False) -> Result:
+               allow_uncertified: bool = False, kernel: bool = False) -> Result:
     """Fixed-step co-simulation of a controller and a plant (timing in the module doc).
 
     ``allow_uncertified`` flies an in-process design whose certificate does not
     hold (an FMU decides that when it is built); ``meta["certified"]`` says
-    which it was.
+    which it was. ``kernel`` steps an in-process design through its compiled
+    kernel (built on first use into the user's cache folder).
 
     Returns a :class:`toolbox.simulate.Result` sampled at the communication
     points: the 12 states as the controller received them (canonical names),
@@ -744,7 +753,7 @@ def cosimulate(controller: str | Path | Design | Component, plant: str | Path | 
     owned = []
     try:
         ctrl = (controller if isinstance(controller, Component)
-                else open_controller(controller, allow_uncertified))
+                else open_controller(controller, allow_uncertified, kernel))
         if ctrl is not controller:
             owned.append(ctrl)
         plnt = plant if isinstance(plant, Component) else FMUComponent(plant, "plant")
