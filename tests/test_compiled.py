@@ -992,3 +992,27 @@ def test_cosim_command_with_the_kernel(tmp_path, monkeypatch, plant_fmu, c_fmu, 
     code, text = qpid("cosim", "--controller", c_fmu, "--plant", plant_fmu, "--kernel",
                       "--t-end", "0.01", "--dt", "0.001", "--out", tmp_path / "no.csv")
     assert code == 2 and "--kernel applies to an in-process controller" in " ".join(text.split())
+
+
+def test_the_runtime_steps_the_kernel_without_the_toolbox(kernels, tmp_path):
+    """A process that imports only the runtime flies a kernel: toolbox, casadi and scipy
+    are never imported (ctypes and numpy only)."""
+    import subprocess
+    import sys
+    import textwrap
+
+    _, lib = kernels["paper-sat"]
+    code = textwrap.dedent(f"""
+        import sys
+        from fmu_qpid.controller import ImplicitPID
+        c = ImplicitPID("paper-sat", kernel={str(lib)!r})
+        cmd = c.step(0.0, [0.23, -0.22, 0, 0, 0, 0, 0.4, 0.15, 0, 0, 0, 0])
+        print(repr(cmd.u1), sorted(m for m in ("toolbox", "casadi", "scipy") if m in sys.modules))
+    """)
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       cwd=tmp_path, timeout=120)
+    assert p.returncode == 0, p.stderr
+    u1, loaded = p.stdout.split(" ", 1)
+    assert loaded.strip() == "[]"
+    ref = ImplicitPID("paper-sat").step(0.0, [0.23, -0.22, 0, 0, 0, 0, 0.4, 0.15, 0, 0, 0, 0])
+    assert float(u1) == pytest.approx(ref.u1, rel=1e-12)
