@@ -249,6 +249,10 @@ class ImplicitPID:
         self._bscale = d.input_scaling.tolist()
         self.kernel = None
         if kernel is not None:
+            law = getattr(self, "discretization", "explicit")
+            if law != "explicit":       # (the generated step is Eq. 30/53 as sampled)
+                raise InputError(f"ImplicitPID: kernel = {str(kernel)!r} computes the explicit "
+                                 f"law only; discretization = {law!r} runs in numpy")
             self.kernel = CompiledKernel(kernel, d, self.params, self.ki_denominator)
             self.kernel.inputs[IN["parameters"]] = parameter_vector(
                 self.integral, self.saturation, self.V_floor)

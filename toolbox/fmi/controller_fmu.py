@@ -40,7 +40,7 @@ from pathlib import Path
 import fmu_qpid
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.design import Design, load_design
-from fmu_qpid.kernel import parameter_vector
+from fmu_qpid.kernel import KERNEL_PARAMETERS, parameter_vector
 from fmu_qpid.slave import DT_SLACK, VARIABLES, ControllerAdapter, default_parameters
 from fmu_qpid.validate import InputError, output_path
 
@@ -161,6 +161,15 @@ def _model_data(d: Design, guid: str, certified: bool, allow_uncertified: bool) 
     c/controller_model.c): the variable tables from VARIABLES, the index of each
     variable the model uses, the design's sample-time table and default configuration."""
     defaults = default_parameters(d)
+    beyond = [v.name for v in VARIABLES if v.causality == "parameter"
+              and v.name not in KERNEL_PARAMETERS]
+    if beyond or any(v.type not in ("Real", "Boolean") for v in VARIABLES):
+        raise RuntimeError(
+            f"the C controller FMU implements the parameters {list(KERNEL_PARAMETERS)} with "
+            f"Real and Boolean variables; the interface (fmu_qpid.slave.VARIABLES) also has "
+            f"{beyond or [v.name for v in VARIABLES if v.type not in ('Real', 'Boolean')]}: "
+            "extend toolbox.codegen.kernel_function, fmu_qpid.kernel.KERNEL_PARAMETERS and "
+            "c/controller_model.c before building it")
     safe0 = ControllerAdapter(d, allow_uncertified=allow_uncertified).safe_dt
     reals, booleans, vrs = [], [], []
     real_index, bool_index = {}, {}

@@ -67,12 +67,18 @@ def _units_xml() -> list[str]:
     return lines
 
 
+#: FMI 3.0's element for each FMI 2.0 type of the interface.
+FMI3_TYPES = {"Real": "Float64", "Boolean": "Boolean", "String": "String", "Integer": "Int32"}
+
+
 def _start(v, defaults, certified: bool) -> str | None:
     if v.causality == "input":
         return "0.0"
     if v.causality == "parameter":
         value = defaults[v.name]
-        return ("true" if value else "false") if v.type == "Boolean" else repr(float(value))
+        if v.type == "Boolean":
+            return "true" if value else "false"
+        return str(value) if v.type == "String" else repr(float(value))
     if v.variability == "constant":
         return "true" if certified else "false"
     return None
@@ -153,8 +159,7 @@ def controller_model_description(design: Design, *, certified: bool, guid: str,
             f' min="{v.min!r}"' if v.min is not None else "") + (
             f" start={quoteattr(start)}" if start is not None else "")
         if fmi3:
-            kind = "Float64" if v.type == "Real" else "Boolean"
-            lines.append(f"    <{kind} {attrs}{typed}/>")
+            lines.append(f"    <{FMI3_TYPES[v.type]} {attrs}{typed}/>")
         else:
             lines.append(f"    <!-- index {vr + 1} -->")
             lines.append(f"    <ScalarVariable {attrs}>")
