@@ -40,9 +40,15 @@ from toolbox import codegen  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "examples" / "specs" / "paper.toml"
+#: Tests that compile C (directly or through a fixture) skip, saying so, without gcc; the
+#: layout and the refusal of a missing compiler are checked all the same.
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None,
                                reason="the compiled controller needs gcc")
-pytestmark = needs_gcc
+
+
+def require_gcc():
+    if shutil.which("gcc") is None:
+        pytest.skip("the compiled controller needs gcc")
 
 #: Agreement of the compiled step with ImplicitPID (issue 13): relative, and absolute
 #: for outputs near zero.
@@ -66,6 +72,7 @@ def synth_json(tmp_path_factory):
 @pytest.fixture(scope="module")
 def kernels(tmp_path_factory, synth_json):
     """name -> (design, kernel library) for paper-pid, paper-sat and the synthesised design."""
+    require_gcc()
     folder = tmp_path_factory.mktemp("kernels")
     out = {}
     for name in ("paper-pid", "paper-sat", str(synth_json)):
@@ -283,6 +290,7 @@ def test_kernel_without_a_compiler_is_a_clear_error(tmp_path):
     assert not (tmp_path / "k.so").exists()
 
 
+@needs_gcc
 def test_kernel_cache_is_keyed_by_the_design(tmp_path, monkeypatch, synth_json):
     """kernel_path builds once per design content into the user's cache folder; an
     edited design (same name, other gains) gets its own library."""
@@ -314,6 +322,7 @@ MAPS = ROOT / "examples" / "maps"
 def c_fmu(tmp_path_factory):
     """QPID.fmu of paper-sat, compiled C (FMI 2.0), built once."""
     pytest.importorskip("fmpy")
+    require_gcc()
     from toolbox.fmi.controller_fmu import build_controller_fmu
     return build_controller_fmu("paper-sat", tmp_path_factory.mktemp("c_fmu") / "QPID.fmu",
                                 backend="c")
@@ -678,6 +687,8 @@ def c_host(tmp_path_factory):
     """examples/c_host/cosim_host.c compiled with gcc against the FMI 2.0 headers fmpy ships."""
     import subprocess
 
+    require_gcc()
+
     from toolbox.fmi.cbuild import fmi_headers
 
     exe = tmp_path_factory.mktemp("host") / "cosim_host"
@@ -776,6 +787,7 @@ def test_c_fmu_flies_a_foreign_plant_through_a_map(c_host, c_fmu, controller_fmu
 def c_fmu3(tmp_path_factory):
     """QPID.fmu of paper-sat, compiled C, FMI 3.0 (qpid build-fmu --backend c --fmi 3)."""
     pytest.importorskip("fmpy")
+    require_gcc()
     from toolbox.fmi.controller_fmu import build_controller_fmu
     return build_controller_fmu("paper-sat", tmp_path_factory.mktemp("c_fmu3") / "QPID.fmu",
                                 backend="c", fmi_version="3")
@@ -897,6 +909,7 @@ def test_fmi3_fmu_errors_rollback_and_safe_step(c_fmu3):
 
 
 @pytest.mark.fmu
+@needs_gcc
 def test_build_fmu_command_backends(tmp_path, qpid, synth_json):
     """qpid build-fmu --backend c [--fmi 3] for a built-in and a synthesised design (which
     then flies like its Python FMU), the Python backend's FMI 3 refusal, and an
@@ -937,6 +950,7 @@ def test_build_fmu_command_backends(tmp_path, qpid, synth_json):
 
 @pytest.mark.fmu
 @pytest.mark.slow
+@needs_gcc
 def test_synthesised_design_c_fmu_flies_like_its_python_fmu(synth_json, plant_fmu, tmp_path):
     """The design of qpid design --spec examples/specs/paper.toml: its C FMU and its Python
     FMU under qpid cosim's master (Section 7's sigma0 and d, 2 s at 0.4 ms, inside its safe
