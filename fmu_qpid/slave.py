@@ -62,7 +62,7 @@ REAL_OUTPUT_VR = range(N_INPUTS, N_INPUTS + len(REAL_OUTPUTS))
 BOOLEAN_OUTPUT_VR = range(REAL_OUTPUT_VR.stop, REAL_OUTPUT_VR.stop + len(BOOLEAN_OUTPUTS))
 
 #: relative slack on the safe sample time (a master's float step of 1e-3 is 1e-3).
-_DT_SLACK = 1e-9
+DT_SLACK = 1e-9
 
 
 @dataclass(frozen=True)
@@ -75,6 +75,7 @@ class Variable:
     unit: str | None = None
     description: str = ""
     variability: str = "continuous"   # "fixed" for parameters
+    min: float | None = None          # declared lower bound (Real parameters)
 
 
 def variables() -> tuple[Variable, ...]:
@@ -92,22 +93,41 @@ def variables() -> tuple[Variable, ...]:
                  "integral term of Eq. (30) on (false: implicit PD)", "fixed"),
         Variable("saturation", "parameter", "Boolean", None,
                  "saturated law of Eq. (53) on, with V_a and V_b", "fixed"),
-        Variable("V_a", "parameter", "Real", "1", "lower saturation level of V, Eq. (52)", "fixed"),
-        Variable("V_b", "parameter", "Real", "1", "upper saturation level of V, Eq. (52)", "fixed"),
+        Variable("V_a", "parameter", "Real", "1", "lower saturation level of V, Eq. (52)", "fixed",
+                 0.0),
+        Variable("V_b", "parameter", "Real", "1", "upper saturation level of V, Eq. (52)", "fixed",
+                 0.0),
         Variable("V_floor", "parameter", "Real", "1",
-                 "unsaturated law only: lower bound on the V inside D_r (0: none)", "fixed"),
+                 "unsaturated law only: lower bound on the V inside D_r (0: none)", "fixed", 0.0),
         Variable("discretization", "parameter", "String", None,
                  'how the law is evaluated at a sample: "explicit" (Eq. 30) or "semi_implicit" '
                  "(K (I - (h/V) F)^-1 y, V floored at h/c; needs sample_time)", "fixed"),
         Variable("sample_time", "parameter", "Real", "s",
                  "the declared hold period h of the semi-implicit law (0: none declared); "
-                 "longer communication steps are refused", "fixed"),
+                 "longer communication steps are refused", "fixed", 0.0),
         Variable("safe_dt", "calculatedParameter", "Real", "s",
                  "the largest safe zero-order-hold period of the configuration in force "
                  "(the design's until exitInitializationMode); longer steps are refused",
                  "fixed"),
     ]
     return tuple(out)
+
+
+def default_parameters(design: Design) -> dict[str, Any]:
+    """The parameters' start values for a design: its integral switch and saturation;
+    for an unsaturated design, V_floor = the lower end of the V range over which its
+    safe sample time was computed (below it the hold is not certified)."""
+    sat = design.saturation
+    v_range = design.V_range or (0.0, 1.0)
+    return {
+        "integral": bool(design.integral),
+        "saturation": sat is not None,
+        "V_a": float(sat[0]) if sat else 0.0,
+        "V_b": float(sat[1]) if sat else 0.0,
+        "V_floor": 0.0 if sat else float(v_range[0]),
+        "discretization": "explicit",
+        "sample_time": 0.0,
+    }
 
 
 #: FMI 2.0 co-simulation modes the adapter tracks (the state machine of the standard).
@@ -123,6 +143,9 @@ class ControllerAdapter:
     allow_uncertified : bool
         Fly a design whose certificate does not hold (the ``certified``
         output then says false); otherwise such a design is refused here.
+    kernel : path, optional
+        A kernel library of the design (``qpid build-kernel``): the controller
+        steps through it (``ImplicitPID(design, kernel=PATH)``).
 
     Notes
     -----
@@ -139,11 +162,13 @@ class ControllerAdapter:
     nothing; the FMU wrapper turns it into a logged error.
     """
 
-    def __init__(self, design: Design | str | Path, allow_uncertified: bool = False) -> None:
+    def __init__(self, design: Design | str | Path, allow_uncertified: bool = False, *,
+                 kernel: str | Path | None = None) -> None:
         self.design = load_design(design)
         d = self.design
         self.allow_uncertified = val.boolean(allow_uncertified, "allow_uncertified",
                                              "ControllerAdapter")
+        self.kernel = kernel
         self.variables = VARIABLES
         #: value references of the real and Boolean outputs (this layout)
         self.real_output_vr, self.boolean_output_vr = REAL_OUTPUT_VR, BOOLEAN_OUTPUT_VR
@@ -153,17 +178,7 @@ class ControllerAdapter:
         self._in = [0.0] * N_INPUTS           # inputs by value reference 0..15
         self._out = [0.0] * len(REAL_OUTPUTS)  # real outputs of the last evaluation
         self._flags = [False] * len(BOOLEAN_OUTPUTS)
-        sat = d.saturation
-        v_range = d.V_range or (0.0, 1.0)
-        self.parameters: dict[str, Any] = {
-            "integral": bool(d.integral),
-            "saturation": sat is not None,
-            "V_a": float(sat[0]) if sat else 0.0,
-            "V_b": float(sat[1]) if sat else 0.0,
-            "V_floor": 0.0 if sat else float(v_range[0]),
-            "discretization": "explicit",
-            "sample_time": 0.0,
-        }
+        self.parameters: dict[str, Any] = default_parameters(d)
         self.messages: list[tuple[str, str]] = []   # (status, text), drained by the host
         self.t = 0.0
         self.mode = "instantiated"
@@ -187,7 +202,7 @@ class ControllerAdapter:
     def fault(self, why: str | None) -> None:
         self._fault = why
         self._h_max = -1.0 if why is not None or self.mode != "step" else (
-            self.safe_dt * (1 + _DT_SLACK))
+            self.safe_dt * (1 + DT_SLACK))
 
     def _safe_dt(self) -> float:
         """The configuration's safe sample time (s) from the design's table; 0.0 if none is
@@ -230,7 +245,8 @@ class ControllerAdapter:
                            V_floor=floor if floor > 0 and saturation is None else None,
                            allow_uncertified=self.allow_uncertified,
                            discretization=p["discretization"],
-                           sample_time=p["sample_time"] or None)
+                           sample_time=p["sample_time"] or None,
+                           kernel=self.kernel)
 
     def _require_mode(self, call: str, *modes: str) -> None:
         if self.mode not in modes:

@@ -748,19 +748,24 @@ def compare_cmd(out_dir, controllers_arg, scenarios_arg, design_arg) -> None:
 @click.option("--design", "design_arg", required=True,
               help="Built-in design (paper-pid, paper-sat), baseline (lqr, hinf, cascade-pid, "
                    "hlqr) or a design/baseline JSON.")
+@click.option("--backend", default="python", show_default=True, type=click.Choice(["python", "c"]),
+              help="python: PythonFMU around the numpy runtime (the host needs libpython and "
+                   "numpy); c: the step generated as C by casadi, compiled with gcc (no Python).")
+@click.option("--fmi", "fmi_version", default="2", show_default=True, type=click.Choice(["2", "3"]),
+              help="FMI version of the co-simulation FMU (3 needs --backend c).")
 @click.option("--out", "out_path", default="QPID.fmu", show_default=True,
               type=click.Path(dir_okay=False), callback=_out_file(".fmu"))
 @click.option("--allow-uncertified", is_flag=True,
               help="Build a design whose certificate does not hold (the FMU's certified "
                    "output then says false).")
-def build_fmu(design_arg, out_path, allow_uncertified) -> None:
-    """Build the controller as an FMI 2.0 co-simulation FMU (PythonFMU)."""
+def build_fmu(design_arg, backend, fmi_version, out_path, allow_uncertified) -> None:
+    """Build the controller as a co-simulation FMU (FMI 2.0 PythonFMU, or compiled C)."""
     from fmu_qpid.baselines import artifact_schema, load_baseline
     from toolbox.fmi.controller_fmu import build_controller_fmu
 
     if artifact_schema(design_arg) == "qpid.baseline/1" and load_baseline(design_arg).kind != "implicit":
         b = load_baseline(design_arg)
-        path = build_controller_fmu(b, out_path)
+        path = build_controller_fmu(b, out_path, backend=backend, fmi_version=fmi_version)
         click.echo(f"wrote {path} (baseline {b.name!r}, {b.kind}, safe sample time "
                    f"{b.safe_dt:.4g} s; no certificate outputs); passes fmpy's validation")
         return
@@ -769,11 +774,36 @@ def build_fmu(design_arg, out_path, allow_uncertified) -> None:
         d = implicit_design(load_baseline(design_arg))
     else:
         d = load_design(design_arg)
-    path = build_controller_fmu(d, out_path, allow_uncertified=allow_uncertified)
+    path = build_controller_fmu(d, out_path, backend=backend, fmi_version=fmi_version,
+                                allow_uncertified=allow_uncertified)
     from fmu_qpid.certificate import certificate_problem
     label = "" if certificate_problem(d) is None else "; UNCERTIFIED (--allow-uncertified)"
-    click.echo(f"wrote {path} (design {d.name!r}, safe sample time {d.safe_dt:.4g} s{label}); "
-               "passes fmpy's validation")
+    kind = "PythonFMU" if backend == "python" else "compiled C"
+    click.echo(f"wrote {path} (FMI {fmi_version}.0, {kind}, design {d.name!r}, safe sample time "
+               f"{d.safe_dt:.4g} s{label}); passes fmpy's validation")
+
+
+@main.command("build-kernel")
+@click.option("--design", "design_arg", required=True,
+              help="Built-in design name (paper-pid, paper-sat) or design JSON.")
+@click.option("--out", "out_path", default=None, type=click.Path(dir_okay=False),
+              callback=_out_file(".so"),
+              help="Shared library to write [default: the user's cache folder, keyed by the "
+                   "design's content].")
+@click.option("--ki-denominator", default="saturated", show_default=True,
+              type=click.Choice(["saturated", "implicit"]),
+              help="As ImplicitPID's ki_denominator (baked into the kernel).")
+def build_kernel_cmd(design_arg, out_path, ki_denominator) -> None:
+    """Compile the generated controller step into a shared library for
+    ImplicitPID(design, kernel=PATH)."""
+    from toolbox.codegen import build_kernel, kernel_path
+
+    d = load_design(design_arg)
+    path = (build_kernel(d, out_path, ki_denominator=ki_denominator) if out_path else
+            kernel_path(d, ki_denominator=ki_denominator))
+    click.echo(f"{path}")
+    _notice(f"kernel of design {d.name!r} (ki_denominator = {ki_denominator}); use it with "
+            f"ImplicitPID(design, kernel={str(path)!r})")
 
 
 @main.command("build-plant")
@@ -814,8 +844,11 @@ def build_plant(out_path, model) -> None:
 @click.option("--discretization", type=click.Choice(["explicit", "semi_implicit"]),
               help="How the controller evaluates its law (sets its parameters discretization "
                    "and sample_time = --dt over the map's).")
+@click.option("--kernel", is_flag=True,
+              help="Step an in-process design through its compiled kernel (qpid build-kernel; "
+                   "built on first use into the user's cache folder).")
 def cosim(controller_arg, plant_path, map_path, t_end, dt, coupling, out_path,
-          allow_uncertified, discretization) -> None:
+          allow_uncertified, discretization, kernel) -> None:
     """Fixed-step co-simulation of the controller with a plant FMU (fmpy)."""
     from toolbox.fmi.cosim import cosimulate
 
@@ -824,7 +857,7 @@ def cosim(controller_arg, plant_path, map_path, t_end, dt, coupling, out_path,
         "sample_time": dt if discretization == "semi_implicit" else 0.0}
     res = cosimulate(controller_arg, plant_path, t_end=t_end, dt=dt, cosim_map=map_path,
                      coupling=coupling, allow_uncertified=allow_uncertified,
-                     controller_parameters=params)
+                     controller_parameters=params, kernel=kernel)
     res.to_csv(out_path)
     if res.meta["unconnected_plant_inputs"]:
         _notice("plant inputs left at their start values: "

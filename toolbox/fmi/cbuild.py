@@ -1,8 +1,9 @@
 """Building compiled FMUs from the C sources in ``toolbox/fmi/c``.
 
-Every compiled FMU of the project is the generic FMI 2.0 co-simulation layer
-``c/fmi2_cs.c`` over one model (``c/plant_model.c``, the plant) through the
-contract ``c/qpid_fmu.h``. What differs per FMU is a generated header,
+Every compiled FMU of the project is a generic FMI co-simulation layer
+(``c/fmi2_cs.c``, or ``c/fmi3_cs.c`` for FMI 3.0, both over ``c/fmu_core.h``)
+over one model (``c/plant_model.c``, the plant; ``c/controller_model.c``, the
+compiled controller) through the contract ``c/qpid_fmu.h``. What differs per FMU is a generated header,
 ``model_data.h``: the variables as tables (name, start, min, max, causality;
 which Real or Boolean index each value reference is) and the model's own
 definitions. This module writes those tables and compiles the sources.
@@ -19,8 +20,11 @@ from pathlib import Path
 
 #: The shared C sources (package data).
 C_DIR = Path(__file__).resolve().parent / "c"
-#: The generic FMI 2.0 layer and the contract every model implements.
-FMI2_SOURCES = ("fmi2_cs.c", "qpid_fmu.h")
+#: The generic FMI 2.0 layer, what it shares with the FMI 3.0 layer, and the contract
+#: every model implements.
+FMI2_SOURCES = ("fmi2_cs.c", "fmu_core.h", "qpid_fmu.h")
+#: The same for FMI 3.0.
+FMI3_SOURCES = ("fmi3_cs.c", "fmu_core.h", "qpid_fmu.h")
 
 #: qpid_fmu.h's causalities.
 KINDS = {"input": "KIND_INPUT", "output": "KIND_OUTPUT", "parameter": "KIND_PARAMETER",
@@ -99,17 +103,27 @@ def fmi_headers() -> Path:
     return path
 
 
-def compile_shared(cc: str, sources: Sequence[Path], include: Sequence[Path], out: Path) -> None:
-    """gcc -shared: only the fmi2* functions are exported (-fvisibility=hidden keeps
-    CasADi's helpers of two FMUs in one process apart). RuntimeError with the
-    compiler's messages on failure."""
+def find_compiler(cc: str = "gcc", what: str = "a compiled FMU") -> str:
+    """The path of the C compiler ``cc``; RuntimeError saying what needs it if there is none."""
     exe = shutil.which(cc)
     if exe is None:
-        raise RuntimeError(f"C compiler {cc!r} not found on PATH; building a compiled FMU needs "
-                           "gcc (e.g. apt-get install gcc)")
+        raise RuntimeError(f"C compiler {cc!r} not found on PATH; building {what} needs gcc "
+                           "(e.g. apt-get install gcc)")
+    return exe
+
+
+def compile_shared(cc: str, sources: Sequence[Path], include: Sequence[Path], out: Path, *,
+                   defines: Sequence[str] = (), what: str = "the FMU") -> None:
+    """gcc -shared: only the functions marked for export are (-fvisibility=hidden keeps
+    CasADi's helpers of two FMUs in one process apart; the FMI headers mark the
+    fmi2*/fmi3* functions). ISO C99, so gcc contracts no a*b + c into a fused
+    multiply-add (the arithmetic is the source's, on any x86-64; libm's exp and
+    log are the machine's). RuntimeError with the compiler's messages on failure."""
+    exe = find_compiler(cc, what)
     cmd = [exe, "-shared", "-fPIC", "-O2", "-std=c99", "-fvisibility=hidden",
            "-Wall", "-Wno-unused-variable", "-Wno-unused-function",
-           *[f"-I{p}" for p in include], *map(str, sources), "-o", str(out), "-lm"]
+           *[f"-D{d}" for d in defines], *[f"-I{p}" for p in include], *map(str, sources),
+           "-o", str(out), "-lm"]
     proc = subprocess.run(cmd, check=False, capture_output=True, text=True)
     if proc.returncode != 0:
-        raise RuntimeError(f"compiling the FMU failed ({' '.join(cmd)}):\n{proc.stderr.strip()}")
+        raise RuntimeError(f"compiling {what} failed ({' '.join(cmd)}):\n{proc.stderr.strip()}")
