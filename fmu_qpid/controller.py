@@ -21,7 +21,7 @@ import numpy as np
 
 from .certificate import certificate_problem, require_certificate
 from .design import Design, load_design
-from .dynamics import rotor_speeds_list
+from .dynamics import TurnedOverError, rotor_speeds_list, thrust_from_ubar
 from .embedding import hover_matrix
 from .homogeneous import ImplicitLyapunov, _quadratic_forms
 from .kernel import IN, KERNEL_STATUS, OUT, CompiledKernel, parameter_vector
@@ -493,11 +493,17 @@ class ImplicitPID:
                                           zip(Py, self._weights, u.tolist()))
         return (*out[:4], b[0] * Py[8], b[1] * Py[9], b[2] * Py[10], b[3] * Py[11], den)
 
-    def _not_finite(self, t: float, zeta: list[float], zI, h: float) -> InputError:
+    def _not_finite(self, t: float, zeta: list[float], zI, h: float) -> ValueError:
         """Why a finite measurement gave a command that is not finite (nothing is changed):
         the error zeta = T(psi)(sigma - sigma_ref), the integral over the gap, or else the
         law or the airframe at this state."""
         big = max(abs(v) for v in zeta) if all(map(math.isfinite, zeta)) else math.inf
+        tilt = math.cos(zeta[4]) * math.cos(zeta[5]) if big < math.inf else 1.0
+        if not tilt > 0:
+            return TurnedOverError(f"ImplicitPID.step: t = {t!r}: the quadrotor is turned over: "
+                                   f"cos(phi) cos(theta) = {tilt:.3g} <= 0 (phi = {zeta[4]!r}, "
+                                   f"theta = {zeta[5]!r}), no thrust gives the commanded "
+                                   "vertical acceleration; the controller state is unchanged")
         if not all(map(math.isfinite, zI)) or max(map(abs, zI)) > 1e150:
             why = (f"the integral state reached {max(map(abs, zI)):.3g} over a gap of {h:.3g} s "
                    "since the previous step")
@@ -512,9 +518,10 @@ class ImplicitPID:
 
     def physical(self, ubar: Sequence[float], phi: float, theta: float
                  ) -> tuple[float, tuple[float, float, float], tuple[float, ...], bool]:
-        """u1 = m (ubar_3 + g)/(cos phi cos theta), tau = (ubar_1, ubar_2, ubar_4), rotor speeds."""
+        """u1 of :func:`fmu_qpid.dynamics.thrust_from_ubar`, tau = (ubar_1, ubar_2, ubar_4),
+        rotor speeds."""
         p = self.params
-        u1 = p.mass * (ubar[2] + p.g) / (math.cos(phi) * math.cos(theta))
+        u1 = thrust_from_ubar(ubar[2], phi, theta, p)
         tau = (ubar[0], ubar[1], ubar[3])
         rpm, sat = rotor_speeds_list(u1, tau[0], tau[1], tau[2], p)
         return u1, tau, tuple(rpm), sat
@@ -553,7 +560,7 @@ class ImplicitPID:
             ub, zdot, V_law, V_used = self.law(zeta, zI, V0)
             # self.physical(ub, phi, theta), inline; zeta[4:6] = sigma[4:6] = (phi, theta)
             p = self.params
-            u1 = p.mass * (ub[2] + p.g) / (math.cos(zeta[4]) * math.cos(zeta[5]))
+            u1 = thrust_from_ubar(ub[2], zeta[4], zeta[5], p)
             rpm, sat = rotor_speeds_list(u1, ub[0], ub[1], ub[3], p)
             finite = math.isfinite(u1 + ub[0] + ub[1] + ub[3] + sum(zdot) + sum(rpm) + V_law)
         except (OverflowError, FloatingPointError, ZeroDivisionError, ValueError):

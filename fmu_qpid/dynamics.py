@@ -88,6 +88,7 @@ __all__ = [
     "rotor_speeds",
     "inputs_from_rotor_speeds",
     "thrust_from_ubar",
+    "TurnedOverError",
 ]
 
 #: Names accepted by :func:`rhs`.
@@ -518,6 +519,11 @@ def inputs_from_rotor_speeds(rpm, params: QuadrotorParams) -> np.ndarray:
 _REAL = (int, float)
 
 
+class TurnedOverError(ValueError):
+    """cos(phi) cos(theta) <= 0: the quadrotor is turned over, and no thrust produces the
+    commanded vertical acceleration (a state the loop reached, not bad input)."""
+
+
 def thrust_from_ubar(ubar3, phi, theta, params: QuadrotorParams):
     """Total thrust u1 = m (ubar3 + g) / (cos phi cos theta), N (NOTES.md, Eq. 21).
 
@@ -534,17 +540,18 @@ def thrust_from_ubar(ubar3, phi, theta, params: QuadrotorParams):
 
     Raises
     ------
-    ValueError
+    TurnedOverError
         If cos(phi) cos(theta) <= 0 (thrust cannot produce a_z there).
     """
     if isinstance(ubar3, _REAL) and isinstance(phi, _REAL) and isinstance(theta, _REAL):
         # scalars (numpy float64 included): the per-step path, kept to math
         c = math.cos(phi) * math.cos(theta)
         if not c > 0:
-            raise ValueError(f"cos(phi)*cos(theta) = {c!r} with phi = {phi!r}, theta = {theta!r}; "
-                             "expected > 0 (|phi|, |theta| < pi/2)")
+            raise TurnedOverError(f"cos(phi)*cos(theta) = {c!r} with phi = {phi!r}, "
+                                  f"theta = {theta!r}; expected > 0 (|phi|, |theta| < pi/2)")
         return params.mass * (float(ubar3) + params.g) / c
     c = np.cos(phi) * np.cos(theta)
     if not (c > 0).all():
-        raise ValueError("cos(phi)*cos(theta) <= 0 somewhere; expected > 0 (|phi|, |theta| < pi/2)")
+        raise TurnedOverError("cos(phi)*cos(theta) <= 0 somewhere; expected > 0 "
+                              "(|phi|, |theta| < pi/2)")
     return params.mass * (np.asarray(ubar3, dtype=float) + params.g) / c

@@ -351,6 +351,22 @@ def test_huge_tiny_and_odd_states():
         c.step(True, SIGMA0)
 
 
+def test_a_turned_over_quadrotor_gets_no_command_and_a_sampled_run_says_it_diverged():
+    from fmu_qpid.dynamics import TurnedOverError
+    from toolbox.simulate import simulate_sampled
+
+    c = ImplicitPID("paper-sat")
+    c.step(0.0, SIGMA0)
+    before = c.state
+    upside_down = list(SIGMA0)
+    upside_down[4] = 2.0                    # phi beyond pi/2
+    with pytest.raises(TurnedOverError, match=r"turned over: cos\(phi\) cos\(theta\) = -0.416"):
+        c.step(0.001, upside_down)
+    assert c.state == before
+    with pytest.raises(RuntimeError, match="sampled-data loop diverged at t = 0 s .*turned over"):
+        simulate_sampled(ImplicitPID("paper-sat"), upside_down, 0.01, 1e-3)
+
+
 def test_time_jumps_and_wind_up():
     """A gap of 1e6 s winds the integral up to a finite, flagged command; a jump to 1e308 s
     (the integral overflows) is refused and changes nothing."""

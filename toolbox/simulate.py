@@ -29,7 +29,8 @@ from fmu_qpid.controller import Command, ControllerState, ImplicitPID
 from fmu_qpid.coordinates import from_zeta_frame, sigma_to_zeta, transform
 from fmu_qpid.design import SampleTimeError
 from fmu_qpid import validate as val
-from fmu_qpid.dynamics import MODELS as PLANT_MODELS, mixing_matrix, rhs as plant_rhs, thrust_from_ubar
+from fmu_qpid.dynamics import MODELS as PLANT_MODELS, TurnedOverError, mixing_matrix, \
+    rhs as plant_rhs, thrust_from_ubar
 from fmu_qpid.params import INPUT_NAMES, STATE_NAMES, QuadrotorParams
 from fmu_qpid.protocol import IMPLICIT_INTERNAL_NAMES, is_controller
 
@@ -591,7 +592,11 @@ def simulate_sampled(ctrl, sigma0: Sequence[float], t_end: float, dt: float, *,
     for k in range(n + 1):
         X[k] = state[:12]
         measured = state[:12] if noise is None else state[:12] + noise[k]
-        cmd = ctrl.step(float(t[k]), measured, setpoint)
+        try:
+            cmd = ctrl.step(float(t[k]), measured, setpoint)
+        except TurnedOverError as exc:
+            raise RuntimeError(f"the sampled-data loop diverged at t = {t[k]:.6g} s "
+                               f"(dt = {dt} s): {exc}") from None
         commands.append(cmd)
         ZI[k] = ctrl.internal_vector()
         if k == n:
@@ -608,7 +613,7 @@ def simulate_sampled(ctrl, sigma0: Sequence[float], t_end: float, dt: float, *,
                 k4 = rhs(tt + h, state + h * k3, u)
                 state = state + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
                 tt += h
-        except ValueError as exc:    # (thrust_from_ubar: the quadrotor turned over)
+        except TurnedOverError as exc:    # (the actuator's thrust_from_ubar)
             raise RuntimeError(f"the sampled-data loop diverged at t = {tt:.6g} s "
                                f"(dt = {dt} s): {exc}") from None
         if not np.all(np.isfinite(state)):
