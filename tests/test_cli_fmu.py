@@ -11,7 +11,7 @@ pytest.importorskip("pymoca")
 from fmpy.validation import validate_fmu  # noqa: E402
 
 from toolbox.cli import main  # noqa: E402
-from toolbox.simulate import Result  # noqa: E402
+from toolbox.result import Result  # noqa: E402
 
 pytestmark = pytest.mark.fmu
 MAPS = Path(__file__).resolve().parents[1] / "examples" / "maps"

@@ -11,7 +11,7 @@ from fmu_qpid.baselines import load_controller
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
 from toolbox import compare as cmp
 from toolbox.analysis import SETTLE_TOL
-from toolbox.simulate import Result
+from toolbox.result import Result
 
 FAST = ("d", "hold_10ms")
 

@@ -737,7 +737,7 @@ def test_c_host_flies_the_closed_loop_without_python(c_host, c_fmu, controller_f
     import subprocess
 
     from toolbox.fmi.cosim import cosimulate
-    from toolbox.simulate import Result
+    from toolbox.result import Result
 
     m = MAPS / "quadrotor.toml"
     host, rate = run_host(c_host, c_fmu, plant_fmu, tmp_path, m, 5.0)
@@ -989,7 +989,7 @@ def test_simulate_sampled_with_the_kernel(kernels):
 def test_cosim_command_with_the_kernel(tmp_path, monkeypatch, plant_fmu, c_fmu, qpid):
     """qpid cosim --kernel: the in-process design through its cached kernel, as the C FMU
     flies it (the same generated step: bit for bit); refused for an FMU controller."""
-    from toolbox.simulate import Result
+    from toolbox.result import Result
 
     monkeypatch.setenv("QPID_CACHE_DIR", str(tmp_path / "cache"))
     m = MAPS / "quadrotor.toml"

@@ -22,7 +22,8 @@ from fmu_qpid.slave import STATE_INPUTS  # noqa: E402
 from toolbox.fmi.controller_fmu import build_controller_fmu  # noqa: E402
 from toolbox.fmi.cosim import CosimError, CosimMap, cosimulate  # noqa: E402
 from toolbox.fmi.plant_fmu import build_plant_fmu  # noqa: E402
-from toolbox.simulate import Result, simulate_sampled  # noqa: E402
+from toolbox.simulate import simulate_sampled  # noqa: E402
+from toolbox.result import Result
 
 pytestmark = pytest.mark.fmu
 

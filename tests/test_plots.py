@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from toolbox import plots
-from toolbox.simulate import Result
+from toolbox.result import Result
 
 SCENARIOS = ("pid_d", "pd_d", "pid_d_f1", "pid_d_f2", "pid_delay", "pid_delay_sat")
 STATES = ("x", "y", "vx", "vy", "phi", "theta", "z", "psi",

@@ -161,7 +161,7 @@ def test_the_fmu_and_the_master_fly_the_semi_implicit_law(tmp_path, plant_fmu, q
     from pathlib import Path
 
     from toolbox.fmi.controller_fmu import build_controller_fmu
-    from toolbox.simulate import Result
+    from toolbox.result import Result
     maps = Path(__file__).resolve().parents[1] / "examples" / "maps" / "quadrotor.toml"
     fmu = build_controller_fmu("paper-pid", tmp_path / "PID.fmu")
     ref = simulate_sampled(ImplicitPID("paper-pid", discretization="semi_implicit",

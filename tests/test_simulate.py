@@ -8,8 +8,9 @@ import pytest
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
 from toolbox.analysis import metrics, settling_time
-from toolbox.simulate import (Actuator, Perturbation, Result, SampleTimeError,
-                              simulate_continuous, simulate_sampled)
+from toolbox.result import Result
+from toolbox.simulate import (Actuator, Perturbation, SampleTimeError, simulate_continuous,
+                              simulate_sampled)
 
 SIGMA0 = np.array(SECTION7_SIGMA0)
 

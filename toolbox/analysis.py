@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .simulate import Result
+from .result import Result
 
 #: Settling threshold on max(|x|, |y|, |z|, |psi|) (m, rad).
 SETTLE_TOL = 0.01

@@ -41,12 +41,14 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from fmu_qpid.controller import SETPOINT_INDEX, ImplicitPID
+from fmu_qpid.design import SampleTimeError
 from fmu_qpid.dynamics import MODELS, mixing_matrix, rhs_components
 from fmu_qpid.params import STATE_NAMES, QuadrotorParams
 
 from .analysis import SETTLE_SIGNALS, SETTLE_TOL
 from .sampling import flyable
-from .simulate import MAX_SAMPLES, Perturbation, SampleTimeError
+from .result import MAX_SAMPLES
+from .simulate import Perturbation
 
 __all__ = ["BatchResult", "BatchLaw", "ExplicitEulerLaw", "LAWS", "batch_law",
            "simulate_batch", "GaussianNoise"]
@@ -603,8 +605,8 @@ class BatchResult:
         return int(self.stats["V0"].shape[0])
 
     def result(self, i: int):
-        """Run i as a :class:`toolbox.simulate.Result` with simulate_sampled's signals."""
-        from .simulate import UBAR_NAMES, ZETA_I_NAMES, Result
+        """Run i as a :class:`toolbox.result.Result` with simulate_sampled's signals."""
+        from .result import UBAR_NAMES, ZETA_I_NAMES, Result
 
         if self.traj is None:
             raise ValueError("the batch was run with record=False: no trajectories to return")
@@ -685,7 +687,7 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
         "auto": "exact_hold" for the paper plant without perturbation, else "rk4".
     allow_unsafe : bool
         As in simulate_sampled: a dt above the design's safe sample time raises
-        :class:`~toolbox.simulate.SampleTimeError` unless this is set (then it warns).
+        :class:`~fmu_qpid.design.SampleTimeError` unless this is set (then it warns).
     record : bool
         Keep the trajectories (memory ~ 30 N n floats).
     settle_tol : float

@@ -48,7 +48,7 @@ from fmu_qpid.params import STATE_NAMES
 from fmu_qpid.validate import InputError
 
 from .sampling import flyable
-from .simulate import MAX_SAMPLES
+from .result import MAX_SAMPLES
 
 __all__ = ["CampaignConfig", "chunk_size", "default_dt", "run_chunk", "run_campaign",
            "load_results", "evaluate", "CONTROLLERS", "CampaignInterrupted", "replay"]
@@ -610,7 +610,7 @@ def _f(v) -> float | None:
 def replay(out: str | Path, run: int, dest: str | Path | None = None) -> dict[str, Any]:
     """Re-run run ``run`` of the campaign in ``out`` alone, with its trajectory recorded.
 
-    Writes ``DEST/run-K.csv`` (the :class:`toolbox.simulate.Result` signals)
+    Writes ``DEST/run-K.csv`` (the :class:`toolbox.result.Result` signals)
     and ``run-K-position.png``, ``run-K-attitude.png``, ``run-K-V.png`` (V and u1)
     (default DEST: ``out/replay``); returns the run's numbers as stored and as
     replayed.

@@ -55,9 +55,10 @@ from .analysis import SETTLE_SIGNALS, settling_time
 from .builtin import PAPER_PID_V_FLOOR
 from .classical import NOISE_LEVELS, input_authority
 from .scenarios import SECTION7_SATURATION
-from .simulate import Actuator, Perturbation, Result, simulate_continuous, simulate_sampled
+from .simulate import Actuator, Perturbation, simulate_continuous, simulate_sampled
 
 #: THE switch for the sampled-data rows of an implicit design (one place; the table says
+from .result import Result
 #: which law flew). "semi-implicit" (the default): the design's own gains through the
 #: semi-implicit discretisation (``ImplicitPID(design, discretization="semi_implicit",
 #: sample_time=dt)``, V inside D_r floored at dt/c). "explicit": the paper's law as

@@ -29,7 +29,8 @@ from fmu_qpid.params import SECTION7_BOUNDS, SECTION7_DISTURBANCE, SECTION7_SIGM
 
 from .analysis import chattering, settling_time
 from .builtin import PAPER_PID_V_FLOOR
-from .simulate import Actuator, Result, simulate_sampled
+from .simulate import Actuator, simulate_sampled
+from .result import Result
 
 SAMPLE_TIMES = (0.5e-3, 1e-3, 2e-3, 5e-3, 10e-3, 20e-3)
 DESIGNS = ("paper-pid", "paper-sat")

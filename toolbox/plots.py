@@ -5,7 +5,7 @@ with its own Agg canvas (:class:`FigureCanvasAgg`); pyplot and its global
 state are never used, so nothing here depends on the configured backend.
 
 ``FIGURES`` maps the paper's figure number to (scenario, kind, title);
-:func:`plot_figure` draws one figure from a :class:`toolbox.simulate.Result`,
+:func:`plot_figure` draws one figure from a :class:`toolbox.result.Result`,
 :func:`save_figures` writes ``figNN.png`` for every figure whose scenario is
 available, and :func:`plot_comparison` overlays signals of several results.
 """
@@ -23,7 +23,7 @@ from matplotlib.figure import Figure
 from fmu_qpid.params import INPUT_NAMES, INPUT_UNITS, SECTION7_BOUNDS, STATE_NAMES, STATE_UNITS
 
 if TYPE_CHECKING:  # pragma: no cover
-    from toolbox.simulate import Result
+    from toolbox.result import Result
 
 log = logging.getLogger(__name__)
 

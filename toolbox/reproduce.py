@@ -23,7 +23,7 @@ from fmu_qpid.params import SECTION7_BOUNDS
 
 from .analysis import metrics
 from .scenarios import SCENARIOS, Scenario
-from .simulate import Result
+from .result import Result
 
 Q_SWEEP = (0.25, 0.5, 1.0, 2.0)
 Q_SWEEP_SCENARIOS = ("pid_d", "pid_delay_sat")

@@ -20,9 +20,10 @@ from fmu_qpid.design import Design, load_design
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
 
 from .builtin import PAPER_PID_V_FLOOR
-from .simulate import Actuator, Perturbation, Result, simulate_continuous
+from .simulate import Actuator, Perturbation, simulate_continuous
 
 #: V_a, V_b of Section 7's saturated law (Eq. 52).
+from .result import Result
 SECTION7_SATURATION = (0.2, 1.0)
 
 

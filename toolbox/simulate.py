@@ -14,35 +14,30 @@ Eq. (51), eps u~' = ubar(t - tau) - u~, solved by the method of steps.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 import warnings
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Callable, Sequence
+from dataclasses import dataclass
+from typing import Callable, Sequence
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from fmu_qpid.controller import Command, ControllerState, ImplicitPID
+from fmu_qpid.controller import Command, ImplicitPID
 from fmu_qpid.coordinates import from_zeta_frame, sigma_to_zeta, transform
 from fmu_qpid.design import SampleTimeError
 from fmu_qpid import validate as val
 from fmu_qpid.dynamics import MODELS as PLANT_MODELS, TurnedOverError, mixing_matrix, \
     rhs as plant_rhs, thrust_from_ubar
 from fmu_qpid.params import INPUT_NAMES, STATE_NAMES, QuadrotorParams
-from fmu_qpid.protocol import IMPLICIT_INTERNAL_NAMES, is_controller
+from fmu_qpid.protocol import is_controller
 
+from .result import MAX_SAMPLES, UBAR_NAMES, Result
 from .sampling import flyable
 
 #: Eq. (49)-(50): the perturbation direction, zeta order.
 F_VECTOR = np.array([0.05, 0.05, 0.01, 0.01, 0.01, 0.01, 0, 0, 0, 0, 0.01, 0.01])
 
-UBAR_NAMES = ("ubar_tau_phi", "ubar_tau_theta", "ubar_a_z", "ubar_tau_psi")
-#: The longest sampled run accepted (samples; every sample is recorded in memory).
-MAX_SAMPLES = 50_000_000
-ZETA_I_NAMES = IMPLICIT_INTERNAL_NAMES
 
 
 @dataclass(frozen=True)
@@ -71,65 +66,6 @@ class Actuator:
     def __post_init__(self) -> None:
         object.__setattr__(self, "eps", val.positive(self.eps, "eps", "Actuator"))
         object.__setattr__(self, "tau", val.positive(self.tau, "tau", "Actuator"))
-
-
-@dataclass
-class Result:
-    """Time + named signals; converts to fmpy-style structured arrays and CSV.
-
-    ``signals[name]`` has shape (N,) like ``t``; ``meta`` records how the run
-    was made (design, scenario, solver, floors, wall time).
-    """
-
-    t: np.ndarray
-    signals: dict[str, np.ndarray]
-    meta: dict[str, Any] = field(default_factory=dict)
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        if name == "time":
-            return self.t
-        try:
-            return self.signals[name]
-        except KeyError:
-            raise KeyError(f"no signal {name!r}; have {sorted(self.signals)}") from None
-
-    @property
-    def names(self) -> list[str]:
-        return list(self.signals)
-
-    def states(self) -> np.ndarray:
-        """sigma(t), shape (N, 12)."""
-        return np.column_stack([self.signals[n] for n in STATE_NAMES])
-
-    def to_structured(self) -> np.ndarray:
-        """A structured array with a 'time' field first, as fmpy's simulate_fmu returns."""
-        dtype = [("time", float)] + [(n, self.signals[n].dtype) for n in self.signals]
-        out = np.empty(len(self.t), dtype=dtype)
-        out["time"] = self.t
-        for n, v in self.signals.items():
-            out[n] = v
-        return out
-
-    def to_csv(self, path) -> Path:
-        """Write the signals as CSV (a ``time`` column first) and :attr:`meta` beside
-        it as ``<stem>.meta.json`` (how the run was made, ``certified`` among it).
-
-        Returns the path of the metadata file.
-        """
-        path = Path(path)
-        names = ["time"] + list(self.signals)
-        data = np.column_stack([self.t] + [np.asarray(self.signals[n], dtype=float) for n in self.signals])
-        np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.12g")
-        meta_path = path.with_suffix(".meta.json")
-        meta_path.write_text(json.dumps(self.meta, indent=1, default=str) + "\n")
-        return meta_path
-
-    @classmethod
-    def from_csv(cls, path) -> "Result":
-        with open(path) as fh:
-            names = fh.readline().strip().split(",")
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-        return cls(data[:, 0], {n: data[:, i] for i, n in enumerate(names) if i > 0})
 
 
 def _signals(ctrl, t: np.ndarray, sigma: np.ndarray, internal: np.ndarray,

@@ -66,7 +66,7 @@ from fmu_qpid.params import STATE_NAMES
 from fmu_qpid.slave import ControllerAdapter
 
 from ..sampling import flyable
-from ..simulate import MAX_SAMPLES, Result
+from ..result import MAX_SAMPLES, Result
 from ..spec import read_toml
 
 COUPLINGS = ("feedthrough", "delayed")
@@ -760,7 +760,7 @@ def cosimulate(controller: str | Path | Design | Component, plant: str | Path | 
     "sample_time": dt}``). ``kernel`` steps an in-process design through its
     compiled kernel (built on first use into the user's cache folder).
 
-    Returns a :class:`toolbox.simulate.Result` sampled at the communication
+    Returns a :class:`toolbox.result.Result` sampled at the communication
     points: the 12 states as the controller received them (canonical names),
     the controller's outputs, and the plant's outputs (``plant.NAME`` when the
     name is taken). Raises :class:`CosimError` before the first step when the
