@@ -135,6 +135,15 @@ class Design:
         return None if r is None else (float(r[0]), float(r[1]))
 
     @property
+    def V_floor(self) -> float | None:
+        """The V floor an unsaturated design is flown with: the lower end of the V range
+        its safe sample time was computed for (below it no hold period is known to be
+        safe; gains ~ V^-r); None for a saturated design or one without a table."""
+        if self.saturation is not None or self.V_range is None:
+            return None
+        return self.V_range[0]
+
+    @property
     def semi_implicit_c(self) -> float | None:
         """c of the semi-implicit law's rule h <= c V (1/1: s per unit V), or None if the
         design was not analysed for it (``sample_time["semi_implicit"]["c"]``)."""

@@ -118,13 +118,12 @@ def default_parameters(design: Design) -> dict[str, Any]:
     for an unsaturated design, V_floor = the lower end of the V range over which its
     safe sample time was computed (below it the hold is not certified)."""
     sat = design.saturation
-    v_range = design.V_range or (0.0, 1.0)
     return {
         "integral": bool(design.integral),
         "saturation": sat is not None,
         "V_a": float(sat[0]) if sat else 0.0,
         "V_b": float(sat[1]) if sat else 0.0,
-        "V_floor": 0.0 if sat else float(v_range[0]),
+        "V_floor": design.V_floor or 0.0,
         "discretization": "explicit",
         "sample_time": 0.0,
     }

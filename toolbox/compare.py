@@ -52,7 +52,6 @@ from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0, DesignSpec
 from fmu_qpid.protocol import is_controller
 
 from .analysis import SETTLE_SIGNALS, settling_time
-from .builtin import PAPER_PID_V_FLOOR
 from .classical import NOISE_LEVELS, input_authority
 from .scenarios import SECTION7_SATURATION
 from .simulate import Actuator, Perturbation, simulate_continuous, simulate_sampled
@@ -166,8 +165,8 @@ def build_for(entry: Entry, sc: Scenario) -> tuple[Any, str]:
         return (ImplicitPID(d, saturation=SECTION7_SATURATION),
                 f"{d.name}, its saturated law V in [0.2, 1] (delayed actuator)")
     if sat is None:
-        return (ImplicitPID(d, V_floor=PAPER_PID_V_FLOOR),
-                f"{d.name}, Eq. (30) with V floor {PAPER_PID_V_FLOOR:g}")
+        c = ImplicitPID(d, V_floor=d.V_floor)
+        return c, f"{d.name}, Eq. (30) with V floor {c.V_floor}"
     return ImplicitPID(d), f"{d.name}, Eq. (53) with V in [{sat[0]:g}, {sat[1]:g}]"
 
 

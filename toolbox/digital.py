@@ -25,10 +25,10 @@ from typing import Any, Callable
 import numpy as np
 
 from fmu_qpid.controller import ImplicitPID
+from fmu_qpid.design import load_design
 from fmu_qpid.params import SECTION7_BOUNDS, SECTION7_DISTURBANCE, SECTION7_SIGMA0
 
 from .analysis import chattering, settling_time
-from .builtin import PAPER_PID_V_FLOOR
 from .simulate import Actuator, simulate_sampled
 from .result import Result
 
@@ -51,11 +51,11 @@ class DigitalRun:
     setting: str
 
     def controller(self) -> ImplicitPID:
-        """paper-pid: the unsaturated law (explicit: Section 7's V floor 0.05; semi-implicit:
+        """paper-pid: the unsaturated law (explicit: the design's V floor, 0.05; semi-implicit:
         its own floor h/c); paper-sat: its saturated law."""
-        floor = PAPER_PID_V_FLOOR if self.design == "paper-pid" and self.law == "explicit" else None
         if self.law == "explicit":
-            return ImplicitPID(self.design, V_floor=floor)
+            d = load_design(self.design)
+            return ImplicitPID(d, V_floor=d.V_floor)
         return ImplicitPID(self.design, discretization="semi_implicit", sample_time=self.h)
 
     def run(self) -> tuple[dict[str, Any], Result | None]:

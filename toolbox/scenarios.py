@@ -5,7 +5,9 @@ Every scenario starts from Section 7's sigma_0 with the constant d and runs
 are recorded in ``metrics.json``:
 
 - ``V_floor``: the unsaturated law needs a lower bound on the V inside D_r to
-  run past the settling instant (NOTES.md); 0.05 is used and reported.
+  run past the settling instant (NOTES.md); the design's own
+  (:attr:`fmu_qpid.design.Design.V_floor`, the lower end of the V range of its
+  safe sample time: 0.05 for ``paper-pid``) is used and reported.
 - the delayed scenarios use the second K: the first cannot tolerate the 10 ms
   delay of Eq. (51) (its roll and yaw modes, ~180 1/s and ~2.8e3 1/s at V = 1).
 """
@@ -19,11 +21,10 @@ from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.design import Design, load_design
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
 
-from .builtin import PAPER_PID_V_FLOOR
+from .result import Result
 from .simulate import Actuator, Perturbation, simulate_continuous
 
 #: V_a, V_b of Section 7's saturated law (Eq. 52).
-from .result import Result
 SECTION7_SATURATION = (0.2, 1.0)
 
 
@@ -37,7 +38,8 @@ class Scenario:
     claim: str
     integral: bool = True
     saturated: bool = False
-    V_floor: float | None = PAPER_PID_V_FLOOR
+    #: the V floor of the unsaturated law: "design" (the design's own), a number or None
+    V_floor: float | str | None = "design"
     perturbation: str | None = None
     delay: bool = False
     t_end: float = 6.0
@@ -57,8 +59,9 @@ class Scenario:
             d = replace(d, **self.overrides)
         # a design without a saturation of its own takes Section 7's (0.2, 1)
         sat = (d.saturation or SECTION7_SATURATION) if self.saturated else None
+        floor = d.V_floor if self.V_floor == "design" else self.V_floor
         return ImplicitPID(d, integral=self.integral, saturation=sat,
-                           V_floor=None if self.saturated else self.V_floor,
+                           V_floor=None if self.saturated else floor,
                            allow_uncertified=self.allow_uncertified)
 
     def run(self, design: Design | None = None, progress=None) -> Result:

@@ -257,9 +257,8 @@ def _state(zeta: np.ndarray, **extra) -> dict:
 # -- the closed loop the agreements run along ---------------------------------------
 def _controller(design: Design) -> ImplicitPID:
     """The design's law for the trajectory: its saturation, else the documented V floor."""
-    from .builtin import PAPER_PID_V_FLOOR
     # (judging a design is the point: its certificate may not hold)
-    return ImplicitPID(design, V_floor=None if design.saturation else PAPER_PID_V_FLOOR,
+    return ImplicitPID(design, V_floor=design.V_floor,
                        allow_uncertified=True)
 
 
