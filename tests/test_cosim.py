@@ -163,6 +163,17 @@ def test_cosimulate_removes_the_extracted_fmus(fmus, tmp_path, monkeypatch):
     assert list(scratch.iterdir()) == []
 
 
+def test_the_example_map_is_section7s_map():
+    """examples/maps/quadrotor.toml and the map the demo builds from fmu_qpid.params agree."""
+    from toolbox.fmi.cosim import CosimMap, section7_map
+
+    f, m = CosimMap.from_toml(MAPS / "quadrotor.toml"), section7_map(1e-3)
+    assert (dict(f.plant_start), dict(f.plant_parameters), dict(f.plant_inputs)) == (
+        dict(m.plant_start), dict(m.plant_parameters), dict(m.plant_inputs))
+    assert m.plant_start["x_start"] == 0.23 and m.plant_inputs["d_a_z"] == 0.65
+    assert not (f.to_controller or f.to_plant or f.controller_parameters or f.setpoint)
+
+
 def test_result_opens_with_fmpy_and_pandas(fmus, tmp_path):
     import pandas as pd
     from fmpy.util import create_plotly_figure, read_csv

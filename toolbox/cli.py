@@ -538,7 +538,7 @@ def _demo_cosim(out: Path) -> dict | None:
     """Build both FMUs, co-simulate them, and compare with the in-process sampled loop."""
     try:
         from toolbox.fmi.controller_fmu import build_controller_fmu
-        from toolbox.fmi.cosim import cosimulate
+        from toolbox.fmi.cosim import cosimulate, section7_map
         from toolbox.fmi.plant_fmu import build_plant_fmu
     except ImportError as exc:  # pragma: no cover - the fmi extra is missing
         _notice(f"co-simulation skipped: {exc} (pip install 'fmu-qpid[fmi]')")
@@ -551,8 +551,7 @@ def _demo_cosim(out: Path) -> dict | None:
     out.mkdir(parents=True, exist_ok=True)
     ctrl = build_controller_fmu("paper-sat", out / "QPID.fmu")
     plant = build_plant_fmu(out / "Quadrotor.fmu", model="paper")
-    maps = Path(__file__).resolve().parents[1] / "examples" / "maps" / "quadrotor.toml"
-    res = cosimulate(ctrl, plant, t_end=5.0, dt=1e-3, cosim_map=maps)
+    res = cosimulate(ctrl, plant, t_end=5.0, dt=1e-3, cosim_map=section7_map(1e-3))
     res.to_csv(out / "cosim.csv")
     ref = simulate_sampled(ImplicitPID("paper-sat"), SECTION7_SIGMA0, 5.0, 1e-3,
                            d=SECTION7_DISTURBANCE, substeps=4)

@@ -62,11 +62,12 @@ import numpy as np
 
 from fmu_qpid import validate as val
 from fmu_qpid.design import BUILTIN, Design
-from fmu_qpid.params import STATE_NAMES
+from fmu_qpid.params import INPUT_NAMES, SECTION7_DISTURBANCE, SECTION7_SIGMA0, STATE_NAMES
 from fmu_qpid.slave import ControllerAdapter
 
 from ..sampling import flyable
 from ..result import MAX_SAMPLES, Result
+from .plant_fmu import MAX_STEP_NAME
 from ..spec import read_toml
 
 COUPLINGS = ("feedthrough", "delayed")
@@ -636,6 +637,19 @@ def open_controller(spec: str | Path | Design, allow_uncertified: bool = False,
 
 
 # -- checking the wiring ------------------------------------------------------------
+def section7_map(dt: float, substeps: int = 4) -> CosimMap:
+    """The map of Section 7's run on the project's plant FMU (names as the controller's):
+    the plant starts at sigma_0, its inputs ``d_<input>`` hold the constant d (units of
+    ubar), and its RK4 step is dt/substeps (s), as :func:`toolbox.simulate.simulate_sampled`
+    integrates; ``examples/maps/quadrotor.toml`` is this map at dt = 1 ms as a file."""
+    dt = val.positive(dt, "dt", "section7_map")
+    return CosimMap.from_dict({"plant": {
+        "start": {f"{n}_start": v for n, v in zip(STATE_NAMES, SECTION7_SIGMA0) if v},
+        "parameters": {MAX_STEP_NAME: dt / substeps},
+        "inputs": {f"d_{n}": v for n, v in zip(INPUT_NAMES, SECTION7_DISTURBANCE)}}},
+        where="section7_map")
+
+
 def default_map(plant: Component, controller: Component,
                 given: CosimMap | None = None) -> CosimMap:
     """Complete ``given`` (or an empty map) with same-named connections.
