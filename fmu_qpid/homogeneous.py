@@ -176,18 +176,33 @@ def safeguarded_newton(evaluate, s: float, mu_min: float, mu_max: float
     Returns
     -------
     (s*, slope, evaluations), slope = (ln f)'(s*) = y^T (PH + HP) y at the
-    root; None where ``evaluate`` returned None or a non-finite value.
+    root; None where ``evaluate`` returned None or a non-finite value at the
+    start. A later trial point where it does (over- or underflow, far from the
+    root) is halved back towards the last point evaluated.
     """
     g_tol = mu_min * HALLEY_TOL
     lo, hi = -math.inf, math.inf
     step_old = step_older = math.inf
+    good = None          # the last point where f could be evaluated
     for it in range(1, MAX_ITER + 1):
         out = evaluate(s)
+        if out is not None and not all(map(math.isfinite, out)):
+            out = None
         if out is None:
-            return None
+            # f > 0 everywhere, so this is over- or underflow far from the root (a long
+            # Halley step where the slope bound mu_min is small): the root lies between
+            # the last good point and s; halve the step back towards it
+            if good is None:
+                return None
+            if s > good:
+                hi = min(hi, s)
+            else:
+                lo = max(lo, s)
+            s = 0.5 * (good + s)
+            step_older = step_old = math.inf
+            continue
+        good = s
         g, d1, d2 = out
-        if not (math.isfinite(g) and math.isfinite(d1) and math.isfinite(d2)):
-            return None
         den = 2.0 * d1 * d1 - g * d2
         step = -2.0 * g * d1 / den if den > 0.0 else -g / d1
         if abs(g) <= g_tol:

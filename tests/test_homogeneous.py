@@ -203,6 +203,25 @@ def test_safeguarded_newton_stops_on_the_residual_not_on_the_bracket():
     assert hom.safeguarded_newton(lambda s: None, 0.0, 2.0, 4.0) is None
 
 
+def test_a_halley_step_into_overflow_is_halved_back_not_given_up():
+    """A state a 2000-run campaign met (the design of examples/specs/paper.toml, whose
+    slope bound mu_min = 1.4e-4 is small): from s = 0 Halley's denominator nearly
+    vanishes and the first step reaches s = 108, where e^{8 s} overflows. The solve
+    halves back towards s = 0 and finds the root brentq finds."""
+    from scipy.optimize import brentq
+
+    c = [0.47522624181041695, -0.48208768041025224, 0.1697518131178913,
+         -0.01583434931887117, 0.009721127515745626, -0.010491737433114875,
+         0.004349722591235804]
+    evaluate = hom._exp_sum_derivatives(c, [2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0])
+    assert evaluate(108.4) is None               # (the overflow the first step meets)
+    out = hom.safeguarded_newton(evaluate, 0.0, 0.000138467249731699, 11.886950036327423)
+    assert out is not None
+    s, slope, n = out
+    assert s == pytest.approx(brentq(lambda t: evaluate(t)[0], 0.0, 1.0, xtol=1e-15), abs=1e-14)
+    assert slope == pytest.approx(evaluate(s)[1], rel=1e-12) and n <= 15
+
+
 # -- homogeneity and the unit level set --------------------------------------------
 @pytest.mark.parametrize("seed", SEEDS[:2])
 def test_homogeneity(seed):
