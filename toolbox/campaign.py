@@ -60,11 +60,18 @@ CONTROLLERS = {
     "pid-sat": "the saturated law of Eq. (53), (V_a, V_b) of the design or (0.2, 1)",
     "pd": "the implicit PD (no integral), saturation as the design",
 }
-#: grid of default sample times (s): the largest at most the safe one is used
+#: grid of default sample times (s): the largest at most DEFAULT_DT_FRACTION of the safe
+#: one is used
 _DT_GRID = (1e-3, 5e-4, 4e-4, 2.5e-4, 2e-4, 1e-4, 5e-5, 4e-5, 2.5e-5, 2e-5, 1e-5)
 #: tolerances of the checks (round-off of the simulation, not slack)
 TOL_BOUND = 1e-9
 TOL_DECREASE = 1e-9
+#: The default sample time stays below this fraction of the safe one: the safe period is
+#: the stability limit of the frozen held loop, not a period at which the sampled loop
+#: keeps the continuous decrease rate gamma of Theorem 2 (paper.toml's design at 0.88 of
+#: its safe period misses it by 2.5e-4 in V over its first samples, from a state with a
+#: large initial rate; at half of it, never in 2000 runs).
+DEFAULT_DT_FRACTION = 0.5
 
 
 class CampaignInterrupted(RuntimeError):
@@ -86,12 +93,13 @@ def chunk_size(n: int) -> int:
 
 
 def default_dt(safe: float) -> float:
-    """The largest of 1 ms, 0.5 ms, 0.4 ms, 0.25 ms, ... at most the safe sample time ``safe``
-    (s) of the controller the campaign flies."""
+    """The largest of 1 ms, 0.5 ms, 0.4 ms, 0.25 ms, ... at most :data:`DEFAULT_DT_FRACTION`
+    of the safe sample time ``safe`` (s) of the controller the campaign flies."""
+    limit = DEFAULT_DT_FRACTION * safe
     for h in _DT_GRID:
-        if h <= safe:
+        if h <= limit:
             return h
-    return safe
+    return limit
 
 
 @dataclass(frozen=True)

@@ -580,7 +580,8 @@ def _demo_cosim(out: Path) -> dict | None:
 @click.option("--noise", default=0.0, show_default=True, type=float,
               help="Standard deviation of white measurement noise on every state (SI units).")
 @click.option("--dt", type=float, help="Sample time, s (default: the largest of 1, 0.5, 0.4, "
-                                        "0.25, 0.2, 0.1 ms ... at most the design's safe one).")
+                                        "0.25, 0.2, 0.1 ms ... at most half the safe one of "
+                                        "the law flown).")
 @click.option("--t-end", type=float, help="Horizon, s (default 1.25/gamma).")
 @click.option("--scheduler", help="Address of a running dask scheduler (default: a LocalCluster).")
 @click.option("--workers", type=click.IntRange(1, 64),
