@@ -101,28 +101,40 @@ def build_controller_fmu(design: Design | str | Path, out: str | Path, *,
             if backend != "python":
                 raise InputError(f"baseline {b.name!r}: the C backend builds implicit designs "
                                  "only; use --backend python")
-            return _build_baseline_fmu(b, out)
+            return _validated(out, f"baseline {b.name!r}", lambda tmp: _stage_baseline(b, tmp))
         design = implicit_design(b)
     d = load_design(design)
     certified = ImplicitPID(d, allow_uncertified=allow_uncertified).certified
     d = flyable(d, recompute=not certified)
+    if backend == "python":
+        return _validated(out, repr(d.name),
+                          lambda tmp: _stage_python(d, certified, allow_uncertified, tmp))
+    return _validated(out, repr(d.name), lambda tmp: _stage_c(d, certified, allow_uncertified,
+                                                              fmi_version, tmp, cc))
+
+
+def _validated(out: Path, what: str, stage) -> Path:
+    """Stage the FMU in a temporary folder (``stage(tmp)`` returns its path), validate it
+    with fmpy and move it to ``out`` only then."""
+    from fmpy.validation import validate_fmu
+
     with tempfile.TemporaryDirectory(prefix="qpid_fmu_") as tmp:
-        tmp = Path(tmp)
-        if backend == "python":
-            staged = _stage_python(d, certified, allow_uncertified, tmp)
-        else:
-            staged = _stage_c(d, certified, allow_uncertified, fmi_version, tmp, cc)
-        from fmpy.validation import validate_fmu
+        staged = stage(Path(tmp))
         problems = validate_fmu(str(staged))
         if problems:
-            raise RuntimeError(f"the controller FMU for {d.name!r} fails fmpy's validation "
+            raise RuntimeError(f"the controller FMU for {what} fails fmpy's validation "
                                "(nothing written):\n  " + "\n  ".join(map(str, problems)))
         shutil.move(str(staged), out)
     return out
 
 
 # -- Python -----------------------------------------------------------------------------
-def _stage_python(d: Design, certified: bool, allow_uncertified: bool, tmp: Path) -> Path:
+def _stage_pythonfmu(tmp: Path, resources: dict[str, str], description) -> Path:
+    """A PythonFMU build of :mod:`fmu_qpid.pythonfmu_slave` with the runtime package and
+    the ``resources`` files (name: text); ``description(guid, generation_tool)`` writes the
+    model description, which replaces PythonFMU's (its binary takes the variables from the
+    Python class, registered in interface order, value reference = position; only the
+    GUID is kept)."""
     try:
         from pythonfmu import __version__ as pythonfmu_version
         from pythonfmu.builder import FmuBuilder
@@ -132,33 +144,52 @@ def _stage_python(d: Design, certified: bool, allow_uncertified: bool, tmp: Path
     runtime = Path(fmu_qpid.__file__).parent
     script = tmp / f"{MODEL_IDENTIFIER}.py"
     shutil.copy2(runtime / "pythonfmu_slave.py", script)
-    (tmp / "design.json").write_text(d.to_json())
-    (tmp / "fmu.json").write_text(json.dumps({"allow_uncertified": bool(allow_uncertified)}))
+    files = []
+    for name, text in resources.items():
+        (tmp / name).write_text(text)
+        files.append(tmp / name)
     pkg = tmp / "fmu_qpid"
     shutil.copytree(runtime, pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     built = FmuBuilder.build_FMU(
-        script, dest=tmp / "build" / f"{MODEL_IDENTIFIER}.fmu",
-        project_files=[tmp / "design.json", tmp / "fmu.json", pkg],
+        script, dest=tmp / "build" / f"{MODEL_IDENTIFIER}.fmu", project_files=[*files, pkg],
         canGetAndSetFMUstate=True, canSerializeFMUstate=True,
         canHandleVariableCommunicationStepSize=True,
         canBeInstantiatedOnlyOncePerProcess=False, needsExecutionTool=False)
+    tool = f"fmu-qpid toolbox.fmi.controller_fmu (PythonFMU {pythonfmu_version})"
     staged = tmp / "staged.fmu"
     with zipfile.ZipFile(built) as src, zipfile.ZipFile(staged, "w", zipfile.ZIP_DEFLATED) as dst:
         for item in src.infolist():
             data = src.read(item.filename)
             if item.filename == "modelDescription.xml":
-                # PythonFMU's binary takes the variables from the Python class (registered
-                # in VARIABLES order, value reference = position); its description is
-                # replaced by ours, keeping only its GUID
                 m = re.search(rb'guid="([^"]+)"', data)
                 if not m:
                     raise RuntimeError("PythonFMU's model description has no GUID")
-                data = controller_model_description(
-                    d, certified=certified, guid=m.group(1).decode(),
-                    generation_tool=f"fmu-qpid toolbox.fmi.controller_fmu (PythonFMU "
-                                    f"{pythonfmu_version})").encode()
+                data = description(m.group(1).decode(), tool).encode()
             dst.writestr(item, data)
     return staged
+
+
+def _stage_python(d: Design, certified: bool, allow_uncertified: bool, tmp: Path) -> Path:
+    return _stage_pythonfmu(
+        tmp, {"design.json": d.to_json(),
+              "fmu.json": json.dumps({"allow_uncertified": bool(allow_uncertified)})},
+        lambda guid, tool: controller_model_description(d, certified=certified, guid=guid,
+                                                        generation_tool=tool))
+
+
+def _stage_baseline(b, tmp: Path) -> Path:
+    """The Python FMU of an LTI or cascade baseline: ``resources/baseline.json`` instead of
+    ``design.json``; the interface of :mod:`fmu_qpid.baseline_slave` (no certificate
+    outputs)."""
+    from fmu_qpid.baseline_slave import BASELINE_VARIABLES, BaselineAdapter
+
+    adapter = BaselineAdapter(b)        # (refuses an artifact that does not load)
+    return _stage_pythonfmu(tmp, {"baseline.json": b.to_json()}, lambda guid, tool: (
+        controller_model_description(
+            None, certified=False, guid=guid, variables=BASELINE_VARIABLES, defaults={},
+            safe_dt=adapter.safe_dt, generation_tool=tool,
+            description=f"Quadrotor controller: baseline {b.name!r} ({b.kind}) of fmu-qpid's "
+                        "comparison")))
 
 
 # -- C ----------------------------------------------------------------------------------
@@ -286,52 +317,3 @@ def _stage_c(d: Design, certified: bool, allow_uncertified: bool, fmi_version: s
             z.write(f, f"sources/{f.name}")
         z.writestr("resources/design.json", d.to_json() + "\n")
     return staged
-
-
-def _build_baseline_fmu(b, out: Path) -> Path:
-    """The Python FMU of an LTI or cascade baseline: ``resources/baseline.json`` instead of
-    ``design.json``; the interface of :mod:`fmu_qpid.baseline_slave` (no certificate
-    outputs)."""
-    from fmpy.validation import validate_fmu
-    from pythonfmu import __version__ as pythonfmu_version
-    from pythonfmu.builder import FmuBuilder
-
-    from fmu_qpid.baseline_slave import BASELINE_VARIABLES, BaselineAdapter
-
-    adapter = BaselineAdapter(b)        # (refuses an artifact that does not load)
-    runtime = Path(fmu_qpid.__file__).parent
-    with tempfile.TemporaryDirectory(prefix="qpid_fmu_") as tmp:
-        tmp = Path(tmp)
-        script = tmp / f"{MODEL_IDENTIFIER}.py"
-        shutil.copy2(runtime / "pythonfmu_slave.py", script)
-        (tmp / "baseline.json").write_text(b.to_json())
-        pkg = tmp / "fmu_qpid"
-        shutil.copytree(runtime, pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-        built = FmuBuilder.build_FMU(
-            script, dest=tmp / "build" / f"{MODEL_IDENTIFIER}.fmu",
-            project_files=[tmp / "baseline.json", pkg],
-            canGetAndSetFMUstate=True, canSerializeFMUstate=True,
-            canHandleVariableCommunicationStepSize=True,
-            canBeInstantiatedOnlyOncePerProcess=False, needsExecutionTool=False)
-        staged = tmp / "staged.fmu"
-        with zipfile.ZipFile(built) as src, zipfile.ZipFile(staged, "w", zipfile.ZIP_DEFLATED) as dst:
-            for item in src.infolist():
-                data = src.read(item.filename)
-                if item.filename == "modelDescription.xml":
-                    m = re.search(rb'guid="([^"]+)"', data)
-                    if not m:
-                        raise RuntimeError("PythonFMU's model description has no GUID")
-                    data = controller_model_description(
-                        None, certified=False, guid=m.group(1).decode(),
-                        variables=BASELINE_VARIABLES, defaults={}, safe_dt=adapter.safe_dt,
-                        description=f"Quadrotor controller: baseline {b.name!r} ({b.kind}) of "
-                                    "fmu-qpid's comparison",
-                        generation_tool=f"fmu-qpid toolbox.fmi.controller_fmu (PythonFMU "
-                                        f"{pythonfmu_version})").encode()
-                dst.writestr(item, data)
-        problems = validate_fmu(str(staged))
-        if problems:
-            raise RuntimeError(f"the controller FMU for baseline {b.name!r} fails fmpy's "
-                               "validation (nothing written):\n  " + "\n  ".join(problems))
-        shutil.move(str(staged), out)
-    return out
