@@ -24,7 +24,8 @@ from .design import Design, load_design
 from .dynamics import rotor_speeds_list
 from .embedding import hover_matrix
 from .homogeneous import ImplicitLyapunov, _quadratic_forms
-from .kernel import IN, KERNEL_STATUS, OUT, CompiledKernel, parameter_vector
+from .kernel import DISCRETIZATION_CODES, IN, KERNEL_STATUS, OUT, CompiledKernel, KernelError, \
+    parameter_vector
 from . import validate as val
 from .params import INPUT_NAMES, STATE_NAMES, QuadrotorParams
 from .protocol import IMPLICIT_INTERNAL_NAMES, IMPLICIT_SIGNAL_NAMES, ContinuousOutput
@@ -33,7 +34,7 @@ from .validate import InputError
 #: sigma indices of the setpoint channels x, y, z, psi.
 SETPOINT_INDEX = (0, 1, 6, 7)
 #: How the law is evaluated at a sample (:class:`ImplicitPID`, ``discretization``).
-DISCRETIZATIONS = ("explicit", "semi_implicit")
+DISCRETIZATIONS = tuple(DISCRETIZATION_CODES)
 
 _tuple_new = tuple.__new__  # NamedTuple(...) without its Python-level __new__ (same object)
 _FLOAT = np.dtype(float)
@@ -254,11 +255,12 @@ class ImplicitPID:
         :func:`toolbox.codegen.kernel_path`): :meth:`step` then runs the
         generated C of the whole step through ctypes
         (:class:`fmu_qpid.kernel.CompiledKernel`; V is solved cold, with the
-        fixed iteration count of the generated Newton); :meth:`law`,
-        :meth:`zeta` and everything else stay numpy, the reference. A library
-        made for another design, airframe or ``ki_denominator`` is refused
-        (:class:`fmu_qpid.kernel.KernelError`). The configuration (integral,
-        saturation, V floor) is the one given here.
+        fixed iteration count of the generated Newton), explicit or
+        semi-implicit; :meth:`law`, :meth:`zeta` and everything else stay
+        numpy, the reference. A library made for another design, airframe or
+        ``ki_denominator`` is refused (:class:`fmu_qpid.kernel.KernelError`).
+        The configuration (integral, saturation, V floor, discretization and
+        sample time) is the one given here.
 
     Attributes
     ----------
@@ -332,13 +334,15 @@ class ImplicitPID:
         self._bscale = d.input_scaling.tolist()
         self.kernel = None
         if kernel is not None:
-            law = self.discretization
-            if law != "explicit":       # (the generated step is Eq. 30/53 as sampled)
-                raise InputError(f"ImplicitPID: kernel = {str(kernel)!r} computes the explicit "
-                                 f"law only; discretization = {law!r} runs in numpy")
             self.kernel = CompiledKernel(kernel, d, self.params, self.ki_denominator)
+            if self.discretization not in self.kernel.discretizations:
+                raise KernelError(f"kernel: {str(kernel)!r} computes the "
+                                  f"{' and '.join(self.kernel.discretizations)} law(s), not "
+                                  f"discretization = {self.discretization!r}; rebuild it "
+                                  "(qpid build-kernel)")
             self.kernel.inputs[IN["parameters"]] = parameter_vector(
-                self.integral, self.saturation, self.V_floor)
+                self.integral, self.saturation, self.V_floor, self.discretization,
+                self.sample_time)
             self._k_sigma = self.kernel.inputs_array[IN["sigma"]]
             self._k_h = IN["h"].start
             self._k_state = None        # the state object whose values are in the inputs
@@ -625,6 +629,10 @@ class ImplicitPID:
             if h < 0:
                 raise InputError(f"ImplicitPID.step: t = {t!r} is before the previous step's "
                                  f"t = {st.t!r}; restore a saved state to roll back")
+            if self._semi is not None and h > self._h * (1 + 1e-9):
+                raise InputError(f"ImplicitPID.step: t = {t!r} comes {h:.6g} s after the "
+                                 f"previous step, but the semi-implicit law was built for a "
+                                 f"hold of sample_time = {self._h:.6g} s")
         kin[self._k_h] = h
         if setpoint is not None:
             kin[12:16] = _setpoint(setpoint)

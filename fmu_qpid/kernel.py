@@ -16,8 +16,11 @@ module is the runtime's side of it, numpy and ctypes only:
   :class:`fmu_qpid.controller.ImplicitPID` (``kernel=PATH``) steps with it.
 
 The run-time parameters are a vector (:data:`KERNEL_PARAMETERS`): a new
-switch of the law (the semi-implicit discretisation and its sample time) is
-one more name at its end, and every consumer finds its slot by name.
+switch of the law is one more name at its end, and every consumer finds its
+slot by name. The discretisation of the law is one of them
+(:data:`DISCRETIZATION_CODES`): a library holds the explicit step and, for
+a design analysed for it, the semi-implicit step, which reads its hold
+period from the ``sample_time`` slot.
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ if TYPE_CHECKING:
     from .params import QuadrotorParams
 
 __all__ = [
+    "DISCRETIZATION_CODES",
     "KERNEL_ABI",
     "KERNEL_INPUTS",
     "KERNEL_OUTPUTS",
@@ -55,11 +59,18 @@ __all__ = [
 
 #: Version of the layout below and of the C entry points; a library of another
 #: version is refused.
-KERNEL_ABI = 1
+KERNEL_ABI = 2
 
 #: The run-time parameters, in their slots of the ``parameters`` input: the
-#: FMU parameters of the same names (Booleans as 1.0 / 0.0; V_floor = 0: none).
-KERNEL_PARAMETERS = ("integral", "saturation", "V_a", "V_b", "V_floor")
+#: FMU parameters of the same names (Booleans as 1.0 / 0.0; V_floor = 0: none;
+#: discretization by :data:`DISCRETIZATION_CODES`; sample_time the hold period
+#: h in s of the semi-implicit law, 0 for none).
+KERNEL_PARAMETERS = ("integral", "saturation", "V_a", "V_b", "V_floor", "discretization",
+                     "sample_time")
+
+#: How the law is evaluated at a sample (:class:`fmu_qpid.controller.ImplicitPID`'s
+#: ``discretization``), and the value of each in the ``discretization`` slot.
+DISCRETIZATION_CODES = {"explicit": 0.0, "semi_implicit": 1.0}
 
 #: The input vector: (name, length), in order. ``sigma`` the measured state
 #: (sigma order, SI); ``setpoint`` x, y, z (m), psi (rad); ``zeta_I`` the
@@ -86,7 +97,9 @@ V_ERROR_LIMIT = 1e-10
 
 #: Return codes of the C entry point ``qpid_kernel_step``.
 KERNEL_STATUS = {0: "ok", 1: "the generated function failed", 2: "an output is not finite",
-                 3: "the V solve did not converge", 4: "an input is not finite"}
+                 3: "the V solve did not converge", 4: "an input is not finite",
+                 5: "the parameters ask for a law the library does not compute (the "
+                    "semi-implicit law needs sample_time > 0 and a design analysed for it)"}
 
 
 def offsets(layout: tuple[tuple[str, int], ...]) -> dict[str, slice]:
@@ -179,6 +192,8 @@ class CompiledKernel:
                 f"(key {str(info.get('key'))[:12]}...), not for design {design.name!r} with this "
                 f"airframe and ki_denominator = {ki_denominator!r} (key {key[:12]}...); {hint}")
         self.info: Mapping = info
+        #: the laws the library computes (:data:`DISCRETIZATION_CODES`' names)
+        self.discretizations: tuple[str, ...] = tuple(info.get("discretizations", ()))
         advance = lib.qpid_kernel_advance
         for fn in (step, advance):
             fn.argtypes = (ctypes.c_void_p, ctypes.c_void_p)
@@ -210,13 +225,16 @@ class CompiledKernel:
 
 
 def parameter_vector(integral: bool, saturation: tuple[float, float] | None,
-                     V_floor: float | None) -> list[float]:
+                     V_floor: float | None, discretization: str = "explicit",
+                     sample_time: float | None = None) -> list[float]:
     """The ``parameters`` input for a configuration of :class:`ImplicitPID`."""
     values = {"integral": 1.0 if integral else 0.0,
               "saturation": 1.0 if saturation is not None else 0.0,
               "V_a": float(saturation[0]) if saturation is not None else 0.0,
               "V_b": float(saturation[1]) if saturation is not None else 0.0,
-              "V_floor": float(V_floor) if V_floor else 0.0}
+              "V_floor": float(V_floor) if V_floor else 0.0,
+              "discretization": DISCRETIZATION_CODES[discretization],
+              "sample_time": float(sample_time) if sample_time else 0.0}
     out = [values[name] for name in KERNEL_PARAMETERS]
     assert all(math.isfinite(v) for v in out)
     return out

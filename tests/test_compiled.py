@@ -19,7 +19,9 @@ import pytest
 
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.design import load_design
+from fmu_qpid.controller import DISCRETIZATIONS
 from fmu_qpid.kernel import (
+    DISCRETIZATION_CODES,
     IN,
     KERNEL_INPUTS,
     KERNEL_OUTPUTS,
@@ -199,6 +201,171 @@ def test_kernel_equals_ImplicitPID_from_1e_minus_8_to_1e6(kernels, kw):
         assert c.state.zeta_I_dot == (0.0,) * 4
 
 
+# -- the semi-implicit law in the kernel ------------------------------------------------
+SEMI = {"discretization": "semi_implicit"}
+
+
+def test_semi_implicit_step_is_plain_sx_with_a_fixed_cost():
+    """The semi-implicit step is a second generated function of the same layout; the
+    prediction (I - (h/V) F)^-1 y is the diagonal form of F (two constant mat-vecs)."""
+    from toolbox.symbolic import SemiImplicitPrediction
+
+    d = load_design("paper-sat")
+    F = codegen.kernel_function(d, discretization="semi_implicit")
+    assert F.is_a("SXFunction") and F.name() == codegen.GENERATED_FUNCTIONS["semi_implicit"]
+    assert F.nnz_in(0) == IN["parameters"].stop and F.nnz_out(0) == OUT["V_error"].stop
+    assert F.sz_w() < 1000
+    assert SemiImplicitPrediction(d).method == "diagonal"
+    assert codegen.discretizations(d) == DISCRETIZATIONS
+
+
+@pytest.mark.parametrize("name", ["paper-pid", "paper-sat"])
+@pytest.mark.parametrize("h", [1e-3, 10e-3], ids=["1ms", "10ms"])
+def test_semi_implicit_kernel_equals_ImplicitPID_along_a_closed_loop(kernels, name, h):
+    """simulate_sampled with ImplicitPID(design, discretization="semi_implicit",
+    sample_time=h) under Section 7's sigma0 and d (4 s at 1 ms, 8 s at 10 ms); the
+    compiled and the numpy controller then step through its measurements, each on its
+    own state: every output within 1e-9 relative or 1e-12 absolute, identical flags."""
+    import warnings
+
+    from toolbox.simulate import simulate_sampled
+
+    d, lib = kernels[name]
+    kw = {**SEMI, "sample_time": h}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)     # (V leaves {V <= 1} under d)
+        res = simulate_sampled(ImplicitPID(d, **kw), SECTION7_SIGMA0, 4.0 if h < 5e-3 else 8.0,
+                               h, d=SECTION7_DISTURBANCE)
+    got, ref, flags = replay(d, lib, res.states(), res.t, **kw)
+    assert_agree(got.ravel(), ref.ravel(), f"{name} semi-implicit at h = {h}")
+    np.testing.assert_array_equal(flags[:, 0], flags[:, 1])
+    np.testing.assert_array_equal(flags[:, 2], flags[:, 3])
+    assert ref[-1, 12] < 0.5 * ref[0, 12]         # (V went down: the loop converges)
+
+
+@pytest.mark.parametrize("name", ["paper-pid", "paper-sat"])
+@pytest.mark.parametrize("kw", [{}, {"integral": False}, {"saturation": None},
+                                {"saturation": None, "V_floor": 0.05}],
+                         ids=["design", "pd", "no_saturation", "floor"])
+def test_semi_implicit_kernel_equals_ImplicitPID_on_random_states(kernels, name, kw):
+    """Random states with |zeta| log-uniform over 1e-8 .. 1e4 (the floor h/c binds at the
+    small end), random integral states, a setpoint, h = 1 ms and 10 ms, every variant;
+    zeta = 0 exactly."""
+    d, lib = kernels[name]
+    rng = np.random.default_rng(17)
+    n = 120
+    Z = rng.normal(size=(n, 12))
+    Z *= 10.0 ** rng.uniform(-8, 4, size=(n, 1)) / np.linalg.norm(Z, axis=1, keepdims=True)
+    Z[:, 4:6] = np.clip(Z[:, 4:6], -1.2, 1.2)
+    floor_seen = 0
+    for h in (1e-3, 1e-2):
+        ref = ImplicitPID(d, **SEMI, sample_time=h, **kw)
+        fast = ImplicitPID(d, kernel=lib, **SEMI, sample_time=h, **kw)
+        for k, s in enumerate(Z):
+            sp = None if k % 3 else rng.normal(size=4) * 0.1
+            state = {"zeta_I": tuple(rng.normal(size=4) * 0.1),
+                     "zeta_I_dot": tuple(rng.normal(size=4)), "t": 0.0, "V": None,
+                     "V_prev": None}
+            ref.state, fast.state = state, state
+            a, b = ref.step(h, s, sp), fast.step(h, s, sp)
+            assert a.saturated == b.saturated
+            assert_agree(command_vector(b, fast.state), command_vector(a, ref.state),
+                         f"h = {h}, state {k} (|zeta| ~ {np.linalg.norm(s):.2g})")
+            floor_seen += a.V_used == pytest.approx(h / d.semi_implicit_c, rel=1e-15)
+        for c in (ref, fast):
+            c.state = {"zeta_I": (0.1, -0.2, 0.3, 0.05), "zeta_I_dot": (0.0,) * 4, "t": 0.0,
+                       "V": None, "V_prev": None}
+            cmd = c.step(h, np.zeros(12))
+            assert cmd.V == 0.0 and cmd.V_used == 0.0 and cmd.ubar == (0.1, -0.2, 0.3, 0.05)
+    if kw.get("saturation", "design") is None:
+        assert floor_seen > 10                 # (the floor h/c was in force on many states)
+
+
+def test_semi_implicit_kernel_refuses_a_step_longer_than_its_hold(kernels):
+    """The compiled semi-implicit step refuses a gap longer than sample_time with the numpy
+    step's message, the state unchanged; the kernel itself refuses a semi-implicit step
+    without sample_time > 0 or an unknown law (status 5), and ImplicitPID refuses a
+    library that lacks the law asked for."""
+    d, lib = kernels["paper-pid"]
+    s = np.array(SECTION7_SIGMA0)
+    both = [ImplicitPID(d, **SEMI, sample_time=1e-3),
+            ImplicitPID(d, kernel=lib, **SEMI, sample_time=1e-3)]
+    msgs = []
+    for c in both:
+        c.step(0.0, s)
+        kept = c.state
+        with pytest.raises(InputError) as err:
+            c.step(0.0021, s)
+        assert c.state == kept
+        msgs.append(str(err.value))
+    assert msgs[0] == msgs[1] and "built for a hold of sample_time = 0.001 s" in msgs[0]
+    k = CompiledKernel(lib, d)
+    assert k.discretizations == DISCRETIZATIONS
+    base = [*s, 0, 0, 0, 0, *[0.0] * 8, 0.0]
+    for disc, h in ((1.0, 0.0), (2.0, 1e-3), (-1.0, 1e-3)):
+        par = parameter_vector(True, None, 0.05, "semi_implicit", 1e-3)
+        par[KERNEL_PARAMETERS.index("discretization")] = disc
+        par[KERNEL_PARAMETERS.index("sample_time")] = h
+        with pytest.raises(ValueError, match="semi-implicit law needs sample_time > 0"):
+            k.evaluate(base + par)
+    k.info = {**k.info}
+    k.discretizations = ("explicit",)
+    import fmu_qpid.controller as controller_module
+    real = controller_module.CompiledKernel
+    try:
+        controller_module.CompiledKernel = lambda *a, **kw: k
+        with pytest.raises(KernelError, match="computes the explicit law.*semi_implicit"):
+            ImplicitPID(d, kernel=lib, **SEMI, sample_time=1e-3)
+    finally:
+        controller_module.CompiledKernel = real
+
+
+def test_a_design_without_the_semi_implicit_analysis_gets_the_explicit_kernel(tmp_path):
+    """No sample_time.semi_implicit record: the generated sources hold the explicit step
+    only (KERNEL_HAS_SEMI_IMPLICIT 0, the library says so), and symbolic refuses the other."""
+    import json
+    from dataclasses import replace
+
+    from toolbox import symbolic as sym
+
+    d = load_design("paper-sat")
+    d = replace(d, sample_time={k: v for k, v in d.sample_time.items() if k != "semi_implicit"})
+    assert codegen.discretizations(d) == ("explicit",)
+    codegen.write_kernel_sources(d, tmp_path)
+    layout = (tmp_path / "kernel_layout.h").read_text()
+    assert "#define KERNEL_HAS_SEMI_IMPLICIT 0" in layout
+    assert "KERNEL_FN_SEMI_IMPLICIT" not in layout
+    assert codegen.GENERATED_FUNCTIONS["semi_implicit"] not in (
+        tmp_path / f"{codegen.GENERATED_FILE}.c").read_text()
+    info = json.loads(json.loads(layout.split("#define KERNEL_INFO ", 1)[1].split("\n")[0]))
+    assert info["discretizations"] == ["explicit"]
+    with pytest.raises(ValueError, match="no semi-implicit sample-time analysis"):
+        sym.step_function(d, discretization="semi_implicit")
+
+
+def test_semi_implicit_step_graph_with_a_linear_solve(kernels):
+    """The fallback for a near-defective F (a linear solve per sample instead of the
+    diagonal form) computes the same law: forced here on paper-pid, against numpy's own
+    fallback (np.linalg.solve), on random states."""
+    import casadi
+
+    from toolbox import symbolic as sym
+
+    d = load_design("paper-pid")
+    pred = sym.SemiImplicitPrediction(d, cond_limit=0.0)
+    assert pred.method == "solve"
+    c = ImplicitPID(d, **SEMI, sample_time=1e-2)
+    c._semi._lam = None                       # numpy's fallback too
+    y, s = casadi.SX.sym("y", 12), casadi.SX.sym("s")
+    f = casadi.Function("f", [y, s], [pred.parts(y, s)])
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        yy, ss = rng.normal(size=12), 10.0 ** rng.uniform(-3, 0)
+        want = np.array(c._semi.parts(yy, ss))
+        np.testing.assert_allclose(np.array(f(yy, ss)).ravel(), want, rtol=1e-10,
+                                   atol=1e-12 * np.abs(want).max())
+
+
 def test_kernel_V_solve_converges_with_its_fixed_iterations(kernels):
     """The generated V solve's own error estimate, over 54 000 states of |zeta| spanning
     14 decades, for the three designs: far below the refusal limit, with one polish
@@ -309,9 +476,13 @@ def test_kernel_cache_is_keyed_by_the_design(tmp_path, monkeypatch, synth_json):
 def test_parameter_vector_follows_the_names():
     v = parameter_vector(False, (0.2, 1.0), None)
     assert dict(zip(KERNEL_PARAMETERS, v)) == {"integral": 0.0, "saturation": 1.0, "V_a": 0.2,
-                                               "V_b": 1.0, "V_floor": 0.0}
+                                               "V_b": 1.0, "V_floor": 0.0,
+                                               "discretization": 0.0, "sample_time": 0.0}
     v = parameter_vector(True, None, 0.05)
     assert dict(zip(KERNEL_PARAMETERS, v))["V_floor"] == 0.05
+    v = dict(zip(KERNEL_PARAMETERS, parameter_vector(True, None, None, "semi_implicit", 1e-3)))
+    assert (v["discretization"], v["sample_time"]) == (1.0, 1e-3)
+    assert tuple(DISCRETIZATION_CODES) == DISCRETIZATIONS
 
 
 # -- the C controller FMU (FMI 2.0) ---------------------------------------------------------
@@ -1023,8 +1194,12 @@ def test_the_runtime_steps_the_kernel_without_the_toolbox(kernels, tmp_path):
         cmd = c.step(0.0, [0.23, -0.22, 0, 0, 0, 0, 0.4, 0.15, 0, 0, 0, 0])
         print(repr(cmd.u1), sorted(m for m in ("toolbox", "casadi", "scipy") if m in sys.modules))
     """)
+    import os
+
+    import fmu_qpid
+    env = {**os.environ, "PYTHONPATH": str(Path(fmu_qpid.__file__).resolve().parents[1])}
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       cwd=tmp_path, timeout=120)
+                       cwd=tmp_path, timeout=120, env=env)   # (the runtime under test)
     assert p.returncode == 0, p.stderr
     u1, loaded = p.stdout.split(" ", 1)
     assert loaded.strip() == "[]"

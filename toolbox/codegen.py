@@ -8,10 +8,14 @@ it as C. Nothing of the law is written by hand in C: the hand-written C is
 the entry point ``c/qpid_kernel.c`` (work arrays on the stack, outputs
 checked) and the FMI layers around it.
 
-The generated function has one input vector and one output vector, laid out
-as :mod:`fmu_qpid.kernel` says (the run-time parameters are a vector of
-named slots, so a new switch of the law is one more slot). The same sources
-become
+The generated functions have one input vector and one output vector, laid
+out as :mod:`fmu_qpid.kernel` says (the run-time parameters are a vector of
+named slots, so a new switch of the law is one more slot). There are two,
+one per discretisation of the law (:data:`toolbox.symbolic.DISCRETIZATIONS`):
+the explicit step and, for a design analysed for it (``semi_implicit_c``),
+the semi-implicit step; the entry point picks one by the ``discretization``
+slot, so the explicit step costs what it cost before the other existed (an
+SX ``if_else`` would evaluate both). The same sources become
 
 - the kernel library (``qpid build-kernel``, :func:`build_kernel`,
   :func:`kernel_path`), which ``ImplicitPID(design, kernel=PATH)`` steps
@@ -44,6 +48,7 @@ import casadi as ca
 
 from fmu_qpid.design import Design, load_design
 from fmu_qpid.kernel import (
+    DISCRETIZATION_CODES,
     KERNEL_ABI,
     KERNEL_INPUTS,
     KERNEL_OUTPUTS,
@@ -63,6 +68,7 @@ __all__ = [
     "KERNEL_POLISH",
     "KERNEL_SOURCES",
     "build_kernel",
+    "discretizations",
     "kernel_function",
     "kernel_path",
     "write_kernel_sources",
@@ -73,16 +79,19 @@ KERNEL_ITERATIONS = 3
 KERNEL_POLISH = 4
 #: The hand-written C of the kernel (package data beside the FMI layers).
 KERNEL_SOURCES = ("qpid_kernel.h", "qpid_kernel.c")
-#: Name of the generated casadi function and of its C file.
+#: Names of the generated casadi functions (per discretisation) and of their C file.
 GENERATED_FUNCTION = "qpid_step_generated"
+GENERATED_FUNCTIONS = {"explicit": GENERATED_FUNCTION,
+                       "semi_implicit": "qpid_step_semi_implicit_generated"}
 GENERATED_FILE = "qpid_kernel_casadi"
 #: Bumped when the generator changes what it writes (part of the cache name).
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 
 
 def kernel_function(design: Design, params: QuadrotorParams | None = None, *,
                     ki_denominator: str = "saturated", iterations: int = KERNEL_ITERATIONS,
-                    polish: int = KERNEL_POLISH) -> ca.Function:
+                    polish: int = KERNEL_POLISH, discretization: str = "explicit"
+                    ) -> ca.Function:
     """The step as an SX Function ``in (N_IN,) -> out (N_OUT,)`` in the layout of
     :mod:`fmu_qpid.kernel`, from :func:`toolbox.symbolic.step_function`.
 
@@ -95,30 +104,43 @@ def kernel_function(design: Design, params: QuadrotorParams | None = None, *,
         As :class:`fmu_qpid.controller.ImplicitPID`.
     iterations, polish : int
         Newton steps of the V solve (module docstring).
+    discretization : "explicit" or "semi_implicit"
+        Which law (the semi-implicit one reads its hold period from the
+        ``sample_time`` slot; the ``discretization`` slot is the entry point's).
     """
     p = design.design_spec().params if params is None else params
     F = sym.step_function(design, p, iterations=iterations, polish=polish,
-                          ki_denominator=ki_denominator, name="qpid_step")
+                          ki_denominator=ki_denominator, discretization=discretization,
+                          name="qpid_step")
     IN, OUT = offsets(KERNEL_INPUTS), offsets(KERNEL_OUTPUTS)
     x = ca.SX.sym("in", IN["parameters"].stop)
     part = {name: x[s] for name, s in IN.items()}
     par = {name: part["parameters"][i] for i, name in enumerate(KERNEL_PARAMETERS)}
-    ubar, u1, tau, rpm, V, V_used, zI, zdot, outside, saturated, V_error = F(
-        part["sigma"], part["setpoint"], part["zeta_I"], part["zeta_I_dot"], part["h"],
-        par["integral"], par["saturation"], par["V_a"], par["V_b"], par["V_floor"])
+    args = [part["sigma"], part["setpoint"], part["zeta_I"], part["zeta_I_dot"], part["h"],
+            par["integral"], par["saturation"], par["V_a"], par["V_b"], par["V_floor"]]
+    if discretization == "semi_implicit":
+        args.append(par["sample_time"])
+    ubar, u1, tau, rpm, V, V_used, zI, zdot, outside, saturated, V_error = F(*args)
     thrust = p.k_thrust * rpm * rpm                  # f_i = k omega_i^2 (Table 1)
     values = {"u1": u1, "tau": tau, "rotor_rpm": rpm, "rotor_thrust": thrust, "V": V,
               "V_used": V_used, "outside_certificate": outside, "saturated": saturated,
               "zeta_I_next": zI, "zeta_I_dot_next": zdot, "ubar": ubar, "V_error": V_error}
     out = ca.vertcat(*[values[name] for name, _ in KERNEL_OUTPUTS])
     assert out.numel() == OUT["V_error"].stop
-    return ca.Function(GENERATED_FUNCTION, [x], [out], ["in"], ["out"])
+    return ca.Function(GENERATED_FUNCTIONS[discretization], [x], [out], ["in"], ["out"])
+
+
+def discretizations(design: Design) -> tuple[str, ...]:
+    """The laws a kernel of ``design`` computes: the explicit one, and the semi-implicit
+    one when the design carries its analysis (``semi_implicit_c``)."""
+    return sym.DISCRETIZATIONS if design.semi_implicit_c is not None else ("explicit",)
 
 
 def _info(design: Design, params: QuadrotorParams | None, ki_denominator: str,
           iterations: int, polish: int) -> dict:
     return {"abi": KERNEL_ABI, "key": kernel_key(design, params, ki_denominator),
             "design": design.name, "ki_denominator": ki_denominator,
+            "discretizations": list(discretizations(design)),
             "iterations": iterations, "polish": polish, "generator": GENERATOR_VERSION,
             "casadi": ca.__version__,
             "inputs": [list(x) for x in KERNEL_INPUTS], "outputs": [list(x) for x in KERNEL_OUTPUTS],
@@ -140,10 +162,13 @@ def write_kernel_sources(design: Design | str, folder: str | os.PathLike,
     """
     design = load_design(design)
     folder = Path(folder)
-    F = kernel_function(design, params, ki_denominator=ki_denominator, iterations=iterations,
-                        polish=polish)
+    laws = discretizations(design)
+    fns = [kernel_function(design, params, ki_denominator=ki_denominator, iterations=iterations,
+                           polish=polish, discretization=law) for law in laws]
+    F = fns[0]
     gen = ca.CodeGenerator(f"{GENERATED_FILE}.c", {"with_header": True})
-    gen.add(F)
+    for f in fns:
+        gen.add(f)
     gen.generate(str(folder) + os.sep)
     for name in KERNEL_SOURCES:
         shutil.copy2(C_DIR / name, folder / name)
@@ -159,7 +184,13 @@ def write_kernel_sources(design: Design | str, folder: str | os.PathLike,
     for i, name in enumerate(KERNEL_PARAMETERS):
         lines.append(f"#define KP_{_macro(name)} {i}")
     lines += [f"#define KERNEL_FN {GENERATED_FUNCTION}",
-              *(f"#define KERNEL_SZ_{k.upper()} {max(1, int(getattr(F, f'sz_{k}')()))}"
+              f"#define KERNEL_HAS_SEMI_IMPLICIT {int('semi_implicit' in laws)}",
+              f"#define KERNEL_DISCRETIZATION_SEMI_IMPLICIT "
+              f"{c_double(DISCRETIZATION_CODES['semi_implicit'])}",
+              *([f"#define KERNEL_FN_SEMI_IMPLICIT {GENERATED_FUNCTIONS['semi_implicit']}"]
+                if "semi_implicit" in laws else []),
+              *(f"#define KERNEL_SZ_{k.upper()} "
+                f"{max(1, *(int(getattr(f, f'sz_{k}')()) for f in fns))}"
                 for k in ("arg", "res", "iw", "w")),
               f"#define KERNEL_V_ERROR_LIMIT {c_double(V_ERROR_LIMIT)}",
               f"#define KERNEL_INFO {c_string(json.dumps(info, sort_keys=True))}",

@@ -78,6 +78,26 @@ where y' is y under the saturation (NOTES.md: one V throughout) and the
 implicit y = D_r(1/V) zeta otherwise (a floor on V changes the gains only);
 rotor speeds from the mixing matrix of :mod:`fmu_qpid.dynamics`, clipped to
 the airframe's limits.
+
+The semi-implicit law (``discretization="semi_implicit"``; Polyakov,
+Efimov, Brogliato, SIAM J. Control Optim. 2019; README "Digital
+implementation") replaces y by its implicit-Euler prediction on the frozen
+hover loop, for a declared hold period h (the input ``sample_time``)::
+
+    V_used  <- max(V_used, h / c)                     (c: the design's frozen-loop constant)
+    x        = (I - s F)^-1 y,  s = h / V_used,  F = A_0 + B K
+    ubar     = K x + zeta_I
+    zeta_I_dot = -q^-1 B^T P x / (y^T (PH + HP) y)    (y at the implicit V: Theorem 2's K_I)
+
+with A_0 the hover model (E = g I_2, no psi_dot coupling) of
+:func:`system_matrix`. F is a constant of the design, so the solve is done
+once, in numpy, as a real block diagonalisation F = W M W^-1 (M has 1 x 1
+blocks for real eigenvalues and [[a, b], [-b, a]] for each pair a +- ib):
+(I - s F)^-1 = W (I - s M)^-1 W^-1, and each 2 x 2 block inverts in closed
+form, so a sample costs two constant mat-vecs (W^-1 y, then [K; B^T P] W
+times the scaled vector) and one division per block. A W of condition
+>= 1e6 (a near-defective F) falls back to a symbolic linear solve of
+(I - s F) x = y.
 """
 
 from __future__ import annotations
@@ -90,16 +110,19 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from fmu_qpid.controller import SETPOINT_INDEX
+from fmu_qpid.controller import DISCRETIZATIONS, SETPOINT_INDEX
 from fmu_qpid.design import Design
 from fmu_qpid.dynamics import mixing_matrix
 from fmu_qpid.params import QuadrotorParams
 
 __all__ = [
+    "DISCRETIZATIONS",
     "NEWTON_ITERATIONS",
+    "SEMI_IMPLICIT_INPUTS",
     "STEP_INPUTS",
     "STEP_OUTPUTS",
     "Lyapunov",
+    "SemiImplicitPrediction",
     "dilation",
     "implicit_residual",
     "input_matrix",
@@ -120,9 +143,14 @@ _FREEZE_STEP = 1e-12
 _MAX_BINARY_EXPONENT = 1000.0
 _LN2 = math.log(2.0)
 
-#: Inputs and outputs of :func:`step_function`, in order.
+#: Inputs and outputs of :func:`step_function`, in order (the semi-implicit law's
+#: function takes :data:`SEMI_IMPLICIT_INPUTS`: one more, its hold period).
 STEP_INPUTS = ("sigma", "setpoint", "zeta_I", "zeta_I_dot", "h",
                "integral", "saturation", "V_a", "V_b", "V_floor")
+SEMI_IMPLICIT_INPUTS = STEP_INPUTS + ("sample_time",)
+#: Above this condition number of F's eigenvector matrix the semi-implicit
+#: prediction is a linear solve per sample instead of the diagonal form.
+EIGENVECTOR_COND_LIMIT = 1e6
 STEP_OUTPUTS = ("ubar", "u1", "tau", "rotor_rpm", "V", "V_used",
                 "zeta_I_next", "zeta_I_dot_next", "outside_certificate", "saturated",
                 "V_error")
@@ -511,10 +539,82 @@ class Lyapunov:
         return ca.Function("V_rootfinder", [zeta], [V, inside], ["zeta"], ["V", "in_bracket"])
 
 
+# -- the semi-implicit prediction ---------------------------------------------------
+class SemiImplicitPrediction:
+    """[K x; B^T P x] at x = (I - s F)^-1 y, F = A_0 + B K, as SX (module docstring).
+
+    Parameters
+    ----------
+    design : Design
+        K, P, B's scaling and the airframe's g (A_0 = :func:`system_matrix` with
+        E = g I_2).
+    cond_limit : float
+        Above this condition number of the eigenvector matrix the prediction is a
+        symbolic linear solve instead (:data:`EIGENVECTOR_COND_LIMIT`).
+
+    Attributes
+    ----------
+    F : array (12, 12), the frozen hover loop A_0 + B K
+    method : "diagonal" or "solve"
+    """
+
+    def __init__(self, design: Design, cond_limit: float = EIGENVECTOR_COND_LIMIT) -> None:
+        g = design.design_spec().params.g
+        K = np.asarray(design.K, dtype=float)
+        B = input_matrix(design.input_scaling)
+        self.F = system_matrix(np.diag([g, g])) + B @ K
+        #: the rows whose products with x the law needs: K x (4) and B^T P x (4)
+        self.Z = np.vstack([K, B.T @ np.asarray(design.P, dtype=float)])
+        lam, W = np.linalg.eig(self.F)
+        self.method = "diagonal" if np.linalg.cond(W) < cond_limit else "solve"
+        if self.method == "solve":
+            return
+        # a real basis: Re w for a real eigenvalue; (Re w, Im w) for the pair a +- ib
+        # (LAPACK's eigenvalues are real exactly or come in exact conjugate pairs, the
+        # member with b > 0 first), in which F is M = blockdiag(a, [[a, b], [-b, a]])
+        cols, blocks = [], []
+        for j in range(lam.size):
+            if lam[j].imag == 0.0:
+                cols.append(W[:, j].real)
+                blocks.append((float(lam[j].real), None))
+            elif lam[j].imag > 0.0:
+                cols += [W[:, j].real, W[:, j].imag]
+                blocks.append((float(lam[j].real), float(lam[j].imag)))
+        if len(cols) != lam.size:           # (not LAPACK's pairing: solve instead)
+            self.method = "solve"
+            return
+        Wr = np.column_stack(cols)
+        self.blocks = blocks
+        self.W_inv = np.linalg.inv(Wr)
+        self.ZW = self.Z @ Wr
+
+    def parts(self, y, s):
+        """The 8 products [K x; B^T P x] (SX), x = (I - s F)^-1 y; y SX (12,), s SX scalar."""
+        if self.method == "solve":
+            x = ca.solve(ca.SX.eye(12) - s * ca.DM(self.F), y)
+            return ca.mtimes(ca.DM(self.Z), x)
+        m = ca.mtimes(ca.DM(self.W_inv), y)
+        scaled, i = [], 0
+        for a, b in self.blocks:
+            d = 1.0 - s * a
+            if b is None:                   # 1 / (1 - s a)
+                scaled.append(m[i] / d)
+                i += 1
+                continue
+            # (I - s [[a, b], [-b, a]])^-1 = [[d, sb], [-sb, d]] / (d^2 + (sb)^2)
+            sb = s * b
+            inv = 1.0 / (d * d + sb * sb)
+            u, v = m[i], m[i + 1]
+            scaled += [(d * u + sb * v) * inv, (d * v - sb * u) * inv]
+            i += 2
+        return ca.mtimes(ca.DM(self.ZW), ca.vertcat(*scaled))
+
+
 # -- the controller step ----------------------------------------------------------
 def step_function(design: Design, params: QuadrotorParams | None = None, *,
                   iterations: int = NEWTON_ITERATIONS, polish: int = 0,
-                  ki_denominator: str = "saturated", name: str = "qpid_step") -> ca.Function:
+                  ki_denominator: str = "saturated", discretization: str = "explicit",
+                  name: str = "qpid_step") -> ca.Function:
     """One controller sample (Eq. 30/31/53) as an SX Function, K, P, q and the airframe baked in.
 
     Parameters
@@ -528,7 +628,13 @@ def step_function(design: Design, params: QuadrotorParams | None = None, *,
         (:meth:`Lyapunov.newton_solve`).
     ki_denominator : "saturated" or "implicit"
         Which V enters y^T (PH + HP) y under a saturation (as
-        :class:`fmu_qpid.controller.ImplicitPID`).
+        :class:`fmu_qpid.controller.ImplicitPID`); the semi-implicit law always
+        takes the implicit V there.
+    discretization : "explicit" or "semi_implicit"
+        The law at a sample: Eq. (30)/(53) as it stands, or its semi-implicit
+        evaluation (module docstring; the design's ``semi_implicit_c`` is baked
+        in), whose Function takes one more input, ``sample_time``: the hold
+        period h (s) the prediction is made for (> 0).
 
     Returns
     -------
@@ -549,6 +655,12 @@ def step_function(design: Design, params: QuadrotorParams | None = None, *,
     """
     if ki_denominator not in ("saturated", "implicit"):
         raise ValueError(f"ki_denominator = {ki_denominator!r}; expected 'saturated' or 'implicit'")
+    if discretization not in DISCRETIZATIONS:
+        raise ValueError(f"discretization = {discretization!r}; expected one of {DISCRETIZATIONS}")
+    semi = discretization == "semi_implicit"
+    if semi and design.semi_implicit_c is None:
+        raise ValueError(f"design {design.name!r} has no semi-implicit sample-time analysis "
+                         "(sample_time.semi_implicit): no semi-implicit step for it")
     p = design.design_spec().params if params is None else params
     lyap = Lyapunov(design.P, design.weights)
     r = design.weights
@@ -561,6 +673,7 @@ def step_function(design: Design, params: QuadrotorParams | None = None, *,
     zI_prev, zd_prev, h = sym("zeta_I", 4), sym("zeta_I_dot", 4), sym("h")
     integral, saturation = sym("integral"), sym("saturation")
     Va, Vb, Vfloor = sym("V_a"), sym("V_b"), sym("V_floor")
+    h_law = sym("sample_time")
 
     ref = ca.SX.zeros(12)
     for i, j in enumerate(SETPOINT_INDEX):
@@ -571,20 +684,28 @@ def step_function(design: Design, params: QuadrotorParams | None = None, *,
     V, slope, zero = sol.V, sol.slope, sol.zero
     sat_on = saturation != 0
     Vu = ca.if_else(sat_on, ca.fmin(ca.fmax(V, Va), Vb), ca.fmax(V, Vfloor))
+    if semi:        # the floor h/c: the frozen loop is analysed for h/V <= c
+        Vu = ca.fmax(Vu, h_law / design.semi_implicit_c)
     Vu_safe = ca.if_else(zero, 1.0, Vu)
     # y = D_r(1/V_used) zeta = D_r(mu) y0, mu = 2^-k / V_used: O(1) numbers raised to the r_i
     mu = sol.inv_scale / Vu_safe
     mu_r = lyap.powers(mu)
     y = ca.vertcat(*[sol.y0[i] * mu_r[float(r[i])] for i in range(12)])
-    ubar = ca.mtimes(K, y) + zI
-    if ki_denominator == "saturated":
-        # y^T (PH + HP) y = sum_k k c_k mu^k with the c_k of y0
-        den = ca.if_else(ca.logic_and(sat_on, Vu != V), lyap.slope_at(sol.c, mu), slope)
+    if semi:
+        parts = SemiImplicitPrediction(design).parts(y, h_law / Vu_safe)
+        ubar = parts[0:4] + zI
+        BtP_x, den = parts[4:8], slope
     else:
-        den = slope
+        ubar = ca.mtimes(K, y) + zI
+        BtP_x = ca.mtimes(BtP, y)
+        if ki_denominator == "saturated":
+            # y^T (PH + HP) y = sum_k k c_k mu^k with the c_k of y0
+            den = ca.if_else(ca.logic_and(sat_on, Vu != V), lyap.slope_at(sol.c, mu), slope)
+        else:
+            den = slope
     den = ca.if_else(zero, 1.0, den)
     zdot = ca.if_else(ca.logic_or(zero, integral == 0), ca.SX.zeros(4),
-                      -ca.mtimes(BtP, y) / (design.q * den))
+                      -BtP_x / (design.q * den))
     ubar = ca.if_else(zero, zI, ubar)
     Vu = ca.if_else(zero, 0.0, Vu)
     phi, theta = sigma[4], sigma[5]
@@ -595,8 +716,8 @@ def step_function(design: Design, params: QuadrotorParams | None = None, *,
     clipped = ca.fmin(ca.fmax(w2, lo2), hi2)
     saturated = ca.mmax(ca.logic_or(w2 < lo2, w2 > hi2))
     rpm = ca.sqrt(clipped)
+    inputs = [sigma, sp, zI_prev, zd_prev, h, integral, saturation, Va, Vb, Vfloor]
     return ca.Function(
-        name,
-        [sigma, sp, zI_prev, zd_prev, h, integral, saturation, Va, Vb, Vfloor],
+        name, inputs + ([h_law] if semi else []),
         [ubar, u1, tau, rpm, V, Vu, zI, zdot, V > 1, saturated, sol.error],
-        list(STEP_INPUTS), list(STEP_OUTPUTS))
+        list(SEMI_IMPLICIT_INPUTS if semi else STEP_INPUTS), list(STEP_OUTPUTS))

@@ -21,10 +21,23 @@ int qpid_kernel_step(const double *in, double *out) {
     casadi_real *res[KERNEL_SZ_RES];
     casadi_int iw[KERNEL_SZ_IW];
     casadi_real w[KERNEL_SZ_W];
+    const double *par = in + KI_PARAMETERS;
     if (!all_finite(in, KERNEL_N_IN)) return QPID_KERNEL_BAD_INPUT;
     arg[0] = in;
     res[0] = out;
-    if (KERNEL_FN(arg, res, iw, w, 0)) return QPID_KERNEL_FAILED;
+    /* one generated function per discretisation: the explicit step pays for one test */
+    if (par[KP_DISCRETIZATION] == 0.0) {
+        if (KERNEL_FN(arg, res, iw, w, 0)) return QPID_KERNEL_FAILED;
+    } else {
+#if KERNEL_HAS_SEMI_IMPLICIT
+        if (par[KP_DISCRETIZATION] != KERNEL_DISCRETIZATION_SEMI_IMPLICIT
+            || !(par[KP_SAMPLE_TIME] > 0.0))
+            return QPID_KERNEL_BAD_PARAMETERS;
+        if (KERNEL_FN_SEMI_IMPLICIT(arg, res, iw, w, 0)) return QPID_KERNEL_FAILED;
+#else
+        return QPID_KERNEL_BAD_PARAMETERS;
+#endif
+    }
     if (!all_finite(out, KERNEL_N_OUT)) return QPID_KERNEL_NOT_FINITE;
     if (!(out[KO_V_ERROR] <= KERNEL_V_ERROR_LIMIT)) return QPID_KERNEL_NOT_CONVERGED;
     return QPID_KERNEL_OK;

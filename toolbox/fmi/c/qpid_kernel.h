@@ -9,7 +9,11 @@
  *   KERNEL_N_IN, KERNEL_N_OUT     sizes of the input and output vectors
  *   KI_<NAME>, KO_<NAME>          offsets of their parts (KI_SIGMA, KO_U1, ...)
  *   KP_<NAME>                     slots of the run-time parameters in KI_PARAMETERS
- *   KERNEL_FN, KERNEL_SZ_ARG/RES/IW/W   the CasADi function and its work sizes
+ *   KERNEL_FN                     the CasADi function of the explicit step
+ *   KERNEL_HAS_SEMI_IMPLICIT      1 if the semi-implicit step is generated too, as
+ *                                 KERNEL_FN_SEMI_IMPLICIT (the design carries its analysis)
+ *   KERNEL_DISCRETIZATION_SEMI_IMPLICIT  its value in the KP_DISCRETIZATION slot (0: explicit)
+ *   KERNEL_SZ_ARG/RES/IW/W        the work sizes (the larger of the two functions')
  *   KERNEL_V_ERROR_LIMIT          the largest relative error of V accepted
  *   KERNEL_INFO                   a JSON string describing the kernel
  */
@@ -26,12 +30,14 @@
 
 /* return codes of qpid_kernel_step (fmu_qpid.kernel.KERNEL_STATUS) */
 enum { QPID_KERNEL_OK = 0, QPID_KERNEL_FAILED = 1, QPID_KERNEL_NOT_FINITE = 2,
-       QPID_KERNEL_NOT_CONVERGED = 3, QPID_KERNEL_BAD_INPUT = 4 };
+       QPID_KERNEL_NOT_CONVERGED = 3, QPID_KERNEL_BAD_INPUT = 4,
+       QPID_KERNEL_BAD_PARAMETERS = 5 };
 
-/* out = step(in); no allocation, a fixed number of operations. Nonzero when the
- * step cannot be trusted: an input or an output is not finite, or the V
- * solve's error estimate exceeds KERNEL_V_ERROR_LIMIT (out is then
- * meaningless). */
+/* out = step(in), by the law the KP_DISCRETIZATION slot names; no allocation, a
+ * fixed number of operations. Nonzero when the step cannot be trusted: an input
+ * or an output is not finite, the V solve's error estimate exceeds
+ * KERNEL_V_ERROR_LIMIT, or the parameters ask for a law not generated here or a
+ * semi-implicit step without sample_time > 0 (out is then meaningless). */
 QPID_KERNEL_API int qpid_kernel_step(const double *in, double *out);
 
 /* qpid_kernel_step, and on success the new controller state moves into the
