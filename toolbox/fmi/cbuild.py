@@ -7,6 +7,10 @@ compiled controller) through the contract ``c/qpid_fmu.h``. What differs per FMU
 ``model_data.h``: the variables as tables (name, start, min, max, causality;
 which Real or Boolean index each value reference is) and the model's own
 definitions. This module writes those tables and compiles the sources.
+
+A String variable of a compiled FMU takes one of a fixed list of accepted
+values (:class:`CString`): the C keeps the index of the value in force, so
+the FMU state stays plain data, and any other value is refused.
 """
 
 from __future__ import annotations
@@ -42,6 +46,21 @@ class CVariable:
     max: float | None = None
 
 
+@dataclass(frozen=True)
+class CString:
+    """One String variable of a compiled FMU: its accepted values and the start value."""
+
+    name: str
+    kind: str                     # a key of KINDS
+    choices: tuple[str, ...]
+    start: str
+
+    def __post_init__(self) -> None:
+        if not self.choices or self.start not in self.choices:
+            raise ValueError(f"String variable {self.name!r}: start {self.start!r} is not one "
+                             f"of its accepted values {list(self.choices)}")
+
+
 def c_double(v: float) -> str:
     """A C double literal (NAN, +-INFINITY included)."""
     if math.isnan(v):
@@ -63,19 +82,35 @@ def _array(ctype: str, name: str, size: str, items: Sequence[str]) -> str:
 
 def variable_tables(reals: Sequence[CVariable], booleans: Sequence[CVariable],
                     value_references: Sequence[tuple[str, int]], guid: str,
-                    instance_name: str) -> str:
+                    instance_name: str, strings: Sequence[CString] = ()) -> str:
     """The generic part of ``model_data.h`` (the tables qpid_fmu.h names).
 
-    ``value_references``: per value reference 0..NVR-1, ("Real" or "Boolean",
-    index into ``reals`` or ``booleans``).
+    ``value_references``: per value reference 0..NVR-1, ("Real", "Boolean" or
+    "String", index into ``reals``, ``booleans`` or ``strings``).
     """
     nvr = len(value_references)
     vr_real = [str(i) if t == "Real" else "-1" for t, i in value_references]
     vr_bool = [str(i) if t == "Boolean" else "-1" for t, i in value_references]
+    vr_string = [str(i) if t == "String" else "-1" for t, i in value_references]
+    n_choices = max([len(v.choices) for v in strings] or [1])
+    padded = [(*v.choices, *[""] * (n_choices - len(v.choices))) for v in strings] or [("",)]
+    choice_rows = ["{" + ", ".join(map(c_string, row)) + "}" for row in padded]
     out = [f"#define GUID {c_string(guid)}\n", f"#define INSTANCE_NAME {c_string(instance_name)}\n",
            f"#define NVR {nvr}\n#define NR {len(reals)}\n#define NB {len(booleans)}\n",
            f"#define NB_ALLOC {max(1, len(booleans))}\n",
+           f"#define NS {len(strings)}\n#define NS_ALLOC {max(1, len(strings))}\n",
+           f"#define STRING_MAX_CHOICES {n_choices}\n",
            _array("int", "VR_REAL", "NVR", vr_real), _array("int", "VR_BOOL", "NVR", vr_bool),
+           _array("int", "VR_STRING", "NVR", vr_string),
+           _array("char *const", "STRING_NAME", "NS_ALLOC",
+                  [c_string(v.name) for v in strings] or ['""']),
+           _array("int", "STRING_START", "NS_ALLOC",
+                  [str(v.choices.index(v.start)) for v in strings] or ["0"]),
+           _array("int", "STRING_KIND", "NS_ALLOC", [KINDS[v.kind] for v in strings] or ["0"]),
+           _array("int", "STRING_N_CHOICES", "NS_ALLOC",
+                  [str(len(v.choices)) for v in strings] or ["1"]),
+           "static const char *const STRING_CHOICE[NS_ALLOC][STRING_MAX_CHOICES] = {\n"
+           + ",\n".join(f"    {row}" for row in choice_rows) + "\n};\n",
            _array("char *const", "REAL_NAME", "NR", [c_string(v.name) for v in reals]),
            _array("double", "REAL_START", "NR", [c_double(v.start) for v in reals]),
            _array("double", "REAL_MIN", "NR",

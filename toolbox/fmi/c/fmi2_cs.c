@@ -7,7 +7,8 @@
  *   - a call out of the order the standard allows;
  *   - an unknown value reference, or one of another type;
  *   - setting an output, or a parameter after fmi2ExitInitializationMode;
- *   - a parameter outside its min/max (the value in force stays);
+ *   - a parameter outside its min/max, or a String that is not one of its
+ *     accepted values (the value in force stays);
  *   - a non-finite input (stored, so that no step runs on a stale value:
  *     fmi2DoStep fails until a finite value is set);
  *   - fmi2DoStep at a time other than the FMU's, or with a step that is not
@@ -170,9 +171,20 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
     }
 
 NO_VARIABLES(fmi2GetInteger, fmi2Integer, )
-NO_VARIABLES(fmi2GetString, fmi2String, )
 NO_VARIABLES(fmi2SetInteger, fmi2Integer, const)
-NO_VARIABLES(fmi2SetString, fmi2String, const)
+
+/* (fmi2String is a const char *: the value is copied in, the getter's points to a constant) */
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                         fmi2String value[]) {
+    CHECK_INSTANCE(c)
+    return get_strings(p, "fmi2GetString", vr, nvr, value);
+}
+
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                         const fmi2String value[]) {
+    CHECK_INSTANCE(c)
+    return set_strings(p, "fmi2SetString", vr, nvr, value);
+}
 
 /* ------------------------------------------------------------------ FMU state */
 

@@ -1,7 +1,7 @@
 /* fmu-qpid: a generic FMI 3.0 co-simulation layer over one model (qpid_fmu.h),
  * the FMI 3.0 face of what fmi2_cs.c is for FMI 2.0, over the same core
- * (fmu_core.h): variables by value reference (Float64 and Boolean) with their
- * causality and min/max, FMU state get/set/serialize, every misuse answered
+ * (fmu_core.h): variables by value reference (Float64, Boolean and String) with
+ * their causality and min/max (or accepted values), FMU state get/set/serialize, every misuse answered
  * with fmi3Error and a logged message, the instance left as it was.
  *
  * Co-simulation only, without event mode: fmi3InstantiateCoSimulation with
@@ -261,7 +261,6 @@ NO_VARIABLES(fmi3GetInt32, fmi3Int32, )
 NO_VARIABLES(fmi3GetUInt32, fmi3UInt32, )
 NO_VARIABLES(fmi3GetInt64, fmi3Int64, )
 NO_VARIABLES(fmi3GetUInt64, fmi3UInt64, )
-NO_VARIABLES(fmi3GetString, fmi3String, )
 NO_VARIABLES(fmi3SetFloat32, fmi3Float32, const)
 NO_VARIABLES(fmi3SetInt8, fmi3Int8, const)
 NO_VARIABLES(fmi3SetUInt8, fmi3UInt8, const)
@@ -271,7 +270,25 @@ NO_VARIABLES(fmi3SetInt32, fmi3Int32, const)
 NO_VARIABLES(fmi3SetUInt32, fmi3UInt32, const)
 NO_VARIABLES(fmi3SetInt64, fmi3Int64, const)
 NO_VARIABLES(fmi3SetUInt64, fmi3UInt64, const)
-NO_VARIABLES(fmi3SetString, fmi3String, const)
+
+/* (fmi3String is a const char *: the value is copied in, the getter's points to a constant) */
+fmi3Status fmi3GetString(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                         size_t nValueReferences, fmi3String values[], size_t nValues) {
+    CHECK_INSTANCE(instance)
+    if (nValues != nValueReferences)
+        REFUSE("fmi3GetString", "%u values for %u value references (this FMU has scalars only)",
+               (unsigned)nValues, (unsigned)nValueReferences);
+    return (fmi3Status)get_strings(p, "fmi3GetString", valueReferences, nValueReferences, values);
+}
+
+fmi3Status fmi3SetString(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                         size_t nValueReferences, const fmi3String values[], size_t nValues) {
+    CHECK_INSTANCE(instance)
+    if (nValues != nValueReferences)
+        REFUSE("fmi3SetString", "%u values for %u value references (this FMU has scalars only)",
+               (unsigned)nValues, (unsigned)nValueReferences);
+    return (fmi3Status)set_strings(p, "fmi3SetString", valueReferences, nValueReferences, values);
+}
 
 fmi3Status fmi3GetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                          size_t nValueReferences, size_t valueSizes[], fmi3Binary values[],

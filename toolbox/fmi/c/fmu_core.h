@@ -1,8 +1,9 @@
 /* fmu-qpid: what the FMI 2.0 and FMI 3.0 co-simulation layers (fmi2_cs.c,
  * fmi3_cs.c) share, as static functions: the instance's start state, the
- * variables by value reference with their causality and min/max, the
- * parameters' check, the outputs' cache, exitInitializationMode and doStep
- * around the model's hooks, and the FMU state's validation and byte format.
+ * variables by value reference with their causality and min/max (Reals), or
+ * their list of accepted values (Strings), the parameters' check, the
+ * outputs' cache, exitInitializationMode and doStep around the model's hooks,
+ * and the FMU state's validation and byte format.
  * Each layer adds its own API, logger and type conversions (fmi3Boolean is a
  * bool, fmi2Boolean an int); statuses are fmi2Status, whose values are
  * fmi3Status's.
@@ -15,6 +16,7 @@
 #define QPID_FMU_CORE_H
 
 #include <math.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -22,12 +24,15 @@
 
 #define STATE_MAGIC 0x51504944u /* "QPID" */
 #define SERIALIZED_SIZE (4 * sizeof(unsigned) + sizeof(FmuState))
+/* the third word of a serialized state's header: the Boolean and String counts */
+#define STATE_COUNTS ((unsigned)NB + 0x10000u * (unsigned)NS)
 
 static void reset_state(Instance *p) {
     int i;
     memset(&p->s, 0, sizeof p->s);
     for (i = 0; i < NR; i++) p->s.r[i] = REAL_START[i];
     for (i = 0; i < NB; i++) p->s.b[i] = BOOL_START[i];
+    for (i = 0; i < NS; i++) p->s.str[i] = STRING_START[i];
     p->s.mode = MODE_INSTANTIATED;
 }
 
@@ -164,6 +169,85 @@ static fmi2Status set_bools(Instance *p, const char *fn, const unsigned int vr[]
     return fmi2OK;
 }
 
+/* Strings by value: a String variable holds one of its accepted values
+ * (STRING_CHOICE[k][0 .. STRING_N_CHOICES[k] - 1]), kept as its index; a getter
+ * hands out the constant string itself (valid for the life of the library). */
+static fmi2Status get_strings(Instance *p, const char *fn, const unsigned int vr[], size_t nvr,
+                              const char *value[]) {
+    size_t i;
+    if (nvr > 0 && (!vr || !value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        int k = vr[i] < NVR ? VR_STRING[vr[i]] : -1;
+        if (k < 0) {
+            LOG(p, fmi2Error, "%s: value reference %u is not a String variable of this FMU", fn,
+                (unsigned)vr[i]);
+            return fmi2Error;
+        }
+        if (STRING_KIND[k] == KIND_OUTPUT && update_outputs(p) != fmi2OK) return fmi2Error;
+        value[i] = STRING_CHOICE[k][p->s.str[k]];
+    }
+    return fmi2OK;
+}
+
+/* the index of ``value`` among the accepted values of String k, or -1 */
+static int string_index(int k, const char *value) {
+    int j;
+    if (!value) return -1;
+    for (j = 0; j < STRING_N_CHOICES[k]; j++)
+        if (strcmp(value, STRING_CHOICE[k][j]) == 0) return j;
+    return -1;
+}
+
+static void string_choices(int k, char *out, size_t size) {
+    size_t n = 0;
+    int j;
+    out[0] = '\0';
+    for (j = 0; j < STRING_N_CHOICES[k] && n + 4 < size; j++)
+        n += (size_t)snprintf(out + n, size - n, "%s\"%s\"", j ? ", " : "", STRING_CHOICE[k][j]);
+}
+
+static fmi2Status set_strings(Instance *p, const char *fn, const unsigned int vr[], size_t nvr,
+                              const char *const value[]) {
+    size_t i;
+    fmi2Status status = fmi2OK;
+    char choices[256];
+    if (nvr > 0 && (!vr || !value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        int j, k = vr[i] < NVR ? VR_STRING[vr[i]] : -1;
+        if (k < 0) {
+            LOG(p, fmi2Error, "%s: value reference %u is not a String variable of this FMU", fn,
+                (unsigned)vr[i]);
+            return fmi2Error;
+        }
+        if (!settable(p, STRING_KIND[k])) {
+            if (STRING_KIND[k] == KIND_PARAMETER)
+                LOG(p, fmi2Error, "%s: parameter %s is fixed after %.4sExitInitializationMode (the "
+                    "value in force stays \"%s\"; %.4sReset to change it)", fn, STRING_NAME[k], fn,
+                    STRING_CHOICE[k][p->s.str[k]], fn);
+            else
+                LOG(p, fmi2Error, "%s: %s is an %s and cannot be set", fn, STRING_NAME[k],
+                    KIND_WORD[STRING_KIND[k]]);
+            return fmi2Error;
+        }
+        j = string_index(k, value[i]);
+        if (j < 0) {
+            string_choices(k, choices, sizeof choices);
+            if (value[i])
+                LOG(p, fmi2Error, "%s: %s = \"%.80s\"; expected one of %s (the value in force "
+                    "stays \"%s\")", fn, STRING_NAME[k], value[i], choices,
+                    STRING_CHOICE[k][p->s.str[k]]);
+            else
+                LOG(p, fmi2Error, "%s: %s = NULL; expected one of %s (the value in force stays "
+                    "\"%s\")", fn, STRING_NAME[k], choices, STRING_CHOICE[k][p->s.str[k]]);
+            status = fmi2Error;
+            continue;
+        }
+        p->s.str[k] = j;
+        p->s.outputs_valid = 0;
+    }
+    return status;
+}
+
 /* ---- the lifecycle around the model's hooks ------------------------------------------ */
 
 static fmi2Status exit_initialization(Instance *p, const char *fn) {
@@ -215,6 +299,7 @@ static int state_valid(const FmuState *st) {
     for (i = 0; ok && i < NR; i++)
         if (REAL_KIND[i] == KIND_PARAMETER) ok = isfinite(st->r[i]) && in_range(i, st->r[i]);
     for (i = 0; ok && i < NB; i++) ok = st->b[i] == 0 || st->b[i] == 1;
+    for (i = 0; ok && i < NS; i++) ok = st->str[i] >= 0 && st->str[i] < STRING_N_CHOICES[i];
     return ok && model_state_valid(st);
 }
 
@@ -242,7 +327,7 @@ static fmi2Status set_state(Instance *p, const char *fn, const void *state) {
 
 static fmi2Status serialize_state(Instance *p, const char *fn, const void *state,
                                   unsigned char *bytes, size_t size) {
-    unsigned head[4] = {STATE_MAGIC, NR, NB, (unsigned)sizeof(ModelState)};
+    unsigned head[4] = {STATE_MAGIC, NR, STATE_COUNTS, (unsigned)sizeof(ModelState)};
     if (!state || !bytes || size < SERIALIZED_SIZE) {
         LOG(p, fmi2Error, "%s: need a state and %u bytes", fn, (unsigned)SERIALIZED_SIZE);
         return fmi2Error;
@@ -261,7 +346,8 @@ static fmi2Status deserialize_state(Instance *p, const char *fn, const unsigned 
         return fmi2Error;
     }
     memcpy(head, bytes, sizeof head);
-    if (head[0] != STATE_MAGIC || head[1] != NR || head[2] != NB || head[3] != sizeof(ModelState)) {
+    if (head[0] != STATE_MAGIC || head[1] != NR || head[2] != STATE_COUNTS
+        || head[3] != sizeof(ModelState)) {
         LOG(p, fmi2Error, "%s: the bytes are not a state of this FMU", fn);
         return fmi2Error;
     }

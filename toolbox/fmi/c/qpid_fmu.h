@@ -5,9 +5,14 @@
  *
  * The generated header model_data.h gives the model's variables as tables:
  *   NVR                      value references 0 .. NVR-1
- *   NR, NB                   Real and Boolean variables (NB_ALLOC = max(NB, 1))
- *   VR_REAL[NVR], VR_BOOL[NVR]  the Real / Boolean index of a value reference, or -1
+ *   NR, NB, NS               Real, Boolean and String variables (NB_ALLOC = max(NB, 1),
+ *                            NS_ALLOC = max(NS, 1))
+ *   VR_REAL[NVR], VR_BOOL[NVR], VR_STRING[NVR]  the Real / Boolean / String index of a
+ *                            value reference, or -1
  *   REAL_NAME/START/MIN/MAX/KIND[NR], BOOL_NAME/START/KIND[NB_ALLOC]
+ *   STRING_NAME/START/KIND/N_CHOICES[NS_ALLOC], STRING_CHOICE[NS_ALLOC][STRING_MAX_CHOICES]
+ *                            a String variable takes one of its accepted values
+ *                            STRING_CHOICE[k][0 .. STRING_N_CHOICES[k] - 1] (START: an index)
  *   GUID, INSTANCE_NAME      the FMU's GUID and default instance name
  *   ModelState               the model's own memory (saved with the FMU state)
  *   ModelWork                its scratch space (not saved)
@@ -37,6 +42,7 @@ enum { KIND_INPUT, KIND_OUTPUT, KIND_PARAMETER, KIND_CALCULATED, KIND_CONSTANT }
 typedef struct {
     double r[NR];          /* Real variables by index */
     int b[NB_ALLOC];       /* Boolean variables by index */
+    int str[NS_ALLOC];     /* String variables by index: the index of the value in force */
     ModelState m;          /* the model's own memory */
     double time;
     int mode;
