@@ -76,6 +76,7 @@ class Variable:
     description: str = ""
     variability: str = "continuous"   # "fixed" for parameters
     min: float | None = None          # declared lower bound (Real parameters)
+    choices: tuple[str, ...] | None = None   # the accepted values (String parameters)
 
 
 def variables() -> tuple[Variable, ...]:
@@ -101,7 +102,8 @@ def variables() -> tuple[Variable, ...]:
                  "unsaturated law only: lower bound on the V inside D_r (0: none)", "fixed", 0.0),
         Variable("discretization", "parameter", "String", None,
                  'how the law is evaluated at a sample: "explicit" (Eq. 30) or "semi_implicit" '
-                 "(K (I - (h/V) F)^-1 y, V floored at h/c; needs sample_time)", "fixed"),
+                 "(K (I - (h/V) F)^-1 y, V floored at h/c; needs sample_time)", "fixed",
+                 choices=DISCRETIZATIONS),
         Variable("sample_time", "parameter", "Real", "s",
                  "the declared hold period h of the semi-implicit law (0: none declared); "
                  "longer communication steps are refused", "fixed", 0.0),
@@ -323,7 +325,7 @@ class ControllerAdapter:
         if v.type == "Boolean":
             return val.boolean(value, name, where)
         if v.type == "String":
-            return val.text(value, name, where, choices=DISCRETIZATIONS)
+            return val.text(value, name, where, choices=v.choices)
         if name in ("V_floor", "sample_time"):
             return val.real(value, name, where, lo=0.0, expected="a finite number >= 0 (0: none)")
         if name in ("V_a", "V_b") and value == 0.0 and not self.parameters["saturation"]:

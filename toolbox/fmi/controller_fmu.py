@@ -40,13 +40,13 @@ from pathlib import Path
 import fmu_qpid
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.design import Design, load_design
-from fmu_qpid.kernel import KERNEL_PARAMETERS, parameter_vector
+from fmu_qpid.kernel import DISCRETIZATION_CODES, KERNEL_PARAMETERS, parameter_vector
 from fmu_qpid.slave import DT_SLACK, VARIABLES, ControllerAdapter, default_parameters
 from fmu_qpid.validate import InputError, output_path
 
 from ..sampling import flyable
-from .cbuild import C_DIR, FMI2_SOURCES, FMI3_SOURCES, CVariable, c_double, c_string, \
-    compile_shared, fmi_headers, find_compiler, variable_tables
+from .cbuild import C_DIR, FMI2_SOURCES, FMI3_SOURCES, CString, CVariable, c_double, \
+    c_string, compile_shared, fmi_headers, find_compiler, variable_tables
 from .description import MODEL_IDENTIFIER, controller_model_description
 
 __all__ = ["BACKENDS", "FMI_VERSIONS", "MODEL_IDENTIFIER", "build_controller_fmu"]
@@ -169,20 +169,27 @@ def _kind(v) -> str:
 def _model_data(d: Design, guid: str, certified: bool, allow_uncertified: bool) -> str:
     """model_data.h of the controller FMU (the contract of c/qpid_fmu.h and
     c/controller_model.c): the variable tables from VARIABLES, the index of each
-    variable the model uses, the design's sample-time table and default configuration."""
+    variable the model uses, the design's sample-time table (and its semi-implicit
+    constant c), and the default configuration."""
     defaults = default_parameters(d)
-    beyond = [v.name for v in VARIABLES if v.causality == "parameter"
-              and v.name not in KERNEL_PARAMETERS]
-    if beyond or any(v.type not in ("Real", "Boolean") for v in VARIABLES):
+    params = [v.name for v in VARIABLES if v.causality == "parameter"]
+    odd = [v.name for v in VARIABLES if v.type not in ("Real", "Boolean", "String")
+           or (v.type == "String" and not v.choices)]
+    if set(params) != set(KERNEL_PARAMETERS) or odd:
         raise RuntimeError(
-            f"the C controller FMU implements the parameters {list(KERNEL_PARAMETERS)} with "
-            f"Real and Boolean variables; the interface (fmu_qpid.slave.VARIABLES) also has "
-            f"{beyond or [v.name for v in VARIABLES if v.type not in ('Real', 'Boolean')]}: "
-            "extend toolbox.codegen.kernel_function, fmu_qpid.kernel.KERNEL_PARAMETERS and "
+            f"the C controller FMU implements the parameters {list(KERNEL_PARAMETERS)} (Real, "
+            f"Boolean, and String variables with a list of accepted values); the interface "
+            f"(fmu_qpid.slave.VARIABLES) has the parameters {params}"
+            + (f" and the variables {odd} of other kinds" if odd else "")
+            + ": extend toolbox.codegen.kernel_function, fmu_qpid.kernel.KERNEL_PARAMETERS and "
             "c/controller_model.c before building it")
+    discretization = next(v for v in VARIABLES if v.name == "discretization")
+    # the kernel's discretization slot holds the value's index (fmu_qpid.kernel)
+    assert tuple(discretization.choices) == tuple(DISCRETIZATION_CODES) and all(
+        DISCRETIZATION_CODES[c] == i for i, c in enumerate(discretization.choices))
     safe0 = ControllerAdapter(d, allow_uncertified=allow_uncertified).safe_dt
-    reals, booleans, vrs = [], [], []
-    real_index, bool_index = {}, {}
+    reals, booleans, strings, vrs = [], [], [], []
+    index = {}
     for v in VARIABLES:
         start = defaults.get(v.name, 0.0)
         if v.name == "certified":
@@ -190,40 +197,51 @@ def _model_data(d: Design, guid: str, certified: bool, allow_uncertified: bool) 
         elif v.causality == "calculatedParameter":
             start = safe0
         if v.type == "Real":
-            real_index[v.name] = len(reals)
+            index[v.name] = len(reals)
             vrs.append(("Real", len(reals)))
             reals.append(CVariable(v.name, _kind(v), float(start), v.min))
-        else:
-            bool_index[v.name] = len(booleans)
+        elif v.type == "Boolean":
+            index[v.name] = len(booleans)
             vrs.append(("Boolean", len(booleans)))
             booleans.append(CVariable(v.name, _kind(v), float(bool(start))))
+        else:
+            index[v.name] = len(strings)
+            vrs.append(("String", len(strings)))
+            strings.append(CString(v.name, _kind(v), tuple(v.choices), str(start)))
     states = [v.name for v in VARIABLES if v.causality == "input"]
     outputs = [v.name for v in VARIABLES if v.causality == "output" and v.type == "Real"]
     # the kernel's input and output vectors start with these, in this order (fmu_qpid.kernel)
-    assert [real_index[n] for n in states] == list(range(real_index[states[0]],
-                                                         real_index[states[0]] + 16))
-    assert [real_index[n] for n in outputs] == list(range(real_index[outputs[0]],
-                                                          real_index[outputs[0]] + 14))
+    assert [index[n] for n in states] == list(range(index[states[0]], index[states[0]] + 16))
+    assert [index[n] for n in outputs] == list(range(index[outputs[0]],
+                                                     index[outputs[0]] + 14))
     table = d.sample_time["table"]
     sat = d.saturation if defaults["saturation"] else None
-    par0 = parameter_vector(defaults["integral"], sat, defaults["V_floor"])
+    par0 = parameter_vector(defaults["integral"], sat, defaults["V_floor"],
+                            defaults["discretization"], defaults["sample_time"] or None)
+    c = d.semi_implicit_c
     lines = [f"/* model_data.h of the controller FMU of design {d.name!r}, generated by "
              "toolbox.fmi.controller_fmu */",
              "#ifndef MODEL_DATA_H", "#define MODEL_DATA_H", '#include "kernel_layout.h"',
-             variable_tables(reals, booleans, vrs, guid, MODEL_IDENTIFIER).rstrip("\n"),
-             f"#define R_INPUTS {real_index[states[0]]}",
-             f"#define R_OUTPUTS {real_index[outputs[0]]}",
+             variable_tables(reals, booleans, vrs, guid, MODEL_IDENTIFIER, strings).rstrip("\n"),
+             f"#define R_INPUTS {index[states[0]]}",
+             f"#define R_OUTPUTS {index[outputs[0]]}",
              f"#define N_REAL_OUTPUTS {len(outputs)}",
-             f"#define R_V_A {real_index['V_a']}", f"#define R_V_B {real_index['V_b']}",
-             f"#define R_V_FLOOR {real_index['V_floor']}",
-             f"#define R_SAFE_DT {real_index['safe_dt']}",
-             f"#define B_OUTSIDE {bool_index['outside_certificate']}",
-             f"#define B_SATURATED {bool_index['saturated']}",
-             f"#define B_INTEGRAL {bool_index['integral']}",
-             f"#define B_SATURATION {bool_index['saturation']}",
+             f"#define R_V_A {index['V_a']}", f"#define R_V_B {index['V_b']}",
+             f"#define R_V_FLOOR {index['V_floor']}",
+             f"#define R_SAMPLE_TIME {index['sample_time']}",
+             f"#define R_SAFE_DT {index['safe_dt']}",
+             f"#define B_OUTSIDE {index['outside_certificate']}",
+             f"#define B_SATURATED {index['saturated']}",
+             f"#define B_INTEGRAL {index['integral']}",
+             f"#define B_SATURATION {index['saturation']}",
+             f"#define S_DISCRETIZATION {index['discretization']}",
+             f"#define DISCRETIZATION_SEMI_IMPLICIT "
+             f"{discretization.choices.index('semi_implicit')}",
              f"#define SAFE_DT_ROWS {len(table)}",
              "static const double SAFE_DT_TABLE[SAFE_DT_ROWS][2] = {",
              *[f"    {{{c_double(V)}, {c_double(h)}}}," for V, h in table], "};",
+             "/* the semi-implicit law's frozen-loop constant c (h <= c V); 0: not analysed */",
+             f"#define SEMI_IMPLICIT_C {c_double(c if c is not None else 0.0)}",
              "static const double DEFAULT_PARAMETERS[KERNEL_N_PARAMETERS] = {"
              + ", ".join(c_double(v) for v in par0) + "};",
              f"#define DT_SLACK {c_double(DT_SLACK)}",

@@ -146,10 +146,15 @@ def controller_model_description(design: Design | None, *, certified: bool, guid
             attrs += ' initial="calculated"'
         elif v.variability == "constant" or v.causality == "parameter":
             attrs += ' initial="exact"'
+        # (FMI 3.0 gives a String's start as a <Start value=.../> element: strings are arrays)
+        child = fmi3 and v.type == "String" and start is not None
         typed = (f" unit={quoteattr(v.unit)}" if v.unit else "") + (
             f' min="{v.min!r}"' if v.min is not None else "") + (
-            f" start={quoteattr(start)}" if start is not None else "")
-        if fmi3:
+            f" start={quoteattr(start)}" if start is not None and not child else "")
+        if child:
+            lines += [f"    <{FMI3_TYPES[v.type]} {attrs}{typed}>",
+                      f"      <Start value={quoteattr(start)}/>", f"    </{FMI3_TYPES[v.type]}>"]
+        elif fmi3:
             lines.append(f"    <{FMI3_TYPES[v.type]} {attrs}{typed}/>")
         else:
             lines.append(f"    <!-- index {vr + 1} -->")
@@ -164,13 +169,15 @@ def controller_model_description(design: Design | None, *, certified: bool, guid
 
 def _structure(fmi3: bool, variables: Sequence[Variable]) -> list[str]:
     """ModelStructure: every output depends on the 16 inputs (direct feedthrough); at
-    initialisation on them and on the parameters; safe_dt on the V range parameters."""
+    initialisation on them and on the parameters; safe_dt on the parameters that set the
+    V range and the law (its discretisation and declared sample time)."""
     ref = (lambda vr: f'valueReference="{vr}"') if fmi3 else (lambda vr: f'index="{vr + 1}"')
     num = (lambda vr: str(vr)) if fmi3 else (lambda vr: str(vr + 1))
     inputs = [vr for vr, v in enumerate(variables) if v.causality == "input"]
     params = [vr for vr, v in enumerate(variables) if v.causality == "parameter"]
     v_range = [vr for vr, v in enumerate(variables) if v.name in ("saturation", "V_a", "V_b",
-                                                                   "V_floor")]
+                                                                   "V_floor", "discretization",
+                                                                   "sample_time")]
     outputs = [vr for vr, v in enumerate(variables) if v.causality == "output"]
     lines = ["  <ModelStructure>"]
     out_tag, init_tag = ("Output", "InitialUnknown") if fmi3 else ("Unknown", "Unknown")

@@ -8,25 +8,40 @@
  *     state, its rate, the time of the last sample);
  *   - fmi2DoStep / fmi3DoStep commits that sample and moves the time on;
  *   - parameters take effect at exitInitializationMode, where the safe sample
- *     time of the configuration in force is looked up in the design's table
- *     (the rule of fmu_qpid.design.table_safe_dt); a longer step is refused,
- *     and so is every step when no hold period is safe;
+ *     time of the configuration in force is found: for the explicit law in the
+ *     design's table (the rule of fmu_qpid.design.table_safe_dt), for the
+ *     semi-implicit law c V_hi (V floored at sample_time / c inside D_r), and
+ *     no longer than a declared sample_time > 0; a longer step is refused, and
+ *     so is every step when no hold period is safe;
+ *   - discretization (a String: "explicit" or "semi_implicit") picks the law
+ *     the kernel computes; "semi_implicit" needs sample_time > 0 and a design
+ *     analysed for it, else exitInitializationMode fails;
  *   - a non-finite input, or a command that would not be finite, is an error
  *     that leaves the controller state as it was.
  *
  * model_data.h gives, beside the tables of qpid_fmu.h: R_INPUTS (the Real
  * index of the 12 states and 4 setpoints, in kernel order), R_OUTPUTS (the 14
- * real outputs, in kernel order), R_V_A, R_V_B, R_V_FLOOR, R_SAFE_DT,
- * B_OUTSIDE, B_SATURATED, B_INTEGRAL, B_SATURATION, the parameter vector of the
- * default configuration DEFAULT_PARAMETERS, the design's sample-time table
- * SAFE_DT_TABLE[SAFE_DT_ROWS][2] (rows V, h*(V) by increasing V), DT_SLACK and
- * DESIGN_NAME.
+ * real outputs, in kernel order), R_V_A, R_V_B, R_V_FLOOR, R_SAMPLE_TIME,
+ * R_SAFE_DT, B_OUTSIDE, B_SATURATED, B_INTEGRAL, B_SATURATION, S_DISCRETIZATION
+ * (the String whose value index is the kernel's discretization code) and
+ * DISCRETIZATION_SEMI_IMPLICIT (the index of "semi_implicit"), the parameter
+ * vector of the default configuration DEFAULT_PARAMETERS, the design's
+ * sample-time table SAFE_DT_TABLE[SAFE_DT_ROWS][2] (rows V, h*(V) by
+ * increasing V) and semi-implicit constant SEMI_IMPLICIT_C (0: none), DT_SLACK
+ * and DESIGN_NAME.
  */
 #include <math.h>
 #include <string.h>
 
 #include "qpid_fmu.h"
 #include "qpid_kernel.h"
+
+/* the calls the messages name */
+#ifdef QPID_FMI3
+#define FMI_PREFIX "fmi3"
+#else
+#define FMI_PREFIX "fmi2"
+#endif
 
 /* fmu_qpid.design.table_safe_dt: 0 when V_lo lies below the table */
 static double table_safe_dt(double V_lo, double V_hi) {
@@ -41,7 +56,10 @@ static double table_safe_dt(double V_lo, double V_hi) {
     return h;
 }
 
-/* the range of the V inside D_r: [V_a, V_b] saturated, [V_floor, 1] floored, [0, 1] */
+static int semi_implicit(const double *par) { return par[KP_DISCRETIZATION] != 0.0; }
+
+/* the range of the V inside D_r: [V_a, V_b] saturated, [V_floor, 1] floored, [0, 1];
+ * the semi-implicit law raises the lower end to its floor sample_time / c */
 static void v_range(const double *par, double *lo, double *hi) {
     if (par[KP_SATURATION] != 0.0) {
         *lo = par[KP_V_A];
@@ -50,22 +68,52 @@ static void v_range(const double *par, double *lo, double *hi) {
         *lo = par[KP_V_FLOOR] > 0.0 ? par[KP_V_FLOOR] : 0.0;
         *hi = 1.0;
     }
+    if (semi_implicit(par) && SEMI_IMPLICIT_C > 0.0)
+        *lo = fmax(*lo, par[KP_SAMPLE_TIME] / SEMI_IMPLICIT_C);
+}
+
+/* the safe sample time of a configuration (ImplicitPID.safe_dt, then no longer than a
+ * declared sample_time: fmu_qpid.slave.ControllerAdapter) */
+static double safe_dt(const double *par) {
+    double lo, hi, safe;
+    v_range(par, &lo, &hi);
+    safe = semi_implicit(par) ? SEMI_IMPLICIT_C * hi : table_safe_dt(lo, fmax(lo, hi));
+    if (par[KP_SAMPLE_TIME] > 0.0) safe = fmin(safe, par[KP_SAMPLE_TIME]);
+    return safe;
 }
 
 fmi2Status model_initialize(Instance *p) {
-    double *par = p->s.m.parameters, lo, hi;
+    double par[KERNEL_N_PARAMETERS];
     par[KP_INTEGRAL] = p->s.b[B_INTEGRAL] ? 1.0 : 0.0;
     par[KP_SATURATION] = p->s.b[B_SATURATION] ? 1.0 : 0.0;
     par[KP_V_A] = p->s.r[R_V_A];
     par[KP_V_B] = p->s.r[R_V_B];
     par[KP_V_FLOOR] = p->s.r[R_V_FLOOR];
+    par[KP_DISCRETIZATION] = (double)p->s.str[S_DISCRETIZATION];   /* (the kernel's code) */
+    par[KP_SAMPLE_TIME] = p->s.r[R_SAMPLE_TIME];
+    /* the checks of ImplicitPID's constructor, in its order (nothing changes on failure) */
     if (par[KP_SATURATION] != 0.0 && !(par[KP_V_A] > 0.0 && par[KP_V_A] < par[KP_V_B])) {
-        LOG(p, fmi2Error, "fmi2ExitInitializationMode: invalid parameters: the saturated law "
+        LOG(p, fmi2Error, FMI_PREFIX "ExitInitializationMode: invalid parameters: the saturated law "
             "needs 0 < V_a < V_b, found V_a = %g, V_b = %g", par[KP_V_A], par[KP_V_B]);
         return fmi2Error;
     }
-    v_range(par, &lo, &hi);
-    p->s.r[R_SAFE_DT] = table_safe_dt(lo, fmax(lo, hi));
+    if (p->s.str[S_DISCRETIZATION] == DISCRETIZATION_SEMI_IMPLICIT) {
+        if (!(par[KP_SAMPLE_TIME] > 0.0)) {
+            LOG(p, fmi2Error, FMI_PREFIX "ExitInitializationMode: invalid parameters: sample_time = %g: "
+                "expected the hold period h in s (the \"semi_implicit\" law is built for it)",
+                par[KP_SAMPLE_TIME]);
+            return fmi2Error;
+        }
+        if (!(SEMI_IMPLICIT_C > 0.0) || !KERNEL_HAS_SEMI_IMPLICIT) {
+            LOG(p, fmi2Error, FMI_PREFIX "ExitInitializationMode: invalid parameters: design '%s' has "
+                "no semi-implicit sample-time analysis (sample_time.semi_implicit); re-certify it "
+                "(qpid certify --out, qpid design --out) to use discretization='semi_implicit'",
+                DESIGN_NAME);
+            return fmi2Error;
+        }
+    }
+    memcpy(p->s.m.parameters, par, sizeof par);
+    p->s.r[R_SAFE_DT] = safe_dt(par);
     memset(p->s.m.zeta_I, 0, sizeof p->s.m.zeta_I);
     memset(p->s.m.zeta_I_dot, 0, sizeof p->s.m.zeta_I_dot);
     p->s.m.t_prev = 0.0;
@@ -96,6 +144,12 @@ fmi2Status model_outputs(Instance *p) {
             }
         }
     }
+    if (status == QPID_KERNEL_BAD_PARAMETERS) {
+        LOG(p, fmi2Error, "t = %.9g s: the configuration in force asks for a law the kernel "
+            "does not compute (discretization code %g, sample_time %g)", p->s.time,
+            par[KP_DISCRETIZATION], par[KP_SAMPLE_TIME]);
+        return fmi2Error;
+    }
     if (status != QPID_KERNEL_OK) {
         LOG(p, fmi2Error, "t = %.9g s: the command is not finite (%s; the integral state is %g, "
             "%g, %g, %g after %g s); outputs keep their last valid values and the controller "
@@ -120,21 +174,25 @@ fmi2Status model_do_step(Instance *p, double t, double h) {
     int i;
     v_range(p->s.m.parameters, &lo, &hi);
     if (!(h > 0.0)) {
-        LOG(p, fmi2Error, "fmi2DoStep at t = %g: communication step %g; expected a finite step "
+        LOG(p, fmi2Error, FMI_PREFIX "DoStep at t = %g: communication step %g; expected a finite step "
             "> 0", t, h);
         return fmi2Error;
     }
     if (!(safe > 0.0)) {
-        LOG(p, fmi2Error, "fmi2DoStep at t = %g: the controller is not usable: no hold period is "
+        LOG(p, fmi2Error, FMI_PREFIX "DoStep at t = %g: the controller is not usable: no hold period is "
             "safe for this configuration (V inside D_r in [%g, %g]: the unsaturated law needs a "
             "V floor >= %g, the lowest V of the design's sample-time table)", t, lo, hi,
             SAFE_DT_TABLE[0][0]);
         return fmi2Error;
     }
     if (h > safe * (1.0 + DT_SLACK)) {
-        LOG(p, fmi2Error, "fmi2DoStep at t = %g: communication step %.6g s exceeds the safe sample "
-            "time %.6g s of design '%s' with V inside D_r in [%g, %g] (zero-order hold); the "
-            "step is refused", t, h, safe, DESIGN_NAME, lo, hi);
+        int semi = semi_implicit(p->s.m.parameters);
+        LOG(p, fmi2Error, FMI_PREFIX "DoStep at t = %g: communication step %.6g s exceeds the safe sample "
+            "time %.6g s of design '%s' with V inside D_r in [%g, %g], %s law (zero-order hold); "
+            "the step is refused%s", t, h, safe, DESIGN_NAME, lo, hi,
+            semi ? "semi_implicit" : "explicit",
+            semi ? "" : "; the semi-implicit law (parameters discretization = \"semi_implicit\" "
+                        "and sample_time = the step) holds longer steps");
         return fmi2Error;
     }
     if (!p->s.outputs_valid) {
@@ -157,5 +215,9 @@ int model_state_valid(const FmuState *s) {
         ok = isfinite(s->m.zeta_I[i]) && isfinite(s->m.zeta_I_dot[i]);
     for (i = 0; ok && i < 8; i++) ok = isfinite(s->m.pending[i]);
     for (i = 0; ok && i < KERNEL_N_PARAMETERS; i++) ok = isfinite(s->m.parameters[i]);
+    /* a law the kernel computes: explicit, or semi-implicit with its hold period */
+    ok = ok && (s->m.parameters[KP_DISCRETIZATION] == 0.0
+                || (s->m.parameters[KP_DISCRETIZATION] == KERNEL_DISCRETIZATION_SEMI_IMPLICIT
+                    && KERNEL_HAS_SEMI_IMPLICIT && s->m.parameters[KP_SAMPLE_TIME] > 0.0));
     return ok;
 }
