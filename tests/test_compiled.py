@@ -522,12 +522,16 @@ class Fmu2:
     def set(self, name, value):
         if self.types[name] == "Boolean":
             self.fmu.setBoolean([self.vr[name]], [value])
+        elif self.types[name] == "String":
+            self.fmu.setString([self.vr[name]], [value])
         else:
             self.fmu.setReal([self.vr[name]], [value])
 
     def get(self, name):
         if self.types[name] == "Boolean":
             return float(self.fmu.getBoolean([self.vr[name]])[0])
+        if self.types[name] == "String":
+            return self.fmu.getString([self.vr[name]])[0].decode()
         return self.fmu.getReal([self.vr[name]])[0]
 
     def close(self):
@@ -701,11 +705,17 @@ def test_c_fmu_state_rolls_back_and_serializes(c_fmu):
     {}, {"saturation": False, "V_floor": 0.05}, {"saturation": False, "V_floor": 0.3},
     {"saturation": True, "V_a": 0.3, "V_b": 0.9}, {"integral": False},
     {"saturation": False, "V_floor": 0.0},
-], ids=["design", "floor_0.05", "floor_0.3", "sat_0.3_0.9", "pd", "no_floor"])
+    {"sample_time": 5e-3}, {"discretization": "semi_implicit", "sample_time": 1e-3},
+    {"discretization": "semi_implicit", "sample_time": 0.01, "saturation": False,
+     "V_floor": 0.0},
+    {"discretization": "semi_implicit", "sample_time": 0.5},
+], ids=["design", "floor_0.05", "floor_0.3", "sat_0.3_0.9", "pd", "no_floor", "declared_5ms",
+        "semi_1ms", "semi_10ms_no_saturation", "semi_beyond_c"])
 def test_c_fmu_safe_sample_time_is_the_configurations(c_fmu, parameters):
     """safe_dt after initialisation is the adapter's for the same parameters (the design's
-    table, embedded); a step beyond it is fmi2Error, one at it passes; without a V floor
-    no step is safe."""
+    table, embedded; c V_hi for the semi-implicit law; never above a declared sample_time);
+    a step beyond it is fmi2Error, one at it passes; without a V floor the explicit law has
+    no safe step (the semi-implicit law's floor h/c makes one)."""
     from fmpy.fmi1 import FMICallException
 
     from fmu_qpid.slave import ControllerAdapter
@@ -792,6 +802,242 @@ def test_c_fmu_under_fmpy_simulate_fmu(c_fmu):
         want.append([ref.get(x) for x in outs])
     got = np.column_stack([res[x] for x in outs])
     assert_agree(got[1:].ravel(), np.array(want).ravel(), "simulate_fmu")
+
+
+# -- the C FMU's String parameter and the semi-implicit law ---------------------------------
+SEMI_1MS = {"discretization": "semi_implicit", "sample_time": 1e-3}
+
+
+def fmpy_messages(capsys):
+    """What fmpy's default logger printed since the last call (one line per message)."""
+    return capsys.readouterr().out
+
+
+@pytest.mark.fmu
+def test_c_fmu_string_parameter_misuse(c_fmu, capsys):
+    """discretization through fmi2GetString / fmi2SetString: its start value; a value that
+    is not one of its two, a NULL, a String call on a Real, a Real call on it: fmi2Error
+    with a message, the value in force kept; fixed after initialisation (the Python FMU's
+    rule); the semi-implicit law without sample_time > 0 fails exitInitializationMode with
+    the adapter's reason, and a retry with a sample time succeeds."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(c_fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    f = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(c_fmu)), modelIdentifier="QPID",
+                  instanceName="strings")
+    f.instantiate(loggingOn=True)
+    d = vr["discretization"]
+
+    def refused(call, *args):
+        with pytest.raises(FMICallException) as err:
+            call(*args)
+        assert err.value.status == 3              # fmi2Error
+        return fmpy_messages(capsys)
+    try:
+        f.setupExperiment(startTime=0.0)
+        assert f.getString([d]) == [b"explicit"]
+        out = refused(f.setString, [d], ["implicit"])
+        assert ('discretization = "implicit"; expected one of "explicit", "semi_implicit" (the '
+                'value in force stays "explicit")') in out
+        assert "discretization = NULL; expected one of" in refused(f.setString, [d], [None])
+        assert "not a String variable" in refused(f.setString, [vr["V_a"]], ["explicit"])
+        assert "not a String variable" in refused(f.getString, [vr["u1"]])
+        assert "not a Real variable" in refused(f.setReal, [d], [1.0])
+        assert f.getString([d]) == [b"explicit"]
+        f.setString([d], ["semi_implicit"])
+        f.enterInitializationMode()
+        out = refused(f.exitInitializationMode)
+        assert "invalid parameters: sample_time = 0: expected the hold period h in s" in out
+        f.setReal([vr["sample_time"]], [1e-3])    # (still in initialization mode: a retry)
+        f.exitInitializationMode()
+        assert f.getString([d]) == [b"semi_implicit"] and f.getReal([vr["safe_dt"]]) == [1e-3]
+        out = refused(f.setString, [d], ["explicit"])
+        assert ("parameter discretization is fixed after fmi2ExitInitializationMode (the value "
+                'in force stays "semi_implicit"') in out
+        assert f.getString([d]) == [b"semi_implicit"]
+    finally:
+        f.terminate()
+        f.freeInstance()
+    # the adapter (the Python FMU) refuses the same things
+    from fmu_qpid.slave import ControllerAdapter
+    a = ControllerAdapter("paper-sat")
+    with pytest.raises(InputError, match="discretization = 'implicit': expected one of"):
+        a.set("discretization", "implicit")
+    a.set("discretization", "semi_implicit")
+    with pytest.raises(InputError, match="expected the hold period h in s"):
+        a.exit_initialization()
+
+
+@pytest.mark.fmu
+def test_c_fmu_string_parameter_in_the_fmu_state(c_fmu, capsys):
+    """The FMU state holds the String: a state saved with discretization = "semi_implicit"
+    and restored (directly or serialized) into an instance reset to "explicit" brings the
+    law back and continues as the original; bytes with an index beyond the String's
+    values are refused."""
+    from fmpy.fmi1 import FMICallException
+    from test_slave import trajectory
+
+    names = [n for n, _, _ in REAL_OUTPUTS]
+    sig = trajectory(40)
+    a = Fmu2(c_fmu, "semi", SEMI_1MS)
+    b = Fmu2(c_fmu, "explicit")
+    try:
+        assert (a.get("discretization"), b.get("discretization")) == ("semi_implicit", "explicit")
+        fmu_outputs(a, names, sig[:15])
+        state = a.fmu.getFMUstate()
+        blob = a.fmu.serializeFMUstate(state)
+        first = fmu_outputs(a, names, sig[15:], t0=15e-3)
+        for restore in (lambda: state, lambda: b.fmu.deSerializeFMUstate(blob)):
+            b.fmu.reset()
+            assert b.get("discretization") == "explicit"
+            b.fmu.setFMUstate(restore())
+            assert b.get("discretization") == "semi_implicit" and b.get("sample_time") == 1e-3
+            np.testing.assert_array_equal(fmu_outputs(b, names, sig[15:], t0=15e-3), first)
+        # the String's index follows the Reals and Booleans (after a 16-byte header)
+        n_real = sum(v.type == "Real" for v in a.md.modelVariables)
+        n_bool = sum(v.type == "Boolean" for v in a.md.modelVariables)
+        at = 16 + 8 * n_real + 4 * n_bool
+        assert np.frombuffer(blob[at:at + 4], dtype=np.int32)[0] == 1      # "semi_implicit"
+        bad = bytearray(blob)
+        bad[at:at + 4] = np.array([2], dtype=np.int32).tobytes()
+        with pytest.raises(FMICallException):
+            b.fmu.deSerializeFMUstate(bytes(bad))
+        assert "the bytes hold no valid state" in fmpy_messages(capsys)
+        a.fmu.freeFMUstate(state)
+    finally:
+        a.close()
+        b.close()
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("parameters", [SEMI_1MS, {"sample_time": 5e-3}],
+                         ids=["semi_1ms", "explicit_declared_5ms"])
+def test_c_fmu_refuses_steps_longer_than_sample_time(c_fmu, capsys, parameters):
+    """A communication step longer than the declared sample_time (semi-implicit at 1 ms;
+    the explicit law with 5 ms declared, where the design's table alone allows 32 ms) is
+    fmi2Error with the adapter's reason, and the state is intact: the run continues as one
+    that never tried it."""
+    from fmpy.fmi1 import FMICallException
+    from test_slave import trajectory
+
+    from fmu_qpid.slave import ControllerAdapter
+
+    h = parameters["sample_time"]
+    names = [n for n, _, _ in REAL_OUTPUTS]
+    sig = trajectory(30)
+    ref, a = Fmu2(c_fmu, "ref", parameters), Fmu2(c_fmu, "long", parameters)
+    adapter = ControllerAdapter("paper-sat")
+    for k, v in parameters.items():
+        adapter.set(k, v)
+    adapter.exit_initialization()
+    try:
+        assert a.get("safe_dt") == adapter.safe_dt == h
+        # (the same communication points t0 + k h in both runs, to the last bit)
+        want = np.vstack([fmu_outputs(ref, names, sig[:10], dt=h),
+                          fmu_outputs(ref, names, sig[10:], t0=10 * h, dt=h)])
+        got = list(fmu_outputs(a, names, sig[:10], dt=h))
+        fmpy_messages(capsys)
+        with pytest.raises(FMICallException) as err:
+            a.fmu.doStep(10 * h, 1.5 * h)
+        assert err.value.status == 3
+        out = fmpy_messages(capsys)
+        assert not adapter.do_step(0.0, 1.5 * h)
+        python = adapter.drain_messages()[-1][1]
+        law = parameters.get("discretization", "explicit")
+        for part in (f"communication step {1.5 * h:.6g} s exceeds the safe sample time {h:.6g} s "
+                     "of design 'paper-sat' with V inside D_r in", f"{law} law (zero-order hold); "
+                     "the step is refused"):
+            assert part in out and part in python, (part, out, python)
+        assert ("holds longer steps" in out) == (law == "explicit") == ("holds longer" in python)
+        got += list(fmu_outputs(a, names, sig[10:], t0=10 * h, dt=h))
+        np.testing.assert_array_equal(np.array(got), want)
+    finally:
+        ref.close()
+        a.close()
+
+
+@pytest.mark.fmu
+def test_c_fmu_semi_implicit_outputs_are_the_adapter_outputs(c_fmu):
+    """Open loop, the calling sequence of a host, discretization = "semi_implicit" and
+    sample_time = 1 ms, plain and as a PD with a setpoint: every output of the Python FMU's
+    adapter with the same parameters within 1e-9 relative (1e-12 absolute)."""
+    from test_slave import OUTPUTS, STATES, drive, trajectory
+
+    from fmu_qpid.slave import ControllerAdapter
+
+    sig = trajectory(60)
+    sp = (0.1, -0.1, 0.2, 0.3)
+    for extra, setpoint in (({}, (0.0,) * 4), ({"integral": False}, sp)):
+        ref = ControllerAdapter("paper-sat")
+        for k, v in {**SEMI_1MS, **extra}.items():
+            ref.set(k, v)
+        ref.exit_initialization()
+        want = drive(ref, sig, setpoint=setpoint)
+        a = Fmu2(c_fmu, "semi", {**SEMI_1MS, **extra})
+        try:
+            for n, v in zip(("x_ref", "y_ref", "z_ref", "psi_ref"), setpoint):
+                a.set(n, v)
+            got = []
+            for k, s in enumerate(sig):
+                for n, v in zip(STATES, s):
+                    a.set(n, float(v))
+                got.append([a.get(n) for n in OUTPUTS])
+                a.fmu.doStep(k * 1e-3, 1e-3)
+        finally:
+            a.close()
+        assert_agree(np.ravel(got), want.ravel(), f"semi-implicit {extra}")
+
+
+def assert_same_cosim(c, py, rel, what):
+    """Every signal of two co-simulation runs within rel of its peak over the whole run."""
+    assert list(c.signals) == list(py.signals)
+    for name in py.signals:
+        peak = np.abs(py[name]).max() + 1e-300
+        err = np.abs(c[name] - py[name]).max()
+        assert err <= rel * peak, (what, name, err / peak)
+
+
+@pytest.mark.fmu
+def test_c_fmu_semi_implicit_cosim_matches_the_python_fmu(c_fmu, controller_fmu, plant_fmu):
+    """paper-sat, parameters discretization = "semi_implicit" and sample_time = 1 ms, under
+    qpid cosim's master with the plant FMU (Section 7's map: sigma0, d, RK4 at 0.25 ms),
+    10 s at 1 ms: the C FMU's run is the Python FMU's within 1e-12 of each signal's peak
+    over the whole run (measured: 5.2e-15). Unlike the explicit law's (which amplifies
+    round-off below V = 0.085, test_c_fmu_cosim_matches_the_python_fmu), the semi-implicit
+    integral rate vanishes with zeta, so nothing is amplified. The law is the semi-implicit
+    one: the explicit run differs from the first sample on."""
+    from toolbox.fmi.cosim import cosimulate
+
+    m = MAPS / "quadrotor.toml"
+    c, py = (cosimulate(str(f), plant_fmu, t_end=10.0, dt=1e-3, cosim_map=m,
+                        controller_parameters=SEMI_1MS) for f in (c_fmu, controller_fmu))
+    assert_same_cosim(c, py, 1e-12, "paper-sat semi-implicit")
+    explicit = cosimulate(str(c_fmu), plant_fmu, t_end=0.01, dt=1e-3, cosim_map=m)
+    assert abs(explicit["tau_phi"][0] - c["tau_phi"][0]) > 1e-6 * abs(explicit["tau_phi"][0])
+    assert py["V"][-1] < 0.06 and c.meta["certified"] is True
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_paper_pid_c_fmu_semi_implicit_flies_like_its_python_fmu(plant_fmu, tmp_path):
+    """paper-pid, whose explicit law needs a 36 us hold, flown semi-implicit at 1 ms: its C
+    FMU and its Python FMU under qpid cosim's master (Section 7's map, 10 s) within 1e-12 of
+    each signal's peak (measured: 3.1e-14); the explicit law is refused at that step."""
+    from toolbox.fmi.controller_fmu import build_controller_fmu
+    from toolbox.fmi.cosim import CosimError, cosimulate
+
+    c = build_controller_fmu("paper-pid", tmp_path / "c.fmu", backend="c")
+    py = build_controller_fmu("paper-pid", tmp_path / "py.fmu")
+    m = MAPS / "quadrotor.toml"
+    runs = [cosimulate(str(f), plant_fmu, t_end=10.0, dt=1e-3, cosim_map=m,
+                       controller_parameters=SEMI_1MS) for f in (c, py)]
+    assert_same_cosim(*runs, 1e-12, "paper-pid semi-implicit")
+    assert runs[1]["V"][-1] < 0.05
+    with pytest.raises(CosimError, match="exceeds the controller's safe sample time"):
+        cosimulate(str(c), plant_fmu, t_end=0.01, dt=1e-3, cosim_map=m)
 
 
 def numpy_twin(design, plant, cosim_map, t_end, dt=1e-3):
@@ -979,7 +1225,7 @@ def test_fmi3_fmu_validates_and_has_the_same_interface(c_fmu3, c_fmu):
     vb = [(v.name, v.valueReference, v.causality, v.variability, v.unit, v.start)
           for v in b.modelVariables]
     assert va == vb
-    assert {v.type for v in a.modelVariables} == {"Float64", "Boolean"}
+    assert {v.type for v in a.modelVariables} == {"Float64", "Boolean", "String"}
     time = next(v for v in a.modelVariables if v.name == "time")
     assert time.causality == "independent" and time.valueReference == len(vb)
     with zipfile.ZipFile(c_fmu3) as z:
@@ -1077,6 +1323,70 @@ def test_fmi3_fmu_errors_rollback_and_safe_step(c_fmu3):
     g = FMU3Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="QPID", instanceName="ev")
     with pytest.raises(Exception):
         g.instantiate(eventModeUsed=True)
+
+
+@pytest.mark.fmu
+def test_fmi3_fmu_string_parameter_and_semi_implicit_law(c_fmu3, c_fmu, capsys):
+    """FMI 3.0: discretization through fmi3GetString / fmi3SetString with the FMI 2.0 rules
+    (a bad value, a String call on a Float64, a change after initialisation: fmi3Error, the
+    value kept), in the FMU state, and the semi-implicit law at 1 ms under fmpy's
+    simulate_fmu equal to the FMI 2.0 FMU's; a step longer than sample_time is fmi3Error."""
+    from fmpy import extract, read_model_description, simulate_fmu
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi3 import FMU3Slave
+    from test_slave import STATES, trajectory
+
+    n, DT = 200, 1e-3
+    sig = np.array([np.array(s) for s in trajectory(n + 1)])
+    table = np.zeros(n + 1, dtype=[("time", float)] + [(s, float) for s in STATES])
+    table["time"] = np.arange(n + 1) * DT
+    for i, s in enumerate(STATES):
+        table[s] = sig[:, i]
+    outs = [n for n, _, _ in REAL_OUTPUTS] + ["saturated", "safe_dt"]
+    r3, r2 = (simulate_fmu(str(f), start_time=0.0, stop_time=n * DT, step_size=DT,
+                           output_interval=DT, input=table, output=outs, start_values=SEMI_1MS)
+              for f in (c_fmu3, c_fmu))
+    for name in outs:
+        np.testing.assert_array_equal(r3[name].astype(float), r2[name].astype(float))
+    assert r3["safe_dt"][-1] == 1e-3
+
+    md = read_model_description(str(c_fmu3))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    d = vr["discretization"]
+    f = FMU3Slave(guid=md.guid, unzipDirectory=extract(str(c_fmu3)), modelIdentifier="QPID",
+                  instanceName="strings3")
+    f.instantiate(loggingOn=True)
+
+    def refused(call, *args):
+        with pytest.raises(FMICallException) as err:
+            call(*args)
+        assert err.value.status == 3              # fmi3Error
+        return fmpy_messages(capsys)
+    try:
+        assert f.getString([d]) == ["explicit"]
+        assert 'fmi3SetString: discretization = "semi"; expected one of' in refused(
+            f.setString, [d], ["semi"])
+        assert "not a String variable" in refused(f.setString, [vr["sample_time"]], ["1e-3"])
+        assert "not a String variable" in refused(f.getString, [vr["V"]])
+        f.setString([d], ["semi_implicit"])
+        f.setFloat64([vr["sample_time"]], [1e-3])
+        f.enterInitializationMode(startTime=0.0)
+        f.exitInitializationMode()
+        assert f.getString([d]) == ["semi_implicit"]
+        assert "fixed after fmi3ExitInitializationMode" in refused(f.setString, [d], ["explicit"])
+        f.setFloat64([vr[s] for s in STATES], [float(v) for v in sig[0]])
+        f.doStep(0.0, 1e-3)
+        saved = f.getFMUState()
+        assert "exceeds the safe sample time 0.001 s" in refused(f.doStep, 1e-3, 2e-3)
+        f.reset()
+        assert f.getString([d]) == ["explicit"]
+        f.setFMUState(saved)
+        assert f.getString([d]) == ["semi_implicit"]
+        f.doStep(1e-3, 1e-3)                       # (continues where it was saved)
+        f.freeFMUState(saved)
+    finally:
+        f.terminate()
+        f.freeInstance()
 
 
 @pytest.mark.fmu
