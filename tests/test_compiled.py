@@ -1115,7 +1115,7 @@ def c_host(tmp_path_factory):
     return exe
 
 
-def run_host(exe, controller, plant, folder, cosim_map, t_end, dt=1e-3):
+def run_host(exe, controller, plant, folder, cosim_map, t_end, dt=1e-3, parameters=None):
     """The host over the two FMUs (a clean environment: no Python variables), its CSV and
     its loop rate."""
     import subprocess
@@ -1124,7 +1124,8 @@ def run_host(exe, controller, plant, folder, cosim_map, t_end, dt=1e-3):
 
     from toolbox.fmi.cosim import write_host_config
 
-    cfg = write_host_config(controller, plant, folder, t_end=t_end, dt=dt, cosim_map=cosim_map)
+    cfg = write_host_config(controller, plant, folder, t_end=t_end, dt=dt, cosim_map=cosim_map,
+                            controller_parameters=parameters)
     out = folder / "host.csv"
     p = subprocess.run([str(exe), str(cfg), str(out)], capture_output=True, text=True, env={},
                        timeout=120)
@@ -1176,6 +1177,21 @@ def test_c_host_flies_the_closed_loop_without_python(c_host, c_fmu, controller_f
         ldd = subprocess.run(["ldd", str(c_host)], capture_output=True, text=True).stdout
         assert "python" not in ldd.lower()
     assert rate > 0
+
+
+@pytest.mark.fmu
+def test_c_host_flies_the_semi_implicit_law(c_host, c_fmu, plant_fmu, tmp_path):
+    """The C host sets the String parameter (set controller string VR VALUE): the
+    semi-implicit law at 1 ms, Section 7's map, 5 s, the master's run with the same FMU and
+    parameters bit for bit."""
+    from toolbox.fmi.cosim import cosimulate
+
+    m = MAPS / "quadrotor.toml"
+    host, _ = run_host(c_host, c_fmu, plant_fmu, tmp_path, m, 5.0, parameters=SEMI_1MS)
+    assert "set controller string" in (tmp_path / "host.cfg").read_text()
+    same = cosimulate(str(c_fmu), plant_fmu, t_end=5.0, dt=1e-3, cosim_map=m,
+                      controller_parameters=SEMI_1MS)
+    assert_same_run(host, same, "host vs cosimulate, semi-implicit", 0.0)
 
 
 @pytest.mark.fmu

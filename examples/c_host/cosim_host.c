@@ -15,7 +15,8 @@
  * writes it from the FMUs' model descriptions and a map file):
  *   fmu controller|plant LIBRARY.so GUID RESOURCE_URI
  *   time T0 DT STEPS
- *   set controller|plant real|bool VR VALUE        (before initialisation)
+ *   set controller|plant real|bool|string VR VALUE (before initialisation; a string
+ *                                                   value is one word)
  *   read_plant VR                                  (plant outputs read each step)
  *   read_controller real|bool VR NAME              (controller outputs, recorded)
  *   to_controller VR SOURCE GAIN OFFSET NAME       (input = GAIN * plant read #SOURCE + OFFSET)
@@ -49,6 +50,7 @@ typedef struct {
     fmi2SetRealTYPE *set_real;
     fmi2GetBooleanTYPE *get_bool;
     fmi2SetBooleanTYPE *set_bool;
+    fmi2SetStringTYPE *set_string;
     fmi2DoStepTYPE *do_step;
     fmi2TerminateTYPE *terminate;
     fmi2FreeInstanceTYPE *free_instance;
@@ -93,6 +95,7 @@ static void load(Fmu *f, const char *role) {
     f->set_real = (fmi2SetRealTYPE *)symbol(f, "fmi2SetReal");
     f->get_bool = (fmi2GetBooleanTYPE *)symbol(f, "fmi2GetBoolean");
     f->set_bool = (fmi2SetBooleanTYPE *)symbol(f, "fmi2SetBoolean");
+    f->set_string = (fmi2SetStringTYPE *)symbol(f, "fmi2SetString");
     f->do_step = (fmi2DoStepTYPE *)symbol(f, "fmi2DoStep");
     f->terminate = (fmi2TerminateTYPE *)symbol(f, "fmi2Terminate");
     f->free_instance = (fmi2FreeInstanceTYPE *)symbol(f, "fmi2FreeInstance");
@@ -108,9 +111,10 @@ int main(int argc, char **argv) {
     double t0 = 0.0, dt = 0.0, t = 0.0;
     long steps = -1, k;
     /* before initialisation */
-    int n_set = 0, set_fmu[MAXV], set_bool[MAXV];
+    int n_set = 0, set_fmu[MAXV], set_kind[MAXV];      /* kind: 0 real, 1 bool, 2 string */
     fmi2ValueReference set_vr[MAXV];
     double set_value[MAXV];
+    char set_text[MAXV][64];
     /* the loop's arrays */
     fmi2ValueReference plant_out_vr[MAXV], ctrl_real_vr[MAXV], ctrl_bool_vr[MAXV];
     fmi2ValueReference to_c_vr[MAXV], to_p_vr[MAXV];
@@ -142,10 +146,12 @@ int main(int argc, char **argv) {
             if (sscanf(line, "%*s %lf %lf %ld", &t0, &dt, &steps) != 3) die("bad: %s", line);
         } else if (!strcmp(w1, "set")) {
             unsigned vr;
-            if (n_set >= MAXV || sscanf(line, "%*s %63s %63s %u %lf", w2, w3, &vr,
-                                        &set_value[n_set]) != 4) die("bad: %s", line);
+            if (n_set >= MAXV || sscanf(line, "%*s %63s %63s %u %63s", w2, w3, &vr,
+                                        set_text[n_set]) != 4) die("bad: %s", line);
             set_fmu[n_set] = !strcmp(w2, "plant");
-            set_bool[n_set] = !strcmp(w3, "bool");
+            set_kind[n_set] = !strcmp(w3, "string") ? 2 : !strcmp(w3, "bool");
+            if (set_kind[n_set] != 2 && sscanf(set_text[n_set], "%lf", &set_value[n_set]) != 1)
+                die("bad: %s", line);
             set_vr[n_set++] = vr;
         } else if (!strcmp(w1, "read_plant")) {
             unsigned vr;
@@ -180,7 +186,10 @@ int main(int argc, char **argv) {
     for (i = 0; i < 2; i++) CHECK(fmu[i].setup(fmu[i].c, fmi2False, 0.0, t0, fmi2True, t0 + steps * dt), "fmi2SetupExperiment");
     for (i = 0; i < n_set; i++) {
         Fmu *f = &fmu[set_fmu[i]];
-        if (set_bool[i]) {
+        if (set_kind[i] == 2) {
+            fmi2String v = set_text[i];
+            CHECK(f->set_string(f->c, &set_vr[i], 1, &v), "fmi2SetString");
+        } else if (set_kind[i] == 1) {
             fmi2Boolean v = set_value[i] != 0.0;
             CHECK(f->set_bool(f->c, &set_vr[i], 1, &v), "fmi2SetBoolean");
         } else {

@@ -550,12 +550,14 @@ class DescribedFMU(Component):
 
 def write_host_config(controller: str | Path, plant: str | Path, folder: str | Path, *,
                       t_end: float, dt: float, cosim_map: CosimMap | str | Path | None = None,
-                      t_start: float = 0.0) -> Path:
+                      t_start: float = 0.0,
+                      controller_parameters: Mapping[str, Any] | None = None) -> Path:
     """Extract two FMI 2.0 co-simulation FMUs into ``folder`` and write ``folder/host.cfg``
     for the C host ``examples/c_host/cosim_host.c``: the same wiring (the map, completed by
-    name, checked), start values, parameters, constant inputs, setpoint and steps as
-    :func:`cosimulate`, so the host's CSV (time, the 12 states as the controller received
-    them, the controller's outputs) is comparable with its result. Returns the path."""
+    name, checked), start values, parameters (``controller_parameters`` over the map's, as
+    :func:`cosimulate`), constant inputs, setpoint and steps as :func:`cosimulate`, so the
+    host's CSV (time, the 12 states as the controller received them, the controller's
+    outputs) is comparable with its result. Returns the path."""
     from fmpy import extract
 
     folder = Path(folder)
@@ -564,6 +566,9 @@ def write_host_config(controller: str | Path, plant: str | Path, folder: str | P
     if isinstance(cosim_map, (str, Path)):
         cosim_map = CosimMap.from_toml(cosim_map)
     m = default_map(plnt, ctrl, cosim_map)
+    if controller_parameters:
+        m = replace(m, controller_parameters={**m.controller_parameters,
+                                              **controller_parameters})
     problems = check_wiring(m, plnt, ctrl)
     if problems:
         raise CosimSetupError("the co-simulation cannot start:\n  - " + "\n  - ".join(problems))
@@ -581,9 +586,18 @@ def write_host_config(controller: str | Path, plant: str | Path, folder: str | P
                                (ctrl, "controller", {**m.controller_parameters, **m.setpoint})):
         for name, value in values.items():
             kind = comp.variables[name].type
+            if kind == "String":
+                text = str(value)
+                if not text or len(text) > 63 or any(c.isspace() for c in text):
+                    raise CosimSetupError(f"host configuration: {role} String {name!r} = "
+                                          f"{text!r}; the C host sets one word of at most 63 "
+                                          "characters")
+                lines.append(f"set {role} string {comp.vr[name]} {text}")
+                continue
             if kind not in ("Real", "Boolean"):
                 raise CosimSetupError(f"host configuration: {role} variable {name!r} is "
-                                      f"{kind}; the C host sets Real and Boolean variables")
+                                      f"{kind}; the C host sets Real, Boolean and String "
+                                      "variables")
             lines.append(f"set {role} {'bool' if kind == 'Boolean' else 'real'} "
                          f"{comp.vr[name]} {float(value)!r}")
     sources = list(dict.fromkeys(c.source for c in m.to_controller))
