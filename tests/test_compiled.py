@@ -1483,9 +1483,11 @@ def test_simulate_sampled_with_the_kernel(kernels):
 
 
 @pytest.mark.fmu
-def test_cosim_command_with_the_kernel(tmp_path, monkeypatch, plant_fmu, c_fmu, qpid):
-    """qpid cosim --kernel: the in-process design through its cached kernel, as the C FMU
-    flies it (the same generated step: bit for bit); refused for an FMU controller."""
+@pytest.mark.parametrize("law", ["explicit", "semi_implicit"])
+def test_cosim_command_with_the_kernel(tmp_path, monkeypatch, plant_fmu, c_fmu, qpid, law):
+    """qpid cosim --kernel [--discretization semi_implicit]: the in-process design through
+    its cached kernel, as the C FMU flies it (the same generated step: bit for bit);
+    refused for an FMU controller."""
     from toolbox.simulate import Result
 
     monkeypatch.setenv("QPID_CACHE_DIR", str(tmp_path / "cache"))
@@ -1494,7 +1496,8 @@ def test_cosim_command_with_the_kernel(tmp_path, monkeypatch, plant_fmu, c_fmu, 
     for name, ctrl, extra in (("kernel", "paper-sat", ["--kernel"]), ("fmu", c_fmu, [])):
         out = tmp_path / f"{name}.csv"
         code, text = qpid("cosim", "--controller", ctrl, "--plant", plant_fmu, "--map", m,
-                          "--t-end", "2", "--dt", "0.001", "--out", out, *extra)
+                          "--t-end", "2", "--dt", "0.001", "--out", out,
+                          "--discretization", law, *extra)
         assert code == 0, text
         outs[name] = Result.from_csv(out)
     for k in outs["fmu"].signals:
