@@ -4,12 +4,14 @@ reference. Prints a markdown table for BENCHMARKS.md.
     python benchmarks/bench_compiled.py [--part step|python|cosim|host|all] [--repeat N]
 
 - ``step``: one controller step in C (the generated kernel, V solved cold) in a C
-  loop over a recorded 2 s closed loop of paper-sat, against a 4 x 12 mat-vec
-  (an LQR-style step) over the same measurements (``bench_kernel.c``);
+  loop over a recorded 2 s closed loop of paper-sat, with the explicit law and
+  with the semi-implicit law (h = 1 ms), against a 4 x 12 mat-vec (an LQR-style
+  step) over the same measurements (``bench_kernel.c``, the three interleaved);
 - ``python``: ImplicitPID.step through the kernel (ctypes) against the numpy
-  step, both along the same trajectory;
+  step, both along the same trajectory, for each law;
 - ``cosim``: qpid cosim's master with the C controller FMU and the plant FMU
-  against the Python FMU and the same plant (Section 7's map, 5 s at 1 ms);
+  against the Python FMU and the same plant (Section 7's map, 5 s at 1 ms), with
+  each law;
 - ``host``: the C host (examples/c_host/cosim_host.c) over the C FMU and the
   plant FMU against the master over the same two FMUs.
 
@@ -38,12 +40,13 @@ ROOT = Path(__file__).resolve().parents[1]
 MAP = ROOT / "examples" / "maps" / "quadrotor.toml"
 HOST = ROOT / "examples" / "c_host" / "cosim_host.c"
 DESIGN = "paper-sat"
+DT = 1e-3           # the samples of the recorded trajectory, and the semi-implicit law's h
 rows: list[tuple[str, str, str]] = []
 
 
 def trajectory():
     from toolbox.simulate import simulate_sampled
-    res = simulate_sampled(ImplicitPID(DESIGN), SECTION7_SIGMA0, 2.0, 1e-3, d=SECTION7_DISTURBANCE)
+    res = simulate_sampled(ImplicitPID(DESIGN), SECTION7_SIGMA0, 2.0, DT, d=SECTION7_DISTURBANCE)
     return res.t, np.ascontiguousarray(res.states())
 
 
@@ -58,22 +61,28 @@ def part_step(tmp: Path, repeat: int) -> None:
     src.mkdir()
     names = write_kernel_sources(d, src)
     par = parameter_vector(d.integral, d.saturation, None)
+    semi = parameter_vector(d.integral, d.saturation, None, "semi_implicit", DT)
     (src / "bench_data.h").write_text(
         "static const double BENCH_K[4][12] = {"
         + ",".join("{" + ",".join(c_double(v) for v in row) + "}" for row in d.K) + "};\n"
-        + "static const double BENCH_PARAMETERS[] = {" + ",".join(map(c_double, par)) + "};\n")
+        + "static const double BENCH_PARAMETERS[] = {" + ",".join(map(c_double, par)) + "};\n"
+        + "static const double BENCH_PARAMETERS_SEMI[] = {" + ",".join(map(c_double, semi))
+        + "};\n")
     exe = tmp / "bench_kernel"
     cmd = [find_compiler("gcc", "the benchmark"), "-O2", "-std=c99", f"-I{src}",
            str(ROOT / "benchmarks" / "bench_kernel.c"),
            *[str(src / n) for n in names if n.endswith(".c")], "-o", str(exe), "-lm"]
     subprocess.run(cmd, check=True)
     S.tofile(tmp / "states.bin")
-    out = subprocess.run([str(exe), str(tmp / "states.bin"), str(len(S)), str(20 * repeat)],
-                         check=True, capture_output=True, text=True).stdout.split()
-    kernel_ns, lqr_ns = float(out[1]), float(out[3])
+    out = subprocess.run([str(exe), str(tmp / "states.bin"), str(len(S)), str(20 * repeat),
+                          repr(DT)], check=True, capture_output=True, text=True).stdout.split()
+    kernel_ns, semi_ns, lqr_ns = float(out[1]), float(out[3]), float(out[5])
     rows.append(("one controller step in C (generated kernel, V cold: 3 + 4 Newton steps), "
                  f"along a 2 s closed loop of {DESIGN} ({len(S)} samples)",
                  f"{kernel_ns / 1e3:.3f} µs", "≤ 0.5 µs"))
+    rows.append(("the same with the semi-implicit law (h = 1 ms), same states, same run",
+                 f"{semi_ns / 1e3:.3f} µs", ""))
+    rows.append(("ratio semi-implicit / explicit step, C", f"{semi_ns / kernel_ns:.2f}", ""))
     rows.append(("4×12 mat-vec in C over the same samples (an LQR-style step)",
                  f"{lqr_ns / 1e3:.3f} µs", ""))
     rows.append(("ratio generated step / mat-vec, C", f"{kernel_ns / lqr_ns:.1f}", ""))
@@ -84,7 +93,9 @@ def part_python(tmp: Path, repeat: int) -> None:
 
     T, S = trajectory()
     lib = build_kernel(DESIGN, tmp / "kernel.so")
-    ctrls = {"numpy": ImplicitPID(DESIGN), "kernel": ImplicitPID(DESIGN, kernel=lib)}
+    si = {"discretization": "semi_implicit", "sample_time": DT}
+    ctrls = {"numpy": ImplicitPID(DESIGN), "kernel": ImplicitPID(DESIGN, kernel=lib),
+             "numpy_si": ImplicitPID(DESIGN, **si), "kernel_si": ImplicitPID(DESIGN, kernel=lib, **si)}
     best = {k: np.inf for k in ctrls}
     Tl = T.tolist()
     for _ in range(repeat):
@@ -100,6 +111,12 @@ def part_python(tmp: Path, repeat: int) -> None:
     rows.append(("ImplicitPID.step in numpy (the reference), same trajectory",
                  f"{best['numpy'] * 1e6:.2f} µs", ""))
     rows.append(("ratio numpy / kernel step", f"{best['numpy'] / best['kernel']:.1f}", ""))
+    rows.append(("ImplicitPID.step through the kernel, semi-implicit law (h = 1 ms), same "
+                 "trajectory", f"{best['kernel_si'] * 1e6:.2f} µs", ""))
+    rows.append(("ImplicitPID.step in numpy, semi-implicit law, same trajectory",
+                 f"{best['numpy_si'] * 1e6:.2f} µs", ""))
+    rows.append(("ratio numpy / kernel step, semi-implicit",
+                 f"{best['numpy_si'] / best['kernel_si']:.1f}", ""))
 
 
 def _fmus(tmp: Path):
@@ -124,10 +141,13 @@ def part_cosim(tmp: Path, repeat: int, fmus=None) -> None:
     c, py, plant = fmus or _fmus(tmp)
     m = CosimMap.from_toml(MAP)
     os.environ["QPID_CACHE_DIR"] = str(tmp / "cache")    # (the kernel, built once here)
-    best = {"c": 0.0, "py": 0.0, "numpy": 0.0, "kernel": 0.0}
+    si = {"discretization": "semi_implicit", "sample_time": DT}
+    best = {"c": 0.0, "py": 0.0, "numpy": 0.0, "kernel": 0.0, "c_si": 0.0, "py_si": 0.0}
     for _ in range(repeat):
         best["c"] = max(best["c"], _master_rate(c, plant, m))
         best["py"] = max(best["py"], _master_rate(py, plant, m))
+        best["c_si"] = max(best["c_si"], _master_rate(c, plant, m, controller_parameters=si))
+        best["py_si"] = max(best["py_si"], _master_rate(py, plant, m, controller_parameters=si))
         best["numpy"] = max(best["numpy"], _master_rate(DESIGN, plant, m))
         best["kernel"] = max(best["kernel"], _master_rate(DESIGN, plant, m, kernel=True))
     rows.append(("qpid cosim master: C controller FMU + plant FMU (paper-sat, 1 ms, 5 s, "
@@ -135,6 +155,13 @@ def part_cosim(tmp: Path, repeat: int, fmus=None) -> None:
     rows.append(("qpid cosim master: Python controller FMU + plant FMU, same run",
                  f"{best['py']:,.0f} steps/s", ""))
     rows.append(("ratio C FMU / Python FMU", f"{best['c'] / best['py']:.1f}", ""))
+    rows.append(("qpid cosim master: C controller FMU, semi-implicit law (parameters "
+                 "discretization, sample_time = 1 ms) + plant FMU, same run",
+                 f"{best['c_si']:,.0f} steps/s", ""))
+    rows.append(("qpid cosim master: Python controller FMU, semi-implicit law + plant FMU, "
+                 "same run", f"{best['py_si']:,.0f} steps/s", ""))
+    rows.append(("ratio C FMU / Python FMU, semi-implicit", f"{best['c_si'] / best['py_si']:.1f}",
+                 ""))
     rows.append(("qpid cosim master, in-process controller (numpy) + plant FMU",
                  f"{best['numpy']:,.0f} steps/s", ""))
     rows.append(("qpid cosim master, in-process controller through the kernel "
