@@ -118,23 +118,15 @@ def test_design_without_spec_finds_gamma_max(qpid):
     assert "no --spec: synthesising for Section 7's setting" in out
 
 
-# -- design JSON: tampered files are refused by whatever flies them --------------------
-def tampered(tmp_path, name="paper-pid", **change):
-    d = json.loads((ROOT / "fmu_qpid" / "designs" / f"{name}.json").read_text())
-    for key, fn in change.items():
-        d[key] = fn(d[key])
-    p = tmp_path / f"{name}-tampered.json"
-    p.write_text(json.dumps(d))
-    return p
-
+# -- design JSON: tampered files (conftest's tamper) are refused by whatever flies them --
 
 @pytest.mark.parametrize("change, block", [
     (lambda K: (1.5 * np.array(K)).tolist(), "e:thrust"),
     (lambda K: np.zeros((4, 12)).tolist(), "a1"),
     (lambda K: (-np.array(K)).tolist(), "a1"),
 ])
-def test_a_changed_gain_with_the_old_certificate_is_refused(tmp_path, change, block):
-    p = tampered(tmp_path, K=change)
+def test_a_changed_gain_with_the_old_certificate_is_refused(change, block, tamper):
+    p = tamper(K=change)
     with pytest.raises(CertificateError) as exc:
         ImplicitPID(str(p))
     assert block in str(exc.value) and "--allow-uncertified" in str(exc.value)
@@ -157,52 +149,52 @@ def test_a_changed_gain_with_the_old_certificate_is_refused(tmp_path, change, bl
     (dict(weights=lambda w: [2.0 * v for v in w]), "are not the quadrotor's"),
     (dict(input_scaling=lambda b: [2.0 * v for v in b]), "is not its spec's airframe"),
 ])
-def test_a_certificate_cannot_be_weakened_by_editing_it(tmp_path, change, message):
+def test_a_certificate_cannot_be_weakened_by_editing_it(change, message, tamper):
     """The blocks checked are the spec's, not the certificate's list; kappa, the weights
     and the airframe must be those the LMIs were written for."""
     with pytest.raises(CertificateError, match=message):
-        ImplicitPID(str(tampered(tmp_path, **change)))
+        ImplicitPID(str(tamper(**change)))
 
 
-def test_refusals_name_the_design_file_not_only_its_json_name(tmp_path):
+def test_refusals_name_the_design_file_not_only_its_json_name(tamper):
     """A file copied from a built-in keeps its JSON name; the message names the file."""
-    p = tampered(tmp_path, K=lambda K: (1.5 * np.array(K)).tolist())
+    p = tamper(K=lambda K: (1.5 * np.array(K)).tolist())
     with pytest.raises(CertificateError, match=rf"design 'paper-pid' \(file '{re.escape(str(p))}'\)"):
         ImplicitPID(str(p))
     assert load_design("paper-pid").label == "design 'paper-pid'"     # a built-in is its name
 
 
-def test_verify_refuses_a_listed_block_the_spec_cannot_form(tmp_path, qpid):
+def test_verify_refuses_a_listed_block_the_spec_cannot_form(qpid, tamper):
     """f:initial without sigma0 in the spec is bad input, not a silently dropped claim."""
     def drop_sigma0(spec):
         spec["design"].pop("sigma0")
         return spec
-    p = tampered(tmp_path, name="paper-sat", spec=drop_sigma0)
+    p = tamper("paper-sat", spec=drop_sigma0)
     code, out = qpid("verify", "--design", p)
     assert code == 2 and "'f:initial' but the spec has no sigma0" in out.replace("\n", " ")
     assert p.name in out.replace("\n", "")
 
 
-def test_tampered_designs_are_refused_by_build_fmu_and_cosim(tmp_path, qpid):
-    p = tampered(tmp_path, K=lambda K: (1.5 * np.array(K)).tolist())
+def test_tampered_designs_are_refused_by_build_fmu_and_cosim(tmp_path, qpid, tamper):
+    p = tamper(K=lambda K: (1.5 * np.array(K)).tolist())
     code, out = qpid("build-fmu", "--design", p, "--out", tmp_path / "Q.fmu")
     assert code == 2 and "e:thrust" in out and not (tmp_path / "Q.fmu").exists()
     code, out = qpid("cosim", "--controller", p, "--plant", tmp_path / "none.fmu",
                      "--t-end", "0.01", "--dt", "1e-5", "--out", tmp_path / "r.csv")
     assert code == 2 and "e:thrust" in out
-    gamma = tampered(tmp_path, gamma=lambda g: 2 * g)
+    gamma = tamper(gamma=lambda g: 2 * g)
     with pytest.raises(CertificateError, match="block a1: K and P certify gamma up to"):
         ImplicitPID(str(gamma))
-    uncert = tampered(tmp_path, certificate=lambda c: {**c, "certified": False})
+    uncert = tamper(certificate=lambda c: {**c, "certified": False})
     with pytest.raises(CertificateError, match="does not claim a certificate"):
         ImplicitPID(str(uncert))
 
 
-def test_an_edited_or_removed_safe_sample_time_is_refused(tmp_path):
-    edited = tampered(tmp_path, sample_time=lambda st: {**st, "safe_dt": 0.1})
+def test_an_edited_or_removed_safe_sample_time_is_refused(tamper):
+    edited = tamper(sample_time=lambda st: {**st, "safe_dt": 0.1})
     with pytest.raises(InputError, match="safe_dt = 0.1 does not match its table"):
         load_design(str(edited))
-    removed = tampered(tmp_path, sample_time=lambda st: {})
+    removed = tamper(sample_time=lambda st: {})
     ctrl = ImplicitPID(str(removed))
     with pytest.raises(SampleTimeError, match="no sample-time table"):
         from toolbox.simulate import simulate_sampled
@@ -211,7 +203,7 @@ def test_an_edited_or_removed_safe_sample_time_is_refused(tmp_path):
     a.exit_initialization()
     assert not a.do_step(0.0, 1e-6)
     assert "no sample-time table" in a.drain_messages()[-1][1]
-    table = tampered(tmp_path, sample_time=lambda st: {
+    table = tamper(sample_time=lambda st: {
         **st, "table": [[V, 10 * h] for V, h in st["table"]],
         "safe_dt": 10 * st["safe_dt"]})
     from toolbox.sampling import verify_sample_time
@@ -521,8 +513,8 @@ def test_no_fmi_call_sequence_crashes_the_host(controller_fmu, tmp_path):
 
 
 @pytest.mark.fmu
-def test_an_uncertified_design_fmu(tmp_path, qpid):
-    p = tampered(tmp_path, K=lambda K: (1.5 * np.array(K)).tolist())
+def test_an_uncertified_design_fmu(tmp_path, qpid, tamper):
+    p = tamper(K=lambda K: (1.5 * np.array(K)).tolist())
     code, out = qpid("build-fmu", "--design", p, "--allow-uncertified", "--out",
                      tmp_path / "U.fmu")
     assert code == 0 and "UNCERTIFIED" in out

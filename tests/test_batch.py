@@ -73,26 +73,11 @@ def test_agrees_with_simulate_sampled_paper_sat(integrator):
         assert (not math.isnan(st["t_left"])) == bool(r["V"].max() > 1)
 
 
-@pytest.fixture(scope="module")
-def paper_toml_design(tmp_path_factory):
-    """The design `qpid design --spec examples/specs/paper.toml` makes (unsaturated law)."""
-    from pathlib import Path
-
-    from click.testing import CliRunner
-
-    from toolbox.cli import main
-
-    out = tmp_path_factory.mktemp("design") / "d.json"
-    spec = Path(__file__).resolve().parents[1] / "examples" / "specs" / "paper.toml"
-    res = CliRunner().invoke(main, ["design", "--spec", str(spec), "--out", str(out), "--json"])
-    assert res.exit_code == 0, res.output
-    return str(out)
-
-
 @pytest.mark.slow
 def test_agrees_with_simulate_sampled_unsaturated_law(paper_toml_design):
-    """The unsaturated law with its V floor, below the design's safe sample time."""
-    c = ImplicitPID(paper_toml_design, V_floor=0.05)
+    """The unsaturated law with its V floor, below the design's safe sample time (the
+    design of examples/specs/paper.toml, conftest)."""
+    c = ImplicitPID(str(paper_toml_design[0]), V_floor=0.05)
     dt = 4e-4
     assert dt <= c.design.safe_dt
     S0 = np.vstack([SIGMA0, 0.5 * SIGMA0, 2.0 * SIGMA0])

@@ -11,12 +11,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
 
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.design import load_design
 from toolbox import campaign as camp
-from toolbox.cli import main
 from toolbox.sampling_sets import sample_initial_set
 
 ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
@@ -97,11 +95,11 @@ def test_chunk_rule_and_campaign_identity(tmp_path):
     assert not list((tmp_path / "c" / "chunks").glob("*.tmp"))
 
 
-def test_cli_bad_input_exits_2(tmp_path):
-    r = CliRunner().invoke(main, ["campaign", "--design", "nope", "--n", "3", "--out", str(tmp_path)])
-    assert r.exit_code == 2 and "nope" in r.output
-    r = CliRunner().invoke(main, ["campaign", "--replay", str(tmp_path), "--run", "0"])
-    assert r.exit_code == 2 and "campaign.json" in r.output
+def test_cli_bad_input_exits_2(tmp_path, qpid):
+    code, out = qpid("campaign", "--design", "nope", "--n", "3", "--out", tmp_path)
+    assert code == 2 and "nope" in out
+    code, out = qpid("campaign", "--replay", tmp_path, "--run", "0")
+    assert code == 2 and "campaign.json" in out
 
 
 # -- running on dask -------------------------------------------------------------
@@ -130,7 +128,7 @@ def local_run(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_local_campaign_report_and_replay(local_run):
+def test_local_campaign_report_and_replay(local_run, qpid):
     rep = json.loads((local_run / "report.json").read_text())
     assert rep["n"] == 36 and rep["n_chunks"] == 9 and not rep["covered"]
     assert "saturated law" in " ".join(rep["why_not_covered"])
@@ -145,8 +143,8 @@ def test_local_campaign_report_and_replay(local_run):
     assert st["violations_uncovered"] == 0 and st["max_margin"] < 1e-12
     # a worst case replays alone with the same numbers
     run = rep["claims"]["initial_set"]["worst"][0]["run"]
-    r = CliRunner().invoke(main, ["campaign", "--replay", str(local_run), "--run", str(run)])
-    assert r.exit_code == 0, r.output
+    code, text = qpid("campaign", "--replay", local_run, "--run", run)
+    assert code == 0, text
     assert (local_run / "replay" / f"run-{run}.csv").is_file()
     assert (local_run / "replay" / f"run-{run}-V.png").is_file()
     out = camp.replay(local_run, run)
@@ -238,14 +236,11 @@ def test_real_scheduler_two_workers_one_killed(local_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_covered_campaign_on_the_paper_toml_design(tmp_path):
-    """A few covered runs of the design paper.toml makes, sampled within its safe
-    sample time over the whole horizon: no claim is violated, every run settles
+def test_covered_campaign_on_the_paper_toml_design(paper_toml_design):
+    """A few covered runs of the design paper.toml makes (conftest), sampled within its
+    safe sample time over the whole horizon: no claim is violated, every run settles
     before its Vbar(0)/gamma."""
-    spec = Path(__file__).resolve().parents[1] / "examples" / "specs" / "paper.toml"
-    dj = tmp_path / "d.json"
-    r = CliRunner().invoke(main, ["design", "--spec", str(spec), "--out", str(dj), "--json"])
-    assert r.exit_code == 0, r.output
+    dj = paper_toml_design[0]
     cfg = camp.CampaignConfig.make(str(dj), 12, seed=4, chunk=12)
     assert cfg.covered() and cfg.dt <= cfg.design_obj().safe_dt and cfg.t_end * cfg.design["gamma"] > 1
     R = camp.run_chunk(cfg.to_dict(), 0)

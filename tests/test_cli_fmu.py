@@ -3,25 +3,22 @@
 from pathlib import Path
 
 import pytest
-from click.testing import CliRunner
 
 pytest.importorskip("fmpy")
 pytest.importorskip("pymoca")
 
-from fmpy.validation import validate_fmu  # noqa: E402
+from fmpy.validation import validate_fmu
 
-from toolbox.cli import main  # noqa: E402
-from toolbox.simulate import Result  # noqa: E402
+from toolbox.simulate import Result
 
 pytestmark = pytest.mark.fmu
 MAPS = Path(__file__).resolve().parents[1] / "examples" / "maps"
 
 
-def run(*args):
-    return CliRunner().invoke(main, [str(a) for a in args])
-
-
-def test_build_and_cosim_commands(tmp_path):
+@pytest.mark.gcc
+def test_build_and_cosim_commands(tmp_path, qpid):
+    """The commands build their own FMUs: building them is what is tested."""
+    run = qpid.invoke
     c, p = tmp_path / "QPID.fmu", tmp_path / "Quadrotor.fmu"
     r = run("build-fmu", "--design", "paper-sat", "--out", c)
     assert r.exit_code == 0, r.output
@@ -51,13 +48,15 @@ def test_build_and_cosim_commands(tmp_path):
     assert r.exit_code == 2 and "'roll' does not exist" in r.output and "theta_dot" in r.output
 
 
-def test_build_fmu_rejects_bad_input(tmp_path):
+def test_build_fmu_rejects_bad_input(tmp_path, qpid):
+    run = qpid.invoke
     r = run("build-fmu", "--design", "no-such-design", "--out", tmp_path / "x.fmu")
     assert r.exit_code != 0 and "no-such-design" in r.output
     r = run("build-fmu", "--design", "paper-sat", "--out", tmp_path / "x.zip")
     assert r.exit_code != 0 and ".fmu" in r.output
 
 
+@pytest.mark.gcc
 def test_demo_cosimulation_step(tmp_path, capsys):
     """The co-simulation part of `qpid demo` agrees with the in-process loop."""
     import re

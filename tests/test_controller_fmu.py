@@ -16,16 +16,16 @@ from fmpy.fmi2 import FMU2Slave  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 
 from fmu_qpid.slave import STATE_INPUTS, ControllerAdapter  # noqa: E402
-from toolbox.fmi.controller_fmu import build_controller_fmu  # noqa: E402
 
 from test_slave import DT, OUTPUTS, STATES, drive, trajectory  # noqa: E402
 
 pytestmark = pytest.mark.fmu
 
 
-@pytest.fixture(scope="session")
-def qpid_fmu(tmp_path_factory):
-    return build_controller_fmu("paper-sat", tmp_path_factory.mktemp("fmu") / "QPID.fmu")
+@pytest.fixture
+def qpid_fmu(controller_fmu):
+    """paper-sat's QPID.fmu (conftest: built once for the run)."""
+    return controller_fmu
 
 
 class Instance:
@@ -173,9 +173,8 @@ def test_step_longer_than_safe_sample_time_is_refused(qpid_fmu):
         a.close()
 
 
-def test_paper_pid_fmu_refuses_1ms(tmp_path):
-    path = build_controller_fmu("paper-pid", tmp_path / "QPID.fmu")
-    a = Instance(path, "pid")
+def test_paper_pid_fmu_refuses_1ms(pid_fmu):
+    a = Instance(pid_fmu, "pid")
     try:
         assert a.get("safe_dt") == pytest.approx(3.587e-5, rel=1e-3)
         with pytest.raises(FMICallException):

@@ -19,7 +19,6 @@ pytest.importorskip("pymoca")
 from fmu_qpid.controller import ImplicitPID  # noqa: E402
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0  # noqa: E402
 from fmu_qpid.slave import STATE_INPUTS  # noqa: E402
-from toolbox.fmi.controller_fmu import build_controller_fmu  # noqa: E402
 from toolbox.fmi.cosim import CosimError, CosimMap, cosimulate  # noqa: E402
 from toolbox.fmi.plant_fmu import build_plant_fmu  # noqa: E402
 from toolbox.simulate import Result, simulate_sampled  # noqa: E402
@@ -32,12 +31,10 @@ DT = 1e-3
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
-    d = tmp_path_factory.mktemp("cosim")
-    return {"controller": build_controller_fmu("paper-sat", d / "QPID.fmu"),
-            "plant": build_plant_fmu(d / "Quadrotor.fmu", model="paper"),
-            "foreign": build_plant_fmu(d / "RotorInputPlant.fmu", model="rotor_input"),
-            "rigid_body": build_plant_fmu(d / "RigidBody.fmu", model="rigid_body")}
+def fmus(controller_fmu, plant_fmus):
+    """paper-sat's QPID.fmu and the plant FMUs (conftest: each built once for the run)."""
+    return {"controller": controller_fmu, "plant": plant_fmus("paper"),
+            "foreign": plant_fmus("rotor_input"), "rigid_body": plant_fmus("rigid_body")}
 
 
 def section7_map(**extra):
@@ -65,8 +62,7 @@ def test_cosim_reproduces_the_in_process_sampled_loop(fmus, controller, model):
     assert res.meta["unconnected_plant_inputs"] == []
 
 
-def test_paper_pid_is_refused_at_1ms_before_the_first_step(fmus, tmp_path):
-    pid_fmu = build_controller_fmu("paper-pid", tmp_path / "PID.fmu")
+def test_paper_pid_is_refused_at_1ms_before_the_first_step(fmus, pid_fmu):
     for ctrl in (pid_fmu, "paper-pid"):
         with pytest.raises(CosimError, match=r"exceeds the controller's safe sample time 3\.58"):
             cosimulate(ctrl, fmus["plant"], t_end=0.01, dt=DT, cosim_map=section7_map())
@@ -286,6 +282,7 @@ rk4_max_step = 0.00025
 '''
 
 
+@pytest.mark.gcc
 def test_ned_plant_follows_the_readme_sign_rules(fmus, tmp_path):
     """A plant in NED axes with other names, coupled by the README's rules (signs
     only): it flies exactly our plant's trajectory, within the constraints."""

@@ -35,6 +35,7 @@ def test_design_section7_flies_within_the_constraints(capsys):
 
 
 @pytest.mark.fmu
+@pytest.mark.gcc
 @pytest.mark.slow
 def test_cosim_external_plant(tmp_path, capsys):
     """Issue 4: the controller FMU stabilises a plant FMU of other names and units

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import platform
-import shutil
 
 import numpy as np
 import pytest
@@ -31,7 +30,7 @@ from toolbox.fmi.plant_fmu import build_plant_fmu, pymoca_division_shim, transla
 
 pytestmark = [
     pytest.mark.fmu,
-    pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc"),
+    pytest.mark.gcc,
     pytest.mark.skipif(not (platform.system() == "Linux" and platform.machine() == "x86_64"),
                        reason="builds linux64 binaries only"),
 ]
@@ -137,15 +136,14 @@ class Slave:
         self.fmu.freeInstance()
 
 
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    """{model: (fmu path, unzip dir)} for paper, rigid_body and rotor_input, built once."""
-    out = {}
+@pytest.fixture(scope="module")
+def fmus(plant_fmus, tmp_path_factory):
+    """{model: (fmu path, unzip dir)} for paper, rigid_body and rotor_input (conftest: each
+    built once for the run), extracted once for this module."""
     d = tmp_path_factory.mktemp("plant_fmus")
-    for model in ("paper", "rigid_body", "rotor_input"):
-        path = build_plant_fmu(d / f"{model}.fmu", model)
-        out[model] = (path, extract(str(path), unzipdir=str(d / f"{model}_unzipped")))
-    return out
+    return {model: (plant_fmus(model), extract(str(plant_fmus(model)),
+                                               unzipdir=str(d / f"{model}_unzipped")))
+            for model in ("paper", "rigid_body", "rotor_input")}
 
 
 def sigma_starts(sigma0) -> dict:

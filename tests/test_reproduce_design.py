@@ -5,30 +5,16 @@ One scenario only (``--scenario pid_d``: Section 7's first simulation, Figs.
 """
 
 import json
-from pathlib import Path
 
 import pytest
-from click.testing import CliRunner
-
-from toolbox.cli import main
-
-ROOT = Path(__file__).resolve().parents[1]
-SPEC = ROOT / "examples" / "specs" / "paper.toml"
 
 
-@pytest.fixture(scope="module")
-def synthesised(tmp_path_factory):
-    out = tmp_path_factory.mktemp("synth") / "synth.json"
-    res = CliRunner().invoke(main, ["design", "--spec", str(SPEC), "--json", "--out", str(out)])
-    assert res.exit_code == 0, res.output
-    return out, json.loads(res.stdout)
-
-
-def test_reproduce_runs_a_synthesised_design(synthesised, tmp_path):
-    design_path, summary = synthesised
+def test_reproduce_runs_a_synthesised_design(paper_toml_design, tmp_path, qpid):
+    """The design `qpid design --spec examples/specs/paper.toml` writes (conftest)."""
+    design_path, summary = paper_toml_design
     out = tmp_path / "repro"
-    res = CliRunner().invoke(main, ["reproduce", "--design", str(design_path), "--scenario",
-                                    "pid_d", "--no-q-sweep", "--jobs", "1", "--out", str(out)])
+    res = qpid.invoke("reproduce", "--design", design_path, "--scenario", "pid_d",
+                      "--no-q-sweep", "--jobs", "1", "--out", out)
     assert res.exit_code == 0, res.output
     doc = json.loads((out / "metrics.json").read_text())
     assert set(doc["scenarios"]) == {"pid_d"}
@@ -44,9 +30,9 @@ def test_reproduce_runs_a_synthesised_design(synthesised, tmp_path):
     assert c["pid_d_constraints"]["holds"], c["pid_d_constraints"]
 
 
-def test_reproduce_rejects_an_unknown_scenario(tmp_path):
-    res = CliRunner().invoke(main, ["reproduce", "--scenario", "nope", "--no-q-sweep",
-                                    "--out", str(tmp_path / "never")])
+def test_reproduce_rejects_an_unknown_scenario(tmp_path, qpid):
+    res = qpid.invoke("reproduce", "--scenario", "nope", "--no-q-sweep",
+                      "--out", tmp_path / "never")
     assert res.exit_code != 0
     assert "nope" in res.output and "pid_d" in res.output
     assert not (tmp_path / "never" / "metrics.json").exists()

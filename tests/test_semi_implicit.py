@@ -154,16 +154,15 @@ def test_a_design_without_the_analysis_is_refused():
 
 
 @pytest.mark.fmu
-def test_the_fmu_and_the_master_fly_the_semi_implicit_law(tmp_path, plant_fmu, qpid):
+def test_the_fmu_and_the_master_fly_the_semi_implicit_law(tmp_path, plant_fmu, pid_fmu, qpid):
     """qpid cosim --discretization semi_implicit flies paper-pid at 1 ms, in-process and as
     an FMU (the parameters discretization and sample_time), like simulate_sampled; the
     explicit law is refused at the same step with a message naming the option."""
     from pathlib import Path
 
-    from toolbox.fmi.controller_fmu import build_controller_fmu
     from toolbox.simulate import Result
     maps = Path(__file__).resolve().parents[1] / "examples" / "maps" / "quadrotor.toml"
-    fmu = build_controller_fmu("paper-pid", tmp_path / "PID.fmu")
+    fmu = pid_fmu
     ref = simulate_sampled(ImplicitPID("paper-pid", discretization="semi_implicit",
                                        sample_time=1e-3), SIGMA0, 1.0, 1e-3,
                            d=SECTION7_DISTURBANCE)

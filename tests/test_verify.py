@@ -24,8 +24,6 @@ import pytest
 
 ca = pytest.importorskip("casadi")
 
-from click.testing import CliRunner  # noqa: E402
-
 from fmu_qpid.controller import ImplicitPID  # noqa: E402
 from fmu_qpid.coordinates import WEIGHTS, sigma_to_zeta  # noqa: E402
 from fmu_qpid.design import Design, load_design  # noqa: E402
@@ -34,7 +32,6 @@ from fmu_qpid.homogeneous import solve_V  # noqa: E402
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0, STATE_NAMES  # noqa: E402
 from toolbox import symbolic as sym  # noqa: E402
 from toolbox.claims import KINDS, design_claims  # noqa: E402
-from toolbox.cli import main  # noqa: E402
 from fmu_qpid.embedding import S, vertices  # noqa: E402
 from toolbox.lmi import default_groups, gamma_of_point, quadrotor_data  # noqa: E402
 
@@ -79,14 +76,9 @@ def wide_states(rng, n):
 
 
 @pytest.fixture(scope="module")
-def synth():
-    """The design `qpid design --spec examples/specs/paper.toml` writes (~1 s)."""
-    from toolbox.cli import _synthesised_design
-    from toolbox.spec import load_spec
-    from toolbox.synthesis import synthesize
-
-    spec = load_spec(SPEC)
-    return _synthesised_design(spec, synthesize(spec), "paper-toml")
+def synth(paper_toml_design):
+    """The design `qpid design --spec examples/specs/paper.toml` writes (conftest)."""
+    return load_design(paper_toml_design[0])
 
 
 @pytest.fixture(scope="module")
@@ -335,7 +327,7 @@ def test_step_graph_at_the_origin_and_rotor_clipping():
     assert float(big[9]) == 1.0 and np.array(big[3]).max() == pytest.approx(p.rpm_max)
 
 
-@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+@pytest.mark.gcc
 def test_step_graph_generates_c_that_compiles(tmp_path):
     """The step is plain SX: casadi generates C from it and gcc compiles it (the compiled
     controller builds on this)."""
@@ -534,12 +526,8 @@ def test_initial_set(pid_report):
 
 
 # -- the CLI -------------------------------------------------------------------------------
-def run(*args):
-    """The CLI in-process; ``.stdout`` is the JSON, ``.output`` adds stderr."""
-    return CliRunner().invoke(main, [str(a) for a in args])
-
-
-def test_cli_rejects_bad_input(tmp_path):
+def test_cli_rejects_bad_input(tmp_path, qpid):
+    run = qpid.invoke
     assert run("verify", "--design", tmp_path / "missing.json").exit_code == 2
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
@@ -574,13 +562,13 @@ def test_trajectory_falls_back_to_states_of_the_set(monkeypatch):
 
 
 @pytest.mark.slow
-def test_broken_paper_pid_fails_naming_the_thrust_block(tmp_path):
+def test_broken_paper_pid_fails_naming_the_thrust_block(tmp_path, qpid):
     """K scaled by 1.5 with the old P: the vertex decrease survives (paper-pid's margin), the
     thrust block does not: |K_3 y + (zeta_I + d)_3| reaches 1.33 > tau = 1.225."""
     d = load_design("paper-pid")
     path = tmp_path / "broken.json"
     replace(d, K=1.5 * d.K, name="broken").to_json(path)
-    res = run("verify", "--design", path, "--json")
+    res = qpid.invoke("verify", "--design", path, "--json")
     assert res.exit_code == 1
     doc = json.loads(res.stdout)
     assert {f["block"] for f in doc["failed"]} == {"e:thrust"}
@@ -589,7 +577,7 @@ def test_broken_paper_pid_fails_naming_the_thrust_block(tmp_path):
 
 
 @pytest.mark.slow
-def test_synthesised_design_verifies_and_its_broken_twin_fails(synth, tmp_path):
+def test_synthesised_design_verifies_and_its_broken_twin_fails(synth, tmp_path, qpid):
     """The design of examples/specs/paper.toml: every claim holds, the vertex searches meet
     their exact values, Vbar(0) <= 1 (Theorem 2); with K x 1.5 and the old P the decrease
     blocks a1..a8 and the thrust block fail, by name, exit 1."""
@@ -605,7 +593,7 @@ def test_synthesised_design_verifies_and_its_broken_twin_fails(synth, tmp_path):
             solve_V(np.array(f["zeta"]), synth.P)
     path = tmp_path / "broken.json"
     replace(synth, K=1.5 * synth.K, name="broken").to_json(path)
-    res = run("verify", "--design", path, "--json")
+    res = qpid.invoke("verify", "--design", path, "--json")
     assert res.exit_code == 1
     blocks = {f["block"] for f in json.loads(res.stdout)["failed"]}
     assert blocks == {f"a{i}" for i in range(1, 9)} | {"e:thrust"}
