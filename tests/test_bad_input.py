@@ -132,7 +132,7 @@ def test_a_changed_gain_with_the_old_certificate_is_refused(change, block, tampe
     assert block in str(exc.value) and "--allow-uncertified" in str(exc.value)
     c = ImplicitPID(str(p), allow_uncertified=True)           # on purpose: it flies, labelled
     assert c.certified is False
-    with pytest.raises(CertificateError):
+    with pytest.raises(CertificateError, match=block):
         ControllerAdapter(str(p))
     a = ControllerAdapter(str(p), allow_uncertified=True)
     assert a.get("certified") is False

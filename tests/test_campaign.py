@@ -137,8 +137,9 @@ def test_local_campaign_report_and_replay(local_run, qpid):
         assert (local_run / f).stat().st_size > 1000
     # the report's numbers from the chunks, recomputed
     R = camp.load_results(local_run)
+    assert {"decrease", "initial_set"} <= set(rep["claims"])
     for name, c in rep["claims"].items():
-        assert c["violations_covered"] == 0
+        assert c["violations_covered"] == 0, name
     st = rep["claims"]["initial_set"]
     assert st["violations_uncovered"] == 0 and st["max_margin"] < 1e-12
     # a worst case replays alone with the same numbers

@@ -214,9 +214,15 @@ def test_cascade_structure_limits_and_scaling():
     far = list(SECTION7_SIGMA0)
     far[0] = 50.0                      # a huge position error: the tilt limit must hold
     out = c.continuous(0.0, far, np.zeros(12))
-    # the commanded thrust direction's tilt is within tilt_max: |a_xy| / (a_z + g) bound
     u1 = b.params.mass * (out.ubar[2] + b.params.g)
     assert g["thrust_min"] - 1e-9 <= u1 <= g["thrust_max"] + 1e-9
+    # flown from there, the body tilts (arccos(cos phi cos theta)) up to tilt_max and no
+    # further, and the thrust stays in its clamp (both limits are reached: they bind)
+    res = simulate_sampled(load_controller("cascade-pid"), far, 3.0, 1e-3)
+    tilt = np.arccos(np.cos(res["phi"]) * np.cos(res["theta"]))
+    assert g["tilt_max"] * 0.99 <= tilt.max() <= g["tilt_max"] + 1e-5
+    assert g["thrust_min"] - 1e-9 <= res["u1"].min() and res["u1"].max() <= g["thrust_max"] + 1e-9
+    assert res["u1"].min() == pytest.approx(g["thrust_min"], rel=1e-5)
 
 
 def test_homogenised_lqr_is_certified_and_equals_the_lqr_on_the_unit_level():

@@ -31,6 +31,7 @@ def test_rows_for_every_controller_and_the_files(fast_run):
     md = (out / "comparison.md").read_text()
     assert "| controller |" in md and "Which law flew" in md and "Bryson" in md
     assert (out / "figures" / "summary.png").is_file() and (out / "figures" / "d.png").is_file()
+    assert sum(r["status"] == "ok" for r in c.rows) >= len(FAST)     # (the loop checks some)
     for r in c.rows:
         if r["status"] == "ok":
             assert (out / "traces" / f"{r['scenario']}__{r['controller']}.csv").is_file()
@@ -45,9 +46,9 @@ def test_constraint_counts_and_settling_match_the_traces(fast_run):
     still outside the band at its end has no settling time."""
     out, c = fast_run
     lim = cmp.bounds(load_controller("paper-pid").design.design_spec())
-    for r in cmp.read_csv(out / "comparison.csv"):
-        if r["status"] != "ok":
-            continue
+    rows = [r for r in cmp.read_csv(out / "comparison.csv") if r["status"] == "ok"]
+    assert len(rows) >= len(FAST)
+    for r in rows:
         tr = Result.from_csv(out / "traces" / f"{r['scenario']}__{r['controller']}.csv")
         for n in ("phi", "theta", "psi_dot"):
             assert int(r[f"viol_{n}"]) == int(np.sum(np.abs(tr[n]) > lim[n]))

@@ -44,14 +44,25 @@ def test_law_matches_dense_reference(ctrl):
         assert law.V == pytest.approx(V, rel=1e-12)
 
 
+#: at sigma0 the first K asks for more yaw torque than any rotor gives; the second fits
+SATURATED_AT_SIGMA0 = {"paper-pid": True, "paper-sat": False}
+
+
 def test_step_outputs_physical_inputs(ctrl):
+    """u1 = m (ubar_3 + g) / (cos phi cos theta), tau = (ubar_1, ubar_2, ubar_4); the rotor
+    speeds give back (u1, tau) when none is clipped, and a clipped one sits at a limit."""
     cmd = ctrl.step(0.0, SIGMA0)
     p = ctrl.params
     u1 = p.mass * (cmd.ubar[2] + p.g) / (math.cos(SIGMA0[4]) * math.cos(SIGMA0[5]))
     assert cmd.u1 == pytest.approx(u1)
     assert cmd.tau == (cmd.ubar[0], cmd.ubar[1], cmd.ubar[3])
     assert all(p.rpm_min <= w <= p.rpm_max for w in cmd.rotor_rpm)
-    if not cmd.saturated:  # the rotor speeds reproduce the command
+    assert cmd.saturated is SATURATED_AT_SIGMA0[ctrl.design.name]
+    if cmd.saturated:
+        assert any(w in (p.rpm_min, p.rpm_max) for w in cmd.rotor_rpm)
+        assert not np.allclose(inputs_from_rotor_speeds(np.array(cmd.rotor_rpm), p),
+                               [cmd.u1, *cmd.tau], rtol=1e-3)
+    else:
         np.testing.assert_allclose(inputs_from_rotor_speeds(np.array(cmd.rotor_rpm), p),
                                    [cmd.u1, *cmd.tau], rtol=1e-9)
 

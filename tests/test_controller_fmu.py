@@ -166,8 +166,9 @@ def test_step_longer_than_safe_sample_time_is_refused(qpid_fmu):
     try:
         safe = a.get("safe_dt")
         assert safe == pytest.approx(0.031955159550928335)
-        with pytest.raises(FMICallException):
+        with pytest.raises(FMICallException) as err:
             a.do_step(0.0, 1.5 * safe)
+        assert err.value.status == 2                # fmi2Discard: refused, not fatal
         a.do_step(0.0, safe)                        # still usable
     finally:
         a.close()

@@ -150,9 +150,9 @@ def test_cosimulate_removes_the_extracted_fmus(fmus, tmp_path, monkeypatch):
     cosimulate(fmus["controller"], fmus["plant"], t_end=0.01, dt=DT, cosim_map=section7_map())
     assert list(scratch.iterdir()) == []
     m = CosimMap.from_dict({"to_plant": {"u1": {"from": "u1", "scale": 1e307}}})
-    with pytest.raises(CosimError):
+    with pytest.raises(CosimError, match="became non-finite"):
         cosimulate(fmus["controller"], fmus["plant"], t_end=0.01, dt=DT, cosim_map=m)
-    with pytest.raises(CosimError):      # the wiring fails after both FMUs are open
+    with pytest.raises(CosimError, match="'nope'"):      # the wiring fails after both FMUs are open
         cosimulate(fmus["controller"], fmus["plant"], t_end=0.01, dt=DT,
                    cosim_map=CosimMap.from_dict({"to_plant": {"nope": "u1"}}))
     assert list(scratch.iterdir()) == []

@@ -9,7 +9,9 @@ import pytest
 
 from fmu_qpid.coordinates import WEIGHTS
 from fmu_qpid.design import BUILTIN, SCHEMA, Design, builtin_path, load_design
-from fmu_qpid.params import DesignSpec, QuadrotorParams
+from fmu_qpid.certificate import check_design
+from fmu_qpid.params import (SECTION7_BOUNDS, SECTION7_DISTURBANCE, SECTION7_SIGMA0, DesignSpec,
+                             QuadrotorParams)
 
 
 def small_P(seed=0):
@@ -185,17 +187,34 @@ def test_load_design_reports_where(tmp_path):
         load_design(path)
 
 
+#: Section 7: the first K certifies gamma = 0.21, the second (saturated, V_a = 0.2,
+#: V_b = 1, state constraints dropped) gamma = 0.1
+SECTION7_GAMMA = {"paper-pid": 0.21, "paper-sat": 0.1}
+SECTION7_SATURATION = {"paper-pid": None, "paper-sat": (0.2, 1.0)}
+
+
 @pytest.mark.parametrize("name", BUILTIN)
 def test_builtin_designs(name):
-    if not builtin_path(name).is_file():
-        pytest.skip(f"built-in design {name!r} not generated yet ({builtin_path(name).name} missing)")
+    """The shipped designs exist (a missing one is a failure, not a skip), load, and carry
+    the spec of Section 7 that their certificate holds for."""
+    assert builtin_path(name).is_file(), f"{builtin_path(name)} is missing"
     d = load_design(name)
     assert d.name == name
-    assert isinstance(d.K, np.ndarray) and d.K.shape == (4, 12)
-    assert isinstance(d.P, np.ndarray) and d.P.shape == (12, 12)
+    assert d.K.shape == (4, 12) and d.P.shape == (12, 12)
     assert np.all(np.isfinite(d.K)) and np.all(np.isfinite(d.P))
     np.testing.assert_array_equal(d.P, d.P.T)
     assert np.linalg.eigvalsh(d.P).min() > 0
-    assert d.q > 0 and d.gamma > 0
-    # the spec it carries is itself valid
-    assert isinstance(d.design_spec(), DesignSpec)
+    assert d.gamma == SECTION7_GAMMA[name] and d.saturation == SECTION7_SATURATION[name]
+    assert d.q > 0
+    # the spec it carries is Section 7's: Table 1, |phi|, |theta| <= pi/6, |psi_dot| <= 0.9,
+    # d = (0.1, 0.1, 0.65, 0.1), sigma0 of Section 7; it round-trips, and it is the one the
+    # certificate is checked against (every block it asks for holds)
+    spec = d.design_spec()
+    assert spec.params == QuadrotorParams()
+    assert spec.constraints.bounds == SECTION7_BOUNDS
+    assert spec.disturbance == SECTION7_DISTURBANCE and spec.sigma0 == SECTION7_SIGMA0
+    assert DesignSpec.from_dict(spec.to_dict()) == spec
+    rooms = check_design(d)
+    assert rooms and all(b.held for b in rooms.values()), [b.name for b in rooms.values()
+                                                            if not b.held]
+    assert set(rooms) == set(d.certificate["blocks"])

@@ -1,5 +1,7 @@
 """The examples run, and say what the paper says they show."""
 
+import math
+import re
 import runpy
 import sys
 from pathlib import Path
@@ -9,16 +11,41 @@ import pytest
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
-@pytest.mark.slow
+def _printed(text: str) -> dict[str, dict[str, float | None]]:
+    """The example's report: per run, its settling time, max |phi|, max |psi_dot| and the
+    final z error, read back from what a student sees."""
+    runs, label = {}, None
+    for line in text.splitlines():
+        if not line.startswith(" ") and line.endswith(":"):
+            label = line[:-1]
+            runs[label] = {}
+        elif "settling time" in line:
+            m = re.search(r"settling time ([0-9.]+) s", line)
+            runs[label]["settling_time"] = float(m.group(1)) if m else None
+        elif "max |phi|" in line:
+            phi, psi_dot = re.findall(r"= ([0-9.]+) rad", line)
+            runs[label].update(phi=float(phi), psi_dot=float(psi_dot))
+        elif "final error" in line:
+            runs[label]["z"] = float(re.search(r"z (\S+) m", line).group(1))
+    return runs
+
+
 def test_simulate_paper_designs(monkeypatch, capsys):
+    """Run as a script with --t-end (its command line): the implicit PID keeps |phi| <= pi/6
+    and |psi_dot| <= 0.9 and settles within the run; the PD keeps an altitude offset a
+    hundred times the PID's (Fig. 6); the saturated law with the delayed actuator settles."""
     monkeypatch.setattr(sys, "argv", ["simulate_paper_designs.py", "--t-end", "6"])
-    mod = runpy.run_path(str(EXAMPLES / "simulate_paper_designs.py"))
-    out = mod["main"](6.0)
-    pid = out["implicit PID, first K"]
-    pd = out["implicit PD, first K"]
-    assert pid["max_abs"]["phi"] <= 0.5236 and pid["max_abs"]["psi_dot"] <= 0.9
-    assert abs(pd["final_error"]["z"]) > 100 * abs(pid["final_error"]["z"])
-    assert "settling time" in capsys.readouterr().out
+    runpy.run_path(str(EXAMPLES / "simulate_paper_designs.py"), run_name="__main__")
+    runs = _printed(capsys.readouterr().out)
+    pid = runs["implicit PID, first K"]
+    pd = runs["implicit PD, first K"]
+    sat = runs["saturated PID, second K, delayed actuator"]
+    assert len(runs) == 3
+    assert pid["phi"] <= math.pi / 6 and pid["psi_dot"] <= 0.9
+    assert pid["settling_time"] is not None and pid["settling_time"] <= 6.0
+    assert pd["settling_time"] is None
+    assert abs(pd["z"]) > 100 * abs(pid["z"])
+    assert sat["settling_time"] is not None and sat["phi"] <= math.pi / 6
 
 
 @pytest.mark.slow

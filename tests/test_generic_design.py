@@ -118,7 +118,7 @@ def test_fixed_gamma():
     res = synthesize_generic([A_DI], B_DI, R_DI, gamma=0.2, x0=(1.0, 0.0))
     assert res.gamma == 0.2 and res.verify()
     check_P_form([A_DI], B_DI, R_DI, res.K, res.P, 0.2)
-    with pytest.raises(InfeasibleError):
+    with pytest.raises(InfeasibleError, match="infeasible at gamma = 5"):
         synthesize_generic([A_DI], B_DI, R_DI, gamma=5.0, x0=(1.0, 0.0),
                            state_bounds=[(1, 1.5)], input_bounds=[([1.0], 0.64)])
 

@@ -167,7 +167,9 @@ def test_closed_loop_jacobian_matches_finite_differences():
     """The law part of the Jacobian is analytic (dV/dzeta from Eq. 27); against
     central differences of the full right-hand side, sigma rows, every column
     but psi (T(psi) is frozen there)."""
+    from fmu_qpid.coordinates import sigma_to_zeta
     from fmu_qpid.dynamics import rhs as plant_rhs
+    from fmu_qpid.homogeneous import solve_V
     from toolbox.simulate import _plant_input, closed_loop_jacobian, make_plant
 
     c = ImplicitPID("paper-pid")
@@ -190,6 +192,26 @@ def test_closed_loop_jacobian_matches_finite_differences():
     cols = [j for j in range(16) if j != 7]
     scale = np.abs(Jfd[:12, cols]).max()
     assert np.abs(J[:12, cols] - Jfd[:12, cols]).max() < 1e-5 * scale
-    # the integral rows hold the frozen-denominator approximation: same sign pattern
-    # and size, not equality
-    assert np.abs(J[12:, :12] - Jfd[12:, :12]).max() < 0.5 * np.abs(Jfd[12:, :12]).max()
+    # The integral rows hold the frozen-denominator approximation of Eq. (31): the
+    # derivative of -q^-1 B^T P y(zeta) / den with den = y^T (PH + HP) y held at its value
+    # here (central differences of that, written out with numpy: 1e-11 measured) ...
+    d = c.design
+    Hm = np.diag(d.weights)
+
+    def parts(s):
+        z = sigma_to_zeta(s)
+        y = z / solve_V(z, d.P) ** d.weights
+        return -(d.B.T @ d.P @ y) / d.q, y @ (d.P @ Hm + Hm @ d.P) @ y
+
+    den0 = parts(X[:12])[1]
+    Jfrozen = np.empty((4, 12))
+    for j in range(12):
+        h = 1e-6 * max(1.0, abs(X[j]))
+        e = np.zeros(12); e[j] = h
+        Jfrozen[:, j] = (parts(X[:12] + e)[0] - parts(X[:12] - e)[0]) / (2 * h * den0)
+    c12 = [j for j in range(12) if j != 7]
+    assert np.abs(J[12:, c12] - Jfrozen[:, c12]).max() < 1e-6 * np.abs(Jfrozen[:, c12]).max()
+    # ... so against the full derivative it misses the denominator's own variation: 23 % of
+    # the largest entry at this state (measured; 11-28 % over states of both designs)
+    full = np.abs(Jfd[12:, :12]).max()
+    assert 0.1 * full < np.abs(J[12:, :12] - Jfd[12:, :12]).max() < 0.3 * full

@@ -57,12 +57,15 @@ def test_rereading_and_resetting_inputs_before_do_step_changes_nothing():
     for k, s in enumerate(sig):
         for name, v in zip(STATES, s * 1.5):      # a first guess, read, then corrected
             b.set(name, v)
-        [b.get(n) for n in OUTPUTS]
+        guess = [b.get(n) for n in OUTPUTS]
         for name, v in zip(STATES, s):
             b.set(name, v)
-        assert [b.get(n) for n in OUTPUTS] == [b.get(n) for n in OUTPUTS]
-        np.testing.assert_array_equal([b.get(n) for n in OUTPUTS], ref[k])
+        first, again = [b.get(n) for n in OUTPUTS], [b.get(n) for n in OUTPUTS]
+        assert not np.array_equal(guess, ref[k])         # the first guess was another command
+        np.testing.assert_array_equal(first, ref[k])     # the corrected inputs count, once read
+        np.testing.assert_array_equal(again, ref[k])     # and reading again changes nothing
         assert b.do_step(k * DT, DT)
+    assert b.get_state()["controller"] == a.get_state()["controller"]
 
 
 def test_nan_input_refuses_the_step_and_keeps_the_state():
