@@ -56,12 +56,100 @@ def test_measured_claims(reproduced):
     assert c["pid_d_constraints"]["holds"]
 
 
-def test_claims_evaluation_can_fail():
-    base = {"gamma": 0.21, "settling_time": 5.0,
-            "max_abs": {"phi": 0.1, "theta": 0.1, "psi_dot": 1.2}}
-    c = evaluate_claims({"pid_d": base})
-    assert not c["pid_d_settles_before_1_over_gamma"]["holds"]
-    assert not c["pid_d_constraints"]["holds"]
-    c = evaluate_claims({"pid_d": {**base, "settling_time": 4.0,
-                                   "max_abs": {"phi": 0.1, "theta": 0.1, "psi_dot": 0.5}}})
-    assert c["pid_d_settles_before_1_over_gamma"]["holds"] and c["pid_d_constraints"]["holds"]
+# -- the eight claims of Section 7, each on both sides (synthetic metrics) ------------------
+def _pid_d(settling_time=4.0, phi=0.1, theta=0.1, psi_dot=0.5, final=(1e-4, 1e-4, 1e-4)):
+    return {"gamma": 0.21, "settling_time": settling_time,
+            "max_abs": {"phi": phi, "theta": theta, "psi_dot": psi_dot},
+            "final_error": dict(zip("xyz", final))}
+
+
+def _osc(turns, amplitude):
+    return {"V_last_second": [0.17, 0.17 + amplitude],
+            "V_oscillation_last_second": {"turns": turns, "amplitude": amplitude}}
+
+
+def _holds(metrics, claim):
+    c = evaluate_claims(metrics)
+    assert set(c) == CLAIMS_OF[frozenset(metrics)], set(c)
+    return c[claim]["holds"]
+
+
+#: which claims each set of scenarios gives (a claim needs all of its scenarios)
+CLAIMS_OF = {
+    frozenset({"pid_d"}): {"pid_d_settles_before_1_over_gamma", "pid_d_constraints"},
+    frozenset({"pid_d", "pd_d"}): {"pid_d_settles_before_1_over_gamma", "pid_d_constraints",
+                                   "pd_d_keeps_offset"},
+    frozenset({"pid_d_f1"}): {"pid_d_f1_band"},
+    frozenset({"pid_d_f2"}): {"pid_d_f2_settles_before_3_5s"},
+    frozenset({"pid_delay"}): {"pid_delay_chatters"},
+    frozenset({"pid_delay_sat"}): {"pid_delay_sat_settles_by_2s", "pid_delay_sat_no_chattering"},
+}
+
+
+@pytest.mark.parametrize("settling_time, holds", [(4.7, True), (4.8, False), (None, False)])
+def test_claim_settles_before_1_over_gamma(settling_time, holds):
+    """Theorem 2 with gamma = 0.21: settled before 1/gamma = 4.76 s (Section 7)."""
+    assert _holds({"pid_d": _pid_d(settling_time)}, "pid_d_settles_before_1_over_gamma") is holds
+
+
+@pytest.mark.parametrize("peaks, holds", [
+    ({}, True),
+    ({"phi": 0.52, "theta": 0.52, "psi_dot": 0.89}, True),      # just inside pi/6, 0.9
+    ({"phi": 0.53}, False), ({"theta": 0.53}, False), ({"psi_dot": 0.91}, False),
+])
+def test_claim_constraints(peaks, holds):
+    """|phi|, |theta| <= pi/6 (0.5236) and |psi_dot| <= 0.9: each bound alone can fail it."""
+    assert _holds({"pid_d": _pid_d(**peaks)}, "pid_d_constraints") is holds
+
+
+@pytest.mark.parametrize("pd_final, pid_final, holds", [
+    ((0.0, 0.0, 0.1), (1e-4, 0.0, 0.0), True),       # Fig. 6: the PD keeps an offset
+    ((0.0, 0.0, 5e-3), (0.0, 0.0, 1e-3), False),     # not ten times the PID's
+    ((0.0, 0.0, 5e-4), (0.0, 0.0, 0.0), False),      # below a millimetre: no offset
+])
+def test_claim_pd_keeps_offset(pd_final, pid_final, holds):
+    m = {"pid_d": _pid_d(final=pid_final), "pd_d": _pid_d(final=pd_final)}
+    assert _holds(m, "pd_d_keeps_offset") is holds
+
+
+@pytest.mark.parametrize("band, holds", [(0.0215, True), (0.023, True), (0.024, False),
+                                         (None, False)])
+def test_claim_f1_band(band, holds):
+    """x, y within +-0.0215 after about 3 s, read with 10 % on the printed band."""
+    m = {"pid_d_f1": {"band_xy_after_3s": band, "band_xy_last_second": band}}
+    assert _holds(m, "pid_d_f1_band") is holds
+
+
+@pytest.mark.parametrize("settling_time, holds", [(3.4, True), (3.6, False), (None, False)])
+def test_claim_f2_settles_before_3_5s(settling_time, holds):
+    assert _holds({"pid_d_f2": {"settling_time": settling_time}},
+                  "pid_d_f2_settles_before_3_5s") is holds
+
+
+@pytest.mark.parametrize("turns, amplitude, holds", [(10, 0.2, True), (4, 0.05, True),
+                                                     (3, 0.2, False), (10, 0.04, False)])
+def test_claim_delay_chatters(turns, amplitude, holds):
+    """Fig. 12: V chatters in (0.170, 0.370): at least 4 turns of at least 0.05 a second."""
+    assert _holds({"pid_delay": _osc(turns, amplitude)}, "pid_delay_chatters") is holds
+
+
+@pytest.mark.parametrize("settling_time, holds", [(1.9, True), (2.1, False), (None, False)])
+def test_claim_delay_sat_settles_by_2s(settling_time, holds):
+    m = {"pid_delay_sat": {"settling_time": settling_time, **_osc(0, 0.0)}}
+    assert _holds(m, "pid_delay_sat_settles_by_2s") is holds
+
+
+@pytest.mark.parametrize("turns, amplitude, holds", [(10, 0.005, True), (2, 0.2, True),
+                                                     (10, 0.02, False), (4, 0.01, False)])
+def test_claim_delay_sat_no_chattering(turns, amplitude, holds):
+    """No chattering: V's swing over the last second below 0.01, or fewer than 4 turns."""
+    m = {"pid_delay_sat": {"settling_time": 1.5, **_osc(turns, amplitude)}}
+    assert _holds(m, "pid_delay_sat_no_chattering") is holds
+
+
+def test_no_scenario_no_claim():
+    assert evaluate_claims({}) == {}
+    assert set().union(*CLAIMS_OF.values()) == {
+        "pid_d_settles_before_1_over_gamma", "pid_d_constraints", "pd_d_keeps_offset",
+        "pid_d_f1_band", "pid_d_f2_settles_before_3_5s", "pid_delay_chatters",
+        "pid_delay_sat_settles_by_2s", "pid_delay_sat_no_chattering"}

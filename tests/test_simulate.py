@@ -113,13 +113,69 @@ def test_integral_rejects_d_and_pd_does_not():
     assert abs(pd["z"][-1]) > 20 * abs(pid["z"][-1])
 
 
-def test_perturbations_enter_zeta_dot():
-    f1 = Perturbation("f1")
-    z = np.arange(12.0)
-    np.testing.assert_allclose(f1(np.pi / 2, z), f1.vector)
-    np.testing.assert_allclose(Perturbation("f2")(0.3, z), np.array(f1.vector) * z)
-    with pytest.raises(ValueError):
+#: Section 7, Eq. (49)-(50): f1 = F sin t, f2 = F * zeta (elementwise), zeta order
+F_PAPER = np.array([0.05, 0.05, 0.01, 0.01, 0.01, 0.01, 0, 0, 0, 0, 0.01, 0.01])
+
+
+def test_perturbations_are_eq49_and_eq50():
+    """f1(t, zeta) = F sin t whatever zeta; f2(t, zeta) = F * zeta whatever t."""
+    f1, f2 = Perturbation("f1"), Perturbation("f2")
+    rng = np.random.default_rng(8)
+    for t in (0.0, 0.3, np.pi / 2, 2.0, 7.1):
+        z = rng.normal(size=12)
+        np.testing.assert_allclose(f1(t, z), F_PAPER * np.sin(t), rtol=1e-15, atol=0)
+        np.testing.assert_allclose(f2(t, z), F_PAPER * z, rtol=1e-15, atol=0)
+    assert np.all(f1(0.0, z) == 0) and np.all(f2(1.0, np.zeros(12)) == 0)
+    with pytest.raises(ValueError, match="kind = 'f3'"):
         Perturbation("f3")
+
+
+@pytest.mark.parametrize("kind", ["f1", "f2"])
+def test_perturbation_adds_F_to_zeta_dot(kind):
+    """Eq. (42): zeta_dot = (A + D) zeta + B (ubar + d) + F(t, zeta), F in zeta coordinates
+    (NOTES.md: not in sigma_dot). With and without the perturbation, d/dt T(psi) sigma
+    along the plant's own sigma_dot (central differences) differs by exactly F."""
+    from fmu_qpid.coordinates import sigma_to_zeta
+    from toolbox.simulate import make_plant
+
+    c = ImplicitPID("paper-sat")
+    d = np.array(SECTION7_DISTURBANCE)
+    plain = make_plant(c.params, "paper", d, None)
+    pert = make_plant(c.params, "paper", d, Perturbation(kind))
+    rng = np.random.default_rng(9)
+    for t in (0.4, 1.3, 2.9):
+        s = rng.normal(scale=0.3, size=12)
+        s[7] = rng.uniform(-np.pi, np.pi)            # psi: T(psi) is not the identity
+        s[11] = 0.7                                 # psi_dot: T(psi) moves
+        ubar = rng.normal(scale=0.05, size=4)
+
+        def zeta_dot(f, h=1e-6):
+            sd = f(t, s, ubar)
+            return (sigma_to_zeta(s + h * sd) - sigma_to_zeta(s - h * sd)) / (2 * h)
+        F = F_PAPER * (np.sin(t) if kind == "f1" else sigma_to_zeta(s))
+        np.testing.assert_allclose(zeta_dot(pert) - zeta_dot(plain), F, rtol=0, atol=1e-8)
+
+
+def test_perturbations_in_the_closed_loop():
+    """Section 7: under f1 x, y stay within +-0.0215 after about 3 s (and keep moving: the
+    band is ~100 times the unperturbed loop's), under f2 the loop converges before 3.5 s.
+    The paper shows the first K in continuous time (qpid reproduce checks that); here the
+    second K under a 10 ms hold (its safe sample time is 32 ms) keeps the same bounds."""
+    def run(p):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return simulate_sampled(ImplicitPID("paper-sat"), SIGMA0, 6.0, 1e-2,
+                                    d=SECTION7_DISTURBANCE, perturbation=p)
+
+    def band(r):
+        late = r.t >= 3.0
+        return max(np.abs(r["x"][late]).max(), np.abs(r["y"][late]).max())
+
+    none, f1, f2 = run(None), run(Perturbation("f1")), run(Perturbation("f2"))
+    assert band(f1) <= 0.0215 and band(f1) > 30 * band(none)
+    assert settling_time(f1) is None
+    assert settling_time(f2) is not None and settling_time(f2) <= 3.5
+    assert settling_time(none) is not None and settling_time(none) <= 3.5
 
 
 def test_delayed_actuator_lags_the_command():
