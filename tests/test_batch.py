@@ -89,6 +89,7 @@ def test_agrees_with_simulate_sampled_unsaturated_law(paper_toml_design):
     assert B.stats["V_max"][2] > 1 and B.stats["rotor_saturated_samples"][1] > 0
 
 
+@pytest.mark.slow
 def test_rigid_body_and_perturbation_agree_with_simulate_sampled():
     c = ImplicitPID("paper-sat")
     S0 = np.vstack([SIGMA0, 2.0 * SIGMA0])
@@ -175,6 +176,7 @@ def test_theorem2_numbers_on_a_trajectory():
         assert B.stats["u1_eff_max"][i] == pytest.approx(u1e.max(), rel=1e-12)
 
 
+@pytest.mark.slow
 def test_a_diverging_run_does_not_disturb_the_others():
     c = ImplicitPID("paper-sat")
     S0 = np.vstack([SIGMA0, 40.0 * SIGMA0])

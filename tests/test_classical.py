@@ -187,6 +187,7 @@ def test_shipped_baselines_follow_the_rule():
     assert here["admissible"] and not above["admissible"]
 
 
+@pytest.mark.slow
 def test_hinfsyn_runs_isolated_and_its_time_limit_is_enforced():
     """The child process gives the shipped H-infinity controller again, and a time limit
     that cannot be met raises RuntimeError instead of hanging."""

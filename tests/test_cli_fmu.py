@@ -15,6 +15,7 @@ pytestmark = pytest.mark.fmu
 MAPS = Path(__file__).resolve().parents[1] / "examples" / "maps"
 
 
+@pytest.mark.slow
 @pytest.mark.gcc
 def test_build_and_cosim_commands(tmp_path, qpid):
     """The commands build their own FMUs: building them is what is tested."""
@@ -56,6 +57,7 @@ def test_build_fmu_rejects_bad_input(tmp_path, qpid):
     assert r.exit_code != 0 and ".fmu" in r.output
 
 
+@pytest.mark.slow
 @pytest.mark.gcc
 def test_demo_cosimulation_step(tmp_path, capsys):
     """The co-simulation part of `qpid demo` agrees with the in-process loop."""

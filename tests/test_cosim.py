@@ -282,6 +282,7 @@ rk4_max_step = 0.00025
 '''
 
 
+@pytest.mark.slow
 @pytest.mark.gcc
 def test_ned_plant_follows_the_readme_sign_rules(fmus, tmp_path):
     """A plant in NED axes with other names, coupled by the README's rules (signs

@@ -206,8 +206,8 @@ def _casadi_eta_dd():
         ca.horzcat(0, ca.cos(ph), ca.sin(ph) * ca.cos(th)),
         ca.horzcat(0, -ca.sin(ph), ca.cos(ph) * ca.cos(th)),
     )
-    I = ca.diag(ca.vertcat(P.Ixx, P.Iyy, P.Izz))
-    L = 0.5 * ca.mtimes([ed.T, W.T, I, W, ed])
+    inertia = ca.diag(ca.vertcat(P.Ixx, P.Iyy, P.Izz))
+    L = 0.5 * ca.mtimes([ed.T, W.T, inertia, W, ed])
     dL_ded = ca.gradient(L, ed)
     dL_deta = ca.gradient(L, eta)
     M = ca.jacobian(dL_ded, ed)          # d^2 L / d eta_dot^2 (= J)

@@ -30,6 +30,7 @@ def _printed(text: str) -> dict[str, dict[str, float | None]]:
     return runs
 
 
+@pytest.mark.slow
 def test_simulate_paper_designs(monkeypatch, capsys):
     """Run as a script with --t-end (its command line): the implicit PID keeps |phi| <= pi/6
     and |psi_dot| <= 0.9 and settles within the run; the PD keeps an altitude offset a

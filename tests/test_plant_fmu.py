@@ -13,7 +13,7 @@ import platform
 import numpy as np
 import pytest
 
-fmpy = pytest.importorskip("fmpy")
+pytest.importorskip("fmpy")
 pytest.importorskip("pymoca")
 pytest.importorskip("casadi")
 
@@ -428,6 +428,7 @@ def test_get_set_and_serialize_fmu_state(fmus):
 # builder options and errors
 # ---------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_rename_identifier_and_parameters(tmp_path):
     path = build_plant_fmu(tmp_path, "paper", model_identifier="ForeignPlant",
                            rename={"phi": "roll", "u1": "thrust", "mass": "m"},
@@ -447,6 +448,7 @@ def test_rename_identifier_and_parameters(tmp_path):
     s.free()
 
 
+@pytest.mark.slow
 def test_builder_rejects_bad_arguments(tmp_path):
     with pytest.raises(ValueError, match="unknown"):
         build_plant_fmu(tmp_path / "a.fmu", "quadcopter")

@@ -48,6 +48,7 @@ def test_figures_table():
     assert all(k in plots.KINDS for _, k, _ in plots.FIGURES.values())
 
 
+@pytest.mark.slow
 def test_save_figures_writes_all_sixteen(tmp_path, result):
     results = {name: result for name in SCENARIOS}
     written = plots.save_figures(results, tmp_path, dpi=60, strict=True)
@@ -126,7 +127,7 @@ def test_thrust_hover_reference():
 
 def test_inputs_two_panels(result):
     ax1, ax2 = plots.plot_figure(16, result).axes
-    assert [l.get_label() for l in ax1.get_lines()] == ["tau_phi", "tau_theta", "tau_psi"]
+    assert [line.get_label() for line in ax1.get_lines()] == ["tau_phi", "tau_theta", "tau_psi"]
     assert "(N m)" in ax1.get_ylabel() and "(m/s^2)" in ax2.get_ylabel()
 
 
@@ -143,7 +144,7 @@ def test_plot_comparison(tmp_path):
     assert out.read_bytes().startswith(b"\x89PNG")
     assert len(fig.axes) == 2
     for ax in fig.axes:
-        assert [l.get_label() for l in ax.get_lines()] == ["implicit", "classical"]
+        assert [line.get_label() for line in ax.get_lines()] == ["implicit", "classical"]
         assert ax.get_xlabel() == "t (s)"
     assert fig.axes[0].get_ylabel() == "x (m)"
     assert fig.axes[1].get_ylabel() == "psi_dot (rad/s)"

@@ -9,6 +9,7 @@ import json
 import pytest
 
 
+@pytest.mark.slow
 def test_reproduce_runs_a_synthesised_design(paper_toml_design, tmp_path, qpid):
     """The design `qpid design --spec examples/specs/paper.toml` writes (conftest)."""
     design_path, summary = paper_toml_design

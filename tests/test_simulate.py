@@ -84,6 +84,7 @@ def test_sampled_run_records_what_the_controller_returned_with_a_setpoint():
     assert res.meta["setpoint"] == list(sp)
 
 
+@pytest.mark.slow
 def test_sample_time_beyond_safe_is_refused():
     c = ImplicitPID("paper-pid", V_floor=0.05)
     assert c.design.safe_dt < 1e-3
@@ -101,6 +102,7 @@ def test_sample_time_beyond_safe_is_refused():
     assert np.abs(fine["V"][::50] - cont["V"][:301]).max() < 1e-3
 
 
+@pytest.mark.slow
 def test_integral_rejects_d_and_pd_does_not():
     kw = dict(d=SECTION7_DISTURBANCE, rtol=1e-6)
     with warnings.catch_warnings():

@@ -26,7 +26,7 @@ ca = pytest.importorskip("casadi")
 
 from fmu_qpid.controller import ImplicitPID  # noqa: E402
 from fmu_qpid.coordinates import WEIGHTS, sigma_to_zeta  # noqa: E402
-from fmu_qpid.design import Design, load_design  # noqa: E402
+from fmu_qpid.design import load_design  # noqa: E402
 from fmu_qpid.dynamics import rhs_paper, rhs_rigid_body  # noqa: E402
 from fmu_qpid.homogeneous import solve_V  # noqa: E402
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0, STATE_NAMES  # noqa: E402
@@ -83,8 +83,8 @@ def synth(paper_toml_design):
 
 @pytest.fixture(scope="module")
 def pid_report():
-    """verify("paper-pid") with 3 starts per search (12 on the nonlinear plants), ~4 s;
-    the default configuration runs in the slow CLI tests."""
+    """verify("paper-pid") with 3 starts per search (12 on the nonlinear plants), 2-7 s (so
+    the tests that read it are slow); the default configuration runs in the CLI tests."""
     from toolbox.verify import verify
     return verify("paper-pid", starts=3)
 
@@ -170,6 +170,7 @@ def test_V_nodes_at_zero_and_their_residual():
         assert abs(float(part(V, zeta)[0])) < 1e-13
 
 
+@pytest.mark.slow
 def test_V_nodes_match_bisection_where_the_slope_bound_is_tiny(synth):
     """The synthesised design has mu_min ~ 1e-4, so the slope bracket alone is useless;
     with the eigenvalue bracket both nodes match an independent bisection to 1e-13,
@@ -205,16 +206,17 @@ def test_homogeneity_of_the_vertex_matrices_and_B_is_exact():
         AE[2:4, 2:4] = 0.0
         np.testing.assert_array_equal(sym.system_matrix(E=A[2:4, 4:6]), AE)
         for k in range(-20, 21):
-            l = 2.0 ** k
-            np.testing.assert_array_equal(np.array(conj(l, AE)), l * AE)
+            lam_k = 2.0 ** k
+            np.testing.assert_array_equal(np.array(conj(lam_k, AE)), lam_k * AE)
     for sign in (1.0, -1.0):
         Gm = sym.system_matrix(G=sign * G)
         for k in range(-20, 21):
             np.testing.assert_array_equal(np.array(conj(2.0 ** k, Gm)), Gm)
     for k in range(-20, 21):
-        l = 2.0 ** k
-        np.testing.assert_array_equal(np.array(ca.evalf(ca.mtimes(sym.dilation(ca.DM(l), WEIGHTS),
-                                                                  ca.DM(B)))), l * B)
+        lam_k = 2.0 ** k
+        np.testing.assert_array_equal(
+            np.array(ca.evalf(ca.mtimes(sym.dilation(ca.DM(lam_k), WEIGHTS), ca.DM(B)))),
+            lam_k * B)
 
 
 def test_V_is_homogeneous_of_degree_one_to_the_last_bit():
@@ -373,6 +375,7 @@ def test_claims_of_the_builtin_designs():
         (c.kind for c in design_claims(load_design("paper-pid"))), key=KINDS.index)
 
 
+@pytest.mark.slow
 def test_claims_of_a_theorem2_design(synth):
     c = {x.name: x for x in design_claims(synth)}
     spec = synth.design_spec()
@@ -393,6 +396,7 @@ def test_claims_follow_the_certificate_not_the_spec():
 
 
 # -- the claims by optimisation (paper-pid) ------------------------------------------------
+@pytest.mark.slow
 def test_paper_pid_verifies(pid_report):
     rep = pid_report
     assert rep.ok, [c.name for c in rep.failed()]
@@ -409,6 +413,7 @@ def test_paper_pid_verifies(pid_report):
     assert doc["wall_time_s"] < 30
 
 
+@pytest.mark.slow
 def test_vertex_search_meets_the_generalised_eigenvalue(pid_report):
     """(i): IPOPT's max of dV/dt + gamma over {V = 1} equals the largest generalised eigenvalue,
     which is gamma - gamma_of_point of the LMI module (two routes, one number)."""
@@ -441,6 +446,7 @@ def _numpy_Vbar_dot(design, state, rhs):
     return Vdot + (2 * design.q * w @ np.array(law.zeta_I_dot) if "zeta_I_plus_d" in state else 0.0)
 
 
+@pytest.mark.slow
 def test_nonlinear_findings_come_with_states_that_reproduce_them(pid_report):
     """(ii) Eq. (17) under the bounds lies in Lemma 1's hull: its worst is at most the vertex
     worst; (iii) the rigid body violates the decrease for paper-pid (a finding), and numpy
@@ -461,6 +467,7 @@ def test_nonlinear_findings_come_with_states_that_reproduce_them(pid_report):
     assert pid_report.check("decrease:paper+lemma1").value <= vertex + 1e-9
 
 
+@pytest.mark.slow
 def test_paper_sat_eq17_finding_is_its_thrust():
     """paper-sat claims no thrust range (no block e): on Eq. (17) over {V <= 1} within the
     attitude bounds the decrease fails where the law asks for a thrust outside
@@ -479,6 +486,7 @@ def test_paper_sat_eq17_finding_is_its_thrust():
     assert rep.check("decrease:paper+lemma1").value <= vertex + 1e-9
 
 
+@pytest.mark.slow
 def test_state_bounds_meet_sqrt_Xjj(pid_report):
     d = load_design("paper-pid")
     X = np.linalg.inv(d.P)
@@ -489,6 +497,7 @@ def test_state_bounds_meet_sqrt_Xjj(pid_report):
         assert c.held and c.block == f"c:{name}"
 
 
+@pytest.mark.slow
 def test_thrust_range_against_samples_of_the_set(pid_report):
     """The acting ubar_3 + d_3 found: sup = sqrt(K_3 X K_3^T) + q^-1/2 (numpy), and no random
     point of {Vbar <= 1} exceeds what IPOPT found (acting or u1)."""
@@ -515,6 +524,7 @@ def test_thrust_range_against_samples_of_the_set(pid_report):
     assert thrust.bound[0] <= thrust.value[0] and thrust.value[1] <= thrust.bound[1]
 
 
+@pytest.mark.slow
 def test_initial_set(pid_report):
     d = load_design("paper-pid")
     c = pid_report.check("initial_set")
