@@ -169,7 +169,8 @@ def design_claims(design: Design) -> tuple[Claim, ...]:
             if Vbar0 <= 1.0:
                 out.append(Claim(
                     "settling", span, "settling", Vbar0 / float(design.gamma),
-                    f"from sigma_0 with zeta_I(0) = 0 and any constant ||d|| <= {math.sqrt(qd / spec.q):.6g}, "
+                    "from sigma_0 with zeta_I(0) = 0 and any constant "
+                    f"||d|| <= {math.sqrt(qd / spec.q):.6g}, "
                     f"unsaturated law: T <= Vbar(0)/gamma = ({V0:.6g} + {qd:.6g})/{design.gamma:.6g} s"))
             else:
                 out.append(Claim(

@@ -63,7 +63,6 @@ from fmu_qpid.baselines import (
     LinearController,
     baseline_path,
 )
-from fmu_qpid.coordinates import dilation
 from fmu_qpid.design import Design, load_design
 from fmu_qpid.embedding import system_matrix
 from fmu_qpid.params import (

@@ -546,7 +546,7 @@ def write_markdown(c: Comparison, path: Path, ref: Design, scenarios, table) -> 
     by_ctrl: dict[str, dict[str, list[str]]] = {}
     for ctrl, sc, law in laws:
         by_ctrl.setdefault(ctrl, {}).setdefault(law, []).append(sc)
-    text = [f"# Controller comparison\n", f"Made by: `{c.command or 'toolbox.compare.compare'}`\n",
+    text = ["# Controller comparison\n", f"Made by: `{c.command or 'toolbox.compare.compare'}`\n",
             f"Reference design: `{ref.name}` (its spec's bounds count the violations: |φ|, |θ| "
             f"> {lim['phi']:.4g}, |ψ̇| > {lim['psi_dot']:.3g}, u1 outside "
             f"[{lim['u1'][0]:.4g}, {lim['u1'][1]:.4g}] N).\n", markdown_table(c.rows), "",

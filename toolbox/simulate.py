@@ -25,7 +25,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from fmu_qpid.controller import Command, ControllerState, ImplicitPID
+from fmu_qpid.controller import Command, ImplicitPID
 from fmu_qpid.coordinates import from_zeta_frame, sigma_to_zeta, transform
 from fmu_qpid.design import SampleTimeError
 from fmu_qpid import validate as val

@@ -57,7 +57,6 @@ import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -446,11 +445,12 @@ def _homogeneity(design: Design, spec: DesignSpec, lyap: sym.Lyapunov, rng) -> C
                              for i, E in enumerate(E_corners)]
                             + [("+G", sym.system_matrix(G=G), 0),
                                ("-G", sym.system_matrix(G=-G), 0)]):
-        e = max(_ulps(np.abs(np.array(conj(l, M)) - l ** degree * M).max(),
-                      l ** degree * np.abs(M).max()) for l in lams)
+        e = max(_ulps(np.abs(np.array(conj(lam, M)) - lam ** degree * M).max(),
+                      lam ** degree * np.abs(M).max()) for lam in lams)
         detail[f"D A D^-1 = lam^{degree} A, {name}"] = e
         worst = max(worst, e)
-    e = max(_ulps(np.abs(np.array(DB(l, B)) - l * B).max(), l * np.abs(B).max()) for l in lams)
+    e = max(_ulps(np.abs(np.array(DB(lam, B)) - lam * B).max(), lam * np.abs(B).max())
+            for lam in lams)
     detail["D B = lam B"] = e
     worst = max(worst, e)
     # V(D_r(s) zeta) = s V(zeta) on both nodes, and K D_r(1/V) zeta unchanged

@@ -48,7 +48,6 @@ listed in the result's ``meta``.
 
 from __future__ import annotations
 
-import math
 import shutil
 import tempfile
 import time

@@ -37,7 +37,6 @@ import math
 import os
 import re
 import shutil
-import subprocess
 import tempfile
 import time
 import uuid
@@ -483,7 +482,8 @@ def _model_description(model: PlantModel, fmu_vars: list[_FmuVar], identifier: s
         f'<fmiModelDescription fmiVersion="2.0" modelName={quoteattr(model.class_name)}',
         f'  guid="{guid}"',
         f"  description={quoteattr('Quadrotor plant ' + model.class_name + ' (fmu-qpid), fixed-step RK4')}",
-        f'  generationTool="fmu-qpid toolbox.fmi.plant_fmu (pymoca {pymoca.__version__}, CasADi {ca.__version__})"',
+        '  generationTool="fmu-qpid toolbox.fmi.plant_fmu '
+        f'(pymoca {pymoca.__version__}, CasADi {ca.__version__})"',
         '  variableNamingConvention="flat" numberOfEventIndicators="0">',
         f'  <CoSimulation modelIdentifier="{identifier}" canHandleVariableCommunicationStepSize="true"',
         '    canInterpolateInputs="false" maxOutputDerivativeOrder="0" canRunAsynchronuously="false"',
@@ -526,11 +526,13 @@ def _model_description(model: PlantModel, fmu_vars: list[_FmuVar], identifier: s
     outs = [i for i, v in enumerate(fmu_vars) if v.causality == "output"]
     lines.append("    <Outputs>")
     for k, i in enumerate(outs):
-        lines.append(f'      <Unknown index="{i + 1}" dependencies="{" ".join(str(d + 1) for d in output_deps[k])}"/>')
+        deps = " ".join(str(d + 1) for d in output_deps[k])
+        lines.append(f'      <Unknown index="{i + 1}" dependencies="{deps}"/>')
     lines.append("    </Outputs>")
     lines.append("    <InitialUnknowns>")
     for k, i in enumerate(outs):
-        lines.append(f'      <Unknown index="{i + 1}" dependencies="{" ".join(str(d + 1) for d in initial_deps[k])}"/>')
+        deps = " ".join(str(d + 1) for d in initial_deps[k])
+        lines.append(f'      <Unknown index="{i + 1}" dependencies="{deps}"/>')
     lines.append("    </InitialUnknowns>")
     lines.append("  </ModelStructure>")
     lines.append("</fmiModelDescription>")
