@@ -536,7 +536,7 @@ def test_initial_set(pid_report):
 
 
 # -- the CLI -------------------------------------------------------------------------------
-def test_cli_rejects_bad_input(tmp_path, qpid):
+def test_cli_rejects_bad_input(tmp_path, qpid, tamper):
     run = qpid.invoke
     assert run("verify", "--design", tmp_path / "missing.json").exit_code == 2
     bad = tmp_path / "bad.json"
@@ -547,10 +547,7 @@ def test_cli_rejects_bad_input(tmp_path, qpid):
     res = run("verify", "--design", "paper-pid", "--spec", spec, "--json")
     assert res.exit_code == 2 and json.loads(res.stdout)["ok"] is False
     assert run("verify", "--design", "paper-pid", "--starts", 0).exit_code == 2
-    no_delta = tmp_path / "no_delta.json"
-    d = load_design("paper-pid")
-    replace(d, spec={**d.spec, "design": {**d.spec["design"], "Delta": None},
-                     "constraints": {**d.spec["constraints"]}}).to_json(no_delta)
+    no_delta = tamper("paper-pid", spec=lambda s: {**s, "design": {**s["design"], "Delta": None}})
     res = run("verify", "--design", no_delta)
     assert res.exit_code == 2 and "Delta" in res.output
 
@@ -572,12 +569,10 @@ def test_trajectory_falls_back_to_states_of_the_set(monkeypatch):
 
 
 @pytest.mark.slow
-def test_broken_paper_pid_fails_naming_the_thrust_block(tmp_path, qpid):
+def test_broken_paper_pid_fails_naming_the_thrust_block(qpid, tamper):
     """K scaled by 1.5 with the old P: the vertex decrease survives (paper-pid's margin), the
     thrust block does not: |K_3 y + (zeta_I + d)_3| reaches 1.33 > tau = 1.225."""
-    d = load_design("paper-pid")
-    path = tmp_path / "broken.json"
-    replace(d, K=1.5 * d.K, name="broken").to_json(path)
+    path = tamper("paper-pid", K=lambda K: (1.5 * np.array(K)).tolist())
     res = qpid.invoke("verify", "--design", path, "--json")
     assert res.exit_code == 1
     doc = json.loads(res.stdout)
@@ -587,7 +582,7 @@ def test_broken_paper_pid_fails_naming_the_thrust_block(tmp_path, qpid):
 
 
 @pytest.mark.slow
-def test_synthesised_design_verifies_and_its_broken_twin_fails(synth, tmp_path, qpid):
+def test_synthesised_design_verifies_and_its_broken_twin_fails(synth, qpid, tamper):
     """The design of examples/specs/paper.toml: every claim holds, the vertex searches meet
     their exact values, Vbar(0) <= 1 (Theorem 2); with K x 1.5 and the old P the decrease
     blocks a1..a8 and the thrust block fail, by name, exit 1."""
@@ -601,8 +596,7 @@ def test_synthesised_design_verifies_and_its_broken_twin_fails(synth, tmp_path, 
     for f in rep.check("solve_V_robustness").detail["scalar_failures"]:
         with pytest.raises((RuntimeError, FloatingPointError)):
             solve_V(np.array(f["zeta"]), synth.P)
-    path = tmp_path / "broken.json"
-    replace(synth, K=1.5 * synth.K, name="broken").to_json(path)
+    path = tamper(synth, K=lambda K: (1.5 * np.array(K)).tolist())
     res = qpid.invoke("verify", "--design", path, "--json")
     assert res.exit_code == 1
     blocks = {f["block"] for f in json.loads(res.stdout)["failed"]}
