@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import subprocess
 import warnings
 from dataclasses import replace
@@ -330,15 +329,15 @@ def test_step_graph_at_the_origin_and_rotor_clipping():
 
 
 @pytest.mark.gcc
-def test_step_graph_generates_c_that_compiles(tmp_path):
+def test_step_graph_generates_c_that_compiles(tmp_path, monkeypatch):
     """The step is plain SX: casadi generates C from it and gcc compiles it (the compiled
     controller builds on this)."""
     F = sym.step_function(load_design("paper-sat"))
     assert F.is_a("SXFunction") and F.name_in() == list(sym.STEP_INPUTS)
+    monkeypatch.chdir(tmp_path)          # casadi writes into the working directory
     src = tmp_path / "qpid_step.c"
-    F.generate(str(src.name), {"with_header": True})
-    shutil.move(src.name, src)
-    shutil.move("qpid_step.h", tmp_path / "qpid_step.h")
+    F.generate(src.name, {"with_header": True})
+    assert src.is_file() and (tmp_path / "qpid_step.h").is_file()
     res = subprocess.run(["gcc", "-c", "-O1", str(src), "-o", str(tmp_path / "qpid_step.o")],
                          capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
