@@ -160,7 +160,7 @@ def test_the_fmu_and_the_master_fly_the_semi_implicit_law(tmp_path, plant_fmu, p
     explicit law is refused at the same step with a message naming the option."""
     from pathlib import Path
 
-    from toolbox.simulate import Result
+    from toolbox.result import Result
     maps = Path(__file__).resolve().parents[1] / "examples" / "maps" / "quadrotor.toml"
     fmu = pid_fmu
     ref = simulate_sampled(ImplicitPID("paper-pid", discretization="semi_implicit",

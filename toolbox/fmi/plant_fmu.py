@@ -49,6 +49,7 @@ from xml.sax.saxutils import quoteattr
 
 from .cbuild import C_DIR, FMI2_SOURCES, CVariable, c_double, compile_shared, fmi_headers, \
     variable_tables
+from .units import unit_definitions_xml
 
 if TYPE_CHECKING:
     import casadi
@@ -395,67 +396,6 @@ def translate_modelica(class_name: str, source: str | os.PathLike | None = None)
 # modelDescription.xml
 # ---------------------------------------------------------------------------
 
-#: Modelica unit symbols -> (factor, SI base-unit exponents), for UnitDefinitions.
-_UNIT_SYMBOLS: Mapping[str, tuple[float, Mapping[str, int]]] = {
-    "m": (1.0, {"m": 1}),
-    "s": (1.0, {"s": 1}),
-    "kg": (1.0, {"kg": 1}),
-    "g": (1e-3, {"kg": 1}),
-    "N": (1.0, {"kg": 1, "m": 1, "s": -2}),
-    "W": (1.0, {"kg": 1, "m": 2, "s": -3}),
-    "J": (1.0, {"kg": 1, "m": 2, "s": -2}),
-    "rad": (1.0, {"rad": 1}),
-    "deg": (math.pi / 180.0, {"rad": 1}),
-    "rev": (2.0 * math.pi, {"rad": 1}),
-    "min": (60.0, {"s": 1}),
-    "h": (3600.0, {"s": 1}),
-    "1": (1.0, {}),
-}
-_BASE_ORDER = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
-_FACTOR = re.compile(r"([A-Za-z]+|1)(-?\d+)?\Z")
-
-
-def _unit_definition(unit: str) -> tuple[float, dict[str, int]] | None:
-    """(factor, base exponents) of a Modelica unit string such as ``"N.m"``, ``"m/s2"``,
-    ``"rev/min"``, ``"N.min2/rev2"``; None if a symbol is unknown (the unit is then
-    declared without a BaseUnit)."""
-
-    def product(text: str, sign: int, acc: list) -> bool:
-        for part in text.split("."):
-            m = _FACTOR.match(part)
-            if not m or m.group(1) not in _UNIT_SYMBOLS:
-                return False
-            k = sign * int(m.group(2) or 1)
-            factor, base = _UNIT_SYMBOLS[m.group(1)]
-            acc[0] *= factor ** k
-            for b, e in base.items():
-                acc[1][b] = acc[1].get(b, 0) + e * k
-        return True
-
-    num, _, den = unit.partition("/")
-    den = den[1:-1] if den.startswith("(") and den.endswith(")") else den
-    acc: list = [1.0, {}]
-    if not product(num, 1, acc) or (den and not product(den, -1, acc)):
-        return None
-    return acc[0], {b: e for b, e in acc[1].items() if e}
-
-
-def _unit_definitions_xml(units: Sequence[str]) -> str:
-    lines = ["  <UnitDefinitions>"]
-    for unit in units:
-        d = _unit_definition(unit)
-        if d is None:
-            lines.append(f"    <Unit name={quoteattr(unit)}/>")
-            continue
-        factor, base = d
-        attrs = "".join(f' {b}="{base[b]}"' for b in _BASE_ORDER if b in base)
-        if factor != 1.0:
-            attrs += f' factor="{factor!r}"'
-        lines.append(f"    <Unit name={quoteattr(unit)}><BaseUnit{attrs}/></Unit>")
-    lines.append("  </UnitDefinitions>")
-    return "\n".join(lines)
-
-
 @dataclass(frozen=True)
 class _FmuVar:
     """A variable of the FMU: value reference = position in the FMU's real array."""
@@ -495,7 +435,7 @@ def _model_description(model: PlantModel, fmu_vars: list[_FmuVar], identifier: s
         "  </CoSimulation>",
     ]
     if units:
-        lines.append(_unit_definitions_xml(units))
+        lines.append(unit_definitions_xml(units))
     lines += [
         "  <LogCategories>",
         '    <Category name="logStatusError" description="Errors: rejected calls, non-finite values"/>',
