@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import subprocess
 import warnings
 from dataclasses import replace
@@ -24,17 +23,14 @@ import pytest
 
 ca = pytest.importorskip("casadi")
 
-from click.testing import CliRunner  # noqa: E402
-
 from fmu_qpid.controller import ImplicitPID  # noqa: E402
 from fmu_qpid.coordinates import WEIGHTS, sigma_to_zeta  # noqa: E402
-from fmu_qpid.design import Design, load_design  # noqa: E402
+from fmu_qpid.design import load_design  # noqa: E402
 from fmu_qpid.dynamics import rhs_paper, rhs_rigid_body  # noqa: E402
 from fmu_qpid.homogeneous import solve_V  # noqa: E402
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0, STATE_NAMES  # noqa: E402
 from toolbox import symbolic as sym  # noqa: E402
 from toolbox.claims import KINDS, design_claims  # noqa: E402
-from toolbox.cli import main  # noqa: E402
 from fmu_qpid.embedding import S, vertices  # noqa: E402
 from toolbox.lmi import default_groups, gamma_of_point, quadrotor_data  # noqa: E402
 
@@ -79,20 +75,15 @@ def wide_states(rng, n):
 
 
 @pytest.fixture(scope="module")
-def synth():
-    """The design `qpid design --spec examples/specs/paper.toml` writes (~1 s)."""
-    from toolbox.cli import _synthesised_design
-    from toolbox.spec import load_spec
-    from toolbox.synthesis import synthesize
-
-    spec = load_spec(SPEC)
-    return _synthesised_design(spec, synthesize(spec), "paper-toml")
+def synth(paper_toml_design):
+    """The design `qpid design --spec examples/specs/paper.toml` writes (conftest)."""
+    return load_design(paper_toml_design[0])
 
 
 @pytest.fixture(scope="module")
 def pid_report():
-    """verify("paper-pid") with 3 starts per search (12 on the nonlinear plants), ~4 s;
-    the default configuration runs in the slow CLI tests."""
+    """verify("paper-pid") with 3 starts per search (12 on the nonlinear plants), 2-7 s (so
+    the tests that read it are slow); the default configuration runs in the CLI tests."""
     from toolbox.verify import verify
     return verify("paper-pid", starts=3)
 
@@ -178,6 +169,7 @@ def test_V_nodes_at_zero_and_their_residual():
         assert abs(float(part(V, zeta)[0])) < 1e-13
 
 
+@pytest.mark.slow
 def test_V_nodes_match_bisection_where_the_slope_bound_is_tiny(synth):
     """The synthesised design has mu_min ~ 1e-4, so the slope bracket alone is useless;
     with the eigenvalue bracket both nodes match an independent bisection to 1e-13,
@@ -213,16 +205,17 @@ def test_homogeneity_of_the_vertex_matrices_and_B_is_exact():
         AE[2:4, 2:4] = 0.0
         np.testing.assert_array_equal(sym.system_matrix(E=A[2:4, 4:6]), AE)
         for k in range(-20, 21):
-            l = 2.0 ** k
-            np.testing.assert_array_equal(np.array(conj(l, AE)), l * AE)
+            lam_k = 2.0 ** k
+            np.testing.assert_array_equal(np.array(conj(lam_k, AE)), lam_k * AE)
     for sign in (1.0, -1.0):
         Gm = sym.system_matrix(G=sign * G)
         for k in range(-20, 21):
             np.testing.assert_array_equal(np.array(conj(2.0 ** k, Gm)), Gm)
     for k in range(-20, 21):
-        l = 2.0 ** k
-        np.testing.assert_array_equal(np.array(ca.evalf(ca.mtimes(sym.dilation(ca.DM(l), WEIGHTS),
-                                                                  ca.DM(B)))), l * B)
+        lam_k = 2.0 ** k
+        np.testing.assert_array_equal(
+            np.array(ca.evalf(ca.mtimes(sym.dilation(ca.DM(lam_k), WEIGHTS), ca.DM(B)))),
+            lam_k * B)
 
 
 def test_V_is_homogeneous_of_degree_one_to_the_last_bit():
@@ -335,16 +328,16 @@ def test_step_graph_at_the_origin_and_rotor_clipping():
     assert float(big[9]) == 1.0 and np.array(big[3]).max() == pytest.approx(p.rpm_max)
 
 
-@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
-def test_step_graph_generates_c_that_compiles(tmp_path):
+@pytest.mark.gcc
+def test_step_graph_generates_c_that_compiles(tmp_path, monkeypatch):
     """The step is plain SX: casadi generates C from it and gcc compiles it (the compiled
     controller builds on this)."""
     F = sym.step_function(load_design("paper-sat"))
     assert F.is_a("SXFunction") and F.name_in() == list(sym.STEP_INPUTS)
+    monkeypatch.chdir(tmp_path)          # casadi writes into the working directory
     src = tmp_path / "qpid_step.c"
-    F.generate(str(src.name), {"with_header": True})
-    shutil.move(src.name, src)
-    shutil.move("qpid_step.h", tmp_path / "qpid_step.h")
+    F.generate(src.name, {"with_header": True})
+    assert src.is_file() and (tmp_path / "qpid_step.h").is_file()
     res = subprocess.run(["gcc", "-c", "-O1", str(src), "-o", str(tmp_path / "qpid_step.o")],
                          capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
@@ -381,6 +374,7 @@ def test_claims_of_the_builtin_designs():
         (c.kind for c in design_claims(load_design("paper-pid"))), key=KINDS.index)
 
 
+@pytest.mark.slow
 def test_claims_of_a_theorem2_design(synth):
     c = {x.name: x for x in design_claims(synth)}
     spec = synth.design_spec()
@@ -401,6 +395,7 @@ def test_claims_follow_the_certificate_not_the_spec():
 
 
 # -- the claims by optimisation (paper-pid) ------------------------------------------------
+@pytest.mark.slow
 def test_paper_pid_verifies(pid_report):
     rep = pid_report
     assert rep.ok, [c.name for c in rep.failed()]
@@ -417,6 +412,7 @@ def test_paper_pid_verifies(pid_report):
     assert doc["wall_time_s"] < 30
 
 
+@pytest.mark.slow
 def test_vertex_search_meets_the_generalised_eigenvalue(pid_report):
     """(i): IPOPT's max of dV/dt + gamma over {V = 1} equals the largest generalised eigenvalue,
     which is gamma - gamma_of_point of the LMI module (two routes, one number)."""
@@ -449,6 +445,7 @@ def _numpy_Vbar_dot(design, state, rhs):
     return Vdot + (2 * design.q * w @ np.array(law.zeta_I_dot) if "zeta_I_plus_d" in state else 0.0)
 
 
+@pytest.mark.slow
 def test_nonlinear_findings_come_with_states_that_reproduce_them(pid_report):
     """(ii) Eq. (17) under the bounds lies in Lemma 1's hull: its worst is at most the vertex
     worst; (iii) the rigid body violates the decrease for paper-pid (a finding), and numpy
@@ -469,6 +466,7 @@ def test_nonlinear_findings_come_with_states_that_reproduce_them(pid_report):
     assert pid_report.check("decrease:paper+lemma1").value <= vertex + 1e-9
 
 
+@pytest.mark.slow
 def test_paper_sat_eq17_finding_is_its_thrust():
     """paper-sat claims no thrust range (no block e): on Eq. (17) over {V <= 1} within the
     attitude bounds the decrease fails where the law asks for a thrust outside
@@ -487,6 +485,7 @@ def test_paper_sat_eq17_finding_is_its_thrust():
     assert rep.check("decrease:paper+lemma1").value <= vertex + 1e-9
 
 
+@pytest.mark.slow
 def test_state_bounds_meet_sqrt_Xjj(pid_report):
     d = load_design("paper-pid")
     X = np.linalg.inv(d.P)
@@ -497,6 +496,7 @@ def test_state_bounds_meet_sqrt_Xjj(pid_report):
         assert c.held and c.block == f"c:{name}"
 
 
+@pytest.mark.slow
 def test_thrust_range_against_samples_of_the_set(pid_report):
     """The acting ubar_3 + d_3 found: sup = sqrt(K_3 X K_3^T) + q^-1/2 (numpy), and no random
     point of {Vbar <= 1} exceeds what IPOPT found (acting or u1)."""
@@ -523,6 +523,7 @@ def test_thrust_range_against_samples_of_the_set(pid_report):
     assert thrust.bound[0] <= thrust.value[0] and thrust.value[1] <= thrust.bound[1]
 
 
+@pytest.mark.slow
 def test_initial_set(pid_report):
     d = load_design("paper-pid")
     c = pid_report.check("initial_set")
@@ -534,12 +535,8 @@ def test_initial_set(pid_report):
 
 
 # -- the CLI -------------------------------------------------------------------------------
-def run(*args):
-    """The CLI in-process; ``.stdout`` is the JSON, ``.output`` adds stderr."""
-    return CliRunner().invoke(main, [str(a) for a in args])
-
-
-def test_cli_rejects_bad_input(tmp_path):
+def test_cli_rejects_bad_input(tmp_path, qpid, tamper):
+    run = qpid.invoke
     assert run("verify", "--design", tmp_path / "missing.json").exit_code == 2
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
@@ -549,10 +546,7 @@ def test_cli_rejects_bad_input(tmp_path):
     res = run("verify", "--design", "paper-pid", "--spec", spec, "--json")
     assert res.exit_code == 2 and json.loads(res.stdout)["ok"] is False
     assert run("verify", "--design", "paper-pid", "--starts", 0).exit_code == 2
-    no_delta = tmp_path / "no_delta.json"
-    d = load_design("paper-pid")
-    replace(d, spec={**d.spec, "design": {**d.spec["design"], "Delta": None},
-                     "constraints": {**d.spec["constraints"]}}).to_json(no_delta)
+    no_delta = tamper("paper-pid", spec=lambda s: {**s, "design": {**s["design"], "Delta": None}})
     res = run("verify", "--design", no_delta)
     assert res.exit_code == 2 and "Delta" in res.output
 
@@ -574,13 +568,11 @@ def test_trajectory_falls_back_to_states_of_the_set(monkeypatch):
 
 
 @pytest.mark.slow
-def test_broken_paper_pid_fails_naming_the_thrust_block(tmp_path):
+def test_broken_paper_pid_fails_naming_the_thrust_block(qpid, tamper):
     """K scaled by 1.5 with the old P: the vertex decrease survives (paper-pid's margin), the
     thrust block does not: |K_3 y + (zeta_I + d)_3| reaches 1.33 > tau = 1.225."""
-    d = load_design("paper-pid")
-    path = tmp_path / "broken.json"
-    replace(d, K=1.5 * d.K, name="broken").to_json(path)
-    res = run("verify", "--design", path, "--json")
+    path = tamper("paper-pid", K=lambda K: (1.5 * np.array(K)).tolist())
+    res = qpid.invoke("verify", "--design", path, "--json")
     assert res.exit_code == 1
     doc = json.loads(res.stdout)
     assert {f["block"] for f in doc["failed"]} == {"e:thrust"}
@@ -589,7 +581,7 @@ def test_broken_paper_pid_fails_naming_the_thrust_block(tmp_path):
 
 
 @pytest.mark.slow
-def test_synthesised_design_verifies_and_its_broken_twin_fails(synth, tmp_path):
+def test_synthesised_design_verifies_and_its_broken_twin_fails(synth, qpid, tamper):
     """The design of examples/specs/paper.toml: every claim holds, the vertex searches meet
     their exact values, Vbar(0) <= 1 (Theorem 2); with K x 1.5 and the old P the decrease
     blocks a1..a8 and the thrust block fail, by name, exit 1."""
@@ -603,9 +595,8 @@ def test_synthesised_design_verifies_and_its_broken_twin_fails(synth, tmp_path):
     for f in rep.check("solve_V_robustness").detail["scalar_failures"]:
         with pytest.raises((RuntimeError, FloatingPointError)):
             solve_V(np.array(f["zeta"]), synth.P)
-    path = tmp_path / "broken.json"
-    replace(synth, K=1.5 * synth.K, name="broken").to_json(path)
-    res = run("verify", "--design", path, "--json")
+    path = tamper(synth, K=lambda K: (1.5 * np.array(K)).tolist())
+    res = qpid.invoke("verify", "--design", path, "--json")
     assert res.exit_code == 1
     blocks = {f["block"] for f in json.loads(res.stdout)["failed"]}
     assert blocks == {f"a{i}" for i in range(1, 9)} | {"e:thrust"}
