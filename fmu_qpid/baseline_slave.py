@@ -91,6 +91,8 @@ class BaselineAdapter(ControllerAdapter):
 
     @classmethod
     def from_resources(cls, resources: str | Path) -> BaselineAdapter:
+        """The adapter of a controller FMU whose resources folder holds ``baseline.json``;
+        FileNotFoundError if it does not."""
         path = Path(resources) / "baseline.json"
         if not path.is_file():
             raise FileNotFoundError(f"controller FMU resources have no baseline.json (looked in "

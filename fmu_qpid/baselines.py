@@ -61,6 +61,8 @@ def builtin_names() -> tuple[str, ...]:
 
 
 def baseline_path(name: str) -> Path:
+    """The path of a shipped baseline's JSON file, ``fmu_qpid/designs/<name>.json``
+    (package data); whether it exists is not checked."""
     return Path(str(resources.files("fmu_qpid") / "designs" / f"{name}.json"))
 
 
@@ -94,16 +96,34 @@ class Baseline:
 
     @property
     def safe_dt(self) -> float | None:
+        """The artifact's safe sample time ``sample_time["safe_dt"]``, s (the hover-loop
+        analysis of :mod:`toolbox.classical`), or None if none was computed."""
         v = self.sample_time.get("safe_dt")
         return None if v is None else float(v)
 
     def to_dict(self) -> dict[str, Any]:
+        """The baseline as its ``qpid.baseline/1`` JSON object (module docstring): schema,
+        name, kind, description, params (Table 1 fields) and the controller,
+        sample_time, tuning and provenance tables, numpy arrays and scalars turned into
+        lists and numbers; :meth:`from_dict` reads it back."""
         return {"schema": SCHEMA, "name": self.name, "kind": self.kind,
                 "description": self.description, "params": self.params.to_dict(),
                 "controller": _jsonable(self.controller), "sample_time": _jsonable(self.sample_time),
                 "tuning": _jsonable(self.tuning), "provenance": _jsonable(self.provenance)}
 
     def to_json(self, path: str | Path | None = None) -> str:
+        """The baseline as JSON text (:meth:`to_dict`, indented).
+
+        Parameters
+        ----------
+        path : str or Path, optional
+            A file to write the text to (with a final newline); None writes nothing.
+
+        Returns
+        -------
+        str
+            The JSON text.
+        """
         text = json.dumps(self.to_dict(), indent=1)
         if path is not None:
             Path(path).write_text(text + "\n")
@@ -111,6 +131,17 @@ class Baseline:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "baseline") -> Baseline:
+        """A baseline from its JSON object (what :meth:`to_dict` writes).
+
+        ``name``, ``kind`` and ``controller`` are required; ``params`` defaults to
+        Table 1. ``where`` (e.g. the file) prefixes every message.
+
+        Raises
+        ------
+        InputError
+            For another schema, an unknown or missing field, or a controller table that
+            does not fit its kind (the keys and shapes of the module docstring).
+        """
         if not isinstance(data, Mapping):
             raise InputError(f"{where}: expected a JSON object, found {type(data).__name__}")
         if data.get("schema") != SCHEMA:
@@ -260,12 +291,39 @@ class BaselineState:
     KEYS = ("x", "memory", "t")
 
     def to_dict(self) -> dict[str, Any]:
+        """The state as a JSON-ready dict with the keys :data:`KEYS`: ``x`` (a list, the
+        internal state in the controller's own units), ``memory`` (a list, or None
+        before the first step) and ``t`` (s, or None)."""
         return {"x": list(self.x), "memory": None if self.memory is None else list(self.memory),
                 "t": self.t}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], n: int, n_memory: int,
                   where: str = "controller state") -> BaselineState:
+        """The state :meth:`to_dict` wrote, checked: every key required, none unknown, no
+        coercion.
+
+        Parameters
+        ----------
+        d : mapping
+            ``{"x", "memory", "t"}``.
+        n : int
+            The length of ``x``: the controller's number of internal states.
+        n_memory : int
+            The length of ``memory`` where it is not None (12 for both runtime
+            classes: the last zeta of an LTI controller, the last dx/dt of the cascade).
+        where : str
+            Prefix of every message.
+
+        Returns
+        -------
+        BaselineState
+
+        Raises
+        ------
+        InputError
+            For a missing or unknown key, or a value of the wrong length or type.
+        """
         d = val.table(d, "state", where)
         val.known_keys(d, cls.KEYS, where)
         missing = [k for k in cls.KEYS if k not in d]
@@ -301,6 +359,7 @@ class _BaselineBase:
 
     @property
     def name(self) -> str:
+        """The baseline's name (:attr:`Baseline.name`)."""
         return self.baseline.name
 
     @property
@@ -310,21 +369,27 @@ class _BaselineBase:
         return self.baseline.safe_dt or 0.0
 
     def internal_initial(self) -> np.ndarray:
+        """The internal state at t = 0: zeros, shape (n,), n = len(internal_names)."""
         return np.zeros(len(self.internal_names))
 
     def internal_vector(self) -> np.ndarray:
+        """The internal state x after the last step, shape (n,)."""
         return np.array(self._state.x)
 
     def reset(self) -> None:
+        """Forget the internal state (back to zeros), the memory and the time."""
         self._state = BaselineState(tuple(self.internal_initial().tolist()))
 
     @property
     def state(self) -> BaselineState:
+        """A copy of the runtime state (:class:`BaselineState`); assigning a BaselineState
+        or its dict restores one (x must have len(internal_names) entries)."""
         s = self._state
         return BaselineState(s.x, s.memory, s.t)
 
     @state.setter
     def state(self, value: BaselineState | Mapping[str, Any]) -> None:
+        """Restore a state (a BaselineState or its dict), checked; InputError otherwise."""
         if not isinstance(value, BaselineState):
             value = BaselineState.from_dict(value, len(self.internal_names), self._n_memory)
         elif len(value.x) != len(self.internal_names):
@@ -391,6 +456,27 @@ class LinearController(_BaselineBase):
         return self._Ax, self._Bx
 
     def continuous(self, t, sigma, x, setpoint=None, warm=None) -> ContinuousOutput:
+        """The LTI law at (sigma, x): ubar = C x + D zeta, dx/dt = A x + B zeta with
+        zeta = T(psi)(sigma - sigma_ref); pure (the controller's state is not used).
+
+        Parameters
+        ----------
+        t : float
+            Time, s (unused: the law is time-invariant).
+        sigma : array_like, shape (12,)
+            The state, sigma order, SI units.
+        x : array_like, shape (n,)
+            The controller state (``internal_names``).
+        setpoint : array_like, shape (4,), optional
+            (x_ref, y_ref, z_ref, psi_ref), m and rad.
+        warm : optional
+            Ignored (the protocol's V warm start; a baseline has no V).
+
+        Returns
+        -------
+        ContinuousOutput
+            ubar (4,) in (N m, N m, m/s^2, N m) and x_dot (n,); no signals.
+        """
         zeta = tracking_zeta(sigma, setpoint, "LinearController")
         xz = np.concatenate([np.asarray(x, dtype=float), zeta])
         return ContinuousOutput(tuple(self._CD.dot(xz).tolist()), tuple(self._AB.dot(xz).tolist()))
@@ -659,6 +745,26 @@ class CascadePID(_BaselineBase):
         return s, sp
 
     def continuous(self, t, sigma, x, setpoint=None, warm=None) -> ContinuousOutput:
+        """The cascade's law at (sigma, x) (class docstring); pure.
+
+        Parameters
+        ----------
+        t : float
+            Time, s (unused).
+        sigma : array_like, shape (12,)
+            The state, sigma order, SI units.
+        x : array_like, shape (12,)
+            The integrals and filter states, in ``internal_names`` order.
+        setpoint : array_like, shape (4,), optional
+            (x_ref, y_ref, z_ref, psi_ref), m and rad.
+        warm : optional
+            Ignored (a baseline has no V).
+
+        Returns
+        -------
+        ContinuousOutput
+            ubar (4,) in (N m, N m, m/s^2, N m) and x_dot (12,); no signals.
+        """
         s, sp = self._sigma_setpoint(sigma, setpoint, "CascadePID")
         ub, xdot, _ = self._law(s, list(x), sp)
         return ContinuousOutput(ub, tuple(xdot))

@@ -90,6 +90,8 @@ class Block:
     held: bool
 
     def to_dict(self) -> dict[str, Any]:
+        """The block as a certificate summary lists it: ``{"held", "margin" (the room),
+        "value", "bound"}``."""
         return {"held": self.held, "margin": self.room, "value": self.value, "bound": self.bound}
 
 

@@ -129,6 +129,9 @@ class ControllerState:
         return min(max(2.0 * V - Vp, 0.5 * V), 2.0 * V)
 
     def to_dict(self) -> dict[str, Any]:
+        """The state as a JSON-ready dict with the keys :data:`KEYS`: ``zeta_I`` and
+        ``zeta_I_dot`` (lists of 4, units of ubar and of ubar per s), ``t`` (s) and the
+        last two V, ``V`` and ``V_prev`` (None before the first steps)."""
         return {"zeta_I": list(self.zeta_I), "zeta_I_dot": list(self.zeta_I_dot),
                 "t": self.t, "V": self.V, "V_prev": self.V_prev}
 
@@ -386,6 +389,9 @@ class ImplicitPID:
 
     @property
     def state(self) -> ControllerState:
+        """A copy of the controller's memory (:class:`ControllerState`: zeta_I, its pending
+        rate, the time of the last step, the V warm start); assigning a ControllerState
+        or its dict restores one, checked like a file's."""
         return ControllerState(**self._state.__dict__)
 
     @state.setter
@@ -583,6 +589,7 @@ class ImplicitPID:
 
     @property
     def name(self) -> str:
+        """The design's name (:attr:`fmu_qpid.design.Design.name`)."""
         return self.design.name
 
     def internal_initial(self) -> np.ndarray:

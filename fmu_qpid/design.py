@@ -173,6 +173,11 @@ class Design:
 
     # -- JSON -----------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
+        """The design as its ``qpid.design/1`` JSON object: ``schema``, ``name``, ``K``
+        (4 x 12) and ``P`` (12 x 12) as nested lists, ``q``, ``gamma``, ``weights`` (12),
+        ``input_scaling`` (4), ``saturation`` ([V_a, V_b] or None), ``integral`` and the
+        ``spec``, ``certificate`` and ``sample_time`` tables; ``source`` is not part of
+        it. :meth:`from_dict` reads it back."""
         return {
             "schema": SCHEMA,
             "name": self.name,
@@ -190,6 +195,18 @@ class Design:
         }
 
     def to_json(self, path: str | Path | None = None) -> str:
+        """The design as JSON text (:meth:`to_dict`, indented).
+
+        Parameters
+        ----------
+        path : str or Path, optional
+            A file to write the text to (with a final newline); None writes nothing.
+
+        Returns
+        -------
+        str
+            The JSON text.
+        """
         text = json.dumps(self.to_dict(), indent=1)
         if path is not None:
             Path(path).write_text(text + "\n")
@@ -275,6 +292,8 @@ def _is_real(v: Any) -> bool:
 
 
 def builtin_path(name: str) -> Path:
+    """The path of a built-in design's JSON file, ``fmu_qpid/designs/<name>.json`` (package
+    data); whether it exists is not checked."""
     return Path(str(resources.files("fmu_qpid") / "designs" / f"{name}.json"))
 
 

@@ -114,10 +114,32 @@ class QuadrotorParams:
         return np.array([1.0 / self.Ixx, 1.0 / self.Iyy, 1.0, 1.0 / self.Izz])
 
     def to_dict(self) -> dict[str, float]:
+        """The parameters as ``{field name: value}``, in the units of the fields above (the
+        ``[params]`` table of a spec file; :meth:`from_dict` reads it back)."""
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "[params]") -> "QuadrotorParams":
+        """Parameters from a ``[params]`` table (what :meth:`to_dict` writes).
+
+        Parameters
+        ----------
+        data : mapping
+            ``{field name: number}`` in the units of the fields; a missing field takes
+            its default (Table 1, and this project's rotor-speed limits).
+        where : str
+            Where the table comes from (e.g. the spec file), prefixed to every message.
+
+        Returns
+        -------
+        QuadrotorParams
+
+        Raises
+        ------
+        InputError
+            For an unknown key, a value that is not a number within
+            :data:`PLAUSIBLE_BOUNDS`, or rpm_max <= rpm_min.
+        """
         data = V.table(data, "[params]", where)
         V.known_keys(data, [f.name for f in fields(cls)], where)
         try:
@@ -171,14 +193,17 @@ class Constraints:
 
     @property
     def eps_phi(self) -> float:
+        """epsilon_5, the bound on |phi|, rad."""
         return float(self.bounds["phi"])
 
     @property
     def eps_theta(self) -> float:
+        """epsilon_6, the bound on |theta|, rad."""
         return float(self.bounds["theta"])
 
     @property
     def eps_psi_dot(self) -> float:
+        """epsilon_12, the bound on |psi_dot|, rad/s."""
         return float(self.bounds["psi_dot"])
 
     @property
@@ -191,6 +216,9 @@ class Constraints:
         return (1.0 / self.cos_product - 1.0, 1.0)
 
     def to_dict(self) -> dict[str, Any]:
+        """The constraints as a ``[constraints]`` table: the single-state bounds by state
+        name (units of the state), ``xy`` (m) and ``vxy`` (m/s) when set, and
+        ``embedding_only`` only when it is True; :meth:`from_dict` reads it back."""
         d: dict[str, Any] = dict(self.bounds)
         if self.xy is not None:
             d["xy"] = self.xy
@@ -203,6 +231,30 @@ class Constraints:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "[constraints]",
                   notice=None) -> "Constraints":
+        """Constraints from a ``[constraints]`` table (what :meth:`to_dict` writes).
+
+        Parameters
+        ----------
+        data : mapping
+            Single-state bounds ``{state name: eps}`` for states 5..12 (phi, theta, z,
+            psi, phi_dot, theta_dot, vz, psi_dot; units of the state), and optionally
+            ``xy`` (m), ``vxy`` (m/s) and ``embedding_only`` (bool).
+        where : str
+            Where the table comes from, prefixed to every message.
+        notice : callable, optional
+            Called with a message for each of phi, theta, psi_dot that the table lacks
+            and that takes Section 7's value (:data:`SECTION7_BOUNDS`).
+
+        Returns
+        -------
+        Constraints
+
+        Raises
+        ------
+        InputError
+            For an unknown state name, a bound that is not a finite number > 0, a bound
+            on phi or theta outside (0, pi/2), or cos(eps_5) cos(eps_6) < 1/2 (Eq. 20).
+        """
         data = dict(V.table(data, "[constraints]", where))
         xy = data.pop("xy", None)
         vxy = data.pop("vxy", None)
@@ -237,11 +289,24 @@ class DesignSpec:
 
     Parameters
     ----------
-    Delta : thrust margin, u1 in m g [1 - Delta, 1 + Delta]; in Theorem 2's range.
-    q : P_I = q I; q ||d||^2 < 1 is required.
-    disturbance : a bound on d, shape (4,), units of ubar (N m, N m, m/s^2, N m).
-    sigma0 : initial state in sigma order, shape (12,), or None.
-    gamma : a number > 0 or the string "max".
+    params : QuadrotorParams
+        The airframe (Table 1).
+    constraints : Constraints
+        The state constraints of Eq. (19) and the bounds Lemma 1's vertices need.
+    Delta : float or None
+        Thrust margin, u1 in m g [1 - Delta, 1 + Delta], within Theorem 2's range
+        (:meth:`Constraints.delta_range`); None: no thrust block (e), and no vertices
+        of Lemma 1 (they need Delta).
+    q : float
+        P_I = q I; q ||d||^2 < 1 is required.
+    disturbance : tuple of 4 floats
+        A bound on d, units of ubar (N m, N m, m/s^2, N m).
+    sigma0 : tuple of 12 floats or None
+        Initial state in sigma order (SI units, rad) for block (f), or None.
+    gamma : float or "max"
+        The decrease rate, 1/s (settling time T <= 1/gamma), or "max".
+
+    The other fields are described where they are declared.
     """
 
     params: QuadrotorParams = field(default_factory=QuadrotorParams)
@@ -360,6 +425,11 @@ class DesignSpec:
             raise InputError(f"{where}: {exc}") from None
 
     def to_dict(self) -> dict[str, Any]:
+        """The spec as ``{"params", "constraints", "design"}`` tables, what a spec file
+        holds and :meth:`from_dict` reads back. ``design`` always has q, disturbance,
+        gamma, thrust, kappa, structure, solver, backoff and Delta (null for None);
+        sigma0 and initial_condition only when sigma0 is set; then the keys of
+        ``extra``."""
         design: dict[str, Any] = {"q": self.q, "disturbance": list(self.disturbance),
                                   "gamma": self.gamma, "thrust": self.thrust,
                                   "kappa": self.kappa, "structure": self.structure,

@@ -77,25 +77,98 @@ class Controller(Protocol):
     signal_names: tuple[str, ...]
 
     @property
-    def name(self) -> str: ...
+    def name(self) -> str:
+        """The controller's name (its design's or its baseline's)."""
 
     @property
-    def safe_dt(self) -> float: ...
+    def safe_dt(self) -> float:
+        """The longest zero-order-hold period the controller's analysis accepts, s."""
 
-    def reset(self) -> None: ...
+    def reset(self) -> None:
+        """Forget the internal state, the time of the last step and any warm start."""
 
     def step(self, t: float, sigma: Sequence[float], setpoint: Sequence[float] | None = None
-             ) -> Any: ...
+             ) -> Any:
+        """One sample: advance the internal state over the time since the previous step,
+        evaluate the law at sigma and return the command to hold until the next sample.
 
-    def internal_initial(self) -> np.ndarray: ...
+        Parameters
+        ----------
+        t : float
+            Time of the sample, s; not before the previous step's.
+        sigma : sequence of 12 floats
+            The measured state, sigma order, SI units (m, m/s, rad, rad/s).
+        setpoint : sequence of 4 floats, optional
+            (x_ref, y_ref, z_ref, psi_ref), m and rad.
 
-    def internal_vector(self) -> np.ndarray: ...
+        Returns
+        -------
+        Command
+            :class:`fmu_qpid.controller.Command`: u1 (N), tau (N m), the rotor speeds
+            (RPM), ubar, and for an implicit design V, V_used and
+            ``outside_certificate`` (None for a baseline).
+
+        Raises
+        ------
+        ValueError
+            For a non-finite measurement, a time before the previous step's or a
+            command that is not finite; the state is then unchanged.
+        """
+
+    def internal_initial(self) -> np.ndarray:
+        """The internal state x at t = 0, shape (n,), n = len(internal_names)."""
+
+    def internal_vector(self) -> np.ndarray:
+        """The internal state x after the last step, shape (n,)."""
 
     def continuous(self, t: float, sigma: Sequence[float], x: Sequence[float],
                    setpoint: Sequence[float] | None = None, warm: list | None = None
-                   ) -> ContinuousOutput: ...
+                   ) -> ContinuousOutput:
+        """The law at (t, sigma, x) for a continuous-time simulation; pure (``state`` is
+        neither used nor changed).
 
-    def physical(self, ubar: Sequence[float], phi: float, theta: float) -> tuple: ...
+        Parameters
+        ----------
+        t : float
+            Time, s.
+        sigma : sequence of 12 floats
+            The state, sigma order, SI units.
+        x : sequence of n floats
+            The internal state (``internal_names``).
+        setpoint : sequence of 4 floats, optional
+            (x_ref, y_ref, z_ref, psi_ref), m and rad.
+        warm : list of one float, optional
+            The warm start of an implicit V solve, updated in place (a baseline ignores
+            it).
+
+        Returns
+        -------
+        ContinuousOutput
+            ubar (4,) in (N m, N m, m/s^2, N m), x_dot (n,) and the values of
+            ``signal_names``.
+        """
+
+    def physical(self, ubar: Sequence[float], phi: float, theta: float) -> tuple:
+        """The physical input for the virtual input ubar at the attitude (phi, theta).
+
+        Parameters
+        ----------
+        ubar : sequence of 4 floats
+            (tau_phi, tau_theta, a_z, tau_psi) in (N m, N m, m/s^2, N m).
+        phi, theta : float
+            Roll and pitch, rad.
+
+        Returns
+        -------
+        tuple
+            (u1 in N, (tau_phi, tau_theta, tau_psi) in N m, the four rotor speeds in
+            RPM, whether a rotor speed was clipped).
+
+        Raises
+        ------
+        fmu_qpid.dynamics.TurnedOverError
+            If cos(phi) cos(theta) <= 0.
+        """
 
 
 #: What :func:`is_controller` looks for.

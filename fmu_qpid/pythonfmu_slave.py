@@ -36,6 +36,10 @@ _STATUS = {"warning": Fmi2Status.warning, "error": Fmi2Status.error}
 
 
 class QPID(Fmi2Slave):
+    """The controller FMU's slave: the adapter :func:`fmu_qpid.baseline_slave.open_adapter`
+    opens on the FMU's resources (a ControllerAdapter for ``design.json``, a
+    BaselineAdapter for ``baseline.json``), each of its variables registered with
+    PythonFMU, and every FMI call guarded (module docstring)."""
 
     author = "fmu-qpid"
     description = ("Finite-time implicit PID controller of a quadrotor "
@@ -86,20 +90,30 @@ class QPID(Fmi2Slave):
 
     # -- lifecycle -------------------------------------------------------------------
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        """fmi2SetupExperiment: the start time (s) goes to the adapter; ``stop_time`` and
+        ``tolerance`` are not used. A refused call is logged."""
         self._guard("setupExperiment", self.adapter.setup, start_time)
 
     def enter_initialization_mode(self):
+        """fmi2EnterInitializationMode; a refused call is logged."""
         self._guard("enterInitializationMode", self.adapter.enter_initialization)
 
     def exit_initialization_mode(self):
+        """fmi2ExitInitializationMode: the adapter builds the controller with the
+        parameters as set and looks up that configuration's safe sample time."""
         # PythonFMU has no error return here; a fault makes every doStep refuse instead
         self._guard("exitInitializationMode", self.adapter.exit_initialization)
 
     def do_step(self, current_time, step_size):
+        """fmi2DoStep: commit the sample at ``current_time`` (s) and advance by
+        ``step_size`` (s). True if the adapter took the step; False (fmi2Discard, the
+        reason logged) for a step longer than the safe sample time, a time that does not
+        match the adapter's, non-finite inputs or a call out of order."""
         ok, out = self._guard("doStep", self.adapter.do_step, current_time, step_size)
         return bool(ok and out)
 
     def terminate(self):
+        """fmi2Terminate: no more steps; a refused call is logged."""
         self._guard("terminate", self.adapter.terminate)
 
     # -- variables: the hot paths skip PythonFMU's per-variable lambdas (value
@@ -114,24 +128,38 @@ class QPID(Fmi2Slave):
         return not fixed
 
     def set_real(self, vrs, values):
+        """fmi2SetReal: inputs (value references 0..15: the 12 states and the setpoint,
+        SI units) straight to the adapter, other Real variables (the parameters) through
+        PythonFMU's setters; a reference that is not a settable Real is logged and
+        nothing is set."""
         if vrs and max(vrs) < N_INPUTS and min(vrs) >= 0:
             self._guard("setReal", self.adapter.set_inputs, vrs, values)
         elif self._check_vrs("setReal", vrs, "Real") and self._check_settable("setReal", vrs):
             self._guard("setReal", super().set_real, vrs, values)
 
     def set_boolean(self, vrs, values):
+        """fmi2SetBoolean: the Boolean parameters (``integral``, ``saturation`` of an
+        implicit design); a reference that is not a settable Boolean is logged and
+        nothing is set."""
         if self._check_vrs("setBoolean", vrs, "Boolean") and self._check_settable("setBoolean",
                                                                                    vrs):
             self._guard("setBoolean", super().set_boolean, vrs, values)
 
     def set_integer(self, vrs, values):
+        """fmi2SetInteger: the FMU has no Integer variables; any reference is logged as an
+        error and nothing is set."""
         self._check_vrs("setInteger", vrs, "Integer")
 
     def set_string(self, vrs, values):
+        """fmi2SetString: the String parameter ``discretization`` ("explicit" or
+        "semi_implicit"); a reference that is not a String is logged."""
         if self._check_vrs("setString", vrs, "String"):
             self._guard("setString", super().set_string, vrs, values)
 
     def get_real(self, vrs):
+        """fmi2GetReal: the Real outputs (the command for the current inputs), inputs and
+        parameters by value reference; one float per reference, never NaN (a failed
+        call gives 0.0 everywhere, a non-finite input read back 0.0, both logged)."""
         lo, hi = self.adapter.real_output_vr.start, self.adapter.real_output_vr.stop
         if vrs == self._all_real_outputs:      # (what a master reads every step)
             ok, values = self._guard("getReal", self.adapter.real_outputs)
@@ -153,6 +181,9 @@ class QPID(Fmi2Slave):
         return [v if math.isfinite(v) else 0.0 for v in values]
 
     def get_boolean(self, vrs):
+        """fmi2GetBoolean: the Boolean outputs (``outside_certificate``, ``saturated``,
+        ``certified``; a baseline: ``saturated``) and parameters; one value per
+        reference (False everywhere if the call fails, logged)."""
         lo, hi = self.adapter.boolean_output_vr.start, self.adapter.boolean_output_vr.stop
         if vrs and min(vrs) >= lo and max(vrs) < hi:
             ok, flags = self._guard("getBoolean", self.adapter.boolean_outputs)
@@ -164,10 +195,13 @@ class QPID(Fmi2Slave):
         return list(values) if ok and values is not None else [False] * len(vrs)
 
     def get_integer(self, vrs):
+        """fmi2GetInteger: no Integer variables; 0 per reference, each logged as an error."""
         self._check_vrs("getInteger", vrs, "Integer")
         return [0] * len(vrs)
 
     def get_string(self, vrs):
+        """fmi2GetString: the ``discretization`` parameter; "" per reference if the call
+        fails (logged)."""
         if self._check_vrs("getString", vrs, "String"):
             ok, values = self._guard("getString", super().get_string, vrs)
             if ok and values is not None:

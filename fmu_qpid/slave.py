@@ -199,6 +199,8 @@ class ControllerAdapter:
 
     @fault.setter
     def fault(self, why: str | None) -> None:
+        """Set the fault (None: none), and with it the longest step accepted: none while a
+        fault stands or outside step mode, else the safe sample time (plus DT_SLACK)."""
         self._fault = why
         self._h_max = -1.0 if why is not None or self.mode != "step" else (
             self.safe_dt * (1 + DT_SLACK))
@@ -477,6 +479,8 @@ class ControllerAdapter:
                 "sample_time = the step) holds longer steps")
 
     def drain_messages(self) -> list[tuple[str, str]]:
+        """The queued messages, oldest first, as (status, text) pairs (status "error" or
+        "warning"), and an empty queue; a host logs them after each call."""
         out, self.messages = self.messages, []
         return out
 
