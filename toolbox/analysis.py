@@ -45,6 +45,28 @@ def chattering(res: Result, window: float = 1.0) -> dict[str, float]:
 
 
 def metrics(res: Result) -> dict[str, Any]:
+    """The metrics of one run, as the ``scenarios`` entries of ``metrics.json`` hold them.
+
+    Parameters
+    ----------
+    res : Result
+        A run of an implicit design (it needs the state signals, ``V``, ``u1`` and
+        ``rotor_saturated``).
+
+    Returns
+    -------
+    dict
+        The run's settings from ``res.meta`` (design, certified, gamma, q, integral,
+        saturation, V_floor); ``t_end`` (s); ``settling_time`` (s, :func:`settling_time`,
+        None if not settled) and ``settle_tol`` (m, rad); ``max_abs`` of phi, theta (rad)
+        and psi_dot (rad/s); ``final_error`` of x, y, z (m) and psi (rad);
+        ``band_xy_after_3s`` and ``band_xy_last_second``, max(|x|, |y|) in m (the first
+        None for a run shorter than 3 s); ``V_last_second`` [min, max],
+        ``V_oscillation_last_second`` (:func:`oscillation`), ``V_max``,
+        ``left_certified_set`` (V > 1 somewhere); ``max_rotor_saturated_fraction``, the
+        fraction of recorded samples with a rotor speed clipped; ``u1_range`` [min, max]
+        (N); ``wall_time_s`` and ``solver`` (method, rtol, atol, nfev from the meta).
+    """
     t = res.t
     last = t >= t[-1] - 1.0 - 1e-12
     after3 = t >= 3.0

@@ -247,6 +247,7 @@ class BatchLaw:
 
     @classmethod
     def supports(cls, ctrl: ImplicitPID) -> bool:  # pragma: no cover - interface
+        """Whether this class implements ``ctrl``'s settings (its ``discretization``)."""
         raise NotImplementedError
 
     @staticmethod
@@ -270,9 +271,12 @@ class BatchLaw:
         return self.V.solve(self.zeta(sigma, setpoint), V0)[0]
 
     def reset(self, N: int) -> None:  # pragma: no cover - interface
+        """Start N runs: the controller's initial state (no time, no V warm start) in each."""
         raise NotImplementedError
 
     def step(self, t: float, sigma: np.ndarray, setpoint: np.ndarray | None):  # pragma: no cover
+        """One sample at t (s) for every run: sigma, shape (12, N), is what the controller
+        measures, setpoint (4,) or None; the dict of :meth:`ExplicitEulerLaw.step`."""
         raise NotImplementedError
 
 
@@ -295,6 +299,7 @@ class ExplicitEulerLaw(BatchLaw):
 
     @classmethod
     def supports(cls, ctrl) -> bool:
+        """True for the explicit law (``discretization`` "explicit", or no such setting)."""
         return _discretization(ctrl) == cls.discretization
 
     def __init__(self, ctrl: ImplicitPID) -> None:
@@ -602,6 +607,7 @@ class BatchResult:
 
     @property
     def n_runs(self) -> int:
+        """N, the number of runs of the batch."""
         return int(self.stats["V0"].shape[0])
 
     def result(self, i: int):

@@ -159,6 +159,7 @@ class CampaignConfig:
 
     @property
     def n_chunks(self) -> int:
+        """The number of chunks, ceil(n / chunk)."""
         return -(-self.n // self.chunk)
 
     def chunk_runs(self, index: int) -> np.ndarray:
@@ -166,10 +167,14 @@ class CampaignConfig:
         return np.arange(index * self.chunk, min(self.n, (index + 1) * self.chunk))
 
     def to_dict(self) -> dict[str, Any]:
+        """The configuration as a JSON-ready dict of its fields (``design`` as a plain
+        dict): what ``campaign.json`` holds and :meth:`digest` hashes."""
         return {k: (dict(v) if k == "design" else v) for k, v in asdict(self).items()}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "CampaignConfig":
+        """The configuration :meth:`to_dict` wrote, its fields as keyword arguments
+        (ValueError for an invalid value, TypeError for an unknown key)."""
         return cls(**dict(data))
 
     def digest(self) -> str:
@@ -178,9 +183,16 @@ class CampaignConfig:
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def design_obj(self) -> Design:
+        """The campaign's design, a :class:`~fmu_qpid.design.Design` from ``design``."""
         return Design.from_dict(self.design, where=str(self.design.get("name", "design")))
 
     def controller_obj(self):
+        """The controller every run flies, a new :class:`~fmu_qpid.controller.ImplicitPID`
+        of the design as ``controller`` says (:data:`CONTROLLERS`): "design" its own law
+        (its saturation and integral switch; unsaturated, the V floor ``V_floor``);
+        "pid" unsaturated with the integral and the V floor; "pid-sat" the saturated law
+        with the integral, the design's (V_a, V_b) or else (0.2, 1); "pd" no integral,
+        the design's saturation or else the V floor."""
         from fmu_qpid.controller import ImplicitPID
 
         d = self.design_obj()
@@ -298,6 +310,8 @@ def prepare_dir(out: Path, cfg: CampaignConfig) -> None:
 
 
 def load_config(out: Path) -> CampaignConfig:
+    """The configuration of the campaign directory ``out`` (its ``campaign.json``);
+    ValueError if it has none."""
     manifest = Path(out) / "campaign.json"
     if not manifest.is_file():
         raise ValueError(f"{out} is not a campaign directory (no campaign.json)")

@@ -113,6 +113,7 @@ TUNING_RULE = (
 
 # -- the hover model and the weights -------------------------------------------------------
 def reference_design() -> Design:
+    """The reference implicit design :data:`REFERENCE_DESIGN` (``paper-pid``), loaded."""
     return load_design(REFERENCE_DESIGN)
 
 

@@ -49,6 +49,9 @@ class _Qpid(click.Group):
     """The command group: no traceback ever reaches the user (exit-code rule above)."""
 
     def invoke(self, ctx: click.Context):
+        """click's invoke: an exception that is not click's own ends the command with one
+        message and the exit code of :func:`exit_code` (a bug: exit 1 and a request to
+        report it)."""
         try:
             return super().invoke(ctx)
         except (click.exceptions.Exit, click.ClickException, click.Abort):

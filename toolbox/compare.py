@@ -371,9 +371,14 @@ class Comparison:
 
     @property
     def failures(self) -> list[dict[str, Any]]:
+        """The rows whose status is not "ok" (not built, or diverged; the reason in
+        ``status``)."""
         return [r for r in self.rows if r["status"] != "ok"]
 
     def table(self) -> list[dict[str, Any]]:
+        """The rows, one dict per (scenario, controller) with the keys of :data:`COLUMNS`
+        (the metrics of the module docstring; a row that failed has controller,
+        scenario, law, status and runs only)."""
         return self.rows
 
 
@@ -489,6 +494,8 @@ def write_trace(res: Result, path: Path) -> Path:
 
 
 def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
+    """Write the rows as CSV with the columns :data:`COLUMNS` (None and missing values as
+    empty cells); returns ``path``."""
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=COLUMNS)
         w.writeheader()
@@ -498,6 +505,7 @@ def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
 
 
 def read_csv(path: str | Path) -> list[dict[str, str]]:
+    """The rows of a ``comparison.csv``, each a dict column name -> cell text."""
     with open(path, newline="") as fh:
         return list(csv.DictReader(fh))
 
@@ -527,6 +535,8 @@ MD_COLUMNS = (("controller", "controller"), ("scenario", "scenario"),
 
 
 def markdown_table(rows: list[dict[str, Any]]) -> str:
+    """The rows as a markdown table with the columns of :data:`MD_COLUMNS` (a row that
+    failed shows its status in place of the metrics)."""
     head = "| " + " | ".join(h.replace("|", "\\|") for _, h in MD_COLUMNS) + " |"
     sep = "|" + "---|" * len(MD_COLUMNS)
     lines = [head, sep]
@@ -541,6 +551,21 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
 
 
 def write_markdown(c: Comparison, path: Path, ref: Design, scenarios, table) -> Path:
+    """Write ``comparison.md``: the table, the scenarios, which law flew in which rows, the
+    metric definitions (the module docstring's), the noise levels, the baselines' tuning
+    and the rows with a reason; returns ``path``.
+
+    Parameters
+    ----------
+    c : Comparison
+    path : Path
+    ref : Design
+        The reference design; its spec's bounds count the violations.
+    scenarios : sequence of str
+        The scenario names, in table order.
+    table : mapping
+        Scenario name -> :class:`Scenario` (for the descriptions).
+    """
     lim = bounds(ref.design_spec())
     laws = sorted({(r["controller"], r["scenario"], r["law"]) for r in c.rows if r["law"]})
     by_ctrl: dict[str, dict[str, list[str]]] = {}
@@ -584,6 +609,10 @@ def write_markdown(c: Comparison, path: Path, ref: Design, scenarios, table) -> 
 
 
 def write_figures(c: Comparison, folder: Path, scenarios) -> dict[str, Path]:
+    """Write ``SCENARIO.png`` per scenario (x, y, z, psi, phi and u1 of every controller,
+    first run) and ``summary.png`` (settling time and IAE of position per controller and
+    scenario; a cross where a row failed or did not settle) into ``folder``; returns
+    ``{"figure:NAME": path}``."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

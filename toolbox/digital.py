@@ -59,6 +59,14 @@ class DigitalRun:
         return ImplicitPID(self.design, discretization="semi_implicit", sample_time=self.h)
 
     def run(self) -> tuple[dict[str, Any], Result | None]:
+        """Fly the run and return (row, result).
+
+        :func:`toolbox.simulate.simulate_sampled` for T_END s from Section 7's sigma_0
+        with d (and the delayed actuator for the "d+delay" setting), beyond the safe
+        sample time too. The row holds the run's fields, ``safe_dt`` (s) and
+        ``within_safe_dt``, then the numbers of the module docstring; for a run that
+        diverged, ``diverged`` holds the reason and the result is None.
+        """
         ctrl = self.controller()
         safe = ctrl.safe_dt
         row: dict[str, Any] = {**asdict(self), "safe_dt": safe,

@@ -40,6 +40,10 @@ def _run(job: tuple[Scenario, Design | None]) -> Result:
 
 def run_jobs(jobs: list[tuple[Scenario, Design | None]], workers: int = 2,
              progress: Callable[[str], None] | None = None) -> list[Result]:
+    """Run the (scenario, design) jobs (design None: the scenario's own) in ``workers``
+    processes (1: in this one) and return their results in job order; ``progress`` gets
+    each scenario's name as its result is collected. Every result's ``meta["warnings"]``
+    lists the warnings its run raised."""
     if workers <= 1:
         out = []
         for job in jobs:

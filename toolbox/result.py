@@ -49,6 +49,7 @@ class Result:
 
     @property
     def names(self) -> list[str]:
+        """The signal names, in order (``time`` is not among them)."""
         return list(self.signals)
 
     def states(self) -> np.ndarray:
@@ -80,6 +81,8 @@ class Result:
 
     @classmethod
     def from_csv(cls, path) -> "Result":
+        """A Result from a CSV as :meth:`to_csv` writes it (a header of names, ``time``
+        first); the ``.meta.json`` beside it is not read, ``meta`` stays empty."""
         with open(path) as fh:
             names = fh.readline().strip().split(",")
         data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)

@@ -54,6 +54,10 @@ class Scenario:
     allow_uncertified: bool = False
 
     def controller(self, design: Design | None = None) -> ImplicitPID:
+        """The scenario's controller: an ImplicitPID of ``design`` (default: the scenario's
+        built-in design) with ``overrides`` applied, the integral switch, and either the
+        saturated law (``saturated``: the design's (V_a, V_b), else Section 7's
+        (0.2, 1)) or the V floor (``V_floor``; "design": :attr:`Design.V_floor`)."""
         d = load_design(self.design) if design is None else design
         if self.overrides:
             d = replace(d, **self.overrides)
@@ -65,6 +69,21 @@ class Scenario:
                            allow_uncertified=self.allow_uncertified)
 
     def run(self, design: Design | None = None, progress=None) -> Result:
+        """Simulate the scenario in continuous time (``simulate_continuous``, ``method``).
+
+        Parameters
+        ----------
+        design : Design, optional
+            Replaces the scenario's built-in design.
+        progress : callable, optional
+            Called with the time reached (s) after each delay segment (delayed
+            scenarios only).
+
+        Returns
+        -------
+        Result
+            Its meta also holds the scenario's name, q, gamma, the mass (kg) and g (m/s^2).
+        """
         ctrl = self.controller(design)
         res = simulate_continuous(
             ctrl, self.sigma0, self.t_end, d=self.d,

@@ -172,6 +172,9 @@ class Check:
     detail: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
+        """The check as a JSON-ready dict: name, kind, block, claim, held, value, bound,
+        tol, state, and detail where there is one (a non-finite float becomes null, or
+        +-1e308 for an infinity)."""
         return _jsonable({"name": self.name, "kind": self.kind, "block": self.block,
                           "claim": self.claim, "held": self.held, "value": self.value,
                           "bound": self.bound, "tol": self.tol, "state": self.state,
@@ -191,6 +194,7 @@ class Report:
     timings: dict[str, float] = field(default_factory=dict)
 
     def check(self, name: str) -> Check:
+        """The check named ``name``; KeyError listing the names if there is none."""
         for c in self.checks:
             if c.name == name:
                 return c
@@ -202,6 +206,7 @@ class Report:
 
     @property
     def ok(self) -> bool:
+        """Whether every check that decides the exit code held (:meth:`failed` is empty)."""
         return not self.failed()
 
     def _value(self, name: str):
@@ -211,6 +216,11 @@ class Report:
             return None
 
     def to_dict(self) -> dict[str, Any]:
+        """The report as a JSON-ready dict (what ``qpid verify --json`` prints): ``ok``, the
+        failed checks, the headline agreements of part 1 and the worst values of
+        dV/dt + rate (dVbar/dt + rate with the integral) of part 2 on each model, 1/s
+        (None where not checked), the claims, every check by name
+        (:meth:`Check.to_dict`), ``seed``, ``starts`` and the timings (s)."""
         def worst(prefix: str):
             vals = [c.value for c in self.checks if c.name.startswith(prefix)]
             return max(vals) if vals else None
@@ -241,6 +251,7 @@ class Report:
         })
 
     def to_json(self) -> str:
+        """:meth:`to_dict` as JSON text, on one line."""
         return json.dumps(self.to_dict())
 
 
@@ -633,9 +644,11 @@ class ClaimSearch:
         return -ca.mtimes(ca.DM(self.B.T @ self.P), y) / (self.design.q * den)
 
     def ellipsoid(self, y):
+        """y^T P y as a casadi expression (1 on the level set {V = 1} in y = D_r(1/V) zeta)."""
         return ca.mtimes([y.T, ca.DM(self.P), y])
 
     def project(self, y: np.ndarray) -> np.ndarray:
+        """y scaled onto the ellipsoid y^T P y = 1, shape (12,)."""
         return y / math.sqrt(float(y @ self.P @ y))
 
     def state_bound_constraints(self, zeta):
@@ -670,6 +683,8 @@ class ClaimSearch:
         return rhs
 
     def physical_input(self, ubar, sigma):
+        """(u1, tau_phi, tau_theta, tau_psi) as casadi: u1 = m (ubar_3 + g)/(cos phi
+        cos theta) in N with the spec's airframe, the torques ubar_1, ubar_2, ubar_4 in N m."""
         p = self.spec.params
         u1 = p.mass * (ubar[2] + p.g) / (ca.cos(sigma[4]) * ca.cos(sigma[5]))
         return ca.vertcat(u1, ubar[0], ubar[1], ubar[3])

@@ -94,15 +94,23 @@ class Connection:
 
     @property
     def gain(self) -> float:
+        """sign * scale, the factor on the source."""
         return self.sign * self.scale
 
     @property
     def identity(self) -> bool:
+        """Whether the connection passes the source on unchanged (gain 1, offset 0)."""
         return self.gain == 1.0 and self.offset == 0.0
 
 
 @dataclass(frozen=True)
 class CosimMap:
+    """What a map file says (module docstring): the connections controller input <- plant
+    output (``to_controller``) and plant input <- controller output (``to_plant``), the
+    plant's parameters, start values and constant inputs, the controller's parameters
+    and the constant setpoint (x_ref, y_ref, z_ref in m, psi_ref in rad); ``source``
+    names where it came from, for messages."""
+
     to_controller: tuple[Connection, ...] = ()
     to_plant: tuple[Connection, ...] = ()
     plant_parameters: Mapping[str, Any] = field(default_factory=dict)
@@ -119,6 +127,9 @@ class CosimMap:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "map") -> CosimMap:
+        """A map from the tables of a map file (module docstring); InputError naming
+        ``where``, the table, the key and the value for an unknown table or key or a
+        value of the wrong type."""
         data = val.table(data, "map", where)
         val.known_keys(data, ("to_controller", "to_plant", "plant", "controller", "setpoint"),
                        where)
@@ -191,9 +202,12 @@ class Component:
     variables: dict[str, Var]
 
     def names(self, causality: str) -> list[str]:
+        """The names of the variables of one causality ("input", "output", "parameter",
+        ...), in the component's order."""
         return [n for n, v in self.variables.items() if v.causality == causality]
 
     def describe(self, causality: str) -> str:
+        """Those names as one comma-separated string ("(none)" if there are none)."""
         names = self.names(causality)
         return ", ".join(names) if names else "(none)"
 
@@ -334,6 +348,9 @@ class FMUComponent(Component):
                                   f"it was set up: {logged}")
 
     def set_many(self, values: Mapping[str, Any]) -> None:
+        """Set variables by name: the Real, Boolean and Integer ones with one call per type,
+        the String ones with setString; CosimError (with the FMU's last messages) if
+        the FMU refuses."""
         names = [n for n in values if self.variables[n].type != "String"]
         if names:
             self.writer(names)([values[n] for n in names])
@@ -343,10 +360,13 @@ class FMUComponent(Component):
                        [str(values[n]) for n in strings])   # (fmpy encodes them)
 
     def get_many(self, names: Iterable[str]) -> dict[str, float]:
+        """The values of ``names`` as ``{name: float}`` (Booleans and Integers as floats)."""
         names = list(names)
         return dict(zip(names, self.reader(names)()))
 
     def do_step(self, t: float, h: float) -> None:
+        """fmi2DoStep from t over h (s); CosimError if the FMU returns discard, error or
+        fatal."""
         self.stepper()(t, h)
 
     # -- the hot path: raw FMI calls on arrays allocated once ------------------------
@@ -427,6 +447,8 @@ class FMUComponent(Component):
         return write
 
     def stepper(self):
+        """A function (t, h) doing fmi2DoStep (noSetFMUStatePriorToCurrentPoint true): the
+        raw call of the hot path; CosimError on discard, error or fatal."""
         comp, f, fail = self.fmu.component, self.fmu.dll.fmi2DoStep, self._fail
 
         def step(t: float, h: float) -> None:
@@ -476,6 +498,8 @@ class AdapterComponent(Component):
 
     def setup(self, start_time: float, parameters: Mapping[str, Any],
               stop_time: float | None = None) -> None:
+        """setupExperiment at ``start_time`` (s), the parameters, then initialisation;
+        CosimSetupError if the adapter refuses (``stop_time`` is not used)."""
         try:
             self.adapter.setup(start_time)
             self.set_many(parameters)
@@ -485,10 +509,13 @@ class AdapterComponent(Component):
             raise CosimSetupError(f"controller: {exc}") from None
 
     def set_many(self, values: Mapping[str, Any]) -> None:
+        """Set inputs or parameters by name (:meth:`ControllerAdapter.set`)."""
         for n, v in values.items():
             self.adapter.set(n, v)
 
     def get_many(self, names: Iterable[str]) -> dict[str, float]:
+        """The values of ``names`` as floats; CosimError with the adapter's messages if it
+        logged any (e.g. an output that could not be evaluated)."""
         out = {n: float(self.adapter.get(n)) for n in names}
         if self.adapter.messages:
             self._raise_messages()
@@ -498,6 +525,9 @@ class AdapterComponent(Component):
         raise CosimError("controller: " + "; ".join(m for _, m in self.adapter.drain_messages()))
 
     def reader(self, names: list[str]):
+        """A function returning the values of ``names`` (floats, in that order; a fast path
+        for the whole list of outputs); CosimError with the adapter's messages if it
+        logged any."""
         a = self.adapter
         if list(names) == [v.name for v in a.variables if v.causality == "output"]:
             def read_outputs() -> list[float]:
@@ -509,6 +539,8 @@ class AdapterComponent(Component):
         return lambda: list(self.get_many(names).values())
 
     def writer(self, names: list[str]):
+        """A function setting ``names`` to a sequence of values (in that order): inputs
+        through the adapter's ``set_inputs``, anything else by name."""
         a = self.adapter
         vrs = [a.index[n] for n in names]
         if all(a.variables[vr].causality == "input" for vr in vrs):
@@ -516,14 +548,18 @@ class AdapterComponent(Component):
         return lambda values: self.set_many(dict(zip(names, values)))
 
     def stepper(self):
+        """:meth:`do_step` itself (in process there is no faster call)."""
         return self.do_step
 
     def do_step(self, t: float, h: float) -> None:
+        """The adapter's doStep from t over h (s); CosimError with its messages if it
+        refuses the step."""
         if not self.adapter.do_step(t, h):
             raise CosimError("controller: doStep at t = {:.9g} s refused — {}".format(
                 t, "; ".join(m for _, m in self.adapter.drain_messages())))
 
     def close(self) -> None:
+        """Nothing to release: the adapter lives in this process."""
         pass
 
 
