@@ -235,7 +235,9 @@ class ImplicitPID:
         V differs from the implicit one (a V floor always keeps the implicit V). "saturated" (NOTES.md)
         keeps Eq. (37)'s cancellation for V in [V_a, V_b], but below V_a the
         integral rate grows like 1/|zeta| as zeta -> 0; "implicit" (Theorem 2's
-        K_I read literally, V solving Eq. 31) keeps it bounded.
+        K_I read literally, V solving Eq. 31) keeps it bounded. The semi-implicit
+        law always takes the implicit V's y^T (PH + HP) y (this option has no
+        effect there).
     discretization : "explicit" or "semi_implicit"
         How the law is evaluated at a sample: "explicit" (the paper's Eq. 30,
         the default) or "semi_implicit" (:class:`SemiImplicit`: K y replaced by

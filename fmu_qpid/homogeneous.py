@@ -73,7 +73,7 @@ def _horner_source(d: int, second: bool = True) -> list[str]:
 
 
 def _poly_kernels(k0: int, k1: int, g_tol: float, lnV_max: float):
-    """Three functions of the coefficients c = [c_k0, ..., c_k1] (a list of floats)
+    """Four functions of the coefficients c = [c_k0, ..., c_k1] (a list of floats)
     of f(s) = sum_k c_k e^{ks} = y^T P y, y = D_r(e^s) zeta (Eq. 27), with
     x = e^s = 1/V and f = x^k0 q(x), q(x) = sum_j c_{k0+j} x^j:
 

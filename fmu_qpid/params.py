@@ -385,7 +385,8 @@ class DesignSpec:
 
     @property
     def thrust_tau(self) -> float | None:
-        """tau = g((1 + Delta) cos eps5 cos eps6 - 1), the bound on |ubar_3|."""
+        """tau = g((1 + Delta) cos eps5 cos eps6 - 1), m/s^2: the bound on the acting
+        vertical input |ubar_3 + d_3| that block (e) is built from (None without Delta)."""
         if self.Delta is None:
             return None
         return self.params.g * ((1 + self.Delta) * self.constraints.cos_product - 1)

@@ -3,9 +3,11 @@
 This file is copied into the FMU's resources as ``QPID.py``; PythonFMU's
 binary imports it and instantiates the class below, whose only job is to
 expose :class:`fmu_qpid.slave.ControllerAdapter` through PythonFMU's
-variables. The design is read from ``resources/design.json`` and the build
-options from ``resources/fmu.json``; the ``fmu_qpid`` package travels in the
-resources too (numpy must be importable in the host's Python).
+variables (or :class:`fmu_qpid.baseline_slave.BaselineAdapter` for a classical
+baseline). The controller is read from ``resources/design.json`` (an implicit
+design, with the build options in ``resources/fmu.json``) or
+``resources/baseline.json`` (a baseline); the ``fmu_qpid`` package travels in
+the resources too (numpy must be importable in the host's Python).
 
 PythonFMU 0.7 turns any Python exception inside an FMI call into fmi2Fatal,
 and a host that calls the instance again after two fatal calls crashes. So

@@ -148,10 +148,12 @@ class ControllerAdapter:
 
     Notes
     -----
-    Parameters (``integral``, ``saturation``, ``V_a``, ``V_b``, ``V_floor``)
-    can be set until :meth:`exit_initialization`, where they take effect and
-    the safe sample time of that configuration is looked up in the design's
-    table; later a parameter is refused. K, P and q are not exposed.
+    Parameters (``integral``, ``saturation``, ``V_a``, ``V_b``, ``V_floor``,
+    ``discretization``, ``sample_time``) can be set until
+    :meth:`exit_initialization`, where they take effect and the safe sample
+    time of that configuration is looked up in the design's table (with
+    ``sample_time`` set, no step may be longer than it); later a parameter is
+    refused. K, P and q are not exposed.
     ``V_floor`` defaults, for an unsaturated design, to the lower end of the V
     range over which the safe sample time was computed: below it the hold is
     not certified and the gains grow like V^-r.

@@ -22,10 +22,10 @@ Reproducibility and resume:
   chunks in flight and repeat none that was written.
 
 A run counts as **covered** by the certificate when it is what Theorem 2
-speaks of: the unsaturated law with the integral (the V floor of
-:data:`toolbox.builtin.PAPER_PID_V_FLOOR` below the design's V range only),
-the paper plant of Eq. (17) without mismatch or noise, a sample time at most
-the design's safe one, zeta_I(0) = 0 and Vbar(0) <= 1. Violations among
+speaks of: the unsaturated law with the integral (with the campaign's V floor,
+by default the lower end of the design's V range, so that it acts only below that
+range), the paper plant of Eq. (17) without mismatch or noise, a sample time at
+most the safe one of the law flown, zeta_I(0) = 0 and Vbar(0) <= 1. Violations among
 covered runs contradict the certificate; among the others they are findings.
 """
 

@@ -99,8 +99,9 @@ def design_claims(design: Design) -> tuple[Claim, ...]:
     Returns
     -------
     tuple of Claim
-        Ordered by :data:`KINDS`, then by block. Empty when the certificate
-        lists no blocks.
+        Ordered by :data:`KINDS`; within a kind, the decrease claims by vertex
+        and the others in the order the certificate lists their blocks. Empty
+        when the certificate lists no blocks.
 
     Raises
     ------

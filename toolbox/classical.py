@@ -24,9 +24,10 @@ The fair-tuning rule (:data:`TUNING_RULE`), the same for every baseline:
    sensor noise of the noise scenario (:data:`NOISE_LEVELS`) as its exogenous
    inputs. The cascade starts from PX4's defaults on Table 1's airframe
    (:func:`cascade_defaults`).
-2. **One scalar**: rho multiplies Q and Q_I (the cascade: lambda speeds up its outer
-   loops, position P and velocity P by lambda, velocity I by lambda^2), on a grid of
-   four points a decade.
+2. **One scalar**: rho multiplies Q and Q_I (the cascade: lambda speeds up all its
+   loops, every P gain (position, velocity, attitude, rate) times lambda, every I gain
+   (velocity, rate) times lambda^2, the D gains kept), on a grid of four points a
+   decade.
 3. **The same test**: from Section 7's sigma_0 with Section 7's d, on Eq. (17) in
    continuous time for 30 s, the run must keep |phi|, |theta| <= 0.9 pi/6,
    |psi_dot| <= 0.9 * 0.9 and u1 in m g [1 - 0.9 Delta, 1 + 0.9 Delta] (the spec's

@@ -33,9 +33,10 @@ def _fail(msg: str, code: int = EXIT_BAD_INPUT) -> None:
 
 def exit_code(exc: BaseException) -> int | None:
     """The exit code of an exception a command lets through: 1 for a result that
-    does not hold (infeasible, a failed check, a run that failed), 2 for bad input
-    (every ValueError: the strict layer's InputError, a refused certificate or
-    sample time; a file that cannot be read), None for a bug."""
+    does not hold (infeasible, a failed check, a run that failed: InfeasibleError,
+    RuntimeError), 2 for bad input (every ValueError: the strict layer's InputError, a
+    refused certificate or sample time; an OSError such as a file that cannot be read;
+    a TypeError or KeyError), None for a bug."""
     from toolbox.lmi import InfeasibleError
 
     if isinstance(exc, ValueError) or isinstance(exc, (OSError, TypeError, KeyError)):

@@ -9,11 +9,12 @@ figure per scenario to ``DIR/figures/SCENARIO.png`` and a summary figure to
 
 Which law an implicit row flies (the ``law`` column says it for every row):
 
-- continuous-time scenarios: the design's own law (an unsaturated design with the V floor
-  of Section 7's simulations, 0.05);
+- continuous-time scenarios: the design's own law (an unsaturated design with its V floor,
+  :attr:`fmu_qpid.design.Design.V_floor`: 0.05 for ``paper-pid``);
 - the delayed actuator (Eq. 51): Section 7's choice, the saturated law of the second K
   (``paper-sat``) for ``paper-pid`` (the first K cannot tolerate the delay, NOTES.md);
-  another unsaturated design flies its own saturated law (V_a, V_b) = (0.2, 1);
+  another unsaturated design flies its gains saturated at Section 7's (V_a, V_b) =
+  (0.2, 1), a saturated design its own saturated law;
 - sampled-data scenarios: :data:`SAMPLED_IMPLICIT_LAW`, the one switch (below).
 
 Metrics (per run; a scenario of several runs reports the worst or the mean, as named):
@@ -56,14 +57,15 @@ from .classical import NOISE_LEVELS, input_authority
 from .scenarios import SECTION7_SATURATION
 from .simulate import Actuator, Perturbation, simulate_continuous, simulate_sampled
 
-#: THE switch for the sampled-data rows of an implicit design (one place; the table says
 from .result import Result
+#: THE switch for the sampled-data rows of an implicit design (one place; the table says
 #: which law flew). "semi-implicit" (the default): the design's own gains through the
 #: semi-implicit discretisation (``ImplicitPID(design, discretization="semi_implicit",
 #: sample_time=dt)``, V inside D_r floored at dt/c). "explicit": the paper's law as
-#: written (Eq. 30) -- the design saturated at Section 7's (V_a, V_b) = (0.2, 1) when
-#: that is safe at the sample time, else Section 7's saturated second K ``paper-sat``
-#: (``paper-pid``'s explicit safe sample time is 36 us: it cannot be sampled at 1 ms).
+#: written (Eq. 30) -- the design's saturated law (its own (V_a, V_b), else Section 7's
+#: (0.2, 1)) when that is safe at the sample time, else Section 7's saturated second K
+#: ``paper-sat`` (``paper-pid``'s explicit law is not safe at 1 ms even saturated at
+#: (0.2, 1), so its explicit sampled rows fly ``paper-sat``).
 SAMPLED_IMPLICIT_LAW = "semi-implicit"
 
 #: The horizon of every scenario (s): long enough for the slowest baseline to settle.

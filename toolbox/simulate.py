@@ -1,10 +1,13 @@
 """Closed-loop simulation: continuous time (Section 7) and sampled data (ZOH).
 
 The controller is :class:`fmu_qpid.controller.ImplicitPID`, the same object
-the FMU wraps. In continuous time its law is evaluated inside an adaptive,
-stiff-capable integrator (scipy's Radau/LSODA), the integral state zeta_I
-being part of the ODE state; in sampled data ``step`` runs at every sample and
-the plant is integrated between samples by RK4 substeps under a zero-order hold.
+the FMU wraps (or any controller of :mod:`fmu_qpid.protocol`). In continuous time
+its law is evaluated inside an adaptive integrator of ``scipy.integrate.solve_ivp``:
+by default LSODA (stiff-capable: it switches between Adams and BDF), or the
+controller's ``preferred_method`` (RK45 for the cascade PID); the controller's
+internal state (zeta_I for ImplicitPID) is part of the ODE state. In sampled data
+``step`` runs at every sample and the plant is integrated between samples by RK4
+substeps under a zero-order hold.
 
 Disturbances: the constant d of Eq. (22) (``d``); the perturbations f1
 (Eq. 49) and f2 (Eq. 50), which enter zeta_dot elementwise (Eq. 42), i.e.

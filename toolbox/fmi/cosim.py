@@ -472,7 +472,8 @@ class FMUComponent(Component):
 
 
 class AdapterComponent(Component):
-    """The controller in-process: the same :class:`ControllerAdapter` the FMU runs."""
+    """The controller in-process: the same adapter the FMU runs (:class:`ControllerAdapter`,
+    or :class:`~fmu_qpid.baseline_slave.BaselineAdapter` for a baseline)."""
 
     kind = "in-process"
 
@@ -649,9 +650,10 @@ def write_host_config(controller: str | Path, plant: str | Path, folder: str | P
 
 def open_controller(spec: str | Path | Design, allow_uncertified: bool = False,
                     kernel: bool = False) -> Component:
-    """An FMU path (``*.fmu``), a built-in design name or a design JSON (in-process;
-    ``allow_uncertified`` flies a design whose certificate does not hold; ``kernel``
-    steps it through its compiled kernel, :func:`toolbox.codegen.kernel_path`)."""
+    """An FMU path (``*.fmu``), or in-process a built-in design or baseline name or a
+    design or baseline JSON (``allow_uncertified`` flies a design whose certificate does
+    not hold; ``kernel`` steps a design through its compiled kernel,
+    :func:`toolbox.codegen.kernel_path`); CosimSetupError for anything else."""
     if isinstance(spec, Design):
         return AdapterComponent(spec, allow_uncertified=allow_uncertified, kernel=kernel)
     s = str(spec)
