@@ -19,7 +19,9 @@ import pytest
 
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.design import load_design
+from fmu_qpid.controller import DISCRETIZATIONS
 from fmu_qpid.kernel import (
+    DISCRETIZATION_CODES,
     IN,
     KERNEL_INPUTS,
     KERNEL_OUTPUTS,
@@ -199,6 +201,171 @@ def test_kernel_equals_ImplicitPID_from_1e_minus_8_to_1e6(kernels, kw):
         assert c.state.zeta_I_dot == (0.0,) * 4
 
 
+# -- the semi-implicit law in the kernel ------------------------------------------------
+SEMI = {"discretization": "semi_implicit"}
+
+
+def test_semi_implicit_step_is_plain_sx_with_a_fixed_cost():
+    """The semi-implicit step is a second generated function of the same layout; the
+    prediction (I - (h/V) F)^-1 y is the diagonal form of F (two constant mat-vecs)."""
+    from toolbox.symbolic import SemiImplicitPrediction
+
+    d = load_design("paper-sat")
+    F = codegen.kernel_function(d, discretization="semi_implicit")
+    assert F.is_a("SXFunction") and F.name() == codegen.GENERATED_FUNCTIONS["semi_implicit"]
+    assert F.nnz_in(0) == IN["parameters"].stop and F.nnz_out(0) == OUT["V_error"].stop
+    assert F.sz_w() < 1000
+    assert SemiImplicitPrediction(d).method == "diagonal"
+    assert codegen.discretizations(d) == DISCRETIZATIONS
+
+
+@pytest.mark.parametrize("name", ["paper-pid", "paper-sat"])
+@pytest.mark.parametrize("h", [1e-3, 10e-3], ids=["1ms", "10ms"])
+def test_semi_implicit_kernel_equals_ImplicitPID_along_a_closed_loop(kernels, name, h):
+    """simulate_sampled with ImplicitPID(design, discretization="semi_implicit",
+    sample_time=h) under Section 7's sigma0 and d (4 s at 1 ms, 8 s at 10 ms); the
+    compiled and the numpy controller then step through its measurements, each on its
+    own state: every output within 1e-9 relative or 1e-12 absolute, identical flags."""
+    import warnings
+
+    from toolbox.simulate import simulate_sampled
+
+    d, lib = kernels[name]
+    kw = {**SEMI, "sample_time": h}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)     # (V leaves {V <= 1} under d)
+        res = simulate_sampled(ImplicitPID(d, **kw), SECTION7_SIGMA0, 4.0 if h < 5e-3 else 8.0,
+                               h, d=SECTION7_DISTURBANCE)
+    got, ref, flags = replay(d, lib, res.states(), res.t, **kw)
+    assert_agree(got.ravel(), ref.ravel(), f"{name} semi-implicit at h = {h}")
+    np.testing.assert_array_equal(flags[:, 0], flags[:, 1])
+    np.testing.assert_array_equal(flags[:, 2], flags[:, 3])
+    assert ref[-1, 12] < 0.5 * ref[0, 12]         # (V went down: the loop converges)
+
+
+@pytest.mark.parametrize("name", ["paper-pid", "paper-sat"])
+@pytest.mark.parametrize("kw", [{}, {"integral": False}, {"saturation": None},
+                                {"saturation": None, "V_floor": 0.05}],
+                         ids=["design", "pd", "no_saturation", "floor"])
+def test_semi_implicit_kernel_equals_ImplicitPID_on_random_states(kernels, name, kw):
+    """Random states with |zeta| log-uniform over 1e-8 .. 1e4 (the floor h/c binds at the
+    small end), random integral states, a setpoint, h = 1 ms and 10 ms, every variant;
+    zeta = 0 exactly."""
+    d, lib = kernels[name]
+    rng = np.random.default_rng(17)
+    n = 120
+    Z = rng.normal(size=(n, 12))
+    Z *= 10.0 ** rng.uniform(-8, 4, size=(n, 1)) / np.linalg.norm(Z, axis=1, keepdims=True)
+    Z[:, 4:6] = np.clip(Z[:, 4:6], -1.2, 1.2)
+    floor_seen = 0
+    for h in (1e-3, 1e-2):
+        ref = ImplicitPID(d, **SEMI, sample_time=h, **kw)
+        fast = ImplicitPID(d, kernel=lib, **SEMI, sample_time=h, **kw)
+        for k, s in enumerate(Z):
+            sp = None if k % 3 else rng.normal(size=4) * 0.1
+            state = {"zeta_I": tuple(rng.normal(size=4) * 0.1),
+                     "zeta_I_dot": tuple(rng.normal(size=4)), "t": 0.0, "V": None,
+                     "V_prev": None}
+            ref.state, fast.state = state, state
+            a, b = ref.step(h, s, sp), fast.step(h, s, sp)
+            assert a.saturated == b.saturated
+            assert_agree(command_vector(b, fast.state), command_vector(a, ref.state),
+                         f"h = {h}, state {k} (|zeta| ~ {np.linalg.norm(s):.2g})")
+            floor_seen += a.V_used == pytest.approx(h / d.semi_implicit_c, rel=1e-15)
+        for c in (ref, fast):
+            c.state = {"zeta_I": (0.1, -0.2, 0.3, 0.05), "zeta_I_dot": (0.0,) * 4, "t": 0.0,
+                       "V": None, "V_prev": None}
+            cmd = c.step(h, np.zeros(12))
+            assert cmd.V == 0.0 and cmd.V_used == 0.0 and cmd.ubar == (0.1, -0.2, 0.3, 0.05)
+    if kw.get("saturation", "design") is None:
+        assert floor_seen > 10                 # (the floor h/c was in force on many states)
+
+
+def test_semi_implicit_kernel_refuses_a_step_longer_than_its_hold(kernels):
+    """The compiled semi-implicit step refuses a gap longer than sample_time with the numpy
+    step's message, the state unchanged; the kernel itself refuses a semi-implicit step
+    without sample_time > 0 or an unknown law (status 5), and ImplicitPID refuses a
+    library that lacks the law asked for."""
+    d, lib = kernels["paper-pid"]
+    s = np.array(SECTION7_SIGMA0)
+    both = [ImplicitPID(d, **SEMI, sample_time=1e-3),
+            ImplicitPID(d, kernel=lib, **SEMI, sample_time=1e-3)]
+    msgs = []
+    for c in both:
+        c.step(0.0, s)
+        kept = c.state
+        with pytest.raises(InputError) as err:
+            c.step(0.0021, s)
+        assert c.state == kept
+        msgs.append(str(err.value))
+    assert msgs[0] == msgs[1] and "built for a hold of sample_time = 0.001 s" in msgs[0]
+    k = CompiledKernel(lib, d)
+    assert k.discretizations == DISCRETIZATIONS
+    base = [*s, 0, 0, 0, 0, *[0.0] * 8, 0.0]
+    for disc, h in ((1.0, 0.0), (2.0, 1e-3), (-1.0, 1e-3)):
+        par = parameter_vector(True, None, 0.05, "semi_implicit", 1e-3)
+        par[KERNEL_PARAMETERS.index("discretization")] = disc
+        par[KERNEL_PARAMETERS.index("sample_time")] = h
+        with pytest.raises(ValueError, match="semi-implicit law needs sample_time > 0"):
+            k.evaluate(base + par)
+    k.info = {**k.info}
+    k.discretizations = ("explicit",)
+    import fmu_qpid.controller as controller_module
+    real = controller_module.CompiledKernel
+    try:
+        controller_module.CompiledKernel = lambda *a, **kw: k
+        with pytest.raises(KernelError, match="computes the explicit law.*semi_implicit"):
+            ImplicitPID(d, kernel=lib, **SEMI, sample_time=1e-3)
+    finally:
+        controller_module.CompiledKernel = real
+
+
+def test_a_design_without_the_semi_implicit_analysis_gets_the_explicit_kernel(tmp_path):
+    """No sample_time.semi_implicit record: the generated sources hold the explicit step
+    only (KERNEL_HAS_SEMI_IMPLICIT 0, the library says so), and symbolic refuses the other."""
+    import json
+    from dataclasses import replace
+
+    from toolbox import symbolic as sym
+
+    d = load_design("paper-sat")
+    d = replace(d, sample_time={k: v for k, v in d.sample_time.items() if k != "semi_implicit"})
+    assert codegen.discretizations(d) == ("explicit",)
+    codegen.write_kernel_sources(d, tmp_path)
+    layout = (tmp_path / "kernel_layout.h").read_text()
+    assert "#define KERNEL_HAS_SEMI_IMPLICIT 0" in layout
+    assert "KERNEL_FN_SEMI_IMPLICIT" not in layout
+    assert codegen.GENERATED_FUNCTIONS["semi_implicit"] not in (
+        tmp_path / f"{codegen.GENERATED_FILE}.c").read_text()
+    info = json.loads(json.loads(layout.split("#define KERNEL_INFO ", 1)[1].split("\n")[0]))
+    assert info["discretizations"] == ["explicit"]
+    with pytest.raises(ValueError, match="no semi-implicit sample-time analysis"):
+        sym.step_function(d, discretization="semi_implicit")
+
+
+def test_semi_implicit_step_graph_with_a_linear_solve(kernels):
+    """The fallback for a near-defective F (a linear solve per sample instead of the
+    diagonal form) computes the same law: forced here on paper-pid, against numpy's own
+    fallback (np.linalg.solve), on random states."""
+    import casadi
+
+    from toolbox import symbolic as sym
+
+    d = load_design("paper-pid")
+    pred = sym.SemiImplicitPrediction(d, cond_limit=0.0)
+    assert pred.method == "solve"
+    c = ImplicitPID(d, **SEMI, sample_time=1e-2)
+    c._semi._lam = None                       # numpy's fallback too
+    y, s = casadi.SX.sym("y", 12), casadi.SX.sym("s")
+    f = casadi.Function("f", [y, s], [pred.parts(y, s)])
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        yy, ss = rng.normal(size=12), 10.0 ** rng.uniform(-3, 0)
+        want = np.array(c._semi.parts(yy, ss))
+        np.testing.assert_allclose(np.array(f(yy, ss)).ravel(), want, rtol=1e-10,
+                                   atol=1e-12 * np.abs(want).max())
+
+
 def test_kernel_V_solve_converges_with_its_fixed_iterations(kernels):
     """The generated V solve's own error estimate, over 54 000 states of |zeta| spanning
     14 decades, for the three designs: far below the refusal limit, with one polish
@@ -309,9 +476,13 @@ def test_kernel_cache_is_keyed_by_the_design(tmp_path, monkeypatch, synth_json):
 def test_parameter_vector_follows_the_names():
     v = parameter_vector(False, (0.2, 1.0), None)
     assert dict(zip(KERNEL_PARAMETERS, v)) == {"integral": 0.0, "saturation": 1.0, "V_a": 0.2,
-                                               "V_b": 1.0, "V_floor": 0.0}
+                                               "V_b": 1.0, "V_floor": 0.0,
+                                               "discretization": 0.0, "sample_time": 0.0}
     v = parameter_vector(True, None, 0.05)
     assert dict(zip(KERNEL_PARAMETERS, v))["V_floor"] == 0.05
+    v = dict(zip(KERNEL_PARAMETERS, parameter_vector(True, None, None, "semi_implicit", 1e-3)))
+    assert (v["discretization"], v["sample_time"]) == (1.0, 1e-3)
+    assert tuple(DISCRETIZATION_CODES) == DISCRETIZATIONS
 
 
 # -- the C controller FMU (FMI 2.0) ---------------------------------------------------------
@@ -351,12 +522,16 @@ class Fmu2:
     def set(self, name, value):
         if self.types[name] == "Boolean":
             self.fmu.setBoolean([self.vr[name]], [value])
+        elif self.types[name] == "String":
+            self.fmu.setString([self.vr[name]], [value])
         else:
             self.fmu.setReal([self.vr[name]], [value])
 
     def get(self, name):
         if self.types[name] == "Boolean":
             return float(self.fmu.getBoolean([self.vr[name]])[0])
+        if self.types[name] == "String":
+            return self.fmu.getString([self.vr[name]])[0].decode()
         return self.fmu.getReal([self.vr[name]])[0]
 
     def close(self):
@@ -530,11 +705,17 @@ def test_c_fmu_state_rolls_back_and_serializes(c_fmu):
     {}, {"saturation": False, "V_floor": 0.05}, {"saturation": False, "V_floor": 0.3},
     {"saturation": True, "V_a": 0.3, "V_b": 0.9}, {"integral": False},
     {"saturation": False, "V_floor": 0.0},
-], ids=["design", "floor_0.05", "floor_0.3", "sat_0.3_0.9", "pd", "no_floor"])
+    {"sample_time": 5e-3}, {"discretization": "semi_implicit", "sample_time": 1e-3},
+    {"discretization": "semi_implicit", "sample_time": 0.01, "saturation": False,
+     "V_floor": 0.0},
+    {"discretization": "semi_implicit", "sample_time": 0.5},
+], ids=["design", "floor_0.05", "floor_0.3", "sat_0.3_0.9", "pd", "no_floor", "declared_5ms",
+        "semi_1ms", "semi_10ms_no_saturation", "semi_beyond_c"])
 def test_c_fmu_safe_sample_time_is_the_configurations(c_fmu, parameters):
     """safe_dt after initialisation is the adapter's for the same parameters (the design's
-    table, embedded); a step beyond it is fmi2Error, one at it passes; without a V floor
-    no step is safe."""
+    table, embedded; c V_hi for the semi-implicit law; never above a declared sample_time);
+    a step beyond it is fmi2Error, one at it passes; without a V floor the explicit law has
+    no safe step (the semi-implicit law's floor h/c makes one)."""
     from fmpy.fmi1 import FMICallException
 
     from fmu_qpid.slave import ControllerAdapter
@@ -623,6 +804,242 @@ def test_c_fmu_under_fmpy_simulate_fmu(c_fmu):
     assert_agree(got[1:].ravel(), np.array(want).ravel(), "simulate_fmu")
 
 
+# -- the C FMU's String parameter and the semi-implicit law ---------------------------------
+SEMI_1MS = {"discretization": "semi_implicit", "sample_time": 1e-3}
+
+
+def fmpy_messages(capsys):
+    """What fmpy's default logger printed since the last call (one line per message)."""
+    return capsys.readouterr().out
+
+
+@pytest.mark.fmu
+def test_c_fmu_string_parameter_misuse(c_fmu, capsys):
+    """discretization through fmi2GetString / fmi2SetString: its start value; a value that
+    is not one of its two, a NULL, a String call on a Real, a Real call on it: fmi2Error
+    with a message, the value in force kept; fixed after initialisation (the Python FMU's
+    rule); the semi-implicit law without sample_time > 0 fails exitInitializationMode with
+    the adapter's reason, and a retry with a sample time succeeds."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(c_fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    f = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(c_fmu)), modelIdentifier="QPID",
+                  instanceName="strings")
+    f.instantiate(loggingOn=True)
+    d = vr["discretization"]
+
+    def refused(call, *args):
+        with pytest.raises(FMICallException) as err:
+            call(*args)
+        assert err.value.status == 3              # fmi2Error
+        return fmpy_messages(capsys)
+    try:
+        f.setupExperiment(startTime=0.0)
+        assert f.getString([d]) == [b"explicit"]
+        out = refused(f.setString, [d], ["implicit"])
+        assert ('discretization = "implicit"; expected one of "explicit", "semi_implicit" (the '
+                'value in force stays "explicit")') in out
+        assert "discretization = NULL; expected one of" in refused(f.setString, [d], [None])
+        assert "not a String variable" in refused(f.setString, [vr["V_a"]], ["explicit"])
+        assert "not a String variable" in refused(f.getString, [vr["u1"]])
+        assert "not a Real variable" in refused(f.setReal, [d], [1.0])
+        assert f.getString([d]) == [b"explicit"]
+        f.setString([d], ["semi_implicit"])
+        f.enterInitializationMode()
+        out = refused(f.exitInitializationMode)
+        assert "invalid parameters: sample_time = 0: expected the hold period h in s" in out
+        f.setReal([vr["sample_time"]], [1e-3])    # (still in initialization mode: a retry)
+        f.exitInitializationMode()
+        assert f.getString([d]) == [b"semi_implicit"] and f.getReal([vr["safe_dt"]]) == [1e-3]
+        out = refused(f.setString, [d], ["explicit"])
+        assert ("parameter discretization is fixed after fmi2ExitInitializationMode (the value "
+                'in force stays "semi_implicit"') in out
+        assert f.getString([d]) == [b"semi_implicit"]
+    finally:
+        f.terminate()
+        f.freeInstance()
+    # the adapter (the Python FMU) refuses the same things
+    from fmu_qpid.slave import ControllerAdapter
+    a = ControllerAdapter("paper-sat")
+    with pytest.raises(InputError, match="discretization = 'implicit': expected one of"):
+        a.set("discretization", "implicit")
+    a.set("discretization", "semi_implicit")
+    with pytest.raises(InputError, match="expected the hold period h in s"):
+        a.exit_initialization()
+
+
+@pytest.mark.fmu
+def test_c_fmu_string_parameter_in_the_fmu_state(c_fmu, capsys):
+    """The FMU state holds the String: a state saved with discretization = "semi_implicit"
+    and restored (directly or serialized) into an instance reset to "explicit" brings the
+    law back and continues as the original; bytes with an index beyond the String's
+    values are refused."""
+    from fmpy.fmi1 import FMICallException
+    from test_slave import trajectory
+
+    names = [n for n, _, _ in REAL_OUTPUTS]
+    sig = trajectory(40)
+    a = Fmu2(c_fmu, "semi", SEMI_1MS)
+    b = Fmu2(c_fmu, "explicit")
+    try:
+        assert (a.get("discretization"), b.get("discretization")) == ("semi_implicit", "explicit")
+        fmu_outputs(a, names, sig[:15])
+        state = a.fmu.getFMUstate()
+        blob = a.fmu.serializeFMUstate(state)
+        first = fmu_outputs(a, names, sig[15:], t0=15e-3)
+        for restore in (lambda: state, lambda: b.fmu.deSerializeFMUstate(blob)):
+            b.fmu.reset()
+            assert b.get("discretization") == "explicit"
+            b.fmu.setFMUstate(restore())
+            assert b.get("discretization") == "semi_implicit" and b.get("sample_time") == 1e-3
+            np.testing.assert_array_equal(fmu_outputs(b, names, sig[15:], t0=15e-3), first)
+        # the String's index follows the Reals and Booleans (after a 16-byte header)
+        n_real = sum(v.type == "Real" for v in a.md.modelVariables)
+        n_bool = sum(v.type == "Boolean" for v in a.md.modelVariables)
+        at = 16 + 8 * n_real + 4 * n_bool
+        assert np.frombuffer(blob[at:at + 4], dtype=np.int32)[0] == 1      # "semi_implicit"
+        bad = bytearray(blob)
+        bad[at:at + 4] = np.array([2], dtype=np.int32).tobytes()
+        with pytest.raises(FMICallException):
+            b.fmu.deSerializeFMUstate(bytes(bad))
+        assert "the bytes hold no valid state" in fmpy_messages(capsys)
+        a.fmu.freeFMUstate(state)
+    finally:
+        a.close()
+        b.close()
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("parameters", [SEMI_1MS, {"sample_time": 5e-3}],
+                         ids=["semi_1ms", "explicit_declared_5ms"])
+def test_c_fmu_refuses_steps_longer_than_sample_time(c_fmu, capsys, parameters):
+    """A communication step longer than the declared sample_time (semi-implicit at 1 ms;
+    the explicit law with 5 ms declared, where the design's table alone allows 32 ms) is
+    fmi2Error with the adapter's reason, and the state is intact: the run continues as one
+    that never tried it."""
+    from fmpy.fmi1 import FMICallException
+    from test_slave import trajectory
+
+    from fmu_qpid.slave import ControllerAdapter
+
+    h = parameters["sample_time"]
+    names = [n for n, _, _ in REAL_OUTPUTS]
+    sig = trajectory(30)
+    ref, a = Fmu2(c_fmu, "ref", parameters), Fmu2(c_fmu, "long", parameters)
+    adapter = ControllerAdapter("paper-sat")
+    for k, v in parameters.items():
+        adapter.set(k, v)
+    adapter.exit_initialization()
+    try:
+        assert a.get("safe_dt") == adapter.safe_dt == h
+        # (the same communication points t0 + k h in both runs, to the last bit)
+        want = np.vstack([fmu_outputs(ref, names, sig[:10], dt=h),
+                          fmu_outputs(ref, names, sig[10:], t0=10 * h, dt=h)])
+        got = list(fmu_outputs(a, names, sig[:10], dt=h))
+        fmpy_messages(capsys)
+        with pytest.raises(FMICallException) as err:
+            a.fmu.doStep(10 * h, 1.5 * h)
+        assert err.value.status == 3
+        out = fmpy_messages(capsys)
+        assert not adapter.do_step(0.0, 1.5 * h)
+        python = adapter.drain_messages()[-1][1]
+        law = parameters.get("discretization", "explicit")
+        for part in (f"communication step {1.5 * h:.6g} s exceeds the safe sample time {h:.6g} s "
+                     "of design 'paper-sat' with V inside D_r in", f"{law} law (zero-order hold); "
+                     "the step is refused"):
+            assert part in out and part in python, (part, out, python)
+        assert ("holds longer steps" in out) == (law == "explicit") == ("holds longer" in python)
+        got += list(fmu_outputs(a, names, sig[10:], t0=10 * h, dt=h))
+        np.testing.assert_array_equal(np.array(got), want)
+    finally:
+        ref.close()
+        a.close()
+
+
+@pytest.mark.fmu
+def test_c_fmu_semi_implicit_outputs_are_the_adapter_outputs(c_fmu):
+    """Open loop, the calling sequence of a host, discretization = "semi_implicit" and
+    sample_time = 1 ms, plain and as a PD with a setpoint: every output of the Python FMU's
+    adapter with the same parameters within 1e-9 relative (1e-12 absolute)."""
+    from test_slave import OUTPUTS, STATES, drive, trajectory
+
+    from fmu_qpid.slave import ControllerAdapter
+
+    sig = trajectory(60)
+    sp = (0.1, -0.1, 0.2, 0.3)
+    for extra, setpoint in (({}, (0.0,) * 4), ({"integral": False}, sp)):
+        ref = ControllerAdapter("paper-sat")
+        for k, v in {**SEMI_1MS, **extra}.items():
+            ref.set(k, v)
+        ref.exit_initialization()
+        want = drive(ref, sig, setpoint=setpoint)
+        a = Fmu2(c_fmu, "semi", {**SEMI_1MS, **extra})
+        try:
+            for n, v in zip(("x_ref", "y_ref", "z_ref", "psi_ref"), setpoint):
+                a.set(n, v)
+            got = []
+            for k, s in enumerate(sig):
+                for n, v in zip(STATES, s):
+                    a.set(n, float(v))
+                got.append([a.get(n) for n in OUTPUTS])
+                a.fmu.doStep(k * 1e-3, 1e-3)
+        finally:
+            a.close()
+        assert_agree(np.ravel(got), want.ravel(), f"semi-implicit {extra}")
+
+
+def assert_same_cosim(c, py, rel, what):
+    """Every signal of two co-simulation runs within rel of its peak over the whole run."""
+    assert list(c.signals) == list(py.signals)
+    for name in py.signals:
+        peak = np.abs(py[name]).max() + 1e-300
+        err = np.abs(c[name] - py[name]).max()
+        assert err <= rel * peak, (what, name, err / peak)
+
+
+@pytest.mark.fmu
+def test_c_fmu_semi_implicit_cosim_matches_the_python_fmu(c_fmu, controller_fmu, plant_fmu):
+    """paper-sat, parameters discretization = "semi_implicit" and sample_time = 1 ms, under
+    qpid cosim's master with the plant FMU (Section 7's map: sigma0, d, RK4 at 0.25 ms),
+    10 s at 1 ms: the C FMU's run is the Python FMU's within 1e-12 of each signal's peak
+    over the whole run (measured: 5.2e-15). Unlike the explicit law's (which amplifies
+    round-off below V = 0.085, test_c_fmu_cosim_matches_the_python_fmu), the semi-implicit
+    integral rate vanishes with zeta, so nothing is amplified. The law is the semi-implicit
+    one: the explicit run differs from the first sample on."""
+    from toolbox.fmi.cosim import cosimulate
+
+    m = MAPS / "quadrotor.toml"
+    c, py = (cosimulate(str(f), plant_fmu, t_end=10.0, dt=1e-3, cosim_map=m,
+                        controller_parameters=SEMI_1MS) for f in (c_fmu, controller_fmu))
+    assert_same_cosim(c, py, 1e-12, "paper-sat semi-implicit")
+    explicit = cosimulate(str(c_fmu), plant_fmu, t_end=0.01, dt=1e-3, cosim_map=m)
+    assert abs(explicit["tau_phi"][0] - c["tau_phi"][0]) > 1e-6 * abs(explicit["tau_phi"][0])
+    assert py["V"][-1] < 0.06 and c.meta["certified"] is True
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_paper_pid_c_fmu_semi_implicit_flies_like_its_python_fmu(plant_fmu, tmp_path):
+    """paper-pid, whose explicit law needs a 36 us hold, flown semi-implicit at 1 ms: its C
+    FMU and its Python FMU under qpid cosim's master (Section 7's map, 10 s) within 1e-12 of
+    each signal's peak (measured: 3.1e-14); the explicit law is refused at that step."""
+    from toolbox.fmi.controller_fmu import build_controller_fmu
+    from toolbox.fmi.cosim import CosimError, cosimulate
+
+    c = build_controller_fmu("paper-pid", tmp_path / "c.fmu", backend="c")
+    py = build_controller_fmu("paper-pid", tmp_path / "py.fmu")
+    m = MAPS / "quadrotor.toml"
+    runs = [cosimulate(str(f), plant_fmu, t_end=10.0, dt=1e-3, cosim_map=m,
+                       controller_parameters=SEMI_1MS) for f in (c, py)]
+    assert_same_cosim(*runs, 1e-12, "paper-pid semi-implicit")
+    assert runs[1]["V"][-1] < 0.05
+    with pytest.raises(CosimError, match="exceeds the controller's safe sample time"):
+        cosimulate(str(c), plant_fmu, t_end=0.01, dt=1e-3, cosim_map=m)
+
+
 def numpy_twin(design, plant, cosim_map, t_end, dt=1e-3):
     """The same closed loop under qpid cosim's master with the numpy controller solving V
     cold at every sample (no warm start): a second numpy implementation of the law whose
@@ -698,7 +1115,7 @@ def c_host(tmp_path_factory):
     return exe
 
 
-def run_host(exe, controller, plant, folder, cosim_map, t_end, dt=1e-3):
+def run_host(exe, controller, plant, folder, cosim_map, t_end, dt=1e-3, parameters=None):
     """The host over the two FMUs (a clean environment: no Python variables), its CSV and
     its loop rate."""
     import subprocess
@@ -707,7 +1124,8 @@ def run_host(exe, controller, plant, folder, cosim_map, t_end, dt=1e-3):
 
     from toolbox.fmi.cosim import write_host_config
 
-    cfg = write_host_config(controller, plant, folder, t_end=t_end, dt=dt, cosim_map=cosim_map)
+    cfg = write_host_config(controller, plant, folder, t_end=t_end, dt=dt, cosim_map=cosim_map,
+                            controller_parameters=parameters)
     out = folder / "host.csv"
     p = subprocess.run([str(exe), str(cfg), str(out)], capture_output=True, text=True, env={},
                        timeout=120)
@@ -762,6 +1180,21 @@ def test_c_host_flies_the_closed_loop_without_python(c_host, c_fmu, controller_f
 
 
 @pytest.mark.fmu
+def test_c_host_flies_the_semi_implicit_law(c_host, c_fmu, plant_fmu, tmp_path):
+    """The C host sets the String parameter (set controller string VR VALUE): the
+    semi-implicit law at 1 ms, Section 7's map, 5 s, the master's run with the same FMU and
+    parameters bit for bit."""
+    from toolbox.fmi.cosim import cosimulate
+
+    m = MAPS / "quadrotor.toml"
+    host, _ = run_host(c_host, c_fmu, plant_fmu, tmp_path, m, 5.0, parameters=SEMI_1MS)
+    assert "set controller string" in (tmp_path / "host.cfg").read_text()
+    same = cosimulate(str(c_fmu), plant_fmu, t_end=5.0, dt=1e-3, cosim_map=m,
+                      controller_parameters=SEMI_1MS)
+    assert_same_run(host, same, "host vs cosimulate, semi-implicit", 0.0)
+
+
+@pytest.mark.fmu
 @pytest.mark.slow
 def test_c_fmu_flies_a_foreign_plant_through_a_map(c_host, c_fmu, controller_fmu, tmp_path):
     """The plant of qpid build-plant --model rotor_input (rotor speeds in, degrees out, other
@@ -808,7 +1241,7 @@ def test_fmi3_fmu_validates_and_has_the_same_interface(c_fmu3, c_fmu):
     vb = [(v.name, v.valueReference, v.causality, v.variability, v.unit, v.start)
           for v in b.modelVariables]
     assert va == vb
-    assert {v.type for v in a.modelVariables} == {"Float64", "Boolean"}
+    assert {v.type for v in a.modelVariables} == {"Float64", "Boolean", "String"}
     time = next(v for v in a.modelVariables if v.name == "time")
     assert time.causality == "independent" and time.valueReference == len(vb)
     with zipfile.ZipFile(c_fmu3) as z:
@@ -909,6 +1342,70 @@ def test_fmi3_fmu_errors_rollback_and_safe_step(c_fmu3):
 
 
 @pytest.mark.fmu
+def test_fmi3_fmu_string_parameter_and_semi_implicit_law(c_fmu3, c_fmu, capsys):
+    """FMI 3.0: discretization through fmi3GetString / fmi3SetString with the FMI 2.0 rules
+    (a bad value, a String call on a Float64, a change after initialisation: fmi3Error, the
+    value kept), in the FMU state, and the semi-implicit law at 1 ms under fmpy's
+    simulate_fmu equal to the FMI 2.0 FMU's; a step longer than sample_time is fmi3Error."""
+    from fmpy import extract, read_model_description, simulate_fmu
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi3 import FMU3Slave
+    from test_slave import STATES, trajectory
+
+    n, DT = 200, 1e-3
+    sig = np.array([np.array(s) for s in trajectory(n + 1)])
+    table = np.zeros(n + 1, dtype=[("time", float)] + [(s, float) for s in STATES])
+    table["time"] = np.arange(n + 1) * DT
+    for i, s in enumerate(STATES):
+        table[s] = sig[:, i]
+    outs = [n for n, _, _ in REAL_OUTPUTS] + ["saturated", "safe_dt"]
+    r3, r2 = (simulate_fmu(str(f), start_time=0.0, stop_time=n * DT, step_size=DT,
+                           output_interval=DT, input=table, output=outs, start_values=SEMI_1MS)
+              for f in (c_fmu3, c_fmu))
+    for name in outs:
+        np.testing.assert_array_equal(r3[name].astype(float), r2[name].astype(float))
+    assert r3["safe_dt"][-1] == 1e-3
+
+    md = read_model_description(str(c_fmu3))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    d = vr["discretization"]
+    f = FMU3Slave(guid=md.guid, unzipDirectory=extract(str(c_fmu3)), modelIdentifier="QPID",
+                  instanceName="strings3")
+    f.instantiate(loggingOn=True)
+
+    def refused(call, *args):
+        with pytest.raises(FMICallException) as err:
+            call(*args)
+        assert err.value.status == 3              # fmi3Error
+        return fmpy_messages(capsys)
+    try:
+        assert f.getString([d]) == ["explicit"]
+        assert 'fmi3SetString: discretization = "semi"; expected one of' in refused(
+            f.setString, [d], ["semi"])
+        assert "not a String variable" in refused(f.setString, [vr["sample_time"]], ["1e-3"])
+        assert "not a String variable" in refused(f.getString, [vr["V"]])
+        f.setString([d], ["semi_implicit"])
+        f.setFloat64([vr["sample_time"]], [1e-3])
+        f.enterInitializationMode(startTime=0.0)
+        f.exitInitializationMode()
+        assert f.getString([d]) == ["semi_implicit"]
+        assert "fixed after fmi3ExitInitializationMode" in refused(f.setString, [d], ["explicit"])
+        f.setFloat64([vr[s] for s in STATES], [float(v) for v in sig[0]])
+        f.doStep(0.0, 1e-3)
+        saved = f.getFMUState()
+        assert "exceeds the safe sample time 0.001 s" in refused(f.doStep, 1e-3, 2e-3)
+        f.reset()
+        assert f.getString([d]) == ["explicit"]
+        f.setFMUState(saved)
+        assert f.getString([d]) == ["semi_implicit"]
+        f.doStep(1e-3, 1e-3)                       # (continues where it was saved)
+        f.freeFMUState(saved)
+    finally:
+        f.terminate()
+        f.freeInstance()
+
+
+@pytest.mark.fmu
 @needs_gcc
 def test_build_fmu_command_backends(tmp_path, qpid, synth_json):
     """qpid build-fmu --backend c [--fmi 3] for a built-in and a synthesised design (which
@@ -986,9 +1483,11 @@ def test_simulate_sampled_with_the_kernel(kernels):
 
 
 @pytest.mark.fmu
-def test_cosim_command_with_the_kernel(tmp_path, monkeypatch, plant_fmu, c_fmu, qpid):
-    """qpid cosim --kernel: the in-process design through its cached kernel, as the C FMU
-    flies it (the same generated step: bit for bit); refused for an FMU controller."""
+@pytest.mark.parametrize("law", ["explicit", "semi_implicit"])
+def test_cosim_command_with_the_kernel(tmp_path, monkeypatch, plant_fmu, c_fmu, qpid, law):
+    """qpid cosim --kernel [--discretization semi_implicit]: the in-process design through
+    its cached kernel, as the C FMU flies it (the same generated step: bit for bit);
+    refused for an FMU controller."""
     from toolbox.result import Result
 
     monkeypatch.setenv("QPID_CACHE_DIR", str(tmp_path / "cache"))
@@ -997,7 +1496,8 @@ def test_cosim_command_with_the_kernel(tmp_path, monkeypatch, plant_fmu, c_fmu, 
     for name, ctrl, extra in (("kernel", "paper-sat", ["--kernel"]), ("fmu", c_fmu, [])):
         out = tmp_path / f"{name}.csv"
         code, text = qpid("cosim", "--controller", ctrl, "--plant", plant_fmu, "--map", m,
-                          "--t-end", "2", "--dt", "0.001", "--out", out, *extra)
+                          "--t-end", "2", "--dt", "0.001", "--out", out,
+                          "--discretization", law, *extra)
         assert code == 0, text
         outs[name] = Result.from_csv(out)
     for k in outs["fmu"].signals:
@@ -1023,8 +1523,12 @@ def test_the_runtime_steps_the_kernel_without_the_toolbox(kernels, tmp_path):
         cmd = c.step(0.0, [0.23, -0.22, 0, 0, 0, 0, 0.4, 0.15, 0, 0, 0, 0])
         print(repr(cmd.u1), sorted(m for m in ("toolbox", "casadi", "scipy") if m in sys.modules))
     """)
+    import os
+
+    import fmu_qpid
+    env = {**os.environ, "PYTHONPATH": str(Path(fmu_qpid.__file__).resolve().parents[1])}
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       cwd=tmp_path, timeout=120)
+                       cwd=tmp_path, timeout=120, env=env)   # (the runtime under test)
     assert p.returncode == 0, p.stderr
     u1, loaded = p.stdout.split(" ", 1)
     assert loaded.strip() == "[]"

@@ -542,7 +542,7 @@ def _demo_cosim(out: Path) -> dict | None:
     """Build both FMUs, co-simulate them, and compare with the in-process sampled loop."""
     try:
         from toolbox.fmi.controller_fmu import build_controller_fmu
-        from toolbox.fmi.cosim import cosimulate
+        from toolbox.fmi.cosim import cosimulate, section7_map
         from toolbox.fmi.plant_fmu import build_plant_fmu
     except ImportError as exc:  # pragma: no cover - the fmi extra is missing
         _notice(f"co-simulation skipped: {exc} (pip install 'fmu-qpid[fmi]')")
@@ -555,8 +555,7 @@ def _demo_cosim(out: Path) -> dict | None:
     out.mkdir(parents=True, exist_ok=True)
     ctrl = build_controller_fmu("paper-sat", out / "QPID.fmu")
     plant = build_plant_fmu(out / "Quadrotor.fmu", model="paper")
-    maps = Path(__file__).resolve().parents[1] / "examples" / "maps" / "quadrotor.toml"
-    res = cosimulate(ctrl, plant, t_end=5.0, dt=1e-3, cosim_map=maps)
+    res = cosimulate(ctrl, plant, t_end=5.0, dt=1e-3, cosim_map=section7_map(1e-3))
     res.to_csv(out / "cosim.csv")
     ref = simulate_sampled(ImplicitPID("paper-sat"), SECTION7_SIGMA0, 5.0, 1e-3,
                            d=SECTION7_DISTURBANCE, substeps=4)
@@ -585,7 +584,8 @@ def _demo_cosim(out: Path) -> dict | None:
 @click.option("--noise", default=0.0, show_default=True, type=float,
               help="Standard deviation of white measurement noise on every state (SI units).")
 @click.option("--dt", type=float, help="Sample time, s (default: the largest of 1, 0.5, 0.4, "
-                                        "0.25, 0.2, 0.1 ms ... at most the design's safe one).")
+                                        "0.25, 0.2, 0.1 ms ... at most half the safe one of "
+                                        "the law flown).")
 @click.option("--t-end", type=float, help="Horizon, s (default 1.25/gamma).")
 @click.option("--scheduler", help="Address of a running dask scheduler (default: a LocalCluster).")
 @click.option("--workers", type=click.IntRange(1, 64),

@@ -62,11 +62,12 @@ import numpy as np
 
 from fmu_qpid import validate as val
 from fmu_qpid.design import BUILTIN, Design
-from fmu_qpid.params import STATE_NAMES
+from fmu_qpid.params import INPUT_NAMES, SECTION7_DISTURBANCE, SECTION7_SIGMA0, STATE_NAMES
 from fmu_qpid.slave import ControllerAdapter
 
 from ..sampling import flyable
 from ..result import MAX_SAMPLES, Result
+from .plant_fmu import MAX_STEP_NAME
 from ..spec import read_toml
 
 COUPLINGS = ("feedthrough", "delayed")
@@ -587,12 +588,14 @@ class DescribedFMU(Component):
 
 def write_host_config(controller: str | Path, plant: str | Path, folder: str | Path, *,
                       t_end: float, dt: float, cosim_map: CosimMap | str | Path | None = None,
-                      t_start: float = 0.0) -> Path:
+                      t_start: float = 0.0,
+                      controller_parameters: Mapping[str, Any] | None = None) -> Path:
     """Extract two FMI 2.0 co-simulation FMUs into ``folder`` and write ``folder/host.cfg``
     for the C host ``examples/c_host/cosim_host.c``: the same wiring (the map, completed by
-    name, checked), start values, parameters, constant inputs, setpoint and steps as
-    :func:`cosimulate`, so the host's CSV (time, the 12 states as the controller received
-    them, the controller's outputs) is comparable with its result. Returns the path."""
+    name, checked), start values, parameters (``controller_parameters`` over the map's, as
+    :func:`cosimulate`), constant inputs, setpoint and steps as :func:`cosimulate`, so the
+    host's CSV (time, the 12 states as the controller received them, the controller's
+    outputs) is comparable with its result. Returns the path."""
     from fmpy import extract
 
     folder = Path(folder)
@@ -601,6 +604,9 @@ def write_host_config(controller: str | Path, plant: str | Path, folder: str | P
     if isinstance(cosim_map, (str, Path)):
         cosim_map = CosimMap.from_toml(cosim_map)
     m = default_map(plnt, ctrl, cosim_map)
+    if controller_parameters:
+        m = replace(m, controller_parameters={**m.controller_parameters,
+                                              **controller_parameters})
     problems = check_wiring(m, plnt, ctrl)
     if problems:
         raise CosimSetupError("the co-simulation cannot start:\n  - " + "\n  - ".join(problems))
@@ -618,9 +624,18 @@ def write_host_config(controller: str | Path, plant: str | Path, folder: str | P
                                (ctrl, "controller", {**m.controller_parameters, **m.setpoint})):
         for name, value in values.items():
             kind = comp.variables[name].type
+            if kind == "String":
+                text = str(value)
+                if not text or len(text) > 63 or any(c.isspace() for c in text):
+                    raise CosimSetupError(f"host configuration: {role} String {name!r} = "
+                                          f"{text!r}; the C host sets one word of at most 63 "
+                                          "characters")
+                lines.append(f"set {role} string {comp.vr[name]} {text}")
+                continue
             if kind not in ("Real", "Boolean"):
                 raise CosimSetupError(f"host configuration: {role} variable {name!r} is "
-                                      f"{kind}; the C host sets Real and Boolean variables")
+                                      f"{kind}; the C host sets Real, Boolean and String "
+                                      "variables")
             lines.append(f"set {role} {'bool' if kind == 'Boolean' else 'real'} "
                          f"{comp.vr[name]} {float(value)!r}")
     sources = list(dict.fromkeys(c.source for c in m.to_controller))
@@ -674,6 +689,19 @@ def open_controller(spec: str | Path | Design, allow_uncertified: bool = False,
 
 
 # -- checking the wiring ------------------------------------------------------------
+def section7_map(dt: float, substeps: int = 4) -> CosimMap:
+    """The map of Section 7's run on the project's plant FMU (names as the controller's):
+    the plant starts at sigma_0, its inputs ``d_<input>`` hold the constant d (units of
+    ubar), and its RK4 step is dt/substeps (s), as :func:`toolbox.simulate.simulate_sampled`
+    integrates; ``examples/maps/quadrotor.toml`` is this map at dt = 1 ms as a file."""
+    dt = val.positive(dt, "dt", "section7_map")
+    return CosimMap.from_dict({"plant": {
+        "start": {f"{n}_start": v for n, v in zip(STATE_NAMES, SECTION7_SIGMA0) if v},
+        "parameters": {MAX_STEP_NAME: dt / substeps},
+        "inputs": {f"d_{n}": v for n, v in zip(INPUT_NAMES, SECTION7_DISTURBANCE)}}},
+        where="section7_map")
+
+
 def default_map(plant: Component, controller: Component,
                 given: CosimMap | None = None) -> CosimMap:
     """Complete ``given`` (or an empty map) with same-named connections.
