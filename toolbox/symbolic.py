@@ -322,6 +322,7 @@ class Lyapunov:
     # -- the pieces ------------------------------------------------------------
     @property
     def n(self) -> int:
+        """The dimension of zeta (12 for the quadrotor)."""
         return int(self.weights.size)
 
     def Q(self, V, zeta):
