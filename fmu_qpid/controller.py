@@ -130,6 +130,9 @@ class ControllerState:
         return min(max(2.0 * V - Vp, 0.5 * V), 2.0 * V)
 
     def to_dict(self) -> dict[str, Any]:
+        """The state as a JSON-ready dict with the keys :data:`KEYS`: ``zeta_I`` and
+        ``zeta_I_dot`` (lists of 4, units of ubar and of ubar per s), ``t`` (s) and the
+        last two V, ``V`` and ``V_prev`` (None before the first steps)."""
         return {"zeta_I": list(self.zeta_I), "zeta_I_dot": list(self.zeta_I_dot),
                 "t": self.t, "V": self.V, "V_prev": self.V_prev}
 
@@ -233,7 +236,9 @@ class ImplicitPID:
         V differs from the implicit one (a V floor always keeps the implicit V). "saturated" (NOTES.md)
         keeps Eq. (37)'s cancellation for V in [V_a, V_b], but below V_a the
         integral rate grows like 1/|zeta| as zeta -> 0; "implicit" (Theorem 2's
-        K_I read literally, V solving Eq. 31) keeps it bounded.
+        K_I read literally, V solving Eq. 31) keeps it bounded. The semi-implicit
+        law always takes the implicit V's y^T (PH + HP) y (this option has no
+        effect there).
     discretization : "explicit" or "semi_implicit"
         How the law is evaluated at a sample: "explicit" (the paper's Eq. 30,
         the default) or "semi_implicit" (:class:`SemiImplicit`: K y replaced by
@@ -390,6 +395,9 @@ class ImplicitPID:
 
     @property
     def state(self) -> ControllerState:
+        """A copy of the controller's memory (:class:`ControllerState`: zeta_I, its pending
+        rate, the time of the last step, the V warm start); assigning a ControllerState
+        or its dict restores one, checked like a file's."""
         return ControllerState(**self._state.__dict__)
 
     @state.setter
@@ -587,6 +595,7 @@ class ImplicitPID:
 
     @property
     def name(self) -> str:
+        """The design's name (:attr:`fmu_qpid.design.Design.name`)."""
         return self.design.name
 
     def internal_initial(self) -> np.ndarray:

@@ -150,10 +150,12 @@ class ControllerAdapter:
 
     Notes
     -----
-    Parameters (``integral``, ``saturation``, ``V_a``, ``V_b``, ``V_floor``)
-    can be set until :meth:`exit_initialization`, where they take effect and
-    the safe sample time of that configuration is looked up in the design's
-    table; later a parameter is refused. K, P and q are not exposed.
+    Parameters (``integral``, ``saturation``, ``V_a``, ``V_b``, ``V_floor``,
+    ``discretization``, ``sample_time``) can be set until
+    :meth:`exit_initialization`, where they take effect and the safe sample
+    time of that configuration is looked up in the design's table (with
+    ``sample_time`` set, no step may be longer than it); later a parameter is
+    refused. K, P and q are not exposed.
     ``V_floor`` defaults, for an unsaturated design, to the lower end of the V
     range over which the safe sample time was computed: below it the hold is
     not certified and the gains grow like V^-r.
@@ -201,6 +203,8 @@ class ControllerAdapter:
 
     @fault.setter
     def fault(self, why: str | None) -> None:
+        """Set the fault (None: none), and with it the longest step accepted: none while a
+        fault stands or outside step mode, else the safe sample time (plus DT_SLACK)."""
         self._fault = why
         self._h_max = -1.0 if why is not None or self.mode != "step" else (
             self.safe_dt * (1 + DT_SLACK))
@@ -479,6 +483,8 @@ class ControllerAdapter:
                 "sample_time = the step) holds longer steps")
 
     def drain_messages(self) -> list[tuple[str, str]]:
+        """The queued messages, oldest first, as (status, text) pairs (status "error" or
+        "warning"), and an empty queue; a host logs them after each call."""
         out, self.messages = self.messages, []
         return out
 

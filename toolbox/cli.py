@@ -33,9 +33,10 @@ def _fail(msg: str, code: int = EXIT_BAD_INPUT) -> None:
 
 def exit_code(exc: BaseException) -> int | None:
     """The exit code of an exception a command lets through: 1 for a result that
-    does not hold (infeasible, a failed check, a run that failed), 2 for bad input
-    (every ValueError: the strict layer's InputError, a refused certificate or
-    sample time; a file that cannot be read), None for a bug."""
+    does not hold (infeasible, a failed check, a run that failed: InfeasibleError,
+    RuntimeError), 2 for bad input (every ValueError: the strict layer's InputError, a
+    refused certificate or sample time; an OSError such as a file that cannot be read;
+    a TypeError or KeyError), None for a bug."""
     from toolbox.lmi import InfeasibleError
 
     if isinstance(exc, ValueError) or isinstance(exc, (OSError, TypeError, KeyError)):
@@ -49,6 +50,9 @@ class _Qpid(click.Group):
     """The command group: no traceback ever reaches the user (exit-code rule above)."""
 
     def invoke(self, ctx: click.Context):
+        """click's invoke: an exception that is not click's own ends the command with one
+        message and the exit code of :func:`exit_code` (a bug: exit 1 and a request to
+        report it)."""
         try:
             return super().invoke(ctx)
         except (click.exceptions.Exit, click.ClickException, click.Abort):

@@ -9,11 +9,12 @@ figure per scenario to ``DIR/figures/SCENARIO.png`` and a summary figure to
 
 Which law an implicit row flies (the ``law`` column says it for every row):
 
-- continuous-time scenarios: the design's own law (an unsaturated design with the V floor
-  of Section 7's simulations, 0.05);
+- continuous-time scenarios: the design's own law (an unsaturated design with its V floor,
+  :attr:`fmu_qpid.design.Design.V_floor`: 0.05 for ``paper-pid``);
 - the delayed actuator (Eq. 51): Section 7's choice, the saturated law of the second K
   (``paper-sat``) for ``paper-pid`` (the first K cannot tolerate the delay, NOTES.md);
-  another unsaturated design flies its own saturated law (V_a, V_b) = (0.2, 1);
+  another unsaturated design flies its gains saturated at Section 7's (V_a, V_b) =
+  (0.2, 1), a saturated design its own saturated law;
 - sampled-data scenarios: :data:`SAMPLED_IMPLICIT_LAW`, the one switch (below).
 
 Metrics (per run; a scenario of several runs reports the worst or the mean, as named):
@@ -56,14 +57,15 @@ from .classical import NOISE_LEVELS, input_authority
 from .scenarios import SECTION7_SATURATION
 from .simulate import Actuator, Perturbation, simulate_continuous, simulate_sampled
 
-#: THE switch for the sampled-data rows of an implicit design (one place; the table says
 from .result import Result
+#: THE switch for the sampled-data rows of an implicit design (one place; the table says
 #: which law flew). "semi-implicit" (the default): the design's own gains through the
 #: semi-implicit discretisation (``ImplicitPID(design, discretization="semi_implicit",
 #: sample_time=dt)``, V inside D_r floored at dt/c). "explicit": the paper's law as
-#: written (Eq. 30) -- the design saturated at Section 7's (V_a, V_b) = (0.2, 1) when
-#: that is safe at the sample time, else Section 7's saturated second K ``paper-sat``
-#: (``paper-pid``'s explicit safe sample time is 36 us: it cannot be sampled at 1 ms).
+#: written (Eq. 30) -- the design's saturated law (its own (V_a, V_b), else Section 7's
+#: (0.2, 1)) when that is safe at the sample time, else Section 7's saturated second K
+#: ``paper-sat`` (``paper-pid``'s explicit law is not safe at 1 ms even saturated at
+#: (0.2, 1), so its explicit sampled rows fly ``paper-sat``).
 SAMPLED_IMPLICIT_LAW = "semi-implicit"
 
 #: The horizon of every scenario (s): long enough for the slowest baseline to settle.
@@ -371,9 +373,14 @@ class Comparison:
 
     @property
     def failures(self) -> list[dict[str, Any]]:
+        """The rows whose status is not "ok" (not built, or diverged; the reason in
+        ``status``)."""
         return [r for r in self.rows if r["status"] != "ok"]
 
     def table(self) -> list[dict[str, Any]]:
+        """The rows, one dict per (scenario, controller) with the keys of :data:`COLUMNS`
+        (the metrics of the module docstring; a row that failed has controller,
+        scenario, law, status and runs only)."""
         return self.rows
 
 
@@ -489,6 +496,8 @@ def write_trace(res: Result, path: Path) -> Path:
 
 
 def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
+    """Write the rows as CSV with the columns :data:`COLUMNS` (None and missing values as
+    empty cells); returns ``path``."""
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=COLUMNS)
         w.writeheader()
@@ -498,6 +507,7 @@ def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
 
 
 def read_csv(path: str | Path) -> list[dict[str, str]]:
+    """The rows of a ``comparison.csv``, each a dict column name -> cell text."""
     with open(path, newline="") as fh:
         return list(csv.DictReader(fh))
 
@@ -527,6 +537,8 @@ MD_COLUMNS = (("controller", "controller"), ("scenario", "scenario"),
 
 
 def markdown_table(rows: list[dict[str, Any]]) -> str:
+    """The rows as a markdown table with the columns of :data:`MD_COLUMNS` (a row that
+    failed shows its status in place of the metrics)."""
     head = "| " + " | ".join(h.replace("|", "\\|") for _, h in MD_COLUMNS) + " |"
     sep = "|" + "---|" * len(MD_COLUMNS)
     lines = [head, sep]
@@ -541,6 +553,21 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
 
 
 def write_markdown(c: Comparison, path: Path, ref: Design, scenarios, table) -> Path:
+    """Write ``comparison.md``: the table, the scenarios, which law flew in which rows, the
+    metric definitions (the module docstring's), the noise levels, the baselines' tuning
+    and the rows with a reason; returns ``path``.
+
+    Parameters
+    ----------
+    c : Comparison
+    path : Path
+    ref : Design
+        The reference design; its spec's bounds count the violations.
+    scenarios : sequence of str
+        The scenario names, in table order.
+    table : mapping
+        Scenario name -> :class:`Scenario` (for the descriptions).
+    """
     lim = bounds(ref.design_spec())
     laws = sorted({(r["controller"], r["scenario"], r["law"]) for r in c.rows if r["law"]})
     by_ctrl: dict[str, dict[str, list[str]]] = {}
@@ -584,6 +611,10 @@ def write_markdown(c: Comparison, path: Path, ref: Design, scenarios, table) -> 
 
 
 def write_figures(c: Comparison, folder: Path, scenarios) -> dict[str, Path]:
+    """Write ``SCENARIO.png`` per scenario (x, y, z, psi, phi and u1 of every controller,
+    first run) and ``summary.png`` (settling time and IAE of position per controller and
+    scenario; a cross where a row failed or did not settle) into ``folder``; returns
+    ``{"figure:NAME": path}``."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
