@@ -228,6 +228,14 @@ class Constraints:
 SECTION7_DELTA = 0.5
 SECTION7_Q = 2.0
 
+#: The SDP solvers a design may use (``[design] solver``).
+SOLVERS: tuple[str, ...] = ("clarabel", "scs")
+#: How Eq. (29) reaches the solver (``[design] route``): "direct", the conic data
+#: assembled with numpy and updated in place between gammas (toolbox.lmi, the
+#: default), or "cvxpy", the LMIs written block by block in cvxpy
+#: (toolbox.lmi_cvxpy: slower, for reading and cross-checking).
+ROUTES: tuple[str, ...] = ("direct", "cvxpy")
+
 
 @dataclass(frozen=True)
 class DesignSpec:
@@ -236,10 +244,14 @@ class DesignSpec:
     Parameters
     ----------
     Delta : thrust margin, u1 in m g [1 - Delta, 1 + Delta]; in Theorem 2's range.
+        None is a spec without a thrust range: it describes a design, but Lemma 1's
+        vertices need Delta, so certification and synthesis refuse it.
     q : P_I = q I; q ||d||^2 < 1 is required.
     disturbance : a bound on d, shape (4,), units of ubar (N m, N m, m/s^2, N m).
     sigma0 : initial state in sigma order, shape (12,), or None.
     gamma : a number > 0 or the string "max".
+    solver : one of :data:`SOLVERS`.
+    route : one of :data:`ROUTES`, how Eq. (29) reaches the solver.
     """
 
     params: QuadrotorParams = field(default_factory=QuadrotorParams)
@@ -256,11 +268,13 @@ class DesignSpec:
     #: impose the thrust block (e) (u1 in m g [1 - Delta, 1 + Delta]); the
     #: vertices of Lemma 1 use Delta either way.
     thrust: bool = True
-    #: synthesis options (issue 3): Corollary 1's margin kappa (gamma + kappa in
-    #: (a)), gain structure, SDP solver, back-off fraction beta from gamma_max.
+    #: synthesis options: Corollary 1's margin kappa (gamma + kappa in (a)), gain
+    #: structure, SDP solver (one of SOLVERS), the route Eq. (29) takes to it (one
+    #: of ROUTES), back-off fraction beta from gamma_max.
     kappa: float = 0.0
     structure: str = "full"
     solver: str = "clarabel"
+    route: str = "direct"
     backoff: float = 0.05
     extra: Mapping[str, Any] = field(default_factory=dict)  # keys later issues add
 
@@ -290,7 +304,8 @@ class DesignSpec:
         object.__setattr__(self, "kappa", V.real(self.kappa, "design.kappa", lo=0.0,
                                                  expected="a finite number >= 0 (Corollary 1)"))
         V.text(self.structure, "design.structure", choices=("full", "decoupled"))
-        V.text(self.solver, "design.solver", choices=("clarabel", "scs"))
+        V.text(self.solver, "design.solver", choices=SOLVERS)
+        V.text(self.route, "design.route", choices=ROUTES)
         object.__setattr__(self, "backoff", V.real(self.backoff, "design.backoff", lo=0.0, hi=1.0,
                                                    hi_open=True, expected="a fraction in [0, 1)"))
         if isinstance(self.gamma, str):
@@ -334,7 +349,7 @@ class DesignSpec:
 
     #: keys of ``[design]`` this version understands; anything else is an error.
     DESIGN_KEYS = ("Delta", "q", "disturbance", "sigma0", "gamma", "initial_condition", "thrust",
-                   "kappa", "structure", "solver", "backoff")
+                   "kappa", "structure", "solver", "route", "backoff")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], notice=None, where: str = "spec") -> "DesignSpec":
@@ -361,7 +376,8 @@ class DesignSpec:
         design: dict[str, Any] = {"q": self.q, "disturbance": list(self.disturbance),
                                   "gamma": self.gamma, "thrust": self.thrust,
                                   "kappa": self.kappa, "structure": self.structure,
-                                  "solver": self.solver, "backoff": self.backoff}
+                                  "solver": self.solver, "route": self.route,
+                                  "backoff": self.backoff}
         # Delta=None is written as null: omitting it would reload as the default
         design["Delta"] = self.Delta
         if self.sigma0 is not None:

@@ -9,19 +9,25 @@ Unknowns X = X^T (12x12), Y (4x12), gamma > 0; P = X^-1, K = Y X^-1.
 (e) [[X, Y^T e3], [e3^T Y, (tau^2 - q^-1/2 - q^-1)/(1 + q^-1/2)]] >= 0   (thrust)
 (f) [[1, w^T], [w, X]] >= 0, w = D_r(1/(1 - q||d||^2)) zeta_0             (Eq. 32)
 
-The raw LMIs are badly scaled (B K reaches 1e5 against modes of 0.4 1/s), so
-the solver works in congruent coordinates X = T X~ T^T, Y = Y~ T^T: first a
-diagonal balancing T, then T = chol(X) of an earlier solution, so that
-X~ = I there (:class:`LMIProblem`). Every block stays congruent to the
-original. The result is re-checked block by block with numpy, in P-form on the
-P = X^-1 and K = Y P a design stores (:func:`point_blocks`, the load-time
-check of :mod:`fmu_qpid.certificate`): a solver status alone is never trusted,
-and every block must keep the relative room CERTIFY_MARGIN.
+This module is the "direct" route: the raw LMIs are badly scaled (B K
+reaches 1e5 against modes of 0.4 1/s), so the solver works in congruent
+coordinates X = T X~ T^T, Y = Y~ T^T: first a diagonal balancing T, then
+T = chol(X) of an earlier solution, so that X~ = I there (:class:`LMIProblem`).
+Every block stays congruent to the original. The SDP is assembled once as
+conic data A0 + gamma A1 and handed to Clarabel (or SCS) directly. The
+"cvxpy" route (:mod:`toolbox.lmi_cvxpy`) writes the same blocks as cvxpy
+matrix inequalities; :func:`certify` takes either (``route``, or the spec's).
+
+Either way the result is re-checked block by block with numpy, in P-form on
+the P = X^-1 and K = Y P a design stores (:func:`point_blocks`, the
+load-time check of :mod:`fmu_qpid.certificate`): a solver status alone is
+never trusted, and every block must keep the relative room CERTIFY_MARGIN.
 
 gamma_max (Theorem 2: settling before 1/gamma) is the largest gamma with a
 verified point; :func:`search_gamma_max` finds it with Newton steps on the
 solver's margin, each verified point certifying every gamma up to its own
-generalised eigenvalue (:func:`gamma_of_point`).
+generalised eigenvalue (:func:`gamma_of_point`). When no point exists,
+:func:`explain_infeasible` names the block (or the pair of blocks) that fails.
 """
 
 from __future__ import annotations
@@ -37,26 +43,69 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse
 
+from fmu_qpid import validate as V
 from fmu_qpid.certificate import CERTIFY_MARGIN, Block, block_rooms, initial_vector
 from fmu_qpid.coordinates import WEIGHTS, sigma_to_zeta
 from fmu_qpid.embedding import vertices
-from fmu_qpid.params import STATE_NAMES, DesignSpec
+from fmu_qpid.params import ROUTES, SOLVERS, STATE_NAMES, DesignSpec
 
 #: The solver sees the bounds of (c)-(f) tightened by this fraction, so that a
 #: point on a bound still keeps the room CERTIFY_MARGIN in the exact P-form check.
 TIGHTEN = 2 * CERTIFY_MARGIN
+
+#: The optional block groups of Eq. (29) and how messages name them.
+GROUP_LABELS = {"bounds": "state bounds (c)/(d)", "thrust": "thrust block (e)",
+                "initial": "initial condition (f)"}
 
 
 class InfeasibleError(RuntimeError):
     """No certificate (or design) exists for the request; the message says which block."""
 
 
+# -- what a request must give ------------------------------------------------------
+def check_spec(spec: DesignSpec) -> None:
+    """Refuse a spec Eq. (29) cannot be built for: Lemma 1's vertices need Delta.
+
+    Raises
+    ------
+    fmu_qpid.validate.InputError
+        ``design.Delta`` is None.
+    """
+    if spec.Delta is None:
+        lo, hi = spec.constraints.delta_range()
+        raise V.fail("", "design.Delta", None,
+                     f"a value in [{lo:.6g}, {hi:.6g}] (Theorem 2): Lemma 1's vertices need the "
+                     "thrust range u1 in m g [1 - Delta, 1 + Delta], even without block (e)")
+
+
+def check_gamma(gamma: Any, key: str = "gamma") -> float | str:
+    """gamma as a request gives it: a finite number > 0 (returned as a float) or "max".
+
+    Raises
+    ------
+    fmu_qpid.validate.InputError
+        Anything else, naming ``key`` and the value.
+    """
+    expected = 'a number > 0 or "max"'
+    if isinstance(gamma, str):
+        if gamma != "max":
+            raise V.fail("", key, gamma, expected)
+        return gamma
+    return V.real(gamma, key, lo=0.0, lo_open=True, expected=expected)
+
+
+def check_route(route: Any, key: str = "route") -> str:
+    """One of :data:`fmu_qpid.params.ROUTES` ("direct", "cvxpy"), else InputError."""
+    return V.text(route, key, choices=ROUTES)
+
+
 def default_groups(spec: DesignSpec) -> frozenset[str]:
-    """The optional blocks a spec asks for: "bounds" (c)/(d), "thrust" (e), "initial" (f)."""
+    """The optional blocks a spec asks for: "bounds" (c)/(d) unless ``embedding_only``,
+    "thrust" (e) if ``thrust``, "initial" (f) if it has sigma0."""
     g = set()
     if not spec.constraints.embedding_only:
         g.add("bounds")
-    if spec.Delta is not None and spec.thrust:
+    if spec.thrust:
         g.add("thrust")
     if spec.sigma0 is not None:
         g.add("initial")
@@ -72,6 +121,16 @@ def point_blocks(data: LMIData, X: np.ndarray, Y: np.ndarray,
     P = X^-1 and K = Y P are what a design stores, so this is the check the
     design will pass at load time (:func:`fmu_qpid.certificate.block_rooms`),
     here with the design-time room ``tol``.
+
+    Parameters
+    ----------
+    data : LMIData
+    X : array, shape (n, n)
+    Y : array, shape (m, n)
+    state_names, input_names : sequence of str, optional
+        Names in the blocks' keys (c:<state>, e:<input>).
+    tol : float
+        The relative room a block needs to count as held.
     """
     P = np.linalg.inv(X)
     P = 0.5 * (P + P.T)
@@ -92,9 +151,18 @@ def blocks_summary(blocks: Mapping[str, Block]) -> dict[str, dict[str, Any]]:
     return {k: b.to_dict() for k, b in blocks.items()}
 
 
+def unverified_message(gamma: float, status: str, blocks: Mapping[str, Block]) -> str:
+    """The refusal of a solver's point that numpy does not confirm (no gains are returned)."""
+    failed = [k for k, b in blocks.items() if not b.held]
+    return (f"no certificate at gamma = {gamma:.6g}: the solver returned {status!r} but numpy "
+            f"finds block(s) {failed} without the room {CERTIFY_MARGIN:g} (rooms "
+            f"{', '.join(format(blocks[k].room, '.3g') for k in failed)}; P-form re-check); "
+            "no gains are returned")
+
+
 # -- balancing -----------------------------------------------------------------
 def balancing_scale(M: np.ndarray) -> np.ndarray:
-    """Diagonal S (as a vector) with S M S^-1 balanced (scipy's matrix_balance).
+    """Diagonal S (as a vector, shape (n,)) with S M S^-1 balanced (scipy's matrix_balance).
 
     Powers of two, so the similarity is exact in floating point.
     """
@@ -103,7 +171,8 @@ def balancing_scale(M: np.ndarray) -> np.ndarray:
 
 
 def reference_scale(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """A diagonal scaling for synthesis: balance A + B K_lqr (K_lqr: LQR with Q = I, R = I)."""
+    """A diagonal scaling for synthesis, shape (n,): balance A + B K_lqr (K_lqr: LQR
+    with Q = I, R = I), or A + I if the Riccati equation has no solution."""
     try:
         Pc = scipy.linalg.solve_continuous_are(A, B, np.eye(A.shape[0]), np.eye(B.shape[1]))
         return balancing_scale(A - B @ (B.T @ Pc))
@@ -119,9 +188,31 @@ class Certificate:
     ``blocks`` holds every block re-measured with numpy in P-form on the
     returned P (:func:`point_blocks`): its relative room, at least
     CERTIFY_MARGIN for every block of a returned certificate. A certificate
-    is only returned when the solver reported an optimal (or an
-    inaccurate-optimal that the numpy check confirms) point and every block
-    held; otherwise :func:`certify` raises :class:`InfeasibleError`.
+    exists only for a point every block of which held: :func:`certify`
+    returns one when the solver reported an optimal (or an inaccurate-optimal
+    that the numpy check confirms) point, :func:`certificate_of` for a given P;
+    otherwise they raise :class:`InfeasibleError`.
+
+    Attributes
+    ----------
+    gamma : float
+        The certified settling rate, 1/s (Theorem 2: settling before 1/gamma).
+    K : array, shape (4, 12)
+    X, P : array, shape (12, 12)
+        X = P^-1; {zeta : zeta^T P zeta <= 1} = {V <= 1} is the certified set.
+    spec : DesignSpec
+    solver : str
+        "clarabel", "scs" or "given P" (:func:`certificate_of`).
+    status : str
+        The solver's status of the returned point ("checked" for a given P).
+    blocks : mapping of str to Block
+    kappa : float
+        Corollary 1's margin, 1/s.
+    wall_time_s : float
+    gamma_history : tuple of (gamma, verified)
+        The probes of the search (gamma = "max"), or the one gamma asked for.
+    route : str
+        "direct" or "cvxpy" (:data:`fmu_qpid.params.ROUTES`).
     """
 
     gamma: float
@@ -135,6 +226,7 @@ class Certificate:
     kappa: float = 0.0
     wall_time_s: float = 0.0
     gamma_history: tuple[tuple[float, bool], ...] = ()
+    route: str = "direct"
 
     @property
     def min_margin(self) -> float:
@@ -149,9 +241,8 @@ class Certificate:
                                                 ["thrust"], tol).values())
 
     def certified_set(self) -> dict[str, Any]:
-        """Size of {zeta : zeta^T P zeta <= 1} = {V <= 1}: per-state extents and axes."""
-        if self.X is None:
-            return {}
+        """Size of {zeta : zeta^T P zeta <= 1} = {V <= 1}: per-state extents sqrt(X_jj)
+        (units of each state) and the smallest and largest semi-axes."""
         ext = np.sqrt(np.diag(self.X))
         ev = np.linalg.eigvalsh(self.P)
         return {
@@ -161,8 +252,13 @@ class Certificate:
         }
 
     def initial_state(self) -> dict[str, Any] | None:
-        """V(zeta_0) and Eq. (36)'s requirement V(0) <= 1 - q||d||^2."""
-        if self.spec.sigma0 is None or self.P is None:
+        """V(zeta_0) against the level the spec's initial condition asks for, or None
+        without sigma0.
+
+        ``bound`` is that level (1 - q||d||^2 for "theorem2", 1 for "inside"),
+        ``theorem2_bound`` Eq. (36)'s 1 - q||d||^2 whichever the spec uses.
+        """
+        if self.spec.sigma0 is None:
             return None
         from fmu_qpid.homogeneous import solve_V
         zeta0 = sigma_to_zeta(np.array(self.spec.sigma0))
@@ -174,7 +270,11 @@ class Certificate:
                 "sigma0_P_sigma0": float(zeta0 @ self.P @ zeta0)}
 
     def summary(self) -> dict[str, Any]:
-        """The certificate as the design JSON and ``qpid certify --json`` record it."""
+        """The certificate as the design JSON and ``qpid certify --json`` record it.
+
+        ``certified`` is always true: a request that fails raises instead of
+        returning a Certificate (``qpid certify --json`` then prints false).
+        """
         return {
             "certified": True,
             "gamma": self.gamma,
@@ -182,6 +282,7 @@ class Certificate:
             "Delta": self.spec.Delta,
             "q": self.spec.q,
             "solver": self.solver,
+            "route": self.route,
             "status": self.status,
             "blocks": blocks_summary(self.blocks),
             "min_margin": self.min_margin,
@@ -196,12 +297,28 @@ class Certificate:
 class LMIData:
     """The numbers of one SDP of Eq. (29), for any system given by vertices.
 
-    ``K`` given: certification (Y = K X); ``K`` None: synthesis (Y free).
-    ``state_bounds``: (index j, eps) for e_j^T X e_j <= eps^2 (block c);
-    ``pair_bounds``: (index j, eps) for the pair (j, j+1) (block d);
-    ``input_bounds``: (row vector c of length m, b) for c^T Y X^-1 Y^T c <= b
-    (block e); ``w``: the vector of block (f); ``channels``: index groups of a
-    block-diagonal X (and a Y with matching rows), or None for full matrices.
+    Attributes
+    ----------
+    A_list : tuple of arrays, shape (n, n)
+        The vertex matrices A_i (Lemma 1 for the quadrotor).
+    B : array, shape (n, m)
+    weights : array, shape (n,)
+        Dilation weights r, H = diag(r).
+    gamma, kappa : float
+        Block (a) at gamma + kappa (Corollary 1), 1/s.
+    K : array, shape (m, n), or None
+        Given: certification (Y = K X); None: synthesis (Y free).
+    state_bounds : tuple of (j, eps)
+        Block (c): e_j^T X e_j <= eps^2.
+    pair_bounds : tuple of (j, eps)
+        Block (d) on the pair (j, j+1): the largest eigenvalue of E^T X E <= eps^2.
+    input_bounds : tuple of (c, b), c of length m
+        Block (e): c^T Y X^-1 Y^T c <= b.
+    w : array, shape (n,), or None
+        The vector of block (f): w^T X^-1 w <= 1.
+    channels, input_channels : tuple of index tuples, or None
+        Index groups of a block-diagonal X (and a Y with matching rows), or None
+        for full matrices.
     """
 
     A_list: tuple
@@ -221,11 +338,11 @@ class LMIData:
 SQRT2 = math.sqrt(2.0)
 
 #: Clarabel settings for these SDPs (measured on Section 7's spec, BENCHMARKS.md):
-#: one thread (the machines have 2 cores, shared; faer's second thread cost
-#: more than it gained), no chordal decomposition (it split one cone and slowed
-#: every iteration), no presolve (keeps the data updatable between gammas),
-#: explicit zeros kept (they steer the fill-reducing ordering, see LMIProblem),
-#: iterative refinement to 1e-8 instead of 1e-13 (same iterates, 15 % faster).
+#: one thread (the machines have 2 cores, shared), no chordal decomposition (it
+#: splits one cone and slows every iteration), no presolve (keeps the data
+#: updatable between gammas), explicit zeros kept (they steer the
+#: fill-reducing ordering, see LMIProblem), iterative refinement to 1e-8
+#: instead of 1e-13 (the same iterates, faster).
 CLARABEL_SETTINGS = {"max_threads": 1, "chordal_decomposition_enable": False,
                      "presolve_enable": False, "input_sparse_dropzeros": False,
                      "iterative_refinement_reltol": 1e-8, "iterative_refinement_abstol": 1e-8}
@@ -253,7 +370,7 @@ def _svec(k: int, solver: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return r, c, np.where(r == c, 1.0, SQRT2)
 
 
-def _channel_transform(X: np.ndarray, channels) -> np.ndarray:
+def channel_transform(X: np.ndarray, channels) -> np.ndarray:
     """Lower-triangular T with T T^T = X, block by block over ``channels`` (all of X if None)."""
     n = X.shape[0]
     if channels is None:
@@ -276,156 +393,109 @@ class LMIProblem:
         (c) r_j^T X~ r_j <= eps_j^2 (r_j = T^T e_j);  (d) R^T X~ R <= eps^2 I_2
         (e) [[X~, Y~^T c], [c^T Y~, b]] >= 0;  (f) [[1, w~^T], [w~, X~]] >= 0, w~ = T^-1 w
 
-    (Eq. 29 a-f; every block congruent to the original one, so feasibility is unchanged;
-    the bounds of (c)-(f) are tightened by ``tighten`` and the blocks (e), (f)
-    must exceed ``block_margin`` I, so that a point within the solver's
-    accuracy of them still passes the exact numpy check).
-    Objective: maximise the common margin t <= ``margin_cap`` (t >=
-    ``margin_floor`` if given), or with ``gain_bound`` minimise mu with
-    Y X^-1 Y^T <= mu I ([[mu I, Y~], [Y~^T, X~]] >= 0), the control effort over
-    {V <= 1}, at t >= ``margin_floor``.
+    (Eq. 29 a-f; every block congruent to the original one, so feasibility is
+    unchanged; the bounds of (c)-(f) are tightened by ``tighten`` and the
+    blocks (e), (f) must exceed ``block_margin`` I, so that a point within the
+    solver's accuracy of them still passes the exact numpy check.)
+    Objective: maximise the common margin t <= ``margin_cap`` of (a), (b)
+    (t >= ``margin_floor`` if given), or with ``gain_bound`` minimise mu with
+    Y X^-1 Y^T <= mu I ([[mu I, Y~], [Y~^T, X~]] >= 0), the control effort
+    over {V <= 1}, at t >= ``margin_floor``.
 
     T comes from a previous solution (:func:`rescaled`: X~ = I there), which
     keeps the blocks well conditioned, or from a diagonal ``scale`` s (X~ = S X S
     up to a factor making w~ a unit vector). gamma enters (a) affinely, so the
     data are A0 + gamma A1: a search re-solves by updating the solver's data,
-    with no canonicalisation (building this object takes ~5 ms; cvxpy's
-    canonicalisation was not the bottleneck, Clarabel's factorisations were).
+    with no canonicalisation.
 
-    Clarabel factors one sparse KKT matrix per iteration, each PSD cone a dense
-    block; its AMD ordering eliminated the variables early and filled the
-    factor almost densely (5.1e5 entries). Explicit zeros that make the X~, Y~
+    The constructor goes in four steps: the coordinates T
+    (:meth:`_transform`), the bases of the unknowns X~, Y~ (:meth:`_basis`),
+    the blocks of Eq. (29) as linear rows and PSD cones (:meth:`_decrease`,
+    :meth:`_bounds`, :meth:`_thrust`, :meth:`_initial`, :meth:`_objective`),
+    and the solver's sparse layout of all of them (:meth:`_assemble`).
+
+    Clarabel factors one sparse KKT matrix per iteration, each PSD cone a
+    dense block, and its AMD ordering eliminates the variables early, which
+    fills the factor almost densely. Explicit zeros that make the X~, Y~
     columns dense over the first rows make the variables look dense, so they
-    are ordered last and each cone is eliminated on its own (1.5e5 entries,
-    2-3 times less work per iteration).
+    are ordered last and each cone is eliminated on its own (BENCHMARKS.md).
+
+    Parameters
+    ----------
+    data : LMIData
+        The numbers of the blocks (vertices, B, weights, bounds, w, gamma, kappa).
+    solver : {"clarabel", "scs"}
+    scale : array, shape (n,) or (n, n), optional
+        A diagonal scale s or a transform T; default: balancing of A_1 + B K
+        (certification) or of the LQR loop of A_1 (synthesis).
+    gain_bound : bool
+        Minimise the effort bound mu instead of maximising the margin t.
+    solver_opts : mapping, optional
+        Settings passed to the solver (over :data:`CLARABEL_SETTINGS`).
+    margin_floor, margin_cap : float
+        Bounds on t (t <= cap fixes the scale of the cone (a), (b)).
+    tighten : float
+        Relative tightening of the bounds of (c)-(f).
+    block_margin : float
+        (e), (f) >= block_margin I.
     """
 
     def __init__(self, data: LMIData, solver: str = "clarabel", scale: np.ndarray | None = None,
                  gain_bound: bool = False, solver_opts: Mapping[str, Any] | None = None,
                  margin_floor: float | None = None, margin_cap: float = 1.0,
                  tighten: float = TIGHTEN, block_margin: float = 0.0) -> None:
-        if solver not in ("clarabel", "scs"):
-            raise ValueError(f"solver = {solver!r}; expected 'clarabel' or 'scs'")
+        if solver not in SOLVERS:
+            raise ValueError(f"solver = {solver!r}; expected one of {', '.join(map(repr, SOLVERS))}")
         self.data, self.solver, self.solver_opts = data, solver, dict(solver_opts or {})
         self.gain_bound = gain_bound
-        n, m = data.B.shape
-        if scale is None:
-            scale = (balancing_scale(data.A_list[0] + data.B @ data.K) if data.K is not None
-                     else reference_scale(data.A_list[0], data.B))
-        scale = np.asarray(scale, dtype=float)
-        if scale.ndim == 1:
-            w = data.w
-            alpha = float(np.dot(scale * w, scale * w)) if w is not None and np.any(w) else 1.0
-            T = math.sqrt(alpha) * np.diag(1.0 / scale)
-        else:
-            T = scale
-        self.scale = self.T = T
-        Ti = np.linalg.inv(T)
-        Xb, Yb = self._basis(T)
-        nv = Xb.shape[0]
-        self.Xb, self.Yb = Xb, Yb
+        self.tighten, self.block_margin = tighten, block_margin
+        # 1. coordinates X = T X~ T^T
+        self.scale = self.T = self._transform(scale)
+        self.Ti = np.linalg.inv(self.T)
+        # 2. unknowns: x = (entries of X~ and Y~, t[, mu])
+        self.Xb, self.Yb = self._basis(self.T)
+        nv = self.Xb.shape[0]
         self.it = nv                                   # index of t, then of mu
         self.nvar = nv + (2 if gain_bound else 1)
-        H = np.diag(data.weights)
-        At = [Ti @ A @ T for A in data.A_list]
-        Bt, Ht = Ti @ data.B, Ti @ H @ T
-        G = Ht @ Xb + Xb @ Ht.T                                   # H~ X~ + X~ H~^T
-        I = np.eye(n)
-        lp: list[tuple[np.ndarray, float, str]] = []    # coef . x <= rhs
-        psd: list[tuple[np.ndarray, np.ndarray, np.ndarray | None, str]] = []  # F0 + F x (+ gamma F1 x) >= 0
-
-        def full(F, t=None, mu=None):
-            k = F.shape[-1]
-            out = np.zeros((self.nvar, k, k))
-            out[:nv] = F
-            if t is not None:
-                out[self.it] = t
-            if mu is not None:
-                out[self.it + 1] = mu
-            return out
-
-        BY = Bt @ Yb
-        for i, A in enumerate(At, 1):
-            L = A @ Xb + np.swapaxes(A @ Xb, 1, 2) + BY + np.swapaxes(BY, 1, 2)
-            psd.append((np.zeros((n, n)), full(-(L + data.kappa * G), t=-I), full(-G), f"a{i}"))
-        # X > 0 is implied (Lyapunov's inertia theorem: -H is Hurwitz and
-        # (-H) X + X (-H) < 0), so only H X + X H carries the margin; numpy
-        # still checks X > 0.
-        psd.append((np.zeros((n, n)), full(G, t=-I), None, "b:XH+HX"))
-        for j, eps in data.state_bounds:
-            r = T[j]
-            coef = np.zeros(self.nvar)
-            coef[:nv] = np.einsum("i,kij,j->k", r, Xb, r)
-            lp.append((coef, (1 - tighten) * eps ** 2, f"c:{j}"))
-        for j, eps in data.pair_bounds:
-            R = T[j:j + 2].T
-            psd.append(((1 - tighten) * eps ** 2 * np.eye(2), full(-(R.T @ Xb @ R)), None,
-                        f"d:{j}"))
-        for k, (c_row, b) in enumerate(data.input_bounds):
-            v = np.einsum("i,kij->kj", np.asarray(c_row, dtype=float), Yb)
-            F = np.zeros((nv, n + 1, n + 1))
-            F[:, :n, :n], F[:, :n, n], F[:, n, :n] = Xb, v, v
-            F0 = -block_margin * np.eye(n + 1)
-            F0[n, n] += (1 - tighten) * b
-            psd.append((F0, full(F), None, f"e:{k}"))
-        if data.w is not None:
-            wt = Ti @ data.w
-            F = np.zeros((nv, n + 1, n + 1))
-            F[:, 1:, 1:] = Xb
-            F0 = -block_margin * np.eye(n + 1)
-            F0[0, 0] += 1 - tighten
-            F0[0, 1:], F0[1:, 0] = wt, wt
-            psd.append((F0, full(F), None, "f:initial"))
-        cap = np.zeros(self.nvar)
-        cap[self.it] = 1.0
-        # (a), (b) are a cone: the cap on t fixes the scale of X~ when no other
-        # block bounds it.
-        lp.append((cap, margin_cap, "t<=cap"))
-        if gain_bound and margin_floor is None:
-            margin_floor = 1e-6
-        if margin_floor is not None:
-            lp.append((-cap, -margin_floor, "t>=floor"))
-        if gain_bound:
-            F = np.zeros((nv, m + n, m + n))
-            F[:, m:, m:], F[:, :m, m:], F[:, m:, :m] = Xb, Yb, np.swapaxes(Yb, 1, 2)
-            Fmu = np.zeros((m + n, m + n))
-            Fmu[:m, :m] = np.eye(m)
-            psd.append((np.zeros((m + n, m + n)), full(F, mu=Fmu), None, "mu"))
-        self.names = [name for *_, name in lp] + [name for *_, name in psd]
-        rows0 = [np.array([c for c, _, _ in lp])]
-        rows1 = [np.zeros((len(lp), self.nvar))]
-        b = [np.array([r for _, r, _ in lp])]
-        self.cone_slices = [slice(i, i + 1) for i in range(len(lp))]
-        self.psd_sizes: list[int] = []
-        off = len(lp)
-        for F0, F, F1, _ in psd:
-            k = F0.shape[0]
-            r, c, wgt = _svec(k, solver)
-            rows0.append(-(F[:, r, c] * wgt).T)
-            rows1.append(np.zeros_like(rows0[-1]) if F1 is None else -(F1[:, r, c] * wgt).T)
-            b.append(F0[r, c] * wgt)
-            self.cone_slices.append(slice(off, off + len(r)))
-            self.psd_sizes.append(k)
-            off += len(r)
-        self.n_lp = len(lp)
-        self.A0, self.A1, self.b = np.vstack(rows0), np.vstack(rows1), np.concatenate(b)
-        self.c = np.zeros(self.nvar)
-        self.c[self.it + 1 if gain_bound else self.it] = 1.0 if gain_bound else -1.0
-        pattern = (self.A0 != 0) | (self.A1 != 0)
-        if solver == "clarabel":
-            k = self.psd_sizes[0]                                   # the cones of (a)
-            first = self.n_lp + 3 * k * (k + 1) // 4               # 1.5 cones' rows
-            pattern[:first, :nv] = True                            # the ordering hint above
-        cols, rows = np.nonzero(pattern.T)                         # column-major = CSC order
-        self._csc = (rows, np.searchsorted(cols, np.arange(self.nvar + 1)))
-        self._a0, self._a1 = self.A0[rows, cols], self.A1[rows, cols]
+        # 3. the blocks: linear rows coef . x <= rhs, and PSD cones
+        #    F0 + F x (+ gamma F1 x) >= 0, each with its name
+        lp: list[tuple[np.ndarray, float, str]] = []
+        psd: list[tuple[np.ndarray, np.ndarray, np.ndarray | None, str]] = []
+        psd += self._decrease()
+        rows, cones = self._bounds()
+        lp += rows
+        psd += cones
+        psd += self._thrust()
+        psd += self._initial()
+        rows, cones = self._objective(margin_floor, margin_cap)
+        lp += rows
+        psd += cones
+        # 4. the solver's data A0 + gamma A1, b, c
+        self._assemble(lp, psd)
         self._clarabel, self.error = None, None
         self.gamma = data.gamma + data.kappa
         self.last_X = self.margin = self.duals = self.x = None
         self.iterations = 0
 
-    def _basis(self, T):
-        """Basis of X~ (symmetric, per channel) and Y~ (free, per channel, or K T X~)."""
+    # -- step 1: coordinates -------------------------------------------------------
+    def _transform(self, scale: np.ndarray | None) -> np.ndarray:
+        """T of X = T X~ T^T: the given matrix, or sqrt(alpha) S^-1 for a diagonal scale s
+        with alpha = |S w|^2, so that w~ = T^-1 w is a unit vector."""
+        data = self.data
+        if scale is None:
+            scale = (balancing_scale(data.A_list[0] + data.B @ data.K) if data.K is not None
+                     else reference_scale(data.A_list[0], data.B))
+        scale = np.asarray(scale, dtype=float)
+        if scale.ndim != 1:
+            return scale
+        w = data.w
+        alpha = float(np.dot(scale * w, scale * w)) if w is not None and np.any(w) else 1.0
+        return math.sqrt(alpha) * np.diag(1.0 / scale)
+
+    # -- step 2: unknowns ------------------------------------------------------------
+    def _basis(self, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bases (nv, n, n) of X~ (symmetric, per channel) and (nv, m, n) of Y~ (free,
+        per channel), or of Y~ = K T X~ for certification (Y = K X): X~ = sum_k x_k Xb[k]."""
         data = self.data
         n, m = data.B.shape
         channels = data.channels or (tuple(range(n)),)
@@ -445,6 +515,142 @@ class LMIProblem:
             Yb[len(pairs) + k, i, j] = 1.0
         Xb = np.concatenate([Xb, np.zeros((len(entries), n, n))])
         return Xb, Yb
+
+    def _lift(self, F: np.ndarray, t: np.ndarray | None = None,
+              mu: np.ndarray | None = None) -> np.ndarray:
+        """Coefficients over all of x, shape (nvar, k, k): F on X~, Y~, then t's and mu's."""
+        k = F.shape[-1]
+        out = np.zeros((self.nvar, k, k))
+        out[:self.Xb.shape[0]] = F
+        if t is not None:
+            out[self.it] = t
+        if mu is not None:
+            out[self.it + 1] = mu
+        return out
+
+    # -- step 3: the blocks of Eq. (29) -------------------------------------------------
+    def _decrease(self) -> list:
+        """(a) on every vertex, -(L_i + kappa G) - gamma G >= t I, and (b) G >= t I,
+        with L_i = A~_i X~ + X~ A~_i^T + B~ Y~ + Y~^T B~^T and G = H~ X~ + X~ H~^T.
+
+        X > 0 is implied (Lyapunov's inertia theorem: -H is Hurwitz and
+        (-H) X + X (-H) < 0), so only H X + X H carries the margin; numpy
+        still checks X > 0.
+        """
+        data, T, Ti, Xb = self.data, self.T, self.Ti, self.Xb
+        n = data.B.shape[0]
+        I = np.eye(n)
+        Ht = Ti @ np.diag(data.weights) @ T
+        G = Ht @ Xb + Xb @ Ht.T
+        BY = (Ti @ data.B) @ self.Yb
+        out = []
+        for i, A in enumerate(data.A_list, 1):
+            At = Ti @ A @ T
+            L = At @ Xb + np.swapaxes(At @ Xb, 1, 2) + BY + np.swapaxes(BY, 1, 2)
+            out.append((np.zeros((n, n)), self._lift(-(L + data.kappa * G), t=-I),
+                        self._lift(-G), f"a{i}"))
+        out.append((np.zeros((n, n)), self._lift(G, t=-I), None, "b:XH+HX"))
+        return out
+
+    def _bounds(self) -> tuple[list, list]:
+        """(c) as linear rows r_j^T X~ r_j <= (1 - tighten) eps_j^2, (d) as 2 x 2 cones."""
+        T, Xb, nv = self.T, self.Xb, self.Xb.shape[0]
+        rows, cones = [], []
+        for j, eps in self.data.state_bounds:
+            r = T[j]
+            coef = np.zeros(self.nvar)
+            coef[:nv] = np.einsum("i,kij,j->k", r, Xb, r)
+            rows.append((coef, (1 - self.tighten) * eps ** 2, f"c:{j}"))
+        for j, eps in self.data.pair_bounds:
+            R = T[j:j + 2].T
+            cones.append(((1 - self.tighten) * eps ** 2 * np.eye(2), self._lift(-(R.T @ Xb @ R)),
+                          None, f"d:{j}"))
+        return rows, cones
+
+    def _thrust(self) -> list:
+        """(e) [[X~, Y~^T c], [c^T Y~, (1 - tighten) b]] >= block_margin I, per input bound."""
+        n = self.data.B.shape[0]
+        nv = self.Xb.shape[0]
+        out = []
+        for k, (c_row, b) in enumerate(self.data.input_bounds):
+            v = np.einsum("i,kij->kj", np.asarray(c_row, dtype=float), self.Yb)
+            F = np.zeros((nv, n + 1, n + 1))
+            F[:, :n, :n], F[:, :n, n], F[:, n, :n] = self.Xb, v, v
+            F0 = -self.block_margin * np.eye(n + 1)
+            F0[n, n] += (1 - self.tighten) * b
+            out.append((F0, self._lift(F), None, f"e:{k}"))
+        return out
+
+    def _initial(self) -> list:
+        """(f) [[1 - tighten, w~^T], [w~, X~]] >= block_margin I, w~ = T^-1 w."""
+        if self.data.w is None:
+            return []
+        n = self.data.B.shape[0]
+        nv = self.Xb.shape[0]
+        wt = self.Ti @ self.data.w
+        F = np.zeros((nv, n + 1, n + 1))
+        F[:, 1:, 1:] = self.Xb
+        F0 = -self.block_margin * np.eye(n + 1)
+        F0[0, 0] += 1 - self.tighten
+        F0[0, 1:], F0[1:, 0] = wt, wt
+        return [(F0, self._lift(F), None, "f:initial")]
+
+    def _objective(self, margin_floor: float | None, margin_cap: float) -> tuple[list, list]:
+        """The rows on t and, with ``gain_bound``, the cone [[mu I, Y~], [Y~^T, X~]] >= 0;
+        sets the cost vector c (min -t, or min mu)."""
+        n, m = self.data.B.shape
+        nv = self.Xb.shape[0]
+        cap = np.zeros(self.nvar)
+        cap[self.it] = 1.0
+        # (a), (b) are a cone: the cap on t fixes the scale of X~ when no other
+        # block bounds it.
+        rows = [(cap, margin_cap, "t<=cap")]
+        if self.gain_bound and margin_floor is None:
+            margin_floor = 1e-6
+        if margin_floor is not None:
+            rows.append((-cap, -margin_floor, "t>=floor"))
+        cones = []
+        if self.gain_bound:
+            F = np.zeros((nv, m + n, m + n))
+            F[:, m:, m:], F[:, :m, m:], F[:, m:, :m] = self.Xb, self.Yb, np.swapaxes(self.Yb, 1, 2)
+            Fmu = np.zeros((m + n, m + n))
+            Fmu[:m, :m] = np.eye(m)
+            cones.append((np.zeros((m + n, m + n)), self._lift(F, mu=Fmu), None, "mu"))
+        self.c = np.zeros(self.nvar)
+        self.c[self.it + 1 if self.gain_bound else self.it] = 1.0 if self.gain_bound else -1.0
+        return rows, cones
+
+    # -- step 4: the solver's layout -----------------------------------------------------
+    def _assemble(self, lp: list, psd: list) -> None:
+        """A0, A1 (rows: the linear rows, then each cone's svec), b, the cone sizes and
+        the CSC pattern Clarabel is given (with the ordering hint of the class docstring)."""
+        nv = self.Xb.shape[0]
+        self.names = [name for *_, name in lp] + [name for *_, name in psd]
+        rows0 = [np.array([c for c, _, _ in lp])]
+        rows1 = [np.zeros((len(lp), self.nvar))]
+        b = [np.array([r for _, r, _ in lp])]
+        self.cone_slices = [slice(i, i + 1) for i in range(len(lp))]
+        self.psd_sizes: list[int] = []
+        off = len(lp)
+        for F0, F, F1, _ in psd:
+            k = F0.shape[0]
+            r, c, wgt = _svec(k, self.solver)
+            rows0.append(-(F[:, r, c] * wgt).T)
+            rows1.append(np.zeros_like(rows0[-1]) if F1 is None else -(F1[:, r, c] * wgt).T)
+            b.append(F0[r, c] * wgt)
+            self.cone_slices.append(slice(off, off + len(r)))
+            self.psd_sizes.append(k)
+            off += len(r)
+        self.n_lp = len(lp)
+        self.A0, self.A1, self.b = np.vstack(rows0), np.vstack(rows1), np.concatenate(b)
+        pattern = (self.A0 != 0) | (self.A1 != 0)
+        if self.solver == "clarabel":
+            k = self.psd_sizes[0]                                   # the cones of (a)
+            first = self.n_lp + 3 * k * (k + 1) // 4               # 1.5 cones' rows
+            pattern[:first, :nv] = True                            # the ordering hint
+        cols, rows = np.nonzero(pattern.T)                         # column-major = CSC order
+        self._csc = (rows, np.searchsorted(cols, np.arange(self.nvar + 1)))
+        self._a0, self._a1 = self.A0[rows, cols], self.A1[rows, cols]
 
     def active(self, rel: float = 1e-6) -> list[str]:
         """Blocks with a non-negligible dual after the last solve (the binding ones).
@@ -542,7 +748,7 @@ def rescaled(problem: LMIProblem) -> np.ndarray | None:
     if X is None or not np.all(np.isfinite(X)):
         return None
     try:
-        return _channel_transform(X, problem.data.channels)
+        return channel_transform(X, problem.data.channels)
     except np.linalg.LinAlgError:
         return None
 
@@ -600,7 +806,30 @@ def solve_with_rescaling(data: LMIData, solver: str = "clarabel", scale=None, ga
 def quadrotor_data(spec: DesignSpec, gamma: float, groups: frozenset[str], *,
                    K: np.ndarray | None = None, kappa: float = 0.0,
                    A_list=None, B=None, channels=None, input_channels=None) -> LMIData:
-    """The blocks of Eq. (29) that ``groups`` selects, for the quadrotor spec."""
+    """The blocks of Eq. (29) that ``groups`` selects, for the quadrotor spec.
+
+    Parameters
+    ----------
+    spec : DesignSpec
+    gamma, kappa : float
+        Block (a) at gamma + kappa, 1/s.
+    groups : frozenset of {"bounds", "thrust", "initial"}
+        The optional blocks (c)/(d), (e), (f) (:func:`default_groups`).
+    K : array, shape (4, 12), optional
+        Certification (Y = K X); None: synthesis.
+    A_list, B : optional
+        Lemma 1's vertices and B, when the caller already has them.
+    channels, input_channels : optional
+        A block-diagonal structure of X and Y (:data:`toolbox.synthesis.CHANNELS`).
+
+    Raises
+    ------
+    fmu_qpid.validate.InputError
+        The spec has no Delta (:func:`check_spec`).
+    InfeasibleError
+        The thrust block (e) has no room: tau^2 <= q^-1/2 + q^-1.
+    """
+    check_spec(spec)
     A_list = tuple(vertices(spec) if A_list is None else A_list)
     B = spec.params.input_matrix() if B is None else B
     c = spec.constraints
@@ -608,8 +837,8 @@ def quadrotor_data(spec: DesignSpec, gamma: float, groups: frozenset[str], *,
     if "bounds" in groups:
         sb = [(STATE_NAMES.index(name), eps) for name, eps in c.bounds.items()]
         pb = [(j, eps) for eps, j in ((c.xy, 0), (c.vxy, 2)) if eps is not None]
-    tb = spec.thrust_bound()
-    if tb is not None and "thrust" in groups:
+    if "thrust" in groups:
+        tb = spec.thrust_bound()
         if tb <= 0:
             raise InfeasibleError(
                 f"thrust margin: tau^2 = {spec.thrust_tau ** 2:.3g} <= q^-1/2 + q^-1 = "
@@ -618,15 +847,6 @@ def quadrotor_data(spec: DesignSpec, gamma: float, groups: frozenset[str], *,
     w = initial_vector(spec) if "initial" in groups else None
     return LMIData(A_list, B, WEIGHTS, gamma, kappa, K, tuple(sb), tuple(pb), tuple(ib), w,
                    channels, input_channels)
-
-
-def _solve_certificate(K: np.ndarray, gamma: float, spec: DesignSpec, kappa: float,
-                       solver: str, A_list, B, groups: frozenset[str]
-                       ) -> tuple[str, np.ndarray | None]:
-    """One SDP: maximise a common margin t of the blocks of Eq. (29) with Y = K X."""
-    data = quadrotor_data(spec, gamma, groups, K=K, kappa=kappa, A_list=A_list, B=B)
-    status, X, _, _, _ = solve_with_rescaling(data, solver)
-    return status, X
 
 
 def gamma_of_point(data: LMIData, X: np.ndarray, Y: np.ndarray) -> float:
@@ -653,25 +873,41 @@ def gamma_of_point(data: LMIData, X: np.ndarray, Y: np.ndarray) -> float:
 
 @dataclass(frozen=True)
 class Probe:
-    """One SDP of a gamma search: the solver's margin t* and its slope dt*/dgamma,
-    and whether numpy verified the point; ``certified`` >= ``gamma`` is the
-    largest gamma verified at that point (:func:`gamma_of_point`)."""
+    """One SDP of a gamma search.
+
+    Attributes
+    ----------
+    gamma : float
+        The gamma solved at, 1/s.
+    feasible : bool
+        Whether numpy verified the solver's point.
+    gamma_verified : float or None
+        For a verified point, the largest gamma (>= ``gamma``) it is claimed to
+        certify (:func:`gamma_of_point`, a little inside); None otherwise.
+    margin, slope : float or None
+        The solver's margin t* and its slope dt*/dgamma (None when unknown).
+    status : str
+        The solver's status.
+    """
 
     gamma: float
     feasible: bool
-    certified: float | None = None
+    gamma_verified: float | None = None
     margin: float | None = None
     slope: float | None = None
     status: str = ""
 
 
-def probe_problem(problem: LMIProblem, make_data: Callable[[float], LMIData], gamma: float,
+def probe_problem(problem, make_data: Callable[[float], LMIData], gamma: float,
                   state_names=None, input_names=None) -> tuple[Probe, tuple | None]:
     """Solve ``problem`` at gamma and verify its point with numpy.
 
-    Returns the Probe and, if verified, (gamma_verified, status, X, Y, blocks):
-    the point is checked at the gamma it certifies (slightly inside), else at
-    the probe's gamma; gains from an unverified solve are never returned.
+    ``problem`` is an :class:`LMIProblem` or a :class:`toolbox.lmi_cvxpy.Eq29`:
+    anything with ``solve(gamma) -> (status, X, Y, objective)``, ``margin``
+    and ``margin_slope()``. Returns the Probe and, if verified,
+    (gamma_verified, status, X, Y, blocks): the point is checked at the gamma
+    it certifies (slightly inside), else at the probe's gamma; gains from an
+    unverified solve are never returned.
     """
     status, X, Y, _ = problem.solve(gamma)
     margin, slope = problem.margin, problem.margin_slope()
@@ -694,21 +930,42 @@ def search_gamma_max(probe: Callable[[float], Probe], tol: float, progress=None,
 
     Feasibility is monotone in gamma (X H + H X > 0), and the solver's best
     margin t*(gamma) of (a), (b) decreases through zero at gamma_max. The
-    search keeps a bracket [lo, hi]: lo the largest *certified* gamma (every
-    feasible point certifies up to gamma_of_point >= its probe), hi the
-    smallest gamma found infeasible. Inside it, it takes Newton steps on
-    t*(gamma) whose derivative is the dual's sensitivity (LMIProblem.margin_slope),
+    search keeps a bracket [lo, hi]: lo the largest *verified* gamma (every
+    feasible point certifies up to its Probe.gamma_verified >= its gamma), hi
+    the smallest gamma found infeasible. Inside it, it takes Newton steps on
+    t*(gamma) whose derivative is the dual's sensitivity (``Probe.slope``),
     safeguarded by bisection as in rtsafe (Press et al., Numerical Recipes,
     Sec. 9.4): a step that leaves the bracket is replaced by the midpoint, and
     so is a fourth Newton step in a row if the three before did not halve it.
-    When ``probe`` solves in the coordinates of the last verified point, t* is
-    nearly linear in gamma around gamma_max: on Section 7's spec the search
-    takes 6 SDPs where bisection to 1e-3 took 14 (BENCHMARKS.md).
+    A probe without a slope gets the midpoint. When ``probe`` solves in the
+    coordinates of the last verified point, t* is nearly linear in gamma
+    around gamma_max, so the Newton steps land close (BENCHMARKS.md).
 
-    ``bracket`` (a, b) starts from a guess (e.g. another solver's gamma_max);
-    it is checked and widened when wrong. ``lo0`` > 0: a gamma already
-    certified (the search then starts from grow * lo0). Raises InfeasibleError
-    when gamma grows past 1e4 (nothing bounds it: give an initial state, block f).
+    Parameters
+    ----------
+    probe : callable gamma -> Probe
+    tol : float
+        Relative width of the final bracket.
+    progress : callable (gamma, feasible, lo, hi), optional
+    g0 : float
+        The first gamma tried, 1/s.
+    bracket : (a, b), optional
+        A guess (e.g. another solver's gamma_max); checked and widened when wrong.
+    grow : float
+        Factor by which gamma grows (or shrinks) until the bracket is found.
+    lo0 : float
+        A gamma already verified (> 0: the search starts from grow * lo0).
+
+    Returns
+    -------
+    gamma_max : float or None
+        None when no gamma down to 1e-6 had a verified point.
+    history : list of (gamma, feasible)
+
+    Raises
+    ------
+    InfeasibleError
+        gamma grows past 1e4: nothing bounds it (give an initial state, block f).
     """
     history: list[tuple[float, bool]] = []
     lo, hi = lo0, None
@@ -719,7 +976,7 @@ def search_gamma_max(probe: Callable[[float], Probe], tol: float, progress=None,
         p = probe(g)
         history.append((g, p.feasible))
         if p.feasible:
-            lo = max(lo, p.certified)
+            lo = max(lo, p.gamma_verified)
         elif hi is None or g < hi:
             hi = g
         last = p
@@ -766,43 +1023,174 @@ def search_gamma_max(probe: Callable[[float], Probe], tol: float, progress=None,
     return lo, history
 
 
+# -- why there is no point ---------------------------------------------------------
+def explain_infeasible(spec: DesignSpec, gamma: float, groups: frozenset[str],
+                       feasible: Callable[[frozenset[str]], bool], *,
+                       certifying: bool) -> str:
+    """Why Eq. (29) has no point at gamma: the block, or the pair of block groups, that
+    fails; the one diagnosis of certification and synthesis, on either route.
+
+    First, without a solve, the initial state against the bounds: (c) with (f)
+    needs |w_j| <= eps_j and (d) with (f) ||(w_j, w_j+1)|| <= eps (X >= w w^T
+    and e_j^T X e_j <= eps_j^2), w the vector of block (f). Then by elimination,
+    ``feasible(groups)`` solving (a), (b) with the optional groups given: (a),
+    (b) alone; each group alone; each pair. (a), (b) are cones in (X, Y) and
+    (c)-(e) bound X from above, (f) from below, so in exact arithmetic only
+    (a), (b) or a pair with (f) can fail; whatever fails is reported as found.
+
+    Parameters
+    ----------
+    spec : DesignSpec
+    gamma : float
+        The gamma that failed, 1/s.
+    groups : frozenset of {"bounds", "thrust", "initial"}
+        The optional groups of the request.
+    feasible : callable frozenset -> bool
+        Whether (a), (b) with those groups have a point (one route's solve).
+    certifying : bool
+        K is given (certification) rather than sought (synthesis).
+
+    Returns
+    -------
+    str
+        The message of the :class:`InfeasibleError` to raise.
+    """
+    what = "certificate" if certifying else "design"
+    if "initial" in groups and "bounds" in groups:
+        why = _initial_state_outside(spec)
+        if why:
+            return why
+    if not feasible(frozenset()):
+        hint = ("lower gamma: K cannot be certified for that settling rate" if certifying else
+                "lower gamma, or reduce Delta or the psi_dot bound (they widen the vertices)")
+        return (f"decrease LMI (a) with (b) is infeasible{' for this K' if certifying else ''} "
+                f"at gamma = {gamma:.6g} on Lemma 1's vertices: {hint}")
+    names = sorted(groups)
+    alone = [g for g in names if not feasible(frozenset((g,)))]
+    if alone:
+        return (f"no {what} at gamma = {gamma:.6g}: (a)+(b) hold, but adding "
+                f"{' or '.join(GROUP_LABELS[g] for g in alone)} alone makes it infeasible"
+                + _group_hint(set(alone), spec))
+    pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]
+             if not feasible(frozenset((a, b)))]
+    culprit = (" ; ".join(f"{GROUP_LABELS[a]} with {GROUP_LABELS[b]}" for a, b in pairs)
+               if pairs else "all three groups together")
+    involved = {g for pair in pairs for g in pair} or set(groups)
+    return (f"no {what} at gamma = {gamma:.6g}: each block group holds with (a)+(b) alone, "
+            f"but {culprit} conflict jointly" + _group_hint(involved, spec))
+
+
+def _initial_state_outside(spec: DesignSpec) -> str | None:
+    """The message when w of block (f) lies outside a bound of (c) or (d), else None."""
+    w = initial_vector(spec)
+    c = spec.constraints
+    dilated = (f" (|w| = {{:.4g}} after Eq. (32)'s dilation D_r(1/(1 - q||d||^2)))"
+               if spec.initial_condition == "theorem2" else "")
+    for name, eps in c.bounds.items():
+        j = STATE_NAMES.index(name)
+        if abs(w[j]) > eps:
+            return (f"the initial state lies outside every admissible ellipsoid: "
+                    f"sigma0[{name}] = {spec.sigma0[j]:.4g}{dilated.format(abs(w[j]))} exceeds "
+                    f"its bound {eps:.4g} (blocks c and f) - shrink sigma0 or relax the bound "
+                    f"on {name}")
+    for eps, j in ((c.xy, 0), (c.vxy, 2)):
+        if eps is not None and math.hypot(w[j], w[j + 1]) > eps:
+            pair = f"{STATE_NAMES[j]},{STATE_NAMES[j + 1]}"
+            return (f"the initial state lies outside every admissible ellipsoid: "
+                    f"sigma0[{pair}] has radius {math.hypot(*spec.sigma0[j:j + 2]):.4g}"
+                    f"{dilated.format(math.hypot(w[j], w[j + 1]))} beyond its bound {eps:.4g} "
+                    f"(blocks d and f) - shrink sigma0 or relax the radius of ({pair})")
+    return None
+
+
+def _group_hint(groups: set[str], spec: DesignSpec) -> str:
+    """What to change, for the block groups that fail."""
+    if groups >= {"initial", "thrust"}:
+        return (f" - (e) needs a large q, (f) a small q (q ||d||^2 = {spec.delta_d:.3g} "
+                "shrinks the admissible set by 1 - q||d||^2): shrink sigma0, raise Delta, "
+                "or move q")
+    if "initial" in groups:
+        return (f" - the initial state needs V(sigma0) <= {spec.initial_level:.3g}: shrink "
+                "sigma0, relax the bounds, or lower q")
+    if "bounds" in groups:
+        return " - relax the state bounds"
+    return " - raise Delta or q"
+
+
+def direct_feasibility(spec: DesignSpec, gamma: float, *, K: np.ndarray | None = None,
+                       kappa: float = 0.0, solver: str = "clarabel", A_list=None, B=None,
+                       channels=None, input_channels=None
+                       ) -> Callable[[frozenset[str]], bool]:
+    """``feasible(groups)`` for :func:`explain_infeasible` on the direct route: whether
+    :func:`solve_with_rescaling` finds a point of (a), (b) and those groups at gamma."""
+    A_list = tuple(vertices(spec) if A_list is None else A_list)
+    B = spec.params.input_matrix() if B is None else B
+
+    def feasible(groups: frozenset[str]) -> bool:
+        data = quadrotor_data(spec, gamma, groups, K=K, kappa=kappa, A_list=A_list, B=B,
+                              channels=channels, input_channels=input_channels)
+        return solve_with_rescaling(data, solver, solver_opts=solver_options(solver))[1] is not None
+    return feasible
+
+
 def certify(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float = 0.0,
-            solver: str = "clarabel", tol: float = 1e-3,
+            solver: str = "clarabel", route: str | None = None, tol: float = 1e-3,
             progress: Callable[[str], None] | None = None) -> Certificate:
     """Find P certifying a fixed K for gamma (or the largest gamma, ``"max"``).
+
+    Parameters
+    ----------
+    K : array, shape (4, 12)
+        The gain of Eq. (30).
+    gamma : float or "max"
+        The settling rate to certify, 1/s, or "max" for gamma_max (to relative ``tol``).
+    spec : DesignSpec
+    kappa : float
+        Corollary 1's margin: (a) at gamma + kappa.
+    solver : {"clarabel", "scs"}
+    route : {"direct", "cvxpy"}, optional
+        How Eq. (29) reaches the solver; default the spec's ``route``.
+    tol : float
+        Relative tolerance of the gamma_max search.
+    progress : callable str -> None, optional
+        Told each probe of the search.
+
+    Returns
+    -------
+    Certificate
+        Every block verified with numpy in P-form.
 
     Raises
     ------
     InfeasibleError
-        When no certificate exists; the message names the blocks that fail.
+        When no certificate exists; the message names the blocks that fail
+        (:func:`explain_infeasible`).
+    fmu_qpid.validate.InputError
+        Bad K, gamma, solver, route or a spec without Delta.
     """
-    t0 = time.perf_counter()
     K = np.asarray(K, dtype=float)
     if K.shape != (4, 12):
         raise ValueError(f"K has shape {K.shape}; expected (4, 12)")
+    gamma = check_gamma(gamma)
+    V.text(solver, "solver", choices=SOLVERS)
+    route = check_route(spec.route if route is None else route)
+    check_spec(spec)
+    if route == "cvxpy":
+        from .lmi_cvxpy import certify_cvxpy
+        return certify_cvxpy(K, gamma, spec, kappa=kappa, solver=solver, tol=tol,
+                             progress=progress)
+    t0 = time.perf_counter()
     A_list = vertices(spec)
     B = spec.params.input_matrix()
     groups = default_groups(spec)
-    base_scale = scale_from_small_gamma(
-        quadrotor_data(spec, 0.01, groups, K=K, kappa=kappa, A_list=A_list, B=B), solver)
 
-    def attempt(g: float):
-        data = quadrotor_data(spec, g, groups, K=K, kappa=kappa, A_list=A_list, B=B)
-        status, X, _, _, _ = solve_with_rescaling(data, solver, base_scale)
-        if X is None and base_scale is not None:   # second chance from balancing
-            status, X, _, _, _ = solve_with_rescaling(data, solver)
-        if X is None:
-            return False, status, None, {}
-        blocks = point_blocks(data, X, K @ X, STATE_NAMES, ["thrust"])
-        ok = status in ("optimal", "optimal_inaccurate") and all(b.held for b in blocks.values())
-        return ok, status, X, blocks
+    def make(g: float, gs: frozenset[str] = groups) -> LMIData:
+        return quadrotor_data(spec, g, gs, K=K, kappa=kappa, A_list=A_list, B=B)
 
+    # one set of coordinates from a well-posed solve at a small gamma, for every gamma
+    base_scale = scale_from_small_gamma(make(0.01), solver)
     history: list[tuple[float, bool]] = []
     if gamma == "max":
-        # one problem in the coordinates of the small-gamma solve for the whole search
-        def make(g: float) -> LMIData:
-            return quadrotor_data(spec, g, groups, K=K, kappa=kappa, A_list=A_list, B=B)
-
         problem = LMIProblem(make(1.0), solver, base_scale)
         found: dict[float, tuple] = {}
 
@@ -819,20 +1207,30 @@ def certify(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float
 
         gbest, history = search_gamma_max(probe, tol, report)
         if gbest is None:
-            _raise_infeasible(K, 1e-6, spec, kappa, solver, A_list, B, groups)
+            raise InfeasibleError(explain_infeasible(
+                spec, 1e-6, groups, direct_feasibility(spec, 1e-6, K=K, kappa=kappa,
+                                                       solver=solver, A_list=A_list, B=B),
+                certifying=True))
         g, status, X, _, blocks = found[gbest]
     else:
-        g = float(gamma)
-        if not (math.isfinite(g) and g > 0):
-            raise ValueError(f"gamma = {gamma!r}; expected a number > 0 or 'max'")
-        ok, status, X, blocks = attempt(g)
-        history.append((g, ok))
-        if not ok:
-            _raise_infeasible(K, g, spec, kappa, solver, A_list, B, groups, status, blocks)
+        g = gamma
+        data = make(g)
+        status, X, _, _, _ = solve_with_rescaling(data, solver, base_scale)
+        if X is None and base_scale is not None:   # second chance from balancing
+            status, X, _, _, _ = solve_with_rescaling(data, solver)
+        blocks = {} if X is None else point_blocks(data, X, K @ X, STATE_NAMES, ["thrust"])
+        history.append((g, X is not None and all(b.held for b in blocks.values())))
+        if not history[-1][1]:
+            if X is not None:
+                raise InfeasibleError(unverified_message(g, status, blocks))
+            raise InfeasibleError(explain_infeasible(
+                spec, g, groups, direct_feasibility(spec, g, K=K, kappa=kappa, solver=solver,
+                                                    A_list=A_list, B=B),
+                certifying=True))
     P = np.linalg.inv(X)
     P = 0.5 * (P + P.T)
     return Certificate(g, K, X, P, spec, solver, status, blocks, kappa,
-                       time.perf_counter() - t0, tuple(history))
+                       time.perf_counter() - t0, tuple(history), "direct")
 
 
 def certificate_of(K: np.ndarray, P: np.ndarray, gamma: float, spec: DesignSpec, *,
@@ -853,36 +1251,3 @@ def certificate_of(K: np.ndarray, P: np.ndarray, gamma: float, spec: DesignSpec,
                               f"{failed} without the room {CERTIFY_MARGIN:g}")
     return Certificate(gamma, np.asarray(K, dtype=float), X, np.asarray(P, dtype=float), spec,
                        "given P", "checked", blocks, kappa, time.perf_counter() - t0)
-
-
-def _raise_infeasible(K, gamma, spec, kappa, solver, A_list, B, groups, status=None, blocks=None):
-    """Find the culprit by relaxing the optional block groups (elimination)."""
-    if blocks:
-        failed = [k for k, b in blocks.items() if not b.held]
-        if failed:
-            raise InfeasibleError(
-                f"no certificate for gamma = {gamma:.6g}: the solver returned {status!r} "
-                f"but numpy finds block(s) {failed} without the room {CERTIFY_MARGIN:g} "
-                f"(rooms {', '.join(format(blocks[k].room, '.3g') for k in failed)})")
-    labels = {"bounds": "state bounds (c)/(d)", "thrust": "thrust block (e)",
-              "initial": "initial condition (f)"}
-
-    def feasible(gs):
-        return _solve_certificate(K, gamma, spec, kappa, solver, A_list, B, frozenset(gs))[1] is not None
-
-    if not feasible(()):
-        raise InfeasibleError(
-            f"decrease LMI (a) with (b) is infeasible for this K at gamma = {gamma:.6g}: "
-            "K is not certifiable for that settling rate on Lemma 1's vertices; lower gamma")
-    alone = [g for g in sorted(groups) if not feasible((g,))]
-    if alone:
-        raise InfeasibleError(
-            f"no certificate for gamma = {gamma:.6g}: (a)+(b) hold, but adding "
-            f"{' or '.join(labels[g] for g in alone)} alone makes it infeasible")
-    pairs = [(a, b) for i, a in enumerate(sorted(groups)) for b in sorted(groups)[i + 1:]
-             if not feasible((a, b))]
-    culprit = (" ; ".join(f"{labels[a]} with {labels[b]}" for a, b in pairs)
-               if pairs else "all three groups together")
-    raise InfeasibleError(
-        f"no certificate for gamma = {gamma:.6g}: each block group holds with (a)+(b) alone, "
-        f"but {culprit} conflict jointly: shrink sigma0, relax the bounds, or raise Delta or q")

@@ -10,10 +10,15 @@ by numpy), each solve in the coordinates of the last verified point.
 Close to gamma_max the gains blow up, so by default the result backs off to
 gamma = (1 - beta) gamma_max, and a last solve minimises mu with
 K X K^T <= mu I (the largest control effort over the certified set {V <= 1})
-while (a) holds at (1 - 0.8 beta) gamma_max: a fifth of the back-off stays as room.
+while (a) holds at (1 - 0.8 beta) gamma_max: a fifth of the back-off stays as
+room (:func:`backed_off`).
 
-The same machinery serves any system given as vertex matrices A_i, an input
-matrix B and dilation weights r (:func:`synthesize_generic`).
+This is the "direct" route (:class:`toolbox.lmi.LMIProblem`);
+:func:`synthesize` hands a spec with ``route = "cvxpy"`` to
+:func:`toolbox.lmi_cvxpy.synthesize_cvxpy`, which returns the same
+:class:`Synthesis`. The same machinery serves any system given as vertex
+matrices A_i, an input matrix B and dilation weights r
+(:func:`synthesize_generic`).
 """
 
 from __future__ import annotations
@@ -26,11 +31,11 @@ from typing import Any
 
 import numpy as np
 
-from fmu_qpid.certificate import CERTIFY_MARGIN, Block
-from fmu_qpid.validate import InputError
-from fmu_qpid.params import STATE_NAMES, DesignSpec
-
+from fmu_qpid.certificate import Block
 from fmu_qpid.embedding import vertices
+from fmu_qpid.params import STATE_NAMES, DesignSpec
+from fmu_qpid.validate import InputError
+
 from .lmi import (
     MARGIN_RULE,
     InfeasibleError,
@@ -38,7 +43,12 @@ from .lmi import (
     LMIProblem,
     Probe,
     blocks_summary,
+    check_gamma,
+    check_route,
+    check_spec,
     default_groups,
+    direct_feasibility,
+    explain_infeasible,
     point_blocks,
     probe_problem,
     quadrotor_data,
@@ -48,18 +58,72 @@ from .lmi import (
     search_gamma_max,
     solve_with_rescaling,
     solver_options,
+    unverified_message,
 )
 
 #: Channels of the "decoupled" structure (sigma indices): x-chain, y-chain, z, psi.
 CHANNELS = ((0, 2, 4, 8), (1, 3, 5, 9), (6, 10), (7, 11))
 INPUT_CHANNELS = ((0,), (1,), (2,), (3,))
+#: The gain structures of ``[design] structure``.
+STRUCTURES = ("full", "decoupled")
+
+#: The fraction of the back-off kept as room in (a) by the effort-bounded solve.
+BACKOFF_ROOM = 0.2
+
+
+def backed_off(gamma_max: float, backoff: float) -> tuple[float, float]:
+    """(gamma, gamma_room): the design's gamma = (1 - beta) gamma_max and the gamma at
+    which the effort-bounded solve holds (a), (1 - (1 - BACKOFF_ROOM) beta) gamma_max.
+
+    Its point certifies gamma_room > gamma, so the design keeps that room in (a)
+    rather than sitting on its edge; the rest of the back-off buys small gains.
+    """
+    return (1 - backoff) * gamma_max, (1 - (1 - BACKOFF_ROOM) * backoff) * gamma_max
+
+
+def require_initial_block(gamma: float | str, has_w: bool) -> None:
+    """gamma = "max" needs block (f): without it the LMIs are scale-free."""
+    if gamma == "max" and not has_w:
+        raise InputError('gamma = "max" needs the initial-condition block (f) (an initial '
+                         "state sigma0 / x0): without it the LMIs are scale-free and gamma "
+                         "is unbounded; give sigma0, or a number for gamma")
 
 
 @dataclass(frozen=True)
 class Synthesis:
-    """A synthesised design: gains, certificate, margins re-measured with numpy."""
+    """A synthesised design: gains, certificate, margins re-measured with numpy.
 
-    feasible: bool
+    A Synthesis exists only for a design every block of which numpy verified
+    (a failed synthesis raises :class:`toolbox.lmi.InfeasibleError`), so its
+    summary's ``feasible`` is always true.
+
+    Attributes
+    ----------
+    gamma : float
+        The design's settling rate, 1/s (backed off from ``gamma_max``).
+    gamma_max : float
+        The largest verified gamma of the search, 1/s (nan for a fixed gamma).
+    K : array, shape (m, n)
+    P, X : array, shape (n, n)
+        P = X^-1.
+    Y : array, shape (m, n)
+        Y = K X.
+    blocks : mapping of str to Block
+        Every block in P-form at ``gamma`` (:func:`toolbox.lmi.point_blocks`).
+    solver, status : str
+    backoff : float
+        beta of gamma = (1 - beta) gamma_max (0 for a fixed gamma).
+    history : tuple of (gamma, verified)
+        The probes of the search.
+    wall_time_s : float
+    data : LMIData
+        The blocks at ``gamma``, for :meth:`verify` and :meth:`closed_loop`.
+    route : str
+        "direct" or "cvxpy".
+    extra : mapping
+        ``effort_bound_mu``, ``binding`` and, from :func:`synthesize`, the spec's options.
+    """
+
     gamma: float
     gamma_max: float
     K: np.ndarray
@@ -73,6 +137,7 @@ class Synthesis:
     history: tuple[tuple[float, bool], ...] = ()
     wall_time_s: float = 0.0
     data: LMIData | None = None
+    route: str = "direct"
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     @property
@@ -81,7 +146,7 @@ class Synthesis:
         return min(b.room for b in self.blocks.values())
 
     def binding(self) -> list[str]:
-        """The binding blocks at the returned gamma: non-negligible duals of the SDP."""
+        """The binding blocks (c)-(f) at the returned gamma: non-negligible duals of the SDP."""
         return list(self.extra.get("binding", []))
 
     def verify(self) -> bool:
@@ -89,15 +154,17 @@ class Synthesis:
         return all(b.held for b in point_blocks(self.data, self.X, self.Y).values())
 
     def closed_loop(self) -> dict[str, float]:
-        """max |K|, the fastest frozen closed-loop mode at V = 1 over the vertices (1/s)."""
+        """max |K| and the fastest frozen closed-loop mode at V = 1 over the vertices,
+        max_i max |eig(A_i + B K)| (1/s)."""
         fast = max(float(np.abs(np.linalg.eigvals(A + self.data.B @ self.K)).max())
                    for A in self.data.A_list)
         return {"max_abs_K": float(np.abs(self.K).max()), "fastest_mode_V1": fast}
 
     def summary(self) -> dict[str, Any]:
-        return {"feasible": self.feasible, "gamma": self.gamma, "gamma_max": self.gamma_max,
+        """The design's record, as the design JSON's certificate and ``qpid design --json``."""
+        return {"feasible": True, "gamma": self.gamma, "gamma_max": self.gamma_max,
                 "backoff": self.backoff, "min_margin": self.min_margin, "solver": self.solver,
-                "status": self.status,
+                "route": self.route, "status": self.status,
                 "blocks": blocks_summary(self.blocks), "margin_rule": MARGIN_RULE,
                 **self.closed_loop(), "wall_time_s": self.wall_time_s, **self.extra}
 
@@ -108,20 +175,21 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
                     progress=None, diagnose: Callable[[float], str] | None = None,
                     solver_opts: Mapping[str, Any] | None = None,
                     bracket: tuple[float, float] | None = None) -> Synthesis:
-    """Synthesis on any LMIData factory gamma -> data (the generic core).
+    """Synthesis on any LMIData factory gamma -> data (the generic core, direct route).
 
     SDPs: one at gamma = 0.01 (its X gives the coordinates), the probes of the
-    gamma search (each verified with numpy), and one effort-bounded solve at the
-    backed-off gamma (or one max-margin solve for a fixed gamma). The returned
-    design is re-checked block by block with numpy; InfeasibleError otherwise.
+    gamma search (each verified with numpy), and, with a back-off, one
+    effort-bounded solve (:func:`backed_off`); for a fixed gamma, or when the
+    effort-bounded point is not verified, max-margin solves at the gamma
+    (:func:`toolbox.lmi.solve_with_rescaling`, two passes). The returned design
+    is re-checked block by block with numpy; InfeasibleError otherwise, with
+    ``diagnose(gamma)`` as its message when given.
     """
     t0 = time.perf_counter()
+    gamma = check_gamma(gamma)
     solver_opts = solver_options(solver, solver_opts)
     d0 = make_data(1.0)
-    if gamma == "max" and d0.w is None:
-        raise InputError('gamma = "max" needs the initial-condition block (f) (an initial '
-                         "state sigma0 / x0): without it the LMIs are scale-free and gamma "
-                         "is unbounded; give sigma0, or a number for gamma")
+    require_initial_block(gamma, d0.w is not None)
     if scale is None:
         scale = reference_scale(d0.A_list[0], d0.B)
 
@@ -137,7 +205,7 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
     def probe(g: float) -> Probe:
         # each verified point becomes the coordinates of the next solves
         # (X~ = I there): the margin is then nearly linear in gamma around
-        # gamma_max, and a Newton step from it lands within 1e-3 of gamma_max
+        # gamma_max, and a Newton step from it lands close to gamma_max
         nonlocal problem
         p, point = probe_problem(problem, make_data, g, state_names, input_names)
         if point is not None and (T := rescaled(problem)) is not None:
@@ -146,15 +214,13 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
         return p
 
     if gamma == "max":
-        lo0 = first.certified if first.feasible else 0.0
+        lo0 = first.gamma_verified if first.feasible else 0.0
         gmax, history = search_gamma_max(probe, tol, progress, bracket=bracket, lo0=lo0)
         if gmax is None:
             raise InfeasibleError(diagnose(1e-6) if diagnose else "infeasible for every gamma > 0")
-        g = (1 - backoff) * gmax
+        g, g_room = backed_off(gmax, backoff)
     else:
-        g = float(gamma)
-        if not (math.isfinite(g) and g > 0):
-            raise ValueError(f"gamma = {gamma!r}; expected a number > 0 or 'max'")
+        g, g_room = gamma, gamma
         gmax, history = math.nan, ()
         backoff = 0.0
     data = make_data(g)
@@ -168,13 +234,7 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
     status, X, Y, mu, active = "", None, None, None, []
     if backoff > 0:
         # Bound the control effort (min mu, Y X^-1 Y^T <= mu I) with (a) held at
-        # (1 - 0.8 backoff) gamma_max: the design at gamma = (1 - backoff) gamma_max
-        # keeps a fifth of the back-off as room in (a) (its certified gamma is at
-        # least that) rather than sitting on its edge; the rest buys small gains
-        # (paper.toml: max |K| 41 -> 19, safe sample time 0.13 -> 0.46 ms against
-        # half the back-off as room). The blocks (c)-(f) with
-        # non-negligible duals are the binding ones.
-        g_room = (1 - 0.8 * backoff) * gmax
+        # g_room; the blocks (c)-(f) with non-negligible duals are the binding ones.
         gb = LMIProblem(make_data(g_room), solver, coords_below(g_room), gain_bound=True,
                         solver_opts=solver_opts, margin_floor=1e-4)
         out = gb.solve()
@@ -194,23 +254,22 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
     if X is None:
         raise InfeasibleError(diagnose(g) if diagnose else f"infeasible at gamma = {g:.6g}")
     blocks = point_blocks(data, X, Y, state_names, input_names)
-    failed = [k for k, b in blocks.items() if not b.held]
-    if failed:
-        raise InfeasibleError(f"the solver returned {status!r} at gamma = {g:.6g} but numpy finds "
-                              f"block(s) {failed} without the room {CERTIFY_MARGIN:g} "
-                              "(P-form re-check); no gains are returned")
+    if not all(b.held for b in blocks.values()):
+        raise InfeasibleError(unverified_message(g, status, blocks))
     P = np.linalg.inv(X)
     P = 0.5 * (P + P.T)
     K = Y @ P
     names = list(state_names) if state_names is not None else None
-    binding = [_block_label(a, names, input_names) for a in active]
-    return Synthesis(True, g, gmax, K, P, X, Y, blocks, solver, status, backoff,
-                     tuple(history), time.perf_counter() - t0, data,
-                     {"effort_bound_mu": mu, "binding": binding})
+    binding = [block_label(a, names, input_names) for a in active]
+    return Synthesis(gamma=g, gamma_max=gmax, K=K, P=P, X=X, Y=Y, blocks=blocks, solver=solver,
+                     status=status, backoff=backoff, history=tuple(history),
+                     wall_time_s=time.perf_counter() - t0, data=data, route="direct",
+                     extra={"effort_bound_mu": mu, "binding": binding})
 
 
-def _block_label(name: str, state_names, input_names) -> str:
-    """a3, c:4 -> c:phi, e:0 -> e:thrust (the labels of lmi_blocks)."""
+def block_label(name: str, state_names, input_names) -> str:
+    """A solver's block name in the names of :func:`fmu_qpid.certificate.block_rooms`:
+    c:4 -> c:phi, d:0 -> d:x,y, e:0 -> e:thrust; others unchanged."""
     kind, _, idx = name.partition(":")
     if kind in ("c", "d") and idx.isdigit() and state_names:
         j = int(idx)
@@ -229,7 +288,8 @@ def synthesize_generic(A_list: Sequence[np.ndarray], B: np.ndarray, weights: Seq
 
     Requires D_r(l) A_i D_r(l)^-1 = l A_i and D_r(l) B = l B for the weights r
     (checked). ``x0`` adds block (f) with w = x0 (V(x0) <= 1); ``state_bounds``
-    (j, eps) and ``input_bounds`` (row c, b) add blocks (c) and (e).
+    (j, eps) and ``input_bounds`` (row c, b) add blocks (c) and (e). Other
+    keywords go to :func:`synthesize_data`.
     """
     A_list = tuple(np.asarray(A, dtype=float) for A in A_list)
     B = np.asarray(B, dtype=float)
@@ -256,58 +316,14 @@ def synthesize_generic(A_list: Sequence[np.ndarray], B: np.ndarray, weights: Seq
     return synthesize_data(make, gamma=gamma, **kw)
 
 
-def _quad_diagnose(spec: DesignSpec, groups, kappa, A_list, B, channels, input_channels, solver):
-    """Name the block (group) that makes a quadrotor spec infeasible, by elimination."""
-    labels = {"bounds": "state bounds (c)/(d)", "thrust": "thrust block (e)",
-              "initial": "initial condition (f)"}
-    scale = reference_scale(A_list[0], B)
-
-    def feasible(g, gs):
-        data = quadrotor_data(spec, g, frozenset(gs), kappa=kappa, A_list=A_list, B=B,
-                              channels=channels, input_channels=input_channels)
-        return solve_with_rescaling(data, solver, scale, passes=2)[1] is not None
-
-    def diagnose(g):
-        if spec.sigma0 is not None and "bounds" in groups:
-            for name, eps in spec.constraints.bounds.items():
-                v = spec.sigma0[STATE_NAMES.index(name)]
-                if abs(v) > eps:
-                    return (f"initial state lies outside every admissible ellipsoid: "
-                            f"sigma0[{name}] = {v:.4g} exceeds its bound {eps:.4g} - "
-                            f"shrink sigma0 or relax the bound on {name}")
-        if not feasible(g, ()):
-            return (f"decrease LMI (a) with (b) is infeasible at gamma = {g:.3g} on Lemma 1's "
-                    "vertices: lower gamma, or reduce Delta / the psi_dot bound")
-        alone = [x for x in sorted(groups) if not feasible(g, (x,))]
-        if alone:
-            return (f"infeasible at gamma = {g:.3g}: {' and '.join(labels[x] for x in alone)} "
-                    "alone conflicts with (a)+(b)" + _hint(alone, spec))
-        pairs = [(a, b) for i, a in enumerate(sorted(groups)) for b in sorted(groups)[i + 1:]
-                 if not feasible(g, (a, b))]
-        which = "; ".join(f"{labels[a]} with {labels[b]}" for a, b in pairs) or "all blocks together"
-        hint = (" (e) needs a large q, (f) a small q: q ||d||^2 = "
-                f"{spec.delta_d:.3g} shrinks the admissible set by 1 - q||d||^2")
-        return f"infeasible at gamma = {g:.3g}: {which} conflict jointly -{hint}"
-    return diagnose
-
-
-def _hint(groups, spec):
-    if "initial" in groups:
-        return (f" - the initial state needs V(sigma0) <= {spec.initial_level:.3g}: shrink sigma0, "
-                "relax the bounds, or lower q")
-    if "bounds" in groups:
-        return " - relax the state bounds"
-    return " - raise Delta or q"
-
-
 #: The strict interior margin of :func:`gamma_max_by_status`: the solver's point
 #: must keep every block this far inside (t >= CROSS_CHECK_MARGIN for (a), (b)),
 #: well above a first-order solver's accuracy, so that its inexact points
 #: still pass the exact numpy check.
 CROSS_CHECK_MARGIN = 1e-4
 #: SCS for the cross-check: eps 1e-6 and at most 20 000 iterations per solve
-#: (its point is verified with numpy anyway; at eps 1e-8 it ran into its cap of
-#: 100 000 iterations near gamma_max and still ended inaccurate).
+#: (its point is verified with numpy anyway; at eps 1e-8 it runs into its cap of
+#: 100 000 iterations near gamma_max and still ends inaccurate).
 CROSS_CHECK_SCS_OPTIONS = {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iters": 20000}
 
 
@@ -320,19 +336,21 @@ def gamma_max_by_status(spec: DesignSpec, solver: str, *, tol: float = 5e-3,
     The largest gamma certified (:func:`toolbox.lmi.gamma_of_point`, verified
     with numpy) by a point the solver returns, whatever its status, from the
     same search as the design (:func:`toolbox.lmi.search_gamma_max`) started
-    in the coordinates of one Clarabel solve at gamma = 0.01. The solver sees
-    the problem with a strict interior margin (t >= ``margin``, (c), (d)
-    tightened by ``margin``, (e), (f) >= ``margin`` I in those coordinates),
-    which makes an inexact point of a first-order solver such as SCS exactly
-    feasible; a status alone decided nothing near gamma_max (SCS ended
-    "inaccurate" at its iteration cap there, its points failing the check).
+    in the coordinates of one Clarabel solve at gamma = 0.01, for the spec's
+    kappa and full gains. The solver sees the problem with a strict interior
+    margin (t >= ``margin``, the bounds of (c)-(f) tightened by ``margin``,
+    (e), (f) >= ``margin`` I in those coordinates), which makes an inexact
+    point of a first-order solver such as SCS exactly feasible; a status
+    alone decides nothing near gamma_max (SCS ends "inaccurate" at its
+    iteration cap there, its points failing the check).
     """
+    check_spec(spec)
     groups = default_groups(spec)
     A_list = tuple(vertices(spec))
     B = spec.params.input_matrix()
 
     def make(g):
-        return quadrotor_data(spec, g, groups, A_list=A_list, B=B)
+        return quadrotor_data(spec, g, groups, kappa=spec.kappa, A_list=A_list, B=B)
 
     if solver_opts is None and solver == "scs":
         solver_opts = CROSS_CHECK_SCS_OPTIONS
@@ -356,17 +374,56 @@ def gamma_max_by_status(spec: DesignSpec, solver: str, *, tol: float = 5e-3,
 
 def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: float | None = None,
                structure: str | None = None, solver: str | None = None,
-               backoff: float | None = None, tol: float = 1e-3, progress=None,
-               params=None, solver_opts: Mapping[str, Any] | None = None,
+               route: str | None = None, backoff: float | None = None, tol: float = 1e-3,
+               progress=None, solver_opts: Mapping[str, Any] | None = None,
                bracket: tuple[float, float] | None = None) -> Synthesis:
-    """Synthesise K for a quadrotor spec (Eq. 29 in full); options default to the spec's."""
-    gamma = spec.gamma if gamma is None else gamma
+    """Synthesise K for a quadrotor spec (Eq. 29 in full); options default to the spec's.
+
+    Parameters
+    ----------
+    spec : DesignSpec
+    gamma : float or "max", optional
+        The settling rate, 1/s, or "max" (needs sigma0: block f).
+    kappa : float, optional
+        Corollary 1's margin, 1/s.
+    structure : {"full", "decoupled"}, optional
+        Full gains, or X, Y block-diagonal over :data:`CHANNELS` (the paper's sparsity).
+    solver : {"clarabel", "scs"}, optional
+    route : {"direct", "cvxpy"}, optional
+        How Eq. (29) reaches the solver (:mod:`toolbox.lmi_cvxpy` for "cvxpy").
+    backoff : float, optional
+        beta in [0, 1): the design's gamma = (1 - beta) gamma_max.
+    tol : float
+        Relative tolerance of the gamma_max search.
+    progress : callable (gamma, feasible, lo, hi), optional
+    solver_opts : mapping, optional
+        Solver settings (direct route).
+    bracket : (a, b), optional
+        A guess of gamma_max for the search.
+
+    Returns
+    -------
+    Synthesis
+        Gains and certificate, every block verified with numpy.
+
+    Raises
+    ------
+    InfeasibleError
+        No design; the message names the block or the pair of blocks that fail
+        (:func:`toolbox.lmi.explain_infeasible`).
+    fmu_qpid.validate.InputError
+        A bad option, gamma = "max" without sigma0, or a spec without Delta.
+    """
+    gamma = check_gamma(spec.gamma if gamma is None else gamma)
     kappa = spec.kappa if kappa is None else kappa
     structure = spec.structure if structure is None else structure
     solver = spec.solver if solver is None else solver
+    route = check_route(spec.route if route is None else route)
     backoff = spec.backoff if backoff is None else backoff
-    if structure not in ("full", "decoupled"):
-        raise ValueError(f"structure = {structure!r}; expected 'full' or 'decoupled'")
+    if structure not in STRUCTURES:
+        raise InputError(f"structure = {structure!r}: expected one of "
+                         + ", ".join(map(repr, STRUCTURES)))
+    check_spec(spec)
     groups = default_groups(spec)
     A_list = tuple(vertices(spec))
     B = spec.params.input_matrix()
@@ -376,10 +433,20 @@ def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: flo
         return quadrotor_data(spec, g, groups, kappa=kappa, A_list=A_list, B=B, channels=ch,
                               input_channels=ich)
 
-    make(1.0)  # raises the thrust-margin message early
-    res = synthesize_data(make, gamma=gamma, solver=solver, backoff=backoff, tol=tol,
-                          state_names=STATE_NAMES, input_names=["thrust"], progress=progress,
-                          diagnose=_quad_diagnose(spec, groups, kappa, A_list, B, ch, ich, solver),
-                          solver_opts=solver_opts, bracket=bracket)
+    make(1.0)  # raises the thrust-margin message before any solve
+    if route == "cvxpy":
+        from .lmi_cvxpy import synthesize_cvxpy
+        res = synthesize_cvxpy(spec, gamma=gamma, kappa=kappa, structure=structure,
+                               solver=solver, backoff=backoff, tol=tol, progress=progress,
+                               bracket=bracket)
+    else:
+        def diagnose(g: float) -> str:
+            return explain_infeasible(spec, g, groups, direct_feasibility(
+                spec, g, kappa=kappa, solver=solver, A_list=A_list, B=B, channels=ch,
+                input_channels=ich), certifying=False)
+
+        res = synthesize_data(make, gamma=gamma, solver=solver, backoff=backoff, tol=tol,
+                              state_names=STATE_NAMES, input_names=["thrust"], progress=progress,
+                              diagnose=diagnose, solver_opts=solver_opts, bracket=bracket)
     return replace(res, extra={**res.extra, "structure": structure, "kappa": kappa,
                                "Delta": spec.Delta, "q": spec.q})
