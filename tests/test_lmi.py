@@ -5,6 +5,7 @@ import json
 import math
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -97,12 +98,42 @@ def test_k1_certified_at_paper_gamma_independent_check(k1_cert):
     assert z0 @ P @ z0 <= 1
 
 
-def test_min_margin_is_the_smallest_block_margin(k1_cert):
-    """Every block keeps the stated room, binding ones included (the thrust block binds)."""
+def independent_rooms(spec, K, P, gamma):
+    """The relative room of each block of the paper-pid spec at (K, P, gamma), with numpy
+    from the formulas of NOTES.md (not fmu_qpid.certificate): (a) the largest gamma the
+    vertex LMI allows at this P (a generalised eigenvalue), (c), (e), (f) 1 - value/bound."""
+    import scipy.linalg
+    B = spec.params.input_matrix()
+    G = P @ H + H @ P
+    rooms = {}
+    for i, A in enumerate(independent_vertices(spec), 1):
+        Acl = A + B @ K
+        gP = scipy.linalg.eigh(-(Acl.T @ P + P @ Acl), G, eigvals_only=True)[0]
+        rooms[f"a{i}"] = (gP - gamma) / gamma
+    X = np.linalg.inv(P)
+    for name, j in (("phi", 4), ("theta", 5), ("psi_dot", 11)):
+        eps = {"phi": math.pi / 6, "theta": math.pi / 6, "psi_dot": 0.9}[name]
+        rooms[f"c:{name}"] = 1 - X[j, j] / eps ** 2
+    tau = spec.params.g * ((1 + spec.Delta) * math.cos(math.pi / 6) ** 2 - 1)
+    q = spec.q
+    rooms["e:thrust"] = 1 - K[2] @ X @ K[2] / ((tau ** 2 - q ** -0.5 - 1 / q) / (1 + q ** -0.5))
+    z0 = sigma_to_zeta(np.array(SECTION7_SIGMA0))        # initial_condition = "inside"
+    rooms["f:initial"] = 1 - z0 @ P @ z0
+    return rooms
+
+
+def test_block_margins_are_the_rooms_numpy_measures(k1_cert):
+    """Every reported margin of (a), (c), (e), (f) is the room recomputed here from the
+    returned P; each keeps CERTIFY_MARGIN, binding ones included (the thrust block and
+    one vertex of (a) bind: the solver keeps them on their tightened bounds)."""
     s = k1_cert.summary()
-    rooms = {k: b["margin"] for k, b in s["blocks"].items()}
-    assert s["min_margin"] == min(rooms.values())
-    assert min(v for k, v in rooms.items() if not k.startswith("b:")) >= CERTIFY_MARGIN
+    rooms = independent_rooms(k1_cert.spec, PAPER_K1, k1_cert.P, 0.21)
+    for k, room in rooms.items():
+        # relative agreement of two eigen-solvers on the same matrices, and of
+        # 1 - value/bound computed from P^-1 against the Cholesky solves
+        assert s["blocks"][k]["margin"] == pytest.approx(room, rel=1e-6, abs=1e-9), k
+        assert room >= CERTIFY_MARGIN * (1 - 1e-3), k
+    assert set(s["blocks"]) == set(rooms) | {"b:XH+HX", "b:X"}
     assert rooms["e:thrust"] < 1e-4          # binding: on its (tightened) bound
     assert k1_cert.verify()
 
@@ -113,16 +144,45 @@ def test_gamma_too_large_is_refused_naming_block_a():
         certify(PAPER_K1, 0.4, spec)
 
 
-def test_gamma_max_brackets_the_vertex_eigenvalue_bound():
-    """gamma_max of K alone can't exceed the gamma at which some A_i + BK + gamma H
-    turns unstable (a necessary condition of (a)); it should come close to it."""
+def p_form_decrease_holds(spec, K, gamma) -> bool:
+    """Whether some P satisfies (a), (b) for K at gamma: the P-form LMI
+    (A_i + BK)^T P + P (A_i + BK) + gamma (HP + PH) <= -t I, HP + PH >= t I, max t <= 1,
+    in cvxpy on the independently rebuilt vertices, the point checked with numpy
+    (no coordinates, no X = P^-1: nothing shared with toolbox.lmi)."""
+    import cvxpy as cp
+    B = spec.params.input_matrix()
+    Acl = [A + B @ K for A in independent_vertices(spec)]
+    P, t = cp.Variable((12, 12), symmetric=True), cp.Variable()
+    cons = [P @ A + A.T @ P + gamma * (P @ H + H @ P) << -t * np.eye(12) for A in Acl]
+    cons += [P @ H + H @ P >> t * np.eye(12), t <= 1]
+    prob = cp.Problem(cp.Maximize(t), cons)
+    with warnings.catch_warnings():          # "inaccurate" near gamma_max: numpy decides
+        warnings.simplefilter("ignore")
+        prob.solve(solver="CLARABEL")
+    if prob.status not in ("optimal", "optimal_inaccurate") or not t.value > 0:
+        return False
+    Pv = 0.5 * (P.value + P.value.T)
+    return all(np.linalg.eigvalsh(Pv @ A + A.T @ Pv + gamma * (Pv @ H + H @ Pv)).max() < 0
+               for A in Acl)
+
+
+@pytest.mark.slow
+def test_gamma_max_of_K2_against_an_independent_sdp_and_the_vertex_bound():
+    """gamma_max of paper-sat's K alone (blocks (a), (b)): an independent P-form SDP
+    agrees that it lies within [1 - 1e-3, 1 + 2e-3] of certify's (the search stops
+    within 1e-3 below gamma_max; the other 1e-3 is the independent solve's accuracy),
+    and it stays below the gamma at which some A_i + BK + gamma H turns unstable (a
+    necessary condition of (a)). A common P over the eight vertices costs 11.6 %
+    against that bound here (ratio 0.884 measured): asserted > 0.87."""
     spec = DesignSpec(constraints=Constraints(embedding_only=True), thrust=False)
     B = spec.params.input_matrix()
     cert = certify(PAPER_K2, "max", spec, tol=1e-3)
+    assert p_form_decrease_holds(spec, PAPER_K2, cert.gamma * (1 - 1e-3))
+    assert not p_form_decrease_holds(spec, PAPER_K2, cert.gamma * (1 + 2e-3))
     from scipy.optimize import brentq
     f = lambda g: max(np.linalg.eigvals(A + B @ PAPER_K2 + g * H).real.max() for A in vertices(spec))
     bound = brentq(f, 0, 1)
-    assert 0.5 * bound < cert.gamma <= bound
+    assert 0.87 * bound < cert.gamma <= bound
     assert cert.verify()
 
 
@@ -133,15 +193,21 @@ def test_cli_certify_json_and_out(tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     doc = json.loads(p.stdout)
-    assert doc["certified"] is True and doc["gamma"] == 0.21
-    assert doc["min_margin"] > 0 and all(b["held"] for b in doc["blocks"].values())
-    assert {"Delta", "q", "solver", "blocks"} <= set(doc)
+    assert doc["gamma"] == 0.21 and doc["route"] == "direct"
+    assert (doc["Delta"], doc["q"], doc["solver"]) == (0.5, 2.0, "clarabel")
     design = load_design(out)
+    assert design.certificate["blocks"] == doc["blocks"]
     B = design.B
     for A in independent_vertices(design.design_spec()):
         Acl = A + B @ design.K
         M = design.P @ Acl + Acl.T @ design.P + 0.21 * (design.P @ H + H @ design.P)
         assert np.linalg.eigvalsh(0.5 * (M + M.T))[-1] < 0
+    # the printed margins are those of the P the file holds, recomputed here
+    rooms = independent_rooms(design.design_spec(), design.K, design.P, 0.21)
+    for k, room in rooms.items():
+        assert doc["blocks"][k]["margin"] == pytest.approx(room, rel=1e-6, abs=1e-9), k
+    definite = [doc["blocks"][k]["margin"] for k in ("b:XH+HX", "b:X")]
+    assert doc["min_margin"] == pytest.approx(min(min(rooms.values()), *definite), rel=1e-6)
 
 
 def test_cli_certify_infeasible_exits_nonzero():
@@ -152,23 +218,60 @@ def test_cli_certify_infeasible_exits_nonzero():
     assert doc["certified"] is False and "(a)" in doc["error"]
 
 
-def test_builtin_designs_are_reproducible():
-    """The shipped P certifies its K; a fresh certification agrees on the invariants."""
-    from toolbox.builtin import build
-    for name in ("paper-pid", "paper-sat"):
-        shipped = load_design(name)
-        fresh = build(name)
-        assert shipped.certificate["certified"] and fresh.certificate["certified"]
-        np.testing.assert_array_equal(shipped.K, fresh.K)
-        assert shipped.gamma == fresh.gamma
-        assert shipped.safe_dt == pytest.approx(fresh.safe_dt, rel=1e-2)
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["paper-pid", "paper-sat"])
+def test_builtin_designs_are_reproducible(name):
+    """The shipped design against a fresh certification of its K (a new solve; a
+    certificate is not unique, so the invariants are compared, not P):
+
+    - the fresh solve certifies the shipped gamma with the same list of blocks;
+    - both P satisfy (a), (b) in P-form on the independently rebuilt vertices;
+    - the shipped (a) rooms are those of its P (recomputed), and neither P claims
+      more room in (a) than a fresh gamma_max leaves (gamma_P <= gamma_max);
+    - the safe sample time, a function of K alone, is reproduced to the relative
+      1e-3 of its bisection (toolbox.sampling.REL_TOL).
+    """
+    import scipy.linalg
+
+    from toolbox.builtin import BUILTINS, build
+    from toolbox.sampling import REL_TOL
+
+    shipped = load_design(name)
+    spec = shipped.design_spec()
+    np.testing.assert_array_equal(shipped.K, BUILTINS[name]["K"])
+    fresh = build(name)                      # certify(K, gamma, spec): a new solve
+    assert fresh.gamma == shipped.gamma
+    assert list(fresh.certificate["blocks"]) == list(shipped.certificate["blocks"])
+    gmax = certify(shipped.K, "max", spec, tol=1e-3).gamma
+    B = spec.params.input_matrix()
+    for design in (shipped, fresh):
+        P = design.P
+        G = P @ H + H @ P
+        assert np.linalg.eigvalsh(G)[0] > 0 and np.linalg.eigvalsh(P)[0] > 0
+        gammas_P = []
+        for i, A in enumerate(independent_vertices(spec), 1):
+            Acl = A + B @ shipped.K
+            gP = scipy.linalg.eigh(-(Acl.T @ P + P @ Acl), G, eigvals_only=True)[0]
+            assert design.certificate["blocks"][f"a{i}"]["value"] == pytest.approx(gP, rel=1e-6)
+            gammas_P.append(gP)
+        # P certifies every gamma up to min_i gamma_P; the search stops within 1e-3 of
+        # the largest such gamma over all P
+        assert shipped.gamma < min(gammas_P) <= gmax / (1 - 1e-3)
+    assert fresh.safe_dt == pytest.approx(shipped.safe_dt, rel=2 * REL_TOL)
 
 
 def test_certification_is_monotone_in_gamma():
     """Feasibility of (a) is monotone in gamma (X H + H X > 0): every gamma below
-    the paper's 0.21 certifies too, and gamma = 'max' lands above 0.21."""
+    the paper's 0.21 certifies too (each P checked in P-form here), and gamma = 'max'
+    lands above 0.21 and below the 0.2285 that Delta = 0.5 is chosen by
+    (fmu_qpid.params), within its search tolerance of 1e-2."""
     spec = load_design("paper-pid").design_spec()
+    B = spec.params.input_matrix()
     for g in (0.1, 0.15, 0.2):
-        cert = certify(PAPER_K1, g, spec)
-        assert cert.gamma == g and cert.verify()
-    assert 0.21 < certify(PAPER_K1, "max", spec, tol=1e-2).gamma < 0.25
+        P = certify(PAPER_K1, g, spec).P
+        for A in independent_vertices(spec):
+            Acl = A + B @ PAPER_K1
+            M = P @ Acl + Acl.T @ P + g * (P @ H + H @ P)
+            assert np.linalg.eigvalsh(0.5 * (M + M.T))[-1] < 0, g
+    gmax = certify(PAPER_K1, "max", spec, tol=1e-2).gamma
+    assert 0.21 < gmax and 0.2285 * (1 - 1e-2) <= gmax <= 0.2286

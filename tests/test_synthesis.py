@@ -1,4 +1,4 @@
-"""Synthesis of the implicit PID gains (issue 3): ``qpid design`` and toolbox.synthesis.
+"""Synthesis of the implicit PID gains: ``qpid design`` and toolbox.synthesis.
 
 The reference numbers are never taken from the synthesis itself: the vertices
 of Lemma 1, B, the thrust bound and the vector w of block (f) are rebuilt here
@@ -26,6 +26,9 @@ else:  # pragma: no cover
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "examples" / "specs" / "paper.toml"
 BACKOFF = 0.05  # the spec's (and the default) back-off
+#: Each gamma_max search stops within a relative 1e-3 below gamma_max (the design's
+#: --tol), so two searches of one gamma_max differ by at most about that much.
+SEARCH_TOL = 1e-3
 
 #: Paper's decoupled gains: the sigma indices each row of K may use.
 PAPER_SPARSITY = {0: (0, 2, 4, 8), 1: (1, 3, 5, 9), 2: (6, 10), 3: (7, 11)}
@@ -194,17 +197,6 @@ class IndependentSDP:
                                + gamma * (X @ H + H @ X)).max() < 0 for A in self.m["A"])
         return ok, (t if ok else min(t, -1e-9))
 
-    def gamma_max(self, lo: float = 0.15, hi: float = 0.30, steps: int = 6) -> tuple[float, float]:
-        """A bracket [lo, hi] of gamma_max by bisection (feasibility is monotone in gamma).
-
-        Only midpoints are solved: if lo were infeasible or hi feasible, the
-        bracket would collapse onto that end, which the caller's checks catch.
-        """
-        for _ in range(steps):
-            g = 0.5 * (lo + hi)
-            ok, _ = self.margin(g)
-            lo, hi = (g, hi) if ok else (lo, g)
-        return lo, hi
 
 
 # -- the paper's spec through the CLI, once ----------------------------------------
@@ -219,31 +211,49 @@ def paper_design(tmp_path_factory):
 
 @pytest.mark.slow
 def test_paper_gamma_max_independent(paper_design):
+    """qpid design's gamma_max against the independent SDP of this file: feasible at
+    (1 - 1e-3) gamma_max, infeasible at (1 + 2e-3) gamma_max. The design's search
+    leaves the true gamma_max within 1e-3 above its verified gamma_max; the other 1e-3
+    on each side is the independent SDP's accuracy (its margin t* is 8e-5 at 0.2147 and
+    -3.5e-4 at 0.2148: its own gamma_max lies between). README prints gamma_max ~ 0.2147."""
     summary, _ = paper_design
-    assert summary["feasible"] is True
     gmax = summary["gamma_max"]
-    assert abs(gmax - 0.214) < 0.01 * 0.214, gmax
+    assert gmax == pytest.approx(0.2147, abs=5e-5 + SEARCH_TOL * 0.2147), gmax
     sdp = IndependentSDP(model(paper_dict()))
-    lo, hi = sdp.gamma_max()  # 6 steps: width 0.15 / 64 = 0.0023
-    assert 0.15 < lo < hi < 0.30, (lo, hi)
-    assert 0.97 * lo <= gmax <= 1.03 * hi, (
-        f"qpid design gamma_max = {gmax:.5g}; independent SDP brackets [{lo:.5g}, {hi:.5g}] "
-        f"({sdp.calls} solves)")
-    print(f"gamma_max: qpid design {gmax:.5g}, independent SDP in [{lo:.5g}, {hi:.5g}]; "
-          f"Clarabel wall time {summary['wall_time_s']:.1f} s")
+    below, t_below = sdp.margin((1 - 1e-3) * gmax)
+    above, t_above = sdp.margin((1 + 2e-3) * gmax)
+    assert below and not above, (
+        f"qpid design gamma_max = {gmax:.6g}; independent SDP margin {t_below:.3g} at "
+        f"{(1 - 1e-3) * gmax:.6g}, {t_above:.3g} at {(1 + 2e-3) * gmax:.6g}")
+    print(f"gamma_max: qpid design {gmax:.6g}; independent SDP t* = {t_below:.3g} below, "
+          f"{t_above:.3g} above; Clarabel wall time {summary['wall_time_s']:.1f} s")
 
 
 @pytest.mark.slow
 def test_paper_summary(paper_design):
-    summary, _ = paper_design
-    for key in ("feasible", "gamma", "gamma_max", "min_margin", "solver", "wall_time_s"):
+    """The summary says what the spec asked for (solver, route, back-off) and its block
+    margins are the rooms of the P in the design file, recomputed here."""
+    summary, design = paper_design
+    for key in ("feasible", "gamma", "gamma_max", "min_margin", "solver", "route",
+                "wall_time_s", "binding", "effort_bound_mu"):
         assert key in summary, key
-    assert summary["feasible"] is True
-    assert summary["solver"] == "clarabel"
-    assert summary["min_margin"] > 0
-    assert summary["wall_time_s"] > 0
-    assert summary["gamma"] == pytest.approx((1 - BACKOFF) * summary["gamma_max"], rel=1e-12)
-    assert all(b["held"] for b in summary["blocks"].values())
+    asked = paper_dict()["design"]
+    assert (summary["solver"], summary["route"]) == (asked["solver"], asked.get("route",
+                                                                                "direct"))
+    assert summary["gamma"] == pytest.approx((1 - asked["backoff"]) * summary["gamma_max"],
+                                             rel=1e-12)
+    m = model(paper_dict())
+    K, P = np.array(design["K"]), np.array(design["P"])
+    X = np.linalg.inv(P)
+    bounds = paper_dict()["constraints"]
+    rooms = {f"c:{name}": 1 - X[j, j] / bounds[name] ** 2 for name, j in IDX.items()}
+    rooms["e:thrust"] = 1 - K[2] @ X @ K[2] / m["thrust"]
+    rooms["f:initial"] = 1 - m["w"] @ P @ m["w"]
+    for k, room in rooms.items():
+        assert summary["blocks"][k]["margin"] == pytest.approx(room, rel=1e-6, abs=1e-9), k
+    # the effort bound: mu = lambda_max(K X K^T), the largest |K zeta|^2 on {V <= 1}
+    assert summary["effort_bound_mu"] >= np.linalg.eigvalsh(K @ X @ K.T)[-1] * (1 - 1e-6)
+    assert set(summary["binding"]) <= set(rooms)
 
 
 @pytest.mark.slow
@@ -272,12 +282,10 @@ def test_other_airframe(tmp_path, paper_design):
     spec["params"].update(mass=2.0, Ixx=0.02, Iyy=0.021, Izz=0.04)
     path = write_spec(tmp_path / "heavy.toml", spec)
     out = tmp_path / "heavy.json"
-    tol = 0.02
     res = CliRunner().invoke(main, ["design", "--spec", str(path), "--json", "--out", str(out),
-                                    "--tol", str(tol)])
+                                    "--tol", str(SEARCH_TOL)])
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout)
-    assert summary["feasible"] is True and summary["gamma_max"] > 0
     design = json.loads(out.read_text())
     m = model(spec)
     np.testing.assert_allclose(m["b"], [50.0, 1 / 0.021, 1.0, 25.0])
@@ -285,7 +293,8 @@ def test_other_airframe(tmp_path, paper_design):
     assert design["spec"]["params"]["mass"] == 2.0
     check_design_P_form(m, np.array(design["K"]), np.array(design["P"]), design["gamma"])
     g_paper = paper_design[0]["gamma_max"]
-    assert abs(summary["gamma_max"] - g_paper) <= 2 * (tol + 1e-3) * g_paper, (
+    # one gamma_max, found by two searches (measured: 4e-5 apart)
+    assert abs(summary["gamma_max"] - g_paper) <= 2 * SEARCH_TOL * g_paper, (
         f"other airframe gamma_max = {summary['gamma_max']:.5g}, paper {g_paper:.5g}")
     print(f"other airframe: gamma_max = {summary['gamma_max']:.5g} (paper {g_paper:.5g})")
 
@@ -297,31 +306,108 @@ def _mutate(data, section, **kw):
     return data
 
 
+def _tau(d):
+    c, g = d["constraints"], d["params"].get("g", 9.8)
+    return g * ((1 + d["design"]["Delta"]) * math.cos(c["phi"]) * math.cos(c["theta"]) - 1)
+
+
+def _level(d):
+    dist = np.array(d["design"]["disturbance"])
+    return 1 - d["design"]["q"] * dist @ dist
+
+
+#: Infeasible specs, the exit code (1: well formed but no design, 2: not admissible) and
+#: the message each must give, its numbers computed here from the spec.
 INFEASIBLE = {
-    "thrust": (lambda d: _mutate(d, "design", Delta=0.34), ["thrust"]),
-    "q": (lambda d: _mutate(d, "design", q=3.0), ["q"]),
-    "cos": (lambda d: _mutate(d, "constraints", phi=1.0, theta=1.0), ["1/2"]),
+    "thrust": (lambda d: _mutate(d, "design", Delta=0.34), 1, lambda d: (
+        f"thrust margin: tau^2 = {_tau(d) ** 2:.3g} <= q^-1/2 + q^-1 = "
+        f"{d['design']['q'] ** -0.5 + 1 / d['design']['q']:.3g} (block e) - raise Delta or q")),
+    "q": (lambda d: _mutate(d, "design", q=3.0), 2, lambda d: (
+        f"design.q * ||design.disturbance||^2 = {round(float(1 - _level(d)), 6)!r} is not "
+        "admissible: expected < 1")),
+    "cos": (lambda d: _mutate(d, "constraints", phi=1.0, theta=1.0), 2, lambda d: (
+        f"cos(constraints.phi)*cos(constraints.theta) = {round(math.cos(1.0) ** 2, 6)!r} is "
+        "not admissible: expected >= 1/2")),
     "sigma0": (lambda d: _mutate(d, "design",
-                                 sigma0=[0.23, -0.22, 0, 0, 0.8, 0, 0.4, 0.15, 0, 0, 0, 0]),
-               ["sigma0", "initial"]),
+                                 sigma0=[0.23, -0.22, 0, 0, 0.8, 0, 0.4, 0.15, 0, 0, 0, 0]), 1,
+               lambda d: (
+        "the initial state lies outside every admissible ellipsoid: sigma0[phi] = 0.8 "
+        f"(|w| = {model(d)['w'][IDX['phi']]:.4g} after Eq. (32)'s dilation "
+        f"D_r(1/(1 - q||d||^2))) exceeds its bound {d['constraints']['phi']:.4g} (blocks c "
+        "and f)")),
+    "conflict": (lambda d: _mutate(d, "design", gamma=0.3), 1, lambda d: (
+        "no design at gamma = 0.3: each block group holds with (a)+(b) alone, but state "
+        "bounds (c)/(d) with initial condition (f) conflict jointly - the initial state "
+        f"needs V(sigma0) <= {_level(d):.3g}")),
 }
 
 
 @pytest.mark.parametrize("case", sorted(INFEASIBLE))
 def test_infeasible_spec_names_culprit(case, tmp_path):
-    make, words = INFEASIBLE[case]
-    path = write_spec(tmp_path / f"{case}.toml", make(paper_dict()))
+    make, code, message = INFEASIBLE[case]
+    data = make(paper_dict())
+    message = message(data)
+    path = write_spec(tmp_path / f"{case}.toml", data)
     out = tmp_path / "never.json"
     p = run_design("--spec", path, "--json", "--out", out)
-    assert p.returncode != 0
+    assert p.returncode == code, p.stderr
     assert not out.exists()
     doc = json.loads(p.stdout)
     assert doc["feasible"] is False
     err = " ".join(p.stderr.split())  # rich wraps long lines
-    for text in (doc["error"], err):
-        assert any(wd in text for wd in words), f"{case}: {words} not in {text!r}"
-    if case == "q":
-        assert "design.q" in doc["error"] and "< 1" in doc["error"]
+    assert message in doc["error"], doc["error"]
+    assert message in err, err
+
+
+def test_explain_infeasible_every_branch():
+    """The one diagnosis (toolbox.lmi.explain_infeasible) on oracles that make each
+    branch happen: (a)+(b) alone, a group alone, a pair, nothing smaller; in the
+    words of certification and of synthesis."""
+    from toolbox.lmi import explain_infeasible
+    from toolbox.spec import load_spec
+
+    spec = load_spec(SPEC)
+    groups = frozenset({"bounds", "thrust", "initial"})
+
+    def oracle(failing):
+        return lambda gs: not any(set(f) <= set(gs) for f in failing)
+
+    msg = explain_infeasible(spec, 0.4, groups, oracle([()]), certifying=True)
+    assert msg == ("decrease LMI (a) with (b) is infeasible for this K at gamma = 0.4 on "
+                   "Lemma 1's vertices: lower gamma: K cannot be certified for that settling "
+                   "rate")
+    msg = explain_infeasible(spec, 0.4, groups, oracle([()]), certifying=False)
+    assert msg.startswith("decrease LMI (a) with (b) is infeasible at gamma = 0.4 on Lemma "
+                          "1's vertices: lower gamma, or reduce Delta or the psi_dot bound")
+    msg = explain_infeasible(spec, 0.2, groups, oracle([("thrust",)]), certifying=False)
+    assert msg == ("no design at gamma = 0.2: (a)+(b) hold, but adding thrust block (e) alone "
+                   "makes it infeasible - raise Delta or q")
+    msg = explain_infeasible(spec, 0.2, groups, oracle([("initial", "thrust")]),
+                             certifying=True)
+    assert msg.startswith("no certificate at gamma = 0.2: each block group holds with (a)+(b) "
+                          "alone, but initial condition (f) with thrust block (e) conflict "
+                          "jointly - (e) needs a large q, (f) a small q (q ||d||^2 = 0.113")
+    msg = explain_infeasible(spec, 0.2, groups, oracle([("bounds", "initial", "thrust")]),
+                             certifying=False)
+    assert "but all three groups together conflict jointly" in msg
+
+
+def test_certification_diagnosis_names_the_pair_of_blocks():
+    """paper-pid's spec with q = 1.5 (below the 2.0 chosen for it): the thrust block (e)
+    and sigma0 in {V <= 1} (f) cannot hold together for K1 (fmu_qpid.params' rule for q
+    says so), and certify says exactly that, at a gamma where (a) alone holds."""
+    from dataclasses import replace
+
+    from toolbox.builtin import BUILTINS, PAPER_K1
+    from toolbox.lmi import InfeasibleError, certify
+
+    spec = replace(BUILTINS["paper-pid"]["spec"], q=1.5)
+    with pytest.raises(InfeasibleError) as exc:
+        certify(PAPER_K1, 0.1, spec)
+    assert str(exc.value).startswith(
+        "no certificate at gamma = 0.1: each block group holds with (a)+(b) alone, but "
+        "initial condition (f) with thrust block (e) conflict jointly - (e) needs a large "
+        f"q, (f) a small q (q ||d||^2 = {spec.delta_d:.3g}")
 
 
 # -- fuzz: invalid values, one key at a time, in-process --------------------------------
@@ -420,11 +506,12 @@ def test_decoupled_structure(spec, paper_design):
 def test_kappa_shifts_gamma_max(spec, paper_design):
     from toolbox.synthesis import synthesize
 
-    tol = 2e-2
-    res = synthesize(spec, kappa=0.05, tol=tol)
-    g0 = paper_design[0]["gamma_max"]  # kappa = 0, bisection tolerance 1e-3
+    res = synthesize(spec, kappa=0.05, tol=SEARCH_TOL)
+    g0 = paper_design[0]["gamma_max"]  # kappa = 0
     expected = g0 - 0.05
-    assert abs(res.gamma_max - expected) <= 2 * (tol * res.gamma_max + 1e-3 * g0), (
+    # (a) at gamma + kappa: gamma_max(kappa) = gamma_max(0) - kappa exactly; each
+    # search within 1e-3 of its own (measured: 7e-6 apart)
+    assert abs(res.gamma_max - expected) <= SEARCH_TOL * (res.gamma_max + g0), (
         f"gamma_max(kappa=0.05) = {res.gamma_max:.5g}; gamma_max(0) - 0.05 = {expected:.5g}")
     # the design holds for gamma + kappa in (a): Corollary 1
     check_design_P_form(model(paper_dict()), res.K, res.P, res.gamma + 0.05)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import click
@@ -87,6 +88,16 @@ def _tol(ctx, param, value):
                     expected="a relative tolerance in [1e-9, 0.1]")
 
 
+def _route(ctx, param, value):
+    from fmu_qpid.params import ROUTES
+    return None if value is None else val.text(value, "--route", "qpid", choices=ROUTES)
+
+
+_ROUTE_HELP = ('How Eq. (29) reaches the solver: "direct" (conic data built with numpy, fast) '
+               'or "cvxpy" (the LMIs written in cvxpy, for reading and cross-checking); '
+               "default: the spec's [design] route.")
+
+
 def _out_file(suffix: str):
     def check(ctx, param, value):
         return None if value is None else val.output_path(value, _opt(param), suffix=suffix)
@@ -136,7 +147,8 @@ def main() -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 @click.option("--solver", default="clarabel", show_default=True,
               type=click.Choice(["clarabel", "scs"]))
-def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver) -> None:
+@click.option("--route", "route", callback=_route, help=_ROUTE_HELP)
+def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver, route) -> None:
     """Certify a given K (Theorem 2 with Y = K X): find P, or the largest gamma."""
     from toolbox.builtin import BUILTINS, PAPER_PID_V_FLOOR
     from toolbox.lmi import InfeasibleError, certify as run_certify
@@ -152,6 +164,8 @@ def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver) -> None:
         else:
             spec = BUILTINS["paper-pid"]["spec"]
             _notice("no --spec: Section 7's setting (Delta, q by the rule in fmu_qpid.params)")
+        if route is not None:
+            spec = replace(spec, route=route)
     except ValueError as exc:
         if as_json:
             click.echo(json.dumps({"certified": False, "error": str(exc)}))
@@ -160,10 +174,11 @@ def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver) -> None:
     progress = None if as_json else (lambda s: err.print(f"  {s}"))
     try:
         cert = run_certify(K, gamma, spec, solver=solver, progress=progress)
-    except InfeasibleError as exc:
+    except (InfeasibleError, ValueError) as exc:
         if as_json:
             click.echo(json.dumps({"certified": False, "gamma": gamma_arg, "Delta": spec.Delta,
-                                   "q": spec.q, "solver": solver, "error": str(exc)}))
+                                   "q": spec.q, "solver": solver, "route": spec.route,
+                                   "error": str(exc)}))
         raise
     summary = cert.summary()
     if out_path:
@@ -187,7 +202,8 @@ def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver) -> None:
     Console().print(t)
     init = summary["initial_state"]
     click.echo(f"certified: {summary['certified']}  gamma = {cert.gamma:.6g} (T <= 1/gamma = "
-               f"{1 / cert.gamma:.3g} s)  Delta = {spec.Delta}  q = {spec.q}  solver = {solver}")
+               f"{1 / cert.gamma:.3g} s)  Delta = {spec.Delta}  q = {spec.q}  solver = {solver}"
+               f" ({cert.route} route, {cert.wall_time_s:.2f} s)")
     click.echo(f"min margin = {summary['min_margin']:.3g}; certified set extents: "
                + ", ".join(f"{k} {v:.3g}" for k, v in summary["certified_set"]["extent"].items()))
     if init:
@@ -207,7 +223,8 @@ def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver) -> None:
 @click.option("--cross-check", is_flag=True, help="Solve with Clarabel and SCS, report both.")
 @click.option("--tol", default=1e-3, show_default=True, type=float, callback=_tol,
               help="Relative tolerance of the gamma_max search.")
-def design(spec_path, out_path, as_json, cross_check, tol) -> None:
+@click.option("--route", "route", callback=_route, help=_ROUTE_HELP)
+def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
     """Synthesise K (Theorem 2): gamma fixed or maximised, with back-off."""
     import time
 
@@ -233,19 +250,22 @@ def design(spec_path, out_path, as_json, cross_check, tol) -> None:
                     "block (f) for Section 7's sigma0, gamma = max)")
         if cross_check and spec.gamma != "max":
             raise val.InputError("--cross-check compares gamma_max: use gamma = \"max\" in the spec")
+        if route is not None:
+            spec = replace(spec, route=route)
     except ValueError as exc:
         failed(exc)
     t0 = time.perf_counter()
     try:
         with Progress(console=err, transient=True, disable=as_json) as bar:
-            task = bar.add_task(f"gamma_max search ({spec.solver})", total=None)
+            task = bar.add_task(f"gamma_max search ({spec.solver}, {spec.route} route)",
+                                total=None)
 
             def progress(g, ok, lo, hi):
-                bar.update(task, description=f"{spec.solver}: gamma = {g:.5g} "
+                bar.update(task, description=f"{spec.solver} ({spec.route}): gamma = {g:.5g} "
                                              f"{'feasible' if ok else 'infeasible'}")
             res = synthesize(spec, tol=tol, progress=progress)
     except (InfeasibleError, ValueError) as exc:
-        failed(exc, solver=spec.solver, wall_time_s=time.perf_counter() - t0)
+        failed(exc, solver=spec.solver, route=spec.route, wall_time_s=time.perf_counter() - t0)
     wall = time.perf_counter() - t0
     cross = None
     if cross_check:
@@ -288,7 +308,8 @@ def design(spec_path, out_path, as_json, cross_check, tol) -> None:
             ("max |K|", f"{summary['max_abs_K']:.4g}"),
             ("fastest mode at V = 1", f"{summary['fastest_mode_V1']:.4g} 1/s"),
             ("safe sample time", f"{d.safe_dt:.3g} s over V in {d.sample_time['V_range']}"),
-            ("min margin", f"{res.min_margin:.3g}"), ("solver", res.solver),
+            ("min margin", f"{res.min_margin:.3g}"),
+            ("solver", f"{res.solver} ({res.route} route)"),
             ("time", f"{wall:.2f} s")]
     if cross is not None:
         cc = cross

@@ -160,6 +160,20 @@ def unverified_message(gamma: float, status: str, blocks: Mapping[str, Block]) -
             "no gains are returned")
 
 
+def solver_failed_message(gamma: float, error: str | None) -> str | None:
+    """The refusal when the solver raised (``error``, the exception it raised), or None.
+
+    Eq. (29) was then not decided either way, so the diagnosis by elimination
+    would blame a block for the solver's failure. A solver that ends without
+    raising (Clarabel's numerical-error or insufficient-progress statuses are
+    common on infeasible SDPs) leaves that to :func:`explain_infeasible`.
+    """
+    if not error:
+        return None
+    return (f"no point at gamma = {gamma:.6g}: the solver failed ({error}) and decided "
+            "nothing about Eq. (29); no gains are returned - try the other solver or route")
+
+
 # -- balancing -----------------------------------------------------------------
 def balancing_scale(M: np.ndarray) -> np.ndarray:
     """Diagonal S (as a vector, shape (n,)) with S M S^-1 balanced (scipy's matrix_balance).
@@ -382,6 +396,25 @@ def channel_transform(X: np.ndarray, channels) -> np.ndarray:
     return T
 
 
+def coordinates(data: LMIData, scale: np.ndarray | None = None) -> np.ndarray:
+    """The transform T of X = T X~ T^T a solve starts from, shape (n, n).
+
+    ``scale`` a matrix: T itself. A vector s (default: the balancing of
+    A_1 + B K for certification, of the LQR loop of A_1 for synthesis):
+    T = sqrt(alpha) diag(1/s) with alpha = |s * w|^2, so that w~ = T^-1 w of
+    block (f) is a unit vector (alpha = 1 without w).
+    """
+    if scale is None:
+        scale = (balancing_scale(data.A_list[0] + data.B @ data.K) if data.K is not None
+                 else reference_scale(data.A_list[0], data.B))
+    scale = np.asarray(scale, dtype=float)
+    if scale.ndim != 1:
+        return scale
+    w = data.w
+    alpha = float(np.dot(scale * w, scale * w)) if w is not None and np.any(w) else 1.0
+    return math.sqrt(alpha) * np.diag(1.0 / scale)
+
+
 class LMIProblem:
     """One SDP of Eq. (29) in congruent coordinates, as conic data built with numpy.
 
@@ -445,7 +478,8 @@ class LMIProblem:
                  margin_floor: float | None = None, margin_cap: float = 1.0,
                  tighten: float = TIGHTEN, block_margin: float = 0.0) -> None:
         if solver not in SOLVERS:
-            raise ValueError(f"solver = {solver!r}; expected one of {', '.join(map(repr, SOLVERS))}")
+            raise ValueError(f"solver = {solver!r}; expected one of "
+                             + ", ".join(map(repr, SOLVERS)))
         self.data, self.solver, self.solver_opts = data, solver, dict(solver_opts or {})
         self.gain_bound = gain_bound
         self.tighten, self.block_margin = tighten, block_margin
@@ -479,18 +513,8 @@ class LMIProblem:
 
     # -- step 1: coordinates -------------------------------------------------------
     def _transform(self, scale: np.ndarray | None) -> np.ndarray:
-        """T of X = T X~ T^T: the given matrix, or sqrt(alpha) S^-1 for a diagonal scale s
-        with alpha = |S w|^2, so that w~ = T^-1 w is a unit vector."""
-        data = self.data
-        if scale is None:
-            scale = (balancing_scale(data.A_list[0] + data.B @ data.K) if data.K is not None
-                     else reference_scale(data.A_list[0], data.B))
-        scale = np.asarray(scale, dtype=float)
-        if scale.ndim != 1:
-            return scale
-        w = data.w
-        alpha = float(np.dot(scale * w, scale * w)) if w is not None and np.any(w) else 1.0
-        return math.sqrt(alpha) * np.diag(1.0 / scale)
+        """T of X = T X~ T^T (:func:`coordinates`)."""
+        return coordinates(self.data, scale)
 
     # -- step 2: unknowns ------------------------------------------------------------
     def _basis(self, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -705,11 +729,13 @@ class LMIProblem:
 
     def solve(self, gamma: float | None = None
               ) -> tuple[str, np.ndarray | None, np.ndarray | None, float | None]:
-        """(status, X, Y, objective) in the original coordinates; X None if infeasible."""
+        """(status, X, Y, objective) in the original coordinates at gamma (default: the
+        last one); X None without a usable point: a status other than optimal or
+        optimal_inaccurate, a margin t <= 0, or a solver exception (``error``)."""
         if gamma is not None:
             self.gamma = gamma + self.data.kappa
         g = self.gamma - self.data.kappa
-        self.last_X = self.margin = self.duals = self.x = None
+        self.last_X = self.margin = self.duals = self.x = self.error = None
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -737,20 +763,37 @@ class LMIProblem:
         return status, self.last_X, Y, obj
 
 
+#: A solution X whose condition number exceeds this gives no coordinates: T =
+#: chol(X) has cond(T)^2 = cond(X), the next solves' points (X~ near I) inherit
+#: it and grow it further where nothing bounds X (the decoupled structure's
+#: unbounded phi_dot, theta_dot entries), until P = X^-1 no longer counts as
+#: definite (fmu_qpid.certificate.DEFINITE_TOL).
+MAX_TRANSFORM_COND = 1e8
+
+
+def transform_of(X: np.ndarray | None, channels=None) -> np.ndarray | None:
+    """The transform T = chol(X) (per channel) that makes X~ = I, or None when X is
+    missing, not finite, not positive definite or worse conditioned than
+    :data:`MAX_TRANSFORM_COND`."""
+    if X is None or not np.all(np.isfinite(X)):
+        return None
+    try:
+        if np.linalg.cond(X) > MAX_TRANSFORM_COND:
+            return None
+        return channel_transform(X, channels)
+    except np.linalg.LinAlgError:
+        return None
+
+
 def rescaled(problem: LMIProblem) -> np.ndarray | None:
-    """The transform T = chol(X) of the problem's last X (per channel), or None.
+    """The transform T = chol(X) of the problem's last X (per channel), or None
+    (:func:`transform_of`).
 
     In the coordinates of T the last solution is X~ = I: the margin t becomes
     relative to it, the blocks are well conditioned, and a barely-feasible
     solve (t ~ 1e-7) typically returns a margin of 0.1-1 once re-solved.
     """
-    X = problem.last_X
-    if X is None or not np.all(np.isfinite(X)):
-        return None
-    try:
-        return channel_transform(X, problem.data.channels)
-    except np.linalg.LinAlgError:
-        return None
+    return transform_of(problem.last_X, problem.data.channels)
 
 
 def solver_options(solver: str, solver_opts: Mapping[str, Any] | None = None) -> dict:
@@ -1084,7 +1127,7 @@ def _initial_state_outside(spec: DesignSpec) -> str | None:
     """The message when w of block (f) lies outside a bound of (c) or (d), else None."""
     w = initial_vector(spec)
     c = spec.constraints
-    dilated = (f" (|w| = {{:.4g}} after Eq. (32)'s dilation D_r(1/(1 - q||d||^2)))"
+    dilated = (" (|w| = {:.4g} after Eq. (32)'s dilation D_r(1/(1 - q||d||^2)))"
                if spec.initial_condition == "theorem2" else "")
     for name, eps in c.bounds.items():
         j = STATE_NAMES.index(name)
@@ -1184,8 +1227,8 @@ def certify(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float
     B = spec.params.input_matrix()
     groups = default_groups(spec)
 
-    def make(g: float, gs: frozenset[str] = groups) -> LMIData:
-        return quadrotor_data(spec, g, gs, K=K, kappa=kappa, A_list=A_list, B=B)
+    def make(g: float) -> LMIData:
+        return quadrotor_data(spec, g, groups, K=K, kappa=kappa, A_list=A_list, B=B)
 
     # one set of coordinates from a well-posed solve at a small gamma, for every gamma
     base_scale = scale_from_small_gamma(make(0.01), solver)
@@ -1215,14 +1258,17 @@ def certify(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float
     else:
         g = gamma
         data = make(g)
-        status, X, _, _, _ = solve_with_rescaling(data, solver, base_scale)
+        status, X, _, _, problem = solve_with_rescaling(data, solver, base_scale)
         if X is None and base_scale is not None:   # second chance from balancing
-            status, X, _, _, _ = solve_with_rescaling(data, solver)
+            status, X, _, _, problem = solve_with_rescaling(data, solver)
         blocks = {} if X is None else point_blocks(data, X, K @ X, STATE_NAMES, ["thrust"])
         history.append((g, X is not None and all(b.held for b in blocks.values())))
         if not history[-1][1]:
             if X is not None:
                 raise InfeasibleError(unverified_message(g, status, blocks))
+            failed = solver_failed_message(g, problem.error)
+            if failed:
+                raise InfeasibleError(failed)
             raise InfeasibleError(explain_infeasible(
                 spec, g, groups, direct_feasibility(spec, g, K=K, kappa=kappa, solver=solver,
                                                     A_list=A_list, B=B),

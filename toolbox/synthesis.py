@@ -57,6 +57,7 @@ from .lmi import (
     scale_from_small_gamma,
     search_gamma_max,
     solve_with_rescaling,
+    solver_failed_message,
     solver_options,
     unverified_message,
 )
@@ -252,7 +253,8 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
         if X is not None:
             active = [a for a in plain.active() if not a.startswith(("a", "b:"))]
     if X is None:
-        raise InfeasibleError(diagnose(g) if diagnose else f"infeasible at gamma = {g:.6g}")
+        raise InfeasibleError(solver_failed_message(g, plain.error) or (
+            diagnose(g) if diagnose else f"infeasible at gamma = {g:.6g}"))
     blocks = point_blocks(data, X, Y, state_names, input_names)
     if not all(b.held for b in blocks.values()):
         raise InfeasibleError(unverified_message(g, status, blocks))
