@@ -12,6 +12,7 @@ the cancellation of Eq. (37) still holds, in K_I's denominator too.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -20,9 +21,11 @@ import numpy as np
 
 from .certificate import certificate_problem, require_certificate
 from .design import Design, load_design
-from .dynamics import rotor_speeds_list
+from .dynamics import TurnedOverError, rotor_speeds_list, thrust_from_ubar
 from .embedding import hover_matrix
 from .homogeneous import ImplicitLyapunov, _quadratic_forms
+from .kernel import DISCRETIZATION_CODES, IN, KERNEL_STATUS, OUT, CompiledKernel, KernelError, \
+    parameter_vector
 from . import validate as val
 from .params import INPUT_NAMES, STATE_NAMES, QuadrotorParams
 from .protocol import IMPLICIT_INTERNAL_NAMES, IMPLICIT_SIGNAL_NAMES, ContinuousOutput
@@ -31,7 +34,7 @@ from .validate import InputError
 #: sigma indices of the setpoint channels x, y, z, psi.
 SETPOINT_INDEX = (0, 1, 6, 7)
 #: How the law is evaluated at a sample (:class:`ImplicitPID`, ``discretization``).
-DISCRETIZATIONS = ("explicit", "semi_implicit")
+DISCRETIZATIONS = tuple(DISCRETIZATION_CODES)
 
 _tuple_new = tuple.__new__  # NamedTuple(...) without its Python-level __new__ (same object)
 _FLOAT = np.dtype(float)
@@ -58,6 +61,24 @@ def _dilation_kernel(w_max: int, n_out: int, skip: int = 0):
     ns: dict = {}
     exec(src, ns)  # noqa: S102 - the source is built above from three ints
     return ns["dilate"]
+
+
+def _measurement(sigma: Sequence[float]) -> list[float]:
+    """sigma as a list of 12 finite floats, or InputError naming the entries that are not."""
+    if (type(sigma) is np.ndarray and sigma.dtype is _FLOAT and sigma.shape == (12,)):
+        s = sigma.tolist()       # (the hot path: a float array, numbers by construction)
+    else:
+        s = list(val.vector(sigma, "sigma", "ImplicitPID.step", 12, names=STATE_NAMES))
+    if not math.isfinite(sum(s)) and not all(map(math.isfinite, s)):
+        raise InputError("ImplicitPID.step: sigma contains non-finite entries: "
+                         + ", ".join(f"{n} = {v!r}" for n, v in zip(STATE_NAMES, s)
+                                     if not math.isfinite(v)))
+    return s
+
+
+def _setpoint(setpoint: Sequence[float]) -> tuple[float, ...]:
+    return val.vector(setpoint, "setpoint", "ImplicitPID.step", 4,
+                      names=("x_ref", "y_ref", "z_ref", "psi_ref"))
 
 
 class LawOutput(NamedTuple):
@@ -229,6 +250,17 @@ class ImplicitPID:
         certificate does not hold is refused with
         :class:`~fmu_qpid.certificate.CertificateError` naming the blocks;
         True flies it anyway, and :attr:`certified` says False.
+    kernel : path, optional
+        A kernel library built for this design (``qpid build-kernel``,
+        :func:`toolbox.codegen.kernel_path`): :meth:`step` then runs the
+        generated C of the whole step through ctypes
+        (:class:`fmu_qpid.kernel.CompiledKernel`; V is solved cold, with the
+        fixed iteration count of the generated Newton), explicit or
+        semi-implicit; :meth:`law`, :meth:`zeta` and everything else stay
+        numpy, the reference. A library made for another design, airframe or
+        ``ki_denominator`` is refused (:class:`fmu_qpid.kernel.KernelError`).
+        The configuration (integral, saturation, V floor, discretization and
+        sample time) is the one given here.
 
     Attributes
     ----------
@@ -241,7 +273,8 @@ class ImplicitPID:
                  saturation: Sequence[float] | None | str = "design",
                  V_floor: float | None = None, params: QuadrotorParams | None = None,
                  ki_denominator: str = "saturated", allow_uncertified: bool = False,
-                 discretization: str = "explicit", sample_time: float | None = None) -> None:
+                 discretization: str = "explicit", sample_time: float | None = None,
+                 kernel: str | os.PathLike | None = None) -> None:
         self.design = load_design(design)
         d = self.design
         w = "ImplicitPID"
@@ -299,6 +332,27 @@ class ImplicitPID:
         self._weights = r.tolist()
         self._w_arr = r.copy()
         self._bscale = d.input_scaling.tolist()
+        self.kernel = None
+        if kernel is not None:
+            self.kernel = CompiledKernel(kernel, d, self.params, self.ki_denominator)
+            if self.discretization not in self.kernel.discretizations:
+                raise KernelError(f"kernel: {str(kernel)!r} computes the "
+                                  f"{' and '.join(self.kernel.discretizations)} law(s), not "
+                                  f"discretization = {self.discretization!r}; rebuild it "
+                                  "(qpid build-kernel)")
+            self.kernel.inputs[IN["parameters"]] = parameter_vector(
+                self.integral, self.saturation, self.V_floor, self.discretization,
+                self.sample_time)
+            self._k_sigma = self.kernel.inputs_array[IN["sigma"]]
+            self._k_h = IN["h"].start
+            self._k_state = None        # the state object whose values are in the inputs
+            self._k_setpoint = True     # (setpoint slots not known to be zero)
+            self.step = self._step_compiled     # (an instance attribute: one call less)
+            out = OUT
+            self._k_out = (out["ubar"].start, out["u1"].start, out["tau"].start,
+                           out["rotor_rpm"].start, out["V"].start, out["V_used"].start,
+                           out["outside_certificate"].start, out["saturated"].start,
+                           out["zeta_I_next"].start, out["zeta_I_dot_next"].start)
 
     # -- sample time -----------------------------------------------------------
     @property
@@ -352,18 +406,10 @@ class ImplicitPID:
         sigma: 12 finite numbers (a float array, or a list of int/float; no
         strings or Booleans); setpoint: 4 finite numbers (x, y, z, psi) or None.
         """
-        if (type(sigma) is np.ndarray and sigma.dtype is _FLOAT and sigma.shape == (12,)):
-            s = sigma.tolist()       # (the hot path: a float array, numbers by construction)
-        else:
-            s = list(val.vector(sigma, "sigma", "ImplicitPID.step", 12, names=STATE_NAMES))
-        if not math.isfinite(sum(s)) and not all(map(math.isfinite, s)):
-            raise InputError("ImplicitPID.step: sigma contains non-finite entries: "
-                             + ", ".join(f"{n} = {v!r}" for n, v in zip(STATE_NAMES, s)
-                                         if not math.isfinite(v)))
+        s = _measurement(sigma)
         psi = s[7]
         if setpoint is not None:
-            sp = val.vector(setpoint, "setpoint", "ImplicitPID.step", 4,
-                          names=("x_ref", "y_ref", "z_ref", "psi_ref"))
+            sp = _setpoint(setpoint)
             for i, v in zip(SETPOINT_INDEX, sp):
                 s[i] -= v
         sn, cs = math.sin(psi), math.cos(psi)
@@ -451,11 +497,17 @@ class ImplicitPID:
                                           zip(Py, self._weights, u.tolist()))
         return (*out[:4], b[0] * Py[8], b[1] * Py[9], b[2] * Py[10], b[3] * Py[11], den)
 
-    def _not_finite(self, t: float, zeta: list[float], zI, h: float) -> InputError:
+    def _not_finite(self, t: float, zeta: list[float], zI, h: float) -> ValueError:
         """Why a finite measurement gave a command that is not finite (nothing is changed):
         the error zeta = T(psi)(sigma - sigma_ref), the integral over the gap, or else the
         law or the airframe at this state."""
         big = max(abs(v) for v in zeta) if all(map(math.isfinite, zeta)) else math.inf
+        tilt = math.cos(zeta[4]) * math.cos(zeta[5]) if big < math.inf else 1.0
+        if not tilt > 0:
+            return TurnedOverError(f"ImplicitPID.step: t = {t!r}: the quadrotor is turned over: "
+                                   f"cos(phi) cos(theta) = {tilt:.3g} <= 0 (phi = {zeta[4]!r}, "
+                                   f"theta = {zeta[5]!r}), no thrust gives the commanded "
+                                   "vertical acceleration; the controller state is unchanged")
         if not all(map(math.isfinite, zI)) or max(map(abs, zI)) > 1e150:
             why = (f"the integral state reached {max(map(abs, zI)):.3g} over a gap of {h:.3g} s "
                    "since the previous step")
@@ -470,9 +522,10 @@ class ImplicitPID:
 
     def physical(self, ubar: Sequence[float], phi: float, theta: float
                  ) -> tuple[float, tuple[float, float, float], tuple[float, ...], bool]:
-        """u1 = m (ubar_3 + g)/(cos phi cos theta), tau = (ubar_1, ubar_2, ubar_4), rotor speeds."""
+        """u1 of :func:`fmu_qpid.dynamics.thrust_from_ubar`, tau = (ubar_1, ubar_2, ubar_4),
+        rotor speeds."""
         p = self.params
-        u1 = p.mass * (ubar[2] + p.g) / (math.cos(phi) * math.cos(theta))
+        u1 = thrust_from_ubar(ubar[2], phi, theta, p)
         tau = (ubar[0], ubar[1], ubar[3])
         rpm, sat = rotor_speeds_list(u1, tau[0], tau[1], tau[2], p)
         return u1, tau, tuple(rpm), sat
@@ -511,7 +564,7 @@ class ImplicitPID:
             ub, zdot, V_law, V_used = self.law(zeta, zI, V0)
             # self.physical(ub, phi, theta), inline; zeta[4:6] = sigma[4:6] = (phi, theta)
             p = self.params
-            u1 = p.mass * (ub[2] + p.g) / (math.cos(zeta[4]) * math.cos(zeta[5]))
+            u1 = thrust_from_ubar(ub[2], zeta[4], zeta[5], p)
             rpm, sat = rotor_speeds_list(u1, ub[0], ub[1], ub[3], p)
             finite = math.isfinite(u1 + ub[0] + ub[1] + ub[3] + sum(zdot) + sum(rpm) + V_law)
         except (OverflowError, FloatingPointError, ZeroDivisionError, ValueError):
@@ -556,3 +609,72 @@ class ImplicitPID:
         if warm is not None and law.V > 0:
             warm[0] = law.V
         return ContinuousOutput(law.ubar, law.zeta_I_dot, (law.V, law.V_used))
+
+    def _step_compiled(self, t: float, sigma: Sequence[float],
+                       setpoint: Sequence[float] | None = None) -> Command:
+        """:meth:`step` through the kernel library: the same checks, state and Command.
+
+        The kernel's input vector keeps the controller state of the object
+        ``self._state`` it was last written from (the C function moves the new
+        state in after each successful step); any other state object (after
+        :meth:`reset` or a ``state`` assignment) is written in first.
+        """
+        if type(t) is not float:
+            t = val.real(t, "t", "ImplicitPID.step")
+        elif not math.isfinite(t):
+            raise InputError(f"ImplicitPID.step: t = {t!r}: expected a finite time")
+        k = self.kernel
+        kin = k.inputs
+        if type(sigma) is np.ndarray and sigma.dtype is _FLOAT and sigma.shape == (12,):
+            self._k_sigma[:] = sigma            # (NaN or inf: refused by the C function)
+        else:
+            kin[0:12] = _measurement(sigma)
+        st = self._state
+        h = 0.0
+        if st.t is not None:
+            h = t - st.t
+            if h < 0:
+                raise InputError(f"ImplicitPID.step: t = {t!r} is before the previous step's "
+                                 f"t = {st.t!r}; restore a saved state to roll back")
+            if self._semi is not None and h > self._h * (1 + 1e-9):
+                raise InputError(f"ImplicitPID.step: t = {t!r} comes {h:.6g} s after the "
+                                 f"previous step, but the semi-implicit law was built for a "
+                                 f"hold of sample_time = {self._h:.6g} s")
+        kin[self._k_h] = h
+        if setpoint is not None:
+            kin[12:16] = _setpoint(setpoint)
+            self._k_setpoint = True
+        elif self._k_setpoint:
+            kin[12:16] = _ZERO4
+            self._k_setpoint = False
+        if st is not self._k_state:
+            kin[16:24] = (*st.zeta_I, *st.zeta_I_dot)
+            self._k_state = st
+        status = k._advance(*k._args)
+        if status:
+            self._k_state = None                # (the input vector is rewritten next time)
+            zI, zd = st.zeta_I, st.zeta_I_dot
+            if status == 4:
+                _measurement(sigma)             # names the entries that are not finite
+                _setpoint(setpoint) if setpoint is not None else None
+            if status in (2, 4):
+                raise self._not_finite(t, sigma, [a + h * b for a, b in zip(zI, zd)], h)
+            raise InputError(f"ImplicitPID.step: t = {t!r}: the compiled step failed: "
+                             f"{KERNEL_STATUS.get(status, status)}; the controller state is "
+                             "unchanged")
+        o = k.outputs_array.tolist()
+        iu, i1, it, ir, iv, ivu, ioc, isat, izi, izd = self._k_out
+        V = o[iv]
+        st.zeta_I = tuple(o[izi:izi + 4])
+        st.zeta_I_dot = tuple(o[izd:izd + 4])
+        st.t = t
+        if V > 0:
+            st.V, st.V_prev = V, st.V
+        else:
+            st.V_prev = st.V
+        return _tuple_new(Command, (t, tuple(o[iu:iu + 4]), o[i1], tuple(o[it:it + 3]),
+                                    tuple(o[ir:ir + 4]), V, o[ivu], o[ioc] != 0.0,
+                                    o[isat] != 0.0))
+
+
+_ZERO4 = [0.0, 0.0, 0.0, 0.0]

@@ -22,7 +22,8 @@ from fmu_qpid.slave import STATE_INPUTS  # noqa: E402
 from toolbox.fmi.controller_fmu import build_controller_fmu  # noqa: E402
 from toolbox.fmi.cosim import CosimError, CosimMap, cosimulate  # noqa: E402
 from toolbox.fmi.plant_fmu import build_plant_fmu  # noqa: E402
-from toolbox.simulate import Result, simulate_sampled  # noqa: E402
+from toolbox.simulate import simulate_sampled  # noqa: E402
+from toolbox.result import Result
 
 pytestmark = pytest.mark.fmu
 
@@ -160,6 +161,17 @@ def test_cosimulate_removes_the_extracted_fmus(fmus, tmp_path, monkeypatch):
         cosimulate(fmus["controller"], fmus["plant"], t_end=0.01, dt=DT,
                    cosim_map=CosimMap.from_dict({"to_plant": {"nope": "u1"}}))
     assert list(scratch.iterdir()) == []
+
+
+def test_the_example_map_is_section7s_map():
+    """examples/maps/quadrotor.toml and the map the demo builds from fmu_qpid.params agree."""
+    from toolbox.fmi.cosim import CosimMap, section7_map
+
+    f, m = CosimMap.from_toml(MAPS / "quadrotor.toml"), section7_map(1e-3)
+    assert (dict(f.plant_start), dict(f.plant_parameters), dict(f.plant_inputs)) == (
+        dict(m.plant_start), dict(m.plant_parameters), dict(m.plant_inputs))
+    assert m.plant_start["x_start"] == 0.23 and m.plant_inputs["d_a_z"] == 0.65
+    assert not (f.to_controller or f.to_plant or f.controller_parameters or f.setpoint)
 
 
 def test_result_opens_with_fmpy_and_pandas(fmus, tmp_path):

@@ -62,11 +62,12 @@ import numpy as np
 
 from fmu_qpid import validate as val
 from fmu_qpid.design import BUILTIN, Design
-from fmu_qpid.params import STATE_NAMES
+from fmu_qpid.params import INPUT_NAMES, SECTION7_DISTURBANCE, SECTION7_SIGMA0, STATE_NAMES
 from fmu_qpid.slave import ControllerAdapter
 
 from ..sampling import flyable
-from ..simulate import MAX_SAMPLES, Result
+from ..result import MAX_SAMPLES, Result
+from .plant_fmu import MAX_STEP_NAME
 from ..spec import read_toml
 
 COUPLINGS = ("feedthrough", "delayed")
@@ -455,13 +456,20 @@ class AdapterComponent(Component):
     kind = "in-process"
 
     def __init__(self, design: Design | str | Path, instance_name: str = "controller", *,
-                 allow_uncertified: bool = False) -> None:
+                 allow_uncertified: bool = False, kernel: bool = False) -> None:
         from fmu_qpid.baseline_slave import open_adapter
 
         a = open_adapter(design, allow_uncertified=allow_uncertified)
         if a.design is not None:       # an implicit design: its sample-time table, checked
             fresh = flyable(a.design, recompute=not a.certified)   # (scipy is at hand here)
-            a = a if fresh is a.design else ControllerAdapter(fresh, allow_uncertified)
+            if kernel:     # the compiled step of the design as flown (built on first use)
+                from ..codegen import kernel_path
+                a = ControllerAdapter(fresh, allow_uncertified, kernel=kernel_path(fresh))
+            elif fresh is not a.design:
+                a = ControllerAdapter(fresh, allow_uncertified)
+        elif kernel:
+            raise CosimSetupError(f"{instance_name}: --kernel compiles an implicit design; "
+                                  f"baseline {a.baseline.name!r} runs in numpy")
         self.adapter = a
         self.instance_name = instance_name
         self.variables = {v.name: Var(v.name, v.causality, v.type, v.unit)
@@ -520,19 +528,122 @@ class AdapterComponent(Component):
         pass
 
 
-def open_controller(spec: str | Path | Design, allow_uncertified: bool = False) -> Component:
+class DescribedFMU(Component):
+    """An FMU's variables from its model description alone (nothing is loaded): for
+    checking a map and writing a host's configuration."""
+
+    kind = "FMU"
+
+    def __init__(self, path: str | Path, instance_name: str) -> None:
+        from fmpy import read_model_description
+
+        self.path = Path(path)
+        try:
+            self.md = read_model_description(str(self.path))
+        except Exception as exc:  # noqa: BLE001 - not a zip, no or broken modelDescription.xml
+            raise CosimSetupError(f"{instance_name}: {str(self.path)!r} is not a readable FMU "
+                                  f"({type(exc).__name__}: {exc})") from None
+        self.instance_name = instance_name
+        self.variables = {v.name: Var(v.name, v.causality, v.type, v.unit)
+                          for v in self.md.modelVariables}
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+
+
+def write_host_config(controller: str | Path, plant: str | Path, folder: str | Path, *,
+                      t_end: float, dt: float, cosim_map: CosimMap | str | Path | None = None,
+                      t_start: float = 0.0,
+                      controller_parameters: Mapping[str, Any] | None = None) -> Path:
+    """Extract two FMI 2.0 co-simulation FMUs into ``folder`` and write ``folder/host.cfg``
+    for the C host ``examples/c_host/cosim_host.c``: the same wiring (the map, completed by
+    name, checked), start values, parameters (``controller_parameters`` over the map's, as
+    :func:`cosimulate`), constant inputs, setpoint and steps as :func:`cosimulate`, so the
+    host's CSV (time, the 12 states as the controller received them, the controller's
+    outputs) is comparable with its result. Returns the path."""
+    from fmpy import extract
+
+    folder = Path(folder)
+    n = int(round((t_end - t_start) / dt))
+    ctrl, plnt = DescribedFMU(controller, "controller"), DescribedFMU(plant, "plant")
+    if isinstance(cosim_map, (str, Path)):
+        cosim_map = CosimMap.from_toml(cosim_map)
+    m = default_map(plnt, ctrl, cosim_map)
+    if controller_parameters:
+        m = replace(m, controller_parameters={**m.controller_parameters,
+                                              **controller_parameters})
+    problems = check_wiring(m, plnt, ctrl)
+    if problems:
+        raise CosimSetupError("the co-simulation cannot start:\n  - " + "\n  - ".join(problems))
+    lines = [f"# written by toolbox.fmi.cosim.write_host_config ({m.source})"]
+    for role, comp in (("controller", ctrl), ("plant", plnt)):
+        unzip = folder / role
+        extract(str(comp.path), unzipdir=str(unzip))
+        lib = unzip / "binaries" / "linux64" / f"{comp.md.coSimulation.modelIdentifier}.so"
+        if any(c.isspace() for c in str(lib)):
+            raise CosimSetupError(f"host configuration: {str(lib)!r} contains white space")
+        lines.append(f"fmu {role} {lib} {comp.md.guid} {(unzip / 'resources').as_uri()}")
+    lines.append(f"time {t_start!r} {dt!r} {n}")
+    for comp, role, values in ((plnt, "plant", {**m.plant_start, **m.plant_parameters,
+                                                **m.plant_inputs}),
+                               (ctrl, "controller", {**m.controller_parameters, **m.setpoint})):
+        for name, value in values.items():
+            kind = comp.variables[name].type
+            if kind == "String":
+                text = str(value)
+                if not text or len(text) > 63 or any(c.isspace() for c in text):
+                    raise CosimSetupError(f"host configuration: {role} String {name!r} = "
+                                          f"{text!r}; the C host sets one word of at most 63 "
+                                          "characters")
+                lines.append(f"set {role} string {comp.vr[name]} {text}")
+                continue
+            if kind not in ("Real", "Boolean"):
+                raise CosimSetupError(f"host configuration: {role} variable {name!r} is "
+                                      f"{kind}; the C host sets Real, Boolean and String "
+                                      "variables")
+            lines.append(f"set {role} {'bool' if kind == 'Boolean' else 'real'} "
+                         f"{comp.vr[name]} {float(value)!r}")
+    sources = list(dict.fromkeys(c.source for c in m.to_controller))
+    lines += [f"read_plant {plnt.vr[name]}" for name in sources]
+    outputs = ctrl.names("output")
+    reals = [x for x in outputs if ctrl.variables[x].type == "Real"]
+    lines += [f"read_controller real {ctrl.vr[x]} {x}" for x in reals]
+    lines += [f"read_controller bool {ctrl.vr[x]} {x}" for x in outputs
+              if ctrl.variables[x].type == "Boolean"]
+    targets = []
+    for c in m.to_controller:
+        targets.append(c.target)
+        lines.append(f"to_controller {ctrl.vr[c.target]} {sources.index(c.source)} "
+                     f"{c.gain!r} {c.offset!r} {c.target}")
+    for c in m.to_plant:
+        if c.source not in reals:
+            raise CosimSetupError(f"host configuration: plant input {c.target!r} is driven by "
+                                  f"{c.source!r}; the C host drives plant inputs from Real "
+                                  "controller outputs")
+        lines.append(f"to_plant {plnt.vr[c.target]} {reals.index(c.source)} {c.gain!r} "
+                     f"{c.offset!r}")
+    lines += [f"record_input {targets.index(x)}" for x in STATE_NAMES]
+    cfg = folder / "host.cfg"
+    cfg.write_text("\n".join(lines) + "\n")
+    return cfg
+
+
+def open_controller(spec: str | Path | Design, allow_uncertified: bool = False,
+                    kernel: bool = False) -> Component:
     """An FMU path (``*.fmu``), a built-in design name or a design JSON (in-process;
-    ``allow_uncertified`` flies a design whose certificate does not hold)."""
+    ``allow_uncertified`` flies a design whose certificate does not hold; ``kernel``
+    steps it through its compiled kernel, :func:`toolbox.codegen.kernel_path`)."""
     if isinstance(spec, Design):
-        return AdapterComponent(spec, allow_uncertified=allow_uncertified)
+        return AdapterComponent(spec, allow_uncertified=allow_uncertified, kernel=kernel)
     s = str(spec)
     if s.endswith(".fmu"):
+        if kernel:
+            raise CosimSetupError(f"--controller {s!r}: --kernel applies to an in-process "
+                                  "controller (a design name or JSON); an FMU brings its own code")
         return FMUComponent(s, "controller")
     from fmu_qpid.baselines import BASELINE_NAMES, builtin_names
 
     if s in BUILTIN or s in BASELINE_NAMES or s.endswith(".json"):
         try:
-            return AdapterComponent(s, allow_uncertified=allow_uncertified)
+            return AdapterComponent(s, allow_uncertified=allow_uncertified, kernel=kernel)
         except ValueError as exc:
             raise CosimSetupError(f"--controller {s!r}: {exc}") from None
     raise CosimSetupError(f"--controller {s!r}: expected a .fmu, a design or baseline .json or "
@@ -540,6 +651,19 @@ def open_controller(spec: str | Path | Design, allow_uncertified: bool = False) 
 
 
 # -- checking the wiring ------------------------------------------------------------
+def section7_map(dt: float, substeps: int = 4) -> CosimMap:
+    """The map of Section 7's run on the project's plant FMU (names as the controller's):
+    the plant starts at sigma_0, its inputs ``d_<input>`` hold the constant d (units of
+    ubar), and its RK4 step is dt/substeps (s), as :func:`toolbox.simulate.simulate_sampled`
+    integrates; ``examples/maps/quadrotor.toml`` is this map at dt = 1 ms as a file."""
+    dt = val.positive(dt, "dt", "section7_map")
+    return CosimMap.from_dict({"plant": {
+        "start": {f"{n}_start": v for n, v in zip(STATE_NAMES, SECTION7_SIGMA0) if v},
+        "parameters": {MAX_STEP_NAME: dt / substeps},
+        "inputs": {f"d_{n}": v for n, v in zip(INPUT_NAMES, SECTION7_DISTURBANCE)}}},
+        where="section7_map")
+
+
 def default_map(plant: Component, controller: Component,
                 given: CosimMap | None = None) -> CosimMap:
     """Complete ``given`` (or an empty map) with same-named connections.
@@ -653,16 +777,18 @@ def cosimulate(controller: str | Path | Design | Component, plant: str | Path | 
                t_end: float, dt: float, cosim_map: CosimMap | str | Path | None = None,
                t_start: float = 0.0, coupling: str = "feedthrough",
                allow_uncertified: bool = False,
-               controller_parameters: Mapping[str, Any] | None = None) -> Result:
+               controller_parameters: Mapping[str, Any] | None = None,
+               kernel: bool = False) -> Result:
     """Fixed-step co-simulation of a controller and a plant (timing in the module doc).
 
     ``allow_uncertified`` flies an in-process design whose certificate does not
     hold (an FMU decides that when it is built); ``meta["certified"]`` says
     which it was. ``controller_parameters`` are set over the map's
     ``[controller.parameters]`` (e.g. ``{"discretization": "semi_implicit",
-    "sample_time": dt}``).
+    "sample_time": dt}``). ``kernel`` steps an in-process design through its
+    compiled kernel (built on first use into the user's cache folder).
 
-    Returns a :class:`toolbox.simulate.Result` sampled at the communication
+    Returns a :class:`toolbox.result.Result` sampled at the communication
     points: the 12 states as the controller received them (canonical names),
     the controller's outputs, and the plant's outputs (``plant.NAME`` when the
     name is taken). Raises :class:`CosimError` before the first step when the
@@ -684,7 +810,7 @@ def cosimulate(controller: str | Path | Design | Component, plant: str | Path | 
     owned = []
     try:
         ctrl = (controller if isinstance(controller, Component)
-                else open_controller(controller, allow_uncertified))
+                else open_controller(controller, allow_uncertified, kernel))
         if ctrl is not controller:
             owned.append(ctrl)
         plnt = plant if isinstance(plant, Component) else FMUComponent(plant, "plant")
