@@ -282,6 +282,14 @@ class Constraints:
 SECTION7_DELTA = 0.5
 SECTION7_Q = 2.0
 
+#: The SDP solvers a design may use (``[design] solver``).
+SOLVERS: tuple[str, ...] = ("clarabel", "scs")
+#: How Eq. (29) reaches the solver (``[design] route``): "direct", the conic data
+#: assembled with numpy and updated in place between gammas (toolbox.lmi, the
+#: default), or "cvxpy", the LMIs written block by block in cvxpy
+#: (toolbox.lmi_cvxpy: slower, for reading and cross-checking).
+ROUTES: tuple[str, ...] = ("direct", "cvxpy")
+
 
 @dataclass(frozen=True)
 class DesignSpec:
@@ -295,8 +303,9 @@ class DesignSpec:
         The state constraints of Eq. (19) and the bounds Lemma 1's vertices need.
     Delta : float or None
         Thrust margin, u1 in m g [1 - Delta, 1 + Delta], within Theorem 2's range
-        (:meth:`Constraints.delta_range`); None: no thrust block (e), and no vertices
-        of Lemma 1 (they need Delta).
+        (:meth:`Constraints.delta_range`). None is a spec without a thrust range: it
+        describes a design, but Lemma 1's vertices need Delta, so certification and
+        synthesis refuse it.
     q : float
         P_I = q I; q ||d||^2 < 1 is required.
     disturbance : tuple of 4 floats
@@ -305,6 +314,10 @@ class DesignSpec:
         Initial state in sigma order (SI units, rad) for block (f), or None.
     gamma : float or "max"
         The decrease rate, 1/s (settling time T <= 1/gamma), or "max".
+    solver : str
+        One of :data:`SOLVERS`.
+    route : str
+        One of :data:`ROUTES`, how Eq. (29) reaches the solver.
 
     The other fields are described where they are declared.
     """
@@ -323,11 +336,13 @@ class DesignSpec:
     #: impose the thrust block (e) (u1 in m g [1 - Delta, 1 + Delta]); the
     #: vertices of Lemma 1 use Delta either way.
     thrust: bool = True
-    #: synthesis options (issue 3): Corollary 1's margin kappa (gamma + kappa in
-    #: (a)), gain structure, SDP solver, back-off fraction beta from gamma_max.
+    #: synthesis options: Corollary 1's margin kappa (gamma + kappa in (a)), gain
+    #: structure, SDP solver (one of SOLVERS), the route Eq. (29) takes to it (one
+    #: of ROUTES), back-off fraction beta from gamma_max.
     kappa: float = 0.0
     structure: str = "full"
     solver: str = "clarabel"
+    route: str = "direct"
     backoff: float = 0.05
     extra: Mapping[str, Any] = field(default_factory=dict)  # keys later issues add
 
@@ -357,7 +372,8 @@ class DesignSpec:
         object.__setattr__(self, "kappa", V.real(self.kappa, "design.kappa", lo=0.0,
                                                  expected="a finite number >= 0 (Corollary 1)"))
         V.text(self.structure, "design.structure", choices=("full", "decoupled"))
-        V.text(self.solver, "design.solver", choices=("clarabel", "scs"))
+        V.text(self.solver, "design.solver", choices=SOLVERS)
+        V.text(self.route, "design.route", choices=ROUTES)
         object.__setattr__(self, "backoff", V.real(self.backoff, "design.backoff", lo=0.0, hi=1.0,
                                                    hi_open=True, expected="a fraction in [0, 1)"))
         if isinstance(self.gamma, str):
@@ -402,7 +418,7 @@ class DesignSpec:
 
     #: keys of ``[design]`` this version understands; anything else is an error.
     DESIGN_KEYS = ("Delta", "q", "disturbance", "sigma0", "gamma", "initial_condition", "thrust",
-                   "kappa", "structure", "solver", "backoff")
+                   "kappa", "structure", "solver", "route", "backoff")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], notice=None, where: str = "spec") -> "DesignSpec":
@@ -434,7 +450,8 @@ class DesignSpec:
         design: dict[str, Any] = {"q": self.q, "disturbance": list(self.disturbance),
                                   "gamma": self.gamma, "thrust": self.thrust,
                                   "kappa": self.kappa, "structure": self.structure,
-                                  "solver": self.solver, "backoff": self.backoff}
+                                  "solver": self.solver, "route": self.route,
+                                  "backoff": self.backoff}
         # Delta=None is written as null: omitting it would reload as the default
         design["Delta"] = self.Delta
         if self.sigma0 is not None:
