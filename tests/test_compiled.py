@@ -58,30 +58,49 @@ RTOL, ATOL = 1e-9, 1e-12
 
 
 # -- fixtures ---------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def synth_json(tmp_path_factory):
-    """The design `qpid design --spec examples/specs/paper.toml --out d.json` writes."""
+def design_with_qpid(out):
+    """The design `qpid design --spec examples/specs/paper.toml --out OUT` writes."""
     from click.testing import CliRunner
 
     from toolbox.cli import main
 
-    out = tmp_path_factory.mktemp("synth") / "d.json"
     r = CliRunner().invoke(main, ["design", "--spec", str(SPEC), "--out", str(out)])
     assert r.exit_code == 0, r.output
     return out
 
 
 @pytest.fixture(scope="module")
-def kernels(tmp_path_factory, synth_json):
-    """name -> (design, kernel library) for paper-pid, paper-sat and the synthesised design."""
+def synth_json(tmp_path_factory):
+    """The design `qpid design --spec examples/specs/paper.toml --out d.json` writes."""
+    return design_with_qpid(tmp_path_factory.mktemp("synth") / "d.json")
+
+
+class _Kernels(dict):
+    """name -> (design, kernel library), each built with gcc on first use (a test that
+    needs one kernel does not pay for the others, nor for the synthesis behind "synth")."""
+
+    def __init__(self, folder):
+        super().__init__()
+        self.folder = folder
+        self.sources = {"paper-pid": "paper-pid", "paper-sat": "paper-sat",
+                        "synth": lambda: design_with_qpid(folder / "synth.json")}
+
+    def __missing__(self, name):
+        source = self.sources[name]
+        d = load_design(str(source() if callable(source) else source))
+        self[name] = (d, codegen.build_kernel(d, self.folder / f"{name}.so"))
+        return self[name]
+
+    def values(self):
+        return [self[name] for name in self.sources]
+
+
+@pytest.fixture(scope="module")
+def kernels(tmp_path_factory):
+    """name -> (design, kernel library) for paper-pid, paper-sat and the synthesised
+    design ("synth"), built lazily."""
     require_gcc()
-    folder = tmp_path_factory.mktemp("kernels")
-    out = {}
-    for name in ("paper-pid", "paper-sat", str(synth_json)):
-        d = load_design(name)
-        out[d.name if name != str(synth_json) else "synth"] = (
-            d, codegen.build_kernel(d, folder / f"{d.name}.so"))
-    return out
+    return _Kernels(tmp_path_factory.mktemp("kernels"))
 
 
 def command_vector(cmd, state):
@@ -147,6 +166,7 @@ LOOPS = {   # design: (dt, horizon, controller options) of a sampled closed loop
 
 
 @pytest.mark.parametrize("name", sorted(LOOPS))
+@pytest.mark.slow
 def test_kernel_equals_ImplicitPID_along_a_closed_loop(kernels, name):
     """Section 7's sigma0 and d, simulate_sampled with the numpy controller at a safe dt;
     the compiled and the numpy controller then step through its measurements: every
@@ -169,6 +189,7 @@ def test_kernel_equals_ImplicitPID_along_a_closed_loop(kernels, name):
 @pytest.mark.parametrize("kw", [{}, {"integral": False}, {"saturation": None, "V_floor": 0.05},
                                 {"saturation": None}, {"saturation": (0.3, 0.8)}],
                          ids=["sat", "sat_pd", "floor", "implicit", "other_levels"])
+@pytest.mark.slow
 def test_kernel_equals_ImplicitPID_from_1e_minus_8_to_1e6(kernels, kw):
     """Random states with |zeta| log-uniform over 1e-8 .. 1e6 (and entries spread over
     decades), random integral states, a setpoint, every law variant; zeta = 0 exactly."""
@@ -221,6 +242,7 @@ def test_semi_implicit_step_is_plain_sx_with_a_fixed_cost():
 
 @pytest.mark.parametrize("name", ["paper-pid", "paper-sat"])
 @pytest.mark.parametrize("h", [1e-3, 10e-3], ids=["1ms", "10ms"])
+@pytest.mark.slow
 def test_semi_implicit_kernel_equals_ImplicitPID_along_a_closed_loop(kernels, name, h):
     """simulate_sampled with ImplicitPID(design, discretization="semi_implicit",
     sample_time=h) under Section 7's sigma0 and d (4 s at 1 ms, 8 s at 10 ms); the
@@ -366,6 +388,7 @@ def test_semi_implicit_step_graph_with_a_linear_solve(kernels):
                                    atol=1e-12 * np.abs(want).max())
 
 
+@pytest.mark.slow
 def test_kernel_V_solve_converges_with_its_fixed_iterations(kernels):
     """The generated V solve's own error estimate, over 54 000 states of |zeta| spanning
     14 decades, for the three designs: far below the refusal limit, with one polish
@@ -430,6 +453,7 @@ def test_kernel_refuses_what_the_numpy_step_refuses(kernels):
                                command_vector(both[0].step(1e-3, s), both[0].state), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_kernel_of_another_design_or_airframe_is_refused(kernels, tmp_path):
     d_sat, lib_sat = kernels["paper-sat"]
     d_pid, _ = kernels["paper-pid"]
@@ -458,6 +482,7 @@ def test_kernel_without_a_compiler_is_a_clear_error(tmp_path):
 
 
 @needs_gcc
+@pytest.mark.slow
 def test_kernel_cache_is_keyed_by_the_design(tmp_path, monkeypatch, synth_json):
     """kernel_path builds once per design content into the user's cache folder; an
     edited design (same name, other gains) gets its own library."""
@@ -1001,6 +1026,7 @@ def assert_same_cosim(c, py, rel, what):
 
 
 @pytest.mark.fmu
+@pytest.mark.slow
 def test_c_fmu_semi_implicit_cosim_matches_the_python_fmu(c_fmu, controller_fmu, plant_fmu):
     """paper-sat, parameters discretization = "semi_implicit" and sample_time = 1 ms, under
     qpid cosim's master with the plant FMU (Section 7's map: sigma0, d, RK4 at 0.25 ms),
@@ -1144,6 +1170,7 @@ def assert_same_run(host, res, what, rel=1e-9):
 
 
 @pytest.mark.fmu
+@pytest.mark.slow
 def test_c_host_flies_the_closed_loop_without_python(c_host, c_fmu, controller_fmu, plant_fmu,
                                                      tmp_path, qpid):
     """The C host loads the C controller FMU and the plant FMU of qpid build-plant with
@@ -1407,6 +1434,7 @@ def test_fmi3_fmu_string_parameter_and_semi_implicit_law(c_fmu3, c_fmu, capsys):
 
 @pytest.mark.fmu
 @needs_gcc
+@pytest.mark.slow
 def test_build_fmu_command_backends(tmp_path, qpid, synth_json):
     """qpid build-fmu --backend c [--fmi 3] for a built-in and a synthesised design (which
     then flies like its Python FMU), the Python backend's FMI 3 refusal, and an
@@ -1467,6 +1495,7 @@ def test_synthesised_design_c_fmu_flies_like_its_python_fmu(synth_json, plant_fm
 
 
 # -- simulations take the speed ---------------------------------------------------------------
+@pytest.mark.slow
 def test_simulate_sampled_with_the_kernel(kernels):
     """simulate_sampled flies ImplicitPID(design, kernel=PATH) as the numpy controller: the
     same states to a few ulps of their peaks while V >= V_AMPLIFIED (4 s of Section 7)."""
@@ -1484,6 +1513,7 @@ def test_simulate_sampled_with_the_kernel(kernels):
 
 @pytest.mark.fmu
 @pytest.mark.parametrize("law", ["explicit", "semi_implicit"])
+@pytest.mark.slow
 def test_cosim_command_with_the_kernel(tmp_path, monkeypatch, plant_fmu, c_fmu, qpid, law):
     """qpid cosim --kernel [--discretization semi_implicit]: the in-process design through
     its cached kernel, as the C FMU flies it (the same generated step: bit for bit);

@@ -186,6 +186,7 @@ def test_gamma_max_of_K2_against_an_independent_sdp_and_the_vertex_bound():
     assert cert.verify()
 
 
+@pytest.mark.slow
 def test_cli_certify_json_and_out(tmp_path):
     out = tmp_path / "k1.json"
     p = subprocess.run([sys.executable, "-m", "toolbox.cli", "certify", "--K", "paper-pid",
@@ -260,6 +261,7 @@ def test_builtin_designs_are_reproducible(name):
     assert fresh.safe_dt == pytest.approx(shipped.safe_dt, rel=2 * REL_TOL)
 
 
+@pytest.mark.slow
 def test_certification_is_monotone_in_gamma():
     """Feasibility of (a) is monotone in gamma (X H + H X > 0): every gamma below
     the paper's 0.21 certifies too (each P checked in P-form here), and gamma = 'max'

@@ -84,7 +84,8 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.parametrize("case", [c if c == "paper-sat" else pytest.param(c, marks=pytest.mark.slow)
+                                  for c in sorted(CASES)])
 def test_both_routes_solve_the_same_sdp(case):
     """Same coordinates, same gamma: the same optimal margin t* (a feasible and an
     infeasible gamma each) and the same slope dt*/dgamma (the dual's sensitivity)."""

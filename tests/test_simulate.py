@@ -51,6 +51,7 @@ def test_paper_pid_respects_state_constraints_with_d():
     assert m["max_abs"]["psi_dot"] <= 0.9
 
 
+@pytest.mark.slow
 def test_sampled_matches_continuous_at_small_dt():
     """ZOH at 1 ms against the continuous loop, saturated design: O(dt) agreement."""
     c = ImplicitPID("paper-sat")

@@ -342,7 +342,8 @@ INFEASIBLE = {
 }
 
 
-@pytest.mark.parametrize("case", sorted(INFEASIBLE))
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c in ("conflict", "sigma0")
+                                  else c for c in sorted(INFEASIBLE)])
 def test_infeasible_spec_names_culprit(case, tmp_path):
     make, code, message = INFEASIBLE[case]
     data = make(paper_dict())
@@ -392,6 +393,7 @@ def test_explain_infeasible_every_branch():
     assert "but all three groups together conflict jointly" in msg
 
 
+@pytest.mark.slow
 def test_certification_diagnosis_names_the_pair_of_blocks():
     """paper-pid's spec with q = 1.5 (below the 2.0 chosen for it): the thrust block (e)
     and sigma0 in {V <= 1} (f) cannot hold together for K1 (fmu_qpid.params' rule for q
