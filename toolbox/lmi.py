@@ -57,6 +57,9 @@ TIGHTEN = 2 * CERTIFY_MARGIN
 GROUP_LABELS = {"bounds": "state bounds (c)/(d)", "thrust": "thrust block (e)",
                 "initial": "initial condition (f)"}
 
+#: The names of the input bounds in block names (e:thrust): block (e) bounds the thrust.
+INPUT_BLOCKS = ["thrust"]
+
 
 class InfeasibleError(RuntimeError):
     """No certificate (or design) exists for the request; the message says which block."""
@@ -252,7 +255,7 @@ class Certificate:
         data = quadrotor_data(self.spec, self.gamma, default_groups(self.spec), K=self.K,
                               kappa=self.kappa)
         return all(b.held for b in point_blocks(data, self.X, self.K @ self.X, STATE_NAMES,
-                                                ["thrust"], tol).values())
+                                                INPUT_BLOCKS, tol).values())
 
     def certified_set(self) -> dict[str, Any]:
         """Size of {zeta : zeta^T P zeta <= 1} = {V <= 1}: per-state extents sqrt(X_jj)
@@ -965,6 +968,39 @@ def probe_problem(problem, make_data: Callable[[float], LMIData], gamma: float,
     return Probe(gamma, False, None, margin, slope, status), None
 
 
+def certified_gamma_max(problem, make_data: Callable[[float], LMIData], tol: float,
+                        progress: Callable[[str], None] | None = None
+                        ) -> tuple[tuple | None, list[tuple[float, bool]]]:
+    """The largest gamma a fixed K is certified for, on either route of Eq. (29).
+
+    :func:`search_gamma_max` over :func:`probe_problem` of ``problem`` (an
+    :class:`LMIProblem` or a :class:`toolbox.lmi_cvxpy.Eq29`), each probe told
+    to ``progress`` as one line.
+
+    Returns
+    -------
+    point : (gamma_verified, status, X, Y, blocks) or None
+        The verified point of the largest gamma, None when no gamma was verified.
+    history : list of (gamma, feasible)
+        Every probe of the search.
+    """
+    found: dict[float, tuple] = {}
+
+    def probe(g: float) -> Probe:
+        p, point = probe_problem(problem, make_data, g, STATE_NAMES, INPUT_BLOCKS)
+        if point is not None:
+            found[point[0]] = point
+        return p
+
+    def report(g, ok, lo, hi):
+        if progress:
+            progress(f"gamma = {g:.6g}: {'feasible' if ok else 'infeasible'}"
+                     + (f"  [{lo:.6g}, {hi:.6g}]" if hi is not None else ""))
+
+    gbest, history = search_gamma_max(probe, tol, report)
+    return (None if gbest is None else found[gbest]), history
+
+
 def search_gamma_max(probe: Callable[[float], Probe], tol: float, progress=None,
                      g0: float = 0.05, bracket: tuple[float, float] | None = None,
                      grow: float = 4.0, lo0: float = 0.0
@@ -1235,33 +1271,20 @@ def certify(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float
     history: list[tuple[float, bool]] = []
     if gamma == "max":
         problem = LMIProblem(make(1.0), solver, base_scale)
-        found: dict[float, tuple] = {}
-
-        def probe(g: float) -> Probe:
-            p, point = probe_problem(problem, make, g, STATE_NAMES, ["thrust"])
-            if point is not None:
-                found[point[0]] = point
-            return p
-
-        def report(g, ok, lo, hi):
-            if progress:
-                progress(f"gamma = {g:.6g}: {'feasible' if ok else 'infeasible'}"
-                         + (f"  [{lo:.6g}, {hi:.6g}]" if hi is not None else ""))
-
-        gbest, history = search_gamma_max(probe, tol, report)
-        if gbest is None:
+        point, history = certified_gamma_max(problem, make, tol, progress)
+        if point is None:
             raise InfeasibleError(explain_infeasible(
                 spec, 1e-6, groups, direct_feasibility(spec, 1e-6, K=K, kappa=kappa,
                                                        solver=solver, A_list=A_list, B=B),
                 certifying=True))
-        g, status, X, _, blocks = found[gbest]
+        g, status, X, _, blocks = point
     else:
         g = gamma
         data = make(g)
         status, X, _, _, problem = solve_with_rescaling(data, solver, base_scale)
         if X is None and base_scale is not None:   # second chance from balancing
             status, X, _, _, problem = solve_with_rescaling(data, solver)
-        blocks = {} if X is None else point_blocks(data, X, K @ X, STATE_NAMES, ["thrust"])
+        blocks = {} if X is None else point_blocks(data, X, K @ X, STATE_NAMES, INPUT_BLOCKS)
         history.append((g, X is not None and all(b.held for b in blocks.values())))
         if not history[-1][1]:
             if X is not None:
@@ -1290,7 +1313,7 @@ def certificate_of(K: np.ndarray, P: np.ndarray, gamma: float, spec: DesignSpec,
     X = np.linalg.inv(P)
     X = 0.5 * (X + X.T)
     data = quadrotor_data(spec, gamma, default_groups(spec), K=K, kappa=kappa)
-    blocks = point_blocks(data, X, K @ X, STATE_NAMES, ["thrust"])
+    blocks = point_blocks(data, X, K @ X, STATE_NAMES, INPUT_BLOCKS)
     failed = [k for k, b in blocks.items() if not b.held]
     if failed:
         raise InfeasibleError(f"the given P does not certify K at gamma = {gamma:.6g}: block(s) "

@@ -81,9 +81,11 @@ from .lmi import (
     SCS_OPTIONS,
     TIGHTEN,
     Certificate,
+    INPUT_BLOCKS,
     InfeasibleError,
     LMIData,
     Probe,
+    certified_gamma_max,
     check_spec,
     coordinates,
     default_groups,
@@ -114,8 +116,6 @@ CVXPY_OPTIONS: dict[str, dict[str, Any]] = {"clarabel": dict(CLARABEL_SETTINGS),
                                             "scs": dict(SCS_OPTIONS)}
 #: The input of block (e): e3 picks ubar_3, the vertical acceleration (m/s^2).
 E3 = np.array(THRUST_ROW)[:, None]
-#: Names of the inputs in block names (e:thrust).
-INPUT_NAMES = ["thrust"]
 
 
 def _unit(n: int, *indices: int) -> np.ndarray:
@@ -399,7 +399,7 @@ def solve_verified(make: Callable[[np.ndarray | None], Eq29], gamma: float, T=No
         problem = make(T)
         status, X, Y, _ = problem.solve(gamma)
         blocks = {} if X is None else point_blocks(problem.data_at(gamma), X, Y, STATE_NAMES,
-                                                   INPUT_NAMES)
+                                                   INPUT_BLOCKS)
         last = (status, X, Y, blocks, problem)
         verified = X is not None and all(b.held for b in blocks.values())
         if verified and (best is None or problem.margin > best[4].margin):
@@ -480,23 +480,10 @@ def certify_cvxpy(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa:
     history: list[tuple[float, bool]] = []
     if gamma == "max":
         problem = make(T)
-        found: dict[float, tuple] = {}
-
-        def probe(g: float) -> Probe:
-            p, point = probe_problem(problem, problem.data_at, g, STATE_NAMES, INPUT_NAMES)
-            if point is not None:
-                found[point[0]] = point
-            return p
-
-        def report(g, ok, lo, hi):
-            if progress:
-                progress(f"gamma = {g:.6g}: {'feasible' if ok else 'infeasible'}"
-                         + (f"  [{lo:.6g}, {hi:.6g}]" if hi is not None else ""))
-
-        gbest, history = search_gamma_max(probe, tol, report)
-        if gbest is None:
+        point, history = certified_gamma_max(problem, problem.data_at, tol, progress)
+        if point is None:
             raise InfeasibleError(diagnose(1e-6))
-        g, status, X, _, blocks = found[gbest]
+        g, status, X, _, blocks = point
     else:
         g = float(gamma)
         status, X, _, blocks, problem = solve_verified(make, g, T)
@@ -545,14 +532,14 @@ def synthesize_cvxpy(spec: DesignSpec, *, gamma: float | str = "max", kappa: flo
             spec, g, kappa=kappa, structure=structure, solver=solver), certifying=False)
 
     small = make(None)
-    first, _ = probe_problem(small, small.data_at, 0.01, STATE_NAMES, INPUT_NAMES)
+    first, _ = probe_problem(small, small.data_at, 0.01, STATE_NAMES, INPUT_BLOCKS)
     T0 = small.rescaled()
     coords = [(0.01, T0)]                       # (gamma of a verified point, its T)
     problem = make(T0)
 
     def probe(g: float) -> Probe:
         nonlocal problem
-        p, point = probe_problem(problem, problem.data_at, g, STATE_NAMES, INPUT_NAMES)
+        p, point = probe_problem(problem, problem.data_at, g, STATE_NAMES, INPUT_BLOCKS)
         if point is not None and (T := problem.rescaled()) is not None:
             coords.append((g, T))
             problem = make(T)
@@ -587,7 +574,7 @@ def synthesize_cvxpy(spec: DesignSpec, *, gamma: float | str = "max", kappa: flo
                                   solver_failed_message(g, plain.error)
                                   or diagnose(g))
         binding = plain.binding()
-    blocks = point_blocks(data, X, Y, STATE_NAMES, INPUT_NAMES)
+    blocks = point_blocks(data, X, Y, STATE_NAMES, INPUT_BLOCKS)
     if not all(b.held for b in blocks.values()):
         raise InfeasibleError(unverified_message(g, status, blocks))
     P = np.linalg.inv(X)
