@@ -34,7 +34,7 @@ import numpy as np
 
 from . import validate as val
 from .controller import Command, ImplicitPID
-from .design import BUILTIN, Design, load_design
+from .design import BUILTIN, Design, artifact_json, load_design
 from .dynamics import rotor_speeds_list, thrust_from_ubar
 from .params import STATE_NAMES, QuadrotorParams
 from .protocol import SETPOINT_INDEX, ContinuousOutput, check_time, tracking_zeta
@@ -112,22 +112,8 @@ class Baseline:
                 "tuning": _jsonable(self.tuning), "provenance": _jsonable(self.provenance)}
 
     def to_json(self, path: str | Path | None = None) -> str:
-        """The baseline as JSON text (:meth:`to_dict`, indented).
-
-        Parameters
-        ----------
-        path : str or Path, optional
-            A file to write the text to (with a final newline); None writes nothing.
-
-        Returns
-        -------
-        str
-            The JSON text.
-        """
-        text = json.dumps(self.to_dict(), indent=1)
-        if path is not None:
-            Path(path).write_text(text + "\n")
-        return text
+        """The baseline as JSON text (:meth:`to_dict`, :func:`fmu_qpid.design.artifact_json`)."""
+        return artifact_json(self.to_dict(), path)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "baseline") -> Baseline:

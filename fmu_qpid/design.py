@@ -33,6 +33,27 @@ class SampleTimeError(ValueError):
     missing or inconsistent."""
 
 
+def artifact_json(data: Mapping[str, Any], path: str | Path | None = None) -> str:
+    """The JSON text of an artifact (a design's or a baseline's ``to_dict``), indented.
+
+    Parameters
+    ----------
+    data : mapping
+        The artifact's JSON object.
+    path : str or Path, optional
+        A file to write the text to (with a final newline); None writes nothing.
+
+    Returns
+    -------
+    str
+        The JSON text.
+    """
+    text = json.dumps(data, indent=1)
+    if path is not None:
+        Path(path).write_text(text + "\n")
+    return text
+
+
 @dataclass(frozen=True)
 class Design:
     """A controller design (Theorem 2 / Eq. 53).
@@ -195,22 +216,8 @@ class Design:
         }
 
     def to_json(self, path: str | Path | None = None) -> str:
-        """The design as JSON text (:meth:`to_dict`, indented).
-
-        Parameters
-        ----------
-        path : str or Path, optional
-            A file to write the text to (with a final newline); None writes nothing.
-
-        Returns
-        -------
-        str
-            The JSON text.
-        """
-        text = json.dumps(self.to_dict(), indent=1)
-        if path is not None:
-            Path(path).write_text(text + "\n")
-        return text
+        """The design as JSON text (:meth:`to_dict`, :func:`fmu_qpid.design.artifact_json`)."""
+        return artifact_json(self.to_dict(), path)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "design",
