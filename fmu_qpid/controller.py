@@ -538,6 +538,27 @@ class ImplicitPID:
         rpm, sat = rotor_speeds_list(u1, tau[0], tau[1], tau[2], p)
         return u1, tau, tuple(rpm), sat
 
+    def _elapsed(self, t: float) -> tuple[float, float]:
+        """(t, h) of a step at time t, s: t as a float and the time since the previous
+        step (0 at the first); InputError for a non-finite t, one before the previous
+        step, or a gap longer than the semi-implicit law's hold."""
+        if type(t) is not float:
+            t = val.real(t, "t", "ImplicitPID.step")  # (also: numpy scalars make the arithmetic slower)
+        elif not math.isfinite(t):
+            raise InputError(f"ImplicitPID.step: t = {t!r}: expected a finite time")
+        last = self._state.t
+        if last is None:
+            return t, 0.0
+        h = t - last
+        if h < 0:
+            raise InputError(f"ImplicitPID.step: t = {t!r} is before the previous step's "
+                             f"t = {last!r}; restore a saved state to roll back")
+        if self._semi is not None and h > self._h * (1 + 1e-9):
+            raise InputError(f"ImplicitPID.step: t = {t!r} comes {h:.6g} s after the "
+                             f"previous step, but the semi-implicit law was built for a "
+                             f"hold of sample_time = {self._h:.6g} s")
+        return t, h
+
     def step(self, t: float, sigma: Sequence[float], setpoint: Sequence[float] | None = None
              ) -> Command:
         """One sample: advance the integral to t, evaluate the law, return the command.
@@ -546,23 +567,11 @@ class ImplicitPID:
         the rate of the previous sample. A non-finite measurement raises
         ValueError and leaves the state untouched.
         """
-        if type(t) is not float:
-            t = val.real(t, "t", "ImplicitPID.step")  # (also: numpy scalars make the arithmetic slower)
-        elif not math.isfinite(t):
-            raise InputError(f"ImplicitPID.step: t = {t!r}: expected a finite time")
+        t, h = self._elapsed(t)
         zeta = self.zeta(sigma, setpoint)
         st = self._state
         zI = st.zeta_I
-        h = 0.0
         if st.t is not None:
-            h = t - st.t
-            if h < 0:
-                raise InputError(f"ImplicitPID.step: t = {t!r} is before the previous step's "
-                                 f"t = {st.t!r}; restore a saved state to roll back")
-            if self._semi is not None and h > self._h * (1 + 1e-9):
-                raise InputError(f"ImplicitPID.step: t = {t!r} comes {h:.6g} s after the "
-                                 f"previous step, but the semi-implicit law was built for a "
-                                 f"hold of sample_time = {self._h:.6g} s")
             zd = st.zeta_I_dot
             zI = (zI[0] + h * zd[0], zI[1] + h * zd[1], zI[2] + h * zd[2], zI[3] + h * zd[3])
         # st.warm_start(), inline
@@ -628,10 +637,7 @@ class ImplicitPID:
         state in after each successful step); any other state object (after
         :meth:`reset` or a ``state`` assignment) is written in first.
         """
-        if type(t) is not float:
-            t = val.real(t, "t", "ImplicitPID.step")
-        elif not math.isfinite(t):
-            raise InputError(f"ImplicitPID.step: t = {t!r}: expected a finite time")
+        t, h = self._elapsed(t)
         k = self.kernel
         kin = k.inputs
         if type(sigma) is np.ndarray and sigma.dtype is _FLOAT and sigma.shape == (12,):
@@ -639,16 +645,6 @@ class ImplicitPID:
         else:
             kin[0:12] = _measurement(sigma)
         st = self._state
-        h = 0.0
-        if st.t is not None:
-            h = t - st.t
-            if h < 0:
-                raise InputError(f"ImplicitPID.step: t = {t!r} is before the previous step's "
-                                 f"t = {st.t!r}; restore a saved state to roll back")
-            if self._semi is not None and h > self._h * (1 + 1e-9):
-                raise InputError(f"ImplicitPID.step: t = {t!r} comes {h:.6g} s after the "
-                                 f"previous step, but the semi-implicit law was built for a "
-                                 f"hold of sample_time = {self._h:.6g} s")
         kin[self._k_h] = h
         if setpoint is not None:
             kin[12:16] = _setpoint(setpoint)
