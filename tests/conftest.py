@@ -8,6 +8,10 @@
   claim; the tests edit it the way a user could).
 - The marker ``gcc``: a test that compiles C skips, with the reason, when gcc is
   missing (the plant FMU fixtures skip the same way).
+- Temporary files of the code under test and of fmpy (``extract`` of an FMU, its
+  ``simulate_fmu``) go below pytest's own temporary folder, which pytest prunes,
+  not loose into the system's: ``tempfile.tempdir`` and ``TMPDIR`` (for the
+  subprocesses) point there for the whole run.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import itertools
 import json
 import os
 import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -40,6 +45,19 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "gcc" in item.keywords:
             item.add_marker(skip)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _temporary_files_below_pytests_folder(tmp_path_factory):
+    folder = str(tmp_path_factory.mktemp("tempfile"))
+    old_dir, old_env = tempfile.tempdir, os.environ.get("TMPDIR")
+    tempfile.tempdir, os.environ["TMPDIR"] = folder, folder
+    yield
+    tempfile.tempdir = old_dir
+    if old_env is None:
+        os.environ.pop("TMPDIR", None)
+    else:
+        os.environ["TMPDIR"] = old_env
 
 
 # -- builds shared by the whole run ------------------------------------------------------
