@@ -1,6 +1,6 @@
 """Campaign speed: the batch simulator against simulate_sampled, and 1 -> 2 dask workers.
 
-    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_campaign.py [--repeat 3]
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_campaign.py [--part all|batch|kernel|dask] [--repeat 3]
 
 Prints markdown rows for BENCHMARKS.md. Every figure is a median over the
 repeats with the range beside it; ratios are taken within one repeat.
@@ -75,6 +75,37 @@ def bench_chunk(repeat: int, sizes=(16, 64, 250, 500, 1000), t_end: float = 0.5,
     return out
 
 
+def bench_kernel_loop(repeat: int, N: int = 1000, steps: int = 200, dt: float = 1e-3):
+    """The compiled kernel in a Python loop over N runs against the numpy batch: µs per
+    run and sample. The kernel side steps the controller alone (N ImplicitPID objects
+    through ctypes, each at its own sampled state; no plant), so it is a lower bound of
+    a kernel-in-a-loop simulator; the batch side is the whole closed loop (law and
+    plant), interleaved in the same repeat."""
+    from toolbox.codegen import kernel_path
+
+    c = ImplicitPID("paper-sat")
+    s = sample_initial_set(c.design, N, seed=0)
+    lib = kernel_path(c.design)
+    ctrls = [ImplicitPID("paper-sat", kernel=lib) for _ in range(N)]
+    states = [row.copy() for row in s.sigma0]
+    kern, batch = [], []
+    for _ in range(repeat):
+        for ctrl in ctrls:
+            ctrl.reset()
+        t0 = time.perf_counter()
+        for k in range(steps):
+            t = k * dt
+            for ctrl, x in zip(ctrls, states):
+                ctrl.step(t, x)
+        kern.append((time.perf_counter() - t0) / (steps * N) * 1e6)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            t0 = time.perf_counter()
+            simulate_batch(c, s.sigma0, steps * dt, dt, d=s.d)
+            batch.append((time.perf_counter() - t0) / (steps * N) * 1e6)
+    return kern, batch
+
+
 def bench_dask(repeat: int, n: int = 4000, chunk: int = 250, t_end: float = 3.0):
     """Wall time of one campaign on a LocalCluster of 1 and of 2 workers."""
     from toolbox.campaign import CampaignConfig, run_campaign
@@ -99,13 +130,15 @@ def bench_dask(repeat: int, n: int = 4000, chunk: int = 250, t_end: float = 3.0)
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--part", choices=("all", "batch", "dask"), default="all")
+    ap.add_argument("--part", choices=("all", "batch", "kernel", "dask"), default="all")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"Python {platform.python_version()}, numpy {np.__version__}, load "
           f"{os.getloadavg()[0]:.2f}")
     if args.part == "dask":
         return _dask_table(args.repeat)
+    if args.part == "kernel":
+        return _kernel_table(args.repeat)
     rows = bench_batch(args.repeat)
     print("\n| what (paper-sat, h = 1 ms, 2 s, N = 1000 samples of Theorem 2's set; one core) "
           "| simulated s per wall s, median (range) |\n|---|---|")
@@ -125,7 +158,19 @@ def main() -> None:
         print(f"| {N} | {m:,.0f} ({min(ts):,.0f}–{max(ts):,.0f}) | {m / N:.2f} |")
     if args.part == "batch":
         return
+    _kernel_table(args.repeat)
     _dask_table(args.repeat)
+
+
+def _kernel_table(repeat: int) -> None:
+    kern, batch = bench_kernel_loop(repeat)
+    ratio = [a / b for a, b in zip(kern, batch)]
+    g = lambda xs: f"{statistics.median(xs):.2f} ({min(xs):.2f}–{max(xs):.2f})"  # noqa: E731
+    print("\n| which simulator for a chunk (paper-sat, N = 1000, 200 samples at 1 ms) "
+          "| µs per run and sample, median (range) |\n|---|---|")
+    print(f"| compiled kernel in a loop, the controller alone (ctypes; no plant) | {g(kern)} |")
+    print(f"| numpy batch, the whole closed loop (law and plant), same repeat | {g(batch)} |")
+    print(f"| ratio kernel loop / batch | {g(ratio)} |")
 
 
 def _dask_table(repeat: int) -> None:
