@@ -55,7 +55,8 @@ def vertices(spec: DesignSpec) -> list[np.ndarray]:
 
 
 def hover_matrix(spec: DesignSpec) -> np.ndarray:
-    """A_0 of the semi-implicit law: the centre of Lemma 1's box at hover, E = g I_2 and
-    psi_dot = 0 (no G), shape (12, 12)."""
+    """A_0 of the semi-implicit law: the hover model, E = g I_2 and psi_dot = 0 (no G),
+    shape (12, 12). It lies inside Lemma 1's box, not at its centre: E's box runs
+    from g (1 - Delta) sin(eps)/eps to g (1 + Delta) per component."""
     g = spec.params.g
     return system_matrix(np.diag([g, g]))
