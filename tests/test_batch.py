@@ -212,6 +212,18 @@ def test_refuses_what_it_does_not_implement():
         simulate_batch(c, np.full(12, np.nan), 0.01, 1e-3)
 
 
+def test_a_horizon_of_no_whole_number_of_samples_is_refused_by_every_simulator():
+    """8 s at 3 ms is 2666.7 samples: refused with the horizon that would fit, the same
+    by the batch (which rounded it to 8.001 s before) and by simulate_sampled."""
+    c = ImplicitPID("paper-sat")
+    for run in (simulate_batch, simulate_sampled):
+        with pytest.raises(ValueError, match=r"t_end = 8 s is not a whole number of samples "
+                                             r"dt = 0.003 s \(e.g. t_end = 8.001 s\)"):
+            run(c, SIGMA0, 8.0, 3e-3)
+    res = simulate_batch(c, SIGMA0, 0.009, 3e-3)
+    assert res.t[-1] == pytest.approx(0.009, abs=1e-15) and len(res.t) == 4
+
+
 def test_zero_state_and_pd_variant():
     """zeta = 0 exactly gives V = 0 and ubar = zeta_I (as ImplicitPID.law); the PD law runs."""
     c = ImplicitPID("paper-sat", integral=False)

@@ -100,6 +100,19 @@ def test_cli_bad_input_exits_2(tmp_path, qpid):
     assert code == 2 and "nope" in out
     code, out = qpid("campaign", "--replay", tmp_path, "--run", "0")
     assert code == 2 and "campaign.json" in out
+    code, out = qpid("campaign", "--design", "paper-sat", "--n", "3", "--t-end", "5",
+                     "--dt", "0.003", "--out", tmp_path / "x")
+    assert code == 2 and "t_end = 5 s is not a whole number of samples dt = 0.003 s" in " ".join(
+        out.split())
+
+
+def test_the_default_horizon_is_a_whole_number_of_samples():
+    """1.25/gamma rounded up to the default dt, also when the safe period puts dt off the
+    grid of round values."""
+    for design in ("paper-sat", "paper-pid"):
+        cfg = camp.CampaignConfig.make(design, 4)
+        n = cfg.t_end / cfg.dt
+        assert abs(n - round(n)) < 1e-6 and cfg.t_end >= 1.25 / load_design(design).gamma - 1e-3
 
 
 # -- running on dask -------------------------------------------------------------

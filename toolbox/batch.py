@@ -47,7 +47,7 @@ from fmu_qpid.params import STATE_NAMES, QuadrotorParams
 
 from .analysis import SETTLE_SIGNALS, SETTLE_TOL
 from .sampling import flyable
-from .result import MAX_SAMPLES
+from .result import sample_count
 from .simulate import Perturbation
 
 __all__ = ["BatchResult", "BatchLaw", "ExplicitEulerLaw", "LAWS", "batch_law",
@@ -672,7 +672,7 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
     sigma0 : array, shape (N, 12) or (12,)
         Initial states, sigma order, SI units, rad.
     t_end, dt : float
-        Horizon and sample time, s; n = round(t_end / dt) samples after t = 0.
+        Horizon and sample time, s; t_end = n dt (:func:`toolbox.result.sample_count`).
     d : array, shape (N, 4) or (4,), optional
         Constant disturbances in ubar units (N m, N m, m/s^2, N m), B (ubar + d).
     model : "paper" or "rigid_body"
@@ -725,9 +725,7 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
                          f"perturbation only; found model = {model!r}, perturbation = "
                          f"{None if perturbation is None else perturbation.kind!r}")
     design = ctrl.design
-    if not t_end / dt <= MAX_SAMPLES:
-        raise ValueError(f"t_end / dt = {t_end / dt:.3g} samples; expected at most "
-                         f"{MAX_SAMPLES:.0e}")
+    n = sample_count(t_end, dt, "simulate_batch")
     # the safe period of the configuration flown, from a table checked against K
     safe = ctrl.safe_dt_by(flyable(design, recompute=not ctrl.certified))
     if dt > safe * (1 + 1e-9):
@@ -753,7 +751,6 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
     DT = np.ascontiguousarray(D.T)          # (4, N)
     plant = _Plant(params, model, DT, sm, si, perturbation)
 
-    n = int(round(t_end / dt))
     t = np.arange(n + 1) * dt
     gamma, q = float(design.gamma), float(design.q)
     V_lo = (ctrl.saturation[0] if ctrl.saturation is not None

@@ -45,10 +45,9 @@ import numpy as np
 
 from fmu_qpid.design import Design, load_design
 from fmu_qpid.params import STATE_NAMES
-from fmu_qpid.validate import InputError
 
 from .sampling import flyable
-from .result import MAX_SAMPLES
+from .result import sample_count
 
 __all__ = ["CampaignConfig", "chunk_size", "default_dt", "run_chunk", "run_campaign",
            "load_results", "evaluate", "CONTROLLERS", "CampaignInterrupted", "replay"]
@@ -147,7 +146,8 @@ class CampaignConfig:
     def make(cls, design: str | Design, n: int, **kw) -> "CampaignConfig":
         """A config with the defaults that follow from the design: dt, horizon, chunk, V floor."""
         d = flyable(load_design(design))    # (its sample-time table recomputed and compared)
-        if kw.get("t_end") is None:
+        t_end_given = kw.get("t_end") is not None
+        if not t_end_given:
             kw["t_end"] = round(1.25 / d.gamma, 3)
         if kw.get("chunk") is None:
             kw["chunk"] = chunk_size(n)
@@ -160,9 +160,9 @@ class CampaignConfig:
                                                     or k == "V_floor"})
         if dt_given is None:         # the default dt: within the safe period of what it flies
             cfg = replace(cfg, dt=default_dt(cfg.controller_obj().safe_dt))
-        if not cfg.t_end / cfg.dt <= MAX_SAMPLES:
-            raise InputError(f"campaign: t_end / dt = {cfg.t_end / cfg.dt:.3g} samples a run; "
-                             f"expected at most {MAX_SAMPLES:.0e}")
+        if not t_end_given:          # the default horizon: a whole number of samples
+            cfg = replace(cfg, t_end=math.ceil(cfg.t_end / cfg.dt - 1e-9) * cfg.dt)
+        sample_count(cfg.t_end, cfg.dt, "campaign")
         return cfg
 
     @property

@@ -17,7 +17,7 @@ import numpy as np
 from fmu_qpid.params import INPUT_NAMES, STATE_NAMES
 from fmu_qpid.protocol import IMPLICIT_INTERNAL_NAMES
 
-__all__ = ["MAX_SAMPLES", "UBAR_NAMES", "ZETA_I_NAMES", "Result"]
+__all__ = ["MAX_SAMPLES", "UBAR_NAMES", "ZETA_I_NAMES", "Result", "sample_count"]
 
 #: The signals of the virtual input ubar (Eq. 21), in INPUT_NAMES order.
 UBAR_NAMES = tuple(f"ubar_{n}" for n in INPUT_NAMES)
@@ -25,6 +25,46 @@ UBAR_NAMES = tuple(f"ubar_{n}" for n in INPUT_NAMES)
 ZETA_I_NAMES = IMPLICIT_INTERNAL_NAMES
 #: The longest sampled run accepted (samples; every sample is recorded in memory).
 MAX_SAMPLES = 50_000_000
+
+
+def sample_count(t_end: float, dt: float, where: str, t_start: float = 0.0) -> int:
+    """The number n of samples (or communication steps) of a run from t_start to t_end
+    at the fixed period dt: t_end - t_start = n dt within 1e-9 relative.
+
+    The one rule of every fixed-step simulator (``simulate_sampled``,
+    ``simulate_batch``, ``cosimulate``, campaigns): a horizon that is not a whole
+    number of periods is refused rather than rounded, so that a run ends where it
+    was asked to.
+
+    Parameters
+    ----------
+    t_end, dt, t_start : float
+        Finite times, s, with t_end > t_start and dt > 0 (checked by the caller).
+    where : str
+        What the message names (the function or the command).
+
+    Returns
+    -------
+    int
+        n >= 1.
+
+    Raises
+    ------
+    fmu_qpid.validate.InputError
+        When (t_end - t_start)/dt is not a whole number, or above MAX_SAMPLES.
+    """
+    from fmu_qpid.validate import InputError
+
+    span = t_end - t_start
+    what = "t_end" if t_start == 0 else "t_end - t_start"
+    if not span / dt <= MAX_SAMPLES:
+        raise InputError(f"{where}: ({what}) / dt = {span / dt:.3g} samples; expected at most "
+                         f"{MAX_SAMPLES:.0e} (every sample is recorded)")
+    n = int(round(span / dt))
+    if n < 1 or abs(n * dt - span) > 1e-9 * max(1.0, abs(t_end)):
+        raise InputError(f"{where}: {what} = {span:g} s is not a whole number of samples "
+                         f"dt = {dt:g} s (e.g. t_end = {t_start + max(n, 1) * dt:.12g} s)")
+    return n
 
 
 @dataclass

@@ -35,7 +35,7 @@ from fmu_qpid.dynamics import MODELS as PLANT_MODELS, TurnedOverError, mixing_ma
 from fmu_qpid.params import INPUT_NAMES, STATE_NAMES, QuadrotorParams
 from fmu_qpid.protocol import is_controller
 
-from .result import MAX_SAMPLES, UBAR_NAMES, Result
+from .result import UBAR_NAMES, Result, sample_count
 from .sampling import flyable
 
 #: Eq. (49)-(50): the perturbation direction, zeta order.
@@ -456,16 +456,10 @@ def simulate_sampled(ctrl, sigma0: Sequence[float], t_end: float, dt: float, *,
     t_end = val.positive(t_end, "t_end", w)
     substeps = val.integer(substeps, "substeps", w, lo=1, hi=10_000)
     val.boolean(allow_unsafe, "allow_unsafe", w)
-    if not t_end / dt <= MAX_SAMPLES:
-        raise val.InputError(f"{w}: t_end / dt = {t_end / dt:.3g} samples; expected at most "
-                             f"{MAX_SAMPLES:.0e} (every sample is recorded)")
+    n = sample_count(t_end, dt, w)
     val.boolean(rotor_limits, "rotor_limits", w)
     if plant_params is not None and not isinstance(plant_params, QuadrotorParams):
         raise val.fail(w, "plant_params", plant_params, "a QuadrotorParams or None")
-    n = int(round(t_end / dt))
-    if abs(n * dt - t_end) > 1e-9 * max(1.0, t_end) or n < 1:
-        raise val.InputError(f"{w}: t_end = {t_end:g} s is not a whole number of samples "
-                             f"dt = {dt:g} s")
     if noise is not None:
         noise = np.asarray(noise, dtype=float)
         if noise.shape != (n + 1, 12) or not np.all(np.isfinite(noise)):

@@ -65,7 +65,7 @@ from fmu_qpid.params import INPUT_NAMES, SECTION7_DISTURBANCE, SECTION7_SIGMA0, 
 from fmu_qpid.slave import ControllerAdapter
 
 from ..sampling import flyable
-from ..result import MAX_SAMPLES, Result
+from ..result import Result, sample_count
 from .plant_fmu import MAX_STEP_NAME
 from ..spec import read_toml
 
@@ -837,13 +837,7 @@ def cosimulate(controller: str | Path | Design | Component, plant: str | Path | 
     t_start = val.real(t_start, "t_start", where)
     t_end = val.real(t_end, "t_end", where, lo=t_start, lo_open=True,
                      expected=f"a finite time after t_start = {t_start:g}")
-    n = int(round((t_end - t_start) / dt))
-    if abs(n * dt - (t_end - t_start)) > 1e-9 * max(1.0, abs(t_end)):
-        raise val.InputError(f"{where}: t_end - t_start = {t_end - t_start:g} s is not a whole "
-                             f"number of steps dt = {dt:g} s")
-    if n > MAX_SAMPLES:
-        raise val.InputError(f"{where}: (t_end - t_start)/dt = {n} steps; expected at most "
-                             f"{MAX_SAMPLES} (the result is kept in memory)")
+    n = sample_count(t_end, dt, where, t_start)
     owned = []
     try:
         ctrl = (controller if isinstance(controller, Component)
