@@ -168,9 +168,9 @@ class SemiImplicit:
 
     since D_r(1/V) A_0 D_r(V) = A_0 / V and D_r(1/V) B = B / V (A_0 is the hover
     model, E = g I_2: inside Lemma 1's box, near but not at its centre). As V -> 0,
-    (I - sF)^-1 y ~ -(V/h) F^-1 y: the command goes to zero smoothly instead of jumping (the explicit K y is
-    homogeneous of degree 0, discontinuous at the origin, and chatters under a
-    hold). F is fixed per design, so it is diagonalised once, F = W diag(l) W^-1,
+    (I - sF)^-1 y ~ -(V/h) F^-1 y: the command goes to zero smoothly instead of
+    jumping (the explicit K y is homogeneous of degree 0, discontinuous at the
+    origin, and chatters under a hold). F is fixed per design, so it is diagonalised once, F = W diag(l) W^-1,
     and each sample costs two small complex mat-vecs: (I - sF)^-1 = W diag(1/(1 - s l)) W^-1
     (a defective or ill-conditioned W falls back to a linear solve).
 
