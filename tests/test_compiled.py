@@ -838,6 +838,17 @@ def fmpy_messages(capsys):
     return capsys.readouterr().out
 
 
+def refused_with(capsys, call, *args):
+    """call(*args) must fail with status 3 (fmi2Error, fmi3Error); returns what the FMU
+    logged."""
+    from fmpy.fmi1 import FMICallException
+
+    with pytest.raises(FMICallException) as err:
+        call(*args)
+    assert err.value.status == 3
+    return fmpy_messages(capsys)
+
+
 @pytest.mark.fmu
 def test_c_fmu_string_parameter_misuse(c_fmu, capsys):
     """discretization through fmi2GetString / fmi2SetString: its start value; a value that
@@ -846,7 +857,6 @@ def test_c_fmu_string_parameter_misuse(c_fmu, capsys):
     rule); the semi-implicit law without sample_time > 0 fails exitInitializationMode with
     the adapter's reason, and a retry with a sample time succeeds."""
     from fmpy import extract, read_model_description
-    from fmpy.fmi1 import FMICallException
     from fmpy.fmi2 import FMU2Slave
 
     md = read_model_description(str(c_fmu))
@@ -857,10 +867,7 @@ def test_c_fmu_string_parameter_misuse(c_fmu, capsys):
     d = vr["discretization"]
 
     def refused(call, *args):
-        with pytest.raises(FMICallException) as err:
-            call(*args)
-        assert err.value.status == 3              # fmi2Error
-        return fmpy_messages(capsys)
+        return refused_with(capsys, call, *args)
     try:
         f.setupExperiment(startTime=0.0)
         assert f.getString([d]) == [b"explicit"]
@@ -1375,7 +1382,6 @@ def test_fmi3_fmu_string_parameter_and_semi_implicit_law(c_fmu3, c_fmu, capsys):
     value kept), in the FMU state, and the semi-implicit law at 1 ms under fmpy's
     simulate_fmu equal to the FMI 2.0 FMU's; a step longer than sample_time is fmi3Error."""
     from fmpy import extract, read_model_description, simulate_fmu
-    from fmpy.fmi1 import FMICallException
     from fmpy.fmi3 import FMU3Slave
     from test_slave import STATES, trajectory
 
@@ -1401,10 +1407,7 @@ def test_fmi3_fmu_string_parameter_and_semi_implicit_law(c_fmu3, c_fmu, capsys):
     f.instantiate(loggingOn=True)
 
     def refused(call, *args):
-        with pytest.raises(FMICallException) as err:
-            call(*args)
-        assert err.value.status == 3              # fmi3Error
-        return fmpy_messages(capsys)
+        return refused_with(capsys, call, *args)
     try:
         assert f.getString([d]) == ["explicit"]
         assert 'fmi3SetString: discretization = "semi"; expected one of' in refused(
