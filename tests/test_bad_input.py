@@ -538,3 +538,48 @@ def test_an_uncertified_design_fmu(tmp_path, qpid, tamper):
     md = read_model_description(str(tmp_path / "U.fmu"))
     cert = next(v for v in md.modelVariables if v.name == "certified")
     assert cert.start == "false" and cert.variability == "constant"
+
+
+def test_an_uncertified_fmu_build_states_the_safe_sample_time_the_fmu_enforces(tmp_path, qpid,
+                                                                             tamper):
+    """K x 3 with the old certificate and table: build-fmu --allow-uncertified recomputes
+    the table for the K in force, and its message gives that safe sample time, not the
+    file's stale one."""
+    from fmu_qpid.design import load_design
+    from toolbox.sampling import frozen_safe_dt
+
+    p = tamper("paper-sat", K=lambda K: (3 * np.array(K)).tolist())
+    code, out = qpid("build-fmu", "--design", p, "--allow-uncertified", "--out",
+                     tmp_path / "U3.fmu")
+    assert code == 0 and "UNCERTIFIED" in out
+    d = load_design(p)
+    stale = d.safe_dt
+    # the explicit saturated law's safe period is the smallest h*(V) over [V_a, V_b]
+    fresh = min(frozen_safe_dt(d, V)["safe_dt"] for V in (0.2, 0.5623413251903491, 1.0))
+    assert fresh < 0.5 * stale
+    printed = float(out.split("safe sample time ")[1].split(" s")[0])
+    assert printed == pytest.approx(fresh, rel=2e-3) and f"{stale:.4g} s" not in out
+
+
+def test_a_gain_that_stabilises_nothing_cannot_be_flown_sampled(tmp_path, qpid, tamper):
+    """K = 0: the held loop of the chains of integrators has its eigenvalues on the unit
+    circle at every period, so no hold is safe; the sample-time analysis says 0 (it
+    returned a tenth of its first guess before), and a sampled flight of it is refused
+    with that reason, also when asked for uncertified."""
+    from fmu_qpid.design import load_design
+    from fmu_qpid.embedding import vertices
+    from toolbox.sampling import frozen_safe_dt, spectral_radius
+
+    p = tamper("paper-sat", K=lambda K: np.zeros_like(np.array(K)).tolist())
+    d = load_design(p)
+    for h in (1e-9, 1e-3, 1.0):
+        assert spectral_radius(vertices(d.design_spec())[0], d.B, 0 * d.K, h) >= 1 - 1e-12
+    assert frozen_safe_dt(d, 1.0)["safe_dt"] == 0.0
+    code, out = qpid("build-fmu", "--design", p, "--allow-uncertified", "--out",
+                     tmp_path / "K0.fmu")
+    assert code == 2 and "no hold period is stable for its K" in " ".join(out.split()), out
+    from fmu_qpid.controller import ImplicitPID
+    from toolbox.simulate import SampleTimeError, simulate_sampled
+
+    with pytest.raises(SampleTimeError, match="no hold period is stable for its K"):
+        simulate_sampled(ImplicitPID(str(p), allow_uncertified=True), SIGMA0, 0.01, 1e-3)

@@ -802,10 +802,15 @@ def build_fmu(design_arg, backend, fmi_version, out_path, allow_uncertified) -> 
     path = build_controller_fmu(d, out_path, backend=backend, fmi_version=fmi_version,
                                 allow_uncertified=allow_uncertified)
     from fmu_qpid.certificate import certificate_problem
-    label = "" if certificate_problem(d) is None else "; UNCERTIFIED (--allow-uncertified)"
+    from toolbox.sampling import flyable
+
+    uncertified = certificate_problem(d) is not None
+    label = "; UNCERTIFIED (--allow-uncertified)" if uncertified else ""
     kind = "PythonFMU" if backend == "python" else "compiled C"
+    # the table the FMU carries: an uncertified K's recomputed one, not the file's
+    safe = flyable(d, recompute=uncertified).safe_dt
     click.echo(f"wrote {path} (FMI {fmi_version}.0, {kind}, design {d.name!r}, safe sample time "
-               f"{d.safe_dt:.4g} s{label}); passes fmpy's validation")
+               f"{safe:.4g} s{label}); passes fmpy's validation")
 
 
 @main.command("build-kernel")

@@ -56,12 +56,27 @@ def spectral_radius(A: np.ndarray, B: np.ndarray, KV: np.ndarray, h: float) -> f
     return float(np.abs(np.linalg.eigvals(Phi + Gam @ KV)).max())
 
 
+#: Below this hold period (s) a loop that is unstable under every longer hold counts as
+#: having no safe one (a loop that is not asymptotically stable, e.g. K = 0).
+H_MIN = 1e-9
+
+
+def _start_h(rate: float) -> float:
+    """The first h (s) to try: a hundredth of the fastest mode's time constant (1 s when
+    the loop has no mode at all, e.g. K = 0 on the chains of integrators)."""
+    return 0.01 / rate if rate > 0 else 1.0
+
+
 def _largest_stable_h(radius, h0: float, rel_tol: float) -> float:
-    """The largest h (s) with radius(h) < 1: scan up by 1.5 from h0, then bisect
-    (h0 is lowered tenfold first if it is not stable itself)."""
+    """The largest h (s) with radius(h) < 1: scan up by 1.5 from h0, then bisect.
+
+    h0 is lowered tenfold until it is stable; 0.0 when no h >= H_MIN is (no hold is
+    safe: the loop is not asymptotically stable, or only at absurdly short periods)."""
     lo = h0
-    if radius(lo) >= 1:
-        lo = 0.1 * h0
+    while radius(lo) >= 1:
+        lo *= 0.1
+        if lo < H_MIN:
+            return 0.0
     hi = lo
     while radius(hi) < 1:
         lo, hi = hi, hi * 1.5
@@ -88,7 +103,7 @@ def frozen_safe_dt(design: Design, V: float, rel_tol: float = REL_TOL) -> dict:
     for i, A in enumerate(A_list, 1):
         rate = float(np.abs(np.linalg.eigvals(A + B @ KV)).max())
         fastest = max(fastest, rate)
-        h = _largest_stable_h(lambda h: spectral_radius(A, B, KV, h), 0.01 / rate, rel_tol)
+        h = _largest_stable_h(lambda h: spectral_radius(A, B, KV, h), _start_h(rate), rel_tol)
         if h < best:
             best, binding = h, i
     return {"V": float(V), "safe_dt": float(best), "vertex": binding, "fastest_mode": fastest}
@@ -118,12 +133,12 @@ def semi_implicit_safe_dt(design: Design, V: float, rel_tol: float = REL_TOL) ->
     rate = float(np.abs(np.linalg.eigvals(A0 + B @ KV)).max())
     best, binding = math.inf, None
     for i, A in enumerate(vertices(spec), 1):
-        h = _largest_stable_h(lambda h: semi_implicit_radius(A, B, KV, A0, h), 0.01 / rate,
+        h = _largest_stable_h(lambda h: semi_implicit_radius(A, B, KV, A0, h), _start_h(rate),
                               rel_tol)
         if h < best:
             best, binding = h, i
-    hover = _largest_stable_h(lambda h: semi_implicit_radius(A0, B, KV, A0, h), 0.01 / rate,
-                              rel_tol)
+    hover = _largest_stable_h(lambda h: semi_implicit_radius(A0, B, KV, A0, h),
+                              _start_h(rate), rel_tol)
     return {"V": float(V), "safe_dt": float(best), "vertex": binding,
             "hover_safe_dt": float(hover)}
 
@@ -222,5 +237,11 @@ def flyable(design: Design, *, recompute: bool = False) -> Design:
             raise
     V_range = design.V_range or (design.saturation or (TABLE_GRID[0], 1.0))
     st = safe_sample_time(design, V_range)
+    unstable = [V for V, h in st["table"] + st["semi_implicit"]["table"] if h <= 0]
+    if unstable:
+        raise SampleTimeError(
+            f"{design.label}: no hold period is stable for its K at V = {min(unstable):.4g} "
+            f"(the zero-order-hold analysis finds the loop unstable for every h >= {H_MIN:g} s "
+            "on some vertex): it cannot be flown sampled, certified or not")
     return replace(design, sample_time={**st, "method": st["method"] + "; recomputed for an "
                                         "uncertified design"})
