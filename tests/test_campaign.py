@@ -106,6 +106,13 @@ def test_cli_bad_input_exits_2(tmp_path, qpid):
         out.split())
 
 
+def test_a_short_horizon_takes_the_default_dt():
+    """--t-end below 1 s without --dt: the default dt (1 ms for paper-sat), not a refusal
+    against the placeholder dt."""
+    cfg = camp.CampaignConfig.make("paper-sat", 4, t_end=0.5)
+    assert cfg.t_end == 0.5 and cfg.dt == 1e-3
+
+
 def test_the_default_horizon_is_a_whole_number_of_samples():
     """1.25/gamma rounded up to the default dt, also when the safe period puts dt off the
     grid of round values."""

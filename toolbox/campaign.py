@@ -155,7 +155,9 @@ class CampaignConfig:
             vr = (d.sample_time or {}).get("V_range")
             kw["V_floor"] = float(vr[0]) if vr else None
         dt_given = kw.get("dt")
-        kw["dt"] = 1.0 if dt_given is None else dt_given
+        # (a placeholder until the controller is known: the smallest default, so that any
+        # horizon a default dt can sample passes the config's own checks)
+        kw["dt"] = _DT_GRID[-1] if dt_given is None else dt_given
         cfg = cls(design=d.to_dict(), n=int(n), **{k: v for k, v in kw.items() if v is not None
                                                     or k == "V_floor"})
         if dt_given is None:         # the default dt: within the safe period of what it flies
