@@ -217,7 +217,7 @@ def artifact_schema(name_or_path: str | Path) -> str:
     if s in BASELINE_NAMES:
         return SCHEMA
     path = Path(s)
-    if not path.is_file():
+    if not path.exists():       # (a directory or a FIFO: read_text says what it is)
         raise InputError(f"controller {s!r} is neither a built-in ({', '.join(names)}) nor an "
                          "existing JSON file")
     try:

@@ -583,3 +583,21 @@ def test_a_gain_that_stabilises_nothing_cannot_be_flown_sampled(tmp_path, qpid, 
 
     with pytest.raises(SampleTimeError, match="no hold period is stable for its K"):
         simulate_sampled(ImplicitPID(str(p), allow_uncertified=True), SIGMA0, 0.01, 1e-3)
+
+
+def test_a_directory_or_fifo_named_json_is_called_what_it_is(tmp_path, qpid):
+    """build-fmu and cosim's controller: a directory or a FIFO named *.json is refused as
+    such (not as a missing file, nor as an FMU's resources folder), without blocking."""
+    from fmu_qpid.validate import InputError
+    from toolbox.fmi.cosim import open_controller
+
+    folder = tmp_path / "dir.json"
+    folder.mkdir()
+    fifo = tmp_path / "fifo.json"
+    os.mkfifo(fifo)
+    for path, what in ((folder, "is a directory; expected a file"),
+                       (fifo, "is not a regular file")):
+        code, out = qpid("build-fmu", "--design", path, "--out", tmp_path / "x.fmu")
+        assert code == 2 and what in " ".join(out.split()), out
+        with pytest.raises(InputError, match=what):
+            open_controller(str(path))
