@@ -575,9 +575,36 @@ def test_broken_paper_pid_fails_naming_the_thrust_block(qpid, tamper):
     res = qpid.invoke("verify", "--design", path, "--json")
     assert res.exit_code == 1
     doc = json.loads(res.stdout)
-    assert {f["block"] for f in doc["failed"]} == {"e:thrust"}
+    assert {f["block"] for f in doc["failed"] if f["name"] not in RECORDS} == {"e:thrust"}
     assert doc["checks"]["thrust:acting"]["value"][1] > 1.3
     assert "block e:thrust" in res.output          # the message on stderr names it too
+    # what the loaders check is judged too: the P-form certificate (block e) and the
+    # sample-time table, made for the old K
+    assert {f["name"] for f in doc["failed"]} >= set(RECORDS)
+    assert "e:thrust" in doc["checks"]["certificate"]["detail"]["reason"]
+    assert "table" in doc["checks"]["sample_time_table"]["detail"]["reason"]
+
+
+#: the checks of what every loader checks (toolbox.verify.record_checks)
+RECORDS = ("certificate", "sample_time_table")
+
+
+def test_the_records_a_loader_checks_are_judged(tamper):
+    """A file every loader refuses is not 'all claims hold': a certificate that lists only
+    f:initial (K = 0, so no decrease claim is left to search) and a sample-time table
+    forged x30 each fail their record check, naming why; the shipped design passes both."""
+    from toolbox.verify import record_checks
+
+    trimmed = tamper("paper-sat", K=lambda K: np.zeros_like(np.array(K)).tolist(),
+                     certificate=lambda c: {**c, "blocks": {"f:initial": c["blocks"]["f:initial"]}})
+    forged = tamper("paper-sat", sample_time=lambda st: {
+        **st, "safe_dt": 30 * st["safe_dt"], "table": [[V, 30 * h] for V, h in st["table"]]})
+    ok = {c.name: c for c in record_checks(load_design("paper-sat"))}
+    assert all(c.held and c.claim for c in ok.values()) and set(ok) == set(RECORDS)
+    cert = {c.name: c for c in record_checks(load_design(trimmed))}["certificate"]
+    assert not cert.held and "f:initial" in cert.detail["reason"]
+    table = {c.name: c for c in record_checks(load_design(forged))}["sample_time_table"]
+    assert not table.held and "sample-time table gives" in table.detail["reason"]
 
 
 @pytest.mark.slow
@@ -598,8 +625,10 @@ def test_synthesised_design_verifies_and_its_broken_twin_fails(synth, qpid, tamp
     path = tamper(synth, K=lambda K: (1.5 * np.array(K)).tolist())
     res = qpid.invoke("verify", "--design", path, "--json")
     assert res.exit_code == 1
-    blocks = {f["block"] for f in json.loads(res.stdout)["failed"]}
+    failed = json.loads(res.stdout)["failed"]
+    blocks = {f["block"] for f in failed if f["name"] not in RECORDS}
     assert blocks == {f"a{i}" for i in range(1, 9)} | {"e:thrust"}
+    assert {f["name"] for f in failed} >= set(RECORDS)
 
 
 @pytest.mark.slow

@@ -1095,6 +1095,33 @@ def claim_checks(design: Design, spec: DesignSpec, claims: Sequence[Claim], *,
     return out
 
 
+def record_checks(design: Design) -> list[Check]:
+    """What every loader checks before it flies the design, judged here too (the
+    verifier reads the design without that gate, :func:`load_for_verify`).
+
+    ``certificate``: the certificate in P-form
+    (:func:`fmu_qpid.certificate.certificate_problem`: every block the spec needs is
+    listed and holds with its room), which the claims of part 2 take as given;
+    ``sample_time_table``: the stored h*(V) tables against K
+    (:func:`toolbox.sampling.verify_sample_time`, scipy), which the safe sample times
+    flown come from. Both decide the exit code.
+    """
+    from fmu_qpid.certificate import certificate_problem
+    from fmu_qpid.design import SampleTimeError
+
+    from .sampling import verify_sample_time
+
+    problem = certificate_problem(design)
+    try:
+        verify_sample_time(design)
+        stale = None
+    except (SampleTimeError, ValueError) as exc:
+        stale = str(exc)
+    return [Check(name, "record", why is None, True, why is None, 0.0, True,
+                  detail={} if why is None else {"reason": why})
+            for name, why in (("certificate", problem), ("sample_time_table", stale))]
+
+
 def verify(design: Design | str, spec: DesignSpec | None = None, *, seed: int = SEED,
            starts: int = STARTS, models=("paper", "rigid_body"),
            progress: Callable[[str], None] | None = None) -> Report:
@@ -1109,6 +1136,7 @@ def verify(design: Design | str, spec: DesignSpec | None = None, *, seed: int = 
     models : nonlinear plants of part 2 ("paper": Eq. 17, "rigid_body").
     """
     wall = time.perf_counter()
+    overridden = spec is not None      # (the records are the design's own spec's)
     d = load_for_verify(design, spec)
     spec = d.design_spec()
     claims = preflight(d)
@@ -1122,6 +1150,8 @@ def verify(design: Design | str, spec: DesignSpec | None = None, *, seed: int = 
     t0 = time.perf_counter()
     checks = symbolic_checks(d, spec, seed, traj)
     timings["symbolic"] = time.perf_counter() - t0
+    if not overridden:
+        checks = record_checks(d) + checks
     say("the claims by optimisation (IPOPT)")
     checks += claim_checks(d, spec, claims, seed=seed, starts=starts, models=models,
                            timings=timings)
@@ -1140,6 +1170,10 @@ def format_report(rep: Report) -> list[str]:
         return f"{v:.6g}"
     lines = []
     for c in rep.checks:
+        if c.kind == "record":
+            mark = "ok  " if c.held else "FAIL"
+            lines.append(f"  {mark}  {c.name}: {'holds' if c.held else c.detail['reason']}")
+            continue
         if c.detail.get("skipped"):
             lines.append(f"  skip  {c.name}: {c.detail['skipped']}")
             continue
@@ -1153,6 +1187,8 @@ def format_report(rep: Report) -> list[str]:
             extra = f"  exact sup {c.detail['exact_sup']:.6g}"
         elif "exact" in c.detail and isinstance(c.detail["exact"], float):
             extra = f"  exact {c.detail['exact']:.6g}"
+        elif "reason" in c.detail:
+            extra = f"  {c.detail['reason']}"
         where = ""
         if c.kind == "decrease" and not c.claim and c.state is not None:
             s = c.state
