@@ -81,6 +81,15 @@ def _setpoint(setpoint: Sequence[float]) -> tuple[float, ...]:
                       names=("x_ref", "y_ref", "z_ref", "psi_ref"))
 
 
+def describe_V_range(lo: float, hi: float) -> str:
+    """How a message names the range of the V inside D_r (:attr:`ImplicitPID.V_range`):
+    "V inside D_r in [lo, hi]", or, when the semi-implicit floor h/c lies above the
+    upper end, that no V of the analysed range is left."""
+    if lo <= hi:
+        return f"V inside D_r in [{lo:g}, {hi:g}]"
+    return f"V inside D_r floored at h/c = {lo:g}, above the analysed V_hi = {hi:g}"
+
+
 class LawOutput(NamedTuple):
     """The control law evaluated at one state (no state is changed)."""
 

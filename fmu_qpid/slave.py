@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from . import validate as val
-from .controller import DISCRETIZATIONS, Command, ControllerState, ImplicitPID
+from .controller import DISCRETIZATIONS, Command, ControllerState, ImplicitPID, describe_V_range
 from .design import Design, SampleTimeError, load_design
 from .params import STATE_NAMES, STATE_UNITS
 from .validate import InputError
@@ -220,8 +220,8 @@ class ControllerAdapter:
         if self.controller.sample_time is not None:     # (no step longer than the declared h)
             safe = min(safe, self.controller.sample_time)
         self._sample_time_fault = None if safe > 0 else (
-            f"no hold period is safe for this configuration (V inside D_r in "
-            f"{list(self.controller.V_range)}: the unsaturated law needs a V floor >= "
+            f"no hold period is safe for this configuration "
+            f"({describe_V_range(*self.controller.V_range)}: the unsaturated law needs a V floor >= "
             f"{self.design.sample_time['table'][0][0]:g}, the lowest V of the design's "
             "sample-time table)")
         return safe
@@ -473,7 +473,7 @@ class ControllerAdapter:
         return False
 
     def _configuration(self) -> str:
-        return (f"{self.design.label} with V inside D_r in {list(self.controller.V_range)}, "
+        return (f"{self.design.label} with {describe_V_range(*self.controller.V_range)}, "
                 f"{self.controller.discretization} law")
 
     def _long_step_hint(self) -> str:

@@ -992,6 +992,31 @@ def test_c_fmu_refuses_steps_longer_than_sample_time(c_fmu, capsys, parameters):
 
 
 @pytest.mark.fmu
+def test_a_hold_beyond_the_analysed_range_is_refused_and_said_so_alike(c_fmu, capsys):
+    """sample_time = 0.5 s puts the semi-implicit floor h/c = 3.59 above V_hi = 1: the C FMU
+    and the adapter refuse the 0.5 s step (safe is c V_hi = 0.139 s) with the same words for
+    that empty range, not an inverted interval."""
+    from fmu_qpid.slave import ControllerAdapter
+
+    parameters = {"discretization": "semi_implicit", "sample_time": 0.5}
+    a = Fmu2(c_fmu, "beyond", parameters)
+    adapter = ControllerAdapter("paper-sat")
+    for k, v in parameters.items():
+        adapter.set(k, v)
+    adapter.exit_initialization()
+    try:
+        fmpy_messages(capsys)
+        c_text = " ".join(refused_with(capsys, a.fmu.doStep, 0.0, 0.5).split())
+    finally:
+        a.close()
+    assert not adapter.do_step(0.0, 0.5)
+    python = " ".join(adapter.drain_messages()[-1][1].split())
+    words = ("exceeds the safe sample time 0.139191 s of design 'paper-sat' with V inside D_r "
+             "floored at h/c = 3.59219, above the analysed V_hi = 1, semi_implicit law")
+    assert words in c_text and words in python, (c_text, python)
+
+
+@pytest.mark.fmu
 def test_c_fmu_semi_implicit_outputs_are_the_adapter_outputs(c_fmu):
     """Open loop, the calling sequence of a host, discretization = "semi_implicit" and
     sample_time = 1 ms, plain and as a PD with a setpoint: every output of the Python FMU's

@@ -40,7 +40,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from fmu_qpid.controller import SETPOINT_INDEX, ImplicitPID
+from fmu_qpid.controller import SETPOINT_INDEX, ImplicitPID, describe_V_range
 from fmu_qpid.design import SampleTimeError
 from fmu_qpid.dynamics import MODELS, mixing_matrix, rhs_components
 from fmu_qpid.params import STATE_NAMES, QuadrotorParams
@@ -730,7 +730,7 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
     safe = ctrl.safe_dt_by(flyable(design, recompute=not ctrl.certified))
     if dt > safe * (1 + 1e-9):
         msg = (f"sample time dt = {dt:.6g} s exceeds the safe sample time {safe:.6g} s of "
-               f"{design.label} with V inside D_r in {list(ctrl.V_range)} "
+               f"{design.label} with {describe_V_range(*ctrl.V_range)} "
                "(zero-order hold of the frozen-V loop)")
         if not allow_unsafe:
             raise SampleTimeError(msg)

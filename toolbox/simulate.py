@@ -26,7 +26,7 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from fmu_qpid.controller import Command, ImplicitPID
+from fmu_qpid.controller import Command, ImplicitPID, describe_V_range
 from fmu_qpid.coordinates import from_zeta_frame, sigma_to_zeta, transform
 from fmu_qpid.design import SampleTimeError
 from fmu_qpid import validate as val
@@ -471,7 +471,7 @@ def simulate_sampled(ctrl, sigma0: Sequence[float], t_end: float, dt: float, *,
         if ctrl.sample_time is not None and dt > ctrl.sample_time * (1 + 1e-9):
             raise SampleTimeError(f"sample time dt = {dt:.6g} s is longer than the "
                                   f"controller's declared sample_time = {ctrl.sample_time:.6g} s")
-        where = (f"{ctrl.design.label} with V inside D_r in {list(ctrl.V_range)} "
+        where = (f"{ctrl.design.label} with {describe_V_range(*ctrl.V_range)} "
                  f"(zero-order hold of the frozen-V loop, {ctrl.discretization} law)")
         if ctrl.discretization == "explicit" and ctrl.design.semi_implicit_c:
             hint = (f"; the semi-implicit law holds up to c V_hi = "

@@ -31,6 +31,7 @@
  * and DESIGN_NAME.
  */
 #include <math.h>
+#include <stdio.h>
 #include <string.h>
 
 #include "qpid_fmu.h"
@@ -70,6 +71,15 @@ static void v_range(const double *par, double *lo, double *hi) {
     }
     if (semi_implicit(par) && SEMI_IMPLICIT_C > 0.0)
         *lo = fmax(*lo, par[KP_SAMPLE_TIME] / SEMI_IMPLICIT_C);
+}
+
+/* how a message names that range (fmu_qpid.controller.describe_V_range) */
+static const char *describe_v_range(double lo, double hi, char *buf, size_t n) {
+    if (lo <= hi)
+        snprintf(buf, n, "V inside D_r in [%g, %g]", lo, hi);
+    else
+        snprintf(buf, n, "V inside D_r floored at h/c = %g, above the analysed V_hi = %g", lo, hi);
+    return buf;
 }
 
 /* the safe sample time of a configuration (ImplicitPID.safe_dt, then no longer than a
@@ -171,6 +181,7 @@ fmi2Status model_outputs(Instance *p) {
 
 fmi2Status model_do_step(Instance *p, double t, double h) {
     double safe = p->s.r[R_SAFE_DT], lo, hi;
+    char range[128];
     int i;
     v_range(p->s.m.parameters, &lo, &hi);
     if (!(h > 0.0)) {
@@ -180,16 +191,17 @@ fmi2Status model_do_step(Instance *p, double t, double h) {
     }
     if (!(safe > 0.0)) {
         LOG(p, fmi2Error, FMI_PREFIX "DoStep at t = %g: the controller is not usable: no hold period is "
-            "safe for this configuration (V inside D_r in [%g, %g]: the unsaturated law needs a "
-            "V floor >= %g, the lowest V of the design's sample-time table)", t, lo, hi,
-            SAFE_DT_TABLE[0][0]);
+            "safe for this configuration (%s: the unsaturated law needs a "
+            "V floor >= %g, the lowest V of the design's sample-time table)", t,
+            describe_v_range(lo, hi, range, sizeof range), SAFE_DT_TABLE[0][0]);
         return fmi2Error;
     }
     if (h > safe * (1.0 + DT_SLACK)) {
         int semi = semi_implicit(p->s.m.parameters);
         LOG(p, fmi2Error, FMI_PREFIX "DoStep at t = %g: communication step %.6g s exceeds the safe sample "
-            "time %.6g s of design '%s' with V inside D_r in [%g, %g], %s law (zero-order hold); "
-            "the step is refused%s", t, h, safe, DESIGN_NAME, lo, hi,
+            "time %.6g s of design '%s' with %s, %s law (zero-order hold); "
+            "the step is refused%s", t, h, safe, DESIGN_NAME,
+            describe_v_range(lo, hi, range, sizeof range),
             semi ? "semi_implicit" : "explicit",
             semi ? "" : "; the semi-implicit law (parameters discretization = \"semi_implicit\" "
                         "and sample_time = the step) holds longer steps");
