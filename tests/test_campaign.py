@@ -113,6 +113,22 @@ def test_a_short_horizon_takes_the_default_dt():
     assert cfg.t_end == 0.5 and cfg.dt == 1e-3
 
 
+def test_coverage_needs_the_blocks_that_keep_runs_inside_lemma1(paper_toml_design):
+    """paper-sat flown with the unsaturated law is within its safe sample time, but its
+    certificate has no state bound (c) and no thrust range (e): nothing keeps the runs
+    inside Lemma 1's embedding, so they are findings, not covered runs (they used to count
+    as covered and 5 of 16 then 'violated' the decrease claim). paper-pid and the paper.toml
+    design, which have both blocks, are covered with that law."""
+    sat = camp.CampaignConfig.make("paper-sat", 4, t_end=0.5, dt=1e-3, controller="pid")
+    why = " ".join(sat.uncovered_because())
+    assert not sat.covered() and "Lemma 1's embedding" in why
+    assert all(name in why for name in ("bound:phi", "bound:theta", "bound:psi_dot", "thrust"))
+    assert "saturated" not in why and "dt =" not in why       # the only reason
+    for design in ("paper-pid", paper_toml_design[0]):
+        cfg = camp.CampaignConfig.make(design, 4)
+        assert cfg.covered(), cfg.uncovered_because()
+
+
 def test_the_default_horizon_is_a_whole_number_of_samples():
     """1.25/gamma rounded up to the default dt, also when the safe period puts dt off the
     grid of round values."""

@@ -62,6 +62,9 @@ CONTROLLERS = {
 #: grid of default sample times (s): the largest at most DEFAULT_DT_FRACTION of the safe
 #: one is used
 _DT_GRID = (1e-3, 5e-4, 4e-4, 2.5e-4, 2e-4, 1e-4, 5e-5, 4e-5, 2.5e-5, 2e-5, 1e-5)
+#: The claims that keep a run inside Lemma 1's embedding (|phi|, |theta|, |psi_dot| and the
+#: thrust within the spec's bounds): a campaign is covered only for a design that makes them.
+LEMMA1_CLAIMS = frozenset({"bound:phi", "bound:theta", "bound:psi_dot", "thrust"})
 #: tolerances of the checks (round-off of the simulation, not slack)
 TOL_BOUND = 1e-9
 TOL_DECREASE = 1e-9
@@ -216,11 +219,40 @@ class CampaignConfig:
 
     def covered(self) -> bool:
         """Whether the runs of this campaign are what Theorem 2 speaks of (module docstring):
-        sampled within the safe sample time of the controller flown (its configuration's)."""
+        sampled within the safe sample time of the controller flown (its configuration's);
+        :meth:`uncovered_because` lists what is not."""
+        return not self.uncovered_because()
+
+    def uncovered_because(self) -> list[str]:
+        """Why the runs are not what Theorem 2 speaks of (empty when they are): a law other
+        than the unsaturated one with its integral, a plant other than Eq. (17) or one
+        with mismatch or noise, a sample time above the safe one of the law flown, or a
+        certificate that keeps no state bound and thrust range (blocks (c) for phi,
+        theta, psi_dot and (e)), so that nothing keeps the runs inside Lemma 1's
+        embedding, whose vertices the decrease blocks are for."""
+        from .claims import design_claims
+
         c = self.controller_obj()
-        return bool(c.saturation is None and c.integral and self.plant == "paper"
-                    and self.mismatch == 0 and self.noise == 0
-                    and self.dt <= c.safe_dt * (1 + 1e-9))
+        why = []
+        if c.saturation is not None:
+            why.append(f"saturated law {c.saturation} (Theorem 2 is for the unsaturated law)")
+        if not c.integral:
+            why.append("no integral (implicit PD)")
+        if self.plant != "paper":
+            why.append(f"plant {self.plant!r} (the certificate covers Eq. 17 under Lemma 1)")
+        if self.mismatch:
+            why.append(f"plant mismatch +-{self.mismatch:g}")
+        if self.noise:
+            why.append(f"measurement noise {self.noise:g}")
+        safe = c.safe_dt
+        if self.dt > safe * (1 + 1e-9):
+            why.append(f"dt = {self.dt:g} s above the safe sample time {safe:.3g} s of the law "
+                       "flown")
+        missing = LEMMA1_CLAIMS - {cl.name for cl in design_claims(c.design)}
+        if missing:
+            why.append(f"the certificate keeps no {', '.join(sorted(missing))} (blocks c, e): "
+                       "nothing keeps the runs inside Lemma 1's embedding")
+        return why
 
 
 # ---------------------------------------------------------------------------
@@ -588,7 +620,7 @@ def evaluate(cfg: CampaignConfig, R: Mapping[str, np.ndarray], claims=None,
         "noise": cfg.noise, "dt": cfg.dt, "safe_dt": cfg.controller_obj().safe_dt, "t_end": cfg.t_end,
         "chunk": cfg.chunk, "n_chunks": cfg.n_chunks, "covered": bool(covered_cfg),
         "covered_runs": int(covered.sum()),
-        "why_not_covered": None if covered_cfg else _why_not(cfg),
+        "why_not_covered": None if covered_cfg else cfg.uncovered_because(),
         "claims": per,
         "runs_with_violations": int(any_bad.sum()),
         "violations_covered": int(np.sum(any_bad & covered)),
@@ -601,25 +633,6 @@ def evaluate(cfg: CampaignConfig, R: Mapping[str, np.ndarray], claims=None,
         "workers": sorted(set(R["chunk_worker"].tolist())) if "chunk_worker" in R else None,
     }
     return rep
-
-
-def _why_not(cfg: CampaignConfig) -> list[str]:
-    c = cfg.controller_obj()
-    why = []
-    if c.saturation is not None:
-        why.append(f"saturated law {c.saturation} (Theorem 2 is for the unsaturated law)")
-    if not c.integral:
-        why.append("no integral (implicit PD)")
-    if cfg.plant != "paper":
-        why.append(f"plant {cfg.plant!r} (the certificate covers Eq. 17 under Lemma 1)")
-    if cfg.mismatch:
-        why.append(f"plant mismatch +-{cfg.mismatch:g}")
-    if cfg.noise:
-        why.append(f"measurement noise {cfg.noise:g}")
-    safe = c.safe_dt
-    if cfg.dt > safe * (1 + 1e-9):
-        why.append(f"dt = {cfg.dt:g} s above the safe sample time {safe:.3g} s of the law flown")
-    return why
 
 
 def _f(v) -> float | None:

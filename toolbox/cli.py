@@ -656,7 +656,7 @@ def campaign(design_arg, n_runs, controller, plant, mismatch, noise, dt, t_end, 
     _notice(f"{cfg.n} runs in {cfg.n_chunks} chunks of {cfg.chunk}, dt = {cfg.dt:g} s (safe "
             f"{'unknown' if safe is None else f'{safe:.3g} s'}), horizon {cfg.t_end:g} s, "
             + ("covered by the certificate" if cfg.covered()
-               else "NOT covered: " + "; ".join(camp._why_not(cfg))))
+               else "NOT covered: " + "; ".join(cfg.uncovered_because())))
     columns = (TextColumn("[bold]campaign"), BarColumn(), MofNCompleteColumn(),
                TextColumn("runs · violations {task.fields[viol]}"), TimeElapsedColumn(),
                TextColumn("ETA"), TimeRemainingColumn())
