@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -341,11 +342,26 @@ class ControllerAdapter:
             raise InputError("setting inputs in terminated mode: FMI 2.0 allows it only "
                              "before fmi2Terminate")
         x = self._in
-        if vrs == _STATE_VRS:          # (the usual call: the 12 measured states in order)
-            x[:12] = values
+        if vrs == _STATE_VRS and all(type(v) is float for v in values):
+            x[:12] = values            # (the usual call: the 12 measured states in order)
         else:
+            values = list(values)
+            if len(values) != len(vrs):
+                raise InputError(f"set_inputs: {len(vrs)} value references but "
+                                 f"{len(values)} values")
+            checked = []                # (all checked before any is set)
             for vr, value in zip(vrs, values):
-                x[vr] = value
+                if not (type(vr) is int and 0 <= vr < N_INPUTS):
+                    raise InputError(f"set_inputs: value reference {vr!r} is not an input "
+                                     f"(the inputs are 0..{N_INPUTS - 1})")
+                if type(value) is not float:
+                    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                        raise InputError(f"set_inputs: input {self.variables[vr].name} = "
+                                         f"{value!r}: expected a real number")
+                    value = float(value)
+                checked.append((vr, value))
+            for vr, value in checked:
+                x[vr] = value           # (NaN or inf: refused when the command is evaluated)
         self._dirty = True
 
     def get(self, name: str) -> Any:

@@ -150,3 +150,29 @@ def test_rotor_thrusts_add_up_to_u1():
     assert sum(f) == pytest.approx(a.get("u1"), rel=1e-12)
     k = a.controller.params.k_thrust
     assert f[0] == pytest.approx(k * a.get("rotor_rpm_1") ** 2, rel=1e-15)
+
+
+def test_set_inputs_refuses_what_is_not_a_real_input():
+    """A string, a Boolean, a value reference that is not an input or a count mismatch is
+    refused at set_inputs, naming it (not a TypeError at the next evaluation); numpy
+    numbers are taken as floats, and the outputs are those of plain floats."""
+    import numpy as np
+
+    from fmu_qpid.slave import ControllerAdapter
+    from fmu_qpid.validate import InputError
+
+    a = ControllerAdapter("paper-sat")
+    a.exit_initialization()
+    b = ControllerAdapter("paper-sat")
+    b.exit_initialization()
+    a.set_inputs(list(range(12)), [0.1] * 12)
+    b.set_inputs(list(range(12)), list(np.full(12, 0.1)))
+    assert a.get("u1") == b.get("u1")
+    for vrs, values, words in (([0], ["abc"], "input x = 'abc': expected a real number"),
+                               ([0], [True], "input x = True: expected a real number"),
+                               ([99], [1.0], "value reference 99 is not an input"),
+                               ([0, 1], [1.0], "2 value references but 1 values"),
+                               ([0, 1], [0.5, "x"], "input y = 'x'")):
+        with pytest.raises(InputError, match=words):
+            a.set_inputs(vrs, values)
+    assert a.get("u1") == b.get("u1")                   # nothing was changed
