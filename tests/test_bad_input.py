@@ -601,3 +601,13 @@ def test_a_directory_or_fifo_named_json_is_called_what_it_is(tmp_path, qpid):
         assert code == 2 and what in " ".join(out.split()), out
         with pytest.raises(InputError, match=what):
             open_controller(str(path))
+
+
+def test_a_K_file_that_is_neither_a_design_nor_a_K_is_named_as_such(tmp_path, qpid):
+    """--K with {"K": ..., "P": "junk"} (no schema): the keys are named, not the whole
+    object shown as if it were K."""
+    p = tmp_path / "partial.json"
+    p.write_text(json.dumps({"K": np.zeros((4, 12)).tolist(), "P": "junk"}))
+    code, out = qpid("certify", "--K", p, "--gamma", "0.1")
+    text = " ".join(out.split())
+    assert code == 2 and "an object with the keys ['K', 'P'] and no \"schema\"" in text, out

@@ -128,8 +128,14 @@ def _load_K(name_or_json: str) -> tuple[np.ndarray, Design | None]:
     if isinstance(data, dict) and "schema" in data:
         d = load_design(path)
         return d.K, d
-    K = data["K"] if isinstance(data, dict) and set(data) == {"K"} else data
-    return val.matrix(K, "K", f"--K file {name_or_json!r}", (4, 12)), None
+    if isinstance(data, dict):
+        if set(data) != {"K"}:
+            raise val.InputError(
+                f"--K file {name_or_json!r}: an object with the keys {sorted(data)} and no "
+                "\"schema\": expected a design (\"schema\": \"qpid.design/1\"), {\"K\": [4 x 12]} "
+                "or a 4 x 12 list")
+        data = data["K"]
+    return val.matrix(data, "K", f"--K file {name_or_json!r}", (4, 12)), None
 
 
 @click.group(cls=_Qpid, context_settings={"help_option_names": ["-h", "--help"]})
