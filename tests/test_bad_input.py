@@ -264,7 +264,7 @@ def test_a_file_where_reproduce_writes_a_folder_is_refused(tmp_path, qpid):
 
 @pytest.mark.parametrize("text, message", [
     ('{"K": "nope"}', "K = 'nope': expected a 4 x 12 matrix"),
-    ('{"foo": 1}', "K = {'foo': 1}: expected a 4 x 12 matrix"),
+    ('{"foo": 1}', "an object with the keys ['foo'] and no \"schema\""),
     ('[[NaN]]', "expected a 4 x 12 matrix"),
     ("{not json", "is not valid JSON"),
 ])
