@@ -804,16 +804,12 @@ def test_c_fmu_refuses_parameters_after_initialisation_and_bad_ones(c_fmu):
 def test_c_fmu_under_fmpy_simulate_fmu(c_fmu):
     """fmpy's own master, with an input table: the outputs of the Python FMU's adapter."""
     from fmpy import simulate_fmu
-    from test_slave import STATES, trajectory
+    from test_slave import STATES
 
     from fmu_qpid.slave import ControllerAdapter
 
     n, DT = 200, 1e-3
-    sig = np.array([np.array(s) for s in trajectory(n + 1)])
-    table = np.zeros(n + 1, dtype=[("time", float)] + [(s, float) for s in STATES])
-    table["time"] = np.arange(n + 1) * DT
-    for i, s in enumerate(STATES):
-        table[s] = sig[:, i]
+    sig, table = input_table(n, DT)
     outs = ["u1", "tau_phi", "tau_theta", "tau_psi", "V", "rotor_thrust_2"]
     res = simulate_fmu(str(c_fmu), start_time=0.0, stop_time=n * DT, step_size=DT,
                        output_interval=DT, input=table, output=outs)
@@ -831,6 +827,19 @@ def test_c_fmu_under_fmpy_simulate_fmu(c_fmu):
 
 # -- the C FMU's String parameter and the semi-implicit law ---------------------------------
 SEMI_1MS = {"discretization": "semi_implicit", "sample_time": 1e-3}
+
+
+def input_table(n: int, dt: float):
+    """(sig, table): n + 1 samples of test_slave's recorded trajectory (sig, (n + 1, 12))
+    and the same as fmpy's structured input table (time, then the states by name)."""
+    from test_slave import STATES, trajectory
+
+    sig = np.array([np.array(s) for s in trajectory(n + 1)])
+    table = np.zeros(n + 1, dtype=[("time", float)] + [(s, float) for s in STATES])
+    table["time"] = np.arange(n + 1) * dt
+    for i, s in enumerate(STATES):
+        table[s] = sig[:, i]
+    return sig, table
 
 
 def fmpy_messages(capsys):
@@ -1314,14 +1323,9 @@ def test_fmi3_fmu_under_fmpy_equals_the_fmi2_fmu(c_fmu3, c_fmu):
     """fmpy's simulate_fmu with an input table: the FMI 3.0 FMU's outputs are the FMI 2.0
     FMU's (the same C), which are the adapter's (test_c_fmu_under_fmpy_simulate_fmu)."""
     from fmpy import simulate_fmu
-    from test_slave import STATES, trajectory
 
     n, DT = 200, 1e-3
-    sig = np.array([np.array(s) for s in trajectory(n + 1)])
-    table = np.zeros(n + 1, dtype=[("time", float)] + [(s, float) for s in STATES])
-    table["time"] = np.arange(n + 1) * DT
-    for i, s in enumerate(STATES):
-        table[s] = sig[:, i]
+    sig, table = input_table(n, DT)
     outs = [n for n, _, _ in REAL_OUTPUTS] + ["saturated", "certified", "safe_dt"]
     r3, r2 = (simulate_fmu(str(f), start_time=0.0, stop_time=n * DT, step_size=DT,
                            output_interval=DT, input=table, output=outs)
@@ -1408,14 +1412,10 @@ def test_fmi3_fmu_string_parameter_and_semi_implicit_law(c_fmu3, c_fmu, capsys):
     simulate_fmu equal to the FMI 2.0 FMU's; a step longer than sample_time is fmi3Error."""
     from fmpy import extract, read_model_description, simulate_fmu
     from fmpy.fmi3 import FMU3Slave
-    from test_slave import STATES, trajectory
+    from test_slave import STATES
 
     n, DT = 200, 1e-3
-    sig = np.array([np.array(s) for s in trajectory(n + 1)])
-    table = np.zeros(n + 1, dtype=[("time", float)] + [(s, float) for s in STATES])
-    table["time"] = np.arange(n + 1) * DT
-    for i, s in enumerate(STATES):
-        table[s] = sig[:, i]
+    sig, table = input_table(n, DT)
     outs = [n for n, _, _ in REAL_OUTPUTS] + ["saturated", "safe_dt"]
     r3, r2 = (simulate_fmu(str(f), start_time=0.0, stop_time=n * DT, step_size=DT,
                            output_interval=DT, input=table, output=outs, start_values=SEMI_1MS)
