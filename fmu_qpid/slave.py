@@ -396,8 +396,8 @@ class ControllerAdapter:
         Outputs are defined from initialisation on; read before it, they are
         evaluated all the same and an error is logged. Inputs that cannot be
         evaluated (non-finite, or a command that would not be finite) log an
-        error and leave the outputs at the last valid command (the hover
-        command of the zero state before any); the next doStep is refused.
+        error and leave the outputs at the last valid command (all zero, the flags
+        false, before any); the next doStep is refused.
         """
         if self._dirty:
             if self.mode == "instantiated":

@@ -58,7 +58,8 @@ def sample_count(t_end: float, dt: float, where: str, t_start: float = 0.0) -> i
     span = t_end - t_start
     what = "t_end" if t_start == 0 else "t_end - t_start"
     if not span / dt <= MAX_SAMPLES:
-        raise InputError(f"{where}: ({what}) / dt = {span / dt:.3g} samples; expected at most "
+        ratio = "t_end / dt" if t_start == 0 else "(t_end - t_start) / dt"
+        raise InputError(f"{where}: {ratio} = {span / dt:.3g} samples; expected at most "
                          f"{MAX_SAMPLES:.0e} (every sample is recorded)")
     n = int(round(span / dt))
     if n < 1 or abs(n * dt - span) > 1e-9 * max(1.0, abs(t_end)):

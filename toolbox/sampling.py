@@ -237,11 +237,15 @@ def flyable(design: Design, *, recompute: bool = False) -> Design:
             raise
     V_range = design.V_range or (design.saturation or (TABLE_GRID[0], 1.0))
     st = safe_sample_time(design, V_range)
-    unstable = [V for V, h in st["table"] + st["semi_implicit"]["table"] if h <= 0]
+    unstable = sorted({V for V, h in st["table"] + st["semi_implicit"]["table"] if h <= 0})
     if unstable:
+        flown = [V for V in unstable if V_range[0] <= V <= V_range[1]]
+        where = (f"V = {flown[0]:.4g} of its V range {list(V_range)}" if flown else
+                 f"V = {unstable[0]:.4g} of its sample-time table (rows from V = "
+                 f"{st['table'][0][0]:g}; every row must hold)")
         raise SampleTimeError(
-            f"{design.label}: no hold period is stable for its K at V = {min(unstable):.4g} "
-            f"(the zero-order-hold analysis finds the loop unstable for every h >= {H_MIN:g} s "
-            "on some vertex): it cannot be flown sampled, certified or not")
+            f"{design.label}: no hold period is stable for its K at {where} (the zero-order-hold "
+            f"analysis finds the loop unstable for every h >= {H_MIN:g} s on some vertex): it "
+            "cannot be flown sampled, certified or not")
     return replace(design, sample_time={**st, "method": st["method"] + "; recomputed for an "
                                         "uncertified design"})
