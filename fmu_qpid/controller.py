@@ -562,10 +562,16 @@ class ImplicitPID:
         if h < 0:
             raise InputError(f"ImplicitPID.step: t = {t!r} is before the previous step's "
                              f"t = {last!r}; restore a saved state to roll back")
-        if self._semi is not None and h > self._h * (1 + 1e-9):
-            raise InputError(f"ImplicitPID.step: t = {t!r} comes {h:.6g} s after the "
-                             f"previous step, but the semi-implicit law was built for a "
-                             f"hold of sample_time = {self._h:.6g} s")
+        if self._semi is not None:
+            if h > self._h * (1 + 1e-9):
+                raise InputError(f"ImplicitPID.step: t = {t!r} comes {h:.6g} s after the "
+                                 f"previous step, but the semi-implicit law was built for a "
+                                 f"hold of sample_time = {self._h:.6g} s")
+            longest = self._semi.c * self.V_range[1]
+            if h > longest * (1 + 1e-9):     # (a sample_time beyond c V_hi: the FMU's rule)
+                raise InputError(f"ImplicitPID.step: t = {t!r} comes {h:.6g} s after the "
+                                 f"previous step, but the semi-implicit law holds up to "
+                                 f"c V_hi = {longest:.6g} s only (safe_dt)")
         return t, h
 
     def step(self, t: float, sigma: Sequence[float], setpoint: Sequence[float] | None = None

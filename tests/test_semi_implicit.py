@@ -178,3 +178,17 @@ def test_the_fmu_and_the_master_fly_the_semi_implicit_law(tmp_path, plant_fmu, p
                       "--t-end", "0.01", "--dt", "0.001", "--out", tmp_path / "no.csv")
     assert code == 2 and "--discretization semi_implicit" in " ".join(text.split())
     assert math.isfinite(res["u1"][-1])
+
+
+def test_a_hold_beyond_c_V_hi_is_refused_by_the_step_too():
+    """sample_time = 0.5 s on paper-sat puts the floor h/c above V_b: the step refuses the
+    0.5 s gap as the FMUs do (safe_dt = c V_hi = 0.139 s), leaving the state as it was, and
+    takes a gap within c V_hi."""
+    c = ImplicitPID("paper-sat", discretization="semi_implicit", sample_time=0.5)
+    assert c.safe_dt == pytest.approx(c.design.semi_implicit_c * 1.0)
+    c.step(0.0, SIGMA0)
+    before = c.state
+    with pytest.raises(InputError, match=r"holds up to c V_hi = 0.139\d* s only"):
+        c.step(0.5, SIGMA0)
+    assert c.state == before
+    c.step(0.1, SIGMA0)
