@@ -221,6 +221,15 @@ class SemiImplicit:
         m /= 1.0 - s * self._lam
         return self._ZW.dot(m).real.tolist()
 
+    def parts_batch(self, Y: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """:meth:`parts` for N states at once: Y shape (12, N), s shape (N,); (8, N)."""
+        if self._lam is None:
+            A = np.eye(12)[None] - s[:, None, None] * self.F[None]
+            return self._Z @ np.linalg.solve(A, Y.T[:, :, None])[:, :, 0].T
+        m = self._Wi @ Y
+        m /= 1.0 - self._lam[:, None] * s[None, :]
+        return (self._ZW @ m).real
+
 
 class ImplicitPID:
     """The implicit PID controller of Eq. (30), with the variants of the paper.

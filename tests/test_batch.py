@@ -73,6 +73,30 @@ def test_agrees_with_simulate_sampled_paper_sat(integrator):
         assert (not math.isnan(st["t_left"])) == bool(r["V"].max() > 1)
 
 
+@pytest.mark.parametrize("name, h, t_end", [("paper-pid", 1e-3, 3.0),
+                                             ("paper-pid", 10e-3, 8.0),
+                                             pytest.param("paper-sat", 5e-3, 4.0,
+                                                          marks=pytest.mark.slow)])
+def test_agrees_with_simulate_sampled_semi_implicit_law(name, h, t_end):
+    """The semi-implicit law (the floor h/c in force near the end, Section 7's d, a run
+    that starts outside {V <= 1}): the batch equals simulate_sampled to 1e-9."""
+    c = ImplicitPID(name, discretization="semi_implicit", sample_time=h)
+    S0 = np.vstack([SIGMA0, 0.01 * SIGMA0, 10.0 * SIGMA0])
+    D = np.vstack([D0, 0.0 * D0, 0.3 * D0])
+    # (RK4 substeps as simulate_sampled's: at 10 ms the exact hold differs from RK4 by its
+    # truncation error, ~4e-8)
+    B = simulate_batch(c, S0, t_end, h, d=D, record=True, integrator="rk4")
+    refs = reference(c, S0, D, t_end, h)
+    assert refs[2]["V"].max() > 1                              # starts outside {V <= 1}
+    if name == "paper-pid":                                    # (paper-sat's V_a is above h/c)
+        assert (np.abs(refs[1]["V_used"] - h / c.design.semi_implicit_c) < 1e-15).sum() > 100
+    for i, r in enumerate(refs):
+        R = B.result(i)
+        assert np.abs(R.states() - r.states()).max() < 1e-9
+        for sig in ("V", "V_used", "u1", "tau_psi", "zeta_I_a_z"):
+            assert np.abs(R[sig] - r[sig]).max() <= 1e-9 * max(1.0, np.abs(r[sig]).max()), sig
+
+
 @pytest.mark.slow
 def test_agrees_with_simulate_sampled_unsaturated_law(paper_toml_design):
     """The unsaturated law with its V floor, below the design's safe sample time (the
@@ -199,9 +223,12 @@ def test_refuses_what_it_does_not_implement():
     with pytest.raises(TypeError, match="ImplicitPID"):
         batch_law(Mine("paper-sat"))
     other = ImplicitPID("paper-sat")
-    other.discretization = "semi_implicit"        # what a later law variant will set
-    with pytest.raises(ValueError, match="semi_implicit"):
+    other.discretization = "consistent"           # a law variant it does not implement
+    with pytest.raises(ValueError, match="no law for discretization = 'consistent'"):
         simulate_batch(other, SIGMA0, 0.01, 1e-3)
+    semi = ImplicitPID("paper-sat", discretization="semi_implicit", sample_time=1e-3)
+    with pytest.raises(SampleTimeError, match="declared sample_time = 0.001 s"):
+        simulate_batch(semi, SIGMA0, 0.02, 2e-3)
     with pytest.raises(ValueError, match="exact_hold"):
         simulate_batch(c, SIGMA0, 0.01, 1e-3, model="rigid_body", integrator="exact_hold")
     with pytest.raises(SampleTimeError, match="safe sample time"):

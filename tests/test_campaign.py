@@ -129,6 +129,28 @@ def test_coverage_needs_the_blocks_that_keep_runs_inside_lemma1(paper_toml_desig
         assert cfg.covered(), cfg.uncovered_because()
 
 
+def test_a_semi_implicit_campaign_flies_that_law_as_findings():
+    """--discretization semi_implicit: every run flies ImplicitPID's semi-implicit law
+    with sample_time = dt (default dt within c V_hi), the runs are findings with that
+    reason, and the chunk's runs equal simulate_sampled's of the same law (the batch's
+    semi-implicit law, tests/test_batch.py), here through their settling times."""
+    from toolbox.simulate import simulate_sampled
+
+    cfg = camp.CampaignConfig.make("paper-pid", 3, discretization="semi_implicit", t_end=1.0,
+                                   seed=2)
+    c = cfg.controller_obj()
+    assert c.discretization == "semi_implicit" and c.sample_time == cfg.dt == 1e-3
+    assert not cfg.covered() and "semi_implicit law" in " ".join(cfg.uncovered_because())
+    R = camp.run_chunk(cfg.to_dict(), 0)
+    for k in range(3):
+        ref = simulate_sampled(cfg.controller_obj(), R["sigma0"][k], cfg.t_end, cfg.dt,
+                               d=R["d"][k])
+        assert R["V_max"][k] == pytest.approx(ref["V"].max(), rel=1e-9)
+        assert np.allclose(R["max_abs"][k], np.abs(ref.states()).max(axis=0), rtol=1e-9,
+                           atol=1e-12)
+    assert camp.CampaignConfig.make("paper-pid", 3, t_end=1.0).digest() != cfg.digest()
+
+
 def test_the_default_horizon_is_a_whole_number_of_samples():
     """1.25/gamma rounded up to the default dt, also when the safe period puts dt off the
     grid of round values."""

@@ -320,6 +320,21 @@ class ExplicitEulerLaw(BatchLaw):
         self._Minv = np.linalg.inv(mixing_matrix(p))
         self._w2 = (float(p.rpm_min) ** 2, float(p.rpm_max) ** 2)
 
+    #: whether K_I's denominator may take the saturated V (ImplicitPID's ki_denominator)
+    _saturated_den = True
+
+    def _V_used(self, V: np.ndarray) -> np.ndarray:
+        """The V inside D_r: V clipped to (V_a, V_b), floored at V_floor, or V itself."""
+        if self.saturation is not None:
+            return np.clip(V, self.saturation[0], self.saturation[1])
+        if self.V_floor is not None:
+            return np.maximum(V, self.V_floor)
+        return V
+
+    def _parts(self, y: np.ndarray, Vu: np.ndarray) -> np.ndarray:
+        """(8, N): K y and b * (P y)[8:12] at y = D_r(1/V_used) zeta, shape (12, N)."""
+        return self._M @ y
+
     def reset(self, N: int) -> None:
         """Zero integral state and rate, no time, no V warm start, for N runs."""
         self.zeta_I = np.zeros((4, N))
@@ -346,24 +361,19 @@ class ExplicitEulerLaw(BatchLaw):
         with np.errstate(invalid="ignore"):
             V0 = np.where(np.isnan(Vp), V, np.minimum(np.maximum(2.0 * V - Vp, 0.5 * V), 2.0 * V))
         Vl, slope, c = self.V.solve(zeta, V0)
-        if self.saturation is not None:
-            Vu = np.clip(Vl, self.saturation[0], self.saturation[1])
-        elif self.V_floor is not None:
-            Vu = np.maximum(Vl, self.V_floor)
-        else:
-            Vu = Vl
+        Vu = self._V_used(Vl)
         zero = Vl == 0.0
         lam = 1.0 / np.where(zero, 1.0, Vu)
         pw = np.empty((self._wmax + 1, N))
         pw[0] = 1.0
         for w in range(1, self._wmax + 1):
             np.multiply(pw[w - 1], lam, out=pw[w])
-        y = zeta * pw[self._wi]
-        out = self._M @ y                       # (8, N): K y, b * (P y)[8:12]
+        y = zeta * pw[self._wi]                 # D_r(1/V_used) zeta
+        out = self._parts(y, Vu)                # (8, N): K y, b * (P y)[8:12]
         ub = out[:4] + self.zeta_I
         if self.integral:
             den = slope
-            if self.saturation is not None and not self.ki_implicit:
+            if self.saturation is not None and not self.ki_implicit and self._saturated_den:
                 moved = Vu != Vl
                 if moved.any():
                     den = np.where(moved, self.V.sums(c, lam, 2)[1], slope)
@@ -393,8 +403,37 @@ class ExplicitEulerLaw(BatchLaw):
                 "cos_prod": cprod, "rotor_w2": w2, "saturated": sat, "zeta_I": self.zeta_I}
 
 
+class SemiImplicitLaw(ExplicitEulerLaw):
+    """:meth:`ImplicitPID.step` with ``discretization="semi_implicit"``: the gain frozen
+    at the sample and applied to the implicit-Euler prediction of the hover loop,
+    x = (I - (h/V_used) F)^-1 y, F = A_0 + B K (:class:`fmu_qpid.controller.SemiImplicit`,
+    the same formula for N runs); V_used floored at h/c; K_I's denominator is Theorem 2's
+    implicit V (the explicit-Euler integral update is the same)."""
+
+    discretization = "semi_implicit"
+    _saturated_den = False
+
+    @classmethod
+    def supports(cls, ctrl) -> bool:
+        """True for ``discretization`` "semi_implicit"."""
+        return _discretization(ctrl) == cls.discretization
+
+    def __init__(self, ctrl: ImplicitPID) -> None:
+        super().__init__(ctrl)
+        from fmu_qpid.controller import SemiImplicit
+
+        self.h = float(ctrl.sample_time)
+        self.semi = SemiImplicit(ctrl.design, self.h)
+
+    def _V_used(self, V: np.ndarray) -> np.ndarray:
+        return np.maximum(super()._V_used(V), self.semi.V_min)
+
+    def _parts(self, y: np.ndarray, Vu: np.ndarray) -> np.ndarray:
+        return self.semi.parts_batch(y, self.h / Vu)
+
+
 #: The batched law variants, tried in order by :func:`batch_law`.
-LAWS: list[type[BatchLaw]] = [ExplicitEulerLaw]
+LAWS: list[type[BatchLaw]] = [ExplicitEulerLaw, SemiImplicitLaw]
 
 
 def batch_law(ctrl: ImplicitPID) -> BatchLaw:
@@ -726,6 +765,9 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
                          f"{None if perturbation is None else perturbation.kind!r}")
     design = ctrl.design
     n = sample_count(t_end, dt, "simulate_batch")
+    if ctrl.sample_time is not None and dt > ctrl.sample_time * (1 + 1e-9):
+        raise SampleTimeError(f"sample time dt = {dt:.6g} s is longer than the "
+                              f"controller's declared sample_time = {ctrl.sample_time:.6g} s")
     # the safe period of the configuration flown, from a table checked against K
     safe = ctrl.safe_dt_by(flyable(design, recompute=not ctrl.certified))
     if dt > safe * (1 + 1e-9):
@@ -753,8 +795,7 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
 
     t = np.arange(n + 1) * dt
     gamma, q = float(design.gamma), float(design.q)
-    V_lo = (ctrl.saturation[0] if ctrl.saturation is not None
-            else (ctrl.V_floor if ctrl.V_floor is not None else 0.0))
+    V_lo = ctrl.V_range[0]       # (V_a, the V floor, the semi-implicit floor h/c, or 0)
     law.reset(N)
     max_abs = np.zeros((12, N))
     st = {

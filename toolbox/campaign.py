@@ -126,8 +126,14 @@ class CampaignConfig:
     chunk: int = 16
     boundary_fraction: float = 0.5
     V_floor: float | None = None
+    discretization: str = "explicit"
 
     def __post_init__(self) -> None:
+        from fmu_qpid.controller import DISCRETIZATIONS
+
+        if self.discretization not in DISCRETIZATIONS:
+            raise ValueError(f"discretization = {self.discretization!r}; expected one of "
+                             f"{list(DISCRETIZATIONS)}")
         if not (isinstance(self.n, int) and self.n >= 1):
             raise ValueError(f"n = {self.n!r}; expected an integer >= 1")
         if self.controller not in CONTROLLERS:
@@ -206,16 +212,20 @@ class CampaignConfig:
         "pid" unsaturated with the integral and the V floor; "pid-sat" the saturated law
         with the integral, the design's (V_a, V_b) or else (0.2, 1); "pd" no integral,
         the design's saturation or else the V floor."""
+        from functools import partial
+
         from fmu_qpid.controller import ImplicitPID
 
         d = self.design_obj()
+        law = partial(ImplicitPID, discretization=self.discretization,
+                      sample_time=self.dt if self.discretization == "semi_implicit" else None)
         if self.controller == "design":
-            return ImplicitPID(d, V_floor=None if d.saturation else self.V_floor)
+            return law(d, V_floor=None if d.saturation else self.V_floor)
         if self.controller == "pid":
-            return ImplicitPID(d, saturation=None, V_floor=self.V_floor, integral=True)
+            return law(d, saturation=None, V_floor=self.V_floor, integral=True)
         if self.controller == "pid-sat":
-            return ImplicitPID(d, saturation=d.saturation or (0.2, 1.0), integral=True)
-        return ImplicitPID(d, integral=False, V_floor=None if d.saturation else self.V_floor)
+            return law(d, saturation=d.saturation or (0.2, 1.0), integral=True)
+        return law(d, integral=False, V_floor=None if d.saturation else self.V_floor)
 
     def covered(self) -> bool:
         """Whether the runs of this campaign are what Theorem 2 speaks of (module docstring):
@@ -234,6 +244,9 @@ class CampaignConfig:
 
         c = self.controller_obj()
         why = []
+        if self.discretization != "explicit":
+            why.append(f"{self.discretization} law (Theorem 2 and the safe sample time are for "
+                       "the law as Eq. 30 states it)")
         if c.saturation is not None:
             why.append(f"saturated law {c.saturation} (Theorem 2 is for the unsaturated law)")
         if not c.integral:

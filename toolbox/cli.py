@@ -605,6 +605,11 @@ def _demo_cosim(out: Path) -> dict | None:
               type=click.Choice(["design", "pid", "pid-sat", "pd"]),
               help="design: the design's own law; pid: unsaturated Eq. (30) with the V floor; "
                    "pid-sat: the saturated law Eq. (53); pd: no integral.")
+@click.option("--discretization", default="explicit", show_default=True,
+              type=click.Choice(["explicit", "semi_implicit"]),
+              help="How the law is sampled: as Eq. (30)/(53) states it, or semi-implicitly "
+                   "with sample_time = dt (README 'Digital implementation'; its runs are "
+                   "findings, not covered by the certificate).")
 @click.option("--plant", default="paper", show_default=True, type=click.Choice(["paper", "rigid_body"]))
 @click.option("--mismatch", default=0.0, show_default=True, type=float,
               help="Plant mass and inertia factors 1 + e, e uniform in [-F, F] per run.")
@@ -624,8 +629,8 @@ def _demo_cosim(out: Path) -> dict | None:
 @click.option("--replay", "replay_dir", type=click.Path(file_okay=False),
               help="Re-run one run of the campaign in this directory (with --run).")
 @click.option("--run", "run_index", type=click.IntRange(0, None), help="The run to replay.")
-def campaign(design_arg, n_runs, controller, plant, mismatch, noise, dt, t_end, scheduler, workers,
-             seed, chunk_size, out_dir, replay_dir, run_index) -> None:
+def campaign(design_arg, n_runs, controller, discretization, plant, mismatch, noise, dt, t_end,
+             scheduler, workers, seed, chunk_size, out_dir, replay_dir, run_index) -> None:
     """Monte Carlo campaign of a design's claims on dask (resumable), or --replay one run.
 
     Exit status: 0 done with no violation among covered runs, 1 a covered run
@@ -651,8 +656,9 @@ def campaign(design_arg, n_runs, controller, plant, mismatch, noise, dt, t_end, 
         _fail("qpid campaign needs --design, --n and --out (or --replay DIR --run K)")
     try:
         cfg = camp.CampaignConfig.make(design_arg, n_runs, seed=seed, controller=controller,
-                                       plant=plant, mismatch=mismatch, noise=noise, dt=dt,
-                                       t_end=t_end, chunk=chunk_size)
+                                       discretization=discretization, plant=plant,
+                                       mismatch=mismatch, noise=noise, dt=dt, t_end=t_end,
+                                       chunk=chunk_size)
     except ValueError as exc:
         _fail(str(exc))
     from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
