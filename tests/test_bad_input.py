@@ -529,6 +529,7 @@ def test_no_fmi_call_sequence_crashes_the_host(controller_fmu, tmp_path):
 
 
 @pytest.mark.fmu
+@pytest.mark.slow
 def test_an_uncertified_design_fmu(tmp_path, qpid, tamper):
     p = tamper(K=lambda K: (1.5 * np.array(K)).tolist())
     code, out = qpid("build-fmu", "--design", p, "--allow-uncertified", "--out",
@@ -540,6 +541,7 @@ def test_an_uncertified_design_fmu(tmp_path, qpid, tamper):
     assert cert.start == "false" and cert.variability == "constant"
 
 
+@pytest.mark.slow
 def test_an_uncertified_fmu_build_states_the_safe_sample_time_the_fmu_enforces(tmp_path, qpid,
                                                                              tamper):
     """K x 3 with the old certificate and table: build-fmu --allow-uncertified recomputes

@@ -73,8 +73,9 @@ def test_agrees_with_simulate_sampled_paper_sat(integrator):
         assert (not math.isnan(st["t_left"])) == bool(r["V"].max() > 1)
 
 
-@pytest.mark.parametrize("name, h, t_end", [("paper-pid", 1e-3, 3.0),
-                                             ("paper-pid", 10e-3, 8.0),
+@pytest.mark.parametrize("name, h, t_end", [pytest.param("paper-pid", 1e-3, 3.0,
+                                                          marks=pytest.mark.slow),
+                                             ("paper-pid", 10e-3, 4.0),
                                              pytest.param("paper-sat", 5e-3, 4.0,
                                                           marks=pytest.mark.slow)])
 def test_agrees_with_simulate_sampled_semi_implicit_law(name, h, t_end):

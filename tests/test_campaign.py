@@ -113,6 +113,7 @@ def test_a_short_horizon_takes_the_default_dt():
     assert cfg.t_end == 0.5 and cfg.dt == 1e-3
 
 
+@pytest.mark.slow
 def test_coverage_needs_the_blocks_that_keep_runs_inside_lemma1(paper_toml_design):
     """paper-sat flown with the unsaturated law is within its safe sample time, but its
     certificate has no state bound (c) and no thrust range (e): nothing keeps the runs

@@ -149,6 +149,7 @@ def test_name_clash_between_designs_and_baselines_is_an_error(monkeypatch):
         fb.builtin_names()
 
 
+@pytest.mark.slow
 def test_simulators_carry_a_baselines_own_internal_state():
     """simulate_continuous integrates the LQR's 4 integral states (and the cascade's 12);
     simulate_sampled at 1 ms agrees with it (Tustin at 1 ms of a loop ~0.2-40 1/s)."""

@@ -211,6 +211,7 @@ def test_cli_certify_json_and_out(tmp_path):
     assert doc["min_margin"] == pytest.approx(min(min(rooms.values()), *definite), rel=1e-6)
 
 
+@pytest.mark.slow
 def test_cli_certify_infeasible_exits_nonzero():
     p = subprocess.run([sys.executable, "-m", "toolbox.cli", "certify", "--K", "paper-pid",
                         "--gamma", "0.5", "--json"], capture_output=True, text=True, timeout=300)

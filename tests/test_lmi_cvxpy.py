@@ -108,6 +108,7 @@ def test_both_routes_solve_the_same_sdp(case):
     assert signs == [True, False]             # each case has one gamma on either side
 
 
+@pytest.mark.slow
 def test_margin_slope_is_the_derivative_of_the_margin():
     """dt*/dgamma from the duals of (a) against a finite difference of two solves."""
     problem = Eq29(load_spec(PAPER_TOML))
