@@ -330,6 +330,8 @@ class ImplicitPID:
                 raise val.fail(w, "sample_time", None, 'the hold period h in s (the '
                                '"semi_implicit" law is built for it)')
             self._semi = SemiImplicit(d, self.sample_time)
+            #: the longest gap the semi-implicit step takes: c V_hi (the FMUs' safe_dt)
+            self._semi_longest = self._semi.c * self.V_range[1]
         self.lyapunov = lyap = ImplicitLyapunov(d.P, d.weights)
         self._iq = 1.0 / d.q
         self._state = ControllerState()
@@ -576,7 +578,7 @@ class ImplicitPID:
                 raise InputError(f"ImplicitPID.step: t = {t!r} comes {h:.6g} s after the "
                                  f"previous step, but the semi-implicit law was built for a "
                                  f"hold of sample_time = {self._h:.6g} s")
-            longest = self._semi.c * self.V_range[1]
+            longest = self._semi_longest
             if h > longest * (1 + 1e-9):     # (a sample_time beyond c V_hi: the FMU's rule)
                 raise InputError(f"ImplicitPID.step: t = {t!r} comes {h:.6g} s after the "
                                  f"previous step, but the semi-implicit law holds up to "
