@@ -21,6 +21,7 @@ time-varying loop.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -188,6 +189,19 @@ def safe_sample_time(design: Design, V_range: tuple[float, float],
 _VERIFIED: set[tuple] = set()
 
 
+def _check_rows(design: Design, rows, analyse: Callable[[Design, float], dict], table: str,
+                analysis: str) -> None:
+    """Each stored row [V, h*(V)] of ``table`` against ``analyse(design, V)`` of the K in
+    force; SampleTimeError naming the first row that disagrees beyond AGREEMENT."""
+    for V, h in rows:
+        fresh = analyse(design, V)["safe_dt"]
+        if abs(fresh - h) > AGREEMENT * fresh:
+            raise SampleTimeError(
+                f"{design.label}: its {table} gives h*({V:.4g}) = {h:.6g} s, but the "
+                f"{analysis} of its K gives {fresh:.6g} s - the table or K was changed after "
+                "it was computed")
+
+
 def verify_sample_time(design: Design) -> None:
     """Recompute the design's stored h*(V) table with scipy; raise SampleTimeError if
     a row disagrees (beyond :data:`AGREEMENT`), the table is missing, or the stored
@@ -201,22 +215,12 @@ def verify_sample_time(design: Design) -> None:
         raise SampleTimeError(f"{design.label} has no sample-time table "
                               "(sample_time.table); re-certify it with qpid certify --out")
     design.safe_dt_for(*st["V_range"])    # (stored safe_dt against the table: the design checks)
-    for V, h in st["table"]:
-        fresh = frozen_safe_dt(design, V)["safe_dt"]
-        if abs(fresh - h) > AGREEMENT * fresh:
-            raise SampleTimeError(
-                f"{design.label}: its sample-time table gives h*({V:.4g}) = {h:.6g} s, "
-                f"but the zero-order-hold analysis of its K gives {fresh:.6g} s - the table or K "
-                "was changed after it was computed")
+    _check_rows(design, st["table"], frozen_safe_dt, "sample-time table",
+                "zero-order-hold analysis")
     semi = st.get("semi_implicit")
     if semi is not None:
-        for V, h in semi["table"]:
-            fresh = semi_implicit_safe_dt(design, V)["safe_dt"]
-            if abs(fresh - h) > AGREEMENT * fresh:
-                raise SampleTimeError(
-                    f"{design.label}: its semi-implicit table gives h*({V:.4g}) = "
-                    f"{h:.6g} s, but the analysis of its K gives {fresh:.6g} s - the table or K "
-                    "was changed after it was computed")
+        _check_rows(design, semi["table"], semi_implicit_safe_dt, "semi-implicit table",
+                    "analysis")
         c = min(h / V for V, h in semi["table"])
         if abs(c - semi["c"]) > 1e-9 * c:
             raise SampleTimeError(f"{design.label}: sample_time.semi_implicit.c = "
