@@ -26,10 +26,9 @@ from .controller import Command
 from .slave import (
     N_INPUTS,
     REAL_OUTPUTS,
-    SETPOINT_INPUTS,
-    STATE_INPUTS,
     ControllerAdapter,
     Variable,
+    input_variables,
 )
 
 #: The real outputs a baseline has (the implicit ones without V and V_used).
@@ -39,10 +38,7 @@ BASELINE_BOOLEAN_OUTPUTS = (("saturated", "a rotor speed was clipped to its limi
 
 def baseline_variables() -> tuple[Variable, ...]:
     """A baseline's interface, in value-reference order."""
-    out = [Variable(n, "input", "Real", u, "measured state (canonical name, SI)")
-           for n, u in STATE_INPUTS]
-    out += [Variable(n, "input", "Real", u, "setpoint passed to the controller's step")
-            for n, u in SETPOINT_INPUTS]
+    out = input_variables("the controller's step")
     out += [Variable(n, "output", "Real", u, d) for n, u, d in BASELINE_REAL_OUTPUTS]
     out += [Variable(n, "output", "Boolean", None, d, "discrete")
             for n, d in BASELINE_BOOLEAN_OUTPUTS]

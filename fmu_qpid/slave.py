@@ -80,12 +80,18 @@ class Variable:
     choices: tuple[str, ...] | None = None   # the accepted values (String parameters)
 
 
+def input_variables(step: str) -> list[Variable]:
+    """The inputs of every controller FMU, value references 0..15: the measured states
+    and the setpoint, which is passed to ``step`` (how the description names it)."""
+    return ([Variable(n, "input", "Real", u, "measured state (canonical name, SI)")
+             for n, u in STATE_INPUTS]
+            + [Variable(n, "input", "Real", u, f"setpoint passed to {step}")
+               for n, u in SETPOINT_INPUTS])
+
+
 def variables() -> tuple[Variable, ...]:
     """The controller's interface, in value-reference order (the same for every design)."""
-    out = [Variable(n, "input", "Real", u, "measured state (canonical name, SI)")
-           for n, u in STATE_INPUTS]
-    out += [Variable(n, "input", "Real", u, "setpoint passed to ImplicitPID.step")
-            for n, u in SETPOINT_INPUTS]
+    out = input_variables("ImplicitPID.step")
     out += [Variable(n, "output", "Real", u, d) for n, u, d in REAL_OUTPUTS]
     out += [Variable(n, "output", "Boolean", None, d, "discrete") for n, d in BOOLEAN_OUTPUTS]
     # (certified is an output that never changes: "constant" in FMI terms)
