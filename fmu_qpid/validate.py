@@ -168,12 +168,9 @@ def known_keys(data: Mapping[str, Any], allowed: Iterable[str], where: str) -> N
         raise InputError(f"{where}: unknown key(s) {unknown}; expected some of {allowed}")
 
 
-def read_text(path: str | os.PathLike, what: str) -> str:
-    """The UTF-8 text of a regular file; InputError naming the file otherwise.
-
-    ``what`` says which file it is (e.g. "spec file"). A FIFO or device is
-    refused before it is opened (reading one would block).
-    """
+def regular_file(path: str | os.PathLike, what: str) -> Path:
+    """``path`` as a Path if it is an existing regular file; InputError naming the file
+    (and saying what it is: missing, a directory, a FIFO or device) otherwise."""
     p = Path(path)
     label = f"{what} {str(p)!r}"
     try:
@@ -186,6 +183,17 @@ def read_text(path: str | os.PathLike, what: str) -> str:
         raise InputError(f"{label} is a directory; expected a file")
     if not stat.S_ISREG(st.st_mode):
         raise InputError(f"{label} is not a regular file")
+    return p
+
+
+def read_text(path: str | os.PathLike, what: str) -> str:
+    """The UTF-8 text of a regular file; InputError naming the file otherwise.
+
+    ``what`` says which file it is (e.g. "spec file"). A FIFO or device is
+    refused before it is opened (reading one would block).
+    """
+    p = regular_file(path, what)
+    label = f"{what} {str(p)!r}"
     try:
         data = p.read_bytes()
     except OSError as exc:

@@ -680,7 +680,7 @@ def open_controller(spec: str | Path | Design, allow_uncertified: bool = False,
 
     if s in BUILTIN or s in BASELINE_NAMES or s.endswith(".json"):
         if s.endswith(".json") and Path(s).exists():
-            val.read_text(s, "controller file")     # (a directory or a FIFO: says which)
+            val.regular_file(s, "controller file")  # (a directory or a FIFO: says which)
         try:
             return AdapterComponent(s, allow_uncertified=allow_uncertified, kernel=kernel)
         except ValueError as exc:
