@@ -146,6 +146,8 @@ def main() -> None:
     Exit codes: 0 done, 1 a result that does not hold (not certified,
     infeasible, a failed check or run), 2 bad input.
     """
+    from toolbox.threads import one_thread_by_default
+    one_thread_by_default()     # (small dense algebra: BLAS threads only cost; OPENBLAS_NUM_THREADS wins)
 
 
 @main.command()

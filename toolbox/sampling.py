@@ -12,8 +12,9 @@ A design stores h*(V) on a grid of V (``sample_time["table"]``, computed here
 with scipy) so that the runtime, which has no scipy, can find the safe
 period of any configuration it is switched to (a saturation [V_a, V_b], a V
 floor): :meth:`fmu_qpid.design.Design.safe_dt_for`. Where scipy is at hand
-(build-fmu, cosim, simulate) :func:`verify_sample_time` recomputes the table
-and refuses a design whose stored one disagrees. The integral state, much
+(build-fmu, cosim, simulate) :func:`verify_sample_time` confirms each stored
+row at its own V and h for the K in force, without a search, and refuses a
+design whose table does not hold. The integral state, much
 slower, is left out; a frozen-V analysis is not a proof for the
 time-varying loop.
 """
@@ -31,12 +32,15 @@ from fmu_qpid.coordinates import dilation
 from fmu_qpid.design import Design, SampleTimeError, table_safe_dt
 from fmu_qpid.embedding import hover_matrix, vertices
 
+from .threads import single_threaded
+
 #: The V grid of the stored table (4 points a decade), joined with the ends of
 #: the design's own V range.
 TABLE_GRID = tuple(float(v) for v in np.geomspace(1e-3, 1.0, 13))
 #: Relative accuracy of each h*(V) (bisection).
 REL_TOL = 1e-3
-#: A recomputed table must agree with the stored one to this (a few bisection steps).
+#: A stored h*(V) is the largest stable period to this: stable at h, not at h (1 + AGREEMENT)
+#: on some vertex (20 bisection tolerances).
 AGREEMENT = 2e-2
 METHOD = ("ZOH of A_i + B K D_r(1/V) on Lemma 1's vertices, spectral radius < 1; "
           "h*(V) tabulated over V, the integral state left out")
@@ -175,7 +179,9 @@ def safe_sample_time(design: Design, V_range: tuple[float, float],
     if not (0 < lo <= hi and math.isfinite(hi)):
         raise ValueError(f"V_range = {V_range!r}; expected 0 < V_lo <= V_hi")
     Vs = sorted(set(grid) | {lo, hi})
-    rows = [frozen_safe_dt(design, V, rel_tol) for V in Vs]
+    with single_threaded():
+        rows = [frozen_safe_dt(design, V, rel_tol) for V in Vs]
+        semi = semi_implicit_record(design, tuple(Vs))
     table = [[r["V"], r["safe_dt"]] for r in rows]
     record = {"table": table, "V_range": [lo, hi], "method": METHOD}
     safe = table_safe_dt(table, lo, hi)
@@ -183,29 +189,85 @@ def safe_sample_time(design: Design, V_range: tuple[float, float],
     bind = min(inside, key=lambda r: r["safe_dt"])
     return {"safe_dt": safe, **record, "binding": {"vertex": bind["vertex"], "V": bind["V"]},
             "fastest_mode": max(r["fastest_mode"] for r in inside),
-            "semi_implicit": semi_implicit_record(design, tuple(Vs))}
+            "semi_implicit": semi}
 
 
 _VERIFIED: set[tuple] = set()
 
 
-def _check_rows(design: Design, rows, analyse: Callable[[Design, float], dict], table: str,
-                analysis: str) -> None:
-    """Each stored row [V, h*(V)] of ``table`` against ``analyse(design, V)`` of the K in
-    force; SampleTimeError naming the first row that disagrees beyond AGREEMENT."""
-    for V, h in rows:
-        fresh = analyse(design, V)["safe_dt"]
-        if abs(fresh - h) > AGREEMENT * fresh:
+def _row_radius(design: Design, semi: bool) -> Callable[[np.ndarray, float, float], float]:
+    """radius(A, V, h): the spectral radius of the held loop over one period h (s) at the
+    frozen V on the plant A, explicit (:func:`spectral_radius`) or semi-implicit
+    (:func:`semi_implicit_radius`, built on the hover model) law of the K in force."""
+    A0 = hover_matrix(design.design_spec())
+
+    def radius(A: np.ndarray, V: float, h: float) -> float:
+        KV = design.K @ dilation(1.0 / V, design.weights)
+        if semi:
+            return semi_implicit_radius(A, design.B, KV, A0, h)
+        return spectral_radius(A, design.B, KV, h)
+    return radius
+
+
+def _check_rows(design: Design, rows, semi: bool, table: str, analysis: str) -> None:
+    """Confirm each stored row [V, h] of ``table`` for the K in force: stable at h on
+    every vertex, and unstable at h (1 + AGREEMENT) on some vertex (the row is h*(V) to
+    AGREEMENT, not merely some stable period); SampleTimeError naming the first row that
+    is not, with its V, h and the radius found."""
+    radius = _row_radius(design, semi)
+    A_list = vertices(design.design_spec())
+    for k, (V, h) in enumerate(rows, 1):
+        at = f"its {table} gives h*({V:.4g}) = {h:.6g} s (row {k} of {len(rows)})"
+        radii = [radius(A, V, h) for A in A_list]
+        worst = int(np.argmax(radii))
+        if not radii[worst] < 1:       # (not '>= 1': a NaN radius is no confirmation)
             raise SampleTimeError(
-                f"{design.label}: its {table} gives h*({V:.4g}) = {h:.6g} s, but the "
-                f"{analysis} of its K gives {fresh:.6g} s - the table or K was changed after "
-                "it was computed")
+                f"{design.label}: {at}, but the {analysis} of its K finds spectral radius "
+                f"{radii[worst]:.6g} >= 1 at that V and h on vertex {worst + 1}: the held loop "
+                "is unstable there - the table or K was changed after it was computed")
+        longer = h * (1 + AGREEMENT)
+        beyond = []
+        for i in np.argsort(radii)[::-1]:          # the closest to 1 crosses first, as a rule
+            beyond.append(radius(A_list[i], V, longer))
+            if beyond[-1] >= 1:
+                break
+        else:
+            raise SampleTimeError(
+                f"{design.label}: {at}, but the {analysis} of its K is still stable at "
+                f"{longer:.6g} s (h + {AGREEMENT:.0%}; largest spectral radius over the vertices "
+                f"{np.max(beyond):.6g} < 1): the row is not the largest stable period of this K "
+                "- the table or K was changed after it was computed")
 
 
 def verify_sample_time(design: Design) -> None:
-    """Recompute the design's stored h*(V) table with scipy; raise SampleTimeError if
-    a row disagrees (beyond :data:`AGREEMENT`), the table is missing, or the stored
-    ``safe_dt`` is not the table's value for the stored ``V_range``."""
+    """Confirm the design's stored h*(V) tables for its K (scipy); raise SampleTimeError
+    if a row does not hold, the table is missing, or the stored ``safe_dt`` (``c``) is
+    not the table's value for the stored ``V_range`` (smallest h/V).
+
+    Each row [V, h] asserts that h is the largest safe hold period at that frozen V; it
+    is confirmed at its own V and h, two spectral radii per vertex, without a search:
+
+    - *stable at h* (the soundness of what is flown): the held loop's spectral radius
+      is < 1 on every vertex of Lemma 1 (:func:`spectral_radius`, or
+      :func:`semi_implicit_radius` for ``sample_time["semi_implicit"]``);
+    - *the largest, to* :data:`AGREEMENT`: at h (1 + AGREEMENT) the radius is >= 1 on
+      some vertex. A table whose h lie below the truth is safe but stale, and is refused
+      too: it is no longer the analysis of the K in force (the semi-implicit c also sets
+      that law's V floor h/c, so a stale c changes the law flown), and it is what a K
+      changed after the table was computed looks like when the change lengthens h*
+      (a K x 0.5). A changed K whose h* moves by less than AGREEMENT either way is not
+      caught here; its certificate is, against P
+      (:func:`fmu_qpid.certificate.certificate_problem`), and a K that still passes both
+      is a certified K whose table holds for it.
+
+    Stored h* were found by a search whose bisected end is stable with a radius below
+    1 by ~1e-4 (the shipped designs: 1 - radius >= 4e-6), far above the round-off of
+    one 16 x 16 expm and a 12 x 12 eigenvalue problem (~1e-13); the step to
+    h (1 + AGREEMENT) is ~20 bisection tolerances, so neither test depends on the
+    machine. Like the search, the check is at the row's h: stability at every shorter
+    period is not proved (the search did not prove it either). Where a row is refused,
+    :func:`flyable` with ``recompute`` searches the table afresh.
+    """
     key = (design.K.tobytes(), design.weights.tobytes(), design.input_scaling.tobytes(),
            repr(design.spec), repr(design.sample_time))
     if key in _VERIFIED:
@@ -215,12 +277,12 @@ def verify_sample_time(design: Design) -> None:
         raise SampleTimeError(f"{design.label} has no sample-time table "
                               "(sample_time.table); re-certify it with qpid certify --out")
     design.safe_dt_for(*st["V_range"])    # (stored safe_dt against the table: the design checks)
-    _check_rows(design, st["table"], frozen_safe_dt, "sample-time table",
-                "zero-order-hold analysis")
     semi = st.get("semi_implicit")
+    with single_threaded():
+        _check_rows(design, st["table"], False, "sample-time table", "zero-order-hold analysis")
+        if semi is not None:
+            _check_rows(design, semi["table"], True, "semi-implicit table", "analysis")
     if semi is not None:
-        _check_rows(design, semi["table"], semi_implicit_safe_dt, "semi-implicit table",
-                    "analysis")
         c = min(h / V for V, h in semi["table"])
         if abs(c - semi["c"]) > 1e-9 * c:
             raise SampleTimeError(f"{design.label}: sample_time.semi_implicit.c = "
