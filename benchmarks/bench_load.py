@@ -5,9 +5,11 @@ busy for the whole run (``--no-busy`` to leave them out). Prints a markdown tabl
     python benchmarks/bench_load.py [--repeat 5] [--no-busy] [--demo]
 
 Each figure is the median (with the range) of ``--repeat`` wall times of a whole child
-process, from its start to its exit, in the environment of this process less the
-thread-count variables (OPENBLAS_NUM_THREADS, OMP_NUM_THREADS, MKL_NUM_THREADS): the
-default a new user has. The qpid commands run as ``python -m toolbox.cli``. Rows:
+process, from its start to its exit, and the median of its CPU time (user + system: less
+sensitive to other work on the machine; the load average is printed), in the
+environment of this process less the thread-count variables (OPENBLAS_NUM_THREADS,
+OMP_NUM_THREADS, MKL_NUM_THREADS): the default a new user has. The qpid commands run
+as ``python -m toolbox.cli``. Rows:
 
 - load and check paper-pid: ``ImplicitPID("paper-pid")`` (the certificate, numpy) and
   ``toolbox.sampling.flyable`` on its design (the sample-time tables confirmed, scipy);
@@ -27,6 +29,8 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import resource
+import signal
 import statistics
 import subprocess
 import sys
@@ -54,14 +58,20 @@ def child_env() -> dict[str, str]:
     return env
 
 
-def wall(args: list[str], cwd: Path) -> float:
-    """Wall time (s) of one child process; raises if it fails."""
-    t0 = time.perf_counter()
+def cpu_of_children() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def wall(args: list[str], cwd: Path) -> tuple[float, float]:
+    """Wall and CPU time (s, user + system, with the child's own children) of one child
+    process; raises if it fails."""
+    t0, c0 = time.perf_counter(), cpu_of_children()
     r = subprocess.run(args, cwd=cwd, env=child_env(), capture_output=True, text=True)
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, cpu_of_children() - c0
     if r.returncode != 0:
         raise RuntimeError(f"{' '.join(args)} exited {r.returncode}:\n{r.stdout}\n{r.stderr}")
-    return dt
+    return dt, dc
 
 
 def busy(n: int) -> list[subprocess.Popen]:
@@ -77,6 +87,7 @@ def main() -> None:
     a = ap.parse_args()
     py, cli = sys.executable, [sys.executable, "-m", "toolbox.cli"]
     n_busy = 0 if a.no_busy else 2
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))     # (the spinners are stopped)
     spinners = busy(n_busy)
     try:
         with tempfile.TemporaryDirectory() as tmp:
@@ -96,12 +107,15 @@ def main() -> None:
             ]
             print(f"{platform.machine()}, {os.cpu_count()} cores, Python "
                   f"{platform.python_version()}; {n_busy} busy-loop processes running; "
-                  f"median of {a.repeat} fresh processes (range)\n")
-            print("| what | wall time | range | goal |\n|---|---|---|---|")
+                  f"load average at the start {os.getloadavg()[0]:.1f}; median of "
+                  f"{a.repeat} fresh processes (range)\n")
+            print("| what | wall time | range | CPU time | goal |\n|---|---|---|---|---|")
             for name, args, goal in cases:
-                times = [wall(args, tmp) for _ in range(a.repeat)]
+                times, cpus = zip(*(wall(args, tmp) for _ in range(a.repeat)))
                 print(f"| {name} | {statistics.median(times):.2f} s | "
-                      f"{min(times):.2f}–{max(times):.2f} s | {goal} |", flush=True)
+                      f"{min(times):.2f}–{max(times):.2f} s | {statistics.median(cpus):.2f} s "
+                      f"| {goal} |", flush=True)
+            print(f"\nload average at the end {os.getloadavg()[0]:.1f}")
             if a.demo:
                 t0 = time.perf_counter()
                 r = subprocess.run([*cli, "demo", "--out", str(tmp / "demo")], cwd=tmp,

@@ -154,7 +154,7 @@ class CampaignConfig:
     @classmethod
     def make(cls, design: str | Design, n: int, **kw) -> "CampaignConfig":
         """A config with the defaults that follow from the design: dt, horizon, chunk, V floor."""
-        d = flyable(load_design(design))    # (its sample-time table recomputed and compared)
+        d = flyable(load_design(design))    # (its sample-time table confirmed row by row)
         t_end_given = kw.get("t_end") is not None
         if not t_end_given:
             kw["t_end"] = round(1.25 / d.gamma, 3)

@@ -65,7 +65,7 @@ def build_controller_fmu(design: Design | str | Path, out: str | Path, *,
     """Build the controller FMU for ``design`` at ``out`` and validate it with fmpy.
 
     The design's certificate is re-checked (numpy, P-form) and its sample-time
-    table recomputed (scipy) before anything is built; a design that fails
+    table confirmed row by row (scipy) before anything is built; a design that fails
     either is refused, unless ``allow_uncertified`` (the certificate only: the
     FMU then reports ``certified = false``). The FMU is assembled in a
     temporary folder and moved to ``out`` only once fmpy validates it.
