@@ -16,6 +16,7 @@ from rich.table import Table
 from fmu_qpid.design import BUILTIN, Design, load_design
 from fmu_qpid import validate as val
 from fmu_qpid.params import SECTION7_BOUNDS, DesignSpec
+from toolbox.progress import progress as _progress
 
 err = Console(stderr=True)
 
@@ -181,9 +182,11 @@ def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver, route) -> No
             click.echo(json.dumps({"certified": False, "error": str(exc)}))
         raise
     gamma = gamma_arg
-    progress = None if as_json else (lambda s: err.print(f"  {s}"))
     try:
-        cert = run_certify(K, gamma, spec, solver=solver, progress=progress)
+        with _progress(f"certify ({solver}, {spec.route} route)", console=err,
+                       quiet=as_json) as update:
+            cert = run_certify(K, gamma, spec, solver=solver,
+                               progress=lambda s: update(description=f"certify: {s}"))
     except (InfeasibleError, ValueError) as exc:
         if as_json:
             click.echo(json.dumps({"certified": False, "gamma": gamma_arg, "Delta": spec.Delta,
@@ -238,8 +241,6 @@ def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
     """Synthesise K (Theorem 2): gamma fixed or maximised, with back-off."""
     import time
 
-    from rich.progress import Progress
-
     from toolbox.builtin import SYNTHESIS_SPEC
     from toolbox.lmi import InfeasibleError
     from toolbox.spec import load_spec
@@ -266,13 +267,11 @@ def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
         failed(exc)
     t0 = time.perf_counter()
     try:
-        with Progress(console=err, transient=True, disable=as_json) as bar:
-            task = bar.add_task(f"gamma_max search ({spec.solver}, {spec.route} route)",
-                                total=None)
-
+        with _progress(f"gamma_max search ({spec.solver}, {spec.route} route)", console=err,
+                       quiet=as_json) as update:
             def progress(g, ok, lo, hi):
-                bar.update(task, description=f"{spec.solver} ({spec.route}): gamma = {g:.5g} "
-                                             f"{'feasible' if ok else 'infeasible'}")
+                update(description=f"{spec.solver} ({spec.route}): gamma = {g:.5g} "
+                                   f"{'feasible' if ok else 'infeasible'}")
             res = synthesize(spec, tol=tol, progress=progress)
     except (InfeasibleError, ValueError) as exc:
         failed(exc, solver=spec.solver, route=spec.route, wall_time_s=time.perf_counter() - t0)
@@ -283,14 +282,16 @@ def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
         # it searches within +-5 % of the first one's).
         from toolbox.synthesis import gamma_max_by_status
         other = "scs" if spec.solver == "clarabel" else "clarabel"
-        t1 = time.perf_counter()
-        g_other, _ = gamma_max_by_status(spec, other, bracket=(0.95 * res.gamma_max,
-                                                                1.05 * res.gamma_max))
-        t_other = time.perf_counter() - t1
-        t2 = time.perf_counter()
-        g_same, _ = gamma_max_by_status(spec, spec.solver, bracket=(0.95 * res.gamma_max,
-                                                                     1.05 * res.gamma_max))
-        t_same = time.perf_counter() - t2
+        bracket = (0.95 * res.gamma_max, 1.05 * res.gamma_max)
+        with _progress(f"cross-check: gamma_max by {other}", 2, console=err,
+                       quiet=as_json) as update:
+            t1 = time.perf_counter()
+            g_other, _ = gamma_max_by_status(spec, other, bracket=bracket)
+            t_other = time.perf_counter() - t1
+            update(1, description=f"cross-check: gamma_max by {spec.solver}")
+            t2 = time.perf_counter()
+            g_same, _ = gamma_max_by_status(spec, spec.solver, bracket=bracket)
+            t_same = time.perf_counter() - t2
         cross = {spec.solver: {"gamma_max": g_same, "wall_time_s": t_same},
                  other: {"gamma_max": g_other, "wall_time_s": t_other},
                  "relative_difference": (abs(g_same - g_other) / g_same
@@ -298,7 +299,8 @@ def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
                  "method": ("the largest gamma that numpy certifies at a point each solver "
                             "returns (interior margin 1e-4 on every block), searched within "
                             "+-5 % of gamma_max; the solver's status alone decides nothing")}
-    d = _synthesised_design(spec, res, Path(out_path).stem if out_path else "design")
+    with _progress("safe sample times of the design", console=err, quiet=as_json):
+        d = _synthesised_design(spec, res, Path(out_path).stem if out_path else "design")
     summary = {**res.summary(), "wall_time_s": wall, "safe_dt": d.safe_dt,
                "sample_time": dict(d.sample_time)}
     if cross is not None:
@@ -373,8 +375,9 @@ def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
         preflight(design)                # a certificate that does not fit its spec is bad input
     except ValueError as exc:
         bad(str(exc))
-    progress = None if as_json else (lambda s: err.print(f"  {s}"))
-    rep = verify(design, seed=seed, starts=starts, progress=progress)
+    with _progress(f"qpid verify {design.name}", console=err, quiet=as_json) as update:
+        rep = verify(design, seed=seed, starts=starts,
+                     progress=lambda s: update(description=f"verify {design.name}: {s}"))
     if as_json:
         click.echo(rep.to_json())
     else:
@@ -390,7 +393,8 @@ def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
             f"{c.name} [block {c.block}]" if c.block else c.name for c in rep.failed()), 1)
 
 
-@main.command()
+@main.command(short_help="Reproduce Section 7 (Figs. 2-17, metrics.json), or the "
+                          "sampled-data study.")
 @click.option("--out", "out_dir", default="results", show_default=True,
               type=click.Path(file_okay=False), callback=_out_dir)
 @click.option("--design", "design_arg", default=None,
@@ -416,13 +420,10 @@ def reproduce(out_dir, design_arg, jobs, no_q_sweep, scenarios, digital) -> None
 
 
 def _digital(out: Path, jobs: int) -> dict:
-    from rich.progress import Progress
-
     from toolbox.digital import digital, runs
 
-    with Progress(console=err, transient=True) as bar:
-        task = bar.add_task("explicit vs semi-implicit under a hold", total=len(runs()))
-        doc = digital(out, workers=jobs, progress=lambda s: bar.advance(task))
+    with _progress("explicit vs semi-implicit under a hold", len(runs()), console=err) as update:
+        doc = digital(out, workers=jobs, progress=lambda s: update(1, description=s))
     ok = [r for r in doc["rows"] if r["design"] == "paper-pid" and r["law"] == "semi_implicit"
           and r["setting"] == "d" and r["h"] in (1e-3, 10e-3)]
     for r in ok:
@@ -435,8 +436,6 @@ def _digital(out: Path, jobs: int) -> dict:
 
 
 def _reproduce(out_dir, design_arg, jobs, q_sweep, names=None) -> None:
-    from rich.progress import Progress
-
     from fmu_qpid.certificate import require_certificate
     from toolbox.reproduce import Q_SWEEP, Q_SWEEP_SCENARIOS, reproduce as run
     from toolbox.scenarios import SCENARIOS
@@ -452,10 +451,9 @@ def _reproduce(out_dir, design_arg, jobs, q_sweep, names=None) -> None:
     chosen = list(names or SCENARIOS)
     swept = [n for n in Q_SWEEP_SCENARIOS if n in chosen] if q_sweep else []
     total = len(chosen) + len(Q_SWEEP) * len(swept)
-    with Progress(console=err, transient=True) as bar:
-        task = bar.add_task("simulating Section 7", total=total)
+    with _progress("simulating Section 7", total, console=err) as update:
         doc = run(out_dir, design=design, workers=jobs, q_sweep=q_sweep, names=names,
-                  progress=lambda name: bar.advance(task))
+                  progress=lambda name: update(1, description=f"Section 7: {name} done"))
     t = Table(title="Section 7 claims")
     t.add_column("claim"); t.add_column("paper"); t.add_column("measured"); t.add_column("holds")
     for name, c in doc["claims"].items():
@@ -467,6 +465,11 @@ def _reproduce(out_dir, design_arg, jobs, q_sweep, names=None) -> None:
                              for k, v in meas.items())
         t.add_row(name, c["paper"], str(meas), "yes" if c["holds"] else "[red]no[/red]")
     Console().print(t)
+    nos = [(name, c["why"]) for name, c in doc["claims"].items() if not c["holds"]]
+    if nos:
+        click.echo("why the claims marked no do not hold (REPRODUCTION.md has the evidence):")
+        for name, why in nos:
+            click.echo(f"  {name}: {why}")
     click.echo(f"wrote {len(doc.get('figures', []))} figures and metrics.json to {out_dir} "
                f"in {doc['wall_time_s']:.1f} s")
 
@@ -483,13 +486,22 @@ def demo(out_dir, jobs) -> None:
     and gather all of it in --out/report.html."""
     import time
 
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with _progress("qpid demo", 7, console=err) as stage:
+        _demo(out, jobs, t0, stage)
+
+
+def _demo(out: Path, jobs: int, t0: float, stage) -> None:
+    """The stages of ``qpid demo``; ``stage`` is its progress line (7 stages)."""
+    import time
+
     from toolbox.builtin import SYNTHESIS_SPEC
     from toolbox.lmi import certify as run_certify
     from toolbox.synthesis import synthesize
 
-    t0 = time.perf_counter()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    stage(description="qpid demo: certifying paper-pid")
     d = load_design("paper-pid")
     cert = run_certify(d.K, d.gamma, d.design_spec())
     click.echo(f"paper-pid: certified for gamma = {cert.gamma} (min margin {cert.min_margin:.3g}); "
@@ -497,18 +509,34 @@ def demo(out_dir, jobs) -> None:
     certificate = {"design": "paper-pid", **cert.summary(), "safe_dt": d.safe_dt,
                    "sample_time": dict(d.sample_time)}
     (out / "certificate.json").write_text(json.dumps(certificate, indent=1, default=float) + "\n")
-    synthesised = _synthesised_design(SYNTHESIS_SPEC, synthesize(SYNTHESIS_SPEC),
-                                      "paper_toml_design")
+    stage(1, description="qpid demo: synthesising examples/specs/paper.toml")
+    res = synthesize(SYNTHESIS_SPEC)
+    synthesised = _synthesised_design(SYNTHESIS_SPEC, res, "paper_toml_design")
     click.echo(f"examples/specs/paper.toml: synthesised gamma = {synthesised.gamma:.5g}, "
                f"safe sample time {synthesised.safe_dt:.3g} s")
+    st = synthesised.sample_time
+    synthesis = {"design": synthesised.name, "spec_file": "examples/specs/paper.toml",
+                 "file": "campaign/paper_toml_design.json", "gamma": synthesised.gamma,
+                 "gamma_max": res.gamma_max, "backoff": res.backoff, "binding": res.binding(),
+                 "min_margin": res.min_margin, "safe_dt": synthesised.safe_dt,
+                 "V_range": st["V_range"],
+                 "semi_implicit_c": (st.get("semi_implicit") or {}).get("c"),
+                 "spec": synthesised.spec}
+    (out / "synthesis.json").write_text(json.dumps(synthesis, indent=1, default=float) + "\n")
+    stage(1, description="qpid demo: qpid verify on both designs")
     verify = _demo_verify(out / "verify", synthesised)
-    _reproduce(out_dir, None, jobs, True)
+    stage(1, description="qpid demo: reproducing Section 7")
+    _reproduce(str(out), None, jobs, True)
+    stage(1, description="qpid demo: building the FMUs and co-simulating them")
     cosim = _demo_cosim(out / "cosim")
+    stage(1, description="qpid demo: a campaign of the synthesised design")
     campaign_dir = _demo_campaign(out / "campaign", jobs, synthesised)
+    stage(1, description="qpid demo: writing report.html")
     from toolbox.report import demo_report
 
     path = demo_report(out, certificate=certificate, cosim=cosim, campaign_dir=campaign_dir,
-                       verify=verify, wall_time_s=time.perf_counter() - t0)
+                       verify=verify, synthesis=synthesis, wall_time_s=time.perf_counter() - t0)
+    stage(1)
     click.echo(f"wrote {path} (self-contained, figures inline) after "
                f"{time.perf_counter() - t0:.0f} s")
 
@@ -524,7 +552,8 @@ def _demo_verify(out: Path, synthesised: Design) -> list[dict] | None:
     out.mkdir(parents=True, exist_ok=True)
     docs = []
     for label, design in (("paper-pid", "paper-pid"), ("paper.toml", synthesised)):
-        rep = verify(design)
+        with _progress(f"verify {label}", console=err) as update:
+            rep = verify(design, progress=lambda s: update(description=f"verify {label}: {s}"))
         doc = rep.to_dict()
         docs.append(doc)
         (out / f"{doc['design']}.json").write_text(json.dumps(doc, indent=1) + "\n")
@@ -553,7 +582,9 @@ def _demo_campaign(out: Path, workers: int, design: Design) -> Path | None:
     design_path = out / "paper_toml_design.json"
     design.to_json(design_path)
     cfg = camp.CampaignConfig.make(str(design_path), 64, seed=0, chunk=16)
-    rep = camp.run_campaign(cfg, out / "runs", workers=workers)
+    with _progress("campaign runs", cfg.n, console=err) as update:
+        rep = camp.run_campaign(cfg, out / "runs", workers=workers,
+                                progress=_campaign_progress(update))
     R = camp.load_results(out / "runs", cfg)
     write_campaign_report(cfg, R, rep, out / "runs")
     settle = rep["claims"].get("settling", {}).get("ratio_to_bound", {}).get("max")
@@ -580,21 +611,27 @@ def _demo_cosim(out: Path) -> dict | None:
     from toolbox.simulate import simulate_sampled
 
     out.mkdir(parents=True, exist_ok=True)
-    ctrl = build_controller_fmu("paper-sat", out / "QPID.fmu")
-    plant = build_plant_fmu(out / "Quadrotor.fmu", model="paper")
-    res = cosimulate(ctrl, plant, t_end=5.0, dt=1e-3, cosim_map=section7_map(1e-3))
-    res.to_csv(out / "cosim.csv")
-    ref = simulate_sampled(ImplicitPID("paper-sat"), SECTION7_SIGMA0, 5.0, 1e-3,
-                           d=SECTION7_DISTURBANCE, substeps=4)
-    err = float(np.abs(res.states() - ref.states()).max())
+    with _progress("controller FMU (paper-sat)", console=err) as update:
+        ctrl = build_controller_fmu("paper-sat", out / "QPID.fmu")
+        update(description="plant FMU (Eq. 17)")
+        plant = build_plant_fmu(out / "Quadrotor.fmu", model="paper",
+                                progress=lambda s: update(description=f"plant FMU: {s}"))
+        update(description="co-simulation, 5 s at 1 ms")
+        res = cosimulate(ctrl, plant, t_end=5.0, dt=1e-3, cosim_map=section7_map(1e-3))
+        res.to_csv(out / "cosim.csv")
+        update(description="the in-process loop, 5 s at 1 ms")
+        ref = simulate_sampled(ImplicitPID("paper-sat"), SECTION7_SIGMA0, 5.0, 1e-3,
+                               d=SECTION7_DISTURBANCE, substeps=4)
+    diff = float(np.abs(res.states() - ref.states()).max())
     plot_comparison({"FMUs (fmpy)": res, "in-process": ref}, ("x", "y", "z", "psi", "V"),
-                    out / "cosim.png", title="co-simulation against the in-process loop")
+                    out / "cosim.png", title="co-simulation against the in-process loop",
+                    difference=True)
     click.echo(f"co-simulation QPID.fmu + Quadrotor.fmu (paper-sat, 1 ms, 5 s, fmpy): "
                f"V {res['V'][0]:.3f} -> {res['V'][-1]:.3f}, max |state - in-process| = "
-               f"{err:.1e}; wrote {out}/cosim.csv in {res.meta['wall_time_s']:.2f} s")
+               f"{diff:.1e}; wrote {out}/cosim.csv in {res.meta['wall_time_s']:.2f} s")
     return {"controller": "QPID.fmu (paper-sat)", "plant": "Quadrotor.fmu (Eq. 17)",
             "dt": 1e-3, "t_end": 5.0, "V_start": float(res["V"][0]), "V_end": float(res["V"][-1]),
-            "max_state_difference": err, "wall_time_s": float(res.meta["wall_time_s"]),
+            "max_state_difference": diff, "wall_time_s": float(res.meta["wall_time_s"]),
             "csv": "cosim/cosim.csv", "figure": str(out / "cosim.png")}
 
 
@@ -661,25 +698,15 @@ def campaign(design_arg, n_runs, controller, discretization, plant, mismatch, no
                                        chunk=chunk_size)
     except ValueError as exc:
         _fail(str(exc))
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                               TimeElapsedColumn, TimeRemainingColumn)
-
     safe = cfg.controller_obj().safe_dt
     _notice(f"{cfg.n} runs in {cfg.n_chunks} chunks of {cfg.chunk}, dt = {cfg.dt:g} s (safe "
             f"{'unknown' if safe is None else f'{safe:.3g} s'}), horizon {cfg.t_end:g} s, "
             + ("covered by the certificate" if cfg.covered()
                else "NOT covered: " + "; ".join(cfg.uncovered_because())))
-    columns = (TextColumn("[bold]campaign"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("runs · violations {task.fields[viol]}"), TimeElapsedColumn(),
-               TextColumn("ETA"), TimeRemainingColumn())
     try:
-        with Progress(*columns, console=err, transient=False) as bar:
-            task = bar.add_task("runs", total=cfg.n, viol=0)
-
-            def progress(p):
-                bar.update(task, completed=p.runs_done, viol=p.violations)
+        with _progress("campaign runs", cfg.n, console=err) as update:
             rep = camp.run_campaign(cfg, out_dir, scheduler=scheduler, workers=workers,
-                                    progress=progress)
+                                    progress=_campaign_progress(update))
     except camp.CampaignInterrupted as exc:
         err.print(f"[yellow]{escape(str(exc))}[/yellow]")
         sys.exit(130)
@@ -694,6 +721,15 @@ def campaign(design_arg, n_runs, controller, discretization, plant, mismatch, no
                f"{rep['n_chunks']} chunks were on disk already) in {rep['wall_time_s']:.1f} s")
     if rep["violations_covered"]:
         sys.exit(1)
+
+
+def _campaign_progress(update):
+    """run_campaign's progress callback drawing on a :func:`toolbox.progress.progress` line."""
+    def progress(p) -> None:
+        update(completed=p.runs_done, description=f"campaign runs ({p.chunks_done}/"
+                                                  f"{p.chunks_total} chunks, violations "
+                                                  f"{p.violations})")
+    return progress
 
 
 def _print_campaign(rep) -> None:
@@ -732,8 +768,6 @@ def compare_cmd(out_dir, controllers_arg, scenarios_arg, design_arg) -> None:
     Exit status: 0 every row ran, 1 a controller could not be built or diverged (its
     row says why; the rest is written), 2 bad input.
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
     from toolbox.compare import DEFAULT_CONTROLLERS, DEFAULT_SCENARIOS, compare
 
     def split(arg, default, what):
@@ -751,13 +785,9 @@ def compare_cmd(out_dir, controllers_arg, scenarios_arg, design_arg) -> None:
                        + ([f"--controllers {controllers_arg}"] if controllers_arg else [])
                        + ([f"--scenarios {scenarios_arg}"] if scenarios_arg else [])
                        + ([f"--design {design_arg}"] if design_arg != "paper-pid" else []))
-    columns = (TextColumn("[bold]compare"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("{task.description}"), TimeElapsedColumn())
-    with Progress(*columns, console=err, transient=False) as bar:
-        task = bar.add_task("", total=len(controllers) * len(scenarios))
-
+    with _progress("compare", len(controllers) * len(scenarios), console=err) as update:
         def progress(done, total, label):
-            bar.update(task, completed=done, description=label)
+            update(completed=done, description=f"compare {label}")
         res = compare(out_dir, controllers=controllers, scenarios=scenarios, design=design_arg,
                       progress=progress, command=command)
     t = Table(title=f"comparison ({len(res.rows)} rows)")
@@ -811,8 +841,9 @@ def build_fmu(design_arg, backend, fmi_version, out_path, allow_uncertified) -> 
         d = implicit_design(load_baseline(design_arg))
     else:
         d = load_design(design_arg)
-    path = build_controller_fmu(d, out_path, backend=backend, fmi_version=fmi_version,
-                                allow_uncertified=allow_uncertified)
+    with _progress(f"controller FMU of {d.name} ({backend} backend)", console=err):
+        path = build_controller_fmu(d, out_path, backend=backend, fmi_version=fmi_version,
+                                    allow_uncertified=allow_uncertified)
     from fmu_qpid.certificate import certificate_problem
     from toolbox.sampling import flyable
 
@@ -860,7 +891,9 @@ def build_plant(out_path, model) -> None:
     """Build the quadrotor plant FMU from modelica/ (pymoca -> CasADi C -> gcc)."""
     from toolbox.fmi.plant_fmu import build_plant_fmu
 
-    path = build_plant_fmu(out_path, model=model)
+    with _progress(f"plant FMU ({model} model)", console=err) as update:
+        path = build_plant_fmu(out_path, model=model,
+                               progress=lambda s: update(description=f"plant FMU: {s}"))
     click.echo(f"wrote {path} ({model} model); passes fmpy's validation")
 
 
@@ -897,9 +930,10 @@ def cosim(controller_arg, plant_path, map_path, t_end, dt, coupling, out_path,
     params = None if discretization is None else {
         "discretization": discretization,
         "sample_time": dt if discretization == "semi_implicit" else 0.0}
-    res = cosimulate(controller_arg, plant_path, t_end=t_end, dt=dt, cosim_map=map_path,
-                     coupling=coupling, allow_uncertified=allow_uncertified,
-                     controller_parameters=params, kernel=kernel)
+    with _progress(f"co-simulation to t = {t_end:g} s", console=err):
+        res = cosimulate(controller_arg, plant_path, t_end=t_end, dt=dt, cosim_map=map_path,
+                         coupling=coupling, allow_uncertified=allow_uncertified,
+                         controller_parameters=params, kernel=kernel)
     res.to_csv(out_path)
     if res.meta["unconnected_plant_inputs"]:
         _notice("plant inputs left at their start values: "

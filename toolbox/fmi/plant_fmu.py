@@ -44,7 +44,7 @@ import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 from xml.sax.saxutils import quoteattr
 
 from .cbuild import C_DIR, FMI2_SOURCES, CVariable, c_double, compile_shared, fmi_headers, \
@@ -515,7 +515,8 @@ def build_plant_fmu(out_path: str | os.PathLike, model: str = "paper", *,
                     parameters: Mapping[str, float] | None = None,
                     max_step: float = 1e-3,
                     source: str | os.PathLike | None = None,
-                    cc: str = "gcc") -> Path:
+                    cc: str = "gcc",
+                    progress: Callable[[str], None] | None = None) -> Path:
     """Build an FMI 2.0 co-simulation FMU of a plant model of ``modelica/QuadrotorQPID``.
 
     Parameters
@@ -547,6 +548,8 @@ def build_plant_fmu(out_path: str | os.PathLike, model: str = "paper", *,
         Directory of the Modelica package; default :func:`modelica_path`.
     cc : str
         C compiler (gcc or compatible).
+    progress : callable str -> None, optional
+        Told each stage as it starts (translation, code generation, compilation).
 
     Returns
     -------
@@ -583,13 +586,16 @@ def build_plant_fmu(out_path: str | os.PathLike, model: str = "paper", *,
         out_path = out_path / f"{identifier}.fmu"
     elif out_path.suffix != ".fmu":
         raise ValueError(f"out_path = {str(out_path)!r}: expected a file name ending in .fmu")
+    say = progress or (lambda s: None)
     headers = fmi_headers()
+    say(f"pymoca: translating {class_name}")
     plant = translate_modelica(class_name, source)
     fmu_vars = _fmu_variables(plant, class_name, rename or {}, parameters or {}, max_step)
     out_deps, init_deps = _dependencies(plant)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="plant_fmu_") as tmp:
         tmp = Path(tmp)
+        say("casadi: generating C")
         casadi_name, fn_names, sizes = _generate_casadi(plant, identifier, tmp)
         sources = [*FMI2_SOURCES, "plant_model.c", "model_data.h", f"{casadi_name}.c",
                    f"{casadi_name}.h"]
@@ -616,6 +622,7 @@ def build_plant_fmu(out_path: str | os.PathLike, model: str = "paper", *,
         guid = "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=5)) + "}"
         (tmp / "model_data.h").write_text(model_data(guid))
         so = tmp / f"{identifier}.so"
+        say(f"{cc}: compiling")
         compile_shared(cc, [tmp / "fmi2_cs.c", tmp / "plant_model.c", tmp / f"{casadi_name}.c"],
                        [headers, tmp], so)
         partial = out_path.with_name(out_path.name + ".part")
