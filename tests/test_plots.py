@@ -148,3 +148,60 @@ def test_plot_comparison(tmp_path):
         assert ax.get_xlabel() == "t (s)"
     assert fig.axes[0].get_ylabel() == "x (m)"
     assert fig.axes[1].get_ylabel() == "psi_dot (rad/s)"
+
+
+def test_plot_comparison_draws_the_second_dashed_and_their_difference():
+    """Curves that coincide both show: the second result dashed over the first, and with
+    difference=True a last panel of second minus first, per signal."""
+    a, b = synthetic_result("A"), synthetic_result("B")
+    b.signals["x"] = b.signals["x"] + 1e-3
+    fig = plots.plot_comparison({"cosim": a, "in-process": b}, ["x", "z"], difference=True)
+    assert len(fig.axes) == 3
+    first, second = fig.axes[0].get_lines()
+    assert first.get_linestyle() == "-" and second.get_linestyle() != "-"
+    dx, dz = fig.axes[2].get_lines()
+    np.testing.assert_allclose(dx.get_ydata(), 1e-3, rtol=1e-9)      # x + 1e-3 - x: round-off
+    assert np.all(dz.get_ydata() == 0)
+    assert "in-process - cosim" in fig.axes[2].get_ylabel()
+    with pytest.raises(ValueError, match="exactly two"):
+        plots.plot_comparison({"a": a}, ["x"], difference=True)
+
+
+def test_fig16_torques_are_told_apart():
+    """tau_phi, tau_theta, tau_psi differ in width, style or markers (Fig. 16: tau_theta's
+    limit cycle covers tau_phi and tau_psi, which both sit near -d), tau_phi drawn above
+    tau_theta."""
+    ax1, _ = plots.plot_figure(16, synthetic_result()).axes
+    phi, theta, psi = ax1.get_lines()
+    styles = {(ln.get_linestyle(), ln.get_linewidth(), ln.get_marker()) for ln in (phi, theta, psi)}
+    assert len(styles) == 3
+    assert phi.get_zorder() > theta.get_zorder() and phi.get_linewidth() > theta.get_linewidth()
+
+
+def test_every_figure_has_a_caption():
+    for n, (scenario, kind, _) in plots.FIGURES.items():
+        cap = plots.figure_caption(n)
+        assert cap.startswith(f"Fig. {n},") and scenario in cap and plots.KIND_CAPTIONS[kind] in cap
+    assert "design mine" in plots.figure_caption(2, design="mine")
+    with pytest.raises(ValueError, match="no figure"):
+        plots.figure_caption(1)
+
+
+@pytest.mark.parametrize("values, bound", [
+    ([0.0] * 5 + [-0.1, -0.05, -0.003], 0.0),       # runs exactly at the bound (t = 0)
+    ([0.0, 0.0, 0.02, -0.1], 0.0),                  # and violations above it
+    ([1.0, 0.5, 0.97, 0.2], 1.0),                   # value / bound, claimed <= 1
+    ([0.0, 0.0], 0.0)])                             # all at the bound
+def test_histogram_bins_put_the_bound_on_the_holding_side(values, bound):
+    """The bound is an edge and bins are (e_k, e_k+1]: a value equal to the bound counts in
+    the bin whose right edge it is, left of the claim's line; every value is counted once."""
+    from toolbox.report import holding_side_bins
+
+    counts, edges = holding_side_bins(np.array(values), bound)
+    assert counts.sum() == len(values) and len(edges) == len(counts) + 1
+    k = int(np.argmin(np.abs(edges - bound)))
+    assert edges[k] == bound and k >= 1
+    at = sum(v == bound for v in values)
+    below = sum(edges[k - 1] < v < bound for v in values)
+    assert counts[k - 1] == at + below                  # the bin (e_k-1, bound]
+    assert counts[k:].sum() == sum(v > bound for v in values)

@@ -153,3 +153,19 @@ def test_no_scenario_no_claim():
         "pid_d_settles_before_1_over_gamma", "pid_d_constraints", "pd_d_keeps_offset",
         "pid_d_f1_band", "pid_d_f2_settles_before_3_5s", "pid_delay_chatters",
         "pid_delay_sat_settles_by_2s", "pid_delay_sat_no_chattering"}
+
+
+def test_a_claim_that_does_not_hold_says_why():
+    """The reason of each "no" lives in WHY_NOT (REPRODUCTION.md's evidence, one line each);
+    a claim that holds carries none, one with no known reason says so."""
+    from toolbox.reproduce import WHY_NOT
+
+    assert set(WHY_NOT) <= set().union(*CLAIMS_OF.values())
+    slow = {"pid_d": _pid_d(settling_time=5.35)}
+    c = evaluate_claims(slow)
+    assert c["pid_d_settles_before_1_over_gamma"]["why"] == WHY_NOT[
+        "pid_d_settles_before_1_over_gamma"]
+    assert "why" not in c["pid_d_constraints"]
+    c = evaluate_claims({"pid_d": _pid_d(phi=1.0)})
+    assert "no reason" in c["pid_d_constraints"]["why"]
+    assert all("\n" not in w and len(w) < 250 for w in WHY_NOT.values())

@@ -7,7 +7,10 @@ state are never used, so nothing here depends on the configured backend.
 ``FIGURES`` maps the paper's figure number to (scenario, kind, title);
 :func:`plot_figure` draws one figure from a :class:`toolbox.result.Result`,
 :func:`save_figures` writes ``figNN.png`` for every figure whose scenario is
-available, and :func:`plot_comparison` overlays signals of several results.
+available, :func:`figure_caption` says in words what a figure shows, and
+:func:`plot_comparison` overlays signals of several results (solid, then dashed,
+so curves that coincide both show; with ``difference=True`` a panel of their
+difference).
 """
 
 from __future__ import annotations
@@ -122,8 +125,20 @@ def _two_panels(top: tuple[str, ...], top_label: str, bottom: str, bottom_label:
 _position = _two_panels(("x", "y", "z"), "position (m)", "psi", "psi (rad)")
 _attitude = _two_panels(("phi", "theta"), "angle (rad)", "psi_dot", "psi_dot (rad/s)",
                         limit=(ANGLE_LIMIT, "+-pi/6"))
-_inputs = _two_panels(("tau_phi", "tau_theta", "tau_psi"), "torque (N m)",
-                      "ubar_a_z", "ubar_a_z (m/s^2)")
+
+
+def _inputs(fig: Figure, r: "Result") -> None:
+    # tau_theta's limit cycle (Fig. 16) covers the band where tau_phi and tau_psi both sit
+    # near -d: tau_theta thin behind, tau_phi thick on top, tau_psi dotted with markers
+    ax1, ax2 = fig.axes
+    every = max(1, len(r.t) // 40)
+    ax1.plot(r.t, r["tau_phi"], label="tau_phi", color="C0", lw=2.2, zorder=3)
+    ax1.plot(r.t, r["tau_theta"], label="tau_theta", color="C1", lw=0.9, alpha=0.8, zorder=2)
+    ax1.plot(r.t, r["tau_psi"], label="tau_psi", color="C2", lw=1.4, ls=":", marker="o",
+             ms=3, markevery=every, zorder=4)
+    _finish(ax1, "torque (N m)")
+    ax2.plot(r.t, r["ubar_a_z"], label="ubar_a_z", color="C3")
+    _finish(ax2, "ubar_a_z (m/s^2)")
 
 
 def _psi_dot(fig: Figure, r: "Result") -> None:
@@ -170,6 +185,38 @@ KINDS: dict[str, tuple[int, Callable[[Figure, "Result"], None]]] = {
     "inputs": (2, _inputs),
     "thrust": (1, _thrust),
 }
+
+
+#: kind -> what its panels show (the second half of a caption).
+KIND_CAPTIONS: dict[str, str] = {
+    "position": "Top: the position x, y, z (m); bottom: the yaw angle psi (rad).",
+    "attitude": "Top: roll phi and pitch theta (rad) against the bound +-pi/6 (dashed); "
+                "bottom: the yaw rate psi_dot (rad/s).",
+    "psi_dot": f"The yaw rate psi_dot (rad/s) against the bound +-{PSI_DOT_LIMIT} (dashed).",
+    "log_norm": "log10 ||v||, v = (x, y, phi, theta, z, psi): convergence in finite time shows "
+                "as a fall that steepens, not a straight line.",
+    "V": "The implicit Lyapunov function V of Eq. (27) (and, dashed, V_used, the value the law "
+         "uses inside D_r, where it differs: the saturation or the floor).",
+    "inputs": "Top: the torques tau_phi (thick), tau_theta (thin), tau_psi (dotted, markers) "
+              "in N m; bottom: the vertical input ubar_a_z (m/s^2).",
+    "thrust": "The total thrust u1 (N) against the hover thrust m g (dashed).",
+}
+
+
+def figure_caption(num: int, design: str | None = None) -> str:
+    """What the paper's Fig. ``num`` shows, in words: the scenario, the panels, the
+    claim of the paper it bears on (``design``: the design flown, if not the
+    scenario's own)."""
+    from .scenarios import SCENARIOS
+
+    try:
+        scenario, kind, title = FIGURES[num]
+    except KeyError:
+        raise ValueError(f"no figure {num!r}; expected one of {sorted(FIGURES)}") from None
+    sc = SCENARIOS[scenario]
+    return (f"Fig. {num}, {title} (scenario {scenario}, design {design or sc.design}, "
+            f"{sc.t_end:g} s from Section 7's sigma0). {KIND_CAPTIONS[kind]} "
+            f"The paper: {sc.claim}.")
 
 
 # ----------------------------------------------------------------------------- API
@@ -222,8 +269,13 @@ def save_figures(results: Mapping[str, "Result"], out_dir, dpi: int = 110, *,
 
 
 def plot_comparison(results: Mapping[str, "Result"], signals: Sequence[str] | str, out_path=None,
-                    *, title: str | None = None, dpi: int = 110) -> Figure:
+                    *, title: str | None = None, dpi: int = 110,
+                    difference: bool = False) -> Figure:
     """Overlay ``signals`` of several results: one axes per signal, legend by result key.
+
+    The first result is drawn solid, the others dashed (and narrower), so curves that
+    coincide both show. With ``difference=True`` (exactly two results on the same time
+    grid) a last panel shows, per signal, the second minus the first.
 
     Writes the figure to ``out_path`` if given; returns the Figure either way.
     """
@@ -234,12 +286,23 @@ def plot_comparison(results: Mapping[str, "Result"], signals: Sequence[str] | st
         raise ValueError("no signals to compare")
     if not results:
         raise ValueError("no results to compare")
-    fig, axes = _new_figure(len(signals), height_per_row=2.2)
+    runs = list(results.items())
+    if difference and (len(runs) != 2 or not np.array_equal(runs[0][1].t, runs[1][1].t)):
+        raise ValueError("difference=True needs exactly two results on the same time grid; "
+                         f"got {len(runs)}")
+    fig, axes = _new_figure(len(signals) + bool(difference), height_per_row=2.2)
     for ax, name in zip(axes, signals):
-        for key, r in results.items():
-            ax.plot(r.t, r[name], label=str(key))
+        for i, (key, r) in enumerate(runs):
+            ax.plot(r.t, r[name], label=str(key), ls="-" if i == 0 else (0, (5, 3)),
+                    lw=2.0 if i == 0 else 1.3, zorder=2 + i)
         unit = UNITS.get(name)
         _finish(ax, f"{name} ({unit})" if unit else name)
+    if difference:
+        (ka, a), (kb, b) = runs
+        ax = axes[-1]
+        for name in signals:
+            ax.plot(a.t, np.asarray(b[name], float) - np.asarray(a[name], float), label=name)
+        _finish(ax, f"{kb} - {ka} (signal units)")
     fig.suptitle(title or "Comparison: " + ", ".join(signals), fontsize="medium")
     if out_path is not None:
         out_path = Path(out_path)

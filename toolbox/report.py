@@ -27,6 +27,28 @@ def _fig(w: float = 6.5, h: float = 3.2) -> tuple[Figure, Any]:
     return fig, fig.subplots()
 
 
+def holding_side_bins(values: np.ndarray, bound: float, n: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    """Counts and edges of a histogram of ``values`` against a claim ``value <= bound``:
+    ``bound`` is an edge and every bin is closed on the right, (e_k, e_k+1], so a value
+    equal to the bound counts in the bin just below it, on the side where the claim holds.
+
+    Returns
+    -------
+    counts : ndarray (m,), int
+    edges : ndarray (m + 1,), increasing, ``bound`` among them
+    """
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    lo, hi = (min(float(v.min()), bound), max(float(v.max()), bound)) if v.size else (bound, bound)
+    w = (hi - lo) / n if hi > lo else max(abs(bound), 1.0) * 1e-3
+    k = np.ceil((v - bound) / w).astype(int) - 1        # v in (e_k, e_k+1], e_k = bound + k w
+    k_min = min(int(k.min()) if v.size else -1, -1)
+    k_max = max(int(k.max()) if v.size else 0, 0)
+    edges = bound + w * np.arange(k_min, k_max + 2)
+    idx = k - k_min
+    return np.bincount(idx, minlength=len(edges) - 1), edges
+
+
 def campaign_figures(cfg, R: Mapping[str, np.ndarray], out_dir: str | Path) -> list[Path]:
     """Histograms of every claim's measured value against its bound, and settling times.
 
@@ -44,12 +66,14 @@ def campaign_figures(cfg, R: Mapping[str, np.ndarray], out_dir: str | Path) -> l
         m = np.asarray(e["margin"], dtype=float)
         m = m[np.isfinite(m)]
         fig, ax = _fig()
+        # bins closed on the right with an edge at the bound: a run exactly at it (the
+        # decrease is 0 at t = 0 of every run) is drawn on the side where the claim holds
         if e["kind"] == "decrease":
-            ax.hist(m, bins=40, color="C0")
+            ax.stairs(*holding_side_bins(m, 0.0), fill=True, color="C0")
             ax.axvline(0.0, color="C3", ls="--", label="claimed: <= 0")
             ax.set_xlabel("max of Vbar(t) - (Vbar(0) - gamma t) over the run")
         else:
-            ax.hist(m + 1.0, bins=40, color="C0")
+            ax.stairs(*holding_side_bins(m + 1.0, 1.0), fill=True, color="C0")
             ax.axvline(1.0, color="C3", ls="--", label="the bound")
             ax.set_xlabel(f"{e['what']} / bound")
         ax.set_ylabel("runs")
@@ -141,16 +165,37 @@ def html_report(sections: Sequence[tuple[str, str]], title: str, path: str | Pat
     return path
 
 
-def _figures_html(paths: Sequence[str | Path], captions: Sequence[str] | None = None) -> str:
+def _figures_html(paths: Sequence[str | Path], captions: Sequence[str]) -> str:
+    """The figures inline, each with its caption (what it shows) and its file name."""
     out = []
-    for i, p in enumerate(paths):
+    for p, cap in zip(paths, captions, strict=True):
         p = Path(p)
         if not p.is_file():
             continue
-        cap = captions[i] if captions else p.name
         out.append(f"<figure><img alt='{html.escape(p.name)}' src='{figure_data_uri(p)}'>"
-                   f"<figcaption>{html.escape(cap)}</figcaption></figure>")
+                   f"<figcaption>{html.escape(cap)} <code>{html.escape(p.name)}</code>"
+                   f"</figcaption></figure>")
     return "".join(out)
+
+
+def _campaign_caption(fname: str, rep: Mapping[str, Any]) -> str:
+    """What a figure of :func:`campaign_figures` shows, from its file name."""
+    n = rep.get("n")
+    if Path(fname).name == "settling.png":
+        return (f"Settling time of each of the {n} runs against Theorem 2's bound Vbar(0)/gamma "
+                "(dashed: T = bound; below it the claim holds; crosses: not settled by the "
+                "horizon).")
+    for name, c in rep.get("claims", {}).items():
+        if Path(fname).name == f"hist-{name.replace(':', '_').replace(',', '_')}.png":
+            if c["kind"] == "decrease":
+                return (f"Claim {name} (block {c['block']}): histogram over the {n} runs of the "
+                        "largest excess of Vbar(t) over Theorem 2's line Vbar(0) - gamma t; "
+                        "claimed <= 0 (dashed). Bins end at 0, so the bar of runs at exactly 0 "
+                        "(every run starts there) is left of the line, where the claim holds.")
+            return (f"Claim {name} (block {c['block']}): histogram over the {n} runs of "
+                    f"{c['what']} divided by its bound; the claim is <= 1 (dashed), a run at "
+                    "the bound is counted left of it.")
+    return Path(fname).name
 
 
 def campaign_section(campaign_dir: str | Path) -> str:
@@ -187,21 +232,53 @@ def campaign_section(campaign_dir: str | Path) -> str:
                             "violations (uncovered)", "largest margin", "notes"))
             + "<p>Worst cases (re-run one alone with <code>qpid campaign --replay DIR --run K</code>):</p>"
             + _table(worst, ("claim", "run", "value", "bound", "violated", "Vbar(0)", "sigma0", "d"))
-            + _figures_html(figs))
+            + _figures_html(figs, [_campaign_caption(f, rep) for f in rep.get("figures", [])]))
+
+
+def _synthesis_html(syn: Mapping[str, Any], verify: Sequence[Mapping[str, Any]] | None) -> str:
+    """The synthesised design: its spec, gamma, safe sample times and verify's verdict."""
+    spec = syn.get("spec") or {}
+    rows = [(f"[{sec}] {k}", v) for sec in ("params", "constraints", "design")
+            for k, v in (spec.get(sec) or {}).items()]
+    doc = next((d for d in verify or () if d.get("design") == syn.get("design")), None)
+    if doc is None:
+        verdict = "not run"
+    elif doc["ok"]:
+        verdict = f"every claim holds ({len(doc.get('claims', []))} claims)"
+    else:
+        verdict = "claims that do not hold: " + ", ".join(str(f) for f in doc.get("failed", []))
+    g = syn.get("gamma")
+    head = [("design", syn.get("design")), ("file", syn.get("file")),
+            ("gamma_max", syn.get("gamma_max")), ("back-off", syn.get("backoff")),
+            ("gamma (used)", g), ("settling bound 1/gamma (s)", 1 / g if g else None),
+            ("binding blocks", ", ".join(syn.get("binding") or []) or None),
+            ("min margin", syn.get("min_margin")),
+            ("safe sample time, explicit law (s)", syn.get("safe_dt")),
+            ("over V in", syn.get("V_range")),
+            ("semi-implicit law: c (s per unit V, h <= c V)", syn.get("semi_implicit_c")),
+            ("qpid verify", verdict)]
+    return (_table(head, ("quantity", "value"))
+            + "<p>Its spec (the design's own record of it):</p>"
+            + _table(rows, ("key", "value")))
 
 
 def demo_report(out_dir: str | Path, *, certificate: Mapping[str, Any] | None = None,
                 cosim: Mapping[str, Any] | None = None, campaign_dir: str | Path | None = None,
                 verify: Sequence[Mapping[str, Any]] | None = None,
+                synthesis: Mapping[str, Any] | None = None,
                 wall_time_s: float | None = None) -> Path:
     """``out_dir/report.html``: what ``qpid demo`` ran, every number from this run.
 
-    Sections: the certification of ``paper-pid``, the casadi verification of
-    the designs (``qpid verify`` reports), the Section 7 claims and figures
-    (``metrics.json``, ``figNN.png``), the co-simulation of the two FMUs
-    against the in-process loop, and the campaign. A part the demo did not
-    produce is reported as missing, not left out silently.
+    Sections: the certification of ``paper-pid``, the design the demo synthesises
+    (``synthesis``: its spec, gamma, safe sample times and ``qpid verify``'s
+    verdict on it), the casadi verification of the designs (``qpid verify``
+    reports), the Section 7 claims (why each "no") and figures (``metrics.json``,
+    ``figNN.png``), the co-simulation of the two FMUs against the in-process loop,
+    and the campaign. Every figure has a caption saying what it shows. A part the
+    demo did not produce is reported as missing, not left out silently.
     """
+    from .plots import figure_caption
+
     out = Path(out_dir)
     sections: list[tuple[str, str]] = []
     if certificate:
@@ -220,6 +297,11 @@ def demo_report(out_dir: str | Path, *, certificate: Mapping[str, Any] | None = 
                          + _table(blocks, ("block", "holds", "margin"))))
     else:
         sections.append(("Certification", "<p class='bad'>not run</p>"))
+    if synthesis:
+        sections.append((f"The design synthesised from {synthesis.get('spec_file', 'its spec')} "
+                         "(Theorem 2)", _synthesis_html(synthesis, verify)))
+    else:
+        sections.append(("Synthesis", "<p class='bad'>not run</p>"))
     if verify:
         rows = [(doc["design"], c["name"], c.get("block"), c["value"], c["bound"], c["held"])
                 for doc in verify for c in doc["checks"].values() if c.get("claim")]
@@ -236,23 +318,31 @@ def demo_report(out_dir: str | Path, *, certificate: Mapping[str, Any] | None = 
     mpath = out / "metrics.json"
     if mpath.is_file():
         m = json.loads(mpath.read_text())
-        rows = [(k, c["paper"], c["measured"], c["holds"]) for k, c in m.get("claims", {}).items()]
-        figs = sorted(out.glob("fig*.png"), key=lambda p: p.name)
+        rows = [(k, c["paper"], c["measured"], c["holds"], c.get("why", ""))
+                for k, c in m.get("claims", {}).items()]
+        figs = sorted(out.glob("fig[0-9][0-9].png"), key=lambda p: p.name)
         sens = m.get("q_sensitivity", {})
         srows = [(name, q, v.get("settling_time"), v.get("V_max"))
                  for name, qs in sens.items() for q, v in qs.items()]
         sections.append(("Section 7: the paper's claims (metrics.json)",
-                         _table(rows, ("claim", "paper", "measured", "holds"))
+                         _table(rows, ("claim", "paper", "measured", "holds",
+                                       "why not (REPRODUCTION.md has the evidence)"))
                          + (_table(srows, ("scenario", "q", "settling time (s)", "max V"))
                             if srows else "")
-                         + _figures_html(figs)))
+                         + _figures_html(figs, [figure_caption(int(p.stem[3:])) for p in figs])))
     else:
         sections.append(("Section 7", "<p class='bad'>metrics.json missing</p>"))
     if cosim:
         rows = [(k, v) for k, v in cosim.items() if k != "figure"]
+        cap = (f"{cosim.get('controller')} with {cosim.get('plant')} over fmpy (solid) and the "
+               "in-process sampled loop of the same controller and plant (dashed) at "
+               f"dt = {_fmt(cosim.get('dt'))} s: x, y, z, psi and V, which coincide; the last "
+               "panel is their difference (co-simulation minus in-process), largest "
+               f"|state difference| {_fmt(cosim.get('max_state_difference'))}.")
         sections.append(("Co-simulation of the controller and plant FMUs (fmpy)",
                          _table(rows, ("quantity", "value"))
-                         + _figures_html([cosim["figure"]] if cosim.get("figure") else [])))
+                         + (_figures_html([cosim["figure"]], [cap]) if cosim.get("figure")
+                            else "")))
     else:
         sections.append(("Co-simulation", "<p class='bad'>not run (the fmi extra is missing?)</p>"))
     if campaign_dir is not None and (Path(campaign_dir) / "report.json").is_file():

@@ -28,6 +28,28 @@ from .result import Result
 Q_SWEEP = (0.25, 0.5, 1.0, 2.0)
 Q_SWEEP_SCENARIOS = ("pid_d", "pid_delay_sat")
 
+#: Why a claim of Section 7 does not hold under this reconstruction, one line each (the
+#: evidence is in REPRODUCTION.md, "Claims"): ``evaluate_claims`` attaches it as ``why``
+#: to a claim that does not hold, and the demo's table and report.html print it.
+WHY_NOT: dict[str, str] = {
+    "pid_d_settles_before_1_over_gamma":
+        "the z channel is slow: Vbar(0) = V(sigma0) + q||d||^2 > 1 is outside Theorem 2's "
+        "hypothesis with d, and K_I ~ 1/q builds up slowly at q = 2 (it holds for q <= 1, "
+        "where block (e) is infeasible)",
+    "pid_d_f1_band":
+        "the same slow z channel as pid_d: the loop has not converged at 3 s; x, y come "
+        "close to +-0.0215 only over the last second",
+    "pid_d_f2_settles_before_3_5s":
+        "f2 vanishes with zeta, so the settling is pid_d's (the slow z channel at q = 2)",
+    "pid_delay_sat_settles_by_2s":
+        "psi is the slowest state: K2's yaw gains (-0.05, -0.03) against d4 / Izz = 7.75 "
+        "rad/s^2; no faithful reading settles by 2 s (q and P, not printed, move it)",
+    "pid_delay_sat_no_chattering":
+        "with the saturated V in K_I's denominator (NOTES.md) the integral acts like a relay "
+        "below V_a and keeps a small limit cycle; the implicit V removes it but psi never "
+        "settles",
+}
+
 
 def _run(job: tuple[Scenario, Design | None]) -> Result:
     scenario, design = job
@@ -62,7 +84,8 @@ def run_jobs(jobs: list[tuple[Scenario, Design | None]], workers: int = 2,
 
 
 def evaluate_claims(m: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
-    """The paper's claims of Section 7 against the measured metrics."""
+    """The paper's claims of Section 7 against the measured metrics; a claim that does
+    not hold carries ``why`` (:data:`WHY_NOT`)."""
     c: dict[str, dict[str, Any]] = {}
     if "pid_d" in m:
         s = m["pid_d"]
@@ -108,6 +131,10 @@ def evaluate_claims(m: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
         c["pid_delay_sat_no_chattering"] = {
             "paper": "no chattering (V peak-to-peak < 0.01 over the last second)",
             "measured": osc, "holds": bool(osc["amplitude"] < 0.01 or osc["turns"] < 4)}
+    for name, claim in c.items():
+        if not claim["holds"]:
+            claim["why"] = WHY_NOT.get(name, "not expected (REPRODUCTION.md lists no reason): "
+                                             "a change of the code or the designs")
     return c
 
 
