@@ -50,8 +50,8 @@ def fly(design: str, plant: Path, out: Path, t_end: float, dt: float,
     """Build the controller FMU of ``design``, co-simulate it with ``plant`` through the
     map, write ``<design>.csv`` and print a summary."""
     controller = build_controller_fmu(design, out / f"{design}.fmu")
-    res = cosimulate(controller, plant, t_end=t_end, dt=dt,
-                     cosim_map=HERE / "maps" / "rotor_input_plant.toml",
+    cosim_map = HERE / "maps" / "rotor_input_plant.toml"
+    res = cosimulate(controller, plant, t_end=t_end, dt=dt, cosim_map=cosim_map,
                      controller_parameters=parameters)
     csv = out / f"{design}.csv"
     res.to_csv(csv)
@@ -65,7 +65,7 @@ def fly(design: str, plant: Path, out: Path, t_end: float, dt: float,
         "wall_time_s": res.meta["wall_time_s"], "csv": str(csv),
     }
     law = (parameters or {}).get("discretization", "explicit")
-    print(f"{design} ({law}) FMU + plant {plant.name} through {Path(res.meta['map']).name}, "
+    print(f"{design} ({law}) FMU + plant {plant.name} through {cosim_map.name}, "
           f"dt = {dt * 1e3:g} ms, {t_end:g} s in {summary['wall_time_s']:.2f} s")
     print(f"  V: {summary['V_start']:.3f} -> {summary['V_end']:.3f} (certified set V <= 1); "
           f"settles at {summary['settling_time']} s")

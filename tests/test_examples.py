@@ -98,3 +98,41 @@ def test_compare_controllers_notebook_runs_and_the_knob_changes_the_table():
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
               if o.get("output_type") == "error"]
     assert not errors
+
+
+def _readme_block(heading: str) -> str:
+    """The first ```python block after ``heading`` in README.md."""
+    text = (EXAMPLES.parent / "README.md").read_text(encoding="utf-8")
+    rest = text[text.index(heading):]
+    return rest.split("```python\n", 1)[1].split("```", 1)[0]
+
+
+def test_readme_states_simulate_sampleds_signature():
+    """The signature the README's Python section prints is the function's."""
+    import inspect
+
+    from toolbox.simulate import simulate_sampled
+
+    block = _readme_block("## Using the controller")
+    shown = " ".join(ln.lstrip("# ").strip() for ln in block.splitlines()
+                     if ln.startswith("#") and ("simulate_sampled(" in ln or ln.startswith("#  ")))
+    params = inspect.signature(simulate_sampled).parameters.values()
+    stated = re.search(r"simulate_sampled\((.*)\) -> Result", shown).group(1)
+    assert [p.strip().split("=")[0] for p in stated.split(",")] == (
+        [p.name for p in params if p.kind == p.POSITIONAL_OR_KEYWORD] + ["*"]
+        + [p.name for p in params if p.kind == p.KEYWORD_ONLY])
+    for p in params:
+        if p.default is not p.empty:
+            assert f"{p.name}={p.default!r}".replace("'", '"') in stated, p.name
+
+
+@pytest.mark.slow
+def test_readme_python_section_runs(tmp_path, monkeypatch):
+    """The README's "Using the controller" block runs as written: load_design, a step, a
+    sampled run and its time axis res.t."""
+    monkeypatch.chdir(tmp_path)
+    ns: dict = {}
+    exec(compile(_readme_block("## Using the controller"), "README.md", "exec"), ns)  # noqa: S102
+    res = ns["res"]
+    assert res.t[0] == 0.0 and math.isclose(res.t[-1], 5.0) and len(res.t) == 5001
+    assert res.states().shape == (5001, 12) and (tmp_path / "run.csv").is_file()
