@@ -64,7 +64,10 @@ def campaign_figures(cfg, R: Mapping[str, np.ndarray], out_dir: str | Path) -> l
     paths = []
     for name, e in ev.items():
         m = np.asarray(e["margin"], dtype=float)
-        m = m[np.isfinite(m)]
+        ok = np.isfinite(m)
+        # a run the claim's own test lets hold (within its tolerance: 1 + 4e-16 of a bound
+        # the sampling meets exactly) is drawn at the bound, not past it
+        m = np.where(np.asarray(e["violated"], dtype=bool)[ok], m[ok], np.minimum(m[ok], 0.0))
         fig, ax = _fig()
         # bins closed on the right with an edge at the bound: a run exactly at it (the
         # decrease is 0 at t = 0 of every run) is drawn on the side where the claim holds
@@ -191,10 +194,11 @@ def _campaign_caption(fname: str, rep: Mapping[str, Any]) -> str:
                 return (f"Claim {name} (block {c['block']}): histogram over the {n} runs of the "
                         "largest excess of Vbar(t) over Theorem 2's line Vbar(0) - gamma t; "
                         "claimed <= 0 (dashed). Bins end at 0, so the bar of runs at exactly 0 "
-                        "(every run starts there) is left of the line, where the claim holds.")
+                        "(every run starts there) is left of the line, where the claim holds; "
+                        "a run within the claim's tolerance of 0 is drawn at 0.")
             return (f"Claim {name} (block {c['block']}): histogram over the {n} runs of "
                     f"{c['what']} divided by its bound; the claim is <= 1 (dashed), a run at "
-                    "the bound is counted left of it.")
+                    "the bound (or within the claim's tolerance of it) is counted left of it.")
     return Path(fname).name
 
 
@@ -337,7 +341,7 @@ def demo_report(out_dir: str | Path, *, certificate: Mapping[str, Any] | None = 
         cap = (f"{cosim.get('controller')} with {cosim.get('plant')} over fmpy (solid) and the "
                "in-process sampled loop of the same controller and plant (dashed) at "
                f"dt = {_fmt(cosim.get('dt'))} s: x, y, z, psi and V, which coincide; the last "
-               "panel is their difference (co-simulation minus in-process), largest "
+               "panel is their difference (in-process minus co-simulation), largest "
                f"|state difference| {_fmt(cosim.get('max_state_difference'))}.")
         sections.append(("Co-simulation of the controller and plant FMUs (fmpy)",
                          _table(rows, ("quantity", "value"))
