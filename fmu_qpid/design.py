@@ -41,16 +41,20 @@ def artifact_json(data: Mapping[str, Any], path: str | Path | None = None) -> st
     data : mapping
         The artifact's JSON object.
     path : str or Path, optional
-        A file to write the text to (with a final newline); None writes nothing.
+        A file to write the text to (with a final newline), replacing an earlier one
+        only once the text is complete on disk (:func:`fmu_qpid.atomic.write_text`: a
+        failed write leaves it as it was); None writes nothing.
 
     Returns
     -------
     str
         The JSON text.
     """
+    from .atomic import write_text
+
     text = json.dumps(data, indent=1)
     if path is not None:
-        Path(path).write_text(text + "\n")
+        write_text(path, text + "\n", "artifact file")
     return text
 
 

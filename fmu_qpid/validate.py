@@ -208,8 +208,8 @@ def read_text(path: str | os.PathLike, what: str) -> str:
 def output_path(path: str | os.PathLike, what: str, *, suffix: str | None = None,
                 directory: bool = False) -> Path:
     """Check an output path before the work starts: its folder exists and is
-    writable, it is not a directory (or, with ``directory``, not a file) and it
-    ends in ``suffix`` if given."""
+    writable, it is not a directory, FIFO or device (or, with ``directory``, it is
+    not a file) and it ends in ``suffix`` if given."""
     p = Path(path)
     label = f"{what} {str(p)!r}"
     if suffix is not None and p.suffix != suffix:
@@ -225,6 +225,9 @@ def output_path(path: str | os.PathLike, what: str, *, suffix: str | None = None
     else:
         if p.is_dir():
             raise InputError(f"{label} is a directory; expected a file name")
+        if p.exists() and not p.is_file():     # (a FIFO would block, a device be overwritten)
+            raise InputError(f"{label} exists and is not a regular file (a FIFO, socket or "
+                             "device); expected a file name")
         parent = p.parent
     parent = parent if str(parent) else Path(".")
     if not parent.is_dir():

@@ -15,11 +15,18 @@ Reproducibility and resume:
 * each finished chunk is written by the client to
   ``DIR/chunks/chunk-NNNNN.npz`` through a temporary file and a rename, with
   the campaign's hash, seed and chunk index inside; ``DIR/campaign.json``
-  holds the configuration. Running the same command again loads the chunks
-  on disk (a file that does not load, or of another campaign, counts as
-  missing) and computes only the others: an interrupted client, a killed
-  worker (dask reschedules its task) or a killed client lose at most the
-  chunks in flight and repeat none that was written.
+  holds the configuration, its digest and the sha256 of every chunk file
+  written (rewritten the same way after each chunk). Running the same command
+  again loads the chunks on disk whose bytes match their checksum and computes
+  only the others: an interrupted client, a killed worker (dask reschedules
+  its task) or a killed client lose at most the chunks in flight and repeat
+  none that was written. A chunk on disk that does not match (rewritten,
+  truncated, of another campaign, or without a checksum) is named and
+  recomputed (refused with ``--strict``), never merged; a ``campaign.json``
+  that is damaged (not JSON, a field that is not valid, a digest that does not
+  match its config) is refused naming the file and the key. One client at a
+  time: a second one on the same DIR is refused by name (a lock beside
+  ``campaign.json``).
 
 A run counts as **covered** by the certificate when it is what Theorem 2
 speaks of: the unsaturated law with the integral (with the campaign's V floor,
@@ -315,62 +322,180 @@ def _chunk_path(out: Path, index: int) -> Path:
     return out / "chunks" / f"chunk-{index:05d}.npz"
 
 
+#: The campaign's manifest in its directory: schema, digest, config and the sha256 of
+#: every chunk written ("chunks": {"index": hex}).
+MANIFEST = "campaign.json"
+_SCHEMA = "qpid.campaign/1"
+
+
+def _manifest(out: Path) -> tuple[dict[str, Any], CampaignConfig]:
+    """``DIR/campaign.json`` read and checked: its object and its configuration.
+
+    Raises ValueError (InputError) naming the file and the key for a file that is not
+    JSON (truncated), lacks a key, holds a config field that is not valid, a digest that
+    does not match its config (the file was edited or damaged) or a chunk checksum that
+    is not a sha256."""
+    from fmu_qpid.validate import InputError, read_text
+
+    path = Path(out) / MANIFEST
+    if not path.exists():
+        raise InputError(f"{out} is not a campaign directory (no {MANIFEST})")
+    text = read_text(path, "campaign file")
+    label = f"campaign file {str(path)!r}"
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{label} is damaged (not valid JSON: {exc.msg} at line {exc.lineno}, "
+                         f"column {exc.colno}; truncated?); use another --out or delete the "
+                         "directory to start again") from None
+    if not isinstance(doc, dict):
+        raise InputError(f"{label}: expected a JSON object, found {type(doc).__name__}")
+    for key in ("schema", "digest", "config"):
+        if key not in doc:
+            raise InputError(f"{label}: the key {key!r} is missing (damaged)")
+    if doc["schema"] != _SCHEMA:
+        raise InputError(f"{label}: schema = {doc['schema']!r}: expected {_SCHEMA!r}")
+    if not isinstance(doc["config"], dict):
+        raise InputError(f"{label}: config = {doc['config']!r}: expected an object")
+    try:
+        cfg = CampaignConfig.from_dict(doc["config"])
+    except TypeError as exc:
+        raise InputError(f"{label}: config: {exc}") from None
+    except ValueError as exc:
+        raise InputError(f"{label}: config: {exc}") from None
+    if cfg.digest() != doc["digest"]:
+        raise InputError(f"{label}: digest = {doc['digest']!r} does not match its config "
+                         f"(whose digest is {cfg.digest()!r}): the file was edited or damaged")
+    chunks = doc.setdefault("chunks", {})
+    if not isinstance(chunks, dict):
+        raise InputError(f"{label}: chunks = {chunks!r}: expected an object of chunk index "
+                         "-> sha256")
+    for k, v in chunks.items():
+        if not (k.isdigit() and isinstance(v, str) and len(v) == 64
+                and all(c in "0123456789abcdef" for c in v)):
+            raise InputError(f"{label}: chunks.{k} = {v!r}: expected a chunk index and the "
+                             "sha256 of its file (64 hex digits)")
+    return doc, cfg
+
+
+def _write_manifest(out: Path, doc: Mapping[str, Any]) -> None:
+    from fmu_qpid.atomic import write_text
+
+    write_text(Path(out) / MANIFEST, json.dumps(doc, indent=1, default=float) + "\n",
+               "campaign file")
+
+
 def write_chunk(out: Path, cfg_digest: str, index: int, data: Mapping[str, np.ndarray]) -> Path:
-    """Write a chunk atomically: a temporary file in the same directory, then a rename."""
+    """Write a chunk durably (:func:`fmu_qpid.atomic.replacing`) and record the sha256 of
+    its bytes in ``campaign.json`` (then rewritten the same way); a chunk whose file does
+    not match its recorded checksum is never read (:func:`chunk_status`)."""
+    from fmu_qpid.atomic import replacing
+
     path = _chunk_path(out, index)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, campaign=np.array(cfg_digest), **data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    with replacing(path, f"campaign chunk {index}") as tmp:
+        np.savez(tmp, campaign=np.array(cfg_digest), **data)
+        digest = hashlib.sha256(tmp.read_bytes()).hexdigest()
+    doc, _ = _manifest(out)
+    doc["chunks"][str(index)] = digest
+    _write_manifest(out, doc)
     return path
 
 
-def read_chunk(out: Path, cfg_digest: str, index: int) -> dict[str, np.ndarray] | None:
-    """The chunk's arrays, or None if absent, unreadable or of another campaign."""
+def chunk_status(out: Path, cfg_digest: str, index: int,
+                 checksums: Mapping[str, str] | None = None
+                 ) -> tuple[dict[str, np.ndarray] | None, str | None]:
+    """Chunk ``index`` of the campaign in ``out`` if it can be trusted: ``(arrays, None)``;
+    ``(None, None)`` when it is not on disk; ``(None, why)`` when it is on disk and must
+    not be merged - its bytes do not match the sha256 recorded in ``campaign.json``
+    (``checksums``, read from there if None), it has no recorded checksum (a run killed
+    between the chunk and the manifest, or an older version), it does not load, or it is
+    of another campaign."""
+    out = Path(out)
     path = _chunk_path(out, index)
+    if not path.exists():
+        return None, None
     if not path.is_file():
-        return None
+        return None, "not a regular file"
+    if checksums is None:
+        checksums = _manifest(out)[0]["chunks"]
+    expected = checksums.get(str(index))
     try:
-        with np.load(path, allow_pickle=False) as z:
+        raw = path.read_bytes()
+    except OSError as exc:
+        return None, f"unreadable ({exc.strerror or exc})"
+    if expected is None:
+        return None, f"no checksum in {MANIFEST} (written by an interrupted or an older run)"
+    if hashlib.sha256(raw).hexdigest() != expected:
+        return None, "damaged (checksum mismatch)"
+    import io
+
+    try:
+        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-    except Exception:  # noqa: BLE001 - a torn or foreign file counts as missing
-        return None
+    except Exception:  # noqa: BLE001 - the checksum matched a file that is not a chunk
+        return None, "damaged (does not load)"
     if str(data.get("campaign")) != cfg_digest or int(data.get("chunk", -1)) != index:
-        return None
-    return data
+        return None, "of another campaign"
+    return data, None
+
+
+def read_chunk(out: Path, cfg_digest: str, index: int,
+               checksums: Mapping[str, str] | None = None) -> dict[str, np.ndarray] | None:
+    """The chunk's arrays, or None if absent or not to be trusted (:func:`chunk_status`)."""
+    return chunk_status(out, cfg_digest, index, checksums)[0]
 
 
 def prepare_dir(out: Path, cfg: CampaignConfig) -> None:
-    """Create DIR (or check that it holds this campaign) and drop stale temporary files."""
+    """Create DIR (or check that it holds this campaign: ``campaign.json`` read and checked,
+    :func:`_manifest`) and drop stale temporary files."""
     out.mkdir(parents=True, exist_ok=True)
-    manifest = out / "campaign.json"
-    if manifest.is_file():
-        old = json.loads(manifest.read_text())
-        if old.get("digest") != cfg.digest():
-            prev = old.get("config", {})
+    manifest = out / MANIFEST
+    if manifest.exists():
+        try:
+            old, _ = _manifest(out)
+        except ValueError:
+            prev = _raw_config(manifest)
+            if prev is not None and prev.get("digest") == cfg.digest():
+                diff = sorted(k for k in set(prev["config"]) | set(cfg.to_dict())
+                              if prev["config"].get(k) != cfg.to_dict().get(k))
+                if diff:
+                    from fmu_qpid.validate import InputError
+
+                    found = ", ".join(f"{k} = {prev['config'].get(k)!r}" for k in diff)
+                    raise InputError(
+                        f"campaign file {str(manifest)!r}: config {', '.join(diff)} edited or "
+                        f"damaged ({found} under the digest of this command's campaign); use "
+                        "another --out or delete the directory") from None
+            raise
+        if old["digest"] != cfg.digest():
+            prev = old["config"]
             diff = sorted(k for k in set(prev) | set(cfg.to_dict())
                           if prev.get(k) != cfg.to_dict().get(k))
             raise ValueError(f"{out} holds another campaign (it differs in {', '.join(diff)}); "
                              "use another --out or the same options")
     else:
-        tmp = manifest.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps({"schema": "qpid.campaign/1", "digest": cfg.digest(),
-                                   "config": cfg.to_dict()}, indent=1, default=float) + "\n")
-        os.replace(tmp, manifest)
-    for stale in (out / "chunks").glob(".*.tmp") if (out / "chunks").is_dir() else ():
-        stale.unlink(missing_ok=True)
+        _write_manifest(out, {"schema": _SCHEMA, "digest": cfg.digest(),
+                              "config": cfg.to_dict(), "chunks": {}})
+    chunks = out / "chunks"
+    for pattern in (".*.tmp", ".*.tmp-*"):
+        for stale in chunks.glob(pattern) if chunks.is_dir() else ():
+            stale.unlink(missing_ok=True)
+
+
+def _raw_config(manifest: Path) -> dict[str, Any] | None:
+    """campaign.json's object with a "config" object, unchecked (None if it has none)."""
+    try:
+        doc = json.loads(manifest.read_text())
+    except (OSError, ValueError):
+        return None
+    return doc if isinstance(doc, dict) and isinstance(doc.get("config"), dict) else None
 
 
 def load_config(out: Path) -> CampaignConfig:
-    """The configuration of the campaign directory ``out`` (its ``campaign.json``);
-    ValueError if it has none."""
-    manifest = Path(out) / "campaign.json"
-    if not manifest.is_file():
-        raise ValueError(f"{out} is not a campaign directory (no campaign.json)")
-    return CampaignConfig.from_dict(json.loads(manifest.read_text())["config"])
+    """The configuration of the campaign directory ``out`` (its ``campaign.json``, checked
+    by :func:`_manifest`); ValueError naming the file and the key otherwise."""
+    return _manifest(Path(out))[1]
 
 
 # ---------------------------------------------------------------------------
@@ -401,26 +526,60 @@ def _violations(cfg: CampaignConfig, claims, data: Mapping[str, np.ndarray]) -> 
 
 def run_campaign(cfg: CampaignConfig, out: str | Path, *, scheduler: str | None = None,
                  workers: int | None = None,
-                 progress: Callable[[Progress], None] | None = None) -> dict[str, Any]:
+                 progress: Callable[[Progress], None] | None = None,
+                 strict: bool = False,
+                 notice: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run (or resume) the campaign into ``out``; returns :func:`evaluate`'s report.
 
     ``scheduler``: the address of a running ``dask scheduler``; otherwise a
     ``LocalCluster`` of ``workers`` single-threaded worker processes (default:
     the machine's cores). Raises :class:`CampaignInterrupted` on Ctrl-C, after
     cancelling what is in flight (the written chunks stay).
+
+    A chunk on disk that cannot be trusted (:func:`chunk_status`: its bytes do not match
+    the checksum in ``campaign.json``, ...) is never merged: it is recomputed, and
+    ``notice`` receives "chunk K (FILE): why, recomputed" (also in the report's
+    ``chunks_recomputed``); with ``strict`` it is refused instead (ValueError naming
+    it, before any run). Another process running a campaign into ``out`` is refused by
+    name (:class:`fmu_qpid.atomic.OutputBusy`).
     """
+    from fmu_qpid import atomic
+    from fmu_qpid.validate import output_path
+
+    out = output_path(out, "campaign directory", directory=True)
+    out.mkdir(parents=True, exist_ok=True)
+    lock = atomic.claim(out / MANIFEST, "campaign directory's file")
+    try:
+        return _run_campaign(cfg, out, scheduler, workers, progress, strict, notice)
+    finally:
+        atomic.release(lock)
+
+
+def _run_campaign(cfg, out, scheduler, workers, progress, strict, notice):
+    """run_campaign's work, with the directory's lock held."""
+    from fmu_qpid.validate import InputError
+
     from .claims import design_claims
 
-    out = Path(out)
     prepare_dir(out, cfg)
     digest = cfg.digest()
     claims = design_claims(cfg.design_obj())
     t0 = time.perf_counter()
     done: dict[int, dict] = {}
+    checksums = _manifest(out)[0]["chunks"]
+    recomputed = []
     for i in range(cfg.n_chunks):
-        data = read_chunk(out, digest, i)
+        data, why = chunk_status(out, digest, i, checksums)
         if data is not None:
             done[i] = data
+        elif why is not None:
+            where = str(_chunk_path(out, i))
+            if strict:
+                raise InputError(f"campaign chunk {i} {where!r}: {why}; refused (--strict): "
+                                 "delete it to recompute it")
+            recomputed.append(f"chunk {i} ({where}): {why}, recomputed")
+            if notice is not None:
+                notice(recomputed[-1])
     resumed = len(done)
     viol = sum(_violations(cfg, claims, d) for d in done.values())
 
@@ -477,6 +636,7 @@ def run_campaign(cfg: CampaignConfig, out: str | Path, *, scheduler: str | None 
     rep = evaluate(cfg, load_results(out, cfg), claims)
     rep["wall_time_s"] = time.perf_counter() - t0
     rep["chunks_resumed"] = resumed
+    rep["chunks_recomputed"] = recomputed
     rep["timing"] = timing
     return rep
 
@@ -486,11 +646,14 @@ def load_results(out: str | Path, cfg: CampaignConfig | None = None) -> dict[str
     out = Path(out)
     cfg = cfg or load_config(out)
     digest = cfg.digest()
+    checksums = _manifest(out)[0]["chunks"]
     parts = []
     for i in range(cfg.n_chunks):
-        d = read_chunk(out, digest, i)
+        d, why = chunk_status(out, digest, i, checksums)
         if d is None:
-            raise ValueError(f"{out}: chunk {i} of {cfg.n_chunks} is missing; run the campaign again")
+            state = "is missing" if why is None else f"{str(_chunk_path(out, i))!r}: {why}"
+            raise ValueError(f"{out}: chunk {i} of {cfg.n_chunks} {state}; run the campaign "
+                             "again (it recomputes it)")
         parts.append(d)
     keys = [k for k in parts[0] if parts[0][k].ndim >= 1]
     res = {k: np.concatenate([p[k] for p in parts]) for k in keys}
@@ -675,9 +838,16 @@ def replay(out: str | Path, run: int, dest: str | Path | None = None) -> dict[st
     if not 0 <= run < cfg.n:
         raise ValueError(f"--run {run}: the campaign has runs 0..{cfg.n - 1}")
     index = run // cfg.chunk
-    data = read_chunk(out, cfg.digest(), index)
+    data, why = chunk_status(out, cfg.digest(), index)
     if data is None:
-        raise ValueError(f"{out}: chunk {index} (run {run}) is not on disk; run the campaign first")
+        raise ValueError(f"{out}: chunk {index} (run {run}) is not on disk; run the campaign first"
+                         if why is None else f"campaign chunk {index} (run {run}) "
+                         f"{str(_chunk_path(out, index))!r}: {why}; run the campaign again "
+                         "(it recomputes it)")
+    from fmu_qpid.validate import output_path
+
+    dest = output_path(Path(dest) if dest is not None else out / "replay", "replay folder",
+                       directory=True)
     j = int(np.flatnonzero(data["run"] == run)[0])
     ctrl = cfg.controller_obj()
     scale = ({"mass": data["mass_scale"][j:j + 1], "inertia": data["inertia_scale"][j:j + 1]}
@@ -688,7 +858,6 @@ def replay(out: str | Path, run: int, dest: str | Path | None = None) -> dict[st
         res = simulate_batch(ctrl, data["sigma0"][j:j + 1], cfg.t_end, cfg.dt,
                              d=data["d"][j:j + 1], model=cfg.plant, noise=noise,
                              plant_scale=scale, allow_unsafe=True, record=True)
-    dest = Path(dest) if dest is not None else out / "replay"
     dest.mkdir(parents=True, exist_ok=True)
     r = res.result(0)
     r.meta.update({"campaign": str(out), "run": run, "seed": cfg.seed})

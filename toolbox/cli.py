@@ -14,7 +14,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from fmu_qpid.design import BUILTIN, Design, load_design
-from fmu_qpid import validate as val
+from fmu_qpid import atomic, validate as val
 from fmu_qpid.params import SECTION7_BOUNDS, DesignSpec
 
 err = Console(stderr=True)
@@ -37,9 +37,14 @@ def exit_code(exc: BaseException) -> int | None:
     does not hold (infeasible, a failed check, a run that failed: InfeasibleError,
     RuntimeError), 2 for bad input (every ValueError: the strict layer's InputError, a
     refused certificate or sample time; an OSError such as a file that cannot be read;
-    a TypeError or KeyError), None for a bug."""
+    a TypeError or KeyError), None for a bug. A file that could not be written
+    (fmu_qpid.atomic.WriteError: a full disk, a file size limit) is 1: the input was
+    fine, the result could not be delivered (the earlier file is kept)."""
+    from fmu_qpid.atomic import WriteError
     from toolbox.lmi import InfeasibleError
 
+    if isinstance(exc, WriteError):
+        return EXIT_DOES_NOT_HOLD
     if isinstance(exc, ValueError) or isinstance(exc, (OSError, TypeError, KeyError)):
         return EXIT_BAD_INPUT
     if isinstance(exc, (InfeasibleError, RuntimeError)):
@@ -66,6 +71,8 @@ class _Qpid(click.Group):
                        "fmu-qpid; please report it with the command that made it")
                 code = EXIT_DOES_NOT_HOLD
             _fail(msg, code)
+        finally:
+            atomic.release_all()        # (the outputs the command claimed)
 
 
 # -- option checks (the strict layer of fmu_qpid.validate) -------------------------
@@ -103,13 +110,27 @@ _ROUTE_HELP = ('How Eq. (29) reaches the solver: "direct" (conic data built with
 
 
 def _out_file(suffix: str):
+    """The check of an output file option: the path (fmu_qpid.validate.output_path), and
+    for a result CSV its metadata file beside it too, are claimed for this command
+    (fmu_qpid.atomic.claim: another qpid writing one of them is refused by name now, and
+    so is this one while another holds them; the lock is released at exit)."""
     def check(ctx, param, value):
-        return None if value is None else val.output_path(value, _opt(param), suffix=suffix)
+        if value is None:
+            return None
+        from toolbox.result import meta_path
+
+        path = val.output_path(value, _opt(param), suffix=suffix)
+        if suffix == ".csv":
+            atomic.check_target(meta_path(path), f"{_opt(param)} {str(path)!r}: its metadata")
+        atomic.claim(path, _opt(param))
+        if suffix == ".csv":
+            atomic.claim(meta_path(path), f"{_opt(param)} {str(path)!r}: its metadata")
+        return path
     return check
 
 
 def _out_dir(ctx, param, value):
-    return val.output_path(value, _opt(param), directory=True)
+    return None if value is None else val.output_path(value, _opt(param), directory=True)
 
 
 def _load_K(name_or_json: str) -> tuple[np.ndarray, Design | None]:
@@ -496,7 +517,8 @@ def demo(out_dir, jobs) -> None:
                f"safe sample time {d.safe_dt:.3g} s over V in {d.sample_time['V_range']}")
     certificate = {"design": "paper-pid", **cert.summary(), "safe_dt": d.safe_dt,
                    "sample_time": dict(d.sample_time)}
-    (out / "certificate.json").write_text(json.dumps(certificate, indent=1, default=float) + "\n")
+    atomic.write_text(out / "certificate.json",
+                      json.dumps(certificate, indent=1, default=float) + "\n", "certificate")
     synthesised = _synthesised_design(SYNTHESIS_SPEC, synthesize(SYNTHESIS_SPEC),
                                       "paper_toml_design")
     click.echo(f"examples/specs/paper.toml: synthesised gamma = {synthesised.gamma:.5g}, "
@@ -527,7 +549,8 @@ def _demo_verify(out: Path, synthesised: Design) -> list[dict] | None:
         rep = verify(design)
         doc = rep.to_dict()
         docs.append(doc)
-        (out / f"{doc['design']}.json").write_text(json.dumps(doc, indent=1) + "\n")
+        atomic.write_text(out / f"{doc['design']}.json", json.dumps(doc, indent=1) + "\n",
+                          "verify report")
         fails = ", ".join(f"{c.name} [{c.block}]" for c in rep.failed()) or "none"
         click.echo(f"verify {label}: claims {'hold' if rep.ok else 'FAIL'} (failed: {fails}); "
                    f"worst dV/dt + gamma: vertex models {doc['worst_Vdot_plus_gamma_linear']:.3g}, "
@@ -625,12 +648,17 @@ def _demo_cosim(out: Path) -> dict | None:
 @click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2**32 - 1))
 @click.option("--chunk-size", type=click.IntRange(1, None),
               help="Runs per chunk (default ceil(n/8) within [16, 500]).")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Campaign directory.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), callback=_out_dir,
+              help="Campaign directory.")
 @click.option("--replay", "replay_dir", type=click.Path(file_okay=False),
               help="Re-run one run of the campaign in this directory (with --run).")
 @click.option("--run", "run_index", type=click.IntRange(0, None), help="The run to replay.")
+@click.option("--strict", is_flag=True,
+              help="Refuse (exit 2) a chunk on disk that does not match its checksum in "
+                   "campaign.json instead of recomputing it.")
 def campaign(design_arg, n_runs, controller, discretization, plant, mismatch, noise, dt, t_end,
-             scheduler, workers, seed, chunk_size, out_dir, replay_dir, run_index) -> None:
+             scheduler, workers, seed, chunk_size, out_dir, replay_dir, run_index,
+             strict) -> None:
     """Monte Carlo campaign of a design's claims on dask (resumable), or --replay one run.
 
     Exit status: 0 done with no violation among covered runs, 1 a covered run
@@ -679,7 +707,7 @@ def campaign(design_arg, n_runs, controller, discretization, plant, mismatch, no
             def progress(p):
                 bar.update(task, completed=p.runs_done, viol=p.violations)
             rep = camp.run_campaign(cfg, out_dir, scheduler=scheduler, workers=workers,
-                                    progress=progress)
+                                    progress=progress, strict=strict, notice=_notice)
     except camp.CampaignInterrupted as exc:
         err.print(f"[yellow]{escape(str(exc))}[/yellow]")
         sys.exit(130)
@@ -690,8 +718,11 @@ def campaign(design_arg, n_runs, controller, discretization, plant, mismatch, no
     R = camp.load_results(out_dir, cfg)
     write_campaign_report(cfg, R, rep, out_dir)
     _print_campaign(rep)
+    damaged = (f"; {len(rep['chunks_recomputed'])} damaged or unverified, recomputed"
+               if rep["chunks_recomputed"] else "")
     click.echo(f"wrote {out_dir}/report.json and figures/ ({rep['chunks_resumed']} of "
-               f"{rep['n_chunks']} chunks were on disk already) in {rep['wall_time_s']:.1f} s")
+               f"{rep['n_chunks']} chunks were on disk already{damaged}) in "
+               f"{rep['wall_time_s']:.1f} s")
     if rep["violations_covered"]:
         sys.exit(1)
 

@@ -46,6 +46,7 @@ from pathlib import Path
 
 import casadi as ca
 
+from fmu_qpid.atomic import check_target, replacing
 from fmu_qpid.design import Design, load_design
 from fmu_qpid.kernel import (
     DISCRETIZATION_CODES,
@@ -213,15 +214,17 @@ def build_kernel(design: Design | str, out: str | os.PathLike | None = None, *,
     find_compiler(cc, "the controller kernel")
     target = Path(out) if out is not None else _cache_file(design, params, ki_denominator)
     target.parent.mkdir(parents=True, exist_ok=True)
+    check_target(target, "kernel library")
     with tempfile.TemporaryDirectory(prefix="qpid_kernel_") as tmp:
         tmp = Path(tmp)
         names = write_kernel_sources(design, tmp, params, ki_denominator=ki_denominator)
         lib = tmp / "kernel.so"
         compile_shared(cc, [tmp / n for n in names if n.endswith(".c")], [tmp], lib,
                        defines=("QPID_KERNEL_LIBRARY",), what="the controller kernel")
-        partial = target.with_name(f".{target.name}.{os.getpid()}.part")
-        shutil.copy2(lib, partial)
-        os.replace(partial, target)       # (atomic: a concurrent reader sees all or nothing)
+        # (a concurrent reader sees all or nothing; a failure keeps the earlier library)
+        # (the cache: a second builder of the same kernel waits for the first)
+        with replacing(target, "kernel library", wait=out is None) as partial:
+            shutil.copyfile(lib, partial)
     return target
 
 

@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from fmu_qpid import validate as val
+from fmu_qpid.atomic import replacing, write_text
 from fmu_qpid.baselines import BASELINE_NAMES, Baseline, builtin_names, load_baseline, load_controller
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.design import BUILTIN, Design, SampleTimeError, load_design
@@ -498,7 +499,7 @@ def write_trace(res: Result, path: Path) -> Path:
 def write_csv(rows: list[dict[str, Any]], path: Path) -> Path:
     """Write the rows as CSV with the columns :data:`COLUMNS` (None and missing values as
     empty cells); returns ``path``."""
-    with open(path, "w", newline="") as fh:
+    with replacing(path, "comparison CSV") as tmp, open(tmp, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=COLUMNS)
         w.writeheader()
         for r in rows:
@@ -606,7 +607,7 @@ def write_markdown(c: Comparison, path: Path, ref: Design, scenarios, table) -> 
     if fails:
         text += ["", "## Rows with a reason\n"]
         text += [f"- `{r['controller']}` / `{r['scenario']}`: {r['status']}" for r in fails]
-    path.write_text("\n".join(text) + "\n")
+    write_text(path, "\n".join(text) + "\n", "comparison table")
     return path
 
 
@@ -618,7 +619,7 @@ def write_figures(c: Comparison, folder: Path, scenarios) -> dict[str, Path]:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from .plots import plot_comparison
+    from .plots import plot_comparison, save_figure
 
     out = {}
     for s in scenarios:
@@ -658,6 +659,6 @@ def write_figures(c: Comparison, folder: Path, scenarios) -> dict[str, Path]:
     fig.suptitle("summary: every controller on every scenario")
     fig.tight_layout()
     p = folder / "summary.png"
-    fig.savefig(p, dpi=110)
+    save_figure(fig, p, dpi=110)
     out["figure:summary"] = p
     return out

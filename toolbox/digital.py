@@ -137,8 +137,10 @@ def digital(out_dir: str | Path, *, workers: int = 2,
     doc = {"rows": rows, "figures": [p.name for p in figures if p is not None],
            "t_end": T_END, "sample_times": list(SAMPLE_TIMES),
            "wall_time_s": time.perf_counter() - t0}
-    (out / "digital.json").write_text(json.dumps(doc, indent=1, default=float) + "\n")
-    (out / "digital.md").write_text(table(rows) + "\n")
+    from fmu_qpid.atomic import write_text
+
+    write_text(out / "digital.json", json.dumps(doc, indent=1, default=float) + "\n", "study")
+    write_text(out / "digital.md", table(rows) + "\n", "study table")
     return doc
 
 
@@ -194,7 +196,9 @@ def _figure(kept: dict, h: float, path: Path) -> Path | None:
             ax.grid(True, alpha=0.3)
             ax.legend(fontsize="x-small", loc="upper right")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    from .plots import save_figure
+
+    save_figure(fig, path, dpi=100)
     return path
 
 

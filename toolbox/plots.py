@@ -20,6 +20,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from fmu_qpid.atomic import replacing
 from fmu_qpid.params import INPUT_NAMES, INPUT_UNITS, SECTION7_BOUNDS, STATE_NAMES, STATE_UNITS
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -216,7 +217,7 @@ def save_figures(results: Mapping[str, "Result"], out_dir, dpi: int = 110, *,
             continue
         fig = plot_figure(n, results[scenario])
         path = out / f"fig{n:02d}.png"
-        fig.savefig(path, dpi=dpi)
+        save_figure(fig, path, dpi=dpi)
         written.append(path)
     return written
 
@@ -244,5 +245,14 @@ def plot_comparison(results: Mapping[str, "Result"], signals: Sequence[str] | st
     if out_path is not None:
         out_path = Path(out_path)
         out_path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out_path, dpi=dpi)
+        save_figure(fig, out_path, dpi=dpi)
     return fig
+
+
+def save_figure(fig: Figure, path, **kw) -> Path:
+    """``fig.savefig(path, **kw)`` durably: into a temporary file beside ``path`` (same
+    suffix, so the same format), renamed over it once complete
+    (:func:`fmu_qpid.atomic.replacing`: a failed write keeps the earlier figure)."""
+    with replacing(path, "figure") as tmp:
+        fig.savefig(tmp, **kw)
+    return Path(path)

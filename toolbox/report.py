@@ -18,6 +18,10 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from fmu_qpid.atomic import write_text
+
+from .plots import save_figure
+
 __all__ = ["campaign_figures", "write_campaign_report", "html_report", "figure_data_uri"]
 
 
@@ -57,7 +61,7 @@ def campaign_figures(cfg, R: Mapping[str, np.ndarray], out_dir: str | Path) -> l
                      f"{len(e['violated'])} runs violate", fontsize="medium")
         ax.legend(fontsize="small")
         p = out / f"hist-{name.replace(':', '_').replace(',', '_')}.png"
-        fig.savefig(p, dpi=90)
+        save_figure(fig, p, dpi=90)
         paths.append(p)
     st, b = R["settling_time"], R["Vbar0"] / float(cfg.design["gamma"])
     fig, ax = _fig(6.5, 3.6)
@@ -73,7 +77,7 @@ def campaign_figures(cfg, R: Mapping[str, np.ndarray], out_dir: str | Path) -> l
     ax.set_title("settling time against Theorem 2's bound, run by run", fontsize="medium")
     ax.legend(fontsize="small")
     p = out / "settling.png"
-    fig.savefig(p, dpi=90)
+    save_figure(fig, p, dpi=90)
     paths.append(p)
     return paths
 
@@ -83,7 +87,7 @@ def write_campaign_report(cfg, R, report: Mapping[str, Any], out_dir: str | Path
     out = Path(out_dir)
     figs = campaign_figures(cfg, R, out / "figures")
     doc = {**report, "figures": [str(p.relative_to(out)) for p in figs]}
-    (out / "report.json").write_text(json.dumps(doc, indent=1, default=_json) + "\n")
+    write_text(out / "report.json", json.dumps(doc, indent=1, default=_json) + "\n", "report")
     return doc
 
 
@@ -137,7 +141,7 @@ def html_report(sections: Sequence[tuple[str, str]], title: str, path: str | Pat
     parts.append("</body></html>")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(parts), encoding="utf-8")
+    write_text(path, "\n".join(parts), "report")
     return path
 
 

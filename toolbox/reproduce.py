@@ -159,7 +159,9 @@ def reproduce(out_dir: str | Path, *, design: Design | None = None, workers: int
         from .plots import save_figures
         doc["figures"] = [p.name for p in save_figures(main, out)]
     doc["wall_time_s"] = time.perf_counter() - t0
-    (out / "metrics.json").write_text(json.dumps(doc, indent=1, default=float) + "\n")
+    from fmu_qpid.atomic import write_text
+
+    write_text(out / "metrics.json", json.dumps(doc, indent=1, default=float) + "\n", "metrics")
     for name, r in main.items():
         r.to_csv(out / f"{name}.csv")
     return doc

@@ -17,7 +17,7 @@ import numpy as np
 from fmu_qpid.params import INPUT_NAMES, STATE_NAMES
 from fmu_qpid.protocol import IMPLICIT_INTERNAL_NAMES
 
-__all__ = ["MAX_SAMPLES", "UBAR_NAMES", "ZETA_I_NAMES", "Result", "sample_count"]
+__all__ = ["MAX_SAMPLES", "UBAR_NAMES", "ZETA_I_NAMES", "Result", "meta_path", "sample_count"]
 
 #: The signals of the virtual input ubar (Eq. 21), in INPUT_NAMES order.
 UBAR_NAMES = tuple(f"ubar_{n}" for n in INPUT_NAMES)
@@ -68,6 +68,11 @@ def sample_count(t_end: float, dt: float, where: str, t_start: float = 0.0) -> i
     return n
 
 
+def meta_path(csv_path: str | Path) -> Path:
+    """The metadata file beside a result CSV: ``r.csv`` -> ``r.meta.json``."""
+    return Path(csv_path).with_suffix(".meta.json")
+
+
 @dataclass
 class Result:
     """Time + named signals; converts to fmpy-style structured arrays and CSV.
@@ -108,17 +113,35 @@ class Result:
 
     def to_csv(self, path) -> Path:
         """Write the signals as CSV (a ``time`` column first) and :attr:`meta` beside
-        it as ``<stem>.meta.json`` (how the run was made, ``certified`` among it).
+        it as ``<stem>.meta.json`` (:func:`meta_path`: how the run was made,
+        ``certified`` among it, and ``csv_sha256``, the sha256 of the CSV's bytes).
+
+        Both files are replaced together or not at all (:func:`fmu_qpid.atomic.
+        replacing_group`): a failed write (full disk, file size limit) leaves the
+        earlier CSV and its metadata as they were and raises
+        :class:`fmu_qpid.atomic.WriteError` naming the file.
 
         Returns the path of the metadata file.
         """
+        import hashlib
+
+        from fmu_qpid.atomic import replacing_group
+
         path = Path(path)
         names = ["time"] + list(self.signals)
         data = np.column_stack([self.t] + [np.asarray(self.signals[n], dtype=float) for n in self.signals])
-        np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.12g")
-        meta_path = path.with_suffix(".meta.json")
-        meta_path.write_text(json.dumps(self.meta, indent=1, default=str) + "\n")
-        return meta_path
+        meta = meta_path(path)
+        with replacing_group([path, meta], ["result CSV", "its metadata"]) as (tmp_csv, tmp_meta):
+            np.savetxt(tmp_csv, data, delimiter=",", header=",".join(names), comments="",
+                       fmt="%.12g")
+            h = hashlib.sha256()
+            with open(tmp_csv, "rb") as fh:
+                for block in iter(lambda: fh.read(1 << 20), b""):
+                    h.update(block)
+            doc = {**self.meta, "csv_sha256": h.hexdigest()}
+            with open(tmp_meta, "w") as fh:
+                fh.write(json.dumps(doc, indent=1, default=str) + "\n")
+        return meta
 
     @classmethod
     def from_csv(cls, path) -> "Result":

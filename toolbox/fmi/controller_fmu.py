@@ -117,8 +117,13 @@ def build_controller_fmu(design: Design | str | Path, out: str | Path, *,
 
 def _validated(out: Path, what: str, stage) -> Path:
     """Stage the FMU in a temporary folder (``stage(tmp)`` returns its path), validate it
-    with fmpy and move it to ``out`` only then."""
+    with fmpy and only then copy it over ``out`` (:func:`fmu_qpid.atomic.replacing`: a
+    temporary file beside it, fsynced, renamed; a failure keeps the earlier FMU)."""
     from fmpy.validation import validate_fmu
+
+    from fmu_qpid.atomic import check_target, replacing
+
+    check_target(out, "FMU")
 
     with tempfile.TemporaryDirectory(prefix="qpid_fmu_") as tmp:
         staged = stage(Path(tmp))
@@ -126,7 +131,8 @@ def _validated(out: Path, what: str, stage) -> Path:
         if problems:
             raise RuntimeError(f"the controller FMU for {what} fails fmpy's validation "
                                "(nothing written):\n  " + "\n  ".join(map(str, problems)))
-        shutil.move(str(staged), out)
+        with replacing(out, "FMU") as tmp_out:
+            shutil.copyfile(staged, tmp_out)
     return out
 
 

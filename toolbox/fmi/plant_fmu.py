@@ -47,6 +47,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 from xml.sax.saxutils import quoteattr
 
+from fmu_qpid.atomic import check_target, replacing
+
 from .cbuild import C_DIR, FMI2_SOURCES, CVariable, c_double, compile_shared, fmi_headers, \
     variable_tables
 from .units import unit_definitions_xml
@@ -588,6 +590,7 @@ def build_plant_fmu(out_path: str | os.PathLike, model: str = "paper", *,
     fmu_vars = _fmu_variables(plant, class_name, rename or {}, parameters or {}, max_step)
     out_deps, init_deps = _dependencies(plant)
     out_path.parent.mkdir(parents=True, exist_ok=True)
+    check_target(out_path, "plant FMU")       # (before the build: a FIFO, a folder not writable)
     with tempfile.TemporaryDirectory(prefix="plant_fmu_") as tmp:
         tmp = Path(tmp)
         casadi_name, fn_names, sizes = _generate_casadi(plant, identifier, tmp)
@@ -618,13 +621,13 @@ def build_plant_fmu(out_path: str | os.PathLike, model: str = "paper", *,
         so = tmp / f"{identifier}.so"
         compile_shared(cc, [tmp / "fmi2_cs.c", tmp / "plant_model.c", tmp / f"{casadi_name}.c"],
                        [headers, tmp], so)
-        partial = out_path.with_name(out_path.name + ".part")
-        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
+        # no half-written .fmu if anything fails, the earlier one kept (fmu_qpid.atomic)
+        with replacing(out_path, "plant FMU") as partial, \
+                zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("modelDescription.xml", description(guid))
             z.write(so, f"binaries/linux64/{identifier}.so")
             for name in sources:
                 z.write(tmp / name, f"sources/{name}")
-        os.replace(partial, out_path)   # no half-written .fmu if anything above fails
     return out_path
 
 

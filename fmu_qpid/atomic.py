@@ -1,0 +1,373 @@
+"""Durable writes of every file the project makes: results, metadata, designs,
+reports, figures, campaign chunks, FMUs and kernels.
+
+A file is written to a temporary file in its own folder (``.NAME.tmp-XXXX.SUFFIX``,
+the suffix kept for writers that choose the format by it), flushed to disk
+(fsync), then renamed over the target (``os.replace``, atomic on POSIX); the
+folder is fsynced after the rename. A reader sees the earlier file or the new
+one, never a part. On any failure - the producer raises, the disk is full
+(ENOSPC), the file size limit is hit (EFBIG, RLIMIT_FSIZE), a rename fails - the
+temporary file is removed and the earlier file stays as it was; an OSError is
+raised again as one :class:`WriteError` naming the file and the reason (exit 1
+in the CLI: the input was fine, the result could not be delivered), any other
+exception of the producer passes unchanged.
+
+Groups (a result and its metadata, :func:`replacing_group`): every member is
+written and fsynced to its temporary file first; only then are they renamed, in
+order. If a rename fails, the members already renamed are put back from
+hard-link backups of the earlier files taken just before (or removed where there
+was none), so that a failure leaves the earlier pair. Two renames are not one
+atomic step: a process killed between them (microseconds) leaves the new first
+member beside the earlier second; :meth:`toolbox.result.Result.to_csv` records
+the CSV's sha256 in its metadata so that such a pair is recognisable.
+
+Refused before the work starts (:func:`check_target`, :class:`~fmu_qpid.validate.
+InputError`, exit 2): a target that exists and is not a regular file (a FIFO, a
+socket, a device - opening one would block or write elsewhere - or a
+directory), a folder that is missing or not writable.
+
+Two writers of one file: each write holds an exclusive, non-blocking
+``fcntl.flock`` on a lock file beside the target (``.NAME.lock``) from before its
+temporary file is made until after the rename; the second writer is refused by
+name (:class:`OutputBusy`, exit 2), it does not wait. A command claims its
+outputs up front (:func:`claim`) so that a second command is refused before it
+runs rather than after. The lock file is removed when the lock is released (a
+lock file left by a killed process is not locked and is reused). Temporary files
+left by a killed writer are removed by the next writer of that target. Without
+``fcntl`` (Windows) there is no lock; the writes are still atomic.
+
+numpy-only like the rest of the runtime (the design artifact writer uses it).
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import errno
+import os
+import shutil
+import stat
+import tempfile
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+from .validate import InputError
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - Windows: no advisory locks
+    fcntl = None
+
+__all__ = ["WriteError", "OutputBusy", "check_target", "claim", "release", "release_all", "replacing",
+           "replacing_group", "write_bytes", "write_text"]
+
+
+class WriteError(OSError):
+    """A file that could not be written (full disk, file size limit, I/O error); the
+    message names the file and the reason, and says that the earlier file is unchanged.
+    ``errno`` is the cause's, ``path`` the file's."""
+
+    path: Path | None = None
+
+
+class OutputBusy(InputError):
+    """An output that another process is writing (its lock file is held)."""
+
+
+def _label(what: str, path: Path) -> str:
+    return f"{what} {str(path)!r}"
+
+
+def check_target(path: str | os.PathLike, what: str = "output") -> Path:
+    """Check that ``path`` can be replaced by a regular file: it is absent or a
+    regular file (a symbolic link is followed), and its folder exists and is writable.
+
+    Returns the path as given (a Path); InputError naming the file otherwise.
+    """
+    p = Path(path)
+    label = _label(what, p)
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        st = None
+    except OSError as exc:
+        raise InputError(f"{label} cannot be checked: {exc.strerror or exc}") from None
+    if st is not None:
+        if stat.S_ISDIR(st.st_mode):
+            raise InputError(f"{label} is a directory; expected a file name")
+        if not stat.S_ISREG(st.st_mode):
+            kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a socket"
+                    if stat.S_ISSOCK(st.st_mode) else "a device")
+            raise InputError(f"{label} is {kind}, not a regular file; expected a file name "
+                             "(results are written to a file and renamed into place)")
+    folder = _folder(p)
+    if not folder.is_dir():
+        raise InputError(f"{label}: the folder {str(folder)!r} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{label}: the folder {str(folder)!r} is not writable")
+    return p
+
+
+def _folder(p: Path) -> Path:
+    real = Path(os.path.realpath(p))
+    return real.parent
+
+
+def _real(p: Path) -> Path:
+    return Path(os.path.realpath(p))
+
+
+# -- locks -------------------------------------------------------------------------------
+_claimed: dict[Path, tuple[int, Path]] = {}
+
+
+def _lock(target: Path, what: str, wait: bool = False) -> tuple[int, Path] | None:
+    """An exclusive flock on ``.NAME.lock`` beside ``target`` (a real path); OutputBusy if
+    another process holds it (with ``wait``: once it released it). The inode is checked
+    after locking, so that a lock file removed by its releaser in between is not taken."""
+    if fcntl is None:  # pragma: no cover
+        return None
+    lock = target.with_name(f".{target.name}.lock")
+    while True:
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+        except OSError as exc:
+            raise InputError(f"{_label(what, target)}: its lock file {str(lock)!r} cannot be "
+                             f"made: {exc.strerror or exc}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            os.close(fd)
+            raise OutputBusy(f"{_label(what, target)} is being written by another process "
+                             f"(it holds {str(lock)!r}); wait for it or use another file "
+                             "name") from None
+        try:
+            same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            return fd, lock
+        os.close(fd)      # (the releaser removed it between our open and our lock)
+
+
+def _unlock(held: tuple[int, Path] | None) -> None:
+    if held is None:
+        return
+    fd, lock = held
+    with contextlib.suppress(OSError):
+        os.unlink(lock)   # (still locked: a waiting opener sees another inode and retries)
+    os.close(fd)
+
+
+def claim(path: str | os.PathLike, what: str = "output") -> Path:
+    """Check ``path`` (:func:`check_target`) and hold its write lock until
+    :func:`release` or the end of the process, so that another process writing it is
+    refused by name (OutputBusy) from now on; the writes of this process proceed.
+
+    Returns the path as given.
+    """
+    p = check_target(path, what)
+    real = _real(p)
+    if real not in _claimed:
+        held = _lock(real, what)
+        if held is not None:
+            _claimed[real] = held
+    return p
+
+
+def release(path: str | os.PathLike) -> None:
+    """Release a lock :func:`claim` took (nothing if none)."""
+    _unlock(_claimed.pop(_real(Path(path)), None))
+
+
+@atexit.register
+def release_all() -> None:
+    """Release every lock :func:`claim` took (at exit, or when a command ends)."""
+    for real in list(_claimed):
+        _unlock(_claimed.pop(real))
+
+
+# -- writes ------------------------------------------------------------------------------
+def _temp_prefix(target: Path) -> str:
+    return f".{target.name}.tmp-"
+
+
+def _drop_stale(target: Path) -> None:
+    """Temporary files of ``target`` left by a writer that was killed (the caller holds
+    the target's lock, so no live writer owns one)."""
+    for stale in target.parent.glob(f"{_glob_escape(_temp_prefix(target))}*"):
+        with contextlib.suppress(OSError):
+            stale.unlink()
+
+
+def _glob_escape(text: str) -> str:
+    return "".join(f"[{c}]" if c in "*?[" else c for c in text)
+
+
+def _fsync_file(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:  # pragma: no cover - a platform that cannot open folders
+        return
+    try:
+        with contextlib.suppress(OSError):
+            os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _reason(exc: OSError) -> str:
+    name = errno.errorcode.get(exc.errno or 0)
+    text = exc.strerror or str(exc)
+    return f"{text} ({name})" if name else text
+
+
+@contextlib.contextmanager
+def replacing_group(paths: Sequence[str | os.PathLike], what: Sequence[str] | str = "output",
+                    *, wait: bool = False) -> Iterator[list[Path]]:
+    """Write several files that are replaced together: yields one temporary path per
+    target (in the targets' folders, with their suffixes) for the caller to write; on a
+    normal exit all are fsynced and renamed into place (module docstring: a failed rename
+    puts the earlier files back).
+
+    Parameters
+    ----------
+    paths : sequence of path-like
+        The targets; each must pass :func:`check_target`.
+    what : str or sequence of str
+        What each file is, for messages ("result CSV", "design file", ...).
+    wait : bool
+        Wait for another process writing a target to finish (a cache that two processes
+        may fill at once) instead of refusing (the default, OutputBusy).
+
+    Raises
+    ------
+    fmu_qpid.validate.InputError
+        A target that is not a regular file or whose folder cannot be written (before
+        anything is written); OutputBusy when another process writes one of them.
+    WriteError
+        An OSError while writing, flushing or renaming; nothing is replaced.
+    """
+    targets = [Path(p) for p in paths]
+    whats = [what] * len(targets) if isinstance(what, str) else list(what)
+    for p, w in zip(targets, whats):
+        check_target(p, w)
+    reals = [_real(p) for p in targets]
+    held: list[tuple[int, Path] | None] = []
+    temps: list[Path] = []
+    try:
+        for real, w in zip(reals, whats):
+            if real not in _claimed:
+                held.append(_lock(real, w, wait))
+            _drop_stale(real)
+        current = 0
+        try:
+            for real in reals:
+                fd, name = tempfile.mkstemp(dir=real.parent, prefix=_temp_prefix(real),
+                                            suffix=real.suffix)
+                os.close(fd)
+                temps.append(Path(name))
+            yield list(temps)
+            for current, tmp in enumerate(temps):
+                _fsync_file(tmp)
+            _commit(reals, temps)
+        except OSError as exc:
+            k = _member(exc, temps, reals, current)
+            p, w = targets[k], whats[k]
+            others = ", ".join(repr(str(t)) for t in targets if t is not p)
+            rest = f"; {others} not replaced either" if others else ""
+            earlier = "the earlier file is unchanged" if p.exists() else "nothing was written"
+            err = WriteError(f"{_label(w, p)} was not written: {_reason(exc)}; {earlier}{rest}")
+            err.errno, err.path = exc.errno, p
+            raise err from None
+        finally:
+            for tmp in temps:
+                with contextlib.suppress(OSError):
+                    tmp.unlink()
+    finally:
+        for h in held:
+            _unlock(h)
+
+
+def _member(exc: OSError, temps: list[Path], reals: list[Path], current: int) -> int:
+    """Which member an OSError is about: by the file names it carries, else ``current``."""
+    names = {str(exc.filename), str(exc.filename2)}
+    for k, (tmp, real) in enumerate(zip(temps, reals)):
+        if str(tmp) in names or str(real) in names:
+            return k
+    return min(current, len(reals) - 1)
+
+
+def _commit(reals: list[Path], temps: list[Path]) -> None:
+    """Rename ``temps`` over ``reals`` in order; on a failure at member k put members
+    0..k-1 back from backups and raise the OSError."""
+    if len(reals) == 1:
+        os.replace(temps[0], reals[0])
+        _fsync_dir(reals[0].parent)
+        return
+    backups: list[Path | None] = []
+    try:
+        for real in reals:
+            if real.exists():
+                fd, name = tempfile.mkstemp(dir=real.parent, prefix=_temp_prefix(real),
+                                            suffix=".bak")
+                os.close(fd)
+                b = Path(name)
+                try:
+                    os.unlink(b)
+                    os.link(real, b)
+                except OSError:
+                    shutil.copy2(real, b)
+                backups.append(b)
+            else:
+                backups.append(None)
+        done = 0
+        try:
+            for done, (real, tmp) in enumerate(zip(reals, temps)):
+                os.replace(tmp, real)
+        except OSError:
+            for j in range(done):
+                with contextlib.suppress(OSError):
+                    if backups[j] is not None:
+                        os.replace(backups[j], reals[j])
+                    else:
+                        os.unlink(reals[j])
+            raise
+        for folder in {r.parent for r in reals}:
+            _fsync_dir(folder)
+    finally:
+        for b in backups:
+            if b is not None:
+                with contextlib.suppress(OSError):
+                    b.unlink()
+
+
+@contextlib.contextmanager
+def replacing(path: str | os.PathLike, what: str = "output", *, wait: bool = False
+              ) -> Iterator[Path]:
+    """Write one file durably: yields a temporary path beside ``path`` (same suffix) for
+    the caller to write; renamed over ``path`` once the block ends without an exception
+    (:func:`replacing_group` of one file: the same checks, lock, ``wait`` and errors)."""
+    with replacing_group([path], [what], wait=wait) as (tmp,):
+        yield tmp
+
+
+def write_bytes(path: str | os.PathLike, data: bytes, what: str = "output") -> Path:
+    """Replace ``path`` by a file holding ``data`` (:func:`replacing`); returns the path."""
+    with replacing(path, what) as tmp:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+    return Path(path)
+
+
+def write_text(path: str | os.PathLike, text: str, what: str = "output") -> Path:
+    """Replace ``path`` by a UTF-8 text file holding ``text`` (:func:`replacing`)."""
+    return write_bytes(path, text.encode("utf-8"), what)
