@@ -204,6 +204,17 @@ def _glob_escape(text: str) -> str:
     return "".join(f"[{c}]" if c in "*?[" else c for c in text)
 
 
+def _mode(target: Path) -> int:
+    """The permissions of the file that replaces ``target``: its own if it exists, else
+    what ``open`` would give (0o666 less the umask)."""
+    try:
+        return stat.S_IMODE(os.stat(target).st_mode)
+    except OSError:
+        mask = os.umask(0)
+        os.umask(mask)
+        return 0o666 & ~mask
+
+
 def _fsync_file(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
@@ -273,7 +284,10 @@ def replacing_group(paths: Sequence[str | os.PathLike], what: Sequence[str] | st
             for real in reals:
                 fd, name = tempfile.mkstemp(dir=real.parent, prefix=_temp_prefix(real),
                                             suffix=real.suffix)
-                os.close(fd)
+                try:
+                    os.fchmod(fd, _mode(real))      # (mkstemp's is 0o600)
+                finally:
+                    os.close(fd)
                 temps.append(Path(name))
             yield list(temps)
             for current, tmp in enumerate(temps):
