@@ -29,7 +29,7 @@ DESIGNS = ROOT / "fmu_qpid" / "designs"
 MAPS = ROOT / "examples" / "maps"
 QPID = str(Path(sys.executable).with_name("qpid"))
 ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg",
-       "PYTHONDONTWRITEBYTECODE": "1"}
+       "PYTHONDONTWRITEBYTECODE": "1", "COLUMNS": "400"}  # (rich: no wrapped messages)
 #: the certify command of the built-in paper-pid design (its own gamma)
 CERTIFY = ["certify", "--K", "paper-pid", "--gamma", "0.21"]
 

@@ -658,7 +658,9 @@ def write_host_config(controller: str | Path, plant: str | Path, folder: str | P
                      f"{c.offset!r}")
     lines += [f"record_input {targets.index(x)}" for x in STATE_NAMES]
     cfg = folder / "host.cfg"
-    cfg.write_text("\n".join(lines) + "\n")
+    from fmu_qpid.atomic import write_text
+
+    write_text(cfg, "\n".join(lines) + "\n", "host configuration")
     return cfg
 
 
