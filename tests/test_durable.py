@@ -316,7 +316,7 @@ def test_a_truncated_or_unrecorded_chunk_is_named(campaign_dir):
     path.write_bytes(path.read_bytes()[:200])
     assert camp.chunk_status(out, cfg.digest(), 0) == (None, "damaged (checksum mismatch)")
     doc = json.loads((out / "campaign.json").read_text())
-    del doc["chunks"]["1"]                                     # killed before the manifest
+    del doc["chunks"]["1"]                                     # (an older version's chunk)
     (out / "campaign.json").write_text(json.dumps(doc))
     data, why = camp.chunk_status(out, cfg.digest(), 1)
     assert data is None and why.startswith("no checksum in campaign.json")

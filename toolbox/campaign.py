@@ -386,19 +386,20 @@ def _write_manifest(out: Path, doc: Mapping[str, Any]) -> None:
 
 
 def write_chunk(out: Path, cfg_digest: str, index: int, data: Mapping[str, np.ndarray]) -> Path:
-    """Write a chunk durably (:func:`fmu_qpid.atomic.replacing`) and record the sha256 of
-    its bytes in ``campaign.json`` (then rewritten the same way); a chunk whose file does
-    not match its recorded checksum is never read (:func:`chunk_status`)."""
+    """Write a chunk durably (:func:`fmu_qpid.atomic.replacing`) with the sha256 of its
+    bytes recorded in ``campaign.json`` (rewritten the same way) before the chunk is
+    renamed into place, so that every chunk file on disk has its checksum (a process
+    killed in between leaves a checksum without its file: the chunk counts as missing);
+    a chunk whose file does not match is never read (:func:`chunk_status`)."""
     from fmu_qpid.atomic import replacing
 
     path = _chunk_path(out, index)
     path.parent.mkdir(parents=True, exist_ok=True)
     with replacing(path, f"campaign chunk {index}") as tmp:
         np.savez(tmp, campaign=np.array(cfg_digest), **data)
-        digest = hashlib.sha256(tmp.read_bytes()).hexdigest()
-    doc, _ = _manifest(out)
-    doc["chunks"][str(index)] = digest
-    _write_manifest(out, doc)
+        doc, _ = _manifest(out)
+        doc["chunks"][str(index)] = hashlib.sha256(tmp.read_bytes()).hexdigest()
+        _write_manifest(out, doc)
     return path
 
 
@@ -408,9 +409,9 @@ def chunk_status(out: Path, cfg_digest: str, index: int,
     """Chunk ``index`` of the campaign in ``out`` if it can be trusted: ``(arrays, None)``;
     ``(None, None)`` when it is not on disk; ``(None, why)`` when it is on disk and must
     not be merged - its bytes do not match the sha256 recorded in ``campaign.json``
-    (``checksums``, read from there if None), it has no recorded checksum (a run killed
-    between the chunk and the manifest, or an older version), it does not load, or it is
-    of another campaign."""
+    (``checksums``, read from there if None), it has no recorded checksum (an older
+    version wrote it, or the manifest was edited), it does not load, or it is of another
+    campaign."""
     out = Path(out)
     path = _chunk_path(out, index)
     if not path.exists():
@@ -425,7 +426,7 @@ def chunk_status(out: Path, cfg_digest: str, index: int,
     except OSError as exc:
         return None, f"unreadable ({exc.strerror or exc})"
     if expected is None:
-        return None, f"no checksum in {MANIFEST} (written by an interrupted or an older run)"
+        return None, f"no checksum in {MANIFEST} (written by an older version, or edited)"
     if hashlib.sha256(raw).hexdigest() != expected:
         return None, "damaged (checksum mismatch)"
     import io
