@@ -362,7 +362,8 @@ def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
         _fail(msg)
 
     try:
-        from toolbox.verify import format_report, load_for_verify, preflight, verify
+        from toolbox.verify import (format_report, load_for_verify, preflight, verdict_lines,
+                                    verify)
     except ImportError as exc:
         bad(f"qpid verify needs casadi: {exc} (pip install 'fmu-qpid[symbolic]')")
     from toolbox.spec import load_spec
@@ -383,11 +384,12 @@ def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
                    f"(seed {seed}, {starts} starts per search)")
         for line in format_report(rep):
             click.echo(line)
-        click.echo(f"{'all claims hold' if rep.ok else 'CLAIMS FAIL'}; "
-                   f"{rep.wall_time_s:.1f} s")
+        verdict = ("all claims hold" if rep.ok else
+                   "CLAIMS FAIL" if rep.failed() else "EXACT REFERENCE CONTRADICTED")
+        notes = f" ({len(rep.notes())} note(s) about the searches)" if rep.notes() else ""
+        click.echo(f"{verdict}{notes}; {rep.wall_time_s:.1f} s")
     if not rep.ok:
-        _fail("claim(s) that do not hold: " + ", ".join(
-            f"{c.name} [block {c.block}]" if c.block else c.name for c in rep.failed()), 1)
+        _fail("; ".join(verdict_lines(rep)), 1)
 
 
 @main.command()
@@ -528,7 +530,9 @@ def _demo_verify(out: Path, synthesised: Design) -> list[dict] | None:
         doc = rep.to_dict()
         docs.append(doc)
         (out / f"{doc['design']}.json").write_text(json.dumps(doc, indent=1) + "\n")
-        fails = ", ".join(f"{c.name} [{c.block}]" for c in rep.failed()) or "none"
+        fails = ", ".join([f"{c.name} [{c.block}]" for c in rep.failed()]
+                          + [f"{c.name} [{c.block}] (exact reference contradicted)"
+                             for c in rep.contradicted()]) or "none"
         click.echo(f"verify {label}: claims {'hold' if rep.ok else 'FAIL'} (failed: {fails}); "
                    f"worst dV/dt + gamma: vertex models {doc['worst_Vdot_plus_gamma_linear']:.3g}, "
                    f"Eq. (17) {_fmt(doc['worst_Vdot_plus_gamma_nonlinear'])}, rigid body "

@@ -82,12 +82,19 @@ TOL_STEP = 1e-10
 TOL_QV = 1e-12
 #: Homogeneity identities: ulps allowed (exact ones are 0 ulps in practice).
 TOL_ULPS = 4
-#: A claim holds if the worst value found exceeds its bound by at most this
-#: (absolute for decrease rates in 1/s; relative to the bound otherwise).
-TOL_DECREASE = 1e-9
-TOL_BOUND = 1e-9
-#: IPOPT must meet an exact reference to this (relative to 1 + |reference|).
-TOL_MEET = 1e-7
+#: The rule every claim of part 2 is judged by (:func:`judge`): a claim fails only on a
+#: counterexample, a value above its bound (found by the search, or exact) by more than
+#: the round-off of computing it. A search that stops short of an exact reference is a
+#: note about the search; one that exceeds it beyond both round-offs contradicts the
+#: reference (or the search): the report names it apart from a failed claim.
+#: ROUNDOFF: p(n) eps with p(n) = n = 12, the backward error of a 12-term dot product
+#: and of LAPACK's Cholesky-based symmetric (pencil) solvers, relative to the scale of
+#: the quantity (the sum of the magnitudes of its terms, or its condition number).
+ROUNDOFF = 12 * np.finfo(float).eps
+#: IPOPT's convergence tolerance (``ipopt.tol``): a search that converged is within
+#: about this, relative to the scale of its objective, of a local maximum; a search
+#: further below an exact maximum than that (plus the round-offs) gets a note.
+IPOPT_TOL = 1e-10
 #: Smallest V searched on the nonlinear plants (V = 0 is zeta = 0).
 V_MIN = 1e-4
 #: Default multistart: random starts per search, base seed. The searches on the
@@ -101,7 +108,7 @@ NONLINEAR_FACTOR = 4
 SEED = 0
 
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False,
-                 "ipopt.tol": 1e-10, "ipopt.max_iter": 400}
+                 "ipopt.tol": IPOPT_TOL, "ipopt.max_iter": 400}
 
 
 # -- loading ---------------------------------------------------------------------
@@ -148,13 +155,89 @@ def _jsonable(v: Any) -> Any:
     return v
 
 
+@dataclass(frozen=True)
+class Verdict:
+    """What :func:`judge` decides for one claim ``quantity <= bound``.
+
+    ``held``: no counterexample (neither the search nor the exact value above the
+    bound beyond its round-off). ``reference_ok``: the search did not exceed the
+    exact reference beyond the round-off of both (True where there is no reference).
+    ``note``: why the search is worth a word (it stopped short of the reference, or
+    found no finite value), or None; a note never decides the exit code.
+    """
+
+    held: bool
+    reference_ok: bool
+    note: str | None = None
+
+
+def judge(found: float | None, exact: float | None, bound: float, *, tol_found: float,
+          tol_exact: float = 0.0, tol_meet: float = 0.0) -> Verdict:
+    """Judge the claim ``quantity <= bound`` by counterexamples only.
+
+    Parameters
+    ----------
+    found : the largest value the search found at a point of the set (the point is
+        feasible: the searches project onto the set before evaluating), or None
+        (or non-finite) where no start gave a finite value.
+    exact : the exact maximum (or supremum) of the quantity over the set, computed
+        another way, or None where there is none.
+    bound : what the claim promises, in the quantity's units.
+    tol_found, tol_exact : the round-off of ``found`` (evaluating the objective at
+        its point) and of ``exact`` (its computation), in the quantity's units.
+    tol_meet : how far below ``exact`` a converged search may stop (IPOPT's
+        tolerance on the scale of the objective) before it gets a note.
+
+    A claim fails on ``found > bound + tol_found`` or ``exact > bound + tol_exact``;
+    ``found > exact + tol_found + tol_exact`` contradicts the reference (no point of
+    the set can exceed its maximum); ``found < exact - tol_meet - tol_found - tol_exact``
+    is a note about the search. For a lower bound, judge the negated numbers.
+    """
+    if found is not None and not math.isfinite(found):
+        found = None
+    held = not ((found is not None and found > bound + tol_found)
+                or (exact is not None and exact > bound + tol_exact))
+    ok = exact is None or found is None or found <= exact + tol_found + tol_exact
+    note = None
+    if found is None:
+        note = "the search found no finite value" + (
+            "; the exact value decides" if exact is not None else "")
+    elif exact is not None and found < exact - (tol_meet + tol_found + tol_exact):
+        note = (f"the search stopped {exact - found:.3g} short of the exact value "
+                f"{exact:.6g} (a note about the search; the exact value decides)")
+    return Verdict(bool(held), bool(ok), note)
+
+
+def _judged(found, exact, bound, tol_found, tol_exact, tol_meet, lower: bool = False
+            ) -> Verdict:
+    """:func:`judge` for ``quantity <= bound``, or ``quantity >= bound`` (``lower``)."""
+    if not lower:
+        return judge(found, exact, bound, tol_found=tol_found, tol_exact=tol_exact,
+                     tol_meet=tol_meet)
+    def neg(v):
+        return None if v is None else -v
+    return judge(neg(found), neg(exact), -bound, tol_found=tol_found, tol_exact=tol_exact,
+                 tol_meet=tol_meet)
+
+
+def _both(*verdicts: Verdict) -> Verdict:
+    """The verdicts of the sides of one check (a range) as one."""
+    notes = [v.note for v in verdicts if v.note]
+    return Verdict(all(v.held for v in verdicts), all(v.reference_ok for v in verdicts),
+                   "; ".join(notes) or None)
+
+
 @dataclass
 class Check:
     """One line of the report.
 
     ``claim``: True if a claim of the design (or an agreement of the graph)
     rests on it, so that it decides the exit code; False for findings.
-    ``held``: whether ``value`` is within ``bound`` (+ ``tol``).
+    ``held``: for a claim of part 2, that no counterexample was found (:func:`judge`);
+    otherwise whether ``value`` is within ``bound`` (+ ``tol``).
+    ``reference_ok``: False where the search exceeded the exact reference (the
+    reference or the search is wrong; decides the exit code like a failed claim).
+    ``note``: a remark about the search that does not decide anything, or None.
     ``state``: where the worst value occurs (sigma by name, and V, zeta_I + d, d
     where they are variables), or None.
     """
@@ -169,15 +252,25 @@ class Check:
     block: str | None = None
     state: dict | None = None
     detail: dict = field(default_factory=dict)
+    reference_ok: bool = True
+    note: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """The check as a JSON-ready dict: name, kind, block, claim, held, value, bound,
-        tol, state, and detail where there is one (a non-finite float becomes null, or
-        +-1e308 for an infinity)."""
-        return _jsonable({"name": self.name, "kind": self.kind, "block": self.block,
-                          "claim": self.claim, "held": self.held, "value": self.value,
-                          "bound": self.bound, "tol": self.tol, "state": self.state,
-                          **({"detail": self.detail} if self.detail else {})})
+        """The check as a JSON-ready dict: name, kind, block, claim, held, reference_ok,
+        note, value, bound, tol, state, and detail where there is one (a non-finite
+        float becomes null, or +-1e308 for an infinity; a null value comes with its
+        reason in ``value_null_reason``)."""
+        doc = {"name": self.name, "kind": self.kind, "block": self.block,
+               "claim": self.claim, "held": self.held, "reference_ok": self.reference_ok,
+               "note": self.note, "value": self.value, "bound": self.bound,
+               "tol": self.tol, "state": self.state,
+               **({"detail": self.detail} if self.detail else {})}
+        if self.value is None or (isinstance(self.value, float)
+                                  and not math.isfinite(self.value)):
+            doc["value"] = None
+            doc["value_null_reason"] = (self.detail.get("skipped") or self.note
+                                        or "not computed")
+        return _jsonable(doc)
 
 
 @dataclass
@@ -200,13 +293,24 @@ class Report:
         raise KeyError(f"no check {name!r}; have {[c.name for c in self.checks]}")
 
     def failed(self) -> list[Check]:
-        """The checks that decide the exit code and did not hold."""
+        """The checks that decide the exit code and did not hold (for a claim of part
+        2: a counterexample)."""
         return [c for c in self.checks if c.claim and not c.held]
+
+    def contradicted(self) -> list[Check]:
+        """The checks whose search exceeded their exact reference (the reference, or
+        the search, is wrong): they decide the exit code too, apart from a failed claim."""
+        return [c for c in self.checks if c.claim and not c.reference_ok]
+
+    def notes(self) -> list[Check]:
+        """The checks with a note about their search (deciding nothing)."""
+        return [c for c in self.checks if c.note]
 
     @property
     def ok(self) -> bool:
-        """Whether every check that decides the exit code held (:meth:`failed` is empty)."""
-        return not self.failed()
+        """Whether every check that decides the exit code held and no exact reference
+        was contradicted (:meth:`failed` and :meth:`contradicted` are empty)."""
+        return not self.failed() and not self.contradicted()
 
     def _value(self, name: str):
         try:
@@ -221,12 +325,15 @@ class Report:
         (None where not checked), the claims, every check by name
         (:meth:`Check.to_dict`), ``seed``, ``starts`` and the timings (s)."""
         def worst(prefix: str):
-            vals = [c.value for c in self.checks if c.name.startswith(prefix)]
+            vals = [c.value for c in self.checks if c.name.startswith(prefix)
+                    and isinstance(c.value, float) and math.isfinite(c.value)]
             return max(vals) if vals else None
         return _jsonable({
             "design": self.design,
             "ok": self.ok,
             "failed": [{"name": c.name, "block": c.block} for c in self.failed()],
+            "contradicted": [{"name": c.name, "block": c.block} for c in self.contradicted()],
+            "notes": [{"name": c.name, "block": c.block, "note": c.note} for c in self.notes()],
             "V_rootfinder_agreement": self._value("V_rootfinder"),
             "V_newton_agreement": self._value("V_newton"),
             "Q_partials_agreement": self._value("dQ/dV"),
@@ -605,6 +712,19 @@ class _Search:
         return best, best_x, solved
 
 
+def _scaled_cond(A: np.ndarray) -> float:
+    """2-norm condition number of D A D, D = diag(A_ii)^-1/2 (A symmetric positive definite)."""
+    dn = np.diag(A) ** -0.5
+    ev = np.linalg.eigvalsh(dn[:, None] * A * dn[None, :])
+    return float(ev[-1] / ev[0])
+
+
+def _pencil_max(M: np.ndarray, N: np.ndarray) -> float:
+    """The largest generalised eigenvalue of (M, N), N positive definite (scipy): the
+    exact max of y^T M y / y^T N y, the reference of the vertex decrease searches."""
+    return float(scipy.linalg.eigh(M, N, eigvals_only=True)[-1])
+
+
 def _dilate(V, y, r):
     return ca.vertcat(*[V ** float(ri) * y[i] for i, ri in enumerate(r)])
 
@@ -628,9 +748,36 @@ class ClaimSearch:
         psi = zz[7]
         self.sigma_of_zeta = ca.Function("sigma_of_zeta", [zz],
                                          [ca.mtimes(sym.transform(psi).T, zz)])
+        # round-off scales (ROUNDOFF): P and PH + HP diagonally scaled, as the
+        # Cholesky-based solvers see them (their errors are scaling-invariant)
+        self.kappa_P = _scaled_cond(self.P)
+        dn = np.diag(self.PH) ** -0.5
+        self._dn = dn
+        ev = np.linalg.eigvalsh(dn[:, None] * self.PH * dn[None, :])
+        self._Ns = (float(ev[-1]), float(ev[0]))
         cons = spec.constraints
         self.single = [(STATE_NAMES.index(n), float(e)) for n, e in cons.bounds.items()]
         self.pairs = [(j, float(e)) for e, j in ((cons.xy, 0), (cons.vxy, 2)) if e is not None]
+
+    # -- tolerances (the module's ROUNDOFF and IPOPT_TOL on each quantity's scale) ------
+    def pencil_tol(self, M: np.ndarray, lam: float) -> float:
+        """Round-off of the largest generalised eigenvalue ``lam`` of (M, PH + HP), 1/s:
+        ROUNDOFF (||M_s|| + |lam| ||N_s||) / lambda_min(N_s) for the diagonally scaled
+        pencil (the first-order bound for backward errors of relative size ROUNDOFF)."""
+        dn = self._dn
+        Ms = dn[:, None] * M * dn[None, :]
+        return ROUNDOFF * (float(np.linalg.norm(Ms, 2)) + abs(lam) * self._Ns[0]) / self._Ns[1]
+
+    def decrease_scale(self, A: np.ndarray, y: np.ndarray, rate: float,
+                       w: np.ndarray | None = None) -> float:
+        """Sum of the magnitudes of the terms of dV/dt + rate (dVbar/dt + rate with w) at
+        y, 1/s: (2 |y|^T |P| (|A| + |BK|) |y| + 4 |y|^T |PB| |w|) / y^T (PH + HP) y + |rate|."""
+        a = np.abs(y)
+        absP = np.abs(self.P)
+        num = 2 * a @ absP @ (np.abs(A) + np.abs(self.B @ self.design.K)) @ a
+        if w is not None:
+            num += 4 * a @ np.abs(self.P @ self.B) @ np.abs(w)
+        return float(num / (y @ self.PH @ y)) + abs(rate)
 
     # -- shared expressions -----------------------------------------------------------
     def Vdot(self, V, zeta, zeta_dot):
@@ -736,15 +883,21 @@ def _decrease_vertices(cs: ClaimSearch, claims: dict[str, Claim], rng_for, start
                                  -np.inf, np.inf, cs.project)
         Acl = A + B @ K
         M = cs.P @ Acl + Acl.T @ cs.P
-        exact = float(scipy.linalg.eigh(M, cs.PH, eigvals_only=True)[-1]) + rate
-        worst = max(best, exact)
-        meets = abs(best - exact) <= TOL_MEET * (1.0 + abs(exact))
-        held = worst <= TOL_DECREASE and meets
-        out.append(Check(f"decrease:{block}", "decrease", best, 0.0, bool(held), TOL_DECREASE,
-                         claim is not None, block=block, state=_state(x, V=1.0),
+        lam = _pencil_max(M, cs.PH)
+        exact = lam + rate
+        tol_x = cs.pencil_tol(M, lam)
+        scale = cs.decrease_scale(A, x, rate) if x is not None else abs(rate)
+        tol_f = ROUNDOFF * scale
+        v = judge(best, exact, 0.0, tol_found=tol_f, tol_exact=tol_x,
+                  tol_meet=IPOPT_TOL * scale)
+        out.append(Check(f"decrease:{block}", "decrease", best, 0.0, v.held, tol_f,
+                         claim is not None, block=block,
+                         state=None if x is None else _state(x, V=1.0),
+                         reference_ok=v.reference_ok, note=v.note,
                          detail={"quantity": "max dV/dt + rate over {V = 1}, PD part, vertex "
                                              f"model A_{i}", "rate": rate,
-                                 "exact_generalised_eigenvalue": exact, "meets_exact": bool(meets),
+                                 "exact_generalised_eigenvalue": exact, "exact_tol": tol_x,
+                                 "meets_exact": v.note is None,
                                  "seed": [cs.seed, f"decrease:{block}"], "starts": starts,
                                  "solved": solved}))
         # with the integral (Theorem 2's Vbar); the cancellation of Eq. (37) makes it
@@ -759,18 +912,35 @@ def _decrease_vertices(cs: ClaimSearch, claims: dict[str, Claim], rng_for, start
         lbx = np.concatenate([[V_MIN], -np.inf * np.ones(16)])
         ubx = np.concatenate([[1.0], np.inf * np.ones(16)])
         best_i, xi_best, solved_i = integ.run(x0, p, lbx, ubx, proj_i)
+        # dVbar/dt + rate is the largest generalised eigenvalue for A(E_i) + V G_i + BK,
+        # convex in V: its sup over 0 < V <= 1 is at V = 1 or as V -> 0 (A0, below the
+        # search's V >= V_MIN: a search may stop short of it there)
         A0 = sym.system_matrix(E=A[2:4, 4:6])          # A(E_i) without the psi_dot coupling
         M0 = cs.P @ (A0 + B @ K) + (A0 + B @ K).T @ cs.P
-        exact_i = max(exact, float(scipy.linalg.eigh(M0, cs.PH, eigvals_only=True)[-1]) + rate)
-        zeta_i = xi_best[1:13] * xi_best[0] ** r
-        meets_i = abs(best_i - exact_i) <= TOL_MEET * (1.0 + abs(exact_i))
-        out.append(Check(f"decrease_integral:{block}", "decrease", best_i, 0.0,
-                         bool(max(best_i, exact_i) <= TOL_DECREASE and meets_i), TOL_DECREASE,
-                         claim is not None, block=block,
-                         state=_state(zeta_i, V=xi_best[0], zeta_I_plus_d=xi_best[13:17]),
+        lam0 = _pencil_max(M0, cs.PH)
+        exact_i = max(exact, lam0 + rate)
+        tol_xi = max(tol_x, cs.pencil_tol(M0, lam0))
+        if xi_best is None:
+            scale_i, state_i = abs(rate), None
+        else:
+            scale_i = cs.decrease_scale(A, xi_best[1:13], rate, xi_best[13:17])
+            state_i = _state(xi_best[1:13] * xi_best[0] ** r, V=xi_best[0],
+                             zeta_I_plus_d=xi_best[13:17])
+        tol_fi = ROUNDOFF * scale_i
+        vi = judge(best_i, exact_i, 0.0, tol_found=tol_fi, tol_exact=tol_xi,
+                   tol_meet=IPOPT_TOL * scale_i)
+        note_i = vi.note
+        if note_i and lam0 + rate > exact and "short" in note_i:
+            note_i += (f"; the supremum is approached as V -> 0, the search stops at "
+                       f"V_min = {V_MIN:g}")
+        out.append(Check(f"decrease_integral:{block}", "decrease", best_i, 0.0, vi.held,
+                         tol_fi, claim is not None, block=block, state=state_i,
+                         reference_ok=vi.reference_ok, note=note_i,
                          detail={"quantity": "max dVbar/dt + rate over {Vbar <= 1}, "
                                              f"vertex model A_{i}", "rate": rate,
-                                 "exact": exact_i, "meets_exact": bool(meets_i),
+                                 "exact": exact_i, "exact_tol": tol_xi,
+                                 "exact_at": "V = 1" if exact >= lam0 + rate else "V -> 0",
+                                 "meets_exact": vi.note is None,
                                  "seed": [cs.seed, f"decrease_integral:{block}"],
                                  "starts": starts, "solved": solved_i}))
     return out
@@ -866,12 +1036,19 @@ def _decrease_nonlinear(cs: ClaimSearch, model: str, rate: float, rng_for, start
             x0 = [np.array([math.log(V_MIN), *yy] + ([0.0] * 8 if integral else []))
                   for yy in _ellipsoid_starts(rng, cs.P, starts)]
         best, xb, solved = search.run(x0, [], lbx, ubx, proj)
+        if xb is None:
+            checks.append(Check(tag, "decrease", None, 0.0, True, 0.0, False,
+                                note="the search found no finite value",
+                                detail={"rate": rate, "seed": [cs.seed, tag],
+                                        "starts": len(x0), "solved": solved}))
+            continue
         Vb = math.exp(xb[0])
         zb = xb[1:13] * Vb ** r
         extra = {"zeta_I_plus_d": xb[13:17], "d": xb[17:21]} if integral else {}
         ok_bounds = _within(zb, cs, tol=1e-6)
+        tol_f = ROUNDOFF * (abs(rate) + abs(best))     # a finding: on the value's own scale
         checks.append(Check(
-            tag, "decrease", best, 0.0, bool(best <= TOL_DECREASE), TOL_DECREASE, False,
+            tag, "decrease", best, 0.0, bool(best <= tol_f), tol_f, False,
             state=_state(zb, V=Vb, **extra),
             detail={"quantity": ("max dVbar/dt + rate over {Vbar <= 1}" if integral else
                                  "max dV/dt + rate over 0 < V <= 1, PD part, d = 0")
@@ -931,13 +1108,20 @@ def _bound_checks(cs: ClaimSearch, claims: Sequence[Claim], rng_for, starts: int
             return np.concatenate([[min(max(x[0], 0.0), 1.0)], cs.project(x[1:])])
         best, xb, solved = search.run(x0, cvec, np.r_[0.0, -np.inf * np.ones(12)],
                                       np.r_[1.0, np.inf * np.ones(12)], proj)
-        value = math.sqrt(max(best, 0.0))
-        meets = abs(value - exact) <= TOL_MEET * (1.0 + exact)
-        held = max(value, exact) <= cl.bound * (1 + TOL_BOUND) and meets
-        out.append(Check(cl.name, cl.kind, value, cl.bound, bool(held), TOL_BOUND, True,
-                         block=cl.block, state=_state(xb[1:] * xb[0] ** r, V=xb[0]),
+        value = math.sqrt(max(best, 0.0)) if math.isfinite(best) else None
+        # the radius at a point: a few ulps; sqrt of X's block: X = P^-1 carries
+        # kappa(P) (diagonally scaled) relative round-off, halved by the sqrt
+        tol_f = ROUNDOFF * exact
+        tol_x = 0.5 * ROUNDOFF * cs.kappa_P * exact
+        v = judge(value, exact, cl.bound, tol_found=tol_f, tol_exact=tol_x,
+                  tol_meet=IPOPT_TOL * exact)
+        out.append(Check(cl.name, cl.kind, value, cl.bound, v.held, tol_f, True,
+                         block=cl.block,
+                         state=None if xb is None else _state(xb[1:] * xb[0] ** r, V=xb[0]),
+                         reference_ok=v.reference_ok, note=v.note,
                          detail={"quantity": f"max |({', '.join(names)})| over {{V <= 1}}",
-                                 "exact_sqrt_X": exact, "meets_exact": bool(meets),
+                                 "exact_sqrt_X": exact, "exact_tol": tol_x,
+                                 "meets_exact": v.note is None,
                                  "seed": [cs.seed, cl.name], "starts": starts,
                                  "solved": solved}))
     return out
@@ -1001,32 +1185,51 @@ def _thrust_checks(cs: ClaimSearch, claim: Claim, rng_for, starts: int) -> list[
 
     def st(key):
         xb = results[key][1]
+        if xb is None:
+            return None
         return _state(xb[1:13] * xb[0] ** r, V=xb[0], zeta_I_plus_d_3=xb[13], d_3=xb[14])
 
-    a_max, a_min = results["a3_max"][0], results["a3_min"][0]
-    meets = (abs(a_max - a_sup) <= TOL_MEET * (1 + a_sup)
-             and abs(a_min + a_sup) <= TOL_MEET * (1 + a_sup))
-    acting = Check("thrust:acting", "thrust", [a_min, a_max], [-tau, tau],
-                   bool(max(a_sup, a_max, -a_min) <= tau * (1 + TOL_BOUND) and meets),
-                   TOL_BOUND, True, block=claim.block, state=st("a3_max"),
+    def val(key):
+        v = results[key][0]
+        return v if math.isfinite(v) else None
+
+    # round-off: the acting a3 = K_3 y + w3 at a point is a 13-term sum on the scale of
+    # its sup; the sup's sqrt(K_3 X K_3^T) carries X = P^-1's kappa(P) (scaled)
+    a_scale = math.sqrt(float(np.abs(d.K[2]) @ np.abs(cs.X) @ np.abs(d.K[2]))) + 1 / math.sqrt(d.q)
+    tol_af = ROUNDOFF * a_scale
+    tol_ax = ROUNDOFF * (0.5 * cs.kappa_P * a_scale)
+    a_max, a_min = val("a3_max"), val("a3_min")
+    va = _both(_judged(a_max, a_sup, tau, tol_af, tol_ax, IPOPT_TOL * a_scale),
+               _judged(a_min, -a_sup, -tau, tol_af, tol_ax, IPOPT_TOL * a_scale, lower=True))
+    acting = Check("thrust:acting", "thrust", [a_min, a_max], [-tau, tau], va.held,
+                   tol_af, True, block=claim.block, state=st("a3_max"),
+                   reference_ok=va.reference_ok, note=va.note,
                    detail={"quantity": "range of ubar_3 + d_3 = K_3 y + (zeta_I + d)_3 over "
                                        "{Vbar <= 1}, m/s^2",
-                           "exact_sup": a_sup, "meets_exact": bool(meets),
+                           "exact_sup": a_sup, "exact_tol": tol_ax,
+                           "meets_exact": va.note is None,
                            "exact": "sqrt(K_3 X K_3^T) + q^-1/2, approached as V -> 0",
                            "seed": [cs.seed, "thrust:a3_*"], "starts": starts})
-    u_max, u_min = results["u1_max"][0], results["u1_min"][0]
-    held = u_max <= hi * (1 + TOL_BOUND) and u_min >= lo * (1 - TOL_BOUND)
-    u1 = Check("thrust", "thrust", [u_min, u_max], [lo, hi], bool(held), TOL_BOUND, True,
-               block=claim.block, state=st("u1_max" if hi - u_max < u_min - lo else "u1_min"),
+    u_max, u_min = val("u1_max"), val("u1_min")
+    # u1 = m (a3 + g)/(cos cos) at a point: round-off on the scale of the upper bound
+    tol_u = ROUNDOFF * hi
+    vu = _both(_judged(u_max, None, hi, tol_u, 0.0, 0.0),
+               _judged(u_min, None, lo, tol_u, 0.0, 0.0, lower=True))
+    nearer_max = u_max is not None and (u_min is None or hi - u_max < u_min - lo)
+    u1 = Check("thrust", "thrust", [u_min, u_max], [lo, hi], vu.held, tol_u, True,
+               block=claim.block, state=st("u1_max" if nearer_max else "u1_min"),
+               reference_ok=vu.reference_ok, note=vu.note,
                detail={"quantity": "range of m (ubar_3 + d_3 + g)/(cos phi cos theta) over "
                                    "{Vbar <= 1} with |phi| <= eps_5, |theta| <= eps_6, N",
                        "state_at_min": st("u1_min"), "state_at_max": st("u1_max"),
                        "seed": [cs.seed, "thrust:u1_*"], "starts": starts})
-    pu_max, pu_min = results["u1_plant_max"][0], results["u1_plant_min"][0]
-    plant = Check("thrust:plant", "thrust", [pu_min, pu_max], [lo, hi],
-                  bool(pu_max <= hi * (1 + TOL_BOUND) and pu_min >= lo * (1 - TOL_BOUND)),
-                  TOL_BOUND, False, block=claim.block,
-                  state=st("u1_plant_max" if hi - pu_max < pu_min - lo else "u1_plant_min"),
+    pu_max, pu_min = val("u1_plant_max"), val("u1_plant_min")
+    vp = _both(_judged(pu_max, None, hi, tol_u, 0.0, 0.0),
+               _judged(pu_min, None, lo, tol_u, 0.0, 0.0, lower=True))
+    nearer_max = pu_max is not None and (pu_min is None or hi - pu_max < pu_min - lo)
+    plant = Check("thrust:plant", "thrust", [pu_min, pu_max], [lo, hi], vp.held,
+                  tol_u, False, block=claim.block, note=vp.note,
+                  state=st("u1_plant_max" if nearer_max else "u1_plant_min"),
                   detail={"quantity": "range of the thrust the plant receives, "
                                       "m (ubar_3 + g)/(cos phi cos theta), |d_3| <= ||d||, "
                                       "over {Vbar <= 1}, N (a finding: Theorem 2 bounds "
@@ -1045,14 +1248,18 @@ def _initial_checks(cs: ClaimSearch, claim: Claim | None) -> list[Check]:
     V_np = float(solve_V(zeta0, d.P, d.weights))
     level = spec.initial_level
     qd = spec.delta_d
+    # three computations of one number: each is a counterexample if above the level
+    # beyond V's accuracy (TOL_V, relative); their disagreement says one is wrong
     agree = abs(V_rf / V_np - 1) <= TOL_V and abs(V_nw / V_np - 1) <= TOL_V
-    out = [Check("initial_set", "initial_set", V_rf, level,
-                 bool(V_rf <= level * (1 + TOL_BOUND) and agree), TOL_BOUND, claim is not None,
-                 block="f:initial", state=_state(zeta0, V=V_rf),
+    tol = TOL_V * max(V_rf, V_np)
+    held = max(V_rf, V_nw, V_np) <= level + tol
+    out = [Check("initial_set", "initial_set", V_rf, level, bool(held), tol,
+                 claim is not None, block="f:initial", state=_state(zeta0, V=V_rf),
+                 reference_ok=bool(agree),
                  detail={"V_newton": V_nw, "V_runtime": V_np, "initial_condition":
                          spec.initial_condition, "sigma0_P_sigma0": float(zeta0 @ d.P @ zeta0)}),
            Check("initial_set:Vbar0", "initial_set", V_rf + qd, 1.0,
-                 bool(V_rf + qd <= 1 + TOL_BOUND), TOL_BOUND,
+                 bool(max(V_rf, V_nw, V_np) + qd <= 1 + tol), tol,
                  claim is not None and spec.initial_condition == "theorem2", block="f:initial",
                  detail={"quantity": "Vbar(0) = V(sigma_0) + q ||d||^2 (Eq. 36)",
                          "q_d2": qd})]
@@ -1082,7 +1289,7 @@ def claim_checks(design: Design, spec: DesignSpec, claims: Sequence[Claim], *,
             out.extend(_decrease_nonlinear(cs, model, rate, rng_for,
                                            NONLINEAR_FACTOR * starts))
         except ImportError as exc:          # pymoca missing: no rigid-body model
-            out.append(Check(f"decrease:{model}", "decrease", None, 0.0, True, TOL_DECREASE,
+            out.append(Check(f"decrease:{model}", "decrease", None, 0.0, True, 0.0,
                              False, detail={"skipped": str(exc)}))
         timings[f"decrease_{model}"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -1177,7 +1384,10 @@ def format_report(rep: Report) -> list[str]:
         if c.detail.get("skipped"):
             lines.append(f"  skip  {c.name}: {c.detail['skipped']}")
             continue
-        mark = ("ok  " if c.held else "FAIL") if c.claim else ("    " if c.held else "note")
+        if c.claim:
+            mark = "FAIL" if not c.held else ("REF!" if not c.reference_ok else "ok  ")
+        else:
+            mark = "    " if c.held else "note"
         extra = ""
         if "exact_generalised_eigenvalue" in c.detail:
             extra = f"  exact {c.detail['exact_generalised_eigenvalue']:.6g}"
@@ -1197,4 +1407,25 @@ def format_report(rep: Report) -> list[str]:
         blk = f" [{c.block}]" if c.block else ""
         lines.append(f"  {mark}  {c.name}{blk}: {num(c.value)} (bound {num(c.bound)}, "
                      f"tol {c.tol:.0e}){extra}{where}")
+        if not c.reference_ok:
+            lines.append("        the search exceeds the exact reference: the reference (or "
+                         "the search) is wrong")
+        if c.note:
+            lines.append(f"        search: {c.note}")
     return lines
+
+
+def verdict_lines(rep: Report) -> list[str]:
+    """What decides ``qpid verify``'s exit code, one sentence each (empty when it is 0):
+    the claims with a counterexample, then the exact references a search contradicted."""
+    def names(checks):
+        return ", ".join(f"{c.name} [block {c.block}]" if c.block else c.name for c in checks)
+    out = []
+    if rep.failed():
+        out.append("claim(s) that do not hold (a counterexample, found or exact, above "
+                   "the bound): " + names(rep.failed()))
+    if rep.contradicted():
+        out.append("exact reference(s) contradicted (the search found a value above the "
+                   "exact maximum: the reference or the search is wrong, not the claim): "
+                   + names(rep.contradicted()))
+    return out
