@@ -645,3 +645,232 @@ def test_demo_verify_step(tmp_path, capsys):
     assert {d["design"] for d in docs} == {"paper-pid", "paper_toml_design"}
     assert all(d["ok"] for d in docs) and sorted(d["design"] for d in returned) == sorted(
         d["design"] for d in docs)
+
+
+# -- the judging rule (issue 17): a claim fails on a counterexample only -------------------
+def test_judge_a_search_short_of_the_exact_value_is_a_note():
+    """Found < exact <= bound: the claim holds, the reference stands, the search gets a
+    note. The numbers are the issue's: IPOPT's worst -0.00200438 below the exact
+    -0.00198015 (the old rule failed this claim)."""
+    from toolbox.verify import judge
+    v = judge(-0.00200438, -0.00198015, 0.0, tol_found=1e-12, tol_exact=1e-9, tol_meet=1e-10)
+    assert v.held and v.reference_ok
+    assert "short" in v.note and "2.42e-05" in v.note
+    # within the round-offs: no note
+    v = judge(-0.002 - 1e-10, -0.002, 0.0, tol_found=1e-12, tol_exact=1e-9, tol_meet=1e-10)
+    assert v.held and v.reference_ok and v.note is None
+
+
+def test_judge_a_value_above_the_bound_fails():
+    """A counterexample fails the claim whether the search or the exact value gives it,
+    and only beyond the round-off of the value."""
+    from toolbox.verify import judge
+    v = judge(3e-4, 5e-4, 0.0, tol_found=1e-12, tol_exact=1e-9)      # found > bound
+    assert not v.held and v.reference_ok
+    v = judge(-1e-3, 2e-4, 0.0, tol_found=1e-12, tol_exact=1e-9)     # exact > bound
+    assert not v.held and v.reference_ok and "short" in v.note
+    v = judge(1e-3, None, 0.0, tol_found=1e-12)                      # no reference
+    assert not v.held and v.reference_ok and v.note is None
+    v = judge(0.5e-12, 0.5e-9, 0.0, tol_found=1e-12, tol_exact=1e-9)  # round-off
+    assert v.held and v.reference_ok
+
+
+def test_judge_a_search_above_the_exact_maximum_contradicts_the_reference():
+    """Found > exact + both round-offs: no point of the set exceeds its maximum, so the
+    reference (or the search) is wrong; the claim itself fails only if a value is above
+    its bound."""
+    from toolbox.verify import judge
+    v = judge(-1e-3, -2e-3, 0.0, tol_found=1e-12, tol_exact=1e-9)
+    assert v.held and not v.reference_ok
+    v = judge(1e-3, -2e-3, 0.0, tol_found=1e-12, tol_exact=1e-9)
+    assert not v.held and not v.reference_ok
+    v = judge(-2e-3 + 0.9e-9, -2e-3, 0.0, tol_found=1e-12, tol_exact=1e-9)
+    assert v.held and v.reference_ok             # within the reference's round-off
+
+
+def test_judge_lower_bounds_and_missing_values():
+    from toolbox.verify import _judged, judge
+    v = _judged(3.6, 3.5, 3.53, 1e-12, 1e-12, 0.0, lower=True)    # quantity >= 3.53
+    assert not v.held and v.reference_ok and "short" in v.note    # exact min 3.5 < 3.53
+    v = _judged(3.4, 3.5, 3.0, 1e-12, 1e-12, 0.0, lower=True)      # found below the exact min
+    assert v.held and not v.reference_ok
+    for nothing in (None, -math.inf, math.nan):
+        v = judge(nothing, -1e-3, 0.0, tol_found=1e-12)
+        assert v.held and v.reference_ok and "no finite value" in v.note
+    assert not judge(None, 1e-3, 0.0, tol_found=1e-12).held
+
+
+def test_report_names_a_contradicted_reference_apart_from_a_failed_claim():
+    """ok is False on either; the JSON names both lists apart and carries no NaN (a null
+    value comes with its reason)."""
+    from toolbox.verify import Check, Report, verdict_lines
+    checks = [Check("decrease:a1", "decrease", -1e-3, 0.0, True, 1e-12, True, block="a1",
+                    reference_ok=False),
+              Check("decrease:a2", "decrease", None, 0.0, True, 1e-12, True, block="a2",
+                    note="the search found no finite value; the exact value decides"),
+              Check("bound:phi", "state_bound", 0.6, 0.5, False, 1e-12, True, block="c:phi")]
+    rep = Report("x", checks, (), 0, 1)
+    assert not rep.ok
+    assert [c.name for c in rep.failed()] == ["bound:phi"]
+    assert [c.name for c in rep.contradicted()] == ["decrease:a1"]
+    text = rep.to_json()
+    assert "NaN" not in text and "Infinity" not in text
+    doc = json.loads(text)
+    assert doc["checks"]["decrease:a2"]["value"] is None
+    assert "no finite value" in doc["checks"]["decrease:a2"]["value_null_reason"]
+    assert [n["name"] for n in doc["notes"]] == ["decrease:a2"]
+    lines = verdict_lines(rep)
+    assert lines[0].startswith("claim(s) that do not hold") and "bound:phi" in lines[0]
+    assert lines[1].startswith("exact reference(s) contradicted") and "decrease:a1" in lines[1]
+    assert verdict_lines(Report("x", checks[1:2], (), 0, 1)) == []
+
+
+# -- synthesised airframes (issue 17): no false failure, a real counterexample fails ------
+#: airframes no shipped design was made for: mass (kg), inertia (kg m^2), arm (m), and q
+#: (the 0.5 kg frame needs q = 0.5 for block e's thrust margin); the rest is paper.toml's
+AIRFRAMES = {
+    "0.5kg": {"mass": 0.5, "Ixx": 2.3e-3, "Iyy": 2.4e-3, "Izz": 4.3e-3, "L": 0.12, "q": 0.5},
+    "1.2kg": {"mass": 1.2, "Ixx": 9.0e-3, "Iyy": 9.4e-3, "Izz": 1.7e-2, "L": 0.25, "q": 0.25},
+    "2kg": {"mass": 2.0, "Ixx": 2.1e-2, "Iyy": 2.2e-2, "Izz": 4.0e-2, "L": 0.30, "q": 0.25},
+}
+
+
+def airframe_spec(a: dict) -> str:
+    """paper.toml with the airframe's [params] and q."""
+    import re
+    text = SPEC.read_text()
+    params = "".join(f"{k} = {a[k]!r}\n" for k in ("mass", "Ixx", "Iyy", "Izz"))
+    params += f"L_roll = {a['L']!r}\nL_pitch = {a['L']!r}\n"
+    text = re.sub(r"\[params\]\n(.*\n)*?\n", "[params]\n" + params + "\n", text, count=1)
+    return re.sub(r"^q = .*$", f"q = {a['q']!r}", text, count=1, flags=re.M)
+
+
+@pytest.fixture(scope="session")
+def airframe_designs(shared_build):
+    """{name: path} of `qpid design --spec` for each airframe, synthesised once per run
+    (a few seconds each)."""
+    from conftest import _invoke
+
+    def build(name):
+        def run(out):
+            spec = out.with_suffix(".toml")
+            spec.write_text(airframe_spec(AIRFRAMES[name]))
+            r = _invoke("design", "--spec", spec, "--out", out)
+            assert r.exit_code == 0, r.output
+        return run
+    return {n: shared_build(f"airframe-{n}.json", build(n)) for n in AIRFRAMES}
+
+
+@pytest.fixture(scope="session")
+def airframe_reports(airframe_designs):
+    """verify of each airframe's design, 3 starts per search (12 on the nonlinear plants)."""
+    from toolbox.verify import verify
+    return {n: verify(str(p), starts=3) for n, p in airframe_designs.items()}
+
+
+def test_airframe_spec_is_paper_toml_with_the_airframe():
+    from toolbox.spec import load_spec
+    s = load_spec(_write_tmp(airframe_spec(AIRFRAMES["1.2kg"])))
+    ref = load_spec(SPEC)
+    assert (s.params.mass, s.params.Ixx, s.params.L_roll, s.params.L_pitch) == (1.2, 9e-3, 0.25, 0.25)
+    assert s.q == 0.25 and s.Delta == ref.Delta and s.sigma0 == ref.sigma0
+    assert s.constraints == ref.constraints and s.disturbance == ref.disturbance
+
+
+def _write_tmp(text: str) -> Path:
+    import tempfile
+    f = Path(tempfile.mkdtemp()) / "spec.toml"
+    f.write_text(text)
+    return f
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(AIRFRAMES))
+def test_airframe_design_verifies_where_no_counterexample_exists(name, airframe_reports,
+                                                                 airframe_designs):
+    """Every claim holds on designs synthesised for other airframes: numpy's certificate
+    check and the exact maxima (largest generalised eigenvalues by numpy, not scipy) say
+    no counterexample exists, and verify fails none and contradicts no reference; every
+    note is a search below its exact value."""
+    from fmu_qpid.certificate import certificate_problem
+    rep = airframe_reports[name]
+    d = load_design(airframe_designs[name])
+    assert certificate_problem(d) is None
+    H = np.diag(d.weights)
+    N = d.P @ H + H @ d.P
+    L = np.linalg.cholesky(N)
+    for i, A in enumerate(vertices(d.design_spec()), 1):
+        Acl = A + d.B @ d.K
+        M = d.P @ Acl + Acl.T @ d.P
+        C = np.linalg.solve(L, np.linalg.solve(L, M).T)        # L^-1 M L^-T
+        lam = np.linalg.eigvalsh(0.5 * (C + C.T))[-1]
+        c = rep.check(f"decrease:a{i}")
+        assert lam + d.gamma < 0 and c.held and c.claim
+        assert c.detail["exact_generalised_eigenvalue"] == pytest.approx(
+            lam + d.gamma, abs=c.detail["exact_tol"])
+    assert rep.ok, [(c.name, c.value, c.bound, c.note) for c in
+                    rep.failed() + rep.contradicted()]
+    for c in rep.notes():
+        if c.claim:
+            exact = c.detail.get("exact", c.detail.get("exact_generalised_eigenvalue"))
+            assert "short" in c.note and c.value < exact
+    doc = json.loads(rep.to_json())
+    assert doc["ok"] and doc["failed"] == [] and doc["contradicted"] == []
+
+
+@pytest.mark.slow
+def test_airframe_cli_exit_0_with_notes_and_a_broken_twin_fails(airframe_designs, qpid,
+                                                                 tamper):
+    """The 0.5 kg design through the CLI: exit 0 (its integral searches may stop short of
+    the exact value: notes); with K x 1.5 and the old P the decrease claims have real
+    counterexamples: exit 1, named as failed claims, no reference contradicted."""
+    path = airframe_designs["0.5kg"]
+    res = qpid.invoke("verify", "--design", path, "--starts", 2)
+    assert res.exit_code == 0, res.output
+    assert "all claims hold" in res.output
+    broken = tamper(path, K=lambda K: (1.5 * np.array(K)).tolist())
+    res = qpid.invoke("verify", "--design", broken, "--starts", 2, "--json")
+    assert res.exit_code == 1
+    doc = json.loads(res.stdout)
+    failed = {f["name"] for f in doc["failed"]}
+    assert {f"decrease:a{i}" for i in range(1, 9)} <= failed
+    assert doc["contradicted"] == []
+    for i in range(1, 9):          # the exact value is the counterexample, and the search meets it
+        c = doc["checks"][f"decrease:a{i}"]
+        assert c["detail"]["exact_generalised_eigenvalue"] > 0 and c["value"] > 0
+    assert "claim(s) that do not hold" in res.output
+    assert "contradicted" not in res.output.split("claim(s) that do not hold")[1]
+
+
+@pytest.mark.slow
+def test_a_wrong_exact_reference_exits_1_named_as_such(airframe_designs, qpid, monkeypatch):
+    """An exact reference 0.01/s below the truth: the searches find values above it at
+    points of the set, so the reference is named wrong (exit 1), not the claim."""
+    import toolbox.verify as tv
+    true_max = tv._pencil_max
+    monkeypatch.setattr(tv, "_pencil_max", lambda M, N: true_max(M, N) - 0.01)
+    res = qpid.invoke("verify", "--design", airframe_designs["2kg"], "--starts", 1, "--json")
+    assert res.exit_code == 1
+    doc = json.loads(res.stdout)
+    contradicted = {f["name"] for f in doc["contradicted"]}
+    assert {f"decrease:a{i}" for i in range(1, 9)} <= contradicted
+    assert not any(f["name"].startswith("decrease") for f in doc["failed"])
+    assert "exact reference(s) contradicted" in res.output
+    assert "claim(s) that do not hold" not in res.output
+
+
+@pytest.mark.slow
+def test_a_search_cut_short_is_a_note_not_a_failure(airframe_designs, monkeypatch):
+    """IPOPT allowed 2 iterations: the searches end below their exact maxima (every value
+    is still at a point of the set), which is a note about the search; no claim fails."""
+    import toolbox.verify as tv
+    monkeypatch.setitem(tv.IPOPT_OPTIONS, "ipopt.max_iter", 2)
+    rep = tv.verify(str(airframe_designs["1.2kg"]), starts=1, models=())
+    assert rep.ok, [(c.name, c.value, c.bound) for c in rep.failed() + rep.contradicted()]
+    short = [c for c in rep.notes() if c.claim and "short" in c.note]
+    assert len(short) >= 8
+    for c in short:
+        exact = c.detail.get("exact", c.detail.get("exact_generalised_eigenvalue",
+                                                   c.detail.get("exact_sqrt_X")))
+        if isinstance(exact, float):
+            assert c.value < exact

@@ -46,7 +46,11 @@ Two parts, both on the casadi graph of :mod:`toolbox.symbolic`:
 
 A check that a claim rests on decides the exit code of ``qpid verify``; so do
 the agreements of part 1 (a failing one is a result that does not hold, of
-the tool). Findings on the nonlinear plants never do.
+the tool). Findings on the nonlinear plants never do. A claim is judged by
+counterexamples only (:func:`judge`): it fails on a value above its bound,
+found or exact; a search short of its exact value is a note; a search above
+its exact maximum contradicts the reference, which decides the exit code
+apart from (and named apart from) a failed claim.
 """
 
 from __future__ import annotations
