@@ -723,10 +723,25 @@ def _scaled_cond(A: np.ndarray) -> float:
     return float(ev[-1] / ev[0])
 
 
-def _pencil_max(M: np.ndarray, N: np.ndarray) -> float:
-    """The largest generalised eigenvalue of (M, N), N positive definite (scipy): the
-    exact max of y^T M y / y^T N y, the reference of the vertex decrease searches."""
-    return float(scipy.linalg.eigh(M, N, eigvals_only=True)[-1])
+def _pencil_max(M: np.ndarray, N: np.ndarray) -> tuple[float, float]:
+    """(lam, tol): the largest generalised eigenvalue of (M, N), N positive definite
+    (scipy), the exact max of y^T M y / y^T N y that the vertex decrease searches are
+    judged against, and a bound on its error.
+
+    ``tol`` is a posteriori: for the computed pair (lam, y) with r = M y - lam N y, a
+    true eigenvalue lies within ||L^-1 r|| / ||L^T y|| of lam (N = L L^T, the residual
+    bound of a definite pencil), plus ROUNDOFF (|y|^T |M| |y| + |lam| |y|^T |N| |y|) /
+    y^T N y for the rounding of r itself.
+    """
+    w, Y = scipy.linalg.eigh(M, N)
+    lam, y = float(w[-1]), Y[:, -1]
+    L = np.linalg.cholesky(N)
+    r = M @ y - lam * (N @ y)
+    resid = (np.linalg.norm(scipy.linalg.solve_triangular(L, r, lower=True))
+             / np.linalg.norm(L.T @ y))
+    a = np.abs(y)
+    rounding = ROUNDOFF * (a @ np.abs(M) @ a + abs(lam) * (a @ np.abs(N) @ a)) / (y @ N @ y)
+    return lam, float(resid + rounding)
 
 
 def _dilate(V, y, r):
@@ -752,26 +767,14 @@ class ClaimSearch:
         psi = zz[7]
         self.sigma_of_zeta = ca.Function("sigma_of_zeta", [zz],
                                          [ca.mtimes(sym.transform(psi).T, zz)])
-        # round-off scales (ROUNDOFF): P and PH + HP diagonally scaled, as the
-        # Cholesky-based solvers see them (their errors are scaling-invariant)
+        # X = P^-1 carries kappa(P) relative round-off (P diagonally scaled, as the
+        # Cholesky-based inverse sees it)
         self.kappa_P = _scaled_cond(self.P)
-        dn = np.diag(self.PH) ** -0.5
-        self._dn = dn
-        ev = np.linalg.eigvalsh(dn[:, None] * self.PH * dn[None, :])
-        self._Ns = (float(ev[-1]), float(ev[0]))
         cons = spec.constraints
         self.single = [(STATE_NAMES.index(n), float(e)) for n, e in cons.bounds.items()]
         self.pairs = [(j, float(e)) for e, j in ((cons.xy, 0), (cons.vxy, 2)) if e is not None]
 
     # -- tolerances (the module's ROUNDOFF and IPOPT_TOL on each quantity's scale) ------
-    def pencil_tol(self, M: np.ndarray, lam: float) -> float:
-        """Round-off of the largest generalised eigenvalue ``lam`` of (M, PH + HP), 1/s:
-        ROUNDOFF (||M_s|| + |lam| ||N_s||) / lambda_min(N_s) for the diagonally scaled
-        pencil (the first-order bound for backward errors of relative size ROUNDOFF)."""
-        dn = self._dn
-        Ms = dn[:, None] * M * dn[None, :]
-        return ROUNDOFF * (float(np.linalg.norm(Ms, 2)) + abs(lam) * self._Ns[0]) / self._Ns[1]
-
     def decrease_scale(self, A: np.ndarray, y: np.ndarray, rate: float,
                        w: np.ndarray | None = None) -> float:
         """Sum of the magnitudes of the terms of dV/dt + rate (dVbar/dt + rate with w) at
@@ -887,9 +890,8 @@ def _decrease_vertices(cs: ClaimSearch, claims: dict[str, Claim], rng_for, start
                                  -np.inf, np.inf, cs.project)
         Acl = A + B @ K
         M = cs.P @ Acl + Acl.T @ cs.P
-        lam = _pencil_max(M, cs.PH)
+        lam, tol_x = _pencil_max(M, cs.PH)
         exact = lam + rate
-        tol_x = cs.pencil_tol(M, lam)
         scale = cs.decrease_scale(A, x, rate) if x is not None else abs(rate)
         tol_f = ROUNDOFF * scale
         v = judge(best, exact, 0.0, tol_found=tol_f, tol_exact=tol_x,
@@ -921,9 +923,9 @@ def _decrease_vertices(cs: ClaimSearch, claims: dict[str, Claim], rng_for, start
         # search's V >= V_MIN: a search may stop short of it there)
         A0 = sym.system_matrix(E=A[2:4, 4:6])          # A(E_i) without the psi_dot coupling
         M0 = cs.P @ (A0 + B @ K) + (A0 + B @ K).T @ cs.P
-        lam0 = _pencil_max(M0, cs.PH)
+        lam0, tol_x0 = _pencil_max(M0, cs.PH)
         exact_i = max(exact, lam0 + rate)
-        tol_xi = max(tol_x, cs.pencil_tol(M0, lam0))
+        tol_xi = max(tol_x, tol_x0)
         if xi_best is None:
             scale_i, state_i = abs(rate), None
         else:
@@ -1415,7 +1417,7 @@ def format_report(rep: Report) -> list[str]:
             lines.append("        the search exceeds the exact reference: the reference (or "
                          "the search) is wrong")
         if c.note:
-            lines.append(f"        search: {c.note}")
+            lines.append(f"        note: {c.note}")
     return lines
 
 
