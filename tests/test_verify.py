@@ -867,8 +867,8 @@ def test_a_wrong_exact_reference_exits_1_named_as_such(airframe_designs, qpid, m
     points of the set, so the reference is named wrong (exit 1), not the claim."""
     import toolbox.verify as tv
     true_max = tv._pencil_max
-    def wrong(M, N):
-        lam, tol = true_max(M, N)
+    def wrong(M, N, *terms):
+        lam, tol = true_max(M, N, *terms)
         return lam - 0.01, tol
     monkeypatch.setattr(tv, "_pencil_max", wrong)
     res = qpid.invoke("verify", "--design", airframe_designs["2kg"], "--starts", 1, "--json")

@@ -723,25 +723,31 @@ def _scaled_cond(A: np.ndarray) -> float:
     return float(ev[-1] / ev[0])
 
 
-def _pencil_max(M: np.ndarray, N: np.ndarray) -> tuple[float, float]:
+def _pencil_max(M: np.ndarray, N: np.ndarray, M_terms: np.ndarray | None = None
+                ) -> tuple[float, float]:
     """(lam, tol): the largest generalised eigenvalue of (M, N), N positive definite
     (scipy), the exact max of y^T M y / y^T N y that the vertex decrease searches are
     judged against, and a bound on its error.
 
     ``tol`` is a posteriori: for the computed pair (lam, y) with r = M y - lam N y, a
     true eigenvalue lies within ||L^-1 r|| / ||L^T y|| of lam (N = L L^T, the residual
-    bound of a definite pencil), plus ROUNDOFF (|y|^T |M| |y| + |lam| |y|^T |N| |y|) /
-    y^T N y for the rounding of r itself.
+    bound of a definite pencil); the rounding of r adds ROUNDOFF || |L^-1| (|M| |y| +
+    |lam| |N| |y|) || / ||L^T y||, and that of forming M from its products (``M_terms``,
+    the magnitudes of the products summed into M, default |M|) ROUNDOFF
+    |y|^T M_terms |y| / y^T N y.
     """
     w, Y = scipy.linalg.eigh(M, N)
     lam, y = float(w[-1]), Y[:, -1]
     L = np.linalg.cholesky(N)
     r = M @ y - lam * (N @ y)
-    resid = (np.linalg.norm(scipy.linalg.solve_triangular(L, r, lower=True))
-             / np.linalg.norm(L.T @ y))
+    Ly = np.linalg.norm(L.T @ y)
+    resid = np.linalg.norm(scipy.linalg.solve_triangular(L, r, lower=True)) / Ly
     a = np.abs(y)
-    rounding = ROUNDOFF * (a @ np.abs(M) @ a + abs(lam) * (a @ np.abs(N) @ a)) / (y @ N @ y)
-    return lam, float(resid + rounding)
+    Linv = np.abs(scipy.linalg.solve_triangular(L, np.eye(len(y)), lower=True))
+    rounding_r = np.linalg.norm(Linv @ (np.abs(M) @ a + abs(lam) * (np.abs(N) @ a))) / Ly
+    terms = np.abs(M) if M_terms is None else M_terms
+    forming = (a @ terms @ a) / (y @ N @ y)
+    return lam, float(resid + ROUNDOFF * (rounding_r + forming))
 
 
 def _dilate(V, y, r):
@@ -778,10 +784,10 @@ class ClaimSearch:
     def decrease_scale(self, A: np.ndarray, y: np.ndarray, rate: float,
                        w: np.ndarray | None = None) -> float:
         """Sum of the magnitudes of the terms of dV/dt + rate (dVbar/dt + rate with w) at
-        y, 1/s: (2 |y|^T |P| (|A| + |BK|) |y| + 4 |y|^T |PB| |w|) / y^T (PH + HP) y + |rate|."""
+        y, 1/s: (2 |y|^T |P| (|A| + |B| |K|) |y| + 4 |y|^T |PB| |w|) / y^T (PH + HP) y + |rate|."""
         a = np.abs(y)
         absP = np.abs(self.P)
-        num = 2 * a @ absP @ (np.abs(A) + np.abs(self.B @ self.design.K)) @ a
+        num = 2 * a @ absP @ (np.abs(A) + np.abs(self.B) @ np.abs(self.design.K)) @ a
         if w is not None:
             num += 4 * a @ np.abs(self.P @ self.B) @ np.abs(w)
         return float(num / (y @ self.PH @ y)) + abs(rate)
@@ -844,6 +850,12 @@ class ClaimSearch:
         return ca.vertcat(u1, ubar[0], ubar[1], ubar[3])
 
 
+def _products(absP: np.ndarray, A: np.ndarray, B: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """The magnitudes of the products summed into P A_cl + A_cl^T P, A_cl = A + B K."""
+    T = absP @ (np.abs(A) + np.abs(B) @ np.abs(K))
+    return T + T.T
+
+
 def _decrease_vertices(cs: ClaimSearch, claims: dict[str, Claim], rng_for, starts: int
                        ) -> list[Check]:
     """(i): each vertex model over {V = 1} (PD part) and over {Vbar <= 1} (integral)."""
@@ -890,7 +902,8 @@ def _decrease_vertices(cs: ClaimSearch, claims: dict[str, Claim], rng_for, start
                                  -np.inf, np.inf, cs.project)
         Acl = A + B @ K
         M = cs.P @ Acl + Acl.T @ cs.P
-        lam, tol_x = _pencil_max(M, cs.PH)
+        absP = np.abs(cs.P)
+        lam, tol_x = _pencil_max(M, cs.PH, _products(absP, A, B, K))
         exact = lam + rate
         scale = cs.decrease_scale(A, x, rate) if x is not None else abs(rate)
         tol_f = ROUNDOFF * scale
@@ -923,7 +936,7 @@ def _decrease_vertices(cs: ClaimSearch, claims: dict[str, Claim], rng_for, start
         # search's V >= V_MIN: a search may stop short of it there)
         A0 = sym.system_matrix(E=A[2:4, 4:6])          # A(E_i) without the psi_dot coupling
         M0 = cs.P @ (A0 + B @ K) + (A0 + B @ K).T @ cs.P
-        lam0, tol_x0 = _pencil_max(M0, cs.PH)
+        lam0, tol_x0 = _pencil_max(M0, cs.PH, _products(absP, A0, B, K))
         exact_i = max(exact, lam0 + rate)
         tol_xi = max(tol_x, tol_x0)
         if xi_best is None:
