@@ -825,8 +825,9 @@ def test_airframe_design_verifies_where_no_counterexample_exists(name, airframe_
         lam = np.linalg.eigvalsh(0.5 * (C + C.T))[-1]
         c = rep.check(f"decrease:a{i}")
         assert lam + d.gamma < 0 and c.held and c.claim
+        # two routes to one eigenvalue, each within an error of the pencil's bound
         assert c.detail["exact_generalised_eigenvalue"] == pytest.approx(
-            lam + d.gamma, abs=c.detail["exact_tol"])
+            lam + d.gamma, abs=2 * c.detail["exact_tol"])
     assert rep.ok, [(c.name, c.value, c.bound, c.note) for c in
                     rep.failed() + rep.contradicted()]
     for c in rep.notes():
