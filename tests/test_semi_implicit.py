@@ -46,8 +46,14 @@ def dense_semi_implicit(design, zeta, zeta_I, h, V_floor=0.0):
 
 @pytest.mark.parametrize("name", ["paper-pid", "paper-sat"])
 def test_the_law_is_the_gain_on_the_implicit_euler_prediction(name):
+    """The law's eigenbasis evaluation against the dense 12x12 solve, to the rounding both
+    can give: n eps (cond(I - (h/V) F) + cond(W)) of each vector's largest component (the
+    components differ by orders of magnitude; a per-component rtol asks more than the
+    solve's conditioning allows). V: two solves, each to solve_V's stated 1e-12."""
     d = load_design(name)
     rng = np.random.default_rng(3)
+    F = hover_matrix(d.design_spec()) + d.B @ d.K
+    cond_W = np.linalg.cond(np.linalg.eig(F)[1])
     for h in (1e-3, 1e-2):
         c = ImplicitPID(d, discretization="semi_implicit", sample_time=h,
                         saturation=None)
@@ -56,10 +62,12 @@ def test_the_law_is_the_gain_on_the_implicit_euler_prediction(name):
             zI = rng.normal(scale=0.1, size=4)
             V, Vu, ub, rate = dense_semi_implicit(d, zeta, zI, h)
             law = c.law(zeta, zI)
-            assert law.V == pytest.approx(V, rel=1e-12) and law.V_used == pytest.approx(Vu)
-            np.testing.assert_allclose(law.ubar, ub, rtol=1e-10, atol=1e-12 * np.abs(ub).max())
-            np.testing.assert_allclose(law.zeta_I_dot, rate, rtol=1e-9,
-                                       atol=1e-12 * np.abs(rate).max())
+            assert law.V == pytest.approx(V, rel=2e-12) and law.V_used == pytest.approx(Vu)
+            tol = 12 * np.finfo(float).eps * (np.linalg.cond(np.eye(12) - h / Vu * F) + cond_W)
+            assert tol < 1e-9                   # the check still means something
+            gain = np.abs(ub - zI).max()        # K x, before the integral state is added
+            assert np.abs(np.subtract(law.ubar, ub)).max() <= tol * max(gain, np.abs(ub).max())
+            assert np.abs(np.subtract(law.zeta_I_dot, rate)).max() <= tol * np.abs(rate).max()
 
 
 def test_limits_explicit_as_h_goes_to_zero_and_continuous_at_the_origin():
