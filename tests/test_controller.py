@@ -39,9 +39,14 @@ def test_law_matches_dense_reference(ctrl):
         zI = rng.normal(scale=0.1, size=4)
         law = ctrl.law(ctrl.zeta(sigma), zI)
         ub, zd, V = reference_law(d, sigma, zI, ctrl.saturation)
-        np.testing.assert_allclose(law.ubar, ub, rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(law.zeta_I_dot, zd, rtol=1e-7, atol=1e-12)
-        assert law.V == pytest.approx(V, rel=1e-12)
+        # relative to the size of the terms summed, not per component (a component of
+        # K y + zeta_I can cancel); V from two solves, each to solve_V's stated 1e-12,
+        # moves y = D_r(1/V) zeta by r 2e-12 <= 8e-12 (weights r <= 4)
+        Vu = V if ctrl.saturation is None else min(max(V, ctrl.saturation[0]), ctrl.saturation[1])
+        size = np.abs(d.K) @ (np.abs(sigma_to_zeta(sigma)) / Vu ** d.weights) + np.abs(zI)
+        assert np.all(np.abs(np.subtract(law.ubar, ub)) <= 1e-11 * size)
+        np.testing.assert_allclose(law.zeta_I_dot, zd, rtol=0, atol=1e-10 * np.abs(zd).max())
+        assert law.V == pytest.approx(V, rel=2e-12)
 
 
 #: at sigma0 the first K asks for more yaw torque than any rotor gives; the second fits
@@ -208,11 +213,12 @@ def test_law_matches_the_dense_formula(kw):
             zI = tuple(rng.normal(scale=0.1, size=4))
             V, Vu, ub, zdot = dense_law(c, z, zI)
             for law in (c.law(z, zI, V0), general.law(z, zI)):
-                assert law.V == pytest.approx(V, rel=1e-12)
-                assert law.V_used == pytest.approx(Vu, rel=1e-12)
+                assert law.V == pytest.approx(V, rel=2e-12)     # two solves, 1e-12 each
+                assert law.V_used == pytest.approx(Vu, rel=2e-12)
                 y = np.abs(np.array(z)) / Vu ** d.weights
                 size = np.abs(d.K) @ y + np.abs(zI)   # the size of the terms summed
-                assert np.all(np.abs(np.subtract(law.ubar, ub)) <= 1e-12 * size)
+                # V to 2e-12 moves y = D_r(1/V) zeta by r 2e-12 <= 8e-12 (weights r <= 4)
+                assert np.all(np.abs(np.subtract(law.ubar, ub)) <= 1e-11 * size)
                 np.testing.assert_allclose(law.zeta_I_dot, zdot, rtol=0,
                                            atol=1e-10 * max(np.abs(zdot).max(), 1e-300))
             V0 = V
