@@ -234,7 +234,10 @@ def test_homogenised_lqr_is_certified_and_equals_the_lqr_on_the_unit_level():
     t = b.tuning
     c = load_controller("hlqr")
     assert c.certified
-    np.testing.assert_allclose(c.design.K, C.plain_lqr_gain(t["rho"]), rtol=1e-9, atol=1e-12)
+    # normwise: K's structural zeros come out of the Riccati solve as round-off (~1e-34),
+    # and its forward error is ~1e-11 of |K| on other OpenBLAS kernels (Sandybridge)
+    K = C.plain_lqr_gain(t["rho"])
+    assert np.abs(c.design.K - K).max() <= 1e-9 * np.abs(K).max()
     assert t["gamma"] == pytest.approx((1 - C.HLQR_BACKOFF) * t["gamma_max"])
     assert 0 < t["V_sigma0"] <= 1
     assert t["attempts"][-1]["certified"] and all(not a["certified"] for a in t["attempts"][:-1])

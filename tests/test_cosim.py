@@ -180,7 +180,7 @@ def test_result_opens_with_fmpy_and_pandas(fmus, tmp_path):
     res.to_csv(path)
     traj = read_csv(str(path))
     assert traj.dtype.names[0] == "time" and len(traj) == 51
-    np.testing.assert_allclose(traj["psi"], res["psi"], rtol=1e-11)
+    np.testing.assert_allclose(traj["psi"], res["psi"], rtol=1e-11)   # CSV's %.12g: <= 5e-12
     # plot_result(traj) = create_plotly_figure(traj).show(); an image file would need kaleido
     fig = create_plotly_figure(traj, names=["z", "V"])
     fig.write_html(tmp_path / "result.html")

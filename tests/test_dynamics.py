@@ -290,8 +290,10 @@ def test_mixing_round_trip():
     np.testing.assert_allclose(dyn.inputs_from_rotor_speeds(rpm, P), u, rtol=1e-9, atol=1e-12)
     # batched forward map
     W = rng.uniform(1000, 15000, size=(5, 4))
-    np.testing.assert_allclose(dyn.inputs_from_rotor_speeds(W, P),
-                               np.array([dyn.inputs_from_rotor_speeds(w, P) for w in W]), rtol=1e-14)
+    # a matrix product against mat-vecs (another summation order): four terms, each at
+    # most u1 (tau's are differences, which cancel: per component rtol would not hold)
+    one = np.array([dyn.inputs_from_rotor_speeds(w, P) for w in W])
+    assert np.all(np.abs(dyn.inputs_from_rotor_speeds(W, P) - one) <= 1e-14 * one[:, :1])
 
 
 def test_hover_rotor_speeds():

@@ -197,7 +197,7 @@ def test_result_csv_and_structured_roundtrip(tmp_path):
     res.to_csv(tmp_path / "r.csv")
     back = Result.from_csv(tmp_path / "r.csv")
     np.testing.assert_allclose(back.t, res.t)
-    np.testing.assert_allclose(back["x"], res["x"], rtol=1e-11)
+    np.testing.assert_allclose(back["x"], res["x"], rtol=1e-11)     # CSV's %.12g: <= 5e-12
     s = res.to_structured()
     assert s.dtype.names[0] == "time" and "psi_dot" in s.dtype.names
     with pytest.raises(KeyError, match="no signal"):
