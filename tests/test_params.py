@@ -251,6 +251,8 @@ def test_sigma_zeta_round_trip_and_transform():
         zeta = co.sigma_to_zeta(sigma)
         T = co.transform(sigma[7])
         np.testing.assert_allclose(zeta, T @ sigma, rtol=1e-14, atol=1e-14)
+        # entries cos, sin, 0, 1: LAPACK's inverse of a 2x2 rotation (cond 1) and two-term
+        # sums are within a few eps (1e-15 = 4.5 eps; 1 ulp is seen)
         np.testing.assert_allclose(T, T_reference(sigma[7]), rtol=0, atol=1e-15)
         np.testing.assert_allclose(T.T @ T, np.eye(12), rtol=0, atol=1e-15)
         np.testing.assert_allclose(co.zeta_to_sigma(zeta), sigma, rtol=1e-14, atol=1e-14)
