@@ -9,12 +9,16 @@ design, with the build options in ``resources/fmu.json``) or
 ``resources/baseline.json`` (a baseline); the ``fmu_qpid`` package travels in
 the resources too (numpy must be importable in the host's Python).
 
-PythonFMU 0.7 turns any Python exception inside an FMI call into fmi2Fatal,
-and a host that calls the instance again after two fatal calls crashes. So
-no exception leaves an FMI call here: a misuse (a call out of order, a value
-of the wrong type, a state that cannot be restored) is logged as an error
-and changes nothing, a refused ``doStep`` returns fmi2Discard (the only
-non-OK status PythonFMU lets Python return), and a getter always returns one
+PythonFMU 0.7 turns any Python exception inside an FMI call into fmi2Fatal
+(and destroys the instance), answers fmi2Discard when ``do_step`` returns False
+and fmi2OK to every other call, whatever the Python side logs: it has no way to
+answer fmi2Error. So no exception leaves an FMI call here: a misuse (a call out
+of order, an unknown value reference, a value of the wrong type, a parameter
+set too late or out of range, a state that cannot be restored, a refused
+``doStep``) is logged at error level and changes nothing, and the FMU's binary,
+the status layer ``toolbox/fmi/c/pythonfmu_status.c`` around PythonFMU's,
+returns for each call the worst status logged during it: such a call answers
+fmi2Error with its log line, as the C FMUs do. A getter always returns one
 value per value reference. The one exception is instantiation: a design
 whose certificate does not hold is refused there (fmi2Instantiate returns
 NULL with the reason logged), unless the FMU was built with
@@ -135,9 +139,19 @@ class QPID(Fmi2Slave):
         PythonFMU's setters; a reference that is not a settable Real is logged and
         nothing is set."""
         if vrs and max(vrs) < N_INPUTS and min(vrs) >= 0:
-            self._guard("setReal", self.adapter.set_inputs, vrs, values)
+            ok, _ = self._guard("setReal", self.adapter.set_inputs, vrs, values)
+            if ok and not math.isfinite(sum(values)):   # (stored: no step runs on a stale value)
+                self._check_finite("setReal", vrs, values)
         elif self._check_vrs("setReal", vrs, "Real") and self._check_settable("setReal", vrs):
             self._guard("setReal", super().set_real, vrs, values)
+
+    def _check_finite(self, call: str, vrs, values) -> None:
+        bad = [f"{self.adapter.variables[vr].name} = {v!r}" for vr, v in zip(vrs, values)
+               if not math.isfinite(v)]
+        if bad:      # (else a finite sum overflowed)
+            self.adapter.messages.append(("error", f"{call}: {', '.join(bad)} is not finite; "
+                                                   "doStep fails until it is"))
+            self._flush()
 
     def set_boolean(self, vrs, values):
         """fmi2SetBoolean: the Boolean parameters (``integral``, ``saturation`` of an

@@ -148,7 +148,8 @@ def find_compiler(cc: str = "gcc", what: str = "a compiled FMU") -> str:
 
 
 def compile_shared(cc: str, sources: Sequence[Path], include: Sequence[Path], out: Path, *,
-                   defines: Sequence[str] = (), what: str = "the FMU") -> None:
+                   defines: Sequence[str] = (), what: str = "the FMU",
+                   libs: Sequence[str] = ()) -> None:
     """gcc -shared: only the functions marked for export are (-fvisibility=hidden keeps
     CasADi's helpers of two FMUs in one process apart; the FMI headers mark the
     fmi2*/fmi3* functions). ISO C99, so gcc contracts no a*b + c into a fused
@@ -158,7 +159,7 @@ def compile_shared(cc: str, sources: Sequence[Path], include: Sequence[Path], ou
     cmd = [exe, "-shared", "-fPIC", "-O2", "-std=c99", "-fvisibility=hidden",
            "-Wall", "-Wno-unused-variable", "-Wno-unused-function",
            *[f"-D{d}" for d in defines], *[f"-I{p}" for p in include], *map(str, sources),
-           "-o", str(out), "-lm"]
+           "-o", str(out), "-lm", *[f"-l{lib}" for lib in libs]]
     proc = subprocess.run(cmd, check=False, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"compiling {what} failed ({' '.join(cmd)}):\n{proc.stderr.strip()}")

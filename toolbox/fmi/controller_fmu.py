@@ -11,8 +11,11 @@ calls :func:`build_controller_fmu`. Both backends have the same interface
 - ``resources/fmu_qpid/``: the runtime package (numpy only), the same code
   the in-process simulation runs;
 - ``resources/design.json``: the design (K, P, q, saturation, safe sample time);
-- PythonFMU's binary, which runs the class in the host's Python interpreter
-  (the host must provide libpython and numpy).
+- PythonFMU's binary (``binaries/linux64/QPID_pythonfmu.so``), which runs the class
+  in the host's Python interpreter (the host must provide libpython and numpy), under
+  the FMU's binary ``QPID.so``: the status layer ``c/pythonfmu_status.c`` (gcc), which
+  answers fmi2Error for a call the slave refused (PythonFMU itself answers fmi2OK).
+  Linux x86-64 only.
 
 ``backend="c"`` (FMI 2.0 or 3.0, no Python anywhere):
 
@@ -158,10 +161,18 @@ def _stage_pythonfmu(tmp: Path, resources: dict[str, str], description) -> Path:
         canHandleVariableCommunicationStepSize=True,
         canBeInstantiatedOnlyOncePerProcess=False, needsExecutionTool=False)
     tool = f"fmu-qpid toolbox.fmi.controller_fmu (PythonFMU {pythonfmu_version})"
+    shim = _status_layer(tmp)
+    binary = f"binaries/linux64/{MODEL_IDENTIFIER}.so"
     staged = tmp / "staged.fmu"
     with zipfile.ZipFile(built) as src, zipfile.ZipFile(staged, "w", zipfile.ZIP_DEFLATED) as dst:
         for item in src.infolist():
+            if item.filename.startswith("binaries/") and item.filename != binary:
+                continue                 # (PythonFMU's other platforms: no status layer there)
             data = src.read(item.filename)
+            if item.filename == binary:  # PythonFMU's binary goes under the status layer
+                dst.writestr(f"binaries/linux64/{PYTHONFMU_BINARY}", data)
+                dst.write(shim, binary)
+                continue
             if item.filename == "modelDescription.xml":
                 m = re.search(rb'guid="([^"]+)"', data)
                 if not m:
@@ -169,6 +180,24 @@ def _stage_pythonfmu(tmp: Path, resources: dict[str, str], description) -> Path:
                 data = description(m.group(1).decode(), tool).encode()
             dst.writestr(item, data)
     return staged
+
+
+#: PythonFMU's own binary, renamed, beside the status layer c/pythonfmu_status.c
+PYTHONFMU_BINARY = f"{MODEL_IDENTIFIER}_pythonfmu.so"
+
+
+def _status_layer(tmp: Path, cc: str = "gcc") -> Path:
+    """c/pythonfmu_status.c compiled: the FMU's binary, which forwards every call to
+    PythonFMU's and returns fmi2Error for a call the Python slave refused (PythonFMU 0.7
+    answers fmi2OK whatever the Python side logs; the C file says how)."""
+    if not (platform.system() == "Linux" and platform.machine() in ("x86_64", "AMD64")):
+        raise RuntimeError(f"the Python controller FMU is built for Linux x86-64 only (its "
+                           f"status layer is C); this is {platform.system()} "
+                           f"{platform.machine()}")
+    out = tmp / "status_layer.so"
+    compile_shared(cc, [C_DIR / "pythonfmu_status.c"], [fmi_headers()], out,
+                   what="the status layer of the Python controller FMU", libs=["dl"])
+    return out
 
 
 def _stage_python(d: Design, certified: bool, allow_uncertified: bool, tmp: Path) -> Path:

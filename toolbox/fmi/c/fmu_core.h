@@ -39,13 +39,22 @@ static void reset_state(Instance *p) {
 static int in_range(int i, double v) { return v >= REAL_MIN[i] && v <= REAL_MAX[i]; }
 
 static int settable(const Instance *p, int kind) {
-    if (kind == KIND_INPUT) return 1;
+    if (kind == KIND_INPUT) return p->s.mode != MODE_TERMINATED;   /* (FMI: not after Terminate) */
     if (kind == KIND_PARAMETER) return p->s.mode == MODE_INSTANTIATED || p->s.mode == MODE_INIT;
     return 0;
 }
 
 static const char *const KIND_WORD[] = {"input", "output", "parameter", "calculated parameter",
                                         "constant"};
+
+/* the message of a variable that is not settable now, other than a fixed parameter */
+static void log_not_settable(const Instance *p, const char *fn, const char *name, int kind) {
+    if (kind == KIND_INPUT)
+        LOG(p, fmi2Error, "%s: input %s set after %.4sTerminate (allowed only before it)", fn,
+            name, fn);
+    else
+        LOG(p, fmi2Error, "%s: %s is an %s and cannot be set", fn, name, KIND_WORD[kind]);
+}
 
 static fmi2Status check_parameters(Instance *p, const char *where) {
     int i;
@@ -103,8 +112,7 @@ static fmi2Status set_reals(Instance *p, const char *fn, const char *type,
                 LOG(p, fmi2Error, "%s: parameter %s is fixed after %.4sExitInitializationMode (the "
                     "value in force stays; %.4sReset to change it)", fn, REAL_NAME[k], fn, fn);
             else
-                LOG(p, fmi2Error, "%s: %s is an %s and cannot be set", fn, REAL_NAME[k],
-                    KIND_WORD[REAL_KIND[k]]);
+                log_not_settable(p, fn, REAL_NAME[k], REAL_KIND[k]);
             return fmi2Error;
         }
         if (isfinite(value[i]) && !in_range(k, value[i])) {
@@ -159,8 +167,7 @@ static fmi2Status set_bools(Instance *p, const char *fn, const unsigned int vr[]
                 LOG(p, fmi2Error, "%s: parameter %s is fixed after %.4sExitInitializationMode (the "
                     "value in force stays; %.4sReset to change it)", fn, BOOL_NAME[k], fn, fn);
             else
-                LOG(p, fmi2Error, "%s: %s is an %s and cannot be set", fn, BOOL_NAME[k],
-                    KIND_WORD[BOOL_KIND[k]]);
+                log_not_settable(p, fn, BOOL_NAME[k], BOOL_KIND[k]);
             return fmi2Error;
         }
         p->s.b[k] = value[i] ? 1 : 0;
@@ -225,8 +232,7 @@ static fmi2Status set_strings(Instance *p, const char *fn, const unsigned int vr
                     "value in force stays \"%s\"; %.4sReset to change it)", fn, STRING_NAME[k], fn,
                     STRING_CHOICE[k][p->s.str[k]], fn);
             else
-                LOG(p, fmi2Error, "%s: %s is an %s and cannot be set", fn, STRING_NAME[k],
-                    KIND_WORD[STRING_KIND[k]]);
+                log_not_settable(p, fn, STRING_NAME[k], STRING_KIND[k]);
             return fmi2Error;
         }
         j = string_index(k, value[i]);

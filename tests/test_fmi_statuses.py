@@ -1,0 +1,237 @@
+"""One table of calls FMI forbids or the controller FMU refuses, run against all three
+controller FMUs (Python FMI 2.0, C FMI 2.0, C FMI 3.0) through fmpy's low-level
+FMU2Slave/FMU3Slave: each answers fmi2Error/fmi3Error and logs the reason at error
+level, and a refused call changes nothing (the instance still steps afterwards).
+
+The Python FMU's statuses come from its status layer (toolbox/fmi/c/pythonfmu_status.c):
+PythonFMU 0.7 alone answers fmi2OK to each of these calls.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+fmpy = pytest.importorskip("fmpy")
+from fmpy import extract, read_model_description  # noqa: E402
+from fmpy.fmi1 import FMICallException  # noqa: E402
+
+pytestmark = [pytest.mark.fmu, pytest.mark.gcc]
+
+ERROR = 3
+KINDS = ("python2", "c2", "c3")
+
+
+@pytest.fixture(scope="session")
+def status_fmus(shared_build):
+    """kind -> paper-sat's controller FMU of that kind, each built once for the run."""
+    pytest.importorskip("pythonfmu")
+    from toolbox.fmi.controller_fmu import build_controller_fmu
+
+    options = {"python2": {}, "c2": {"backend": "c"}, "c3": {"backend": "c", "fmi_version": "3"}}
+
+    def get(kind: str):
+        return shared_build(f"statuses/{kind}/QPID.fmu", lambda out: build_controller_fmu(
+            "paper-sat", out, **options[kind]))
+    return get
+
+
+class Host:
+    """One instance of a controller FMU through fmpy's low-level API, the same calls for
+    FMI 2 and 3: ``status(name, *args)`` makes a call and returns its status; ``log``
+    holds (status, message) of everything the FMU logged."""
+
+    def __init__(self, path, kind: str):
+        self.md = read_model_description(str(path))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.fmi3 = kind == "c3"
+        self.log: list[tuple[int, str]] = []
+        unzipped = extract(str(path))
+        if self.fmi3:
+            from fmpy.fmi3 import FMU3Slave
+            self.fmu = FMU3Slave(guid=self.md.guid, unzipDirectory=unzipped,
+                                 modelIdentifier="QPID", instanceName=kind)
+            self.fmu.instantiate(loggingOn=True, logMessage=self._log3)
+        else:
+            from fmpy.fmi2 import (
+                FMU2Slave,
+                fmi2CallbackAllocateMemoryTYPE,
+                fmi2CallbackFreeMemoryTYPE,
+                fmi2CallbackFunctions,
+                fmi2CallbackLoggerTYPE,
+            )
+            from fmpy.fmi2 import calloc, free
+            from fmpy.logging import addLoggerProxy
+            from ctypes import byref
+            self.callbacks = fmi2CallbackFunctions()
+            self.callbacks.logger = fmi2CallbackLoggerTYPE(self._log2)
+            self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+            self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+            addLoggerProxy(byref(self.callbacks))
+            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=unzipped,
+                                 modelIdentifier="QPID", instanceName=kind)
+            self.fmu.instantiate(loggingOn=True, callbacks=self.callbacks)
+            self.fmu.setupExperiment(startTime=0.0)
+
+    def _log2(self, env, name, status, category, message):
+        self.log.append((status, message.decode(errors="replace")))
+
+    def _log3(self, env, status, category, message):
+        self.log.append((status, message.decode(errors="replace")))
+
+    # -- the calls, by their FMI 2 names --------------------------------------------------
+    def enter(self):
+        if self.fmi3:
+            self.fmu.enterInitializationMode(startTime=0.0)
+        else:
+            self.fmu.enterInitializationMode()
+
+    def call(self, name: str, *args):
+        f = self.fmu
+        if self.fmi3:
+            name = {"getReal": "getFloat64", "setReal": "setFloat64",
+                    "getFMUstate": "getFMUState", "setFMUstate": "setFMUState",
+                    "serializeFMUstate": "serializeFMUState",
+                    "deSerializeFMUstate": "deserializeFMUState"}.get(name, name)
+        else:
+            name = {"getFMUstate": "getFMUstate", "deSerializeFMUstate": "deSerializeFMUstate"
+                    }.get(name, name)
+        if name == "enterInitializationMode":
+            return self.enter()
+        return getattr(f, name)(*args)
+
+    def status(self, name: str, *args) -> int:
+        """The status of one call: 0 (OK or warning) or the status fmpy raised on."""
+        try:
+            self.call(name, *args)
+        except FMICallException as exc:
+            return exc.status
+        return 0
+
+    def in_step_mode(self):
+        self.enter()
+        self.fmu.exitInitializationMode()
+
+    def close(self):
+        try:
+            self.fmu.terminate()
+        except FMICallException:
+            pass
+        self.fmu.freeInstance()
+
+
+def _step_ok(h: Host) -> bool:
+    """The instance still answers an ordinary step (a refused call changed nothing)."""
+    return h.status("doStep", 0.0, 1e-5) == 0
+
+
+# (name, setup(h), call(h) -> status, the instance steps afterwards?)
+def _in_step(h):
+    h.in_step_mode()
+
+
+def _in_init(h):
+    h.enter()
+
+
+def _terminated(h):
+    h.in_step_mode()
+    h.fmu.terminate()
+
+
+def _v_a_above_v_b(h):
+    h.enter()
+    assert h.status("setReal", [h.vr["V_a"], h.vr["V_b"]], [0.9, 0.5]) == 0
+
+
+TABLE = {
+    "getReal of an unknown value reference": (
+        _in_step, lambda h: h.status("getReal", [9999]), True),
+    "setReal of an output (u1)": (
+        _in_step, lambda h: h.status("setReal", [h.vr["u1"]], [1.0]), True),
+    "setReal of a parameter after initialisation (V_a)": (
+        _in_step, lambda h: h.status("setReal", [h.vr["V_a"]], [0.5]), True),
+    "setReal of an input after terminate": (
+        _terminated, lambda h: h.status("setReal", [h.vr["z"]], [1.0]), False),
+    "setReal of an invalid parameter before exitInitializationMode (V_floor = -1)": (
+        _in_init, lambda h: h.status("setReal", [h.vr["V_floor"]], [-1.0]), False),
+    "setReal of a calculated parameter (safe_dt)": (
+        _in_step, lambda h: h.status("setReal", [h.vr["safe_dt"]], [1.0]), True),
+    "setBoolean of an output (saturated)": (
+        _in_step, lambda h: h.status("setBoolean", [h.vr["saturated"]], [True]), True),
+    "getBoolean of a Real (u1)": (
+        _in_step, lambda h: h.status("getBoolean", [h.vr["u1"]]), True),
+    "setString of a value that is not accepted (discretization = implicitly)": (
+        _in_init, lambda h: h.status("setString", [h.vr["discretization"]], ["implicitly"]),
+        False),
+    "doStep longer than the safe sample time": (
+        _in_step, lambda h: h.status("doStep", 0.0, 1.0), True),
+    "doStep at another time than the FMU's": (
+        _in_step, lambda h: h.status("doStep", 5.0, 1e-5), True),
+    "doStep before exitInitializationMode": (
+        _in_init, lambda h: h.status("doStep", 0.0, 1e-5), False),
+    "enterInitializationMode twice": (
+        _in_init, lambda h: h.status("enterInitializationMode"), False),
+    "setReal of a non-finite input (x = NaN)": (
+        _in_step, lambda h: h.status("setReal", [h.vr["x"]], [float("nan")]), False),
+    "exitInitializationMode with V_a > V_b": (
+        _v_a_above_v_b, lambda h: h.status("exitInitializationMode"), False),
+    "a garbage serialized FMU state": (
+        _in_step, lambda h: h.status("deSerializeFMUstate", b"garbage" * 40), True),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("case", sorted(TABLE))
+def test_a_refused_call_answers_error_with_its_log_line(status_fmus, kind, case):
+    setup, call, steps_after = TABLE[case]
+    h = Host(status_fmus(kind), kind)
+    try:
+        setup(h)
+        before = len(h.log)
+        status = call(h)
+        logged = h.log[before:]
+        assert status == ERROR, f"{kind}: {case} answered status {status}; log {logged}"
+        assert any(s == ERROR for s, _ in logged), f"{kind}: {case}: no error logged: {logged}"
+        if steps_after:
+            assert _step_ok(h), f"{kind}: after {case} the instance no longer steps: {h.log}"
+    finally:
+        h.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", KINDS)
+def test_a_serialized_state_round_trips_and_a_damaged_one_is_refused(status_fmus, kind):
+    """The status layer's header does not get in the way of a real rollback; one byte
+    changed in the state is refused (Python: the layer's hash; C: the state's checks)."""
+    h = Host(status_fmus(kind), kind)
+    try:
+        h.in_step_mode()
+        state = h.call("getFMUstate")
+        data = bytes(h.call("serializeFMUstate", state))
+        assert _step_ok(h)
+        restored = h.call("deSerializeFMUstate", data)
+        h.call("setFMUstate", restored)
+        assert _step_ok(h)          # (back at t = 0: the step from 0 is accepted again)
+        if kind == "python2":
+            damaged = bytearray(data)
+            damaged[len(damaged) // 2] ^= 0x01
+            assert h.status("deSerializeFMUstate", bytes(damaged)) == ERROR
+    finally:
+        h.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", KINDS)
+def test_ordinary_calls_answer_ok(status_fmus, kind):
+    """The other side of the table: the calls a host makes every step are not refused."""
+    h = Host(status_fmus(kind), kind)
+    try:
+        assert h.status("setReal", [h.vr["V_a"]], [0.04]) == 0   # (a parameter, in time)
+        h.in_step_mode()
+        assert h.status("setReal", [h.vr["z"]], [0.01]) == 0
+        assert h.status("getReal", [h.vr["u1"]]) == 0
+        assert h.status("doStep", 0.0, 1e-5) == 0
+        assert [s for s, _ in h.log if s >= ERROR] == []
+    finally:
+        h.close()
