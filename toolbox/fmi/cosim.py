@@ -193,6 +193,12 @@ class Var:
     unit: str | None = None
     min: float | None = None
     max: float | None = None
+    choices: tuple[str, ...] | None = None    # the accepted values of a String, if known
+
+
+#: the largest magnitude of a setpoint the map may give (m for x_ref, y_ref, z_ref; rad
+#: for psi_ref: one turn either way): beyond it the reference is not a flight but a typo
+SETPOINT_BOUNDS = {"x_ref": 1e4, "y_ref": 1e4, "z_ref": 1e4, "psi_ref": 2 * 3.141592653589793}
 
 
 class Component:
@@ -494,8 +500,8 @@ class AdapterComponent(Component):
                                   f"baseline {a.baseline.name!r} runs in numpy")
         self.adapter = a
         self.instance_name = instance_name
-        self.variables = {v.name: Var(v.name, v.causality, v.type, v.unit)
-                          for v in self.adapter.variables}
+        self.variables = {v.name: Var(v.name, v.causality, v.type, v.unit,
+                                      choices=v.choices) for v in self.adapter.variables}
 
     def setup(self, start_time: float, parameters: Mapping[str, Any],
               stop_time: float | None = None) -> None:
@@ -714,7 +720,7 @@ def default_map(plant: Component, controller: Component,
     """
     m = given if given is not None else CosimMap()
     p_out, c_out = set(plant.names("output")), set(controller.names("output"))
-    have_c = {c.target for c in m.to_controller}
+    have_c = {c.target for c in m.to_controller} | set(m.setpoint)
     have_p = {c.target for c in m.to_plant} | set(m.plant_inputs)
     to_c = m.to_controller + tuple(Connection(n, n) for n in controller.names("input")
                                    if n not in have_c and n in p_out)
@@ -744,6 +750,21 @@ def check_wiring(m: CosimMap, plant: Component, controller: Component) -> list[s
     for c in m.to_plant:
         need(controller, c.source, ("output",), "controller", "source")
         need(plant, c.target, ("input",), "plant", "target")
+    for table, conns, src, dst in (("to_controller", m.to_controller, plant, controller),
+                                   ("to_plant", m.to_plant, controller, plant)):
+        for c in conns:
+            a, b = src.variables.get(c.source), dst.variables.get(c.target)
+            if a is None or b is None:
+                continue                   # (reported above)
+            numeric = ("Real", "Integer", "Enumeration")
+            if not (a.type == b.type == "Boolean" and c.identity) and not (
+                    a.type in numeric and b.type == "Real"):
+                problems.append(
+                    f"[{table}] {c.target} = {c.source!r}: the {a.type} {c.source!r} cannot "
+                    f"drive the {b.type} input {c.target!r}"
+                    + (" (a connection value = sign * scale * source + offset is Real; a "
+                       "Boolean only drives a Boolean, unscaled)" if "Boolean" in (a.type, b.type)
+                       or c.identity is False else ""))
     for targets, role in ((m.to_controller, "controller"), (m.to_plant, "plant")):
         seen = [c.target for c in targets]
         dup = sorted({t for t in seen if seen.count(t) > 1})
@@ -773,6 +794,9 @@ def check_wiring(m: CosimMap, plant: Component, controller: Component) -> list[s
             if v is not None and not _fits(v.type, value):
                 problems.append(f"{what}.{name} = {value!r} does not fit the {role}'s {v.type} "
                                 f"variable {name!r}")
+            elif v is not None and v.choices is not None and value not in v.choices:
+                problems.append(f"{what}.{name} = {value!r}: expected one of "
+                                f"{', '.join(map(repr, v.choices))}")
             elif v is not None and val.is_number(value) and not (
                     (v.min is None or value >= v.min) and (v.max is None or value <= v.max)):
                 rng = (f"[{v.min:g}, {v.max:g}]" if v.min is not None and v.max is not None
@@ -781,10 +805,29 @@ def check_wiring(m: CosimMap, plant: Component, controller: Component) -> list[s
                                 f"range {rng} of {name!r}")
     for name in m.controller_parameters:
         need(controller, name, ("parameter",), "controller", "parameter")
-    refs = {"x_ref", "y_ref", "z_ref", "psi_ref"}
-    for name in m.setpoint:
-        if name not in refs:
-            problems.append(f"setpoint {name!r}: expected one of {sorted(refs)}")
+    connected = {c.target: c.source for c in m.to_controller}
+    for name, value in m.setpoint.items():
+        if name not in SETPOINT_BOUNDS:
+            problems.append(f"setpoint.{name}: expected one of {list(SETPOINT_BOUNDS)}")
+            continue
+        need(controller, name, ("input",), "controller", "setpoint")
+        if name in connected:
+            problems.append(f"setpoint.{name} = {value!r} and [to_controller] {name} = "
+                            f"{connected[name]!r} both drive the controller input {name!r} (the "
+                            "connection would overwrite the setpoint at every step); set it once")
+        unit = "rad" if name == "psi_ref" else "m"
+        bound = SETPOINT_BOUNDS[name]
+        if not abs(value) <= bound:
+            problems.append(f"setpoint.{name} = {value!r}: expected a reference within "
+                            f"[-{bound:g}, {bound:g}] {unit}")
+            continue
+        for v, whose in ((controller.variables.get(name), f"controller input {name!r}"),
+                         (plant.variables.get(name[:-4]), f"plant output {name[:-4]!r}")):
+            if v is not None and not ((v.min is None or value >= v.min)
+                                      and (v.max is None or value <= v.max)):
+                problems.append(f"setpoint.{name} = {value!r} lies outside the declared range "
+                                f"[{v.min if v.min is not None else '-inf'}, "
+                                f"{v.max if v.max is not None else 'inf'}] of the {whose}")
     connected = {c.target for c in m.to_controller}
     missing = [n for n in STATE_NAMES if n not in connected]
     if missing:
@@ -880,8 +923,17 @@ def _run(m: CosimMap, ctrl: Component, plant: Component, t0: float, dt: float, n
     wall = time.perf_counter()
     driven = {c.target for c in m.to_plant} | set(m.plant_inputs)
     unconnected = [p for p in plant.names("input") if p not in driven]
-    plant.setup(t0, {**m.plant_start, **m.plant_parameters, **m.plant_inputs}, t0 + n * dt)
-    ctrl.setup(t0, dict(m.controller_parameters), t0 + n * dt)
+    for comp, values, tables in (
+            (plant, {**m.plant_start, **m.plant_parameters, **m.plant_inputs},
+             "[plant.start], [plant.parameters], [plant.inputs]"),
+            (ctrl, dict(m.controller_parameters), "[controller.parameters]")):
+        try:
+            comp.setup(t0, values, t0 + n * dt)
+        except CosimSetupError:
+            raise
+        except CosimError as exc:      # (a value the component refused: the map's)
+            raise CosimSetupError(f"the co-simulation cannot start ({m.source}): {tables} "
+                                  f"{sorted(values)}: {exc}") from None
     if "safe_dt" in ctrl.variables:     # the configuration's own, known after initialisation
         safe = ctrl.get_many(["safe_dt"])["safe_dt"]
         if safe <= 0:
