@@ -148,6 +148,12 @@ class QuadrotorParams:
             raise InputError(f"{where}: {exc}") from None
 
 
+#: the largest state bound a ``[constraints]`` table may give (SI units of the state: m,
+#: m/s, rad, rad/s); the LMIs and the embedding use its square and higher powers, which
+#: overflow a double far above it
+CONSTRAINT_MAX = 1e6
+
+
 @dataclass(frozen=True)
 class Constraints:
     """State constraints of Eq. (19), keyed by canonical state name.
@@ -177,7 +183,8 @@ class Constraints:
                 raise InputError(
                     f"unknown constraint {name!r}: single-state bounds exist for {sorted(single)}; "
                     "use 'xy' and 'vxy' for the pair radii of x, y and vx, vy")
-            b[name] = V.positive(v, f"constraints.{name}")
+            b[name] = V.real(v, f"constraints.{name}", lo=0.0, lo_open=True, hi=CONSTRAINT_MAX,
+                             expected=f"a bound in (0, {CONSTRAINT_MAX:g}] (SI units)")
         for name in ("phi", "theta"):
             _require(b[name] < math.pi / 2, f"constraints.{name}", b[name], "a value in (0, pi/2)")
         c = math.cos(b["phi"]) * math.cos(b["theta"])
@@ -186,7 +193,9 @@ class Constraints:
         for name in ("xy", "vxy"):
             v = getattr(self, name)
             if v is not None:
-                object.__setattr__(self, name, V.positive(v, f"constraints.{name}"))
+                object.__setattr__(self, name, V.real(
+                    v, f"constraints.{name}", lo=0.0, lo_open=True, hi=CONSTRAINT_MAX,
+                    expected=f"a radius in (0, {CONSTRAINT_MAX:g}] (SI units)"))
         object.__setattr__(self, "embedding_only",
                            V.boolean(self.embedding_only, "constraints.embedding_only"))
         object.__setattr__(self, "bounds", dict(sorted(b.items(), key=lambda kv: STATE_NAMES.index(kv[0]))))

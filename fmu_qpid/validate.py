@@ -232,3 +232,29 @@ def output_path(path: str | os.PathLike, what: str, *, suffix: str | None = None
     if not os.access(parent, os.W_OK | os.X_OK):
         raise InputError(f"{label}: the folder {str(parent)!r} is not writable")
     return p
+
+
+def finite_json(obj: Any, reasons: Mapping[str, str] | None = None, **kw: Any) -> str:
+    """``json.dumps(obj, **kw)`` that is JSON: every NaN or infinity becomes null, and a
+    top-level mapping gains ``"null_reasons"``, {dotted key: why it is null} (from
+    ``reasons`` by key, else the value it replaced). Never writes NaN (allow_nan=False)."""
+    import json
+
+    nulls: dict[str, str] = {}
+
+    def clean(x: Any, path: str) -> Any:
+        if isinstance(x, Mapping):
+            return {k: clean(v, f"{path}.{k}" if path else str(k)) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v, f"{path}[{i}]") for i, v in enumerate(x)]
+        if isinstance(x, np.ndarray):
+            return clean(x.tolist(), path)
+        if isinstance(x, (float, np.floating)) and not math.isfinite(x):
+            nulls[path] = (reasons or {}).get(path, f"not a finite number ({float(x)!r})")
+            return None
+        return x
+
+    out = clean(obj, "")
+    if nulls and isinstance(out, dict):
+        out["null_reasons"] = {**out.get("null_reasons", {}), **nulls}
+    return json.dumps(out, allow_nan=False, **kw)

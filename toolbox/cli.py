@@ -15,7 +15,7 @@ from rich.table import Table
 
 from fmu_qpid.design import BUILTIN, Design, load_design
 from fmu_qpid import validate as val
-from fmu_qpid.params import SECTION7_BOUNDS, DesignSpec
+from fmu_qpid.params import SECTION7_BOUNDS, STATE_NAMES, DesignSpec
 
 err = Console(stderr=True)
 
@@ -178,7 +178,7 @@ def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver, route) -> No
             spec = replace(spec, route=route)
     except ValueError as exc:
         if as_json:
-            click.echo(json.dumps({"certified": False, "error": str(exc)}))
+            click.echo(val.finite_json({"certified": False, "error": str(exc)}))
         raise
     gamma = gamma_arg
     progress = None if as_json else (lambda s: err.print(f"  {s}"))
@@ -186,7 +186,7 @@ def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver, route) -> No
         cert = run_certify(K, gamma, spec, solver=solver, progress=progress)
     except (InfeasibleError, ValueError) as exc:
         if as_json:
-            click.echo(json.dumps({"certified": False, "gamma": gamma_arg, "Delta": spec.Delta,
+            click.echo(val.finite_json({"certified": False, "gamma": gamma_arg, "Delta": spec.Delta,
                                    "q": spec.q, "solver": solver, "route": spec.route,
                                    "error": str(exc)}))
         raise
@@ -203,7 +203,7 @@ def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver, route) -> No
         summary["out"] = str(out_path)
         summary["safe_dt"] = design.safe_dt
     if as_json:
-        click.echo(json.dumps(summary, default=float))
+        click.echo(val.finite_json(summary, default=float))
         return
     t = Table(title=f"certificate for K = {K_arg}")
     t.add_column("block"); t.add_column("holds"); t.add_column("margin (min eig / norm)")
@@ -247,7 +247,7 @@ def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
 
     def failed(exc: Exception, **extra) -> None:
         if as_json:
-            click.echo(json.dumps({"feasible": False, "error": str(exc), **extra}))
+            click.echo(val.finite_json({"feasible": False, "error": str(exc), **extra}))
         raise exc
 
     try:
@@ -307,7 +307,9 @@ def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
         d.to_json(out_path)
         summary["out"] = str(out_path)
     if as_json:
-        click.echo(json.dumps(summary, default=float))
+        click.echo(val.finite_json(summary, default=float, reasons={
+            "gamma_max": f"not searched: gamma is fixed at {res.gamma:g} by the spec "
+                         "(gamma = \"max\" searches it)"}))
         return
     t = Table(title="implicit PID design")
     t.add_column("quantity"); t.add_column("value")
@@ -341,7 +343,21 @@ def _synthesised_design(spec: DesignSpec, res, name: str) -> Design:
     d = Design(name=name, K=res.K, P=res.P, q=spec.q, gamma=res.gamma,
                input_scaling=spec.params.input_scaling(), integral=True,
                spec=spec.to_dict(), certificate=res.summary())
-    return Design(**{**d.__dict__, "sample_time": safe_sample_time(d, (PAPER_PID_V_FLOOR, 1.0))})
+    table = safe_sample_time(d, (PAPER_PID_V_FLOOR, 1.0))
+    unsafe = [V for V, h in table["table"] if not h > 0]
+    if unsafe:
+        s0 = spec.sigma0
+        big = "" if s0 is None else (
+            "; the spec's [design] sigma0 has its largest component "
+            f"{STATE_NAMES[int(np.argmax(np.abs(s0)))]} = "
+            f"{s0[int(np.argmax(np.abs(s0)))]:g}, which {{V <= 1}} must contain "
+            f"(initial_condition = {spec.initial_condition!r}), which can leave the gains "
+            "with no safe hold period; choose a sigma0 nearer "
+            "the origin, or bound that state in [constraints]")
+        raise val.InputError(f"the synthesised design has no safe sample time at V = "
+                             f"{', '.join(f'{V:.3g}' for V in unsafe)} (every hold period "
+                             f"there is unsafe){big}")
+    return Design(**{**d.__dict__, "sample_time": table})
 
 
 @main.command("verify")
@@ -358,7 +374,7 @@ def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
     """Check V, the law and every claim of a design with casadi (exit 1 if a claim fails)."""
     def bad(msg: str) -> None:
         if as_json:
-            click.echo(json.dumps({"ok": False, "error": msg}))
+            click.echo(val.finite_json({"ok": False, "error": msg}))
         _fail(msg)
 
     try:
@@ -496,7 +512,7 @@ def demo(out_dir, jobs) -> None:
                f"safe sample time {d.safe_dt:.3g} s over V in {d.sample_time['V_range']}")
     certificate = {"design": "paper-pid", **cert.summary(), "safe_dt": d.safe_dt,
                    "sample_time": dict(d.sample_time)}
-    (out / "certificate.json").write_text(json.dumps(certificate, indent=1, default=float) + "\n")
+    (out / "certificate.json").write_text(val.finite_json(certificate, indent=1, default=float) + "\n")
     synthesised = _synthesised_design(SYNTHESIS_SPEC, synthesize(SYNTHESIS_SPEC),
                                       "paper_toml_design")
     click.echo(f"examples/specs/paper.toml: synthesised gamma = {synthesised.gamma:.5g}, "
@@ -527,7 +543,7 @@ def _demo_verify(out: Path, synthesised: Design) -> list[dict] | None:
         rep = verify(design)
         doc = rep.to_dict()
         docs.append(doc)
-        (out / f"{doc['design']}.json").write_text(json.dumps(doc, indent=1) + "\n")
+        (out / f"{doc['design']}.json").write_text(val.finite_json(doc, indent=1) + "\n")
         fails = ", ".join(f"{c.name} [{c.block}]" for c in rep.failed()) or "none"
         click.echo(f"verify {label}: claims {'hold' if rep.ok else 'FAIL'} (failed: {fails}); "
                    f"worst dV/dt + gamma: vertex models {doc['worst_Vdot_plus_gamma_linear']:.3g}, "

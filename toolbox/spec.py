@@ -25,6 +25,8 @@ def read_toml(path: str | Path, what: str) -> dict[str, Any]:
     """The tables of a TOML file; InputError naming the file when it cannot be read
     or parsed (``what``: "spec file", "map file", ...)."""
     text = read_text(path, what)
+    if text.startswith("\ufeff"):      # (a UTF-8 byte-order mark, as some editors write)
+        text = text[1:]
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
