@@ -50,8 +50,8 @@ def write(tmp_path, name, text):
     ("constraints", 'embedding_only = "false"',
      "constraints.embedding_only = 'false': expected true or false"),
     ("constraints", "embedding_only = 0", "constraints.embedding_only = 0: expected true or false"),
-    ("constraints", 'psi_dot = "0.9"', "constraints.psi_dot = '0.9': expected a finite number > 0"),
-    ("constraints", "xy = [0.5]", "constraints.xy = [0.5]: expected a finite number > 0"),
+    ("constraints", 'psi_dot = "0.9"', "constraints.psi_dot = '0.9': expected a bound in (0, 1e+06]"),
+    ("constraints", "xy = [0.5]", "constraints.xy = [0.5]: expected a radius in (0, 1e+06]"),
     ("design", 'Delta = "0.7"', "design.Delta = '0.7': expected a value in [0.333333, 1]"),
     ("design", "q = true", "design.q = True: expected a finite number > 0"),
     ("design", 'disturbance = "0000"', "design.disturbance = '0000': expected 4 finite numbers"),
@@ -499,7 +499,7 @@ try:
 except Exception as exc:
     out["restore_garbage"] = str(exc)
 out["nan_input"] = status(fmu.setReal, [vr["theta"]], [float("nan")])
-out["u1_after_nan"] = fmu.getReal([vr["u1"]])[0]
+out["u1_after_nan_status"] = status(fmu.getReal, [vr["u1"]])
 out["step_after_nan"] = status(fmu.doStep, 0.0, 1e-3)
 fmu.setReal([vr["theta"]], [0.0])
 out["step_after_fix"] = status(fmu.doStep, 0.0, 1e-3)
@@ -513,17 +513,19 @@ def test_no_fmi_call_sequence_crashes_the_host(controller_fmu, tmp_path):
     """In a clean host process: a parameter after initialisation is refused (and reads back
     the value in force), repeated misuse (wrong types, unknown references, setting an
     output, garbage state bytes) is logged and never fatal, so the host survives (it used
-    to segfault after two fatals), and a NaN input is answered with Discard on doStep while
-    the outputs stay finite."""
+    to segfault after two fatals): each refused call answers fmi2Error (3), as the C FMUs
+    do, and the instance keeps working; a NaN input is refused at setReal, getReal and
+    doStep until a finite value is set."""
     script = tmp_path / "drive.py"
     script.write_text(FMU_SCRIPT)
     p = subprocess.run([sys.executable, str(script), str(controller_fmu)], capture_output=True,
                        text=True, timeout=120)
     assert p.returncode == 0, p.stderr[-2000:]
     out = json.loads(p.stdout.strip().splitlines()[-1])
-    assert out["param_after_init"] == "ok" and out["integral_reads"] == 1   # (ignored, logged)
-    assert math.isfinite(out["get_after_misuse"]) and math.isfinite(out["u1_after_nan"])
-    assert out["step_after_nan"] == "2"            # fmi2Discard
+    assert out["param_after_init"] == "3" and out["integral_reads"] == 1   # (refused, logged)
+    assert math.isfinite(out["get_after_misuse"])
+    assert out["restore_garbage"] != "ok"
+    assert out["nan_input"] == out["u1_after_nan_status"] == out["step_after_nan"] == "3"
     assert out["step_after_fix"] == "ok"
     assert "parameters are fixed after exitInitializationMode" in p.stdout + p.stderr
 

@@ -120,12 +120,13 @@ def test_nan_input_is_an_error_status_and_the_host_survives(qpid_fmu):
             for n, v in zip(STATES, s):
                 a.set(n, v)
             if k == 10:
-                a.set("phi", math.nan)
+                with pytest.raises(FMICallException) as err:
+                    a.set("phi", math.nan)     # stored, and answered fmi2Error (as C)
+                assert err.value.status == 3
                 with pytest.raises(FMICallException) as err:
                     a.do_step(k * DT, DT)
-                # PythonFMU returns fmi2Discard for a refused step (fmi2Error is not
-                # reachable from Python without making the instance fatal)
-                assert err.value.status == 2
+                # fmi2Error through the status layer (PythonFMU alone: fmi2Discard)
+                assert err.value.status == 3
                 msgs.append(str(err.value))
                 a.set("phi", s[4])
             got.append([a.get(n) for n in OUTPUTS])
@@ -168,7 +169,7 @@ def test_step_longer_than_safe_sample_time_is_refused(qpid_fmu):
         assert safe == pytest.approx(0.031955159550928335)
         with pytest.raises(FMICallException) as err:
             a.do_step(0.0, 1.5 * safe)
-        assert err.value.status == 2                # fmi2Discard: refused, not fatal
+        assert err.value.status == 3                # fmi2Error: refused, not fatal
         a.do_step(0.0, safe)                        # still usable
     finally:
         a.close()

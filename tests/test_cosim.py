@@ -211,9 +211,10 @@ def test_master_leaves_fmpy_logging_safe_for_other_fmus(fmus):
     fmu.instantiate(loggingOn=True)
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode(); fmu.exitInitializationMode()
-    fmu.setReal([vr["phi"]], [math.nan])
     with pytest.raises(FMICallException):
-        fmu.doStep(0.0, DT)                         # logs an error through the proxy
+        fmu.setReal([vr["phi"]], [math.nan])        # logs an error through the proxy
+    with pytest.raises(FMICallException):
+        fmu.doStep(0.0, DT)                         # and again
     fmu.terminate(); fmu.freeInstance()
 
 
