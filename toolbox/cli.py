@@ -15,7 +15,7 @@ from rich.table import Table
 
 from fmu_qpid.design import BUILTIN, Design, load_design
 from fmu_qpid import atomic, validate as val
-from fmu_qpid.params import SECTION7_BOUNDS, DesignSpec
+from fmu_qpid.params import SECTION7_BOUNDS, STATE_NAMES, DesignSpec
 from toolbox.progress import progress as _progress
 
 err = Console(stderr=True)
@@ -202,7 +202,7 @@ def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver, route) -> No
             spec = replace(spec, route=route)
     except ValueError as exc:
         if as_json:
-            click.echo(json.dumps({"certified": False, "error": str(exc)}))
+            click.echo(val.finite_json({"certified": False, "error": str(exc)}))
         raise
     gamma = gamma_arg
     try:
@@ -212,7 +212,7 @@ def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver, route) -> No
                                progress=lambda s: update(description=f"certify: {s}"))
     except (InfeasibleError, ValueError) as exc:
         if as_json:
-            click.echo(json.dumps({"certified": False, "gamma": gamma_arg, "Delta": spec.Delta,
+            click.echo(val.finite_json({"certified": False, "gamma": gamma_arg, "Delta": spec.Delta,
                                    "q": spec.q, "solver": solver, "route": spec.route,
                                    "error": str(exc)}))
         raise
@@ -229,7 +229,7 @@ def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver, route) -> No
         summary["out"] = str(out_path)
         summary["safe_dt"] = design.safe_dt
     if as_json:
-        click.echo(json.dumps(summary, default=float))
+        click.echo(val.finite_json(summary, default=float))
         return
     t = Table(title=f"certificate for K = {K_arg}")
     t.add_column("block"); t.add_column("holds"); t.add_column("margin (min eig / norm)")
@@ -271,7 +271,7 @@ def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
 
     def failed(exc: Exception, **extra) -> None:
         if as_json:
-            click.echo(json.dumps({"feasible": False, "error": str(exc), **extra}))
+            click.echo(val.finite_json({"feasible": False, "error": str(exc), **extra}))
         raise exc
 
     try:
@@ -332,7 +332,9 @@ def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
         d.to_json(out_path)
         summary["out"] = str(out_path)
     if as_json:
-        click.echo(json.dumps(summary, default=float))
+        click.echo(val.finite_json(summary, default=float, reasons={
+            "gamma_max": f"not searched: gamma is fixed at {res.gamma:g} by the spec "
+                         "(gamma = \"max\" searches it)"}))
         return
     t = Table(title="implicit PID design")
     t.add_column("quantity"); t.add_column("value")
@@ -366,7 +368,21 @@ def _synthesised_design(spec: DesignSpec, res, name: str) -> Design:
     d = Design(name=name, K=res.K, P=res.P, q=spec.q, gamma=res.gamma,
                input_scaling=spec.params.input_scaling(), integral=True,
                spec=spec.to_dict(), certificate=res.summary())
-    return Design(**{**d.__dict__, "sample_time": safe_sample_time(d, (PAPER_PID_V_FLOOR, 1.0))})
+    table = safe_sample_time(d, (PAPER_PID_V_FLOOR, 1.0))
+    unsafe = [V for V, h in table["table"] if not h > 0]
+    if unsafe:
+        s0 = spec.sigma0
+        big = "" if s0 is None else (
+            "; the spec's [design] sigma0 has its largest component "
+            f"{STATE_NAMES[int(np.argmax(np.abs(s0)))]} = "
+            f"{s0[int(np.argmax(np.abs(s0)))]:g}, which {{V <= 1}} must contain "
+            f"(initial_condition = {spec.initial_condition!r}), which can leave the gains "
+            "with no safe hold period; choose a sigma0 nearer "
+            "the origin, or bound that state in [constraints]")
+        raise val.InputError(f"the synthesised design has no safe sample time at V = "
+                             f"{', '.join(f'{V:.3g}' for V in unsafe)} (every hold period "
+                             f"there is unsafe){big}")
+    return Design(**{**d.__dict__, "sample_time": table})
 
 
 @main.command("verify")
@@ -383,7 +399,7 @@ def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
     """Check V, the law and every claim of a design with casadi (exit 1 if a claim fails)."""
     def bad(msg: str) -> None:
         if as_json:
-            click.echo(json.dumps({"ok": False, "error": msg}))
+            click.echo(val.finite_json({"ok": False, "error": msg}))
         _fail(msg)
 
     try:
@@ -534,7 +550,7 @@ def _demo(out: Path, jobs: int, t0: float, stage) -> None:
     certificate = {"design": "paper-pid", **cert.summary(), "safe_dt": d.safe_dt,
                    "sample_time": dict(d.sample_time)}
     atomic.write_text(out / "certificate.json",
-                      json.dumps(certificate, indent=1, default=float) + "\n", "certificate")
+                      val.finite_json(certificate, indent=1, default=float) + "\n", "certificate")
     stage(1, description="qpid demo: synthesising examples/specs/paper.toml")
     res = synthesize(SYNTHESIS_SPEC)
     synthesised = _synthesised_design(SYNTHESIS_SPEC, res, "paper_toml_design")
@@ -549,7 +565,8 @@ def _demo(out: Path, jobs: int, t0: float, stage) -> None:
                  "semi_implicit_c": (st.get("semi_implicit") or {}).get("c"),
                  "spec": synthesised.spec}
     atomic.write_text(out / "synthesis.json",
-                      json.dumps(synthesis, indent=1, default=float) + "\n", "synthesis record")
+                      val.finite_json(synthesis, indent=1, default=float) + "\n",
+                      "synthesis record")
     stage(1, description="qpid demo: qpid verify on both designs")
     verify = _demo_verify(out / "verify", synthesised)
     stage(1, description="qpid demo: reproducing Section 7")
@@ -583,7 +600,7 @@ def _demo_verify(out: Path, synthesised: Design) -> list[dict] | None:
             rep = verify(design, progress=lambda s: update(description=f"verify {label}: {s}"))
         doc = rep.to_dict()
         docs.append(doc)
-        atomic.write_text(out / f"{doc['design']}.json", json.dumps(doc, indent=1) + "\n",
+        atomic.write_text(out / f"{doc['design']}.json", val.finite_json(doc, indent=1) + "\n",
                           "verify report")
         fails = ", ".join([f"{c.name} [{c.block}]" for c in rep.failed()]
                           + [f"{c.name} [{c.block}] (exact reference contradicted)"
