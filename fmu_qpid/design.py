@@ -52,7 +52,7 @@ def artifact_json(data: Mapping[str, Any], path: str | Path | None = None) -> st
     """
     from .atomic import write_text
 
-    text = json.dumps(data, indent=1)
+    text = json.dumps(data, indent=1, allow_nan=False)   # a design is finite (validated)
     if path is not None:
         write_text(path, text + "\n", "artifact file")
     return text

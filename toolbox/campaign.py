@@ -50,6 +50,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from fmu_qpid.validate import finite_json
 from fmu_qpid.design import Design, load_design
 from fmu_qpid.params import STATE_NAMES
 
@@ -381,7 +382,7 @@ def _manifest(out: Path) -> tuple[dict[str, Any], CampaignConfig]:
 def _write_manifest(out: Path, doc: Mapping[str, Any]) -> None:
     from fmu_qpid.atomic import write_text
 
-    write_text(Path(out) / MANIFEST, json.dumps(doc, indent=1, default=float) + "\n",
+    write_text(Path(out) / MANIFEST, finite_json(doc, indent=1, default=float) + "\n",
                "campaign file")
 
 

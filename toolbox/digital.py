@@ -14,7 +14,6 @@ the peaks of |phi|, |theta|, |psi_dot|, the final error, the chattering index
 
 from __future__ import annotations
 
-import json
 import time
 import warnings
 from concurrent.futures import ProcessPoolExecutor
@@ -24,6 +23,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from fmu_qpid.validate import finite_json
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.design import load_design
 from fmu_qpid.params import SECTION7_BOUNDS, SECTION7_DISTURBANCE, SECTION7_SIGMA0
@@ -139,7 +139,7 @@ def digital(out_dir: str | Path, *, workers: int = 2,
            "wall_time_s": time.perf_counter() - t0}
     from fmu_qpid.atomic import write_text
 
-    write_text(out / "digital.json", json.dumps(doc, indent=1, default=float) + "\n", "study")
+    write_text(out / "digital.json", finite_json(doc, indent=1, default=float) + "\n", "study")
     write_text(out / "digital.md", table(rows) + "\n", "study table")
     return doc
 

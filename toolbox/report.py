@@ -18,6 +18,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from fmu_qpid.validate import finite_json
 from fmu_qpid.atomic import write_text
 
 from .plots import save_figure
@@ -114,7 +115,7 @@ def write_campaign_report(cfg, R, report: Mapping[str, Any], out_dir: str | Path
     out = Path(out_dir)
     figs = campaign_figures(cfg, R, out / "figures")
     doc = {**report, "figures": [str(p.relative_to(out)) for p in figs]}
-    write_text(out / "report.json", json.dumps(doc, indent=1, default=_json) + "\n", "report")
+    write_text(out / "report.json", finite_json(doc, indent=1, default=_json) + "\n", "report")
     return doc
 
 

@@ -9,7 +9,6 @@ the integral gain K_I = -q^-1 B^T P / (...), hence how fast d is rejected).
 
 from __future__ import annotations
 
-import json
 import math
 import time
 import warnings
@@ -18,6 +17,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
+from fmu_qpid.validate import finite_json
 from fmu_qpid.design import Design
 from fmu_qpid.params import SECTION7_BOUNDS
 
@@ -188,7 +188,7 @@ def reproduce(out_dir: str | Path, *, design: Design | None = None, workers: int
     doc["wall_time_s"] = time.perf_counter() - t0
     from fmu_qpid.atomic import write_text
 
-    write_text(out / "metrics.json", json.dumps(doc, indent=1, default=float) + "\n", "metrics")
+    write_text(out / "metrics.json", finite_json(doc, indent=1, default=float) + "\n", "metrics")
     for name, r in main.items():
         r.to_csv(out / f"{name}.csv")
     return doc

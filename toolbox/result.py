@@ -7,13 +7,13 @@ analysis read and write runs through this one type.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from fmu_qpid.validate import finite_json
 from fmu_qpid.params import INPUT_NAMES, STATE_NAMES
 from fmu_qpid.protocol import IMPLICIT_INTERNAL_NAMES
 
@@ -140,7 +140,7 @@ class Result:
                     h.update(block)
             doc = {**self.meta, "csv_sha256": h.hexdigest()}
             with open(tmp_meta, "w") as fh:
-                fh.write(json.dumps(doc, indent=1, default=str) + "\n")
+                fh.write(finite_json(doc, indent=1, default=str) + "\n")
         return meta
 
     @classmethod
