@@ -18,7 +18,9 @@ from fmu_qpid import atomic, validate as val
 from fmu_qpid.params import SECTION7_BOUNDS, STATE_NAMES, DesignSpec
 from toolbox.progress import progress as _progress
 
-err = Console(stderr=True)
+# soft_wrap: a message is one line for a pipe or a log (rich wrapped at 80 columns, splitting
+# file names), and a terminal wraps it itself
+err = Console(stderr=True, soft_wrap=True)
 
 #: Exit codes of every qpid command (README, "Errors").
 EXIT_DONE, EXIT_DOES_NOT_HOLD, EXIT_BAD_INPUT = 0, 1, 2
