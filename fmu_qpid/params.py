@@ -328,6 +328,8 @@ class DesignSpec:
     route : str
         One of :data:`ROUTES`, how Eq. (29) reaches the solver.
 
+    Notes
+    -----
     The other fields are described where they are declared.
     """
 

@@ -181,17 +181,29 @@ def judge(found: float | None, exact: float | None, bound: float, *, tol_found: 
 
     Parameters
     ----------
-    found : the largest value the search found at a point of the set (the point is
+    found : float or None
+        The largest value the search found at a point of the set (the point is
         feasible: the searches project onto the set before evaluating), or None
         (or non-finite) where no start gave a finite value.
-    exact : the exact maximum (or supremum) of the quantity over the set, computed
+    exact : float or None
+        The exact maximum (or supremum) of the quantity over the set, computed
         another way, or None where there is none.
-    bound : what the claim promises, in the quantity's units.
-    tol_found, tol_exact : the round-off of ``found`` (evaluating the objective at
-        its point) and of ``exact`` (its computation), in the quantity's units.
-    tol_meet : how far below ``exact`` a converged search may stop (IPOPT's
-        tolerance on the scale of the objective) before it gets a note.
+    bound : float
+        What the claim promises, in the quantity's units.
+    tol_found, tol_exact : float
+        The round-off of ``found`` (evaluating the objective at its point) and of
+        ``exact`` (its computation), in the quantity's units.
+    tol_meet : float
+        How far below ``exact`` a converged search may stop (IPOPT's tolerance on
+        the scale of the objective) before it gets a note.
 
+    Returns
+    -------
+    Verdict
+        ``held``, ``reference_ok`` and ``note``, as the class says.
+
+    Notes
+    -----
     A claim fails on ``found > bound + tol_found`` or ``exact > bound + tol_exact``;
     ``found > exact + tol_found + tol_exact`` contradicts the reference (no point of
     the set can exceed its maximum); ``found < exact - tol_meet - tol_found - tol_exact``
