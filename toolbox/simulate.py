@@ -42,6 +42,13 @@ from .sampling import flyable
 F_VECTOR = np.array([0.05, 0.05, 0.01, 0.01, 0.01, 0.01, 0, 0, 0, 0, 0.01, 0.01])
 
 
+class IntegratorError(RuntimeError):
+    """The adaptive integrator stopped before ``t_end`` with the loop's state finite: a
+    numerical failure of the simulation (its reason in the message), not a divergence of
+    the loop (which is a non-finite state, a turned-over airframe or a non-finite
+    command)."""
+
+
 
 @dataclass(frozen=True)
 class Perturbation:
@@ -225,8 +232,8 @@ def simulate_continuous(ctrl, sigma0: Sequence[float], t_end: float, *,
         else LSODA, which switches between Adams and BDF).
     output_dt : spacing of the recorded signals, s.
     max_rhs : the most right-hand-side evaluations before the run is stopped with
-        RuntimeError (an adaptive integrator can crawl near settling, where the
-        loop is not Lipschitz; see NOTES.md).
+        :class:`IntegratorError` (as is a run the integrator itself gives up on; a loop
+        that diverges raises RuntimeError or ValueError instead).
     plant_params : the plant's airframe (default the controller's ``params``): a
         mass or inertia mismatch between design and plant.
     rotor_limits : pass the commanded input through the rotor-speed limits before the
@@ -234,7 +241,7 @@ def simulate_continuous(ctrl, sigma0: Sequence[float], t_end: float, *,
     """
     w = "simulate_continuous"
     sigma0, d = _run_arguments(w, ctrl, sigma0, d, model)
-    method = method or getattr(ctrl, "preferred_method", None)
+    method = method or getattr(ctrl, "preferred_method", None) or "LSODA"
     t_end = val.positive(t_end, "t_end", w)
     output_dt = val.positive(output_dt, "output_dt", w)
     rtol, atol = val.positive(rtol, "rtol", w), val.positive(atol, "atol", w)
@@ -256,9 +263,9 @@ def simulate_continuous(ctrl, sigma0: Sequence[float], t_end: float, *,
     def closed_loop(t, X, ubar_applied):
         calls[0] += 1
         if calls[0] > max_rhs:
-            raise RuntimeError(f"the integrator stalled at t = {t:.6g} s of {t_end:g} s after "
-                               f"{max_rhs} right-hand sides (max_rhs); near settling the loop "
-                               "is not Lipschitz: a V floor or a saturation lets it run on")
+            raise IntegratorError(f"the integrator ({method}) stopped at t = {t:.6g} s of "
+                                  f"{t_end:g} s: {max_rhs} right-hand sides (max_rhs) used up, "
+                                  f"{_state_text(ctrl, t, X, n_x)}")
         sigma = X[:12]
         law = ctrl.continuous(t, sigma, X[12:12 + n_x], warm=warm["now"])
         ub = law.ubar if ubar_applied is None else ubar_applied
@@ -270,7 +277,6 @@ def simulate_continuous(ctrl, sigma0: Sequence[float], t_end: float, *,
             return np.concatenate([dsig, law.x_dot])
 
         kw = {}
-        method = method or "LSODA"
         if implicit and method in ("LSODA", "Radau", "BDF"):
             def jac(t, X):
                 return closed_loop_jacobian(ctrl, plant, t, X, warm["now"][0])
@@ -278,18 +284,17 @@ def simulate_continuous(ctrl, sigma0: Sequence[float], t_end: float, *,
         X0 = np.concatenate([sigma0, ctrl.internal_initial()])
         sol = solve_ivp(f, (0.0, t_end), X0, method=method, rtol=rtol, atol=atol,
                         t_eval=t_eval, **kw)
-        if not sol.success:
-            raise RuntimeError(f"integration failed at t = {sol.t[-1]:.6g} s: {sol.message}")
+        _check_solution(sol, ctrl, method, n_x)
         Y = sol.y.T
         applied = None
         nfev = sol.nfev
     else:
         Y, applied, nfev = _simulate_delayed(ctrl, closed_loop, sigma0, t_end, actuator,
-                                             t_eval, method or "LSODA", rtol, atol, warm, progress)
+                                             t_eval, method, rtol, atol, warm, progress)
     if not np.all(np.isfinite(Y)):
         raise RuntimeError("the continuous-time loop diverged (non-finite state)")
     sig = _signals(ctrl, t_eval, Y[:, :12], Y[:, 12:12 + n_x], applied)
-    meta = {"mode": "continuous", "method": method or "LSODA",
+    meta = {"mode": "continuous", "method": method,
             "rtol": rtol, "atol": atol, "nfev": int(nfev), "model": model,
             "design": ctrl.name, "controller_kind": ctrl.kind, "certified": ctrl.certified,
             "integral": getattr(ctrl, "integral", None),
@@ -302,6 +307,34 @@ def simulate_continuous(ctrl, sigma0: Sequence[float], t_end: float, *,
     _warn_outside(sig.get("V"), t_eval, meta)
     meta["wall_time_s"] = time.perf_counter() - wall
     return Result(t_eval, sig, meta)
+
+
+def _state_text(ctrl, t: float, X: np.ndarray, n_x: int) -> str:
+    """Where the loop was when the integrator stopped: its size, and V for an implicit law."""
+    X = np.asarray(X, dtype=float)
+    if not np.all(np.isfinite(X[:12])):
+        return "the state no longer finite"
+    text = f"the state finite (max |sigma_i| = {np.abs(X[:12]).max():.3g}"
+    if isinstance(ctrl, ImplicitPID):
+        try:
+            V, Vu = ctrl.continuous(t, X[:12], X[12:12 + n_x]).signals
+            text += f", V = {V:.3g}, V_used = {Vu:.3g}"
+        except (ValueError, ArithmeticError):
+            pass
+    return text + ")"
+
+
+def _check_solution(sol, ctrl, method: str, n_x: int) -> None:
+    """IntegratorError if solve_ivp stopped early with a finite state (a non-finite one is
+    left to the caller's divergence check)."""
+    if sol.success:
+        return
+    X = sol.y[:, -1] if sol.y.size else np.full(12, np.nan)
+    if sol.y.size and not np.all(np.isfinite(X[:12])):
+        raise RuntimeError(f"the continuous-time loop diverged at t = {sol.t[-1]:.6g} s "
+                           "(non-finite state)")
+    raise IntegratorError(f"the integrator ({method}) failed at t = {sol.t[-1]:.6g} s: "
+                          f"{sol.message}; {_state_text(ctrl, sol.t[-1], X, n_x)}")
 
 
 def _run_arguments(where: str, ctrl, sigma0, d, model) -> tuple[np.ndarray, np.ndarray]:
@@ -352,14 +385,40 @@ def closed_loop_jacobian(ctrl: ImplicitPID, plant: Callable, t: float, X: np.nda
     den = 2.0 * float(Py.dot(ry))
     # M dy/dzeta, dy/dzeta = D_r(1/V) - (r y) dV^T / V
     Mdy = M * Dinv
-    if law.V_used == law.V:          # V moves with zeta
+    moving = law.V_used == law.V
+    if moving:                       # V moves with zeta
         dV = 2.0 * law.V * (Py * Dinv) / den
         Mdy -= (M.dot(ry) / law.V)[:, None] * dV
     Mdy_dsigma = Mdy.dot(transform(float(sigma[7])))
     J[:12, :12] += J[:12, 12:].dot(Mdy_dsigma[:4])
-    if ctrl.integral:
+    if not ctrl.integral:
+        return J
+    if moving or not _implicit_denominator(ctrl):
         J[12:, :12] = Mdy_dsigma[4:] / (-d.q * den)
+        return J
+    # V held by the floor (or the saturation) while K_I keeps the implicit V's
+    # denominator den(zeta) = y_V^T (PH + HP) y_V, y_V = D_r(1/V) zeta: the value
+    # there, and its derivative, which the floor makes dominant (den is of degree 0
+    # but y_V's entries move like V^-r_j, while the numerator is ~ (V/V_floor)^r):
+    # d den = 2 (S y_V)^T (D_r(1/V) - (r y_V) dV^T / V), S = PH + HP
+    Dv = np.power(1.0 / law.V, r)
+    yv = Dv * zeta
+    Pyv = d.P.dot(yv)
+    ryv = r * yv
+    den_v = 2.0 * float(Pyv.dot(ryv))
+    dV = 2.0 * law.V * (Pyv * Dv) / den_v
+    Syv = d.P.dot(ryv) + r * Pyv
+    g = 2.0 * Syv * Dv - (2.0 * float(Syv.dot(ryv)) / law.V) * dV
+    N = M[4:].dot(y)
+    dI = (Mdy[4:] / den_v - np.outer(N, g) / den_v ** 2) / -d.q
+    J[12:, :12] = dI.dot(transform(float(sigma[7])))
     return J
+
+
+def _implicit_denominator(ctrl) -> bool:
+    """Whether K_I's denominator is the implicit V's where V_used differs from V (the
+    rule of :meth:`fmu_qpid.controller.ImplicitPID.law`)."""
+    return ctrl.saturation is None or ctrl.ki_denominator == "implicit"
 
 
 _last_law_rows: tuple = (None, None)
@@ -405,8 +464,7 @@ def _simulate_delayed(ctrl, closed_loop, sigma0, t_end, act, t_eval, method, rto
             return np.concatenate([dsig, law.x_dot, (np.asarray(ud) - u_tilde) / eps])
 
         sol = solve_ivp(f, (t0, t1), X0, method=method, rtol=rtol, atol=atol, dense_output=True)
-        if not sol.success:
-            raise RuntimeError(f"integration failed at t = {sol.t[-1]:.6g} s: {sol.message}")
+        _check_solution(sol, ctrl, method, n_x)
         nfev += sol.nfev
         last = k == n_seg - 1
         mask = (t_eval >= t0) & ((t_eval < t1) | last)
