@@ -15,14 +15,15 @@ The fair-tuning rule (:data:`TUNING_RULE`), the same for every baseline:
 
 1. **Weights from the problem, not from the result** (Bryson's rule): a state's
    acceptable size is the extent of the reference implicit design's certified set
-   {V <= 1} along it (``paper-pid``; at most the spec's bound where it has one:
-   |phi|, |theta| <= pi/6, |psi_dot| <= 0.9), Q_jj = 1/xbar_j^2; an integral state's
+   {V <= 1} along it (``paper-pid`` for the shipped baselines, the compared design for
+   :func:`tuned_baselines`; at most the spec's bound where it has one: |phi|,
+   |theta| <= pi/6, |psi_dot| <= 0.9 in Section 7), Q_jj = 1/xbar_j^2; an integral state's
    is that extent times the implicit design's settling bound 1/gamma,
    Q_I = 1/(xbar_j/gamma)^2 (j = x, y, z, psi); an input's is the rotors' authority
    at hover (:func:`input_authority`), R_ii = 1/ubar_i^2. H-infinity uses the same
    weights as its performance output, with the disturbance bound of the spec and the
    sensor noise of the noise scenario (:data:`NOISE_LEVELS`) as its exogenous
-   inputs. The cascade starts from PX4's defaults on Table 1's airframe
+   inputs. The cascade starts from PX4's defaults on the reference design's airframe
    (:func:`cascade_defaults`).
 2. **One scalar**: rho multiplies Q and Q_I (the cascade: lambda speeds up all its
    loops, every P gain (position, velocity, attitude, rate) times lambda, every I gain
@@ -40,18 +41,28 @@ rho (no integral) as the K of an implicit design, certifies it with
 :func:`toolbox.lmi.certify` (gamma_max, then P at 0.95 gamma_max, the synthesis
 back-off), and flies with the implicit K_I of q; if K cannot be certified on Lemma 1's
 vertices, rho is halved until it can (each failing block is recorded).
+
+Every baseline is tuned for one reference design: its airframe (the hover model, the
+rotors' authority, the plant the tuning test flies), its constraints and its certified
+set. The shipped artifacts are tuned for ``paper-pid`` (Table 1); :func:`tuned_baselines`
+tunes the four for any other design by the same rule and keeps them in the user's cache
+folder (:func:`cache_folder`), keyed by the content of the design and of the rule.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
 import math
 import os
+import tempfile
 import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -59,10 +70,12 @@ import scipy.linalg
 
 from fmu_qpid.baselines import (
     CASCADE_KEYS,
+    BASELINE_NAMES,
     Baseline,
     CascadePID,
     LinearController,
     baseline_path,
+    load_baseline,
 )
 from fmu_qpid.design import Design, load_design
 from fmu_qpid.embedding import system_matrix
@@ -102,8 +115,8 @@ HLQR_BACKOFF = 0.05
 HLQR_MAX_HALVINGS = 12
 
 TUNING_RULE = (
-    "Bryson's rule: Q_jj = 1/xbar_j^2 with xbar the extent of paper-pid's certified set "
-    "{V <= 1} (capped by the spec's bounds), Q_I = 1/(xbar_j/gamma)^2 for x, y, z, psi, "
+    "Bryson's rule: Q_jj = 1/xbar_j^2 with xbar the extent of the reference design's certified "
+    "set {V <= 1} (capped by its spec's bounds), Q_I = 1/(xbar_j/gamma)^2 for x, y, z, psi, "
     "R_ii = 1/ubar_i^2 with ubar the rotors' authority at hover; then one scalar (rho on Q "
     "and Q_I; the cascade: lambda on the time scale of all its loops) on a grid of 4 points a decade; "
     "chosen: the grid point with the shortest settling time among those whose run from "
@@ -345,10 +358,11 @@ def linearised_controller(ctrl, eps: float = 1e-6) -> dict[str, np.ndarray]:
     return {"A": A, "B": B, "C": C, "D": D}
 
 
-def with_sample_time(b: Baseline, ctrl=None) -> Baseline:
-    """The baseline with its safe sample time (the hover-loop analysis of its runtime)."""
+def with_sample_time(b: Baseline, ctrl=None, design: Design | None = None) -> Baseline:
+    """The baseline with its safe sample time (the hover-loop analysis of its runtime, on
+    the hover model of ``design``, default ``paper-pid``)."""
     if b.kind == "lti":
-        st = safe_sample_time(b.controller)
+        st = safe_sample_time(b.controller, design)
     else:
         c = ctrl or CascadePID(b)
         Tv, Tr = c._Tv, c._Tr
@@ -356,7 +370,7 @@ def with_sample_time(b: Baseline, ctrl=None) -> Baseline:
         def steps(h):
             av, ar = (1 - math.exp(-h / Tv)) * Tv, (1 - math.exp(-h / Tr)) * Tr
             return np.array([h] * 6 + [av] * 3 + [ar] * 3)
-        st = safe_sample_time(linearised_controller(c), method="euler", steps=steps)
+        st = safe_sample_time(linearised_controller(c), design, method="euler", steps=steps)
         st["method"] += "; the cascade linearised at hover (central differences)"
     return replace(b, sample_time=st)
 
@@ -492,7 +506,8 @@ CASCADE_SCALING = (
 
 
 def cascade_defaults(design: Design | None = None) -> dict[str, Any]:
-    """PX4's defaults scaled to Table 1's airframe (:data:`CASCADE_SCALING`)."""
+    """PX4's defaults scaled to the airframe and limits of ``design``'s spec (default
+    ``paper-pid``: Table 1) (:data:`CASCADE_SCALING`)."""
     d = design or reference_design()
     spec = d.design_spec()
     P = PX4_DEFAULTS
@@ -606,26 +621,27 @@ def homogenised_lqr(rho: float, weights: dict | None = None, design: Design | No
 
 
 # -- regenerate the shipped baselines ----------------------------------------------------------
-def _provenance() -> dict[str, Any]:
+def _provenance(reference: str = REFERENCE_DESIGN) -> dict[str, Any]:
     import control
     import slycot
     return {"generated_by": "python -m toolbox.classical", "control": control.__version__,
             "slycot": getattr(slycot, "__version__", "?"), "numpy": np.__version__,
-            "reference_design": REFERENCE_DESIGN, "rule": TUNING_RULE}
+            "reference_design": reference, "rule": TUNING_RULE}
 
 
-def _with_tuning(b: Baseline, probes, label, weights, wall) -> Baseline:
+def _with_tuning(b: Baseline, probes, label, weights, wall, reference: str = REFERENCE_DESIGN
+                 ) -> Baseline:
     t = {**b.tuning, "rule": TUNING_RULE, "grid": label, "probes": probes,
          "weights": {k: (v.tolist() if isinstance(v, np.ndarray) else v)
                      for k, v in weights.items()}, "wall_time_s": wall}
-    return replace(b, tuning=t, provenance=_provenance())
+    return replace(b, tuning=t, provenance=_provenance(reference))
 
 
-def build_all(progress: Callable[[str], None] | None = print, only: Sequence[str] | None = None
-              ) -> dict[str, Baseline]:
-    """Tune every baseline by the rule and return the artifacts (lqr, hinf, cascade-pid,
-    hlqr)."""
-    d = reference_design()
+def build_all(progress: Callable[[str], None] | None = print, only: Sequence[str] | None = None,
+              design: Design | None = None) -> dict[str, Baseline]:
+    """Tune every baseline by the rule for ``design`` (default :data:`REFERENCE_DESIGN`)
+    and return the artifacts (lqr, hinf, cascade-pid, hlqr)."""
+    d = design or reference_design()
     spec = d.design_spec()
     w = bryson_weights(d)
     out: dict[str, Baseline] = {}
@@ -635,29 +651,125 @@ def build_all(progress: Callable[[str], None] | None = print, only: Sequence[str
         t0 = time.perf_counter()
         rho_lqr, probes = tune(lambda r: LinearController(lqr_baseline(r, w, d)), RHO_GRID,
                                spec, progress, "rho")
-        b = with_sample_time(lqr_baseline(rho_lqr, w, d))
-        out["lqr"] = _with_tuning(b, probes, "rho", w, time.perf_counter() - t0)
+        b = with_sample_time(lqr_baseline(rho_lqr, w, d), design=d)
+        out["lqr"] = _with_tuning(b, probes, "rho", w, time.perf_counter() - t0, d.name)
     if "hinf" in want:
         t0 = time.perf_counter()
         syn = hinfsyn_isolated([hinf_plant(r, w, d) for r in RHO_GRID])
         table = dict(zip(RHO_GRID, syn))
         rho, probes = tune(lambda r: LinearController(hinf_baseline(r, w, d, table[r])),
                            RHO_GRID, spec, progress, "rho")
-        b = with_sample_time(hinf_baseline(rho, w, d, table[rho]))
-        out["hinf"] = _with_tuning(b, probes, "rho", w, time.perf_counter() - t0)
+        b = with_sample_time(hinf_baseline(rho, w, d, table[rho]), design=d)
+        out["hinf"] = _with_tuning(b, probes, "rho", w, time.perf_counter() - t0, d.name)
     if "cascade-pid" in want:
         t0 = time.perf_counter()
         lam, probes = tune(lambda s: CascadePID(cascade_baseline(s, d)), LAMBDA_GRID, spec,
                            progress, "lambda")
-        b = with_sample_time(cascade_baseline(lam, d))
-        out["cascade-pid"] = _with_tuning(b, probes, "lambda", w, time.perf_counter() - t0)
+        b = with_sample_time(cascade_baseline(lam, d), design=d)
+        out["cascade-pid"] = _with_tuning(b, probes, "lambda", w, time.perf_counter() - t0, d.name)
     if "hlqr" in want:
         t0 = time.perf_counter()
         b = homogenised_lqr(rho_lqr, w, d, progress)
         out["hlqr"] = replace(b, tuning={**b.tuning, "rule": TUNING_RULE,
                                          "wall_time_s": time.perf_counter() - t0},
-                              provenance=_provenance())
-    return out
+                              provenance=_provenance(d.name))
+    return {k: replace(b, tuning={**b.tuning, "tuned_for": tuned_for(d)}) for k, b in out.items()}
+
+
+def tuned_for(design: Design) -> dict[str, Any]:
+    """What a baseline was tuned for: the reference design's name, airframe (Table 1
+    fields) and constraints (|phi|, |theta|, |psi_dot| bounds in rad, rad/s; Delta)."""
+    spec = design.design_spec()
+    c = spec.constraints
+    return {"design": design.name, "params": spec.params.to_dict(),
+            "constraints": {"phi": c.eps_phi, "theta": c.eps_theta, "psi_dot": c.eps_psi_dot,
+                            "Delta": spec.Delta}}
+
+
+# -- baselines tuned for another design, cached ------------------------------------------------
+#: Bumped when the tuning code changes what it computes (part of the cache key).
+TUNER_VERSION = 1
+CACHE_SCHEMA = "qpid.baseline-set/1"
+
+
+def cache_folder() -> Path:
+    """Where :func:`tuned_baselines` keeps its results: ``$QPID_CACHE_DIR/baselines``, else
+    ``$XDG_CACHE_HOME/fmu-qpid/baselines``, else ``~/.cache/fmu-qpid/baselines`` (beside
+    the kernels of ``qpid build-kernel``, :func:`fmu_qpid.kernel.cache_dir`)."""
+    if os.environ.get("QPID_CACHE_DIR"):
+        return Path(os.environ["QPID_CACHE_DIR"]) / "baselines"
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "fmu-qpid" / "baselines"
+
+
+def tuning_key(design: Design) -> str:
+    """sha256 (hex) of what the tuned baselines depend on: the design's content (its gains,
+    P, gamma and spec; not its name), the rule and its constants, the tuner's version and
+    python-control's and slycot's versions."""
+    import control
+    import slycot
+    d = design.to_dict()
+    d.pop("name", None)
+    rule = {"rule": TUNING_RULE, "rho": RHO_GRID, "lambda": LAMBDA_GRID, "t_end": TUNING_T_END,
+            "margin": TUNING_MARGIN, "noise": NOISE_LEVELS, "eps": EPS_INTEGRATOR,
+            "px4": PX4_DEFAULTS, "int_lim": CASCADE_INT_LIM, "hlqr": [HLQR_BACKOFF,
+                                                                       HLQR_MAX_HALVINGS],
+            "version": TUNER_VERSION, "control": control.__version__,
+            "slycot": getattr(slycot, "__version__", "?")}
+    text = json.dumps({"design": d, "rule": rule}, sort_keys=True, separators=(",", ":"),
+                      allow_nan=False, default=lambda o: o.tolist())
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _is_shipped_reference(design: Design) -> bool:
+    if design.name != REFERENCE_DESIGN:
+        return False
+    return tuning_key(design) == tuning_key(reference_design())
+
+
+def tuned_baselines(design: Design, progress: Callable[[str], None] | None = None,
+                    cache: bool = True) -> tuple[dict[str, Baseline], str]:
+    """The four baselines tuned by the rule for ``design`` and where they come from.
+
+    ``paper-pid`` itself gets the shipped artifacts; any other design gets
+    :func:`build_all` for it, read from (or written to) :func:`cache_folder`, file
+    ``<key>.json`` (:func:`tuning_key`), written atomically (a temporary file in the
+    same folder, then ``os.replace``). A cache file that cannot be read or whose key
+    differs is tuned again and replaced.
+
+    Returns
+    -------
+    baselines : dict name -> Baseline (:data:`fmu_qpid.baselines.BASELINE_NAMES`)
+    origin : str, "shipped", "cache FILE" or "tuned now, cached in FILE"
+    """
+    if _is_shipped_reference(design):
+        return {n: load_baseline(n) for n in BASELINE_NAMES}, "shipped"
+    key = tuning_key(design)
+    path = cache_folder() / f"{key[:32]}.json"
+    if cache and path.is_file():
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+            if data.get("schema") == CACHE_SCHEMA and data.get("key") == key:
+                return ({n: Baseline.from_dict(data["baselines"][n], where=str(path))
+                         for n in BASELINE_NAMES}, f"cache {path}")
+        except (OSError, ValueError, KeyError, TypeError):
+            pass        # (tuned again and replaced below)
+    out = build_all(progress, design=design)
+    if not cache:
+        return out, "tuned now"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = {"schema": CACHE_SCHEMA, "key": key, "design": design.name,
+            "baselines": {n: b.to_dict() for n, b in out.items()}}
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            json.dump(data, fh)
+        os.replace(tmp, path)       # (atomic: a concurrent reader sees all or nothing)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    return out, f"tuned now, cached in {path}"
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -726,11 +726,22 @@ def _print_campaign(rep) -> None:
               help="Comma-separated scenarios (default: all; see toolbox/compare.py).")
 @click.option("--design", "design_arg", default="paper-pid", show_default=True,
               help="The implicit design (built-in name or design JSON).")
-def compare_cmd(out_dir, controllers_arg, scenarios_arg, design_arg) -> None:
+@click.option("--baselines", "baselines_arg", default="tuned", show_default=True,
+              type=click.Choice(["tuned", "shipped"]),
+              help="tuned: lqr, hinf, cascade-pid, hlqr tuned by the rule for the design's "
+                   "own spec (cached in the user's cache folder; minutes the first time); "
+                   "shipped: the artifacts tuned for paper-pid.")
+@click.option("--fail-on-diverged", is_flag=True,
+              help="Exit 1 when a row diverged or could not be built (default: such a row "
+                   "is a result, exit 0).")
+def compare_cmd(out_dir, controllers_arg, scenarios_arg, design_arg, baselines_arg,
+                fail_on_diverged) -> None:
     """Every controller on every scenario of the nonlinear plant: comparison.csv/.md, figures.
 
-    Exit status: 0 every row ran, 1 a controller could not be built or diverged (its
-    row says why; the rest is written), 2 bad input.
+    Exit status: 0 the study ran (a row that diverged or could not be built is a result,
+    its reason in comparison.md); 1 the implicit design broke one of its own claims, a
+    simulation failed numerically (the integrator), or with --fail-on-diverged a row
+    diverged or was not built; 2 bad input.
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -750,7 +761,8 @@ def compare_cmd(out_dir, controllers_arg, scenarios_arg, design_arg) -> None:
     command = " ".join(["qpid compare", f"--out {out_dir}"]
                        + ([f"--controllers {controllers_arg}"] if controllers_arg else [])
                        + ([f"--scenarios {scenarios_arg}"] if scenarios_arg else [])
-                       + ([f"--design {design_arg}"] if design_arg != "paper-pid" else []))
+                       + ([f"--design {design_arg}"] if design_arg != "paper-pid" else [])
+                       + ([f"--baselines {baselines_arg}"] if baselines_arg != "tuned" else []))
     columns = (TextColumn("[bold]compare"), BarColumn(), MofNCompleteColumn(),
                TextColumn("{task.description}"), TimeElapsedColumn())
     with Progress(*columns, console=err, transient=False) as bar:
@@ -758,27 +770,51 @@ def compare_cmd(out_dir, controllers_arg, scenarios_arg, design_arg) -> None:
 
         def progress(done, total, label):
             bar.update(task, completed=done, description=label)
+        def log(line):
+            bar.update(task, description=f"tuning the baselines for the design: {line[:50]}")
         res = compare(out_dir, controllers=controllers, scenarios=scenarios, design=design_arg,
-                      progress=progress, command=command)
-    t = Table(title=f"comparison ({len(res.rows)} rows)")
-    for col in ("controller", "scenario", "settling (s)", "max |phi|", "violations",
-                "IAE pos", "effort", "final error", "status"):
-        t.add_column(col)
+                      progress=progress, command=command, baselines=baselines_arg, log=log)
+    Console(width=min(Console().width, 100)).print(compare_summary(res.rows, scenarios))
+    click.echo(f"baselines: {res.baselines_origin}")
+    click.echo(f"wrote {res.files['csv']}, {res.files['md']} (every metric and every reason "
+               f"in full), {out_dir}/traces/ and {out_dir}/figures/")
+    why = [f"the implicit design broke its own claim: {x}" for x in res.broken_claims]
+    why += [f"{r['controller']}/{r['scenario']}: {r['status']}" for r in res.integrator_failures]
+    if fail_on_diverged:
+        why += [f"{r['controller']}/{r['scenario']}: {r['status']}" for r in res.failures
+                if not r["status"].startswith("integrator failed")]
+    if why:
+        _fail(f"{len(why)} finding(s): " + "; ".join(why), EXIT_DOES_NOT_HOLD)
 
-    def f(v, d=3):
-        return "-" if v is None else (f"{v:.{d}g}" if isinstance(v, float) else str(v))
-    for r in res.rows:
-        t.add_row(r["controller"], r["scenario"], f(r.get("settling_time_s")),
-                  f(r.get("max_abs_phi")), f(r.get("violations")), f(r.get("iae_position")),
-                  f(r.get("effort")), f(r.get("final_error")),
-                  "ok" if r["status"] == "ok" else f"[red]{escape(r['status'][:60])}[/red]")
-    Console().print(t)
-    click.echo(f"wrote {res.files['csv']}, {res.files['md']}, {out_dir}/traces/ and "
-               f"{out_dir}/figures/")
-    if res.failures:
-        _fail(f"{len(res.failures)} row(s) did not run: "
-              + "; ".join(f"{r['controller']}/{r['scenario']}: {r['status'][:100]}"
-                          for r in res.failures), EXIT_DOES_NOT_HOLD)
+
+#: The console summary's cell per row status (comparison.md has the reasons).
+_STATUS_MARK = {"diverged": "div", "integrator failed": "int!", "not built": "n/b"}
+
+
+def compare_summary(rows, scenarios) -> Table:
+    """The console summary of a comparison: settling time (s) per scenario (rows) and
+    controller (columns), "-" for a run still outside the band at its end, "div" diverged,
+    "int!" the integrator failed, "n/b" not built; sized for a 100-column terminal."""
+    ctrls = list(dict.fromkeys(r["controller"] for r in rows))
+    t = Table(title="settling time (s): - not settled, div diverged, int! integrator "
+                    "failed, n/b not built", title_justify="left", pad_edge=False)
+    t.add_column("scenario", no_wrap=True, overflow="ellipsis", max_width=12)
+    for c in ctrls:
+        t.add_column(c, no_wrap=True, overflow="ellipsis", max_width=11, justify="right")
+    cell = {(r["scenario"], r["controller"]): r for r in rows}
+    for s in scenarios:
+        out = []
+        for c in ctrls:
+            r = cell.get((s, c))
+            if r is None:
+                out.append("")
+            elif r["status"] != "ok":
+                out.append(_STATUS_MARK.get(r["status"].split(":")[0], "?"))
+            else:
+                v = r.get("settling_time_s")
+                out.append("-" if v is None else f"{v:.3g}")
+        t.add_row(s, *out)
+    return t
 
 
 @main.command("build-fmu")

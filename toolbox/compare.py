@@ -28,7 +28,21 @@ ubar_i,max)^2 dt, s, ubar_max the rotors' authority at hover of
 (samples with a rotor clipped), ``chattering`` (total variation of ubar_i / ubar_i,max
 summed over i, per second, over the last second), ``final_error`` (max |x|, |y|, |z|,
 |psi| at the end), ``step_us`` (median time of one ``step`` call, measured in the same run
-as the LQR's, interleaved) and ``step_ratio_lqr``.
+as the LQR's, interleaved) and ``step_ratio_lqr``. ``step_us`` and ``step_ratio_lqr`` are
+machine-dependent (CPU, BLAS, load); every other column is a property of the loop.
+
+Resolution of a continuous-time run (``final_error_floor``, ``chattering_floor``): the
+adaptive integrator controls each state's local error to rtol |X_j| + atol; a stable loop's
+global error is taken as FLOOR_FACTOR times that at the run's largest |X_j| (eps_j). The
+final error is known to max eps_j over x, y, z, psi; the inputs to e_U = sum_i sum_j
+|dU_i/dX_j| eps_j (the law's gain at the final state, U = ubar / ubar_max), and an error
+of that size turning once within the last second makes chattering 2 e_U per second.
+Values below their floor are round-off of the integration (they differ between machines)
+and are shown as "< floor". Sampled runs (fixed-step RK4) have no such floor.
+
+Baselines are tuned for the compared design (:func:`toolbox.classical.tuned_baselines`:
+its airframe, constraints and certified set; ``tuned_for`` says which), not flown with the
+gains shipped for ``paper-pid`` unless it is that design.
 """
 
 from __future__ import annotations
@@ -55,7 +69,7 @@ from fmu_qpid.protocol import is_controller
 from .analysis import SETTLE_SIGNALS, settling_time
 from .classical import NOISE_LEVELS, input_authority
 from .scenarios import SECTION7_SATURATION
-from .simulate import Actuator, Perturbation, simulate_continuous, simulate_sampled
+from .simulate import Actuator, IntegratorError, Perturbation, simulate_continuous, simulate_sampled
 
 from .result import Result
 #: THE switch for the sampled-data rows of an implicit design (one place; the table says
@@ -123,11 +137,17 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
 DEFAULT_SCENARIOS = tuple(SCENARIOS)
 DEFAULT_CONTROLLERS = ("implicit",) + BASELINE_NAMES
 
-COLUMNS = ("controller", "scenario", "law", "status", "runs", "settling_time_s",
+#: The global error of a continuous run taken as this many local tolerances (module docstring).
+FLOOR_FACTOR = 10.0
+#: Scenarios inside the implicit design's own claims (continuous, nominal plant, d within
+#: the spec's bound, from {V <= 1}): there its runs must finish within its constraints.
+CLAIMED_SCENARIOS = ("d", "initial_set")
+
+COLUMNS = ("controller", "scenario", "law", "tuned_for", "status", "runs", "settling_time_s",
            "max_abs_phi", "max_abs_theta", "max_abs_psi_dot", "viol_phi", "viol_theta",
            "viol_psi_dot", "viol_thrust", "violations", "iae_position", "effort",
            "peak_thrust_N", "rotor_saturated_fraction", "chattering", "final_error",
-           "step_us", "step_ratio_lqr")
+           "chattering_floor", "final_error_floor", "step_us", "step_ratio_lqr")
 
 
 # -- which controller flies a row ----------------------------------------------------------
@@ -192,9 +212,11 @@ def sampled_implicit(design: Design, dt: float) -> tuple[ImplicitPID, str]:
                f"safe at {dt:g} s")
 
 
-def make_entries(controllers: Sequence[Any], design: str | Design) -> list[Entry]:
+def make_entries(controllers: Sequence[Any], design: str | Design,
+                 baselines: Mapping[str, Baseline] | None = None) -> list[Entry]:
     """The controllers to compare: names ("implicit" is ``design``), JSON paths, Designs,
-    Baselines or controller objects. InputError for an unknown name."""
+    Baselines or controller objects; ``baselines`` replaces the shipped baseline of a
+    name (the ones tuned for ``design``). InputError for an unknown name."""
     ref = load_design(design) if not isinstance(design, Design) else design
     out = []
     names = builtin_names()
@@ -217,7 +239,7 @@ def make_entries(controllers: Sequence[Any], design: str | Design) -> list[Entry
                 d = load_design(s)
                 out.append(Entry(d.name, d, design=d))
             elif s in BASELINE_NAMES or s.endswith(".json"):
-                b = load_baseline(s)
+                b = (baselines or {}).get(s) or load_baseline(s)
                 e = Entry(b.name, b)
                 if b.kind == "implicit":
                     from fmu_qpid.baselines import implicit_design
@@ -316,6 +338,29 @@ def run_metrics(res: Result, lim: Mapping[str, Any], ubar_max: np.ndarray) -> di
     return out
 
 
+def resolution(res: Result, ctrl, ubar_max: np.ndarray) -> dict[str, float | None]:
+    """``final_error_floor`` and ``chattering_floor`` of a continuous-time run (module
+    docstring; None for a sampled run): from the run's rtol, atol and largest |X_j|
+    (sigma and the controller's internal state) and the law's gain at the final state
+    (central differences of ``ctrl.continuous``, steps eps_j)."""
+    if res.meta.get("mode") != "continuous":
+        return {"final_error_floor": None, "chattering_floor": None}
+    from fmu_qpid.params import STATE_NAMES
+    names = list(STATE_NAMES) + list(ctrl.internal_names)
+    X = np.column_stack([res[n] for n in names])
+    eps = FLOOR_FACTOR * (res.meta["rtol"] * np.abs(X).max(axis=0) + res.meta["atol"])
+    pos = [names.index(n) for n in SETTLE_SIGNALS]
+    x_end = X[-1]
+    gain = 0.0
+    for j in range(len(names)):
+        e = np.zeros(len(names))
+        e[j] = eps[j]
+        up, um = (np.asarray(ctrl.continuous(float(res.t[-1]), (x_end + k * e)[:12],
+                                             (x_end + k * e)[12:]).ubar) for k in (1, -1))
+        gain += float(np.abs((up - um) / 2 / ubar_max).sum())
+    return {"final_error_floor": float(eps[pos].max()), "chattering_floor": 2.0 * gain}
+
+
 def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """Several runs of one row: the worst settling time (empty if any run is unsettled),
     peaks and final error; summed violation counts; mean integrals and fractions."""
@@ -327,6 +372,9 @@ def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
     for k in ("max_abs_phi", "max_abs_theta", "max_abs_psi_dot", "peak_thrust_N",
               "final_error"):
         out[k] = max(r[k] for r in runs)
+    for k in ("final_error_floor", "chattering_floor"):
+        v = [r.get(k) for r in runs]
+        out[k] = None if None in v else max(v)
     for k in ("viol_phi", "viol_theta", "viol_psi_dot", "viol_thrust", "violations"):
         out[k] = sum(r[k] for r in runs)
     for k in ("iae_position", "effort", "rotor_saturated_fraction", "chattering"):
@@ -370,12 +418,26 @@ class Comparison:
     results: dict[tuple[str, str], list[Result]] = field(default_factory=dict)
     files: dict[str, Path] = field(default_factory=dict)
     command: str = ""
+    baselines_origin: str = ""
+    claims: list[str] = field(default_factory=list)
+    entries: dict[str, Any] = field(default_factory=dict)
 
     @property
     def failures(self) -> list[dict[str, Any]]:
-        """The rows whose status is not "ok" (not built, or diverged; the reason in
-        ``status``)."""
+        """The rows whose status is not "ok" (not built, diverged, or the integrator failed;
+        the reason in ``status``)."""
         return [r for r in self.rows if r["status"] != "ok"]
+
+    @property
+    def integrator_failures(self) -> list[dict[str, Any]]:
+        """The rows whose simulation stopped on a numerical failure (no result)."""
+        return [r for r in self.rows if r["status"].startswith("integrator failed")]
+
+    @property
+    def broken_claims(self) -> list[str]:
+        """The implicit design's own claims its rows broke (:data:`CLAIMED_SCENARIOS`): one
+        sentence each, naming the row."""
+        return list(self.claims)
 
     def table(self) -> list[dict[str, Any]]:
         """The rows, one dict per (scenario, controller) with the keys of :data:`COLUMNS`
@@ -388,7 +450,8 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
             scenarios: Sequence[str] = DEFAULT_SCENARIOS, design: str | Design = "paper-pid",
             progress: Callable[[int, int, str], None] | None = None, command: str = "",
             figures: bool = True, timing: bool = True,
-            scenario_overrides: Mapping[str, Scenario] | None = None) -> Comparison:
+            scenario_overrides: Mapping[str, Scenario] | None = None,
+            baselines: str = "tuned", log: Callable[[str], None] | None = None) -> Comparison:
     """Run every controller on every scenario and write the outputs (module docstring).
 
     Parameters
@@ -400,6 +463,10 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
     design : the implicit design (name or JSON): the "implicit" row and the certified set of
         the initial-set scenario; its spec's bounds count the violations.
     progress : called as progress(done, total, label) after each row.
+    baselines : "tuned" (the baselines named by name are tuned for ``design``:
+        :func:`toolbox.classical.tuned_baselines`, cached) or "shipped" (the artifacts
+        tuned for ``paper-pid``, whatever ``design`` is).
+    log : called with each line of the tuning's progress, if it runs.
     """
     ref = load_design(design) if not isinstance(design, Design) else design
     table = dict(SCENARIOS)
@@ -407,7 +474,13 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
     unknown = [s for s in scenarios if s not in table]
     if unknown:
         raise val.InputError(f"--scenarios: unknown {unknown}; expected some of {list(table)}")
-    entries = make_entries(controllers, ref)
+    val.text(baselines, "baselines", "compare", choices=("tuned", "shipped"))
+    tuned, origin = {}, "shipped"
+    if baselines == "tuned" and any(str(c) in BASELINE_NAMES for c in controllers
+                                    if isinstance(c, (str, Path))):
+        from .classical import tuned_baselines
+        tuned, origin = tuned_baselines(ref, log)
+    entries = make_entries(controllers, ref, tuned)
     out = None if out_dir is None else Path(out_dir)
     if out is not None:
         (out / "traces").mkdir(parents=True, exist_ok=True)
@@ -417,6 +490,7 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
     lim = bounds(spec)
     umax = input_authority(spec.params)
     rows: list[dict[str, Any]] = []
+    claims: list[str] = []
     results: dict[tuple[str, str], list[Result]] = {}
     timed: dict[str, Any] = {}
     total, done = len(entries) * len(scenarios), 0
@@ -425,7 +499,8 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
         ics = _initial_conditions(sc, ref)
         for e in entries:
             row: dict[str, Any] = {"controller": e.label, "scenario": sname, "law": "",
-                                   "status": "ok", "runs": len(ics)}
+                                   "tuned_for": tuned_for_text(e), "status": "ok",
+                                   "runs": len(ics)}
             try:
                 ctrl, law = build_for(e, sc)
                 if sc.mode == "sampled" and sc.dt > _safe_dt(ctrl) * (1 + 1e-9):
@@ -444,16 +519,20 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
                         res.meta.update({"scenario": sname, "controller": e.label, "law": law,
                                          "run": k})
                         rs.append(res)
-                        ms.append(run_metrics(res, lim, umax))
+                        ms.append({**run_metrics(res, lim, umax), **resolution(res, ctrl, umax)})
                         if out is not None:
                             suffix = f"__run{k}" if len(ics) > 1 else ""
                             write_trace(res, out / "traces" /
                                         f"{sname}__{_safe(e.label)}{suffix}.csv")
+                except IntegratorError as exc:
+                    row["status"] = f"integrator failed: {exc}"
                 except (RuntimeError, ValueError, ArithmeticError) as exc:
                     row["status"] = f"diverged: {exc}"
                 else:
                     row.update(aggregate(ms))
                     results[(sname, e.label)] = rs
+                if e.design is ref and sname in CLAIMED_SCENARIOS:
+                    claims += _claim_check(row, rs, sc, ics, spec)
             rows.append(row)
             done += 1
             if progress:
@@ -467,13 +546,49 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
             if r["controller"] in us and r["status"] == "ok":
                 r["step_us"] = us[r["controller"]]
                 r["step_ratio_lqr"] = us[r["controller"]] / us["lqr"]
-    cmp_ = Comparison(rows, results, command=command)
+    cmp_ = Comparison(rows, results, command=command, baselines_origin=origin, claims=claims,
+                      entries={e.label: e.source for e in entries})
     if out is not None:
         cmp_.files["csv"] = write_csv(rows, out / "comparison.csv")
         cmp_.files["md"] = write_markdown(cmp_, out / "comparison.md", ref, scenarios, table)
         if figures:
             cmp_.files.update(write_figures(cmp_, out / "figures", scenarios))
     return cmp_
+
+
+def tuned_for_text(e: Entry) -> str:
+    """Which design's spec a row's controller was made for: an implicit design its own, a
+    baseline the reference design of its tuning (``paper-pid`` for the shipped ones)."""
+    b = e.source if isinstance(e.source, Baseline) else None
+    if b is None:
+        if e.design is not None:
+            m = e.design.design_spec().params.mass
+            return f"{e.design.name} (its own spec, m = {m:g} kg)"
+        return ""
+    tf = b.tuning.get("tuned_for") or {}
+    ref = tf.get("design") or b.tuning.get("spec_of") or (b.provenance or {}).get(
+        "reference_design", "paper-pid")
+    return f"{ref}'s spec, m = {b.params.mass:g} kg"
+
+
+def _claim_check(row, runs, sc: Scenario, ics, spec: DesignSpec) -> list[str]:
+    """The implicit design's claims on one of its rows: from {V <= 1} with d inside the
+    spec's bound, its run finishes without leaving its constraints."""
+    bound = np.abs(np.asarray(spec.disturbance, dtype=float))
+    where = f"{row['controller']}/{row['scenario']}"
+    if any(np.any(np.abs(d) > bound * (1 + 1e-12)) for _, d in ics):
+        return []
+    if row["status"].startswith("diverged"):
+        return [f"{where}: its loop diverged inside its certified set ({row['status']})"]
+    if row["status"] != "ok":
+        return []       # (an integrator failure is reported as such)
+    if any(r["V"][0] > 1.0 for r in runs):
+        return []       # (the run starts outside {V <= 1}: no claim)
+    if row["violations"]:
+        return [f"{where}: {row['violations']} recorded samples beyond its spec's bounds "
+                f"(phi {row['viol_phi']}, theta {row['viol_theta']}, psi_dot "
+                f"{row['viol_psi_dot']}, thrust {row['viol_thrust']}) from inside {{V <= 1}}"]
+    return []
 
 
 def _safe_dt(ctrl) -> float:
@@ -536,18 +651,30 @@ MD_COLUMNS = (("controller", "controller"), ("scenario", "scenario"),
               ("step_ratio_lqr", "× LQR"))
 
 
+def _cell(r: Mapping[str, Any], key: str) -> str:
+    """A metric's cell: "< floor" where a continuous run cannot resolve it (module
+    docstring), else 3 significant digits."""
+    floor = {"final_error": "final_error_floor", "chattering": "chattering_floor"}.get(key)
+    v = r.get(key)
+    if floor and isinstance(v, float) and isinstance(r.get(floor), float) and v < r[floor]:
+        return f"< {r[floor]:.1g}"
+    return _fmt(v)
+
+
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     """The rows as a markdown table with the columns of :data:`MD_COLUMNS` (a row that
-    failed shows its status in place of the metrics)."""
+    failed shows the kind of its status, "diverged", "integrator failed" or "not built",
+    in place of the metrics; the whole reason is listed below the table)."""
     head = "| " + " | ".join(h.replace("|", "\\|") for _, h in MD_COLUMNS) + " |"
     sep = "|" + "---|" * len(MD_COLUMNS)
     lines = [head, sep]
     for r in rows:
         if r["status"] != "ok":
-            cells = [r["controller"], r["scenario"], f"**{r['status'][:120]}**"] + [""] * (
+            cells = [r["controller"], r["scenario"],
+                     f"**{r['status'].split(':')[0]}** (reason below)"] + [""] * (
                 len(MD_COLUMNS) - 3)
         else:
-            cells = [_fmt(r.get(k)) for k, _ in MD_COLUMNS]
+            cells = [_cell(r, k) for k, _ in MD_COLUMNS]
         lines.append("| " + " | ".join(c.replace("|", "/") for c in cells) + " |")
     return "\n".join(lines)
 
@@ -577,7 +704,15 @@ def write_markdown(c: Comparison, path: Path, ref: Design, scenarios, table) -> 
             f"Reference design: `{ref.name}` (its spec's bounds count the violations: |φ|, |θ| "
             f"> {lim['phi']:.4g}, |ψ̇| > {lim['psi_dot']:.3g}, u1 outside "
             f"[{lim['u1'][0]:.4g}, {lim['u1'][1]:.4g}] N).\n", markdown_table(c.rows), "",
-            "## Scenarios\n"]
+            "Machine-dependent columns: step (µs) and × LQR (CPU, BLAS, load). Final error "
+            "and chattering of a continuous run below its resolution (the integrator's "
+            f"tolerances times {FLOOR_FACTOR:g}, through the law's gain: Definitions) read "
+            "\"< floor\": their digits are round-off and differ between machines.", ""]
+    text += ["## Tuned for\n", f"Baselines: {c.baselines_origin}.", ""]
+    for ctrl_, tf in dict.fromkeys((r["controller"], r["tuned_for"]) for r in c.rows):
+        text.append(f"- `{ctrl_}`: {tf or 'as given'}")
+    text += ["", f"Airframe and constraints of `{ref.name}`'s spec: "
+                 + _spec_text(ref.design_spec()), "", "## Scenarios\n"]
     text += [f"- `{s}`: {table[s].description}" for s in scenarios]
     text += ["", "## Which law flew\n"]
     for ctrl, laws_ in by_ctrl.items():
@@ -586,28 +721,38 @@ def write_markdown(c: Comparison, path: Path, ref: Design, scenarios, table) -> 
     text += ["", f"Sampled rows of an implicit design: switch `SAMPLED_IMPLICIT_LAW = "
                  f"{SAMPLED_IMPLICIT_LAW!r}` in `toolbox/compare.py`.", "",
              "## Definitions\n", __doc__.split("Metrics (")[1].split("\n\n")[0].join(
-                 ["Metrics (", ""]) if "Metrics (" in __doc__ else "",
+                 ["Metrics (", ""]) if "Metrics (" in __doc__ else "", "",
+             "Resolution" + __doc__.split("Resolution")[1].split("\n\n")[0]
+             if "Resolution" in __doc__ else "",
              "", f"Noise scenario: standard deviations per state (σ order, SI) "
                  f"{list(NOISE_LEVELS)}, numpy default_rng({SEED}).",
              "", "## Tuning of the baselines\n"]
     from .classical import TUNING_RULE
     text.append(f"Rule (`toolbox/classical.py`): {TUNING_RULE}.\n")
-    for name in BASELINE_NAMES:
-        try:
-            b = load_baseline(name)
-        except ValueError:
-            continue
+    flown = {r["controller"]: e for r in c.rows for e in [c.entries.get(r["controller"])]
+             if isinstance(e, Baseline)}
+    for name, b in flown.items():
         t = b.tuning
         keys = {k: t[k] for k in ("rho", "lambda", "gamma", "gamma_max", "V_sigma0")
                 if k in t}
         text.append(f"- `{name}`: " + ", ".join(f"{k} = {_fmt(v, 4)}" for k, v in keys.items())
                     + (f"; safe sample time {_fmt(b.safe_dt, 3)} s" if b.safe_dt else ""))
+    if c.claims:
+        text += ["", f"## Claims of `{ref.name}` that do not hold\n"]
+        text += [f"- {x}" for x in c.claims]
     fails = c.failures
     if fails:
         text += ["", "## Rows with a reason\n"]
         text += [f"- `{r['controller']}` / `{r['scenario']}`: {r['status']}" for r in fails]
     path.write_text("\n".join(text) + "\n")
     return path
+
+
+def _spec_text(spec: DesignSpec) -> str:
+    p, k = spec.params, spec.constraints
+    return (f"mass {p.mass:g} kg, Ixx {p.Ixx:g}, Iyy {p.Iyy:g}, Izz {p.Izz:g} kg m², "
+            f"L_roll {p.L_roll:g} m, L_pitch {p.L_pitch:g} m; |φ|, |θ| ≤ {k.eps_phi:.4g}, "
+            f"|ψ̇| ≤ {k.eps_psi_dot:.3g}, Δ = {spec.Delta}.")
 
 
 def write_figures(c: Comparison, folder: Path, scenarios) -> dict[str, Path]:
