@@ -175,3 +175,240 @@ def test_scenarios_make_physical_sense():
     clean = cmp.run_one(lqr, cmp.SCENARIOS["hold_1ms"], s0, d)
     assert np.abs(np.diff(noisy["ubar_tau_phi"])).sum() > 10 * np.abs(
         np.diff(clean["ubar_tau_phi"])).sum()
+
+
+# -- a user's design: the baselines tuned for its spec (issue 17) -----------------------------
+STUDENT = {"mass": 1.2, "Ixx": 9.0e-3, "Iyy": 9.4e-3, "Izz": 1.7e-2, "L_roll": 0.25,
+           "L_pitch": 0.25}
+
+
+@pytest.fixture(scope="session")
+def student_design(shared_build):
+    """The design ``qpid design`` synthesises for a 1.2 kg airframe (arms 0.25 m), otherwise
+    examples/specs/paper.toml."""
+    from conftest import PAPER_TOML, _invoke
+
+    def build(out):
+        text = PAPER_TOML.read_text()
+        for k in ("mass", "Ixx", "Iyy", "Izz"):
+            text = "\n".join(f"{k} = {STUDENT[k]!r}" if ln.startswith(f"{k} =") else ln
+                             for ln in text.splitlines())
+        text = text.replace("[params]\n", f"[params]\nL_roll = {STUDENT['L_roll']}\n"
+                                          f"L_pitch = {STUDENT['L_pitch']}\n")
+        spec = out.with_suffix(".toml")
+        spec.write_text(text)
+        r = _invoke("design", "--spec", spec, "--out", out)
+        assert r.exit_code == 0, r.output
+    return shared_build("student-1.2kg.json", build)
+
+
+@pytest.fixture(scope="session")
+def student_tuned(student_design, tmp_path_factory):
+    """(design, baselines, origin, cache folder): the four baselines tuned for it, in a
+    cache folder of this run."""
+    import os
+
+    from fmu_qpid.design import load_design
+    from toolbox.classical import tuned_baselines
+    cache = tmp_path_factory.mktemp("qpid-cache")
+    old = os.environ.get("QPID_CACHE_DIR")
+    os.environ["QPID_CACHE_DIR"] = str(cache)
+    try:
+        d = load_design(student_design)
+        b, origin = tuned_baselines(d)
+        yield d, b, origin, cache
+    finally:
+        if old is None:
+            os.environ.pop("QPID_CACHE_DIR", None)
+        else:
+            os.environ["QPID_CACHE_DIR"] = old
+
+
+@pytest.mark.slow
+def test_baselines_tuned_for_a_users_airframe_settle_where_the_shipped_do_not(student_tuned):
+    """On the 1.2 kg plant the LQR at its shipped (Table 1) gain does not settle in 20 s;
+    every baseline tuned by the rule for the design's own spec does, and carries that spec."""
+    from fmu_qpid.baselines import LinearController
+    d, tuned, origin, cache = student_tuned
+    p = d.design_spec().params
+    s0, dd = np.array(SECTION7_SIGMA0), np.array(SECTION7_DISTURBANCE)
+    shipped = cmp.run_one(LinearController("lqr", params=p), cmp.SCENARIOS["d"], s0, dd)
+    assert shipped.meta["plant_params"] is None and shipped["u1"][0] > 0
+    from toolbox.analysis import settling_time
+    assert settling_time(shipped) is None
+    assert origin.startswith("tuned now") and str(cache) in origin
+    for name, b in tuned.items():
+        assert b.params == p, name
+        assert b.tuning["tuned_for"]["design"] == d.name
+        assert b.tuning["tuned_for"]["params"]["mass"] == 1.2
+        res = cmp.run_one(load_controller(b), cmp.SCENARIOS["d"], s0, dd)
+        assert settling_time(res) is not None, name
+
+
+@pytest.mark.slow
+def test_the_tuned_lqr_is_python_controls_lqr_on_the_users_hover_model(student_tuned):
+    """Independently of toolbox.classical: the hover model of Eq. (24) written out from the
+    airframe (zeta chains x, y: 4th order through g; z, psi: double integrators; inputs
+    scaled by 1/Ixx, 1/Iyy, 1, 1/Izz), Bryson's weights from the design's P, gamma and
+    bounds, python-control's lqr on the augmented system built by hand."""
+    d, tuned, _, _ = student_tuned
+    b = tuned["lqr"]
+    spec = d.design_spec()
+    p = spec.params
+    from fmu_qpid.embedding import system_matrix
+    A0 = system_matrix(p.g * np.eye(2))
+    B = np.zeros((12, 4))
+    B[8:, :] = np.diag([1 / p.Ixx, 1 / p.Iyy, 1.0, 1 / p.Izz])
+    np.testing.assert_allclose(B, d.B, rtol=1e-12)          # (the design's own B)
+    xbar = np.sqrt(np.diag(np.linalg.inv(d.P)))
+    from fmu_qpid.params import STATE_NAMES
+    for n, eps in spec.constraints.bounds.items():
+        xbar[STATE_NAMES.index(n)] = min(xbar[STATE_NAMES.index(n)], eps)
+    fh = p.mass * p.g / 4
+    delta = min(p.k_thrust * p.rpm_max ** 2 - fh, fh - p.k_thrust * p.rpm_min ** 2)
+    ubar = np.array([4 * p.L_roll * delta, 4 * p.L_pitch * delta,
+                     min(4 * p.k_thrust * p.rpm_max ** 2 / p.mass - p.g, p.g),
+                     4 * p.c_drag / p.k_thrust * delta])
+    rho = b.tuning["rho"]
+    idx = [0, 1, 6, 7]
+    Q = np.diag(rho * np.concatenate([1 / xbar ** 2, 1 / (xbar[idx] / d.gamma) ** 2]))
+    R = np.diag(1 / ubar ** 2)
+    Cy = np.zeros((4, 12))
+    Cy[range(4), idx] = 1.0
+    Aa = np.block([[A0, np.zeros((12, 4))], [Cy, np.zeros((4, 4))]])
+    Ba = np.vstack([B, np.zeros((4, 4))])
+    control = pytest.importorskip("control")
+    K, _, _ = control.lqr(Aa, Ba, Q, R)
+    K = np.asarray(K)
+    D, Cc = np.array(b.controller["D"]), np.array(b.controller["C"])
+    # (Riccati solves: agreement to ~cond * 1e-16; 1e-7 of the gain's scale is ample)
+    scale = np.abs(K).max()
+    assert np.abs(D + K[:, :12]).max() < 1e-7 * scale
+    assert np.abs(Cc + K[:, 12:]).max() < 1e-7 * scale
+
+
+@pytest.mark.slow
+def test_the_tuned_baselines_are_cached_by_content(student_tuned, monkeypatch):
+    """A second call reads the cache file (no tuning: build_all is not called), which holds
+    the same artifacts; a changed design gets another key."""
+    from toolbox import classical as C
+    d, tuned, _, cache = student_tuned
+    monkeypatch.setenv("QPID_CACHE_DIR", str(cache))
+    monkeypatch.setattr(C, "build_all", lambda *a, **k: pytest.fail("tuned again"))
+    again, origin = C.tuned_baselines(d)
+    assert origin.startswith("cache ")
+    assert {n: b.to_dict() for n, b in again.items()} == {
+        n: b.to_dict() for n, b in tuned.items()}
+    from dataclasses import replace
+    assert C.tuning_key(replace(d, gamma=d.gamma * 0.9)) != C.tuning_key(d)
+    assert C.tuning_key(replace(d, name="renamed")) == C.tuning_key(d)
+    assert not list(cache.glob("baselines/*.part"))
+
+
+@pytest.mark.slow
+def test_a_certified_design_finishes_its_continuous_runs(student_design):
+    """The floored law of the 1.2 kg design: the d and mass+20 runs reach 20 s (they stopped
+    at 1e6 right-hand sides near settling when the Jacobian took K_I's denominator at the
+    floor instead of at the implicit V)."""
+    from fmu_qpid.controller import ImplicitPID
+    from fmu_qpid.design import load_design
+    d = load_design(student_design)
+    c = ImplicitPID(d, V_floor=d.V_floor)
+    s0, dd = np.array(SECTION7_SIGMA0), np.array(SECTION7_DISTURBANCE)
+    for name in ("d", "mass+20"):
+        res = cmp.run_one(c, cmp.SCENARIOS[name], s0, dd)
+        assert res.t[-1] == pytest.approx(cmp.T_END)
+        assert res.meta["nfev"] < 100_000, name
+        assert res["V"][-1] < c.V_floor                     # (settled below the floor)
+
+
+def test_the_jacobian_of_the_floored_law_matches_finite_differences():
+    """Below the V floor the law's gain is frozen at the floor while K_I keeps the implicit
+    V's denominator: its integral rows against central differences of the law."""
+    from fmu_qpid.controller import ImplicitPID
+    from fmu_qpid.coordinates import zeta_to_sigma
+    from toolbox.simulate import closed_loop_jacobian, make_plant
+    c = ImplicitPID("paper-pid", V_floor=0.05)
+    d = c.design
+    zeta = np.array(SECTION7_SIGMA0) * 0.02 ** np.asarray(d.weights)     # V ~ 0.02
+    zeta[[2, 3, 8, 9, 10, 11]] += 1e-4 * np.array([1, -1, 2, -2, 1, 1]) * 0.02 ** 2
+    X = np.concatenate([zeta_to_sigma(zeta), [0.1, -0.1, 0.65, 0.1]])
+    law = c.law(c.zeta(X[:12]), X[12:])
+    assert law.V < c.V_floor == law.V_used
+    plant = make_plant(c.params, "paper", np.zeros(4), None)
+    J = closed_loop_jacobian(c, plant, 0.0, X)
+    Jfd = np.empty((4, 12))
+    for j in range(12):
+        h = 1e-6 * max(abs(X[j]), 1e-6)
+        e = np.zeros(16)
+        e[j] = h
+        up = c.law(c.zeta((X + e)[:12]), X[12:]).zeta_I_dot
+        um = c.law(c.zeta((X - e)[:12]), X[12:]).zeta_I_dot
+        Jfd[:, j] = (np.array(up) - np.array(um)) / (2 * h)
+    cols = [j for j in range(12) if j != 7]        # (T(psi) frozen in the Jacobian)
+    # central differences at relative step 1e-6: truncation ~1e-12 relative, the V solve
+    # ~1e-15 relative / 1e-6 step: 1e-6 of the rows' scale covers both
+    scale = np.abs(Jfd[:, cols]).max()
+    assert np.abs(J[12:, cols] - Jfd[:, cols]).max() < 1e-6 * scale
+
+
+def test_an_integrator_that_stops_is_not_a_divergence():
+    """max_rhs used up with the state finite: IntegratorError with the reason and where the
+    loop was; compare's row says "integrator failed", not "diverged"."""
+    from fmu_qpid.controller import ImplicitPID
+    from toolbox.simulate import IntegratorError, simulate_continuous
+    c = ImplicitPID("paper-pid", V_floor=0.05)
+    with pytest.raises(IntegratorError, match=r"stopped at t = .* right-hand sides .*state "
+                                              r"finite.*V = "):
+        simulate_continuous(c, SECTION7_SIGMA0, 1.0, d=SECTION7_DISTURBANCE, max_rhs=50)
+    short = {"d": cmp.Scenario("d", "d, 1 s", t_end=1.0)}
+    import toolbox.compare as mod
+    orig = mod.run_one
+
+    def starved(ctrl, sc, s0, d):
+        return simulate_continuous(ctrl, s0, sc.t_end, d=d, max_rhs=50)
+    try:
+        mod.run_one = starved
+        res = cmp.compare(None, controllers=["implicit"], scenarios=["d"], timing=False,
+                          scenario_overrides=short, figures=False)
+    finally:
+        mod.run_one = orig
+    (row,) = res.rows
+    assert row["status"].startswith("integrator failed: the integrator (LSODA) stopped")
+    assert res.integrator_failures == [row] and not res.broken_claims
+
+
+def test_the_console_summary_fits_100_columns():
+    """Twelve scenarios by five controllers, long labels and statuses: one line per scenario,
+    none wider than the console (80 and 100 columns)."""
+    from rich.console import Console
+
+    from toolbox.cli import compare_summary
+    ctrls = ("student-airframe-1.2kg", "lqr", "hinf", "cascade-pid", "hlqr")
+    rows = [{"controller": c, "scenario": s, "status": "ok" if i % 3 else
+             "diverged: " + "a long reason " * 20, "settling_time_s": 12.345678}
+            for i, (s, c) in enumerate((s, c) for s in cmp.SCENARIOS for c in ctrls)]
+    for width in (80, 100):
+        con = Console(width=width, record=True, file=open("/dev/null", "w"))
+        con.print(compare_summary(rows, list(cmp.SCENARIOS)))
+        lines = con.export_text().splitlines()
+        assert max(map(len, lines)) <= width
+        body = [ln for ln in lines if any(ln.lstrip("│ ").startswith(s[:8])
+                                          for s in cmp.SCENARIOS)]
+        assert len(body) == len(cmp.SCENARIOS)          # (no row wraps)
+
+
+def test_a_diverged_baseline_is_a_result_exit_0_unless_asked(tmp_path, qpid):
+    """cascade-pid diverges at a 10 ms hold (beyond its safe sample time): the study ran,
+    exit 0, the whole reason in comparison.md; --fail-on-diverged makes it exit 1."""
+    args = ("compare", "--controllers", "cascade-pid", "--scenarios", "hold_10ms")
+    code, out = qpid(*args, "--out", tmp_path / "a")
+    assert code == 0, out
+    csv = cmp.read_csv(tmp_path / "a" / "comparison.csv")
+    (row,) = csv
+    assert row["status"].startswith("diverged: ")
+    md = (tmp_path / "a" / "comparison.md").read_text()
+    assert f"`cascade-pid` / `hold_10ms`: {row['status']}" in md     # (whole)
+    assert "paper-pid's spec, m = 1.07 kg" in md
+    code, out = qpid(*args, "--out", tmp_path / "b", "--fail-on-diverged")
+    assert code == 1 and "cascade-pid/hold_10ms" in out
