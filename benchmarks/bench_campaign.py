@@ -23,9 +23,9 @@ import numpy as np  # noqa: E402
 
 from fmu_qpid.controller import ImplicitPID  # noqa: E402
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0  # noqa: E402
-from toolbox.batch import simulate_batch  # noqa: E402
-from toolbox.sampling_sets import sample_initial_set  # noqa: E402
-from toolbox.simulate import simulate_sampled  # noqa: E402
+from toolbox.sim.batch import simulate_batch  # noqa: E402
+from toolbox.sim.initial_sets import sample_initial_set  # noqa: E402
+from toolbox.sim.simulate import simulate_sampled  # noqa: E402
 
 
 def _spread(xs):
@@ -81,7 +81,7 @@ def bench_kernel_loop(repeat: int, N: int = 1000, steps: int = 200, dt: float = 
     through ctypes, each at its own sampled state; no plant), so it is a lower bound of
     a kernel-in-a-loop simulator; the batch side is the whole closed loop (law and
     plant), interleaved in the same repeat."""
-    from toolbox.codegen import kernel_path
+    from toolbox.compiled.codegen import kernel_path
 
     c = ImplicitPID("paper-sat")
     s = sample_initial_set(c.design, N, seed=0)
@@ -108,7 +108,7 @@ def bench_kernel_loop(repeat: int, N: int = 1000, steps: int = 200, dt: float = 
 
 def bench_dask(repeat: int, n: int = 4000, chunk: int = 250, t_end: float = 3.0):
     """Wall time of one campaign on a LocalCluster of 1 and of 2 workers."""
-    from toolbox.campaign import CampaignConfig, run_campaign
+    from toolbox.studies.campaign import CampaignConfig, run_campaign
 
     cfg = CampaignConfig.make("paper-sat", n, seed=0, t_end=t_end, chunk=chunk)
     res = {1: [], 2: []}

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from fmu_qpid.controller import ImplicitPID
-from fmu_qpid.design import load_design
+from fmu_qpid.artifacts.design import load_design
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,15 +45,15 @@ rows: list[tuple[str, str, str]] = []
 
 
 def trajectory():
-    from toolbox.simulate import simulate_sampled
+    from toolbox.sim.simulate import simulate_sampled
     res = simulate_sampled(ImplicitPID(DESIGN), SECTION7_SIGMA0, 2.0, DT, d=SECTION7_DISTURBANCE)
     return res.t, np.ascontiguousarray(res.states())
 
 
 def part_step(tmp: Path, repeat: int) -> None:
     from fmu_qpid.kernel import parameter_vector
-    from toolbox.codegen import write_kernel_sources
-    from toolbox.fmi.cbuild import c_double, find_compiler
+    from toolbox.compiled.codegen import write_kernel_sources
+    from toolbox.compiled.cbuild import c_double, find_compiler
 
     d = load_design(DESIGN)
     _, S = trajectory()
@@ -89,7 +89,7 @@ def part_step(tmp: Path, repeat: int) -> None:
 
 
 def part_python(tmp: Path, repeat: int) -> None:
-    from toolbox.codegen import build_kernel
+    from toolbox.compiled.codegen import build_kernel
 
     T, S = trajectory()
     lib = build_kernel(DESIGN, tmp / "kernel.so")
@@ -169,7 +169,7 @@ def part_cosim(tmp: Path, repeat: int, fmus=None) -> None:
 
 
 def part_host(tmp: Path, repeat: int, fmus=None) -> None:
-    from toolbox.fmi.cbuild import fmi_headers, find_compiler
+    from toolbox.compiled.cbuild import fmi_headers, find_compiler
     from toolbox.fmi.cosim import CosimMap, write_host_config
 
     c, _, plant = fmus or _fmus(tmp)

@@ -21,7 +21,7 @@ from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
 from toolbox.fmi.controller_fmu import build_controller_fmu
 from toolbox.fmi.cosim import CosimMap, cosimulate
 from toolbox.fmi.plant_fmu import build_plant_fmu
-from toolbox.simulate import simulate_sampled
+from toolbox.sim.simulate import simulate_sampled
 
 MAP = Path(__file__).resolve().parents[1] / "examples" / "maps" / "quadrotor.toml"
 T_END, DT, REPEAT = 5.0, 1e-3, 5

@@ -15,7 +15,7 @@ import argparse
 import time
 from pathlib import Path
 
-from toolbox.lmi import (
+from toolbox.design.lmi.direct import (
     LMIProblem,
     default_groups,
     quadrotor_data,
@@ -23,8 +23,8 @@ from toolbox.lmi import (
     scale_from_small_gamma,
     solver_options,
 )
-from toolbox.spec import load_spec
-from toolbox.synthesis import gamma_max_by_status, synthesize
+from toolbox.design.spec import load_spec
+from toolbox.design.lmi.synthesis import gamma_max_by_status, synthesize
 
 SPEC = Path(__file__).resolve().parents[1] / "examples" / "specs" / "paper.toml"
 

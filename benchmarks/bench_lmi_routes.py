@@ -1,4 +1,5 @@
-"""The two routes of Eq. (29), "direct" (toolbox.lmi) against "cvxpy" (toolbox.lmi_cvxpy):
+"""The two routes of Eq. (29), "direct" (toolbox.design.lmi.direct) against "cvxpy"
+(toolbox.design.lmi.cvxpy_route):
 gamma_max and wall time of certify(K, "max") for the paper's two gains and of the
 gamma-max synthesis of examples/specs/paper.toml.
 
@@ -15,10 +16,10 @@ import argparse
 import time
 from pathlib import Path
 
-from toolbox.builtin import BUILTINS, PAPER_K1, PAPER_K2
-from toolbox.lmi import certify
-from toolbox.spec import load_spec
-from toolbox.synthesis import synthesize
+from toolbox.design.builtin import BUILTINS, PAPER_K1, PAPER_K2
+from toolbox.design.lmi.direct import certify
+from toolbox.design.spec import load_spec
+from toolbox.design.lmi.synthesis import synthesize
 
 SPEC = Path(__file__).resolve().parents[1] / "examples" / "specs" / "paper.toml"
 ROUTES = ("direct", "cvxpy")

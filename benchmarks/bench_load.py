@@ -12,7 +12,7 @@ OMP_NUM_THREADS, MKL_NUM_THREADS): the default a new user has. The qpid commands
 as ``python -m toolbox.cli``. Rows:
 
 - load and check paper-pid: ``ImplicitPID("paper-pid")`` (the certificate, numpy) and
-  ``toolbox.sampling.flyable`` on its design (the sample-time tables confirmed, scipy);
+  ``toolbox.sim.hold.flyable`` on its design (the sample-time tables confirmed, scipy);
 - the same check with the BLAS left at its default thread count (the check's
   single-thread context removed in that child): the effect of threadpoolctl;
 - the search the check replaces (``safe_sample_time`` of paper-pid: every row of both
@@ -41,11 +41,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
-LOAD = ("from fmu_qpid.controller import ImplicitPID; from toolbox.sampling import flyable; "
+LOAD = ("from fmu_qpid.controller import ImplicitPID; from toolbox.sim.hold import flyable; "
         "flyable(ImplicitPID('paper-pid').design)")
 LOAD_THREADED = ("import contextlib; from toolbox import sampling; "
                  "sampling.single_threaded = contextlib.nullcontext; " + LOAD)
-SEARCH = ("from fmu_qpid.design import load_design; from toolbox.sampling import "
+SEARCH = ("from fmu_qpid.artifacts.design import load_design; from toolbox.sim.hold import "
           "safe_sample_time; from toolbox.threads import single_threaded; "
           "d = load_design('paper-pid')\nwith single_threaded(): "
           "safe_sample_time(d, d.sample_time['V_range'])")

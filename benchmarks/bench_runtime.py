@@ -18,7 +18,7 @@ import numpy as np
 
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.coordinates import sigma_to_zeta
-from fmu_qpid.design import load_design
+from fmu_qpid.artifacts.design import load_design
 from fmu_qpid.homogeneous import ImplicitLyapunov
 from fmu_qpid.params import SECTION7_SIGMA0
 
@@ -75,7 +75,7 @@ def main() -> None:
 
     # along a real closed-loop trajectory (1 ms samples): the warm start is the
     # extrapolation of the last two V, as in the FMU
-    from toolbox.simulate import simulate_sampled
+    from toolbox.sim.simulate import simulate_sampled
     traj = simulate_sampled(ImplicitPID(design), SECTION7_SIGMA0, 2.0, 1e-3)
     S, T = traj.states(), traj.t
     along = []
@@ -100,7 +100,7 @@ def main() -> None:
     loops = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        from toolbox.scenarios import SCENARIOS
+        from toolbox.sim.scenarios import SCENARIOS
         for name in ("pid_d", "pid_delay_sat"):
             walls = []
             for _ in range(3):

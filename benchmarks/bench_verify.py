@@ -3,7 +3,7 @@ for the design synthesised from examples/specs/paper.toml.
 
     python benchmarks/bench_verify.py [--repeat N]
 
-In-process: the minimum over N runs of :func:`toolbox.verify.verify` (wall and
+In-process: the minimum over N runs of :func:`toolbox.verify.check.verify` (wall and
 CPU time: the machines are shared, and the load moves the wall time), with its
 parts (closed-loop trajectory, the graph against the runtime, the IPOPT
 searches on the vertex models, Eq. 17, the rigid body, bounds/thrust/initial
@@ -28,9 +28,9 @@ SPEC = Path(__file__).resolve().parents[1] / "examples" / "specs" / "paper.toml"
 
 def main(repeat: int = 3) -> None:
     from toolbox.cli import _synthesised_design
-    from toolbox.spec import load_spec
-    from toolbox.synthesis import synthesize
-    from toolbox.verify import verify
+    from toolbox.design.spec import load_spec
+    from toolbox.design.lmi.synthesis import synthesize
+    from toolbox.verify.check import verify
 
     spec = load_spec(SPEC)
     synth = _synthesised_design(spec, synthesize(spec), "paper-toml")

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from fmu_qpid.params import SECTION7_BOUNDS
-from toolbox.analysis import settling_time
+from toolbox.sim.metrics import settling_time
 from toolbox.fmi.controller_fmu import build_controller_fmu
 from toolbox.fmi.cosim import cosimulate
 from toolbox.fmi.plant_fmu import build_plant_fmu

@@ -41,7 +41,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from fmu_qpid.homogeneous import solve_V
-from toolbox.synthesis import synthesize_generic
+from toolbox.design.lmi.synthesis import synthesize_generic
 
 #: Lower saturation of V inside D_r(1/V) (see the module docstring).
 V_FLOOR = 1e-4

@@ -14,11 +14,11 @@ import warnings
 from pathlib import Path
 
 from fmu_qpid.controller import ImplicitPID
-from fmu_qpid.design import Design
-from toolbox.analysis import metrics
-from toolbox.simulate import simulate_continuous
-from toolbox.spec import load_spec
-from toolbox.synthesis import synthesize
+from fmu_qpid.artifacts.design import Design
+from toolbox.sim.metrics import metrics
+from toolbox.sim.simulate import simulate_continuous
+from toolbox.design.spec import load_spec
+from toolbox.design.lmi.synthesis import synthesize
 
 HERE = Path(__file__).resolve().parent
 

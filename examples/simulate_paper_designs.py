@@ -13,8 +13,8 @@ import warnings
 
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
-from toolbox.analysis import metrics
-from toolbox.simulate import Actuator, simulate_continuous
+from toolbox.sim.metrics import metrics
+from toolbox.sim.simulate import Actuator, simulate_continuous
 
 
 def main(t_end: float = 6.0) -> dict:

@@ -18,10 +18,10 @@ order. If a rename fails, the members already renamed are put back from
 hard-link backups of the earlier files taken just before (or removed where there
 was none), so that a failure leaves the earlier pair. Two renames are not one
 atomic step: a process killed between them (microseconds) leaves the new first
-member beside the earlier second; :meth:`toolbox.result.Result.to_csv` records
+member beside the earlier second; :meth:`toolbox.sim.result.Result.to_csv` records
 the CSV's sha256 in its metadata so that such a pair is recognisable.
 
-Refused before the work starts (:func:`check_target`, :class:`~fmu_qpid.validate.
+Refused before the work starts (:func:`check_target`, :class:`~fmu_qpid.artifacts.validate.
 InputError`, exit 2): a target that exists and is not a regular file (a FIFO, a
 socket, a device - opening one would block or write elsewhere - or a
 directory), a folder that is missing or not writable.
@@ -51,7 +51,7 @@ import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from .validate import InputError
+from fmu_qpid.artifacts.validate import InputError
 
 try:
     import fcntl
@@ -261,7 +261,7 @@ def replacing_group(paths: Sequence[str | os.PathLike], what: Sequence[str] | st
 
     Raises
     ------
-    fmu_qpid.validate.InputError
+    fmu_qpid.artifacts.validate.InputError
         A target that is not a regular file or whose folder cannot be written (before
         anything is written); OutputBusy when another process writes one of them.
     WriteError

@@ -1,7 +1,7 @@
 """Classical baselines at runtime: LTI controllers (LQR with integral action, H-infinity)
 and the PX4-style cascade PID, with their artifact ``qpid.baseline/1``.
 
-The gains are computed at design time in :mod:`toolbox.classical` (python-control,
+The gains are computed at design time in :mod:`toolbox.design.classical` (python-control,
 slycot) and stored as JSON; this module only runs them (numpy). Every class here
 implements the controller protocol of :mod:`fmu_qpid.protocol`, like
 :class:`fmu_qpid.controller.ImplicitPID`.
@@ -32,18 +32,18 @@ from typing import Any
 
 import numpy as np
 
-from . import validate as val
-from .controller import Command, ImplicitPID
-from .design import BUILTIN, Design, artifact_json, load_design
-from .dynamics import rotor_speeds_list, thrust_from_ubar
-from .params import STATE_NAMES, QuadrotorParams
-from .protocol import SETPOINT_INDEX, ContinuousOutput, check_time, tracking_zeta
-from .validate import InputError
+from fmu_qpid.artifacts import validate as val
+from fmu_qpid.controller import Command, ImplicitPID
+from fmu_qpid.artifacts.design import BUILTIN, Design, artifact_json, load_design
+from fmu_qpid.dynamics import rotor_speeds_list, thrust_from_ubar
+from fmu_qpid.params import STATE_NAMES, QuadrotorParams
+from fmu_qpid.protocol import SETPOINT_INDEX, ContinuousOutput, check_time, tracking_zeta
+from fmu_qpid.artifacts.validate import InputError
 
 SCHEMA = "qpid.baseline/1"
 KINDS = ("lti", "cascade", "implicit")
 #: The shipped baselines (``fmu_qpid/designs/<name>.json``): their names join the
-#: built-in design names of :data:`fmu_qpid.design.BUILTIN`.
+#: built-in design names of :data:`fmu_qpid.artifacts.design.BUILTIN`.
 BASELINE_NAMES = ("lqr", "hinf", "cascade-pid", "hlqr")
 
 
@@ -97,7 +97,7 @@ class Baseline:
     @property
     def safe_dt(self) -> float | None:
         """The artifact's safe sample time ``sample_time["safe_dt"]``, s (the hover-loop
-        analysis of :mod:`toolbox.classical`), or None if none was computed."""
+        analysis of :mod:`toolbox.design.classical`), or None if none was computed."""
         v = self.sample_time.get("safe_dt")
         return None if v is None else float(v)
 
@@ -112,7 +112,7 @@ class Baseline:
                 "tuning": _jsonable(self.tuning), "provenance": _jsonable(self.provenance)}
 
     def to_json(self, path: str | Path | None = None) -> str:
-        """The baseline as JSON text (:meth:`to_dict`, :func:`fmu_qpid.design.artifact_json`)."""
+        """The baseline as JSON text (:meth:`to_dict`, :func:`fmu_qpid.artifacts.design.artifact_json`)."""
         return artifact_json(self.to_dict(), path)
 
     @classmethod
@@ -351,7 +351,7 @@ class _BaselineBase:
     @property
     def safe_dt(self) -> float:
         """The longest zero-order-hold period the baseline's analysis accepts, s
-        (:mod:`toolbox.classical`; 0.0 if none was computed)."""
+        (:mod:`toolbox.design.classical`; 0.0 if none was computed)."""
         return self.baseline.safe_dt or 0.0
 
     def internal_initial(self) -> np.ndarray:
@@ -725,7 +725,7 @@ class CascadePID(_BaselineBase):
         return ub, vi_dot + ri_dot + vf_dot + rf_dot, (vel, om)
 
     def _sigma_setpoint(self, sigma, setpoint, where):
-        from .protocol import measured_sigma
+        from fmu_qpid.protocol import measured_sigma
         s = measured_sigma(sigma, where)
         sp = None if setpoint is None else val.vector(setpoint, "setpoint", where, 4)
         return s, sp

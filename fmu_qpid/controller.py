@@ -19,17 +19,17 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .certificate import certificate_problem, require_certificate
-from .design import Design, load_design
-from .dynamics import TurnedOverError, rotor_speeds_list, thrust_from_ubar
-from .embedding import hover_matrix
-from .homogeneous import ImplicitLyapunov, _quadratic_forms
-from .kernel import DISCRETIZATION_CODES, IN, KERNEL_STATUS, OUT, CompiledKernel, KernelError, \
+from fmu_qpid.artifacts.certificate import certificate_problem, require_certificate
+from fmu_qpid.artifacts.design import Design, load_design
+from fmu_qpid.dynamics import TurnedOverError, rotor_speeds_list, thrust_from_ubar
+from fmu_qpid.embedding import hover_matrix
+from fmu_qpid.homogeneous import ImplicitLyapunov, _quadratic_forms
+from fmu_qpid.kernel import DISCRETIZATION_CODES, IN, KERNEL_STATUS, OUT, CompiledKernel, KernelError, \
     parameter_vector
-from . import validate as val
-from .params import INPUT_NAMES, STATE_NAMES, QuadrotorParams
-from .protocol import IMPLICIT_INTERNAL_NAMES, IMPLICIT_SIGNAL_NAMES, ContinuousOutput
-from .validate import InputError
+from fmu_qpid.artifacts import validate as val
+from fmu_qpid.params import INPUT_NAMES, STATE_NAMES, QuadrotorParams
+from fmu_qpid.protocol import IMPLICIT_INTERNAL_NAMES, IMPLICIT_SIGNAL_NAMES, ContinuousOutput
+from fmu_qpid.artifacts.validate import InputError
 
 #: sigma indices of the setpoint channels x, y, z, psi.
 SETPOINT_INDEX = (0, 1, 6, 7)
@@ -269,13 +269,13 @@ class ImplicitPID:
         length); each step is then checked against it.
     allow_uncertified : bool
         The design's certificate is re-checked in numpy first
-        (:func:`fmu_qpid.certificate.require_certificate`) and a design whose
+        (:func:`fmu_qpid.artifacts.certificate.require_certificate`) and a design whose
         certificate does not hold is refused with
-        :class:`~fmu_qpid.certificate.CertificateError` naming the blocks;
+        :class:`~fmu_qpid.artifacts.certificate.CertificateError` naming the blocks;
         True flies it anyway, and :attr:`certified` says False.
     kernel : path, optional
         A kernel library built for this design (``qpid build-kernel``,
-        :func:`toolbox.codegen.kernel_path`): :meth:`step` then runs the
+        :func:`toolbox.compiled.codegen.kernel_path`): :meth:`step` then runs the
         generated C of the whole step through ctypes
         (:class:`fmu_qpid.kernel.CompiledKernel`; V is solved cold, with the
         fixed iteration count of the generated Newton), explicit or
@@ -394,7 +394,7 @@ class ImplicitPID:
     def safe_dt(self) -> float:
         """The largest safe zero-order-hold period (s) of this configuration: from the
         design's sample-time table for the explicit law
-        (:meth:`fmu_qpid.design.Design.safe_dt_for`; 0.0 for the unsaturated law
+        (:meth:`fmu_qpid.artifacts.design.Design.safe_dt_for`; 0.0 for the unsaturated law
         without a V floor); c V_hi for the semi-implicit law (its floor h/c then
         stays within the analysed range)."""
         return self.safe_dt_by(self.design)
@@ -630,7 +630,7 @@ class ImplicitPID:
 
     @property
     def name(self) -> str:
-        """The design's name (:attr:`fmu_qpid.design.Design.name`)."""
+        """The design's name (:attr:`fmu_qpid.artifacts.design.Design.name`)."""
         return self.design.name
 
     def internal_initial(self) -> np.ndarray:

@@ -73,7 +73,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .params import QuadrotorParams
+from fmu_qpid.params import QuadrotorParams
 
 __all__ = [
     "MODELS",

@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from .params import DesignSpec
+from fmu_qpid.params import DesignSpec
 
 S = np.array([[0.0, 1.0], [-1.0, 0.0]])
 

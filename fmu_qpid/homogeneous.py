@@ -35,7 +35,7 @@ from functools import partial
 
 import numpy as np
 
-from .coordinates import WEIGHTS
+from fmu_qpid.coordinates import WEIGHTS
 
 #: Converged when |s - s*| <= HALLEY_TOL is guaranteed (|g| <= mu_min * HALLEY_TOL):
 #: the final Halley step then leaves an error ~C * HALLEY_TOL^3 ~ 1e-14 (C <= ~100).

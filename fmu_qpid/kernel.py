@@ -1,7 +1,7 @@
 """The compiled controller step: its argument layout, its identity, and its loader.
 
-``qpid build-kernel`` (:mod:`toolbox.codegen`) generates C for one whole
-controller step from the casadi graph of :mod:`toolbox.symbolic` (the design's
+``qpid build-kernel`` (:mod:`toolbox.compiled.codegen`) generates C for one whole
+controller step from the casadi graph of :mod:`toolbox.compiled.symbolic` (the design's
 K, P, q and airframe baked in as constants) and compiles it into a shared
 library; the same C is the arithmetic of the compiled controller FMU. This
 module is the runtime's side of it, numpy and ctypes only:
@@ -38,8 +38,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from .design import Design
-    from .params import QuadrotorParams
+    from fmu_qpid.artifacts.design import Design
+    from fmu_qpid.params import QuadrotorParams
 
 __all__ = [
     "DISCRETIZATION_CODES",
@@ -163,7 +163,7 @@ class CompiledKernel:
                  ki_denominator: str = "saturated") -> None:
         self.path = Path(path)
         hint = ("build it with `qpid build-kernel --design NAME_OR_JSON --out PATH` "
-                "(or toolbox.codegen.kernel_path(design))")
+                "(or toolbox.compiled.codegen.kernel_path(design))")
         if not self.path.is_file():
             raise KernelError(f"kernel: no shared library at {str(self.path)!r}; {hint}")
         try:

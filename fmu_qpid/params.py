@@ -13,8 +13,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from . import validate as V
-from .validate import InputError
+from fmu_qpid.artifacts import validate as V
+from fmu_qpid.artifacts.validate import InputError
 
 #: Canonical state names in sigma order (Section 3): SI units, radians,
 #: ``phi_dot`` etc. are Euler-angle rates.
@@ -294,9 +294,9 @@ SECTION7_Q = 2.0
 #: The SDP solvers a design may use (``[design] solver``).
 SOLVERS: tuple[str, ...] = ("clarabel", "scs")
 #: How Eq. (29) reaches the solver (``[design] route``): "direct", the conic data
-#: assembled with numpy and updated in place between gammas (toolbox.lmi, the
+#: assembled with numpy and updated in place between gammas (toolbox.design.lmi.direct, the
 #: default), or "cvxpy", the LMIs written block by block in cvxpy
-#: (toolbox.lmi_cvxpy: slower, for reading and cross-checking).
+#: (toolbox.design.lmi.cvxpy_route: slower, for reading and cross-checking).
 ROUTES: tuple[str, ...] = ("direct", "cvxpy")
 
 

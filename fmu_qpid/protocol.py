@@ -3,8 +3,8 @@
 :class:`fmu_qpid.controller.ImplicitPID` and the classical baselines of
 :mod:`fmu_qpid.baselines` (LQR with integral action, H-infinity, the PX4-style
 cascade PID) all offer the same face, so that the simulators
-(:mod:`toolbox.simulate`), the FMU adapter (:mod:`fmu_qpid.slave`) and the
-comparison (:mod:`toolbox.compare`) need not know which one they drive:
+(:mod:`toolbox.sim.simulate`), the FMU adapter (:mod:`fmu_qpid.fmu.slave`) and the
+comparison (:mod:`toolbox.studies.compare`) need not know which one they drive:
 
 - ``step(t, sigma, setpoint=None) -> Command`` -- one sample: the controller's
   internal state advances over the time since the previous step, the law is
@@ -40,9 +40,9 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-from . import validate as val
-from .params import INPUT_NAMES, STATE_NAMES, QuadrotorParams
-from .validate import InputError
+from fmu_qpid.artifacts import validate as val
+from fmu_qpid.params import INPUT_NAMES, STATE_NAMES, QuadrotorParams
+from fmu_qpid.artifacts.validate import InputError
 
 #: sigma indices of the setpoint channels x, y, z, psi (also ImplicitPID's).
 SETPOINT_INDEX = (0, 1, 6, 7)

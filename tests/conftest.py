@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PAPER_TOML = ROOT / "examples" / "specs" / "paper.toml"
 DESIGNS = ROOT / "fmu_qpid" / "designs"
 
-#: the compiler of every compiled FMU (toolbox.fmi.cbuild, build_plant_fmu(cc="gcc"))
+#: the compiler of every compiled FMU (toolbox.compiled.cbuild, build_plant_fmu(cc="gcc"))
 GCC = shutil.which("gcc")
 NO_GCC = ("gcc is not on PATH: the plant FMU and every compiled FMU are C built with gcc "
           "(apt-get install gcc)")
@@ -179,7 +179,7 @@ def qpid():
 # -- tampered design files --------------------------------------------------------------------
 def design_dict(source) -> dict:
     """The JSON of a design: a built-in name, a path, or a Design."""
-    from fmu_qpid.design import Design
+    from fmu_qpid.artifacts.design import Design
 
     if isinstance(source, Design):
         return json.loads(source.to_json())

@@ -19,13 +19,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmu_qpid.certificate import CertificateError
+from fmu_qpid.artifacts.certificate import CertificateError
 from fmu_qpid.controller import ImplicitPID
-from fmu_qpid.design import SampleTimeError, load_design
+from fmu_qpid.artifacts.design import SampleTimeError, load_design
 from fmu_qpid.params import SECTION7_SIGMA0, DesignSpec
-from fmu_qpid.slave import ControllerAdapter
-from fmu_qpid.validate import InputError
-from toolbox.spec import load_spec
+from fmu_qpid.fmu.slave import ControllerAdapter
+from fmu_qpid.artifacts.validate import InputError
+from toolbox.design.spec import load_spec
 
 SIGMA0 = np.array(SECTION7_SIGMA0)
 ROOT = Path(__file__).resolve().parents[1]
@@ -102,7 +102,7 @@ def test_design_without_spec_is_section7_synthesis_and_max_without_sigma0_is_ref
         tmp_path, qpid):
     """`qpid design` alone synthesises for examples/specs/paper.toml's setting; a spec asking
     for gamma = "max" without sigma0 (no block f) is refused, naming the block."""
-    from toolbox.builtin import SYNTHESIS_SPEC
+    from toolbox.design.builtin import SYNTHESIS_SPEC
     assert load_spec(ROOT / "examples" / "specs" / "paper.toml") == SYNTHESIS_SPEC
     p = write(tmp_path, "nosigma.toml", "[design]\nDelta = 0.7\nq = 0.25\ngamma = \"max\"\n")
     code, out = qpid("design", "--spec", p)
@@ -197,7 +197,7 @@ def test_an_edited_or_removed_safe_sample_time_is_refused(tamper):
     removed = tamper(sample_time=lambda st: {})
     ctrl = ImplicitPID(str(removed))
     with pytest.raises(SampleTimeError, match="no sample-time table"):
-        from toolbox.simulate import simulate_sampled
+        from toolbox.sim.simulate import simulate_sampled
         simulate_sampled(ctrl, SIGMA0, 0.2, 0.1)
     a = ControllerAdapter(str(removed))
     a.exit_initialization()
@@ -206,7 +206,7 @@ def test_an_edited_or_removed_safe_sample_time_is_refused(tamper):
     table = tamper(sample_time=lambda st: {
         **st, "table": [[V, 10 * h] for V, h in st["table"]],
         "safe_dt": 10 * st["safe_dt"]})
-    from toolbox.sampling import verify_sample_time
+    from toolbox.sim.hold import verify_sample_time
     with pytest.raises(SampleTimeError, match="the table or K was changed"):
         verify_sample_time(load_design(str(table)))
 
@@ -214,7 +214,7 @@ def test_an_edited_or_removed_safe_sample_time_is_refused(tamper):
 def test_the_q_sweep_flies_another_q_as_uncertified_and_says_so():
     from dataclasses import replace
 
-    from toolbox.scenarios import SCENARIOS
+    from toolbox.sim.scenarios import SCENARIOS
     s = replace(SCENARIOS["pid_d"], overrides={"q": 0.25}, allow_uncertified=True, t_end=0.2)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -345,7 +345,7 @@ def test_huge_tiny_and_odd_states():
 
 def test_a_turned_over_quadrotor_gets_no_command_and_a_sampled_run_says_it_diverged():
     from fmu_qpid.dynamics import TurnedOverError
-    from toolbox.simulate import simulate_sampled
+    from toolbox.sim.simulate import simulate_sampled
 
     c = ImplicitPID("paper-sat")
     c.step(0.0, SIGMA0)
@@ -549,8 +549,8 @@ def test_an_uncertified_fmu_build_states_the_safe_sample_time_the_fmu_enforces(t
     """K x 3 with the old certificate and table: build-fmu --allow-uncertified recomputes
     the table for the K in force, and its message gives that safe sample time, not the
     file's stale one."""
-    from fmu_qpid.design import load_design
-    from toolbox.sampling import frozen_safe_dt
+    from fmu_qpid.artifacts.design import load_design
+    from toolbox.sim.hold import frozen_safe_dt
 
     p = tamper("paper-sat", K=lambda K: (3 * np.array(K)).tolist())
     code, out = qpid("build-fmu", "--design", p, "--allow-uncertified", "--out",
@@ -570,9 +570,9 @@ def test_a_gain_that_stabilises_nothing_cannot_be_flown_sampled(tmp_path, qpid, 
     circle at every period, so no hold is safe; the sample-time analysis says 0 (it
     returned a tenth of its first guess before), and a sampled flight of it is refused
     with that reason, also when asked for uncertified."""
-    from fmu_qpid.design import load_design
+    from fmu_qpid.artifacts.design import load_design
     from fmu_qpid.embedding import vertices
-    from toolbox.sampling import frozen_safe_dt, spectral_radius
+    from toolbox.sim.hold import frozen_safe_dt, spectral_radius
 
     p = tamper("paper-sat", K=lambda K: np.zeros_like(np.array(K)).tolist())
     d = load_design(p)
@@ -583,7 +583,7 @@ def test_a_gain_that_stabilises_nothing_cannot_be_flown_sampled(tmp_path, qpid, 
                      tmp_path / "K0.fmu")
     assert code == 2 and "no hold period is stable for its K" in " ".join(out.split()), out
     from fmu_qpid.controller import ImplicitPID
-    from toolbox.simulate import SampleTimeError, simulate_sampled
+    from toolbox.sim.simulate import SampleTimeError, simulate_sampled
 
     with pytest.raises(SampleTimeError, match="no hold period is stable for its K"):
         simulate_sampled(ImplicitPID(str(p), allow_uncertified=True), SIGMA0, 0.01, 1e-3)
@@ -592,7 +592,7 @@ def test_a_gain_that_stabilises_nothing_cannot_be_flown_sampled(tmp_path, qpid, 
 def test_a_directory_or_fifo_named_json_is_called_what_it_is(tmp_path, qpid):
     """build-fmu and cosim's controller: a directory or a FIFO named *.json is refused as
     such (not as a missing file, nor as an FMU's resources folder), without blocking."""
-    from fmu_qpid.validate import InputError
+    from fmu_qpid.artifacts.validate import InputError
     from toolbox.fmi.cosim import open_controller
 
     folder = tmp_path / "dir.json"

@@ -9,9 +9,9 @@ import pytest
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.dynamics import rhs
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0, QuadrotorParams
-from toolbox.analysis import settling_time
-from toolbox.batch import GaussianNoise, batch_law, simulate_batch
-from toolbox.simulate import Perturbation, SampleTimeError, simulate_sampled
+from toolbox.sim.metrics import settling_time
+from toolbox.sim.batch import GaussianNoise, batch_law, simulate_batch
+from toolbox.sim.simulate import Perturbation, SampleTimeError, simulate_sampled
 
 SIGMA0 = np.array(SECTION7_SIGMA0)
 D0 = np.array(SECTION7_DISTURBANCE)

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from fmu_qpid.controller import ImplicitPID
-from fmu_qpid.design import load_design
-from toolbox import campaign as camp
-from toolbox.sampling_sets import sample_initial_set
+from fmu_qpid.artifacts.design import load_design
+from toolbox.studies import campaign as camp
+from toolbox.sim.initial_sets import sample_initial_set
 
 ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
 QPID = str(Path(sys.executable).with_name("qpid"))
@@ -135,7 +135,7 @@ def test_a_semi_implicit_campaign_flies_that_law_as_findings():
     with sample_time = dt (default dt within c V_hi), the runs are findings with that
     reason, and the chunk's runs equal simulate_sampled's of the same law (the batch's
     semi-implicit law, tests/test_batch.py), here through their settling times."""
-    from toolbox.simulate import simulate_sampled
+    from toolbox.sim.simulate import simulate_sampled
 
     cfg = camp.CampaignConfig.make("paper-pid", 3, discretization="semi_implicit", t_end=1.0,
                                    seed=2)
@@ -318,7 +318,7 @@ def test_demo_report_is_self_contained(local_run, tmp_path):
     """report.html embeds every figure (no external reference) and says what is missing."""
     import re
 
-    from toolbox.report import demo_report
+    from toolbox.studies.report import demo_report
 
     (tmp_path / "fig02.png").write_bytes((local_run / "figures" / "settling.png").read_bytes())
     (tmp_path / "metrics.json").write_text(json.dumps(

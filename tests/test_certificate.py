@@ -1,4 +1,4 @@
-"""fmu_qpid.certificate, block (d) of Eq. (29): the pair bounds x^2 + y^2 <= eps_xy^2 and
+"""fmu_qpid.artifacts.certificate, block (d) of Eq. (29): the pair bounds x^2 + y^2 <= eps_xy^2 and
 vx^2 + vy^2 <= eps_vxy^2 on the certified set {V <= 1} = {zeta^T P zeta <= 1}.
 
 The reference is the X-form of NOTES.md, [[eps^2 X, X E], [E^T X, I_2]] >= 0 with X = P^-1
@@ -17,9 +17,9 @@ import warnings
 import numpy as np
 import pytest
 
-from fmu_qpid.certificate import CertificateError, check_design
+from fmu_qpid.artifacts.certificate import CertificateError, check_design
 from fmu_qpid.controller import ImplicitPID
-from fmu_qpid.design import load_design
+from fmu_qpid.artifacts.design import load_design
 from fmu_qpid.homogeneous import solve_V
 from fmu_qpid.params import SECTION7_SIGMA0
 
@@ -107,7 +107,7 @@ def test_the_closed_loop_keeps_the_pairs_within_the_dilated_radius():
     """Theorem 2 with d = 0: V(t) <= V(0), so zeta(t) stays in D_r(V(0)) {V <= 1} and the
     pairs, of weights 4 and 3, within V(0)^4 rho_xy and V(0)^3 rho_vxy (the radius of
     (x, y) is that of (zeta_1, zeta_2): T(psi) rotates the pair)."""
-    from toolbox.simulate import simulate_continuous
+    from toolbox.sim.simulate import simulate_continuous
 
     c = ImplicitPID("paper-pid", V_floor=0.05)
     P = c.design.P

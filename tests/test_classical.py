@@ -24,9 +24,9 @@ from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.coordinates import zeta_to_sigma
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
 from fmu_qpid.protocol import is_controller
-from fmu_qpid.validate import InputError
-from toolbox import classical as C
-from toolbox.simulate import simulate_continuous, simulate_sampled
+from fmu_qpid.artifacts.validate import InputError
+from toolbox.design import classical as C
+from toolbox.sim.simulate import simulate_continuous, simulate_sampled
 
 control = pytest.importorskip("control")
 
@@ -66,7 +66,7 @@ def test_runtime_linearisation_has_the_lqr_eigenvalues():
     B's scaling and the thrust conversion all agree)."""
     b = load_baseline("lqr")
     ctrl = LinearController(b)
-    from toolbox.simulate import make_plant
+    from toolbox.sim.simulate import make_plant
     plant = make_plant(ctrl.params, "paper", np.zeros(4), None)
     n = 16
     X0 = np.zeros(n)
@@ -167,7 +167,7 @@ def test_simulators_carry_a_baselines_own_internal_state():
 
 def test_a_baseline_refuses_a_sample_time_beyond_its_analysis():
     c = load_controller("cascade-pid")
-    from fmu_qpid.design import SampleTimeError
+    from fmu_qpid.artifacts.design import SampleTimeError
     with pytest.raises(SampleTimeError, match="baseline 'cascade-pid'"):
         simulate_sampled(c, SECTION7_SIGMA0, 0.1, 0.01)
 
@@ -277,7 +277,7 @@ def test_a_baseline_fmu_validates_and_flies_cosim_against_the_plant_fmu(tmp_path
 def test_baseline_adapter_state_holds_the_controllers_internal_state():
     """The FMU state of a baseline (here the 16-state H-infinity) holds its internal state
     and the last zeta: a rollback replays the same command; parameters do not exist."""
-    from fmu_qpid.baseline_slave import BASELINE_VARIABLES, BaselineAdapter, open_adapter
+    from fmu_qpid.fmu.baseline_slave import BASELINE_VARIABLES, BaselineAdapter, open_adapter
 
     a = open_adapter("hinf")
     assert isinstance(a, BaselineAdapter)

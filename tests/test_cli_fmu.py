@@ -9,7 +9,7 @@ pytest.importorskip("pymoca")
 
 from fmpy.validation import validate_fmu
 
-from toolbox.result import Result
+from toolbox.sim.result import Result
 
 pytestmark = pytest.mark.fmu
 MAPS = Path(__file__).resolve().parents[1] / "examples" / "maps"

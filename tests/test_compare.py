@@ -9,9 +9,9 @@ import pytest
 
 from fmu_qpid.baselines import load_controller
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
-from toolbox import compare as cmp
-from toolbox.analysis import SETTLE_TOL
-from toolbox.result import Result
+from toolbox.studies import compare as cmp
+from toolbox.sim.metrics import SETTLE_TOL
+from toolbox.sim.result import Result
 
 FAST = ("d", "hold_10ms")
 
@@ -68,7 +68,7 @@ def test_no_settling_time_for_a_run_still_outside_the_band():
     sig = {n: np.zeros_like(t) for n in ("x", "y", "z", "psi")}
     sig["x"] = 0.5 * (1 - t)          # reaches the band only at the very end: 0.005 at t = 0.99
     sig["x"][-1] = 0.02               # and leaves it again at the last sample
-    from toolbox.analysis import settling_time
+    from toolbox.sim.metrics import settling_time
     assert settling_time(Result(t, sig)) is None
 
 
@@ -144,7 +144,7 @@ def test_a_controller_that_cannot_be_built_or_diverges_gets_its_row(tmp_path, qp
 def test_the_sampled_implicit_law_is_one_switch(monkeypatch):
     """Sampled rows of paper-pid fly its own gains through the semi-implicit law (its
     explicit safe sample time is 36 us); the switch set to "explicit" flies paper-sat."""
-    from fmu_qpid.design import load_design
+    from fmu_qpid.artifacts.design import load_design
     d = load_design("paper-pid")
     ctrl, law = cmp.sampled_implicit(d, 1e-3)
     assert ctrl.design.name == "paper-pid" and ctrl.discretization == "semi_implicit"
@@ -208,8 +208,8 @@ def student_tuned(student_design, tmp_path_factory):
     cache folder of this run."""
     import os
 
-    from fmu_qpid.design import load_design
-    from toolbox.classical import tuned_baselines
+    from fmu_qpid.artifacts.design import load_design
+    from toolbox.design.classical import tuned_baselines
     cache = tmp_path_factory.mktemp("qpid-cache")
     old = os.environ.get("QPID_CACHE_DIR")
     os.environ["QPID_CACHE_DIR"] = str(cache)
@@ -234,7 +234,7 @@ def test_baselines_tuned_for_a_users_airframe_settle_where_the_shipped_do_not(st
     s0, dd = np.array(SECTION7_SIGMA0), np.array(SECTION7_DISTURBANCE)
     shipped = cmp.run_one(LinearController("lqr", params=p), cmp.SCENARIOS["d"], s0, dd)
     assert shipped.meta["plant_params"] is None and shipped["u1"][0] > 0
-    from toolbox.analysis import settling_time
+    from toolbox.sim.metrics import settling_time
     assert settling_time(shipped) is None
     assert origin.startswith("tuned now") and str(cache) in origin
     for name, b in tuned.items():
@@ -247,7 +247,7 @@ def test_baselines_tuned_for_a_users_airframe_settle_where_the_shipped_do_not(st
 
 @pytest.mark.slow
 def test_the_tuned_lqr_is_python_controls_lqr_on_the_users_hover_model(student_tuned):
-    """Independently of toolbox.classical: the hover model of Eq. (24) written out from the
+    """Independently of toolbox.design.classical: the hover model of Eq. (24) written out from the
     airframe (zeta chains x, y: 4th order through g; z, psi: double integrators; inputs
     scaled by 1/Ixx, 1/Iyy, 1, 1/Izz), Bryson's weights from the design's P, gamma and
     bounds, python-control's lqr on the augmented system built by hand."""
@@ -291,7 +291,7 @@ def test_the_tuned_lqr_is_python_controls_lqr_on_the_users_hover_model(student_t
 def test_the_tuned_baselines_are_cached_by_content(student_tuned, monkeypatch):
     """A second call reads the cache file (no tuning: build_all is not called), which holds
     the same artifacts; a changed design gets another key."""
-    from toolbox import classical as C
+    from toolbox.design import classical as C
     d, tuned, _, cache = student_tuned
     monkeypatch.setenv("QPID_CACHE_DIR", str(cache))
     monkeypatch.setattr(C, "build_all", lambda *a, **k: pytest.fail("tuned again"))
@@ -311,7 +311,7 @@ def test_a_certified_design_finishes_its_continuous_runs(student_design):
     at 1e6 right-hand sides near settling when the Jacobian took K_I's denominator at the
     floor instead of at the implicit V)."""
     from fmu_qpid.controller import ImplicitPID
-    from fmu_qpid.design import load_design
+    from fmu_qpid.artifacts.design import load_design
     d = load_design(student_design)
     c = ImplicitPID(d, V_floor=d.V_floor)
     s0, dd = np.array(SECTION7_SIGMA0), np.array(SECTION7_DISTURBANCE)
@@ -327,7 +327,7 @@ def test_the_jacobian_of_the_floored_law_matches_finite_differences():
     V's denominator: its integral rows against central differences of the law."""
     from fmu_qpid.controller import ImplicitPID
     from fmu_qpid.coordinates import zeta_to_sigma
-    from toolbox.simulate import closed_loop_jacobian, make_plant
+    from toolbox.sim.simulate import closed_loop_jacobian, make_plant
     c = ImplicitPID("paper-pid", V_floor=0.05)
     d = c.design
     zeta = np.array(SECTION7_SIGMA0) * 0.02 ** np.asarray(d.weights)     # V ~ 0.02
@@ -356,13 +356,13 @@ def test_an_integrator_that_stops_is_not_a_divergence():
     """max_rhs used up with the state finite: IntegratorError with the reason and where the
     loop was; compare's row says "integrator failed", not "diverged"."""
     from fmu_qpid.controller import ImplicitPID
-    from toolbox.simulate import IntegratorError, simulate_continuous
+    from toolbox.sim.simulate import IntegratorError, simulate_continuous
     c = ImplicitPID("paper-pid", V_floor=0.05)
     with pytest.raises(IntegratorError, match=r"stopped at t = .* right-hand sides .*state "
                                               r"finite.*V = "):
         simulate_continuous(c, SECTION7_SIGMA0, 1.0, d=SECTION7_DISTURBANCE, max_rhs=50)
     short = {"d": cmp.Scenario("d", "d, 1 s", t_end=1.0)}
-    import toolbox.compare as mod
+    import toolbox.studies.compare as mod
     orig = mod.run_one
 
     def starved(ctrl, sc, s0, d):

@@ -1,4 +1,4 @@
-"""The compiled controller: casadi-generated C of the whole step (toolbox.codegen), the
+"""The compiled controller: casadi-generated C of the whole step (toolbox.compiled.codegen), the
 kernel library through ctypes (ImplicitPID(design, kernel=PATH)), the C controller FMU
 (FMI 2.0 and 3.0) and a C host that flies it with the plant FMU, no Python in the process.
 
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from fmu_qpid.controller import ImplicitPID
-from fmu_qpid.design import load_design
+from fmu_qpid.artifacts.design import load_design
 from fmu_qpid.controller import DISCRETIZATIONS
 from fmu_qpid.kernel import (
     DISCRETIZATION_CODES,
@@ -33,12 +33,12 @@ from fmu_qpid.kernel import (
     parameter_vector,
 )
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
-from fmu_qpid.slave import BOOLEAN_OUTPUTS, REAL_OUTPUTS
-from fmu_qpid.validate import InputError
+from fmu_qpid.fmu.slave import BOOLEAN_OUTPUTS, REAL_OUTPUTS
+from fmu_qpid.artifacts.validate import InputError
 
 ca = pytest.importorskip("casadi")
 
-from toolbox import codegen  # noqa: E402
+from toolbox.compiled import codegen  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "examples" / "specs" / "paper.toml"
@@ -130,7 +130,7 @@ def test_layout_is_the_fmu_interface():
         fmu[f"rotor_thrust_{k}"] = ("rotor_thrust", k - 1)
     names = [n for n, _, _ in REAL_OUTPUTS] + [n for n, _ in BOOLEAN_OUTPUTS if n != "certified"]
     assert flat[:len(names)] == [fmu[n] for n in names]
-    from fmu_qpid.slave import VARIABLES
+    from fmu_qpid.fmu.slave import VARIABLES
     assert set(KERNEL_PARAMETERS) == {v.name for v in VARIABLES if v.causality == "parameter"}
     assert IN["parameters"].stop == sum(n for _, n in KERNEL_INPUTS)
 
@@ -172,7 +172,7 @@ def test_kernel_equals_ImplicitPID_along_a_closed_loop(kernels, name):
     the compiled and the numpy controller then step through its measurements: every
     output (ubar, u1, tau, rotor speeds, V, V_used, the integral state and its rate)
     within 1e-9 relative or 1e-12 absolute, identical flags."""
-    from toolbox.simulate import simulate_sampled
+    from toolbox.sim.simulate import simulate_sampled
 
     d, lib = kernels[name]
     dt, t_end, kw = LOOPS[name]
@@ -229,7 +229,7 @@ SEMI = {"discretization": "semi_implicit"}
 def test_semi_implicit_step_is_plain_sx_with_a_fixed_cost():
     """The semi-implicit step is a second generated function of the same layout; the
     prediction (I - (h/V) F)^-1 y is the diagonal form of F (two constant mat-vecs)."""
-    from toolbox.symbolic import SemiImplicitPrediction
+    from toolbox.compiled.symbolic import SemiImplicitPrediction
 
     d = load_design("paper-sat")
     F = codegen.kernel_function(d, discretization="semi_implicit")
@@ -250,7 +250,7 @@ def test_semi_implicit_kernel_equals_ImplicitPID_along_a_closed_loop(kernels, na
     own state: every output within 1e-9 relative or 1e-12 absolute, identical flags."""
     import warnings
 
-    from toolbox.simulate import simulate_sampled
+    from toolbox.sim.simulate import simulate_sampled
 
     d, lib = kernels[name]
     kw = {**SEMI, "sample_time": h}
@@ -348,7 +348,7 @@ def test_a_design_without_the_semi_implicit_analysis_gets_the_explicit_kernel(tm
     import json
     from dataclasses import replace
 
-    from toolbox import symbolic as sym
+    from toolbox.compiled import symbolic as sym
 
     d = load_design("paper-sat")
     d = replace(d, sample_time={k: v for k, v in d.sample_time.items() if k != "semi_implicit"})
@@ -371,7 +371,7 @@ def test_semi_implicit_step_graph_with_a_linear_solve(kernels):
     fallback (np.linalg.solve), on random states."""
     import casadi
 
-    from toolbox import symbolic as sym
+    from toolbox.compiled import symbolic as sym
 
     d = load_design("paper-pid")
     pred = sym.SemiImplicitPrediction(d, cond_limit=0.0)
@@ -401,7 +401,7 @@ def test_kernel_V_solve_converges_with_its_fixed_iterations(kernels):
     Z3 = rng.normal(size=(n, 12)) * 10.0 ** rng.uniform(-3, 1, size=(n, 12))
     Z = np.vstack([Z1, Z2, Z3])
     from fmu_qpid.homogeneous import solve_V
-    from toolbox.symbolic import Lyapunov
+    from toolbox.compiled.symbolic import Lyapunov
 
     for d, _ in kernels.values():
         lyap = Lyapunov(d.P, d.weights)
@@ -631,7 +631,7 @@ def test_c_fmu_outputs_are_the_adapter_outputs(c_fmu):
     of the Python FMU's adapter within 1e-9 relative (1e-12 absolute)."""
     from test_slave import OUTPUTS, drive, trajectory
 
-    from fmu_qpid.slave import ControllerAdapter
+    from fmu_qpid.fmu.slave import ControllerAdapter
 
     sig = trajectory(60)
     ref = ControllerAdapter("paper-sat")
@@ -743,7 +743,7 @@ def test_c_fmu_safe_sample_time_is_the_configurations(c_fmu, parameters):
     no safe step (the semi-implicit law's floor h/c makes one)."""
     from fmpy.fmi1 import FMICallException
 
-    from fmu_qpid.slave import ControllerAdapter
+    from fmu_qpid.fmu.slave import ControllerAdapter
 
     ref = ControllerAdapter("paper-sat")
     for k, v in parameters.items():
@@ -806,7 +806,7 @@ def test_c_fmu_under_fmpy_simulate_fmu(c_fmu):
     from fmpy import simulate_fmu
     from test_slave import STATES
 
-    from fmu_qpid.slave import ControllerAdapter
+    from fmu_qpid.fmu.slave import ControllerAdapter
 
     n, DT = 200, 1e-3
     sig, table = input_table(n, DT)
@@ -903,7 +903,7 @@ def test_c_fmu_string_parameter_misuse(c_fmu, capsys):
         f.terminate()
         f.freeInstance()
     # the adapter (the Python FMU) refuses the same things
-    from fmu_qpid.slave import ControllerAdapter
+    from fmu_qpid.fmu.slave import ControllerAdapter
     a = ControllerAdapter("paper-sat")
     with pytest.raises(InputError, match="discretization = 'implicit': expected one of"):
         a.set("discretization", "implicit")
@@ -964,7 +964,7 @@ def test_c_fmu_refuses_steps_longer_than_sample_time(c_fmu, capsys, parameters):
     from fmpy.fmi1 import FMICallException
     from test_slave import trajectory
 
-    from fmu_qpid.slave import ControllerAdapter
+    from fmu_qpid.fmu.slave import ControllerAdapter
 
     h = parameters["sample_time"]
     names = [n for n, _, _ in REAL_OUTPUTS]
@@ -1005,7 +1005,7 @@ def test_a_hold_beyond_the_analysed_range_is_refused_and_said_so_alike(c_fmu, ca
     """sample_time = 0.5 s puts the semi-implicit floor h/c = 3.59 above V_hi = 1: the C FMU
     and the adapter refuse the 0.5 s step (safe is c V_hi = 0.139 s) with the same words for
     that empty range, not an inverted interval."""
-    from fmu_qpid.slave import ControllerAdapter
+    from fmu_qpid.fmu.slave import ControllerAdapter
 
     parameters = {"discretization": "semi_implicit", "sample_time": 0.5}
     a = Fmu2(c_fmu, "beyond", parameters)
@@ -1032,7 +1032,7 @@ def test_c_fmu_semi_implicit_outputs_are_the_adapter_outputs(c_fmu):
     adapter with the same parameters within 1e-9 relative (1e-12 absolute)."""
     from test_slave import OUTPUTS, STATES, drive, trajectory
 
-    from fmu_qpid.slave import ControllerAdapter
+    from fmu_qpid.fmu.slave import ControllerAdapter
 
     sig = trajectory(60)
     sp = (0.1, -0.1, 0.2, 0.3)
@@ -1179,7 +1179,7 @@ def c_host(tmp_path_factory):
 
     require_gcc()
 
-    from toolbox.fmi.cbuild import fmi_headers
+    from toolbox.compiled.cbuild import fmi_headers
 
     exe = tmp_path_factory.mktemp("host") / "cosim_host"
     p = subprocess.run(["gcc", "-O2", "-std=c99", "-Wall", "-Werror", f"-I{fmi_headers()}",
@@ -1229,7 +1229,7 @@ def test_c_host_flies_the_closed_loop_without_python(c_host, c_fmu, controller_f
     import subprocess
 
     from toolbox.fmi.cosim import cosimulate
-    from toolbox.result import Result
+    from toolbox.sim.result import Result
 
     m = MAPS / "quadrotor.toml"
     host, rate = run_host(c_host, c_fmu, plant_fmu, tmp_path, m, 5.0)
@@ -1533,7 +1533,7 @@ def test_synthesised_design_c_fmu_flies_like_its_python_fmu(synth_json, plant_fm
 def test_simulate_sampled_with_the_kernel(kernels):
     """simulate_sampled flies ImplicitPID(design, kernel=PATH) as the numpy controller: the
     same states to a few ulps of their peaks while V >= V_AMPLIFIED (4 s of Section 7)."""
-    from toolbox.simulate import simulate_sampled
+    from toolbox.sim.simulate import simulate_sampled
 
     d, lib = kernels["paper-sat"]
     a, b = (simulate_sampled(ImplicitPID(d, kernel=k), SECTION7_SIGMA0, 4.0, 1e-3,
@@ -1552,7 +1552,7 @@ def test_cosim_command_with_the_kernel(tmp_path, monkeypatch, plant_fmu, c_fmu, 
     """qpid cosim --kernel [--discretization semi_implicit]: the in-process design through
     its cached kernel, as the C FMU flies it (the same generated step: bit for bit);
     refused for an FMU controller."""
-    from toolbox.result import Result
+    from toolbox.sim.result import Result
 
     monkeypatch.setenv("QPID_CACHE_DIR", str(tmp_path / "cache"))
     m = MAPS / "quadrotor.toml"

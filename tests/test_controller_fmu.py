@@ -15,7 +15,7 @@ from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.fmi2 import FMU2Slave  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 
-from fmu_qpid.slave import STATE_INPUTS, ControllerAdapter  # noqa: E402
+from fmu_qpid.fmu.slave import STATE_INPUTS, ControllerAdapter  # noqa: E402
 
 from test_slave import DT, OUTPUTS, STATES, drive, trajectory  # noqa: E402
 

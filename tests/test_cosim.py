@@ -18,11 +18,11 @@ pytest.importorskip("pymoca")
 
 from fmu_qpid.controller import ImplicitPID  # noqa: E402
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0  # noqa: E402
-from fmu_qpid.slave import STATE_INPUTS  # noqa: E402
+from fmu_qpid.fmu.slave import STATE_INPUTS  # noqa: E402
 from toolbox.fmi.cosim import CosimError, CosimMap, cosimulate  # noqa: E402
 from toolbox.fmi.plant_fmu import build_plant_fmu  # noqa: E402
-from toolbox.simulate import simulate_sampled  # noqa: E402
-from toolbox.result import Result
+from toolbox.sim.simulate import simulate_sampled  # noqa: E402
+from toolbox.sim.result import Result
 
 pytestmark = pytest.mark.fmu
 

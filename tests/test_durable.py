@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 
 from fmu_qpid import atomic
-from fmu_qpid.validate import InputError
-from toolbox import campaign as camp
-from toolbox.result import Result, meta_path
+from fmu_qpid.artifacts.validate import InputError
+from toolbox.studies import campaign as camp
+from toolbox.sim.result import Result, meta_path
 
 ROOT = Path(__file__).resolve().parents[1]
 DESIGNS = ROOT / "fmu_qpid" / "designs"
@@ -175,7 +175,7 @@ def test_a_second_writer_is_refused_by_name_and_the_first_completes(tmp_path):
 _BIG_WRITER = """
 import sys
 import numpy as np
-from toolbox.result import Result
+from toolbox.sim.result import Result
 n = 3_000_000
 Result(np.arange(n) * 1e-3, {k: np.full(n, np.pi) for k in "abcdef"}, {}).to_csv(sys.argv[1])
 """

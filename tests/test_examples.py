@@ -111,7 +111,7 @@ def test_readme_states_simulate_sampleds_signature():
     """The signature the README's Python section prints is the function's."""
     import inspect
 
-    from toolbox.simulate import simulate_sampled
+    from toolbox.sim.simulate import simulate_sampled
 
     block = _readme_block("## Using the controller")
     shown = " ".join(ln.lstrip("# ").strip() for ln in block.splitlines()

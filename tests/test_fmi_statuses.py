@@ -3,7 +3,7 @@ controller FMUs (Python FMI 2.0, C FMI 2.0, C FMI 3.0) through fmpy's low-level
 FMU2Slave/FMU3Slave: each answers fmi2Error/fmi3Error and logs the reason at error
 level, and a refused call changes nothing (the instance still steps afterwards).
 
-The Python FMU's statuses come from its status layer (toolbox/fmi/c/pythonfmu_status.c):
+The Python FMU's statuses come from its status layer (toolbox/compiled/c/pythonfmu_status.c):
 PythonFMU 0.7 alone answers fmi2OK to each of these calls.
 """
 

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from toolbox.lmi import InfeasibleError
-from toolbox.synthesis import synthesize_generic
+from toolbox.design.lmi.direct import InfeasibleError
+from toolbox.design.lmi.synthesis import synthesize_generic
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "design_double_integrator.py"
 

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 from fmu_qpid.coordinates import H, sigma_to_zeta
-from fmu_qpid.design import load_design
+from fmu_qpid.artifacts.design import load_design
 from fmu_qpid.params import SECTION7_SIGMA0, Constraints, DesignSpec
-from toolbox.builtin import PAPER_K1, PAPER_K2
+from toolbox.design.builtin import PAPER_K1, PAPER_K2
 from fmu_qpid.embedding import e_corners, system_matrix, vertices
-from toolbox.lmi import InfeasibleError, certify
-from fmu_qpid.certificate import CERTIFY_MARGIN
+from toolbox.design.lmi.direct import InfeasibleError, certify
+from fmu_qpid.artifacts.certificate import CERTIFY_MARGIN
 
 
 def independent_vertices(spec):
@@ -100,7 +100,7 @@ def test_k1_certified_at_paper_gamma_independent_check(k1_cert):
 
 def independent_rooms(spec, K, P, gamma):
     """The relative room of each block of the paper-pid spec at (K, P, gamma), with numpy
-    from the formulas of NOTES.md (not fmu_qpid.certificate): (a) the largest gamma the
+    from the formulas of NOTES.md (not fmu_qpid.artifacts.certificate): (a) the largest gamma the
     vertex LMI allows at this P (a generalised eigenvalue), (c), (e), (f) 1 - value/bound."""
     import scipy.linalg
     B = spec.params.input_matrix()
@@ -148,7 +148,7 @@ def p_form_decrease_holds(spec, K, gamma) -> bool:
     """Whether some P satisfies (a), (b) for K at gamma: the P-form LMI
     (A_i + BK)^T P + P (A_i + BK) + gamma (HP + PH) <= -t I, HP + PH >= t I, max t <= 1,
     in cvxpy on the independently rebuilt vertices, the point checked with numpy
-    (no coordinates, no X = P^-1: nothing shared with toolbox.lmi)."""
+    (no coordinates, no X = P^-1: nothing shared with toolbox.design.lmi.direct)."""
     import cvxpy as cp
     B = spec.params.input_matrix()
     Acl = [A + B @ K for A in independent_vertices(spec)]
@@ -231,12 +231,12 @@ def test_builtin_designs_are_reproducible(name):
     - the shipped (a) rooms are those of its P (recomputed), and neither P claims
       more room in (a) than a fresh gamma_max leaves (gamma_P <= gamma_max);
     - the safe sample time, a function of K alone, is reproduced to the relative
-      1e-3 of its bisection (toolbox.sampling.REL_TOL).
+      1e-3 of its bisection (toolbox.sim.hold.REL_TOL).
     """
     import scipy.linalg
 
-    from toolbox.builtin import BUILTINS, build
-    from toolbox.sampling import REL_TOL
+    from toolbox.design.builtin import BUILTINS, build
+    from toolbox.sim.hold import REL_TOL
 
     shipped = load_design(name)
     spec = shipped.design_spec()

@@ -1,5 +1,5 @@
-"""The cvxpy route (toolbox.lmi_cvxpy): Eq. (29) written block by block in cvxpy,
-cross-checked against the direct route (toolbox.lmi.LMIProblem, the conic data
+"""The cvxpy route (toolbox.design.lmi.cvxpy_route): Eq. (29) written block by block in cvxpy,
+cross-checked against the direct route (toolbox.design.lmi.direct.LMIProblem, the conic data
 assembled with numpy).
 
 The two routes are two formulations of one SDP. Given the same coordinates T
@@ -22,16 +22,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmu_qpid.certificate import CERTIFY_MARGIN
+from fmu_qpid.artifacts.certificate import CERTIFY_MARGIN
 from fmu_qpid.coordinates import H
 from fmu_qpid.params import DesignSpec
-from fmu_qpid.validate import InputError
-from toolbox import lmi
-from toolbox.builtin import BUILTINS, PAPER_K1, PAPER_K2
-from toolbox.lmi import InfeasibleError, certify
-from toolbox.lmi_cvxpy import Eq29
-from toolbox.spec import load_spec
-from toolbox.synthesis import synthesize
+from fmu_qpid.artifacts.validate import InputError
+from toolbox.design.lmi import direct as lmi
+from toolbox.design.builtin import BUILTINS, PAPER_K1, PAPER_K2
+from toolbox.design.lmi.direct import InfeasibleError, certify
+from toolbox.design.lmi.cvxpy_route import Eq29
+from toolbox.design.spec import load_spec
+from toolbox.design.lmi.synthesis import synthesize
 
 from test_lmi import independent_vertices
 
@@ -61,7 +61,7 @@ def check_P_form(spec, K, P, gamma, kappa=0.0):
 
 # -- Eq. (29) as code -----------------------------------------------------------------
 def test_the_blocks_are_named_as_the_numpy_check_names_them():
-    """The cvxpy blocks carry the names of fmu_qpid.certificate.block_rooms, so each
+    """The cvxpy blocks carry the names of fmu_qpid.artifacts.certificate.block_rooms, so each
     constraint a student reads is the block the design's certificate lists; block (c),
     [[eps^2 X, X e_j], [e_j^T X, 1]] >= 0, holds exactly when X_jj <= eps^2 (its Schur
     complement), here at the tightened (1 - TIGHTEN) (pi/6)^2."""

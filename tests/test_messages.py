@@ -45,7 +45,7 @@ def test_a_spec_with_a_utf8_bom_reads_as_without(qpid, tmp_path):
 
 
 def test_finite_json_writes_null_and_the_reason():
-    from fmu_qpid.validate import finite_json
+    from fmu_qpid.artifacts.validate import finite_json
     text = finite_json({"gamma_max": float("nan"), "x": [1.0, float("inf")]},
                        reasons={"gamma_max": "not searched"})
     doc = json.loads(text)    # (json.loads would accept NaN; the text must not hold it)

@@ -56,7 +56,7 @@ def test_an_installed_wheel_finds_its_designs_c_sources_and_modelica_package(whe
                         str(site), str(wheel)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     probe = (
-        "import toolbox.fmi.plant_fmu as p, toolbox.fmi.cbuild as c, fmu_qpid.design as d;"
+        "import toolbox.fmi.plant_fmu as p, toolbox.compiled.cbuild as c, fmu_qpid.artifacts.design as d;"
         "print(p.modelica_path()); print(c.C_DIR); print(d.builtin_path('paper-pid'));"
         "print(d.load_design('paper-pid').name)")
     env = {**os.environ, "PYTHONPATH": str(site)}

@@ -1,4 +1,4 @@
-"""toolbox.plots: Section 7 figures from a synthetic Result (headless, Agg)."""
+"""toolbox.studies.plots: Section 7 figures from a synthetic Result (headless, Agg)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from toolbox import plots
-from toolbox.result import Result
+from toolbox.studies import plots
+from toolbox.sim.result import Result
 
 SCENARIOS = ("pid_d", "pd_d", "pid_d_f1", "pid_d_f2", "pid_delay", "pid_delay_sat")
 STATES = ("x", "y", "vx", "vy", "phi", "theta", "z", "psi",
@@ -195,7 +195,7 @@ def test_every_figure_has_a_caption():
 def test_histogram_bins_put_the_bound_on_the_holding_side(values, bound):
     """The bound is an edge and bins are (e_k, e_k+1]: a value equal to the bound counts in
     the bin whose right edge it is, left of the claim's line; every value is counted once."""
-    from toolbox.report import holding_side_bins
+    from toolbox.studies.report import holding_side_bins
 
     counts, edges = holding_side_bins(np.array(values), bound)
     assert counts.sum() == len(values) and len(edges) == len(counts) + 1

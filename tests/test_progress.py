@@ -56,7 +56,7 @@ def test_nested_progress_shares_one_display():
 
 
 def test_campaign_adapter_sets_the_count():
-    from toolbox.campaign import Progress as CampaignProgress
+    from toolbox.studies.campaign import Progress as CampaignProgress
     from toolbox.cli import _campaign_progress
 
     seen = []

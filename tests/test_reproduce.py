@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from toolbox.reproduce import evaluate_claims
+from toolbox.studies.reproduce import evaluate_claims
 
 
 @pytest.fixture(scope="module")
@@ -158,7 +158,7 @@ def test_no_scenario_no_claim():
 def test_a_claim_that_does_not_hold_says_why():
     """The reason of each "no" lives in WHY_NOT (REPRODUCTION.md's evidence, one line each);
     a claim that holds carries none, one with no known reason says so."""
-    from toolbox.reproduce import WHY_NOT
+    from toolbox.studies.reproduce import WHY_NOT
 
     assert set(WHY_NOT) <= set().union(*CLAIMS_OF.values())
     slow = {"pid_d": _pid_d(settling_time=5.35)}

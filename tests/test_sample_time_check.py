@@ -1,4 +1,4 @@
-"""The check of a design's stored sample-time tables (toolbox.sampling.verify_sample_time):
+"""The check of a design's stored sample-time tables (toolbox.sim.hold.verify_sample_time):
 each row [V, h] is confirmed at its own V and h (stable there on every vertex, unstable
 AGREEMENT beyond on some), against spectral radii computed here by a second route
 (scipy.signal.cont2discrete for the hold), and a row or K changed is refused by name."""
@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 from scipy.signal import cont2discrete
 
-from fmu_qpid.certificate import CertificateError, certificate_problem
+from fmu_qpid.artifacts.certificate import CertificateError, certificate_problem
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.coordinates import dilation
-from fmu_qpid.design import SampleTimeError, load_design
+from fmu_qpid.artifacts.design import SampleTimeError, load_design
 from fmu_qpid.embedding import hover_matrix, vertices
-from toolbox import sampling
-from toolbox.sampling import AGREEMENT, flyable, frozen_safe_dt, verify_sample_time
+from toolbox.sim import hold as sampling
+from toolbox.sim.hold import AGREEMENT, flyable, frozen_safe_dt, verify_sample_time
 
 #: the message prints radii to 6 significant digits (:.6g)
 PRINTED = 5e-6

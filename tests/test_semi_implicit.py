@@ -1,5 +1,5 @@
 """The semi-implicit law (fmu_qpid.controller.SemiImplicit, HCS Toolbox si_hpc) and its
-sample-time analysis (toolbox.sampling): the formula against a dense linear solve, its
+sample-time analysis (toolbox.sim.hold): the formula against a dense linear solve, its
 limits (h -> 0: the explicit law; zeta -> 0: a command that goes to zero smoothly), the
 frozen-loop constant c against the spectral radius itself, and the closed loop the issue
 asks for: paper-pid under Section 7's d, sampled at 1 ms and 10 ms over 8 s, settles within
@@ -15,14 +15,14 @@ import pytest
 
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.coordinates import dilation
-from fmu_qpid.design import SampleTimeError, load_design
+from fmu_qpid.artifacts.design import SampleTimeError, load_design
 from fmu_qpid.embedding import hover_matrix, vertices
 from fmu_qpid.homogeneous import solve_V
 from fmu_qpid.params import SECTION7_BOUNDS, SECTION7_DISTURBANCE, SECTION7_SIGMA0
-from fmu_qpid.validate import InputError
-from toolbox.analysis import chattering, settling_time
-from toolbox.sampling import semi_implicit_radius, semi_implicit_safe_dt
-from toolbox.simulate import simulate_sampled
+from fmu_qpid.artifacts.validate import InputError
+from toolbox.sim.metrics import chattering, settling_time
+from toolbox.sim.hold import semi_implicit_radius, semi_implicit_safe_dt
+from toolbox.sim.simulate import simulate_sampled
 
 SIGMA0 = np.array(SECTION7_SIGMA0)
 
@@ -168,7 +168,7 @@ def test_the_fmu_and_the_master_fly_the_semi_implicit_law(tmp_path, plant_fmu, p
     explicit law is refused at the same step with a message naming the option."""
     from pathlib import Path
 
-    from toolbox.result import Result
+    from toolbox.sim.result import Result
     maps = Path(__file__).resolve().parents[1] / "examples" / "maps" / "quadrotor.toml"
     fmu = pid_fmu
     ref = simulate_sampled(ImplicitPID("paper-pid", discretization="semi_implicit",

@@ -7,9 +7,9 @@ import pytest
 
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
-from toolbox.analysis import metrics, settling_time
-from toolbox.result import Result
-from toolbox.simulate import (Actuator, Perturbation, SampleTimeError, simulate_continuous,
+from toolbox.sim.metrics import metrics, settling_time
+from toolbox.sim.result import Result
+from toolbox.sim.simulate import (Actuator, Perturbation, SampleTimeError, simulate_continuous,
                               simulate_sampled)
 
 SIGMA0 = np.array(SECTION7_SIGMA0)
@@ -140,7 +140,7 @@ def test_perturbation_adds_F_to_zeta_dot(kind):
     (NOTES.md: not in sigma_dot). With and without the perturbation, d/dt T(psi) sigma
     along the plant's own sigma_dot (central differences) differs by exactly F."""
     from fmu_qpid.coordinates import sigma_to_zeta
-    from toolbox.simulate import make_plant
+    from toolbox.sim.simulate import make_plant
 
     c = ImplicitPID("paper-sat")
     d = np.array(SECTION7_DISTURBANCE)
@@ -230,7 +230,7 @@ def test_closed_loop_jacobian_matches_finite_differences():
     from fmu_qpid.coordinates import sigma_to_zeta
     from fmu_qpid.dynamics import rhs as plant_rhs
     from fmu_qpid.homogeneous import solve_V
-    from toolbox.simulate import _plant_input, closed_loop_jacobian, make_plant
+    from toolbox.sim.simulate import _plant_input, closed_loop_jacobian, make_plant
 
     c = ImplicitPID("paper-pid")
     X = np.concatenate([SIGMA0 * 0.7, [0.01, -0.02, 0.1, 0.03]])

@@ -1,4 +1,4 @@
-"""The co-simulation adapter around ImplicitPID (fmu_qpid.slave): timing, NaN, rollback."""
+"""The co-simulation adapter around ImplicitPID (fmu_qpid.fmu.slave): timing, NaN, rollback."""
 
 import math
 
@@ -7,7 +7,7 @@ import pytest
 
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.params import SECTION7_SIGMA0
-from fmu_qpid.slave import BOOLEAN_OUTPUTS, REAL_OUTPUTS, STATE_INPUTS, ControllerAdapter
+from fmu_qpid.fmu.slave import BOOLEAN_OUTPUTS, REAL_OUTPUTS, STATE_INPUTS, ControllerAdapter
 
 STATES = [n for n, _ in STATE_INPUTS]
 OUTPUTS = [n for n, _, _ in REAL_OUTPUTS] + [n for n, _ in BOOLEAN_OUTPUTS]
@@ -158,8 +158,8 @@ def test_set_inputs_refuses_what_is_not_a_real_input():
     numbers are taken as floats, and the outputs are those of plain floats."""
     import numpy as np
 
-    from fmu_qpid.slave import ControllerAdapter
-    from fmu_qpid.validate import InputError
+    from fmu_qpid.fmu.slave import ControllerAdapter
+    from fmu_qpid.artifacts.validate import InputError
 
     a = ControllerAdapter("paper-sat")
     a.exit_initialization()

@@ -1,4 +1,4 @@
-"""Synthesis of the implicit PID gains: ``qpid design`` and toolbox.synthesis.
+"""Synthesis of the implicit PID gains: ``qpid design`` and toolbox.design.lmi.synthesis.
 
 The reference numbers are never taken from the synthesis itself: the vertices
 of Lemma 1, B, the thrust bound and the vector w of block (f) are rebuilt here
@@ -361,11 +361,11 @@ def test_infeasible_spec_names_culprit(case, tmp_path):
 
 
 def test_explain_infeasible_every_branch():
-    """The one diagnosis (toolbox.lmi.explain_infeasible) on oracles that make each
+    """The one diagnosis (toolbox.design.lmi.direct.explain_infeasible) on oracles that make each
     branch happen: (a)+(b) alone, a group alone, a pair, nothing smaller; in the
     words of certification and of synthesis."""
-    from toolbox.lmi import explain_infeasible
-    from toolbox.spec import load_spec
+    from toolbox.design.lmi.direct import explain_infeasible
+    from toolbox.design.spec import load_spec
 
     spec = load_spec(SPEC)
     groups = frozenset({"bounds", "thrust", "initial"})
@@ -400,8 +400,8 @@ def test_certification_diagnosis_names_the_pair_of_blocks():
     says so), and certify says exactly that, at a gamma where (a) alone holds."""
     from dataclasses import replace
 
-    from toolbox.builtin import BUILTINS, PAPER_K1
-    from toolbox.lmi import InfeasibleError, certify
+    from toolbox.design.builtin import BUILTINS, PAPER_K1
+    from toolbox.design.lmi.direct import InfeasibleError, certify
 
     spec = replace(BUILTINS["paper-pid"]["spec"], q=1.5)
     with pytest.raises(InfeasibleError) as exc:
@@ -481,13 +481,13 @@ def test_fuzz_syntax_error(tmp_path):
 # -- decoupled structure, Corollary 1 ---------------------------------------------------
 @pytest.fixture(scope="module")
 def spec():
-    from toolbox.spec import load_spec
+    from toolbox.design.spec import load_spec
     return load_spec(SPEC)
 
 
 @pytest.mark.slow
 def test_decoupled_structure(spec, paper_design):
-    from toolbox.synthesis import CHANNELS, synthesize
+    from toolbox.design.lmi.synthesis import CHANNELS, synthesize
 
     res = synthesize(spec, structure="decoupled")
     K = res.K
@@ -506,7 +506,7 @@ def test_decoupled_structure(spec, paper_design):
 
 @pytest.mark.slow
 def test_kappa_shifts_gamma_max(spec, paper_design):
-    from toolbox.synthesis import synthesize
+    from toolbox.design.lmi.synthesis import synthesize
 
     res = synthesize(spec, kappa=0.05, tol=SEARCH_TOL)
     g0 = paper_design[0]["gamma_max"]  # kappa = 0
@@ -524,7 +524,7 @@ def test_kappa_shifts_gamma_max(spec, paper_design):
 def test_clarabel_and_scs_agree_on_gamma_max(spec, paper_design):
     """Issue 3: the two solvers' gamma_max (each the largest gamma numpy certifies at a
     point that solver returns) agree within 2 % on the paper spec (~30 s for SCS)."""
-    from toolbox.synthesis import gamma_max_by_status
+    from toolbox.design.lmi.synthesis import gamma_max_by_status
 
     gmax = paper_design[0]["gamma_max"]
     bracket = (0.95 * gmax, 1.05 * gmax)

@@ -1,11 +1,11 @@
 """qpid verify (issue 12): the casadi graph of V and of the controller step
-(toolbox.symbolic), the claims of a design (toolbox.claims) and their checks by
-optimisation (toolbox.verify).
+(toolbox.compiled.symbolic), the claims of a design (toolbox.design.claims) and their checks by
+optimisation (toolbox.verify.check).
 
 The references are independent computations: Eq. (27) written with dense
 numpy matrices, a bisection on ln V, central differences of the runtime's
 solve_V, the runtime's ImplicitPID.step, scipy's generalised eigenvalues and
-toolbox.lmi.gamma_of_point, sqrt(X_jj) from numpy's inverse, and random
+toolbox.design.lmi.direct.gamma_of_point, sqrt(X_jj) from numpy's inverse, and random
 samples of the certified set.
 """
 
@@ -25,14 +25,14 @@ ca = pytest.importorskip("casadi")
 
 from fmu_qpid.controller import ImplicitPID  # noqa: E402
 from fmu_qpid.coordinates import WEIGHTS, sigma_to_zeta  # noqa: E402
-from fmu_qpid.design import load_design  # noqa: E402
+from fmu_qpid.artifacts.design import load_design  # noqa: E402
 from fmu_qpid.dynamics import rhs_paper, rhs_rigid_body  # noqa: E402
 from fmu_qpid.homogeneous import solve_V  # noqa: E402
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0, STATE_NAMES  # noqa: E402
-from toolbox import symbolic as sym  # noqa: E402
-from toolbox.claims import KINDS, design_claims  # noqa: E402
+from toolbox.compiled import symbolic as sym  # noqa: E402
+from toolbox.design.claims import KINDS, design_claims  # noqa: E402
 from fmu_qpid.embedding import S, vertices  # noqa: E402
-from toolbox.lmi import default_groups, gamma_of_point, quadrotor_data  # noqa: E402
+from toolbox.design.lmi.direct import default_groups, gamma_of_point, quadrotor_data  # noqa: E402
 
 from test_homogeneous import random_P, random_states  # noqa: E402
 
@@ -84,12 +84,12 @@ def synth(paper_toml_design):
 def pid_report():
     """verify("paper-pid") with 3 starts per search (12 on the nonlinear plants), 2-7 s (so
     the tests that read it are slow); the default configuration runs in the CLI tests."""
-    from toolbox.verify import verify
+    from toolbox.verify.check import verify
     return verify("paper-pid", starts=3)
 
 
 def closed_loop(design, t_end=2.0, dt=0.01, **kw):
-    from toolbox.simulate import simulate_continuous
+    from toolbox.sim.simulate import simulate_continuous
     floor = None if design.saturation or kw.get("saturation") else 0.05
     ctrl = ImplicitPID(design, V_floor=floor, **kw)
     with warnings.catch_warnings():
@@ -472,7 +472,7 @@ def test_paper_sat_eq17_finding_is_its_thrust():
     attitude bounds the decrease fails where the law asks for a thrust outside
     m g [1 - Delta, 1 + Delta]; adding that range (all of Lemma 1's hypotheses) brings the
     worst back under the vertex maximum, as Lemma 1 says it must."""
-    from toolbox.verify import verify
+    from toolbox.verify.check import verify
     rep = verify("paper-sat", models=("paper",), starts=4)
     assert rep.ok
     spec = load_design("paper-sat").design_spec()
@@ -554,12 +554,12 @@ def test_cli_rejects_bad_input(tmp_path, qpid, tamper):
 def test_trajectory_falls_back_to_states_of_the_set(monkeypatch):
     """A loop that cannot be integrated (a broken design) still gets states to compare on:
     seeded states of {V <= 1}, and the note says so."""
-    import toolbox.simulate
-    from toolbox.verify import trajectory
+    import toolbox.sim.simulate
+    from toolbox.verify.check import trajectory
 
     def fail(*a, **k):
         raise RuntimeError("integration failed at t = 0.1 s")
-    monkeypatch.setattr(toolbox.simulate, "simulate_continuous", fail)
+    monkeypatch.setattr(toolbox.sim.simulate, "simulate_continuous", fail)
     d = load_design("paper-pid")
     t, X, note = trajectory(d, d.design_spec())
     assert "random states" in note and "integration failed" in note
@@ -585,7 +585,7 @@ def test_broken_paper_pid_fails_naming_the_thrust_block(qpid, tamper):
     assert "table" in doc["checks"]["sample_time_table"]["detail"]["reason"]
 
 
-#: the checks of what every loader checks (toolbox.verify.record_checks)
+#: the checks of what every loader checks (toolbox.verify.check.record_checks)
 RECORDS = ("certificate", "sample_time_table")
 
 
@@ -593,7 +593,7 @@ def test_the_records_a_loader_checks_are_judged(tamper):
     """A file every loader refuses is not 'all claims hold': a certificate that lists only
     f:initial (K = 0, so no decrease claim is left to search) and a sample-time table
     forged x30 each fail their record check, naming why; the shipped design passes both."""
-    from toolbox.verify import record_checks
+    from toolbox.verify.check import record_checks
 
     trimmed = tamper("paper-sat", K=lambda K: np.zeros_like(np.array(K)).tolist(),
                      certificate=lambda c: {**c, "blocks": {"f:initial": c["blocks"]["f:initial"]}})
@@ -612,7 +612,7 @@ def test_synthesised_design_verifies_and_its_broken_twin_fails(synth, qpid, tamp
     """The design of examples/specs/paper.toml: every claim holds, the vertex searches meet
     their exact values, Vbar(0) <= 1 (Theorem 2); with K x 1.5 and the old P the decrease
     blocks a1..a8 and the thrust block fail, by name, exit 1."""
-    from toolbox.verify import verify
+    from toolbox.verify.check import verify
     rep = verify(synth)
     assert rep.ok, [c.name for c in rep.failed()]
     assert all(rep.check(f"decrease:a{i}").detail["meets_exact"] for i in range(1, 9))
@@ -634,9 +634,9 @@ def test_synthesised_design_verifies_and_its_broken_twin_fails(synth, qpid, tamp
 @pytest.mark.slow
 def test_demo_verify_step(tmp_path, capsys):
     """The verify part of `qpid demo`: paper-pid and the design of paper.toml, reports written."""
-    from toolbox.builtin import SYNTHESIS_SPEC
+    from toolbox.design.builtin import SYNTHESIS_SPEC
     from toolbox.cli import _demo_verify, _synthesised_design
-    from toolbox.synthesis import synthesize
+    from toolbox.design.lmi.synthesis import synthesize
     design = _synthesised_design(SYNTHESIS_SPEC, synthesize(SYNTHESIS_SPEC), "paper_toml_design")
     returned = _demo_verify(tmp_path, design)
     out = capsys.readouterr().out
@@ -652,7 +652,7 @@ def test_judge_a_search_short_of_the_exact_value_is_a_note():
     """Found < exact <= bound: the claim holds, the reference stands, the search gets a
     note. The numbers are the issue's: IPOPT's worst -0.00200438 below the exact
     -0.00198015 (the old rule failed this claim)."""
-    from toolbox.verify import judge
+    from toolbox.verify.check import judge
     v = judge(-0.00200438, -0.00198015, 0.0, tol_found=1e-12, tol_exact=1e-9, tol_meet=1e-10)
     assert v.held and v.reference_ok
     assert "short" in v.note and "2.42e-05" in v.note
@@ -664,7 +664,7 @@ def test_judge_a_search_short_of_the_exact_value_is_a_note():
 def test_judge_a_value_above_the_bound_fails():
     """A counterexample fails the claim whether the search or the exact value gives it,
     and only beyond the round-off of the value."""
-    from toolbox.verify import judge
+    from toolbox.verify.check import judge
     v = judge(3e-4, 5e-4, 0.0, tol_found=1e-12, tol_exact=1e-9)      # found > bound
     assert not v.held and v.reference_ok
     v = judge(-1e-3, 2e-4, 0.0, tol_found=1e-12, tol_exact=1e-9)     # exact > bound
@@ -679,7 +679,7 @@ def test_judge_a_search_above_the_exact_maximum_contradicts_the_reference():
     """Found > exact + both round-offs: no point of the set exceeds its maximum, so the
     reference (or the search) is wrong; the claim itself fails only if a value is above
     its bound."""
-    from toolbox.verify import judge
+    from toolbox.verify.check import judge
     v = judge(-1e-3, -2e-3, 0.0, tol_found=1e-12, tol_exact=1e-9)
     assert v.held and not v.reference_ok
     v = judge(1e-3, -2e-3, 0.0, tol_found=1e-12, tol_exact=1e-9)
@@ -689,7 +689,7 @@ def test_judge_a_search_above_the_exact_maximum_contradicts_the_reference():
 
 
 def test_judge_lower_bounds_and_missing_values():
-    from toolbox.verify import _judged, judge
+    from toolbox.verify.check import _judged, judge
     v = _judged(3.6, 3.5, 3.53, 1e-12, 1e-12, 0.0, lower=True)    # quantity >= 3.53
     assert not v.held and v.reference_ok and "short" in v.note    # exact min 3.5 < 3.53
     v = _judged(3.4, 3.5, 3.0, 1e-12, 1e-12, 0.0, lower=True)      # found below the exact min
@@ -704,7 +704,7 @@ def test_pencil_reference_error_bound_holds_on_pencils_with_known_eigenvalues():
     """(W D W^T, W W^T) with W unit upper triangular of small integers has the eigenvalues
     D exactly, and both matrices are exact in floating point: the a posteriori bound of
     _pencil_max covers scipy's error on pencils with cond(N) 1e6 .. 1e10."""
-    from toolbox.verify import _pencil_max
+    from toolbox.verify.check import _pencil_max
     rng = np.random.default_rng(0)
     conds = []
     for _ in range(8):
@@ -722,7 +722,7 @@ def test_pencil_reference_error_bound_holds_on_pencils_with_known_eigenvalues():
 def test_report_names_a_contradicted_reference_apart_from_a_failed_claim():
     """ok is False on either; the JSON names both lists apart and carries no NaN (a null
     value comes with its reason)."""
-    from toolbox.verify import Check, Report, verdict_lines
+    from toolbox.verify.check import Check, Report, verdict_lines
     checks = [Check("decrease:a1", "decrease", -1e-3, 0.0, True, 1e-12, True, block="a1",
                     reference_ok=False),
               Check("decrease:a2", "decrease", None, 0.0, True, 1e-12, True, block="a2",
@@ -783,12 +783,12 @@ def airframe_designs(shared_build):
 @pytest.fixture(scope="session")
 def airframe_reports(airframe_designs):
     """verify of each airframe's design, 3 starts per search (12 on the nonlinear plants)."""
-    from toolbox.verify import verify
+    from toolbox.verify.check import verify
     return {n: verify(str(p), starts=3) for n, p in airframe_designs.items()}
 
 
 def test_airframe_spec_is_paper_toml_with_the_airframe():
-    from toolbox.spec import load_spec
+    from toolbox.design.spec import load_spec
     s = load_spec(_write_tmp(airframe_spec(AIRFRAMES["1.2kg"])))
     ref = load_spec(SPEC)
     assert (s.params.mass, s.params.Ixx, s.params.L_roll, s.params.L_pitch) == (1.2, 9e-3, 0.25, 0.25)
@@ -811,7 +811,7 @@ def test_airframe_design_verifies_where_no_counterexample_exists(name, airframe_
     check and the exact maxima (largest generalised eigenvalues by numpy, not scipy) say
     no counterexample exists, and verify fails none and contradicts no reference; every
     note is a search below its exact value."""
-    from fmu_qpid.certificate import certificate_problem
+    from fmu_qpid.artifacts.certificate import certificate_problem
     rep = airframe_reports[name]
     d = load_design(airframe_designs[name])
     assert certificate_problem(d) is None
@@ -866,7 +866,7 @@ def test_airframe_cli_exit_0_with_notes_and_a_broken_twin_fails(airframe_designs
 def test_a_wrong_exact_reference_exits_1_named_as_such(airframe_designs, qpid, monkeypatch):
     """An exact reference 0.01/s below the truth: the searches find values above it at
     points of the set, so the reference is named wrong (exit 1), not the claim."""
-    import toolbox.verify as tv
+    import toolbox.verify.check as tv
     true_max = tv._pencil_max
     def wrong(M, N, *terms):
         lam, tol = true_max(M, N, *terms)
@@ -886,7 +886,7 @@ def test_a_wrong_exact_reference_exits_1_named_as_such(airframe_designs, qpid, m
 def test_a_search_cut_short_is_a_note_not_a_failure(airframe_designs, monkeypatch):
     """IPOPT allowed 2 iterations: the searches end below their exact maxima (every value
     is still at a point of the set), which is a note about the search; no claim fails."""
-    import toolbox.verify as tv
+    import toolbox.verify.check as tv
     monkeypatch.setitem(tv.IPOPT_OPTIONS, "ipopt.max_iter", 2)
     rep = tv.verify(str(airframe_designs["1.2kg"]), starts=1, models=())
     assert rep.ok, [(c.name, c.value, c.bound) for c in rep.failed() + rep.contradicted()]

@@ -14,7 +14,7 @@ communication point t_k = t_0 + k dt:
 5. ``doStep(t_k, dt)`` on the controller, then on the plant: the command is
    held constant (zero-order hold) over [t_k, t_k + dt].
 
-This is the sampled-data loop of :func:`toolbox.simulate.simulate_sampled`:
+This is the sampled-data loop of :func:`toolbox.sim.simulate.simulate_sampled`:
 no delay. With ``coupling="delayed"`` the plant holds over [t_k, t_k + dt]
 the command computed from the sample at t_{k-1} (the first one at t_0): a
 one-step delay, as a Jacobi-type exchange of outputs gives, which can
@@ -59,15 +59,15 @@ from typing import Any
 
 import numpy as np
 
-from fmu_qpid import validate as val
-from fmu_qpid.design import BUILTIN, Design
+from fmu_qpid.artifacts import validate as val
+from fmu_qpid.artifacts.design import BUILTIN, Design
 from fmu_qpid.params import INPUT_NAMES, SECTION7_DISTURBANCE, SECTION7_SIGMA0, STATE_NAMES
-from fmu_qpid.slave import ControllerAdapter
+from fmu_qpid.fmu.slave import ControllerAdapter
 
-from ..sampling import flyable
-from ..result import Result, sample_count
-from .plant_fmu import MAX_STEP_NAME
-from ..spec import read_toml
+from toolbox.sim.hold import flyable
+from toolbox.sim.result import Result, sample_count
+from toolbox.fmi.plant_fmu import MAX_STEP_NAME
+from toolbox.design.spec import read_toml
 
 COUPLINGS = ("feedthrough", "delayed")
 
@@ -479,19 +479,19 @@ class FMUComponent(Component):
 
 class AdapterComponent(Component):
     """The controller in-process: the same adapter the FMU runs (:class:`ControllerAdapter`,
-    or :class:`~fmu_qpid.baseline_slave.BaselineAdapter` for a baseline)."""
+    or :class:`~fmu_qpid.fmu.baseline_slave.BaselineAdapter` for a baseline)."""
 
     kind = "in-process"
 
     def __init__(self, design: Design | str | Path, instance_name: str = "controller", *,
                  allow_uncertified: bool = False, kernel: bool = False) -> None:
-        from fmu_qpid.baseline_slave import open_adapter
+        from fmu_qpid.fmu.baseline_slave import open_adapter
 
         a = open_adapter(design, allow_uncertified=allow_uncertified)
         if a.design is not None:       # an implicit design: its sample-time table, checked
             fresh = flyable(a.design, recompute=not a.certified)   # (scipy is at hand here)
             if kernel:     # the compiled step of the design as flown (built on first use)
-                from ..codegen import kernel_path
+                from toolbox.compiled.codegen import kernel_path
                 a = ControllerAdapter(fresh, allow_uncertified, kernel=kernel_path(fresh))
             elif fresh is not a.design:
                 a = ControllerAdapter(fresh, allow_uncertified)
@@ -675,7 +675,7 @@ def open_controller(spec: str | Path | Design, allow_uncertified: bool = False,
     """An FMU path (``*.fmu``), or in-process a built-in design or baseline name or a
     design or baseline JSON (``allow_uncertified`` flies a design whose certificate does
     not hold; ``kernel`` steps a design through its compiled kernel,
-    :func:`toolbox.codegen.kernel_path`); CosimSetupError for anything else."""
+    :func:`toolbox.compiled.codegen.kernel_path`); CosimSetupError for anything else."""
     if isinstance(spec, Design):
         return AdapterComponent(spec, allow_uncertified=allow_uncertified, kernel=kernel)
     s = str(spec)
@@ -701,7 +701,7 @@ def open_controller(spec: str | Path | Design, allow_uncertified: bool = False,
 def section7_map(dt: float, substeps: int = 4) -> CosimMap:
     """The map of Section 7's run on the project's plant FMU (names as the controller's):
     the plant starts at sigma_0, its inputs ``d_<input>`` hold the constant d (units of
-    ubar), and its RK4 step is dt/substeps (s), as :func:`toolbox.simulate.simulate_sampled`
+    ubar), and its RK4 step is dt/substeps (s), as :func:`toolbox.sim.simulate.simulate_sampled`
     integrates; ``examples/maps/quadrotor.toml`` is this map at dt = 1 ms as a file."""
     dt = val.positive(dt, "dt", "section7_map")
     return CosimMap.from_dict({"plant": {
@@ -872,7 +872,7 @@ def cosimulate(controller: str | Path | Design | Component, plant: str | Path | 
     "sample_time": dt}``). ``kernel`` steps an in-process design through its
     compiled kernel (built on first use into the user's cache folder).
 
-    Returns a :class:`toolbox.result.Result` sampled at the communication
+    Returns a :class:`toolbox.sim.result.Result` sampled at the communication
     points: the 12 states as the controller received them (canonical names),
     the controller's outputs, and the plant's outputs (``plant.NAME`` when the
     name is taken). Raises :class:`CosimError` before the first step when the

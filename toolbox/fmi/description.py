@@ -1,8 +1,8 @@
 """The controller FMU's model description, one generator for every backend and FMI version.
 
-The interface is :data:`fmu_qpid.slave.VARIABLES` (names, causalities, types,
+The interface is :data:`fmu_qpid.fmu.slave.VARIABLES` (names, causalities, types,
 units, descriptions, value reference = position); the start values of the
-parameters come from :func:`fmu_qpid.slave.default_parameters`. The Python
+parameters come from :func:`fmu_qpid.fmu.slave.default_parameters`. The Python
 FMU (PythonFMU's binary, which reads the variables from the Python class, not
 from this file) and the compiled FMUs (FMI 2.0 and 3.0) get the same
 description from :func:`controller_model_description`, so they have the same
@@ -15,10 +15,10 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 from xml.sax.saxutils import quoteattr
 
-from fmu_qpid.design import Design
-from fmu_qpid.slave import VARIABLES, Variable, default_parameters
+from fmu_qpid.artifacts.design import Design
+from fmu_qpid.fmu.slave import VARIABLES, Variable, default_parameters
 
-from .units import unit_definitions_xml
+from toolbox.fmi.units import unit_definitions_xml
 
 __all__ = ["MODEL_IDENTIFIER", "controller_model_description", "default_step"]
 
@@ -83,7 +83,7 @@ def controller_model_description(design: Design | None, *, certified: bool, guid
     source_files : C files listed under CoSimulation/SourceFiles (FMI 2.0) or in
         the description only (FMI 3.0 lists them in sources/buildDescription.xml)
     variables : the interface, value reference = position (default: an implicit
-        design's, :data:`fmu_qpid.slave.VARIABLES`)
+        design's, :data:`fmu_qpid.fmu.slave.VARIABLES`)
     defaults : the parameters' start values (default: :func:`default_parameters`)
     safe_dt : the safe sample time, s, for the default experiment (default: the design's)
     label : what the description names (default: ``design 'NAME'``)

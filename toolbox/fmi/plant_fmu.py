@@ -49,9 +49,9 @@ from xml.sax.saxutils import quoteattr
 
 from fmu_qpid.atomic import check_target, replacing
 
-from .cbuild import C_DIR, FMI2_SOURCES, CVariable, c_double, compile_shared, fmi_headers, \
+from toolbox.compiled.cbuild import C_DIR, FMI2_SOURCES, CVariable, c_double, compile_shared, fmi_headers, \
     variable_tables
-from .units import unit_definitions_xml
+from toolbox.fmi.units import unit_definitions_xml
 
 if TYPE_CHECKING:
     import casadi

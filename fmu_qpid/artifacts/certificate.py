@@ -1,0 +1,357 @@
+"""The certificate of a design, re-checked in P-form with numpy (Theorem 2, Eq. 29).
+
+A design file is a claim: K, P = X^-1 and gamma satisfy the blocks of
+Eq. (29) that its certificate lists. Each block is written here in terms of
+P and K, by a congruence with P or a Schur complement, so that checking it
+needs a Cholesky factor of P but never P^-1 (H = diag(r)):
+
+(a) (A_i + B K)^T P + P (A_i + B K) + (gamma + kappa)(H P + P H) <= 0, i = 1..8
+(b) H P + P H > 0,  P > 0
+(c) e_j^T P^-1 e_j <= eps_j^2                  (|sigma_j| <= eps_j on {V <= 1})
+(d) lambda_max(E^T P^-1 E) <= eps^2,  E = [e_j e_j+1]   (pair radii)
+(e) e3^T K P^-1 K^T e3 <= b,  b = (tau^2 - q^-1/2 - q^-1)/(1 + q^-1/2)   (thrust)
+(f) w^T P w <= 1,  w = D_r(1/level) zeta_0                          (Eq. 32)
+
+(x^T P^-1 x is ||L^-1 x||^2 with P = L L^T: a triangular solve.)
+
+Each block's *room* is scale-free: for (a) the relative gamma-room
+(gamma_P - gamma)/gamma, gamma_P the largest gamma the same P and K certify
+(a generalised eigenvalue, Boyd et al., LMIs in System and Control Theory,
+1994, Sec. 2.2.3); for (c)-(f) the relative tightening 1 - value/bound that
+the bound still allows; for (b) lambda_min / lambda_max. Certification and
+synthesis leave at least :data:`CERTIFY_MARGIN` on every block, binding ones
+included, and a design is accepted for use when every block it claims keeps
+at least :data:`VERIFY_MARGIN` (below it, so that the check is stable across
+machines and BLAS builds).
+
+numpy only: the runtime, the FMU and the toolbox use this one check.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from fmu_qpid.coordinates import WEIGHTS, dilation, sigma_to_zeta
+from fmu_qpid.embedding import vertices
+from fmu_qpid.params import STATE_NAMES, DesignSpec
+
+if TYPE_CHECKING:
+    from fmu_qpid.artifacts.design import Design
+
+#: Relative room that certification and synthesis leave on every block.
+CERTIFY_MARGIN = 1e-6
+#: Relative room a block must keep for a design to be accepted for use.
+VERIFY_MARGIN = 1e-7
+#: lambda_min / lambda_max below which P or H P + P H do not count as definite.
+DEFINITE_TOL = 1e-13
+
+
+class CertificateError(ValueError):
+    """A design's certificate does not hold (or it has none); names the blocks."""
+
+
+# -- the spec's vector of block (f) ---------------------------------------------------
+def initial_vector(spec: DesignSpec, weights: np.ndarray = WEIGHTS,
+                   q: float | None = None) -> np.ndarray | None:
+    """w = D_r(1/level) T(psi_0) sigma_0 of block (f), shape (12,), or None without sigma_0.
+
+    level = 1 - q ||d||^2 (Eq. 32) or 1 (``initial_condition = "inside"``).
+    """
+    if spec.sigma0 is None:
+        return None
+    level = spec.initial_level_at(spec.q if q is None else q)
+    if not level > 0:
+        raise CertificateError(f"q ||d||^2 = {1 - level:.6g} >= 1: block (f) has no level set "
+                               "(Theorem 2 needs q ||d||^2 < 1)")
+    return dilation(1.0 / level, weights) @ sigma_to_zeta(np.array(spec.sigma0))
+
+
+# -- the rooms ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Block:
+    """One block of Eq. (29) re-measured: ``room`` >= ``tol`` means it holds.
+
+    ``value`` and ``bound`` are the compared quantities: for (a) gamma_P and
+    gamma, for (c)-(f) the left- and right-hand sides above, for (b) the
+    smallest and largest eigenvalue.
+    """
+
+    name: str
+    room: float
+    value: float
+    bound: float
+    held: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        """The block as a certificate summary lists it: ``{"held", "margin" (the room),
+        "value", "bound"}``."""
+        return {"held": self.held, "margin": self.room, "value": self.value, "bound": self.bound}
+
+
+def _gen_eig_min(M: np.ndarray, C: np.ndarray) -> float:
+    """lambda_min(C^-1 M C^-T) for symmetric M and a Cholesky factor C."""
+    W = np.linalg.solve(C, np.linalg.solve(C, M).T)
+    return float(np.linalg.eigvalsh(0.5 * (W + W.T))[0])
+
+
+def _definite(name: str, M: np.ndarray) -> Block:
+    ev = np.linalg.eigvalsh(0.5 * (M + M.T))
+    scale = max(abs(ev[0]), abs(ev[-1]))
+    room = float(ev[0] / scale) if scale > 0 else -math.inf
+    return Block(name, room, float(ev[0]), float(ev[-1]), room > DEFINITE_TOL)
+
+
+def _bounded(name: str, value: float, bound: float, tol: float) -> Block:
+    room = 1.0 - value / bound if bound > 0 else -math.inf
+    return Block(name, room, value, bound, room >= tol)
+
+
+def block_rooms(A_list: Sequence[np.ndarray], B: np.ndarray, weights: np.ndarray,
+                K: np.ndarray, P: np.ndarray, gamma: float, *, kappa: float = 0.0,
+                state_bounds: Sequence[tuple[int, float]] = (),
+                pair_bounds: Sequence[tuple[int, float]] = (),
+                input_bounds: Sequence[tuple[Sequence[float], float]] = (),
+                w: np.ndarray | None = None, state_names: Sequence[str] | None = None,
+                input_names: Sequence[str] | None = None,
+                tol: float = VERIFY_MARGIN) -> dict[str, Block]:
+    """Every block of Eq. (29) at (K, P), for any system given by vertices.
+
+    Parameters
+    ----------
+    A_list : sequence of arrays, shape (n, n)
+        The vertex matrices A_i (Lemma 1 for the quadrotor).
+    B : array, shape (n, m)
+    weights : array, shape (n,)
+        Dilation weights r (H = diag(r)).
+    K : array, shape (m, n)
+    P : array, shape (n, n)
+    gamma, kappa : float
+        Block (a) at gamma + kappa (Corollary 1); the gamma-room is relative to gamma.
+    state_bounds, pair_bounds : (index j, eps)
+        Blocks (c) on zeta_j and (d) on the pair (zeta_j, zeta_j+1).
+    input_bounds : (row c of length m, b)
+        Blocks (e): c^T K P^-1 K^T c <= b.
+    w : array, shape (n,), optional
+        Block (f): w^T P w <= 1.
+    tol : float
+        The room a block needs to count as held.
+
+    Returns
+    -------
+    dict of :class:`Block` by name: a1.., b:XH+HX, b:X, c:<state>, d:<state>,<state>,
+    e:<input>, f:initial (the block names of the X-form LMIs, Eq. 29).
+    """
+    K = np.asarray(K, dtype=float)
+    P = 0.5 * (np.asarray(P, dtype=float) + np.asarray(P, dtype=float).T)
+    n = P.shape[0]
+    names = list(state_names) if state_names is not None else [f"s{j}" for j in range(n)]
+    H = np.diag(np.asarray(weights, dtype=float))
+    G = H @ P + P @ H
+    out: dict[str, Block] = {}
+    definite = {"b:XH+HX": _definite("b:XH+HX", G), "b:X": _definite("b:X", P)}
+    try:
+        C = np.linalg.cholesky(G)
+        L = np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:
+        C = L = None
+    for i, A in enumerate(A_list, 1):
+        name = f"a{i}"
+        if C is None:
+            out[name] = Block(name, -math.inf, -math.inf, gamma, False)
+            continue
+        Acl = np.asarray(A, dtype=float) + B @ K
+        gP = _gen_eig_min(-(Acl.T @ P + P @ Acl), C) - kappa
+        room = (gP - gamma) / gamma
+        out[name] = Block(name, room, gP, gamma, room >= tol)
+    out.update(definite)
+
+    def inv_form(Xcols: np.ndarray) -> np.ndarray:   # X^T P^-1 X = (L^-1 X)^T (L^-1 X)
+        Z = np.linalg.solve(L, Xcols)
+        return Z.T @ Z
+
+    for j, eps in state_bounds:
+        name = f"c:{names[j]}"
+        e = np.zeros((n, 1)); e[j] = 1.0
+        v = float(inv_form(e)[0, 0]) if L is not None else math.inf
+        out[name] = _bounded(name, v, eps * eps, tol)
+    for j, eps in pair_bounds:
+        name = f"d:{names[j]},{names[j + 1]}"
+        E = np.zeros((n, 2)); E[j, 0] = E[j + 1, 1] = 1.0
+        v = float(np.linalg.eigvalsh(inv_form(E))[-1]) if L is not None else math.inf
+        out[name] = _bounded(name, v, eps * eps, tol)
+    for k, (c_row, b) in enumerate(input_bounds):
+        name = f"e:{input_names[k] if input_names else f'input{k}'}"
+        kc = (np.asarray(c_row, dtype=float) @ K)[:, None]
+        v = float(inv_form(kc)[0, 0]) if L is not None else math.inf
+        out[name] = _bounded(name, v, b, tol)
+    if w is not None:
+        w = np.asarray(w, dtype=float)
+        out["f:initial"] = _bounded("f:initial", float(w @ P @ w), 1.0, tol)
+    return out
+
+
+# -- a quadrotor design ---------------------------------------------------------------
+#: The thrust row of block (e): e3 picks ubar_3 (the vertical acceleration).
+THRUST_ROW = (0.0, 0.0, 1.0, 0.0)
+
+
+def spec_bounds(spec: DesignSpec, blocks: Sequence[str] | None = None,
+                q: float | None = None) -> dict[str, Any]:
+    """The keyword arguments of :func:`block_rooms` for a quadrotor spec.
+
+    ``blocks``: the block names to include (a certificate's list); None: the
+    optional blocks the spec asks for (bounds unless ``embedding_only``, the
+    thrust if Delta and ``thrust``, the initial block if sigma_0).
+    """
+    c = spec.constraints
+    want = None if blocks is None else set(blocks)
+
+    def wanted(name: str, default: bool) -> bool:
+        return default if want is None else name in want
+
+    sb = [(STATE_NAMES.index(k), eps) for k, eps in c.bounds.items()
+          if wanted(f"c:{k}", not c.embedding_only)]
+    pb = [(j, eps) for eps, j in ((c.xy, 0), (c.vxy, 2))
+          if eps is not None and wanted(f"d:{STATE_NAMES[j]},{STATE_NAMES[j + 1]}",
+                                        not c.embedding_only)]
+    ib = []
+    if wanted("e:thrust", spec.Delta is not None and spec.thrust):
+        b = spec.thrust_bound(q)
+        if b is None:
+            raise CertificateError("block e:thrust needs Delta; the spec has none")
+        ib = [(THRUST_ROW, b)]
+    w = initial_vector(spec, q=q) if wanted("f:initial", spec.sigma0 is not None) else None
+    if want is not None and "f:initial" in want and spec.sigma0 is None:
+        raise CertificateError("block f:initial needs sigma0; the spec has none")
+    return {"state_bounds": sb, "pair_bounds": pb, "input_bounds": ib, "w": w,
+            "state_names": STATE_NAMES, "input_names": ["thrust"]}
+
+
+def claimed_blocks(design: Design) -> list[str] | None:
+    """The block names the design's certificate lists, or None if it lists none."""
+    blocks = design.certificate.get("blocks") if design.certificate else None
+    return list(blocks) if isinstance(blocks, Mapping) and blocks else None
+
+
+def is_claimed_certified(design: Design) -> bool:
+    """Whether the design says it is certified (``certified`` or ``feasible`` true)."""
+    cert = design.certificate or {}
+    flag = cert.get("certified", cert.get("feasible"))
+    return flag is True and claimed_blocks(design) is not None
+
+
+def check_design(design: Design, tol: float = VERIFY_MARGIN) -> dict[str, Block]:
+    """Re-measure every block of Eq. (29) the design's spec asks for, at its K, P, gamma
+    and q.
+
+    The blocks are the spec's (a), (b), and the optional ones it asks for, not
+    the certificate's list: a certificate may not drop a block (one that lists
+    fewer, or others, is refused). The vertices and bounds come from the spec;
+    q is the design's (it may differ from the spec's in a sensitivity run,
+    which changes (e), (f)); kappa is the certificate's if given (>= 0), else
+    the spec's. The LMIs are the quadrotor's: the weights must be r =
+    (4,4,3,3,2,2,2,2,1,1,1,1) and B the spec's airframe. Raises
+    :class:`CertificateError` otherwise.
+    """
+    spec = design.design_spec()
+    if not np.array_equal(design.weights, WEIGHTS):
+        raise CertificateError(f"{design.label}: weights {design.weights.tolist()} are not the "
+                               f"quadrotor's {WEIGHTS.tolist()}, for which Lemma 1's vertices "
+                               "are homogeneous; its certificate does not apply")
+    b = spec.params.input_scaling()
+    if not np.allclose(design.input_scaling, b, rtol=1e-12, atol=0):
+        raise CertificateError(f"{design.label}: input_scaling {design.input_scaling.tolist()} "
+                               f"is not its spec's airframe (1/Ixx, 1/Iyy, 1, 1/Izz) = {b.tolist()}")
+    kappa = (design.certificate or {}).get("kappa", spec.kappa)
+    kappa = spec.kappa if kappa is None else kappa
+    if not (isinstance(kappa, (int, float)) and not isinstance(kappa, bool)
+            and math.isfinite(kappa) and kappa >= 0):
+        raise CertificateError(f"{design.label}: certificate kappa = {kappa!r}; expected a "
+                               "finite number >= 0 (Corollary 1)")
+    rooms = block_rooms(vertices(spec), design.B, design.weights, design.K, design.P,
+                        design.gamma, kappa=float(kappa), tol=tol,
+                        **spec_bounds(spec, None, q=design.q))
+    claimed = claimed_blocks(design)
+    if claimed is not None and set(claimed) != set(rooms):
+        missing = sorted(set(rooms) - set(claimed))
+        extra = sorted(set(claimed) - set(rooms))
+        raise CertificateError(
+            f"{design.label}: its certificate lists the blocks {sorted(claimed)}, but its spec "
+            "asks for exactly " + str(sorted(rooms))
+            + (f" (missing: {missing})" if missing else "")
+            + (f" (not defined by the spec: {extra})" if extra else ""))
+    return rooms
+
+
+def _describe(b: Block) -> str:
+    """One failed block in words: what was compared and the room it has."""
+    if b.name.startswith("a"):
+        return (f"block {b.name}: K and P certify gamma up to {b.value:.6g} < gamma = {b.bound:.6g}"
+                f" (room {b.room:.3g}, needs >= {VERIFY_MARGIN:g})")
+    if b.name.startswith("b:"):
+        return f"block {b.name}: not positive definite (lambda_min {b.value:.3g})"
+    if not b.bound > 0:
+        return f"block {b.name}: its bound {b.bound:.6g} is not positive"
+    return (f"block {b.name}: {b.value:.6g} against the bound {b.bound:.6g} "
+            f"(room {b.room:.3g}, needs >= {VERIFY_MARGIN:g})")
+
+
+_VERIFIED: dict[str, tuple[bool, str]] = {}
+
+
+def _fingerprint(design: Design) -> str:
+    h = hashlib.sha256()
+    for a in (design.K, design.P, design.weights, design.input_scaling):
+        h.update(a.tobytes())
+    # the source too: the cached message names the file
+    h.update(json.dumps([design.name, design.source, design.q, design.gamma, design.spec,
+                         design.certificate],
+                        sort_keys=True, default=str).encode())
+    return h.hexdigest()
+
+
+def certificate_problem(design: Design) -> str | None:
+    """Why the design may not be flown as certified, or None if its certificate holds.
+
+    Cached per design content, so constructing many controllers of one design
+    checks it once.
+    """
+    key = _fingerprint(design)
+    hit = _VERIFIED.get(key)
+    if hit is not None:
+        return hit[1] or None
+    if not is_claimed_certified(design):
+        why = (f"{design.label} does not claim a certificate (its \"certificate\" has "
+               "no \"certified\": true and no list of blocks)")
+    else:
+        try:
+            rooms = check_design(design)
+        except (CertificateError, ValueError, np.linalg.LinAlgError) as exc:
+            why = str(exc)
+        else:
+            failed = [b for b in rooms.values() if not b.held]
+            why = "" if not failed else (
+                f"{design.label}: its certificate does not hold: "
+                + "; ".join(_describe(b) for b in failed)
+                + " - K, P, gamma, q or the spec differ from what was certified")
+    if len(_VERIFIED) > 256:
+        _VERIFIED.clear()
+    _VERIFIED[key] = (not why, why)
+    return why or None
+
+
+def require_certificate(design: Design) -> None:
+    """Raise :class:`CertificateError` naming the failing blocks, unless the design's
+    certificate holds (the load-time gate of everything that flies a design)."""
+    why = certificate_problem(design)
+    if why is not None:
+        raise CertificateError(why + "; re-certify it (qpid certify / qpid design) or fly it "
+                               "uncertified on purpose (--allow-uncertified, "
+                               "allow_uncertified=True)")

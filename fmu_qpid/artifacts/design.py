@@ -1,0 +1,333 @@
+"""The design artifact: gains, certificate and settings, as JSON ``qpid.design/1``.
+
+A design is what the controller, the simulator and the FMU share: K and P of
+Theorem 2 (K = Y X^-1, P = X^-1), q of P_I = q I, the gamma it was certified
+or synthesised for, the dilation weights, the B scaling it assumes, the
+saturation of Eq. (52)-(53) (or none), whether the integral is on, the spec it
+was made for and a certificate summary.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from collections.abc import Sequence
+from typing import Any, Mapping
+
+import numpy as np
+
+from fmu_qpid.coordinates import WEIGHTS
+from fmu_qpid.artifacts import validate as V
+from fmu_qpid.params import DesignSpec, QuadrotorParams
+from fmu_qpid.artifacts.validate import InputError
+
+SCHEMA = "qpid.design/1"
+BUILTIN = ("paper-pid", "paper-sat")
+
+
+class SampleTimeError(ValueError):
+    """A sample time beyond the safe one, or a design whose sample-time record is
+    missing or inconsistent."""
+
+
+def artifact_json(data: Mapping[str, Any], path: str | Path | None = None) -> str:
+    """The JSON text of an artifact (a design's or a baseline's ``to_dict``), indented.
+
+    Parameters
+    ----------
+    data : mapping
+        The artifact's JSON object.
+    path : str or Path, optional
+        A file to write the text to (with a final newline), replacing an earlier one
+        only once the text is complete on disk (:func:`fmu_qpid.atomic.write_text`: a
+        failed write leaves it as it was); None writes nothing.
+
+    Returns
+    -------
+    str
+        The JSON text.
+    """
+    from fmu_qpid.atomic import write_text
+
+    text = json.dumps(data, indent=1, allow_nan=False)   # a design is finite (validated)
+    if path is not None:
+        write_text(path, text + "\n", "artifact file")
+    return text
+
+
+@dataclass(frozen=True)
+class Design:
+    """A controller design (Theorem 2 / Eq. 53).
+
+    Attributes
+    ----------
+    K : array (4, 12), gain on D_r(1/V) zeta; ubar in (N m, N m, m/s^2, N m).
+    P : array (12, 12), the implicit Lyapunov matrix of Eq. (27).
+    q : P_I = q I of Theorem 2 (sets the integral gain K_I).
+    gamma : the settling-time parameter, T <= 1/gamma.
+    weights : dilation weights r, shape (12,).
+    input_scaling : diagonal of B's lower block, (1/Ixx, 1/Iyy, 1, 1/Izz).
+    saturation : (V_a, V_b) of Eq. (52), or None.
+    integral : whether the integral term of Eq. (30) is on (False: implicit PD).
+    spec : the :class:`DesignSpec` (as a dict) the design was made for.
+    certificate : summary of the LMI certificate (solver, margins, blocks).
+    sample_time : the largest safe zero-order-hold period and how it was found.
+    source : the file the design was read from (None if built in or made in memory);
+        not part of the design, only of its messages (:attr:`label`).
+    """
+
+    name: str
+    K: np.ndarray
+    P: np.ndarray
+    q: float
+    gamma: float
+    weights: np.ndarray = field(default_factory=lambda: WEIGHTS.copy())
+    input_scaling: np.ndarray = field(default_factory=lambda: QuadrotorParams().input_scaling())
+    saturation: tuple[float, float] | None = None
+    integral: bool = True
+    spec: Mapping[str, Any] = field(default_factory=dict)
+    certificate: Mapping[str, Any] = field(default_factory=dict)
+    sample_time: Mapping[str, Any] = field(default_factory=dict)
+    source: str | None = field(default=None, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        n, w = 12, "design"
+        set_ = object.__setattr__
+        set_(self, "name", V.text(self.name, "name", w))
+        set_(self, "K", V.matrix(self.K, "K", w, (4, n)))
+        set_(self, "P", V.matrix(self.P, "P", w, (n, n)))
+        set_(self, "weights", np.array(V.vector(self.weights, "weights", w, n, lo=0.0,
+                                                lo_open=True)))
+        set_(self, "input_scaling", np.array(V.vector(self.input_scaling, "input_scaling", w, 4,
+                                                      lo=0.0, lo_open=True)))
+        P, r = self.P, self.weights
+        if not np.allclose(P, P.T, rtol=1e-9, atol=0):
+            raise InputError(f"{w} 'P' is not symmetric (max |P - P^T| = "
+                             f"{np.abs(P - P.T).max():.3g})")
+        for label, M in (("P", P), ("P H + H P", P @ np.diag(r) + np.diag(r) @ P)):
+            ev = np.linalg.eigvalsh(0.5 * (M + M.T))
+            if ev[0] <= 0:
+                raise InputError(f"{w} 'P': {label} is not positive definite "
+                                 f"(min eigenvalue {ev[0]:.3g})")
+        set_(self, "q", V.positive(self.q, "q", w))
+        set_(self, "gamma", V.positive(self.gamma, "gamma", w))
+        if self.saturation is not None:
+            sat = V.vector(self.saturation, "saturation", w, 2, lo=0.0, lo_open=True)
+            if not sat[0] < sat[1]:
+                raise V.fail(w, "saturation", self.saturation,
+                             "[V_a, V_b] with 0 < V_a < V_b, or null")
+            set_(self, "saturation", sat)
+        # (a JSON string such as "false" would otherwise switch the integral on)
+        set_(self, "integral", V.boolean(self.integral, "integral", w))
+        for key in ("spec", "certificate", "sample_time"):
+            V.table(getattr(self, key), key, w)
+        if self.spec:
+            DesignSpec.from_dict(self.spec, where=f"{w} 'spec'")
+        if self.sample_time:
+            _check_sample_time(self)
+
+    # -- derived --------------------------------------------------------------
+    @property
+    def label(self) -> str:
+        """How messages name the design: ``design 'NAME'``, with the file it came from."""
+        return f"design {self.name!r}" + (f" (file {self.source!r})" if self.source else "")
+
+    @property
+    def B(self) -> np.ndarray:
+        """Input matrix of Eq. (24), shape (12, 4)."""
+        B = np.zeros((12, 4))
+        B[8:, :] = np.diag(self.input_scaling)
+        return B
+
+    def design_spec(self) -> DesignSpec:
+        """The :class:`DesignSpec` this design was made for (Section 7's if none)."""
+        return DesignSpec.from_dict(self.spec) if self.spec else DesignSpec()
+
+    @property
+    def safe_dt(self) -> float | None:
+        """The largest safe zero-order-hold period of the design's own V range, s,
+        or None if not computed."""
+        v = self.sample_time.get("safe_dt") if self.sample_time else None
+        return None if v is None else float(v)
+
+    @property
+    def V_range(self) -> tuple[float, float] | None:
+        """The V range of :attr:`safe_dt`: [V_a, V_b] saturated, [V_floor, 1] otherwise."""
+        r = self.sample_time.get("V_range") if self.sample_time else None
+        return None if r is None else (float(r[0]), float(r[1]))
+
+    @property
+    def V_floor(self) -> float | None:
+        """The V floor an unsaturated design is flown with: the lower end of the V range
+        its safe sample time was computed for (below it no hold period is known to be
+        safe; gains ~ V^-r); None for a saturated design or one without a table."""
+        if self.saturation is not None or self.V_range is None:
+            return None
+        return self.V_range[0]
+
+    @property
+    def semi_implicit_c(self) -> float | None:
+        """c of the semi-implicit law's rule h <= c V (1/1: s per unit V), or None if the
+        design was not analysed for it (``sample_time["semi_implicit"]["c"]``)."""
+        semi = (self.sample_time or {}).get("semi_implicit")
+        return None if not semi else float(semi["c"])
+
+    def safe_dt_for(self, V_lo: float, V_hi: float) -> float:
+        """The safe zero-order-hold period (s) of a law whose V inside D_r stays in
+        [V_lo, V_hi], from the stored table h*(V) (``sample_time["table"]``).
+
+        The minimum of h*(V) over the rows from the last one at or below V_lo up
+        to V_hi (h* grows with V, so the row below V_lo is the conservative
+        one); 0.0 when V_lo lies below the table: no hold period is known to be
+        safe there (the unsaturated law without a V floor, gains ~ V^-r).
+
+        Raises
+        ------
+        SampleTimeError
+            If the design has no table (it was not analysed).
+        """
+        table = (self.sample_time or {}).get("table")
+        if not table:
+            raise SampleTimeError(f"{self.label} has no sample-time table "
+                                  "(sample_time.table): its safe sample time is unknown; "
+                                  "re-certify it with qpid certify --out or qpid design --out")
+        return table_safe_dt(table, V_lo, V_hi)
+
+    # -- JSON -----------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """The design as its ``qpid.design/1`` JSON object: ``schema``, ``name``, ``K``
+        (4 x 12) and ``P`` (12 x 12) as nested lists, ``q``, ``gamma``, ``weights`` (12),
+        ``input_scaling`` (4), ``saturation`` ([V_a, V_b] or None), ``integral`` and the
+        ``spec``, ``certificate`` and ``sample_time`` tables; ``source`` is not part of
+        it. :meth:`from_dict` reads it back."""
+        return {
+            "schema": SCHEMA,
+            "name": self.name,
+            "K": self.K.tolist(),
+            "P": self.P.tolist(),
+            "q": self.q,
+            "gamma": self.gamma,
+            "weights": self.weights.tolist(),
+            "input_scaling": self.input_scaling.tolist(),
+            "saturation": None if self.saturation is None else list(self.saturation),
+            "integral": self.integral,
+            "spec": dict(self.spec),
+            "certificate": dict(self.certificate),
+            "sample_time": dict(self.sample_time),
+        }
+
+    def to_json(self, path: str | Path | None = None) -> str:
+        """The design as JSON text (:meth:`to_dict`, :func:`fmu_qpid.artifacts.design.artifact_json`)."""
+        return artifact_json(self.to_dict(), path)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "design",
+                  source: str | None = None) -> "Design":
+        """A design from its JSON object; InputError naming ``where`` (the file), the
+        field and the value for anything missing, unknown or of the wrong type.
+        ``source`` is the file's path, kept for messages (:attr:`label`)."""
+        if not isinstance(data, Mapping):
+            raise InputError(f"{where}: expected a JSON object, found {type(data).__name__}")
+        schema = data.get("schema")
+        if schema != SCHEMA:
+            raise InputError(f"{where}: schema = {schema!r}: expected {SCHEMA!r}")
+        missing = [k for k in ("K", "P", "q", "gamma") if k not in data]
+        if missing:
+            raise InputError(f"{where}: missing field(s) {missing}")
+        known = ("schema", "name", "K", "P", "q", "gamma", "weights", "input_scaling",
+                 "saturation", "integral", "spec", "certificate", "sample_time")
+        V.known_keys(data, known, where)
+        kw: dict[str, Any] = {k: data[k] for k in known[1:] if k in data}
+        kw.setdefault("name", Path(source).stem if source else "design")
+        kw["source"] = source
+        try:
+            return cls(**kw)
+        except ValueError as exc:
+            msg = str(exc)
+            raise InputError(f"{where}: {msg[len('design: '):] if msg.startswith('design: ') else msg}"
+                             ) from None
+
+
+def table_safe_dt(table: Sequence[Sequence[float]], V_lo: float, V_hi: float) -> float:
+    """The rule of :meth:`Design.safe_dt_for` on a table of rows [V, h*(V)] (V increasing)."""
+    Vs = [row[0] for row in table]
+    if V_lo < Vs[0]:
+        return 0.0
+    start = max(i for i, V in enumerate(Vs) if V <= V_lo)
+    return min(h for V, h in table[start:] if V <= max(V_hi, Vs[start]))
+
+
+def _check_sample_time(design: Design) -> None:
+    """The sample-time record is well formed and its safe_dt is its table's value."""
+    st = design.sample_time
+    where = "design field 'sample_time'"
+    table = st.get("table")
+    if table is None:
+        return          # not analysed: safe_dt_for refuses (a safe_dt alone is not trusted)
+    ok = isinstance(table, (list, tuple)) and len(table) > 0 and all(
+        isinstance(row, (list, tuple)) and len(row) == 2
+        and all(_is_real(v) and math.isfinite(v) and v > 0 for v in row) for row in table)
+    if not ok or any(a[0] >= b[0] for a, b in zip(table, table[1:])):
+        raise InputError(f"{where}.table = {table!r}; expected rows [V, h] of finite numbers > 0 "
+                         "by increasing V")
+    rng = st.get("V_range")
+    if not (isinstance(rng, (list, tuple)) and len(rng) == 2 and all(map(_is_real, rng))
+            and 0 < rng[0] <= rng[1] < math.inf):
+        raise InputError(f"{where}.V_range = {rng!r}; expected [V_lo, V_hi] with 0 < V_lo <= V_hi")
+    semi = st.get("semi_implicit")
+    if semi is not None:
+        rows = semi.get("table") if isinstance(semi, Mapping) else None
+        ok = isinstance(rows, (list, tuple)) and len(rows) > 0 and all(
+            isinstance(row, (list, tuple)) and len(row) == 2
+            and all(_is_real(v) and math.isfinite(v) and v > 0 for v in row) for row in rows)
+        c = semi.get("c") if isinstance(semi, Mapping) else None
+        if not ok or not (_is_real(c) and 0 < c < math.inf):
+            raise InputError(f"{where}.semi_implicit = {semi!r}; expected a table of rows "
+                             "[V, h] of finite numbers > 0 and c > 0")
+        smallest = min(h / V for V, h in rows)
+        if abs(smallest - c) > 1e-9 * smallest:
+            raise InputError(f"{where}.semi_implicit.c = {c!r} is not its table's smallest "
+                             f"h/V = {smallest!r}; the file was edited")
+    safe = st.get("safe_dt")
+    expected = design.safe_dt_for(*rng)
+    if not (_is_real(safe) and abs(safe - expected) <= 1e-9 * expected):
+        raise InputError(f"{where}.safe_dt = {safe!r} does not match its table, which gives "
+                         f"{expected!r} s over V in {list(rng)}; the file was edited")
+
+
+def _is_real(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def builtin_path(name: str) -> Path:
+    """The path of a built-in design's JSON file, ``fmu_qpid/designs/<name>.json`` (package
+    data); whether it exists is not checked."""
+    return Path(str(resources.files("fmu_qpid") / "designs" / f"{name}.json"))
+
+
+def load_design(name_or_path: str | Path | Design) -> Design:
+    """A built-in design (``paper-pid``, ``paper-sat``) or a ``qpid.design/1`` JSON file.
+
+    The file is checked field by field (:meth:`Design.from_dict`); whether its
+    certificate holds is checked by what flies it (:class:`fmu_qpid.controller.ImplicitPID`).
+    """
+    if isinstance(name_or_path, Design):
+        return name_or_path
+    if not isinstance(name_or_path, (str, Path)):
+        raise InputError(f"design = {name_or_path!r}: expected a built-in name "
+                         f"({', '.join(BUILTIN)}), a JSON path or a Design")
+    s = str(name_or_path)
+    path = builtin_path(s) if s in BUILTIN else Path(s)
+    if s not in BUILTIN and not path.exists():
+        raise InputError(f"design {s!r} is neither a built-in ({', '.join(BUILTIN)}) "
+                         "nor an existing JSON file")
+    text = V.read_text(path, "design file")
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"design file {s!r} is not valid JSON: {exc}") from None
+    return Design.from_dict(data, where=f"design file {s!r}",
+                            source=None if s in BUILTIN else s)

@@ -1,0 +1,591 @@
+"""The co-simulation face of the controller: named inputs, outputs and parameters.
+
+:class:`ControllerAdapter` is the thin layer between :class:`ImplicitPID` and
+any co-simulation host. It is pure Python + numpy, so the same object runs
+inside the PythonFMU controller FMU (``fmu_qpid/fmu/pythonfmu_slave.py``) and
+in-process under the master of :mod:`toolbox.fmi.cosim`; there is one controller
+implementation.
+
+Timing (FMI 2.0 co-simulation, communication points t_k):
+
+- the host sets the 12 measured states (and the setpoint) at t_k;
+- reading an output evaluates the law at (t_k, inputs) — direct feedthrough,
+  the output is the command to hold over [t_k, t_k + h];
+- ``do_step(t_k, h)`` commits that sample (the integral state, its rate and
+  the V warm start advance) and moves the adapter's clock to t_k + h.
+
+Reading outputs several times, or setting inputs again before ``do_step``,
+re-evaluates from the committed state, so a master may iterate at t_k.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import numbers
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from fmu_qpid.artifacts import validate as val
+from fmu_qpid.controller import DISCRETIZATIONS, Command, ControllerState, ImplicitPID, describe_V_range
+from fmu_qpid.artifacts.design import Design, SampleTimeError, load_design
+from fmu_qpid.params import STATE_NAMES, STATE_UNITS
+from fmu_qpid.artifacts.validate import InputError
+
+#: the 12 measured states in sigma order, with SI units (Section 2 of the paper).
+STATE_INPUTS = tuple(zip(STATE_NAMES, STATE_UNITS))
+SETPOINT_INPUTS = (("x_ref", "m"), ("y_ref", "m"), ("z_ref", "m"), ("psi_ref", "rad"))
+REAL_OUTPUTS = (("u1", "N", "total thrust"),
+                ("tau_phi", "N.m", "roll torque"),
+                ("tau_theta", "N.m", "pitch torque"),
+                ("tau_psi", "N.m", "yaw torque"),
+                ("rotor_rpm_1", "rev/min", "rotor 1 speed (layout: fmu_qpid.dynamics)"),
+                ("rotor_rpm_2", "rev/min", "rotor 2 speed"),
+                ("rotor_rpm_3", "rev/min", "rotor 3 speed"),
+                ("rotor_rpm_4", "rev/min", "rotor 4 speed"),
+                ("rotor_thrust_1", "N", "rotor 1 thrust k_thrust * rotor_rpm_1^2"),
+                ("rotor_thrust_2", "N", "rotor 2 thrust"),
+                ("rotor_thrust_3", "N", "rotor 3 thrust"),
+                ("rotor_thrust_4", "N", "rotor 4 thrust"),
+                ("V", "1", "implicit Lyapunov function, Eq. (27)"),
+                ("V_used", "1", "V inside D_r (saturated or floored)"))
+BOOLEAN_OUTPUTS = (("outside_certificate", "V > 1: outside the certified set {V <= 1}"),
+                   ("saturated", "a rotor speed was clipped to its limits"),
+                   ("certified", "the design's LMI certificate holds (false: flown uncertified "
+                                 "on purpose, --allow-uncertified)"))
+
+N_INPUTS = len(STATE_INPUTS) + len(SETPOINT_INPUTS)
+_STATE_VRS = list(range(len(STATE_INPUTS)))
+#: value references of the real and Boolean outputs
+REAL_OUTPUT_VR = range(N_INPUTS, N_INPUTS + len(REAL_OUTPUTS))
+BOOLEAN_OUTPUT_VR = range(REAL_OUTPUT_VR.stop, REAL_OUTPUT_VR.stop + len(BOOLEAN_OUTPUTS))
+
+#: relative slack on the safe sample time (a master's float step of 1e-3 is 1e-3).
+DT_SLACK = 1e-9
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One interface variable: FMI causality, type, unit and description."""
+
+    name: str
+    causality: str          # "input", "output", "parameter", "calculatedParameter"
+    type: str               # "Real" or "Boolean"
+    unit: str | None = None
+    description: str = ""
+    variability: str = "continuous"   # "fixed" for parameters
+    min: float | None = None          # declared lower bound (Real parameters)
+    choices: tuple[str, ...] | None = None   # the accepted values (String parameters)
+
+
+def input_variables(step: str) -> list[Variable]:
+    """The inputs of every controller FMU, value references 0..15: the measured states
+    and the setpoint, which is passed to ``step`` (how the description names it)."""
+    return ([Variable(n, "input", "Real", u, "measured state (canonical name, SI)")
+             for n, u in STATE_INPUTS]
+            + [Variable(n, "input", "Real", u, f"setpoint passed to {step}")
+               for n, u in SETPOINT_INPUTS])
+
+
+def variables() -> tuple[Variable, ...]:
+    """The controller's interface, in value-reference order (the same for every design)."""
+    out = input_variables("ImplicitPID.step")
+    out += [Variable(n, "output", "Real", u, d) for n, u, d in REAL_OUTPUTS]
+    out += [Variable(n, "output", "Boolean", None, d, "discrete") for n, d in BOOLEAN_OUTPUTS]
+    # (certified is an output that never changes: "constant" in FMI terms)
+    out[-1] = Variable(out[-1].name, "output", "Boolean", None, out[-1].description, "constant")
+    out += [
+        Variable("integral", "parameter", "Boolean", None,
+                 "integral term of Eq. (30) on (false: implicit PD)", "fixed"),
+        Variable("saturation", "parameter", "Boolean", None,
+                 "saturated law of Eq. (53) on, with V_a and V_b", "fixed"),
+        Variable("V_a", "parameter", "Real", "1", "lower saturation level of V, Eq. (52)", "fixed",
+                 0.0),
+        Variable("V_b", "parameter", "Real", "1", "upper saturation level of V, Eq. (52)", "fixed",
+                 0.0),
+        Variable("V_floor", "parameter", "Real", "1",
+                 "unsaturated law only: lower bound on the V inside D_r (0: none)", "fixed", 0.0),
+        Variable("discretization", "parameter", "String", None,
+                 'how the law is evaluated at a sample: "explicit" (Eq. 30) or "semi_implicit" '
+                 "(K (I - (h/V) F)^-1 y, V floored at h/c; needs sample_time)", "fixed",
+                 choices=DISCRETIZATIONS),
+        Variable("sample_time", "parameter", "Real", "s",
+                 "the declared hold period h of the semi-implicit law (0: none declared); "
+                 "longer communication steps are refused", "fixed", 0.0),
+        Variable("safe_dt", "calculatedParameter", "Real", "s",
+                 "the largest safe zero-order-hold period of the configuration in force "
+                 "(the design's until exitInitializationMode); longer steps are refused",
+                 "fixed"),
+    ]
+    return tuple(out)
+
+
+def default_parameters(design: Design) -> dict[str, Any]:
+    """The parameters' start values for a design: its integral switch and saturation;
+    for an unsaturated design, V_floor = the lower end of the V range over which its
+    safe sample time was computed (below it the hold is not certified)."""
+    sat = design.saturation
+    return {
+        "integral": bool(design.integral),
+        "saturation": sat is not None,
+        "V_a": float(sat[0]) if sat else 0.0,
+        "V_b": float(sat[1]) if sat else 0.0,
+        "V_floor": design.V_floor or 0.0,
+        "discretization": "explicit",
+        "sample_time": 0.0,
+    }
+
+
+#: FMI 2.0 co-simulation modes the adapter tracks (the state machine of the standard).
+MODES = ("instantiated", "initialization", "step", "terminated")
+
+
+class ControllerAdapter:
+    """:class:`ImplicitPID` behind named variables, for co-simulation hosts.
+
+    Parameters
+    ----------
+    design : Design, built-in name or JSON path
+    allow_uncertified : bool
+        Fly a design whose certificate does not hold (the ``certified``
+        output then says false); otherwise such a design is refused here.
+    kernel : path, optional
+        A kernel library of the design (``qpid build-kernel``): the controller
+        steps through it (``ImplicitPID(design, kernel=PATH)``).
+
+    Notes
+    -----
+    Parameters (``integral``, ``saturation``, ``V_a``, ``V_b``, ``V_floor``,
+    ``discretization``, ``sample_time``) can be set until
+    :meth:`exit_initialization`, where they take effect and the safe sample
+    time of that configuration is looked up in the design's table (with
+    ``sample_time`` set, no step may be longer than it); later a parameter is
+    refused. K, P and q are not exposed.
+    ``V_floor`` defaults, for an unsaturated design, to the lower end of the V
+    range over which the safe sample time was computed: below it the hold is
+    not certified and the gains grow like V^-r.
+
+    Misuse (a call out of the FMI 2.0 order, a value of the wrong type, a
+    state that cannot be restored) raises :class:`InputError` and changes
+    nothing; the FMU wrapper turns it into a logged error.
+    """
+
+    def __init__(self, design: Design | str | Path, allow_uncertified: bool = False, *,
+                 kernel: str | Path | None = None) -> None:
+        self.design = load_design(design)
+        d = self.design
+        self.allow_uncertified = val.boolean(allow_uncertified, "allow_uncertified",
+                                             "ControllerAdapter")
+        self.kernel = kernel
+        self.variables = VARIABLES
+        #: value references of the real and Boolean outputs (this layout)
+        self.real_output_vr, self.boolean_output_vr = REAL_OUTPUT_VR, BOOLEAN_OUTPUT_VR
+        self.by_name = {v.name: v for v in self.variables}
+        #: value reference (position in :attr:`variables`) of every name
+        self.index = {v.name: i for i, v in enumerate(self.variables)}
+        self._in = [0.0] * N_INPUTS           # inputs by value reference 0..15
+        self._out = [0.0] * len(REAL_OUTPUTS)  # real outputs of the last evaluation
+        self._flags = [False] * len(BOOLEAN_OUTPUTS)
+        self.parameters: dict[str, Any] = default_parameters(d)
+        self.messages: list[tuple[str, str]] = []   # (status, text), drained by the host
+        self.t = 0.0
+        self.mode = "instantiated"
+        self.controller = self._make_controller()
+        self.certified = self.controller.certified
+        self._k_thrust = self.controller.params.k_thrust
+        self._committed = self.controller.state
+        self._command: Command | None = None
+        self._dirty = True
+        self._reported: tuple | None = None
+        self.fault = None   # (also sets _h_max, the longest step accepted)
+        self.safe_dt = self._safe_dt()
+        self.fault = self._sample_time_fault
+
+    @property
+    def fault(self) -> str | None:
+        """Why the controller cannot step (invalid parameters, no safe sample time)."""
+        return self._fault
+
+    @fault.setter
+    def fault(self, why: str | None) -> None:
+        """Set the fault (None: none), and with it the longest step accepted: none while a
+        fault stands or outside step mode, else the safe sample time (plus DT_SLACK)."""
+        self._fault = why
+        self._h_max = -1.0 if why is not None or self.mode != "step" else (
+            self.safe_dt * (1 + DT_SLACK))
+
+    def _safe_dt(self) -> float:
+        """The configuration's safe sample time (s) from the design's table; 0.0 if none is
+        known (then every step is refused, and :attr:`_sample_time_fault` says why)."""
+        try:
+            safe = self.controller.safe_dt
+        except SampleTimeError as exc:
+            self._sample_time_fault = str(exc)
+            return 0.0
+        if self.controller.sample_time is not None:     # (no step longer than the declared h)
+            safe = min(safe, self.controller.sample_time)
+        self._sample_time_fault = None if safe > 0 else (
+            f"no hold period is safe for this configuration "
+            f"({describe_V_range(*self.controller.V_range)}: the unsaturated law needs a V floor >= "
+            f"{self.design.sample_time['table'][0][0]:g}, the lowest V of the design's "
+            "sample-time table)")
+        return safe
+
+    @classmethod
+    def from_resources(cls, resources: str | Path) -> ControllerAdapter:
+        """The adapter of an FMU whose resources folder holds ``design.json`` (and the
+        build options ``fmu.json``)."""
+        folder = Path(resources)
+        path = folder / "design.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"controller FMU resources have no design.json (looked in {path})")
+        options = {}
+        if (folder / "fmu.json").is_file():
+            options = json.loads(val.read_text(folder / "fmu.json", "FMU options file"))
+        return cls(path, allow_uncertified=bool(options.get("allow_uncertified", False)))
+
+    # -- lifecycle ------------------------------------------------------------
+    def _make_controller(self) -> ImplicitPID:
+        p = self.parameters
+        saturation = None
+        if p["saturation"]:
+            saturation = (p["V_a"], p["V_b"])
+        floor = p["V_floor"]
+        return ImplicitPID(self.design, integral=p["integral"], saturation=saturation,
+                           V_floor=floor if floor > 0 and saturation is None else None,
+                           allow_uncertified=self.allow_uncertified,
+                           discretization=p["discretization"],
+                           sample_time=p["sample_time"] or None,
+                           kernel=self.kernel)
+
+    def _require_mode(self, call: str, *modes: str) -> None:
+        if self.mode not in modes:
+            raise InputError(f"{call} in {self.mode} mode: FMI 2.0 allows it only in "
+                             f"{' or '.join(modes)} mode")
+
+    def setup(self, start_time: float) -> None:
+        """setupExperiment: the start time (s), before initialisation."""
+        self._require_mode("setupExperiment", "instantiated")
+        self.t = val.real(start_time, "startTime", "setupExperiment")
+
+    def enter_initialization(self) -> None:
+        """enterInitializationMode."""
+        self._require_mode("enterInitializationMode", "instantiated")
+        self.mode = "initialization"
+
+    def exit_initialization(self) -> None:
+        """Build the controller with the parameters as set, look up the safe sample time
+        of that configuration and enter step mode (raises InputError if a parameter is
+        invalid; the adapter then refuses every step)."""
+        self._require_mode("exitInitializationMode", "instantiated", "initialization")
+        self.mode = "step"
+        try:
+            self.controller = self._make_controller()
+        except ValueError as exc:
+            self.fault = f"invalid parameters: {exc}"
+            raise InputError(self.fault) from None
+        self._committed = self.controller.state
+        self._dirty = True
+        self.safe_dt = self._safe_dt()
+        self.fault = self._sample_time_fault
+
+    def terminate(self) -> None:
+        """terminate: no more steps."""
+        self._require_mode("terminate", "step")
+        self.mode = "terminated"
+        self.fault = "the instance was terminated"
+
+    # -- variables --------------------------------------------------------------
+    def _variable(self, name: str) -> Variable:
+        try:
+            return self.by_name[name]
+        except KeyError:
+            raise KeyError(f"the controller has no variable {name!r}; it has "
+                           f"{', '.join(self.by_name)}") from None
+
+    @property
+    def inputs(self) -> dict[str, float]:
+        """The current inputs by name (a copy)."""
+        return {v.name: x for v, x in zip(self.variables, self._in)}
+
+    def set(self, name: str, value: Any) -> None:
+        """Set an input (any number; a non-finite one is refused at evaluation) or a
+        parameter (before :meth:`exit_initialization` only, of its own type)."""
+        v = self._variable(name)
+        if v.causality == "input":
+            self._require_mode(f"setting input {name!r}", "instantiated", "initialization", "step")
+            if not val.is_number(value):
+                raise val.fail("controller", name, value, "a number (Real input)")
+            self._in[self.index[name]] = float(value)
+            self._dirty = True
+        elif v.causality == "parameter":
+            if self.mode not in ("instantiated", "initialization"):
+                raise InputError(f"parameter {name!r} = {value!r} set in {self.mode} mode: "
+                                 "parameters are fixed after exitInitializationMode; the value "
+                                 f"in force stays {self.parameters[name]!r}")
+            self.parameters[name] = self._parameter_value(name, value, "controller parameter")
+        else:
+            raise InputError(f"{name!r} is a {v.causality}; only inputs and parameters can be set")
+
+    def _parameter_value(self, name: str, value: Any, where: str) -> Any:
+        """A parameter's value checked against its type and range."""
+        v = self.by_name[name]
+        if v.type == "Boolean":
+            return val.boolean(value, name, where)
+        if v.type == "String":
+            return val.text(value, name, where, choices=v.choices)
+        if name in ("V_floor", "sample_time"):
+            return val.real(value, name, where, lo=0.0, expected="a finite number >= 0 (0: none)")
+        if name in ("V_a", "V_b") and value == 0.0 and not self.parameters["saturation"]:
+            return 0.0                       # (the levels of a law without saturation)
+        return val.positive(value, name, where)
+
+    def set_inputs(self, vrs: Sequence[int], values: Sequence[float]) -> None:
+        """Set inputs by value reference (the hot path of a host; vrs must be inputs)."""
+        if self.mode == "terminated":
+            raise InputError("setting inputs in terminated mode: FMI 2.0 allows it only "
+                             "before fmi2Terminate")
+        x = self._in
+        if vrs == _STATE_VRS and all(type(v) is float for v in values):
+            x[:12] = values            # (the usual call: the 12 measured states in order)
+        else:
+            values = list(values)
+            if len(values) != len(vrs):
+                raise InputError(f"set_inputs: {len(vrs)} value references but "
+                                 f"{len(values)} values")
+            checked = []                # (all checked before any is set)
+            for vr, value in zip(vrs, values):
+                if not (type(vr) is int and 0 <= vr < N_INPUTS):
+                    raise InputError(f"set_inputs: value reference {vr!r} is not an input "
+                                     f"(the inputs are 0..{N_INPUTS - 1})")
+                if type(value) is not float:
+                    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                        raise InputError(f"set_inputs: input {self.variables[vr].name} = "
+                                         f"{value!r}: expected a real number")
+                    value = float(value)
+                checked.append((vr, value))
+            for vr, value in checked:
+                x[vr] = value           # (NaN or inf: refused when the command is evaluated)
+        self._dirty = True
+
+    def get(self, name: str) -> Any:
+        """The value of any variable by name (an output: the command at the current time)."""
+        v = self._variable(name)
+        if v.causality == "input":
+            return self._in[self.index[name]]
+        if v.causality == "parameter":
+            return self.parameters[name]
+        if name == "safe_dt":
+            return self.safe_dt
+        if name == "certified":
+            return self.certified
+        self.command()
+        i = self.index[name]
+        return (self._out[i - N_INPUTS] if v.type == "Real"
+                else self._flags[i - self.boolean_output_vr.start])
+
+    def real_outputs(self) -> list[float]:
+        """u1, tau_phi, tau_theta, tau_psi, rotor_rpm_1..4, rotor_thrust_1..4, V, V_used."""
+        self.command()
+        return self._out
+
+    def boolean_outputs(self) -> list[bool]:
+        """outside_certificate, saturated, certified."""
+        self.command()
+        return self._flags
+
+    def command(self) -> Command | None:
+        """The command for the current inputs at the current time (evaluated once).
+
+        Outputs are defined from initialisation on; read before it, they are
+        evaluated all the same and an error is logged. Inputs that cannot be
+        evaluated (non-finite, or a command that would not be finite) log an
+        error and leave the outputs at the last valid command (all zero, the flags
+        false, before any); the next doStep is refused.
+        """
+        if self._dirty:
+            if self.mode == "instantiated":
+                self._report("error", "outputs read before enterInitializationMode (FMI 2.0 "
+                                      "defines them from initialisation on)")
+            try:
+                self._evaluate()
+            except ValueError as exc:
+                self._report("error", f"t = {self.t:.9g} s: {exc}; outputs keep their last "
+                                      "valid values and the next doStep is refused")
+        return self._command
+
+    def _report(self, status: str, text: str) -> None:
+        """Queue a message once per (time, inputs), not once per output read."""
+        seen = (self.t, tuple(map(repr, self._in)), text[:40])
+        if seen != self._reported:
+            self._reported = seen
+            self.messages.append((status, text))
+
+    def _evaluate(self) -> None:
+        x = self._in
+        if not math.isfinite(sum(x)):  # (one test; the names only when it fails)
+            bad = [f"{v.name} = {value!r}" for v, value in zip(self.variables, x)
+                   if not math.isfinite(value)]
+            if bad:  # (else a finite sum overflowed: the controller checks magnitudes)
+                raise ValueError("non-finite input " + ", ".join(bad))
+        self.controller.state = self._committed
+        ref = x[12:16]
+        c = self.controller.step(self.t, x[:12], ref if any(ref) else None)
+        self._command = c
+        self._out = self._real_outputs(c)
+        self._flags = self._flags_of(c)
+        self._dirty = False
+
+    def _flags_of(self, c: Command) -> list[bool]:
+        return [c.outside_certificate, c.saturated, self.certified]
+
+    def _real_outputs(self, c: Command) -> list[float]:
+        k = self._k_thrust
+        w1, w2, w3, w4 = c.rotor_rpm
+        return [c.u1, *c.tau, w1, w2, w3, w4, k * w1 * w1, k * w2 * w2, k * w3 * w3,
+                k * w4 * w4, c.V, c.V_used]
+
+    # -- stepping ---------------------------------------------------------------
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        """Commit the sample at ``current_time`` and advance to ``current_time + step_size``.
+
+        Returns False (with a message in :attr:`messages`) and changes nothing
+        when the step is longer than the safe sample time, the time does not
+        match, or the inputs are not finite.
+        """
+        h, t = step_size, current_time
+        if not (type(h) is float and type(t) is float):      # (floats on the hot path)
+            if not (val.is_number(h) and val.is_number(t)):
+                return self._refuse(t, h)
+            h, t = float(h), float(t)
+        if not (0.0 < h <= self._h_max and abs(t - self.t) <= 1e-9 * max(1.0, abs(self.t))):
+            return self._refuse(t, h)        # (one test on the hot path, the reasons below)
+        try:
+            if self._dirty:
+                self._evaluate()
+        except ValueError as exc:
+            self.messages.append(("error", f"t = {self.t:.9g} s: {exc}; the step is refused and "
+                                           "the controller state is unchanged"))
+            return False
+        # commit: the controller's own state object becomes the committed one; the next
+        # evaluation hands the controller a copy of it (ImplicitPID.step mutates its state)
+        self._committed = self.controller._state
+        self.t = t + h
+        self._dirty = True
+        return True
+
+    def _refuse(self, t: Any, h: Any) -> bool:
+        if self.mode != "step":
+            msg = f"doStep in {self.mode} mode: FMI 2.0 allows it only in step mode"
+        elif self.fault is not None:
+            msg = f"the controller is not usable: {self.fault}"
+        elif not (val.is_number(h) and math.isfinite(h) and h > 0):
+            msg = f"communication step {h!r}; expected a finite step > 0"
+        elif not (val.is_number(t) and math.isfinite(t)):
+            msg = f"doStep at t = {t!r}; expected a finite time"
+        elif h > self._h_max:
+            msg = (f"communication step {h:.6g} s exceeds the safe sample time "
+                   f"{self.safe_dt:.6g} s of {self._configuration()} (zero-order hold); "
+                   f"the step is refused{self._long_step_hint()}")
+        else:
+            msg = f"doStep at t = {t!r} but the controller is at t = {self.t!r}"
+        self.messages.append(("error", msg))
+        return False
+
+    def _configuration(self) -> str:
+        return (f"{self.design.label} with {describe_V_range(*self.controller.V_range)}, "
+                f"{self.controller.discretization} law")
+
+    def _long_step_hint(self) -> str:
+        if self.controller.discretization == "semi_implicit":
+            return ""
+        return ("; the semi-implicit law (parameters discretization = \"semi_implicit\" and "
+                "sample_time = the step) holds longer steps")
+
+    def drain_messages(self) -> list[tuple[str, str]]:
+        """The queued messages, oldest first, as (status, text) pairs (status "error" or
+        "warning"), and an empty queue; a host logs them after each call."""
+        out, self.messages = self.messages, []
+        return out
+
+    # -- FMU state (get/set FMU state, rollback) ----------------------------------
+    def get_state(self) -> dict[str, Any]:
+        """Everything a rollback needs, JSON-serialisable."""
+        return {"t": self.t, "inputs": self.inputs, "parameters": dict(self.parameters),
+                "controller": self._committed.to_dict(),
+                "command": None if self._command is None else list(self._command_tuple()),
+                "dirty": self._dirty}
+
+    def set_state(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`get_state`; everything is checked before anything changes."""
+        w = "FMU state"
+        state = val.table(state, "state", w)
+        val.known_keys(state, ("t", "inputs", "parameters", "controller", "command", "dirty"), w)
+        missing = [k for k in ("t", "inputs", "parameters", "controller", "dirty") if k not in state]
+        if missing:
+            raise InputError(f"{w}: missing key(s) {missing}")
+        t = val.real(state["t"], "t", w)
+        inputs = val.table(state["inputs"], "inputs", w)
+        val.known_keys(inputs, [v.name for v in self.variables[:N_INPUTS]], f"{w} inputs")
+        new_in = list(self._in)
+        for k, v in inputs.items():
+            if not val.is_number(v):
+                raise val.fail(f"{w} inputs", k, v, "a number")
+            new_in[self.index[k]] = float(v)
+        params = dict(val.table(state["parameters"], "parameters", w))
+        val.known_keys(params, list(self.parameters), f"{w} parameters")
+        for k, v in params.items():          # the rules of set(), before anything changes
+            params[k] = self._parameter_value(k, v, f"{w} parameters")
+        committed = self._state_from_dict(state["controller"], f"{w} controller")
+        cmd = state.get("command")
+        command = None if cmd is None else self._command_from_list(cmd, f"{w} command")
+        dirty = val.boolean(state["dirty"], "dirty", w)
+        controller = self.controller
+        if {**self.parameters, **params} != self.parameters:
+            saved = dict(self.parameters)
+            self.parameters.update(params)
+            try:
+                controller = self._make_controller()
+            except ValueError:
+                self.parameters = saved
+                raise
+        # all checked: commit
+        self.t, self._in, self.controller = t, new_in, controller
+        self._committed = committed
+        self.controller.state = committed
+        self._command = command
+        if command is not None:
+            self._out = self._real_outputs(command)
+            self._flags = self._flags_of(command)
+        self._dirty = dirty
+        self.safe_dt = self._safe_dt()
+        self.fault = self._sample_time_fault
+
+    def _state_from_dict(self, d: Any, where: str) -> ControllerState:
+        return ControllerState.from_dict(d, where=where)
+
+    def _command_from_list(self, c: Any, where: str) -> Command:
+        return _command_from_list(c, where)
+
+    def _command_tuple(self) -> tuple:
+        c = self._command
+        return (c.t, list(c.ubar), c.u1, list(c.tau), list(c.rotor_rpm), c.V, c.V_used,
+                c.outside_certificate, c.saturated)
+
+
+def _command_from_list(c: Any, where: str) -> Command:
+    """A Command from the list :meth:`ControllerAdapter.get_state` wrote, checked."""
+    if not (isinstance(c, (list, tuple)) and len(c) == 9):
+        raise val.fail(where, "command", c, "the 9 fields of a Command")
+    return Command(val.real(c[0], "t", where), val.vector(c[1], "ubar", where, 4),
+                   val.real(c[2], "u1", where), val.vector(c[3], "tau", where, 3),
+                   val.vector(c[4], "rotor_rpm", where, 4), val.real(c[5], "V", where, lo=0.0),
+                   val.real(c[6], "V_used", where, lo=0.0),
+                   val.boolean(c[7], "outside_certificate", where),
+                   val.boolean(c[8], "saturated", where))
+
+
+#: The interface, in value-reference order (the same for every design).
+VARIABLES = variables()

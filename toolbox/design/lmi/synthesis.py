@@ -1,0 +1,455 @@
+"""LMI synthesis of the implicit PID gains (Theorem 2, Corollary 1).
+
+Find X, Y with the blocks of Eq. (29) (K = Y X^-1, P = X^-1), gamma fixed or
+maximised. gamma X is bilinear, but feasibility is monotone in gamma
+(X H + H X > 0) and (a) is a generalised eigenvalue condition, so gamma_max
+comes from a one-dimensional search (:func:`toolbox.design.lmi.direct.search_gamma_max`:
+Newton on the solver's margin, safeguarded by bisection, lower end certified
+by numpy), each solve in the coordinates of the last verified point.
+
+Close to gamma_max the gains blow up, so by default the result backs off to
+gamma = (1 - beta) gamma_max, and a last solve minimises mu with
+K X K^T <= mu I (the largest control effort over the certified set {V <= 1})
+while (a) holds at (1 - 0.8 beta) gamma_max: a fifth of the back-off stays as
+room (:func:`backed_off`).
+
+This is the "direct" route (:class:`toolbox.design.lmi.direct.LMIProblem`);
+:func:`synthesize` hands a spec with ``route = "cvxpy"`` to
+:func:`toolbox.design.lmi.cvxpy_route.synthesize_cvxpy`, which returns the same
+:class:`Synthesis`. The same machinery serves any system given as vertex
+matrices A_i, an input matrix B and dilation weights r
+(:func:`synthesize_generic`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from fmu_qpid.artifacts.certificate import Block
+from fmu_qpid.embedding import vertices
+from fmu_qpid.params import STATE_NAMES, DesignSpec
+from fmu_qpid.artifacts.validate import InputError
+
+from toolbox.design.lmi.direct import (
+    MARGIN_RULE,
+    InfeasibleError,
+    LMIData,
+    LMIProblem,
+    Probe,
+    blocks_summary,
+    check_gamma,
+    check_route,
+    check_spec,
+    default_groups,
+    direct_feasibility,
+    explain_infeasible,
+    point_blocks,
+    probe_problem,
+    quadrotor_data,
+    reference_scale,
+    rescaled,
+    scale_from_small_gamma,
+    search_gamma_max,
+    solve_with_rescaling,
+    solver_failed_message,
+    solver_options,
+    unverified_message,
+)
+
+#: Channels of the "decoupled" structure (sigma indices): x-chain, y-chain, z, psi.
+CHANNELS = ((0, 2, 4, 8), (1, 3, 5, 9), (6, 10), (7, 11))
+INPUT_CHANNELS = ((0,), (1,), (2,), (3,))
+#: The gain structures of ``[design] structure``.
+STRUCTURES = ("full", "decoupled")
+
+#: The fraction of the back-off kept as room in (a) by the effort-bounded solve.
+BACKOFF_ROOM = 0.2
+
+
+def backed_off(gamma_max: float, backoff: float) -> tuple[float, float]:
+    """(gamma, gamma_room): the design's gamma = (1 - beta) gamma_max and the gamma at
+    which the effort-bounded solve holds (a), (1 - (1 - BACKOFF_ROOM) beta) gamma_max.
+
+    Its point certifies gamma_room > gamma, so the design keeps that room in (a)
+    rather than sitting on its edge; the rest of the back-off buys small gains.
+    """
+    return (1 - backoff) * gamma_max, (1 - (1 - BACKOFF_ROOM) * backoff) * gamma_max
+
+
+def require_initial_block(gamma: float | str, has_w: bool) -> None:
+    """gamma = "max" needs block (f): without it the LMIs are scale-free."""
+    if gamma == "max" and not has_w:
+        raise InputError('gamma = "max" needs the initial-condition block (f) (an initial '
+                         "state sigma0 / x0): without it the LMIs are scale-free and gamma "
+                         "is unbounded; give sigma0, or a number for gamma")
+
+
+@dataclass(frozen=True)
+class Synthesis:
+    """A synthesised design: gains, certificate, margins re-measured with numpy.
+
+    A Synthesis exists only for a design every block of which numpy verified
+    (a failed synthesis raises :class:`toolbox.design.lmi.direct.InfeasibleError`), so its
+    summary's ``feasible`` is always true.
+
+    Attributes
+    ----------
+    gamma : float
+        The design's settling rate, 1/s (backed off from ``gamma_max``).
+    gamma_max : float
+        The largest verified gamma of the search, 1/s (nan for a fixed gamma).
+    K : array, shape (m, n)
+    P, X : array, shape (n, n)
+        P = X^-1.
+    Y : array, shape (m, n)
+        Y = K X.
+    blocks : mapping of str to Block
+        Every block in P-form at ``gamma`` (:func:`toolbox.design.lmi.direct.point_blocks`).
+    solver, status : str
+    backoff : float
+        beta of gamma = (1 - beta) gamma_max (0 for a fixed gamma).
+    history : tuple of (gamma, verified)
+        The probes of the search.
+    wall_time_s : float
+    data : LMIData
+        The blocks at ``gamma``, for :meth:`verify` and :meth:`closed_loop`.
+    route : str
+        "direct" or "cvxpy".
+    extra : mapping
+        ``effort_bound_mu``, ``binding`` and, from :func:`synthesize`, the spec's options.
+    """
+
+    gamma: float
+    gamma_max: float
+    K: np.ndarray
+    P: np.ndarray
+    X: np.ndarray
+    Y: np.ndarray
+    blocks: Mapping[str, Block]
+    solver: str
+    status: str
+    backoff: float
+    history: tuple[tuple[float, bool], ...] = ()
+    wall_time_s: float = 0.0
+    data: LMIData | None = None
+    route: str = "direct"
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def min_margin(self) -> float:
+        """The smallest relative room over the blocks (P-form,
+        :func:`toolbox.design.lmi.direct.point_blocks`)."""
+        return min(b.room for b in self.blocks.values())
+
+    def binding(self) -> list[str]:
+        """The binding blocks (c)-(f) at the returned gamma: non-negligible duals of the SDP."""
+        return list(self.extra.get("binding", []))
+
+    def verify(self) -> bool:
+        """Re-check every block with numpy, independently of the solver."""
+        return all(b.held for b in point_blocks(self.data, self.X, self.Y).values())
+
+    def closed_loop(self) -> dict[str, float]:
+        """max |K| and the fastest frozen closed-loop mode at V = 1 over the vertices,
+        max_i max |eig(A_i + B K)| (1/s)."""
+        fast = max(float(np.abs(np.linalg.eigvals(A + self.data.B @ self.K)).max())
+                   for A in self.data.A_list)
+        return {"max_abs_K": float(np.abs(self.K).max()), "fastest_mode_V1": fast}
+
+    def summary(self) -> dict[str, Any]:
+        """The design's record, as the design JSON's certificate and ``qpid design --json``."""
+        return {"feasible": True, "gamma": self.gamma, "gamma_max": self.gamma_max,
+                "backoff": self.backoff, "min_margin": self.min_margin, "solver": self.solver,
+                "route": self.route, "status": self.status,
+                "blocks": blocks_summary(self.blocks), "margin_rule": MARGIN_RULE,
+                **self.closed_loop(), "wall_time_s": self.wall_time_s, **self.extra}
+
+
+def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str = "max",
+                    solver: str = "clarabel", backoff: float = 0.05, tol: float = 1e-3,
+                    scale: np.ndarray | None = None, state_names=None, input_names=None,
+                    progress=None, diagnose: Callable[[float], str] | None = None,
+                    solver_opts: Mapping[str, Any] | None = None,
+                    bracket: tuple[float, float] | None = None) -> Synthesis:
+    """Synthesis on any LMIData factory gamma -> data (the generic core, direct route).
+
+    SDPs: one at gamma = 0.01 (its X gives the coordinates), the probes of the
+    gamma search (each verified with numpy), and, with a back-off, one
+    effort-bounded solve (:func:`backed_off`); for a fixed gamma, or when the
+    effort-bounded point is not verified, max-margin solves at the gamma
+    (:func:`toolbox.design.lmi.direct.solve_with_rescaling`, two passes). The returned design
+    is re-checked block by block with numpy; InfeasibleError otherwise, with
+    ``diagnose(gamma)`` as its message when given.
+    """
+    t0 = time.perf_counter()
+    gamma = check_gamma(gamma)
+    solver_opts = solver_options(solver, solver_opts)
+    d0 = make_data(1.0)
+    require_initial_block(gamma, d0.w is not None)
+    if scale is None:
+        scale = reference_scale(d0.A_list[0], d0.B)
+
+    # A transform from a well-posed solve at a small gamma, then one problem
+    # (gamma enters affinely) for the whole search; the small-gamma point, once
+    # verified, is the search's first lower bound.
+    small = LMIProblem(make_data(0.01), solver, scale, solver_opts=solver_opts)
+    first, _ = probe_problem(small, make_data, 0.01, state_names, input_names)
+    T = rescaled(small)
+    coords = [(0.01, scale if T is None else T)]     # (gamma of a verified point, its T)
+    problem = LMIProblem(d0, solver, coords[0][1], solver_opts=solver_opts)
+
+    def probe(g: float) -> Probe:
+        # each verified point becomes the coordinates of the next solves
+        # (X~ = I there): the margin is then nearly linear in gamma around
+        # gamma_max, and a Newton step from it lands close to gamma_max
+        nonlocal problem
+        p, point = probe_problem(problem, make_data, g, state_names, input_names)
+        if point is not None and (T := rescaled(problem)) is not None:
+            coords.append((g, T))
+            problem = LMIProblem(d0, solver, T, solver_opts=solver_opts)
+        return p
+
+    if gamma == "max":
+        lo0 = first.gamma_verified if first.feasible else 0.0
+        gmax, history = search_gamma_max(probe, tol, progress, bracket=bracket, lo0=lo0)
+        if gmax is None:
+            raise InfeasibleError(diagnose(1e-6) if diagnose else "infeasible for every gamma > 0")
+        g, g_room = backed_off(gmax, backoff)
+    else:
+        g, g_room = gamma, gamma
+        gmax, history = math.nan, ()
+        backoff = 0.0
+    data = make_data(g)
+
+    def coords_below(gamma: float) -> np.ndarray:
+        """The coordinates of the verified point of the largest gamma <= gamma
+        (those of a point near gamma_max make X~ = I extreme and the solve slow)."""
+        return max((c for c in coords if c[0] <= gamma), key=lambda c: c[0],
+                   default=coords[0])[1]
+
+    status, X, Y, mu, active = "", None, None, None, []
+    if backoff > 0:
+        # Bound the control effort (min mu, Y X^-1 Y^T <= mu I) with (a) held at
+        # g_room; the blocks (c)-(f) with non-negligible duals are the binding ones.
+        gb = LMIProblem(make_data(g_room), solver, coords_below(g_room), gain_bound=True,
+                        solver_opts=solver_opts, margin_floor=1e-4)
+        out = gb.solve()
+        if out[1] is not None and all(
+                b.held for b in point_blocks(data, out[1], out[2]).values()):
+            status, X, Y, mu = out
+            active = [a for a in gb.active() if not a.startswith(("a", "b:"))]
+    if X is None:
+        # The plain (max-margin) problem at the chosen gamma (also the fallback
+        # when the effort-bounded solve is not verified); its duals name the
+        # binding blocks ((a), (b) always bind when the margin is maximised, so
+        # only (c)-(f) are reported).
+        status, X, Y, _, plain = solve_with_rescaling(data, solver, coords_below(g),
+                                                      solver_opts=solver_opts, passes=2)
+        if X is not None:
+            active = [a for a in plain.active() if not a.startswith(("a", "b:"))]
+    if X is None:
+        raise InfeasibleError(solver_failed_message(g, plain.error) or (
+            diagnose(g) if diagnose else f"infeasible at gamma = {g:.6g}"))
+    blocks = point_blocks(data, X, Y, state_names, input_names)
+    if not all(b.held for b in blocks.values()):
+        raise InfeasibleError(unverified_message(g, status, blocks))
+    P = np.linalg.inv(X)
+    P = 0.5 * (P + P.T)
+    K = Y @ P
+    names = list(state_names) if state_names is not None else None
+    binding = [block_label(a, names, input_names) for a in active]
+    return Synthesis(gamma=g, gamma_max=gmax, K=K, P=P, X=X, Y=Y, blocks=blocks, solver=solver,
+                     status=status, backoff=backoff, history=tuple(history),
+                     wall_time_s=time.perf_counter() - t0, data=data, route="direct",
+                     extra={"effort_bound_mu": mu, "binding": binding})
+
+
+def block_label(name: str, state_names, input_names) -> str:
+    """A solver's block name in the names of :func:`fmu_qpid.artifacts.certificate.block_rooms`:
+    c:4 -> c:phi, d:0 -> d:x,y, e:0 -> e:thrust; others unchanged."""
+    kind, _, idx = name.partition(":")
+    if kind in ("c", "d") and idx.isdigit() and state_names:
+        j = int(idx)
+        return f"c:{state_names[j]}" if kind == "c" else f"d:{state_names[j]},{state_names[j + 1]}"
+    if kind == "e" and idx.isdigit() and input_names:
+        return f"e:{input_names[int(idx)]}"
+    return name
+
+
+def synthesize_generic(A_list: Sequence[np.ndarray], B: np.ndarray, weights: Sequence[float], *,
+                       gamma: float | str = "max", kappa: float = 0.0,
+                       state_bounds: Sequence[tuple[int, float]] = (),
+                       input_bounds: Sequence[tuple[Sequence[float], float]] = (),
+                       x0: Sequence[float] | None = None, **kw) -> Synthesis:
+    """Synthesis for any homogeneous system given by vertices (a course's own plant).
+
+    Requires D_r(l) A_i D_r(l)^-1 = l A_i and D_r(l) B = l B for the weights r
+    (checked). ``x0`` adds block (f) with w = x0 (V(x0) <= 1); ``state_bounds``
+    (j, eps) and ``input_bounds`` (row c, b) add blocks (c) and (e). Other
+    keywords go to :func:`synthesize_data`.
+    """
+    A_list = tuple(np.asarray(A, dtype=float) for A in A_list)
+    B = np.asarray(B, dtype=float)
+    r = np.asarray(weights, dtype=float)
+    n = r.size
+    if B.ndim != 2 or B.shape[0] != n:
+        raise ValueError(f"B has shape {B.shape}; expected ({n}, m) for {n} weights")
+    lam = 1.7
+    D = np.diag(lam ** r)
+    for i, A in enumerate(A_list, 1):
+        if A.shape != (n, n):
+            raise ValueError(f"A_{i} has shape {A.shape}; expected ({n}, {n})")
+        if not np.allclose(D @ A @ np.linalg.inv(D), lam * A, rtol=1e-9, atol=1e-12):
+            raise ValueError(f"A_{i} is not homogeneous of degree -1 for weights {r.tolist()}: "
+                             "D_r(l) A D_r(l)^-1 = l A fails")
+    if not np.allclose(D @ B, lam * B, rtol=1e-9, atol=1e-12):
+        raise ValueError(f"B is not homogeneous for weights {r.tolist()}: rows with B != 0 need r = 1")
+    w = None if x0 is None else np.asarray(x0, dtype=float)
+
+    def make(g):
+        return LMIData(A_list, B, r, g, kappa, None, tuple(state_bounds), (),
+                       tuple((np.asarray(c, dtype=float), b) for c, b in input_bounds), w)
+
+    return synthesize_data(make, gamma=gamma, **kw)
+
+
+#: The strict interior margin of :func:`gamma_max_by_status`: the solver's point
+#: must keep every block this far inside (t >= CROSS_CHECK_MARGIN for (a), (b)),
+#: well above a first-order solver's accuracy, so that its inexact points
+#: still pass the exact numpy check.
+CROSS_CHECK_MARGIN = 1e-4
+#: SCS for the cross-check: eps 1e-6 and at most 20 000 iterations per solve
+#: (its point is verified with numpy anyway; at eps 1e-8 it runs into its cap of
+#: 100 000 iterations near gamma_max and still ends inaccurate).
+CROSS_CHECK_SCS_OPTIONS = {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iters": 20000}
+
+
+def gamma_max_by_status(spec: DesignSpec, solver: str, *, tol: float = 5e-3,
+                        bracket: tuple[float, float] | None = None, progress=None,
+                        solver_opts: Mapping[str, Any] | None = None,
+                        margin: float = CROSS_CHECK_MARGIN) -> tuple[float, list]:
+    """gamma_max as one solver finds it, for cross-checking solvers (no gains).
+
+    The largest gamma certified (:func:`toolbox.design.lmi.direct.gamma_of_point`, verified
+    with numpy) by a point the solver returns, whatever its status, from the
+    same search as the design (:func:`toolbox.design.lmi.direct.search_gamma_max`) started
+    in the coordinates of one Clarabel solve at gamma = 0.01, for the spec's
+    kappa and full gains. The solver sees the problem with a strict interior
+    margin (t >= ``margin``, the bounds of (c)-(f) tightened by ``margin``,
+    (e), (f) >= ``margin`` I in those coordinates), which makes an inexact
+    point of a first-order solver such as SCS exactly feasible; a status
+    alone decides nothing near gamma_max (SCS ends "inaccurate" at its
+    iteration cap there, its points failing the check).
+    """
+    check_spec(spec)
+    groups = default_groups(spec)
+    A_list = tuple(vertices(spec))
+    B = spec.params.input_matrix()
+
+    def make(g):
+        return quadrotor_data(spec, g, groups, kappa=spec.kappa, A_list=A_list, B=B)
+
+    if solver_opts is None and solver == "scs":
+        solver_opts = CROSS_CHECK_SCS_OPTIONS
+    opts = solver_options(solver, solver_opts)
+
+    def build(T):
+        return LMIProblem(make(1.0), solver, T, solver_opts=opts, margin_floor=margin,
+                          tighten=margin, block_margin=margin)
+
+    problem = build(scale_from_small_gamma(make(0.01), "clarabel"))
+
+    def probe(g: float) -> Probe:
+        nonlocal problem
+        p, point = probe_problem(problem, make, g)
+        if point is not None and (T := rescaled(problem)) is not None:
+            problem = build(T)   # as in the design: next solves in this point's coordinates
+        return p
+
+    return search_gamma_max(probe, tol, progress, bracket=bracket)
+
+
+def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: float | None = None,
+               structure: str | None = None, solver: str | None = None,
+               route: str | None = None, backoff: float | None = None, tol: float = 1e-3,
+               progress=None, solver_opts: Mapping[str, Any] | None = None,
+               bracket: tuple[float, float] | None = None) -> Synthesis:
+    """Synthesise K for a quadrotor spec (Eq. 29 in full); options default to the spec's.
+
+    Parameters
+    ----------
+    spec : DesignSpec
+    gamma : float or "max", optional
+        The settling rate, 1/s, or "max" (needs sigma0: block f).
+    kappa : float, optional
+        Corollary 1's margin, 1/s.
+    structure : {"full", "decoupled"}, optional
+        Full gains, or X, Y block-diagonal over :data:`CHANNELS` (the paper's sparsity).
+    solver : {"clarabel", "scs"}, optional
+    route : {"direct", "cvxpy"}, optional
+        How Eq. (29) reaches the solver (:mod:`toolbox.design.lmi.cvxpy_route` for "cvxpy").
+    backoff : float, optional
+        beta in [0, 1): the design's gamma = (1 - beta) gamma_max.
+    tol : float
+        Relative tolerance of the gamma_max search.
+    progress : callable (gamma, feasible, lo, hi), optional
+    solver_opts : mapping, optional
+        Solver settings (direct route).
+    bracket : (a, b), optional
+        A guess of gamma_max for the search.
+
+    Returns
+    -------
+    Synthesis
+        Gains and certificate, every block verified with numpy.
+
+    Raises
+    ------
+    InfeasibleError
+        No design; the message names the block or the pair of blocks that fail
+        (:func:`toolbox.design.lmi.direct.explain_infeasible`).
+    fmu_qpid.artifacts.validate.InputError
+        A bad option, gamma = "max" without sigma0, or a spec without Delta.
+    """
+    gamma = check_gamma(spec.gamma if gamma is None else gamma)
+    kappa = spec.kappa if kappa is None else kappa
+    structure = spec.structure if structure is None else structure
+    solver = spec.solver if solver is None else solver
+    route = check_route(spec.route if route is None else route)
+    backoff = spec.backoff if backoff is None else backoff
+    if structure not in STRUCTURES:
+        raise InputError(f"structure = {structure!r}: expected one of "
+                         + ", ".join(map(repr, STRUCTURES)))
+    check_spec(spec)
+    groups = default_groups(spec)
+    A_list = tuple(vertices(spec))
+    B = spec.params.input_matrix()
+    ch, ich = (CHANNELS, INPUT_CHANNELS) if structure == "decoupled" else (None, None)
+
+    def make(g):
+        return quadrotor_data(spec, g, groups, kappa=kappa, A_list=A_list, B=B, channels=ch,
+                              input_channels=ich)
+
+    make(1.0)  # raises the thrust-margin message before any solve
+    if route == "cvxpy":
+        from toolbox.design.lmi.cvxpy_route import synthesize_cvxpy
+        res = synthesize_cvxpy(spec, gamma=gamma, kappa=kappa, structure=structure,
+                               solver=solver, backoff=backoff, tol=tol, progress=progress,
+                               bracket=bracket)
+    else:
+        def diagnose(g: float) -> str:
+            return explain_infeasible(spec, g, groups, direct_feasibility(
+                spec, g, kappa=kappa, solver=solver, A_list=A_list, B=B, channels=ch,
+                input_channels=ich), certifying=False)
+
+        res = synthesize_data(make, gamma=gamma, solver=solver, backoff=backoff, tol=tol,
+                              state_names=STATE_NAMES, input_names=["thrust"], progress=progress,
+                              diagnose=diagnose, solver_opts=solver_opts, bracket=bracket)
+    return replace(res, extra={**res.extra, "structure": structure, "kappa": kappa,
+                               "Delta": spec.Delta, "q": spec.q})
