@@ -2,7 +2,7 @@
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_campaign.py [--part all|batch|kernel|dask] [--repeat 3]
 
-Prints markdown rows for BENCHMARKS.md. Every figure is a median over the
+Prints markdown rows for docs/benchmarks.md. Every figure is a median over the
 repeats with the range beside it; ratios are taken within one repeat.
 """
 

@@ -1,5 +1,5 @@
 """Speed of the compiled controller, each figure measured in the same run as its
-reference. Prints a markdown table for BENCHMARKS.md.
+reference. Prints a markdown table for docs/benchmarks.md.
 
     python benchmarks/bench_compiled.py [--part step|python|cosim|host|all] [--repeat N]
 

@@ -6,7 +6,7 @@ cross-check of gamma_max by Clarabel and SCS.
     python benchmarks/bench_design.py [--no-scs] [--repeat N]
 
 Every time is the minimum over N repetitions (the machines are shared).
-Prints a markdown table for BENCHMARKS.md.
+Prints a markdown table for docs/benchmarks.md.
 """
 
 from __future__ import annotations

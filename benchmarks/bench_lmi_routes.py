@@ -7,7 +7,7 @@ gamma-max synthesis of examples/specs/paper.toml.
 
 The routes run in interleaved pairs (direct, cvxpy, direct, cvxpy, ...), so both
 see the same load of the shared machine; each time is the minimum over N pairs
-and the ratio is that of the minima. Prints a markdown table for BENCHMARKS.md.
+and the ratio is that of the minima. Prints a markdown table for docs/benchmarks.md.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """Runtime speed: V solve, controller step (against an LQR-style step), and a
-6 s continuous closed loop. Prints a markdown table for BENCHMARKS.md.
+6 s continuous closed loop. Prints a markdown table for docs/benchmarks.md.
 
     python benchmarks/bench_runtime.py
 

@@ -9,7 +9,7 @@ parts (closed-loop trajectory, the graph against the runtime, the IPOPT
 searches on the vertex models, Eq. 17, the rigid body, bounds/thrust/initial
 set). End to end: one ``qpid verify --design ... --json`` in a fresh process
 (imports, casadi and the Modelica translation included). Prints a markdown
-table for BENCHMARKS.md.
+table for docs/benchmarks.md.
 """
 
 from __future__ import annotations
