@@ -225,23 +225,25 @@ def student_tuned(student_design, tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_baselines_tuned_for_a_users_airframe_settle_where_the_shipped_do_not(student_tuned):
-    """On the 1.2 kg plant the LQR at its shipped (Table 1) gain does not settle in 20 s;
-    every baseline tuned by the rule for the design's own spec does, and carries that spec."""
-    from fmu_qpid.baselines import LinearController
+def test_baselines_tuned_for_a_users_airframe_carry_its_spec_and_settle(student_tuned):
+    """Every baseline tuned by the rule for the 1.2 kg design's own spec carries that spec
+    (the shipped ones carry Table 1's 1.07 kg: flown by name they flew another plant than
+    the implicit row), has gains of its own, and settles in 20 s on the design's plant."""
+    from toolbox.analysis import settling_time
     d, tuned, origin, cache = student_tuned
     p = d.design_spec().params
     s0, dd = np.array(SECTION7_SIGMA0), np.array(SECTION7_DISTURBANCE)
-    shipped = cmp.run_one(LinearController("lqr", params=p), cmp.SCENARIOS["d"], s0, dd)
-    assert shipped.meta["plant_params"] is None and shipped["u1"][0] > 0
-    from toolbox.analysis import settling_time
-    assert settling_time(shipped) is None
+    from fmu_qpid.baselines import load_baseline
+    assert load_baseline("lqr").params.mass == 1.07
+    assert not np.allclose(tuned["lqr"].controller["D"], load_baseline("lqr").controller["D"])
     assert origin.startswith("tuned now") and str(cache) in origin
     for name, b in tuned.items():
         assert b.params == p, name
         assert b.tuning["tuned_for"]["design"] == d.name
         assert b.tuning["tuned_for"]["params"]["mass"] == 1.2
-        res = cmp.run_one(load_controller(b), cmp.SCENARIOS["d"], s0, dd)
+        (entry,) = cmp.make_entries([name], d, tuned)      # (as compare flies it: hlqr
+        ctrl, _ = cmp.build_for(entry, cmp.SCENARIOS["d"])  # with its V floor)
+        res = cmp.run_one(ctrl, cmp.SCENARIOS["d"], s0, dd)
         assert settling_time(res) is not None, name
 
 
