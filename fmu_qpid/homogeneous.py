@@ -304,7 +304,6 @@ class ImplicitLyapunov:
                                  f"{np.linalg.eigvalsh(M).min():.3g}); expected > 0") from None
         self.P = P
         self.weights = r
-        self.PH_HP = PH
         # Generalised eigenvalues of PH+HP w.r.t. P bound the slope of ln f.
         L = np.linalg.cholesky(P)
         Li = np.linalg.inv(L)

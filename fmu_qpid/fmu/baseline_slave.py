@@ -15,7 +15,6 @@ homogenised LQR is an implicit design: it gets the implicit adapter.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -167,4 +166,4 @@ def resources_kind(resources: str | Path) -> str:
 
 
 __all__ = ["BaselineAdapter", "BASELINE_VARIABLES", "open_adapter", "baseline_variables",
-           "resources_kind", "json"]
+           "resources_kind"]

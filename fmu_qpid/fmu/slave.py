@@ -138,10 +138,6 @@ def default_parameters(design: Design) -> dict[str, Any]:
     }
 
 
-#: FMI 2.0 co-simulation modes the adapter tracks (the state machine of the standard).
-MODES = ("instantiated", "initialization", "step", "terminated")
-
-
 class ControllerAdapter:
     """:class:`ImplicitPID` behind named variables, for co-simulation hosts.
 

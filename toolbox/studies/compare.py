@@ -163,12 +163,6 @@ class Entry:
     obj: Any = None                   # a ready controller object (the Python API)
 
 
-def _implicit_design_of(entry: Entry) -> Design | None:
-    if entry.design is not None:
-        return entry.design
-    return None
-
-
 def build_for(entry: Entry, sc: Scenario) -> tuple[Any, str]:
     """(controller, law text) for one row; raises ValueError/RuntimeError if it cannot be
     built for that scenario (the row then carries the reason)."""
