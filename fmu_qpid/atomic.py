@@ -52,6 +52,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from fmu_qpid.artifacts.validate import InputError
+from fmu_qpid.errors import QpidError
 
 try:
     import fcntl
@@ -62,7 +63,7 @@ __all__ = ["WriteError", "OutputBusy", "check_target", "claim", "release", "rele
            "replacing_group", "write_bytes", "write_text"]
 
 
-class WriteError(OSError):
+class WriteError(QpidError, OSError):
     """A file that could not be written (full disk, file size limit, I/O error); the
     message names the file and the reason, and says that the earlier file is unchanged.
     ``errno`` is the cause's, ``path`` the file's."""

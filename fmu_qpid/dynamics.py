@@ -73,6 +73,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from fmu_qpid.errors import QpidError
 from fmu_qpid.params import QuadrotorParams
 
 __all__ = [
@@ -519,7 +520,7 @@ def inputs_from_rotor_speeds(rpm, params: QuadrotorParams) -> np.ndarray:
 _REAL = (int, float)
 
 
-class TurnedOverError(ValueError):
+class TurnedOverError(QpidError, ValueError):
     """cos(phi) cos(theta) <= 0: the quadrotor is turned over, and no thrust produces the
     commanded vertical acceleration (a state the loop reached, not bad input)."""
 

@@ -37,6 +37,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from fmu_qpid.errors import QpidError
+
 if TYPE_CHECKING:
     from fmu_qpid.artifacts.design import Design
     from fmu_qpid.params import QuadrotorParams
@@ -117,7 +119,7 @@ N_IN = IN["parameters"].stop
 N_OUT = OUT["V_error"].stop
 
 
-class KernelError(ValueError):
+class KernelError(QpidError, ValueError):
     """A kernel library that cannot be used (missing, of another design or version)."""
 
 

@@ -40,6 +40,7 @@ import numpy as np
 
 from fmu_qpid.coordinates import WEIGHTS, dilation, sigma_to_zeta
 from fmu_qpid.embedding import vertices
+from fmu_qpid.errors import QpidError
 from fmu_qpid.params import STATE_NAMES, DesignSpec
 
 if TYPE_CHECKING:
@@ -53,7 +54,7 @@ VERIFY_MARGIN = 1e-7
 DEFINITE_TOL = 1e-13
 
 
-class CertificateError(ValueError):
+class CertificateError(QpidError, ValueError):
     """A design's certificate does not hold (or it has none); names the blocks."""
 
 

@@ -23,12 +23,13 @@ from fmu_qpid.coordinates import WEIGHTS
 from fmu_qpid.artifacts import validate as V
 from fmu_qpid.params import DesignSpec, QuadrotorParams
 from fmu_qpid.artifacts.validate import InputError
+from fmu_qpid.errors import QpidError
 
 SCHEMA = "qpid.design/1"
 BUILTIN = ("paper-pid", "paper-sat")
 
 
-class SampleTimeError(ValueError):
+class SampleTimeError(QpidError, ValueError):
     """A sample time beyond the safe one, or a design whose sample-time record is
     missing or inconsistent."""
 

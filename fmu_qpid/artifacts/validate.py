@@ -22,8 +22,10 @@ from typing import Any
 
 import numpy as np
 
+from fmu_qpid.errors import QpidError
 
-class InputError(ValueError):
+
+class InputError(QpidError, ValueError):
     """Bad input: the message names where, the key, the value and what was expected."""
 
 

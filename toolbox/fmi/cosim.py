@@ -61,6 +61,7 @@ import numpy as np
 
 from fmu_qpid.artifacts import validate as val
 from fmu_qpid.artifacts.design import BUILTIN, Design
+from fmu_qpid.errors import QpidError
 from fmu_qpid.params import INPUT_NAMES, SECTION7_DISTURBANCE, SECTION7_SIGMA0, STATE_NAMES
 from fmu_qpid.fmu.slave import ControllerAdapter
 
@@ -72,7 +73,7 @@ from toolbox.design.spec import read_toml
 COUPLINGS = ("feedthrough", "delayed")
 
 
-class CosimError(RuntimeError):
+class CosimError(QpidError, RuntimeError):
     """A component failed during the co-simulation (a result that does not hold: exit 1)."""
 
 

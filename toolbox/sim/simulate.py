@@ -28,6 +28,7 @@ from scipy.integrate import solve_ivp
 
 from fmu_qpid.controller import Command, ImplicitPID, describe_V_range
 from fmu_qpid.coordinates import from_zeta_frame, sigma_to_zeta, transform
+from fmu_qpid.errors import QpidError
 from fmu_qpid.artifacts.design import SampleTimeError
 from fmu_qpid.artifacts import validate as val
 from fmu_qpid.dynamics import MODELS as PLANT_MODELS, TurnedOverError, mixing_matrix, \
@@ -42,7 +43,7 @@ from toolbox.sim.hold import flyable
 F_VECTOR = np.array([0.05, 0.05, 0.01, 0.01, 0.01, 0.01, 0, 0, 0, 0, 0.01, 0.01])
 
 
-class IntegratorError(RuntimeError):
+class IntegratorError(QpidError, RuntimeError):
     """The adaptive integrator stopped before ``t_end`` with the loop's state finite: a
     numerical failure of the simulation (its reason in the message), not a divergence of
     the loop (which is a non-finite state, a turned-over airframe or a non-finite

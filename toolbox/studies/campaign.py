@@ -52,6 +52,7 @@ import numpy as np
 
 from fmu_qpid.artifacts.validate import finite_json
 from fmu_qpid.artifacts.design import Design, load_design
+from fmu_qpid.errors import QpidError
 from fmu_qpid.params import STATE_NAMES
 
 from toolbox.sim.hold import flyable
@@ -84,7 +85,7 @@ TOL_DECREASE = 1e-9
 DEFAULT_DT_FRACTION = 0.5
 
 
-class CampaignInterrupted(RuntimeError):
+class CampaignInterrupted(QpidError, RuntimeError):
     """The campaign stopped before all chunks were written (Ctrl-C); rerun to resume."""
 
 

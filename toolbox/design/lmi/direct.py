@@ -47,6 +47,7 @@ from fmu_qpid.artifacts import validate as V
 from fmu_qpid.artifacts.certificate import CERTIFY_MARGIN, Block, block_rooms, initial_vector
 from fmu_qpid.coordinates import WEIGHTS, sigma_to_zeta
 from fmu_qpid.embedding import vertices
+from fmu_qpid.errors import QpidError
 from fmu_qpid.params import ROUTES, SOLVERS, STATE_NAMES, DesignSpec
 
 #: The solver sees the bounds of (c)-(f) tightened by this fraction, so that a
@@ -61,7 +62,7 @@ GROUP_LABELS = {"bounds": "state bounds (c)/(d)", "thrust": "thrust block (e)",
 INPUT_BLOCKS = ["thrust"]
 
 
-class InfeasibleError(RuntimeError):
+class InfeasibleError(QpidError, RuntimeError):
     """No certificate (or design) exists for the request; the message says which block."""
 
 
