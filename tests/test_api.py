@@ -6,45 +6,23 @@ from __future__ import annotations
 
 import ast
 import builtins
-import functools
 import importlib
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("fmu_qpid", "toolbox")
+from source_tree import PACKAGES, ROOT, modules, tree
 BUILTIN_EXCEPTIONS = {n for n, v in vars(builtins).items()
                       if isinstance(v, type) and issubclass(v, BaseException)}
-
-
-@functools.cache
-def _sources() -> dict[str, Path]:
-    """Every module of the two packages: dotted name -> file."""
-    out = {}
-    for pkg in PACKAGES:
-        for f in sorted((ROOT / pkg).rglob("*.py")):
-            parts = list(f.relative_to(ROOT).with_suffix("").parts)
-            if parts[-1] == "__init__":
-                parts.pop()
-            out[".".join(parts)] = f
-    return out
-
-
-@functools.cache
-def _tree(mod: str) -> ast.Module:
-    return ast.parse(_sources()[mod].read_text(encoding="utf-8"))
 
 
 def _exception_classes() -> dict[str, tuple[str, list[str]]]:
     """From the source alone: class name -> (module, the names of its bases), for every
     class of the tree that derives, through the tree's classes, from a builtin exception."""
     classes: dict[str, list[tuple[str, list[str]]]] = {}
-    for mod in _sources():
-        for node in ast.walk(_tree(mod)):
+    for mod in modules():
+        for node in ast.walk(tree(mod)):
             if isinstance(node, ast.ClassDef):
                 bases = [ast.unparse(b).rsplit(".", 1)[-1] for b in node.bases]
                 classes.setdefault(node.name, []).append((mod, bases))
@@ -106,7 +84,7 @@ def test_every_exception_class_of_the_imported_modules_derives_from_QpidError():
     from fmu_qpid.errors import QpidError
 
     seen = set()
-    for mod in _sources():
+    for mod in modules():
         if mod.endswith("__main__"):
             continue                    # (running it is the CLI)
         try:
@@ -156,9 +134,9 @@ def test_toolbox_exports_name_their_homes():
     of one of toolbox's own modules (an import of that module would replace it)."""
     import toolbox
 
-    sources = _sources()
+    sources = modules()
     for name, mod in toolbox._EXPORTS.items():
-        top = {n.name for n in _tree(mod).body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
+        top = {n.name for n in tree(mod).body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
         assert name in top, f"toolbox.{name}: {mod} defines no {name}"
     submodules = {m.split(".")[1] for m in sources if m.count(".") >= 1 and m.startswith("toolbox.")}
     assert not set(toolbox._EXPORTS) & submodules
