@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from fmu_qpid.controller import ImplicitPID
-from fmu_qpid.artifacts.design import load_design
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -45,7 +45,7 @@ LOAD = ("from fmu_qpid.controller import ImplicitPID; from toolbox.sim.hold impo
         "flyable(ImplicitPID('paper-pid').design)")
 LOAD_THREADED = ("import contextlib; from toolbox import sampling; "
                  "sampling.single_threaded = contextlib.nullcontext; " + LOAD)
-SEARCH = ("from fmu_qpid.artifacts.design import load_design; from toolbox.sim.hold import "
+SEARCH = ("from fmu_qpid.artifacts.resolve import load_design; from toolbox.sim.hold import "
           "safe_sample_time; from toolbox.threads import single_threaded; "
           "d = load_design('paper-pid')\nwith single_threaded(): "
           "safe_sample_time(d, d.sample_time['V_range'])")

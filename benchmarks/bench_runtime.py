@@ -18,7 +18,7 @@ import numpy as np
 
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.coordinates import sigma_to_zeta
-from fmu_qpid.artifacts.design import load_design
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.homogeneous import ImplicitLyapunov
 from fmu_qpid.params import SECTION7_SIGMA0
 

@@ -22,245 +22,51 @@ Artifact (``schema = "qpid.baseline/1"``)::
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from importlib import resources
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from fmu_qpid.artifacts import validate as val
+from fmu_qpid.artifacts.baseline import (  # noqa: F401 - the artifact, re-exported here
+    BASELINE_NAMES,
+    CASCADE_KEYS,
+    KINDS,
+    SCHEMA,
+    Baseline,
+    baseline_path,
+    implicit_design,
+)
+from fmu_qpid.artifacts.design import Design
+from fmu_qpid.artifacts.resolve import builtin_names, load_baseline, resolve  # noqa: F401
 from fmu_qpid.controller import Command, ImplicitPID
-from fmu_qpid.artifacts.design import BUILTIN, Design, artifact_json, load_design
 from fmu_qpid.dynamics import rotor_speeds_list, thrust_from_ubar
 from fmu_qpid.params import STATE_NAMES, QuadrotorParams
 from fmu_qpid.protocol import SETPOINT_INDEX, ContinuousOutput, check_time, tracking_zeta
 from fmu_qpid.artifacts.validate import InputError
 
-SCHEMA = "qpid.baseline/1"
-KINDS = ("lti", "cascade", "implicit")
-#: The shipped baselines (``fmu_qpid/designs/<name>.json``): their names join the
-#: built-in design names of :data:`fmu_qpid.artifacts.design.BUILTIN`.
-BASELINE_NAMES = ("lqr", "hinf", "cascade-pid", "hlqr")
-
-
-def builtin_names() -> tuple[str, ...]:
-    """Every built-in controller name: the implicit designs, then the baselines.
-
-    Raises InputError if a baseline name is also a built-in design name (the
-    two registries must not clash: a name has to say which controller it is).
-    """
-    clash = sorted(set(BUILTIN) & set(BASELINE_NAMES))
-    if clash:
-        raise InputError(f"controller name clash: {clash} are both built-in designs "
-                         f"({', '.join(BUILTIN)}) and baselines ({', '.join(BASELINE_NAMES)})")
-    return tuple(BUILTIN) + tuple(BASELINE_NAMES)
-
-
-def baseline_path(name: str) -> Path:
-    """The path of a shipped baseline's JSON file, ``fmu_qpid/designs/<name>.json``
-    (package data); whether it exists is not checked."""
-    return Path(str(resources.files("fmu_qpid") / "designs" / f"{name}.json"))
-
-
-# -- the artifact -------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Baseline:
-    """A classical baseline's gains and how they were found (``qpid.baseline/1``)."""
-
-    name: str
-    kind: str
-    controller: Mapping[str, Any]
-    params: QuadrotorParams = field(default_factory=QuadrotorParams)
-    description: str = ""
-    sample_time: Mapping[str, Any] = field(default_factory=dict)
-    tuning: Mapping[str, Any] = field(default_factory=dict)
-    provenance: Mapping[str, Any] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        w = "baseline"
-        val.text(self.name, "name", w)
-        val.text(self.kind, "kind", w, choices=KINDS)
-        for key in ("controller", "sample_time", "tuning", "provenance"):
-            val.table(getattr(self, key), key, w)
-        if not isinstance(self.params, QuadrotorParams):
-            raise val.fail(w, "params", self.params, "a QuadrotorParams")
-        if self.kind != "implicit":
-            safe = self.sample_time.get("safe_dt")
-            if safe is not None:
-                val.positive(safe, "sample_time.safe_dt", w)
-        _check_controller(self)
-
-    @property
-    def safe_dt(self) -> float | None:
-        """The artifact's safe sample time ``sample_time["safe_dt"]``, s (the hover-loop
-        analysis of :mod:`toolbox.design.classical`), or None if none was computed."""
-        v = self.sample_time.get("safe_dt")
-        return None if v is None else float(v)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The baseline as its ``qpid.baseline/1`` JSON object (module docstring): schema,
-        name, kind, description, params (Table 1 fields) and the controller,
-        sample_time, tuning and provenance tables, numpy arrays and scalars turned into
-        lists and numbers; :meth:`from_dict` reads it back."""
-        return {"schema": SCHEMA, "name": self.name, "kind": self.kind,
-                "description": self.description, "params": self.params.to_dict(),
-                "controller": _jsonable(self.controller), "sample_time": _jsonable(self.sample_time),
-                "tuning": _jsonable(self.tuning), "provenance": _jsonable(self.provenance)}
-
-    def to_json(self, path: str | Path | None = None) -> str:
-        """The baseline as JSON text (:meth:`to_dict`, :func:`fmu_qpid.artifacts.design.artifact_json`)."""
-        return artifact_json(self.to_dict(), path)
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any], where: str = "baseline") -> Baseline:
-        """A baseline from its JSON object (what :meth:`to_dict` writes).
-
-        ``name``, ``kind`` and ``controller`` are required; ``params`` defaults to
-        Table 1. ``where`` (e.g. the file) prefixes every message.
-
-        Raises
-        ------
-        InputError
-            For another schema, an unknown or missing field, or a controller table that
-            does not fit its kind (the keys and shapes of the module docstring).
-        """
-        if not isinstance(data, Mapping):
-            raise InputError(f"{where}: expected a JSON object, found {type(data).__name__}")
-        if data.get("schema") != SCHEMA:
-            raise InputError(f"{where}: schema = {data.get('schema')!r}: expected {SCHEMA!r}")
-        known = ("schema", "name", "kind", "description", "params", "controller",
-                 "sample_time", "tuning", "provenance")
-        val.known_keys(data, known, where)
-        missing = [k for k in ("name", "kind", "controller") if k not in data]
-        if missing:
-            raise InputError(f"{where}: missing field(s) {missing}")
-        kw = {k: data[k] for k in known[1:] if k in data}
-        if "params" in kw:
-            kw["params"] = QuadrotorParams.from_dict(kw["params"], where=f"{where} 'params'")
-        try:
-            return cls(**kw)
-        except InputError as exc:
-            raise InputError(f"{where}: {exc}") from None
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    return obj
-
-
-def _check_controller(b: Baseline) -> None:
-    c, w = b.controller, f"baseline {b.name!r} controller"
-    if b.kind == "lti":
-        val.known_keys(c, ("A", "B", "C", "D", "internal_names", "discretization"), w)
-        A = val.matrix(c.get("A"), "A", w)
-        n = A.shape[0]
-        if A.shape != (n, n):
-            raise val.fail(w, "A", "...", f"a square matrix (found {A.shape})")
-        val.matrix(c.get("B"), "B", w, (n, 12))
-        val.matrix(c.get("C"), "C", w, (4, n))
-        val.matrix(c.get("D"), "D", w, (4, 12))
-        names = c.get("internal_names")
-        if not (isinstance(names, list) and len(names) == n and all(isinstance(s, str) for s in names)):
-            raise val.fail(w, "internal_names", names, f"{n} names")
-        val.text(c.get("discretization"), "discretization", w, choices=("tustin",))
-    elif b.kind == "cascade":
-        val.known_keys(c, CASCADE_KEYS, w)
-        missing = [k for k in CASCADE_KEYS if k not in c]
-        if missing:
-            raise InputError(f"{w}: missing key(s) {missing}")
-        for k in CASCADE_KEYS:
-            v = c[k]
-            if isinstance(v, list):
-                val.vector(v, k, w, 3, lo=0.0)
-            else:
-                val.real(v, k, w, lo=0.0)
-    else:
-        val.known_keys(c, ("design",), w)
-        Design.from_dict(c.get("design"), where=f"{w} design")
-
-
-def load_baseline(name_or_path: str | Path | Baseline) -> Baseline:
-    """A shipped baseline (:data:`BASELINE_NAMES`) or a ``qpid.baseline/1`` JSON file."""
-    if isinstance(name_or_path, Baseline):
-        return name_or_path
-    s = str(name_or_path)
-    builtin_names()
-    path = baseline_path(s) if s in BASELINE_NAMES else Path(s)
-    if s not in BASELINE_NAMES and not path.exists():
-        raise InputError(f"baseline {s!r} is neither a shipped baseline "
-                         f"({', '.join(BASELINE_NAMES)}) nor an existing JSON file")
-    text = val.read_text(path, "baseline file")
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"baseline file {s!r} is not valid JSON: {exc}") from None
-    return Baseline.from_dict(data, where=f"baseline file {s!r}")
-
-
-def artifact_schema(name_or_path: str | Path) -> str:
-    """"qpid.design/1" or "qpid.baseline/1": which artifact a name or JSON path is."""
-    s = str(name_or_path)
-    names = builtin_names()
-    if s in BUILTIN:
-        return "qpid.design/1"
-    if s in BASELINE_NAMES:
-        return SCHEMA
-    path = Path(s)
-    if not path.exists():       # (a directory or a FIFO: read_text says what it is)
-        raise InputError(f"controller {s!r} is neither a built-in ({', '.join(names)}) nor an "
-                         "existing JSON file")
-    try:
-        data = json.loads(val.read_text(path, "controller file"))
-    except json.JSONDecodeError as exc:
-        raise InputError(f"controller file {s!r} is not valid JSON: {exc}") from None
-    schema = data.get("schema") if isinstance(data, Mapping) else None
-    if schema not in ("qpid.design/1", SCHEMA):
-        raise InputError(f"controller file {s!r}: schema = {schema!r}: expected "
-                         f"'qpid.design/1' or {SCHEMA!r}")
-    return schema
-
 
 def load_controller(spec: Any, **options: Any):
-    """Any controller of the project by name, JSON path or object.
+    """Any controller of the project by name, JSON path or artifact.
 
     A built-in design name or a ``qpid.design/1`` file (or a Design) gives an
     :class:`ImplicitPID` (``options`` go to it); a baseline name or a
     ``qpid.baseline/1`` file (or a Baseline) gives its runtime class
     (:class:`LinearController`, :class:`CascadePID`, or ImplicitPID for the
-    homogenised LQR).
+    homogenised LQR). A name or path is resolved here, once
+    (:func:`fmu_qpid.artifacts.resolve.resolve`).
     """
-    if isinstance(spec, Design):
-        return ImplicitPID(spec, **options)
-    if isinstance(spec, Baseline):
-        b = spec
-    elif artifact_schema(spec) == "qpid.design/1":
-        return ImplicitPID(load_design(spec), **options)
-    else:
-        b = load_baseline(spec)
-    if b.kind == "implicit":
-        return ImplicitPID(implicit_design(b), **options)
+    a = resolve(spec)
+    if isinstance(a, Design):
+        return ImplicitPID(a, **options)
+    if a.kind == "implicit":
+        return ImplicitPID(implicit_design(a), **options)
     if options:
-        raise InputError(f"baseline {b.name!r} ({b.kind}) takes no options; found "
+        raise InputError(f"baseline {a.name!r} ({a.kind}) takes no options; found "
                          f"{sorted(options)}")
-    return LinearController(b) if b.kind == "lti" else CascadePID(b)
-
-
-def implicit_design(b: Baseline) -> Design:
-    """The qpid.design/1 an ``implicit`` baseline carries (the homogenised LQR)."""
-    d = dict(b.controller["design"])
-    d.setdefault("name", b.name)
-    return Design.from_dict(d, where=f"baseline {b.name!r} design")
+    return LinearController(a) if a.kind == "lti" else CascadePID(a)
 
 
 # -- the runtime state -----------------------------------------------------------------------
@@ -327,6 +133,15 @@ def _physical(params: QuadrotorParams, ub: Sequence[float], phi: float, theta: f
     return u1, tau, tuple(rpm), sat
 
 
+def _baseline(b: Any, where: str) -> Baseline:
+    """``b`` if it is a Baseline; InputError otherwise (a name or path is resolved by
+    :func:`load_controller` or :func:`fmu_qpid.artifacts.resolve.load_baseline`)."""
+    if not isinstance(b, Baseline):
+        raise val.fail(where, "baseline", b, "a Baseline (resolve a name or path with "
+                       "load_baseline or load_controller)")
+    return b
+
+
 class _BaselineBase:
     """What every baseline shares: the protocol's bookkeeping and the command."""
 
@@ -335,9 +150,8 @@ class _BaselineBase:
     signal_names: tuple[str, ...] = ()
     _n_memory = 0
 
-    def __init__(self, baseline: Baseline | str | Path, params: QuadrotorParams | None = None
-                 ) -> None:
-        self.baseline = load_baseline(baseline)
+    def __init__(self, baseline: Baseline, params: QuadrotorParams | None = None) -> None:
+        self.baseline = _baseline(baseline, type(self).__name__)
         if params is not None and not isinstance(params, QuadrotorParams):
             raise val.fail(type(self).__name__, "params", params, "a QuadrotorParams or None")
         self.params = params if params is not None else self.baseline.params
@@ -416,9 +230,8 @@ class LinearController(_BaselineBase):
 
     _n_memory = 12
 
-    def __init__(self, baseline: Baseline | str | Path, params: QuadrotorParams | None = None
-                 ) -> None:
-        b = load_baseline(baseline)
+    def __init__(self, baseline: Baseline, params: QuadrotorParams | None = None) -> None:
+        b = _baseline(baseline, type(self).__name__)
         if b.kind != "lti":
             raise InputError(f"LinearController: baseline {b.name!r} is of kind {b.kind!r}, not 'lti'")
         c = b.controller
@@ -488,13 +301,6 @@ class LinearController(_BaselineBase):
 
 
 # -- the cascade PID -------------------------------------------------------------------------
-#: The cascade's parameters (units in :class:`CascadePID`'s docstring); 3-vectors are
-#: (x, y, z) or (roll, pitch, yaw).
-CASCADE_KEYS = ("pos_p", "vel_p", "vel_i", "vel_d", "vel_max_xy", "vel_max_up", "vel_max_down",
-                "vel_d_cutoff_hz", "tilt_max", "thrust_min", "thrust_max", "att_p", "yaw_weight",
-                "rate_max", "rate_p", "rate_i", "rate_d", "rate_int_lim", "rate_d_cutoff_hz",
-                "torque_scale")
-
 _CASCADE_INTERNAL = ("vel_int_x", "vel_int_y", "vel_int_z", "rate_int_p", "rate_int_q",
                      "rate_int_r", "vel_filt_x", "vel_filt_y", "vel_filt_z", "rate_filt_p",
                      "rate_filt_q", "rate_filt_r")
@@ -615,9 +421,8 @@ class CascadePID(_BaselineBase):
     #: multistep one crawls.
     preferred_method = "RK45"
 
-    def __init__(self, baseline: Baseline | str | Path, params: QuadrotorParams | None = None
-                 ) -> None:
-        b = load_baseline(baseline)
+    def __init__(self, baseline: Baseline, params: QuadrotorParams | None = None) -> None:
+        b = _baseline(baseline, type(self).__name__)
         if b.kind != "cascade":
             raise InputError(f"CascadePID: baseline {b.name!r} is of kind {b.kind!r}, not 'cascade'")
         g = {k: (tuple(float(x) for x in v) if isinstance(v, list) else float(v))
@@ -780,5 +585,5 @@ class CascadePID(_BaselineBase):
 
 
 __all__ = ["SCHEMA", "BASELINE_NAMES", "Baseline", "BaselineState", "LinearController",
-           "CascadePID", "load_baseline", "load_controller", "builtin_names", "artifact_schema",
+           "CascadePID", "load_baseline", "load_controller", "builtin_names",
            "implicit_design", "SETPOINT_INDEX", "STATE_NAMES"]

@@ -20,7 +20,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from fmu_qpid.artifacts.certificate import certificate_problem, require_certificate
-from fmu_qpid.artifacts.design import Design, load_design
+from fmu_qpid.artifacts.design import Design
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.dynamics import TurnedOverError, rotor_speeds_list, thrust_from_ubar
 from fmu_qpid.embedding import hover_matrix
 from fmu_qpid.homogeneous import ImplicitLyapunov, _quadratic_forms

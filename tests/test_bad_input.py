@@ -21,7 +21,8 @@ import pytest
 
 from fmu_qpid.artifacts.certificate import CertificateError
 from fmu_qpid.controller import ImplicitPID
-from fmu_qpid.artifacts.design import SampleTimeError, load_design
+from fmu_qpid.artifacts.design import SampleTimeError
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.params import SECTION7_SIGMA0, DesignSpec
 from fmu_qpid.fmu.slave import ControllerAdapter
 from fmu_qpid.artifacts.validate import InputError
@@ -549,7 +550,7 @@ def test_an_uncertified_fmu_build_states_the_safe_sample_time_the_fmu_enforces(t
     """K x 3 with the old certificate and table: build-fmu --allow-uncertified recomputes
     the table for the K in force, and its message gives that safe sample time, not the
     file's stale one."""
-    from fmu_qpid.artifacts.design import load_design
+    from fmu_qpid.artifacts.resolve import load_design
     from toolbox.sim.hold import frozen_safe_dt
 
     p = tamper("paper-sat", K=lambda K: (3 * np.array(K)).tolist())
@@ -570,7 +571,7 @@ def test_a_gain_that_stabilises_nothing_cannot_be_flown_sampled(tmp_path, qpid, 
     circle at every period, so no hold is safe; the sample-time analysis says 0 (it
     returned a tenth of its first guess before), and a sampled flight of it is refused
     with that reason, also when asked for uncertified."""
-    from fmu_qpid.artifacts.design import load_design
+    from fmu_qpid.artifacts.resolve import load_design
     from fmu_qpid.embedding import vertices
     from toolbox.sim.hold import frozen_safe_dt, spectral_radius
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from fmu_qpid.controller import ImplicitPID
-from fmu_qpid.artifacts.design import load_design
+from fmu_qpid.artifacts.resolve import load_design
 from toolbox.studies import campaign as camp
 from toolbox.sim.initial_sets import sample_initial_set
 

@@ -19,7 +19,7 @@ import pytest
 
 from fmu_qpid.artifacts.certificate import CertificateError, check_design
 from fmu_qpid.controller import ImplicitPID
-from fmu_qpid.artifacts.design import load_design
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.homogeneous import solve_V
 from fmu_qpid.params import SECTION7_SIGMA0
 

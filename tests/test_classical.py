@@ -143,10 +143,10 @@ def test_state_round_trips_and_a_bad_state_is_refused():
 
 def test_name_clash_between_designs_and_baselines_is_an_error(monkeypatch):
     assert set(BASELINE_NAMES) <= set(builtin_names())
-    import fmu_qpid.baselines as fb
-    monkeypatch.setattr(fb, "BASELINE_NAMES", ("lqr", "paper-sat"))
+    import fmu_qpid.artifacts.resolve as fr
+    monkeypatch.setattr(fr, "BASELINE_NAMES", ("lqr", "paper-sat"))
     with pytest.raises(InputError, match="name clash.*paper-sat"):
-        fb.builtin_names()
+        fr.builtin_names()
 
 
 @pytest.mark.slow

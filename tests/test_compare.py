@@ -144,7 +144,7 @@ def test_a_controller_that_cannot_be_built_or_diverges_gets_its_row(tmp_path, qp
 def test_the_sampled_implicit_law_is_one_switch(monkeypatch):
     """Sampled rows of paper-pid fly its own gains through the semi-implicit law (its
     explicit safe sample time is 36 us); the switch set to "explicit" flies paper-sat."""
-    from fmu_qpid.artifacts.design import load_design
+    from fmu_qpid.artifacts.resolve import load_design
     d = load_design("paper-pid")
     ctrl, law = cmp.sampled_implicit(d, 1e-3)
     assert ctrl.design.name == "paper-pid" and ctrl.discretization == "semi_implicit"
@@ -208,7 +208,7 @@ def student_tuned(student_design, tmp_path_factory):
     cache folder of this run."""
     import os
 
-    from fmu_qpid.artifacts.design import load_design
+    from fmu_qpid.artifacts.resolve import load_design
     from toolbox.design.classical import tuned_baselines
     cache = tmp_path_factory.mktemp("qpid-cache")
     old = os.environ.get("QPID_CACHE_DIR")
@@ -232,7 +232,8 @@ def test_baselines_tuned_for_a_users_airframe_settle_where_the_shipped_do_not(st
     d, tuned, origin, cache = student_tuned
     p = d.design_spec().params
     s0, dd = np.array(SECTION7_SIGMA0), np.array(SECTION7_DISTURBANCE)
-    shipped = cmp.run_one(LinearController("lqr", params=p), cmp.SCENARIOS["d"], s0, dd)
+    lqr = LinearController(load_controller("lqr").baseline, params=p)
+    shipped = cmp.run_one(lqr, cmp.SCENARIOS["d"], s0, dd)
     assert shipped.meta["plant_params"] is None and shipped["u1"][0] > 0
     from toolbox.sim.metrics import settling_time
     assert settling_time(shipped) is None
@@ -311,7 +312,7 @@ def test_a_certified_design_finishes_its_continuous_runs(student_design):
     at 1e6 right-hand sides near settling when the Jacobian took K_I's denominator at the
     floor instead of at the implicit V)."""
     from fmu_qpid.controller import ImplicitPID
-    from fmu_qpid.artifacts.design import load_design
+    from fmu_qpid.artifacts.resolve import load_design
     d = load_design(student_design)
     c = ImplicitPID(d, V_floor=d.V_floor)
     s0, dd = np.array(SECTION7_SIGMA0), np.array(SECTION7_DISTURBANCE)

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from fmu_qpid.controller import ImplicitPID
-from fmu_qpid.artifacts.design import load_design
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.controller import DISCRETIZATIONS
 from fmu_qpid.kernel import (
     DISCRETIZATION_CODES,

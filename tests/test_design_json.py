@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from fmu_qpid.coordinates import WEIGHTS
-from fmu_qpid.artifacts.design import BUILTIN, SCHEMA, Design, builtin_path, load_design
+from fmu_qpid.artifacts.design import BUILTIN, SCHEMA, Design, builtin_path
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.artifacts.certificate import check_design
 from fmu_qpid.params import (SECTION7_BOUNDS, SECTION7_DISTURBANCE, SECTION7_SIGMA0, DesignSpec,
                              QuadrotorParams)

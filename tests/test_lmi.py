@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from fmu_qpid.coordinates import H, sigma_to_zeta
-from fmu_qpid.artifacts.design import load_design
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.params import SECTION7_SIGMA0, Constraints, DesignSpec
 from toolbox.design.builtin import PAPER_K1, PAPER_K2
 from fmu_qpid.embedding import e_corners, system_matrix, vertices

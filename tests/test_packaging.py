@@ -57,8 +57,9 @@ def test_an_installed_wheel_finds_its_designs_c_sources_and_modelica_package(whe
     assert r.returncode == 0, r.stderr
     probe = (
         "import toolbox.fmi.plant_fmu as p, toolbox.compiled.cbuild as c, fmu_qpid.artifacts.design as d;"
+        "import fmu_qpid.artifacts.resolve as r;"
         "print(p.modelica_path()); print(c.C_DIR); print(d.builtin_path('paper-pid'));"
-        "print(d.load_design('paper-pid').name)")
+        "print(r.load_design('paper-pid').name)")
     env = {**os.environ, "PYTHONPATH": str(site)}
     r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env,
                        cwd=tmp_path)            # (away from the repository)

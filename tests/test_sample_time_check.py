@@ -14,7 +14,8 @@ from scipy.signal import cont2discrete
 from fmu_qpid.artifacts.certificate import CertificateError, certificate_problem
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.coordinates import dilation
-from fmu_qpid.artifacts.design import SampleTimeError, load_design
+from fmu_qpid.artifacts.design import SampleTimeError
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.embedding import hover_matrix, vertices
 from toolbox.sim import hold as sampling
 from toolbox.sim.hold import AGREEMENT, flyable, frozen_safe_dt, verify_sample_time

@@ -15,7 +15,8 @@ import pytest
 
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.coordinates import dilation
-from fmu_qpid.artifacts.design import SampleTimeError, load_design
+from fmu_qpid.artifacts.design import SampleTimeError
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.embedding import hover_matrix, vertices
 from fmu_qpid.homogeneous import solve_V
 from fmu_qpid.params import SECTION7_BOUNDS, SECTION7_DISTURBANCE, SECTION7_SIGMA0

@@ -25,7 +25,7 @@ ca = pytest.importorskip("casadi")
 
 from fmu_qpid.controller import ImplicitPID  # noqa: E402
 from fmu_qpid.coordinates import WEIGHTS, sigma_to_zeta  # noqa: E402
-from fmu_qpid.artifacts.design import load_design  # noqa: E402
+from fmu_qpid.artifacts.resolve import load_design  # noqa: E402
 from fmu_qpid.dynamics import rhs_paper, rhs_rigid_body  # noqa: E402
 from fmu_qpid.homogeneous import solve_V  # noqa: E402
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0, STATE_NAMES  # noqa: E402

@@ -306,28 +306,3 @@ def builtin_path(name: str) -> Path:
     """The path of a built-in design's JSON file, ``fmu_qpid/designs/<name>.json`` (package
     data); whether it exists is not checked."""
     return Path(str(resources.files("fmu_qpid") / "designs" / f"{name}.json"))
-
-
-def load_design(name_or_path: str | Path | Design) -> Design:
-    """A built-in design (``paper-pid``, ``paper-sat``) or a ``qpid.design/1`` JSON file.
-
-    The file is checked field by field (:meth:`Design.from_dict`); whether its
-    certificate holds is checked by what flies it (:class:`fmu_qpid.controller.ImplicitPID`).
-    """
-    if isinstance(name_or_path, Design):
-        return name_or_path
-    if not isinstance(name_or_path, (str, Path)):
-        raise InputError(f"design = {name_or_path!r}: expected a built-in name "
-                         f"({', '.join(BUILTIN)}), a JSON path or a Design")
-    s = str(name_or_path)
-    path = builtin_path(s) if s in BUILTIN else Path(s)
-    if s not in BUILTIN and not path.exists():
-        raise InputError(f"design {s!r} is neither a built-in ({', '.join(BUILTIN)}) "
-                         "nor an existing JSON file")
-    text = V.read_text(path, "design file")
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"design file {s!r} is not valid JSON: {exc}") from None
-    return Design.from_dict(data, where=f"design file {s!r}",
-                            source=None if s in BUILTIN else s)

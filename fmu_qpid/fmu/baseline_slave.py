@@ -16,12 +16,13 @@ homogenised LQR is an implicit design: it gets the implicit adapter.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from fmu_qpid.artifacts import validate as val
-from fmu_qpid.baselines import Baseline, BaselineState, implicit_design, load_baseline, load_controller
+from fmu_qpid.artifacts.design import Design
+from fmu_qpid.artifacts.resolve import load_baseline, resolve
+from fmu_qpid.baselines import Baseline, BaselineState, implicit_design, load_controller
 from fmu_qpid.controller import Command
 from fmu_qpid.fmu.slave import (
     N_INPUTS,
@@ -56,8 +57,11 @@ _BOOL_VR = range(_REAL_VR.stop, _REAL_VR.stop + len(BASELINE_BOOLEAN_OUTPUTS))
 class BaselineAdapter(ControllerAdapter):
     """A baseline behind named variables, for co-simulation hosts (module docstring)."""
 
-    def __init__(self, baseline: Baseline | str | Path) -> None:     # noqa: D107
-        self.baseline = load_baseline(baseline)
+    def __init__(self, baseline: Baseline) -> None:     # noqa: D107
+        if not isinstance(baseline, Baseline):
+            raise val.fail("BaselineAdapter", "baseline", baseline,
+                           "a Baseline (open_adapter resolves a name or path)")
+        self.baseline = baseline
         if self.baseline.kind == "implicit":
             raise val.InputError(f"baseline {self.baseline.name!r} is an implicit design: "
                                  "use ControllerAdapter (open_adapter chooses)")
@@ -93,7 +97,7 @@ class BaselineAdapter(ControllerAdapter):
         if not path.is_file():
             raise FileNotFoundError(f"controller FMU resources have no baseline.json (looked in "
                                     f"{path})")
-        return cls(path)
+        return cls(load_baseline(path))
 
     def _make_controller(self):
         return load_controller(self.baseline)
@@ -137,28 +141,22 @@ class BaselineAdapter(ControllerAdapter):
                        val.boolean(c[5], "saturated", where))
 
 
-def open_adapter(source: str | Path | Mapping | Any, allow_uncertified: bool = False
+def open_adapter(source: str | Path | Design | Baseline, allow_uncertified: bool = False
                  ) -> ControllerAdapter:
     """The adapter for a controller: a built-in or baseline name, a JSON path (qpid.design/1
     or qpid.baseline/1), a Design or a Baseline, or an FMU's resources folder (which holds
-    ``design.json`` or ``baseline.json``)."""
-    from fmu_qpid.baselines import artifact_schema
-    from fmu_qpid.artifacts.design import Design
-
-    if isinstance(source, Design):
-        return ControllerAdapter(source, allow_uncertified=allow_uncertified)
-    if isinstance(source, Baseline):
-        if source.kind == "implicit":
-            return ControllerAdapter(implicit_design(source), allow_uncertified=allow_uncertified)
-        return BaselineAdapter(source)
-    p = Path(str(source))
-    if p.is_dir():
-        if (p / "baseline.json").is_file():
-            return BaselineAdapter.from_resources(p)
-        return ControllerAdapter.from_resources(p)
-    if artifact_schema(source) == "qpid.design/1":
-        return ControllerAdapter(source, allow_uncertified=allow_uncertified)
-    return open_adapter(load_baseline(source), allow_uncertified)
+    ``design.json`` or ``baseline.json``). A name or path is resolved here, once
+    (:func:`fmu_qpid.artifacts.resolve.resolve`)."""
+    if isinstance(source, (str, Path)) and Path(source).is_dir():
+        if (Path(source) / "baseline.json").is_file():
+            return BaselineAdapter.from_resources(source)
+        return ControllerAdapter.from_resources(source)
+    a = resolve(source)
+    if isinstance(a, Baseline) and a.kind == "implicit":
+        a = implicit_design(a)
+    if isinstance(a, Design):
+        return ControllerAdapter(a, allow_uncertified=allow_uncertified)
+    return BaselineAdapter(a)
 
 
 def resources_kind(resources: str | Path) -> str:

@@ -30,7 +30,8 @@ from typing import Any
 
 from fmu_qpid.artifacts import validate as val
 from fmu_qpid.controller import DISCRETIZATIONS, Command, ControllerState, ImplicitPID, describe_V_range
-from fmu_qpid.artifacts.design import Design, SampleTimeError, load_design
+from fmu_qpid.artifacts.design import Design, SampleTimeError
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.params import STATE_NAMES, STATE_UNITS
 from fmu_qpid.artifacts.validate import InputError
 

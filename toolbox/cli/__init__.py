@@ -13,7 +13,8 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from fmu_qpid.artifacts.design import BUILTIN, Design, load_design
+from fmu_qpid.artifacts.design import BUILTIN, Design
+from fmu_qpid.artifacts.resolve import artifact_from_dict, load_design
 from fmu_qpid import atomic
 from fmu_qpid.artifacts import validate as val
 from fmu_qpid.params import SECTION7_BOUNDS, STATE_NAMES, DesignSpec
@@ -151,7 +152,7 @@ def _load_K(name_or_json: str) -> tuple[np.ndarray, Design | None]:
     except json.JSONDecodeError as exc:
         raise val.InputError(f"--K file {name_or_json!r} is not valid JSON: {exc}") from None
     if isinstance(data, dict) and "schema" in data:
-        d = load_design(path)
+        d = artifact_from_dict(data, name_or_json, "design")
         return d.K, d
     if isinstance(data, dict):
         if set(data) != {"K"}:
@@ -850,7 +851,7 @@ def compare_cmd(out_dir, controllers_arg, scenarios_arg, design_arg, baselines_a
 
     controllers = split(controllers_arg, DEFAULT_CONTROLLERS, "controllers")
     scenarios = split(scenarios_arg, DEFAULT_SCENARIOS, "scenarios")
-    load_design(design_arg)
+    design = load_design(design_arg)    # (once: compare takes the Design)
     command = " ".join(["qpid compare", f"--out {out_dir}"]
                        + ([f"--controllers {controllers_arg}"] if controllers_arg else [])
                        + ([f"--scenarios {scenarios_arg}"] if scenarios_arg else [])
@@ -862,7 +863,7 @@ def compare_cmd(out_dir, controllers_arg, scenarios_arg, design_arg, baselines_a
 
         def log(line):
             update(description=f"tuning the baselines for the design: {line[:50]}")
-        res = compare(out_dir, controllers=controllers, scenarios=scenarios, design=design_arg,
+        res = compare(out_dir, controllers=controllers, scenarios=scenarios, design=design,
                       progress=progress, command=command, baselines=baselines_arg, log=log)
     Console(width=min(Console().width, 100)).print(compare_summary(res.rows, scenarios))
     click.echo(f"baselines: {res.baselines_origin}")
@@ -923,20 +924,18 @@ def compare_summary(rows, scenarios) -> Table:
                    "output then says false).")
 def build_fmu(design_arg, backend, fmi_version, out_path, allow_uncertified) -> None:
     """Build the controller as a co-simulation FMU (FMI 2.0 PythonFMU, or compiled C)."""
-    from fmu_qpid.baselines import artifact_schema, load_baseline
+    from fmu_qpid.artifacts.baseline import Baseline, implicit_design
+    from fmu_qpid.artifacts.resolve import resolve
     from toolbox.fmi.controller_fmu import build_controller_fmu
 
-    if artifact_schema(design_arg) == "qpid.baseline/1" and load_baseline(design_arg).kind != "implicit":
-        b = load_baseline(design_arg)
-        path = build_controller_fmu(b, out_path, backend=backend, fmi_version=fmi_version)
-        click.echo(f"wrote {path} (baseline {b.name!r}, {b.kind}, safe sample time "
-                   f"{b.safe_dt:.4g} s; no certificate outputs); passes fmpy's validation")
+    d = resolve(design_arg)
+    if isinstance(d, Baseline) and d.kind != "implicit":
+        path = build_controller_fmu(d, out_path, backend=backend, fmi_version=fmi_version)
+        click.echo(f"wrote {path} (baseline {d.name!r}, {d.kind}, safe sample time "
+                   f"{d.safe_dt:.4g} s; no certificate outputs); passes fmpy's validation")
         return
-    if artifact_schema(design_arg) == "qpid.baseline/1":
-        from fmu_qpid.baselines import implicit_design
-        d = implicit_design(load_baseline(design_arg))
-    else:
-        d = load_design(design_arg)
+    if isinstance(d, Baseline):
+        d = implicit_design(d)
     with _progress(f"controller FMU of {d.name} ({backend} backend)", console=err):
         path = build_controller_fmu(d, out_path, backend=backend, fmi_version=fmi_version,
                                     allow_uncertified=allow_uncertified)

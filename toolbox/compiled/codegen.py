@@ -47,7 +47,8 @@ from pathlib import Path
 import casadi as ca
 
 from fmu_qpid.atomic import check_target, replacing
-from fmu_qpid.artifacts.design import Design, load_design
+from fmu_qpid.artifacts.design import Design
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.kernel import (
     DISCRETIZATION_CODES,
     KERNEL_ABI,

@@ -77,7 +77,8 @@ from fmu_qpid.baselines import (
     baseline_path,
     load_baseline,
 )
-from fmu_qpid.artifacts.design import Design, load_design
+from fmu_qpid.artifacts.design import Design
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.embedding import system_matrix
 from fmu_qpid.params import (
     SECTION7_DISTURBANCE,

@@ -44,7 +44,9 @@ from pathlib import Path
 
 import fmu_qpid
 from fmu_qpid.controller import ImplicitPID
-from fmu_qpid.artifacts.design import Design, load_design
+from fmu_qpid.artifacts.design import Design
+from fmu_qpid.artifacts.baseline import Baseline, implicit_design
+from fmu_qpid.artifacts.resolve import resolve
 from fmu_qpid.kernel import DISCRETIZATION_CODES, KERNEL_PARAMETERS, parameter_vector
 from fmu_qpid.fmu.slave import DT_SLACK, VARIABLES, ControllerAdapter, default_parameters
 from fmu_qpid.artifacts.validate import InputError, output_path
@@ -62,7 +64,7 @@ FMI_VERSIONS = ("2", "3")
 _LAYERS = {"2": (FMI2_SOURCES, "linux64"), "3": (FMI3_SOURCES, "x86_64-linux")}
 
 
-def build_controller_fmu(design: Design | str | Path, out: str | Path, *,
+def build_controller_fmu(design: Design | Baseline | str | Path, out: str | Path, *,
                          backend: str = "python", fmi_version: str = "2",
                          allow_uncertified: bool = False, cc: str = "gcc") -> Path:
     """Build the controller FMU for ``design`` at ``out`` and validate it with fmpy.
@@ -75,7 +77,8 @@ def build_controller_fmu(design: Design | str | Path, out: str | Path, *,
 
     Parameters
     ----------
-    design : Design, built-in name (``paper-pid``, ``paper-sat``) or design JSON
+    design : Design, Baseline, built-in name (``paper-pid``, ``lqr``, ...) or design or
+        baseline JSON
     out : path of the ``.fmu`` to write (its folder must exist)
     backend : "python" (PythonFMU, FMI 2.0) or "c" (generated C, gcc)
     fmi_version : "2" or "3" (FMI 3.0 with the C backend only)
@@ -98,17 +101,15 @@ def build_controller_fmu(design: Design | str | Path, out: str | Path, *,
     if backend == "python" and fmi_version != "2":
         raise InputError("the Python backend builds FMI 2.0 only (PythonFMU); FMI 3.0 needs "
                          "--backend c")
-    from fmu_qpid.baselines import Baseline, artifact_schema, implicit_design, load_baseline
-    if isinstance(design, Baseline) or (not isinstance(design, Design)
-                                         and artifact_schema(design) == "qpid.baseline/1"):
-        b = load_baseline(design)
+    d = resolve(design)                 # (the edge: a name or path is resolved here, once)
+    if isinstance(d, Baseline):
+        b = d
         if b.kind != "implicit":
             if backend != "python":
                 raise InputError(f"baseline {b.name!r}: the C backend builds implicit designs "
                                  "only; use --backend python")
             return _validated(out, f"baseline {b.name!r}", lambda tmp: _stage_baseline(b, tmp))
-        design = implicit_design(b)
-    d = load_design(design)
+        d = implicit_design(b)
     certified = ImplicitPID(d, allow_uncertified=allow_uncertified).certified
     d = flyable(d, recompute=not certified)
     if backend == "python":

@@ -60,7 +60,9 @@ from typing import Any
 import numpy as np
 
 from fmu_qpid.artifacts import validate as val
-from fmu_qpid.artifacts.design import BUILTIN, Design
+from fmu_qpid.artifacts.baseline import Baseline
+from fmu_qpid.artifacts.design import Design
+from fmu_qpid.artifacts.resolve import builtin_names, resolve
 from fmu_qpid.params import INPUT_NAMES, SECTION7_DISTURBANCE, SECTION7_SIGMA0, STATE_NAMES
 from fmu_qpid.fmu.slave import ControllerAdapter
 
@@ -483,7 +485,7 @@ class AdapterComponent(Component):
 
     kind = "in-process"
 
-    def __init__(self, design: Design | str | Path, instance_name: str = "controller", *,
+    def __init__(self, design: Design | Baseline, instance_name: str = "controller", *,
                  allow_uncertified: bool = False, kernel: bool = False) -> None:
         from fmu_qpid.fmu.baseline_slave import open_adapter
 
@@ -670,13 +672,13 @@ def write_host_config(controller: str | Path, plant: str | Path, folder: str | P
     return cfg
 
 
-def open_controller(spec: str | Path | Design, allow_uncertified: bool = False,
+def open_controller(spec: str | Path | Design | Baseline, allow_uncertified: bool = False,
                     kernel: bool = False) -> Component:
-    """An FMU path (``*.fmu``), or in-process a built-in design or baseline name or a
-    design or baseline JSON (``allow_uncertified`` flies a design whose certificate does
-    not hold; ``kernel`` steps a design through its compiled kernel,
+    """An FMU path (``*.fmu``), or in-process a design or baseline, a built-in name or a
+    design or baseline JSON, resolved here once (``allow_uncertified`` flies a design whose
+    certificate does not hold; ``kernel`` steps a design through its compiled kernel,
     :func:`toolbox.compiled.codegen.kernel_path`); CosimSetupError for anything else."""
-    if isinstance(spec, Design):
+    if isinstance(spec, (Design, Baseline)):
         return AdapterComponent(spec, allow_uncertified=allow_uncertified, kernel=kernel)
     s = str(spec)
     if s.endswith(".fmu"):
@@ -684,13 +686,12 @@ def open_controller(spec: str | Path | Design, allow_uncertified: bool = False,
             raise CosimSetupError(f"--controller {s!r}: --kernel applies to an in-process "
                                   "controller (a design name or JSON); an FMU brings its own code")
         return FMUComponent(s, "controller")
-    from fmu_qpid.baselines import BASELINE_NAMES, builtin_names
-
-    if s in BUILTIN or s in BASELINE_NAMES or s.endswith(".json"):
+    if s in builtin_names() or s.endswith(".json"):
         if s.endswith(".json") and Path(s).exists():
             val.regular_file(s, "controller file")  # (a directory or a FIFO: says which)
         try:
-            return AdapterComponent(s, allow_uncertified=allow_uncertified, kernel=kernel)
+            return AdapterComponent(resolve(s), allow_uncertified=allow_uncertified,
+                                    kernel=kernel)
         except ValueError as exc:
             raise CosimSetupError(f"--controller {s!r}: {exc}") from None
     raise CosimSetupError(f"--controller {s!r}: expected a .fmu, a design or baseline .json or "
@@ -857,7 +858,7 @@ def _fits(kind: str, value: Any) -> bool:
 
 
 # -- the master -----------------------------------------------------------------------
-def cosimulate(controller: str | Path | Design | Component, plant: str | Path | Component, *,
+def cosimulate(controller: str | Path | Design | Baseline | Component, plant: str | Path | Component, *,
                t_end: float, dt: float, cosim_map: CosimMap | str | Path | None = None,
                t_start: float = 0.0, coupling: str = "feedthrough",
                allow_uncertified: bool = False,

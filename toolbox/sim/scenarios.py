@@ -18,7 +18,8 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from fmu_qpid.controller import ImplicitPID
-from fmu_qpid.artifacts.design import Design, load_design
+from fmu_qpid.artifacts.design import Design
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
 
 from toolbox.sim.result import Result

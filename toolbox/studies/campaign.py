@@ -51,7 +51,8 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from fmu_qpid.artifacts.validate import finite_json
-from fmu_qpid.artifacts.design import Design, load_design
+from fmu_qpid.artifacts.design import Design
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.params import STATE_NAMES
 
 from toolbox.sim.hold import flyable

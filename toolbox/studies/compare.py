@@ -61,9 +61,10 @@ import numpy as np
 
 from fmu_qpid.artifacts import validate as val
 from fmu_qpid.atomic import replacing, write_text
-from fmu_qpid.baselines import BASELINE_NAMES, Baseline, builtin_names, load_baseline, load_controller
+from fmu_qpid.baselines import BASELINE_NAMES, Baseline, implicit_design, load_controller
 from fmu_qpid.controller import ImplicitPID
-from fmu_qpid.artifacts.design import BUILTIN, Design, SampleTimeError, load_design
+from fmu_qpid.artifacts.design import Design, SampleTimeError
+from fmu_qpid.artifacts.resolve import builtin_names, load_design, resolve
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0, DesignSpec
 from fmu_qpid.protocol import is_controller
 
@@ -176,7 +177,7 @@ def build_for(entry: Entry, sc: Scenario) -> tuple[Any, str]:
         return entry.obj, getattr(entry.obj, "name", entry.label)
     d = entry.design
     if d is None:
-        b = load_baseline(entry.source) if not isinstance(entry.source, Baseline) else entry.source
+        b = entry.source
         return load_controller(b), f"{b.name} ({b.kind})"
     sat = d.saturation
     if sc.mode == "sampled":
@@ -214,42 +215,34 @@ def sampled_implicit(design: Design, dt: float) -> tuple[ImplicitPID, str]:
                f"safe at {dt:g} s")
 
 
-def make_entries(controllers: Sequence[Any], design: str | Design,
+def make_entries(controllers: Sequence[Any], design: Design,
                  baselines: Mapping[str, Baseline] | None = None) -> list[Entry]:
     """The controllers to compare: names ("implicit" is ``design``), JSON paths, Designs,
-    Baselines or controller objects; ``baselines`` replaces the shipped baseline of a
-    name (the ones tuned for ``design``). InputError for an unknown name."""
-    ref = load_design(design) if not isinstance(design, Design) else design
+    Baselines or controller objects, each name or path resolved once
+    (:func:`fmu_qpid.artifacts.resolve.resolve`); ``baselines`` replaces the shipped
+    baseline of a name (the ones tuned for ``design``). InputError for an unknown name."""
     out = []
     names = builtin_names()
     for c in controllers:
         if is_controller(c):
             out.append(Entry(getattr(c, "name", type(c).__name__), c, obj=c))
-        elif isinstance(c, Design):
-            out.append(Entry(c.name, c, design=c))
-        elif isinstance(c, Baseline):
-            e = Entry(c.name, c)
-            if c.kind == "implicit":
-                from fmu_qpid.baselines import implicit_design
-                e.design = implicit_design(c)
-            out.append(e)
-        elif c == "implicit":
-            out.append(Entry(ref.name, ref, design=ref))
+            continue
+        if isinstance(c, str) and c == "implicit":
+            out.append(Entry(design.name, design, design=design))
+            continue
+        if isinstance(c, (str, Path)) and str(c) in (baselines or {}):
+            c = baselines[str(c)]
         elif isinstance(c, (str, Path)):
             s = str(c)
-            if s in BUILTIN or (s.endswith(".json") and _schema(s) == "qpid.design/1"):
-                d = load_design(s)
-                out.append(Entry(d.name, d, design=d))
-            elif s in BASELINE_NAMES or s.endswith(".json"):
-                b = (baselines or {}).get(s) or load_baseline(s)
-                e = Entry(b.name, b)
-                if b.kind == "implicit":
-                    from fmu_qpid.baselines import implicit_design
-                    e.design = implicit_design(b)
-                out.append(e)
-            else:
+            if not (s in names or s.endswith(".json")):
                 raise val.InputError(f"--controllers: {s!r} is not a controller; expected "
                                      f"'implicit', one of {', '.join(names)} or a JSON file")
+            c = resolve(s)
+        if isinstance(c, Design):
+            out.append(Entry(c.name, c, design=c))
+        elif isinstance(c, Baseline):
+            out.append(Entry(c.name, c, design=implicit_design(c) if c.kind == "implicit"
+                             else None))
         else:
             raise val.InputError(f"controllers: {c!r} is not a controller")
     labels = [e.label for e in out]
@@ -257,11 +250,6 @@ def make_entries(controllers: Sequence[Any], design: str | Design,
     if dup:
         raise val.InputError(f"--controllers names {dup} more than once")
     return out
-
-
-def _schema(path: str) -> str:
-    from fmu_qpid.baselines import artifact_schema
-    return artifact_schema(path)
 
 
 # -- one run --------------------------------------------------------------------------------
@@ -470,7 +458,7 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
         tuned for ``paper-pid``, whatever ``design`` is).
     log : called with each line of the tuning's progress, if it runs.
     """
-    ref = load_design(design) if not isinstance(design, Design) else design
+    ref = load_design(design)           # (the edge: a name or path is resolved here, once)
     table = dict(SCENARIOS)
     table.update(scenario_overrides or {})
     unknown = [s for s in scenarios if s not in table]

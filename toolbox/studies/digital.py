@@ -25,7 +25,7 @@ import numpy as np
 
 from fmu_qpid.artifacts.validate import finite_json
 from fmu_qpid.controller import ImplicitPID
-from fmu_qpid.artifacts.design import load_design
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.params import SECTION7_BOUNDS, SECTION7_DISTURBANCE, SECTION7_SIGMA0
 
 from toolbox.sim.metrics import chattering, settling_time

@@ -69,7 +69,8 @@ import scipy.linalg
 
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.coordinates import sigma_to_zeta
-from fmu_qpid.artifacts.design import Design, load_design
+from fmu_qpid.artifacts.design import Design
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.homogeneous import solve_V
 from fmu_qpid.params import SECTION7_SIGMA0, STATE_NAMES, DesignSpec
 
@@ -120,7 +121,7 @@ def load_for_verify(name_or_path: str | Design, spec: DesignSpec | None = None) 
     """The design to judge, read without any load-time certificate gate.
 
     Judging a design is the verifier's job, so a design whose certificate does
-    not hold must still load here. Today :func:`fmu_qpid.artifacts.design.load_design`
+    not hold must still load here. Today :func:`fmu_qpid.artifacts.resolve.load_design`
     has no gate; this is the one place to switch to a gate-free loader if it
     gets one. ``spec`` replaces the design's own spec (the claims are then
     judged against it).
