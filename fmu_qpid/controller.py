@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from fmu_qpid.artifacts.certificate import certificate_problem, require_certificate
+from fmu_qpid.artifacts.certificate import CheckedDesign, check_certificate, require_certificate
 from fmu_qpid.artifacts.design import Design
 from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.dynamics import TurnedOverError, rotor_speeds_list, thrust_from_ubar
@@ -237,8 +237,9 @@ class ImplicitPID:
 
     Parameters
     ----------
-    design : Design, built-in name or JSON path
-        Gains K, P, q and the saturation (V_a, V_b) of Eq. (53).
+    design : CheckedDesign, Design, built-in name or JSON path
+        Gains K, P, q and the saturation (V_a, V_b) of Eq. (53); a name or path is
+        resolved here (:func:`fmu_qpid.artifacts.resolve.load_design`).
     integral : bool, optional
         Override the design's integral switch (False: implicit PD).
     saturation : (V_a, V_b), None or "design"
@@ -269,7 +270,8 @@ class ImplicitPID:
         command is computed before a feedthrough host knows the step's
         length); each step is then checked against it.
     allow_uncertified : bool
-        The design's certificate is re-checked in numpy first
+        The design's certificate is re-checked in numpy first, unless ``design`` is a
+        :class:`~fmu_qpid.artifacts.certificate.CheckedDesign` (already checked)
         (:func:`fmu_qpid.artifacts.certificate.require_certificate`) and a design whose
         certificate does not hold is refused with
         :class:`~fmu_qpid.artifacts.certificate.CertificateError` naming the blocks;
@@ -293,20 +295,22 @@ class ImplicitPID:
         ``allow_uncertified``).
     """
 
-    def __init__(self, design: Design | str, *, integral: bool | None = None,
+    def __init__(self, design: Design | CheckedDesign | str, *, integral: bool | None = None,
                  saturation: Sequence[float] | None | str = "design",
                  V_floor: float | None = None, params: QuadrotorParams | None = None,
                  ki_denominator: str = "saturated", allow_uncertified: bool = False,
                  discretization: str = "explicit", sample_time: float | None = None,
                  kernel: str | os.PathLike | None = None) -> None:
-        self.design = load_design(design)
-        d = self.design
         w = "ImplicitPID"
-        if val.boolean(allow_uncertified, "allow_uncertified", w):
-            self.certified = certificate_problem(d) is None
-        else:
-            require_certificate(d)
-            self.certified = True
+        checked = (design if isinstance(design, CheckedDesign)   # (checked: not again)
+                   else check_certificate(load_design(design)))
+        if not val.boolean(allow_uncertified, "allow_uncertified", w):
+            require_certificate(checked)
+        #: what the checks of the design found (:class:`CheckedDesign`); the sampled
+        #: simulators replace it with the one whose sample-time tables they confirmed
+        self.checked = checked
+        self.design = d = checked.intact()
+        self.certified = checked.certified
         self.integral = d.integral if integral is None else val.boolean(integral, "integral", w)
         sat = d.saturation if isinstance(saturation, str) and saturation == "design" else saturation
         if sat is not None:

@@ -132,3 +132,64 @@ def test_the_built_in_designs_list_no_pair_block():
         d = load_design(name)
         assert not [b for b in d.certificate["blocks"] if b.startswith("d:")]
         assert "xy" not in json.loads(d.to_json())["spec"]["constraints"]
+
+
+# -- a checked design is a value ---------------------------------------------------------------
+def test_a_checked_design_is_made_only_by_the_check():
+    """check_certificate's verdict cannot be made by hand, nor changed once made."""
+    from fmu_qpid.artifacts.certificate import CheckedDesign, check_certificate
+
+    d = load_design("paper-sat")
+    with pytest.raises(TypeError, match="made by check_certificate"):
+        CheckedDesign(d, None, "stored")
+    with pytest.raises(TypeError, match="made by check_certificate"):
+        CheckedDesign._make(d, None, "stored", object())
+    import pickle
+
+    c = check_certificate(d)
+    assert c.certified and c.design is d and c.sample_time is None
+    back = pickle.loads(pickle.dumps(c))                    # (to a worker process and back)
+    assert back.certified and back.design.to_dict() == d.to_dict()
+    with pytest.raises(AttributeError, match="is a value"):
+        c.problem = "forged"
+    with pytest.raises(AttributeError, match="is a value"):
+        c.design = load_design("paper-pid")
+
+
+@pytest.mark.parametrize("edit", ["certificate", "K"])
+def test_a_design_changed_after_its_check_cannot_pass_as_checked(edit):
+    """The verdict is sealed with the design's content: a certificate (or K) edited in place
+    after the check is refused by everything that takes a checked design - before a
+    second check, the edit flown under the first verdict would go unnoticed."""
+    import pickle
+
+    from fmu_qpid.artifacts.certificate import check_certificate
+    from fmu_qpid.fmu.slave import ControllerAdapter
+    from toolbox.sim.hold import flyable
+
+    d = load_design("paper-sat")
+    c = check_certificate(d)
+    ImplicitPID(c)                                          # (intact: accepted)
+    if edit == "certificate":
+        d.certificate["blocks"] = ["a:gamma"]               # a certificate that drops blocks
+    else:
+        d.K[0, 0] *= 3.0
+    for take in (ImplicitPID, ControllerAdapter, flyable, type(c).intact,
+                 lambda c: pickle.loads(pickle.dumps(c))):     # (a worker process's copy)
+        with pytest.raises(CertificateError, match="changed after it was checked"):
+            take(c)
+    assert check_certificate(d).problem is not None       # (checked again: it fails)
+
+
+def test_a_failed_check_is_a_verdict_the_controller_honours(tamper):
+    """An uncertified checked design: refused unless flown uncertified on purpose, and
+    then not checked again (the verdict travels with the value)."""
+    from fmu_qpid.artifacts.certificate import check_certificate
+
+    d = load_design(str(tamper("paper-sat", gamma=lambda g: 1.5 * g)))
+    c = check_certificate(d)
+    assert not c.certified and "does not hold" in c.problem
+    with pytest.raises(CertificateError, match="does not hold"):
+        ImplicitPID(c)
+    ctrl = ImplicitPID(c, allow_uncertified=True)
+    assert ctrl.checked is c and ctrl.certified is False

@@ -17,17 +17,10 @@ from fmu_qpid.coordinates import dilation
 from fmu_qpid.artifacts.design import SampleTimeError
 from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.embedding import hover_matrix, vertices
-from toolbox.sim import hold as sampling
 from toolbox.sim.hold import AGREEMENT, flyable, frozen_safe_dt, verify_sample_time
 
 #: the message prints radii to 6 significant digits (:.6g)
 PRINTED = 5e-6
-
-
-@pytest.fixture(autouse=True)
-def _no_cache(monkeypatch):
-    """Every check in this file runs (a design already confirmed is not confirmed again)."""
-    monkeypatch.setattr(sampling, "_VERIFIED", set())
 
 
 def radii(design, V: float, h: float, semi: bool = False) -> np.ndarray:
@@ -56,7 +49,9 @@ def test_the_shipped_tables_are_confirmed_and_hold_by_a_second_route(name):
     at three rows of each table the loop is stable at h and unstable at h (1 + AGREEMENT)."""
     d = load_design(name)
     verify_sample_time(d)
-    assert flyable(d) is d                         # (the stored tables, not a recomputed one)
+    checked = flyable(d)
+    assert checked.design is d and checked.sample_time == "stored"    # (not recomputed)
+    assert flyable(checked) is checked             # (confirmed: a value, not checked again)
     for semi in (False, True):
         rows = _rows(d, semi)
         for V, h in (rows[0], rows[len(rows) // 2], rows[-1]):
@@ -122,7 +117,7 @@ def test_a_changed_K_is_refused_at_load(tamper, scale):
     else:
         assert radii(d, V, h * (1 + AGREEMENT)).max() < 1
     with pytest.raises(SampleTimeError, match=r"\(row 1 of 14\).*the table or K was changed"):
-        flyable(ImplicitPID(str(p), allow_uncertified=True).design)
+        flyable(ImplicitPID(str(p), allow_uncertified=True).design, recompute=False)
 
 
 @pytest.mark.slow
@@ -149,7 +144,9 @@ def test_a_refused_row_is_searched_afresh_when_recompute_is_asked(tamper):
     of the table is the stored one to AGREEMENT."""
     original = load_design("paper-sat")
     d = _raised(tamper, False, 12, 1.5)
-    fresh = flyable(d, recompute=True)
+    checked = flyable(d, recompute=True)
+    assert checked.sample_time == "recomputed"
+    fresh = checked.design
     assert "recomputed" in fresh.sample_time["method"]
     for (V, h), (V0, h0) in zip(fresh.sample_time["table"], original.sample_time["table"]):
         # (V: the grid of np.geomspace, which may differ by an ulp from the stored one)

@@ -34,7 +34,7 @@ import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -42,8 +42,8 @@ from fmu_qpid.coordinates import WEIGHTS, dilation, sigma_to_zeta
 from fmu_qpid.embedding import vertices
 from fmu_qpid.params import STATE_NAMES, DesignSpec
 
-if TYPE_CHECKING:
-    from fmu_qpid.artifacts.design import Design
+from fmu_qpid.artifacts.design import Design
+from fmu_qpid.artifacts.validate import InputError
 
 #: Relative room that certification and synthesis leave on every block.
 CERTIFY_MARGIN = 1e-6
@@ -303,30 +303,118 @@ def _describe(b: Block) -> str:
             f"(room {b.room:.3g}, needs >= {VERIFY_MARGIN:g})")
 
 
-_VERIFIED: dict[str, tuple[bool, str]] = {}
-
-
 def _fingerprint(design: Design) -> str:
+    """A hash of everything a check of the design reads (and of its name and file, which
+    its messages show)."""
     h = hashlib.sha256()
     for a in (design.K, design.P, design.weights, design.input_scaling):
-        h.update(a.tobytes())
-    # the source too: the cached message names the file
-    h.update(json.dumps([design.name, design.source, design.q, design.gamma, design.spec,
-                         design.certificate],
+        h.update(np.ascontiguousarray(a).tobytes())
+    h.update(json.dumps([design.name, design.source, design.q, design.gamma, design.saturation,
+                         design.integral, design.spec, design.certificate, design.sample_time],
                         sort_keys=True, default=str).encode())
     return h.hexdigest()
 
 
-def certificate_problem(design: Design) -> str | None:
-    """Why the design may not be flown as certified, or None if its certificate holds.
+_SEAL = object()     # (only this module makes a CheckedDesign)
 
-    Cached per design content, so constructing many controllers of one design
-    checks it once.
+
+class CheckedDesign:
+    """A design and what its checks found, as one value.
+
+    Made by :func:`check_certificate` (the certificate, numpy) and by
+    :func:`toolbox.sim.hold.flyable` (its sample-time tables too, scipy); calling the
+    class is refused. Whatever flies a design (:class:`fmu_qpid.controller.ImplicitPID`,
+    the FMU adapter, the FMU builder, the simulators) accepts it without checking
+    again. The value is sealed with a hash of the design's content: a design changed
+    after it was checked (its arrays or tables edited in place) is refused by
+    :meth:`intact` rather than flown under the old verdict.
+
+    Attributes
+    ----------
+    design : Design
+        The design checked (after a table recomputed by ``flyable``, the design with it).
+    problem : str or None
+        Why its certificate does not hold, or None if it holds.
+    sample_time : {None, "stored", "recomputed"}
+        None: its sample-time tables are not confirmed yet; "stored": confirmed as the
+        file has them; "recomputed": searched afresh for a design flown uncertified.
     """
-    key = _fingerprint(design)
-    hit = _VERIFIED.get(key)
-    if hit is not None:
-        return hit[1] or None
+
+    __slots__ = ("design", "problem", "sample_time", "_seal")
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        raise TypeError("a CheckedDesign is made by check_certificate(design) or "
+                        "toolbox.sim.hold.flyable(design), not by hand")
+
+    @classmethod
+    def _make(cls, design: Design, problem: str | None, sample_time: str | None,
+              seal: object) -> CheckedDesign:
+        if seal is not _SEAL:
+            raise TypeError("a CheckedDesign is made by check_certificate(design)")
+        obj = object.__new__(cls)
+        for k, v in (("design", design), ("problem", problem), ("sample_time", sample_time),
+                     ("_seal", _fingerprint(design))):
+            object.__setattr__(obj, k, v)
+        return obj
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError(f"a CheckedDesign is a value: {name!r} cannot be set")
+
+    def __reduce__(self):
+        return (_unpickle, (self.design, self.problem, self.sample_time, self._seal))
+
+    def __repr__(self) -> str:
+        return (f"CheckedDesign({self.design.label}, certified={self.certified}, "
+                f"sample_time={self.sample_time!r})")
+
+    @property
+    def certified(self) -> bool:
+        """Whether the design's certificate holds."""
+        return self.problem is None
+
+    def intact(self) -> Design:
+        """The design, if its content is still what was checked; CertificateError if it was
+        changed after the check (then it must be checked again)."""
+        if _fingerprint(self.design) != self._seal:
+            raise CertificateError(f"{self.design.label} was changed after it was checked "
+                                   "(K, P, its certificate, spec or sample-time record edited "
+                                   "in place): check it again (check_certificate)")
+        return self.design
+
+    def _with_sample_time(self, design: Design, how: str) -> CheckedDesign:
+        """This verdict for ``design`` (this one, or it with a recomputed sample-time
+        record) with its sample-time tables confirmed ``how``: for
+        :func:`toolbox.sim.hold.flyable`, which confirms them."""
+        self.intact()
+        keys = ("name", "q", "gamma", "spec", "certificate")
+        if any(getattr(design, k) != getattr(self.design, k) for k in keys) or not all(
+                np.array_equal(getattr(design, k), getattr(self.design, k))
+                for k in ("K", "P", "weights", "input_scaling")):
+            raise CertificateError(f"{design.label}: not the design that was checked")
+        return CheckedDesign._make(design, self.problem, how, _SEAL)
+
+
+def _unpickle(design: Design, problem: str | None, sample_time: str | None,
+              seal: str) -> CheckedDesign:
+    c = CheckedDesign._make(design, problem, sample_time, _SEAL)
+    if c._seal != seal:
+        raise CertificateError(f"{design.label} was changed after it was checked")
+    return c
+
+
+def check_certificate(design: Design) -> CheckedDesign:
+    """Check whether the design may be flown as certified: it claims a certificate and
+    every block its spec asks for holds (:func:`check_design`).
+
+    Returns
+    -------
+    CheckedDesign
+        The design with the verdict (``problem`` None if the certificate holds), its
+        sample-time tables not confirmed yet (``sample_time`` None).
+    """
+    if not isinstance(design, Design):
+        raise InputError(f"design = {design!r}: expected a Design (load_design resolves a "
+                         "name or path)")
     if not is_claimed_certified(design):
         why = (f"{design.label} does not claim a certificate (its \"certificate\" has "
                "no \"certified\": true and no list of blocks)")
@@ -341,17 +429,24 @@ def certificate_problem(design: Design) -> str | None:
                 f"{design.label}: its certificate does not hold: "
                 + "; ".join(_describe(b) for b in failed)
                 + " - K, P, gamma, q or the spec differ from what was certified")
-    if len(_VERIFIED) > 256:
-        _VERIFIED.clear()
-    _VERIFIED[key] = (not why, why)
-    return why or None
+    return CheckedDesign._make(design, why or None, None, _SEAL)
 
 
-def require_certificate(design: Design) -> None:
-    """Raise :class:`CertificateError` naming the failing blocks, unless the design's
+def certificate_problem(design: Design | CheckedDesign) -> str | None:
+    """Why the design may not be flown as certified, or None if its certificate holds
+    (:func:`check_certificate`'s ``problem``; a CheckedDesign answers without a check)."""
+    c = design if isinstance(design, CheckedDesign) else check_certificate(design)
+    c.intact()
+    return c.problem
+
+
+def require_certificate(design: Design | CheckedDesign) -> CheckedDesign:
+    """The checked design; :class:`CertificateError` naming the failing blocks unless its
     certificate holds (the load-time gate of everything that flies a design)."""
-    why = certificate_problem(design)
-    if why is not None:
-        raise CertificateError(why + "; re-certify it (qpid certify / qpid design) or fly it "
-                               "uncertified on purpose (--allow-uncertified, "
+    c = design if isinstance(design, CheckedDesign) else check_certificate(design)
+    c.intact()
+    if c.problem is not None:
+        raise CertificateError(c.problem + "; re-certify it (qpid certify / qpid design) or fly "
+                               "it uncertified on purpose (--allow-uncertified, "
                                "allow_uncertified=True)")
+    return c

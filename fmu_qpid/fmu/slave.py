@@ -31,6 +31,7 @@ from typing import Any
 from fmu_qpid.artifacts import validate as val
 from fmu_qpid.controller import DISCRETIZATIONS, Command, ControllerState, ImplicitPID, describe_V_range
 from fmu_qpid.artifacts.design import Design, SampleTimeError
+from fmu_qpid.artifacts.certificate import CheckedDesign, check_certificate
 from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.params import STATE_NAMES, STATE_UNITS
 from fmu_qpid.artifacts.validate import InputError
@@ -173,12 +174,14 @@ class ControllerAdapter:
     nothing; the FMU wrapper turns it into a logged error.
     """
 
-    def __init__(self, design: Design | str | Path, allow_uncertified: bool = False, *,
-                 kernel: str | Path | None = None) -> None:
-        self.design = load_design(design)
-        d = self.design
+    def __init__(self, design: CheckedDesign | Design | str | Path,
+                 allow_uncertified: bool = False, *, kernel: str | Path | None = None) -> None:
         self.allow_uncertified = val.boolean(allow_uncertified, "allow_uncertified",
                                              "ControllerAdapter")
+        #: the design and its checks' verdict, once: every controller built takes it
+        self.checked = (design if isinstance(design, CheckedDesign)
+                        else check_certificate(load_design(design)))
+        self.design = d = self.checked.intact()
         self.kernel = kernel
         self.variables = VARIABLES
         #: value references of the real and Boolean outputs (this layout)
@@ -254,7 +257,7 @@ class ControllerAdapter:
         if p["saturation"]:
             saturation = (p["V_a"], p["V_b"])
         floor = p["V_floor"]
-        return ImplicitPID(self.design, integral=p["integral"], saturation=saturation,
+        return ImplicitPID(self.checked, integral=p["integral"], saturation=saturation,
                            V_floor=floor if floor > 0 and saturation is None else None,
                            allow_uncertified=self.allow_uncertified,
                            discretization=p["discretization"],

@@ -928,6 +928,9 @@ def build_fmu(design_arg, backend, fmi_version, out_path, allow_uncertified) -> 
     from fmu_qpid.artifacts.resolve import resolve
     from toolbox.fmi.controller_fmu import build_controller_fmu
 
+    from fmu_qpid.artifacts.certificate import check_certificate, require_certificate
+    from toolbox.sim.hold import flyable
+
     d = resolve(design_arg)
     if isinstance(d, Baseline) and d.kind != "implicit":
         path = build_controller_fmu(d, out_path, backend=backend, fmi_version=fmi_version)
@@ -937,16 +940,16 @@ def build_fmu(design_arg, backend, fmi_version, out_path, allow_uncertified) -> 
     if isinstance(d, Baseline):
         d = implicit_design(d)
     with _progress(f"controller FMU of {d.name} ({backend} backend)", console=err):
-        path = build_controller_fmu(d, out_path, backend=backend, fmi_version=fmi_version,
-                                    allow_uncertified=allow_uncertified)
-    from fmu_qpid.artifacts.certificate import certificate_problem
-    from toolbox.sim.hold import flyable
-
-    uncertified = certificate_problem(d) is not None
-    label = "; UNCERTIFIED (--allow-uncertified)" if uncertified else ""
+        # checked once here: its certificate and (an uncertified K's recomputed) tables
+        checked = check_certificate(d)
+        if not allow_uncertified:
+            require_certificate(checked)
+        checked = flyable(checked)
+        path = build_controller_fmu(checked, out_path, backend=backend,
+                                    fmi_version=fmi_version, allow_uncertified=allow_uncertified)
+    label = "; UNCERTIFIED (--allow-uncertified)" if not checked.certified else ""
     kind = "PythonFMU" if backend == "python" else "compiled C"
-    # the table the FMU carries: an uncertified K's recomputed one, not the file's
-    safe = flyable(d, recompute=uncertified).safe_dt
+    safe = checked.design.safe_dt       # (the table the FMU carries)
     click.echo(f"wrote {path} (FMI {fmi_version}.0, {kind}, design {d.name!r}, safe sample time "
                f"{safe:.4g} s{label}); passes fmpy's validation")
 

@@ -43,9 +43,9 @@ import zipfile
 from pathlib import Path
 
 import fmu_qpid
-from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.artifacts.design import Design
 from fmu_qpid.artifacts.baseline import Baseline, implicit_design
+from fmu_qpid.artifacts.certificate import CheckedDesign, check_certificate, require_certificate
 from fmu_qpid.artifacts.resolve import resolve
 from fmu_qpid.kernel import DISCRETIZATION_CODES, KERNEL_PARAMETERS, parameter_vector
 from fmu_qpid.fmu.slave import DT_SLACK, VARIABLES, ControllerAdapter, default_parameters
@@ -64,7 +64,7 @@ FMI_VERSIONS = ("2", "3")
 _LAYERS = {"2": (FMI2_SOURCES, "linux64"), "3": (FMI3_SOURCES, "x86_64-linux")}
 
 
-def build_controller_fmu(design: Design | Baseline | str | Path, out: str | Path, *,
+def build_controller_fmu(design: CheckedDesign | Design | Baseline | str | Path, out: str | Path, *,
                          backend: str = "python", fmi_version: str = "2",
                          allow_uncertified: bool = False, cc: str = "gcc") -> Path:
     """Build the controller FMU for ``design`` at ``out`` and validate it with fmpy.
@@ -77,8 +77,8 @@ def build_controller_fmu(design: Design | Baseline | str | Path, out: str | Path
 
     Parameters
     ----------
-    design : Design, Baseline, built-in name (``paper-pid``, ``lqr``, ...) or design or
-        baseline JSON
+    design : CheckedDesign (not checked again), Design, Baseline, built-in name
+        (``paper-pid``, ``lqr``, ...) or design or baseline JSON
     out : path of the ``.fmu`` to write (its folder must exist)
     backend : "python" (PythonFMU, FMI 2.0) or "c" (generated C, gcc)
     fmi_version : "2" or "3" (FMI 3.0 with the C backend only)
@@ -101,7 +101,7 @@ def build_controller_fmu(design: Design | Baseline | str | Path, out: str | Path
     if backend == "python" and fmi_version != "2":
         raise InputError("the Python backend builds FMI 2.0 only (PythonFMU); FMI 3.0 needs "
                          "--backend c")
-    d = resolve(design)                 # (the edge: a name or path is resolved here, once)
+    d = design if isinstance(design, CheckedDesign) else resolve(design)   # (once, here)
     if isinstance(d, Baseline):
         b = d
         if b.kind != "implicit":
@@ -110,13 +110,16 @@ def build_controller_fmu(design: Design | Baseline | str | Path, out: str | Path
                                  "only; use --backend python")
             return _validated(out, f"baseline {b.name!r}", lambda tmp: _stage_baseline(b, tmp))
         d = implicit_design(b)
-    certified = ImplicitPID(d, allow_uncertified=allow_uncertified).certified
-    d = flyable(d, recompute=not certified)
+    checked = d if isinstance(d, CheckedDesign) else check_certificate(d)
+    if not allow_uncertified:
+        require_certificate(checked)
+    checked = flyable(checked)  # (a CheckedDesign whose tables were confirmed: as it is)
+    certified, d = checked.certified, checked.design
     if backend == "python":
         return _validated(out, repr(d.name),
                           lambda tmp: _stage_python(d, certified, allow_uncertified, tmp))
-    return _validated(out, repr(d.name), lambda tmp: _stage_c(d, certified, allow_uncertified,
-                                                              fmi_version, tmp, cc))
+    return _validated(out, repr(d.name), lambda tmp: _stage_c(
+        checked, certified, allow_uncertified, fmi_version, tmp, cc))
 
 
 def _validated(out: Path, what: str, stage) -> Path:
@@ -235,11 +238,13 @@ def _kind(v) -> str:
     return "constant" if v.variability == "constant" else v.causality
 
 
-def _model_data(d: Design, guid: str, certified: bool, allow_uncertified: bool) -> str:
+def _model_data(checked: CheckedDesign, guid: str, certified: bool,
+                allow_uncertified: bool) -> str:
     """model_data.h of the controller FMU (the contract of c/qpid_fmu.h and
     c/controller_model.c): the variable tables from VARIABLES, the index of each
     variable the model uses, the design's sample-time table (and its semi-implicit
     constant c), and the default configuration."""
+    d = checked.design
     defaults = default_parameters(d)
     params = [v.name for v in VARIABLES if v.causality == "parameter"]
     odd = [v.name for v in VARIABLES if v.type not in ("Real", "Boolean", "String")
@@ -256,7 +261,7 @@ def _model_data(d: Design, guid: str, certified: bool, allow_uncertified: bool) 
     # the kernel's discretization slot holds the value's index (fmu_qpid.kernel)
     assert tuple(discretization.choices) == tuple(DISCRETIZATION_CODES) and all(
         DISCRETIZATION_CODES[c] == i for i, c in enumerate(discretization.choices))
-    safe0 = ControllerAdapter(d, allow_uncertified=allow_uncertified).safe_dt
+    safe0 = ControllerAdapter(checked, allow_uncertified=allow_uncertified).safe_dt
     reals, booleans, strings, vrs = [], [], [], []
     index = {}
     for v in VARIABLES:
@@ -327,10 +332,11 @@ def _model_data(d: Design, guid: str, certified: bool, allow_uncertified: bool) 
     return "\n".join(lines)
 
 
-def _stage_c(d: Design, certified: bool, allow_uncertified: bool, fmi_version: str,
-             tmp: Path, cc: str) -> Path:
+def _stage_c(checked: CheckedDesign, certified: bool, allow_uncertified: bool,
+             fmi_version: str, tmp: Path, cc: str) -> Path:
     from toolbox.compiled.codegen import write_kernel_sources
 
+    d = checked.design
     if not (platform.system() == "Linux" and platform.machine() in ("x86_64", "AMD64")):
         raise RuntimeError(f"the C controller FMU is built for Linux x86-64 only; this is "
                            f"{platform.system()} {platform.machine()}")
@@ -357,10 +363,10 @@ def _stage_c(d: Design, certified: bool, allow_uncertified: bool, fmi_version: s
     digest = hashlib.sha256()
     for name in sorted(p.name for p in src.iterdir()):
         digest.update((src / name).read_bytes())
-    digest.update(_model_data(d, placeholder, certified, allow_uncertified).encode())
+    digest.update(_model_data(checked, placeholder, certified, allow_uncertified).encode())
     digest.update(description(placeholder).encode())
     guid = "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=5)) + "}"
-    (src / "model_data.h").write_text(_model_data(d, guid, certified, allow_uncertified))
+    (src / "model_data.h").write_text(_model_data(checked, guid, certified, allow_uncertified))
     so = tmp / f"{MODEL_IDENTIFIER}.so"
     defines = ["QPID_FMI3"] if fmi_version == "3" else []
     compile_shared(cc, [src / f for f in c_files], [headers, src], so, defines=defines,

@@ -60,7 +60,8 @@ from typing import Any
 import numpy as np
 
 from fmu_qpid.artifacts import validate as val
-from fmu_qpid.artifacts.baseline import Baseline
+from fmu_qpid.artifacts.baseline import Baseline, implicit_design
+from fmu_qpid.artifacts.certificate import check_certificate, require_certificate
 from fmu_qpid.artifacts.design import Design
 from fmu_qpid.artifacts.resolve import builtin_names, resolve
 from fmu_qpid.params import INPUT_NAMES, SECTION7_DISTURBANCE, SECTION7_SIGMA0, STATE_NAMES
@@ -489,15 +490,21 @@ class AdapterComponent(Component):
                  allow_uncertified: bool = False, kernel: bool = False) -> None:
         from fmu_qpid.fmu.baseline_slave import open_adapter
 
-        a = open_adapter(design, allow_uncertified=allow_uncertified)
-        if a.design is not None:       # an implicit design: its sample-time table, checked
-            fresh = flyable(a.design, recompute=not a.certified)   # (scipy is at hand here)
+        if isinstance(design, Baseline) and design.kind == "implicit":
+            design = implicit_design(design)
+        if isinstance(design, Design):      # its certificate and sample-time tables, checked
+            checked = check_certificate(design)
+            if not allow_uncertified:
+                require_certificate(checked)
+            checked = flyable(checked)      # (once, scipy being at hand here)
+            path = None
             if kernel:     # the compiled step of the design as flown (built on first use)
                 from toolbox.compiled.codegen import kernel_path
-                a = ControllerAdapter(fresh, allow_uncertified, kernel=kernel_path(fresh))
-            elif fresh is not a.design:
-                a = ControllerAdapter(fresh, allow_uncertified)
-        elif kernel:
+                path = kernel_path(checked.design)
+            a = ControllerAdapter(checked, allow_uncertified, kernel=path)
+        else:
+            a = open_adapter(design)
+        if kernel and a.design is None:
             raise CosimSetupError(f"{instance_name}: --kernel compiles an implicit design; "
                                   f"baseline {a.baseline.name!r} runs in numpy")
         self.adapter = a

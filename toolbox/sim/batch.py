@@ -769,7 +769,8 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
         raise SampleTimeError(f"sample time dt = {dt:.6g} s is longer than the "
                               f"controller's declared sample_time = {ctrl.sample_time:.6g} s")
     # the safe period of the configuration flown, from a table checked against K
-    safe = ctrl.safe_dt_by(flyable(design, recompute=not ctrl.certified))
+    ctrl.checked = flyable(ctrl.checked)          # (once per controller: a value, kept)
+    safe = ctrl.safe_dt_by(ctrl.checked.design)
     if dt > safe * (1 + 1e-9):
         msg = (f"sample time dt = {dt:.6g} s exceeds the safe sample time {safe:.6g} s of "
                f"{design.label} with {describe_V_range(*ctrl.V_range)} "

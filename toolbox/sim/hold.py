@@ -29,6 +29,7 @@ import numpy as np
 import scipy.linalg
 
 from fmu_qpid.coordinates import dilation
+from fmu_qpid.artifacts.certificate import CheckedDesign, check_certificate
 from fmu_qpid.artifacts.design import Design, SampleTimeError, table_safe_dt
 from fmu_qpid.embedding import hover_matrix, vertices
 
@@ -192,9 +193,6 @@ def safe_sample_time(design: Design, V_range: tuple[float, float],
             "semi_implicit": semi}
 
 
-_VERIFIED: set[tuple] = set()
-
-
 def _row_radius(design: Design, semi: bool) -> Callable[[np.ndarray, float, float], float]:
     """radius(A, V, h): the spectral radius of the held loop over one period h (s) at the
     frozen V on the plant A, explicit (:func:`spectral_radius`) or semi-implicit
@@ -268,10 +266,6 @@ def verify_sample_time(design: Design) -> None:
     period is not proved (the search did not prove it either). Where a row is refused,
     :func:`flyable` with ``recompute`` searches the table afresh.
     """
-    key = (design.K.tobytes(), design.weights.tobytes(), design.input_scaling.tobytes(),
-           repr(design.spec), repr(design.sample_time))
-    if key in _VERIFIED:
-        return
     st = design.sample_time or {}
     if not st.get("table"):
         raise SampleTimeError(f"{design.label} has no sample-time table "
@@ -287,17 +281,36 @@ def verify_sample_time(design: Design) -> None:
         if abs(c - semi["c"]) > 1e-9 * c:
             raise SampleTimeError(f"{design.label}: sample_time.semi_implicit.c = "
                                   f"{semi['c']!r} is not its table's smallest h*(V)/V = {c!r}")
-    _VERIFIED.add(key)
 
 
-def flyable(design: Design, *, recompute: bool = False) -> Design:
-    """The design with a sample-time table that holds for its K: the stored table,
+def flyable(design: Design | CheckedDesign, *, recompute: bool | None = None) -> CheckedDesign:
+    """The design checked, with sample-time tables that hold for its K: the stored ones,
     verified (:func:`verify_sample_time`); or, with ``recompute`` (a design flown
-    uncertified on purpose, whose K and table may no longer match), a table
-    computed here, the stored ``V_range`` kept."""
+    uncertified on purpose, whose K and tables may no longer match), tables computed
+    here, the stored ``V_range`` kept.
+
+    Parameters
+    ----------
+    design : CheckedDesign or Design
+        A Design has its certificate checked first
+        (:func:`fmu_qpid.artifacts.certificate.check_certificate`); a CheckedDesign whose
+        tables were confirmed is returned as it is (no check again).
+    recompute : bool, optional
+        Default: recompute for a design whose certificate does not hold.
+
+    Returns
+    -------
+    CheckedDesign
+        ``sample_time`` "stored" or "recomputed".
+    """
+    checked = design if isinstance(design, CheckedDesign) else check_certificate(design)
+    design = checked.intact()
+    if checked.sample_time is not None:
+        return checked
+    recompute = not checked.certified if recompute is None else recompute
     try:
         verify_sample_time(design)
-        return design
+        return checked._with_sample_time(design, "stored")
     except SampleTimeError:
         if not recompute:
             raise
@@ -313,5 +326,5 @@ def flyable(design: Design, *, recompute: bool = False) -> Design:
             f"{design.label}: no hold period is stable for its K at {where} (the zero-order-hold "
             f"analysis finds the loop unstable for every h >= {H_MIN:g} s on some vertex): it "
             "cannot be flown sampled, certified or not")
-    return replace(design, sample_time={**st, "method": st["method"] + "; recomputed for an "
-                                        "uncertified design"})
+    return checked._with_sample_time(replace(design, sample_time={
+        **st, "method": st["method"] + "; recomputed for an uncertified design"}), "recomputed")

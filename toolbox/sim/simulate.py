@@ -525,7 +525,8 @@ def simulate_sampled(ctrl, sigma0: Sequence[float], t_end: float, dt: float, *,
                                  "finite numbers (one row per sample)")
     hint = ""
     if isinstance(ctrl, ImplicitPID):
-        safe = ctrl.safe_dt_by(flyable(ctrl.design, recompute=not ctrl.certified))
+        ctrl.checked = flyable(ctrl.checked)      # (once per controller: a value, kept)
+        safe = ctrl.safe_dt_by(ctrl.checked.design)
         if ctrl.sample_time is not None and dt > ctrl.sample_time * (1 + 1e-9):
             raise SampleTimeError(f"sample time dt = {dt:.6g} s is longer than the "
                                   f"controller's declared sample_time = {ctrl.sample_time:.6g} s")

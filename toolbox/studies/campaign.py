@@ -45,12 +45,14 @@ import os
 import socket
 import time
 from dataclasses import asdict, dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import numpy as np
 
 from fmu_qpid.artifacts.validate import finite_json
+from fmu_qpid.artifacts.certificate import CheckedDesign
 from fmu_qpid.artifacts.design import Design
 from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.params import STATE_NAMES
@@ -163,7 +165,8 @@ class CampaignConfig:
     @classmethod
     def make(cls, design: str | Design, n: int, **kw) -> "CampaignConfig":
         """A config with the defaults that follow from the design: dt, horizon, chunk, V floor."""
-        d = flyable(load_design(design))    # (its sample-time table confirmed row by row)
+        checked = flyable(load_design(design), recompute=False)    # (its tables confirmed)
+        d = checked.design
         t_end_given = kw.get("t_end") is not None
         if not t_end_given:
             kw["t_end"] = round(1.25 / d.gamma, 3)
@@ -177,13 +180,28 @@ class CampaignConfig:
         # horizon a default dt can sample passes the config's own checks)
         kw["dt"] = _DT_GRID[-1] if dt_given is None else dt_given
         cfg = cls(design=d.to_dict(), n=int(n), **{k: v for k, v in kw.items() if v is not None
-                                                    or k == "V_floor"})
+                                                    or k == "V_floor"})._knowing(checked)
         if dt_given is None:         # the default dt: within the safe period of what it flies
-            cfg = replace(cfg, dt=default_dt(cfg.controller_obj().safe_dt))
+            cfg = replace(cfg, dt=default_dt(cfg.controller_obj().safe_dt))._knowing(checked)
         if not t_end_given:          # the default horizon: a whole number of samples
-            cfg = replace(cfg, t_end=math.ceil(cfg.t_end / cfg.dt - 1e-9) * cfg.dt)
+            cfg = replace(cfg, t_end=math.ceil(cfg.t_end / cfg.dt - 1e-9) * cfg.dt
+                          )._knowing(checked)
         sample_count(cfg.t_end, cfg.dt, "campaign")
         return cfg
+
+    def _knowing(self, checked: CheckedDesign) -> "CampaignConfig":
+        """This config with :attr:`checked` already known (``checked`` is of its design)."""
+        if checked.design.to_dict() != dict(self.design):
+            raise ValueError("CampaignConfig: the checked design is not this config's design")
+        self.__dict__["checked"] = checked      # (what cached_property stores)
+        return self
+
+    @cached_property
+    def checked(self) -> CheckedDesign:
+        """The campaign's design with its certificate and sample-time tables checked, once
+        per config (:func:`toolbox.sim.hold.flyable`): the controllers are built from it."""
+        return flyable(Design.from_dict(self.design, where=str(self.design.get("name", "design"))),
+                       recompute=False)
 
     @property
     def n_chunks(self) -> int:
@@ -211,8 +229,9 @@ class CampaignConfig:
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def design_obj(self) -> Design:
-        """The campaign's design, a :class:`~fmu_qpid.artifacts.design.Design` from ``design``."""
-        return Design.from_dict(self.design, where=str(self.design.get("name", "design")))
+        """The campaign's design, a :class:`~fmu_qpid.artifacts.design.Design` from ``design``
+        (made and checked once: :attr:`checked`)."""
+        return self.checked.design
 
     def controller_obj(self):
         """The controller every run flies, a new :class:`~fmu_qpid.controller.ImplicitPID`
@@ -225,16 +244,16 @@ class CampaignConfig:
 
         from fmu_qpid.controller import ImplicitPID
 
-        d = self.design_obj()
+        c, d = self.checked, self.checked.design     # (checked once: not again here)
         law = partial(ImplicitPID, discretization=self.discretization,
                       sample_time=self.dt if self.discretization == "semi_implicit" else None)
         if self.controller == "design":
-            return law(d, V_floor=None if d.saturation else self.V_floor)
+            return law(c, V_floor=None if d.saturation else self.V_floor)
         if self.controller == "pid":
-            return law(d, saturation=None, V_floor=self.V_floor, integral=True)
+            return law(c, saturation=None, V_floor=self.V_floor, integral=True)
         if self.controller == "pid-sat":
-            return law(d, saturation=d.saturation or (0.2, 1.0), integral=True)
-        return law(d, integral=False, V_floor=None if d.saturation else self.V_floor)
+            return law(c, saturation=d.saturation or (0.2, 1.0), integral=True)
+        return law(c, integral=False, V_floor=None if d.saturation else self.V_floor)
 
     def covered(self) -> bool:
         """Whether the runs of this campaign are what Theorem 2 speaks of (module docstring):
