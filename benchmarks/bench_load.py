@@ -42,7 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 LOAD = ("from fmu_qpid.controller import ImplicitPID; from toolbox.sim.hold import flyable; "
-        "flyable(ImplicitPID('paper-pid').design)")
+        "flyable(ImplicitPID('paper-pid').checked)")
 LOAD_THREADED = ("import contextlib; from toolbox import sampling; "
                  "sampling.single_threaded = contextlib.nullcontext; " + LOAD)
 SEARCH = ("from fmu_qpid.artifacts.resolve import load_design; from toolbox.sim.hold import "

@@ -58,7 +58,7 @@ def load_controller(spec: Any, **options: Any):
     homogenised LQR). A name or path is resolved here, once
     (:func:`fmu_qpid.artifacts.resolve.resolve`).
     """
-    a = resolve(spec)
+    a = spec if isinstance(spec, (Design, Baseline)) else resolve(spec)
     if isinstance(a, Design):
         return ImplicitPID(a, **options)
     if a.kind == "implicit":

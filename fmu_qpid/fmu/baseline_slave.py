@@ -151,7 +151,7 @@ def open_adapter(source: str | Path | Design | Baseline, allow_uncertified: bool
         if (Path(source) / "baseline.json").is_file():
             return BaselineAdapter.from_resources(source)
         return ControllerAdapter.from_resources(source)
-    a = resolve(source)
+    a = source if isinstance(source, (Design, Baseline)) else resolve(source)
     if isinstance(a, Baseline) and a.kind == "implicit":
         a = implicit_design(a)
     if isinstance(a, Design):
