@@ -60,7 +60,10 @@ from typing import Any
 import numpy as np
 
 from fmu_qpid.artifacts import validate as val
-from fmu_qpid.artifacts.design import BUILTIN, Design
+from fmu_qpid.artifacts.baseline import Baseline, implicit_design
+from fmu_qpid.artifacts.certificate import check_certificate, require_certificate
+from fmu_qpid.artifacts.design import Design
+from fmu_qpid.artifacts.resolve import builtin_names, resolve
 from fmu_qpid.errors import QpidError
 from fmu_qpid.params import INPUT_NAMES, SECTION7_DISTURBANCE, SECTION7_SIGMA0, STATE_NAMES
 from fmu_qpid.fmu.slave import ControllerAdapter
@@ -484,19 +487,25 @@ class AdapterComponent(Component):
 
     kind = "in-process"
 
-    def __init__(self, design: Design | str | Path, instance_name: str = "controller", *,
+    def __init__(self, design: Design | Baseline, instance_name: str = "controller", *,
                  allow_uncertified: bool = False, kernel: bool = False) -> None:
         from fmu_qpid.fmu.baseline_slave import open_adapter
 
-        a = open_adapter(design, allow_uncertified=allow_uncertified)
-        if a.design is not None:       # an implicit design: its sample-time table, checked
-            fresh = flyable(a.design, recompute=not a.certified)   # (scipy is at hand here)
+        if isinstance(design, Baseline) and design.kind == "implicit":
+            design = implicit_design(design)
+        if isinstance(design, Design):      # its certificate and sample-time tables, checked
+            checked = check_certificate(design)
+            if not allow_uncertified:
+                require_certificate(checked)
+            checked = flyable(checked)      # (once, scipy being at hand here)
+            path = None
             if kernel:     # the compiled step of the design as flown (built on first use)
                 from toolbox.compiled.codegen import kernel_path
-                a = ControllerAdapter(fresh, allow_uncertified, kernel=kernel_path(fresh))
-            elif fresh is not a.design:
-                a = ControllerAdapter(fresh, allow_uncertified)
-        elif kernel:
+                path = kernel_path(checked.design)
+            a = ControllerAdapter(checked, allow_uncertified, kernel=path)
+        else:
+            a = open_adapter(design)
+        if kernel and a.design is None:
             raise CosimSetupError(f"{instance_name}: --kernel compiles an implicit design; "
                                   f"baseline {a.baseline.name!r} runs in numpy")
         self.adapter = a
@@ -671,13 +680,13 @@ def write_host_config(controller: str | Path, plant: str | Path, folder: str | P
     return cfg
 
 
-def open_controller(spec: str | Path | Design, allow_uncertified: bool = False,
+def open_controller(spec: str | Path | Design | Baseline, allow_uncertified: bool = False,
                     kernel: bool = False) -> Component:
-    """An FMU path (``*.fmu``), or in-process a built-in design or baseline name or a
-    design or baseline JSON (``allow_uncertified`` flies a design whose certificate does
-    not hold; ``kernel`` steps a design through its compiled kernel,
+    """An FMU path (``*.fmu``), or in-process a design or baseline, a built-in name or a
+    design or baseline JSON, resolved here once (``allow_uncertified`` flies a design whose
+    certificate does not hold; ``kernel`` steps a design through its compiled kernel,
     :func:`toolbox.compiled.codegen.kernel_path`); CosimSetupError for anything else."""
-    if isinstance(spec, Design):
+    if isinstance(spec, (Design, Baseline)):
         return AdapterComponent(spec, allow_uncertified=allow_uncertified, kernel=kernel)
     s = str(spec)
     if s.endswith(".fmu"):
@@ -685,13 +694,12 @@ def open_controller(spec: str | Path | Design, allow_uncertified: bool = False,
             raise CosimSetupError(f"--controller {s!r}: --kernel applies to an in-process "
                                   "controller (a design name or JSON); an FMU brings its own code")
         return FMUComponent(s, "controller")
-    from fmu_qpid.baselines import BASELINE_NAMES, builtin_names
-
-    if s in BUILTIN or s in BASELINE_NAMES or s.endswith(".json"):
+    if s in builtin_names() or s.endswith(".json"):
         if s.endswith(".json") and Path(s).exists():
             val.regular_file(s, "controller file")  # (a directory or a FIFO: says which)
         try:
-            return AdapterComponent(s, allow_uncertified=allow_uncertified, kernel=kernel)
+            return AdapterComponent(resolve(s), allow_uncertified=allow_uncertified,
+                                    kernel=kernel)
         except ValueError as exc:
             raise CosimSetupError(f"--controller {s!r}: {exc}") from None
     raise CosimSetupError(f"--controller {s!r}: expected a .fmu, a design or baseline .json or "
@@ -858,7 +866,7 @@ def _fits(kind: str, value: Any) -> bool:
 
 
 # -- the master -----------------------------------------------------------------------
-def cosimulate(controller: str | Path | Design | Component, plant: str | Path | Component, *,
+def cosimulate(controller: str | Path | Design | Baseline | Component, plant: str | Path | Component, *,
                t_end: float, dt: float, cosim_map: CosimMap | str | Path | None = None,
                t_start: float = 0.0, coupling: str = "feedthrough",
                allow_uncertified: bool = False,
