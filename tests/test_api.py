@@ -115,7 +115,7 @@ def test_each_error_keeps_its_builtin_base_and_exit_code(dotted):
 
 def test_fmu_qpid_exports_the_runtime_and_its_errors():
     import fmu_qpid
-    from fmu_qpid.artifacts.design import load_design
+    from fmu_qpid.artifacts.resolve import load_design, resolve
     from fmu_qpid.controller import ImplicitPID
     from fmu_qpid.params import SECTION7_SIGMA0
 
@@ -123,6 +123,7 @@ def test_fmu_qpid_exports_the_runtime_and_its_errors():
     for name in fmu_qpid.__all__:
         assert getattr(fmu_qpid, name) is not None, name
     assert fmu_qpid.load_design is load_design and fmu_qpid.ImplicitPID is ImplicitPID
+    assert fmu_qpid.load is resolve
     assert fmu_qpid.SECTION7_SIGMA0 == SECTION7_SIGMA0
     errors = {d.rsplit(".", 1)[1] for d in ERRORS if d.startswith("fmu_qpid.")}
     assert errors | {"QpidError"} <= set(fmu_qpid.__all__)
