@@ -15,14 +15,8 @@ import argparse
 import time
 from pathlib import Path
 
-from toolbox.design.lmi.direct import (
-    LMIProblem,
-    default_groups,
-    quadrotor_data,
-    reference_scale,
-    scale_from_small_gamma,
-    solver_options,
-)
+from toolbox.design.lmi.data import default_groups, quadrotor_data, reference_scale
+from toolbox.design.lmi.direct import LMIProblem, scale_from_small_gamma, solver_options
 from toolbox.design.spec import load_spec
 from toolbox.design.lmi.synthesis import gamma_max_by_status, synthesize
 

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from toolbox.design.builtin import BUILTINS, PAPER_K1, PAPER_K2
-from toolbox.design.lmi.direct import certify
+from toolbox.design.lmi import certify
 from toolbox.design.spec import load_spec
 from toolbox.design.lmi.synthesis import synthesize
 

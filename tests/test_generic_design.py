@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from toolbox.design.lmi.direct import InfeasibleError
+from toolbox.design.lmi import InfeasibleError
 from toolbox.design.lmi.synthesis import synthesize_generic
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "design_double_integrator.py"

@@ -15,7 +15,7 @@ from fmu_qpid.artifacts.design import load_design
 from fmu_qpid.params import SECTION7_SIGMA0, Constraints, DesignSpec
 from toolbox.design.builtin import PAPER_K1, PAPER_K2
 from fmu_qpid.embedding import e_corners, system_matrix, vertices
-from toolbox.design.lmi.direct import InfeasibleError, certify
+from toolbox.design.lmi import InfeasibleError, certify
 from fmu_qpid.artifacts.certificate import CERTIFY_MARGIN
 
 
@@ -148,7 +148,7 @@ def p_form_decrease_holds(spec, K, gamma) -> bool:
     """Whether some P satisfies (a), (b) for K at gamma: the P-form LMI
     (A_i + BK)^T P + P (A_i + BK) + gamma (HP + PH) <= -t I, HP + PH >= t I, max t <= 1,
     in cvxpy on the independently rebuilt vertices, the point checked with numpy
-    (no coordinates, no X = P^-1: nothing shared with toolbox.design.lmi.direct)."""
+    (no coordinates, no X = P^-1: nothing shared with toolbox.design.lmi)."""
     import cvxpy as cp
     B = spec.params.input_matrix()
     Acl = [A + B @ K for A in independent_vertices(spec)]

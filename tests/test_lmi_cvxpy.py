@@ -24,14 +24,14 @@ import pytest
 
 from fmu_qpid.artifacts.certificate import CERTIFY_MARGIN
 from fmu_qpid.coordinates import H
-from fmu_qpid.params import DesignSpec
+from fmu_qpid.params import STATE_NAMES, DesignSpec
 from fmu_qpid.artifacts.validate import InputError
-from toolbox.design.lmi import direct as lmi
+from toolbox.design.lmi import data
+from toolbox.design.lmi import direct as lmi_direct
 from toolbox.design.builtin import BUILTINS, PAPER_K1, PAPER_K2
-from toolbox.design.lmi.direct import InfeasibleError, certify
+from toolbox.design.lmi import InfeasibleError, certify, synthesize
 from toolbox.design.lmi.cvxpy_route import Eq29
 from toolbox.design.spec import load_spec
-from toolbox.design.lmi.synthesis import synthesize
 
 from test_lmi import independent_vertices
 
@@ -68,10 +68,10 @@ def test_the_blocks_are_named_as_the_numpy_check_names_them():
     problem = Eq29(PID_SPEC, K=PAPER_K1)
     status, X, Y, _ = problem.solve(0.225)
     assert status == "optimal" and X is not None
-    rooms = lmi.point_blocks(problem.data_at(0.225), X, Y, lmi.STATE_NAMES, ["thrust"])
+    rooms = data.point_blocks(problem.data_at(0.225), X, Y, STATE_NAMES, ["thrust"])
     assert list(problem.blocks) == list(rooms)
-    j = lmi.STATE_NAMES.index("phi")
-    assert X[j, j] <= (1 - lmi.TIGHTEN) * (math.pi / 6) ** 2 * (1 + 1e-8)
+    j = STATE_NAMES.index("phi")
+    assert X[j, j] <= (1 - data.TIGHTEN) * (math.pi / 6) ** 2 * (1 + 1e-8)
     assert list(Eq29(SAT_SPEC, K=PAPER_K2).blocks) == (
         [f"a{i}" for i in range(1, 9)] + ["b:XH+HX", "b:X", "f:initial"])
 
@@ -91,9 +91,9 @@ def test_both_routes_solve_the_same_sdp(case):
     infeasible gamma each) and the same slope dt*/dgamma (the dual's sensitivity)."""
     K, spec, gammas = CASES[case]
     spec = spec or load_spec(PAPER_TOML)
-    groups = lmi.default_groups(spec)
-    T = lmi.scale_from_small_gamma(lmi.quadrotor_data(spec, 0.01, groups, K=K))
-    direct = lmi.LMIProblem(lmi.quadrotor_data(spec, 1.0, groups, K=K), "clarabel", T)
+    groups = data.default_groups(spec)
+    T = lmi_direct.scale_from_small_gamma(data.quadrotor_data(spec, 0.01, groups, K=K))
+    direct = lmi_direct.LMIProblem(data.quadrotor_data(spec, 1.0, groups, K=K), "clarabel", T)
     cvx = Eq29(spec, K=K, T=T)
     signs = []
     for g in gammas:
@@ -199,7 +199,7 @@ def test_synthesis_agrees_and_the_design_holds():
 def test_a_point_numpy_rejects_is_never_returned(route, monkeypatch):
     """A solver that reports "optimal" for a point outside the bounds (X ten times the
     solved one: (c) and (e) fail) makes certify raise, naming the blocks."""
-    cls = lmi.LMIProblem if route == "direct" else Eq29
+    cls = lmi_direct.LMIProblem if route == "direct" else Eq29
     solve = cls.solve
 
     def inflated(self, gamma=None):

@@ -361,10 +361,10 @@ def test_infeasible_spec_names_culprit(case, tmp_path):
 
 
 def test_explain_infeasible_every_branch():
-    """The one diagnosis (toolbox.design.lmi.direct.explain_infeasible) on oracles that make each
+    """The one diagnosis (toolbox.design.lmi.diagnose.explain_infeasible) on oracles that make each
     branch happen: (a)+(b) alone, a group alone, a pair, nothing smaller; in the
     words of certification and of synthesis."""
-    from toolbox.design.lmi.direct import explain_infeasible
+    from toolbox.design.lmi.diagnose import explain_infeasible
     from toolbox.design.spec import load_spec
 
     spec = load_spec(SPEC)
@@ -401,7 +401,7 @@ def test_certification_diagnosis_names_the_pair_of_blocks():
     from dataclasses import replace
 
     from toolbox.design.builtin import BUILTINS, PAPER_K1
-    from toolbox.design.lmi.direct import InfeasibleError, certify
+    from toolbox.design.lmi import InfeasibleError, certify
 
     spec = replace(BUILTINS["paper-pid"]["spec"], q=1.5)
     with pytest.raises(InfeasibleError) as exc:
@@ -487,7 +487,8 @@ def spec():
 
 @pytest.mark.slow
 def test_decoupled_structure(spec, paper_design):
-    from toolbox.design.lmi.synthesis import CHANNELS, synthesize
+    from toolbox.design.lmi.data import CHANNELS
+    from toolbox.design.lmi.synthesis import synthesize
 
     res = synthesize(spec, structure="decoupled")
     K = res.K

@@ -5,7 +5,7 @@ optimisation (toolbox.verify.check).
 The references are independent computations: Eq. (27) written with dense
 numpy matrices, a bisection on ln V, central differences of the runtime's
 solve_V, the runtime's ImplicitPID.step, scipy's generalised eigenvalues and
-toolbox.design.lmi.direct.gamma_of_point, sqrt(X_jj) from numpy's inverse, and random
+toolbox.design.lmi.data.gamma_of_point, sqrt(X_jj) from numpy's inverse, and random
 samples of the certified set.
 """
 
@@ -32,7 +32,7 @@ from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0, STATE_NAMES  
 from toolbox.compiled import symbolic as sym  # noqa: E402
 from toolbox.design.claims import KINDS, design_claims  # noqa: E402
 from fmu_qpid.embedding import S, vertices  # noqa: E402
-from toolbox.design.lmi.direct import default_groups, gamma_of_point, quadrotor_data  # noqa: E402
+from toolbox.design.lmi.data import default_groups, gamma_of_point, quadrotor_data  # noqa: E402
 
 from test_homogeneous import random_P, random_states  # noqa: E402
 

@@ -45,7 +45,7 @@ def exit_code(exc: BaseException) -> int | None:
     (fmu_qpid.atomic.WriteError: a full disk, a file size limit) is 1: the input was
     fine, the result could not be delivered (the earlier file is kept)."""
     from fmu_qpid.atomic import WriteError
-    from toolbox.design.lmi.direct import InfeasibleError
+    from toolbox.design.lmi import InfeasibleError
 
     if isinstance(exc, WriteError):
         return EXIT_DOES_NOT_HOLD
@@ -188,7 +188,7 @@ def main() -> None:
 def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver, route) -> None:
     """Certify a given K (Theorem 2 with Y = K X): find P, or the largest gamma."""
     from toolbox.design.builtin import BUILTINS, PAPER_PID_V_FLOOR
-    from toolbox.design.lmi.direct import InfeasibleError, certify as run_certify
+    from toolbox.design.lmi import InfeasibleError, certify as run_certify
     from toolbox.sim.hold import safe_sample_time
     from toolbox.design.spec import load_spec
 
@@ -268,7 +268,7 @@ def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
     import time
 
     from toolbox.design.builtin import SYNTHESIS_SPEC
-    from toolbox.design.lmi.direct import InfeasibleError
+    from toolbox.design.lmi import InfeasibleError
     from toolbox.design.spec import load_spec
     from toolbox.design.lmi.synthesis import synthesize
 
@@ -542,7 +542,7 @@ def _demo(out: Path, jobs: int, t0: float, stage) -> None:
     import time
 
     from toolbox.design.builtin import SYNTHESIS_SPEC
-    from toolbox.design.lmi.direct import certify as run_certify
+    from toolbox.design.lmi import certify as run_certify
     from toolbox.design.lmi.synthesis import synthesize
 
     stage(description="qpid demo: certifying paper-pid")

@@ -22,7 +22,7 @@ import numpy as np
 from fmu_qpid.artifacts.design import Design, builtin_path
 from fmu_qpid.params import SECTION7_SIGMA0, Constraints, DesignSpec
 
-from toolbox.design.lmi.direct import InfeasibleError, certificate_of, certify
+from toolbox.design.lmi import InfeasibleError, certificate_of, certify
 from toolbox.sim.hold import safe_sample_time
 
 

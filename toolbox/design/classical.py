@@ -38,7 +38,7 @@ The fair-tuning rule (:data:`TUNING_RULE`), the same for every baseline:
 
 The homogenised LQR (:func:`homogenised_lqr`) takes the plain LQR gain at the LQR's
 rho (no integral) as the K of an implicit design, certifies it with
-:func:`toolbox.design.lmi.direct.certify` (gamma_max, then P at 0.95 gamma_max, the synthesis
+:func:`toolbox.design.lmi.certification.certify` (gamma_max, then P at 0.95 gamma_max, the synthesis
 back-off), and flies with the implicit K_I of q; if K cannot be certified on Lemma 1's
 vertices, rho is halved until it can (each failing block is recorded).
 
@@ -572,13 +572,13 @@ def homogenised_lqr(rho: float, weights: dict | None = None, design: Design | No
                     ) -> Baseline:
     """The LQR gain as the K of an implicit design (an analogue of HCS ``lpc2hpc``).
 
-    K = the plain LQR gain at rho; P from :func:`toolbox.design.lmi.direct.certify` on the reference
+    K = the plain LQR gain at rho; P from :func:`toolbox.design.lmi.certification.certify` on the reference
     design's spec: gamma_max first, then P at (1 - HLQR_BACKOFF) gamma_max; the integral
     is the implicit K_I of the spec's q. On {V = 1} the law is ubar = K zeta + zeta_I,
     the LQR's; inside it is the finite-time implicit law. If K cannot be certified, rho
     is halved (at most HLQR_MAX_HALVINGS times) and every failing block is recorded.
     """
-    from toolbox.design.lmi.direct import InfeasibleError, certify
+    from toolbox.design.lmi import InfeasibleError, certify
     from toolbox.sim.hold import safe_sample_time as implicit_safe_dt
     from toolbox.design.builtin import PAPER_PID_V_FLOOR
 

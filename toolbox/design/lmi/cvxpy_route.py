@@ -31,7 +31,7 @@ Y (4 x 12) and gamma > 0, with P = X^-1 and K = Y X^-1:
 
 For a given K (certification) Y = K X; for synthesis Y is free. gamma
 multiplies X in (a), so it is a cvxpy Parameter and gamma_max is found by a
-one-dimensional search (:func:`toolbox.design.lmi.direct.search_gamma_max`), each probe
+one-dimensional search (:func:`toolbox.design.lmi.gamma_search.search_gamma_max`), each probe
 an SDP in X, Y.
 
 Three things stand between these lines and a solver, each kept visible:
@@ -39,30 +39,29 @@ Three things stand between these lines and a solver, each kept visible:
 - strict inequalities: cvxpy's ``>>`` has no margin, so (a) and
   X H + H X > 0 carry a common margin t (maximised; feasible means t > 0;
   X > 0 follows from them), and the bounds of (c)-(f) are tightened by
-  :data:`toolbox.design.lmi.direct.TIGHTEN`, so that a point on a bound keeps the room
+  :data:`toolbox.design.lmi.data.TIGHTEN`, so that a point on a bound keeps the room
   CERTIFY_MARGIN in the exact check;
 - scaling: B K reaches 1e5 against modes of 0.4 1/s, which no solver takes
   as written. Each block M is handed over as L M L^T with L = T^-1 on the X
   entries (a congruence: the same inertia, so the same feasible set) and
   X = T X~ T^T, Y = Y~ T^T, T first a diagonal balancing, then chol(X) of
-  an earlier solution (:func:`toolbox.design.lmi.direct.coordinates`);
+  an earlier solution (:func:`toolbox.design.lmi.data.coordinates`);
 - trust: a point counts only when numpy re-measures every block in P-form
-  and each keeps its room (:func:`toolbox.design.lmi.direct.point_blocks`, the load-time
+  and each keeps its room (:func:`toolbox.design.lmi.data.point_blocks`, the load-time
   check of :mod:`fmu_qpid.artifacts.certificate`), whatever the solver's status. A
-  failed solve raises :class:`toolbox.design.lmi.direct.InfeasibleError` naming the block
-  (:func:`toolbox.design.lmi.direct.explain_infeasible`); no gains are returned.
+  failed solve raises :class:`toolbox.design.lmi.data.InfeasibleError` naming the block
+  (:func:`toolbox.design.lmi.diagnose.explain_infeasible`); no gains are returned.
 
 The "direct" route (:class:`toolbox.design.lmi.direct.LMIProblem`) assembles the same SDP
 as conic data in numpy and is several times faster; the tests hold the two
 to the same gamma_max and verdicts. Select this one with ``[design] route =
 "cvxpy"`` in a spec, ``qpid certify --route cvxpy`` / ``qpid design --route
-cvxpy``, or ``route="cvxpy"`` in :func:`toolbox.design.lmi.direct.certify` and
+cvxpy``, or ``route="cvxpy"`` in :func:`toolbox.design.lmi.certification.certify` and
 :func:`toolbox.design.lmi.synthesis.synthesize`.
 """
 
 from __future__ import annotations
 
-import time
 import warnings
 from collections.abc import Callable
 from typing import Any
@@ -76,40 +75,26 @@ from fmu_qpid.coordinates import H
 from fmu_qpid.embedding import vertices
 from fmu_qpid.params import STATE_NAMES, DesignSpec
 
-from toolbox.design.lmi.direct import (
+from toolbox.design.lmi.data import (
+    CHANNELS,
     CLARABEL_SETTINGS,
+    INPUT_BLOCKS,
+    INPUT_CHANNELS,
     SCS_OPTIONS,
     TIGHTEN,
-    Certificate,
-    INPUT_BLOCKS,
-    InfeasibleError,
     LMIData,
-    Probe,
-    certified_gamma_max,
     check_spec,
     coordinates,
     default_groups,
-    explain_infeasible,
     point_blocks,
-    probe_problem,
     quadrotor_data,
-    search_gamma_max,
-    solver_failed_message,
     transform_of,
-    unverified_message,
-)
-from toolbox.design.lmi.synthesis import (
-    CHANNELS,
-    INPUT_CHANNELS,
-    Synthesis,
-    backed_off,
-    require_initial_block,
 )
 
 #: cvxpy's name of each solver.
 CVXPY_SOLVER = {"clarabel": cp.CLARABEL, "scs": cp.SCS}
-#: Solver settings through cvxpy: the direct route's (:data:`toolbox.design.lmi.direct.CLARABEL_SETTINGS`,
-#: :data:`toolbox.design.lmi.direct.SCS_OPTIONS`). cvxpy hands Clarabel the same number of
+#: Solver settings through cvxpy: the direct route's (:data:`toolbox.design.lmi.data.CLARABEL_SETTINGS`,
+#: :data:`toolbox.design.lmi.data.SCS_OPTIONS`). cvxpy hands Clarabel the same number of
 #: unknowns, but without the direct route's ordering hint each iteration
 #: costs several times more.
 CVXPY_OPTIONS: dict[str, dict[str, Any]] = {"clarabel": dict(CLARABEL_SETTINGS),
@@ -134,7 +119,7 @@ class Eq29:
     c:<state>, d:<state>,<state>, e:thrust, f:initial); :meth:`solve` takes a
     gamma and returns (status, X, Y, objective) like
     :meth:`toolbox.design.lmi.direct.LMIProblem.solve`, so the same search and the same
-    numpy check (:func:`toolbox.design.lmi.direct.probe_problem`) serve both routes.
+    numpy check (:func:`toolbox.design.lmi.gamma_search.probe_problem`) serve both routes.
 
     Parameters
     ----------
@@ -146,13 +131,13 @@ class Eq29:
         Corollary 1's margin, 1/s: (a) at gamma + kappa.
     groups : frozenset of {"bounds", "thrust", "initial"}, optional
         The optional blocks (c)/(d), (e), (f); default the spec's
-        (:func:`toolbox.design.lmi.direct.default_groups`).
+        (:func:`toolbox.design.lmi.data.default_groups`).
     structure : {"full", "decoupled"}
-        "decoupled": X and Y block-diagonal over :data:`toolbox.design.lmi.synthesis.CHANNELS`
+        "decoupled": X and Y block-diagonal over :data:`toolbox.design.lmi.data.CHANNELS`
         (x-chain, y-chain, z, psi), the sparsity of the paper's gains.
     solver : {"clarabel", "scs"}
     T : array, shape (12, 12), optional
-        The coordinates X = T X~ T^T; default :func:`toolbox.design.lmi.direct.coordinates`
+        The coordinates X = T X~ T^T; default :func:`toolbox.design.lmi.data.coordinates`
         (a diagonal balancing, with w~ = T^-1 w a unit vector).
     effort_bound : bool
         Minimise mu with K X K^T <= mu I (the largest |K zeta|^2 over
@@ -214,7 +199,7 @@ class Eq29:
     # -- the data ----------------------------------------------------------------------
     def data_at(self, gamma: float) -> LMIData:
         """The blocks' numbers at gamma for the numpy check
-        (:func:`toolbox.design.lmi.direct.point_blocks`)."""
+        (:func:`toolbox.design.lmi.data.point_blocks`)."""
         return quadrotor_data(self.spec, gamma, self.groups, K=self.K, kappa=self.kappa,
                               A_list=self.A, B=self.B)
 
@@ -328,7 +313,7 @@ class Eq29:
 
         A point is usable when the status is optimal (or optimal_inaccurate)
         and, maximising the margin, t > 0; it is still to be verified with
-        numpy (:func:`toolbox.design.lmi.direct.probe_problem`).
+        numpy (:func:`toolbox.design.lmi.gamma_search.probe_problem`).
         """
         if gamma is not None:
             self.gamma.value = float(gamma)
@@ -381,7 +366,7 @@ class Eq29:
     def rescaled(self) -> np.ndarray | None:
         """chol(X) of the last solve (per channel when decoupled): in its coordinates that
         X is X~ = I, the blocks well conditioned. None without a usable X
-        (:func:`toolbox.design.lmi.direct.transform_of`)."""
+        (:func:`toolbox.design.lmi.data.transform_of`)."""
         return transform_of(self.last_X, CHANNELS if self.structure == "decoupled" else None)
 
 
@@ -419,7 +404,7 @@ def solve_verified(make: Callable[[np.ndarray | None], Eq29], gamma: float, T=No
 def cvxpy_feasibility(spec: DesignSpec, gamma: float, *, K=None, kappa: float = 0.0,
                       structure: str = "full", solver: str = "clarabel"
                       ) -> Callable[[frozenset[str]], bool]:
-    """``feasible(groups)`` for :func:`toolbox.design.lmi.direct.explain_infeasible` on this route."""
+    """``feasible(groups)`` for :func:`toolbox.design.lmi.diagnose.explain_infeasible` on this route."""
     def feasible(groups: frozenset[str]) -> bool:
         def make(T):
             return Eq29(spec, K=K, kappa=kappa, groups=groups, structure=structure,
@@ -428,159 +413,55 @@ def cvxpy_feasibility(spec: DesignSpec, gamma: float, *, K=None, kappa: float = 
     return feasible
 
 
-def _coordinates_from_small_gamma(make: Callable[[np.ndarray | None], Eq29]
-                                  ) -> np.ndarray | None:
-    """chol(X) of a solve at gamma = 0.01 (re-solved up to three times in the coordinates
-    of its last X): the coordinates of every later solve; None if no solve gave X."""
-    T = None
-    for _ in range(3):
-        problem = make(T)
-        X = problem.solve(0.01)[1]
-        T = problem.rescaled()
-        if X is not None or T is None:
-            return T
-    return None
-
-
-# -- certification -----------------------------------------------------------------------
-def certify_cvxpy(K: np.ndarray, gamma: float | str, spec: DesignSpec, *, kappa: float = 0.0,
-                  solver: str = "clarabel", tol: float = 1e-3,
-                  progress: Callable[[str], None] | None = None) -> Certificate:
-    """:func:`toolbox.design.lmi.direct.certify` on the cvxpy route: find P for a fixed K at gamma
-    (or the largest gamma, "max"), every block verified with numpy.
+class CvxpyRoute:
+    """The cvxpy route for the search and the drivers
+    (:class:`toolbox.design.lmi.gamma_search.Route`): :class:`Eq29` for one spec.
 
     Parameters
     ----------
-    K : array, shape (4, 12)
-    gamma : float or "max"
-        1/s; already checked by :func:`toolbox.design.lmi.direct.check_gamma`.
     spec : DesignSpec
+    K : array, shape (4, 12), optional
+        Certification: Y = K X. None: synthesis.
     kappa : float
+        Corollary 1's margin, 1/s.
+    groups : frozenset of {"bounds", "thrust", "initial"}, optional
+        Default the spec's (:func:`toolbox.design.lmi.data.default_groups`).
+    structure : {"full", "decoupled"}
     solver : {"clarabel", "scs"}
-    tol : float
-        Relative tolerance of the gamma_max search.
-    progress : callable str -> None, optional
-
-    Raises
-    ------
-    InfeasibleError
-        No certificate; the message names the block (or pair of blocks) that fails.
     """
-    t0 = time.perf_counter()
-    K = np.asarray(K, dtype=float)
-    groups = default_groups(spec)
 
-    def make(T) -> Eq29:
-        return Eq29(spec, K=K, kappa=kappa, groups=groups, solver=solver, T=T)
+    name = "cvxpy"
+    #: Names in the blocks' keys: the numpy check's (c:<state>, e:thrust).
+    state_names, input_names = STATE_NAMES, INPUT_BLOCKS
 
-    def diagnose(g: float) -> str:
-        return explain_infeasible(spec, g, groups, cvxpy_feasibility(
-            spec, g, K=K, kappa=kappa, solver=solver), certifying=True)
+    def __init__(self, spec: DesignSpec, *, K: np.ndarray | None = None, kappa: float = 0.0,
+                 groups: frozenset[str] | None = None, structure: str = "full",
+                 solver: str = "clarabel") -> None:
+        self.spec, self.K, self.kappa = spec, K, kappa
+        self.groups = default_groups(spec) if groups is None else frozenset(groups)
+        self.structure, self.solver = structure, solver
+        self.A, self.B = vertices(spec), spec.params.input_matrix()
 
-    T = _coordinates_from_small_gamma(make)
-    history: list[tuple[float, bool]] = []
-    if gamma == "max":
-        problem = make(T)
-        point, history = certified_gamma_max(problem, problem.data_at, tol, progress)
-        if point is None:
-            raise InfeasibleError(diagnose(1e-6))
-        g, status, X, _, blocks = point
-    else:
-        g = float(gamma)
-        status, X, _, blocks, problem = solve_verified(make, g, T)
-        if X is None and T is not None:          # second chance from the balancing
-            status, X, _, blocks, problem = solve_verified(make, g, None)
-        history.append((g, X is not None))
-        if X is None:
-            raise InfeasibleError(unverified_message(g, status, blocks) if blocks else
-                                  solver_failed_message(g, problem.error)
-                                  or diagnose(g))
-    P = np.linalg.inv(X)
-    P = 0.5 * (P + P.T)
-    return Certificate(g, K, X, P, spec, solver, status, blocks, kappa,
-                       time.perf_counter() - t0, tuple(history), "cvxpy")
+    def make_data(self, gamma: float) -> LMIData:
+        """The blocks' numbers at gamma (:meth:`Eq29.data_at`)."""
+        return quadrotor_data(self.spec, gamma, self.groups, K=self.K, kappa=self.kappa,
+                              A_list=self.A, B=self.B)
 
+    def build(self, T: np.ndarray | None, *, effort_bound: bool = False,
+              margin_floor: float | None = None) -> Eq29:
+        """:class:`Eq29` in the coordinates T."""
+        return Eq29(self.spec, K=self.K, kappa=self.kappa, groups=self.groups,
+                    structure=self.structure, solver=self.solver, T=T,
+                    effort_bound=effort_bound, margin_floor=margin_floor)
 
-# -- synthesis -------------------------------------------------------------------------------
-def synthesize_cvxpy(spec: DesignSpec, *, gamma: float | str = "max", kappa: float = 0.0,
-                     structure: str = "full", solver: str = "clarabel", backoff: float = 0.05,
-                     tol: float = 1e-3, progress=None,
-                     bracket: tuple[float, float] | None = None) -> Synthesis:
-    """:func:`toolbox.design.lmi.synthesis.synthesize` on the cvxpy route (options already resolved).
+    def transform(self, problem: Eq29) -> np.ndarray | None:
+        """:meth:`Eq29.rescaled`."""
+        return problem.rescaled()
 
-    The same steps as the direct route: a solve at gamma = 0.01 gives the
-    coordinates (and the search's first verified gamma); the gamma_max search
-    re-solves in the coordinates of each verified point; with a back-off, one
-    effort-bounded solve (min mu) holds (a) at gamma_room and is verified at
-    gamma (:func:`toolbox.design.lmi.synthesis.backed_off`), else a max-margin solve at
-    gamma. Every returned block is verified with numpy.
+    def solve_at(self, gamma: float, T: np.ndarray | None, passes: int = 3):
+        """:func:`solve_verified` at gamma."""
+        return solve_verified(self.build, gamma, T, passes=passes)
 
-    Raises
-    ------
-    InfeasibleError
-        No design; the message names the block (or pair of blocks) that fails.
-    """
-    t0 = time.perf_counter()
-    require_initial_block(gamma, spec.sigma0 is not None)
-    groups = default_groups(spec)
-
-    def make(T, **kw) -> Eq29:
-        return Eq29(spec, kappa=kappa, groups=groups, structure=structure, solver=solver,
-                    T=T, **kw)
-
-    def diagnose(g: float) -> str:
-        return explain_infeasible(spec, g, groups, cvxpy_feasibility(
-            spec, g, kappa=kappa, structure=structure, solver=solver), certifying=False)
-
-    small = make(None)
-    first, _ = probe_problem(small, small.data_at, 0.01, STATE_NAMES, INPUT_BLOCKS)
-    T0 = small.rescaled()
-    coords = [(0.01, T0)]                       # (gamma of a verified point, its T)
-    problem = make(T0)
-
-    def probe(g: float) -> Probe:
-        nonlocal problem
-        p, point = probe_problem(problem, problem.data_at, g, STATE_NAMES, INPUT_BLOCKS)
-        if point is not None and (T := problem.rescaled()) is not None:
-            coords.append((g, T))
-            problem = make(T)
-        return p
-
-    if gamma == "max":
-        lo0 = first.gamma_verified if first.feasible else 0.0
-        gmax, history = search_gamma_max(probe, tol, progress, bracket=bracket, lo0=lo0)
-        if gmax is None:
-            raise InfeasibleError(diagnose(1e-6))
-        g, g_room = backed_off(gmax, backoff)
-    else:
-        g, g_room = float(gamma), float(gamma)
-        gmax, history, backoff = float("nan"), [], 0.0
-
-    def coords_below(x: float):
-        return max((c for c in coords if c[0] <= x), key=lambda c: c[0], default=coords[0])[1]
-
-    data = small.data_at(g)
-    status, X, Y, mu, binding = "", None, None, None, []
-    if backoff > 0:
-        effort = make(coords_below(g_room), effort_bound=True, margin_floor=1e-4)
-        out = effort.solve(g_room)
-        if out[1] is not None and all(
-                b.held for b in point_blocks(data, out[1], out[2]).values()):
-            status, X, Y, mu = out
-            binding = effort.binding()
-    if X is None:
-        status, X, Y, blocks, plain = solve_verified(make, g, coords_below(g), passes=2)
-        if X is None:
-            raise InfeasibleError(unverified_message(g, status, blocks) if blocks else
-                                  solver_failed_message(g, plain.error)
-                                  or diagnose(g))
-        binding = plain.binding()
-    blocks = point_blocks(data, X, Y, STATE_NAMES, INPUT_BLOCKS)
-    if not all(b.held for b in blocks.values()):
-        raise InfeasibleError(unverified_message(g, status, blocks))
-    P = np.linalg.inv(X)
-    P = 0.5 * (P + P.T)
-    return Synthesis(gamma=g, gamma_max=gmax, K=Y @ P, P=P, X=X, Y=Y, blocks=blocks,
-                     solver=solver, status=status, backoff=backoff, history=tuple(history),
-                     wall_time_s=time.perf_counter() - t0, data=data, route="cvxpy",
-                     extra={"effort_bound_mu": mu, "binding": binding})
+    def binding(self, problem: Eq29) -> list[str]:
+        """:meth:`Eq29.binding`."""
+        return problem.binding()

@@ -3,7 +3,7 @@
 Find X, Y with the blocks of Eq. (29) (K = Y X^-1, P = X^-1), gamma fixed or
 maximised. gamma X is bilinear, but feasibility is monotone in gamma
 (X H + H X > 0) and (a) is a generalised eigenvalue condition, so gamma_max
-comes from a one-dimensional search (:func:`toolbox.design.lmi.direct.search_gamma_max`:
+comes from a one-dimensional search (:mod:`toolbox.design.lmi.gamma_search`:
 Newton on the solver's margin, safeguarded by bisection, lower end certified
 by numpy), each solve in the coordinates of the last verified point.
 
@@ -13,12 +13,12 @@ K X K^T <= mu I (the largest control effort over the certified set {V <= 1})
 while (a) holds at (1 - 0.8 beta) gamma_max: a fifth of the back-off stays as
 room (:func:`backed_off`).
 
-This is the "direct" route (:class:`toolbox.design.lmi.direct.LMIProblem`);
-:func:`synthesize` hands a spec with ``route = "cvxpy"`` to
-:func:`toolbox.design.lmi.cvxpy_route.synthesize_cvxpy`, which returns the same
-:class:`Synthesis`. The same machinery serves any system given as vertex
-matrices A_i, an input matrix B and dilation weights r
-(:func:`synthesize_generic`).
+:func:`synthesize_on` is the one synthesis of both routes
+(:class:`toolbox.design.lmi.direct.DirectRoute`,
+:class:`toolbox.design.lmi.cvxpy_route.CvxpyRoute`); :func:`synthesize` picks the
+spec's. The direct route serves any system given as vertex matrices A_i, an
+input matrix B and dilation weights r (:func:`synthesize_data`,
+:func:`synthesize_generic`).
 """
 
 from __future__ import annotations
@@ -32,41 +32,37 @@ from typing import Any
 import numpy as np
 
 from fmu_qpid.artifacts.certificate import Block
+from fmu_qpid.artifacts.validate import InputError
 from fmu_qpid.embedding import vertices
 from fmu_qpid.params import STATE_NAMES, DesignSpec
-from fmu_qpid.artifacts.validate import InputError
 
-from toolbox.design.lmi.direct import (
+from toolbox.design.lmi.data import (
+    CHANNELS,
+    INPUT_BLOCKS,
+    INPUT_CHANNELS,
     MARGIN_RULE,
+    STRUCTURES,
     InfeasibleError,
     LMIData,
-    LMIProblem,
-    Probe,
     blocks_summary,
     check_gamma,
     check_route,
     check_spec,
     default_groups,
-    direct_feasibility,
-    explain_infeasible,
     point_blocks,
-    probe_problem,
     quadrotor_data,
     reference_scale,
-    rescaled,
-    scale_from_small_gamma,
-    search_gamma_max,
-    solve_with_rescaling,
     solver_failed_message,
-    solver_options,
     unverified_message,
 )
-
-#: Channels of the "decoupled" structure (sigma indices): x-chain, y-chain, z, psi.
-CHANNELS = ((0, 2, 4, 8), (1, 3, 5, 9), (6, 10), (7, 11))
-INPUT_CHANNELS = ((0,), (1,), (2,), (3,))
-#: The gain structures of ``[design] structure``.
-STRUCTURES = ("full", "decoupled")
+from toolbox.design.lmi.diagnose import explain_infeasible
+from toolbox.design.lmi.direct import (
+    DirectRoute,
+    direct_feasibility,
+    scale_from_small_gamma,
+    solver_options,
+)
+from toolbox.design.lmi.gamma_search import CoordinateSearch, Route
 
 #: The fraction of the back-off kept as room in (a) by the effort-bounded solve.
 BACKOFF_ROOM = 0.2
@@ -95,7 +91,7 @@ class Synthesis:
     """A synthesised design: gains, certificate, margins re-measured with numpy.
 
     A Synthesis exists only for a design every block of which numpy verified
-    (a failed synthesis raises :class:`toolbox.design.lmi.direct.InfeasibleError`), so its
+    (a failed synthesis raises :class:`toolbox.design.lmi.data.InfeasibleError`), so its
     summary's ``feasible`` is always true.
 
     Attributes
@@ -110,7 +106,7 @@ class Synthesis:
     Y : array, shape (m, n)
         Y = K X.
     blocks : mapping of str to Block
-        Every block in P-form at ``gamma`` (:func:`toolbox.design.lmi.direct.point_blocks`).
+        Every block in P-form at ``gamma`` (:func:`toolbox.design.lmi.data.point_blocks`).
     solver, status : str
     backoff : float
         beta of gamma = (1 - beta) gamma_max (0 for a fixed gamma).
@@ -144,7 +140,7 @@ class Synthesis:
     @property
     def min_margin(self) -> float:
         """The smallest relative room over the blocks (P-form,
-        :func:`toolbox.design.lmi.direct.point_blocks`)."""
+        :func:`toolbox.design.lmi.data.point_blocks`)."""
         return min(b.room for b in self.blocks.values())
 
     def binding(self) -> list[str]:
@@ -177,109 +173,101 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
                     progress=None, diagnose: Callable[[float], str] | None = None,
                     solver_opts: Mapping[str, Any] | None = None,
                     bracket: tuple[float, float] | None = None) -> Synthesis:
-    """Synthesis on any LMIData factory gamma -> data (the generic core, direct route).
-
-    SDPs: one at gamma = 0.01 (its X gives the coordinates), the probes of the
-    gamma search (each verified with numpy), and, with a back-off, one
-    effort-bounded solve (:func:`backed_off`); for a fixed gamma, or when the
-    effort-bounded point is not verified, max-margin solves at the gamma
-    (:func:`toolbox.design.lmi.direct.solve_with_rescaling`, two passes). The returned design
-    is re-checked block by block with numpy; InfeasibleError otherwise, with
-    ``diagnose(gamma)`` as its message when given.
-    """
+    """Synthesis on any LMIData factory gamma -> data (the generic core, direct route):
+    :func:`synthesize_on` with :class:`toolbox.design.lmi.direct.DirectRoute`, starting
+    from ``scale`` (default the balancing of the LQR loop of A_1)."""
     t0 = time.perf_counter()
     gamma = check_gamma(gamma)
     solver_opts = solver_options(solver, solver_opts)
-    d0 = make_data(1.0)
+    route = DirectRoute(make_data, solver, solver_opts, state_names, input_names)
+    d0 = route.data
     require_initial_block(gamma, d0.w is not None)
     if scale is None:
         scale = reference_scale(d0.A_list[0], d0.B)
+    return synthesize_on(route, gamma=gamma, backoff=backoff, tol=tol, T=scale,
+                         progress=progress, diagnose=diagnose, bracket=bracket, t0=t0)
 
-    # A transform from a well-posed solve at a small gamma, then one problem
-    # (gamma enters affinely) for the whole search; the small-gamma point, once
-    # verified, is the search's first lower bound.
-    small = LMIProblem(make_data(0.01), solver, scale, solver_opts=solver_opts)
-    first, _ = probe_problem(small, make_data, 0.01, state_names, input_names)
-    T = rescaled(small)
-    coords = [(0.01, scale if T is None else T)]     # (gamma of a verified point, its T)
-    problem = LMIProblem(d0, solver, coords[0][1], solver_opts=solver_opts)
 
-    def probe(g: float) -> Probe:
-        # each verified point becomes the coordinates of the next solves
-        # (X~ = I there): the margin is then nearly linear in gamma around
-        # gamma_max, and a Newton step from it lands close to gamma_max
-        nonlocal problem
-        p, point = probe_problem(problem, make_data, g, state_names, input_names)
-        if point is not None and (T := rescaled(problem)) is not None:
-            coords.append((g, T))
-            problem = LMIProblem(d0, solver, T, solver_opts=solver_opts)
-        return p
+def synthesize_on(route: Route, *, gamma: float | str, backoff: float, tol: float,
+                  T: np.ndarray | None = None, progress=None,
+                  diagnose: Callable[[float], str] | None = None,
+                  bracket: tuple[float, float] | None = None,
+                  t0: float | None = None) -> Synthesis:
+    """Synthesis on either route (gamma already checked, block (f) present for "max").
 
+    SDPs: one at gamma = 0.01 (its X gives the coordinates, its verified gamma the
+    search's first lower bound), the probes of the gamma search, each in the
+    coordinates of the last verified point
+    (:class:`toolbox.design.lmi.gamma_search.CoordinateSearch`), and, with a
+    back-off, one effort-bounded solve (:func:`backed_off`); for a fixed gamma, or
+    when the effort-bounded point is not verified, max-margin solves at the gamma
+    (``route.solve_at``, two passes). The returned design is re-checked block by
+    block with numpy; InfeasibleError otherwise, with ``diagnose(gamma)`` as its
+    message when given.
+
+    Parameters
+    ----------
+    route : Route
+    gamma : float or "max"
+        1/s.
+    backoff : float
+        beta of gamma = (1 - beta) gamma_max.
+    tol : float
+        Relative tolerance of the gamma_max search.
+    T : array, shape (n,) or (n, n), optional
+        The coordinates of the first solve (None: the route's default balancing).
+    progress : callable (gamma, feasible, lo, hi), optional
+    diagnose : callable gamma -> str, optional
+    bracket : (a, b), optional
+    t0 : float, optional
+        ``time.perf_counter()`` at the start of the request, for its wall time.
+    """
+    t0 = time.perf_counter() if t0 is None else t0
+    names = route.state_names, route.input_names
+    search = CoordinateSearch(route, T, *names)
+    first = search.start(0.01)
     if gamma == "max":
         lo0 = first.gamma_verified if first.feasible else 0.0
-        gmax, history = search_gamma_max(probe, tol, progress, bracket=bracket, lo0=lo0)
+        gmax, history = search.gamma_max(tol, progress, bracket=bracket, lo0=lo0)
         if gmax is None:
             raise InfeasibleError(diagnose(1e-6) if diagnose else "infeasible for every gamma > 0")
         g, g_room = backed_off(gmax, backoff)
     else:
-        g, g_room = gamma, gamma
+        g, g_room = float(gamma), float(gamma)
         gmax, history = math.nan, ()
         backoff = 0.0
-    data = make_data(g)
+    data = route.make_data(g)
 
-    def coords_below(gamma: float) -> np.ndarray:
-        """The coordinates of the verified point of the largest gamma <= gamma
-        (those of a point near gamma_max make X~ = I extreme and the solve slow)."""
-        return max((c for c in coords if c[0] <= gamma), key=lambda c: c[0],
-                   default=coords[0])[1]
-
-    status, X, Y, mu, active = "", None, None, None, []
+    status, X, Y, mu, binding = "", None, None, None, []
     if backoff > 0:
         # Bound the control effort (min mu, Y X^-1 Y^T <= mu I) with (a) held at
         # g_room; the blocks (c)-(f) with non-negligible duals are the binding ones.
-        gb = LMIProblem(make_data(g_room), solver, coords_below(g_room), gain_bound=True,
-                        solver_opts=solver_opts, margin_floor=1e-4)
-        out = gb.solve()
+        effort = route.build(search.coordinates_below(g_room), effort_bound=True,
+                             margin_floor=1e-4)
+        out = effort.solve(g_room)
         if out[1] is not None and all(
                 b.held for b in point_blocks(data, out[1], out[2]).values()):
             status, X, Y, mu = out
-            active = [a for a in gb.active() if not a.startswith(("a", "b:"))]
+            binding = route.binding(effort)
     if X is None:
         # The plain (max-margin) problem at the chosen gamma (also the fallback
         # when the effort-bounded solve is not verified); its duals name the
-        # binding blocks ((a), (b) always bind when the margin is maximised, so
-        # only (c)-(f) are reported).
-        status, X, Y, _, plain = solve_with_rescaling(data, solver, coords_below(g),
-                                                      solver_opts=solver_opts, passes=2)
-        if X is not None:
-            active = [a for a in plain.active() if not a.startswith(("a", "b:"))]
-    if X is None:
-        raise InfeasibleError(solver_failed_message(g, plain.error) or (
-            diagnose(g) if diagnose else f"infeasible at gamma = {g:.6g}"))
-    blocks = point_blocks(data, X, Y, state_names, input_names)
+        # binding blocks.
+        status, X, Y, blocks, plain = route.solve_at(g, search.coordinates_below(g), passes=2)
+        if X is None:
+            raise InfeasibleError(unverified_message(g, status, blocks) if blocks else
+                                  solver_failed_message(g, plain.error) or (
+                                      diagnose(g) if diagnose else f"infeasible at gamma = {g:.6g}"))
+        binding = route.binding(plain)
+    blocks = point_blocks(data, X, Y, *names)
     if not all(b.held for b in blocks.values()):
         raise InfeasibleError(unverified_message(g, status, blocks))
     P = np.linalg.inv(X)
     P = 0.5 * (P + P.T)
-    K = Y @ P
-    names = list(state_names) if state_names is not None else None
-    binding = [block_label(a, names, input_names) for a in active]
-    return Synthesis(gamma=g, gamma_max=gmax, K=K, P=P, X=X, Y=Y, blocks=blocks, solver=solver,
-                     status=status, backoff=backoff, history=tuple(history),
-                     wall_time_s=time.perf_counter() - t0, data=data, route="direct",
-                     extra={"effort_bound_mu": mu, "binding": binding})
-
-
-def block_label(name: str, state_names, input_names) -> str:
-    """A solver's block name in the names of :func:`fmu_qpid.artifacts.certificate.block_rooms`:
-    c:4 -> c:phi, d:0 -> d:x,y, e:0 -> e:thrust; others unchanged."""
-    kind, _, idx = name.partition(":")
-    if kind in ("c", "d") and idx.isdigit() and state_names:
-        j = int(idx)
-        return f"c:{state_names[j]}" if kind == "c" else f"d:{state_names[j]},{state_names[j + 1]}"
-    if kind == "e" and idx.isdigit() and input_names:
-        return f"e:{input_names[int(idx)]}"
-    return name
+    return Synthesis(gamma=g, gamma_max=gmax, K=Y @ P, P=P, X=X, Y=Y, blocks=blocks,
+                     solver=route.solver, status=status, backoff=backoff,
+                     history=tuple(history), wall_time_s=time.perf_counter() - t0, data=data,
+                     route=route.name, extra={"effort_bound_mu": mu, "binding": binding})
 
 
 def synthesize_generic(A_list: Sequence[np.ndarray], B: np.ndarray, weights: Sequence[float], *,
@@ -336,9 +324,9 @@ def gamma_max_by_status(spec: DesignSpec, solver: str, *, tol: float = 5e-3,
                         margin: float = CROSS_CHECK_MARGIN) -> tuple[float, list]:
     """gamma_max as one solver finds it, for cross-checking solvers (no gains).
 
-    The largest gamma certified (:func:`toolbox.design.lmi.direct.gamma_of_point`, verified
+    The largest gamma certified (:func:`toolbox.design.lmi.data.gamma_of_point`, verified
     with numpy) by a point the solver returns, whatever its status, from the
-    same search as the design (:func:`toolbox.design.lmi.direct.search_gamma_max`) started
+    same search as the design (:func:`toolbox.design.lmi.gamma_search.search_gamma_max`) started
     in the coordinates of one Clarabel solve at gamma = 0.01, for the spec's
     kappa and full gains. The solver sees the problem with a strict interior
     margin (t >= ``margin``, the bounds of (c)-(f) tightened by ``margin``,
@@ -359,20 +347,11 @@ def gamma_max_by_status(spec: DesignSpec, solver: str, *, tol: float = 5e-3,
         solver_opts = CROSS_CHECK_SCS_OPTIONS
     opts = solver_options(solver, solver_opts)
 
-    def build(T):
-        return LMIProblem(make(1.0), solver, T, solver_opts=opts, margin_floor=margin,
-                          tighten=margin, block_margin=margin)
-
-    problem = build(scale_from_small_gamma(make(0.01), "clarabel"))
-
-    def probe(g: float) -> Probe:
-        nonlocal problem
-        p, point = probe_problem(problem, make, g)
-        if point is not None and (T := rescaled(problem)) is not None:
-            problem = build(T)   # as in the design: next solves in this point's coordinates
-        return p
-
-    return search_gamma_max(probe, tol, progress, bracket=bracket)
+    route = DirectRoute(make, solver, opts, margin_floor=margin, tighten=margin,
+                        block_margin=margin)
+    # as in the design: each verified point's coordinates for the next solves
+    search = CoordinateSearch(route, scale_from_small_gamma(make(0.01), "clarabel"))
+    return search.gamma_max(tol, progress, bracket=bracket)
 
 
 def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: float | None = None,
@@ -413,7 +392,7 @@ def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: flo
     ------
     InfeasibleError
         No design; the message names the block or the pair of blocks that fail
-        (:func:`toolbox.design.lmi.direct.explain_infeasible`).
+        (:func:`toolbox.design.lmi.diagnose.explain_infeasible`).
     fmu_qpid.artifacts.validate.InputError
         A bad option, gamma = "max" without sigma0, or a spec without Delta.
     """
@@ -437,11 +416,19 @@ def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: flo
                               input_channels=ich)
 
     make(1.0)  # raises the thrust-margin message before any solve
-    if route == "cvxpy":
-        from toolbox.design.lmi.cvxpy_route import synthesize_cvxpy
-        res = synthesize_cvxpy(spec, gamma=gamma, kappa=kappa, structure=structure,
-                               solver=solver, backoff=backoff, tol=tol, progress=progress,
-                               bracket=bracket)
+    if route == "cvxpy":                          # cvxpy is imported only when used
+        from toolbox.design.lmi.cvxpy_route import CvxpyRoute, cvxpy_feasibility
+
+        t0 = time.perf_counter()
+        require_initial_block(gamma, spec.sigma0 is not None)
+
+        def diagnose(g: float) -> str:
+            return explain_infeasible(spec, g, groups, cvxpy_feasibility(
+                spec, g, kappa=kappa, structure=structure, solver=solver), certifying=False)
+
+        on = CvxpyRoute(spec, kappa=kappa, groups=groups, structure=structure, solver=solver)
+        res = synthesize_on(on, gamma=gamma, backoff=backoff, tol=tol, progress=progress,
+                            diagnose=diagnose, bracket=bracket, t0=t0)
     else:
         def diagnose(g: float) -> str:
             return explain_infeasible(spec, g, groups, direct_feasibility(
@@ -449,7 +436,7 @@ def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: flo
                 input_channels=ich), certifying=False)
 
         res = synthesize_data(make, gamma=gamma, solver=solver, backoff=backoff, tol=tol,
-                              state_names=STATE_NAMES, input_names=["thrust"], progress=progress,
+                              state_names=STATE_NAMES, input_names=INPUT_BLOCKS, progress=progress,
                               diagnose=diagnose, solver_opts=solver_opts, bracket=bracket)
     return replace(res, extra={**res.extra, "structure": structure, "kappa": kappa,
                                "Delta": spec.Delta, "q": spec.q})
