@@ -278,3 +278,50 @@ def test_certification_is_monotone_in_gamma():
             assert np.linalg.eigvalsh(0.5 * (M + M.T))[-1] < 0, g
     gmax = certify(PAPER_K1, "max", spec, tol=1e-2).gamma
     assert 0.21 < gmax and 0.2285 * (1 - 1e-2) <= gmax <= 0.2286
+
+
+def lmi_import_graph() -> dict[str, set[str]]:
+    """{module: modules of toolbox.design.lmi it imports}, read from the source's AST
+    (imports at module level and inside functions alike)."""
+    import ast
+    from pathlib import Path
+
+    import toolbox.design.lmi as pkg
+
+    root = Path(pkg.__file__).parent
+    mods = {("toolbox.design.lmi" if p.stem == "__init__" else f"toolbox.design.lmi.{p.stem}"): p
+            for p in root.glob("*.py")}
+    graph = {m: set() for m in mods}
+    for m, path in mods.items():
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            else:
+                continue
+            graph[m] |= {n for n in names if n in mods and n != m}
+    return graph
+
+
+def test_the_lmi_modules_import_each_other_without_a_cycle():
+    """The layer's modules form a DAG (no cycle closed by an import inside a function),
+    with the shared data at the bottom and the two routes apart from each other."""
+    graph = lmi_import_graph()
+    order, state = [], {}
+
+    def visit(m, path):
+        assert state.get(m) != "open", " -> ".join(path + [m])
+        if state.get(m) is None:
+            state[m] = "open"
+            for n in sorted(graph[m]):
+                visit(n, path + [m])
+            state[m] = "done"
+            order.append(m)
+
+    for m in sorted(graph):
+        visit(m, [])
+    lmi = "toolbox.design.lmi."
+    assert graph[lmi + "data"] == set()
+    assert lmi + "cvxpy_route" not in graph[lmi + "direct"]
+    assert lmi + "direct" not in graph[lmi + "cvxpy_route"]
