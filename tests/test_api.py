@@ -48,7 +48,7 @@ ERRORS = {
     "fmu_qpid.dynamics.TurnedOverError": (ValueError, 2),
     "fmu_qpid.kernel.KernelError": (ValueError, 2),
     "fmu_qpid.atomic.WriteError": (OSError, 1),
-    "toolbox.design.lmi.direct.InfeasibleError": (RuntimeError, 1),
+    "toolbox.design.lmi.data.InfeasibleError": (RuntimeError, 1),
     "toolbox.sim.simulate.IntegratorError": (RuntimeError, 1),
     "toolbox.fmi.cosim.CosimError": (RuntimeError, 1),
     "toolbox.fmi.cosim.CosimSetupError": (ValueError, 2),

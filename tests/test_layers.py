@@ -1,8 +1,7 @@
 """The layering of docs/architecture.md, read from the source: every import of every module
 (at module level, inside functions, under TYPE_CHECKING) points down the layers or
 sideways within one; the runtime imports nothing but the standard library and numpy; the
-module-level imports have no cycle, and neither do the imports inside functions (outside
-toolbox/design/lmi, whose split is removing the last one)."""
+module-level imports have no cycle, and neither do the imports inside functions."""
 
 from __future__ import annotations
 
@@ -22,8 +21,6 @@ UTILITIES = ("toolbox.progress", "toolbox.threads")
 RUNTIME_THIRD_PARTY = {"numpy"}
 #: ... and the one exception: PythonFMU's entry point imports PythonFMU's base class
 RUNTIME_EXCEPTIONS = {"fmu_qpid.fmu.pythonfmu_slave": {"pythonfmu"}}
-#: the last cycle through imports inside functions, which the split of design/lmi removes
-LMI = "toolbox.design.lmi"
 
 
 def _is_type_checking(test: ast.expr) -> bool:
@@ -184,16 +181,8 @@ def _function_cycles() -> list[list[str]]:
     return _cycles(_edges({"module", "function"}))
 
 
-def test_no_cycle_through_imports_inside_functions_outside_design_lmi():
-    others = [c for c in _function_cycles() if not all(m.startswith(LMI + ".") for m in c)]
-    assert others == []
-
-
-@pytest.mark.xfail(strict=True, reason="toolbox/design/lmi: direct -> cvxpy_route -> synthesis "
-                   "-> direct, closed by imports inside functions; the split of design/lmi removes it "
-                   "(then this test passes and the mark goes)")
-def test_no_cycle_through_imports_inside_functions_in_design_lmi():
-    assert [c for c in _function_cycles() if all(m.startswith(LMI + ".") for m in c)] == []
+def test_no_cycle_through_imports_inside_functions():
+    assert _function_cycles() == []
 
 
 def test_the_checks_can_fail():

@@ -17,9 +17,9 @@ from typing import Any
 _EXPORTS: dict[str, str] = {
     # design: the spec, the LMIs of Theorem 2
     "load_spec": "toolbox.design.spec",
-    "certify": "toolbox.design.lmi.direct",
-    "Certificate": "toolbox.design.lmi.direct",
-    "InfeasibleError": "toolbox.design.lmi.direct",
+    "certify": "toolbox.design.lmi.certification",
+    "Certificate": "toolbox.design.lmi.data",
+    "InfeasibleError": "toolbox.design.lmi.data",
     "synthesize": "toolbox.design.lmi.synthesis",
     "Synthesis": "toolbox.design.lmi.synthesis",
     # simulation
