@@ -277,10 +277,10 @@ def test_a_baseline_fmu_validates_and_flies_cosim_against_the_plant_fmu(tmp_path
 def test_baseline_adapter_state_holds_the_controllers_internal_state():
     """The FMU state of a baseline (here the 16-state H-infinity) holds its internal state
     and the last zeta: a rollback replays the same command; parameters do not exist."""
-    from fmu_qpid.fmu.baseline_slave import BASELINE_VARIABLES, BaselineAdapter, open_adapter
+    from fmu_qpid.fmu.slave import BASELINE, BASELINE_VARIABLES, open_adapter
 
     a = open_adapter("hinf")
-    assert isinstance(a, BaselineAdapter)
+    assert a.interface is BASELINE
     assert not {v.name for v in BASELINE_VARIABLES} & {"V", "V_used", "outside_certificate",
                                                         "certified"}
     a.setup(0.0)

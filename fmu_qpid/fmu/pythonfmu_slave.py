@@ -3,10 +3,10 @@
 This file is copied into the FMU's resources as ``QPID.py``; PythonFMU's
 binary imports it and instantiates the class below, whose only job is to
 expose :class:`fmu_qpid.fmu.slave.ControllerAdapter` through PythonFMU's
-variables (or :class:`fmu_qpid.fmu.baseline_slave.BaselineAdapter` for a classical
-baseline). The controller is read from ``resources/design.json`` (an implicit
-design, with the build options in ``resources/fmu.json``) or
-``resources/baseline.json`` (a baseline); the ``fmu_qpid`` package travels in
+variables (with the implicit or the baseline interface). The controller is
+read from ``resources/design.json`` (an implicit design, with the build
+options in ``resources/fmu.json``) or ``resources/baseline.json`` (a
+baseline); the ``fmu_qpid`` package travels in
 the resources too (numpy must be importable in the host's Python).
 
 PythonFMU 0.7 turns any Python exception inside an FMI call into fmi2Fatal
@@ -30,8 +30,7 @@ import math
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
 from pythonfmu.enums import Fmi2Status
 
-from fmu_qpid.fmu.baseline_slave import open_adapter
-from fmu_qpid.fmu.slave import N_INPUTS
+from fmu_qpid.fmu.slave import N_INPUTS, open_adapter
 
 _CAUSALITY = {"input": Fmi2Causality.input, "output": Fmi2Causality.output,
               "parameter": Fmi2Causality.parameter,
@@ -42,9 +41,9 @@ _STATUS = {"warning": Fmi2Status.warning, "error": Fmi2Status.error}
 
 
 class QPID(Fmi2Slave):
-    """The controller FMU's slave: the adapter :func:`fmu_qpid.fmu.baseline_slave.open_adapter`
-    opens on the FMU's resources (a ControllerAdapter for ``design.json``, a
-    BaselineAdapter for ``baseline.json``), each of its variables registered with
+    """The controller FMU's slave: the adapter :func:`fmu_qpid.fmu.slave.open_adapter`
+    opens on the FMU's resources (the implicit interface for ``design.json``, the
+    baseline's for ``baseline.json``), each of its variables registered with
     PythonFMU, and every FMI call guarded (module docstring)."""
 
     author = "fmu-qpid"

@@ -1,18 +1,24 @@
-"""The co-simulation face of the controller: named inputs, outputs and parameters.
+"""The co-simulation face of a controller: named inputs, outputs and parameters.
 
-:class:`ControllerAdapter` is the thin layer between :class:`ImplicitPID` and
-any co-simulation host. It is pure Python + numpy, so the same object runs
-inside the PythonFMU controller FMU (``fmu_qpid/fmu/pythonfmu_slave.py``) and
-in-process under the master of :mod:`toolbox.fmi.cosim`; there is one controller
-implementation.
+:class:`ControllerAdapter` is the thin layer between a controller of the protocol
+(:mod:`fmu_qpid.protocol`: :class:`ImplicitPID` or a classical baseline) and any
+co-simulation host. It is pure Python + numpy, so the same object runs inside the
+PythonFMU controller FMU (``fmu_qpid/fmu/pythonfmu_slave.py``) and in-process under
+the master of :mod:`toolbox.fmi.cosim`; there is one adapter. What differs between
+the kinds of controller is data, an :class:`Interface`: :data:`IMPLICIT` (the
+certificate outputs V, V_used, ``outside_certificate``, ``certified`` and the law's
+parameters) and :data:`BASELINE` (the same inputs and command outputs, no certificate
+outputs, no parameters; ``safe_dt`` is the baseline's safe sample time, its artifact's
+hover-loop analysis). :func:`open_adapter` picks the interface for a controller or an
+FMU's resources; the homogenised LQR is an implicit design.
 
 Timing (FMI 2.0 co-simulation, communication points t_k):
 
 - the host sets the 12 measured states (and the setpoint) at t_k;
 - reading an output evaluates the law at (t_k, inputs) — direct feedthrough,
   the output is the command to hold over [t_k, t_k + h];
-- ``do_step(t_k, h)`` commits that sample (the integral state, its rate and
-  the V warm start advance) and moves the adapter's clock to t_k + h.
+- ``do_step(t_k, h)`` commits that sample (the controller's internal state and
+  any warm start advance) and moves the adapter's clock to t_k + h.
 
 Reading outputs several times, or setting inputs again before ``do_step``,
 re-evaluates from the committed state, so a master may iterate at t_k.
@@ -23,44 +29,55 @@ from __future__ import annotations
 import json
 import math
 import numbers
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from fmu_qpid.artifacts import validate as val
-from fmu_qpid.controller import DISCRETIZATIONS, Command, ControllerState, ImplicitPID, describe_V_range
 from fmu_qpid.artifacts.design import Design, SampleTimeError, load_design
-from fmu_qpid.params import STATE_NAMES, STATE_UNITS
 from fmu_qpid.artifacts.validate import InputError
+from fmu_qpid.baselines import (
+    Baseline,
+    BaselineState,
+    artifact_schema,
+    implicit_design,
+    load_baseline,
+    load_controller,
+)
+from fmu_qpid.controller import DISCRETIZATIONS, Command, ControllerState, ImplicitPID, describe_V_range
+from fmu_qpid.params import STATE_NAMES, STATE_UNITS
 
 #: the 12 measured states in sigma order, with SI units (Section 2 of the paper).
 STATE_INPUTS = tuple(zip(STATE_NAMES, STATE_UNITS))
 SETPOINT_INPUTS = (("x_ref", "m"), ("y_ref", "m"), ("z_ref", "m"), ("psi_ref", "rad"))
-REAL_OUTPUTS = (("u1", "N", "total thrust"),
-                ("tau_phi", "N.m", "roll torque"),
-                ("tau_theta", "N.m", "pitch torque"),
-                ("tau_psi", "N.m", "yaw torque"),
-                ("rotor_rpm_1", "rev/min", "rotor 1 speed (layout: fmu_qpid.dynamics)"),
-                ("rotor_rpm_2", "rev/min", "rotor 2 speed"),
-                ("rotor_rpm_3", "rev/min", "rotor 3 speed"),
-                ("rotor_rpm_4", "rev/min", "rotor 4 speed"),
-                ("rotor_thrust_1", "N", "rotor 1 thrust k_thrust * rotor_rpm_1^2"),
-                ("rotor_thrust_2", "N", "rotor 2 thrust"),
-                ("rotor_thrust_3", "N", "rotor 3 thrust"),
-                ("rotor_thrust_4", "N", "rotor 4 thrust"),
-                ("V", "1", "implicit Lyapunov function, Eq. (27)"),
-                ("V_used", "1", "V inside D_r (saturated or floored)"))
+#: the command's real outputs every controller has (computed from its Command)
+COMMAND_OUTPUTS = (("u1", "N", "total thrust"),
+                   ("tau_phi", "N.m", "roll torque"),
+                   ("tau_theta", "N.m", "pitch torque"),
+                   ("tau_psi", "N.m", "yaw torque"),
+                   ("rotor_rpm_1", "rev/min", "rotor 1 speed (layout: fmu_qpid.dynamics)"),
+                   ("rotor_rpm_2", "rev/min", "rotor 2 speed"),
+                   ("rotor_rpm_3", "rev/min", "rotor 3 speed"),
+                   ("rotor_rpm_4", "rev/min", "rotor 4 speed"),
+                   ("rotor_thrust_1", "N", "rotor 1 thrust k_thrust * rotor_rpm_1^2"),
+                   ("rotor_thrust_2", "N", "rotor 2 thrust"),
+                   ("rotor_thrust_3", "N", "rotor 3 thrust"),
+                   ("rotor_thrust_4", "N", "rotor 4 thrust"))
+#: an implicit design's real outputs: the command's, then the Command fields V and V_used
+REAL_OUTPUTS = COMMAND_OUTPUTS + (("V", "1", "implicit Lyapunov function, Eq. (27)"),
+                                  ("V_used", "1", "V inside D_r (saturated or floored)"))
+#: an implicit design's Boolean outputs (Command fields, and the controller's ``certified``)
 BOOLEAN_OUTPUTS = (("outside_certificate", "V > 1: outside the certified set {V <= 1}"),
                    ("saturated", "a rotor speed was clipped to its limits"),
                    ("certified", "the design's LMI certificate holds (false: flown uncertified "
                                  "on purpose, --allow-uncertified)"))
+#: a baseline's: no certificate outputs (V, V_used, outside_certificate, certified)
+BASELINE_REAL_OUTPUTS = COMMAND_OUTPUTS
+BASELINE_BOOLEAN_OUTPUTS = (("saturated", "a rotor speed was clipped to its limits"),)
 
 N_INPUTS = len(STATE_INPUTS) + len(SETPOINT_INPUTS)
 _STATE_VRS = list(range(len(STATE_INPUTS)))
-#: value references of the real and Boolean outputs
-REAL_OUTPUT_VR = range(N_INPUTS, N_INPUTS + len(REAL_OUTPUTS))
-BOOLEAN_OUTPUT_VR = range(REAL_OUTPUT_VR.stop, REAL_OUTPUT_VR.stop + len(BOOLEAN_OUTPUTS))
 
 #: relative slack on the safe sample time (a master's float step of 1e-3 is 1e-3).
 DT_SLACK = 1e-9
@@ -89,11 +106,16 @@ def input_variables(step: str) -> list[Variable]:
                for n, u in SETPOINT_INPUTS])
 
 
+def _outputs(step: str, reals: tuple, booleans: tuple) -> list[Variable]:
+    """The inputs, then the real and the Boolean outputs (value-reference order)."""
+    return (input_variables(step)
+            + [Variable(n, "output", "Real", u, d) for n, u, d in reals]
+            + [Variable(n, "output", "Boolean", None, d, "discrete") for n, d in booleans])
+
+
 def variables() -> tuple[Variable, ...]:
-    """The controller's interface, in value-reference order (the same for every design)."""
-    out = input_variables("ImplicitPID.step")
-    out += [Variable(n, "output", "Real", u, d) for n, u, d in REAL_OUTPUTS]
-    out += [Variable(n, "output", "Boolean", None, d, "discrete") for n, d in BOOLEAN_OUTPUTS]
+    """An implicit design's interface, in value-reference order (the same for every design)."""
+    out = _outputs("ImplicitPID.step", REAL_OUTPUTS, BOOLEAN_OUTPUTS)
     # (certified is an output that never changes: "constant" in FMI terms)
     out[-1] = Variable(out[-1].name, "output", "Boolean", None, out[-1].description, "constant")
     out += [
@@ -122,6 +144,15 @@ def variables() -> tuple[Variable, ...]:
     return tuple(out)
 
 
+def baseline_variables() -> tuple[Variable, ...]:
+    """A baseline's interface, in value-reference order."""
+    out = _outputs("the controller's step", BASELINE_REAL_OUTPUTS, BASELINE_BOOLEAN_OUTPUTS)
+    out.append(Variable("safe_dt", "calculatedParameter", "Real", "s",
+                        "the baseline's safe zero-order-hold period; longer steps are refused",
+                        "fixed"))
+    return tuple(out)
+
+
 def default_parameters(design: Design) -> dict[str, Any]:
     """The parameters' start values for a design: its integral switch and saturation;
     for an unsaturated design, V_floor = the lower end of the V range over which its
@@ -138,57 +169,209 @@ def default_parameters(design: Design) -> dict[str, Any]:
     }
 
 
-#: FMI 2.0 co-simulation modes the adapter tracks (the state machine of the standard).
-MODES = ("instantiated", "initialization", "step", "terminated")
+# -- the implicit design's interface: what is checked, how it is built ------------------
+def _implicit_controller(design: Design, p: Mapping[str, Any], allow_uncertified: bool,
+                         kernel: str | Path | None) -> ImplicitPID:
+    """The controller of the parameters in force (ValueError for an invalid set)."""
+    saturation = (p["V_a"], p["V_b"]) if p["saturation"] else None
+    floor = p["V_floor"]
+    return ImplicitPID(design, integral=p["integral"], saturation=saturation,
+                       V_floor=floor if floor > 0 and saturation is None else None,
+                       allow_uncertified=allow_uncertified, discretization=p["discretization"],
+                       sample_time=p["sample_time"] or None, kernel=kernel)
+
+
+def _implicit_real(name: str, value: Any, where: str, parameters: Mapping[str, Any]) -> float:
+    """A Real parameter's value checked against its range."""
+    if name in ("V_floor", "sample_time"):
+        return val.real(value, name, where, lo=0.0, expected="a finite number >= 0 (0: none)")
+    if name in ("V_a", "V_b") and value == 0.0 and not parameters["saturation"]:
+        return 0.0                       # (the levels of a law without saturation)
+    return val.positive(value, name, where)
+
+
+def _implicit_unsafe(a: ControllerAdapter) -> str:
+    return (f"no hold period is safe for this configuration "
+            f"({describe_V_range(*a.controller.V_range)}: the unsaturated law needs a V floor >= "
+            f"{a.design.sample_time['table'][0][0]:g}, the lowest V of the design's "
+            "sample-time table)")
+
+
+def _implicit_configuration(a: ControllerAdapter) -> str:
+    c = a.controller
+    hint = "" if c.discretization == "semi_implicit" else (
+        "; the semi-implicit law (parameters discretization = \"semi_implicit\" and "
+        "sample_time = the step) holds longer steps")
+    return (f"{a.design.label} with {describe_V_range(*c.V_range)}, {c.discretization} law",
+            hint)
+
+
+# -- the baseline's interface ---------------------------------------------------------------
+def _load_baseline(source: Baseline | str | Path) -> Baseline:
+    b = load_baseline(source)
+    if b.kind == "implicit":
+        raise InputError(f"baseline {b.name!r} is an implicit design: use the implicit "
+                         "interface (open_adapter chooses)")
+    return b
+
+
+def _baseline_controller(b: Baseline, p: Mapping[str, Any], allow_uncertified: bool,
+                         kernel: str | Path | None) -> Any:
+    if kernel is not None:
+        raise InputError(f"a kernel compiles an implicit design; baseline {b.name!r} runs in numpy")
+    return load_controller(b)
+
+
+@dataclass(frozen=True)
+class Interface:
+    """A kind of controller as an FMU sees it: what :class:`ControllerAdapter` needs to know.
+
+    Attributes
+    ----------
+    kind : str
+        The protocol's ``kind``, "implicit" or "baseline".
+    resource : str
+        The artifact's file in an FMU's resources folder.
+    variables : tuple of Variable
+        The interface in value-reference order: the inputs, the real outputs (the 12 of
+        :data:`COMMAND_OUTPUTS`, then Command fields), the Boolean outputs (Command fields,
+        or ``certified``, the controller's), the parameters, ``safe_dt``.
+    load : callable
+        The artifact from a name, a JSON path or the object (InputError for one of
+        another kind).
+    defaults : callable
+        The parameters' start values for an artifact (a dict; empty: no parameters).
+    build : callable
+        ``build(artifact, parameters, allow_uncertified, kernel)``: the controller
+        (ValueError for parameters it refuses).
+    state_from_dict : callable
+        ``state_from_dict(controller, d, where)``: the controller's state from the dict
+        its ``state.to_dict()`` wrote, checked.
+    unsafe : callable
+        ``unsafe(adapter)``: why no hold period is safe (its ``safe_dt`` is 0).
+    configuration : callable
+        ``configuration(adapter)``: (the configuration in force, what to try instead)
+        for the refusal of a step longer than the safe sample time.
+    real_parameter : callable, optional
+        ``real_parameter(name, value, where, parameters)``: a Real parameter's value,
+        checked (Boolean and String parameters are checked by type and choices); None
+        where there is no Real parameter.
+    """
+
+    kind: str
+    resource: str
+    variables: tuple[Variable, ...]
+    load: Callable[[Any], Any]
+    defaults: Callable[[Any], dict[str, Any]]
+    build: Callable[..., Any]
+    state_from_dict: Callable[[Any, Any, str], Any]
+    unsafe: Callable[[Any], str]
+    configuration: Callable[[Any], tuple[str, str]]
+    real_parameter: Callable[[str, Any, str, Mapping[str, Any]], float] | None = None
+
+    def _vrs(self, kind: str) -> range:
+        vrs = [i for i, v in enumerate(self.variables) if v.causality == "output" and v.type == kind]
+        return range(vrs[0], vrs[-1] + 1)
+
+    @property
+    def real_output_vr(self) -> range:
+        """The value references of the real outputs."""
+        return self._vrs("Real")
+
+    @property
+    def boolean_output_vr(self) -> range:
+        """The value references of the Boolean outputs."""
+        return self._vrs("Boolean")
+
+    @property
+    def signals(self) -> tuple[str, ...]:
+        """The Command fields among the real outputs (after :data:`COMMAND_OUTPUTS`)."""
+        return tuple(self.variables[vr].name for vr in self.real_output_vr)[len(COMMAND_OUTPUTS):]
+
+    @property
+    def flags(self) -> tuple[str, ...]:
+        """The names of the Boolean outputs."""
+        return tuple(self.variables[vr].name for vr in self.boolean_output_vr)
+
+    @property
+    def command_fields(self) -> tuple[str, ...]:
+        """The Command fields an FMU state holds (those of the outputs; the others are
+        None, as a baseline's V)."""
+        names = {v.name for v in self.variables}
+        return tuple(f for f in Command._fields
+                     if f in ("t", "ubar", "u1", "tau", "rotor_rpm") or f in names)
+
+
+#: An implicit design (:class:`ImplicitPID`): the certificate outputs and the law's parameters.
+IMPLICIT = Interface(
+    "implicit", "design.json", variables(), load_design, default_parameters, _implicit_controller,
+    lambda c, d, where: ControllerState.from_dict(d, where=where), _implicit_unsafe,
+    _implicit_configuration, _implicit_real)
+#: A classical LTI or cascade baseline: no certificate outputs, no parameters.
+BASELINE = Interface(
+    "baseline", "baseline.json", baseline_variables(), _load_baseline, lambda b: {},
+    _baseline_controller,
+    lambda c, d, where: BaselineState.from_dict(d, len(c.internal_names), c._n_memory,
+                                                where=where),
+    lambda a: (f"baseline {a.baseline.name!r} has no safe sample time (its artifact's "
+               "sample_time.safe_dt): every step is refused"),
+    lambda a: (f"baseline {a.baseline.name!r}", ""))
+#: The interfaces, in value-reference order (the same for every design, every baseline).
+VARIABLES, BASELINE_VARIABLES = IMPLICIT.variables, BASELINE.variables
 
 
 class ControllerAdapter:
-    """:class:`ImplicitPID` behind named variables, for co-simulation hosts.
+    """A controller of the protocol behind named variables, for co-simulation hosts.
 
     Parameters
     ----------
-    design : Design, built-in name or JSON path
+    source : Design, Baseline, a built-in or baseline name, or a JSON path
+        The controller's artifact, of the kind ``interface`` takes.
     allow_uncertified : bool
         Fly a design whose certificate does not hold (the ``certified``
         output then says false); otherwise such a design is refused here.
     kernel : path, optional
         A kernel library of the design (``qpid build-kernel``): the controller
         steps through it (``ImplicitPID(design, kernel=PATH)``).
+    interface : Interface
+        :data:`IMPLICIT` (the default) or :data:`BASELINE`; :func:`open_adapter`
+        chooses it from the source.
 
     Notes
     -----
-    Parameters (``integral``, ``saturation``, ``V_a``, ``V_b``, ``V_floor``,
-    ``discretization``, ``sample_time``) can be set until
+    An implicit design's parameters (``integral``, ``saturation``, ``V_a``, ``V_b``,
+    ``V_floor``, ``discretization``, ``sample_time``) can be set until
     :meth:`exit_initialization`, where they take effect and the safe sample
     time of that configuration is looked up in the design's table (with
     ``sample_time`` set, no step may be longer than it); later a parameter is
     refused. K, P and q are not exposed.
     ``V_floor`` defaults, for an unsaturated design, to the lower end of the V
     range over which the safe sample time was computed: below it the hold is
-    not certified and the gains grow like V^-r.
+    not certified and the gains grow like V^-r. A baseline has no parameters.
 
     Misuse (a call out of the FMI 2.0 order, a value of the wrong type, a
     state that cannot be restored) raises :class:`InputError` and changes
     nothing; the FMU wrapper turns it into a logged error.
     """
 
-    def __init__(self, design: Design | str | Path, allow_uncertified: bool = False, *,
-                 kernel: str | Path | None = None) -> None:
-        self.design = load_design(design)
-        d = self.design
+    def __init__(self, source: Design | Baseline | str | Path, allow_uncertified: bool = False, *,
+                 kernel: str | Path | None = None, interface: Interface = IMPLICIT) -> None:
+        self.interface = f = interface
+        self.artifact = f.load(source)
         self.allow_uncertified = val.boolean(allow_uncertified, "allow_uncertified",
                                              "ControllerAdapter")
         self.kernel = kernel
-        self.variables = VARIABLES
+        self.variables = f.variables
         #: value references of the real and Boolean outputs (this layout)
-        self.real_output_vr, self.boolean_output_vr = REAL_OUTPUT_VR, BOOLEAN_OUTPUT_VR
+        self.real_output_vr, self.boolean_output_vr = f.real_output_vr, f.boolean_output_vr
+        self._signals, self._flag_names = f.signals, f.flags
         self.by_name = {v.name: v for v in self.variables}
         #: value reference (position in :attr:`variables`) of every name
         self.index = {v.name: i for i, v in enumerate(self.variables)}
-        self._in = [0.0] * N_INPUTS           # inputs by value reference 0..15
-        self._out = [0.0] * len(REAL_OUTPUTS)  # real outputs of the last evaluation
-        self._flags = [False] * len(BOOLEAN_OUTPUTS)
-        self.parameters: dict[str, Any] = default_parameters(d)
+        self._in = [0.0] * N_INPUTS                          # inputs by value reference 0..15
+        self._out = [0.0] * len(self.real_output_vr)         # real outputs of the last evaluation
+        self._flags = [False] * len(self.boolean_output_vr)
+        self.parameters: dict[str, Any] = f.defaults(self.artifact)
         self.messages: list[tuple[str, str]] = []   # (status, text), drained by the host
         self.t = 0.0
         self.mode = "instantiated"
@@ -204,6 +387,16 @@ class ControllerAdapter:
         self.fault = self._sample_time_fault
 
     @property
+    def design(self) -> Design | None:
+        """The implicit design flown (None for a baseline)."""
+        return self.artifact if self.interface.kind == "implicit" else None
+
+    @property
+    def baseline(self) -> Baseline | None:
+        """The baseline flown (None for an implicit design)."""
+        return self.artifact if self.interface.kind == "baseline" else None
+
+    @property
     def fault(self) -> str | None:
         """Why the controller cannot step (invalid parameters, no safe sample time)."""
         return self._fault
@@ -217,48 +410,42 @@ class ControllerAdapter:
             self.safe_dt * (1 + DT_SLACK))
 
     def _safe_dt(self) -> float:
-        """The configuration's safe sample time (s) from the design's table; 0.0 if none is
-        known (then every step is refused, and :attr:`_sample_time_fault` says why)."""
+        """The configuration's safe sample time (s), the controller's; 0.0 if none is known
+        (then every step is refused, and :attr:`_sample_time_fault` says why)."""
         try:
             safe = self.controller.safe_dt
         except SampleTimeError as exc:
             self._sample_time_fault = str(exc)
             return 0.0
-        if self.controller.sample_time is not None:     # (no step longer than the declared h)
-            safe = min(safe, self.controller.sample_time)
-        self._sample_time_fault = None if safe > 0 else (
-            f"no hold period is safe for this configuration "
-            f"({describe_V_range(*self.controller.V_range)}: the unsaturated law needs a V floor >= "
-            f"{self.design.sample_time['table'][0][0]:g}, the lowest V of the design's "
-            "sample-time table)")
+        declared = getattr(self.controller, "sample_time", None)   # (ImplicitPID's declared h)
+        if declared is not None:                                   # (no step longer than it)
+            safe = min(safe, declared)
+        self._sample_time_fault = None if safe > 0 else self.interface.unsafe(self)
         return safe
 
     @classmethod
-    def from_resources(cls, resources: str | Path) -> ControllerAdapter:
-        """The adapter of an FMU whose resources folder holds ``design.json`` (and the
-        build options ``fmu.json``)."""
+    def from_resources(cls, resources: str | Path, interface: Interface | None = None
+                       ) -> ControllerAdapter:
+        """The adapter of an FMU whose resources folder holds the artifact of ``interface``
+        (default: :data:`BASELINE` if it holds ``baseline.json``, else :data:`IMPLICIT`)
+        and, for an implicit design, the build options ``fmu.json``."""
         folder = Path(resources)
-        path = folder / "design.json"
+        if interface is None:
+            interface = BASELINE if resources_kind(folder) == "baseline" else IMPLICIT
+        path = folder / interface.resource
         if not path.is_file():
-            raise FileNotFoundError(f"controller FMU resources have no design.json (looked in {path})")
+            raise FileNotFoundError(f"controller FMU resources have no {interface.resource} "
+                                    f"(looked in {path})")
         options = {}
         if (folder / "fmu.json").is_file():
             options = json.loads(val.read_text(folder / "fmu.json", "FMU options file"))
-        return cls(path, allow_uncertified=bool(options.get("allow_uncertified", False)))
+        return cls(path, allow_uncertified=bool(options.get("allow_uncertified", False)),
+                   interface=interface)
 
     # -- lifecycle ------------------------------------------------------------
-    def _make_controller(self) -> ImplicitPID:
-        p = self.parameters
-        saturation = None
-        if p["saturation"]:
-            saturation = (p["V_a"], p["V_b"])
-        floor = p["V_floor"]
-        return ImplicitPID(self.design, integral=p["integral"], saturation=saturation,
-                           V_floor=floor if floor > 0 and saturation is None else None,
-                           allow_uncertified=self.allow_uncertified,
-                           discretization=p["discretization"],
-                           sample_time=p["sample_time"] or None,
-                           kernel=self.kernel)
+    def _make_controller(self) -> Any:
+        return self.interface.build(self.artifact, self.parameters, self.allow_uncertified,
+                                    self.kernel)
 
     def _require_mode(self, call: str, *modes: str) -> None:
         if self.mode not in modes:
@@ -336,11 +523,7 @@ class ControllerAdapter:
             return val.boolean(value, name, where)
         if v.type == "String":
             return val.text(value, name, where, choices=v.choices)
-        if name in ("V_floor", "sample_time"):
-            return val.real(value, name, where, lo=0.0, expected="a finite number >= 0 (0: none)")
-        if name in ("V_a", "V_b") and value == 0.0 and not self.parameters["saturation"]:
-            return 0.0                       # (the levels of a law without saturation)
-        return val.positive(value, name, where)
+        return self.interface.real_parameter(name, value, where, self.parameters)
 
     def set_inputs(self, vrs: Sequence[int], values: Sequence[float]) -> None:
         """Set inputs by value reference (the hot path of a host; vrs must be inputs)."""
@@ -439,13 +622,13 @@ class ControllerAdapter:
         self._dirty = False
 
     def _flags_of(self, c: Command) -> list[bool]:
-        return [c.outside_certificate, c.saturated, self.certified]
+        return [self.certified if n == "certified" else getattr(c, n) for n in self._flag_names]
 
     def _real_outputs(self, c: Command) -> list[float]:
         k = self._k_thrust
         w1, w2, w3, w4 = c.rotor_rpm
         return [c.u1, *c.tau, w1, w2, w3, w4, k * w1 * w1, k * w2 * w2, k * w3 * w3,
-                k * w4 * w4, c.V, c.V_used]
+                k * w4 * w4, *[getattr(c, n) for n in self._signals]]
 
     # -- stepping ---------------------------------------------------------------
     def do_step(self, current_time: float, step_size: float) -> bool:
@@ -486,23 +669,14 @@ class ControllerAdapter:
         elif not (val.is_number(t) and math.isfinite(t)):
             msg = f"doStep at t = {t!r}; expected a finite time"
         elif h > self._h_max:
+            configuration, hint = self.interface.configuration(self)
             msg = (f"communication step {h:.6g} s exceeds the safe sample time "
-                   f"{self.safe_dt:.6g} s of {self._configuration()} (zero-order hold); "
-                   f"the step is refused{self._long_step_hint()}")
+                   f"{self.safe_dt:.6g} s of {configuration} (zero-order hold); "
+                   f"the step is refused{hint}")
         else:
             msg = f"doStep at t = {t!r} but the controller is at t = {self.t!r}"
         self.messages.append(("error", msg))
         return False
-
-    def _configuration(self) -> str:
-        return (f"{self.design.label} with {describe_V_range(*self.controller.V_range)}, "
-                f"{self.controller.discretization} law")
-
-    def _long_step_hint(self) -> str:
-        if self.controller.discretization == "semi_implicit":
-            return ""
-        return ("; the semi-implicit law (parameters discretization = \"semi_implicit\" and "
-                "sample_time = the step) holds longer steps")
 
     def drain_messages(self) -> list[tuple[str, str]]:
         """The queued messages, oldest first, as (status, text) pairs (status "error" or
@@ -515,7 +689,7 @@ class ControllerAdapter:
         """Everything a rollback needs, JSON-serialisable."""
         return {"t": self.t, "inputs": self.inputs, "parameters": dict(self.parameters),
                 "controller": self._committed.to_dict(),
-                "command": None if self._command is None else list(self._command_tuple()),
+                "command": None if self._command is None else self._command_list(),
                 "dirty": self._dirty}
 
     def set_state(self, state: Mapping[str, Any]) -> None:
@@ -538,7 +712,8 @@ class ControllerAdapter:
         val.known_keys(params, list(self.parameters), f"{w} parameters")
         for k, v in params.items():          # the rules of set(), before anything changes
             params[k] = self._parameter_value(k, v, f"{w} parameters")
-        committed = self._state_from_dict(state["controller"], f"{w} controller")
+        committed = self.interface.state_from_dict(self.controller, state["controller"],
+                                                   f"{w} controller")
         cmd = state.get("command")
         command = None if cmd is None else self._command_from_list(cmd, f"{w} command")
         dirty = val.boolean(state["dirty"], "dirty", w)
@@ -563,29 +738,57 @@ class ControllerAdapter:
         self.safe_dt = self._safe_dt()
         self.fault = self._sample_time_fault
 
-    def _state_from_dict(self, d: Any, where: str) -> ControllerState:
-        return ControllerState.from_dict(d, where=where)
+    def _command_list(self) -> list:
+        """The command as the FMU state holds it: the interface's Command fields."""
+        c = self._command
+        return [list(getattr(c, f)) if f in _COMMAND_VECTORS else getattr(c, f)
+                for f in self.interface.command_fields]
 
     def _command_from_list(self, c: Any, where: str) -> Command:
-        return _command_from_list(c, where)
-
-    def _command_tuple(self) -> tuple:
-        c = self._command
-        return (c.t, list(c.ubar), c.u1, list(c.tau), list(c.rotor_rpm), c.V, c.V_used,
-                c.outside_certificate, c.saturated)
-
-
-def _command_from_list(c: Any, where: str) -> Command:
-    """A Command from the list :meth:`ControllerAdapter.get_state` wrote, checked."""
-    if not (isinstance(c, (list, tuple)) and len(c) == 9):
-        raise val.fail(where, "command", c, "the 9 fields of a Command")
-    return Command(val.real(c[0], "t", where), val.vector(c[1], "ubar", where, 4),
-                   val.real(c[2], "u1", where), val.vector(c[3], "tau", where, 3),
-                   val.vector(c[4], "rotor_rpm", where, 4), val.real(c[5], "V", where, lo=0.0),
-                   val.real(c[6], "V_used", where, lo=0.0),
-                   val.boolean(c[7], "outside_certificate", where),
-                   val.boolean(c[8], "saturated", where))
+        """A Command from :meth:`_command_list`'s list, checked (absent fields: None)."""
+        fields = self.interface.command_fields
+        if not (isinstance(c, (list, tuple)) and len(c) == len(fields)):
+            raise val.fail(where, "command", c, f"the {len(fields)} fields of a command "
+                                                f"({', '.join(fields)})")
+        given = dict(zip(fields, c))
+        return Command(*(_command_field(f, given[f], where) if f in given else None
+                         for f in Command._fields))
 
 
-#: The interface, in value-reference order (the same for every design).
-VARIABLES = variables()
+#: the Command fields that are vectors, and their lengths
+_COMMAND_VECTORS = {"ubar": 4, "tau": 3, "rotor_rpm": 4}
+
+
+def _command_field(name: str, value: Any, where: str) -> Any:
+    """A Command field read from an FMU state, checked."""
+    if name in _COMMAND_VECTORS:
+        return val.vector(value, name, where, _COMMAND_VECTORS[name])
+    if name in ("outside_certificate", "saturated"):
+        return val.boolean(value, name, where)
+    return val.real(value, name, where, lo=0.0 if name in ("V", "V_used") else None)
+
+
+# -- the factory -----------------------------------------------------------------------
+def resources_kind(resources: str | Path) -> str:
+    """"baseline" or "implicit": which artifact an FMU's resources folder carries."""
+    return "baseline" if (Path(resources) / BASELINE.resource).is_file() else "implicit"
+
+
+def open_adapter(source: str | Path | Mapping | Any, allow_uncertified: bool = False
+                 ) -> ControllerAdapter:
+    """The adapter for a controller: a built-in or baseline name, a JSON path (qpid.design/1
+    or qpid.baseline/1), a Design or a Baseline, or an FMU's resources folder (which holds
+    ``design.json`` or ``baseline.json``). The homogenised LQR, an implicit baseline, gets
+    the implicit interface."""
+    if isinstance(source, Design):
+        return ControllerAdapter(source, allow_uncertified=allow_uncertified)
+    if isinstance(source, Baseline):
+        if source.kind == "implicit":
+            return ControllerAdapter(implicit_design(source), allow_uncertified=allow_uncertified)
+        return ControllerAdapter(source, interface=BASELINE)
+    p = Path(str(source))
+    if p.is_dir():
+        return ControllerAdapter.from_resources(p)
+    if artifact_schema(source) == "qpid.design/1":
+        return ControllerAdapter(source, allow_uncertified=allow_uncertified)
+    return open_adapter(load_baseline(source), allow_uncertified)

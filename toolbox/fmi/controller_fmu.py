@@ -46,7 +46,14 @@ import fmu_qpid
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.artifacts.design import Design, load_design
 from fmu_qpid.kernel import DISCRETIZATION_CODES, KERNEL_PARAMETERS, parameter_vector
-from fmu_qpid.fmu.slave import DT_SLACK, VARIABLES, ControllerAdapter, default_parameters
+from fmu_qpid.fmu.slave import (
+    BASELINE,
+    BASELINE_VARIABLES,
+    DT_SLACK,
+    VARIABLES,
+    ControllerAdapter,
+    default_parameters,
+)
 from fmu_qpid.artifacts.validate import InputError, output_path
 
 from toolbox.sim.hold import flyable
@@ -216,11 +223,9 @@ def _stage_python(d: Design, certified: bool, allow_uncertified: bool, tmp: Path
 
 def _stage_baseline(b, tmp: Path) -> Path:
     """The Python FMU of an LTI or cascade baseline: ``resources/baseline.json`` instead of
-    ``design.json``; the interface of :mod:`fmu_qpid.fmu.baseline_slave` (no certificate
+    ``design.json``; the interface :data:`fmu_qpid.fmu.slave.BASELINE` (no certificate
     outputs)."""
-    from fmu_qpid.fmu.baseline_slave import BASELINE_VARIABLES, BaselineAdapter
-
-    adapter = BaselineAdapter(b)        # (refuses an artifact that does not load)
+    adapter = ControllerAdapter(b, interface=BASELINE)   # (refuses an artifact that does not load)
     return _stage_pythonfmu(tmp, {"baseline.json": b.to_json()}, lambda guid, tool: (
         controller_model_description(
             None, certified=False, guid=guid, variables=BASELINE_VARIABLES, defaults={},
