@@ -277,7 +277,7 @@ def test_a_baseline_fmu_validates_and_flies_cosim_against_the_plant_fmu(tmp_path
 def test_baseline_adapter_state_holds_the_controllers_internal_state():
     """The FMU state of a baseline (here the 16-state H-infinity) holds its internal state
     and the last zeta: a rollback replays the same command; parameters do not exist."""
-    from fmu_qpid.fmu.slave import BASELINE, BASELINE_VARIABLES, open_adapter
+    from fmu_qpid.fmu.slave import BASELINE, BASELINE_VARIABLES, ControllerAdapter, open_adapter
 
     a = open_adapter("hinf")
     assert a.interface is BASELINE
@@ -301,6 +301,10 @@ def test_baseline_adapter_state_holds_the_controllers_internal_state():
     with pytest.raises(KeyError, match="no variable 'integral'"):
         a.set("integral", True)
     assert isinstance(open_adapter("hlqr").controller, ImplicitPID)
+    with pytest.raises(InputError, match="'hlqr' is an implicit design"):
+        ControllerAdapter("hlqr", interface=BASELINE)
+    with pytest.raises(InputError, match="a kernel compiles an implicit design"):
+        ControllerAdapter("hinf", kernel="any.so", interface=BASELINE)
 
 
 @pytest.mark.fmu

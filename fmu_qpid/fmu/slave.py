@@ -191,13 +191,15 @@ def _implicit_real(name: str, value: Any, where: str, parameters: Mapping[str, A
 
 
 def _implicit_unsafe(a: ControllerAdapter) -> str:
+    """Why no hold period is safe: the unsaturated law without a V floor."""
     return (f"no hold period is safe for this configuration "
             f"({describe_V_range(*a.controller.V_range)}: the unsaturated law needs a V floor >= "
             f"{a.design.sample_time['table'][0][0]:g}, the lowest V of the design's "
             "sample-time table)")
 
 
-def _implicit_configuration(a: ControllerAdapter) -> str:
+def _implicit_configuration(a: ControllerAdapter) -> tuple[str, str]:
+    """The configuration in force, and the law that holds longer steps."""
     c = a.controller
     hint = "" if c.discretization == "semi_implicit" else (
         "; the semi-implicit law (parameters discretization = \"semi_implicit\" and "
@@ -208,6 +210,7 @@ def _implicit_configuration(a: ControllerAdapter) -> str:
 
 # -- the baseline's interface ---------------------------------------------------------------
 def _load_baseline(source: Baseline | str | Path) -> Baseline:
+    """An LTI or cascade baseline (the homogenised LQR is an implicit design)."""
     b = load_baseline(source)
     if b.kind == "implicit":
         raise InputError(f"baseline {b.name!r} is an implicit design: use the implicit "
@@ -217,6 +220,7 @@ def _load_baseline(source: Baseline | str | Path) -> Baseline:
 
 def _baseline_controller(b: Baseline, p: Mapping[str, Any], allow_uncertified: bool,
                          kernel: str | Path | None) -> Any:
+    """The baseline's runtime class (it has no parameters, no certificate)."""
     if kernel is not None:
         raise InputError(f"a kernel compiles an implicit design; baseline {b.name!r} runs in numpy")
     return load_controller(b)
@@ -304,18 +308,19 @@ class Interface:
 
 #: An implicit design (:class:`ImplicitPID`): the certificate outputs and the law's parameters.
 IMPLICIT = Interface(
-    "implicit", "design.json", variables(), load_design, default_parameters, _implicit_controller,
-    lambda c, d, where: ControllerState.from_dict(d, where=where), _implicit_unsafe,
-    _implicit_configuration, _implicit_real)
+    kind="implicit", resource="design.json", variables=variables(), load=load_design,
+    defaults=default_parameters, build=_implicit_controller,
+    state_from_dict=lambda c, d, where: ControllerState.from_dict(d, where=where),
+    unsafe=_implicit_unsafe, configuration=_implicit_configuration, real_parameter=_implicit_real)
 #: A classical LTI or cascade baseline: no certificate outputs, no parameters.
 BASELINE = Interface(
-    "baseline", "baseline.json", baseline_variables(), _load_baseline, lambda b: {},
-    _baseline_controller,
-    lambda c, d, where: BaselineState.from_dict(d, len(c.internal_names), c._n_memory,
-                                                where=where),
-    lambda a: (f"baseline {a.baseline.name!r} has no safe sample time (its artifact's "
-               "sample_time.safe_dt): every step is refused"),
-    lambda a: (f"baseline {a.baseline.name!r}", ""))
+    kind="baseline", resource="baseline.json", variables=baseline_variables(),
+    load=_load_baseline, defaults=lambda b: {}, build=_baseline_controller,
+    state_from_dict=lambda c, d, where: BaselineState.from_dict(
+        d, len(c.internal_names), c._n_memory, where=where),
+    unsafe=lambda a: (f"baseline {a.baseline.name!r} has no safe sample time (its artifact's "
+                      "sample_time.safe_dt): every step is refused"),
+    configuration=lambda a: (f"baseline {a.baseline.name!r}", ""))
 #: The interfaces, in value-reference order (the same for every design, every baseline).
 VARIABLES, BASELINE_VARIABLES = IMPLICIT.variables, BASELINE.variables
 
