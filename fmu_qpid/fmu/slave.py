@@ -73,7 +73,6 @@ BOOLEAN_OUTPUTS = (("outside_certificate", "V > 1: outside the certified set {V 
                    ("certified", "the design's LMI certificate holds (false: flown uncertified "
                                  "on purpose, --allow-uncertified)"))
 #: a baseline's: no certificate outputs (V, V_used, outside_certificate, certified)
-BASELINE_REAL_OUTPUTS = COMMAND_OUTPUTS
 BASELINE_BOOLEAN_OUTPUTS = (("saturated", "a rotor speed was clipped to its limits"),)
 
 N_INPUTS = len(STATE_INPUTS) + len(SETPOINT_INPUTS)
@@ -146,7 +145,7 @@ def variables() -> tuple[Variable, ...]:
 
 def baseline_variables() -> tuple[Variable, ...]:
     """A baseline's interface, in value-reference order."""
-    out = _outputs("the controller's step", BASELINE_REAL_OUTPUTS, BASELINE_BOOLEAN_OUTPUTS)
+    out = _outputs("the controller's step", COMMAND_OUTPUTS, BASELINE_BOOLEAN_OUTPUTS)
     out.append(Variable("safe_dt", "calculatedParameter", "Real", "s",
                         "the baseline's safe zero-order-hold period; longer steps are refused",
                         "fixed"))
@@ -237,29 +236,23 @@ class Interface:
     resource : str
         The artifact's file in an FMU's resources folder.
     variables : tuple of Variable
-        The interface in value-reference order: the inputs, the real outputs (the 12 of
-        :data:`COMMAND_OUTPUTS`, then Command fields), the Boolean outputs (Command fields,
-        or ``certified``, the controller's), the parameters, ``safe_dt``.
-    load : callable
+        Value-reference order: the inputs, the real outputs (:data:`COMMAND_OUTPUTS`, then
+        Command fields), the Boolean outputs (Command fields, or the controller's
+        ``certified``), the parameters, ``safe_dt``.
+    load, defaults : callable
         The artifact from a name, a JSON path or the object (InputError for one of
-        another kind).
-    defaults : callable
-        The parameters' start values for an artifact (a dict; empty: no parameters).
+        another kind); the parameters' start values for it (a dict).
     build : callable
         ``build(artifact, parameters, allow_uncertified, kernel)``: the controller
         (ValueError for parameters it refuses).
     state_from_dict : callable
-        ``state_from_dict(controller, d, where)``: the controller's state from the dict
-        its ``state.to_dict()`` wrote, checked.
-    unsafe : callable
-        ``unsafe(adapter)``: why no hold period is safe (its ``safe_dt`` is 0).
-    configuration : callable
-        ``configuration(adapter)``: (the configuration in force, what to try instead)
-        for the refusal of a step longer than the safe sample time.
+        ``state_from_dict(controller, d, where)``: the state ``state.to_dict()`` wrote.
+    unsafe, configuration : callable
+        Of the adapter: why no hold period is safe; (the configuration in force, what
+        to try instead) when a step longer than the safe sample time is refused.
     real_parameter : callable, optional
-        ``real_parameter(name, value, where, parameters)``: a Real parameter's value,
-        checked (Boolean and String parameters are checked by type and choices); None
-        where there is no Real parameter.
+        ``real_parameter(name, value, where, parameters)``: a Real parameter, checked
+        (Boolean and String parameters are checked by type and choices).
     """
 
     kind: str
@@ -363,6 +356,9 @@ class ControllerAdapter:
                  kernel: str | Path | None = None, interface: Interface = IMPLICIT) -> None:
         self.interface = f = interface
         self.artifact = f.load(source)
+        #: the implicit design or the baseline flown (the other one None)
+        self.design: Design | None = self.artifact if f.kind == "implicit" else None
+        self.baseline: Baseline | None = self.artifact if f.kind == "baseline" else None
         self.allow_uncertified = val.boolean(allow_uncertified, "allow_uncertified",
                                              "ControllerAdapter")
         self.kernel = kernel
@@ -390,16 +386,6 @@ class ControllerAdapter:
         self.fault = None   # (also sets _h_max, the longest step accepted)
         self.safe_dt = self._safe_dt()
         self.fault = self._sample_time_fault
-
-    @property
-    def design(self) -> Design | None:
-        """The implicit design flown (None for a baseline)."""
-        return self.artifact if self.interface.kind == "implicit" else None
-
-    @property
-    def baseline(self) -> Baseline | None:
-        """The baseline flown (None for an implicit design)."""
-        return self.artifact if self.interface.kind == "baseline" else None
 
     @property
     def fault(self) -> str | None:
