@@ -47,13 +47,33 @@ static int settable(const Instance *p, int kind) {
 static const char *const KIND_WORD[] = {"input", "output", "parameter", "calculated parameter",
                                         "constant"};
 
-/* the message of a variable that is not settable now, other than a fixed parameter */
-static void log_not_settable(const Instance *p, const char *fn, const char *name, int kind) {
-    if (kind == KIND_INPUT)
+/* whether a variable can be set now; if not, the reason is logged (``in_force``: the
+ * value a fixed String parameter keeps, NULL for the other types) */
+static int can_set(const Instance *p, const char *fn, const char *name, int kind,
+                   const char *in_force) {
+    if (settable(p, kind)) return 1;
+    if (kind == KIND_PARAMETER && in_force)
+        LOG(p, fmi2Error, "%s: parameter %s is fixed after %.4sExitInitializationMode (the "
+            "value in force stays \"%s\"; %.4sReset to change it)", fn, name, fn, in_force, fn);
+    else if (kind == KIND_PARAMETER)
+        LOG(p, fmi2Error, "%s: parameter %s is fixed after %.4sExitInitializationMode (the "
+            "value in force stays; %.4sReset to change it)", fn, name, fn, fn);
+    else if (kind == KIND_INPUT)
         LOG(p, fmi2Error, "%s: input %s set after %.4sTerminate (allowed only before it)", fn,
             name, fn);
     else
         LOG(p, fmi2Error, "%s: %s is an %s and cannot be set", fn, name, KIND_WORD[kind]);
+    return 0;
+}
+
+/* the index of value reference vr among the variables of one type (``index``: VR_REAL,
+ * VR_BOOL or VR_STRING; ``type`` their name in the layer's words), or -1, logged */
+static int variable(const Instance *p, const char *fn, unsigned int vr, const int index[],
+                    const char *type) {
+    int k = vr < NVR ? index[vr] : -1;
+    if (k < 0)
+        LOG(p, fmi2Error, "%s: value reference %u is not a %s variable of this FMU", fn, vr, type);
+    return k;
 }
 
 static fmi2Status check_parameters(Instance *p, const char *where) {
@@ -83,12 +103,8 @@ static fmi2Status get_reals(Instance *p, const char *fn, const char *type,
     size_t i;
     if (nvr > 0 && (!vr || !value)) return fmi2Error;
     for (i = 0; i < nvr; i++) {
-        int k = vr[i] < NVR ? VR_REAL[vr[i]] : -1;
-        if (k < 0) {
-            LOG(p, fmi2Error, "%s: value reference %u is not a %s variable of this FMU", fn,
-                (unsigned)vr[i], type);
-            return fmi2Error;
-        }
+        int k = variable(p, fn, vr[i], VR_REAL, type);
+        if (k < 0) return fmi2Error;
         if (REAL_KIND[k] == KIND_OUTPUT && update_outputs(p) != fmi2OK) return fmi2Error;
         value[i] = p->s.r[k];
     }
@@ -101,20 +117,9 @@ static fmi2Status set_reals(Instance *p, const char *fn, const char *type,
     fmi2Status status = fmi2OK;
     if (nvr > 0 && (!vr || !value)) return fmi2Error;
     for (i = 0; i < nvr; i++) {
-        int k = vr[i] < NVR ? VR_REAL[vr[i]] : -1;
-        if (k < 0) {
-            LOG(p, fmi2Error, "%s: value reference %u is not a %s variable of this FMU", fn,
-                (unsigned)vr[i], type);
-            return fmi2Error;
-        }
-        if (!settable(p, REAL_KIND[k])) {
-            if (REAL_KIND[k] == KIND_PARAMETER)
-                LOG(p, fmi2Error, "%s: parameter %s is fixed after %.4sExitInitializationMode (the "
-                    "value in force stays; %.4sReset to change it)", fn, REAL_NAME[k], fn, fn);
-            else
-                log_not_settable(p, fn, REAL_NAME[k], REAL_KIND[k]);
-            return fmi2Error;
-        }
+        int k = variable(p, fn, vr[i], VR_REAL, type);
+        if (k < 0) return fmi2Error;
+        if (!can_set(p, fn, REAL_NAME[k], REAL_KIND[k], NULL)) return fmi2Error;
         if (isfinite(value[i]) && !in_range(k, value[i])) {
             LOG(p, fmi2Error, "%s: %s = %g; expected a value in [%g, %g] (the value in "
                 "force stays %g)", fn, REAL_NAME[k], value[i], REAL_MIN[k], REAL_MAX[k], p->s.r[k]);
@@ -139,12 +144,8 @@ static fmi2Status get_bools(Instance *p, const char *fn, const unsigned int vr[]
     size_t i;
     if (nvr > 0 && (!vr || !value)) return fmi2Error;
     for (i = 0; i < nvr; i++) {
-        int k = vr[i] < NVR ? VR_BOOL[vr[i]] : -1;
-        if (k < 0) {
-            LOG(p, fmi2Error, "%s: value reference %u is not a Boolean variable of this FMU", fn,
-                (unsigned)vr[i]);
-            return fmi2Error;
-        }
+        int k = variable(p, fn, vr[i], VR_BOOL, "Boolean");
+        if (k < 0) return fmi2Error;
         if (BOOL_KIND[k] == KIND_OUTPUT && update_outputs(p) != fmi2OK) return fmi2Error;
         value[i] = p->s.b[k] ? 1 : 0;
     }
@@ -156,20 +157,9 @@ static fmi2Status set_bools(Instance *p, const char *fn, const unsigned int vr[]
     size_t i;
     if (nvr > 0 && (!vr || !value)) return fmi2Error;
     for (i = 0; i < nvr; i++) {
-        int k = vr[i] < NVR ? VR_BOOL[vr[i]] : -1;
-        if (k < 0) {
-            LOG(p, fmi2Error, "%s: value reference %u is not a Boolean variable of this FMU", fn,
-                (unsigned)vr[i]);
-            return fmi2Error;
-        }
-        if (!settable(p, BOOL_KIND[k])) {
-            if (BOOL_KIND[k] == KIND_PARAMETER)
-                LOG(p, fmi2Error, "%s: parameter %s is fixed after %.4sExitInitializationMode (the "
-                    "value in force stays; %.4sReset to change it)", fn, BOOL_NAME[k], fn, fn);
-            else
-                log_not_settable(p, fn, BOOL_NAME[k], BOOL_KIND[k]);
-            return fmi2Error;
-        }
+        int k = variable(p, fn, vr[i], VR_BOOL, "Boolean");
+        if (k < 0) return fmi2Error;
+        if (!can_set(p, fn, BOOL_NAME[k], BOOL_KIND[k], NULL)) return fmi2Error;
         p->s.b[k] = value[i] ? 1 : 0;
         p->s.outputs_valid = 0;
     }
@@ -184,12 +174,8 @@ static fmi2Status get_strings(Instance *p, const char *fn, const unsigned int vr
     size_t i;
     if (nvr > 0 && (!vr || !value)) return fmi2Error;
     for (i = 0; i < nvr; i++) {
-        int k = vr[i] < NVR ? VR_STRING[vr[i]] : -1;
-        if (k < 0) {
-            LOG(p, fmi2Error, "%s: value reference %u is not a String variable of this FMU", fn,
-                (unsigned)vr[i]);
-            return fmi2Error;
-        }
+        int k = variable(p, fn, vr[i], VR_STRING, "String");
+        if (k < 0) return fmi2Error;
         if (STRING_KIND[k] == KIND_OUTPUT && update_outputs(p) != fmi2OK) return fmi2Error;
         value[i] = STRING_CHOICE[k][p->s.str[k]];
     }
@@ -220,21 +206,10 @@ static fmi2Status set_strings(Instance *p, const char *fn, const unsigned int vr
     char choices[256];
     if (nvr > 0 && (!vr || !value)) return fmi2Error;
     for (i = 0; i < nvr; i++) {
-        int j, k = vr[i] < NVR ? VR_STRING[vr[i]] : -1;
-        if (k < 0) {
-            LOG(p, fmi2Error, "%s: value reference %u is not a String variable of this FMU", fn,
-                (unsigned)vr[i]);
+        int j, k = variable(p, fn, vr[i], VR_STRING, "String");
+        if (k < 0) return fmi2Error;
+        if (!can_set(p, fn, STRING_NAME[k], STRING_KIND[k], STRING_CHOICE[k][p->s.str[k]]))
             return fmi2Error;
-        }
-        if (!settable(p, STRING_KIND[k])) {
-            if (STRING_KIND[k] == KIND_PARAMETER)
-                LOG(p, fmi2Error, "%s: parameter %s is fixed after %.4sExitInitializationMode (the "
-                    "value in force stays \"%s\"; %.4sReset to change it)", fn, STRING_NAME[k], fn,
-                    STRING_CHOICE[k][p->s.str[k]], fn);
-            else
-                log_not_settable(p, fn, STRING_NAME[k], STRING_KIND[k]);
-            return fmi2Error;
-        }
         j = string_index(k, value[i]);
         if (j < 0) {
             string_choices(k, choices, sizeof choices);
