@@ -95,7 +95,7 @@ def test_a_value_that_is_no_name_is_refused():
 def test_a_json_file_is_read_once_per_command(tmp_path, monkeypatch):
     """qpid cosim's in-process controller and build-fmu's artifact: the file is read once
     on the way from the name to the adapter (it was read three to four times)."""
-    from fmu_qpid.fmu.baseline_slave import open_adapter
+    from fmu_qpid.fmu.slave import open_adapter
     from toolbox.fmi.cosim import open_controller
 
     reads = []
@@ -116,11 +116,11 @@ def test_below_the_edge_a_name_is_refused():
     """The runtime classes take the artifact: a name is resolved by the entry points
     (load_controller, open_adapter, ImplicitPID, the CLI), not again inside."""
     from fmu_qpid.baselines import CascadePID, LinearController, load_controller
-    from fmu_qpid.fmu.baseline_slave import BaselineAdapter
+    from fmu_qpid.fmu.slave import BASELINE, ControllerAdapter
     from toolbox.studies.compare import make_entries
 
     for cls, name in ((LinearController, "lqr"), (CascadePID, "cascade-pid"),
-                      (BaselineAdapter, "hinf")):
+                      (lambda n: ControllerAdapter(n, interface=BASELINE), "hinf")):
         with pytest.raises(InputError, match="expected a Baseline"):
             cls(name)
     lqr = load_baseline("lqr")

@@ -483,13 +483,13 @@ class FMUComponent(Component):
 
 class AdapterComponent(Component):
     """The controller in-process: the same adapter the FMU runs (:class:`ControllerAdapter`,
-    or :class:`~fmu_qpid.fmu.baseline_slave.BaselineAdapter` for a baseline)."""
+    with the baseline interface, :data:`~fmu_qpid.fmu.slave.BASELINE`, for a baseline)."""
 
     kind = "in-process"
 
     def __init__(self, design: Design | Baseline, instance_name: str = "controller", *,
                  allow_uncertified: bool = False, kernel: bool = False) -> None:
-        from fmu_qpid.fmu.baseline_slave import open_adapter
+        from fmu_qpid.fmu.slave import open_adapter
 
         if isinstance(design, Baseline) and design.kind == "implicit":
             design = implicit_design(design)
