@@ -302,9 +302,9 @@ def test_baseline_adapter_state_holds_the_controllers_internal_state():
         a.set("integral", True)
     assert isinstance(open_adapter("hlqr").controller, ImplicitPID)
     with pytest.raises(InputError, match="'hlqr' is an implicit design"):
-        ControllerAdapter("hlqr", interface=BASELINE)
+        ControllerAdapter(load_baseline("hlqr"), interface=BASELINE)
     with pytest.raises(InputError, match="a kernel compiles an implicit design"):
-        ControllerAdapter("hinf", kernel="any.so", interface=BASELINE)
+        ControllerAdapter(load_baseline("hinf"), kernel="any.so", interface=BASELINE)
 
 
 @pytest.mark.fmu
