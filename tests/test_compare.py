@@ -229,7 +229,7 @@ def test_baselines_tuned_for_a_users_airframe_carry_its_spec_and_settle(student_
     """Every baseline tuned by the rule for the 1.2 kg design's own spec carries that spec
     (the shipped ones carry Table 1's 1.07 kg: flown by name they flew another plant than
     the implicit row), has gains of its own, and settles in 20 s on the design's plant."""
-    from toolbox.analysis import settling_time
+    from toolbox.sim.metrics import settling_time
     d, tuned, origin, cache = student_tuned
     p = d.design_spec().params
     s0, dd = np.array(SECTION7_SIGMA0), np.array(SECTION7_DISTURBANCE)

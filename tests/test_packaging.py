@@ -39,8 +39,10 @@ def _repository_files(folder: str, pattern: str) -> set[str]:
 
 def test_the_wheel_holds_every_module_and_data_file(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
-    expected = (_repository_files("fmu_qpid", "*.py") | _repository_files("fmu_qpid", "designs/*.json")
-                | _repository_files("toolbox", "**/*.py") | _repository_files("toolbox/fmi/c", "*.[ch]"))
+    c_sources = _repository_files("toolbox/compiled/c", "*.[ch]")
+    assert c_sources                                  # (the folder's name is right)
+    expected = (_repository_files("fmu_qpid", "**/*.py") | _repository_files("fmu_qpid", "designs/*.json")
+                | _repository_files("toolbox", "**/*.py") | c_sources)
     missing = sorted(expected - names)
     assert not missing, missing
     modelica = {f"toolbox/fmi/modelica/{p.relative_to(ROOT / 'modelica').as_posix()}"
