@@ -43,8 +43,8 @@ THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"
 
 LOAD = ("from fmu_qpid.controller import ImplicitPID; from toolbox.sim.hold import flyable; "
         "flyable(ImplicitPID('paper-pid').checked)")
-LOAD_THREADED = ("import contextlib; from toolbox import sampling; "
-                 "sampling.single_threaded = contextlib.nullcontext; " + LOAD)
+LOAD_THREADED = ("import contextlib; from toolbox.sim import hold; "
+                 "hold.single_threaded = contextlib.nullcontext; " + LOAD)
 SEARCH = ("from fmu_qpid.artifacts.resolve import load_design; from toolbox.sim.hold import "
           "safe_sample_time; from toolbox.threads import single_threaded; "
           "d = load_design('paper-pid')\nwith single_threaded(): "
