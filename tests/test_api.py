@@ -50,8 +50,8 @@ ERRORS = {
     "fmu_qpid.atomic.WriteError": (OSError, 1),
     "toolbox.design.lmi.data.InfeasibleError": (RuntimeError, 1),
     "toolbox.sim.simulate.IntegratorError": (RuntimeError, 1),
-    "toolbox.fmi.cosim.CosimError": (RuntimeError, 1),
-    "toolbox.fmi.cosim.CosimSetupError": (ValueError, 2),
+    "toolbox.fmi.cosim.errors.CosimError": (RuntimeError, 1),
+    "toolbox.fmi.cosim.errors.CosimSetupError": (ValueError, 2),
     "toolbox.studies.campaign.CampaignInterrupted": (RuntimeError, 1),
 }
 
@@ -152,7 +152,7 @@ def test_toolbox_exports_resolve():
     import toolbox
 
     for name, mod in toolbox._EXPORTS.items():
-        if mod in ("toolbox.fmi.plant_fmu", "toolbox.fmi.cosim", "toolbox.compiled.codegen"):
+        if mod.startswith(("toolbox.fmi.plant_fmu", "toolbox.fmi.cosim", "toolbox.compiled.codegen")):
             pytest.importorskip("casadi")
         assert getattr(toolbox, name) is getattr(importlib.import_module(mod), name)
     assert toolbox.verify.verify is _resolve("toolbox.verify.check.verify")

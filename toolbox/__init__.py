@@ -34,9 +34,9 @@ _EXPORTS: dict[str, str] = {
     "build_kernel": "toolbox.compiled.codegen",
     "build_controller_fmu": "toolbox.fmi.controller_fmu",
     "build_plant_fmu": "toolbox.fmi.plant_fmu",
-    "cosimulate": "toolbox.fmi.cosim",
-    "CosimError": "toolbox.fmi.cosim",
-    "CosimSetupError": "toolbox.fmi.cosim",
+    "cosimulate": "toolbox.fmi.cosim.master",
+    "CosimError": "toolbox.fmi.cosim.errors",
+    "CosimSetupError": "toolbox.fmi.cosim.errors",
     # studies
     "reproduce": "toolbox.studies.reproduce",
     "compare": "toolbox.studies.compare",

@@ -1,6 +1,6 @@
 /* A C host for the compiled controller FMU and a plant FMU (FMI 2.0 co-simulation),
  * with no Python in the process: both shared libraries are loaded with dlopen and
- * stepped with the timing rule of `qpid cosim` (toolbox/fmi/cosim.py), at every
+ * stepped with the timing rule of `qpid cosim` (toolbox/fmi/cosim/master.py), at every
  * communication point t_k = t0 + k dt:
  *
  *   1. read the plant's outputs;  2. set the controller's inputs from them;
