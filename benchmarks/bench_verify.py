@@ -27,7 +27,7 @@ SPEC = Path(__file__).resolve().parents[1] / "examples" / "specs" / "paper.toml"
 
 
 def main(repeat: int = 3) -> None:
-    from toolbox.cli import _synthesised_design
+    from toolbox.cli.design import _synthesised_design
     from toolbox.design.spec import load_spec
     from toolbox.design.lmi.synthesis import synthesize
     from toolbox.verify.check import verify

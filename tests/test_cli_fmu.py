@@ -63,7 +63,7 @@ def test_demo_cosimulation_step(tmp_path, capsys):
     """The co-simulation part of `qpid demo` agrees with the in-process loop."""
     import re
 
-    from toolbox.cli import _demo_cosim
+    from toolbox.cli.studies import _demo_cosim
 
     _demo_cosim(tmp_path)
     out = capsys.readouterr().out

@@ -385,7 +385,7 @@ def test_the_console_summary_fits_100_columns():
     none wider than the console (80 and 100 columns)."""
     from rich.console import Console
 
-    from toolbox.cli import compare_summary
+    from toolbox.cli.studies import compare_summary
     ctrls = ("student-airframe-1.2kg", "lqr", "hinf", "cascade-pid", "hlqr")
     rows = [{"controller": c, "scenario": s, "status": "ok" if i % 3 else
              "diverged: " + "a long reason " * 20, "settling_time_s": 12.345678}

@@ -57,7 +57,7 @@ def test_nested_progress_shares_one_display():
 
 def test_campaign_adapter_sets_the_count():
     from toolbox.studies.campaign import Progress as CampaignProgress
-    from toolbox.cli import _campaign_progress
+    from toolbox.cli.studies import _campaign_progress
 
     seen = []
     _campaign_progress(lambda *a, **kw: seen.append(kw))(
@@ -71,13 +71,14 @@ def test_a_command_prints_progress_on_a_terminal_only(monkeypatch):
     """qpid certify through the CLI: its stderr (CliRunner's, not a TTY) has no progress;
     with the command's console forced to a terminal, the solver's steps are shown."""
     from toolbox import cli
+    from toolbox.cli import design as cli_design
 
     args = ["certify", "--K", "paper-pid", "--gamma", "0.21"]
     r = CliRunner().invoke(cli.main, args)
     assert r.exit_code == 0, r.output
     assert "certify (" not in r.output and "\x1b[" not in r.output
     con, buf = _terminal()
-    monkeypatch.setattr(cli, "err", con)
+    monkeypatch.setattr(cli_design, "err", con)  # (certify's console)
     r = CliRunner().invoke(cli.main, args)
     assert r.exit_code == 0, r.output
     assert "certify" in buf.getvalue() and "\x1b[" in buf.getvalue()

@@ -635,7 +635,8 @@ def test_synthesised_design_verifies_and_its_broken_twin_fails(synth, qpid, tamp
 def test_demo_verify_step(tmp_path, capsys):
     """The verify part of `qpid demo`: paper-pid and the design of paper.toml, reports written."""
     from toolbox.design.builtin import SYNTHESIS_SPEC
-    from toolbox.cli import _demo_verify, _synthesised_design
+    from toolbox.cli.design import _synthesised_design
+    from toolbox.cli.studies import _demo_verify
     from toolbox.design.lmi.synthesis import synthesize
     design = _synthesised_design(SYNTHESIS_SPEC, synthesize(SYNTHESIS_SPEC), "paper_toml_design")
     returned = _demo_verify(tmp_path, design)

@@ -1,0 +1,283 @@
+"""``qpid certify``, ``qpid design`` and ``qpid verify``: the design commands."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import click
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from fmu_qpid.artifacts import validate as val
+from fmu_qpid.artifacts.design import Design
+from fmu_qpid.params import STATE_NAMES, DesignSpec
+from toolbox.cli.common import _fail, _gamma, _load_K, _notice, _out_file, _route, _tol, err
+from toolbox.progress import progress as _progress
+
+_ROUTE_HELP = ('How Eq. (29) reaches the solver: "direct" (conic data built with numpy, fast) '
+               'or "cvxpy" (the LMIs written in cvxpy, for reading and cross-checking); '
+               "default: the spec's [design] route.")
+
+
+@click.command()
+@click.option("--K", "K_arg", required=True, help="Built-in design name or JSON with K.")
+@click.option("--gamma", "gamma_arg", required=True, callback=_gamma, help='A number > 0 or "max".')
+@click.option("--spec", "spec_path", type=click.Path(dir_okay=False), help="TOML spec file.")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False), callback=_out_file(".json"),
+              help="Write the design JSON (its folder must exist).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@click.option("--solver", default="clarabel", show_default=True,
+              type=click.Choice(["clarabel", "scs"]))
+@click.option("--route", "route", callback=_route, help=_ROUTE_HELP)
+def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver, route) -> None:
+    """Certify a given K (Theorem 2 with Y = K X): find P, or the largest gamma."""
+    from toolbox.design.builtin import BUILTINS, PAPER_PID_V_FLOOR
+    from toolbox.design.lmi import InfeasibleError, certify as run_certify
+    from toolbox.sim.hold import safe_sample_time
+    from toolbox.design.spec import load_spec
+
+    try:
+        K, source = _load_K(K_arg)
+        if spec_path:
+            spec = load_spec(spec_path, notice=_notice)
+        elif source is not None and source.spec:
+            spec = source.design_spec()
+        else:
+            spec = BUILTINS["paper-pid"]["spec"]
+            _notice("no --spec: Section 7's setting (Delta, q by the rule in fmu_qpid.params)")
+        if route is not None:
+            spec = replace(spec, route=route)
+    except ValueError as exc:
+        if as_json:
+            click.echo(val.finite_json({"certified": False, "error": str(exc)}))
+        raise
+    gamma = gamma_arg
+    try:
+        with _progress(f"certify ({solver}, {spec.route} route)", console=err,
+                       quiet=as_json) as update:
+            cert = run_certify(K, gamma, spec, solver=solver,
+                               progress=lambda s: update(description=f"certify: {s}"))
+    except (InfeasibleError, ValueError) as exc:
+        if as_json:
+            click.echo(val.finite_json({"certified": False, "gamma": gamma_arg, "Delta": spec.Delta,
+                                   "q": spec.q, "solver": solver, "route": spec.route,
+                                   "error": str(exc)}))
+        raise
+    summary = cert.summary()
+    if out_path:
+        sat = source.saturation if source is not None else None
+        design = Design(name=Path(out_path).stem, K=K, P=cert.P, q=spec.q, gamma=cert.gamma,
+                        input_scaling=spec.params.input_scaling(), saturation=sat,
+                        integral=True if source is None else source.integral,
+                        spec=spec.to_dict(), certificate=summary)
+        V_range = sat if sat is not None else (PAPER_PID_V_FLOOR, 1.0)
+        design = Design(**{**design.__dict__, "sample_time": safe_sample_time(design, V_range)})
+        design.to_json(out_path)
+        summary["out"] = str(out_path)
+        summary["safe_dt"] = design.safe_dt
+    if as_json:
+        click.echo(val.finite_json(summary, default=float))
+        return
+    t = Table(title=f"certificate for K = {K_arg}")
+    t.add_column("block"); t.add_column("holds"); t.add_column("margin (min eig / norm)")
+    for name, b in summary["blocks"].items():
+        t.add_row(name, "yes" if b["held"] else "[red]NO[/red]", f"{b['margin']:.3g}")
+    Console().print(t)
+    init = summary["initial_state"]
+    click.echo(f"certified: {summary['certified']}  gamma = {cert.gamma:.6g} (T <= 1/gamma = "
+               f"{1 / cert.gamma:.3g} s)  Delta = {spec.Delta}  q = {spec.q}  solver = {solver}"
+               f" ({cert.route} route, {cert.wall_time_s:.2f} s)")
+    click.echo(f"min margin = {summary['min_margin']:.3g}; certified set extents: "
+               + ", ".join(f"{k} {v:.3g}" for k, v in summary["certified_set"]["extent"].items()))
+    if init:
+        click.echo(f"sigma0: V = {init['V0']:.4g}, inside the certified level {init['bound']:.4g}: "
+                   f"{init['inside']}")
+    if out_path:
+        click.echo(f"wrote {out_path} (safe sample time {summary['safe_dt']:.3g} s)")
+
+
+@click.command()
+@click.option("--spec", "spec_path", type=click.Path(dir_okay=False),
+              help="TOML spec file (default: Section 7's synthesis setting, "
+                   "examples/specs/paper.toml).")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False), callback=_out_file(".json"),
+              help="Write the design JSON (its folder must exist).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@click.option("--cross-check", is_flag=True, help="Solve with Clarabel and SCS, report both.")
+@click.option("--tol", default=1e-3, show_default=True, type=float, callback=_tol,
+              help="Relative tolerance of the gamma_max search.")
+@click.option("--route", "route", callback=_route, help=_ROUTE_HELP)
+def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
+    """Synthesise K (Theorem 2): gamma fixed or maximised, with back-off."""
+    import time
+
+    from toolbox.design.builtin import SYNTHESIS_SPEC
+    from toolbox.design.lmi import InfeasibleError
+    from toolbox.design.spec import load_spec
+    from toolbox.design.lmi.synthesis import synthesize
+
+    def failed(exc: Exception, **extra) -> None:
+        if as_json:
+            click.echo(val.finite_json({"feasible": False, "error": str(exc), **extra}))
+        raise exc
+
+    try:
+        if spec_path:
+            spec = load_spec(spec_path, notice=_notice)
+        else:
+            spec = SYNTHESIS_SPEC
+            _notice("no --spec: synthesising for Section 7's setting of "
+                    "examples/specs/paper.toml (Delta = 0.7, q = 0.25, Theorem 2's initial "
+                    "block (f) for Section 7's sigma0, gamma = max)")
+        if cross_check and spec.gamma != "max":
+            raise val.InputError("--cross-check compares gamma_max: use gamma = \"max\" in the spec")
+        if route is not None:
+            spec = replace(spec, route=route)
+    except ValueError as exc:
+        failed(exc)
+    t0 = time.perf_counter()
+    try:
+        with _progress(f"gamma_max search ({spec.solver}, {spec.route} route)", console=err,
+                       quiet=as_json) as update:
+            def progress(g, ok, lo, hi):
+                update(description=f"{spec.solver} ({spec.route}): gamma = {g:.5g} "
+                                   f"{'feasible' if ok else 'infeasible'}")
+            res = synthesize(spec, tol=tol, progress=progress)
+    except (InfeasibleError, ValueError) as exc:
+        failed(exc, solver=spec.solver, route=spec.route, wall_time_s=time.perf_counter() - t0)
+    wall = time.perf_counter() - t0
+    cross = None
+    if cross_check:
+        # Each solver's own gamma_max, verified with numpy (SCS is slow here:
+        # it searches within +-5 % of the first one's).
+        from toolbox.design.lmi.synthesis import gamma_max_by_status
+        other = "scs" if spec.solver == "clarabel" else "clarabel"
+        bracket = (0.95 * res.gamma_max, 1.05 * res.gamma_max)
+        with _progress(f"cross-check: gamma_max by {other}", 2, console=err,
+                       quiet=as_json) as update:
+            t1 = time.perf_counter()
+            g_other, _ = gamma_max_by_status(spec, other, bracket=bracket)
+            t_other = time.perf_counter() - t1
+            update(1, description=f"cross-check: gamma_max by {spec.solver}")
+            t2 = time.perf_counter()
+            g_same, _ = gamma_max_by_status(spec, spec.solver, bracket=bracket)
+            t_same = time.perf_counter() - t2
+        cross = {spec.solver: {"gamma_max": g_same, "wall_time_s": t_same},
+                 other: {"gamma_max": g_other, "wall_time_s": t_other},
+                 "relative_difference": (abs(g_same - g_other) / g_same
+                                         if g_same and g_other else None),
+                 "method": ("the largest gamma that numpy certifies at a point each solver "
+                            "returns (interior margin 1e-4 on every block), searched within "
+                            "+-5 % of gamma_max; the solver's status alone decides nothing")}
+    with _progress("safe sample times of the design", console=err, quiet=as_json):
+        d = _synthesised_design(spec, res, Path(out_path).stem if out_path else "design")
+    summary = {**res.summary(), "wall_time_s": wall, "safe_dt": d.safe_dt,
+               "sample_time": dict(d.sample_time)}
+    if cross is not None:
+        summary["cross_check"] = cross
+    if out_path:
+        d.to_json(out_path)
+        summary["out"] = str(out_path)
+    if as_json:
+        click.echo(val.finite_json(summary, default=float, reasons={
+            "gamma_max": f"not searched: gamma is fixed at {res.gamma:g} by the spec "
+                         "(gamma = \"max\" searches it)"}))
+        return
+    t = Table(title="implicit PID design")
+    t.add_column("quantity"); t.add_column("value")
+    rows = [("gamma (used)", f"{res.gamma:.5g}"), ("gamma_max", f"{res.gamma_max:.5g}"),
+            ("settling bound 1/gamma", f"{1 / res.gamma:.3g} s"), ("Delta", str(spec.Delta)),
+            ("q", str(spec.q)), ("back-off beta", str(res.backoff)),
+            ("binding blocks", ", ".join(res.binding())),
+            ("max |K|", f"{summary['max_abs_K']:.4g}"),
+            ("fastest mode at V = 1", f"{summary['fastest_mode_V1']:.4g} 1/s"),
+            ("safe sample time", f"{d.safe_dt:.3g} s over V in {d.sample_time['V_range']}"),
+            ("min margin", f"{res.min_margin:.3g}"),
+            ("solver", f"{res.solver} ({res.route} route)"),
+            ("time", f"{wall:.2f} s")]
+    if cross is not None:
+        cc = cross
+        diff = cc["relative_difference"]
+        rows.append(("cross-check", f"Clarabel {cc['clarabel']['gamma_max']} / SCS "
+                     f"{cc['scs']['gamma_max']} (diff {diff if diff is None else f'{diff:.2%}'})"))
+    for k, v in rows:
+        t.add_row(k, v)
+    Console().print(t)
+    if out_path:
+        click.echo(f"wrote {out_path}")
+
+
+def _synthesised_design(spec: DesignSpec, res, name: str) -> Design:
+    """The design artifact of a synthesis result, with its safe sample time."""
+    from toolbox.design.builtin import PAPER_PID_V_FLOOR
+    from toolbox.sim.hold import safe_sample_time
+
+    d = Design(name=name, K=res.K, P=res.P, q=spec.q, gamma=res.gamma,
+               input_scaling=spec.params.input_scaling(), integral=True,
+               spec=spec.to_dict(), certificate=res.summary())
+    table = safe_sample_time(d, (PAPER_PID_V_FLOOR, 1.0))
+    unsafe = [V for V, h in table["table"] if not h > 0]
+    if unsafe:
+        s0 = spec.sigma0
+        big = "" if s0 is None else (
+            "; the spec's [design] sigma0 has its largest component "
+            f"{STATE_NAMES[int(np.argmax(np.abs(s0)))]} = "
+            f"{s0[int(np.argmax(np.abs(s0)))]:g}, which {{V <= 1}} must contain "
+            f"(initial_condition = {spec.initial_condition!r}), which can leave the gains "
+            "with no safe hold period; choose a sigma0 nearer "
+            "the origin, or bound that state in [constraints]")
+        raise val.InputError(f"the synthesised design has no safe sample time at V = "
+                             f"{', '.join(f'{V:.3g}' for V in unsafe)} (every hold period "
+                             f"there is unsafe){big}")
+    return Design(**{**d.__dict__, "sample_time": table})
+
+
+@click.command("verify")
+@click.option("--design", "design_arg", required=True,
+              help="Built-in design name (paper-pid, paper-sat) or design JSON.")
+@click.option("--spec", "spec_path", type=click.Path(dir_okay=False),
+              help="TOML spec replacing the design's own (the claims are judged against it).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2**32 - 1),
+              help="Base seed of the multistart searches.")
+@click.option("--starts", default=6, show_default=True, type=click.IntRange(1, 1000),
+              help="Random starts per search (four times as many on the nonlinear plants).")
+def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
+    """Check V, the law and every claim of a design with casadi (exit 1 if a claim fails)."""
+    def bad(msg: str) -> None:
+        if as_json:
+            click.echo(val.finite_json({"ok": False, "error": msg}))
+        _fail(msg)
+
+    try:
+        from toolbox.verify.check import (format_report, load_for_verify, preflight, verdict_lines,
+                                    verify)
+    except ImportError as exc:
+        bad(f"qpid verify needs casadi: {exc} (pip install 'fmu-qpid[symbolic]')")
+    from toolbox.design.spec import load_spec
+
+    try:
+        spec = load_spec(spec_path, notice=_notice) if spec_path else None
+        design = load_for_verify(design_arg, spec)
+        preflight(design)                # a certificate that does not fit its spec is bad input
+    except ValueError as exc:
+        bad(str(exc))
+    with _progress(f"qpid verify {design.name}", console=err, quiet=as_json) as update:
+        rep = verify(design, seed=seed, starts=starts,
+                     progress=lambda s: update(description=f"verify {design.name}: {s}"))
+    if as_json:
+        click.echo(rep.to_json())
+    else:
+        click.echo(f"qpid verify {design.name}: {len(rep.claims)} claims, "
+                   f"{sum(c.claim for c in rep.checks)} deciding checks "
+                   f"(seed {seed}, {starts} starts per search)")
+        for line in format_report(rep):
+            click.echo(line)
+        verdict = ("all claims hold" if rep.ok else
+                   "CLAIMS FAIL" if rep.failed() else "EXACT REFERENCE CONTRADICTED")
+        notes = f" ({len(rep.notes())} note(s) about the searches)" if rep.notes() else ""
+        click.echo(f"{verdict}{notes}; {rep.wall_time_s:.1f} s")
+    if not rep.ok:
+        _fail("; ".join(verdict_lines(rep)), 1)
