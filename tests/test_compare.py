@@ -414,3 +414,23 @@ def test_a_diverged_baseline_is_a_result_exit_0_unless_asked(tmp_path, qpid):
     assert "paper-pid's spec, m = 1.07 kg" in md
     code, out = qpid(*args, "--out", tmp_path / "b", "--fail-on-diverged")
     assert code == 1 and "cascade-pid/hold_10ms" in out
+
+
+def test_an_integrator_that_stops_far_out_met_a_divergence():
+    """An integrator stop is the loop's divergence when the state had left every flight
+    (turned over, or a component beyond DIVERGED_STATE), the integrator's failure near a
+    state a loop can fly (compare's rows: "diverged" against "integrator failed")."""
+    from fmu_qpid.controller import ImplicitPID
+    from fmu_qpid.params import STATE_NAMES
+    from toolbox.sim.simulate import DIVERGED_STATE, IntegratorError, _stopped
+    c = ImplicitPID("paper-pid", V_floor=0.05)
+    X = np.zeros(12 + len(c.internal_names))
+    with pytest.raises(IntegratorError, match="stopped at t = 1 s"):
+        _stopped(c, "LSODA", 1.0, X, len(c.internal_names), "stopped at t = 1 s: why")
+    X[STATE_NAMES.index("phi")] = 2.0                      # cos(2) < 0: turned over
+    with pytest.raises(RuntimeError, match="diverged at t = 1 s: turned over"):
+        _stopped(c, "LSODA", 1.0, X, len(c.internal_names), "stopped at t = 1 s: why")
+    X[STATE_NAMES.index("phi")] = 0.0
+    X[STATE_NAMES.index("vz")] = 2 * DIVERGED_STATE
+    with pytest.raises(RuntimeError, match=r"diverged at t = 1 s: vz = 200 \(beyond 100"):
+        _stopped(c, "LSODA", 1.0, X, len(c.internal_names), "stopped at t = 1 s: why")

@@ -264,9 +264,8 @@ def simulate_continuous(ctrl, sigma0: Sequence[float], t_end: float, *,
     def closed_loop(t, X, ubar_applied):
         calls[0] += 1
         if calls[0] > max_rhs:
-            raise IntegratorError(f"the integrator ({method}) stopped at t = {t:.6g} s of "
-                                  f"{t_end:g} s: {max_rhs} right-hand sides (max_rhs) used up, "
-                                  f"{_state_text(ctrl, t, X, n_x)}")
+            _stopped(ctrl, method, t, X, n_x, f"stopped at t = {t:.6g} s of {t_end:g} s: "
+                     f"{max_rhs} right-hand sides (max_rhs) used up")
         sigma = X[:12]
         law = ctrl.continuous(t, sigma, X[12:12 + n_x], warm=warm["now"])
         ub = law.ubar if ubar_applied is None else ubar_applied
@@ -325,17 +324,41 @@ def _state_text(ctrl, t: float, X: np.ndarray, n_x: int) -> str:
     return text + ")"
 
 
+#: A state component beyond this (m, m/s, rad, rad/s) is no flight: 100 m off, 100 m/s,
+#: 100 rad/s, against scenarios that start within about 1 of the origin. An integrator
+#: that stops there has met a loop that diverged, not a failure of its own.
+DIVERGED_STATE = 100.0
+
+
+def _stopped(ctrl, method: str, t: float, X: np.ndarray, n_x: int, why: str) -> None:
+    """Raise for an integrator that stopped early at (t, X): the loop diverged
+    (RuntimeError) if the state is no longer finite, the quadrotor is turned over
+    (cos phi cos theta <= 0, where Eq. (17)'s thrust map is singular) or a component is
+    beyond :data:`DIVERGED_STATE`; else IntegratorError, the integrator's own failure
+    (near a state a loop can fly), with its reason and the state."""
+    X = np.asarray(X, dtype=float)
+    if not np.all(np.isfinite(X[:12])):
+        raise RuntimeError(f"the continuous-time loop diverged at t = {t:.6g} s (non-finite "
+                           "state)")
+    phi, theta = X[STATE_NAMES.index("phi")], X[STATE_NAMES.index("theta")]
+    big = int(np.argmax(np.abs(X[:12])))
+    where = f"when the integrator ({method}) {why.split(':')[0]}"
+    if not np.cos(phi) * np.cos(theta) > 0:
+        raise RuntimeError(f"the continuous-time loop diverged at t = {t:.6g} s: turned over "
+                           f"(phi = {phi:.3g}, theta = {theta:.3g} rad) {where}")
+    if abs(X[big]) > DIVERGED_STATE:
+        raise RuntimeError(f"the continuous-time loop diverged at t = {t:.6g} s: "
+                           f"{STATE_NAMES[big]} = {X[big]:.3g} (beyond {DIVERGED_STATE:g} in SI "
+                           f"units) {where}")
+    raise IntegratorError(f"the integrator ({method}) {why}, {_state_text(ctrl, t, X, n_x)}")
+
+
 def _check_solution(sol, ctrl, method: str, n_x: int) -> None:
-    """IntegratorError if solve_ivp stopped early with a finite state (a non-finite one is
-    left to the caller's divergence check)."""
+    """Raise (:func:`_stopped`) if solve_ivp stopped early."""
     if sol.success:
         return
     X = sol.y[:, -1] if sol.y.size else np.full(12, np.nan)
-    if sol.y.size and not np.all(np.isfinite(X[:12])):
-        raise RuntimeError(f"the continuous-time loop diverged at t = {sol.t[-1]:.6g} s "
-                           "(non-finite state)")
-    raise IntegratorError(f"the integrator ({method}) failed at t = {sol.t[-1]:.6g} s: "
-                          f"{sol.message}; {_state_text(ctrl, sol.t[-1], X, n_x)}")
+    _stopped(ctrl, method, sol.t[-1], X, n_x, f"failed at t = {sol.t[-1]:.6g} s: {sol.message}")
 
 
 def _run_arguments(where: str, ctrl, sigma0, d, model) -> tuple[np.ndarray, np.ndarray]:
