@@ -425,12 +425,12 @@ def test_an_integrator_that_stops_far_out_met_a_divergence():
     from toolbox.sim.simulate import DIVERGED_STATE, IntegratorError, _stopped
     c = ImplicitPID("paper-pid", V_floor=0.05)
     X = np.zeros(12 + len(c.internal_names))
-    with pytest.raises(IntegratorError, match="stopped at t = 1 s"):
-        _stopped(c, "LSODA", 1.0, X, len(c.internal_names), "stopped at t = 1 s: why")
+    with pytest.raises(IntegratorError, match="stopped at t = 1 s: why, the state finite"):
+        _stopped(c, "LSODA", 1.0, X, len(c.internal_names), "stopped at t = 1 s", "why")
     X[STATE_NAMES.index("phi")] = 2.0                      # cos(2) < 0: turned over
     with pytest.raises(RuntimeError, match="diverged at t = 1 s: turned over"):
-        _stopped(c, "LSODA", 1.0, X, len(c.internal_names), "stopped at t = 1 s: why")
+        _stopped(c, "LSODA", 1.0, X, len(c.internal_names), "stopped at t = 1 s", "why")
     X[STATE_NAMES.index("phi")] = 0.0
     X[STATE_NAMES.index("vz")] = 2 * DIVERGED_STATE
     with pytest.raises(RuntimeError, match=r"diverged at t = 1 s: vz = 200 \(beyond 100"):
-        _stopped(c, "LSODA", 1.0, X, len(c.internal_names), "stopped at t = 1 s: why")
+        _stopped(c, "LSODA", 1.0, X, len(c.internal_names), "stopped at t = 1 s", "why")

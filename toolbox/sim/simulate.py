@@ -264,7 +264,7 @@ def simulate_continuous(ctrl, sigma0: Sequence[float], t_end: float, *,
     def closed_loop(t, X, ubar_applied):
         calls[0] += 1
         if calls[0] > max_rhs:
-            _stopped(ctrl, method, t, X, n_x, f"stopped at t = {t:.6g} s of {t_end:g} s: "
+            _stopped(ctrl, method, t, X, n_x, f"stopped at t = {t:.6g} s of {t_end:g} s",
                      f"{max_rhs} right-hand sides (max_rhs) used up")
         sigma = X[:12]
         law = ctrl.continuous(t, sigma, X[12:12 + n_x], warm=warm["now"])
@@ -330,7 +330,8 @@ def _state_text(ctrl, t: float, X: np.ndarray, n_x: int) -> str:
 DIVERGED_STATE = 100.0
 
 
-def _stopped(ctrl, method: str, t: float, X: np.ndarray, n_x: int, why: str) -> None:
+def _stopped(ctrl, method: str, t: float, X: np.ndarray, n_x: int, event: str,
+             reason: str) -> None:
     """Raise for an integrator that stopped early at (t, X): the loop diverged
     (RuntimeError) if the state is no longer finite, the quadrotor is turned over
     (cos phi cos theta <= 0, where Eq. (17)'s thrust map is singular) or a component is
@@ -342,7 +343,7 @@ def _stopped(ctrl, method: str, t: float, X: np.ndarray, n_x: int, why: str) -> 
                            "state)")
     phi, theta = X[STATE_NAMES.index("phi")], X[STATE_NAMES.index("theta")]
     big = int(np.argmax(np.abs(X[:12])))
-    where = f"when the integrator ({method}) {why.split(':')[0]}"
+    where = f"when the integrator ({method}) {event}"
     if not np.cos(phi) * np.cos(theta) > 0:
         raise RuntimeError(f"the continuous-time loop diverged at t = {t:.6g} s: turned over "
                            f"(phi = {phi:.3g}, theta = {theta:.3g} rad) {where}")
@@ -350,7 +351,8 @@ def _stopped(ctrl, method: str, t: float, X: np.ndarray, n_x: int, why: str) -> 
         raise RuntimeError(f"the continuous-time loop diverged at t = {t:.6g} s: "
                            f"{STATE_NAMES[big]} = {X[big]:.3g} (beyond {DIVERGED_STATE:g} in SI "
                            f"units) {where}")
-    raise IntegratorError(f"the integrator ({method}) {why}, {_state_text(ctrl, t, X, n_x)}")
+    raise IntegratorError(f"the integrator ({method}) {event}: {reason}, "
+                          f"{_state_text(ctrl, t, X, n_x)}")
 
 
 def _check_solution(sol, ctrl, method: str, n_x: int) -> None:
@@ -358,7 +360,7 @@ def _check_solution(sol, ctrl, method: str, n_x: int) -> None:
     if sol.success:
         return
     X = sol.y[:, -1] if sol.y.size else np.full(12, np.nan)
-    _stopped(ctrl, method, sol.t[-1], X, n_x, f"failed at t = {sol.t[-1]:.6g} s: {sol.message}")
+    _stopped(ctrl, method, sol.t[-1], X, n_x, f"failed at t = {sol.t[-1]:.6g} s", sol.message)
 
 
 def _run_arguments(where: str, ctrl, sigma0, d, model) -> tuple[np.ndarray, np.ndarray]:
