@@ -235,3 +235,51 @@ def test_ordinary_calls_answer_ok(status_fmus, kind):
         assert [s for s, _ in h.log if s >= ERROR] == []
     finally:
         h.close()
+
+
+EXIT_SCRIPT = r'''
+import sys
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+md = read_model_description(sys.argv[1])
+fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(sys.argv[1]), modelIdentifier="QPID")
+fmu.instantiate()
+fmu.setupExperiment(startTime=0.0)
+fmu.enterInitializationMode(); fmu.exitInitializationMode()
+fmu.doStep(0.0, 1e-3)
+fmu.terminate(); fmu.freeInstance()
+print("done")
+'''
+
+
+@pytest.mark.slow
+def test_the_python_fmu_frees_nothing_twice_when_the_host_exits(status_fmus, tmp_path):
+    """PythonFMU 0.7 frees its interpreter holder twice at process exit (a C++ static
+    destructor, then its ELF destructor writes to the destroyed pointer: PythonFMU issue
+    #228); a host machine's glibc aborted with "corrupted double-linked list" after a
+    complete run. The status layer empties the holder from an exit handler first. Under
+    valgrind's memcheck, no invalid access may name PythonFMU's or the layer's library
+    (Python's own start-up noise under memcheck is not counted)."""
+    import os
+    import re
+    import shutil
+    import subprocess
+    import sys
+
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        pytest.skip("valgrind is not installed: this use-after-free is seen only by memcheck")
+    script = tmp_path / "exit.py"
+    script.write_text(EXIT_SCRIPT)
+    report = tmp_path / "memcheck.txt"
+    p = subprocess.run([valgrind, "--tool=memcheck", "--num-callers=40",
+                        f"--log-file={report}", sys.executable, str(script),
+                        str(status_fmus("python2"))],
+                       capture_output=True, text=True, timeout=600,
+                       env={**os.environ, "PYTHONMALLOC": "malloc"})
+    assert p.returncode == 0 and p.stdout.strip().endswith("done"), p.stderr[-2000:]
+    lines = [re.sub(r"^==\d+== ?", "", line) for line in report.read_text().splitlines()]
+    errors = "\n".join(lines).split("\n\n")         # (memcheck: one error per paragraph)
+    ours = [e for e in errors if e.startswith("Invalid")
+            and re.search(r"binaries/linux64/QPID|_pythonfmu\.so", e)]
+    assert not ours, ours[0]

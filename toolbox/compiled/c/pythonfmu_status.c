@@ -14,6 +14,16 @@
  * rule of fmi2_cs.c). A serialized FMU state carries a header (magic, length and
  * FNV-1a hash of PythonFMU's bytes): bytes that are not one of this FMU's are refused
  * by fmi2DeSerializeFMUstate with fmi2Error, before PythonFMU reads them.
+ *
+ * PythonFMU 0.7 frees its interpreter holder (a static std::shared_ptr) twice at process
+ * exit: once as a C++ static destructor, then again from its ELF destructor
+ * onLibraryUnload, which assigns to the destroyed pointer (a use after free that glibc
+ * reports as "corrupted double-linked list" on some machines; PythonFMU issue #228).
+ * This layer releases the holder first, through PythonFMU's exported
+ * finalizePythonInterpreter, from an exit handler registered after PythonFMU's library
+ * is loaded (exit handlers run in reverse order), so both later destructors see an
+ * empty pointer. This library pins itself (RTLD_NODELETE) so that the handler outlives
+ * a host's dlclose.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
@@ -66,6 +76,26 @@ static fmi2Status worse(Shim *s, fmi2Status st) {
     return (int)st > s->worst ? st : (fmi2Status)s->worst;
 }
 
+typedef void release_fn(void);
+static release_fn *release_python_state = NULL;
+
+static void release_at_exit(void) {
+    if (release_python_state) release_python_state();
+    release_python_state = NULL;
+}
+
+/* once per process and copy of this library: pin it and register release_at_exit */
+static void guard_exit(void *lib) {
+    Dl_info info;
+    if (release_python_state) return;
+    release_python_state = (release_fn *)dlsym(lib, "finalizePythonInterpreter");
+    if (!release_python_state) return;
+    if (!dladdr((void *)&guard_exit, &info) || !info.dli_fname
+        || !dlopen(info.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE)
+        || atexit(release_at_exit) != 0)
+        release_python_state = NULL;
+}
+
 static void *inner_library(void) {
     Dl_info info;
     char path[4096];
@@ -109,6 +139,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         free(s);
         return NULL;
     }
+    guard_exit(s->lib);
     return s;
 }
 
