@@ -347,6 +347,13 @@ class DesignSpec:
     #: impose the thrust block (e) (u1 in m g [1 - Delta, 1 + Delta]); the
     #: vertices of Lemma 1 use Delta either way.
     thrust: bool = True
+    #: rotor authority (docs/theory/lmis.md, block (e) per rotor): every rotor speed the
+    #: law commands on the certified set, with the integral and the disturbance bound,
+    #: within [rpm_min, rpm_max] of ``params``, wherever |phi| <= eps_5, |theta| <= eps_6.
+    rotors: bool = False
+    #: explicit bounds on the commanded torques (tau_phi, tau_theta, tau_psi), N m, each
+    #: a block (e) over the certified set with the integral and the disturbance; None: none.
+    torque: tuple[float, ...] | None = None
     #: synthesis options: Corollary 1's margin kappa (gamma + kappa in (a)), gain
     #: structure, SDP solver (one of SOLVERS), the route Eq. (29) takes to it (one
     #: of ROUTES), back-off fraction beta from gamma_max.
@@ -380,6 +387,11 @@ class DesignSpec:
         V.text(self.initial_condition, "design.initial_condition",
                choices=("theorem2", "inside"))
         object.__setattr__(self, "thrust", V.boolean(self.thrust, "design.thrust"))
+        object.__setattr__(self, "rotors", V.boolean(self.rotors, "design.rotors"))
+        if self.torque is not None:
+            object.__setattr__(self, "torque", V.vector(
+                self.torque, "design.torque", n=3, names=("tau_phi", "tau_theta", "tau_psi"),
+                lo=0.0, lo_open=True))
         object.__setattr__(self, "kappa", V.real(self.kappa, "design.kappa", lo=0.0,
                                                  expected="a finite number >= 0 (Corollary 1)"))
         V.text(self.structure, "design.structure", choices=("full", "decoupled"))
@@ -429,7 +441,7 @@ class DesignSpec:
 
     #: keys of ``[design]`` this version understands; anything else is an error.
     DESIGN_KEYS = ("Delta", "q", "disturbance", "sigma0", "gamma", "initial_condition", "thrust",
-                   "kappa", "structure", "solver", "route", "backoff")
+                   "rotors", "torque", "kappa", "structure", "solver", "route", "backoff")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], notice=None, where: str = "spec") -> "DesignSpec":
@@ -456,8 +468,9 @@ class DesignSpec:
         """The spec as ``{"params", "constraints", "design"}`` tables, what a spec file
         holds and :meth:`from_dict` reads back. ``design`` always has q, disturbance,
         gamma, thrust, kappa, structure, solver, backoff and Delta (null for None);
-        sigma0 and initial_condition only when sigma0 is set; then the keys of
-        ``extra``."""
+        sigma0 and initial_condition only when sigma0 is set, rotors only when true,
+        torque only when set (so that the files of earlier designs are unchanged); then
+        the keys of ``extra``."""
         design: dict[str, Any] = {"q": self.q, "disturbance": list(self.disturbance),
                                   "gamma": self.gamma, "thrust": self.thrust,
                                   "kappa": self.kappa, "structure": self.structure,
@@ -468,5 +481,9 @@ class DesignSpec:
         if self.sigma0 is not None:
             design["sigma0"] = list(self.sigma0)
             design["initial_condition"] = self.initial_condition
+        if self.rotors:
+            design["rotors"] = True
+        if self.torque is not None:
+            design["torque"] = list(self.torque)
         design.update(self.extra)
         return {"params": self.params.to_dict(), "constraints": self.constraints.to_dict(), "design": design}

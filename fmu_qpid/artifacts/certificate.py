@@ -202,6 +202,103 @@ def block_rooms(A_list: Sequence[np.ndarray], B: np.ndarray, weights: np.ndarray
 #: The thrust row of block (e): e3 picks ubar_3 (the vertical acceleration).
 THRUST_ROW = (0.0, 0.0, 1.0, 0.0)
 
+#: The torque channels of ``[design] torque``: (name, index into ubar).
+TORQUE_CHANNELS = (("tau_phi", 0), ("tau_theta", 1), ("tau_psi", 3))
+
+
+@dataclass(frozen=True)
+class InputBlock:
+    """One block (e), ``row^T K P^-1 K^T row <= bound``: how far K y may go along ``row``.
+
+    For a rotor or torque block, ``authority`` (in ``unit``) is split as K y's share
+    ``authority - ball - disturbance``, the integral's ball ||c|| q^-1/2 and the
+    disturbance's sum |c_j| dbar_j (:func:`_allowance`); ``bound <= 0`` is a block no K
+    can meet. The thrust block has no split (``unit`` "").
+    """
+
+    name: str
+    row: tuple[float, ...]
+    bound: float
+    authority: float = math.nan
+    ball: float = 0.0
+    disturbance: float = 0.0
+    unit: str = ""
+
+    @property
+    def budget(self) -> str:
+        """How the authority is spent, in words."""
+        return (f"authority {self.authority:.4g} {self.unit} = K y's share "
+                f"{self.authority - self.ball - self.disturbance:.4g} + the integral's ball "
+                f"||c|| q^-1/2 = {self.ball:.4g} + the disturbance sum |c_j| dbar_j = "
+                f"{self.disturbance:.4g}")
+
+
+def _allowance(name: str, c: np.ndarray, authority: float, q: float,
+               disturbance: Sequence[float], unit: str) -> InputBlock:
+    """The block |c^T ubar| <= authority for ubar = K y + zeta_I on {Vbar <= 1}.
+
+    With zeta_I = (zeta_I + d) - d: |c^T K y| <= sqrt(c^T K P^-1 K^T c) (y^T P y = 1),
+    |c^T (zeta_I + d)| <= ||c|| q^-1/2 (q ||zeta_I + d||^2 <= 1) and |c^T d| <=
+    sum |c_j| dbar_j, so K y may use r = authority - ||c|| q^-1/2 - sum |c_j| dbar_j.
+    The row is c / r and the bound 1 (well scaled for the solver) when r > 0.
+    """
+    ball = float(np.linalg.norm(c)) / math.sqrt(q)
+    dist = float(np.abs(c) @ np.abs(np.asarray(disturbance, dtype=float)))
+    r = authority - ball - dist
+    row, bound = (c, r) if r <= 0 else (c / r, 1.0)
+    return InputBlock(name, tuple(row.tolist()), bound, authority, ball, dist, unit)
+
+
+def rotor_rows(spec: DesignSpec) -> list[tuple[str, np.ndarray, float, float]]:
+    """Rotor i's speed squared as an affine function of the commanded ubar, at the two
+    attitude vertices: ``(name, c, h0, headroom)`` with omega_i^2 = h0 + c^T ubar (RPM^2).
+
+    omega^2 = M^-1 u (:func:`fmu_qpid.dynamics.mixing_matrix`) with u1 =
+    m s (ubar_3 + g), s = 1/(cos phi cos theta) in [1, 1/(cos eps_5 cos eps_6)]: for a
+    fixed ubar omega_i^2 is affine in s, so its extremes over the attitude box are at
+    the two ends ("level" s = 1, "tilt"). ``headroom`` = min(rpm_max^2 - h0,
+    h0 - rpm_min^2): how far c^T ubar may go either way.
+    """
+    from fmu_qpid.dynamics import mixing_matrix
+
+    p = spec.params
+    Minv = np.linalg.inv(mixing_matrix(p))
+    out = []
+    for i in range(4):
+        for label, s in (("level", 1.0), ("tilt", 1.0 / spec.constraints.cos_product)):
+            h0 = Minv[i, 0] * p.mass * s * p.g
+            c = np.array([Minv[i, 1], Minv[i, 2], Minv[i, 0] * p.mass * s, Minv[i, 3]])
+            headroom = min(p.rpm_max ** 2 - h0, h0 - p.rpm_min ** 2)
+            out.append((f"rotor{i + 1}_{label}", c, h0, headroom))
+    return out
+
+
+def input_blocks(spec: DesignSpec, q: float | None = None) -> list[InputBlock]:
+    """The blocks (e) a quadrotor spec asks for, the one home of their numbers.
+
+    * ``thrust`` (``design.thrust`` with Delta): the paper's
+      b = (tau^2 - q^-1/2 - q^-1)/(1 + q^-1/2) on the acting ubar_3 + d_3.
+    * ``rotor<i>_level``, ``rotor<i>_tilt`` (``design.rotors``): every rotor speed the
+      law commands on {Vbar <= 1} lies in [rpm_min, rpm_max] (:func:`rotor_rows`,
+      :func:`_allowance`).
+    * ``tau_phi``, ``tau_theta``, ``tau_psi`` (``design.torque``): |commanded torque| <=
+      the bound on {Vbar <= 1}.
+
+    q defaults to the spec's (a design may fly the spec's P with its own q).
+    """
+    q = spec.q if q is None else q
+    out = []
+    if spec.Delta is not None and spec.thrust:
+        out.append(InputBlock("thrust", THRUST_ROW, spec.thrust_bound(q)))
+    if spec.rotors:
+        for name, c, _, headroom in rotor_rows(spec):
+            out.append(_allowance(name, c, headroom, q, spec.disturbance, "RPM^2"))
+    if spec.torque is not None:
+        for (name, j), bound in zip(TORQUE_CHANNELS, spec.torque):
+            c = np.zeros(4); c[j] = 1.0
+            out.append(_allowance(name, c, bound, q, spec.disturbance, "N m"))
+    return out
+
 
 def spec_bounds(spec: DesignSpec, blocks: Sequence[str] | None = None,
                 q: float | None = None) -> dict[str, Any]:
@@ -209,7 +306,7 @@ def spec_bounds(spec: DesignSpec, blocks: Sequence[str] | None = None,
 
     ``blocks``: the block names to include (a certificate's list); None: the
     optional blocks the spec asks for (bounds unless ``embedding_only``, the
-    thrust if Delta and ``thrust``, the initial block if sigma_0).
+    blocks (e) of :func:`input_blocks`, the initial block if sigma_0).
     """
     c = spec.constraints
     want = None if blocks is None else set(blocks)
@@ -222,17 +319,15 @@ def spec_bounds(spec: DesignSpec, blocks: Sequence[str] | None = None,
     pb = [(j, eps) for eps, j in ((c.xy, 0), (c.vxy, 2))
           if eps is not None and wanted(f"d:{STATE_NAMES[j]},{STATE_NAMES[j + 1]}",
                                         not c.embedding_only)]
-    ib = []
-    if wanted("e:thrust", spec.Delta is not None and spec.thrust):
-        b = spec.thrust_bound(q)
-        if b is None:
-            raise CertificateError("block e:thrust needs Delta; the spec has none")
-        ib = [(THRUST_ROW, b)]
+    if want is not None and "e:thrust" in want and spec.Delta is None:
+        raise CertificateError("block e:thrust needs Delta; the spec has none")
+    ib = [e for e in input_blocks(spec, q) if wanted(f"e:{e.name}", True)]
     w = initial_vector(spec, q=q) if wanted("f:initial", spec.sigma0 is not None) else None
     if want is not None and "f:initial" in want and spec.sigma0 is None:
         raise CertificateError("block f:initial needs sigma0; the spec has none")
-    return {"state_bounds": sb, "pair_bounds": pb, "input_bounds": ib, "w": w,
-            "state_names": STATE_NAMES, "input_names": ["thrust"]}
+    return {"state_bounds": sb, "pair_bounds": pb,
+            "input_bounds": [(e.row, e.bound) for e in ib], "w": w,
+            "state_names": STATE_NAMES, "input_names": [e.name for e in ib]}
 
 
 def claimed_blocks(design: Design) -> list[str] | None:

@@ -35,6 +35,15 @@ What each kind covers (law, plant, set):
   (m g (1 - Delta), m g (1 + Delta)) wherever |phi| <= eps_5, |theta| <= eps_6
   (Theorem 2's proof; the thrust the plant receives is m (ubar_3 + g)/(cos phi cos theta),
   which differs by m d_3/(cos phi cos theta)).
+* ``rotor`` (``e:rotor<i>_level`` with ``e:rotor<i>_tilt``): on {Vbar <= 1}, wherever
+  |phi| <= eps_5 and |theta| <= eps_6, the speed omega_i = sqrt((M^-1 u)_i) that
+  the law commands (u1 = m (ubar_3 + g)/(cos phi cos theta), the torques ubar_1,
+  ubar_2, ubar_4, ubar = K y + zeta_I) lies in ``bound`` = (rpm_min, rpm_max), for
+  every d with |d_j| <= dbar_j, under the explicit laws (unsaturated, saturated, with a
+  floor; continuous or held): no certified state asks for more than rotor i gives.
+* ``torque`` (``e:tau_phi``, ``e:tau_theta``, ``e:tau_psi``): on {Vbar <= 1} the
+  commanded torque |ubar_j| <= ``bound``, N m, for every d with |d_j| <= dbar_j, under
+  the same laws.
 * ``initial_set`` (``f:initial``): V(T(psi_0) sigma_0) <= ``bound``, 1 for
   "inside", 1 - q ||d||^2 for "theorem2" (Eq. 36), d the spec's bound.
 * ``settling`` (blocks a1..a8 with f:initial): from sigma_0 with
@@ -60,7 +69,8 @@ from fmu_qpid.homogeneous import solve_V
 __all__ = ["KINDS", "Claim", "design_claims"]
 
 #: The kinds of claim, in the order :func:`design_claims` lists them.
-KINDS = ("decrease", "state_bound", "pair_bound", "thrust", "initial_set", "settling")
+KINDS = ("decrease", "state_bound", "pair_bound", "thrust", "rotor", "torque", "initial_set",
+         "settling")
 
 
 @dataclass(frozen=True)
@@ -70,13 +80,15 @@ class Claim:
     Attributes
     ----------
     name : unique within a design, e.g. ``"decrease:a3"``, ``"bound:phi"``,
-        ``"bound:x,y"``, ``"thrust"``, ``"initial_set"``, ``"settling"``.
+        ``"bound:x,y"``, ``"thrust"``, ``"rotor2"``, ``"torque:tau_psi"``,
+        ``"initial_set"``, ``"settling"``.
     block : the certificate block (or blocks, comma-free names joined by
         ``"+"``) the claim rests on, e.g. ``"a3"``, ``"c:phi"``, ``"a1..a8+f:initial"``.
     kind : one of :data:`KINDS`.
     bound : decrease: the rate gamma + kappa (1/s); state_bound: eps_j (the
         state's unit); pair_bound: the radius; thrust: (u1_min, u1_max) in N;
-        initial_set: the level V(zeta_0) may not exceed; settling: the time, s.
+        rotor: (rpm_min, rpm_max) in RPM; torque: the bound in N m; initial_set: the
+        level V(zeta_0) may not exceed; settling: the time, s.
     description : one sentence: the quantity, the set, the law and the plant.
     """
 
@@ -153,6 +165,7 @@ def design_claims(design: Design) -> tuple[Claim, ...]:
             f"m (ubar_3 + d_3 + g)/(cos phi cos theta) in [{lo:.6g}, {hi:.6g}] N on "
             f"{{Vbar <= 1}} with |phi| <= {cons.eps_phi:.6g}, |theta| <= {cons.eps_theta:.6g} "
             f"(the acting ubar_3 + d_3 within +-tau = {spec.thrust_tau:.6g} m/s^2)"))
+    out.extend(_authority_claims(design, blocks))
     if "f:initial" in blocks and spec.sigma0 is None:
         raise ValueError(f"{design.label}: certificate block 'f:initial' but the spec has no "
                          "sigma0")
@@ -181,3 +194,34 @@ def design_claims(design: Design) -> tuple[Claim, ...]:
                     f"T <= V(sigma_0)/gamma = {V0:.6g}/{design.gamma:.6g} s"))
     order = {k: i for i, k in enumerate(KINDS)}
     return tuple(sorted(out, key=lambda c: order[c.kind]))
+
+
+def _authority_claims(design: Design, blocks) -> list[Claim]:
+    """The rotor and torque claims of the blocks e:rotor<i>_level/_tilt and e:tau_*."""
+    spec = design.design_spec()
+    p, cons = spec.params, spec.constraints
+    where = (f"on {{Vbar <= 1}} with |phi| <= {cons.eps_phi:.6g}, |theta| <= "
+             f"{cons.eps_theta:.6g}, every |d_j| <= dbar_j, the explicit laws")
+    out = []
+    for i in range(1, 5):
+        pair = [f"e:rotor{i}_level", f"e:rotor{i}_tilt"]
+        listed = [k for k in pair if k in blocks]
+        if not listed:
+            continue
+        if len(listed) != 2 or not spec.rotors:
+            raise ValueError(f"{design.label}: certificate blocks {listed}: a rotor claim needs "
+                             f"both {pair} and a spec with rotors = true")
+        out.append(Claim(f"rotor{i}", "+".join(pair), "rotor", (p.rpm_min, p.rpm_max),
+                         f"the speed rotor {i} is commanded in [{p.rpm_min:.6g}, "
+                         f"{p.rpm_max:.6g}] RPM {where}"))
+    for k in blocks:
+        if k.startswith("e:tau_"):
+            name = k[2:]
+            names = ("tau_phi", "tau_theta", "tau_psi")
+            if spec.torque is None or name not in names:
+                raise ValueError(f"{design.label}: certificate block {k!r}: the spec has no "
+                                 "torque bound for it")
+            bound = float(spec.torque[names.index(name)])
+            out.append(Claim(f"torque:{name}", k, "torque", bound,
+                             f"|commanded {name}| <= {bound:.6g} N m {where}"))
+    return out

@@ -626,6 +626,9 @@ class BatchResult:
     ``max_vxy`` max radius of (x, y) and (vx, vy); ``u1_min``, ``u1_max``
     commanded thrust (N); ``u1_eff_min``, ``u1_eff_max`` the thrust acting with
     d, m (ubar_3 + d_3 + g)/(cos phi cos theta) (N); ``rotor_saturated_samples``;
+    ``rotor_w2_min``, ``rotor_w2_max`` (N, 4) the extremes of the commanded omega^2
+    before clipping (RPM^2); ``torque_max`` (N, 3) max |commanded tau_phi, tau_theta,
+    tau_psi| (N m);
     ``settling_time`` as :func:`toolbox.sim.metrics.settling_time` on the samples
     (NaN: not settled by t_end); ``decrease_excess`` max over the samples before
     V first falls to the law's lower V (floor or V_a) of Vbar(t) - (Vbar(0) -
@@ -805,6 +808,8 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
         "u1_min": np.full(N, np.inf), "u1_max": np.full(N, -np.inf),
         "u1_eff_min": np.full(N, np.inf), "u1_eff_max": np.full(N, -np.inf),
         "rotor_saturated_samples": np.zeros(N, dtype=np.int64),
+        "rotor_w2_min": np.full((4, N), np.inf), "rotor_w2_max": np.full((4, N), -np.inf),
+        "torque_max": np.zeros((3, N)),
         "decrease_excess": np.full(N, -np.inf),
         "diverged": np.zeros(N, dtype=bool), "t_diverged": np.full(N, np.nan),
     }
@@ -848,6 +853,9 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
             np.minimum(st["u1_eff_min"], u1_eff, out=st["u1_eff_min"])
             np.maximum(st["u1_eff_max"], u1_eff, out=st["u1_eff_max"])
             st["rotor_saturated_samples"] += out["saturated"]
+            np.minimum(st["rotor_w2_min"], out["rotor_w2"], out=st["rotor_w2_min"])
+            np.maximum(st["rotor_w2_max"], out["rotor_w2"], out=st["rotor_w2_max"])
+            np.maximum(st["torque_max"], np.abs(ub[[0, 1, 3]]), out=st["torque_max"])
             if k == 0:
                 st["V0"] = V.copy()
                 st["Vbar0"] = V + qdd
@@ -882,6 +890,8 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
                 S_new = np.where(dead, frozen, S_new)
             S = S_new
     st["max_abs"] = max_abs.T.copy()
+    for key in ("rotor_w2_min", "rotor_w2_max", "torque_max"):
+        st[key] = st[key].T.copy()
     settle = np.where(last_above < 0, 0.0, t[np.minimum(last_above + 1, n)])
     settle[(last_above == n) | dead] = np.nan
     st["settling_time"] = settle

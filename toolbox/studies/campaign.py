@@ -741,6 +741,24 @@ def evaluate_claims(cfg: CampaignConfig, claims, R: Mapping[str, np.ndarray]
                            "margin": margin,
                            "violated": (vmin < lo - TOL_BOUND * hi) | (vmax > hi + TOL_BOUND * hi),
                            "what": "range of m (ubar_3 + d_3 + g)/(cos phi cos theta), N"}
+        elif c.kind == "rotor":
+            i = int(c.name[len("rotor"):]) - 1
+            lo, hi = (float(v) ** 2 for v in c.bound)
+            vmin, vmax = R["rotor_w2_min"][:, i], R["rotor_w2_max"][:, i]
+            margin = np.maximum((lo - vmin) / hi, (vmax - hi) / hi)
+            out[c.name] = {"kind": c.kind, "block": c.block, "claims": [c.name],
+                           "bound": (lo, hi), "value": np.column_stack([vmin, vmax]),
+                           "margin": margin, "violated": margin > TOL_BOUND,
+                           "what": f"range of the commanded omega_{i + 1}^2 before clipping, "
+                                   "RPM^2"}
+        elif c.kind == "torque":
+            j = ("tau_phi", "tau_theta", "tau_psi").index(c.name.split(":", 1)[1])
+            b = float(c.bound)
+            val = R["torque_max"][:, j]
+            out[c.name] = {"kind": c.kind, "block": c.block, "claims": [c.name],
+                           "bound": np.full(N, b), "value": val, "margin": val / b - 1,
+                           "violated": val > b * (1 + TOL_BOUND),
+                           "what": f"max |commanded {c.name.split(':', 1)[1]}|, N m"}
         elif c.kind == "initial_set":
             # each run's own Theorem 2 condition V(zeta_0) <= 1 - q ||d||^2
             val = R["Vbar0"]

@@ -1270,6 +1270,135 @@ def _thrust_checks(cs: ClaimSearch, claim: Claim, rng_for, starts: int) -> list[
     return [acting, u1, plant]
 
 
+def _authority_checks(cs: ClaimSearch, claims: Sequence[Claim], rng_for, starts: int
+                      ) -> list[Check]:
+    """The rotor and torque claims: the extremes over {Vbar <= 1} (|phi| <= eps_5,
+    |theta| <= eps_6, |d_j| <= dbar_j) of each commanded rotor speed squared and torque,
+    with u1 = m (ubar_3 + g)/(cos phi cos theta) at the point (not the blocks' vertex
+    argument), against the rotor limits and torque bounds; the exact reference is the
+    blocks' closed form (:func:`fmu_qpid.artifacts.certificate.input_blocks`)."""
+    from fmu_qpid.artifacts.certificate import TORQUE_CHANNELS, rotor_rows
+    from fmu_qpid.dynamics import mixing_matrix
+
+    wanted = [c for c in claims if c.kind in ("rotor", "torque")]
+    if not wanted:
+        return []
+    d, r, spec = cs.design, cs.r, cs.spec
+    p, cons = spec.params, spec.constraints
+    dbar = np.asarray(spec.disturbance, dtype=float)
+    Minv = np.linalg.inv(mixing_matrix(p))
+    rpm2 = p.rpm_max ** 2
+    V = ca.SX.sym("V")
+    y = ca.SX.sym("y", 12)
+    w = ca.SX.sym("w", 4)            # zeta_I + d
+    dd = ca.SX.sym("d", 4)
+    coef = ca.SX.sym("coef", 7)      # picks omega_1..4^2 / rpm_max^2 or a torque, with a sign
+    zeta = _dilate(V, y, r)
+    ubar = ca.mtimes(ca.DM(d.K), y) + w - dd
+    u1 = p.mass * (ubar[2] + p.g) / (ca.cos(zeta[4]) * ca.cos(zeta[5]))
+    u = ca.vertcat(u1, ubar[0], ubar[1], ubar[3])
+    quantities = ca.vertcat(ca.mtimes(ca.DM(Minv), u) / rpm2, ubar[0], ubar[1], ubar[3])
+    obj = ca.dot(coef, quantities)
+    x = ca.vertcat(V, y, w, dd)
+    g = ca.vertcat(cs.ellipsoid(y), V + d.q * ca.dot(w, w), zeta[4], zeta[5])
+    lbg = [1.0, -ca.inf, -cons.eps_phi, -cons.eps_theta]
+    ubg = [1.0, 1.0, cons.eps_phi, cons.eps_theta]
+    search = _Search(x, coef, obj, g, lbg, ubg, "authority")
+    lbx = np.r_[0.0, -np.inf * np.ones(16), -dbar]
+    ubx = np.r_[1.0, np.inf * np.ones(16), dbar]
+
+    def proj(xv):
+        xv = xv.copy()
+        xv[0] = min(max(xv[0], 0.0), 1.0)
+        xv[1:13] = cs.project(xv[1:13])
+        room = max(1.0 - xv[0], 0.0) / d.q
+        nw = float(np.linalg.norm(xv[13:17]))
+        if nw * nw > room:
+            xv[13:17] *= math.sqrt(room) / nw
+        xv[17:21] = np.clip(xv[17:21], -dbar, dbar)
+        return xv
+
+    def extreme(k: int, sign: float, tag: str):
+        rng = rng_for(f"authority:{tag}")
+        x0 = []
+        for yy in _ellipsoid_starts(rng, cs.P, starts * 4):
+            Vv = rng.uniform(0.0, 1.0)
+            z = yy * Vv ** r
+            if abs(z[4]) > cons.eps_phi or abs(z[5]) > cons.eps_theta:
+                continue
+            ww = rng.normal(size=4)
+            ww *= rng.uniform() * math.sqrt((1 - Vv) / d.q) / np.linalg.norm(ww)
+            x0.append(np.r_[Vv, yy, ww, rng.uniform(-1, 1, 4) * dbar])
+            if len(x0) == starts:
+                break
+        cv = np.zeros(7); cv[k] = sign
+        best, xb, solved = search.run(x0, cv, lbx, ubx, proj)
+        state = None if xb is None else _state(xb[1:13] * xb[0] ** r, V=xb[0],
+                                               zeta_I_plus_d=xb[13:17].tolist(),
+                                               d=xb[17:21].tolist())
+        return (sign * best if math.isfinite(best) else None), state, solved, len(x0)
+
+    X = cs.X
+    ball = 1.0 / math.sqrt(d.q)
+    out: list[Check] = []
+    rows = {name: (c, h0) for name, c, h0, _ in rotor_rows(spec)}
+    for cl in wanted:
+        if cl.kind == "rotor":
+            i = int(cl.name[len("rotor"):]) - 1
+            sups, infs, scales = [], [], []
+            for label in ("level", "tilt"):
+                c, h0 = rows[f"rotor{i + 1}_{label}"]
+                reach = (math.sqrt(max(float(c @ d.K @ X @ d.K.T @ c), 0.0))
+                         + float(np.linalg.norm(c)) * ball + float(np.abs(c) @ dbar))
+                sups.append((h0 + reach) / rpm2)
+                infs.append((h0 - reach) / rpm2)
+                scales.append((abs(h0) + float(np.abs(c) @ (np.abs(d.K) @ np.abs(X)
+                               @ np.abs(d.K).T) @ np.abs(c)) ** 0.5 + reach) / rpm2)
+            hi, lo = 1.0, p.rpm_min ** 2 / rpm2
+            found_hi, st_hi, n_hi, m_hi = extreme(i, 1.0, f"rotor{i + 1}_max")
+            found_lo, st_lo, n_lo, m_lo = extreme(i, -1.0, f"rotor{i + 1}_min")
+            scale = max(scales)
+            tol_f, tol_x = ROUNDOFF * 100 * scale, ROUNDOFF * (0.5 * cs.kappa_P * scale)
+            v = _both(_judged(found_hi, max(sups), hi, tol_f, tol_x, IPOPT_TOL * scale),
+                      _judged(found_lo, min(infs), lo, tol_f, tol_x, IPOPT_TOL * scale,
+                              lower=True))
+            near_hi = found_hi is not None and (found_lo is None or hi - found_hi < found_lo - lo)
+            out.append(Check(
+                cl.name, "rotor", [found_lo, found_hi], [lo, hi], v.held, tol_f, True,
+                block=cl.block, state=st_hi if near_hi else st_lo,
+                reference_ok=v.reference_ok, note=v.note,
+                detail={"quantity": f"range of omega_{i + 1}^2 / rpm_max^2 commanded over "
+                                    "{Vbar <= 1} with |phi| <= eps_5, |theta| <= eps_6, "
+                                    "|d_j| <= dbar_j (u1 at the point's attitude)",
+                        "exact": "h0 +- (sqrt(c^T K X K^T c) + ||c|| q^-1/2 + sum |c_j| dbar_j) "
+                                 "at the two attitude vertices (the blocks' bound)",
+                        "exact_range": [min(infs), max(sups)], "exact_tol": tol_x,
+                        "solved": [n_lo, n_hi], "starts": [m_lo, m_hi],
+                        "seed": [cs.seed, f"authority:rotor{i + 1}_*"]}))
+        else:
+            name = cl.name.split(":", 1)[1]
+            j = dict(TORQUE_CHANNELS)[name]
+            k = 4 + [n for n, _ in TORQUE_CHANNELS].index(name)
+            c = np.zeros(4); c[j] = 1.0
+            sup = (math.sqrt(max(float(d.K[j] @ X @ d.K[j]), 0.0)) + ball + dbar[j])
+            scale = sup
+            tol_f, tol_x = ROUNDOFF * 100 * scale, ROUNDOFF * (0.5 * cs.kappa_P * scale)
+            found_hi, st_hi, n_hi, m_hi = extreme(k, 1.0, f"{name}_max")
+            found_lo, st_lo, n_lo, m_lo = extreme(k, -1.0, f"{name}_min")
+            b = float(cl.bound)
+            v = _both(_judged(found_hi, sup, b, tol_f, tol_x, IPOPT_TOL * scale),
+                      _judged(found_lo, -sup, -b, tol_f, tol_x, IPOPT_TOL * scale, lower=True))
+            out.append(Check(
+                cl.name, "torque", [found_lo, found_hi], [-b, b], v.held, tol_f, True,
+                block=cl.block, state=st_hi, reference_ok=v.reference_ok, note=v.note,
+                detail={"quantity": f"range of the commanded {name} over {{Vbar <= 1}}, N m",
+                        "exact": "+-(sqrt(K_j X K_j^T) + q^-1/2 + dbar_j)",
+                        "exact_sup": sup, "exact_tol": tol_x,
+                        "solved": [n_lo, n_hi], "starts": [m_lo, m_hi],
+                        "seed": [cs.seed, f"authority:{name}_*"]}))
+    return out
+
+
 def _initial_checks(cs: ClaimSearch, claim: Claim | None) -> list[Check]:
     spec, d = cs.spec, cs.design
     if spec.sigma0 is None:
@@ -1329,6 +1458,7 @@ def claim_checks(design: Design, spec: DesignSpec, claims: Sequence[Claim], *,
     thrust = by_name.get("thrust")
     if thrust is not None:
         out.extend(_thrust_checks(cs, thrust, rng_for, starts))
+    out.extend(_authority_checks(cs, claims, rng_for, starts))
     out.extend(_initial_checks(cs, by_name.get("initial_set")))
     timings["bounds_thrust_initial"] = time.perf_counter() - t0
     return out

@@ -15,7 +15,6 @@ from fmu_qpid.embedding import vertices
 from fmu_qpid.params import SOLVERS, STATE_NAMES, DesignSpec
 
 from toolbox.design.lmi.data import (
-    INPUT_BLOCKS,
     Certificate,
     LMIData,
     InfeasibleError,
@@ -123,7 +122,7 @@ def _route(route: str, spec: DesignSpec, groups: frozenset[str], K: np.ndarray, 
         def make(g: float) -> LMIData:
             return quadrotor_data(spec, g, groups, K=K, kappa=kappa, A_list=A_list, B=B)
 
-        on = DirectRoute(make, solver, state_names=STATE_NAMES, input_names=INPUT_BLOCKS)
+        on = DirectRoute(make, solver, state_names=STATE_NAMES, input_names=None)
 
         def feasibility(g: float):
             return direct_feasibility(spec, g, K=K, kappa=kappa, solver=solver,
@@ -142,7 +141,7 @@ def certificate_of(K: np.ndarray, P: np.ndarray, gamma: float, spec: DesignSpec,
     X = np.linalg.inv(P)
     X = 0.5 * (X + X.T)
     data = quadrotor_data(spec, gamma, default_groups(spec), K=K, kappa=kappa)
-    blocks = point_blocks(data, X, K @ X, STATE_NAMES, INPUT_BLOCKS)
+    blocks = point_blocks(data, X, K @ X, STATE_NAMES, None)
     failed = [k for k, b in blocks.items() if not b.held]
     if failed:
         raise InfeasibleError(f"the given P does not certify K at gamma = {gamma:.6g}: block(s) "

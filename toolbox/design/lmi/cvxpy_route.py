@@ -70,7 +70,7 @@ import cvxpy as cp
 import numpy as np
 import scipy.linalg
 
-from fmu_qpid.artifacts.certificate import THRUST_ROW, initial_vector
+from fmu_qpid.artifacts.certificate import initial_vector
 from fmu_qpid.coordinates import H
 from fmu_qpid.embedding import vertices
 from fmu_qpid.params import STATE_NAMES, DesignSpec
@@ -78,7 +78,6 @@ from fmu_qpid.params import STATE_NAMES, DesignSpec
 from toolbox.design.lmi.data import (
     CHANNELS,
     CLARABEL_SETTINGS,
-    INPUT_BLOCKS,
     INPUT_CHANNELS,
     SCS_OPTIONS,
     TIGHTEN,
@@ -99,8 +98,6 @@ CVXPY_SOLVER = {"clarabel": cp.CLARABEL, "scs": cp.SCS}
 #: costs several times more.
 CVXPY_OPTIONS: dict[str, dict[str, Any]] = {"clarabel": dict(CLARABEL_SETTINGS),
                                             "scs": dict(SCS_OPTIONS)}
-#: The input of block (e): e3 picks ubar_3, the vertical acceleration (m/s^2).
-E3 = np.array(THRUST_ROW)[:, None]
 
 
 def _unit(n: int, *indices: int) -> np.ndarray:
@@ -186,8 +183,7 @@ class Eq29:
         if "bounds" in self.groups:
             self._state_bounds()
             self._pair_bounds()
-        if "thrust" in self.groups:
-            self._thrust()
+        self._inputs()
         if "initial" in self.groups:
             self._initial()
         objective, limits = self._objective(margin_floor)
@@ -261,13 +257,17 @@ class Eq29:
                           cp.bmat([[eps2 * X, X @ E], [E.T @ X, np.eye(2)]]),
                           L=self._with_scalars(2))
 
-    def _thrust(self) -> None:
-        """(e): [[X, Y^T e3], [e3^T Y, b]] >= 0, b = (tau^2 - q^-1/2 - q^-1)/(1 + q^-1/2):
-        the thrust acting (ubar_3 + d_3) stays within tau on {Vbar <= 1}."""
+    def _inputs(self) -> None:
+        """(e), one block per input bound of the data: [[X, Y^T c], [c^T Y, b]] >= 0, so that
+        c^T K y stays within sqrt(b) on {V <= 1}. The thrust (c = e3,
+        b = (tau^2 - q^-1/2 - q^-1)/(1 + q^-1/2)): the acting ubar_3 + d_3 within tau on
+        {Vbar <= 1}; the rotors and torques: :func:`fmu_qpid.artifacts.certificate.input_blocks`."""
         X, Y = self.X, self.Y
-        b = (1 - TIGHTEN) * self.spec.thrust_bound()
-        self._require("e:thrust", cp.bmat([[X, Y.T @ E3], [E3.T @ Y, np.array([[b]])]]),
-                      L=self._with_scalars(1))
+        for name, (c, b) in zip(self.data.input_names, self.data.input_bounds):
+            c = np.asarray(c, dtype=float)[:, None]
+            bb = np.array([[(1 - TIGHTEN) * b]])
+            self._require(f"e:{name}", cp.bmat([[X, Y.T @ c], [c.T @ Y, bb]]),
+                          L=self._with_scalars(1))
 
     def _initial(self) -> None:
         """(f), Eq. (32): [[1, w^T], [w, X]] >= 0, w = D_r(1/(1 - q||d||^2)) zeta_0
@@ -385,7 +385,7 @@ def solve_verified(make: Callable[[np.ndarray | None], Eq29], gamma: float, T=No
         problem = make(T)
         status, X, Y, _ = problem.solve(gamma)
         blocks = {} if X is None else point_blocks(problem.data_at(gamma), X, Y, STATE_NAMES,
-                                                   INPUT_BLOCKS)
+                                                   None)
         last = (status, X, Y, blocks, problem)
         verified = X is not None and all(b.held for b in blocks.values())
         if verified and (best is None or problem.margin > best[4].margin):
@@ -432,7 +432,7 @@ class CvxpyRoute:
 
     name = "cvxpy"
     #: Names in the blocks' keys: the numpy check's (c:<state>, e:thrust).
-    state_names, input_names = STATE_NAMES, INPUT_BLOCKS
+    state_names, input_names = STATE_NAMES, None
 
     def __init__(self, spec: DesignSpec, *, K: np.ndarray | None = None, kappa: float = 0.0,
                  groups: frozenset[str] | None = None, structure: str = "full",

@@ -15,7 +15,13 @@ import numpy as np
 import scipy.linalg
 
 from fmu_qpid.artifacts import validate as V
-from fmu_qpid.artifacts.certificate import CERTIFY_MARGIN, Block, block_rooms, initial_vector
+from fmu_qpid.artifacts.certificate import (
+    CERTIFY_MARGIN,
+    Block,
+    block_rooms,
+    initial_vector,
+    input_blocks,
+)
 from fmu_qpid.coordinates import WEIGHTS, sigma_to_zeta
 from fmu_qpid.embedding import vertices
 from fmu_qpid.errors import QpidError
@@ -27,10 +33,8 @@ TIGHTEN = 2 * CERTIFY_MARGIN
 
 #: The optional block groups of Eq. (29) and how messages name them.
 GROUP_LABELS = {"bounds": "state bounds (c)/(d)", "thrust": "thrust block (e)",
+                "authority": "rotor/torque authority blocks (e)",
                 "initial": "initial condition (f)"}
-
-#: The names of the input bounds in block names (e:thrust): block (e) bounds the thrust.
-INPUT_BLOCKS = ["thrust"]
 
 #: Channels of the "decoupled" structure (sigma indices): x-chain, y-chain, z, psi.
 CHANNELS = ((0, 2, 4, 8), (1, 3, 5, 9), (6, 10), (7, 11))
@@ -95,12 +99,15 @@ def check_route(route: Any, key: str = "route") -> str:
 
 def default_groups(spec: DesignSpec) -> frozenset[str]:
     """The optional blocks a spec asks for: "bounds" (c)/(d) unless ``embedding_only``,
-    "thrust" (e) if ``thrust``, "initial" (f) if it has sigma0."""
+    "thrust" (e) if ``thrust``, "authority" (the rotor and torque blocks (e)) if
+    ``rotors`` or ``torque``, "initial" (f) if it has sigma0."""
     g = set()
     if not spec.constraints.embedding_only:
         g.add("bounds")
     if spec.thrust:
         g.add("thrust")
+    if spec.rotors or spec.torque is not None:
+        g.add("authority")
     if spec.sigma0 is not None:
         g.add("initial")
     return frozenset(g)
@@ -122,7 +129,8 @@ def point_blocks(data: LMIData, X: np.ndarray, Y: np.ndarray,
     X : array, shape (n, n)
     Y : array, shape (m, n)
     state_names, input_names : sequence of str, optional
-        Names in the blocks' keys (c:<state>, e:<input>).
+        Names in the blocks' keys (c:<state>, e:<input>); input_names defaults to
+        ``data.input_names``.
     tol : float
         The relative room a block needs to count as held.
     """
@@ -131,7 +139,8 @@ def point_blocks(data: LMIData, X: np.ndarray, Y: np.ndarray,
     return block_rooms(data.A_list, data.B, data.weights, Y @ P, P, data.gamma,
                        kappa=data.kappa, state_bounds=data.state_bounds,
                        pair_bounds=data.pair_bounds, input_bounds=data.input_bounds, w=data.w,
-                       state_names=state_names, input_names=input_names, tol=tol)
+                       state_names=state_names, input_names=(input_names if input_names is not None
+                                    else data.input_names or None), tol=tol)
 
 
 #: How the ``margin`` of each block in a certificate's summary is measured.
@@ -247,7 +256,7 @@ class Certificate:
         data = quadrotor_data(self.spec, self.gamma, default_groups(self.spec), K=self.K,
                               kappa=self.kappa)
         return all(b.held for b in point_blocks(data, self.X, self.K @ self.X, STATE_NAMES,
-                                                INPUT_BLOCKS, tol).values())
+                                                tol=tol).values())
 
     def certified_set(self) -> dict[str, Any]:
         """Size of {zeta : zeta^T P zeta <= 1} = {V <= 1}: per-state extents sqrt(X_jj)
@@ -323,6 +332,8 @@ class LMIData:
         Block (d) on the pair (j, j+1): the largest eigenvalue of E^T X E <= eps^2.
     input_bounds : tuple of (c, b), c of length m
         Block (e): c^T Y X^-1 Y^T c <= b.
+    input_names : tuple of str
+        The names of the input bounds (e:<name>), as many; () names them input<k>.
     w : array, shape (n,), or None
         The vector of block (f): w^T X^-1 w <= 1.
     channels, input_channels : tuple of index tuples, or None
@@ -342,6 +353,7 @@ class LMIData:
     w: np.ndarray | None = None
     channels: tuple | None = None
     input_channels: tuple | None = None
+    input_names: tuple = ()
 
 
 # -- coordinates ---------------------------------------------------------------------
@@ -409,7 +421,7 @@ def quadrotor_data(spec: DesignSpec, gamma: float, groups: frozenset[str], *,
     spec : DesignSpec
     gamma, kappa : float
         Block (a) at gamma + kappa, 1/s.
-    groups : frozenset of {"bounds", "thrust", "initial"}
+    groups : frozenset of {"bounds", "thrust", "authority", "initial"}
         The optional blocks (c)/(d), (e), (f) (:func:`default_groups`).
     K : array, shape (4, 12), optional
         Certification (Y = K X); None: synthesis.
@@ -423,7 +435,8 @@ def quadrotor_data(spec: DesignSpec, gamma: float, groups: frozenset[str], *,
     fmu_qpid.artifacts.validate.InputError
         The spec has no Delta (:func:`check_spec`).
     InfeasibleError
-        The thrust block (e) has no room: tau^2 <= q^-1/2 + q^-1.
+        A block (e) has no room: the thrust's tau^2 <= q^-1/2 + q^-1, or a rotor's or
+        torque's authority is used up by the integral and the disturbance alone.
     """
     check_spec(spec)
     A_list = tuple(vertices(spec) if A_list is None else A_list)
@@ -433,16 +446,31 @@ def quadrotor_data(spec: DesignSpec, gamma: float, groups: frozenset[str], *,
     if "bounds" in groups:
         sb = [(STATE_NAMES.index(name), eps) for name, eps in c.bounds.items()]
         pb = [(j, eps) for eps, j in ((c.xy, 0), (c.vxy, 2)) if eps is not None]
-    if "thrust" in groups:
-        tb = spec.thrust_bound()
-        if tb <= 0:
-            raise InfeasibleError(
-                f"thrust margin: tau^2 = {spec.thrust_tau ** 2:.3g} <= q^-1/2 + q^-1 = "
-                f"{spec.q ** -0.5 + 1 / spec.q:.3g} (block e) - raise Delta or q")
-        ib = [(np.array([0.0, 0.0, 1.0, 0.0]), tb)]
+    for e in input_blocks(spec):
+        if ("thrust" if e.name == "thrust" else "authority") not in groups:
+            continue
+        if e.bound <= 0:
+            raise InfeasibleError(_no_room(spec, e))
+        ib.append(e)
     w = initial_vector(spec) if "initial" in groups else None
-    return LMIData(A_list, B, WEIGHTS, gamma, kappa, K, tuple(sb), tuple(pb), tuple(ib), w,
-                   channels, input_channels)
+    return LMIData(A_list, B, WEIGHTS, gamma, kappa, K, tuple(sb), tuple(pb),
+                   tuple((np.asarray(e.row), e.bound) for e in ib), w, channels, input_channels,
+                   tuple(e.name for e in ib))
+
+
+def _no_room(spec: DesignSpec, e) -> str:
+    """Why a block (e) leaves K nothing, and what would give it room."""
+    if e.name == "thrust":
+        return (f"thrust margin: tau^2 = {spec.thrust_tau ** 2:.3g} <= q^-1/2 + q^-1 = "
+                f"{spec.q ** -0.5 + 1 / spec.q:.3g} (block e) - raise Delta or q")
+    if e.disturbance >= e.authority:
+        return (f"block e:{e.name}: the disturbance bound alone asks for more than the "
+                f"authority ({e.budget}): no design can reject it - lower "
+                "design.disturbance or give the rotors more speed")
+    return (f"block e:{e.name}: the integral and the disturbance bound leave the feedback no "
+            f"authority ({e.budget}); Theorem 2's set lets zeta_I + d reach q^-1/2 = "
+            f"{spec.q ** -0.5:.4g} in every channel - raise q (q ||d||^2 < 1 bounds it), lower "
+            "the disturbance bound, or give the rotors more speed")
 
 
 def gamma_of_point(data: LMIData, X: np.ndarray, Y: np.ndarray) -> float:

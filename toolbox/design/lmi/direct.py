@@ -551,5 +551,6 @@ class DirectRoute:
     def binding(self, problem: LMIProblem) -> list[str]:
         """The blocks (c)-(f) with non-negligible duals ((a), (b) always bind when the
         margin is maximised), in the names of the numpy check."""
-        return [block_label(a, self.state_names, self.input_names) for a in problem.active()
+        names = self.input_names if self.input_names is not None else problem.data.input_names
+        return [block_label(a, self.state_names, names) for a in problem.active()
                 if not a.startswith(("a", "b:"))]

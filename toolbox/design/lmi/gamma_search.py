@@ -23,7 +23,6 @@ from fmu_qpid.artifacts.certificate import CERTIFY_MARGIN, Block
 from fmu_qpid.params import STATE_NAMES
 
 from toolbox.design.lmi.data import (
-    INPUT_BLOCKS,
     InfeasibleError,
     LMIData,
     gamma_of_point,
@@ -103,7 +102,7 @@ def certified_gamma_max(problem, make_data: Callable[[float], LMIData], tol: flo
     found: dict[float, tuple] = {}
 
     def probe(g: float) -> Probe:
-        p, point = probe_problem(problem, make_data, g, STATE_NAMES, INPUT_BLOCKS)
+        p, point = probe_problem(problem, make_data, g, STATE_NAMES, None)
         if point is not None:
             found[point[0]] = point
         return p

@@ -38,7 +38,6 @@ from fmu_qpid.params import STATE_NAMES, DesignSpec
 
 from toolbox.design.lmi.data import (
     CHANNELS,
-    INPUT_BLOCKS,
     INPUT_CHANNELS,
     MARGIN_RULE,
     STRUCTURES,
@@ -436,7 +435,7 @@ def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: flo
                 input_channels=ich), certifying=False)
 
         res = synthesize_data(make, gamma=gamma, solver=solver, backoff=backoff, tol=tol,
-                              state_names=STATE_NAMES, input_names=INPUT_BLOCKS, progress=progress,
+                              state_names=STATE_NAMES, input_names=None, progress=progress,
                               diagnose=diagnose, solver_opts=solver_opts, bracket=bracket)
     return replace(res, extra={**res.extra, "structure": structure, "kappa": kappa,
                                "Delta": spec.Delta, "q": spec.q})
