@@ -1,42 +1,15 @@
 """Durable writes of every file the project makes: results, metadata, designs,
 reports, figures, campaign chunks, FMUs and kernels.
 
-A file is written to a temporary file in its own folder (``.NAME.tmp-XXXX.SUFFIX``,
-the suffix kept for writers that choose the format by it), flushed to disk
-(fsync), then renamed over the target (``os.replace``, atomic on POSIX); the
-folder is fsynced after the rename. A reader sees the earlier file or the new
-one, never a part. On any failure - the producer raises, the disk is full
-(ENOSPC), the file size limit is hit (EFBIG, RLIMIT_FSIZE), a rename fails - the
-temporary file is removed and the earlier file stays as it was; an OSError is
-raised again as one :class:`WriteError` naming the file and the reason (exit 1
-in the CLI: the input was fine, the result could not be delivered), any other
-exception of the producer passes unchanged.
+Each file is written to a temporary file beside it, fsynced and renamed into place
+(a group, :func:`replacing_group`, renamed together with roll-back); a failure keeps
+the earlier file and raises one :class:`WriteError` (exit 1). :func:`check_target` and
+:func:`claim` refuse an unusable target or one another process is writing
+(:class:`OutputBusy`, exit 2) before the work starts. numpy-only like the rest of the
+runtime.
 
-Groups (a result and its metadata, :func:`replacing_group`): every member is
-written and fsynced to its temporary file first; only then are they renamed, in
-order. If a rename fails, the members already renamed are put back from
-hard-link backups of the earlier files taken just before (or removed where there
-was none), so that a failure leaves the earlier pair. Two renames are not one
-atomic step: a process killed between them (microseconds) leaves the new first
-member beside the earlier second; :meth:`toolbox.sim.result.Result.to_csv` records
-the CSV's sha256 in its metadata so that such a pair is recognisable.
-
-Refused before the work starts (:func:`check_target`, :class:`~fmu_qpid.artifacts.validate.
-InputError`, exit 2): a target that exists and is not a regular file (a FIFO, a
-socket, a device - opening one would block or write elsewhere - or a
-directory), a folder that is missing or not writable.
-
-Two writers of one file: each write holds an exclusive, non-blocking
-``fcntl.flock`` on a lock file beside the target (``.NAME.lock``) from before its
-temporary file is made until after the rename; the second writer is refused by
-name (:class:`OutputBusy`, exit 2), it does not wait. A command claims its
-outputs up front (:func:`claim`) so that a second command is refused before it
-runs rather than after. The lock file is removed when the lock is released (a
-lock file left by a killed process is not locked and is reused). Temporary files
-left by a killed writer are removed by the next writer of that target. Without
-``fcntl`` (Windows) there is no lock; the writes are still atomic.
-
-numpy-only like the rest of the runtime (the design artifact writer uses it).
+The rules in full (groups, locks, what a killed writer leaves): docs/errors.md
+("How a file is written").
 """
 
 from __future__ import annotations

@@ -1,23 +1,12 @@
 """Classical baselines at runtime: LTI controllers (LQR with integral action, H-infinity)
 and the PX4-style cascade PID, with their artifact ``qpid.baseline/1``.
 
-The gains are computed at design time in :mod:`toolbox.design.classical` (python-control,
-slycot) and stored as JSON; this module only runs them (numpy). Every class here
-implements the controller protocol of :mod:`fmu_qpid.protocol`, like
-:class:`fmu_qpid.controller.ImplicitPID`.
+The gains are computed at design time in :mod:`toolbox.design.classical` and stored as
+JSON; this module only runs them (numpy), every class implementing
+:mod:`fmu_qpid.protocol` like :class:`fmu_qpid.controller.ImplicitPID`
+(:class:`LinearController`, :class:`CascadePID`, :func:`load_controller`).
 
-Artifact (``schema = "qpid.baseline/1"``)::
-
-    {"schema", "name", "kind": "lti" | "cascade" | "implicit", "description",
-     "params": {Table 1}, "controller": {...}, "sample_time": {"safe_dt", "method"},
-     "tuning": {the rule, the weights, the scalar and its probes}, "provenance": {...}}
-
-- ``lti``: ``controller = {"A" (n, n), "B" (n, 12), "C" (4, n), "D" (4, 12),
-  "internal_names" (n), "discretization": "tustin"}``: dx/dt = A x + B zeta,
-  ubar = C x + D zeta with zeta = T(psi)(sigma - sigma_ref) (Eq. 23).
-- ``cascade``: ``controller = {gains and limits of CascadePID}``.
-- ``implicit``: ``controller = {"design": a qpid.design/1 object}``: the
-  homogenised LQR is an implicit design and flies as :class:`ImplicitPID`.
+The artifact: docs/formats/baseline.md; the baselines: docs/baselines.md.
 """
 
 from __future__ import annotations

@@ -1,69 +1,13 @@
 """Quadrotor dynamics (Section 3) and rotor mixing.
 
-Two right-hand sides for the state
+:func:`rhs_paper` is Eq. (17) as the paper simulates it, :func:`rhs_rigid_body` the
+full Euler-Lagrange rotational model of Eq. (5)-(14); both map the state sigma
+(shape (12,), :data:`fmu_qpid.params.STATE_NAMES`, SI units) and the physical input
+u = (u1 [N], tau_phi, tau_theta, tau_psi [N m]) to dsigma/dt, with the disturbance d
+entering as B (ubar + d). :func:`mixing_matrix` and :func:`rotor_speeds` map thrust
+and torques to and from the four rotors (quad X, FLU body frame, PX4 numbering).
 
-    sigma = (x, y, vx, vy, phi, theta, z, psi, phi_dot, theta_dot, vz, psi_dot)
-
-(shape (12,), SI units, radians; see :data:`fmu_qpid.params.STATE_NAMES`)
-driven by the physical input ``u = (u1, tau_phi, tau_theta, tau_psi)``
-(shape (4,): total thrust in N, body torques in N m):
-
-* :func:`rhs_paper` -- Eq. (17) as the paper simulates it: the Coriolis
-  term of Eq. (13) is dropped and J(eta) is replaced by I, so
-  ``eta_dd = tau / (Ixx, Iyy, Izz)``.
-* :func:`rhs_rigid_body` -- the full Euler-Lagrange rotational model of
-  Eq. (5)-(14): ``J(eta) eta_dd = tau - C(eta, eta_dot) eta_dot`` with
-  ``J = W^T I W``. The translational part is Eq. (17) in both.
-
-The constant disturbance ``d`` (shape (4,), units of ubar =
-(tau_phi [N m], tau_theta [N m], a_z [m/s^2], tau_psi [N m])) enters as
-``B (ubar + d)`` with ``B = [0; diag(1/Ixx, 1/Iyy, 1, 1/Izz)]`` (NOTES.md):
-d0, d1, d3 are torques added to tau, d2 is an acceleration added to zdd.
-
-Frame convention
-----------------
-Eq. (17) is exactly ``R_z(psi) R_y(theta) R_x(phi) e_3`` (ZYX Euler angles)
-for a body frame with x forward, y left, z up (FLU) and an inertial frame
-with z up: positive theta tilts the thrust towards +x, positive phi towards
--y. Eq. (5)'s W is the matching ZYX map from Euler rates to body rates
-(p, q, r). The third column of the printed Eq. (2) has the opposite sign
-for xdd and ydd; we follow Eq. (17), as the paper's simulations do.
-
-Rotor layout and mixing (our choice; the paper gives none)
-----------------------------------------------------------
-Quad X, body frame FLU as above, PX4 numbering::
-
-                 front (+x)
-       3 (CW)  o           o  1 (CCW)
-                 \\       /
-       left (+y)    [body]     right (-y)
-                 /       \\
-       2 (CCW) o           o  4 (CW)
-                 rear (-x)
-
-=====  ===========  ========  ========  ======================
-rotor  position     x_i       y_i       spin (seen from above)
-=====  ===========  ========  ========  ======================
-1      front-right  +L_pitch  -L_roll   CCW
-2      rear-left    -L_pitch  +L_roll   CCW
-3      front-left   +L_pitch  +L_roll   CW
-4      rear-right   -L_pitch  -L_roll   CW
-=====  ===========  ========  ========  ======================
-
-Each rotor (speed omega_i in RPM, as in Table 1) gives thrust
-``f_i = k omega_i^2`` along body +z and a yaw reaction torque
-``-c omega_i^2`` (CCW rotors) or ``+c omega_i^2`` (CW rotors). With
-``r_i x (0, 0, f_i) = (y_i f_i, -x_i f_i, 0)``::
-
-    u1        = f1 + f2 + f3 + f4
-    tau_phi   = sum y_i f_i  = L_roll  (-f1 + f2 + f3 - f4)
-    tau_theta = sum -x_i f_i = L_pitch (-f1 + f2 - f3 + f4)
-    tau_psi   = (c/k) (-f1 - f2 + f3 + f4)
-
-so a positive roll torque speeds up the left rotors (2, 3), a positive pitch
-torque (nose down, towards +x) the rear rotors (2, 4), and a positive yaw
-torque the CW rotors (3, 4). :func:`mixing_matrix` is this map on
-omega^2; :func:`rotor_speeds` inverts it with saturation.
+Derivation, frame convention and rotor layout: docs/theory/model.md.
 """
 
 from __future__ import annotations

@@ -1,30 +1,11 @@
-"""The implicit homogeneous Lyapunov function V of Eq. (27).
+"""The implicit homogeneous Lyapunov function V of Eq. (27), solved in numpy.
 
-V(zeta) > 0 is the unique positive root of
+:class:`ImplicitLyapunov` evaluates V(zeta), the unique positive root of
+Q(V, zeta) = zeta^T D_r(1/V) P D_r(1/V) zeta - 1 = 0 (V(0) := 0), one state or a batch;
+:func:`safeguarded_newton` is its one bracketed Newton iteration on ln f in s = -ln V,
+bracketed by the pencil (PH + HP, P) and stopped by :data:`HALLEY_TOL`.
 
-    Q(V, zeta) = zeta^T D_r(V^-1) P D_r(V^-1) zeta - 1 = 0,
-
-and V(0) := 0. With lambda = 1/V = e^s the left-hand side is
-f(s) = sum_k c_k e^{k s}, c_k = sum_{r_i + r_j = k} P_ij zeta_i zeta_j, and
-
-    d ln f / ds = y^T (PH + HP) y / (y^T P y),   y = D_r(e^s) zeta,
-
-lies between the extreme generalised eigenvalues mu_min > 0 and mu_max of
-(PH + HP, P). So ln f is strictly increasing with a slope bracketed by
-two constants computed once per P: one evaluation of ln f gives a bracket
-of the root, and a Newton iteration on ln f in s = -ln V, safeguarded by that
-bracket, converges from any start (the approach of Polyakov's HCS toolbox,
-Newton in ln V with a warm start).
-
-The same slope bound gives the stopping rule: |s - s*| <= |g| / mu_min at
-any point where g = ln f, so an iterate with |g| <= mu_min * HALLEY_TOL is
-within HALLEY_TOL of the root, and one more Halley step (cubic) lands on it
-to rounding. That test looks at the residual only, never at whether an
-iterate sits on a bracket end, so a warm start already at the root (a
-residual of one ulp) is accepted at once. :func:`safeguarded_newton` is the
-one bracketed iteration; the warm-start fast path of the controller and the
-vectorised first pass of :meth:`ImplicitLyapunov.batch` use the same test
-and hand whatever they do not settle to it.
+Derivation (bracket, stopping rule, warm start): docs/theory/lyapunov.md.
 """
 
 from __future__ import annotations

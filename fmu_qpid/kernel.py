@@ -1,26 +1,14 @@
 """The compiled controller step: its argument layout, its identity, and its loader.
 
-``qpid build-kernel`` (:mod:`toolbox.compiled.codegen`) generates C for one whole
-controller step from the casadi graph of :mod:`toolbox.compiled.symbolic` (the design's
-K, P, q and airframe baked in as constants) and compiles it into a shared
-library; the same C is the arithmetic of the compiled controller FMU. This
-module is the runtime's side of it, numpy and ctypes only:
+The runtime's side of ``qpid build-kernel`` (:mod:`toolbox.compiled.codegen`), numpy and
+ctypes only: the layout of the step's input and output vectors and its named run-time
+parameters (:data:`KERNEL_INPUTS`, :data:`KERNEL_OUTPUTS`, :data:`KERNEL_PARAMETERS`,
+:data:`DISCRETIZATION_CODES`), which the generator, the C sources and the FMU take from
+here; :func:`kernel_key`, the hash that ties a library to its design, airframe and K_I
+denominator; :class:`CompiledKernel`, the ctypes loader that ``ImplicitPID(design,
+kernel=PATH)`` steps with and that refuses a library made for anything else.
 
-- the layout of the step's one input vector and one output vector
-  (:data:`KERNEL_INPUTS`, :data:`KERNEL_OUTPUTS`, :data:`KERNEL_PARAMETERS`),
-  which the generator, the C sources and the FMU all take from here;
-- :func:`kernel_key`, the hash that ties a library to the design, airframe
-  and K_I denominator it was generated for;
-- :class:`CompiledKernel`, which loads a library through ctypes and refuses
-  one made for anything else;
-  :class:`fmu_qpid.controller.ImplicitPID` (``kernel=PATH``) steps with it.
-
-The run-time parameters are a vector (:data:`KERNEL_PARAMETERS`): a new
-switch of the law is one more name at its end, and every consumer finds its
-slot by name. The discretisation of the law is one of them
-(:data:`DISCRETIZATION_CODES`): a library holds the explicit step and, for
-a design analysed for it, the semi-implicit step, which reads its hold
-period from the ``sample_time`` slot.
+What is generated and how it agrees with the numpy step: docs/compiled.md.
 """
 
 from __future__ import annotations

@@ -1,35 +1,11 @@
 """The controller protocol: what every controller of the project implements.
 
-:class:`fmu_qpid.controller.ImplicitPID` and the classical baselines of
-:mod:`fmu_qpid.baselines` (LQR with integral action, H-infinity, the PX4-style
-cascade PID) all offer the same face, so that the simulators
-(:mod:`toolbox.sim.simulate`), the FMU adapter (:mod:`fmu_qpid.fmu.slave`) and the
-comparison (:mod:`toolbox.studies.compare`) need not know which one they drive:
+:class:`fmu_qpid.controller.ImplicitPID` and the baselines of :mod:`fmu_qpid.baselines`
+offer one face (``step``, ``reset``, ``state``, ``continuous``, ``physical``, ``kind``,
+``certified``, ``signal_names``, ``safe_dt``, ...), so that the simulators, the FMU
+adapter and the comparison need not know which one they drive. numpy only.
 
-- ``step(t, sigma, setpoint=None) -> Command`` -- one sample: the controller's
-  internal state advances over the time since the previous step, the law is
-  evaluated at the measured state sigma (shape (12,), sigma order, SI units)
-  and the command to hold until the next sample is returned;
-- ``reset()`` and a readable/settable ``state`` (a copy; ``to_dict`` /
-  ``from_dict`` round-trip through JSON, which is what an FMU state holds);
-- for continuous-time simulation, the controller's own internal state vector
-  x (``internal_names``, shape (n,)) and the pure function
-  ``continuous(t, sigma, x, setpoint=None, warm=None) -> ContinuousOutput``
-  giving ubar and dx/dt at (sigma, x) -- for ImplicitPID x is the integral
-  state zeta_I (4), for an LTI baseline its controller state, for the
-  cascade its integrators and derivative filters;
-- ``physical(ubar, phi, theta)``: thrust, torques, rotor speeds;
-- ``kind`` ("implicit" or "baseline"), ``name``, ``params`` (the airframe the
-  controller assumes), ``certified`` (True/False for implicit designs, None
-  for a baseline, which has no certificate), ``signal_names`` (extra
-  recorded signals: V and V_used for implicit designs only) and ``safe_dt``
-  (the longest zero-order-hold period its analysis accepts, s).
-
-A baseline's :class:`~fmu_qpid.controller.Command` has ``V``, ``V_used`` and
-``outside_certificate`` set to None: there is no implicit Lyapunov function,
-so there is nothing to report (neither NaN nor a false "inside").
-
-numpy only.
+The protocol, name by name: docs/architecture.md ("The controller protocol").
 """
 
 from __future__ import annotations

@@ -1,30 +1,13 @@
 """The certificate of a design, re-checked in P-form with numpy (Theorem 2, Eq. 29).
 
-A design file is a claim: K, P = X^-1 and gamma satisfy the blocks of
-Eq. (29) that its certificate lists. Each block is written here in terms of
-P and K, by a congruence with P or a Schur complement, so that checking it
-needs a Cholesky factor of P but never P^-1 (H = diag(r)):
-
-(a) (A_i + B K)^T P + P (A_i + B K) + (gamma + kappa)(H P + P H) <= 0, i = 1..8
-(b) H P + P H > 0,  P > 0
-(c) e_j^T P^-1 e_j <= eps_j^2                  (|sigma_j| <= eps_j on {V <= 1})
-(d) lambda_max(E^T P^-1 E) <= eps^2,  E = [e_j e_j+1]   (pair radii)
-(e) e3^T K P^-1 K^T e3 <= b,  b = (tau^2 - q^-1/2 - q^-1)/(1 + q^-1/2)   (thrust)
-(f) w^T P w <= 1,  w = D_r(1/level) zeta_0                          (Eq. 32)
-
-(x^T P^-1 x is ||L^-1 x||^2 with P = L L^T: a triangular solve.)
-
-Each block's *room* is scale-free: for (a) the relative gamma-room
-(gamma_P - gamma)/gamma, gamma_P the largest gamma the same P and K certify
-(a generalised eigenvalue, Boyd et al., LMIs in System and Control Theory,
-1994, Sec. 2.2.3); for (c)-(f) the relative tightening 1 - value/bound that
-the bound still allows; for (b) lambda_min / lambda_max. Certification and
-synthesis leave at least :data:`CERTIFY_MARGIN` on every block, binding ones
-included, and a design is accepted for use when every block it claims keeps
-at least :data:`VERIFY_MARGIN` (below it, so that the check is stable across
-machines and BLAS builds).
-
+Each block a design's certificate lists -- (a) decrease on the eight vertices,
+(b) positivity, (c) state bounds, (d) pair radii, (e) thrust, (f) the initial
+condition of Eq. (32) -- is checked in terms of P and K with a Cholesky factor of P,
+never P^-1, and reported with its scale-free room. Certification and synthesis leave
+:data:`CERTIFY_MARGIN` on every block; a design is accepted with :data:`VERIFY_MARGIN`.
 numpy only: the runtime, the FMU and the toolbox use this one check.
+
+The blocks in P-form and the rooms: docs/theory/lmis.md ("The certificate in P-form").
 """
 
 from __future__ import annotations

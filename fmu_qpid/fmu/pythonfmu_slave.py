@@ -1,28 +1,13 @@
 """The PythonFMU entry point of the controller FMU (``qpid build-fmu``).
 
-This file is copied into the FMU's resources as ``QPID.py``; PythonFMU's
-binary imports it and instantiates the class below, whose only job is to
-expose :class:`fmu_qpid.fmu.slave.ControllerAdapter` through PythonFMU's
-variables (with the implicit or the baseline interface). The controller is
-read from ``resources/design.json`` (an implicit design, with the build
-options in ``resources/fmu.json``) or ``resources/baseline.json`` (a
-baseline); the ``fmu_qpid`` package travels in
-the resources too (numpy must be importable in the host's Python).
+Copied into the FMU's resources as ``QPID.py``; its class exposes
+:class:`fmu_qpid.fmu.slave.ControllerAdapter` through PythonFMU's variables (implicit or
+baseline interface), the controller read from ``resources/design.json`` (with
+``resources/fmu.json``) or ``resources/baseline.json``. No exception leaves an FMI call:
+a misuse is logged at error level and changes nothing, and the FMU's status layer
+(``toolbox/compiled/c/pythonfmu_status.c``) answers such a call with fmi2Error.
 
-PythonFMU 0.7 turns any Python exception inside an FMI call into fmi2Fatal
-(and destroys the instance), answers fmi2Discard when ``do_step`` returns False
-and fmi2OK to every other call, whatever the Python side logs: it has no way to
-answer fmi2Error. So no exception leaves an FMI call here: a misuse (a call out
-of order, an unknown value reference, a value of the wrong type, a parameter
-set too late or out of range, a state that cannot be restored, a refused
-``doStep``) is logged at error level and changes nothing, and the FMU's binary,
-the status layer ``toolbox/compiled/c/pythonfmu_status.c`` around PythonFMU's,
-returns for each call the worst status logged during it: such a call answers
-fmi2Error with its log line, as the C FMUs do. A getter always returns one
-value per value reference. The one exception is instantiation: a design
-whose certificate does not hold is refused there (fmi2Instantiate returns
-NULL with the reason logged), unless the FMU was built with
-``--allow-uncertified``.
+What a host needs and how each misuse is answered: docs/cosim.md ("The controller FMU").
 """
 
 import math

@@ -1,27 +1,13 @@
 """The co-simulation face of a controller: named inputs, outputs and parameters.
 
-:class:`ControllerAdapter` is the thin layer between a controller of the protocol
-(:mod:`fmu_qpid.protocol`: :class:`ImplicitPID` or a classical baseline) and any
-co-simulation host. It is pure Python + numpy, so the same object runs inside the
-PythonFMU controller FMU (``fmu_qpid/fmu/pythonfmu_slave.py``) and in-process under
-the master of :mod:`toolbox.fmi.cosim`; there is one adapter. What differs between
-the kinds of controller is data, an :class:`Interface`: :data:`IMPLICIT` (the
-certificate outputs V, V_used, ``outside_certificate``, ``certified`` and the law's
-parameters) and :data:`BASELINE` (the same inputs and command outputs, no certificate
-outputs, no parameters; ``safe_dt`` is the baseline's safe sample time, its artifact's
-hover-loop analysis). :func:`open_adapter` picks the interface for a controller or an
-FMU's resources; the homogenised LQR is an implicit design.
+:class:`ControllerAdapter` is the one thin layer, pure Python + numpy, between a
+controller of :mod:`fmu_qpid.protocol` and any co-simulation host: the PythonFMU
+controller FMU (:mod:`fmu_qpid.fmu.pythonfmu_slave`) and the in-process master of
+:mod:`toolbox.fmi.cosim`. What differs between kinds of controller is data, an
+:class:`Interface` (:data:`IMPLICIT`, :data:`BASELINE`); :func:`open_adapter` picks it.
+Outputs have direct feedthrough; ``do_step`` commits the sample.
 
-Timing (FMI 2.0 co-simulation, communication points t_k):
-
-- the host sets the 12 measured states (and the setpoint) at t_k;
-- reading an output evaluates the law at (t_k, inputs) — direct feedthrough,
-  the output is the command to hold over [t_k, t_k + h];
-- ``do_step(t_k, h)`` commits that sample (the controller's internal state and
-  any warm start advance) and moves the adapter's clock to t_k + h.
-
-Reading outputs several times, or setting inputs again before ``do_step``,
-re-evaluates from the committed state, so a master may iterate at t_k.
+Variables and timing: docs/cosim.md ("The controller FMU").
 """
 
 from __future__ import annotations
