@@ -1,103 +1,17 @@
 """The implicit V of Eq. (27) and one controller step (Eq. 30, 31, 53) as a casadi graph.
 
-A deliberate second implementation, written from the equations of the paper
-(``paper/NOTES.md``), not from the numpy runtime (:mod:`fmu_qpid.homogeneous`,
-:mod:`fmu_qpid.controller`): ``qpid verify`` (:mod:`toolbox.verify.check`) compares
-the two, and the compiled-controller work generates C from
-:func:`step_function`, which is therefore plain SX (``if_else``, a fixed
-number of iterations, no Python callbacks).
+A deliberate second implementation, written from the paper's equations, not from the
+numpy runtime: ``qpid verify`` (:mod:`toolbox.verify.check`) compares the two, and
+:mod:`toolbox.compiled.codegen` generates C from :func:`step_function`, so it is plain
+SX (``if_else``, a fixed number of iterations, no Python callbacks).
+:class:`Lyapunov` solves V (casadi's rootfinder, or safeguarded Newton steps on ln f
+with optional polynomial polish); :class:`SemiImplicitPrediction` is the semi-implicit
+law's (I - sF)^-1 y; :func:`step_function` is the whole step, explicit or semi-implicit
+(:data:`DISCRETIZATIONS`).
 
-The implicit Lyapunov function
-------------------------------
-Eq. (27): Q(V, zeta) = zeta^T D_r(1/V) P D_r(1/V) zeta - 1, D_r(lam) =
-diag(lam^r_i) (Eq. 28); V(zeta) > 0 is its unique positive root, V(0) := 0.
-
-*Normalisation* (exact in floating point). With an integer k,
-y0 = D_r(2^k) zeta has max_j |y0_j|^(1/r_j) in [1, 2), and by homogeneity
-V(zeta) = 2^-k V(y0). Scaling by powers of two is exact, so
-V(D_r(2^p) zeta) = 2^p V(zeta) holds to the last bit unless the floor that
-picks k rounds differently, and lam^8 (~1e48 at |zeta| ~ 1e-6 otherwise)
-never appears: the unknown is t = -ln V(y0) = O(1).
-
-*Bracket.* f(t) = y^T P y with y = D_r(e^t) y0 is a sum of exponentials
-sum_k c_k e^{k t}, c_k = sum_{r_i + r_j = k} P_ij y0_i y0_j, and the root t*
-of ln f = 0 is bracketed twice, and the intersection is taken:
-
-* d ln f / dt = y^T (PH + HP) y / y^T P y lies between the extreme
-  generalised eigenvalues mu_min, mu_max of the pencil (PH + HP, P), so
-  t* lies between -g0/mu_max and -g0/mu_min, g0 = ln f(0). This is tight
-  when mu_min is not small, but a certificate whose (b) block XH + HX > 0
-  holds with little room has a tiny mu_min (1.4e-4 for the design of
-  ``examples/specs/paper.toml``) and a bracket 1e4 wide;
-* lam_min(P) |y|^2 <= f <= lam_max(P) |y|^2, and the normalisation gives
-  |y(t)|^2 >= e^(2 r_min t) (t >= 0; e^(2 r_max t) for t <= 0) from an entry
-  |y0_J| >= 1, and |y(t)|^2 <= |y0|^2 e^(2 r_max t) (t >= 0; e^(2 r_min t)
-  for t <= 0): a bracket of width ~ ln(cond P |y0|^2)/(2 r_min), about 10
-  here, whatever mu_min is.
-
-Two V nodes:
-
-* :meth:`Lyapunov.rootfinder_function`: casadi's ``rootfinder`` (plugin
-  ``newton``, with its line search) on ln(Q + 1), Q written literally as
-  Eq. (27), in t = ln(1/V), started from the middle of the bracket; the
-  result carries a flag saying whether the root lies in the bracket.
-* :meth:`Lyapunov.newton`: ``iterations`` safeguarded Newton steps on ln f
-  as a plain SX graph (the polynomial in x = e^t by Horner, one ``exp`` and
-  one ``log`` per step), from the Newton step at t = 0 (where f and its
-  slope are the sums of the c_k, no exp). Each step either takes the Newton
-  step, if it lands strictly inside the current bracket and is at most half
-  the step before last, or bisects the bracket (the rule of rtsafe, Press et
-  al., Numerical Recipes, Sec. 9.4); once a Newton step is below
-  1e-12 (1 + |t|) the iterate is frozen, so later steps cannot move it on
-  round-off. Optionally (:meth:`Lyapunov.newton_solve`, ``polish``) a few
-  Newton steps on the polynomial f(x) - 1 itself follow, in x and kept in
-  the bracket: quadratic near the root with no exp or log, the cheap end
-  of the generated C (:mod:`toolbox.compiled.codegen`). The cost is fixed; the
-  accuracy is measured (``tests/test_verify.py``, ``tests/test_compiled.py``):
-  5 steps reach 1e-15 relative on every state and P tried (|zeta| over 14
-  decades, entries spread over 12, P of condition up to 1e5, mu_min down to
-  1.4e-4), so :data:`NEWTON_ITERATIONS` leaves a wide margin; 3 steps and 3
-  polynomial steps do the same.
-
-The normalisation takes one log per distinct weight, and the dilations of
-the step are taken in the normalised coordinates,
-D_r(1/W) zeta = D_r(2^-k / W) y0, as products of powers of O(1) numbers
-(integer weights), so no power of a tiny or huge V appears.
-
-The controller step
--------------------
-Eq. (30)/(31), with the saturated V of Eq. (52)-(53) (``V_used``)::
-
-    zeta     = T(psi) (sigma - sigma_ref)            (Eq. 23; R(psi) from the measured psi)
-    zeta_I  <- zeta_I + h zeta_I_dot                  (explicit Euler over the elapsed time h)
-    ubar     = K y + zeta_I,   y = D_r(1/V_used) zeta
-    zeta_I_dot = -q^-1 B^T P y / (y'^T (PH + HP) y')  (K_I D_r(1/V) zeta of Theorem 2)
-    u1       = m (ubar_3 + g) / (cos phi cos theta),  (tau_phi, tau_theta, tau_psi) = (ubar_1, ubar_2, ubar_4)
-
-where y' is y under the saturation (NOTES.md: one V throughout) and the
-implicit y = D_r(1/V) zeta otherwise (a floor on V changes the gains only);
-rotor speeds from the mixing matrix of :mod:`fmu_qpid.dynamics`, clipped to
-the airframe's limits.
-
-The semi-implicit law (``discretization="semi_implicit"``; Polyakov,
-Efimov, Brogliato, SIAM J. Control Optim. 2019; README "Digital
-implementation") replaces y by its implicit-Euler prediction on the frozen
-hover loop, for a declared hold period h (the input ``sample_time``)::
-
-    V_used  <- max(V_used, h / c)                     (c: the design's frozen-loop constant)
-    x        = (I - s F)^-1 y,  s = h / V_used,  F = A_0 + B K
-    ubar     = K x + zeta_I
-    zeta_I_dot = -q^-1 B^T P x / (y^T (PH + HP) y)    (y at the implicit V: Theorem 2's K_I)
-
-with A_0 the hover model (E = g I_2, no psi_dot coupling) of
-:func:`system_matrix`. F is a constant of the design, so the solve is done
-once, in numpy, as a real block diagonalisation F = W M W^-1 (M has 1 x 1
-blocks for real eigenvalues and [[a, b], [-b, a]] for each pair a +- ib):
-(I - s F)^-1 = W (I - s M)^-1 W^-1, and each 2 x 2 block inverts in closed
-form, so a sample costs two constant mat-vecs (W^-1 y, then [K; B^T P] W
-times the scaled vector) and one division per block. A W of condition
->= 1e6 (a near-defective F) falls back to a symbolic linear solve of
-(I - s F) x = y.
+Derivation (normalisation, brackets, Newton rule, measured accuracy):
+docs/theory/lyapunov.md; the law: docs/theory/law.md; the semi-implicit step in C:
+docs/compiled.md and docs/sample-time.md.
 """
 
 from __future__ import annotations
