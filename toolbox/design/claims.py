@@ -1,49 +1,14 @@
 """Which claims a design makes: the one home of that rule.
 
-A design (``qpid.design/1``) is a claim backed by the blocks of Eq. (29) its
-certificate lists (``design.certificate["blocks"]``: ``a1`` .. ``a8``,
-``b:XH+HX``, ``b:X``, ``c:<state>``, ``d:<state>,<state>``, ``e:thrust``,
-``f:initial``) and by its spec (:meth:`fmu_qpid.artifacts.design.Design.design_spec`:
-constraints, Delta, q, the bound on d, sigma_0 and whether sigma_0 must lie in
-{V <= 1} ("inside") or satisfy Theorem 2's Eq. (32) ("theorem2")).
-:func:`design_claims` turns those into :class:`Claim` objects; ``qpid verify``
-(:mod:`toolbox.verify.check`) checks them, and a Monte Carlo campaign can sample
-against the same list. A block the certificate does not list makes no claim:
-``paper-sat`` (no (c), no (e)) claims no state bound and no thrust range.
+:func:`design_claims` turns the blocks of Eq. (29) a design's certificate lists
+(``a1`` .. ``a8``, ``b:...``, ``c:<state>``, ``d:<state>,<state>``, ``e:thrust``,
+``f:initial``) and its spec into :class:`Claim` objects (``decrease``, ``state_bound``,
+``pair_bound``, ``thrust``, ``initial_set``, ``settling``), each with the law, plant and
+set it covers; ``qpid verify`` and ``qpid campaign`` check the same list. A block the
+certificate does not list makes no claim.
 
-What each kind covers (law, plant, set):
-
-* ``decrease`` (block ``a<i>``): on the i-th vertex model of Lemma 1,
-  zeta_dot = A_i zeta + B (ubar + d), under the unsaturated law of Eq. (30)
-  (the saturated law of Eq. 53 coincides on V in [V_a, V_b]), the PD part
-  (zeta_I + d = 0) decreases V at rate ``bound`` = gamma + kappa:
-  dV/dt <= -bound on 0 < V <= 1 (the psi_dot coupling enters as V D, inside
-  conv{+-G} for V <= 1); with the integral, Theorem 2's
-  Vbar = V + q ||zeta_I + d||^2 obeys dVbar/dt <= -bound on {Vbar <= 1}.
-  The nonlinear plant Eq. (17) inherits it only where Lemma 1's hypotheses
-  hold (|phi| <= eps_5, |theta| <= eps_6, |psi_dot| <= eps_12,
-  u1 in m g [1 - Delta, 1 + Delta]); the rigid-body model is not covered.
-* ``state_bound`` (``c:<state>``): |sigma_j| <= ``bound`` = eps_j on the
-  certified set {V <= 1} (hence on {Vbar <= 1}), any plant: it is a property
-  of the set.
-* ``pair_bound`` (``d:x,y``, ``d:vx,vy``): sigma_j^2 + sigma_{j+1}^2 <=
-  ``bound``^2 on {V <= 1} (R(psi) is orthogonal, so zeta and sigma agree).
-* ``thrust`` (``e:thrust``): on {Vbar <= 1} the acting vertical input
-  ubar_3 + d_3 = K_3 y + (zeta_I + d)_3 stays within +-tau,
-  tau = g((1 + Delta) cos eps_5 cos eps_6 - 1), so that
-  m (ubar_3 + d_3 + g)/(cos phi cos theta) lies in ``bound`` =
-  (m g (1 - Delta), m g (1 + Delta)) wherever |phi| <= eps_5, |theta| <= eps_6
-  (Theorem 2's proof; the thrust the plant receives is m (ubar_3 + g)/(cos phi cos theta),
-  which differs by m d_3/(cos phi cos theta)).
-* ``initial_set`` (``f:initial``): V(T(psi_0) sigma_0) <= ``bound``, 1 for
-  "inside", 1 - q ||d||^2 for "theorem2" (Eq. 36), d the spec's bound.
-* ``settling`` (blocks a1..a8 with f:initial): from sigma_0 with
-  zeta_I(0) = 0, under the unsaturated law on the vertex models (Eq. 17 under
-  Lemma 1's hypotheses), the state reaches 0 by T <= ``bound`` =
-  Vbar(0)/gamma, Vbar(0) = V(sigma_0) + q ||d||^2, for any constant d with
-  ||d|| <= ||d_spec||, provided Vbar(0) <= 1 (always for "theorem2"). For an
-  "inside" design with Vbar(0) > 1 Theorem 2 does not apply with d; the claim
-  is then T <= V(sigma_0)/gamma for d = 0 (``name`` "settling_d0").
+What each claim says (Theorem 2, Lemma 1, Eq. 32, 36): docs/theory/law.md
+("The claims of a design").
 """
 
 from __future__ import annotations

@@ -1,52 +1,16 @@
 """Classical baselines at design time: LQR with integral action, H-infinity, the PX4-style
 cascade PID and the homogenised LQR, each tuned by one written rule.
 
-Every baseline acts on the same plant input as the implicit PID: the virtual input
-ubar of Eq. (21) (tau_phi, tau_theta, a_z, tau_psi), in zeta coordinates (Eq. 23), and
-is designed on the hover model
+Every baseline acts on the implicit PID's virtual input ubar (Eq. 21) in zeta
+coordinates (Eq. 23) and is designed on the hover model (Eq. 24-25 with E = g I_2,
+psi_dot = 0). :data:`TUNING_RULE` is the fair-tuning rule (Bryson's weights from the
+reference design's certified set, one scalar on a grid, one test);
+:func:`homogenised_lqr` the certified LQR gain; :func:`tuned_baselines` tunes the four
+for any design, cached in :func:`cache_folder`. The shipped ``qpid.baseline/1``
+artifacts (``fmu_qpid/designs/``, run by :mod:`fmu_qpid.baselines`) are recomputed by
+``python -m toolbox.design.classical``.
 
-    zeta_dot = A0 zeta + B (ubar + d),   A0 = A(E = g I_2) with psi_dot = 0 (Eq. 24-25),
-
-B = ``design.B`` (the inertia-scaled B of NOTES.md). The gains are stored as
-``qpid.baseline/1`` JSON in ``fmu_qpid/designs/`` (run by :mod:`fmu_qpid.baselines`);
-``python -m toolbox.design.classical`` recomputes them.
-
-The fair-tuning rule (:data:`TUNING_RULE`), the same for every baseline:
-
-1. **Weights from the problem, not from the result** (Bryson's rule): a state's
-   acceptable size is the extent of the reference implicit design's certified set
-   {V <= 1} along it (``paper-pid`` for the shipped baselines, the compared design for
-   :func:`tuned_baselines`; at most the spec's bound where it has one: |phi|,
-   |theta| <= pi/6, |psi_dot| <= 0.9 in Section 7), Q_jj = 1/xbar_j^2; an integral state's
-   is that extent times the implicit design's settling bound 1/gamma,
-   Q_I = 1/(xbar_j/gamma)^2 (j = x, y, z, psi); an input's is the rotors' authority
-   at hover (:func:`input_authority`), R_ii = 1/ubar_i^2. H-infinity uses the same
-   weights as its performance output, with the disturbance bound of the spec and the
-   sensor noise of the noise scenario (:data:`NOISE_LEVELS`) as its exogenous
-   inputs. The cascade starts from PX4's defaults on the reference design's airframe
-   (:func:`cascade_defaults`).
-2. **One scalar**: rho multiplies Q and Q_I (the cascade: lambda speeds up all its
-   loops, every P gain (position, velocity, attitude, rate) times lambda, every I gain
-   (velocity, rate) times lambda^2, the D gains kept), on a grid of four points a
-   decade.
-3. **The same test**: from Section 7's sigma_0 with Section 7's d, on Eq. (17) in
-   continuous time for 30 s, the run must keep |phi|, |theta| <= 0.9 pi/6,
-   |psi_dot| <= 0.9 * 0.9 and u1 in m g [1 - 0.9 Delta, 1 + 0.9 Delta] (the spec's
-   bounds with a 10 % margin); among the grid points that pass, the one with the
-   shortest settling time (:func:`toolbox.sim.metrics.settling_time`) is chosen (ties:
-   the smaller scalar). Nothing is adjusted by hand afterwards.
-
-The homogenised LQR (:func:`homogenised_lqr`) takes the plain LQR gain at the LQR's
-rho (no integral) as the K of an implicit design, certifies it with
-:func:`toolbox.design.lmi.certification.certify` (gamma_max, then P at 0.95 gamma_max, the synthesis
-back-off), and flies with the implicit K_I of q; if K cannot be certified on Lemma 1's
-vertices, rho is halved until it can (each failing block is recorded).
-
-Every baseline is tuned for one reference design: its airframe (the hover model, the
-rotors' authority, the plant the tuning test flies), its constraints and its certified
-set. The shipped artifacts are tuned for ``paper-pid`` (Table 1); :func:`tuned_baselines`
-tunes the four for any other design by the same rule and keeps them in the user's cache
-folder (:func:`cache_folder`), keyed by the content of the design and of the rule.
+The rule in full and the tuned values: docs/baselines.md.
 """
 
 from __future__ import annotations

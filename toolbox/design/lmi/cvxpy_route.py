@@ -1,63 +1,14 @@
 """Eq. (29) of Theorem 2 written in cvxpy, block by block: the "cvxpy" solver route.
 
-The LMIs are written here as the paper (and NOTES.md's reconstruction of
-Eq. 29) states them, in the unknowns of Theorem 2, X = X^T (12 x 12),
-Y (4 x 12) and gamma > 0, with P = X^-1 and K = Y X^-1:
+Each block (a)-(f) is a cvxpy matrix inequality in the unknowns X (12 x 12), Y (4 x 12)
+and gamma (a cvxpy Parameter), written as the paper states it, so that a student can
+read the LMIs as code and change one; the strict inequalities, the scaling and the
+numpy re-check of every point are handled as on the direct route.
+:class:`CvxpyRoute` is what the drivers and :mod:`toolbox.design.lmi.gamma_search` use;
+select it with ``route = "cvxpy"`` (spec ``[design]``, ``--route``, or
+``certify``/``synthesize``).
 
-(a) decrease on each vertex A_i, i = 1..8, of Lemma 1's convex embedding
-    (Eq. 41; kappa = 0 is Theorem 2, kappa > 0 Corollary 1)::
-
-        A_i X + X A_i^T + B Y + Y^T B^T + (gamma + kappa)(X H + H X) <= 0
-
-(b) positivity: X H + H X > 0, X > 0 (so that dQ/dV < 0 in Eq. 27 and V is unique)
-(c) a state bound |sigma_j| <= eps_j, j in 5..12 (Eq. 19)::
-
-        [[eps_j^2 X, X e_j], [e_j^T X, 1]] >= 0
-
-(d) a pair radius sigma_1^2 + sigma_2^2 <= eps_12^2 (and sigma_3, sigma_4)::
-
-        [[eps^2 X, X E], [E^T X, I_2]] >= 0,  E = [e_1 e_2]
-
-(e) the thrust range u_1 in m g [1 - Delta, 1 + Delta], from the proof's
-    bound on the vertical channel of ubar (Eq. 33 for one row)::
-
-        [[X, Y^T e3], [e3^T Y, (tau^2 - q^-1/2 - q^-1) / (1 + q^-1/2)]] >= 0,
-        tau = g ((1 + Delta) cos eps_5 cos eps_6 - 1)
-
-(f) the initial condition, Eq. (32), zeta_0^T D_r(l) P D_r(l) zeta_0 <= 1
-    with l = 1/(1 - q ||d||^2)::
-
-        [[1, w^T], [w, X]] >= 0,  w = D_r(l) zeta_0,  zeta_0 = T(psi_0) sigma_0
-
-For a given K (certification) Y = K X; for synthesis Y is free. gamma
-multiplies X in (a), so it is a cvxpy Parameter and gamma_max is found by a
-one-dimensional search (:func:`toolbox.design.lmi.gamma_search.search_gamma_max`), each probe
-an SDP in X, Y.
-
-Three things stand between these lines and a solver, each kept visible:
-
-- strict inequalities: cvxpy's ``>>`` has no margin, so (a) and
-  X H + H X > 0 carry a common margin t (maximised; feasible means t > 0;
-  X > 0 follows from them), and the bounds of (c)-(f) are tightened by
-  :data:`toolbox.design.lmi.data.TIGHTEN`, so that a point on a bound keeps the room
-  CERTIFY_MARGIN in the exact check;
-- scaling: B K reaches 1e5 against modes of 0.4 1/s, which no solver takes
-  as written. Each block M is handed over as L M L^T with L = T^-1 on the X
-  entries (a congruence: the same inertia, so the same feasible set) and
-  X = T X~ T^T, Y = Y~ T^T, T first a diagonal balancing, then chol(X) of
-  an earlier solution (:func:`toolbox.design.lmi.data.coordinates`);
-- trust: a point counts only when numpy re-measures every block in P-form
-  and each keeps its room (:func:`toolbox.design.lmi.data.point_blocks`, the load-time
-  check of :mod:`fmu_qpid.artifacts.certificate`), whatever the solver's status. A
-  failed solve raises :class:`toolbox.design.lmi.data.InfeasibleError` naming the block
-  (:func:`toolbox.design.lmi.diagnose.explain_infeasible`); no gains are returned.
-
-The "direct" route (:class:`toolbox.design.lmi.direct.LMIProblem`) assembles the same SDP
-as conic data in numpy and is several times faster; the tests hold the two
-to the same gamma_max and verdicts. Select this one with ``[design] route =
-"cvxpy"`` in a spec, ``qpid certify --route cvxpy`` / ``qpid design --route
-cvxpy``, or ``route="cvxpy"`` in :func:`toolbox.design.lmi.certification.certify` and
-:func:`toolbox.design.lmi.synthesis.synthesize`.
+The blocks and the three steps to a solver: docs/theory/lmis.md.
 """
 
 from __future__ import annotations

@@ -1,15 +1,13 @@
 """The "direct" route of Eq. (29): the SDP assembled as conic data with numpy and
 handed to Clarabel (or SCS) directly.
 
-The raw LMIs are badly scaled (B K reaches 1e5 against modes of 0.4 1/s), so
-the solver works in congruent coordinates X = T X~ T^T, Y = Y~ T^T: first a
-diagonal balancing T, then T = chol(X) of an earlier solution, so that X~ = I
-there (:class:`LMIProblem`, :func:`solve_with_rescaling`). Every block stays
-congruent to the original. The SDP is assembled once as A0 + gamma A1, so a
-gamma search re-solves by updating the solver's data. :class:`DirectRoute` is
-what the drivers (:mod:`toolbox.design.lmi.certification`,
-:mod:`toolbox.design.lmi.synthesis`) and the search
-(:mod:`toolbox.design.lmi.gamma_search`) use of it.
+The solver works in congruent coordinates X = T X~ T^T, Y = Y~ T^T (a diagonal
+balancing, then chol(X) of an earlier solution; :class:`LMIProblem`,
+:func:`solve_with_rescaling`), and the SDP is assembled once as A0 + gamma A1, so a
+gamma search re-solves by updating the solver's data. :class:`DirectRoute` is what the
+drivers and :mod:`toolbox.design.lmi.gamma_search` use of it.
+
+Scaling and the two routes: docs/theory/lmis.md ("Two routes to the solver").
 """
 
 from __future__ import annotations

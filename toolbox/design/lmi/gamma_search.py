@@ -1,13 +1,12 @@
 """The gamma_max search below both routes of Eq. (29).
 
-gamma_max (Theorem 2: settling before 1/gamma) is the largest gamma with a
-verified point: :func:`search_gamma_max` finds it with Newton steps on the
-solver's margin, each verified point certifying every gamma up to its own
-generalised eigenvalue (:func:`toolbox.design.lmi.data.gamma_of_point`). A route
-(:class:`Route`: :class:`toolbox.design.lmi.direct.DirectRoute` or
-:class:`toolbox.design.lmi.cvxpy_route.CvxpyRoute`) supplies the solves; the
-search, the numpy check of every probe (:func:`probe_problem`) and the choice of
-coordinates are written once, here.
+:func:`search_gamma_max` finds the largest gamma with a verified point (Theorem 2:
+settling before 1/gamma) by Newton steps on the solver's margin, each verified point
+certifying every gamma up to its own generalised eigenvalue; a :class:`Route`
+(:class:`toolbox.design.lmi.direct.DirectRoute` or
+:class:`toolbox.design.lmi.cvxpy_route.CvxpyRoute`) supplies the solves, and the search,
+the numpy check of every probe (:func:`probe_problem`) and the coordinates are written
+once, here. The search: docs/theory/lmis.md ("Certification and synthesis").
 """
 
 from __future__ import annotations

@@ -1,24 +1,14 @@
 """LMI synthesis of the implicit PID gains (Theorem 2, Corollary 1).
 
-Find X, Y with the blocks of Eq. (29) (K = Y X^-1, P = X^-1), gamma fixed or
-maximised. gamma X is bilinear, but feasibility is monotone in gamma
-(X H + H X > 0) and (a) is a generalised eigenvalue condition, so gamma_max
-comes from a one-dimensional search (:mod:`toolbox.design.lmi.gamma_search`:
-Newton on the solver's margin, safeguarded by bisection, lower end certified
-by numpy), each solve in the coordinates of the last verified point.
+Find X, Y with the blocks of Eq. (29) (K = Y X^-1, P = X^-1), gamma fixed or the
+largest certified (:mod:`toolbox.design.lmi.gamma_search`), backed off by default to
+(1 - beta) gamma_max with a last solve that minimises the control effort
+(:func:`backed_off`). :func:`synthesize_on` is the one synthesis of both routes,
+:func:`synthesize` picks the spec's; :func:`synthesize_data` and
+:func:`synthesize_generic` serve any system given as vertex matrices, an input matrix
+and dilation weights.
 
-Close to gamma_max the gains blow up, so by default the result backs off to
-gamma = (1 - beta) gamma_max, and a last solve minimises mu with
-K X K^T <= mu I (the largest control effort over the certified set {V <= 1})
-while (a) holds at (1 - 0.8 beta) gamma_max: a fifth of the back-off stays as
-room (:func:`backed_off`).
-
-:func:`synthesize_on` is the one synthesis of both routes
-(:class:`toolbox.design.lmi.direct.DirectRoute`,
-:class:`toolbox.design.lmi.cvxpy_route.CvxpyRoute`); :func:`synthesize` picks the
-spec's. The direct route serves any system given as vertex matrices A_i, an
-input matrix B and dilation weights r (:func:`synthesize_data`,
-:func:`synthesize_generic`).
+The gamma search, the back-off and why: docs/theory/lmis.md ("Certification and synthesis").
 """
 
 from __future__ import annotations
