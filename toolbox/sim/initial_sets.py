@@ -1,41 +1,12 @@
-"""Random initial conditions in the set Theorem 2 certifies.
+"""Random initial conditions in the set Theorem 2 certifies (Eq. 35-36).
 
-Theorem 2 (Eq. 35-36) covers every initial state sigma_0 and constant
-disturbance d with
+:func:`sample_initial_set` draws (sigma_0, d) with Vbar(0) = V(zeta_0) + q ||d||^2 <= 1,
+zeta_I(0) = 0 and |d_i| <= dbar_i, uniformly in that 16-dimensional set or on its
+boundary Vbar(0) = 1, run k from its own stream (seed, k). The project's one sampler:
+``qpid campaign`` and the comparison use it.
 
-    Vbar(0) = V(zeta_0) + q ||d||^2 <= 1,   zeta_0 = T(psi_0) sigma_0,   zeta_I(0) = 0,
-
-with d within the spec's per-component bound |d_i| <= dbar_i (block (f)
-needs a bound on d, not its value). :func:`sample_initial_set` draws
-(sigma_0, d) from that 16-dimensional set, either
-
-* **uniformly in the set** (Lebesgue measure in (zeta_0, d); sigma_0 <-> zeta_0
-  is a rotation of the (x, y) and (vx, vy) planes by psi_0 = zeta_0[7], which
-  preserves volume, so this is uniform in (sigma_0, d) as well), or
-* **on its boundary** Vbar(0) = 1, with the distribution that the radial
-  projection of the uniform one induces (the cone measure; for a ball it is
-  the uniform surface measure).
-
-How: {V <= rho} = D_r(rho) {V <= 1} and {V <= 1} = {zeta^T P zeta <= 1} (an
-ellipsoid), so vol{V <= rho} = rho^(tr H) vol{V <= 1}, tr H = sum of the
-dilation weights (26 for the quadrotor). Hence
-
-1. d has the marginal density proportional to (1 - q||d||^2)^(tr H) on the
-   box |d_i| <= dbar_i (where q||d||^2 < 1): drawn by rejection from the
-   uniform box, accepting with that probability;
-2. given d, zeta_0 = D_r(1 - q||d||^2) L^-T u with P = L L^T and u uniform in
-   the unit ball of R^12 (a Gaussian direction, radius U^(1/12)), i.e.
-   uniform in {V <= 1 - q||d||^2}; on the boundary, u is on the unit sphere,
-   so V(zeta_0) = 1 - q||d||^2 exactly.
-
-Every run draws from its own stream, ``numpy.random.default_rng(
-SeedSequence(seed, spawn_key=(run, 0)))``, so a run's sample depends only on
-(seed, run): not on how runs are chunked, on how many are drawn, or on which
-worker draws them. Plant mismatch factors, when asked, come from the same
-stream after the state.
-
-This is the one sampler of the project: ``qpid campaign`` uses it and so
-does a comparison of controllers on the same initial conditions.
+Derivation (the measure, the two-step draw, the streams): docs/theory/law.md
+("The certified set, sampled").
 """
 
 from __future__ import annotations

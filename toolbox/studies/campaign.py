@@ -1,39 +1,14 @@
 """Monte Carlo campaigns on dask: the claims of a design tested on many runs.
 
-A campaign draws n initial conditions (sigma_0, d) in Theorem 2's set
-(:func:`toolbox.sim.initial_sets.sample_initial_set`), simulates them in
-sampled data with the batch simulator (:func:`toolbox.sim.batch.simulate_batch`)
-in fixed chunks on a dask cluster, and checks every claim the design makes
-(:func:`toolbox.design.claims.design_claims`) on every run.
+``qpid campaign`` draws n initial conditions in Theorem 2's set
+(:func:`toolbox.sim.initial_sets.sample_initial_set`), simulates them with
+:func:`toolbox.sim.batch.simulate_batch` in fixed chunks (:func:`chunk_size`) on a dask
+cluster, and checks every claim of :func:`toolbox.design.claims.design_claims` on every
+run. Results do not depend on the workers; finished chunks are written with checksums,
+so a rerun resumes; a run is "covered" when it is what Theorem 2 speaks of.
 
-Reproducibility and resume:
-
-* the chunk size follows from n alone (:func:`chunk_size`), and run k draws
-  its sample (and its measurement noise) from (seed, k) alone, so the
-  results do not depend on the number of workers or on which worker ran a
-  chunk;
-* each finished chunk is written by the client to
-  ``DIR/chunks/chunk-NNNNN.npz`` through a temporary file and a rename, with
-  the campaign's hash, seed and chunk index inside; ``DIR/campaign.json``
-  holds the configuration, its digest and the sha256 of every chunk file
-  written (rewritten the same way after each chunk). Running the same command
-  again loads the chunks on disk whose bytes match their checksum and computes
-  only the others: an interrupted client, a killed worker (dask reschedules
-  its task) or a killed client lose at most the chunks in flight and repeat
-  none that was written. A chunk on disk that does not match (rewritten,
-  truncated, of another campaign, or without a checksum) is named and
-  recomputed (refused with ``--strict``), never merged; a ``campaign.json``
-  that is damaged (not JSON, a field that is not valid, a digest that does not
-  match its config) is refused naming the file and the key. One client at a
-  time: a second one on the same DIR is refused by name (a lock beside
-  ``campaign.json``).
-
-A run counts as **covered** by the certificate when it is what Theorem 2
-speaks of: the unsaturated law with the integral (with the campaign's V floor,
-by default the lower end of the design's V range, so that it acts only below that
-range), the paper plant of Eq. (17) without mismatch or noise, a sample time at
-most the safe one of the law flown, zeta_I(0) = 0 and Vbar(0) <= 1. Violations among
-covered runs contradict the certificate; among the others they are findings.
+Reproducibility, resume, coverage and the report: docs/campaigns.md; the folder:
+docs/formats/campaign.md.
 """
 
 from __future__ import annotations

@@ -1,48 +1,13 @@
 """``qpid compare``: the implicit PID and the classical baselines on the same nonlinear plant.
 
-Every controller of the protocol (:mod:`fmu_qpid.protocol`) flies every scenario of
-:data:`SCENARIOS` through the project's simulators (:mod:`toolbox.sim.simulate`); one row per
-(controller, scenario) goes to ``DIR/comparison.csv`` and ``DIR/comparison.md``, every
-trajectory to ``DIR/traces/SCENARIO__CONTROLLER.csv`` (with its ``.meta.json``), an overlay
-figure per scenario to ``DIR/figures/SCENARIO.png`` and a summary figure to
-``DIR/figures/summary.png``.
+Every controller of :mod:`fmu_qpid.protocol` flies every scenario of :data:`SCENARIOS`
+through :mod:`toolbox.sim.simulate`; one row per (controller, scenario) goes to
+``DIR/comparison.csv`` and ``.md``, with traces and figures. Which law an implicit row
+flies (the ``law`` column; :data:`SAMPLED_IMPLICIT_LAW` for sampled scenarios), the
+metrics and their floors, and baselines tuned for the compared design
+(:func:`toolbox.design.classical.tuned_baselines`).
 
-Which law an implicit row flies (the ``law`` column says it for every row):
-
-- continuous-time scenarios: the design's own law (an unsaturated design with its V floor,
-  :attr:`fmu_qpid.artifacts.design.Design.V_floor`: 0.05 for ``paper-pid``);
-- the delayed actuator (Eq. 51): Section 7's choice, the saturated law of the second K
-  (``paper-sat``) for ``paper-pid`` (the first K cannot tolerate the delay, NOTES.md);
-  another unsaturated design flies its gains saturated at Section 7's (V_a, V_b) =
-  (0.2, 1), a saturated design its own saturated law;
-- sampled-data scenarios: :data:`SAMPLED_IMPLICIT_LAW`, the one switch (below).
-
-Metrics (per run; a scenario of several runs reports the worst or the mean, as named):
-``settling_time_s`` (:func:`toolbox.sim.metrics.settling_time`, the project's one definition:
-empty for a run still outside the band at its end), ``max_abs_*``, ``viol_*`` (recorded
-samples beyond each bound of the reference spec: |phi|, |theta| > pi/6, |psi_dot| > 0.9,
-u1 outside m g [1 - Delta, 1 + Delta]; ``violations`` counts samples with any),
-``iae_position`` (int |x| + |y| + |z| dt, m s), ``effort`` (int sum_i (ubar_i /
-ubar_i,max)^2 dt, s, ubar_max the rotors' authority at hover of
-:func:`toolbox.design.classical.input_authority`), ``peak_thrust_N``, ``rotor_saturated_fraction``
-(samples with a rotor clipped), ``chattering`` (total variation of ubar_i / ubar_i,max
-summed over i, per second, over the last second), ``final_error`` (max |x|, |y|, |z|,
-|psi| at the end), ``step_us`` (median time of one ``step`` call, measured in the same run
-as the LQR's, interleaved) and ``step_ratio_lqr``. ``step_us`` and ``step_ratio_lqr`` are
-machine-dependent (CPU, BLAS, load); every other column is a property of the loop.
-
-Resolution of a continuous-time run (``final_error_floor``, ``chattering_floor``): the
-adaptive integrator controls each state's local error to rtol |X_j| + atol; a stable loop's
-global error is taken as FLOOR_FACTOR times that at the run's largest |X_j| (eps_j). The
-final error is known to max eps_j over x, y, z, psi; the inputs to e_U = sum_i sum_j
-|dU_i/dX_j| eps_j (the law's gain at the final state, U = ubar / ubar_max), and an error
-of that size turning once within the last second makes chattering 2 e_U per second.
-Values below their floor are round-off of the integration (they differ between machines)
-and are shown as "< floor". Sampled runs (fixed-step RK4) have no such floor.
-
-Baselines are tuned for the compared design (:func:`toolbox.design.classical.tuned_baselines`:
-its airframe, constraints and certified set; ``tuned_for`` says which), not flown with the
-gains shipped for ``paper-pid`` unless it is that design.
+Scenarios, laws, metrics, floors and the one-run table: docs/compare.md.
 """
 
 from __future__ import annotations

@@ -2,30 +2,8 @@
 name (:func:`default_map`) and checking it against the two components (:func:`check_wiring`:
 wiring, FMI types, setpoints, parameters and start values).
 
-The map file (TOML) connects variables by name, with ``value = sign * scale *
-source + offset``::
-
-    [to_controller]              # controller input = f(plant output)
-    x   = "pos_north"            # a plain rename
-    phi = { from = "roll_deg", scale = 0.017453292519943295 }
-    [to_plant]                   # plant input = f(controller output)
-    omega_1 = { from = "rotor_rpm_1", scale = 0.10471975511965977 }
-    [plant.parameters]           # set before initialisation
-    mass = 0.6
-    [plant.start]                # start values (states, inputs, parameters)
-    z = -1.0
-    [plant.inputs]               # constant inputs (disturbances, ...)
-    d_z = 0.0
-    [controller.parameters]
-    integral = true
-    [setpoint]                   # constant references x_ref, y_ref, z_ref, psi_ref
-    z_ref = 0.0
-
-Whatever the map leaves out is connected by name: a controller input from
-the plant output of the same name, a plant input from the controller output
-of the same name. All 12 measured states of the controller must end up
-connected; a plant input left unconnected keeps its start value and is
-listed in the result's ``meta``.
+A map (TOML) connects variables by name, ``value = sign * scale * source + offset``;
+whatever it leaves out is connected by name. The format: docs/formats/map.md.
 """
 
 from __future__ import annotations

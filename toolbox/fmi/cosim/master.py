@@ -1,27 +1,12 @@
 """A fixed-step co-simulation master over fmpy's ``FMU2Slave``.
 
-``qpid cosim --controller QPID.fmu|NAME|design.json --plant PLANT.fmu
-[--map MAP.toml] --t-end T --dt DT --out result.csv`` runs :func:`cosimulate`.
+:func:`cosimulate` (``qpid cosim``) couples a controller (an FMU or a design in-process)
+to a plant FMU at communication points t_k = t_0 + k dt: with the default
+``coupling="feedthrough"`` it is the sampled-data loop of
+:func:`toolbox.sim.simulate.simulate_sampled` (no delay), with ``"delayed"`` a one-step
+delay. :func:`write_host_config` writes the same run for the C host.
 
-Timing rule (``coupling="feedthrough"``, the default), at every
-communication point t_k = t_0 + k dt:
-
-1. read the plant's outputs at t_k;
-2. set the controller's inputs from them (through the map);
-3. read the controller's outputs: the command evaluated at t_k from the
-   sample at t_k (the controller has direct feedthrough);
-4. set the plant's inputs from them;
-5. ``doStep(t_k, dt)`` on the controller, then on the plant: the command is
-   held constant (zero-order hold) over [t_k, t_k + dt].
-
-This is the sampled-data loop of :func:`toolbox.sim.simulate.simulate_sampled`:
-no delay. With ``coupling="delayed"`` the plant holds over [t_k, t_k + dt]
-the command computed from the sample at t_{k-1} (the first one at t_0): a
-one-step delay, as a Jacobi-type exchange of outputs gives, which can
-destabilise a loop that is stable without it.
-
-The map (:mod:`toolbox.fmi.cosim.map`) says what connects to what;
-:func:`write_host_config` writes the same run for the C host.
+The timing rule, step by step: docs/cosim.md.
 """
 
 from __future__ import annotations
