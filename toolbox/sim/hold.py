@@ -1,22 +1,13 @@
 """The largest safe zero-order-hold period of a design, as a function of V.
 
-Frozen at a value V, the closed loop zeta_dot = (A_i + B K D_r(1/V)) zeta is
-linear; under a zero-order hold of period h it becomes
-zeta_{k+1} = (Phi(h) + Gamma(h) K D_r(1/V)) zeta_k. Its safe period h*(V) is
-the largest h for which that map has spectral radius < 1 on every vertex A_i
-of Lemma 1. Since D_r(1/V) A(E) D_r(V) = A(E)/V and D_r(1/V) B = B/V while
-the psi_dot coupling G is of degree 0, the frozen loop is similar to
-(A(E) + B K)/V + G: its rates grow like 1/V and the smallest V binds.
+h*(V) is the largest hold period under which the frozen-V closed loop
+A_i + B K D_r(1/V) stays stable (spectral radius < 1) on every vertex of Lemma 1;
+a design stores it on a grid of V (``sample_time["table"]``, computed here with scipy)
+so that the runtime finds the safe period of any configuration without scipy
+(:meth:`fmu_qpid.artifacts.design.Design.safe_dt_for`), and :func:`verify_sample_time`
+confirms each stored row for the K in force. A frozen-V analysis, not a proof.
 
-A design stores h*(V) on a grid of V (``sample_time["table"]``, computed here
-with scipy) so that the runtime, which has no scipy, can find the safe
-period of any configuration it is switched to (a saturation [V_a, V_b], a V
-floor): :meth:`fmu_qpid.artifacts.design.Design.safe_dt_for`. Where scipy is at hand
-(build-fmu, cosim, simulate) :func:`verify_sample_time` confirms each stored
-row at its own V and h for the K in force, without a search, and refuses a
-design whose table does not hold. The integral state, much
-slower, is left out; a frozen-V analysis is not a proof for the
-time-varying loop.
+Derivation and limits: docs/sample-time.md ("The safe sample time of a design").
 """
 
 from __future__ import annotations
