@@ -51,7 +51,7 @@ import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from fmu_qpid.artifacts.validate import InputError
+from fmu_qpid.artifacts.validate import InputError, output_path
 from fmu_qpid.errors import QpidError
 
 try:
@@ -81,37 +81,12 @@ def _label(what: str, path: Path) -> str:
 
 def check_target(path: str | os.PathLike, what: str = "output") -> Path:
     """Check that ``path`` can be replaced by a regular file: it is absent or a
-    regular file (a symbolic link is followed), and its folder exists and is writable.
+    regular file (a symbolic link is followed), and its folder exists and is writable
+    (:func:`fmu_qpid.artifacts.validate.output_path`, the one check of an output).
 
     Returns the path as given (a Path); InputError naming the file otherwise.
     """
-    p = Path(path)
-    label = _label(what, p)
-    try:
-        st = os.stat(p)
-    except FileNotFoundError:
-        st = None
-    except OSError as exc:
-        raise InputError(f"{label} cannot be checked: {exc.strerror or exc}") from None
-    if st is not None:
-        if stat.S_ISDIR(st.st_mode):
-            raise InputError(f"{label} is a directory; expected a file name")
-        if not stat.S_ISREG(st.st_mode):
-            kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a socket"
-                    if stat.S_ISSOCK(st.st_mode) else "a device")
-            raise InputError(f"{label} is {kind}, not a regular file; expected a file name "
-                             "(results are written to a file and renamed into place)")
-    folder = _folder(p)
-    if not folder.is_dir():
-        raise InputError(f"{label}: the folder {str(folder)!r} does not exist")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise InputError(f"{label}: the folder {str(folder)!r} is not writable")
-    return p
-
-
-def _folder(p: Path) -> Path:
-    real = Path(os.path.realpath(p))
-    return real.parent
+    return output_path(path, what)
 
 
 def _real(p: Path) -> Path:
@@ -160,14 +135,14 @@ def _unlock(held: tuple[int, Path] | None) -> None:
     os.close(fd)
 
 
-def claim(path: str | os.PathLike, what: str = "output") -> Path:
+def claim(path: str | os.PathLike, what: str = "output", *, suffix: str | None = None) -> Path:
     """Check ``path`` (:func:`check_target`) and hold its write lock until
     :func:`release` or the end of the process, so that another process writing it is
     refused by name (OutputBusy) from now on; the writes of this process proceed.
 
     Returns the path as given.
     """
-    p = check_target(path, what)
+    p = output_path(path, what, suffix=suffix)
     real = _real(p)
     if real not in _claimed:
         held = _lock(real, what)

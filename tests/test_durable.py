@@ -114,7 +114,7 @@ def test_the_metadata_names_its_csv(tmp_path):
 def test_outputs_that_are_not_regular_files_are_refused_before_anything_is_written(tmp_path):
     fifo = tmp_path / "f.csv"
     os.mkfifo(fifo)
-    with pytest.raises(InputError, match=r"f\.csv' is a FIFO"):
+    with pytest.raises(InputError, match=r"f\.csv' exists and is not a regular file \(a FIFO\)"):
         _result(5).to_csv(fifo)
     (tmp_path / "meta").mkdir()
     (tmp_path / "meta" / "r.meta.json").mkdir()           # item 6: the metadata a folder

@@ -210,14 +210,26 @@ def read_text(path: str | os.PathLike, what: str) -> str:
 def output_path(path: str | os.PathLike, what: str, *, suffix: str | None = None,
                 directory: bool = False) -> Path:
     """Check an output path before the work starts: its folder exists and is
-    writable, it is not a directory, FIFO or device (or, with ``directory``, it is
-    not a file) and it ends in ``suffix`` if given."""
+    writable, it is not a directory, FIFO, socket or device (or, with ``directory``,
+    it is not a file) and it ends in ``suffix`` if given.
+
+    The one check of every output: :func:`fmu_qpid.atomic.check_target` (and so every
+    durable write and :func:`fmu_qpid.atomic.claim`) is this one for a file. A symbolic
+    link is followed: the folder checked is the one the file is written into.
+    Returns the path as given (a Path); InputError naming it otherwise.
+    """
     p = Path(path)
     label = f"{what} {str(p)!r}"
     if suffix is not None and p.suffix != suffix:
         raise InputError(f"{label}: expected a file name ending in {suffix}")
+    try:
+        st = os.stat(p)
+    except (FileNotFoundError, NotADirectoryError):
+        st = None
+    except OSError as exc:
+        raise InputError(f"{label} cannot be checked: {exc.strerror or exc}") from None
     if directory:
-        if p.exists() and not p.is_dir():
+        if st is not None and not stat.S_ISDIR(st.st_mode):
             raise InputError(f"{label} exists and is not a directory")
         parent = p
         while not parent.exists() and parent != parent.parent:   # (created with its parents)
@@ -225,12 +237,16 @@ def output_path(path: str | os.PathLike, what: str, *, suffix: str | None = None
         if not parent.is_dir():
             raise InputError(f"{label}: {str(parent)!r} is not a directory")
     else:
-        if p.is_dir():
+        if st is not None and stat.S_ISDIR(st.st_mode):
             raise InputError(f"{label} is a directory; expected a file name")
-        if p.exists() and not p.is_file():     # (a FIFO would block, a device be overwritten)
-            raise InputError(f"{label} exists and is not a regular file (a FIFO, socket or "
-                             "device); expected a file name")
-        parent = p.parent
+        if st is not None and not stat.S_ISREG(st.st_mode):   # (a FIFO would block, a device
+            kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a socket"  # be overwritten)
+                    if stat.S_ISSOCK(st.st_mode) else "a device")
+            raise InputError(f"{label} exists and is not a regular file ({kind}); expected a "
+                             "file name (results are written to a file and renamed into place)")
+        given = p.parent if str(p.parent) else Path(".")
+        real = Path(os.path.realpath(p)).parent
+        parent = given if real == Path(os.path.realpath(given)) else real   # (a link's target)
     parent = parent if str(parent) else Path(".")
     if not parent.is_dir():
         raise InputError(f"{label}: the folder {str(parent)!r} does not exist")

@@ -66,7 +66,7 @@ def _route(ctx, param, value):
 
 
 def _out_file(suffix: str):
-    """The check of an output file option: the path (fmu_qpid.artifacts.validate.output_path), and
+    """The check of an output file option (fmu_qpid.artifacts.validate.output_path, once): the path, and
     for a result CSV its metadata file beside it too, are claimed for this command
     (fmu_qpid.atomic.claim: another qpid writing one of them is refused by name now, and
     so is this one while another holds them; the lock is released at exit)."""
@@ -75,10 +75,7 @@ def _out_file(suffix: str):
             return None
         from toolbox.sim.result import meta_path
 
-        path = val.output_path(value, _opt(param), suffix=suffix)
-        if suffix == ".csv":
-            atomic.check_target(meta_path(path), f"{_opt(param)} {str(path)!r}: its metadata")
-        atomic.claim(path, _opt(param))
+        path = atomic.claim(value, _opt(param), suffix=suffix)   # (checked there, once)
         if suffix == ".csv":
             atomic.claim(meta_path(path), f"{_opt(param)} {str(path)!r}: its metadata")
         return path

@@ -135,9 +135,7 @@ def _validated(out: Path, what: str, stage) -> Path:
     temporary file beside it, fsynced, renamed; a failure keeps the earlier FMU)."""
     from fmpy.validation import validate_fmu
 
-    from fmu_qpid.atomic import check_target, replacing
-
-    check_target(out, "FMU")
+    from fmu_qpid.atomic import replacing
 
     with tempfile.TemporaryDirectory(prefix="qpid_fmu_") as tmp:
         staged = stage(Path(tmp))
