@@ -10,7 +10,6 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from fmu_qpid.artifacts import validate as val
 from fmu_qpid.artifacts.design import Design, artifact_json
@@ -73,8 +72,9 @@ class Baseline:
         lists and numbers; :meth:`from_dict` reads it back."""
         return {"schema": SCHEMA, "name": self.name, "kind": self.kind,
                 "description": self.description, "params": self.params.to_dict(),
-                "controller": _jsonable(self.controller), "sample_time": _jsonable(self.sample_time),
-                "tuning": _jsonable(self.tuning), "provenance": _jsonable(self.provenance)}
+                "controller": val.jsonable(self.controller),
+                "sample_time": val.jsonable(self.sample_time),
+                "tuning": val.jsonable(self.tuning), "provenance": val.jsonable(self.provenance)}
 
     def to_json(self, path: str | Path | None = None) -> str:
         """The baseline as JSON text (:meth:`to_dict`, :func:`fmu_qpid.artifacts.design.artifact_json`)."""
@@ -110,18 +110,6 @@ class Baseline:
             return cls(**kw)
         except InputError as exc:
             raise InputError(f"{where}: {exc}") from None
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    return obj
 
 
 def _check_controller(b: Baseline) -> None:

@@ -255,6 +255,46 @@ def output_path(path: str | os.PathLike, what: str, *, suffix: str | None = None
     return p
 
 
+def jsonable(obj: Any, *, nonfinite: str = "keep", nulls: dict[str, str] | None = None,
+             reasons: Mapping[str, str] | None = None, _path: str = "") -> Any:
+    """``obj`` as plain JSON values: numpy arrays become lists, numpy scalars Python
+    numbers, tuples lists, mapping keys strings; the one walker of every JSON the
+    project writes (:func:`finite_json`, baseline artifacts, ``qpid verify``'s report).
+
+    Parameters
+    ----------
+    nonfinite : {"keep", "null", "clip"}
+        What becomes of NaN and +-inf. "keep": left as floats, for a writer that
+        refuses them itself (a baseline's tables are checked finite when it is made and
+        its JSON is written with ``allow_nan=False``). "null": None, the reason recorded
+        in ``nulls`` (:func:`finite_json`). "clip": NaN is None, +-inf is +-1e308 -
+        ``qpid verify``'s report, where an infinite value (a blown-up trajectory) must
+        still compare above its bound with its sign kept, which a null (read as "not
+        computed") would lose.
+    nulls : dict, optional
+        With "null": filled with {dotted key: why it is null}, from ``reasons`` by key,
+        else the value replaced.
+    """
+    def down(x: Any, key: str) -> Any:
+        return jsonable(x, nonfinite=nonfinite, nulls=nulls, reasons=reasons, _path=key)
+
+    if isinstance(obj, Mapping):
+        return {str(k): down(v, f"{_path}.{k}" if _path else str(k)) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [down(v, f"{_path}[{i}]") for i, v in enumerate(obj)]
+    if isinstance(obj, np.ndarray):
+        return down(obj.tolist(), _path)
+    if isinstance(obj, (np.floating, np.integer)):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj) and nonfinite != "keep":
+        if nonfinite == "clip" and not math.isnan(obj):
+            return math.copysign(1e308, obj)
+        if nulls is not None:
+            nulls[_path] = (reasons or {}).get(_path, f"not a finite number ({obj!r})")
+        return None
+    return obj
+
+
 def finite_json(obj: Any, reasons: Mapping[str, str] | None = None, **kw: Any) -> str:
     """``json.dumps(obj, **kw)`` that is JSON: every NaN or infinity becomes null, and a
     top-level mapping gains ``"null_reasons"``, {dotted key: why it is null} (from
@@ -262,20 +302,7 @@ def finite_json(obj: Any, reasons: Mapping[str, str] | None = None, **kw: Any) -
     import json
 
     nulls: dict[str, str] = {}
-
-    def clean(x: Any, path: str) -> Any:
-        if isinstance(x, Mapping):
-            return {k: clean(v, f"{path}.{k}" if path else str(k)) for k, v in x.items()}
-        if isinstance(x, (list, tuple)):
-            return [clean(v, f"{path}[{i}]") for i, v in enumerate(x)]
-        if isinstance(x, np.ndarray):
-            return clean(x.tolist(), path)
-        if isinstance(x, (float, np.floating)) and not math.isfinite(x):
-            nulls[path] = (reasons or {}).get(path, f"not a finite number ({float(x)!r})")
-            return None
-        return x
-
-    out = clean(obj, "")
+    out = jsonable(obj, nonfinite="null", nulls=nulls, reasons=reasons)
     if nulls and isinstance(out, dict):
         out["null_reasons"] = {**out.get("null_reasons", {}), **nulls}
     return json.dumps(out, allow_nan=False, **kw)

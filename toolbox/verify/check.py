@@ -59,7 +59,7 @@ import json
 import math
 import time
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -71,6 +71,7 @@ from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.coordinates import sigma_to_zeta
 from fmu_qpid.artifacts.design import Design
 from fmu_qpid.artifacts.resolve import load_design
+from fmu_qpid.artifacts.validate import jsonable
 from fmu_qpid.homogeneous import solve_V
 from fmu_qpid.params import SECTION7_SIGMA0, STATE_NAMES, DesignSpec
 
@@ -146,20 +147,6 @@ def preflight(design: Design) -> tuple[Claim, ...]:
 
 
 # -- results ---------------------------------------------------------------------
-def _jsonable(v: Any) -> Any:
-    if isinstance(v, (np.floating, np.integer)):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, Mapping):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, float) and not math.isfinite(v):
-        return None if math.isnan(v) else (1e308 if v > 0 else -1e308)
-    return v
-
-
 @dataclass(frozen=True)
 class Verdict:
     """What :func:`judge` decides for one claim ``quantity <= bound``.
@@ -287,7 +274,7 @@ class Check:
             doc["value"] = None
             doc["value_null_reason"] = (self.detail.get("skipped") or self.note
                                         or "not computed")
-        return _jsonable(doc)
+        return jsonable(doc, nonfinite="clip")
 
 
 @dataclass
@@ -345,7 +332,7 @@ class Report:
             vals = [c.value for c in self.checks if c.name.startswith(prefix)
                     and isinstance(c.value, float) and math.isfinite(c.value)]
             return max(vals) if vals else None
-        return _jsonable({
+        return jsonable({
             "design": self.design,
             "ok": self.ok,
             "failed": [{"name": c.name, "block": c.block} for c in self.failed()],
@@ -371,7 +358,7 @@ class Report:
             "starts": self.starts,
             "timings_s": self.timings,
             "wall_time_s": self.wall_time_s,
-        })
+        }, nonfinite="clip")
 
     def to_json(self) -> str:
         """:meth:`to_dict` as JSON text, on one line."""
@@ -384,7 +371,7 @@ def _state(zeta: np.ndarray, **extra) -> dict:
     sigma = zeta_to_sigma(np.asarray(zeta, dtype=float))
     out: dict[str, Any] = {n: float(v) for n, v in zip(STATE_NAMES, sigma)}
     for k, v in extra.items():
-        out[k] = _jsonable(np.asarray(v).tolist() if np.ndim(v) else float(v))
+        out[k] = jsonable(np.asarray(v).tolist() if np.ndim(v) else float(v), nonfinite="clip")
     return out
 
 
