@@ -21,6 +21,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.controller import ImplicitPID  # noqa: E402
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0  # noqa: E402
 from toolbox.sim.batch import simulate_batch  # noqa: E402
@@ -110,7 +111,7 @@ def bench_dask(repeat: int, n: int = 4000, chunk: int = 250, t_end: float = 3.0)
     """Wall time of one campaign on a LocalCluster of 1 and of 2 workers."""
     from toolbox.studies.campaign import CampaignConfig, run_campaign
 
-    cfg = CampaignConfig.make("paper-sat", n, seed=0, t_end=t_end, chunk=chunk)
+    cfg = CampaignConfig.make(load_design("paper-sat"), n, seed=0, t_end=t_end, chunk=chunk)
     res = {1: [], 2: []}
     tasks = {1: [], 2: []}
     chunk_s = {1: [], 2: []}

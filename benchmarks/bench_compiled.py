@@ -92,7 +92,7 @@ def part_python(tmp: Path, repeat: int) -> None:
     from toolbox.compiled.codegen import build_kernel
 
     T, S = trajectory()
-    lib = build_kernel(DESIGN, tmp / "kernel.so")
+    lib = build_kernel(load_design(DESIGN), tmp / "kernel.so")
     si = {"discretization": "semi_implicit", "sample_time": DT}
     ctrls = {"numpy": ImplicitPID(DESIGN), "kernel": ImplicitPID(DESIGN, kernel=lib),
              "numpy_si": ImplicitPID(DESIGN, **si), "kernel_si": ImplicitPID(DESIGN, kernel=lib, **si)}

@@ -219,10 +219,10 @@ def test_the_q_sweep_flies_another_q_as_uncertified_and_says_so():
     s = replace(SCENARIOS["pid_d"], overrides={"q": 0.25}, allow_uncertified=True, t_end=0.2)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        res = s.run()
+        res = s.run(load_design("paper-pid"))
     assert res.meta["certified"] is False
     with pytest.raises(CertificateError, match="block e:thrust: its bound -1.4997.* is not positive"):
-        replace(SCENARIOS["pid_d"], overrides={"q": 0.25}).controller()
+        replace(SCENARIOS["pid_d"], overrides={"q": 0.25}).controller(load_design("paper-pid"))
 
 
 # -- CLI options: checked before the work starts ---------------------------------------

@@ -77,15 +77,16 @@ def test_uniform_in_the_set():
 
 def test_chunk_rule_and_campaign_identity(tmp_path):
     assert [camp.chunk_size(n) for n in (1, 100, 2000, 10**6)] == [16, 16, 250, 500]
-    a = camp.CampaignConfig.make("paper-sat", 40, seed=1, t_end=1.0)
+    a = camp.CampaignConfig.make(load_design("paper-sat"), 40, seed=1, t_end=1.0)
     assert a.dt == 1e-3 and a.chunk == 16 and a.n_chunks == 3
     assert a.chunk_runs(2).tolist() == list(range(32, 40))
-    assert a.digest() == camp.CampaignConfig.make("paper-sat", 40, seed=1, t_end=1.0).digest()
-    assert a.digest() != camp.CampaignConfig.make("paper-sat", 40, seed=2, t_end=1.0).digest()
+    assert a.digest() == camp.CampaignConfig.make(load_design("paper-sat"), 40, seed=1, t_end=1.0).digest()
+    assert a.digest() != camp.CampaignConfig.make(load_design("paper-sat"), 40, seed=2, t_end=1.0).digest()
     assert not a.covered()                                   # the saturated law
     camp.prepare_dir(tmp_path / "c", a)
     with pytest.raises(ValueError, match="seed"):
-        camp.prepare_dir(tmp_path / "c", camp.CampaignConfig.make("paper-sat", 40, seed=2, t_end=1.0))
+        camp.prepare_dir(tmp_path / "c", camp.CampaignConfig.make(load_design("paper-sat"), 40,
+                                                                  seed=2, t_end=1.0))
     # a torn file or a file of another campaign counts as missing
     camp.write_chunk(tmp_path / "c", a.digest(), 0, {"run": np.arange(3), "chunk": np.array(0)})
     assert camp.read_chunk(tmp_path / "c", a.digest(), 0) is not None
@@ -109,7 +110,7 @@ def test_cli_bad_input_exits_2(tmp_path, qpid):
 def test_a_short_horizon_takes_the_default_dt():
     """--t-end below 1 s without --dt: the default dt (1 ms for paper-sat), not a refusal
     against the placeholder dt."""
-    cfg = camp.CampaignConfig.make("paper-sat", 4, t_end=0.5)
+    cfg = camp.CampaignConfig.make(load_design("paper-sat"), 4, t_end=0.5)
     assert cfg.t_end == 0.5 and cfg.dt == 1e-3
 
 
@@ -120,13 +121,13 @@ def test_coverage_needs_the_blocks_that_keep_runs_inside_lemma1(paper_toml_desig
     inside Lemma 1's embedding, so they are findings, not covered runs (they used to count
     as covered and 5 of 16 then 'violated' the decrease claim). paper-pid and the paper.toml
     design, which have both blocks, are covered with that law."""
-    sat = camp.CampaignConfig.make("paper-sat", 4, t_end=0.5, dt=1e-3, controller="pid")
+    sat = camp.CampaignConfig.make(load_design("paper-sat"), 4, t_end=0.5, dt=1e-3, controller="pid")
     why = " ".join(sat.uncovered_because())
     assert not sat.covered() and "Lemma 1's embedding" in why
     assert all(name in why for name in ("bound:phi", "bound:theta", "bound:psi_dot", "thrust"))
     assert "saturated" not in why and "dt =" not in why       # the only reason
     for design in ("paper-pid", paper_toml_design[0]):
-        cfg = camp.CampaignConfig.make(design, 4)
+        cfg = camp.CampaignConfig.make(load_design(design), 4)
         assert cfg.covered(), cfg.uncovered_because()
 
 
@@ -137,7 +138,7 @@ def test_a_semi_implicit_campaign_flies_that_law_as_findings():
     semi-implicit law, tests/test_batch.py), here through their settling times."""
     from toolbox.sim.simulate import simulate_sampled
 
-    cfg = camp.CampaignConfig.make("paper-pid", 3, discretization="semi_implicit", t_end=1.0,
+    cfg = camp.CampaignConfig.make(load_design("paper-pid"), 3, discretization="semi_implicit", t_end=1.0,
                                    seed=2)
     c = cfg.controller_obj()
     assert c.discretization == "semi_implicit" and c.sample_time == cfg.dt == 1e-3
@@ -149,14 +150,14 @@ def test_a_semi_implicit_campaign_flies_that_law_as_findings():
         assert R["V_max"][k] == pytest.approx(ref["V"].max(), rel=1e-9)
         assert np.allclose(R["max_abs"][k], np.abs(ref.states()).max(axis=0), rtol=1e-9,
                            atol=1e-12)
-    assert camp.CampaignConfig.make("paper-pid", 3, t_end=1.0).digest() != cfg.digest()
+    assert camp.CampaignConfig.make(load_design("paper-pid"), 3, t_end=1.0).digest() != cfg.digest()
 
 
 def test_the_default_horizon_is_a_whole_number_of_samples():
     """1.25/gamma rounded up to the default dt, also when the safe period puts dt off the
     grid of round values."""
     for design in ("paper-sat", "paper-pid"):
-        cfg = camp.CampaignConfig.make(design, 4)
+        cfg = camp.CampaignConfig.make(load_design(design), 4)
         n = cfg.t_end / cfg.dt
         assert abs(n - round(n)) < 1e-6 and cfg.t_end >= 1.25 / load_design(design).gamma - 1e-3
 
@@ -301,7 +302,7 @@ def test_covered_campaign_on_the_paper_toml_design(paper_toml_design):
     safe sample time over the whole horizon: no claim is violated, every run settles
     before its Vbar(0)/gamma."""
     dj = paper_toml_design[0]
-    cfg = camp.CampaignConfig.make(str(dj), 12, seed=4, chunk=12)
+    cfg = camp.CampaignConfig.make(load_design(str(dj)), 12, seed=4, chunk=12)
     assert cfg.covered() and cfg.dt <= cfg.design_obj().safe_dt and cfg.t_end * cfg.design["gamma"] > 1
     R = camp.run_chunk(cfg.to_dict(), 0)
     R["chunk_wall_time_s"] = np.array([float(R["wall_time_s"])])

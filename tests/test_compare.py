@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.baselines import load_controller
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
 from toolbox.studies import compare as cmp
@@ -146,12 +147,12 @@ def test_the_sampled_implicit_law_is_one_switch(monkeypatch):
     explicit safe sample time is 36 us); the switch set to "explicit" flies paper-sat."""
     from fmu_qpid.artifacts.resolve import load_design
     d = load_design("paper-pid")
-    ctrl, law = cmp.sampled_implicit(d, 1e-3)
+    ctrl, law = cmp.sampled_implicit(d, 1e-3, load_design("paper-sat"))
     assert ctrl.design.name == "paper-pid" and ctrl.discretization == "semi_implicit"
     assert ctrl.sample_time == 1e-3 and "semi-implicit" in law
     assert 1e-3 <= ctrl.safe_dt                 # the row is flyable at its sample time
     monkeypatch.setattr(cmp, "SAMPLED_IMPLICIT_LAW", "explicit")
-    ctrl, law = cmp.sampled_implicit(d, 1e-3)
+    ctrl, law = cmp.sampled_implicit(d, 1e-3, load_design("paper-sat"))
     assert ctrl.design.name == "paper-sat" and "explicit law is not safe at 0.001 s" in law
     assert ctrl.discretization == "explicit"
 
@@ -242,7 +243,8 @@ def test_baselines_tuned_for_a_users_airframe_carry_its_spec_and_settle(student_
         assert b.tuning["tuned_for"]["design"] == d.name
         assert b.tuning["tuned_for"]["params"]["mass"] == 1.2
         (entry,) = cmp.make_entries([name], d, tuned)      # (as compare flies it: hlqr
-        ctrl, _ = cmp.build_for(entry, cmp.SCENARIOS["d"])  # with its V floor)
+        ctrl, _ = cmp.build_for(entry, cmp.SCENARIOS["d"],  # with its V floor)
+                                load_design("paper-sat"))
         res = cmp.run_one(ctrl, cmp.SCENARIOS["d"], s0, dd)
         assert settling_time(res) is not None, name
 

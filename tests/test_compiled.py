@@ -477,7 +477,7 @@ def test_kernel_of_another_design_or_airframe_is_refused(kernels, tmp_path):
 
 def test_kernel_without_a_compiler_is_a_clear_error(tmp_path):
     with pytest.raises(RuntimeError, match="'no-such-cc' not found.*needs gcc"):
-        codegen.build_kernel("paper-sat", tmp_path / "k.so", cc="no-such-cc")
+        codegen.build_kernel(load_design("paper-sat"), tmp_path / "k.so", cc="no-such-cc")
     assert not (tmp_path / "k.so").exists()
 
 
@@ -487,10 +487,11 @@ def test_kernel_cache_is_keyed_by_the_design(tmp_path, monkeypatch, synth_json):
     """kernel_path builds once per design content into the user's cache folder; an
     edited design (same name, other gains) gets its own library."""
     monkeypatch.setenv("QPID_CACHE_DIR", str(tmp_path / "cache"))
-    p1 = codegen.kernel_path("paper-sat")
+    sat = load_design("paper-sat")
+    p1 = codegen.kernel_path(sat)
     assert p1.parent == tmp_path / "cache" and p1.is_file()
     mtime = p1.stat().st_mtime_ns
-    assert codegen.kernel_path("paper-sat") == p1 and p1.stat().st_mtime_ns == mtime
+    assert codegen.kernel_path(sat) == p1 and p1.stat().st_mtime_ns == mtime
     d = load_design(synth_json)
     from dataclasses import replace
     edited = replace(d, K=d.K * (1 + 1e-9))

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid import atomic
 from fmu_qpid.artifacts.validate import InputError
 from toolbox.studies import campaign as camp
@@ -281,7 +282,7 @@ def test_cosim_refuses_a_fifo_a_metadata_folder_and_a_busy_output(cosim_out, tmp
 @pytest.fixture
 def campaign_dir(tmp_path):
     """A complete campaign of 8 runs in 2 chunks, its chunks computed without dask."""
-    cfg = camp.CampaignConfig.make("paper-sat", 8, seed=3, chunk=4, t_end=0.2)
+    cfg = camp.CampaignConfig.make(load_design("paper-sat"), 8, seed=3, chunk=4, t_end=0.2)
     out = tmp_path / "c"
     camp.prepare_dir(out, cfg)
     for i in range(cfg.n_chunks):

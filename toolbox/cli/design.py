@@ -12,6 +12,7 @@ from rich.table import Table
 
 from fmu_qpid.artifacts import validate as val
 from fmu_qpid.artifacts.design import Design
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.params import STATE_NAMES, DesignSpec
 from toolbox.cli.common import _fail, _gamma, _load_K, _notice, _out_file, _route, _tol, err
 from toolbox.progress import progress as _progress
@@ -260,7 +261,7 @@ def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
 
     try:
         spec = load_spec(spec_path, notice=_notice) if spec_path else None
-        design = load_for_verify(design_arg, spec)
+        design = load_for_verify(load_design(design_arg), spec)   # (resolved once, here)
         preflight(design)                # a certificate that does not fit its spec is bad input
     except ValueError as exc:
         bad(str(exc))

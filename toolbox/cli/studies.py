@@ -214,7 +214,7 @@ def _demo_campaign(out: Path, workers: int, design: Design) -> Path | None:
     out.mkdir(parents=True, exist_ok=True)
     design_path = out / "paper_toml_design.json"
     design.to_json(design_path)
-    cfg = camp.CampaignConfig.make(str(design_path), 64, seed=0, chunk=16)
+    cfg = camp.CampaignConfig.make(load_design(design_path), 64, seed=0, chunk=16)
     with _progress("campaign runs", cfg.n, console=err) as update:
         rep = camp.run_campaign(cfg, out / "runs", workers=workers,
                                 progress=_campaign_progress(update))
@@ -330,7 +330,7 @@ def campaign(design_arg, n_runs, controller, discretization, plant, mismatch, no
     if design_arg is None or n_runs is None or out_dir is None:
         _fail("qpid campaign needs --design, --n and --out (or --replay DIR --run K)")
     try:
-        cfg = camp.CampaignConfig.make(design_arg, n_runs, seed=seed, controller=controller,
+        cfg = camp.CampaignConfig.make(load_design(design_arg), n_runs, seed=seed, controller=controller,
                                        discretization=discretization, plant=plant,
                                        mismatch=mismatch, noise=noise, dt=dt, t_end=t_end,
                                        chunk=chunk_size)

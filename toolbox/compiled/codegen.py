@@ -48,7 +48,6 @@ import casadi as ca
 
 from fmu_qpid.atomic import check_target, replacing
 from fmu_qpid.artifacts.design import Design
-from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.kernel import (
     DISCRETIZATION_CODES,
     KERNEL_ABI,
@@ -153,7 +152,7 @@ def _macro(name: str) -> str:
     return re.sub(r"[^A-Z0-9]", "_", name.upper())
 
 
-def write_kernel_sources(design: Design | str, folder: str | os.PathLike,
+def write_kernel_sources(design: Design, folder: str | os.PathLike,
                          params: QuadrotorParams | None = None, *,
                          ki_denominator: str = "saturated", iterations: int = KERNEL_ITERATIONS,
                          polish: int = KERNEL_POLISH) -> list[str]:
@@ -162,7 +161,6 @@ def write_kernel_sources(design: Design | str, folder: str | os.PathLike,
 
     Returns the names of the files written (sources first).
     """
-    design = load_design(design)
     folder = Path(folder)
     laws = discretizations(design)
     fns = [kernel_function(design, params, ki_denominator=ki_denominator, iterations=iterations,
@@ -202,7 +200,7 @@ def write_kernel_sources(design: Design | str, folder: str | os.PathLike,
             "kernel_layout.h"]
 
 
-def build_kernel(design: Design | str, out: str | os.PathLike | None = None, *,
+def build_kernel(design: Design, out: str | os.PathLike | None = None, *,
                  params: QuadrotorParams | None = None, ki_denominator: str = "saturated",
                  cc: str = "gcc") -> Path:
     """Generate and compile the kernel library of ``design``; returns its path.
@@ -211,7 +209,6 @@ def build_kernel(design: Design | str, out: str | os.PathLike | None = None, *,
     named by the design's key and the generator's version (:func:`kernel_path`
     reuses it). RuntimeError without a C compiler or when it fails.
     """
-    design = load_design(design)
     find_compiler(cc, "the controller kernel")
     target = Path(out) if out is not None else _cache_file(design, params, ki_denominator)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -244,11 +241,10 @@ def _cache_file(design: Design, params: QuadrotorParams | None, ki_denominator: 
     return cache_dir() / f"{stem}-{key[:20]}-{_generator_tag()}.so"
 
 
-def kernel_path(design: Design | str, params: QuadrotorParams | None = None, *,
+def kernel_path(design: Design, params: QuadrotorParams | None = None, *,
                 ki_denominator: str = "saturated", cc: str = "gcc") -> Path:
     """The cached kernel library of ``design`` (built on first use, in the user's
     cache folder, keyed by the design's content and the generator's version)."""
-    design = load_design(design)
     path = _cache_file(design, params, ki_denominator)
     if path.is_file():
         return path

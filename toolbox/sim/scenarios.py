@@ -19,7 +19,6 @@ from typing import Any
 
 from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.artifacts.design import Design
-from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.params import SECTION7_DISTURBANCE, SECTION7_SIGMA0
 
 from toolbox.sim.result import Result
@@ -54,12 +53,13 @@ class Scenario:
     #: that reuses a P with another q); the result's meta says "certified": False
     allow_uncertified: bool = False
 
-    def controller(self, design: Design | None = None) -> ImplicitPID:
-        """The scenario's controller: an ImplicitPID of ``design`` (default: the scenario's
-        built-in design) with ``overrides`` applied, the integral switch, and either the
-        saturated law (``saturated``: the design's (V_a, V_b), else Section 7's
-        (0.2, 1)) or the V floor (``V_floor``; "design": :attr:`Design.V_floor`)."""
-        d = load_design(self.design) if design is None else design
+    def controller(self, design: Design) -> ImplicitPID:
+        """The scenario's controller: an ImplicitPID of ``design`` (the scenario's built-in
+        design :attr:`design` names, resolved by the caller, or another) with ``overrides``
+        applied, the integral switch, and either the saturated law (``saturated``: the
+        design's (V_a, V_b), else Section 7's (0.2, 1)) or the V floor (``V_floor``;
+        "design": :attr:`Design.V_floor`)."""
+        d = design
         if self.overrides:
             d = replace(d, **self.overrides)
         # a design without a saturation of its own takes Section 7's (0.2, 1)
@@ -69,13 +69,14 @@ class Scenario:
                            V_floor=None if self.saturated else floor,
                            allow_uncertified=self.allow_uncertified)
 
-    def run(self, design: Design | None = None, progress=None) -> Result:
+    def run(self, design: Design, progress=None) -> Result:
         """Simulate the scenario in continuous time (``simulate_continuous``, ``method``).
 
         Parameters
         ----------
-        design : Design, optional
-            Replaces the scenario's built-in design.
+        design : Design
+            The design flown: the built-in one :attr:`design` names
+            (``load_design(scenario.design)``) or one that replaces it.
         progress : callable, optional
             Called with the time reached (s) after each delay segment (delayed
             scenarios only).

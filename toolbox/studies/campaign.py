@@ -54,7 +54,6 @@ import numpy as np
 from fmu_qpid.artifacts.validate import finite_json
 from fmu_qpid.artifacts.certificate import CheckedDesign
 from fmu_qpid.artifacts.design import Design
-from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.errors import QpidError
 from fmu_qpid.params import STATE_NAMES
 
@@ -164,9 +163,10 @@ class CampaignConfig:
             raise ValueError(f"chunk = {self.chunk!r}; expected an integer >= 1")
 
     @classmethod
-    def make(cls, design: str | Design, n: int, **kw) -> "CampaignConfig":
-        """A config with the defaults that follow from the design: dt, horizon, chunk, V floor."""
-        checked = flyable(load_design(design), recompute=False)    # (its tables confirmed)
+    def make(cls, design: Design, n: int, **kw) -> "CampaignConfig":
+        """A config with the defaults that follow from the design: dt, horizon, chunk, V floor
+        (``design`` resolved by the caller, :func:`fmu_qpid.artifacts.resolve.load_design`)."""
+        checked = flyable(design, recompute=False)    # (its tables confirmed)
         d = checked.design
         t_end_given = kw.get("t_end") is not None
         if not t_end_given:

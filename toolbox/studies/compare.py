@@ -164,9 +164,11 @@ class Entry:
     obj: Any = None                   # a ready controller object (the Python API)
 
 
-def build_for(entry: Entry, sc: Scenario) -> tuple[Any, str]:
+def build_for(entry: Entry, sc: Scenario, paper_sat: Design) -> tuple[Any, str]:
     """(controller, law text) for one row; raises ValueError/RuntimeError if it cannot be
-    built for that scenario (the row then carries the reason)."""
+    built for that scenario (the row then carries the reason). ``paper_sat`` is the
+    built-in paper-sat (resolved once by the caller): Section 7's law for a delayed or
+    sampled row that the design's own law cannot fly."""
     if entry.obj is not None:
         return entry.obj, getattr(entry.obj, "name", entry.label)
     d = entry.design
@@ -175,10 +177,10 @@ def build_for(entry: Entry, sc: Scenario) -> tuple[Any, str]:
         return load_controller(b), f"{b.name} ({b.kind})"
     sat = d.saturation
     if sc.mode == "sampled":
-        return sampled_implicit(d, sc.dt)
+        return sampled_implicit(d, sc.dt, paper_sat)
     if sc.delay and sat is None:
         if d.name == "paper-pid":
-            c = ImplicitPID("paper-sat")
+            c = ImplicitPID(paper_sat)
             return c, ("paper-sat, Eq. (53) with V in [0.2, 1]: Section 7's delayed scenario "
                        "(the first K cannot tolerate the delay)")
         return (ImplicitPID(d, saturation=SECTION7_SATURATION),
@@ -189,8 +191,9 @@ def build_for(entry: Entry, sc: Scenario) -> tuple[Any, str]:
     return ImplicitPID(d), f"{d.name}, Eq. (53) with V in [{sat[0]:g}, {sat[1]:g}]"
 
 
-def sampled_implicit(design: Design, dt: float) -> tuple[ImplicitPID, str]:
-    """The implicit law of a sampled row (:data:`SAMPLED_IMPLICIT_LAW`) and its description."""
+def sampled_implicit(design: Design, dt: float, paper_sat: Design) -> tuple[ImplicitPID, str]:
+    """The implicit law of a sampled row (:data:`SAMPLED_IMPLICIT_LAW`) and its description;
+    ``paper_sat`` (the built-in paper-sat) where the design's explicit law is not safe."""
     if SAMPLED_IMPLICIT_LAW == "semi-implicit":
         c = ImplicitPID(design, discretization="semi_implicit", sample_time=dt)
         return c, (f"{design.name}, semi-implicit law at {dt:g} s (V inside D_r floored at "
@@ -204,7 +207,7 @@ def sampled_implicit(design: Design, dt: float) -> tuple[ImplicitPID, str]:
         if dt <= c.safe_dt * (1 + 1e-9):
             return c, (f"{d.name}, Eq. (53) with V in [{sat[0]:g}, {sat[1]:g}] (explicit law; "
                        f"safe sample time {c.safe_dt:.3g} s)")
-    c = ImplicitPID("paper-sat")
+    c = ImplicitPID(paper_sat)
     return c, (f"paper-sat, Eq. (53) with V in [0.2, 1]: {design.name}'s explicit law is not "
                f"safe at {dt:g} s")
 
@@ -453,6 +456,7 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
     log : called with each line of the tuning's progress, if it runs.
     """
     ref = load_design(design)           # (the edge: a name or path is resolved here, once)
+    paper_sat = load_design("paper-sat")    # (the fallback law of build_for, once)
     table = dict(SCENARIOS)
     table.update(scenario_overrides or {})
     unknown = [s for s in scenarios if s not in table]
@@ -486,7 +490,7 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
                                    "tuned_for": tuned_for_text(e), "status": "ok",
                                    "runs": len(ics)}
             try:
-                ctrl, law = build_for(e, sc)
+                ctrl, law = build_for(e, sc, paper_sat)
                 if sc.mode == "sampled" and sc.dt > _safe_dt(ctrl) * (1 + 1e-9):
                     law += (f" [dt = {sc.dt:g} s beyond its safe sample time "
                             f"{_safe_dt(ctrl):.3g} s]")

@@ -25,6 +25,7 @@ import numpy as np
 
 from fmu_qpid.artifacts.validate import finite_json
 from fmu_qpid.controller import ImplicitPID
+from fmu_qpid.artifacts.design import Design
 from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.params import SECTION7_BOUNDS, SECTION7_DISTURBANCE, SECTION7_SIGMA0
 
@@ -50,16 +51,16 @@ class DigitalRun:
     h: float
     setting: str
 
-    def controller(self) -> ImplicitPID:
-        """paper-pid: the unsaturated law (explicit: the design's V floor, 0.05; semi-implicit:
+    def controller(self, design: Design) -> ImplicitPID:
+        """The law of ``design`` (the one :attr:`design` names, resolved by the caller):
+        paper-pid: the unsaturated law (explicit: the design's V floor, 0.05; semi-implicit:
         its own floor h/c); paper-sat: its saturated law."""
         if self.law == "explicit":
-            d = load_design(self.design)
-            return ImplicitPID(d, V_floor=d.V_floor)
-        return ImplicitPID(self.design, discretization="semi_implicit", sample_time=self.h)
+            return ImplicitPID(design, V_floor=design.V_floor)
+        return ImplicitPID(design, discretization="semi_implicit", sample_time=self.h)
 
-    def run(self) -> tuple[dict[str, Any], Result | None]:
-        """Fly the run and return (row, result).
+    def run(self, design: Design) -> tuple[dict[str, Any], Result | None]:
+        """Fly the run with ``design`` (the one :attr:`design` names) and return (row, result).
 
         :func:`toolbox.sim.simulate.simulate_sampled` for T_END s from Section 7's sigma_0
         with d (and the delayed actuator for the "d+delay" setting), beyond the safe
@@ -67,7 +68,7 @@ class DigitalRun:
         ``within_safe_dt``, then the numbers of the module docstring; for a run that
         diverged, ``diverged`` holds the reason and the result is None.
         """
-        ctrl = self.controller()
+        ctrl = self.controller(design)
         safe = ctrl.safe_dt
         row: dict[str, Any] = {**asdict(self), "safe_dt": safe,
                                "within_safe_dt": bool(self.h <= safe * (1 + 1e-9))}
@@ -98,8 +99,9 @@ class DigitalRun:
         return row, res
 
 
-def _job(run: DigitalRun) -> tuple[dict[str, Any], Result | None]:
-    row, res = run.run()
+def _job(job: tuple[DigitalRun, Design]) -> tuple[dict[str, Any], Result | None]:
+    run, design = job
+    row, res = run.run(design)
     keep = run.design == "paper-pid" and run.setting == "d" and run.h in FIGURE_SAMPLE_TIMES
     return row, res if keep else None
 
@@ -118,12 +120,14 @@ def digital(out_dir: str | Path, *, workers: int = 2,
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     todo = runs()
+    designs = {n: load_design(n) for n in {r.design for r in todo}}   # (each once, here)
+    jobs = [(r, designs[r.design]) for r in todo]
     rows, kept = [], {}
     if workers <= 1:
-        results = map(_job, todo)
+        results = map(_job, jobs)
     else:
         pool = ProcessPoolExecutor(max_workers=workers)
-        results = pool.map(_job, todo)
+        results = pool.map(_job, jobs)
     for run, (row, res) in zip(todo, results):
         rows.append(row)
         if res is not None:

@@ -19,6 +19,7 @@ from typing import Any, Callable, Iterable
 
 from fmu_qpid.artifacts.validate import finite_json
 from fmu_qpid.artifacts.design import Design
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.params import SECTION7_BOUNDS
 
 from toolbox.sim.metrics import metrics
@@ -51,7 +52,7 @@ WHY_NOT: dict[str, str] = {
 }
 
 
-def _run(job: tuple[Scenario, Design | None]) -> Result:
+def _run(job: tuple[Scenario, Design]) -> Result:
     scenario, design = job
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -60,9 +61,9 @@ def _run(job: tuple[Scenario, Design | None]) -> Result:
     return res
 
 
-def run_jobs(jobs: list[tuple[Scenario, Design | None]], workers: int = 2,
+def run_jobs(jobs: list[tuple[Scenario, Design]], workers: int = 2,
              progress: Callable[[str], None] | None = None) -> list[Result]:
-    """Run the (scenario, design) jobs (design None: the scenario's own) in ``workers``
+    """Run the (scenario, design) jobs in ``workers``
     processes (1: in this one) and return their results in job order; ``progress`` gets
     each scenario's name as its result is collected. Every result's ``meta["warnings"]``
     lists the warnings its run raised."""
@@ -150,7 +151,9 @@ def reproduce(out_dir: str | Path, *, design: Design | None = None, workers: int
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     chosen = [SCENARIOS[n] for n in (names or SCENARIOS)]
-    jobs: list[tuple[Scenario, Design | None]] = [(s, design) for s in chosen]
+    # (the edge: each scenario's built-in design resolved once, unless ``design`` replaces it)
+    own = {} if design is not None else {n: load_design(n) for n in {s.design for s in chosen}}
+    jobs: list[tuple[Scenario, Design]] = [(s, design or own[s.design]) for s in chosen]
     sweep_keys = []
     if q_sweep:
         for name in Q_SWEEP_SCENARIOS:
@@ -159,7 +162,7 @@ def reproduce(out_dir: str | Path, *, design: Design | None = None, workers: int
             for q in Q_SWEEP:
                 # the design's P with another q: (e) and (f) may no longer hold
                 s = replace(SCENARIOS[name], overrides={"q": q}, allow_uncertified=True)
-                jobs.append((s, design))
+                jobs.append((s, design or own[s.design]))
                 sweep_keys.append((name, q))
     results = run_jobs(jobs, workers, progress)
     main = {s.name: r for s, r in zip(chosen, results[:len(chosen)])}

@@ -118,19 +118,16 @@ IPOPT_OPTIONS = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False,
 
 
 # -- loading ---------------------------------------------------------------------
-def load_for_verify(name_or_path: str | Design, spec: DesignSpec | None = None) -> Design:
-    """The design to judge, read without any load-time certificate gate.
+def load_for_verify(design: Design, spec: DesignSpec | None = None) -> Design:
+    """The design to judge: ``design`` with ``spec`` replacing its own spec (the claims
+    are then judged against it), as given otherwise.
 
-    Judging a design is the verifier's job, so a design whose certificate does
-    not hold must still load here. Today :func:`fmu_qpid.artifacts.resolve.load_design`
-    has no gate; this is the one place to switch to a gate-free loader if it
-    gets one. ``spec`` replaces the design's own spec (the claims are then
-    judged against it).
+    Judging a design is the verifier's job, so a design whose certificate does not
+    hold must still be read: the caller at the edge (:func:`verify`, ``qpid verify``)
+    resolves a name or path with :func:`fmu_qpid.artifacts.resolve.load_design`, which
+    has no load-time certificate gate.
     """
-    d = name_or_path if isinstance(name_or_path, Design) else load_design(name_or_path)
-    if spec is not None:
-        d = replace(d, spec=spec.to_dict())
-    return d
+    return design if spec is None else replace(design, spec=spec.to_dict())
 
 
 def preflight(design: Design) -> tuple[Claim, ...]:
@@ -1355,7 +1352,8 @@ def verify(design: Design | str, spec: DesignSpec | None = None, *, seed: int = 
 
     Parameters
     ----------
-    design : Design, built-in name or JSON path (read by :func:`load_for_verify`).
+    design : Design, built-in name or JSON path (a name or path is read here, once, by
+        :func:`fmu_qpid.artifacts.resolve.load_design`: no certificate gate).
     spec : replaces the design's spec when given.
     seed, starts : the multistart of part 2 (every search draws its starts from
         ``numpy.random.default_rng([seed, *name])``).
@@ -1363,7 +1361,7 @@ def verify(design: Design | str, spec: DesignSpec | None = None, *, seed: int = 
     """
     wall = time.perf_counter()
     overridden = spec is not None      # (the records are the design's own spec's)
-    d = load_for_verify(design, spec)
+    d = load_for_verify(design if isinstance(design, Design) else load_design(design), spec)
     spec = d.design_spec()
     claims = preflight(d)
     timings: dict[str, float] = {}
