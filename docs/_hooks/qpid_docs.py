@@ -17,6 +17,7 @@ page is rendered:
 
 from __future__ import annotations
 
+import ast
 import json
 import re
 from pathlib import Path
@@ -47,8 +48,32 @@ def _modules(root: Path, folder: str, flat: bool) -> list[str]:
     return sorted(set(names), key=lambda n: (n.split("."), n))
 
 
+def _own_names(root: Path, name: str) -> list[str] | None:
+    """The public names a package's ``__init__`` defines itself (None for a module): the
+    names it imports from its modules are documented under those modules, once."""
+    init = root.joinpath(*name.split(".")) / "__init__.py"
+    if not init.is_file():
+        return None
+    own = []
+    for node in ast.parse(init.read_text(encoding="utf-8")).body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            own.append(node.name)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            own += [t.id for t in targets if isinstance(t, ast.Name)]
+    return [n for n in own if not n.startswith("_")]
+
+
+def _block(root: Path, name: str) -> str:
+    own = _own_names(root, name)
+    if own is None:
+        return f"::: {name}"
+    members = json.dumps(own) if own else "false"
+    return f"::: {name}\n    options:\n      members: {members}"
+
+
 def _api(root: Path, folder: str, flat: bool) -> str:
-    return "\n\n".join(f"::: {name}" for name in _modules(root, folder, flat))
+    return "\n\n".join(_block(root, name) for name in _modules(root, folder, flat))
 
 
 def _notebook(root: Path, path: str) -> str:
