@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid import atomic
 from fmu_qpid.artifacts.validate import InputError
 from toolbox.studies import campaign as camp
@@ -114,7 +115,7 @@ def test_the_metadata_names_its_csv(tmp_path):
 def test_outputs_that_are_not_regular_files_are_refused_before_anything_is_written(tmp_path):
     fifo = tmp_path / "f.csv"
     os.mkfifo(fifo)
-    with pytest.raises(InputError, match=r"f\.csv' is a FIFO"):
+    with pytest.raises(InputError, match=r"f\.csv' exists and is not a regular file \(a FIFO\)"):
         _result(5).to_csv(fifo)
     (tmp_path / "meta").mkdir()
     (tmp_path / "meta" / "r.meta.json").mkdir()           # item 6: the metadata a folder
@@ -281,7 +282,7 @@ def test_cosim_refuses_a_fifo_a_metadata_folder_and_a_busy_output(cosim_out, tmp
 @pytest.fixture
 def campaign_dir(tmp_path):
     """A complete campaign of 8 runs in 2 chunks, its chunks computed without dask."""
-    cfg = camp.CampaignConfig.make("paper-sat", 8, seed=3, chunk=4, t_end=0.2)
+    cfg = camp.CampaignConfig.make(load_design("paper-sat"), 8, seed=3, chunk=4, t_end=0.2)
     out = tmp_path / "c"
     camp.prepare_dir(out, cfg)
     for i in range(cfg.n_chunks):

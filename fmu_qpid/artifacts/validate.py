@@ -210,14 +210,26 @@ def read_text(path: str | os.PathLike, what: str) -> str:
 def output_path(path: str | os.PathLike, what: str, *, suffix: str | None = None,
                 directory: bool = False) -> Path:
     """Check an output path before the work starts: its folder exists and is
-    writable, it is not a directory, FIFO or device (or, with ``directory``, it is
-    not a file) and it ends in ``suffix`` if given."""
+    writable, it is not a directory, FIFO, socket or device (or, with ``directory``,
+    it is not a file) and it ends in ``suffix`` if given.
+
+    The one check of every output: :func:`fmu_qpid.atomic.check_target` (and so every
+    durable write and :func:`fmu_qpid.atomic.claim`) is this one for a file. A symbolic
+    link is followed: the folder checked is the one the file is written into.
+    Returns the path as given (a Path); InputError naming it otherwise.
+    """
     p = Path(path)
     label = f"{what} {str(p)!r}"
     if suffix is not None and p.suffix != suffix:
         raise InputError(f"{label}: expected a file name ending in {suffix}")
+    try:
+        st = os.stat(p)
+    except (FileNotFoundError, NotADirectoryError):
+        st = None
+    except OSError as exc:
+        raise InputError(f"{label} cannot be checked: {exc.strerror or exc}") from None
     if directory:
-        if p.exists() and not p.is_dir():
+        if st is not None and not stat.S_ISDIR(st.st_mode):
             raise InputError(f"{label} exists and is not a directory")
         parent = p
         while not parent.exists() and parent != parent.parent:   # (created with its parents)
@@ -225,18 +237,62 @@ def output_path(path: str | os.PathLike, what: str, *, suffix: str | None = None
         if not parent.is_dir():
             raise InputError(f"{label}: {str(parent)!r} is not a directory")
     else:
-        if p.is_dir():
+        if st is not None and stat.S_ISDIR(st.st_mode):
             raise InputError(f"{label} is a directory; expected a file name")
-        if p.exists() and not p.is_file():     # (a FIFO would block, a device be overwritten)
-            raise InputError(f"{label} exists and is not a regular file (a FIFO, socket or "
-                             "device); expected a file name")
-        parent = p.parent
+        if st is not None and not stat.S_ISREG(st.st_mode):   # (a FIFO would block, a device
+            kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a socket"  # be overwritten)
+                    if stat.S_ISSOCK(st.st_mode) else "a device")
+            raise InputError(f"{label} exists and is not a regular file ({kind}); expected a "
+                             "file name (results are written to a file and renamed into place)")
+        given = p.parent if str(p.parent) else Path(".")
+        real = Path(os.path.realpath(p)).parent
+        parent = given if real == Path(os.path.realpath(given)) else real   # (a link's target)
     parent = parent if str(parent) else Path(".")
     if not parent.is_dir():
         raise InputError(f"{label}: the folder {str(parent)!r} does not exist")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise InputError(f"{label}: the folder {str(parent)!r} is not writable")
     return p
+
+
+def jsonable(obj: Any, *, nonfinite: str = "keep", nulls: dict[str, str] | None = None,
+             reasons: Mapping[str, str] | None = None, _path: str = "") -> Any:
+    """``obj`` as plain JSON values: numpy arrays become lists, numpy scalars Python
+    numbers, tuples lists, mapping keys strings; the one walker of every JSON the
+    project writes (:func:`finite_json`, baseline artifacts, ``qpid verify``'s report).
+
+    Parameters
+    ----------
+    nonfinite : {"keep", "null", "clip"}
+        What becomes of NaN and +-inf. "keep": left as floats, for a writer that
+        refuses them itself (a baseline's tables are checked finite when it is made and
+        its JSON is written with ``allow_nan=False``). "null": None, the reason recorded
+        in ``nulls`` (:func:`finite_json`). "clip": NaN is None, +-inf is +-1e308 -
+        ``qpid verify``'s report, where an infinite value (a blown-up trajectory) must
+        still compare above its bound with its sign kept, which a null (read as "not
+        computed") would lose.
+    nulls : dict, optional
+        With "null": filled with {dotted key: why it is null}, from ``reasons`` by key,
+        else the value replaced.
+    """
+    def down(x: Any, key: str) -> Any:
+        return jsonable(x, nonfinite=nonfinite, nulls=nulls, reasons=reasons, _path=key)
+
+    if isinstance(obj, Mapping):
+        return {str(k): down(v, f"{_path}.{k}" if _path else str(k)) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [down(v, f"{_path}[{i}]") for i, v in enumerate(obj)]
+    if isinstance(obj, np.ndarray):
+        return down(obj.tolist(), _path)
+    if isinstance(obj, (np.floating, np.integer)):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj) and nonfinite != "keep":
+        if nonfinite == "clip" and not math.isnan(obj):
+            return math.copysign(1e308, obj)
+        if nulls is not None:
+            nulls[_path] = (reasons or {}).get(_path, f"not a finite number ({obj!r})")
+        return None
+    return obj
 
 
 def finite_json(obj: Any, reasons: Mapping[str, str] | None = None, **kw: Any) -> str:
@@ -246,20 +302,7 @@ def finite_json(obj: Any, reasons: Mapping[str, str] | None = None, **kw: Any) -
     import json
 
     nulls: dict[str, str] = {}
-
-    def clean(x: Any, path: str) -> Any:
-        if isinstance(x, Mapping):
-            return {k: clean(v, f"{path}.{k}" if path else str(k)) for k, v in x.items()}
-        if isinstance(x, (list, tuple)):
-            return [clean(v, f"{path}[{i}]") for i, v in enumerate(x)]
-        if isinstance(x, np.ndarray):
-            return clean(x.tolist(), path)
-        if isinstance(x, (float, np.floating)) and not math.isfinite(x):
-            nulls[path] = (reasons or {}).get(path, f"not a finite number ({float(x)!r})")
-            return None
-        return x
-
-    out = clean(obj, "")
+    out = jsonable(obj, nonfinite="null", nulls=nulls, reasons=reasons)
     if nulls and isinstance(out, dict):
         out["null_reasons"] = {**out.get("null_reasons", {}), **nulls}
     return json.dumps(out, allow_nan=False, **kw)

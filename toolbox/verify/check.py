@@ -59,7 +59,7 @@ import json
 import math
 import time
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -71,6 +71,7 @@ from fmu_qpid.controller import ImplicitPID
 from fmu_qpid.coordinates import sigma_to_zeta
 from fmu_qpid.artifacts.design import Design
 from fmu_qpid.artifacts.resolve import load_design
+from fmu_qpid.artifacts.validate import jsonable
 from fmu_qpid.homogeneous import solve_V
 from fmu_qpid.params import SECTION7_SIGMA0, STATE_NAMES, DesignSpec
 
@@ -117,19 +118,16 @@ IPOPT_OPTIONS = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False,
 
 
 # -- loading ---------------------------------------------------------------------
-def load_for_verify(name_or_path: str | Design, spec: DesignSpec | None = None) -> Design:
-    """The design to judge, read without any load-time certificate gate.
+def load_for_verify(design: Design, spec: DesignSpec | None = None) -> Design:
+    """The design to judge: ``design`` with ``spec`` replacing its own spec (the claims
+    are then judged against it), as given otherwise.
 
-    Judging a design is the verifier's job, so a design whose certificate does
-    not hold must still load here. Today :func:`fmu_qpid.artifacts.resolve.load_design`
-    has no gate; this is the one place to switch to a gate-free loader if it
-    gets one. ``spec`` replaces the design's own spec (the claims are then
-    judged against it).
+    Judging a design is the verifier's job, so a design whose certificate does not
+    hold must still be read: the caller at the edge (:func:`verify`, ``qpid verify``)
+    resolves a name or path with :func:`fmu_qpid.artifacts.resolve.load_design`, which
+    has no load-time certificate gate.
     """
-    d = name_or_path if isinstance(name_or_path, Design) else load_design(name_or_path)
-    if spec is not None:
-        d = replace(d, spec=spec.to_dict())
-    return d
+    return design if spec is None else replace(design, spec=spec.to_dict())
 
 
 def preflight(design: Design) -> tuple[Claim, ...]:
@@ -146,20 +144,6 @@ def preflight(design: Design) -> tuple[Claim, ...]:
 
 
 # -- results ---------------------------------------------------------------------
-def _jsonable(v: Any) -> Any:
-    if isinstance(v, (np.floating, np.integer)):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, Mapping):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, float) and not math.isfinite(v):
-        return None if math.isnan(v) else (1e308 if v > 0 else -1e308)
-    return v
-
-
 @dataclass(frozen=True)
 class Verdict:
     """What :func:`judge` decides for one claim ``quantity <= bound``.
@@ -287,7 +271,7 @@ class Check:
             doc["value"] = None
             doc["value_null_reason"] = (self.detail.get("skipped") or self.note
                                         or "not computed")
-        return _jsonable(doc)
+        return jsonable(doc, nonfinite="clip")
 
 
 @dataclass
@@ -345,7 +329,7 @@ class Report:
             vals = [c.value for c in self.checks if c.name.startswith(prefix)
                     and isinstance(c.value, float) and math.isfinite(c.value)]
             return max(vals) if vals else None
-        return _jsonable({
+        return jsonable({
             "design": self.design,
             "ok": self.ok,
             "failed": [{"name": c.name, "block": c.block} for c in self.failed()],
@@ -371,7 +355,7 @@ class Report:
             "starts": self.starts,
             "timings_s": self.timings,
             "wall_time_s": self.wall_time_s,
-        })
+        }, nonfinite="clip")
 
     def to_json(self) -> str:
         """:meth:`to_dict` as JSON text, on one line."""
@@ -384,7 +368,7 @@ def _state(zeta: np.ndarray, **extra) -> dict:
     sigma = zeta_to_sigma(np.asarray(zeta, dtype=float))
     out: dict[str, Any] = {n: float(v) for n, v in zip(STATE_NAMES, sigma)}
     for k, v in extra.items():
-        out[k] = _jsonable(np.asarray(v).tolist() if np.ndim(v) else float(v))
+        out[k] = jsonable(np.asarray(v).tolist() if np.ndim(v) else float(v), nonfinite="clip")
     return out
 
 
@@ -1498,7 +1482,8 @@ def verify(design: Design | str, spec: DesignSpec | None = None, *, seed: int = 
 
     Parameters
     ----------
-    design : Design, built-in name or JSON path (read by :func:`load_for_verify`).
+    design : Design, built-in name or JSON path (a name or path is read here, once, by
+        :func:`fmu_qpid.artifacts.resolve.load_design`: no certificate gate).
     spec : replaces the design's spec when given.
     seed, starts : the multistart of part 2 (every search draws its starts from
         ``numpy.random.default_rng([seed, *name])``).
@@ -1506,7 +1491,7 @@ def verify(design: Design | str, spec: DesignSpec | None = None, *, seed: int = 
     """
     wall = time.perf_counter()
     overridden = spec is not None      # (the records are the design's own spec's)
-    d = load_for_verify(design, spec)
+    d = load_for_verify(design if isinstance(design, Design) else load_design(design), spec)
     spec = d.design_spec()
     claims = preflight(d)
     timings: dict[str, float] = {}
