@@ -171,12 +171,16 @@ def test_V_nodes_at_zero_and_their_residual():
 
 @pytest.mark.slow
 def test_V_nodes_match_bisection_where_the_slope_bound_is_tiny(synth):
-    """The synthesised design has mu_min ~ 1e-4, so the slope bracket alone is useless;
-    with the eigenvalue bracket both nodes match an independent bisection to 1e-13,
-    and 8 Newton steps already do (the NEWTON_ITERATIONS margin in symbolic.py)."""
+    """A P with mu_min ~ 7e-5 (PH + HP nearly singular: a weight-4 and a weight-1 state
+    coupled at b^2 = 0.64 - 1e-5, where 16 ac > 25 b^2 is lost), so the slope bracket alone
+    is useless; with the eigenvalue bracket both nodes match an independent bisection to
+    1e-13 there, on the synthesised design and on random P, and 8 Newton steps already do
+    (the NEWTON_ITERATIONS margin in symbolic.py)."""
     rng = np.random.default_rng(3)
-    Ps = [synth.P] + [random_P(rng, cond=c) for c in (10.0, 1e5)]
-    assert sym.Lyapunov(synth.P, WEIGHTS).mu_min < 1e-3
+    tiny = np.eye(12)
+    tiny[0, 8] = tiny[8, 0] = math.sqrt(0.64 - 1e-5)
+    Ps = [tiny, synth.P] + [random_P(rng, cond=c) for c in (10.0, 1e5)]
+    assert sym.Lyapunov(tiny, WEIGHTS).mu_min < 1e-4
     for P in Ps:
         lyap = sym.Lyapunov(P, WEIGHTS)
         Z = np.vstack([random_states(rng, 150, lo=-8, hi=6), wide_states(rng, 150)])

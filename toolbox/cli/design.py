@@ -194,6 +194,7 @@ def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
             ("binding blocks", ", ".join(res.binding())),
             ("max |K|", f"{summary['max_abs_K']:.4g}"),
             ("fastest mode at V = 1", f"{summary['fastest_mode_V1']:.4g} 1/s"),
+            ("condition of P", f"{summary['P_condition']:.3g}"),
             ("safe sample time", f"{d.safe_dt:.3g} s over V in {d.sample_time['V_range']}"),
             ("min margin", f"{res.min_margin:.3g}"),
             ("solver", f"{res.solver} ({res.route} route)"),

@@ -304,7 +304,7 @@ class Lyapunov:
             terms = [(2.0 if i < j else 1.0) * P[i, j] * (y0[i] * y0[j])
                      for i in range(n) for j in range(i, n)
                      if r[i] + r[j] == e and P[i, j] != 0.0]
-            out.append(sum(terms[1:], terms[0]) if terms else ca.SX(0.0) * y0[0])
+            out.append(sum(terms[1:], terms[0]) if terms else 0.0 * y0[0])   # (SX or MX)
         return out
 
     def log_f(self, c: list, t):

@@ -77,7 +77,7 @@ class Eq29:
         Certification: Y = K X. None: synthesis, Y free.
     kappa : float
         Corollary 1's margin, 1/s: (a) at gamma + kappa.
-    groups : frozenset of {"bounds", "thrust", "initial"}, optional
+    groups : frozenset of {"bounds", "thrust", "authority", "initial"}, optional
         The optional blocks (c)/(d), (e), (f); default the spec's
         (:func:`toolbox.design.lmi.data.default_groups`).
     structure : {"full", "decoupled"}
@@ -92,12 +92,16 @@ class Eq29:
         {V <= 1}) at t >= ``margin_floor``, instead of maximising t.
     margin_floor : float, optional
         A lower bound on t (1e-6 with ``effort_bound`` if not given).
+    input_scale : array, shape (4,), optional
+        Solve in the inputs ubar' = S^-1 ubar (Y is then Y' = S^-1 Y;
+        :func:`toolbox.design.lmi.data.scale_free_inputs`).
     """
 
     def __init__(self, spec: DesignSpec, *, K: np.ndarray | None = None, kappa: float = 0.0,
                  groups: frozenset[str] | None = None, structure: str = "full",
                  solver: str = "clarabel", T: np.ndarray | None = None,
-                 effort_bound: bool = False, margin_floor: float | None = None) -> None:
+                 effort_bound: bool = False, margin_floor: float | None = None,
+                 input_scale: np.ndarray | None = None) -> None:
         check_spec(spec)
         if solver not in CVXPY_SOLVER:
             raise ValueError(f"solver = {solver!r}; expected one of {sorted(CVXPY_SOLVER)}")
@@ -109,9 +113,11 @@ class Eq29:
         # Theorem 2's data: Lemma 1's vertices, B of Eq. (24), H = diag(r) of Eq. (28);
         # the numbers of the blocks, which the numpy check re-measures
         self.A = vertices(spec)
-        self.B = spec.params.input_matrix()
+        self.input_scale = input_scale
+        self.B_airframe = spec.params.input_matrix()
         self.H = H
         self.data = self.data_at(1.0)
+        self.B = self.data.B          # (B S with an input scale: the solver's inputs)
         n, m = self.B.shape
         # coordinates X = T X~ T^T, Y = Y~ T^T; L = T^-1 turns a block in X into one in X~
         self.T = coordinates(self.data) if T is None else np.asarray(T, dtype=float)
@@ -148,7 +154,7 @@ class Eq29:
         """The blocks' numbers at gamma for the numpy check
         (:func:`toolbox.design.lmi.data.point_blocks`)."""
         return quadrotor_data(self.spec, gamma, self.groups, K=self.K, kappa=self.kappa,
-                              A_list=self.A, B=self.B)
+                              A_list=self.A, B=self.B_airframe, input_scale=self.input_scale)
 
     def _require(self, name: str, M: cp.Expression, L: np.ndarray | None = None,
                  margin: cp.Expression | None = None) -> None:
@@ -375,10 +381,12 @@ class CvxpyRoute:
         Certification: Y = K X. None: synthesis.
     kappa : float
         Corollary 1's margin, 1/s.
-    groups : frozenset of {"bounds", "thrust", "initial"}, optional
+    groups : frozenset of {"bounds", "thrust", "authority", "initial"}, optional
         Default the spec's (:func:`toolbox.design.lmi.data.default_groups`).
     structure : {"full", "decoupled"}
     solver : {"clarabel", "scs"}
+    input_scale : array, shape (4,), optional
+        As :class:`Eq29`'s.
     """
 
     name = "cvxpy"
@@ -387,23 +395,25 @@ class CvxpyRoute:
 
     def __init__(self, spec: DesignSpec, *, K: np.ndarray | None = None, kappa: float = 0.0,
                  groups: frozenset[str] | None = None, structure: str = "full",
-                 solver: str = "clarabel") -> None:
+                 solver: str = "clarabel", input_scale: np.ndarray | None = None) -> None:
         self.spec, self.K, self.kappa = spec, K, kappa
         self.groups = default_groups(spec) if groups is None else frozenset(groups)
         self.structure, self.solver = structure, solver
         self.A, self.B = vertices(spec), spec.params.input_matrix()
+        self.input_scale = input_scale
 
     def make_data(self, gamma: float) -> LMIData:
         """The blocks' numbers at gamma (:meth:`Eq29.data_at`)."""
         return quadrotor_data(self.spec, gamma, self.groups, K=self.K, kappa=self.kappa,
-                              A_list=self.A, B=self.B)
+                              A_list=self.A, B=self.B, input_scale=self.input_scale)
 
     def build(self, T: np.ndarray | None, *, effort_bound: bool = False,
               margin_floor: float | None = None) -> Eq29:
         """:class:`Eq29` in the coordinates T."""
         return Eq29(self.spec, K=self.K, kappa=self.kappa, groups=self.groups,
                     structure=self.structure, solver=self.solver, T=T,
-                    effort_bound=effort_bound, margin_floor=margin_floor)
+                    effort_bound=effort_bound, margin_floor=margin_floor,
+                    input_scale=self.input_scale)
 
     def transform(self, problem: Eq29) -> np.ndarray | None:
         """:meth:`Eq29.rescaled`."""

@@ -413,7 +413,8 @@ def transform_of(X: np.ndarray | None, channels=None) -> np.ndarray | None:
 # -- the quadrotor's blocks, and what a point certifies -----------------------------------
 def quadrotor_data(spec: DesignSpec, gamma: float, groups: frozenset[str], *,
                    K: np.ndarray | None = None, kappa: float = 0.0,
-                   A_list=None, B=None, channels=None, input_channels=None) -> LMIData:
+                   A_list=None, B=None, channels=None, input_channels=None,
+                   input_scale: np.ndarray | None = None) -> LMIData:
     """The blocks of Eq. (29) that ``groups`` selects, for the quadrotor spec.
 
     Parameters
@@ -429,6 +430,10 @@ def quadrotor_data(spec: DesignSpec, gamma: float, groups: frozenset[str], *,
         Lemma 1's vertices and B, when the caller already has them.
     channels, input_channels : optional
         A block-diagonal structure of X and Y (:data:`CHANNELS`).
+    input_scale : array, shape (4,), optional
+        The data in the inputs ubar = S ubar', S = diag(input_scale): B S and the rows
+        of (e) S c, so that a point (X, Y') of them is (X, S Y') of Eq. (29)
+        (:func:`scale_free_inputs`). Synthesis only (K None).
 
     Raises
     ------
@@ -453,9 +458,24 @@ def quadrotor_data(spec: DesignSpec, gamma: float, groups: frozenset[str], *,
             raise InfeasibleError(_no_room(spec, e))
         ib.append(e)
     w = initial_vector(spec) if "initial" in groups else None
-    return LMIData(A_list, B, WEIGHTS, gamma, kappa, K, tuple(sb), tuple(pb),
-                   tuple((np.asarray(e.row), e.bound) for e in ib), w, channels, input_channels,
-                   tuple(e.name for e in ib))
+    sc = np.ones(B.shape[1]) if input_scale is None else np.asarray(input_scale, dtype=float)
+    if input_scale is not None and K is not None:
+        raise ValueError("input_scale is for synthesis (K free)")
+    return LMIData(A_list, B * sc, WEIGHTS, gamma, kappa, K, tuple(sb), tuple(pb),
+                   tuple((sc * np.asarray(e.row), e.bound) for e in ib), w, channels,
+                   input_channels, tuple(e.name for e in ib))
+
+
+def scale_free_inputs(spec: DesignSpec) -> np.ndarray:
+    """(Ixx, Iyy, 1, Izz), shape (4,): the inputs in which B = [0; I4] for every airframe.
+
+    Eq. (29) sees the inputs only through B Y (and the rows of (e)), so with Y = S Y'
+    the solver's data are those of a unit airframe: geometrically different airframes
+    with the same constraints, Delta, q, d and sigma_0 give the same gamma_max, and Y' and
+    the effort bound K' X K'^T <= mu I of the back-off are in accelerations (rad/s^2,
+    m/s^2) rather than torques of very different sizes.
+    """
+    return 1.0 / spec.params.input_scaling()
 
 
 def _no_room(spec: DesignSpec, e) -> str:

@@ -41,6 +41,7 @@ from toolbox.design.lmi.data import (
     point_blocks,
     quadrotor_data,
     reference_scale,
+    scale_free_inputs,
     solver_failed_message,
     unverified_message,
 )
@@ -141,11 +142,14 @@ class Synthesis:
         return all(b.held for b in point_blocks(self.data, self.X, self.Y).values())
 
     def closed_loop(self) -> dict[str, float]:
-        """max |K| and the fastest frozen closed-loop mode at V = 1 over the vertices,
-        max_i max |eig(A_i + B K)| (1/s)."""
+        """max |K|, the fastest frozen closed-loop mode at V = 1 over the vertices,
+        max_i max |eig(A_i + B K)| (1/s), and the condition number of P,
+        lambda_max/lambda_min (how elongated the certified set {V <= 1} is)."""
         fast = max(float(np.abs(np.linalg.eigvals(A + self.data.B @ self.K)).max())
                    for A in self.data.A_list)
-        return {"max_abs_K": float(np.abs(self.K).max()), "fastest_mode_V1": fast}
+        ev = np.linalg.eigvalsh(self.P)
+        return {"max_abs_K": float(np.abs(self.K).max()), "fastest_mode_V1": fast,
+                "P_condition": float(ev[-1] / ev[0])}
 
     def summary(self) -> dict[str, Any]:
         """The design's record, as the design JSON's certificate and ``qpid design --json``."""
@@ -161,10 +165,12 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
                     scale: np.ndarray | None = None, state_names=None, input_names=None,
                     progress=None, diagnose: Callable[[float], str] | None = None,
                     solver_opts: Mapping[str, Any] | None = None,
-                    bracket: tuple[float, float] | None = None) -> Synthesis:
+                    bracket: tuple[float, float] | None = None,
+                    final_data: Callable[[float], LMIData] | None = None) -> Synthesis:
     """Synthesis on any LMIData factory gamma -> data (the generic core, direct route):
     :func:`synthesize_on` with :class:`toolbox.design.lmi.direct.DirectRoute`, starting
-    from ``scale`` (default the balancing of the LQR loop of A_1)."""
+    from ``scale`` (default the balancing of the LQR loop of A_1); ``final_data`` (default
+    ``make_data``) is the factory of the last solves (``synthesize_on``'s ``final``)."""
     t0 = time.perf_counter()
     gamma = check_gamma(gamma)
     solver_opts = solver_options(solver, solver_opts)
@@ -173,16 +179,24 @@ def synthesize_data(make_data: Callable[[float], LMIData], *, gamma: float | str
     require_initial_block(gamma, d0.w is not None)
     if scale is None:
         scale = reference_scale(d0.A_list[0], d0.B)
+    final = (None if final_data is None
+             else DirectRoute(final_data, solver, solver_opts, state_names, input_names))
     return synthesize_on(route, gamma=gamma, backoff=backoff, tol=tol, T=scale,
-                         progress=progress, diagnose=diagnose, bracket=bracket, t0=t0)
+                         progress=progress, diagnose=diagnose, bracket=bracket, t0=t0,
+                         final=final)
 
 
 def synthesize_on(route: Route, *, gamma: float | str, backoff: float, tol: float,
                   T: np.ndarray | None = None, progress=None,
                   diagnose: Callable[[float], str] | None = None,
                   bracket: tuple[float, float] | None = None,
-                  t0: float | None = None) -> Synthesis:
+                  t0: float | None = None, final: Route | None = None) -> Synthesis:
     """Synthesis on either route (gamma already checked, block (f) present for "max").
+
+    ``final`` (default ``route``) is the route of the last solves (the effort-bounded
+    one and the fallback), so that the search may run in other inputs than the
+    design's (:func:`toolbox.design.lmi.data.scale_free_inputs`): both routes see the
+    same X, and only X's coordinates pass from the search to the last solves.
 
     SDPs: one at gamma = 0.01 (its X gives the coordinates, its verified gamma the
     search's first lower bound), the probes of the gamma search, each in the
@@ -225,6 +239,8 @@ def synthesize_on(route: Route, *, gamma: float | str, backoff: float, tol: floa
         g, g_room = float(gamma), float(gamma)
         gmax, history = math.nan, ()
         backoff = 0.0
+    route = route if final is None else final
+    names = route.state_names, route.input_names
     data = route.make_data(g)
 
     status, X, Y, mu, binding = "", None, None, None, []
@@ -236,7 +252,10 @@ def synthesize_on(route: Route, *, gamma: float | str, backoff: float, tol: floa
         out = effort.solve(g_room)
         if out[1] is not None and all(
                 b.held for b in point_blocks(data, out[1], out[2]).values()):
-            status, X, Y, mu = out
+            status, X, Y, _ = out
+            # the effort bound as numpy measures it at the returned point, not the
+            # solver's mu (within its tolerance of it, on either side)
+            mu = float(np.linalg.eigvalsh(Y @ np.linalg.solve(X, Y.T))[-1])
             binding = route.binding(effort)
     if X is None:
         # The plain (max-margin) problem at the chosen gamma (also the fallback
@@ -400,9 +419,13 @@ def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: flo
     B = spec.params.input_matrix()
     ch, ich = (CHANNELS, INPUT_CHANNELS) if structure == "decoupled" else (None, None)
 
-    def make(g):
+    # the search in the inputs of a unit airframe (scale-free gamma_max); the last
+    # solves, whose effort bound K X K^T <= mu I is in the airframe's own units, in its
+    S = scale_free_inputs(spec)
+
+    def make(g, input_scale=S):
         return quadrotor_data(spec, g, groups, kappa=kappa, A_list=A_list, B=B, channels=ch,
-                              input_channels=ich)
+                              input_channels=ich, input_scale=input_scale)
 
     make(1.0)  # raises the thrust-margin message before any solve
     if route == "cvxpy":                          # cvxpy is imported only when used
@@ -415,9 +438,11 @@ def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: flo
             return explain_infeasible(spec, g, groups, cvxpy_feasibility(
                 spec, g, kappa=kappa, structure=structure, solver=solver), certifying=False)
 
-        on = CvxpyRoute(spec, kappa=kappa, groups=groups, structure=structure, solver=solver)
+        on = CvxpyRoute(spec, kappa=kappa, groups=groups, structure=structure, solver=solver,
+                        input_scale=S)
+        final = CvxpyRoute(spec, kappa=kappa, groups=groups, structure=structure, solver=solver)
         res = synthesize_on(on, gamma=gamma, backoff=backoff, tol=tol, progress=progress,
-                            diagnose=diagnose, bracket=bracket, t0=t0)
+                            diagnose=diagnose, bracket=bracket, t0=t0, final=final)
     else:
         def diagnose(g: float) -> str:
             return explain_infeasible(spec, g, groups, direct_feasibility(
@@ -426,6 +451,8 @@ def synthesize(spec: DesignSpec, *, gamma: float | str | None = None, kappa: flo
 
         res = synthesize_data(make, gamma=gamma, solver=solver, backoff=backoff, tol=tol,
                               state_names=STATE_NAMES, input_names=None, progress=progress,
-                              diagnose=diagnose, solver_opts=solver_opts, bracket=bracket)
+                              diagnose=diagnose, solver_opts=solver_opts, bracket=bracket,
+                              final_data=lambda g: make(g, None))
     return replace(res, extra={**res.extra, "structure": structure, "kappa": kappa,
                                "Delta": spec.Delta, "q": spec.q})
+
