@@ -21,6 +21,7 @@ from toolbox.design.spec import load_spec
 from toolbox.design.lmi.synthesis import gamma_max_by_status, synthesize
 
 SPEC = Path(__file__).resolve().parents[1] / "examples" / "specs" / "paper.toml"
+ROTORS = SPEC.with_name("rotors.toml")
 
 
 def _best(fn, repeat: int):
@@ -63,6 +64,9 @@ def main(scs: bool = True, repeat: int = 3) -> None:
     label = (f"full gamma-max design, Clarabel ({n_sdp} SDPs: search to 1e-3, "
              "effort-bounded final solve)")
     rows.append((label, t, f"gamma_max = {res.gamma_max:.5f}, verified: {res.verify()}"))
+    t, res = _best(lambda: synthesize(load_spec(ROTORS)), repeat)
+    rows.append(("full gamma-max design of examples/specs/rotors.toml (8 rotor blocks (e))", t,
+                 f"gamma_max = {res.gamma_max:.5f}, verified: {res.verify()}"))
     if scs:
         bracket = (0.95 * res.gamma_max, 1.05 * res.gamma_max)
         found = {}

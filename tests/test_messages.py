@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import re
 
+import numpy as np
 import pytest
 
 from conftest import PAPER_TOML
@@ -69,10 +70,25 @@ def test_design_json_with_a_fixed_gamma_is_json(qpid, tmp_path):
 
 @pytest.mark.slow
 def test_an_inside_sigma0_far_out_says_why(qpid, tmp_path):
+    """sigma0 with x = 1 km that {V <= 1} must contain: either a design whose loader
+    accepts it (certificate and sample-time tables) and whose set contains sigma0, or a
+    refusal that names the reason, never a dump of a table of zeros."""
+    from fmu_qpid.controller import ImplicitPID
+    from fmu_qpid.coordinates import sigma_to_zeta
+    from fmu_qpid.homogeneous import solve_V
+
     p = tmp_path / "s.toml"
     p.write_text(_spec(tmp_path, sigma0="[1e3, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]",
                        initial_condition='"inside"'))
-    code, out = qpid("design", "--spec", p)
-    assert code == 2, out
-    assert "sigma0" in out and "x = 1000" in out and "'inside'" in out, out
+    out_file = tmp_path / "far.json"
+    code, out = qpid("design", "--spec", p, "--out", out_file)
     assert "[[0.001, 0.0]" not in out
+    if code == 0:
+        c = ImplicitPID(str(out_file))
+        sigma0 = np.zeros(12)
+        sigma0[0] = 1e3
+        assert c.design.safe_dt > 0
+        assert solve_V(sigma_to_zeta(sigma0), c.design.P) <= 1 + 1e-9
+    else:
+        assert code == 2, out
+        assert "sigma0" in out and "x = 1000" in out and "'inside'" in out, out

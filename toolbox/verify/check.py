@@ -1,56 +1,13 @@
 """``qpid verify``: an independent route from the equations to each claim of a design.
 
-Two parts, both on the casadi graph of :mod:`toolbox.compiled.symbolic`:
-
-1. *The graph against the runtime* (:func:`symbolic_checks`): Q of Eq. (27)
-   and its partial dQ/dV by AD against the closed form -V^-1 y^T (PH + HP) y;
-   dV/dzeta = -(dQ/dV)^-1 dQ/dzeta against central differences of the
-   runtime's :func:`fmu_qpid.homogeneous.solve_V` along a simulated closed
-   loop; the homogeneity identities of Section 5 in ulps (powers of two, where
-   they are exact); both V nodes against ``solve_V`` for |zeta| from 1e-8 to
-   1e6; the whole controller step against
-   :meth:`fmu_qpid.controller.ImplicitPID.step` along the same trajectory.
-2. *Each claim by optimisation over the certified set* (:func:`claim_checks`),
-   with IPOPT from several seeded random starts. The set is parametrised
-   exactly: zeta = D_r(V) y with y^T P y = 1 is the level set {V(zeta) = V}
-   of Eq. (27), so {0 < V <= 1} and Theorem 2's {Vbar <= 1},
-   Vbar = V + q ||zeta_I + d||^2, are boxes and one quadratic constraint, and
-   dV/dt = -(dQ/dV)^-1 dQ/dzeta zeta_dot is evaluated by AD of Eq. (27) at a
-   point where Q = 0 holds by construction. Checked, each against what the
-   design's blocks promise (:mod:`toolbox.design.claims`):
-
-   - decrease, the PD part (zeta_I + d = 0): max dV/dt + rate with zeta_dot
-     from (i) each vertex model over {V = 1}, whose exact value is the largest
-     generalised eigenvalue of (P A_cl + A_cl^T P, PH + HP), reported beside
-     it; (ii) Eq. (17) with the spec's state bounds over 0 < V <= 1
-     (V >= :data:`V_MIN`); (iii) the rigid-body model (the casadi model that
-     the Modelica translation of :mod:`toolbox.fmi.plant_fmu` produces) over the
-     same set. With the integral: max dVbar/dt + rate over {Vbar <= 1} on each
-     model, d free in the ball ||d|| <= ||d_spec||. Only (i) is a claim; (ii)
-     and (iii) are findings, reported with the state where the worst value
-     occurs. Beside (ii), ``decrease:paper+lemma1`` adds the thrust range
-     u1 in m g [1 - Delta, 1 + Delta] to the constraints: under all of
-     Lemma 1's hypotheses Eq. (17) is inside the embedding, so its worst
-     value may not exceed the vertex maximum (a consistency check, and the
-     cause when (ii) fails for a design without block (e));
-   - state bounds (c)/(d): max |sigma_j| (pair radii) over {V <= 1} against
-     eps_j, exact reference sqrt(X_jj) (sqrt of lambda_max of X's pair block);
-   - thrust (e): the range of the acting ubar_3 + d_3 = K_3 y + (zeta_I + d)_3
-     over {Vbar <= 1} (exact: +-(sqrt(K_3 X K_3^T) + q^-1/2)) against +-tau, and
-     of m (ubar_3 + d_3 + g)/(cos phi cos theta) under |phi| <= eps_5,
-     |theta| <= eps_6 against m g [1 - Delta, 1 + Delta]; beside it, the
-     thrust the plant receives, m (ubar_3 + g)/(cos phi cos theta), for
-     |d_3| <= ||d_spec|| (a finding);
-   - the initial set: V(sigma_0) (both V nodes) against the level, and
-     Vbar(0) = V(sigma_0) + q ||d||^2 against 1.
-
-A check that a claim rests on decides the exit code of ``qpid verify``; so do
-the agreements of part 1 (a failing one is a result that does not hold, of
-the tool). Findings on the nonlinear plants never do. A claim is judged by
-counterexamples only (:func:`judge`): it fails on a value above its bound,
-found or exact; a search short of its exact value is a note; a search above
-its exact maximum contradicts the reference, which decides the exit code
-apart from (and named apart from) a failed claim.
+Two parts, both on the casadi graph of :mod:`toolbox.compiled.symbolic`: the graph
+against the runtime (:func:`symbolic_checks`: V of Eq. (27), dQ/dV, dV/dzeta, the
+homogeneity identities of Section 5, the controller step), and each claim of
+:mod:`toolbox.design.claims` by optimisation over the certified set with IPOPT from
+seeded starts (:func:`claim_checks`; decrease (a) on the vertex models and, as findings,
+on Eq. (17) and the rigid body; state bounds (c)/(d); thrust, rotors and torques (e);
+the initial set (f)), each beside its exact reference and judged by counterexamples only
+(:func:`judge`). The parametrisation of the set and each search: docs/verify.md.
 """
 
 from __future__ import annotations

@@ -56,6 +56,8 @@ from toolbox.design.lmi.gamma_search import CoordinateSearch, Route
 
 #: The fraction of the back-off kept as room in (a) by the effort-bounded solve.
 BACKOFF_ROOM = 0.2
+#: Solves of the effort-bounded problem, each in the coordinates of the last one's X.
+EFFORT_PASSES = 2
 
 
 def backed_off(gamma_max: float, backoff: float) -> tuple[float, float]:
@@ -247,16 +249,24 @@ def synthesize_on(route: Route, *, gamma: float | str, backoff: float, tol: floa
     if backoff > 0:
         # Bound the control effort (min mu, Y X^-1 Y^T <= mu I) with (a) held at
         # g_room; the blocks (c)-(f) with non-negligible duals are the binding ones.
-        effort = route.build(search.coordinates_below(g_room), effort_bound=True,
-                             margin_floor=1e-4)
-        out = effort.solve(g_room)
-        if out[1] is not None and all(
-                b.held for b in point_blocks(data, out[1], out[2]).values()):
-            status, X, Y, _ = out
-            # the effort bound as numpy measures it at the returned point, not the
-            # solver's mu (within its tolerance of it, on either side)
-            mu = float(np.linalg.eigvalsh(Y @ np.linalg.solve(X, Y.T))[-1])
-            binding = route.binding(effort)
+        # Two passes: the second in the coordinates of the first's X (the first starts
+        # from the search's, where the solver can stop at a point of visibly larger
+        # effort and faster modes: Table 1's mu 10.2 -> 9.18, fastest mode 713 -> 61 1/s).
+        T = search.coordinates_below(g_room)
+        for _ in range(EFFORT_PASSES):
+            effort = route.build(T, effort_bound=True, margin_floor=1e-4)
+            out = effort.solve(g_room)
+            if out[1] is not None and all(
+                    b.held for b in point_blocks(data, out[1], out[2]).values()):
+                # the effort bound as numpy measures it at the returned point, not the
+                # solver's mu (within its tolerance of it, on either side)
+                m = float(np.linalg.eigvalsh(out[2] @ np.linalg.solve(out[1], out[2].T))[-1])
+                if mu is None or m < mu:
+                    status, X, Y, _ = out
+                    mu, binding = m, route.binding(effort)
+            T = route.transform(effort)
+            if T is None:
+                break
     if X is None:
         # The plain (max-margin) problem at the chosen gamma (also the fallback
         # when the effort-bounded solve is not verified); its duals name the
