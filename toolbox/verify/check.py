@@ -765,6 +765,45 @@ class ClaimSearch:
         """y scaled onto the ellipsoid y^T P y = 1, shape (12,)."""
         return y / math.sqrt(float(y @ self.P @ y))
 
+    def vbar_constraints(self, V, y, w, zeta):
+        """Theorem 2's {Vbar <= 1} in x = (V, y, w = zeta_I + d, ...) with |phi| <= eps_5,
+        |theta| <= eps_6 at zeta = D_r(V) y: (g, lbg, ubg)."""
+        cons = self.spec.constraints
+        g = ca.vertcat(self.ellipsoid(y), V + self.design.q * ca.dot(w, w), zeta[4], zeta[5])
+        return (g, [1.0, -ca.inf, -cons.eps_phi, -cons.eps_theta],
+                [1.0, 1.0, cons.eps_phi, cons.eps_theta])
+
+    def project_vbar(self, xv: np.ndarray, nw: int) -> np.ndarray:
+        """x = (V, y, w (nw entries), ...) moved into {Vbar <= 1}: V into [0, 1], y onto the
+        ellipsoid, w into the ball q ||w||^2 <= 1 - V."""
+        xv = xv.copy()
+        xv[0] = min(max(xv[0], 0.0), 1.0)
+        xv[1:13] = self.project(xv[1:13])
+        room = max(1.0 - xv[0], 0.0) / self.design.q
+        w = xv[13:13 + nw]
+        nrm = float(np.linalg.norm(w))
+        if nrm * nrm > room:
+            xv[13:13 + nw] = w * (math.sqrt(room) / nrm)
+        return xv
+
+    def vbar_starts(self, rng, starts: int, nw: int, rest: Callable) -> list[np.ndarray]:
+        """Up to ``starts`` random points (V, y, w, *rest(rng)) of {Vbar <= 1} with
+        |phi| <= eps_5, |theta| <= eps_6: y uniform in direction on the ellipsoid, V
+        uniform, w of random direction and a uniform fraction of its radius."""
+        cons, r = self.spec.constraints, self.r
+        out = []
+        for yy in _ellipsoid_starts(rng, self.P, starts * 4):
+            Vv = rng.uniform(0.0, 1.0)
+            z = yy * Vv ** r
+            if abs(z[4]) > cons.eps_phi or abs(z[5]) > cons.eps_theta:
+                continue
+            w = rng.normal(size=nw)
+            w *= rng.uniform() * math.sqrt((1 - Vv) / self.design.q) / np.linalg.norm(w)
+            out.append(np.r_[Vv, yy, w, rest(rng)])
+            if len(out) == starts:
+                break
+        return out
+
     def state_bound_constraints(self, zeta):
         """|sigma_j| <= eps_j and the pair radii of the spec, as (g, lbg, ubg) pieces."""
         g, lb, ub = [], [], []
@@ -1104,7 +1143,6 @@ def _thrust_checks(cs: ClaimSearch, claim: Claim, rng_for, starts: int) -> list[
     """(e): the acting ubar_3 + d_3 and u1 over {Vbar <= 1}; the plant's u1 beside them."""
     d, r, spec = cs.design, cs.r, cs.spec
     p = spec.params
-    cons = spec.constraints
     V = ca.SX.sym("V")
     y = ca.SX.sym("y", 12)
     w3 = ca.SX.sym("w3")            # (zeta_I + d)_3; the other components only shrink the set
@@ -1117,21 +1155,14 @@ def _thrust_checks(cs: ClaimSearch, claim: Claim, rng_for, starts: int) -> list[
     u1_plant = p.mass * (a3 - d3 + p.g) / cc
     obj = coef[0] * a3 + coef[1] * u1_acting + coef[2] * u1_plant
     x = ca.vertcat(V, y, w3, d3)
-    g = ca.vertcat(cs.ellipsoid(y), V + d.q * w3 ** 2, zeta[4], zeta[5])
-    lbg = [1.0, -ca.inf, -cons.eps_phi, -cons.eps_theta]
-    ubg = [1.0, 1.0, cons.eps_phi, cons.eps_theta]
+    g, lbg, ubg = cs.vbar_constraints(V, y, w3, zeta)
     search = _Search(x, coef, obj, g, lbg, ubg, "thrust")
     dnorm = float(np.linalg.norm(spec.disturbance))
     lbx = np.r_[0.0, -np.inf * np.ones(13), -dnorm]
     ubx = np.r_[1.0, np.inf * np.ones(13), dnorm]
 
     def proj(xv):
-        xv = xv.copy()
-        xv[0] = min(max(xv[0], 0.0), 1.0)
-        xv[1:13] = cs.project(xv[1:13])
-        room = max(1.0 - xv[0], 0.0) / d.q
-        if xv[13] ** 2 > room:
-            xv[13] = math.copysign(math.sqrt(room), xv[13])
+        xv = cs.project_vbar(xv, 1)
         xv[14] = min(max(xv[14], -dnorm), dnorm)
         return xv
 
@@ -1139,17 +1170,8 @@ def _thrust_checks(cs: ClaimSearch, claim: Claim, rng_for, starts: int) -> list[
     for key, coefv in (("a3_max", (1, 0, 0)), ("a3_min", (-1, 0, 0)),
                        ("u1_max", (0, 1, 0)), ("u1_min", (0, -1, 0)),
                        ("u1_plant_max", (0, 0, 1)), ("u1_plant_min", (0, 0, -1))):
-        rng = rng_for(f"thrust:{key}")
-        x0 = []
-        for yy in _ellipsoid_starts(rng, cs.P, starts * 4):
-            Vv = rng.uniform(0.0, 1.0)
-            z = yy * Vv ** r
-            if abs(z[4]) > cons.eps_phi or abs(z[5]) > cons.eps_theta:
-                continue
-            x0.append(np.r_[Vv, yy, rng.uniform(-1, 1) * math.sqrt((1 - Vv) / d.q),
-                            rng.uniform(-dnorm, dnorm)])
-            if len(x0) == starts:
-                break
+        x0 = cs.vbar_starts(rng_for(f"thrust:{key}"), starts, 1,
+                            lambda rng: [rng.uniform(-dnorm, dnorm)])
         best, xb, solved = search.run(x0, np.array(coefv, dtype=float), lbx, ubx, proj)
         results[key] = (math.copysign(1, sum(coefv)) * best, xb, solved, len(x0))
     a_sup = math.sqrt(float(d.K[2] @ cs.X @ d.K[2])) + 1.0 / math.sqrt(d.q)
@@ -1225,7 +1247,7 @@ def _authority_checks(cs: ClaimSearch, claims: Sequence[Claim], rng_for, starts:
     if not wanted:
         return []
     d, r, spec = cs.design, cs.r, cs.spec
-    p, cons = spec.params, spec.constraints
+    p = spec.params
     dbar = np.asarray(spec.disturbance, dtype=float)
     Minv = np.linalg.inv(mixing_matrix(p))
     rpm2 = p.rpm_max ** 2
@@ -1241,37 +1263,19 @@ def _authority_checks(cs: ClaimSearch, claims: Sequence[Claim], rng_for, starts:
     quantities = ca.vertcat(ca.mtimes(ca.DM(Minv), u) / rpm2, ubar[0], ubar[1], ubar[3])
     obj = ca.dot(coef, quantities)
     x = ca.vertcat(V, y, w, dd)
-    g = ca.vertcat(cs.ellipsoid(y), V + d.q * ca.dot(w, w), zeta[4], zeta[5])
-    lbg = [1.0, -ca.inf, -cons.eps_phi, -cons.eps_theta]
-    ubg = [1.0, 1.0, cons.eps_phi, cons.eps_theta]
+    g, lbg, ubg = cs.vbar_constraints(V, y, w, zeta)
     search = _Search(x, coef, obj, g, lbg, ubg, "authority")
     lbx = np.r_[0.0, -np.inf * np.ones(16), -dbar]
     ubx = np.r_[1.0, np.inf * np.ones(16), dbar]
 
     def proj(xv):
-        xv = xv.copy()
-        xv[0] = min(max(xv[0], 0.0), 1.0)
-        xv[1:13] = cs.project(xv[1:13])
-        room = max(1.0 - xv[0], 0.0) / d.q
-        nw = float(np.linalg.norm(xv[13:17]))
-        if nw * nw > room:
-            xv[13:17] *= math.sqrt(room) / nw
+        xv = cs.project_vbar(xv, 4)
         xv[17:21] = np.clip(xv[17:21], -dbar, dbar)
         return xv
 
     def extreme(k: int, sign: float, tag: str):
-        rng = rng_for(f"authority:{tag}")
-        x0 = []
-        for yy in _ellipsoid_starts(rng, cs.P, starts * 4):
-            Vv = rng.uniform(0.0, 1.0)
-            z = yy * Vv ** r
-            if abs(z[4]) > cons.eps_phi or abs(z[5]) > cons.eps_theta:
-                continue
-            ww = rng.normal(size=4)
-            ww *= rng.uniform() * math.sqrt((1 - Vv) / d.q) / np.linalg.norm(ww)
-            x0.append(np.r_[Vv, yy, ww, rng.uniform(-1, 1, 4) * dbar])
-            if len(x0) == starts:
-                break
+        x0 = cs.vbar_starts(rng_for(f"authority:{tag}"), starts, 4,
+                            lambda rng: rng.uniform(-1, 1, 4) * dbar)
         cv = np.zeros(7); cv[k] = sign
         best, xb, solved = search.run(x0, cv, lbx, ubx, proj)
         state = None if xb is None else _state(xb[1:13] * xb[0] ** r, V=xb[0],
