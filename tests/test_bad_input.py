@@ -562,7 +562,7 @@ def test_an_uncertified_fmu_build_states_the_safe_sample_time_the_fmu_enforces(t
     # the explicit saturated law's safe period is the smallest h*(V) over [V_a, V_b]
     fresh = min(frozen_safe_dt(d, V)["safe_dt"] for V in (0.2, 0.5623413251903491, 1.0))
     assert fresh < 0.5 * stale
-    printed = float(out.split("safe sample time ")[1].split(" s")[0])
+    printed = float(out.split("tested sample time ")[1].split(" s")[0])
     assert printed == pytest.approx(fresh, rel=2e-3) and f"{stale:.4g} s" not in out
 
 

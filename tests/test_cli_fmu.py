@@ -23,7 +23,7 @@ def test_build_and_cosim_commands(tmp_path, qpid):
     c, p = tmp_path / "QPID.fmu", tmp_path / "Quadrotor.fmu"
     r = run("build-fmu", "--design", "paper-sat", "--out", c)
     assert r.exit_code == 0, r.output
-    assert "safe sample time 0.03196 s" in r.output and validate_fmu(str(c)) == []
+    assert "tested sample time 0.03196 s" in r.output and validate_fmu(str(c)) == []
     r = run("build-plant", "--out", p)
     assert r.exit_code == 0, r.output
     assert validate_fmu(str(p)) == []

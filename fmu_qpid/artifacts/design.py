@@ -154,6 +154,24 @@ class Design:
         v = self.sample_time.get("safe_dt") if self.sample_time else None
         return None if v is None else float(v)
 
+    def sample_time_label(self, h: float | None = None) -> str:
+        """What the stored sample time is, in words: ``"tested sample time <h> s
+        (<what tested it>)"``; ``h`` defaults to :attr:`safe_dt`.
+
+        It is the zero-order-hold analysis of the frozen-V loop on Lemma 1's vertices at the
+        table's values of V, with the integral state left out (docs/sample-time.md): a
+        numerical test, not a guarantee for the sampled loop whose V moves and whose
+        integral runs, so every message calls it tested and says how large the test was.
+        """
+        h = self.safe_dt if h is None else h
+        if h is None:
+            return "no sample time (no table)"
+        rows = len((self.sample_time or {}).get("table") or [])
+        lo_hi = self.V_range
+        where = f" in [{lo_hi[0]:.3g}, {lo_hi[1]:.3g}]" if lo_hi else ""
+        return (f"tested sample time {h:.4g} s (frozen-V hold at {rows} values of V{where} on "
+                "Lemma 1's 8 vertices, the integral left out; not a guarantee)")
+
     @property
     def V_range(self) -> tuple[float, float] | None:
         """The V range of :attr:`safe_dt`: [V_a, V_b] saturated, [V_floor, 1] otherwise."""

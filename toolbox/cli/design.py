@@ -96,7 +96,7 @@ def certify(K_arg, gamma_arg, spec_path, out_path, as_json, solver, route) -> No
         click.echo(f"sigma0: V = {init['V0']:.4g}, inside the certified level {init['bound']:.4g}: "
                    f"{init['inside']}")
     if out_path:
-        click.echo(f"wrote {out_path} (safe sample time {summary['safe_dt']:.3g} s)")
+        click.echo(f"wrote {out_path} ({design.sample_time_label()})")
 
 
 @click.command()
@@ -195,7 +195,7 @@ def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
             ("max |K|", f"{summary['max_abs_K']:.4g}"),
             ("fastest mode at V = 1", f"{summary['fastest_mode_V1']:.4g} 1/s"),
             ("condition of P", f"{summary['P_condition']:.3g}"),
-            ("safe sample time", f"{d.safe_dt:.3g} s over V in {d.sample_time['V_range']}"),
+            ("sample time", d.sample_time_label()),
             ("min margin", f"{res.min_margin:.3g}"),
             ("solver", f"{res.solver} ({res.route} route)"),
             ("time", f"{wall:.2f} s")]

@@ -53,9 +53,9 @@ def build_fmu(design_arg, backend, fmi_version, out_path, allow_uncertified) -> 
                                     fmi_version=fmi_version, allow_uncertified=allow_uncertified)
     label = "; UNCERTIFIED (--allow-uncertified)" if not checked.certified else ""
     kind = "PythonFMU" if backend == "python" else "compiled C"
-    safe = checked.design.safe_dt       # (the table the FMU carries)
-    click.echo(f"wrote {path} (FMI {fmi_version}.0, {kind}, design {d.name!r}, safe sample time "
-               f"{safe:.4g} s{label}); passes fmpy's validation")
+    # (the table the FMU carries)
+    click.echo(f"wrote {path} (FMI {fmi_version}.0, {kind}, design {d.name!r}, "
+               f"{checked.design.sample_time_label()}{label}); passes fmpy's validation")
 
 
 @click.command("build-kernel")

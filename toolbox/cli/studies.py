@@ -132,7 +132,7 @@ def _demo(out: Path, jobs: int, t0: float, stage) -> None:
     d = load_design("paper-pid")
     cert = run_certify(d.K, d.gamma, d.design_spec())
     click.echo(f"paper-pid: certified for gamma = {cert.gamma} (min margin {cert.min_margin:.3g}); "
-               f"safe sample time {d.safe_dt:.3g} s over V in {d.sample_time['V_range']}")
+               f"{d.sample_time_label()}")
     certificate = {"design": "paper-pid", **cert.summary(), "safe_dt": d.safe_dt,
                    "sample_time": dict(d.sample_time)}
     atomic.write_text(out / "certificate.json",
@@ -141,7 +141,7 @@ def _demo(out: Path, jobs: int, t0: float, stage) -> None:
     res = synthesize(SYNTHESIS_SPEC)
     synthesised = _synthesised_design(SYNTHESIS_SPEC, res, "paper_toml_design")
     click.echo(f"examples/specs/paper.toml: synthesised gamma = {synthesised.gamma:.5g}, "
-               f"safe sample time {synthesised.safe_dt:.3g} s")
+               f"{synthesised.sample_time_label()}")
     st = synthesised.sample_time
     synthesis = {"design": synthesised.name, "spec_file": "examples/specs/paper.toml",
                  "file": "campaign/paper_toml_design.json", "gamma": synthesised.gamma,
