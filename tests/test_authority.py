@@ -100,6 +100,11 @@ def test_a_disturbance_beyond_the_authority_is_infeasible_and_said_so():
     with pytest.raises(InfeasibleError, match=r"integral and the disturbance bound leave"
                                               r" the feedback no authority.*raise q"):
         quadrotor_data(ball, 0.1, default_groups(ball))
+    doc = _spec().to_dict()
+    doc["params"]["rpm_max"] = 8000.0        # (hover needs about 11 650 RPM per rotor)
+    weak = DesignSpec.from_dict(doc)
+    with pytest.raises(InfeasibleError, match=r"rotors cannot hold hover"):
+        quadrotor_data(weak, 0.1, default_groups(weak))
 
 
 def test_the_cli_exits_1_on_an_authority_it_cannot_meet(tmp_path):

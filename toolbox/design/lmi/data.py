@@ -483,6 +483,11 @@ def _no_room(spec: DesignSpec, e) -> str:
     if e.name == "thrust":
         return (f"thrust margin: tau^2 = {spec.thrust_tau ** 2:.3g} <= q^-1/2 + q^-1 = "
                 f"{spec.q ** -0.5 + 1 / spec.q:.3g} (block e) - raise Delta or q")
+    if e.authority <= 0:
+        return (f"block e:{e.name}: the rotors cannot hold hover there ({e.authority:.4g} "
+                f"{e.unit} of headroom: h0 = m s g (M^-1)_i1 lies outside [rpm_min^2, rpm_max^2] "
+                "at this attitude end) - give the rotors more speed (params.rpm_max, "
+                "k_thrust) or lower rpm_min")
     if e.disturbance >= e.authority:
         return (f"block e:{e.name}: the disturbance bound alone asks for more than the "
                 f"authority ({e.budget}): no design can reject it - lower "
