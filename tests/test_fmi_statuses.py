@@ -52,28 +52,17 @@ class Host:
                                  modelIdentifier="QPID", instanceName=kind)
             self.fmu.instantiate(loggingOn=True, logMessage=self._log3)
         else:
-            from fmpy.fmi2 import (
-                FMU2Slave,
-                fmi2CallbackAllocateMemoryTYPE,
-                fmi2CallbackFreeMemoryTYPE,
-                fmi2CallbackFunctions,
-                fmi2CallbackLoggerTYPE,
-            )
-            from fmpy.fmi2 import calloc, free
-            from fmpy.logging import addLoggerProxy
-            from ctypes import byref
-            self.callbacks = fmi2CallbackFunctions()
-            self.callbacks.logger = fmi2CallbackLoggerTYPE(self._log2)
-            self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-            self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-            addLoggerProxy(byref(self.callbacks))
+            from fmpy.fmi2 import FMU2Slave
+
+            from toolbox.fmi.cosim.components import fmi2_callbacks
+            # (the project's one logger for fmpy's proxy: a logger of this Host's own,
+            # given to addLoggerProxy, would be freed with the Host while the proxy still
+            # calls it, and crash the next FMU that logs in this process)
+            self.callbacks = fmi2_callbacks(lambda status, text: self.log.append((status, text)))
             self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=unzipped,
                                  modelIdentifier="QPID", instanceName=kind)
             self.fmu.instantiate(loggingOn=True, callbacks=self.callbacks)
             self.fmu.setupExperiment(startTime=0.0)
-
-    def _log2(self, env, name, status, category, message):
-        self.log.append((status, message.decode(errors="replace")))
 
     def _log3(self, env, status, category, message):
         self.log.append((status, message.decode(errors="replace")))
@@ -117,6 +106,9 @@ class Host:
         except FMICallException:
             pass
         self.fmu.freeInstance()
+        if not self.fmi3:
+            from toolbox.fmi.cosim.components import release_callbacks
+            release_callbacks(self.callbacks)
 
 
 def _step_ok(h: Host) -> bool:
@@ -283,3 +275,57 @@ def test_the_python_fmu_frees_nothing_twice_when_the_host_exits(status_fmus, tmp
     ours = [e for e in errors if e.startswith("Invalid")
             and re.search(r"binaries/linux64/QPID|_pythonfmu\.so", e)]
     assert not ours, ours[0]
+
+
+FREED_HOSTS_SCRIPT = r'''
+import gc, sys
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+from toolbox.fmi.cosim.components import fmi2_callbacks, release_callbacks
+path = sys.argv[1]
+md = read_model_description(path)
+unzipped = extract(path)
+logged = []
+for i in range(20):                # hosts with their own sinks, made and freed
+    cb = fmi2_callbacks(lambda status, text: logged.append((status, text)))
+    f = FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier="QPID",
+                  instanceName=f"h{i}")
+    f.instantiate(loggingOn=True, callbacks=cb)
+    try:
+        f.getReal([10 ** 6])
+    except Exception:
+        pass
+    f.freeInstance()
+    release_callbacks(cb)
+    del cb, f
+gc.collect()
+junk = [bytearray(64) for _ in range(200000)]     # (reuse what the hosts freed)
+g = FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier="QPID", instanceName="g")
+g.instantiate(loggingOn=True)      # fmpy's default callbacks, through the same proxy
+for _ in range(50):
+    try:
+        g.getReal([10 ** 6])
+    except Exception:
+        pass
+g.freeInstance()
+print(len(logged), "survived")
+'''
+
+
+@pytest.mark.slow
+def test_hosts_that_come_and_go_leave_fmpys_logger_proxy_alive(status_fmus, tmp_path):
+    """fmpy's C logger proxy keeps one Python logger per process: a host that hands it a
+    logger of its own and is then freed leaves the next FMU that logs calling freed memory
+    (a pytest worker died so, in the plant FMU's refusal, after this file's hosts had
+    gone). Through ``fmi2_callbacks`` the proxy's logger is the project's one, kept for the
+    process: 20 hosts made and freed, then 50 refusals logged through fmpy's default
+    callbacks, and the process survives with every host's message received."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "hosts.py"
+    script.write_text(FREED_HOSTS_SCRIPT)
+    p = subprocess.run([sys.executable, str(script), str(status_fmus("c2"))],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, (p.returncode, p.stderr[-2000:])
+    assert p.stdout.strip().splitlines()[-1] == "20 survived"

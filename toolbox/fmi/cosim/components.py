@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import shutil
 import tempfile
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -71,13 +71,17 @@ def _dispatch_log(env, instance_name, status, category, message) -> None:
         from fmpy.fmi1 import printLogMessage
         printLogMessage(env, instance_name, status, category, message)
     else:
-        sink.append(message.decode("utf-8", "replace") if message else "")
+        sink(status, message.decode("utf-8", "replace") if message else "")
         if status is not None and status >= 3:          # fmi2Error, fmi2Fatal
             _ERRORS[env or 0] = _ERRORS.get(env or 0, 0) + 1
 
 
-def _callbacks_for(sink: list[str]):
-    """fmi2 callbacks whose log messages land in ``sink`` (formatted by fmpy's proxy)."""
+def fmi2_callbacks(sink: Callable[[int, str], None]):
+    """fmi2 callbacks (fmpy's ``fmi2CallbackFunctions``) whose log messages, formatted by
+    fmpy's proxy, reach ``sink(status, text)``: for any in-process FMI 2 host of the
+    project. Use it instead of a callback of one's own with ``addLoggerProxy``, whose one
+    logger per process would be freed with it (the comment above); the sink stays
+    registered under ``componentEnvironment`` until :func:`release_callbacks`."""
     from ctypes import byref
 
     from fmpy.fmi2 import (
@@ -104,6 +108,17 @@ def _callbacks_for(sink: list[str]):
     except (ImportError, OSError, AttributeError):  # no proxy: messages arrive unformatted
         pass
     return cb
+
+
+def release_callbacks(cb) -> None:
+    """Forget the sink of callbacks made by :func:`fmi2_callbacks` (after freeInstance)."""
+    _LOG_SINKS.pop(cb.componentEnvironment, None)
+    _ERRORS.pop(cb.componentEnvironment, None)
+
+
+def _callbacks_for(sink: list[str]):
+    """fmi2 callbacks whose log messages land in ``sink`` (:func:`fmi2_callbacks`)."""
+    return fmi2_callbacks(lambda status, text: sink.append(text))
 
 
 class FMUComponent(Component):
@@ -308,8 +323,7 @@ class FMUComponent(Component):
             except Exception:  # noqa: BLE001 - a failed FMU may refuse to terminate
                 pass
             self.fmu.freeInstance()     # (also unloads the shared library)
-            _LOG_SINKS.pop(self._callbacks.componentEnvironment, None)
-            _ERRORS.pop(self._callbacks.componentEnvironment, None)
+            release_callbacks(self._callbacks)
             shutil.rmtree(self._unzip, ignore_errors=True)
 
 
