@@ -214,10 +214,7 @@ def _demo_campaign(out: Path, workers: int, design: Design) -> Path | None:
     out.mkdir(parents=True, exist_ok=True)
     design_path = out / "paper_toml_design.json"
     design.to_json(design_path)
-    # one chunk per worker: a batch step costs about the same for 16 or 32 runs, so two
-    # chunks of 32 take half the wall time of four of 16 on two workers (same runs, seeds)
-    cfg = camp.CampaignConfig.make(load_design(design_path), 64, seed=0,
-                                   chunk=-(-64 // max(1, workers)))
+    cfg = camp.CampaignConfig.make(load_design(design_path), 64, seed=0, chunk=16)
     with _progress("campaign runs", cfg.n, console=err) as update:
         rep = camp.run_campaign(cfg, out / "runs", workers=workers,
                                 progress=_campaign_progress(update))
