@@ -1,33 +1,11 @@
 """Plant FMU builder: Modelica -> pymoca -> CasADi -> C -> FMI 2.0 co-simulation FMU.
 
-The quadrotor plant lives as plain Modelica in ``modelica/QuadrotorQPID/``
-at the root of the repository (it is not package data: the builder finds it
-relative to this file, which works for an editable install and a clean
-clone; pass ``source=`` for anything else). The pipeline:
-
-1. pymoca 0.12 parses the package and flattens one model into a CasADi DAE
-   (``pymoca_division_shim`` makes its ``/`` work with CasADi >= 3.8).
-2. :func:`translate_modelica` sorts the equations into explicit form (each
-   equation solved for the one unknown it still contains, which must enter
-   affinely; algebraic loops are refused) and returns three CasADi
-   functions: ``rhs(x, u, p) -> dx/dt``, ``out(x, u, p) -> y`` and
-   ``init(p) -> x0`` (the start values).
-3. :func:`build_plant_fmu` generates C for them with CasADi, adds a
-   hand-written FMI 2.0 co-simulation wrapper (fixed-step RK4 inside
-   ``fmi2DoStep``, each communication step split into equal steps no longer
-   than the parameter ``rk4_max_step``), compiles both with gcc against the
-   FMI headers fmpy ships, and zips the shared library, the sources and a
-   ``modelDescription.xml`` into an ``.fmu``.
-
-The FMU's variables are the model's public parameters (causality
-"parameter", variability "fixed": settable until
-``fmi2ExitInitializationMode``, the initial state included as ``*_start``
-parameters), its inputs and its outputs, plus ``rk4_max_step``. Value
-references are the positions in the order inputs, outputs, parameters,
-``rk4_max_step``. A non-finite input or parameter makes ``fmi2SetReal``
-return ``fmi2Error`` with a logged message, and so does every later
-``fmi2DoStep`` (input) or ``fmi2ExitInitializationMode`` (parameter) until a
-finite value is set; the state is left untouched.
+:func:`build_plant_fmu` turns a model of ``modelica/QuadrotorQPID/`` into an ``.fmu``:
+pymoca flattens it, :func:`translate_modelica` makes it explicit (``rhs``, ``out``,
+``init`` as CasADi functions), CasADi generates C, and the project's FMI 2.0 layer
+(fixed-step RK4 inside ``fmi2DoStep``) is compiled with gcc. The pipeline, the variables
+and their value references, and what a non-finite value does: docs/cosim.md
+("The plant FMU").
 """
 
 from __future__ import annotations

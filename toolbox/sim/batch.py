@@ -1,33 +1,12 @@
 """Batch simulation: N sampled-data closed loops advanced together in numpy.
 
-The semantics are those of :func:`toolbox.sim.simulate.simulate_sampled`, for
-every run of the batch at once:
-
-* at each sample t_k = k h the controller sees sigma(t_k) (plus measurement
-  noise, if any) and does what :meth:`fmu_qpid.controller.ImplicitPID.step`
-  does: the integral state moves by explicit Euler over t_k - t_{k-1} with
-  the rate of the previous sample, V is solved from Eq. (27), the law of
-  Eq. (30)/(53) gives ubar, and u1 = m (ubar_3 + g)/(cos phi cos theta);
-* (u1, tau) is held constant over [t_k, t_k + h] (zero-order hold) and
-  drives the plant (:mod:`fmu_qpid.dynamics`), the constant disturbance d
-  entering as B (ubar + d). As in ``simulate_sampled`` the plant receives the
-  commanded input; a rotor speed outside its limits is counted
-  (``rotor_saturated_samples``), not clipped.
-
-The controller's settings decide the law; :func:`batch_law` dispatches on
-them and refuses settings it does not implement (a second discretisation of
-the law is one more class registered in :data:`LAWS`). The plant between
-samples is integrated either like ``simulate_sampled`` (``"rk4"``: RK4
-substeps of any plant of :data:`fmu_qpid.dynamics.MODELS`) or, for Eq. (17)
-(``"exact_hold"``, the default for the paper plant), by using that under a
-hold the angular accelerations of Eq. (17) are constant: the attitude is an
-exact quadratic in time and the translational accelerations, the thrust
-direction times u1/m, are integrated by 4-point Gauss-Lobatto quadrature
-(exact for degree 5). The tests check both against ``simulate_sampled``,
-whose RK4 the exact hold matches to ~1e-10 over seconds.
-
-Runs are not stored as trajectories unless asked (``record=True``): each run
-keeps the running numbers a campaign needs (:class:`BatchResult`).
+:func:`simulate_batch` has the semantics of :func:`toolbox.sim.simulate.simulate_sampled`
+for every run at once (the controller's step at each sample, a zero-order hold of
+(u1, tau), d entering as B (ubar + d), rotor clipping counted, not applied); the law comes
+from the controller's settings (:func:`batch_law`, :data:`LAWS`), the plant between samples
+from RK4 substeps or, for Eq. (17), its exact hold. Runs keep the numbers a campaign needs
+(:class:`BatchResult`). How the exact hold works and how it is checked: docs/campaigns.md
+("Simulation").
 """
 
 from __future__ import annotations
