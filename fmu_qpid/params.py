@@ -32,6 +32,9 @@ STATE_UNITS: tuple[str, ...] = (
 #: of NOTES.md: torques in N m and the vertical acceleration in m/s^2.
 INPUT_NAMES: tuple[str, ...] = ("tau_phi", "tau_theta", "a_z", "tau_psi")
 INPUT_UNITS: tuple[str, ...] = ("N.m", "N.m", "m/s2", "N.m")
+#: The torque channels of ubar (indices into INPUT_NAMES), the order of ``[design] torque``.
+TORQUE_INDICES: tuple[int, ...] = (0, 1, 3)
+TORQUE_NAMES: tuple[str, ...] = tuple(INPUT_NAMES[j] for j in TORQUE_INDICES)
 
 #: Section 7's bounds, required by Lemma 1's convex embedding.
 SECTION7_BOUNDS: Mapping[str, float] = {"phi": math.pi / 6, "theta": math.pi / 6, "psi_dot": 0.9}
@@ -390,7 +393,7 @@ class DesignSpec:
         object.__setattr__(self, "rotors", V.boolean(self.rotors, "design.rotors"))
         if self.torque is not None:
             object.__setattr__(self, "torque", V.vector(
-                self.torque, "design.torque", n=3, names=("tau_phi", "tau_theta", "tau_psi"),
+                self.torque, "design.torque", n=3, names=TORQUE_NAMES,
                 lo=0.0, lo_open=True))
         object.__setattr__(self, "kappa", V.real(self.kappa, "design.kappa", lo=0.0,
                                                  expected="a finite number >= 0 (Corollary 1)"))

@@ -24,7 +24,7 @@ import numpy as np
 from fmu_qpid.coordinates import WEIGHTS, dilation, sigma_to_zeta
 from fmu_qpid.embedding import vertices
 from fmu_qpid.errors import QpidError
-from fmu_qpid.params import STATE_NAMES, DesignSpec
+from fmu_qpid.params import STATE_NAMES, TORQUE_INDICES, TORQUE_NAMES, DesignSpec
 
 from fmu_qpid.artifacts.design import Design
 from fmu_qpid.artifacts.validate import InputError
@@ -185,8 +185,6 @@ def block_rooms(A_list: Sequence[np.ndarray], B: np.ndarray, weights: np.ndarray
 #: The thrust row of block (e): e3 picks ubar_3 (the vertical acceleration).
 THRUST_ROW = (0.0, 0.0, 1.0, 0.0)
 
-#: The torque channels of ``[design] torque``: (name, index into ubar).
-TORQUE_CHANNELS = (("tau_phi", 0), ("tau_theta", 1), ("tau_psi", 3))
 
 
 @dataclass(frozen=True)
@@ -277,7 +275,7 @@ def input_blocks(spec: DesignSpec, q: float | None = None) -> list[InputBlock]:
         for name, c, _, headroom in rotor_rows(spec):
             out.append(_allowance(name, c, headroom, q, spec.disturbance, "RPM^2"))
     if spec.torque is not None:
-        for (name, j), bound in zip(TORQUE_CHANNELS, spec.torque):
+        for name, j, bound in zip(TORQUE_NAMES, TORQUE_INDICES, spec.torque):
             c = np.zeros(4); c[j] = 1.0
             out.append(_allowance(name, c, bound, q, spec.disturbance, "N m"))
     return out

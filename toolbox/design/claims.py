@@ -22,6 +22,7 @@ import numpy as np
 from fmu_qpid.coordinates import sigma_to_zeta
 from fmu_qpid.artifacts.design import Design
 from fmu_qpid.homogeneous import solve_V
+from fmu_qpid.params import TORQUE_NAMES
 
 __all__ = ["KINDS", "Claim", "design_claims"]
 
@@ -174,11 +175,10 @@ def _authority_claims(design: Design, blocks) -> list[Claim]:
     for k in blocks:
         if k.startswith("e:tau_"):
             name = k[2:]
-            names = ("tau_phi", "tau_theta", "tau_psi")
-            if spec.torque is None or name not in names:
+            if spec.torque is None or name not in TORQUE_NAMES:
                 raise ValueError(f"{design.label}: certificate block {k!r}: the spec has no "
                                  "torque bound for it")
-            bound = float(spec.torque[names.index(name)])
+            bound = float(spec.torque[TORQUE_NAMES.index(name)])
             out.append(Claim(f"torque:{name}", k, "torque", bound,
                              f"|commanded {name}| <= {bound:.6g} N m {where}"))
     return out

@@ -22,7 +22,7 @@ import numpy as np
 from fmu_qpid.controller import SETPOINT_INDEX, ImplicitPID, describe_V_range
 from fmu_qpid.artifacts.design import SampleTimeError
 from fmu_qpid.dynamics import MODELS, mixing_matrix, rhs_components
-from fmu_qpid.params import STATE_NAMES, QuadrotorParams
+from fmu_qpid.params import STATE_NAMES, TORQUE_INDICES, QuadrotorParams
 
 from toolbox.sim.metrics import SETTLE_SIGNALS, SETTLE_TOL
 from toolbox.sim.hold import flyable
@@ -834,7 +834,7 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
             st["rotor_saturated_samples"] += out["saturated"]
             np.minimum(st["rotor_w2_min"], out["rotor_w2"], out=st["rotor_w2_min"])
             np.maximum(st["rotor_w2_max"], out["rotor_w2"], out=st["rotor_w2_max"])
-            np.maximum(st["torque_max"], np.abs(ub[[0, 1, 3]]), out=st["torque_max"])
+            np.maximum(st["torque_max"], np.abs(ub[list(TORQUE_INDICES)]), out=st["torque_max"])
             if k == 0:
                 st["V0"] = V.copy()
                 st["Vbar0"] = V + qdd

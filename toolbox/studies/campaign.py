@@ -30,7 +30,7 @@ from fmu_qpid.artifacts.validate import finite_json
 from fmu_qpid.artifacts.certificate import CheckedDesign
 from fmu_qpid.artifacts.design import Design
 from fmu_qpid.errors import QpidError
-from fmu_qpid.params import STATE_NAMES
+from fmu_qpid.params import STATE_NAMES, TORQUE_NAMES
 
 from toolbox.sim.hold import flyable
 from toolbox.sim.result import sample_count
@@ -727,7 +727,7 @@ def evaluate_claims(cfg: CampaignConfig, claims, R: Mapping[str, np.ndarray]
                            "what": f"range of the commanded omega_{i + 1}^2 before clipping, "
                                    "RPM^2"}
         elif c.kind == "torque":
-            j = ("tau_phi", "tau_theta", "tau_psi").index(c.name.split(":", 1)[1])
+            j = TORQUE_NAMES.index(c.name.split(":", 1)[1])
             b = float(c.bound)
             val = R["torque_max"][:, j]
             out[c.name] = {"kind": c.kind, "block": c.block, "claims": [c.name],

@@ -30,7 +30,7 @@ from fmu_qpid.artifacts.design import Design
 from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.artifacts.validate import jsonable
 from fmu_qpid.homogeneous import solve_V
-from fmu_qpid.params import SECTION7_SIGMA0, STATE_NAMES, DesignSpec
+from fmu_qpid.params import SECTION7_SIGMA0, STATE_NAMES, TORQUE_INDICES, TORQUE_NAMES, DesignSpec
 
 from toolbox.compiled import symbolic as sym
 from toolbox.design.claims import Claim, design_claims
@@ -1240,7 +1240,7 @@ def _authority_checks(cs: ClaimSearch, claims: Sequence[Claim], rng_for, starts:
     with u1 = m (ubar_3 + g)/(cos phi cos theta) at the point (not the blocks' vertex
     argument), against the rotor limits and torque bounds; the exact reference is the
     blocks' closed form (:func:`fmu_qpid.artifacts.certificate.input_blocks`)."""
-    from fmu_qpid.artifacts.certificate import TORQUE_CHANNELS, rotor_rows
+    from fmu_qpid.artifacts.certificate import input_blocks, rotor_rows
     from fmu_qpid.dynamics import mixing_matrix
 
     wanted = [c for c in claims if c.kind in ("rotor", "torque")]
@@ -1284,17 +1284,19 @@ def _authority_checks(cs: ClaimSearch, claims: Sequence[Claim], rng_for, starts:
         return (sign * best if math.isfinite(best) else None), state, solved, len(x0)
 
     X = cs.X
-    ball = 1.0 / math.sqrt(d.q)
     out: list[Check] = []
     rows = {name: (c, h0) for name, c, h0, _ in rotor_rows(spec)}
+    # the integral's ball and the disturbance's share of each block, as the blocks take them
+    budget = {e.name: e for e in input_blocks(spec, d.q)}
     for cl in wanted:
         if cl.kind == "rotor":
             i = int(cl.name[len("rotor"):]) - 1
             sups, infs, scales = [], [], []
             for label in ("level", "tilt"):
                 c, h0 = rows[f"rotor{i + 1}_{label}"]
+                e = budget[f"rotor{i + 1}_{label}"]
                 reach = (math.sqrt(max(float(c @ d.K @ X @ d.K.T @ c), 0.0))
-                         + float(np.linalg.norm(c)) * ball + float(np.abs(c) @ dbar))
+                         + e.ball + e.disturbance)
                 sups.append((h0 + reach) / rpm2)
                 infs.append((h0 - reach) / rpm2)
                 scales.append((abs(h0) + float(np.abs(c) @ (np.abs(d.K) @ np.abs(X)
@@ -1322,10 +1324,10 @@ def _authority_checks(cs: ClaimSearch, claims: Sequence[Claim], rng_for, starts:
                         "seed": [cs.seed, f"authority:rotor{i + 1}_*"]}))
         else:
             name = cl.name.split(":", 1)[1]
-            j = dict(TORQUE_CHANNELS)[name]
-            k = 4 + [n for n, _ in TORQUE_CHANNELS].index(name)
-            c = np.zeros(4); c[j] = 1.0
-            sup = (math.sqrt(max(float(d.K[j] @ X @ d.K[j]), 0.0)) + ball + dbar[j])
+            j = TORQUE_INDICES[TORQUE_NAMES.index(name)]
+            k = 4 + TORQUE_NAMES.index(name)
+            e = budget[name]
+            sup = math.sqrt(max(float(d.K[j] @ X @ d.K[j]), 0.0)) + e.ball + e.disturbance
             scale = sup
             tol_f, tol_x = ROUNDOFF * 100 * scale, ROUNDOFF * (0.5 * cs.kappa_P * scale)
             found_hi, st_hi, n_hi, m_hi = extreme(k, 1.0, f"{name}_max")
