@@ -123,7 +123,7 @@ def design_claims(design: Design) -> tuple[Claim, ...]:
             f"m (ubar_3 + d_3 + g)/(cos phi cos theta) in [{lo:.6g}, {hi:.6g}] N on "
             f"{{Vbar <= 1}} with |phi| <= {cons.eps_phi:.6g}, |theta| <= {cons.eps_theta:.6g} "
             f"(the acting ubar_3 + d_3 within +-tau = {spec.thrust_tau:.6g} m/s^2)"))
-    out.extend(_authority_claims(design, blocks))
+    out.extend(_authority_claims(design, spec, blocks))
     if "f:initial" in blocks and spec.sigma0 is None:
         raise ValueError(f"{design.label}: certificate block 'f:initial' but the spec has no "
                          "sigma0")
@@ -154,9 +154,9 @@ def design_claims(design: Design) -> tuple[Claim, ...]:
     return tuple(sorted(out, key=lambda c: order[c.kind]))
 
 
-def _authority_claims(design: Design, blocks) -> list[Claim]:
-    """The rotor and torque claims of the blocks e:rotor<i>_level/_tilt and e:tau_*."""
-    spec = design.design_spec()
+def _authority_claims(design: Design, spec, blocks) -> list[Claim]:
+    """The rotor and torque claims of the blocks e:rotor<i>_level/_tilt and e:tau_*
+    (``spec``: the design's, as :func:`design_claims` read it)."""
     p, cons = spec.params, spec.constraints
     where = (f"on {{Vbar <= 1}} with |phi| <= {cons.eps_phi:.6g}, |theta| <= "
              f"{cons.eps_theta:.6g}, every |d_j| <= dbar_j, the explicit laws")
