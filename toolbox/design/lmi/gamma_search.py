@@ -163,12 +163,15 @@ def search_gamma_max(probe: Callable[[float], Probe], tol: float, progress=None,
     history: list[tuple[float, bool]] = []
     lo, hi = lo0, None
     last: Probe | None = None
+    best: Probe | None = None           # the verified probe of the largest gamma
 
     def run(g: float) -> Probe:
-        nonlocal lo, hi, last
+        nonlocal lo, hi, last, best
         p = probe(g)
         history.append((g, p.feasible))
         if p.feasible:
+            if p.gamma_verified > lo:
+                best = p
             lo = max(lo, p.gamma_verified)
         elif hi is None or g < hi:
             hi = g
@@ -176,6 +179,12 @@ def search_gamma_max(probe: Callable[[float], Probe], tol: float, progress=None,
         if progress:
             progress(g, p.feasible, lo, hi)
         return p
+
+    def secant(a: Probe, b: Probe) -> float | None:
+        """The root of the line through the margins of a verified and a failed probe."""
+        if a.margin is None or b.margin is None or not a.margin > 0 > b.margin:
+            return None
+        return a.gamma + a.margin * (b.gamma - a.gamma) / (a.margin - b.margin)
 
     def newton(p: Probe | None) -> float | None:
         if p is None or p.margin is None or not p.slope or p.slope >= 0:
@@ -205,7 +214,15 @@ def search_gamma_max(probe: Callable[[float], Probe], tol: float, progress=None,
     newton_steps, width = 0, hi - lo        # Newton steps in a row, bracket before them
     while hi - lo > tol * hi:
         g = newton(last)
-        if g is None or not (lo < g < hi) or (newton_steps >= 3 and hi - lo > 0.5 * width):
+        if last.feasible and g is not None and g <= lo * (1 + tol):
+            # Newton from the verified end lands within the tolerance: one probe just
+            # above closes the bracket (on robust.toml, bisecting down from a far hi
+            # instead took 9 more probes)
+            g = lo * (1 + 0.9 * tol)
+        elif not last.feasible and (g is None or g <= lo) and best is not None:
+            g = secant(best, last)      # a step from far above undershoots: regula falsi
+        if g is None or not (lo < g < hi) or (newton_steps >= 3 and hi - lo > 0.5 * width
+                                              and g > lo * (1 + tol)):
             g, newton_steps, width = 0.5 * (lo + hi), 0, hi - lo   # bisection
         else:
             newton_steps += 1

@@ -508,7 +508,8 @@ def synthesize_rigid_body(spec: DesignSpec, *, kappa: float | None = None, **kw)
     k_rb, rounds = 0.0, []
 
     def fail(why: str) -> InfeasibleError:
-        told = "; ".join(f"kappa_rb {a:.4g} -> gamma {g:.4g}, bound {b:.4g}" for a, g, b in rounds)
+        told = "; ".join(f"kappa_rb {a:.4g} -> gamma {g:.4g}, bound {b:.4g}"
+                         for a, g, b, _ in rounds)
         if rounds and rounds[0][2] > 0:     # kappa_hat L^2 < gamma needs L < (gamma/kappa_hat)^1/2
             g0, k_hat = rounds[0][1], rounds[0][2] / spec.rigid_body_level ** 2
             told += (f"; the first P's kappa_hat = {k_hat:.4g} 1/s, so kappa_rb < gamma needs a "
@@ -522,13 +523,22 @@ def synthesize_rigid_body(spec: DesignSpec, *, kappa: float | None = None, **kw)
                                "(design.torque) or raise q (the integral's ball q^-1/2 is a "
                                "torque too)")
 
+    tol = kw.get("tol", 1e-3)
     for _ in range(RIGID_BODY_ROUNDS):
+        kw_round = kw
+        if rounds and rounds[-1][3] is not None and kw.get("bracket") is None:
+            # gamma and kappa enter (a) only as their sum, so gamma_max moves by the
+            # change of kappa_rb: a bracket of the search's width about it (the search
+            # widens a wrong one)
+            g = rounds[-1][3] - (k_rb - rounds[-1][0])
+            if g > 0:
+                kw_round = {**kw, "bracket": (g * (1 - 0.4 * tol), g * (1 + 0.4 * tol))}
         try:
-            res = synthesize(inner, kappa=base + k_rb, **kw)
+            res = synthesize(inner, kappa=base + k_rb, **kw_round)
         except InfeasibleError as exc:
             raise fail(f"no design with kappa = {base + k_rb:.6g} ({exc})") from None
         need = required_kappa(spec, res.K, res.P, res.extra.get("q", spec.q))
-        rounds.append((k_rb, res.gamma, need))
+        rounds.append((k_rb, res.gamma, need, res.gamma_max))
         if need <= k_rb:
             break
         if not math.isfinite(need):
@@ -543,4 +553,4 @@ def synthesize_rigid_body(spec: DesignSpec, *, kappa: float | None = None, **kw)
     return replace(res, blocks={**res.blocks, block.name: block},
                    wall_time_s=time.perf_counter() - t0,
                    extra={**res.extra, "kappa": base + k_rb, "rigid_body_kappa": k_rb,
-                          "rigid_body_rounds": [list(r) for r in rounds]})
+                          "rigid_body_rounds": [list(r[:3]) for r in rounds]})
