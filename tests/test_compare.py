@@ -437,3 +437,69 @@ def test_an_integrator_that_stops_far_out_met_a_divergence():
     X[STATE_NAMES.index("vz")] = 2 * DIVERGED_STATE
     with pytest.raises(RuntimeError, match=r"diverged at t = 1 s: vz = 200 \(beyond 100"):
         _stopped(c, "LSODA", 1.0, X, len(c.internal_names), "stopped at t = 1 s", "why")
+
+
+@pytest.fixture(scope="module")
+def half_start_design(tmp_path_factory):
+    """paper.toml with sigma0 = Section 7's / 2 and d_bar = Section 7's d / 10: a design
+    whose own start and d are not Section 7's."""
+    import tomllib
+    from pathlib import Path
+
+    from click.testing import CliRunner
+
+    from toolbox.cli import main
+    src = Path(__file__).resolve().parents[1] / "examples" / "specs" / "paper.toml"
+    data = tomllib.loads(src.read_text())
+    folder = tmp_path_factory.mktemp("half")
+    sigma0 = [v / 2 for v in SECTION7_SIGMA0]
+    d_bar = [v / 10 for v in SECTION7_DISTURBANCE]
+    text = src.read_text()
+    for key, value in (("sigma0", sigma0), ("disturbance", d_bar)):
+        old = next(line for line in text.splitlines() if line.startswith(f"{key} ="))
+        text = text.replace(old, f"{key} = [{', '.join(map(repr, value))}]")
+    assert tomllib.loads(text)["design"]["sigma0"] == sigma0 != data["design"]["sigma0"]
+    (folder / "half.toml").write_text(text)
+    r = CliRunner().invoke(main, ["design", "--spec", str(folder / "half.toml"), "--out",
+                                  str(folder / "half.json")])
+    assert r.exit_code == 0, r.output
+    return folder / "half.json", np.array(sigma0), np.array(d_bar)
+
+
+def test_conditions_design_flies_every_controller_from_the_designs_own_start(
+        half_start_design):
+    """--conditions design: the implicit row and a baseline start at the design's sigma0
+    with d = +d_bar of its spec; the d row is then inside the design's claims and judged."""
+    path, sigma0, d_bar = half_start_design
+    c = cmp.compare(None, controllers=("implicit", "lqr"), scenarios=("d",), design=str(path),
+                    figures=False, timing=False, baselines="shipped", conditions="design")
+    assert c.conditions == "design"
+    np.testing.assert_array_equal(c.start[0], sigma0)
+    np.testing.assert_array_equal(c.start[1], d_bar)
+    assert len(c.results) == 2
+    for (_, label), (res,) in c.results.items():
+        first = np.array([res[n][0] for n in ("x", "y", "z", "psi")])
+        np.testing.assert_array_equal(first, sigma0[[0, 1, 6, 7]], err_msg=label)
+        np.testing.assert_array_equal(res.meta["d"], d_bar, err_msg=label)
+    row = next(r for r in c.rows if r["controller"] == "half")
+    assert row["status"] == "ok" and row["violations"] == 0 and not c.broken_claims
+    assert row["settling_time_s"] is not None
+
+
+def test_conditions_are_checked(half_start_design, tmp_path, qpid):
+    """A bad value, and "design" for a design without sigma0 (a fixed gamma, no block f)."""
+    from fmu_qpid.artifacts.validate import InputError
+    with pytest.raises(InputError, match="conditions"):
+        cmp.start_and_disturbance(load_design(str(half_start_design[0])), "paper")
+    code, out = qpid("compare", "--out", tmp_path / "c", "--conditions", "nowhere")
+    assert code == 2 and "nowhere" in out
+    spec = half_start_design[0].with_suffix(".toml").read_text()
+    spec = "\n".join(line for line in spec.splitlines() if not line.startswith(
+        ("sigma0 =", "initial_condition =", "gamma =")))
+    spec = spec.replace("[design]", "[design]\ngamma = 0.1")
+    (tmp_path / "free.toml").write_text(spec)
+    code, out = qpid("design", "--spec", tmp_path / "free.toml", "--out", tmp_path / "free.json")
+    assert code == 0, out
+    code, out = qpid("compare", "--out", tmp_path / "c", "--design", tmp_path / "free.json",
+                     "--conditions", "design", "--controllers", "implicit", "--scenarios", "d")
+    assert code == 2 and "no sigma0" in out and "--conditions section7" in out

@@ -420,11 +420,16 @@ def _print_campaign(rep) -> None:
               help="tuned: lqr, hinf, cascade-pid, hlqr tuned by the rule for the design's "
                    "own spec (cached in the user's cache folder; minutes the first time); "
                    "shipped: the artifacts tuned for paper-pid.")
+@click.option("--conditions", "conditions_arg", default="section7", show_default=True,
+              type=click.Choice(["section7", "design"]),
+              help="Where the rows start and their d: Section 7's sigma_0 and d, or the "
+                   "design's own sigma_0 (block f) and d = +d_bar of its spec (inside its "
+                   "claims).")
 @click.option("--fail-on-diverged", is_flag=True,
               help="Exit 1 when a row diverged or could not be built (default: such a row "
                    "is a result, exit 0).")
 def compare_cmd(out_dir, controllers_arg, scenarios_arg, design_arg, baselines_arg,
-                fail_on_diverged) -> None:
+                conditions_arg, fail_on_diverged) -> None:
     """Every controller on every scenario of the nonlinear plant: comparison.csv/.md, figures.
 
     Exit status: 0 the study ran (a row that diverged or could not be built is a result,
@@ -449,7 +454,9 @@ def compare_cmd(out_dir, controllers_arg, scenarios_arg, design_arg, baselines_a
                        + ([f"--controllers {controllers_arg}"] if controllers_arg else [])
                        + ([f"--scenarios {scenarios_arg}"] if scenarios_arg else [])
                        + ([f"--design {design_arg}"] if design_arg != "paper-pid" else [])
-                       + ([f"--baselines {baselines_arg}"] if baselines_arg != "tuned" else []))
+                       + ([f"--baselines {baselines_arg}"] if baselines_arg != "tuned" else [])
+                       + ([f"--conditions {conditions_arg}"] if conditions_arg != "section7"
+                          else []))
     with _progress("compare", len(controllers) * len(scenarios), console=err) as update:
         def progress(done, total, label):
             update(completed=done, description=f"compare {label}")
@@ -457,7 +464,8 @@ def compare_cmd(out_dir, controllers_arg, scenarios_arg, design_arg, baselines_a
         def log(line):
             update(description=f"tuning the baselines for the design: {line[:50]}")
         res = compare(out_dir, controllers=controllers, scenarios=scenarios, design=design,
-                      progress=progress, command=command, baselines=baselines_arg, log=log)
+                      progress=progress, command=command, baselines=baselines_arg, log=log,
+                      conditions=conditions_arg)
     Console(width=min(Console().width, 100)).print(compare_summary(res.rows, scenarios))
     click.echo(f"baselines: {res.baselines_origin}")
     click.echo(f"wrote {res.files['csv']}, {res.files['md']} (every metric and every reason "

@@ -65,7 +65,8 @@ TRACE_SIGNALS = ("x", "y", "z", "psi", "phi", "theta", "psi_dot", "u1", "ubar_ta
 
 @dataclass(frozen=True)
 class Scenario:
-    """One comparison scenario (all on Section 7's sigma_0 and d unless stated)."""
+    """One comparison scenario (all on the comparison's sigma_0 and d unless stated:
+    Section 7's, or the design's with ``conditions="design"``)."""
 
     name: str
     description: str
@@ -215,12 +216,42 @@ def make_entries(controllers: Sequence[Any], design: Design,
 
 
 # -- one run --------------------------------------------------------------------------------
-def _initial_conditions(sc: Scenario, design: Design) -> list[tuple[np.ndarray, np.ndarray]]:
+#: Where the rows start and which d they carry (``compare(conditions=...)``):
+#: Section 7's sigma_0 and d (the paper's figures), or the compared design's own
+#: sigma_0 (block f) and d at the corner +d_bar of its bound (inside its claims).
+CONDITIONS = ("section7", "design")
+
+
+def start_and_disturbance(design: Design, conditions: str = "section7"
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """(sigma_0, d) of every row but the initial-set one, shapes (12,) and (4,)
+    (:data:`CONDITIONS`).
+
+    Raises
+    ------
+    fmu_qpid.artifacts.validate.InputError
+        ``conditions`` is not one of :data:`CONDITIONS`, or "design" for a design whose
+        spec has no sigma0.
+    """
+    val.text(conditions, "conditions", "compare", choices=CONDITIONS)
+    if conditions == "section7":
+        return np.array(SECTION7_SIGMA0), np.array(SECTION7_DISTURBANCE)
+    spec = design.design_spec()
+    if spec.sigma0 is None:
+        raise val.InputError(f"--conditions design: the design {design.name!r} has no "
+                             "sigma0 in its spec (block f); expected a design with one, or "
+                             "--conditions section7")
+    return (np.array(spec.sigma0, dtype=float),
+            np.abs(np.asarray(spec.disturbance, dtype=float)))
+
+
+def _initial_conditions(sc: Scenario, design: Design, start: tuple[np.ndarray, np.ndarray]
+                        ) -> list[tuple[np.ndarray, np.ndarray]]:
     if sc.initial_set:
         from toolbox.sim.initial_sets import sample_initial_set
         s = sample_initial_set(design, sc.initial_set, SEED)
         return [(s.sigma0[i], s.d[i]) for i in range(len(s))]
-    return [(np.array(SECTION7_SIGMA0), np.array(SECTION7_DISTURBANCE))]
+    return [(start[0].copy(), start[1].copy())]
 
 
 def noise_samples(n: int, seed: int = SEED) -> np.ndarray:
@@ -373,6 +404,9 @@ class Comparison:
     baselines_origin: str = ""
     claims: list[str] = field(default_factory=list)
     entries: dict[str, Any] = field(default_factory=dict)
+    #: :data:`CONDITIONS`, and the (sigma_0, d) of the rows (:func:`start_and_disturbance`).
+    conditions: str = "section7"
+    start: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def failures(self) -> list[dict[str, Any]]:
@@ -403,7 +437,8 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
             progress: Callable[[int, int, str], None] | None = None, command: str = "",
             figures: bool = True, timing: bool = True,
             scenario_overrides: Mapping[str, Scenario] | None = None,
-            baselines: str = "tuned", log: Callable[[str], None] | None = None) -> Comparison:
+            baselines: str = "tuned", log: Callable[[str], None] | None = None,
+            conditions: str = "section7") -> Comparison:
     """Run every controller on every scenario and write the outputs (module docstring).
 
     Parameters
@@ -419,6 +454,9 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
         :func:`toolbox.design.classical.tuned_baselines`, cached) or "shipped" (the artifacts
         tuned for ``paper-pid``, whatever ``design`` is).
     log : called with each line of the tuning's progress, if it runs.
+    conditions : "section7" (Section 7's sigma_0 and d) or "design" (``design``'s own
+        sigma_0 and d = +d_bar of its spec; :func:`start_and_disturbance`): where every row
+        but the initial-set one starts, and its d.
     """
     ref = load_design(design)           # (the edge: a name or path is resolved here, once)
     paper_sat = load_design("paper-sat")    # (the fallback law of build_for, once)
@@ -428,6 +466,7 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
     if unknown:
         raise val.InputError(f"--scenarios: unknown {unknown}; expected some of {list(table)}")
     val.text(baselines, "baselines", "compare", choices=("tuned", "shipped"))
+    start = start_and_disturbance(ref, conditions)
     tuned, origin = {}, "shipped"
     if baselines == "tuned" and any(str(c) in BASELINE_NAMES for c in controllers
                                     if isinstance(c, (str, Path))):
@@ -449,7 +488,7 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
     total, done = len(entries) * len(scenarios), 0
     for sname in scenarios:
         sc = table[sname]
-        ics = _initial_conditions(sc, ref)
+        ics = _initial_conditions(sc, ref, start)
         for e in entries:
             row: dict[str, Any] = {"controller": e.label, "scenario": sname, "law": "",
                                    "tuned_for": tuned_for_text(e), "status": "ok",
@@ -500,7 +539,8 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
                 r["step_us"] = us[r["controller"]]
                 r["step_ratio_lqr"] = us[r["controller"]] / us["lqr"]
     cmp_ = Comparison(rows, results, command=command, baselines_origin=origin, claims=claims,
-                      entries={e.label: e.source for e in entries})
+                      entries={e.label: e.source for e in entries}, conditions=conditions,
+                      start=start)
     if out is not None:
         cmp_.files["csv"] = write_csv(rows, out / "comparison.csv")
         cmp_.files["md"] = write_markdown(cmp_, out / "comparison.md", ref, scenarios, table)
@@ -666,6 +706,12 @@ def write_markdown(c: Comparison, path: Path, ref: Design, scenarios, table) -> 
         text.append(f"- `{ctrl_}`: {tf or 'as given'}")
     text += ["", f"Airframe and constraints of `{ref.name}`'s spec: "
                  + _spec_text(ref.design_spec()), "", "## Scenarios\n"]
+    if c.start is not None:
+        where = ("Section 7's" if c.conditions == "section7"
+                 else f"`{ref.name}`'s own (its spec's sigma0, d = +d̄; `--conditions design`)")
+        text += [f"Every row but `initial_set` starts at {where} σ₀ = "
+                 f"{_vec(c.start[0])} with d = {_vec(c.start[1])}, where a description says "
+                 "Section 7's.", ""]
     text += [f"- `{s}`: {table[s].description}" for s in scenarios]
     text += ["", "## Which law flew\n"]
     for ctrl, laws_ in by_ctrl.items():
@@ -699,6 +745,10 @@ def write_markdown(c: Comparison, path: Path, ref: Design, scenarios, table) -> 
         text += [f"- `{r['controller']}` / `{r['scenario']}`: {r['status']}" for r in fails]
     write_text(path, "\n".join(text) + "\n", "comparison table")
     return path
+
+
+def _vec(v) -> str:
+    return "(" + ", ".join(f"{x:.4g}" for x in np.asarray(v, dtype=float)) + ")"
 
 
 def _spec_text(spec: DesignSpec) -> str:
