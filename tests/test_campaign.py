@@ -331,3 +331,43 @@ def test_demo_report_is_self_contained(local_run, tmp_path):
     assert text.count("<img") == n_fig + 1 == len(re.findall("src='data:image/png;base64,", text))
     assert "http" not in text and "pid_d_settles" in text
     assert "Certification" in text and "not run" in text          # absent parts are named
+
+
+def test_noise_per_state_is_the_scalars_stream_state_by_state(qpid, tmp_path):
+    """--noise with 12 levels (or 'compare', qpid compare's): the same stream as one
+    level scaled state by state, so (s, ..., s) flies exactly the runs of s; a level on
+    one state alone moves the runs; 12 zeros are no noise. The config round-trips through
+    JSON, its reason names the levels, and a wrong count is refused."""
+    from toolbox.design.classical import NOISE_LEVELS
+    base = dict(t_end=0.2, dt=1e-3, seed=3)
+    design = load_design("paper-sat")
+
+    def run(noise):
+        cfg = camp.CampaignConfig.make(design, 2, noise=noise, **base)
+        return cfg, camp.run_chunk(cfg.to_dict(), 0)
+
+    _, scalar = run(0.002)
+    cfg, same = run((0.002,) * 12)
+    assert cfg.noisy and cfg.to_dict()["noise"] == [0.002] * 12
+    assert camp.CampaignConfig.from_dict(cfg.to_dict()) == cfg
+    for key in ("V_max", "max_abs"):
+        np.testing.assert_array_equal(same[key], scalar[key])
+    _, quiet = run(0.0)
+    cfg0, zeros = run((0.0,) * 12)
+    assert not cfg0.noisy
+    np.testing.assert_array_equal(zeros["max_abs"], quiet["max_abs"])
+    one = [0.0] * 12
+    one[8] = 0.02                                   # the roll rate alone
+    cfg1, moved = run(tuple(one))
+    assert not np.array_equal(moved["max_abs"], quiet["max_abs"])
+    assert "per state" in " ".join(cfg1.uncovered_because())
+    with pytest.raises(ValueError, match="12 of them"):
+        camp.CampaignConfig.make(design, 2, noise=(0.1, 0.2), **base)
+    code, out = qpid("campaign", "--design", "paper-sat", "--n", "2", "--t-end", "0.2",
+                     "--noise", "0.1,0.2", "--out", tmp_path / "bad")
+    assert code == 2 and "12 comma-separated" in " ".join(out.split())
+    code, out = qpid("campaign", "--design", "paper-sat", "--n", "2", "--t-end", "0.2",
+                     "--noise", "compare", "--workers", "1", "--out", tmp_path / "ok")
+    assert code == 0, out
+    stored = camp.load_config(tmp_path / "ok")
+    assert stored.noise == tuple(NOISE_LEVELS)

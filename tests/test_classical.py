@@ -313,3 +313,17 @@ def test_qpid_cosim_flies_a_baseline_in_process(qpid, plant_fmu, tmp_path):
                      "--t-end", "0.5", "--dt", "0.001", "--out", tmp_path / "r.csv")
     assert code == 0, out
     assert "UNCERTIFIED" not in out and "peaks:" in out
+
+
+def test_a_grid_point_within_the_bounds_that_never_settles_says_so():
+    """The tuning's refusal names why every point failed, also one that keeps the bounds
+    but does not settle (the implicit PD with Section 7's d keeps an offset): it read
+    '0.316: ;' for the robust design's spec."""
+    import warnings
+    from fmu_qpid.artifacts.resolve import load_design
+    d = load_design("paper-pid")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        with pytest.raises(RuntimeError) as err:
+            C.tune(lambda s: ImplicitPID(d, integral=False), [1.0], d.design_spec())
+    assert f"1: within the bounds but not settled in {C.TUNING_T_END:g} s" in str(err.value)

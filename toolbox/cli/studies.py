@@ -286,8 +286,10 @@ def _demo_cosim(out: Path) -> dict | None:
               help="Plant mass and inertia factors 1 + e, e uniform in [-F, F] per run.")
 @click.option("--plant-ranges", is_flag=True,
               help="Draw each run's plant uniformly over the design spec's [uncertainty].")
-@click.option("--noise", default=0.0, show_default=True, type=float,
-              help="Standard deviation of white measurement noise on every state (SI units).")
+@click.option("--noise", "noise_arg", default="0", show_default=True,
+              help="Standard deviation of white measurement noise on every state (SI units), "
+                   "12 comma-separated ones (sigma order), or 'compare': qpid compare's "
+                   "noise levels.")
 @click.option("--noise-box", is_flag=True,
               help="Bounded measurement noise, uniform in the design's [design] noise box "
                    "(seeded per run), and the noise level claim counted "
@@ -311,7 +313,7 @@ def _demo_cosim(out: Path) -> dict | None:
               help="Refuse (exit 2) a chunk on disk that does not match its checksum in "
                    "campaign.json instead of recomputing it.")
 def campaign(design_arg, n_runs, controller, discretization, plant, mismatch, plant_ranges,
-             noise, noise_box, dt, t_end, scheduler, workers, seed, chunk_size, out_dir,
+             noise_arg, noise_box, dt, t_end, scheduler, workers, seed, chunk_size, out_dir,
              replay_dir, run_index, strict) -> None:
     """Monte Carlo campaign of a design's claims on dask (resumable), or --replay one run.
 
@@ -336,6 +338,7 @@ def campaign(design_arg, n_runs, controller, discretization, plant, mismatch, pl
         return
     if design_arg is None or n_runs is None or out_dir is None:
         _fail("qpid campaign needs --design, --n and --out (or --replay DIR --run K)")
+    noise = _noise_levels(noise_arg)
     try:
         cfg = camp.CampaignConfig.make(load_design(design_arg), n_runs, seed=seed, controller=controller,
                                        discretization=discretization, plant=plant,
@@ -402,6 +405,22 @@ def _print_campaign(rep) -> None:
                f"clipped: {rep['rotor_saturated']['runs']} runs (at "
                f"{rep['rotor_saturated']['sample_fraction']:.3%} of all samples); diverged: "
                f"{rep['diverged']}")
+
+
+def _noise_levels(text: str) -> float | tuple[float, ...]:
+    """``--noise``: one standard deviation, 12 comma-separated ones, or "compare"
+    (:data:`toolbox.design.classical.NOISE_LEVELS`); exit 2 otherwise."""
+    if text.strip() == "compare":
+        from toolbox.design.classical import NOISE_LEVELS
+        return tuple(NOISE_LEVELS)
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) not in (1, 12):
+        _fail(f"--noise {text!r}: expected a standard deviation, 12 comma-separated ones "
+              "(sigma order, SI units) or 'compare'")
+    return values[0] if len(values) == 1 else tuple(values)
 
 
 @click.command("compare")

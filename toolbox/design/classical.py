@@ -194,8 +194,10 @@ def tune(make: Callable[[float], Any], grid: Sequence[float], spec: DesignSpec,
                      f"{'-' if st is None else f'{st:.2f} s'} {rec['why']}")
     ok = [p for p in probes if p["admissible"] and p["settling_time"] is not None]
     if not ok:
-        raise RuntimeError(f"no {label} on the grid passes the tuning test: "
-                           + "; ".join(f"{p[label]:.3g}: {p['why']}" for p in probes))
+        raise RuntimeError(f"no {label} on the grid passes the tuning test: " + "; ".join(
+            f"{p[label]:.3g}: "
+            + (p["why"] or f"within the bounds but not settled in {TUNING_T_END:g} s")
+            for p in probes))
     best = min(ok, key=lambda p: (p["settling_time"], p[label]))
     return best[label], probes
 

@@ -90,14 +90,27 @@ def default_dt(safe: float) -> float:
     return limit
 
 
+def _numbers(value: Any) -> bool:
+    items = value if isinstance(value, (list, tuple)) else (value,)
+    return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in items)
+
+
+def noise_text(noise: float | tuple[float, ...]) -> str:
+    """A noise level as the messages give it: one number, or the 12 per state."""
+    if isinstance(noise, tuple):
+        return "(" + ", ".join(f"{v:g}" for v in noise) + ") per state"
+    return f"{noise:g}"
+
+
 @dataclass(frozen=True)
 class CampaignConfig:
     """Everything that decides a campaign's results (and nothing else).
 
     ``design`` is the design as a ``qpid.design/1`` dict (it travels to the
     workers); ``t_end`` and ``dt`` in s; ``noise`` the standard deviation of
-    the measurement noise (sigma units); ``noise_box`` adds instead the bounded noise of
-    the design's ``[design] noise``, uniform in its box (seeded per run; docs/theory/noise.md);
+    the measurement noise (sigma units), one number or 12 (one per state); ``noise_box``
+    adds instead the bounded noise of the design's ``[design] noise``, uniform in its box
+    (seeded per run; docs/theory/noise.md);
     ``mismatch`` the half-width of the plant's mass and inertia factors; ``plant_ranges``
     draws each run's plant uniformly over the design spec's ``[uncertainty]`` (:func:`draw_plants`).
     """
@@ -108,7 +121,7 @@ class CampaignConfig:
     controller: str = "design"
     plant: str = "paper"
     mismatch: float = 0.0
-    noise: float = 0.0
+    noise: float | tuple[float, ...] = 0.0
     noise_box: bool = False
     dt: float = 1e-3
     t_end: float = 5.0
@@ -132,11 +145,16 @@ class CampaignConfig:
             raise ValueError(f"plant = {self.plant!r}; expected 'paper' or 'rigid_body'")
         if not 0 <= self.mismatch < 1:
             raise ValueError(f"mismatch = {self.mismatch!r}; expected a fraction in [0, 1)")
-        if not (math.isfinite(self.noise) and self.noise >= 0):
-            raise ValueError(f"noise = {self.noise!r}; expected a standard deviation >= 0")
+        if isinstance(self.noise, (list, tuple)):       # (JSON gives a list)
+            object.__setattr__(self, "noise", tuple(self.noise))
+        lv = np.asarray(self.noise, dtype=float) if _numbers(self.noise) else None
+        if lv is None or lv.shape not in ((), (12,)) or not np.all(np.isfinite(lv)) \
+                or np.any(lv < 0):
+            raise ValueError(f"noise = {self.noise!r}; expected a standard deviation >= 0 or "
+                             "12 of them, one per state (sigma units)")
         if not isinstance(self.noise_box, bool):
             raise ValueError(f"noise_box = {self.noise_box!r}; expected true or false")
-        if self.noise_box and self.noise:
+        if self.noise_box and self.noisy:
             raise ValueError(f"noise = {self.noise!r} and noise_box = true: choose one noise")
         if self.noise_box and not (self.design.get("spec", {}).get("design", {}) or {}).get("noise"):
             raise ValueError("noise_box = true but the design's spec has no [design] noise bound")
@@ -208,10 +226,16 @@ class CampaignConfig:
         """The global run indices of chunk ``index``."""
         return np.arange(index * self.chunk, min(self.n, (index + 1) * self.chunk))
 
+    @property
+    def noisy(self) -> bool:
+        """Whether white measurement noise is added (``noise`` > 0 on some state)."""
+        return bool(np.any(np.asarray(self.noise, dtype=float) > 0))
+
     def to_dict(self) -> dict[str, Any]:
         """The configuration as a JSON-ready dict of its fields (``design`` as a plain
         dict): what ``campaign.json`` holds and :meth:`digest` hashes."""
-        out = {k: (dict(v) if k == "design" else v) for k, v in asdict(self).items()}
+        out = {k: (dict(v) if k == "design" else list(v) if isinstance(v, tuple) else v)
+               for k, v in asdict(self).items()}
         for key in ("noise_box", "plant_ranges"):   # (only when set: the digests of
             if out[key] is False:                   # earlier campaigns stay what they were)
                 del out[key]
@@ -278,7 +302,7 @@ class CampaignConfig:
         rec = (self.design_obj().sample_time or {}).get("tested")
         if (not rec or not rec.get("passed") or self.discretization != rec["law"]
                 or abs(self.dt - float(rec["h"])) > 1e-9 * float(rec["h"])
-                or self.plant != "paper" or self.mismatch or self.noise or self.noise_box
+                or self.plant != "paper" or self.mismatch or self.noisy or self.noise_box
                 or self.controller != "design"):
             return None
         return rec
@@ -311,8 +335,8 @@ class CampaignConfig:
                        "claim is for the unsaturated law on {Vbar <= level})")
         if self.mismatch:
             why.append(f"plant mismatch +-{self.mismatch:g}")
-        if self.noise:
-            why.append(f"measurement noise {self.noise:g}")
+        if self.noisy:
+            why.append(f"measurement noise {noise_text(self.noise)}")
         if self.noise_box:
             why.append("bounded measurement noise (the certificate is for exact measurements; "
                        "the noise claims are docs/theory/noise.md's)")
@@ -406,7 +430,7 @@ def run_chunk(config: Mapping[str, Any], index: int) -> dict[str, np.ndarray]:
         s = within_every_plant(ctrl.design, s)
         factors = draw_plants(ctrl.design.design_spec(), runs, cfg.seed)
         scale = plant_scale_of(factors)
-    noise = GaussianNoise(cfg.noise, cfg.seed, runs) if cfg.noise > 0 else None
+    noise = GaussianNoise(cfg.noise, cfg.seed, runs) if cfg.noisy else None
     if cfg.noise_box:
         noise = UniformNoise(ctrl.design.design_spec().noise, cfg.seed, runs)
     with warnings.catch_warnings():
@@ -961,7 +985,8 @@ def evaluate(cfg: CampaignConfig, R: Mapping[str, np.ndarray], claims=None,
         "design": cfg.design.get("name"), "n": int(len(R["run"])), "seed": cfg.seed,
         "controller": cfg.controller, "plant": cfg.plant, "mismatch": cfg.mismatch,
         "plant_ranges": cfg.plant_ranges,
-        "noise": cfg.noise, "noise_box": cfg.noise_box, "dt": cfg.dt,
+        "noise": (list(cfg.noise) if isinstance(cfg.noise, tuple) else cfg.noise),
+        "noise_box": cfg.noise_box, "dt": cfg.dt,
         "safe_dt": cfg.controller_obj().safe_dt, "t_end": cfg.t_end,
         "chunk": cfg.chunk, "n_chunks": cfg.n_chunks, "covered": bool(covered_cfg),
         "covered_runs": int(covered.sum()),
@@ -1026,7 +1051,7 @@ def replay(out: str | Path, run: int, dest: str | Path | None = None) -> dict[st
              if cfg.mismatch > 0 else None)
     if cfg.plant_ranges:
         scale = plant_scale_of(data["plant_factors"][j:j + 1])
-    noise = GaussianNoise(cfg.noise, cfg.seed, [run]) if cfg.noise > 0 else None
+    noise = GaussianNoise(cfg.noise, cfg.seed, [run]) if cfg.noisy else None
     if cfg.noise_box:
         noise = UniformNoise(cfg.design_obj().design_spec().noise, cfg.seed, [run])
     with warnings.catch_warnings():
