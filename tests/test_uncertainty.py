@@ -338,6 +338,46 @@ def test_batch_plant_factors_per_axis_and_rotor_map_against_an_independent_loop(
     assert np.abs(batch["rk4"].traj["sigma"] - batch["exact_hold"].traj["sigma"]).max() < 1e-9
 
 
+def test_batch_rigid_body_with_per_axis_inertia_is_the_plants_own_rigid_body():
+    """The rigid body (Eq. 5-14) of a plant with its own Ixx, Iyy, Izz and mass: J(eta)
+    and the Coriolis term mix the three inertias, so the batch hands the plant's inertias
+    to the right-hand side (it refused per-axis factors before); its runs equal an
+    independent loop on rhs_rigid_body with the plant's parameters, to the round-off of
+    200 RK4 holds."""
+    from fmu_qpid.controller import ImplicitPID
+    from fmu_qpid.dynamics import rhs_rigid_body
+    from toolbox.sim.batch import simulate_batch
+    from toolbox.studies.campaign import PLANT_FACTORS, plant_scale_of
+
+    c = ImplicitPID("paper-sat")
+    p = c.params
+    S0 = np.vstack([np.array(PAPER["design"]["sigma0"]), -0.5 * np.array(PAPER["design"]["sigma0"])])
+    S0[:, 8:10] = [[0.8, -0.6], [-0.5, 0.9]]             # Euler rates: Coriolis at work
+    D = np.vstack([np.array(PAPER["design"]["disturbance"]), -0.3 * np.array(PAPER["design"]["disturbance"])])
+    F = np.array([[0.85, 0.8, 1.2, 1.15, 1.0, 1.0], [1.15, 1.2, 0.85, 0.8, 1.0, 1.0]])
+    run = simulate_batch(c, S0, 0.2, 1e-3, d=D, record=True, model="rigid_body",
+                         plant_scale=plant_scale_of(F))
+    common = simulate_batch(c, S0, 0.2, 1e-3, d=D, record=True, model="rigid_body",
+                            plant_scale=plant_scale_of(np.column_stack(
+                                [F[:, 0], F[:, 1], F[:, 1], F[:, 1], F[:, 4], F[:, 5]])))
+    for i in range(2):
+        pp = plant(spec_with(), **{k: getattr(p, k) * f for k, f in zip(PLANT_FACTORS, F[i])})
+        assert len({pp.Ixx / p.Ixx, pp.Iyy / p.Iyy, pp.Izz / p.Izz}) == 3
+        c.reset()
+        s, X, h = S0[i].copy(), [S0[i].copy()], 1e-3 / 4
+        for k in range(200):
+            cmd = c.step(k * 1e-3, s)
+            u = np.array([cmd.u1, *cmd.tau])
+            for _ in range(4):
+                f = lambda x: rhs_rigid_body(0.0, x, u, pp, disturbance=D[i])  # noqa: E731
+                k1 = f(s); k2 = f(s + h / 2 * k1); k3 = f(s + h / 2 * k2); k4 = f(s + h * k3)
+                s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            X.append(s.copy())
+        assert np.abs(run.traj["sigma"][i] - np.array(X)).max() < 1e-10
+    # the axes matter: one common factor (Ixx's) flies another trajectory
+    assert np.abs(run.traj["sigma"] - common.traj["sigma"]).max() > 1e-6
+
+
 def test_campaign_draws_plants_over_the_range_per_run():
     from toolbox.studies.campaign import PLANT_FACTORS, draw_plants
 

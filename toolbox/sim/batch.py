@@ -511,6 +511,18 @@ _ANG = list(_ANGLES)
 _RAT = list(_RATES)
 
 
+@dataclass(frozen=True)
+class _PlantInertias:
+    """The parameters the right-hand side reads, with the inertias per run (arrays of
+    shape (N,), kg m^2): the nominal mass (the mass factor is folded into u1)."""
+
+    mass: float
+    g: float
+    Ixx: np.ndarray
+    Iyy: np.ndarray
+    Izz: np.ndarray
+
+
 class _Plant:
     """The plant's right-hand side on states stored as rows, shape (12, N).
 
@@ -523,11 +535,19 @@ class _Plant:
     def __init__(self, params, model, D, sm, si, perturbation, sk=None, sc=None):
         self.params, self.model, self.perturbation = params, model, perturbation
         self.sm, self.si = sm, si
-        # si of shape (3, N): per-axis inertia factors (Eq. 17 only: eta'' = tau / I per
-        # axis); sk, sc: the rotors' k_thrust, c_drag factors (u_true = diag(sk, sk, sk,
-        # sc) u, the rows of the mixer scale with k and c)
+        # si of shape (3, N): per-axis inertia factors (Eq. 17: eta'' = tau / I per axis,
+        # folded into the input; the rigid body below); sk, sc: the rotors' k_thrust,
+        # c_drag factors (u_true = diag(sk, sk, sk, sc) u, the mixer's rows scale with k, c)
         self.sk, self.sc = (1.0 if sk is None else sk), (1.0 if sc is None else sc)
         self._si = (si, si, si) if si is None or np.ndim(si) == 1 else tuple(si)
+        # the rigid body with per-axis factors: J(eta) and C(eta, eta_dot) mix the three
+        # inertias, so they cannot be folded into the torques; the plant's own inertias
+        # (arrays over the batch) go to the right-hand side instead
+        self._rigid_axes = (model == "rigid_body" and si is not None and np.ndim(si) == 2
+                            and np.any(si != si[0]))
+        if self._rigid_axes:
+            self.params = _PlantInertias(params.mass, params.g, params.Ixx * si[0],
+                                         params.Iyy * si[1], params.Izz * si[2])
         if sm is None:
             self.D = list(D)
         else:
@@ -544,6 +564,8 @@ class _Plant:
             self.U = list(U)
         else:
             D, (ix, iy, iz), k = self._Dt, self._si, self.sk
+            if self._rigid_axes:
+                ix = iy = iz = 1.0          # (the plant's inertias are in self.params)
             self.U = [k * U[0] / self.sm, (k * U[1] + D[0]) / ix, (k * U[2] + D[1]) / iy,
                       (self.sc * U[3] + D[3]) / iz]
 
@@ -818,9 +840,6 @@ def simulate_batch(ctrl: ImplicitPID, sigma0, t_end: float, dt: float, *,
         inertia = np.asarray(plant_scale.get("inertia", 1.0), dtype=float)
         if inertia.ndim == 2 and inertia.shape[-1] == 3:      # per axis, (N, 3)
             si = _as_batch("plant_scale['inertia']", inertia, N, 3).T.copy()
-            if model != "paper" and np.any(si != si[0]):
-                raise ValueError("per-axis plant_scale['inertia'] needs the paper plant "
-                                 "(Eq. 17); the rigid body takes one factor per run")
         else:
             si = factor("inertia")
         if any(np.any(f <= 0) for f in (sm, si, sk, sc)):
