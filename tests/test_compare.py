@@ -31,6 +31,7 @@ def test_rows_for_every_controller_and_the_files(fast_run):
         (k, s) for k in ("paper-pid", "lqr", "hinf", "cascade-pid", "hlqr") for s in FAST}
     md = (out / "comparison.md").read_text()
     assert "| controller |" in md and "Which law flew" in md and "Bryson" in md
+    assert "\n".join(cmp.metrics_table()) in md        # (the Definitions were empty once)
     assert (out / "figures" / "summary.png").is_file() and (out / "figures" / "d.png").is_file()
     assert sum(r["status"] == "ok" for r in c.rows) >= len(FAST)     # (the loop checks some)
     for r in c.rows:
@@ -503,3 +504,17 @@ def test_conditions_are_checked(half_start_design, tmp_path, qpid):
     code, out = qpid("compare", "--out", tmp_path / "c", "--design", tmp_path / "free.json",
                      "--conditions", "design", "--controllers", "implicit", "--scenarios", "d")
     assert code == 2 and "no sigma0" in out and "--conditions section7" in out
+
+
+def test_the_metric_definitions_have_one_home_that_the_docs_and_the_report_show():
+    """comparison.md's Definitions were empty once the module docstring moved to the docs:
+    they now come from METRICS, and docs/compare.md's Metrics table is the same table."""
+    from pathlib import Path
+    lines = cmp.metrics_table()
+    assert len(lines) == 2 + len(cmp.METRICS) and all(v for _, v in cmp.METRICS)
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "compare.md").read_text()
+    section = doc.split("## Metrics\n", 1)[1].split("\n## ", 1)[0]
+    table = [line for line in section.splitlines() if line.startswith("|")]
+    assert table == lines
+    for column in ("settling_time_s", "rotor_saturated_fraction", "final_error"):
+        assert any(column in k for k, _ in cmp.METRICS)

@@ -106,6 +106,28 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
 DEFAULT_SCENARIOS = tuple(SCENARIOS)
 DEFAULT_CONTROLLERS = ("implicit",) + BASELINE_NAMES
 
+#: The metrics of a row, (column, definition): the one home of their definitions
+#: (comparison.md's Definitions; docs/compare.md's table is checked against it).
+METRICS = (
+    ("settling_time_s", "`toolbox.sim.metrics.settling_time`, the project's one definition: "
+                        "the first time after which |x|, |y|, |z| stay within 0.01 m and |ψ| "
+                        "within 0.01 rad to the end; empty for a run still outside the band "
+                        "at its end"),
+    ("max_abs_*", "the largest |φ|, |θ|, |ψ̇|"),
+    ("viol_*`, `violations", "recorded samples beyond each bound of the reference spec (|φ|, "
+                             "|θ| > π/6, |ψ̇| > 0.9, u1 outside m g [1 − Δ, 1 + Δ]); "
+                             "`violations` counts samples with any"),
+    ("iae_position", "∫ |x| + |y| + |z| dt, m·s"),
+    ("effort", "∫ Σᵢ (ūᵢ / ūᵢ,max)² dt, s, ū_max the rotors' authority at hover "
+               "(`toolbox.design.classical.input_authority`)"),
+    ("peak_thrust_N", "the largest u1, N"),
+    ("rotor_saturated_fraction", "the fraction of samples with a rotor clipped"),
+    ("chattering", "total variation of ūᵢ / ūᵢ,max summed over i, per second, over the last "
+                   "second"),
+    ("final_error", "max |x|, |y|, |z|, |ψ| at the end"),
+    ("step_us`, `step_ratio_lqr", "median time of one `step` call, measured in the same run "
+                                  "as the LQR's, interleaved; its ratio to the LQR's"),
+)
 #: The global error of a continuous run taken as this many local tolerances (module docstring).
 FLOOR_FACTOR = 10.0
 #: Scenarios inside the implicit design's own claims (continuous, nominal plant, d within
@@ -293,7 +315,7 @@ def bounds(spec: DesignSpec) -> dict[str, Any]:
 
 
 def run_metrics(res: Result, lim: Mapping[str, Any], ubar_max: np.ndarray) -> dict[str, Any]:
-    """The metrics of one run (module docstring)."""
+    """The metrics of one run (:data:`METRICS`)."""
     t = res.t
     out: dict[str, Any] = {"settling_time_s": settling_time(res)}
     viol_any = np.zeros(len(t), dtype=bool)
@@ -654,6 +676,13 @@ def _cell(r: Mapping[str, Any], key: str) -> str:
     return _fmt(v)
 
 
+def metrics_table() -> list[str]:
+    """:data:`METRICS` as the lines of a markdown table (comparison.md's Definitions and
+    docs/compare.md's Metrics)."""
+    return ["| metric | definition |", "|---|---|"] + [
+        f"| `{k}` | {v.replace('|', chr(92) + '|')} |" for k, v in METRICS]
+
+
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     """The rows as a markdown table with the columns of :data:`MD_COLUMNS` (a row that
     failed shows the kind of its status, "diverged", "integrator failed" or "not built",
@@ -719,11 +748,9 @@ def write_markdown(c: Comparison, path: Path, ref: Design, scenarios, table) -> 
             text.append(f"- `{ctrl}` in {', '.join(scs)}: {law}")
     text += ["", f"Sampled rows of an implicit design: switch `SAMPLED_IMPLICIT_LAW = "
                  f"{SAMPLED_IMPLICIT_LAW!r}` in `toolbox/studies/compare.py`.", "",
-             "## Definitions\n", __doc__.split("Metrics (")[1].split("\n\n")[0].join(
-                 ["Metrics (", ""]) if "Metrics (" in __doc__ else "", "",
-             "Resolution" + __doc__.split("Resolution")[1].split("\n\n")[0]
-             if "Resolution" in __doc__ else "",
-             "", f"Noise scenario: standard deviations per state (σ order, SI) "
+             "## Definitions\n", "Per run; a scenario of several runs reports the worst or "
+             "the mean, as named.", "", *metrics_table()]
+    text += ["", f"Noise scenario: standard deviations per state (σ order, SI) "
                  f"{list(NOISE_LEVELS)}, numpy default_rng({SEED}).",
              "", "## Tuning of the baselines\n"]
     from toolbox.design.classical import TUNING_RULE
