@@ -1,6 +1,8 @@
 """Synthesis with parameter ranges against the nominal spec, in one run:
-examples/specs/paper.toml, and the same with [uncertainty] mass -5..+5 % and the three
-inertias +-20 % (16 input vertices, 128 pairs (A_i, B_j) in block (a)).
+examples/specs/paper.toml, the same with [uncertainty] mass -5..+5 % and the three
+inertias +-20 % (16 input vertices, 128 pairs (A_i, B_j) in block (a)), and
+examples/specs/robust.toml (128 pairs, the rotor blocks, the rigid body's rounds; the
+synthesis only: `qpid design` adds the sampled test).
 
     python benchmarks/bench_uncertainty.py [--repeat N]
 
@@ -21,18 +23,24 @@ from toolbox.design.lmi.synthesis import synthesize
 SPEC = Path(__file__).resolve().parents[1] / "examples" / "specs" / "paper.toml"
 
 
-def specs() -> tuple[DesignSpec, DesignSpec]:
+ROBUST = SPEC.with_name("robust.toml")
+
+
+def specs() -> tuple[DesignSpec, DesignSpec, DesignSpec]:
     data = tomllib.loads(SPEC.read_text())
     nominal = DesignSpec.from_dict(data)
     p = data["params"]
     data["uncertainty"] = {"mass": [0.95 * p["mass"], 1.05 * p["mass"]],
                            **{k: [0.8 * p[k], 1.2 * p[k]] for k in ("Ixx", "Iyy", "Izz")}}
-    return nominal, DesignSpec.from_dict(data)
+    return (nominal, DesignSpec.from_dict(data),
+            DesignSpec.from_dict(tomllib.loads(ROBUST.read_text())))
 
 
 def main(repeat: int = 1) -> None:
     rows = []
-    for label, spec in zip(("paper.toml", "paper.toml, mass +-5 %, inertias +-20 %"), specs()):
+    labels = ("paper.toml", "paper.toml, mass +-5 %, inertias +-20 %",
+              "robust.toml (rotors, rigid body, mass and inertias +-20 %)")
+    for label, spec in zip(labels, specs()):
         best, res = float("inf"), None
         for _ in range(repeat):
             t0 = time.perf_counter()

@@ -492,8 +492,9 @@ def thrust_from_ubar(ubar3, phi, theta, params: QuadrotorParams):
         # scalars (numpy float64 included): the per-step path, kept to math
         c = math.cos(phi) * math.cos(theta)
         if not c > 0:
-            raise TurnedOverError(f"cos(phi)*cos(theta) = {c!r} with phi = {phi!r}, "
-                                  f"theta = {theta!r}; expected > 0 (|phi|, |theta| < pi/2)")
+            raise TurnedOverError(f"cos(phi)*cos(theta) = {c:.3g} with phi = {float(phi):.6g}, "
+                                  f"theta = {float(theta):.6g} rad; expected > 0 (|phi|, "
+                                  "|theta| < pi/2: turned over)")
         return params.mass * (float(ubar3) + params.g) / c
     c = np.cos(phi) * np.cos(theta)
     if not (c > 0).all():

@@ -410,3 +410,13 @@ def test_bad_shapes_mixing():
 def test_unknown_model():
     with pytest.raises(ValueError, match=r"'euler'.*'paper'.*'rigid_body'"):
         dyn.rhs(0.0, np.zeros(12), hover_input(), P, model="euler")
+
+
+def test_a_turned_over_state_is_named_in_plain_numbers():
+    """The refusal gave phi = np.float64(1.53...) (a repr) in compare's rows and the
+    tuning records; it names the angles in rad, as numbers."""
+    with pytest.raises(dyn.TurnedOverError) as err:
+        dyn.thrust_from_ubar(0.0, np.float64(1.6), np.float64(0.1), QuadrotorParams())
+    text = str(err.value)
+    assert "np.float64" not in text and "phi = 1.6, theta = 0.1 rad" in text
+    assert "turned over" in text
