@@ -518,3 +518,41 @@ def test_the_metric_definitions_have_one_home_that_the_docs_and_the_report_show(
     assert table == lines
     for column in ("settling_time_s", "rotor_saturated_fraction", "final_error"):
         assert any(column in k for k, _ in cmp.METRICS)
+
+
+def test_the_tuning_test_flies_from_the_start_it_is_given(half_start_design):
+    """With --conditions design the baselines' tuning flies the design's own sigma0 and
+    d: the test run is the simulation from there, and the cache key tells the two apart
+    (Section 7's key is unchanged by the option)."""
+    from toolbox.design import classical as C
+    from toolbox.sim.simulate import simulate_continuous
+    path, sigma0, d_bar = half_start_design
+    d = load_design(str(path))
+    ctrl = load_controller("lqr")
+    rec = C.tuning_run(ctrl, d.design_spec(), (sigma0, d_bar))
+    res = simulate_continuous(ctrl, sigma0, C.TUNING_T_END, d=d_bar, max_rhs=400_000,
+                              output_dt=5e-3)
+    assert rec["max_abs"]["phi"] == float(np.abs(res["phi"]).max())
+    assert rec["max_abs"] != C.tuning_run(ctrl, d.design_spec())["max_abs"]
+    keys = {C.tuning_key(d), C.tuning_key(d, (sigma0, d_bar)),
+            C.tuning_key(d, (sigma0, 2 * d_bar))}
+    assert len(keys) == 3
+    assert C.tuning_key(d) == C.tuning_key(d, None)
+
+
+@pytest.mark.slow
+def test_baselines_tuned_from_the_designs_start_record_it(half_start_design):
+    """build_all with a start: the LQR's probes are those of the tuning test from there,
+    and the artifact records the start it was tuned from."""
+    from toolbox.design import classical as C
+    path, sigma0, d_bar = half_start_design
+    d = load_design(str(path))
+    out = C.build_all(None, only=("lqr",), design=d, start=(sigma0, d_bar))
+    b = out["lqr"]
+    assert b.tuning["tuned_for"]["start"] == {"sigma0": sigma0.tolist(), "d": d_bar.tolist()}
+    rho = b.tuning["rho"]
+    probe = next(p for p in b.tuning["probes"] if p["rho"] == rho)
+    ref = C.tuning_run(C.LinearController(C.lqr_baseline(rho, C.bryson_weights(d), d)),
+                       d.design_spec(), (sigma0, d_bar))
+    assert probe["settling_time"] == ref["settling_time"] and probe["admissible"]
+    assert "own sigma0" in cmp.tuned_for_text(cmp.Entry("lqr", b))

@@ -85,7 +85,8 @@ TUNING_RULE = (
     "R_ii = 1/ubar_i^2 with ubar the rotors' authority at hover; then one scalar (rho on Q "
     "and Q_I; the cascade: lambda on the time scale of all its loops) on a grid of 4 points a decade; "
     "chosen: the grid point with the shortest settling time among those whose run from "
-    "Section 7's sigma_0 with d (Eq. 17, continuous, 30 s) keeps |phi|, |theta| <= 0.9 pi/6, "
+    "Section 7's sigma_0 with d (or the compared design's own, qpid compare --conditions "
+    "design) (Eq. 17, continuous, 30 s) keeps |phi|, |theta| <= 0.9 pi/6, "
     "|psi_dot| <= 0.81 and u1 in m g [1 - 0.9 Delta, 1 + 0.9 Delta]")
 
 
@@ -153,12 +154,20 @@ def tuning_limits(spec: DesignSpec) -> dict[str, Any]:
             "u1": (p.mass * p.g * (1 - k * spec.Delta), p.mass * p.g * (1 + k * spec.Delta))}
 
 
-def tuning_run(ctrl, spec: DesignSpec) -> dict[str, Any]:
-    """Fly the test of step 3 and judge it: admissible (bounds with the margin), settling."""
+#: (sigma_0, d) of a tuning test: Section 7's, or the compared design's own
+#: (``qpid compare --conditions design``); shapes (12,) and (4,).
+Start = tuple[Sequence[float], Sequence[float]]
+
+
+def tuning_run(ctrl, spec: DesignSpec, start: Start | None = None) -> dict[str, Any]:
+    """Fly the test of step 3 from ``start`` (default Section 7's sigma_0 and d) and judge
+    it: admissible (bounds with the margin), settling."""
     lim = tuning_limits(spec)
+    sigma0, d = (SECTION7_SIGMA0, SECTION7_DISTURBANCE) if start is None else start
     try:
-        res = simulate_continuous(ctrl, SECTION7_SIGMA0, TUNING_T_END, d=SECTION7_DISTURBANCE,
-                                  max_rhs=400_000, output_dt=5e-3)
+        res = simulate_continuous(ctrl, np.asarray(sigma0, dtype=float), TUNING_T_END,
+                                  d=np.asarray(d, dtype=float), max_rhs=400_000,
+                                  output_dt=5e-3)
     except (RuntimeError, ValueError, ArithmeticError) as exc:
         return {"admissible": False, "settling_time": None, "why": f"run failed: {exc}"}
     peaks = {n: float(np.abs(res[n]).max()) for n in ("phi", "theta", "psi_dot")}
@@ -173,8 +182,8 @@ def tuning_run(ctrl, spec: DesignSpec) -> dict[str, Any]:
 
 
 def tune(make: Callable[[float], Any], grid: Sequence[float], spec: DesignSpec,
-         progress: Callable[[str], None] | None = None, label: str = "scalar"
-         ) -> tuple[float, list[dict[str, Any]]]:
+         progress: Callable[[str], None] | None = None, label: str = "scalar",
+         start: Start | None = None) -> tuple[float, list[dict[str, Any]]]:
     """Step 2-3 of the rule: the grid point with the shortest settling time among the
     admissible ones (ties: the smaller). ``make(scalar)`` builds the controller (or
     raises ValueError/RuntimeError: that point fails)."""
@@ -185,7 +194,7 @@ def tune(make: Callable[[float], Any], grid: Sequence[float], spec: DesignSpec,
         except (ValueError, RuntimeError) as exc:
             rec = {"admissible": False, "settling_time": None, "why": f"cannot be built: {exc}"}
         else:
-            rec = tuning_run(ctrl, spec)
+            rec = tuning_run(ctrl, spec, start)
         rec = {label: s, **rec}
         probes.append(rec)
         if progress:
@@ -605,9 +614,10 @@ def _with_tuning(b: Baseline, probes, label, weights, wall, reference: str = REF
 
 
 def build_all(progress: Callable[[str], None] | None = print, only: Sequence[str] | None = None,
-              design: Design | None = None) -> dict[str, Baseline]:
-    """Tune every baseline by the rule for ``design`` (default :data:`REFERENCE_DESIGN`)
-    and return the artifacts (lqr, hinf, cascade-pid, hlqr)."""
+              design: Design | None = None, start: Start | None = None) -> dict[str, Baseline]:
+    """Tune every baseline by the rule for ``design`` (default :data:`REFERENCE_DESIGN`),
+    its test flown from ``start`` (default Section 7's sigma_0 and d), and return the
+    artifacts (lqr, hinf, cascade-pid, hlqr)."""
     d = design or reference_design()
     spec = d.design_spec()
     w = bryson_weights(d)
@@ -617,7 +627,7 @@ def build_all(progress: Callable[[str], None] | None = print, only: Sequence[str
     if want & {"lqr", "hlqr"}:
         t0 = time.perf_counter()
         rho_lqr, probes = tune(lambda r: LinearController(lqr_baseline(r, w, d)), RHO_GRID,
-                               spec, progress, "rho")
+                               spec, progress, "rho", start)
         b = with_sample_time(lqr_baseline(rho_lqr, w, d), design=d)
         out["lqr"] = _with_tuning(b, probes, "rho", w, time.perf_counter() - t0, d.name)
     if "hinf" in want:
@@ -625,13 +635,13 @@ def build_all(progress: Callable[[str], None] | None = print, only: Sequence[str
         syn = hinfsyn_isolated([hinf_plant(r, w, d) for r in RHO_GRID])
         table = dict(zip(RHO_GRID, syn))
         rho, probes = tune(lambda r: LinearController(hinf_baseline(r, w, d, table[r])),
-                           RHO_GRID, spec, progress, "rho")
+                           RHO_GRID, spec, progress, "rho", start)
         b = with_sample_time(hinf_baseline(rho, w, d, table[rho]), design=d)
         out["hinf"] = _with_tuning(b, probes, "rho", w, time.perf_counter() - t0, d.name)
     if "cascade-pid" in want:
         t0 = time.perf_counter()
         lam, probes = tune(lambda s: CascadePID(cascade_baseline(s, d)), LAMBDA_GRID, spec,
-                           progress, "lambda")
+                           progress, "lambda", start)
         b = with_sample_time(cascade_baseline(lam, d), design=d)
         out["cascade-pid"] = _with_tuning(b, probes, "lambda", w, time.perf_counter() - t0, d.name)
     if "hlqr" in want:
@@ -640,7 +650,11 @@ def build_all(progress: Callable[[str], None] | None = print, only: Sequence[str
         out["hlqr"] = replace(b, tuning={**b.tuning, "rule": TUNING_RULE,
                                          "wall_time_s": time.perf_counter() - t0},
                               provenance=_provenance(d.name))
-    return {k: replace(b, tuning={**b.tuning, "tuned_for": tuned_for(d)}) for k, b in out.items()}
+    where = tuned_for(d)
+    if start is not None:
+        where["start"] = {"sigma0": [float(v) for v in start[0]],
+                          "d": [float(v) for v in start[1]]}
+    return {k: replace(b, tuning={**b.tuning, "tuned_for": where}) for k, b in out.items()}
 
 
 def tuned_for(design: Design) -> dict[str, Any]:
@@ -669,10 +683,10 @@ def cache_folder() -> Path:
     return Path(base) / "fmu-qpid" / "baselines"
 
 
-def tuning_key(design: Design) -> str:
+def tuning_key(design: Design, start: Start | None = None) -> str:
     """sha256 (hex) of what the tuned baselines depend on: the design's content (its gains,
-    P, gamma and spec; not its name), the rule and its constants, the tuner's version and
-    python-control's and slycot's versions."""
+    P, gamma and spec; not its name), the rule and its constants, the test's start when it
+    is not Section 7's, the tuner's version and python-control's and slycot's versions."""
     import control
     import slycot
     d = design.to_dict()
@@ -683,6 +697,8 @@ def tuning_key(design: Design) -> str:
                                                                        HLQR_MAX_HALVINGS],
             "version": TUNER_VERSION, "control": control.__version__,
             "slycot": getattr(slycot, "__version__", "?")}
+    if start is not None:       # (only then: the keys of Section 7's tunings stay as they were)
+        rule["start"] = [[float(v) for v in start[0]], [float(v) for v in start[1]]]
     text = json.dumps({"design": d, "rule": rule}, sort_keys=True, separators=(",", ":"),
                       allow_nan=False, default=lambda o: o.tolist())
     return hashlib.sha256(text.encode()).hexdigest()
@@ -695,23 +711,26 @@ def _is_shipped_reference(design: Design) -> bool:
 
 
 def tuned_baselines(design: Design, progress: Callable[[str], None] | None = None,
-                    cache: bool = True) -> tuple[dict[str, Baseline], str]:
+                    cache: bool = True, start: Start | None = None
+                    ) -> tuple[dict[str, Baseline], str]:
     """The four baselines tuned by the rule for ``design`` and where they come from.
 
     ``paper-pid`` itself gets the shipped artifacts; any other design gets
     :func:`build_all` for it, read from (or written to) :func:`cache_folder`, file
     ``<key>.json`` (:func:`tuning_key`), written atomically (a temporary file in the
     same folder, then ``os.replace``). A cache file that cannot be read or whose key
-    differs is tuned again and replaced.
+    differs is tuned again and replaced. ``start`` (sigma_0, d) flies the rule's test
+    from there instead of Section 7's (``qpid compare --conditions design``); it is part
+    of the key, and such a set is tuned even for ``paper-pid``.
 
     Returns
     -------
     baselines : dict name -> Baseline (:data:`fmu_qpid.baselines.BASELINE_NAMES`)
     origin : str, "shipped", "cache FILE" or "tuned now, cached in FILE"
     """
-    if _is_shipped_reference(design):
+    if start is None and _is_shipped_reference(design):
         return {n: load_baseline(n) for n in BASELINE_NAMES}, "shipped"
-    key = tuning_key(design)
+    key = tuning_key(design, start)
     path = cache_folder() / f"{key[:32]}.json"
     if cache and path.is_file():
         try:
@@ -721,7 +740,7 @@ def tuned_baselines(design: Design, progress: Callable[[str], None] | None = Non
                          for n in BASELINE_NAMES}, f"cache {path}")
         except (OSError, ValueError, KeyError, TypeError):
             pass        # (tuned again and replaced below)
-    out = build_all(progress, design=design)
+    out = build_all(progress, design=design, start=start)
     if not cache:
         return out, "tuned now"
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -493,7 +493,8 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
     if baselines == "tuned" and any(str(c) in BASELINE_NAMES for c in controllers
                                     if isinstance(c, (str, Path))):
         from toolbox.design.classical import tuned_baselines
-        tuned, origin = tuned_baselines(ref, log)
+        tuned, origin = tuned_baselines(ref, log,
+                                        start=None if conditions == "section7" else start)
     entries = make_entries(controllers, ref, tuned)
     out = None if out_dir is None else Path(out_dir)
     if out is not None:
@@ -583,7 +584,8 @@ def tuned_for_text(e: Entry) -> str:
     tf = b.tuning.get("tuned_for") or {}
     ref = tf.get("design") or b.tuning.get("spec_of") or (b.provenance or {}).get(
         "reference_design", "paper-pid")
-    return f"{ref}'s spec, m = {b.params.mass:g} kg"
+    where = " (its test from the design's own sigma0 and d)" if tf.get("start") else ""
+    return f"{ref}'s spec, m = {b.params.mass:g} kg{where}"
 
 
 def _claim_check(row, runs, sc: Scenario, ics, spec: DesignSpec) -> list[str]:
