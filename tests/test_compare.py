@@ -556,3 +556,20 @@ def test_baselines_tuned_from_the_designs_start_record_it(half_start_design):
                        d.design_spec(), (sigma0, d_bar))
     assert probe["settling_time"] == ref["settling_time"] and probe["admissible"]
     assert "own sigma0" in cmp.tuned_for_text(cmp.Entry("lqr", b))
+
+
+def test_baselines_the_rule_cannot_tune_say_what_to_do_instead(half_start_design, monkeypatch):
+    """A design the rule finds no weight for (robust.toml's: no LQR settles in 30 s) stops
+    the comparison with the rule's reasons and the two ways on."""
+    from toolbox.design import classical as C
+
+    def refuse(*a, **k):
+        raise RuntimeError("no rho on the grid passes the tuning test: 1: within the bounds "
+                           "but not settled in 30 s")
+    monkeypatch.setattr(C, "tuned_baselines", refuse)
+    with pytest.raises(RuntimeError) as err:
+        cmp.compare(None, controllers=("implicit", "lqr"), scenarios=("d",),
+                    design=str(half_start_design[0]), figures=False, timing=False)
+    text = str(err.value)
+    assert "cannot be tuned by the rule for 'half'" in text and "not settled" in text
+    assert "--baselines shipped" in text

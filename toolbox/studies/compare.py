@@ -493,8 +493,14 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
     if baselines == "tuned" and any(str(c) in BASELINE_NAMES for c in controllers
                                     if isinstance(c, (str, Path))):
         from toolbox.design.classical import tuned_baselines
-        tuned, origin = tuned_baselines(ref, log,
-                                        start=None if conditions == "section7" else start)
+        try:
+            tuned, origin = tuned_baselines(ref, log,
+                                            start=None if conditions == "section7" else start)
+        except RuntimeError as exc:
+            raise RuntimeError(f"the baselines cannot be tuned by the rule for {ref.name!r}: "
+                               f"{exc}; compare with --baselines shipped (tuned for "
+                               "paper-pid's spec) or without the baselines in --controllers"
+                               ) from None
     entries = make_entries(controllers, ref, tuned)
     out = None if out_dir is None else Path(out_dir)
     if out is not None:
