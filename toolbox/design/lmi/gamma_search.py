@@ -212,24 +212,36 @@ def search_gamma_max(probe: Callable[[float], Probe], tol: float, progress=None,
     if lo == 0.0:
         return None, history
     newton_steps, width = 0, hi - lo        # Newton steps in a row, bracket before them
+    closing = False                         # the last probe was the one just above lo
     while hi - lo > tol * hi:
         g = newton(last)
-        if last.feasible and g is not None and g <= lo * (1 + tol):
-            # Newton from the verified end lands within the tolerance: one probe just
-            # above closes the bracket (on robust.toml, bisecting down from a far hi
-            # instead took 9 more probes)
-            g = lo * (1 + 0.9 * tol)
+        # Newton from the verified end lands within the tolerance: one probe just above
+        # closes the bracket (on robust.toml, bisecting down from a far hi instead took 9
+        # more probes). Once only: a closing probe that is verified again means Newton
+        # undershoots there, and repeating it would creep up by a tolerance a probe.
+        # (the same from above: Newton from a verified point lands at or beyond hi)
+        close = (last.feasible and not closing and g is not None
+                 and (g <= lo * (1 + tol) or g >= hi * (1 - tol)))
+        if close:
+            g = lo * (1 + 0.9 * tol) if g <= lo * (1 + tol) else hi * (1 - 0.5 * tol)
         elif not last.feasible and (g is None or g <= lo) and best is not None:
             g = secant(best, last)      # a step from far above undershoots: regula falsi
-        if g is None or not (lo < g < hi) or (newton_steps >= 3 and hi - lo > 0.5 * width
-                                              and g > lo * (1 + tol)):
-            g, newton_steps, width = 0.5 * (lo + hi), 0, hi - lo   # bisection
+        bisect = not close and (g is None or not (lo < g < hi)
+                                or (newton_steps >= 3 and hi - lo > 0.5 * width))
+        if bisect:
+            g, newton_steps = 0.5 * (lo + hi), 0
         else:
             newton_steps += 1
+        closing = close
         # a probe closer than the tolerance to either end decides nothing; one
         # at lo (1 + 0.9 tol) that fails ends the search
         g = min(max(g, lo * (1 + 0.9 * tol)), hi * (1 - 0.5 * tol))
         run(g)
+        if bisect:
+            # the bracket after the bisection: three Newton steps that do not halve it
+            # give way to the next one (measured before it, the halving it made itself
+            # counted, and Newton steps that crept from one end never did)
+            width = hi - lo
     return lo, history
 
 
