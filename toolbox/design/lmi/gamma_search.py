@@ -212,18 +212,19 @@ def search_gamma_max(probe: Callable[[float], Probe], tol: float, progress=None,
     if lo == 0.0:
         return None, history
     newton_steps, width = 0, hi - lo        # Newton steps in a row, bracket before them
-    closing = False                         # the last probe was the one just above lo
+    closing = False                         # the last probe was one just inside an end
     while hi - lo > tol * hi:
         g = newton(last)
-        # Newton from the verified end lands within the tolerance: one probe just above
-        # closes the bracket (on robust.toml, bisecting down from a far hi instead took 9
-        # more probes). Once only: a closing probe that is verified again means Newton
-        # undershoots there, and repeating it would creep up by a tolerance a probe.
-        # (the same from above: Newton from a verified point lands at or beyond hi)
-        close = (last.feasible and not closing and g is not None
-                 and (g <= lo * (1 + tol) or g >= hi * (1 - tol)))
+        # Newton from a verified point lands within the tolerance of an end: one probe
+        # just inside that end closes the bracket (on robust.toml, bisecting down from a
+        # far hi instead took 9 more probes). Once only: a closing probe that is verified
+        # again means Newton undershoots there, and repeating it would creep by a
+        # tolerance a probe.
+        near_lo = g is not None and g <= lo * (1 + tol)
+        near_hi = g is not None and g >= hi * (1 - tol)
+        close = last.feasible and not closing and (near_lo or near_hi)
         if close:
-            g = lo * (1 + 0.9 * tol) if g <= lo * (1 + tol) else hi * (1 - 0.5 * tol)
+            g = lo * (1 + 0.9 * tol) if near_lo else hi * (1 - 0.5 * tol)
         elif not last.feasible and (g is None or g <= lo) and best is not None:
             g = secant(best, last)      # a step from far above undershoots: regula falsi
         bisect = not close and (g is None or not (lo < g < hi)
