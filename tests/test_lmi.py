@@ -17,6 +17,9 @@ from toolbox.design.builtin import PAPER_K1, PAPER_K2
 from fmu_qpid.embedding import e_corners, system_matrix, vertices
 from toolbox.design.lmi import InfeasibleError, certify
 from fmu_qpid.artifacts.certificate import CERTIFY_MARGIN
+from source_tree import ROOT
+
+ROBUST_SPEC = ROOT / "examples" / "specs" / "robust.toml"
 
 
 def independent_vertices(spec):
@@ -325,3 +328,64 @@ def test_the_lmi_modules_import_each_other_without_a_cycle():
     assert graph[lmi + "data"] == set()
     assert lmi + "cvxpy_route" not in graph[lmi + "direct"]
     assert lmi + "direct" not in graph[lmi + "cvxpy_route"]
+
+
+# -- the solver's cones: decoupled blocks, each once ------------------------------------
+def _min_eig(cones, x):
+    return min(float(np.linalg.eigvalsh(F0 + np.tensordot(x, F, axes=1))[0])
+               for F0, F, _, _ in cones)
+
+
+def test_split_cones_keeps_every_cones_least_eigenvalue():
+    """A cone with hidden blocks (under a permutation) falls apart into them, a cone equal
+    to an earlier one is dropped, a coupled cone stays whole; the least eigenvalue over
+    the blocks is that over the cones at every point, so the feasible set is the same."""
+    from toolbox.design.lmi.direct import split_cones
+
+    rng = np.random.default_rng(7)
+    nvar, sizes = 5, (3, 2, 4)
+    k = sum(sizes)
+
+    def blocky(coupled=False):
+        F = np.zeros((nvar + 1, k, k))
+        off = 0
+        for s in sizes:
+            M = rng.normal(size=(nvar + 1, s, s))
+            F[:, off:off + s, off:off + s] = M + np.swapaxes(M, 1, 2)
+            off += s
+        if coupled:                                   # one entry joins the blocks of 3 and 4
+            F[2, 0, k - 1] = F[2, k - 1, 0] = 0.3
+        perm = rng.permutation(k)
+        F = F[:, perm][:, :, perm]
+        return F[0] + 6 * np.eye(k), F[1:]
+
+    a, b = blocky(), blocky(coupled=True)
+    cones = [(*a, None, "a"), (*b, None, "b"), (a[0].copy(), a[1].copy(), None, "a again")]
+    blocks = split_cones(cones)
+    assert sorted(len(F0) for F0, *_, name in blocks if name == "a") == sorted(sizes)
+    assert sorted(len(F0) for F0, *_, name in blocks if name == "b") == [2, 7]   # 3 + 4 joined
+    assert not [n for *_, n in blocks if n == "a again"]
+    for _ in range(50):
+        x = rng.normal(size=nvar)
+        full, split = _min_eig(cones, x), _min_eig(blocks, x)
+        assert abs(full - split) <= 1e-12 * (1 + abs(full)), (full, split)
+
+
+def test_decoupled_pairs_of_a_range_are_36_blocks_and_full_ones_128_cones():
+    """With X, Y over CHANNELS the 128 cones (a) of mass and inertia ranges are x-y blocks,
+    one per E corner, sign of psi_dot and (beta_phi, beta_theta): 4 x 2 x 4 = 32, and the
+    z and psi blocks, one per beta_z and per beta_psi: 2 + 2. A full X keeps 128."""
+    from toolbox.design.lmi.data import CHANNELS, INPUT_CHANNELS, default_groups, quadrotor_data
+    from toolbox.design.lmi.direct import LMIProblem
+    from toolbox.design.spec import load_spec
+
+    spec = load_spec(ROBUST_SPEC)        # mass and the three inertias +-20 %
+    sizes = {}
+    for structure, ch, ich in (("decoupled", CHANNELS, INPUT_CHANNELS), ("full", None, None)):
+        data = quadrotor_data(spec, 0.1, default_groups(spec), channels=ch, input_channels=ich)
+        assert len(data.A_list) == 128
+        prob = LMIProblem(data)
+        sizes[structure] = sorted(k for k, name in zip(prob.psd_sizes, prob.names[prob.n_lp:])
+                                  if name.startswith("a"))
+    assert sizes["decoupled"] == [2] * 4 + [8] * 32
+    assert sizes["full"] == [12] * 128

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse
+import scipy.sparse.csgraph
 
 from fmu_qpid.embedding import vertices
 from fmu_qpid.params import SOLVERS, DesignSpec
@@ -54,6 +55,50 @@ def _svec(k: int, solver: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     r, c = np.tril_indices(k) if solver == "clarabel" else np.triu_indices(k)
     return r, c, np.where(r == c, 1.0, SQRT2)
+
+
+def split_cones(psd: Sequence[tuple]) -> list[tuple]:
+    """The PSD cones F0 + F x (+ gamma F1 x) >= 0 as their decoupled diagonal blocks, each
+    distinct block once.
+
+    A symmetric matrix whose entries couple only within index groups (the connected
+    components of its pattern over F0, F, F1) is PSD iff each group's block is, so the
+    split leaves the feasible set as it is. With X, Y block-diagonal (``structure =
+    "decoupled"``) block (a) of pair (A_i, B_j) falls apart into x-y (8 x 8, coupled by
+    psi_dot's S), z and psi (2 x 2 each); the z and psi blocks of the 128 pairs of a plant
+    range are 2 distinct ones each, the x-y blocks 32 (BENCHMARKS.md). A full X couples
+    everything and leaves each cone whole.
+
+    Parameters
+    ----------
+    psd : sequence of (F0, F, F1, name)
+        F0 (k, k), F (nvar, k, k), F1 (nvar, k, k) or None, as :class:`LMIProblem` builds them.
+
+    Returns
+    -------
+    list of (F0, F, F1, name)
+        The blocks, in the order of their cones; a block split off cone ``name`` keeps
+        that name, and a block equal to an earlier one is left out.
+    """
+    out, seen = [], set()
+    for F0, F, F1, name in psd:
+        pattern = (F0 != 0) | np.any(F != 0, axis=0)
+        if F1 is not None:
+            pattern |= np.any(F1 != 0, axis=0)
+        count, label = scipy.sparse.csgraph.connected_components(
+            scipy.sparse.csr_matrix(pattern | pattern.T | np.eye(len(F0), dtype=bool)),
+            directed=False)
+        for c in range(count):
+            idx = np.flatnonzero(label == c)
+            ix = np.ix_(idx, idx)
+            block = (F0[ix], F[:, idx][:, :, idx], None if F1 is None else F1[:, idx][:, :, idx])
+            key = (len(idx), block[0].tobytes(), block[1].tobytes(),
+                   b"" if block[2] is None else block[2].tobytes())
+            if key in seen:
+                continue
+            seen.add(key)
+            out.append((*block, name))
+    return out
 
 
 class LMIProblem:
@@ -145,8 +190,9 @@ class LMIProblem:
         rows, cones = self._objective(margin_floor, margin_cap)
         lp += rows
         psd += cones
-        # 4. the solver's data A0 + gamma A1, b, c
-        self._assemble(lp, psd)
+        # 4. the solver's data A0 + gamma A1, b, c, each cone split into its
+        #    decoupled blocks and each block given once
+        self._assemble(lp, split_cones(psd))
         self._clarabel, self.error = None, None
         self.gamma = data.gamma + data.kappa
         self.last_X = self.margin = self.duals = self.x = None
@@ -329,8 +375,9 @@ class LMIProblem:
             return []
         norms = [float(np.linalg.norm(self.duals[s])) for s in self.cone_slices]
         top = max(norms, default=0.0)
-        return [n for n, d in zip(self.names, norms)
-                if top > 0 and d > rel * top and n not in ("t<=cap", "t>=floor", "mu")]
+        binding = [n for n, d in zip(self.names, norms)
+                   if top > 0 and d > rel * top and n not in ("t<=cap", "t>=floor", "mu")]
+        return list(dict.fromkeys(binding))          # a split cone's blocks share its name
 
     def margin_slope(self) -> float | None:
         """dt*/dgamma at the last solve: -z^T A1 x, the sensitivity of the optimal
