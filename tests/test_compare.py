@@ -487,6 +487,32 @@ def test_conditions_design_flies_every_controller_from_the_designs_own_start(
     assert row["settling_time_s"] is not None
 
 
+def test_a_start_outside_the_designs_claims_is_named_and_its_own_start_is_not(
+        half_start_design, tmp_path):
+    """Section 7's start has Vbar(0) = 1.845 for paper-pid (docs/reproduction.md's table);
+    for half.json it is outside too, with d beyond its bound in all four components, and
+    the report says so and names --conditions design; its own start is inside."""
+    path = str(half_start_design[0])
+    pid = load_design("paper-pid")
+    why = cmp.start_outside_claims(pid, np.array(SECTION7_SIGMA0), np.array(SECTION7_DISTURBANCE))
+    vbar = float(why.split("d^T P_I d = ")[1].split(" ")[0])
+    assert vbar == pytest.approx(1.845, abs=1e-3) and "beyond" not in why, why
+    assert cmp.start_outside_claims(pid, np.zeros(12), np.zeros(4)) is None
+    half = load_design(path)
+    assert cmp.start_outside_claims(half, *cmp.start_and_disturbance(half, "design")) is None
+    beyond = cmp.start_outside_claims(half, np.zeros(12), 2 * half_start_design[2])
+    assert "> 1" not in beyond and "components 1, 2, 3, 4" in beyond, beyond
+    for conditions, note in (("section7", "--conditions design"), ("design", None)):
+        c = cmp.compare(tmp_path / conditions, controllers=("implicit",), scenarios=("d",),
+                        design=path, figures=False, timing=False, conditions=conditions)
+        md = c.files["md"].read_text()
+        if note is None:
+            assert c.outside_claims is None and "within `half`'s claims" in md
+        else:
+            assert "outside 'half'" in c.outside_claims and note in c.outside_claims
+            assert f"**Note:** {c.outside_claims}" in md
+
+
 def test_conditions_are_checked(half_start_design, tmp_path, qpid):
     """A bad value, and "design" for a design without sigma0 (a fixed gamma, no block f)."""
     from fmu_qpid.artifacts.validate import InputError

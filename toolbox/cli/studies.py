@@ -487,6 +487,8 @@ def compare_cmd(out_dir, controllers_arg, scenarios_arg, design_arg, baselines_a
                       conditions=conditions_arg)
     Console(width=min(Console().width, 100)).print(compare_summary(res.rows, scenarios))
     click.echo(f"baselines: {res.baselines_origin}")
+    if res.outside_claims:
+        _notice(res.outside_claims)
     click.echo(f"wrote {res.files['csv']}, {res.files['md']} (every metric and every reason "
                f"in full), {out_dir}/traces/ and {out_dir}/figures/")
     why = [f"the implicit design broke its own claim: {x}" for x in res.broken_claims]

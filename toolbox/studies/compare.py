@@ -267,6 +267,48 @@ def start_and_disturbance(design: Design, conditions: str = "section7"
             np.abs(np.asarray(spec.disturbance, dtype=float)))
 
 
+def start_outside_claims(design: Design, sigma0: np.ndarray, d: np.ndarray) -> str | None:
+    """Why the start (sigma_0, d) lies outside the set ``design`` makes its claims from, or
+    None inside it: Vbar(0) = V(zeta_0) + d^T P_I d <= 1 with zeta_I(0) = 0 and
+    |d_i| <= dbar_i (Eq. 35-36, the set :func:`toolbox.sim.initial_sets.sample_initial_set`
+    draws from; the nominal plant's P_I)."""
+    from fmu_qpid.coordinates import sigma_to_zeta
+    from fmu_qpid.homogeneous import implicit_lyapunov
+    from fmu_qpid.params import q_norm2
+    from toolbox.sim.initial_sets import disturbance_bound
+
+    V0 = implicit_lyapunov(design.P, design.weights)(sigma_to_zeta(np.asarray(sigma0, float)))
+    vbar = float(V0) + float(q_norm2(design.q, d))
+    dbar = disturbance_bound(design)
+    beyond = [i for i in range(4) if abs(float(d[i])) > dbar[i] * (1 + 1e-12)]
+    why = []
+    if not vbar <= 1.0:
+        why.append(f"Vbar(0) = V(zeta_0) + d^T P_I d = {vbar:.4g} > 1")
+    if beyond:
+        why.append("|d| beyond the spec's bound dbar = " + _vec(dbar) + " in component"
+                   + ("s " if len(beyond) > 1 else " ") + ", ".join(str(i + 1) for i in beyond))
+    if not why:
+        return None
+    return (f"the start lies outside {design.name!r}'s claims (" + "; ".join(why)
+            + "): its rows there are findings, not checks of the design")
+
+
+def _outside_claims(ref: Design, conditions: str, start) -> str | None:
+    """:func:`start_outside_claims` of the rows' start, pointing to ``--conditions design``
+    where the design's own start lies within its claims."""
+    why = start_outside_claims(ref, *start)
+    if why is None or conditions == "design":
+        return why
+    try:
+        own = start_and_disturbance(ref, "design")
+    except val.InputError:            # no sigma0 in its spec
+        return why
+    if start_outside_claims(ref, *own) is None:
+        why += ("; --conditions design flies every row from its own sigma0 with d = +dbar, "
+                "inside them")
+    return why
+
+
 def _initial_conditions(sc: Scenario, design: Design, start: tuple[np.ndarray, np.ndarray]
                         ) -> list[tuple[np.ndarray, np.ndarray]]:
     if sc.initial_set:
@@ -429,6 +471,9 @@ class Comparison:
     #: :data:`CONDITIONS`, and the (sigma_0, d) of the rows (:func:`start_and_disturbance`).
     conditions: str = "section7"
     start: tuple[np.ndarray, np.ndarray] | None = None
+    #: Why that start is outside the reference design's claims, None inside them
+    #: (:func:`start_outside_claims`).
+    outside_claims: str | None = None
 
     @property
     def failures(self) -> list[dict[str, Any]]:
@@ -569,7 +614,7 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
                 r["step_ratio_lqr"] = us[r["controller"]] / us["lqr"]
     cmp_ = Comparison(rows, results, command=command, baselines_origin=origin, claims=claims,
                       entries={e.label: e.source for e in entries}, conditions=conditions,
-                      start=start)
+                      start=start, outside_claims=_outside_claims(ref, conditions, start))
     if out is not None:
         cmp_.files["csv"] = write_csv(rows, out / "comparison.csv")
         cmp_.files["md"] = write_markdown(cmp_, out / "comparison.md", ref, scenarios, table)
@@ -748,7 +793,9 @@ def write_markdown(c: Comparison, path: Path, ref: Design, scenarios, table) -> 
                  else f"`{ref.name}`'s own (its spec's sigma0, d = +d̄; `--conditions design`)")
         text += [f"Every row but `initial_set` starts at {where} σ₀ = "
                  f"{_vec(c.start[0])} with d = {_vec(c.start[1])}, where a description says "
-                 "Section 7's.", ""]
+                 "Section 7's." + (f" **Note:** {c.outside_claims}." if c.outside_claims else
+                                   f" It lies within `{ref.name}`'s claims (V̄(0) ≤ 1, |d| ≤ d̄)."),
+                 ""]
     text += [f"- `{s}`: {table[s].description}" for s in scenarios]
     text += ["", "## Which law flew\n"]
     for ctrl, laws_ in by_ctrl.items():
