@@ -66,7 +66,7 @@ def split_cones(psd: Sequence[tuple]) -> list[tuple]:
     split leaves the feasible set as it is. With X, Y block-diagonal (``structure =
     "decoupled"``) block (a) of pair (A_i, B_j) falls apart into x-y (8 x 8, coupled by
     psi_dot's S), z and psi (2 x 2 each); the z and psi blocks of the 128 pairs of a plant
-    range are 2 distinct ones each, the x-y blocks 32 (BENCHMARKS.md). A full X couples
+    range are 2 distinct ones each, the x-y blocks 32 (docs/benchmarks.md). A full X couples
     everything and leaves each cone whole.
 
     Parameters
