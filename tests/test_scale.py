@@ -78,3 +78,59 @@ def test_a_30_g_design_loads_with_the_tables_it_wrote(tmp_path):
     assert "condition of P" in r.output
     c = ImplicitPID(str(out))              # the loader's checks: certificate and tables
     assert c.design.safe_dt > 0
+
+
+ROTORS_TOML = ROOT / "examples" / "specs" / "rotors.toml"
+
+
+def similar_with_rotors(mass: float) -> str:
+    """examples/specs/rotors.toml (Table 1 with its rotors as blocks e) scaled to ``mass``:
+    lengths as mass^(1/3), inertias as mass^(5/3), k_thrust as mass (the same hover speed),
+    c_drag and the torque disturbances as mass^(4/3), and the torque channels' q as
+    mass^(-8/3), so that q_j d_j^2 and the integral ball's share of each rotor's authority
+    stay the same. Returns the spec's TOML text."""
+    import tomllib
+
+    doc = tomllib.loads(ROTORS_TOML.read_text())
+    f = mass / 1.07
+    s = f ** (1 / 3)
+    p = DesignSpec().params                     # Table 1 (rotors.toml gives mass and J only)
+    doc["params"] = {"mass": mass, "Ixx": 6.85e-3 * f * s * s, "Iyy": 6.62e-3 * f * s * s,
+                     "Izz": 1.29e-2 * f * s * s, "L_roll": p.L_roll * s, "L_pitch": p.L_pitch * s,
+                     "k_thrust": p.k_thrust * f, "c_drag": p.c_drag * f * s,
+                     "rpm_max": p.rpm_max}
+    d, q = doc["design"]["disturbance"], doc["design"]["q"]
+    doc["design"]["disturbance"] = [d[0] * f * s, d[1] * f * s, d[2], d[3] * f * s]
+    t = (f * s) ** -2
+    doc["design"]["q"] = [q * t, q * t, q, q * t]
+    lines = []
+    for section, body in doc.items():
+        lines.append(f"[{section}]")
+        lines += [f"{k} = " + (str(v).lower() if isinstance(v, bool) else
+                               f'"{v}"' if isinstance(v, str) else repr(v))
+                  for k, v in body.items()]
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mass", [0.5, 2.0])
+def test_rotor_designs_of_other_sizes_fly_their_campaign_within_the_rotors(mass, tmp_path, qpid):
+    """Issue 19's goal for airframes of other sizes, at 0.5 and 2 kg: the design of
+    rotors.toml scaled to that mass returns, and a campaign from its certified set with
+    the integral on, at the default period (at most half the frozen-V bound), has no
+    divergence, no run leaving the set, no rotor clipped and no covered violation
+    (docs/sample-time.md; at 30 g the integral's rate breaks it, not yet solved)."""
+    import json
+
+    (tmp_path / "s.toml").write_text(similar_with_rotors(mass))
+    code, out = qpid("design", "--spec", tmp_path / "s.toml", "--out", tmp_path / "s.json")
+    assert code == 0, out
+    code, out = qpid("campaign", "--design", tmp_path / "s.json", "--n", "16", "--workers", "1",
+                     "--out", tmp_path / "camp")
+    assert code == 0, out
+    rep = json.loads((tmp_path / "camp" / "report.json").read_text())
+    assert rep["covered"] and rep["n"] == 16, rep["why_not_covered"]
+    assert rep["diverged"] == 0 and rep["left_certified_set"]["runs"] == 0, out
+    assert rep["rotor_saturated"]["runs"] == 0 and rep["violations_covered"] == 0, out
+    rotor = [c for name, c in rep["claims"].items() if name.startswith("rotor")]
+    assert len(rotor) == 4 and all(c["max_margin"] < 0 for c in rotor), rotor
