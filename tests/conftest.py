@@ -188,6 +188,25 @@ def qpid():
     return Qpid()
 
 
+# -- spec files ----------------------------------------------------------------------------
+def spec_toml(data: dict) -> str:
+    """A spec dict (``DesignSpec.to_dict()`` or a parsed TOML) as TOML text; None values
+    are left out."""
+    def val(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return repr(v)
+    lines = []
+    for section, table in data.items():
+        lines.append(f"[{section}]")
+        lines += [f"{k} = {val(v)}" for k, v in table.items() if v is not None]
+    return "\n".join(lines) + "\n"
+
+
 # -- tampered design files --------------------------------------------------------------------
 def design_dict(source) -> dict:
     """The JSON of a design: a built-in name, a path, or a Design."""

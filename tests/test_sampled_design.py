@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import spec_toml
 from fmu_qpid.artifacts.design import Design, gains_fingerprint
 from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.artifacts.validate import InputError
@@ -212,7 +213,7 @@ def test_the_issue_airframe_at_1ms_semi_implicit_fails_with_one_message(tmp_path
     spec = _spec(PAPER_TOML, ISSUE_AIRFRAME, sample_time=1e-3, law="semi_implicit",
                  sample_runs=0)
     spec_file = tmp_path / "small.toml"
-    spec_file.write_text(_toml(spec.to_dict()))
+    spec_file.write_text(spec_toml(spec.to_dict()))
     out = tmp_path / "small.json"
     res = CliRunner().invoke(main, ["design", "--spec", str(spec_file), "--out", str(out),
                                             "--json"])
@@ -238,22 +239,6 @@ def test_the_issue_airframe_at_1ms_semi_implicit_fails_with_one_message(tmp_path
     with pytest.raises(RuntimeError, match="diverged"):
         simulate_sampled(controller(d, 1e-3, "semi_implicit"), start, 5.0, 1e-3,
                          d=dist)
-
-
-def _toml(data: dict) -> str:
-    def val(v):
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        return repr(v)
-    lines = []
-    for section, table in data.items():
-        lines.append(f"[{section}]")
-        lines += [f"{k} = {val(v)}" for k, v in table.items() if v is not None]
-    return "\n".join(lines) + "\n"
 
 
 @pytest.mark.slow

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import spec_toml
 from fmu_qpid.params import DesignSpec
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,16 +63,8 @@ def test_a_30_g_design_loads_with_the_tables_it_wrote(tmp_path):
     spec = similar(0.03)
     doc = spec.to_dict()
     doc["params"].update(k_thrust=2.522e-10, c_drag=8.554e-12, rpm_max=23873.0, g=9.81)
-    text = []
-    for section, body in doc.items():
-        text.append(f"[{section}]")
-        for k, v in body.items():
-            if v is None:
-                continue
-            text.append(f"{k} = " + (str(v).lower() if isinstance(v, bool) else
-                                     f'"{v}"' if isinstance(v, str) else repr(v)))
     path = tmp_path / "cf.toml"
-    path.write_text("\n".join(text) + "\n")
+    path.write_text(spec_toml(doc))
     out = tmp_path / "cf.json"
     r = CliRunner().invoke(main, ["design", "--spec", str(path), "--out", str(out)])
     assert r.exit_code == 0, r.output
@@ -103,13 +96,7 @@ def similar_with_rotors(mass: float) -> str:
     doc["design"]["disturbance"] = [d[0] * f * s, d[1] * f * s, d[2], d[3] * f * s]
     t = (f * s) ** -2
     doc["design"]["q"] = [q * t, q * t, q, q * t]
-    lines = []
-    for section, body in doc.items():
-        lines.append(f"[{section}]")
-        lines += [f"{k} = " + (str(v).lower() if isinstance(v, bool) else
-                               f'"{v}"' if isinstance(v, str) else repr(v))
-                  for k, v in body.items()]
-    return "\n".join(lines) + "\n"
+    return spec_toml(doc)
 
 
 @pytest.mark.slow
