@@ -223,9 +223,10 @@ def test_verify_judges_the_rotor_claims(rotor_design):
 
 @pytest.mark.slow
 def test_a_campaign_counts_the_rotor_claims(rotor_design):
-    """A few covered runs from the certified set: the rotor claims are evaluated on the
-    commanded omega^2 before clipping, none violated; the same runs judged against a
-    rotor limit below what they commanded are violations (the count can fail)."""
+    """A few runs from the certified set at the default dt (findings: the spec asks for no
+    sampled test): the rotor claims are evaluated on the commanded omega^2 before clipping,
+    none violated; the same runs judged against a rotor limit below what they commanded are
+    violations (the count can fail)."""
     from dataclasses import replace
 
     from fmu_qpid.artifacts.resolve import load_design
@@ -237,7 +238,8 @@ def test_a_campaign_counts_the_rotor_claims(rotor_design):
     R = camp.run_chunk(cfg.to_dict(), 0)
     R["chunk_wall_time_s"] = np.array([float(R["wall_time_s"])])
     rep = camp.evaluate(cfg, R)
-    assert rep["covered_runs"] == 8 and rep["violations_covered"] == 0, rep["claims"]
+    assert rep["covered_runs"] == 0 and rep["why_not_covered"][0].startswith("no sampled test")
+    assert rep["runs_with_violations"] == 0, rep["claims"]
     assert {f"rotor{i}" for i in range(1, 5)} <= set(rep["claims"])
     w_max = float(np.max(R["rotor_w2_max"]))
     assert 0 < w_max < d.design_spec().params.rpm_max ** 2

@@ -118,17 +118,19 @@ def test_a_short_horizon_takes_the_default_dt():
 def test_coverage_needs_the_blocks_that_keep_runs_inside_lemma1(paper_toml_design):
     """paper-sat flown with the unsaturated law is within its safe sample time, but its
     certificate has no state bound (c) and no thrust range (e): nothing keeps the runs
-    inside Lemma 1's embedding, so they are findings, not covered runs (they used to count
-    as covered and 5 of 16 then 'violated' the decrease claim). paper-pid and the paper.toml
-    design, which have both blocks, are covered with that law."""
+    inside Lemma 1's embedding, so that is named among the reasons its runs are findings
+    (they used to count as covered and 5 of 16 then 'violated' the decrease claim).
+    paper-pid and the paper.toml design have both blocks: their only reason is that no
+    sampled test backs the period."""
     sat = camp.CampaignConfig.make(load_design("paper-sat"), 4, t_end=0.5, dt=1e-3, controller="pid")
     why = " ".join(sat.uncovered_because())
     assert not sat.covered() and "Lemma 1's embedding" in why
     assert all(name in why for name in ("bound:phi", "bound:theta", "bound:psi_dot", "thrust"))
-    assert "saturated" not in why and "dt =" not in why       # the only reason
+    assert "saturated" not in why and "above the frozen-V bound" not in why
     for design in ("paper-pid", paper_toml_design[0]):
         cfg = camp.CampaignConfig.make(load_design(design), 4)
-        assert cfg.covered(), cfg.uncovered_because()
+        why = cfg.uncovered_because()
+        assert len(why) == 1 and why[0].startswith("no sampled test"), why
 
 
 def test_a_semi_implicit_campaign_flies_that_law_as_findings():
@@ -297,17 +299,17 @@ def test_real_scheduler_two_workers_one_killed(local_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_covered_campaign_on_the_paper_toml_design(paper_toml_design):
-    """A few covered runs of the design paper.toml makes (conftest), sampled within its
-    safe sample time over the whole horizon: no claim is violated, every run settles
-    before its Vbar(0)/gamma."""
+def test_campaign_on_the_paper_toml_design(paper_toml_design):
+    """A few runs of the design paper.toml makes (conftest) at the default dt, half its
+    frozen-V bound, over the whole horizon: findings (the spec asks for no sampled test),
+    and in them no claim is violated and every run settles before its Vbar(0)/gamma."""
     dj = paper_toml_design[0]
     cfg = camp.CampaignConfig.make(load_design(str(dj)), 12, seed=4, chunk=12)
-    assert cfg.covered() and cfg.dt <= cfg.design_obj().safe_dt and cfg.t_end * cfg.design["gamma"] > 1
+    assert cfg.dt <= cfg.design_obj().safe_dt and cfg.t_end * cfg.design["gamma"] > 1
     R = camp.run_chunk(cfg.to_dict(), 0)
     R["chunk_wall_time_s"] = np.array([float(R["wall_time_s"])])
     rep = camp.evaluate(cfg, R)
-    assert rep["covered_runs"] == 12 and rep["violations_covered"] == 0, rep["claims"]
+    assert rep["covered_runs"] == 0 and rep["runs_with_violations"] == 0, rep["claims"]
     s = rep["claims"]["settling"]
     assert s["settled"] == 12 and s["ratio_to_bound"]["max"] < 1
     assert set(rep["claims"]) >= {"decrease", "bound:phi", "bound:theta", "bound:psi_dot",

@@ -375,7 +375,8 @@ def test_the_channel_wise_design_flies_with_its_z_disturbance(qvec_design):
 @pytest.mark.slow
 def test_a_campaign_and_verify_judge_the_channel_wise_design(qvec_design):
     """Runs drawn from {V + d^T Q d <= 1}: Vbar(0) <= 1 with Q (not with a scalar), no claim
-    violated; qpid verify's searches (Vbar with Q, the rotor ranges) hold every claim."""
+    violated (findings at the default dt: no sampled test); qpid verify's searches (Vbar
+    with Q, the rotor ranges) hold every claim."""
     from toolbox.studies import campaign as camp
     from toolbox.verify.check import verify
 
@@ -384,7 +385,7 @@ def test_a_campaign_and_verify_judge_the_channel_wise_design(qvec_design):
     R = camp.run_chunk(cfg.to_dict(), 0)
     R["chunk_wall_time_s"] = np.array([float(R["wall_time_s"])])
     rep = camp.evaluate(cfg, R)
-    assert rep["covered_runs"] == 8 and rep["violations_covered"] == 0, rep["claims"]
+    assert rep["covered_runs"] == 0 and rep["runs_with_violations"] == 0, rep["claims"]
     assert np.all(R["Vbar0"] <= 1 + 1e-12)
     Dq = q_norm2(d.q, R["d"])
     np.testing.assert_allclose(R["Vbar0"], R["V0"] + Dq, rtol=1e-14)

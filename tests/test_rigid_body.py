@@ -289,8 +289,10 @@ def test_sampling_a_level_set_scales_vbar():
 
 @pytest.mark.slow
 def test_campaign_covers_the_rigid_body_only_for_a_design_that_claims_it(rigid_design):
-    """plant rigid_body: uncovered for paper-pid (no claim); covered on {Vbar <= L} for the
-    rigid-body design when its V floor is below L, uncovered when the floor is above."""
+    """plant rigid_body: paper-pid makes no claim there; the rigid-body design's runs are
+    drawn from {Vbar <= L}, its claim's set, but a campaign flies the sampled loop and no
+    sampled test covers the rigid body, so they are findings (docs/campaigns.md), and the V
+    floor is named when it lies above L."""
     from toolbox.studies.campaign import CampaignConfig
 
     pid = CampaignConfig.make(load_design("paper-pid"), 4, plant="rigid_body")
@@ -298,7 +300,8 @@ def test_campaign_covers_the_rigid_body_only_for_a_design_that_claims_it(rigid_d
     assert any("plant 'rigid_body'" in w for w in pid.uncovered_because())
     d = load_design(rigid_design[0])
     low = CampaignConfig.make(d, 4, plant="rigid_body", V_floor=0.005)
-    assert low.claim_level() == 0.01 and low.uncovered_because() == []
+    assert low.claim_level() == 0.01
+    assert [w[:15] for w in low.uncovered_because()] == ["no sampled test"]
     high = CampaignConfig.make(d, 4, plant="rigid_body", V_floor=0.05)
     assert any("V floor" in w for w in high.uncovered_because())
 

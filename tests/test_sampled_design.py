@@ -288,3 +288,50 @@ def test_a_campaign_at_the_tested_period_counts_the_tested_claims(tested):
     assert evaluate(cfg, bad)["claims"]["sampled"]["violations_covered"] == 1
     other = CampaignConfig.make(d, 4, dt=rec["h"] / 2, discretization=rec["law"])
     assert other.tested_record() is None and not other.covered()
+    default = CampaignConfig.make(d, 4)            # without dt and law: what it tested
+    assert (default.dt, default.discretization) == (rec["h"], rec["law"]) and default.covered()
+
+
+@pytest.mark.slow
+def test_the_frozen_v_bound_backs_no_claim(paper_toml_design):
+    """Why a campaign covers only a tested period: the design paper.toml makes (no
+    sample_time), flown as the runtime accepts it at its frozen-V bound (explicit law,
+    integral on, d at a corner, from sigma0 and the 24 extreme points of its certified
+    set), turns over from some of those starts; so the bound is a screen, not a claim, and
+    a campaign at any period without a passed sampled test is findings."""
+    from toolbox.studies.campaign import CampaignConfig
+    from toolbox.studies.sampled_check import sampled_test
+
+    d = load_design(str(paper_toml_design[0]))
+    rec = sampled_test(d, d.safe_dt, "explicit", 0)
+    assert not rec["passed"] and rec["diverged"] >= 1, rec
+    why = CampaignConfig.make(d, 4, dt=d.safe_dt).uncovered_because()
+    assert len(why) == 1 and why[0].startswith("no sampled test") and "frozen-V" in why[0]
+
+
+def test_the_integral_sweep_time_is_the_runtime_s_rate_over_the_pd_range():
+    """integral_sweep_times against the runtime's own law: at points of {V = 1} (where
+    y = zeta) the largest |zeta_I_dot_j| ImplicitPID.law returns is R_j of the same points,
+    and the PD part's command K_j y reaches A_j exactly at y = P^-1 k_j / sqrt(k_j^T P^-1 k_j)
+    and nowhere exceeds it."""
+    from fmu_qpid.controller import ImplicitPID
+    from toolbox.studies.sampled_check import integral_sweep_times
+
+    d = load_design("paper-pid")
+    ctrl = ImplicitPID(d, integral=True)
+    P, K = np.asarray(d.P), np.asarray(d.K)
+    rng = np.random.default_rng(7)
+    u = rng.standard_normal((300, 12))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    Y = np.linalg.solve(np.linalg.cholesky(P).T, u.T).T
+    Pi = np.linalg.inv(P)
+    tops = [Pi @ K[j] / math.sqrt(K[j] @ Pi @ K[j]) for j in range(4)]
+    Yall = np.vstack([Y, tops])
+    out = [ctrl.law(y, [0.0] * 4) for y in Yall]
+    assert all(abs(o.V - 1) < 1e-9 for o in out)
+    ub = np.abs([o.ubar for o in out])
+    rate = np.abs([o.zeta_I_dot for o in out])
+    T = integral_sweep_times(d, Y=Yall)
+    A = T * rate.max(axis=0)
+    np.testing.assert_allclose(A, [ub[300 + j, j] for j in range(4)], rtol=1e-9)
+    assert np.all(ub.max(axis=0) <= A * (1 + 1e-9))

@@ -76,12 +76,13 @@ def test_a_30_g_design_loads_with_the_tables_it_wrote(tmp_path):
 ROTORS_TOML = ROOT / "examples" / "specs" / "rotors.toml"
 
 
-def similar_with_rotors(mass: float) -> str:
+def similar_with_rotors(mass: float, **design) -> str:
     """examples/specs/rotors.toml (Table 1 with its rotors as blocks e) scaled to ``mass``:
     lengths as mass^(1/3), inertias as mass^(5/3), k_thrust as mass (the same hover speed),
     c_drag and the torque disturbances as mass^(4/3), and the torque channels' q as
     mass^(-8/3), so that q_j d_j^2 and the integral ball's share of each rotor's authority
-    stay the same. Returns the spec's TOML text."""
+    stay the same; ``design`` adds keys to its [design] section. Returns the spec's TOML
+    text."""
     import tomllib
 
     doc = tomllib.loads(ROTORS_TOML.read_text())
@@ -96,6 +97,7 @@ def similar_with_rotors(mass: float) -> str:
     doc["design"]["disturbance"] = [d[0] * f * s, d[1] * f * s, d[2], d[3] * f * s]
     t = (f * s) ** -2
     doc["design"]["q"] = [q * t, q * t, q, q * t]
+    doc["design"].update(design)
     return spec_toml(doc)
 
 
@@ -103,13 +105,15 @@ def similar_with_rotors(mass: float) -> str:
 @pytest.mark.parametrize("mass", [0.5, 2.0])
 def test_rotor_designs_of_other_sizes_fly_their_campaign_within_the_rotors(mass, tmp_path, qpid):
     """Issue 19's goal for airframes of other sizes, at 0.5 and 2 kg: the design of
-    rotors.toml scaled to that mass returns, and a campaign from its certified set with
-    the integral on, at the default period (at most half the frozen-V bound), has no
-    divergence, no run leaving the set, no rotor clipped and no covered violation
-    (docs/sample-time.md; at 30 g the integral's rate breaks it, not yet solved)."""
+    rotors.toml scaled to that mass, asked for a 1 ms semi-implicit sampled test, returns;
+    a campaign from its certified set then flies that tested period by default, covered,
+    with the integral on: no divergence, no run leaving the set, no rotor clipped and no
+    covered violation (docs/sample-time.md; at 30 g the integral's rate makes the test
+    fail, so that design is not written)."""
     import json
 
-    (tmp_path / "s.toml").write_text(similar_with_rotors(mass))
+    (tmp_path / "s.toml").write_text(similar_with_rotors(
+        mass, sample_time=1e-3, law="semi_implicit", sample_runs=4))
     code, out = qpid("design", "--spec", tmp_path / "s.toml", "--out", tmp_path / "s.json")
     assert code == 0, out
     code, out = qpid("campaign", "--design", tmp_path / "s.json", "--n", "16", "--workers", "1",
@@ -117,7 +121,24 @@ def test_rotor_designs_of_other_sizes_fly_their_campaign_within_the_rotors(mass,
     assert code == 0, out
     rep = json.loads((tmp_path / "camp" / "report.json").read_text())
     assert rep["covered"] and rep["n"] == 16, rep["why_not_covered"]
+    assert rep["dt"] == 1e-3 and "sampled" in rep["claims"], rep["claims"].keys()
     assert rep["diverged"] == 0 and rep["left_certified_set"]["runs"] == 0, out
     assert rep["rotor_saturated"]["runs"] == 0 and rep["violations_covered"] == 0, out
     rotor = [c for name, c in rep["claims"].items() if name.startswith("rotor")]
     assert len(rotor) == 4 and all(c["max_margin"] < 0 for c in rotor), rotor
+
+
+@pytest.mark.slow
+def test_the_30g_rotor_design_fails_its_sampled_test_and_is_not_written(tmp_path, qpid):
+    """rotors.toml scaled to 30 g (torque channels' q as mass^(-8/3)): the integral is too
+    fast for a 1 ms hold, so the sampled test fails, its message names the yaw integral's
+    sweep time, and no design is written, instead of a design whose stated period does
+    not fly (docs/sample-time.md)."""
+    (tmp_path / "s.toml").write_text(similar_with_rotors(
+        0.03, sample_time=1e-3, law="semi_implicit", sample_runs=4))
+    code, out = qpid("design", "--spec", tmp_path / "s.toml", "--out", tmp_path / "s.json")
+    words = " ".join(out.split())
+    assert code == 1 and "the sampled loop fails at sample_time = 0.001 s" in words, out
+    # the message names the cause: the yaw integral sweeps the PD range within a sample
+    assert "whole command range within 2 periods in tau_psi" in words, out
+    assert not (tmp_path / "s.json").exists()

@@ -204,7 +204,8 @@ def _fmt(v) -> str:
 
 
 def _demo_campaign(out: Path, workers: int, design: Design) -> Path | None:
-    """A small covered campaign: 64 runs of the design examples/specs/paper.toml makes."""
+    """A small campaign: 64 runs of the design examples/specs/paper.toml makes (findings:
+    the spec asks for no sampled test)."""
     import shutil
 
     from toolbox.studies import campaign as camp
@@ -222,11 +223,13 @@ def _demo_campaign(out: Path, workers: int, design: Design) -> Path | None:
     write_campaign_report(cfg, R, rep, out / "runs")
     settle = rep["claims"].get("settling", {}).get("ratio_to_bound", {}).get("max")
     ratio = "-" if settle is None else f"{settle:.3g}"
+    judged = (f"{rep['violations_covered']} covered runs with a violation" if rep["covered"]
+              else f"findings (no sampled test backs this period): "
+                   f"{rep['runs_with_violations']} runs with a violation")
     click.echo(f"campaign: {rep['n']} runs of {design_path.name} at dt = {cfg.dt:g} s "
-               f"(frozen-V bound of the law {cfg.controller_obj().safe_dt:.3g} s), "
-               f"{rep['violations_covered']} covered runs "
-               f"with a violation, settling time / bound at most {ratio}; "
-               f"{rep['wall_time_s']:.1f} s")
+               f"(frozen-V bound of the law {cfg.controller_obj().safe_dt:.3g} s), {judged}, "
+               f"{rep['left_certified_set']['runs']} left the certified set, settling time / "
+               f"bound at most {ratio}; {rep['wall_time_s']:.1f} s")
     return out / "runs"
 
 
@@ -276,11 +279,11 @@ def _demo_cosim(out: Path) -> dict | None:
               type=click.Choice(["design", "pid", "pid-sat", "pd"]),
               help="design: the design's own law; pid: unsaturated Eq. (30) with the V floor; "
                    "pid-sat: the saturated law Eq. (53); pd: no integral.")
-@click.option("--discretization", default="explicit", show_default=True,
-              type=click.Choice(["explicit", "semi_implicit"]),
+@click.option("--discretization", type=click.Choice(["explicit", "semi_implicit"]),
               help="How the law is sampled: as Eq. (30)/(53) states it, or semi-implicitly "
-                   "with sample_time = dt (README 'Digital implementation'; its runs are "
-                   "findings, not covered by the certificate).")
+                   "with sample_time = dt (default, with --dt: explicit; without: the law "
+                   "of the design's sampled test, else explicit). Runs are covered only at "
+                   "the law and period of a passed sampled test (docs/campaigns.md).")
 @click.option("--plant", default="paper", show_default=True, type=click.Choice(["paper", "rigid_body"]))
 @click.option("--mismatch", default=0.0, show_default=True, type=float,
               help="Plant mass and inertia factors 1 + e, e uniform in [-F, F] per run.")
@@ -294,9 +297,10 @@ def _demo_cosim(out: Path) -> dict | None:
               help="Bounded measurement noise, uniform in the design's [design] noise box "
                    "(seeded per run), and the noise level claim counted "
                    "(docs/theory/noise.md).")
-@click.option("--dt", type=float, help="Sample time, s (default: the largest of 1, 0.5, 0.4, "
-                                        "0.25, 0.2, 0.1 ms ... at most half the safe one of "
-                                        "the law flown).")
+@click.option("--dt", type=float, help="Sample time, s (default: the period of the design's "
+                                        "sampled test, else the largest of 1, 0.5, 0.4, "
+                                        "0.25, 0.2, 0.1 ms ... at most half the frozen-V "
+                                        "bound of the law flown).")
 @click.option("--t-end", type=float, help="Horizon, s (default 1.25/gamma).")
 @click.option("--scheduler", help="Address of a running dask scheduler (default: a LocalCluster).")
 @click.option("--workers", type=click.IntRange(1, 64),
@@ -351,7 +355,7 @@ def campaign(design_arg, n_runs, controller, discretization, plant, mismatch, pl
     _notice(f"{cfg.n} runs in {cfg.n_chunks} chunks of {cfg.chunk}, dt = {cfg.dt:g} s "
             f"(frozen-V bound of the law {'unknown' if safe is None else f'{safe:.3g} s'}), "
             f"horizon {cfg.t_end:g} s, "
-            + ("covered by the certificate" if cfg.covered()
+            + ("covered by the design's sampled test" if cfg.covered()
                else "NOT covered: " + "; ".join(cfg.uncovered_because())))
     try:
         with _progress("campaign runs", cfg.n, console=err) as update:

@@ -5,7 +5,9 @@
 :func:`toolbox.sim.batch.simulate_batch` in fixed chunks (:func:`chunk_size`) on a dask
 cluster, and checks every claim of :func:`toolbox.design.claims.design_claims` on every
 run. Results do not depend on the workers; finished chunks are written with checksums,
-so a rerun resumes; a run is "covered" when it is what Theorem 2 speaks of.
+so a rerun resumes; a run is "covered" when a claim of the design speaks of it: every run
+is a sampled loop, so only a design's passed sampled test (``[design] sample_time``) makes
+claims a campaign counts; Theorem 2's are the continuous loop's (docs/campaigns.md).
 
 Reproducibility, resume, coverage and the report: docs/campaigns.md; the folder:
 docs/formats/campaign.md.
@@ -177,7 +179,11 @@ class CampaignConfig:
     @classmethod
     def make(cls, design: Design, n: int, **kw) -> "CampaignConfig":
         """A config with the defaults that follow from the design: dt, horizon, chunk, V floor
-        (``design`` resolved by the caller, :func:`fmu_qpid.artifacts.resolve.load_design`)."""
+        (``design`` resolved by the caller, :func:`fmu_qpid.artifacts.resolve.load_design`).
+
+        Without ``dt`` and ``discretization``, a design with a passed sampled test flies its
+        tested law and period (the runs its claims speak of); any other design the explicit
+        law at :func:`default_dt` of its frozen-V bound (findings)."""
         checked = flyable(design, recompute=False)    # (its tables confirmed)
         d = checked.design
         t_end_given = kw.get("t_end") is not None
@@ -188,6 +194,11 @@ class CampaignConfig:
         if "V_floor" not in kw or kw["V_floor"] is None:
             vr = (d.sample_time or {}).get("V_range")
             kw["V_floor"] = float(vr[0]) if vr else None
+        rec = (d.sample_time or {}).get("tested")
+        if (kw.get("dt") is None and kw.get("discretization") is None and rec
+                and rec.get("passed") and kw.get("controller", "design") == "design"):
+            # the default of a design with a passed sampled test: what it tested (covered)
+            kw["dt"], kw["discretization"] = float(rec["h"]), rec["law"]
         dt_given = kw.get("dt")
         # (a placeholder until the controller is known: the smallest default, so that any
         # horizon a default dt can sample passes the config's own checks)
@@ -280,8 +291,8 @@ class CampaignConfig:
         return law(c, integral=False, V_floor=None if d.saturation else self.V_floor)
 
     def covered(self) -> bool:
-        """Whether the runs of this campaign are what Theorem 2 speaks of (module docstring):
-        sampled within the safe sample time of the controller flown (its configuration's);
+        """Whether the runs of this campaign are what a claim of the design speaks of: the
+        law and period of its passed sampled test, on Eq. (17), exact measurements;
         :meth:`uncovered_because` lists what is not."""
         return not self.uncovered_because()
 
@@ -308,9 +319,11 @@ class CampaignConfig:
         return rec
 
     def uncovered_because(self) -> list[str]:
-        """Why the runs are not what Theorem 2 speaks of (empty when they are): a law other
-        than the unsaturated one with its integral, a plant other than Eq. (17) or one
-        with mismatch or noise, a sample time above the safe one of the law flown, or a
+        """Why the runs are not what a claim of the design speaks of (empty when they are):
+        a law other than the unsaturated one with its integral, a plant other than Eq. (17)
+        or one with mismatch or noise, a law and period other than those of a passed
+        sampled test (``sample_time["tested"]``: a campaign flies the sampled loop, and
+        only that test makes claims about it; Theorem 2's are the continuous loop's), or a
         certificate that keeps no state bound and thrust range (blocks (c) for phi,
         theta, psi_dot and (e)), so that nothing keeps the runs inside Lemma 1's
         embedding, whose vertices the decrease blocks are for."""
@@ -341,9 +354,14 @@ class CampaignConfig:
             why.append("bounded measurement noise (the certificate is for exact measurements; "
                        "the noise claims are docs/theory/noise.md's)")
         safe = c.safe_dt
-        if self.dt > safe * (1 + 1e-9) and tested is None:
-            why.append(f"dt = {self.dt:g} s above the frozen-V bound {safe:.3g} s of the law "
-                       "flown")
+        if tested is None:
+            if self.dt > safe * (1 + 1e-9):
+                why.append(f"dt = {self.dt:g} s above the frozen-V bound {safe:.3g} s of the "
+                           "law flown")
+            why.append(f"no sampled test of the design backs dt = {self.dt:g} s with the "
+                       f"{self.discretization} law (the frozen-V bound {safe:.3g} s leaves the "
+                       "integral out and flies nothing; [design] sample_time asks for a "
+                       "tested period, docs/sample-time.md)")
         missing = LEMMA1_CLAIMS - {cl.name for cl in design_claims(c.design)}
         if missing:
             why.append(f"the certificate keeps no {', '.join(sorted(missing))} (blocks c, e): "

@@ -215,7 +215,7 @@ def campaign_section(campaign_dir: str | Path) -> str:
             ("controller", rep["controller"]), ("plant", rep["plant"]),
             ("dt (s)", rep["dt"]), ("frozen-V bound of the law (s)", rep["safe_dt"]),
             ("horizon (s)", rep["t_end"]),
-            ("covered by the certificate", rep["covered"]),
+            ("covered by the design's sampled test", rep["covered"]),
             ("why not", "; ".join(rep["why_not_covered"] or []) or None),
             ("runs with a violation", rep["runs_with_violations"]),
             ("violations among covered runs", rep["violations_covered"]),

@@ -213,6 +213,52 @@ def sampled_test(design, h: float, law: str, runs: int, seed: int = 0) -> dict[s
     return rec
 
 
+#: Boundary points :func:`integral_sweep_times` searches.
+SWEEP_POINTS = 20_000
+#: A channel whose sweep time is below this many periods is named in a failed test's message.
+SWEEP_PERIODS = 2.0
+
+
+def integral_sweep_times(design, points: int = SWEEP_POINTS, seed: int = 0,
+                         Y: np.ndarray | None = None) -> np.ndarray:
+    """The time the integral takes to cover the PD part's whole command range, per channel.
+
+    T_j = A_j / R_j, s, shape (4,): A_j = max |k_j^T y| over y^T P y = 1, exact
+    (sqrt(k_j^T P^-1 k_j)), the largest command of the PD part K y anywhere in the certified
+    set (y = D_r(1/V) zeta lies on that ellipsoid at every V); R_j = the largest
+    |zeta_I_dot_j| = |(B^T P y)_j| / (q_j y^T (PH + HP) y) of the explicit law (Theorem 2's
+    rate, of degree 0: the same on every level set) over ``points`` random points of the
+    ellipsoid (or the rows of ``Y``, shape (N, 12), points with y^T P y = 1), so R_j is a
+    lower bound of the maximum and T_j an upper bound. Under a hold
+    of h the integral moves by up to h R_j per sample, h / T_j of that whole range: a
+    diagnosis of why a sampled test failed, not a bound (docs/sample-time.md).
+    """
+    P, K = np.asarray(design.P), np.asarray(design.K)
+    H = np.diag(design.weights)
+    A = np.sqrt(np.einsum("ij,jk,ik->i", K, np.linalg.inv(P), K))
+    if Y is None:
+        u = np.random.default_rng(np.random.SeedSequence(int(seed))).standard_normal((points, 12))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        Y = np.linalg.solve(np.linalg.cholesky(P).T, u.T).T      # y^T P y = 1
+    den = np.einsum("ij,jk,ik->i", Y, P @ H + H @ P, Y)
+    R = np.max(np.abs(Y @ P @ design.B) / design.q_vec / den[:, None], axis=0)
+    return A / R
+
+
+def _sweep_hint(design, h: float) -> str:
+    """The channels whose integral sweeps the PD range within SWEEP_PERIODS samples."""
+    from fmu_qpid.params import INPUT_NAMES
+
+    T = integral_sweep_times(design)
+    fast = [j for j in range(4) if T[j] < SWEEP_PERIODS * h]
+    if not fast:
+        return ""
+    words = ", ".join(f"{INPUT_NAMES[j]} {T[j]:.3g} s = {T[j] / h:.3g} h" for j in fast)
+    return (f"; the integral covers the PD part's whole command range within "
+            f"{SWEEP_PERIODS:g} periods in {words} (max |K_j y| / max |zeta_I_dot_j| on "
+            f"the set): a larger q there slows it")
+
+
 def describe(rec: dict[str, Any]) -> str:
     """The record in words (:func:`fmu_qpid.artifacts.design.tested_words`)."""
     return tested_words(rec)
@@ -239,10 +285,11 @@ def require_sampled(rec: dict[str, Any], design=None) -> None:
         f"d = {np.round(f['d'], 6).tolist()})")
     n_failed = f.get("runs_failed")
     of = "" if n_failed is None else f" ({n_failed} of {rec['runs']} runs failed)"
+    hint = "" if design is None else _sweep_hint(design, float(rec["h"]))
     raise SampledLoopError(
         f"the sampled loop fails at sample_time = {rec['h']:g} s with law = {rec['law']!r} "
         f"(integral on, Eq. 17, d at its bound){start}{at}: {f['what']}{of}; try a shorter "
-        f"[design] sample_time{try_other}")
+        f"[design] sample_time{try_other}{hint}")
 
 
 def with_sampled_test(design, progress=None):
