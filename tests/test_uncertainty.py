@@ -455,6 +455,17 @@ def test_verify_judges_every_pair_and_plants_of_the_range(robust_design):
     assert len(plants) == 4 and all(c.held and c.value < 0 for c in plants)
     assert rep.ok, ([(c.name, c.value, c.note) for c in rep.failed()],
                     [c.name for c in rep.contradicted()])
+    # the thrust search runs over every plant's ball (weights q beta_lo), as block (e)
+    # takes it, not the nominal ball inside it: it reaches the block's closed form, which
+    # lies beyond anything of the nominal ball
+    d, spec = robust_design, robust_design.design_spec()
+    k3, X = d.K[2], np.linalg.inv(d.P)
+    ranged = math.sqrt(k3 @ X @ k3) + 1 / math.sqrt(spec.ball_q(d.q)[2])
+    nominal = math.sqrt(k3 @ X @ k3) + 1 / math.sqrt(d.q_vec[2])
+    assert ranged > nominal * (1 + 1e-3)
+    acting = rep.check("thrust:acting")
+    assert acting.detail["exact_sup"] == pytest.approx(ranged, rel=1e-12)
+    assert acting.detail["meets_exact"] and acting.value[1] > nominal, acting
 
 
 @pytest.mark.slow

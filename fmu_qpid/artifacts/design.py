@@ -190,7 +190,8 @@ class Design:
         lo_hi = self.V_range
         where = f" in [{lo_hi[0]:.3g}, {lo_hi[1]:.3g}]" if lo_hi else ""
         return (f"tested sample time {h:.4g} s (frozen-V hold at {rows} values of V{where} on "
-                "Lemma 1's 8 vertices, the integral left out; not a guarantee)")
+                "Lemma 1's 8 vertices, the integral left out, no sampled run; not a guarantee "
+                "and no claim: [design] sample_time tests one)")
 
     @property
     def V_range(self) -> tuple[float, float] | None:

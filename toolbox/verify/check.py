@@ -740,6 +740,11 @@ class ClaimSearch:
         # Cholesky-based inverse sees it)
         self.kappa_P = _scaled_cond(self.P)
         cons = spec.constraints
+        # the integral's ball and the disturbance box every plant of [uncertainty] lies in,
+        # as blocks (e) take them (docs/theory/uncertainty.md): beta_lo and d_eff
+        self.ball_beta = (None if spec.uncertainty is None
+                          else spec.ball_q(design.q) / design.q_vec)
+        self.dbar = np.asarray(spec.effective_disturbance(), dtype=float)
         self.single = [(STATE_NAMES.index(n), float(e)) for n, e in cons.bounds.items()]
         self.pairs = [(j, float(e)) for e, j in ((cons.xy, 0), (cons.vxy, 2)) if e is not None]
 
@@ -834,22 +839,36 @@ class ClaimSearch:
         """y scaled onto the ellipsoid y^T P y = 1, shape (12,)."""
         return y / math.sqrt(float(y @ self.P @ y))
 
+    def _ball(self, nw: int):
+        """beta of the ball every plant's {Vbar <= 1} lies in, for w of ``nw`` entries
+        (None without [uncertainty]: the nominal P_I)."""
+        b = self.ball_beta
+        return None if b is None else (b if nw == 4 else b[2:3])
+
     def vbar_constraints(self, V, y, w, zeta):
         """Theorem 2's {Vbar <= 1} in x = (V, y, w = zeta_I + d, ...) with |phi| <= eps_5,
-        |theta| <= eps_6 at zeta = D_r(V) y: (g, lbg, ubg)."""
+        |theta| <= eps_6 at zeta = D_r(V) y: (g, lbg, ubg); with [uncertainty] the ball
+        of every plant's w (weights q beta_lo), which holds each plant's set."""
         cons = self.spec.constraints
-        g = ca.vertcat(self.ellipsoid(y), V + self.wQw_sx(w), zeta[4], zeta[5])
+        beta = self._ball(w.numel())
+        g = ca.vertcat(self.ellipsoid(y), V + self.wQw_sx(w, None if beta is None
+                                                            else ca.DM(beta)),
+                       zeta[4], zeta[5])
         return (g, [1.0, -ca.inf, -cons.eps_phi, -cons.eps_theta],
                 [1.0, 1.0, cons.eps_phi, cons.eps_theta])
 
     def project_vbar(self, xv: np.ndarray, nw: int) -> np.ndarray:
         """x = (V, y, w (nw entries), ...) moved into {Vbar <= 1}: V into [0, 1], y onto the
-        ellipsoid, w into the ellipsoid w^T P_I w <= 1 - V."""
+        ellipsoid, w into the ellipsoid w^T P_I w <= 1 - V (the ranged ball with
+        [uncertainty], :meth:`vbar_constraints`)."""
         xv = xv.copy()
         xv[0] = min(max(xv[0], 0.0), 1.0)
         xv[1:13] = self.project(xv[1:13])
         w = xv[13:13 + nw]
-        if isinstance(self.design.q, float):
+        beta = self._ball(nw)
+        if beta is not None:
+            xv[13:13 + nw] = self.w_in_ball(w, max(1.0 - xv[0], 0.0), beta)
+        elif isinstance(self.design.q, float):
             room = max(1.0 - xv[0], 0.0) / self.design.q
             nrm = float(np.linalg.norm(w))
             if nrm * nrm > room:
@@ -870,10 +889,11 @@ class ClaimSearch:
             if abs(z[4]) > cons.eps_phi or abs(z[5]) > cons.eps_theta:
                 continue
             w = rng.normal(size=nw)
-            if isinstance(self.design.q, float):
+            beta = self._ball(nw)
+            if isinstance(self.design.q, float) and beta is None:
                 w *= rng.uniform() * math.sqrt((1 - Vv) / self.design.q) / np.linalg.norm(w)
             else:
-                w *= rng.uniform() * math.sqrt(1 - Vv) / math.sqrt(self.wQw(w))
+                w *= rng.uniform() * math.sqrt(1 - Vv) / math.sqrt(self.wQw(w, beta))
             out.append(np.r_[Vv, yy, w, rest(rng)])
             if len(out) == starts:
                 break
@@ -1298,7 +1318,7 @@ def _thrust_checks(cs: ClaimSearch, claim: Claim, rng_for, starts: int) -> list[
     x = ca.vertcat(V, y, w3, d3)
     g, lbg, ubg = cs.vbar_constraints(V, y, w3, zeta)
     search = _Search(x, coef, obj, g, lbg, ubg, "thrust")
-    dnorm = float(np.linalg.norm(spec.disturbance))
+    dnorm = float(np.linalg.norm(cs.dbar))
     lbx = np.r_[0.0, -np.inf * np.ones(13), -dnorm]
     ubx = np.r_[1.0, np.inf * np.ones(13), dnorm]
 
@@ -1315,7 +1335,8 @@ def _thrust_checks(cs: ClaimSearch, claim: Claim, rng_for, starts: int) -> list[
                             lambda rng: [rng.uniform(-dnorm, dnorm)])
         best, xb, solved = search.run(x0, np.array(coefv, dtype=float), lbx, ubx, proj)
         results[key] = (math.copysign(1, sum(coefv)) * best, xb, solved, len(x0))
-    q3 = float(d.q_vec[2])          # |zeta_I,3 + d_3| <= q_3^-1/2 on {Vbar <= 1}
+    # |zeta_I,3 + d_3| <= q_3^-1/2 on {Vbar <= 1} (every plant's ball with [uncertainty])
+    q3 = float(d.q_vec[2]) * (1.0 if cs.ball_beta is None else float(cs.ball_beta[2]))
     a_sup = math.sqrt(float(d.K[2] @ cs.X @ d.K[2])) + 1.0 / math.sqrt(q3)
     tau = spec.thrust_tau
     lo, hi = claim.bound
@@ -1390,7 +1411,7 @@ def _authority_checks(cs: ClaimSearch, claims: Sequence[Claim], rng_for, starts:
         return []
     d, r, spec = cs.design, cs.r, cs.spec
     p = spec.params
-    dbar = np.asarray(spec.disturbance, dtype=float)
+    dbar = cs.dbar                   # d_eff's box with [uncertainty]
     Minv = np.linalg.inv(mixing_matrix(p))
     rpm2 = p.rpm_max ** 2
     V = ca.SX.sym("V")
