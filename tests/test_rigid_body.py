@@ -326,3 +326,21 @@ def test_certify_refuses_the_rigid_body():
     spec = DesignSpec.from_dict(_spec_dict())
     with pytest.raises(InputError, match="rigid_body"):
         certify(load_design("paper-pid").K, 0.01, spec)
+
+
+@pytest.mark.slow
+def test_verify_searches_a_rigid_body_level_below_its_default_V_min(rigid_design):
+    """A rigid-body level L below verify's V_MIN (1e-4; robust.toml asks for 1e-5) is
+    searched on [L/100, L]: verify ran into an empty interval there and stopped with exit 2.
+    The same design with L = 1e-5 (a smaller L only eases kappa_rb >= kappa_hat L^2)."""
+    from fmu_qpid.artifacts.design import Design
+    from toolbox.verify.check import V_MIN, verify
+
+    data = json.loads(Path(rigid_design[0]).read_text())
+    data["spec"]["design"]["rigid_body_level"] = 1e-5
+    assert 1e-5 < V_MIN
+    rep = verify(Design.from_dict(data), starts=2, models=("rigid_body",))
+    rb = [c for c in rep.checks if c.name.endswith(":rigid_body")]
+    assert [c.name for c in rb] == ["decrease:rigid_body", "decrease_integral:rigid_body"]
+    assert all(c.claim and c.held for c in rb), rb
+    assert all(c.detail["V_min"] == pytest.approx(1e-7, rel=1e-12) for c in rb)

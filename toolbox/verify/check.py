@@ -1083,6 +1083,8 @@ def _decrease_nonlinear(cs: ClaimSearch, model: str, rate: float, rng_for, start
     """
     level = cs.spec.rigid_body_level if claim is not None else 1.0
     lnL = math.log(level)
+    # the search's lower end of V: V_MIN, or two decades below a smaller level L
+    lnV_lo = min(math.log(V_MIN), lnL - math.log(100.0))
     d, r = cs.design, cs.r
     rhs = cs.plant(model, plant)
     beta = np.ones(4)
@@ -1148,11 +1150,11 @@ def _decrease_nonlinear(cs: ClaimSearch, model: str, rate: float, rng_for, start
         n = x.numel()
         lbx = -np.inf * np.ones(n)
         ubx = np.inf * np.ones(n)
-        lbx[0], ubx[0] = math.log(V_MIN), lnL
+        lbx[0], ubx[0] = lnV_lo, lnL
 
         def proj(xv, integral=integral):
             xv = xv.copy()
-            xv[0] = min(max(xv[0], math.log(V_MIN)), lnL)
+            xv[0] = min(max(xv[0], lnV_lo), lnL)
             xv[1:13] = cs.project(xv[1:13])
             if integral:
                 xv[13:17] = cs.w_in_ball(xv[13:17], max(level - math.exp(xv[0]), 0.0), beta_w)
@@ -1163,7 +1165,7 @@ def _decrease_nonlinear(cs: ClaimSearch, model: str, rate: float, rng_for, start
 
         x0 = []
         for yy in _ellipsoid_starts(rng, cs.P, starts * 4):
-            Vv = math.exp(rng.uniform(math.log(V_MIN), lnL)) if rng.uniform() < 0.7 else level
+            Vv = math.exp(rng.uniform(lnV_lo, lnL)) if rng.uniform() < 0.7 else level
             z = yy * Vv ** r
             if not _within(z, cs):     # starts inside the spec's state bounds only
                 continue
@@ -1177,7 +1179,7 @@ def _decrease_nonlinear(cs: ClaimSearch, model: str, rate: float, rng_for, start
             if len(x0) == starts:
                 break
         if not x0:      # the bounds cut {V <= 1} to small V only
-            x0 = [np.array([math.log(V_MIN), *yy] + ([0.0] * 8 if integral else []))
+            x0 = [np.array([lnV_lo, *yy] + ([0.0] * 8 if integral else []))
                   for yy in _ellipsoid_starts(rng, cs.P, starts)]
         best, xb, solved = search.run(x0, [], lbx, ubx, proj)
         if xb is None:
@@ -1206,7 +1208,7 @@ def _decrease_nonlinear(cs: ClaimSearch, model: str, rate: float, rng_for, start
                        f", plant {_plant_words(cs.spec, plant)} of [uncertainty]")
                     + (" and u1 in m g [1 - Delta, 1 + Delta] (all of Lemma 1's hypotheses: "
                        "at most the vertex maximum)" if lemma1 else ""), "rate": rate,
-                    "V_min": V_MIN, "seed": [cs.seed, tag], "starts": len(x0),
+                    "V_min": math.exp(lnV_lo), "seed": [cs.seed, tag], "starts": len(x0),
                     "solved": solved, "worst_state_within_bounds": bool(ok_bounds),
                     "thrust_at_worst": _thrust_at(cs, xb, integral)}))
     return checks
