@@ -105,7 +105,7 @@ def similar_with_rotors(mass: float, **design) -> str:
 @pytest.mark.parametrize("mass", [0.5, 2.0])
 def test_rotor_designs_of_other_sizes_fly_their_campaign_within_the_rotors(mass, tmp_path, qpid):
     """Issue 19's goal for airframes of other sizes, at 0.5 and 2 kg: the design of
-    rotors.toml scaled to that mass, asked for a 1 ms semi-implicit sampled test, returns;
+    rotors.toml scaled to that mass, asked for a 2 ms semi-implicit sampled test, returns;
     a campaign from its certified set then flies that tested period by default, covered,
     with the integral on: no divergence, no run leaving the set, no rotor clipped and no
     covered violation (docs/sample-time.md; at 30 g the integral's rate makes the test
@@ -113,7 +113,7 @@ def test_rotor_designs_of_other_sizes_fly_their_campaign_within_the_rotors(mass,
     import json
 
     (tmp_path / "s.toml").write_text(similar_with_rotors(
-        mass, sample_time=1e-3, law="semi_implicit", sample_runs=4))
+        mass, sample_time=2e-3, law="semi_implicit", sample_runs=4))
     code, out = qpid("design", "--spec", tmp_path / "s.toml", "--out", tmp_path / "s.json")
     assert code == 0, out
     code, out = qpid("campaign", "--design", tmp_path / "s.json", "--n", "16", "--workers", "1",
@@ -121,7 +121,7 @@ def test_rotor_designs_of_other_sizes_fly_their_campaign_within_the_rotors(mass,
     assert code == 0, out
     rep = json.loads((tmp_path / "camp" / "report.json").read_text())
     assert rep["covered"] and rep["n"] == 16, rep["why_not_covered"]
-    assert rep["dt"] == 1e-3 and "sampled" in rep["claims"], rep["claims"].keys()
+    assert rep["dt"] == 2e-3 and "sampled" in rep["claims"], rep["claims"].keys()
     assert rep["diverged"] == 0 and rep["left_certified_set"]["runs"] == 0, out
     assert rep["rotor_saturated"]["runs"] == 0 and rep["violations_covered"] == 0, out
     rotor = [c for name, c in rep["claims"].items() if name.startswith("rotor")]
