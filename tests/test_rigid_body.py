@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from fmu_qpid.artifacts.certificate import CertificateError, check_certificate, check_design
+from fmu_qpid.artifacts.design import Design
 from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.artifacts.validate import InputError
 from fmu_qpid.coordinates import WEIGHTS, sigma_to_zeta, zeta_to_sigma
@@ -333,7 +334,6 @@ def test_verify_searches_a_rigid_body_level_below_its_default_V_min(rigid_design
     """A rigid-body level L below verify's V_MIN (1e-4; robust.toml asks for 1e-5) is
     searched on [L/100, L]: verify ran into an empty interval there and stopped with exit 2.
     The same design with L = 1e-5 (a smaller L only eases kappa_rb >= kappa_hat L^2)."""
-    from fmu_qpid.artifacts.design import Design
     from toolbox.verify.check import V_MIN, verify
 
     data = json.loads(Path(rigid_design[0]).read_text())
@@ -344,3 +344,37 @@ def test_verify_searches_a_rigid_body_level_below_its_default_V_min(rigid_design
     assert [c.name for c in rb] == ["decrease:rigid_body", "decrease_integral:rigid_body"]
     assert all(c.claim and c.held for c in rb), rb
     assert all(c.detail["V_min"] == pytest.approx(1e-7, rel=1e-12) for c in rb)
+
+
+@pytest.mark.slow
+def test_a_sampled_test_of_a_rigid_body_spec_flies_the_rigid_body_too(tmp_path, qpid):
+    """rotors.toml asking for the rigid body (on {Vbar <= 1e-5}) and a 5 ms semi-implicit
+    sampled test: the test flies its starts on Eq. (17) and on the rigid body, the design
+    keeps both and says so; a campaign on the rigid body at the tested period is then
+    covered (drawn from the whole set, judged on the sampled claims) with no violation,
+    and the same design edited to say the rigid-body flight failed is refused."""
+    from toolbox.studies.campaign import CampaignConfig, evaluate, run_chunk
+
+    text = (ROOT / "examples" / "specs" / "rotors.toml").read_text().replace(
+        "rotors = true", 'rotors = true\nrigid_body = true\nrigid_body_level = 1e-5\n'
+        'sample_time = 5e-3\nlaw = "semi_implicit"\nsample_runs = 0')
+    (tmp_path / "rb.toml").write_text(text)
+    code, out = qpid("design", "--spec", tmp_path / "rb.toml", "--out", tmp_path / "rb.json")
+    assert code == 0, out
+    d = load_design(str(tmp_path / "rb.json"))
+    rec = d.sample_time["tested"]
+    assert rec["passed"] and rec["rigid_body"]["passed"] and rec["runs"] == 26
+    assert rec["rigid_body"]["V_end_max"] <= rec["V_end_level"]
+    assert "on Eq. (17) and the rigid body" in d.sample_time_label()
+    cfg = CampaignConfig.make(d, 8, plant="rigid_body")
+    assert (cfg.dt, cfg.discretization) == (5e-3, "semi_implicit")
+    assert cfg.covered() and cfg.claim_level() == 1.0, cfg.uncovered_because()
+    rep = evaluate(cfg, run_chunk(cfg.to_dict(), 0))
+    assert rep["covered_runs"] == 8 and rep["violations_covered"] == 0, rep["claims"]
+    assert "sampled" in rep["claims"] and "rigid_body" not in rep["claims"]
+    assert not CampaignConfig.make(d, 8, plant="rigid_body", dt=2.5e-3,
+                                   discretization="semi_implicit").covered()
+    data = json.loads((tmp_path / "rb.json").read_text())
+    data["sample_time"]["tested"]["rigid_body"]["passed"] = False
+    with pytest.raises(InputError, match="rigid_body"):
+        Design.from_dict(data, where="edited.json")

@@ -165,6 +165,9 @@ def _edited(path: Path, edit) -> dict:
     (lambda d: d["sample_time"]["tested"].pop("horizon"), "missing field"),
     (lambda d: d["sample_time"]["tested"].__setitem__("V_end_max", 0.5), "passed"),
     (lambda d: d["sample_time"]["tested"].__setitem__("runs", 0), "runs"),
+    (lambda d: d["sample_time"]["tested"].__setitem__("rigid_body", {
+        "model": "rigid_body", "passed": True, "max_abs": {"phi": 0.1}, "V_end_max": 0.01}),
+     "does not ask for the rigid body"),
 ])
 def test_a_record_edited_after_the_fact_is_refused(tested, edit, words):
     _, path = tested

@@ -381,6 +381,19 @@ def _check_tested(design: Design, rec: Any, where: str) -> None:
         raise bad("passed", "true with V_end_max <= V_end_level (a design is written only "
                   "when its sampled test passed)")
     spec = design.spec.get("design", {}) if design.spec else {}
+    rb = rec.get("rigid_body")
+    if rb is not None:
+        # the same starts on the rigid body, for a spec that asks for it (sampled_check)
+        if not spec.get("rigid_body"):
+            raise bad("rigid_body", "no such record: the spec does not ask for the rigid body")
+        rb_ma = rb.get("max_abs") if isinstance(rb, Mapping) else None
+        if not (isinstance(rb, Mapping) and rb.get("model") == "rigid_body"
+                and rb.get("passed") is True and isinstance(rb_ma, Mapping)
+                and all(_is_real(v) and 0 <= v < math.inf for v in rb_ma.values())
+                and _is_real(rb.get("V_end_max"))
+                and 0 <= rb["V_end_max"] <= rec["V_end_level"]):
+            raise bad("rigid_body", "a passed flight on model 'rigid_body' (model, passed "
+                      "true, max_abs of finite numbers, V_end_max <= V_end_level)")
     if spec.get("sample_time") != h or spec.get("law") != rec["law"]:
         raise InputError(f"{where}: h = {h!r}, law = {rec['law']!r} are not the spec's "
                          f"[design] sample_time = {spec.get('sample_time')!r}, law = "
@@ -404,8 +417,9 @@ def tested_words(rec: Mapping[str, Any]) -> str:
     law = str(rec["law"]).replace("_", "-")
     plants = (" at the corners of [uncertainty]"
               if str(rec.get("plants", "")).startswith("the corners") else "")
+    models = "Eq. (17) and the rigid body" if rec.get("rigid_body") else "Eq. (17)"
     return (f"{law}, integral {'on' if rec.get('integral', True) else 'off'}, {rec['runs']} "
-            f"sampled runs of {rec['horizon']:.3g} s on Eq. (17){plants} from the certified "
+            f"sampled runs of {rec['horizon']:.3g} s on {models}{plants} from the certified "
             "set's boundary, d at its bound; not a proof")
 
 

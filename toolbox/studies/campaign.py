@@ -297,23 +297,27 @@ class CampaignConfig:
         return not self.uncovered_because()
 
     def claim_level(self) -> float | None:
-        """The level L of the set {Vbar <= L} the runs are drawn from and covered on: 1 on
-        Eq. (17); the design's ``rigid_body_level`` on the rigid body for a design whose
-        spec asks for it (its claim ``rigid_body``); None on the rigid body otherwise."""
-        if self.plant == "paper":
+        """The level L of the set {Vbar <= L} the runs are drawn from: 1 on Eq. (17) and
+        where a sampled test flew the rigid body (:meth:`tested_record`); the design's
+        ``rigid_body_level`` on the rigid body for a design whose spec asks for it (its
+        claim ``rigid_body``); None on the rigid body otherwise."""
+        if self.plant == "paper" or self.tested_record() is not None:
             return 1.0
         spec = self.design_obj().design_spec()
         return spec.rigid_body_level if spec.rigid_body else None
 
     def tested_record(self) -> dict | None:
         """The design's sampled-test record (``sample_time["tested"]``) if this campaign flies
-        what it tested: its law at its period on Eq. (17) with the integral, exact
-        measurements (plants of the spec's ``[uncertainty]`` included); else None. Such
-        runs are covered for the claims a sampled run can judge (:data:`SAMPLED_KINDS`)."""
+        what it tested: its law at its period on Eq. (17) (or on the rigid body, where the
+        record has a passed ``rigid_body`` flight) with the integral, exact measurements
+        (plants of the spec's ``[uncertainty]`` included); else None. Such runs are
+        covered for the claims a sampled run can judge (:data:`SAMPLED_KINDS`)."""
         rec = (self.design_obj().sample_time or {}).get("tested")
+        plant_tested = self.plant == "paper" or (
+            self.plant == "rigid_body" and bool((rec or {}).get("rigid_body", {}).get("passed")))
         if (not rec or not rec.get("passed") or self.discretization != rec["law"]
                 or abs(self.dt - float(rec["h"])) > 1e-9 * float(rec["h"])
-                or self.plant != "paper" or self.mismatch or self.noisy or self.noise_box
+                or not plant_tested or self.mismatch or self.noisy or self.noise_box
                 or self.controller != "design"):
             return None
         return rec

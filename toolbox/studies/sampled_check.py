@@ -37,6 +37,9 @@ V_END_LEVEL = 0.05
 JUDGED_KINDS = ("state_bound", "pair_bound", "thrust", "rotor", "torque")
 #: The model the runs fly, as the record names it.
 MODEL = "paper"
+#: The second model a spec with ``[design] rigid_body = true`` is flown on
+#: (``sample_time["tested"]["rigid_body"]``).
+RIGID_BODY = "rigid_body"
 
 
 class SampledLoopError(QpidError, RuntimeError):
@@ -146,14 +149,14 @@ def sampled_test(design, h: float, law: str, runs: int, seed: int = 0) -> dict[s
         seed, integral, model, disturbance, the worst values (``max_abs`` of phi, theta,
         psi_dot, rad and rad/s; ``V_end_max``; ``command_ratio``, the largest command over
         its authority, <= 1 within it, None without such claims), ``V_end_level``,
-        ``passed``, ``fingerprint`` (of the gains it flew) and, if it failed, ``failure``.
+        ``passed``, ``fingerprint`` (of the gains it flew) and, if it failed, ``failure``;
+        for a spec with ``rigid_body = true`` whose Eq. (17) runs passed, ``rigid_body``:
+        the same starts flown on the rigid body (Eq. 5-14), its worst values, ``model``
+        and ``passed`` (the record passes only if both do).
     """
-    from toolbox.design.claims import design_claims
-    from toolbox.sim.batch import simulate_batch
-    from toolbox.studies.campaign import CampaignConfig, evaluate_claims, plant_scale_of
-
     st = starts(design, runs, seed)
-    ranged = design.design_spec().uncertainty is not None
+    spec = design.design_spec()
+    ranged = spec.uncertainty is not None
     N = st["sigma0"].shape[0]
     n = max(1, math.ceil(HORIZON_FACTOR / design.gamma / h - 1e-9))
     horizon = n * h
@@ -166,23 +169,51 @@ def sampled_test(design, h: float, law: str, runs: int, seed: int = 0) -> dict[s
         "V_end_level": V_END_LEVEL, "fingerprint": gains_fingerprint(design)}
     t0 = time.perf_counter()
     try:
-        ctrl = controller(design, h, law)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            res = simulate_batch(ctrl, st["sigma0"], horizon, h, d=st["d"], model=MODEL,
-                                 plant_scale=plant_scale_of(st["plants"]) if ranged else None)
+        flown = _fly(design, h, law, st, horizon, MODEL)
     except SampleTimeError as exc:
         rec.update({"passed": False, "wall_time_s": time.perf_counter() - t0,
                     "failure": {"start": None, "t": 0.0, "what": f"the runtime refuses it: {exc}"},
                     "max_abs": None, "V_end_max": None, "command_ratio": None})
         return rec
+    fails = flown.pop("fails")
+    rec.update(flown)
+    if spec.rigid_body and not fails:
+        # a spec that asks for the rigid body: the same starts on it (docs/sample-time.md)
+        rb = _fly(design, h, law, st, horizon, RIGID_BODY)
+        rb_fails = rb.pop("fails")
+        rec["rigid_body"] = {**rb, "model": RIGID_BODY, "passed": not rb_fails}
+        fails = [(t, i, f"on the rigid body: {what}") for t, i, what in rb_fails]
+    rec.update({"passed": not fails, "wall_time_s": time.perf_counter() - t0})
+    if fails:
+        t, i, what = min(fails)
+        rec["failure"] = {"start": st["label"][i], "sigma0": st["sigma0"][i].tolist(),
+                          "d": st["d"][i].tolist(), "t": None if math.isinf(t) else t,
+                          "what": what, "runs_failed": len({f[1] for f in fails})}
+    return rec
+
+
+def _fly(design, h: float, law: str, st: dict[str, Any], horizon: float, model: str
+         ) -> dict[str, Any]:
+    """Fly the starts ``st`` on ``model`` and judge them: the record's worst values and
+    ``fails``, a list of (time or inf, run, what)."""
+    from toolbox.design.claims import design_claims
+    from toolbox.sim.batch import simulate_batch
+    from toolbox.studies.campaign import CampaignConfig, evaluate_claims, plant_scale_of
+
+    ranged = design.design_spec().uncertainty is not None
+    N = st["sigma0"].shape[0]
+    ctrl = controller(design, h, law)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = simulate_batch(ctrl, st["sigma0"], horizon, h, d=st["d"], model=model,
+                             plant_scale=plant_scale_of(st["plants"]) if ranged else None)
     R = dict(res.stats)
     R["run"] = np.arange(N)
     # (the campaign's judge of the claims; its config only gives gamma and the horizon here)
     cfg = CampaignConfig(design=design.to_dict(), n=N, dt=h, t_end=horizon, discretization=law)
     claims = [c for c in design_claims(design) if c.kind in JUDGED_KINDS]
     ev = evaluate_claims(cfg, claims, R)
-    fails: list[tuple[float, int, str]] = []      # (time or inf, run, what)
+    fails: list[tuple[float, int, str]] = []
     for i in np.flatnonzero(R["diverged"]):
         fails.append((float(R["t_diverged"][i]), int(i),
                       "diverged (|phi| or |theta| reached pi/2, or the state left the floats)"))
@@ -198,19 +229,11 @@ def sampled_test(design, h: float, law: str, runs: int, seed: int = 0) -> dict[s
     ratios = [float(np.max(e["margin"])) + 1 for e in ev.values()
               if e["kind"] in ("rotor", "torque", "thrust")]
     ma = R["max_abs"]
-    rec.update({
-        "max_abs": {nm: float(np.max(ma[:, STATE_NAMES.index(nm)]))
-                    for nm in ("phi", "theta", "psi_dot")},
-        "V_end_max": float(np.max(R["V_final"])),
-        "command_ratio": max(ratios) if ratios else None,
-        "diverged": int(np.sum(R["diverged"])),
-        "passed": not fails, "wall_time_s": time.perf_counter() - t0})
-    if fails:
-        t, i, what = min(fails)
-        rec["failure"] = {"start": st["label"][i], "sigma0": st["sigma0"][i].tolist(),
-                          "d": st["d"][i].tolist(), "t": None if math.isinf(t) else t,
-                          "what": what, "runs_failed": len({f[1] for f in fails})}
-    return rec
+    return {"max_abs": {nm: float(np.max(ma[:, STATE_NAMES.index(nm)]))
+                        for nm in ("phi", "theta", "psi_dot")},
+            "V_end_max": float(np.max(R["V_final"])),
+            "command_ratio": max(ratios) if ratios else None,
+            "diverged": int(np.sum(R["diverged"])), "fails": fails}
 
 
 #: Boundary points :func:`integral_sweep_times` searches.
