@@ -116,6 +116,7 @@ def test_rotor_designs_of_other_sizes_fly_their_campaign_within_the_rotors(mass,
         mass, sample_time=2e-3, law="semi_implicit", sample_runs=4))
     code, out = qpid("design", "--spec", tmp_path / "s.toml", "--out", tmp_path / "s.json")
     assert code == 0, out
+    assert "integral sweep time" in out and "(tau_psi)" in out, out   # yaw is the fastest
     code, out = qpid("campaign", "--design", tmp_path / "s.json", "--n", "16", "--workers", "1",
                      "--out", tmp_path / "camp")
     assert code == 0, out

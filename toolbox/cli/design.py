@@ -199,8 +199,12 @@ def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
                                     progress=lambda s: update(description=s))
     except SampledLoopError as exc:
         failed(exc, solver=spec.solver, route=spec.route, wall_time_s=time.perf_counter() - t0)
+    from toolbox.studies.sampled_check import integral_sweep_times
+
+    sweep = integral_sweep_times(d)
     summary = {**res.summary(), "wall_time_s": wall, "safe_dt": d.safe_dt,
-               "sample_time": dict(d.sample_time)}
+               "sample_time": dict(d.sample_time),
+               "integral_sweep_time_s": sweep.tolist()}
     if "noise" in d.certificate:
         with _progress("a flight with the noise bound", console=err, quiet=as_json):
             summary["noise"] = {**d.certificate["noise"], "flight": _noise_flight(d)}
@@ -226,6 +230,7 @@ def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
             ("fastest mode at V = 1", f"{summary['fastest_mode_V1']:.4g} 1/s"),
             ("condition of P", f"{summary['P_condition']:.3g}"),
             ("sample time", d.sample_time_label()),
+            ("integral sweep time", _sweep_words(sweep)),
             *_noise_rows(d, summary.get("noise", {}).get("flight")),
             ("min margin", f"{res.min_margin:.3g}"),
             *([("vertices of (a)", f"{summary['vertices']['pairs']} pairs (A_i, B_j): "
@@ -288,6 +293,15 @@ def _noise_flight(d: Design) -> dict | None:
     return {"law": law, "dt": dt, "t_end": t_end, "runs": 1, "seed": 0,
             "saturated_fraction": float(st["rotor_saturated_samples"][0]) / res.meta["n_samples"],
             "V_max_settled": None if math.isnan(V) else V, "diverged": bool(st["diverged"][0])}
+
+
+def _sweep_words(sweep) -> str:
+    """The shortest of :func:`toolbox.studies.sampled_check.integral_sweep_times`, in words."""
+    from fmu_qpid.params import INPUT_NAMES
+
+    j = int(sweep.argmin())
+    return (f"{sweep[j]:.3g} s ({INPUT_NAMES[j]}): the integral covers the PD part's whole "
+            "command range in this time; a hold of h moves it h / that per sample")
 
 
 def _noise_rows(d: Design, flight: dict | None = None) -> list[tuple[str, str]]:
