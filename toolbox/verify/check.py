@@ -864,17 +864,7 @@ class ClaimSearch:
         xv = xv.copy()
         xv[0] = min(max(xv[0], 0.0), 1.0)
         xv[1:13] = self.project(xv[1:13])
-        w = xv[13:13 + nw]
-        beta = self._ball(nw)
-        if beta is not None:
-            xv[13:13 + nw] = self.w_in_ball(w, max(1.0 - xv[0], 0.0), beta)
-        elif isinstance(self.design.q, float):
-            room = max(1.0 - xv[0], 0.0) / self.design.q
-            nrm = float(np.linalg.norm(w))
-            if nrm * nrm > room:
-                xv[13:13 + nw] = w * (math.sqrt(room) / nrm)
-        else:
-            xv[13:13 + nw] = self.w_in_ball(w, max(1.0 - xv[0], 0.0))
+        xv[13:13 + nw] = self.w_in_ball(xv[13:13 + nw], max(1.0 - xv[0], 0.0), self._ball(nw))
         return xv
 
     def vbar_starts(self, rng, starts: int, nw: int, rest: Callable) -> list[np.ndarray]:
@@ -888,12 +878,7 @@ class ClaimSearch:
             z = yy * Vv ** r
             if abs(z[4]) > cons.eps_phi or abs(z[5]) > cons.eps_theta:
                 continue
-            w = rng.normal(size=nw)
-            beta = self._ball(nw)
-            if isinstance(self.design.q, float) and beta is None:
-                w *= rng.uniform() * math.sqrt((1 - Vv) / self.design.q) / np.linalg.norm(w)
-            else:
-                w *= rng.uniform() * math.sqrt(1 - Vv) / math.sqrt(self.wQw(w, beta))
+            w = self.random_w(rng, nw, Vv, beta=self._ball(nw))
             out.append(np.r_[Vv, yy, w, rest(rng)])
             if len(out) == starts:
                 break
