@@ -51,6 +51,45 @@ def test_paper_pid_respects_state_constraints_with_d():
     assert m["max_abs"]["psi_dot"] <= 0.9
 
 
+def test_stop_beyond_ends_the_run_where_the_bound_is_first_reached():
+    """paper-pid from Section 7's sigma_0 (phi = 0) swings phi out; stopped at 0.8 of its
+    peak, the run is the unstopped one up to the first time it gets there, and ends within
+    one output step of the event, |phi| within the bound."""
+    c = ImplicitPID("paper-pid", V_floor=0.05)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        full = simulate_continuous(c, SIGMA0, 1.0, d=SECTION7_DISTURBANCE)
+    bound = 0.8 * float(np.abs(full["phi"]).max())
+    above = np.abs(full["phi"]) >= bound
+    assert SIGMA0[4] == 0 and above.any()       # (phi starts inside: a real crossing)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cut = simulate_continuous(c, SIGMA0, 1.0, d=SECTION7_DISTURBANCE,
+                                  stop_beyond={"phi": bound, "psi_dot": 10.0})
+    stop = cut.meta["stopped"]
+    assert stop["state"] == "phi" and stop["bound"] == bound
+    t_first = full.t[np.flatnonzero(above)[0]]
+    dt = full.t[1] - full.t[0]
+    assert t_first - dt <= stop["t"] <= t_first
+    assert cut.t[-1] <= stop["t"] < cut.t[-1] + dt
+    k = len(cut.t)
+    # (the same integration up to the event: agreement at the solver's tolerances)
+    np.testing.assert_allclose(cut["phi"], full["phi"][:k], rtol=1e-4, atol=1e-6)
+    assert np.abs(cut["phi"]).max() <= bound * (1 + 1e-9)
+    assert full.meta["stopped"] is None
+
+
+def test_stop_beyond_refuses_what_it_cannot_honour():
+    c = ImplicitPID("paper-sat")
+    with pytest.raises(ValueError, match="stop_beyond.*'rho'"):
+        simulate_continuous(c, SIGMA0, 0.1, stop_beyond={"rho": 1.0})
+    with pytest.raises(ValueError, match=r"stop_beyond\['phi'\]"):
+        simulate_continuous(c, SIGMA0, 0.1, stop_beyond={"phi": -1.0})
+    with pytest.raises(ValueError, match="actuator"):
+        simulate_continuous(c, SIGMA0, 0.1, stop_beyond={"phi": 1.0},
+                            actuator=Actuator(eps=0.01, tau=0.02))
+
+
 @pytest.mark.slow
 def test_sampled_matches_continuous_at_small_dt():
     """ZOH at 1 ms against the continuous loop, saturated design: O(dt) agreement."""

@@ -161,23 +161,35 @@ Start = tuple[Sequence[float], Sequence[float]]
 
 def tuning_run(ctrl, spec: DesignSpec, start: Start | None = None) -> dict[str, Any]:
     """Fly the test of step 3 from ``start`` (default Section 7's sigma_0 and d) and judge
-    it: admissible (bounds with the margin), settling."""
+    it: admissible (bounds with the margin), settling.
+
+    The run stops the first time |phi|, |theta| or |psi_dot| reaches its bound (the point
+    is inadmissible from then on, whatever follows: a diverging or stiff run would
+    otherwise be flown to its end for the same verdict); its peaks are then those up to
+    that time and its settling time None."""
     lim = tuning_limits(spec)
     sigma0, d = (SECTION7_SIGMA0, SECTION7_DISTURBANCE) if start is None else start
+    attitude = {n: lim[n] for n in ("phi", "theta", "psi_dot")}
     try:
         res = simulate_continuous(ctrl, np.asarray(sigma0, dtype=float), TUNING_T_END,
                                   d=np.asarray(d, dtype=float), max_rhs=400_000,
-                                  output_dt=5e-3)
+                                  output_dt=5e-3, stop_beyond=attitude)
     except (RuntimeError, ValueError, ArithmeticError) as exc:
         return {"admissible": False, "settling_time": None, "why": f"run failed: {exc}"}
-    peaks = {n: float(np.abs(res[n]).max()) for n in ("phi", "theta", "psi_dot")}
+    peaks = {n: float(np.abs(res[n]).max()) for n in attitude}
     u1 = (float(res["u1"].min()), float(res["u1"].max()))
-    why = [f"|{n}| = {v:.3f} > {lim[n]:.3f}" for n, v in peaks.items() if v > lim[n]]
+    stop = res.meta["stopped"]
+    why = [f"|{n}| = {v:.3f} > {lim[n]:.3f}" for n, v in peaks.items()
+           if v > lim[n] and (stop is None or n != stop["state"])]
+    if stop is not None:
+        why.insert(0, f"|{stop['state']}| reached {stop['bound']:.3f} at t = {stop['t']:.3g} s "
+                      "(the run stops there)")
     tol = 1e-9 * lim["u1"][1]     # (a thrust clamp at the bound itself is inside)
     if u1[0] < lim["u1"][0] - tol or u1[1] > lim["u1"][1] + tol:
         why.append(f"u1 in [{u1[0]:.2f}, {u1[1]:.2f}] N outside [{lim['u1'][0]:.2f}, "
                    f"{lim['u1'][1]:.2f}]")
-    return {"admissible": not why, "settling_time": settling_time(res), "max_abs": peaks,
+    return {"admissible": not why,
+            "settling_time": None if stop is not None else settling_time(res), "max_abs": peaks,
             "u1_range": list(u1), "why": "; ".join(why)}
 
 
@@ -669,7 +681,7 @@ def tuned_for(design: Design) -> dict[str, Any]:
 
 # -- baselines tuned for another design, cached ------------------------------------------------
 #: Bumped when the tuning code changes what it computes (part of the cache key).
-TUNER_VERSION = 1
+TUNER_VERSION = 2
 CACHE_SCHEMA = "qpid.baseline-set/1"
 
 

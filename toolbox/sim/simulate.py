@@ -228,7 +228,8 @@ def simulate_continuous(ctrl, sigma0: Sequence[float], t_end: float, *,
                         progress: Callable[[float], None] | None = None,
                         max_rhs: int = 5_000_000,
                         plant_params: QuadrotorParams | None = None,
-                        rotor_limits: bool = False) -> Result:
+                        rotor_limits: bool = False,
+                        stop_beyond: dict[str, float] | None = None) -> Result:
     """Simulate the closed loop in continuous time (Section 7).
 
     Parameters
@@ -253,6 +254,10 @@ def simulate_continuous(ctrl, sigma0: Sequence[float], t_end: float, *,
         mass or inertia mismatch between design and plant.
     rotor_limits : pass the commanded input through the rotor-speed limits before the
         plant (the rotor-input model), instead of applying it as commanded.
+    stop_beyond : state name -> bound > 0 (SI units, rad), or None: the run ends the first
+        time some |sigma_name| reaches its bound from inside (a terminal event of the
+        integrator; without an actuator only). The result then ends at the last recorded
+        time before it, and ``meta["stopped"]`` is {"state", "bound", "t"}; else None.
     """
     w = "simulate_continuous"
     sigma0, d = _run_arguments(w, ctrl, sigma0, d, model)
@@ -262,6 +267,7 @@ def simulate_continuous(ctrl, sigma0: Sequence[float], t_end: float, *,
     rtol, atol = val.positive(rtol, "rtol", w), val.positive(atol, "atol", w)
     max_rhs = val.integer(max_rhs, "max_rhs", w, lo=1)
     val.boolean(rotor_limits, "rotor_limits", w)
+    events = _stop_events(w, stop_beyond, actuator)
     if plant_params is not None and not isinstance(plant_params, QuadrotorParams):
         raise val.fail(w, "plant_params", plant_params, "a QuadrotorParams or None")
     params = ctrl.params
@@ -297,14 +303,17 @@ def simulate_continuous(ctrl, sigma0: Sequence[float], t_end: float, *,
             kw = {"jac": jac}
         X0 = np.concatenate([sigma0, ctrl.internal_initial()])
         sol = solve_ivp(f, (0.0, t_end), X0, method=method, rtol=rtol, atol=atol,
-                        t_eval=t_eval, **kw)
+                        t_eval=t_eval, events=events or None, **kw)
         _check_solution(sol, ctrl, method, n_x)
         Y = sol.y.T
+        stopped = _stopped_by(sol, events)
+        t_eval = t_eval[:len(Y)]
         applied = None
         nfev = sol.nfev
     else:
         Y, applied, nfev = _simulate_delayed(ctrl, closed_loop, sigma0, t_end, actuator,
                                              t_eval, method, rtol, atol, warm, progress)
+        stopped = None
     if not np.all(np.isfinite(Y)):
         raise RuntimeError("the continuous-time loop diverged (non-finite state)")
     sig = _signals(ctrl, t_eval, Y[:, :12], Y[:, 12:12 + n_x], applied)
@@ -317,7 +326,7 @@ def simulate_continuous(ctrl, sigma0: Sequence[float], t_end: float, *,
             "d": d.tolist(), "perturbation": None if perturbation is None else perturbation.kind,
             "actuator": None if actuator is None else {"eps": actuator.eps, "tau": actuator.tau},
             "plant_params": None if plant_params is None else plant_params.to_dict(),
-            "rotor_limits": rotor_limits}
+            "rotor_limits": rotor_limits, "stopped": stopped}
     _warn_outside(sig.get("V"), t_eval, meta)
     meta["wall_time_s"] = time.perf_counter() - wall
     return Result(t_eval, sig, meta)
@@ -367,6 +376,39 @@ def _stopped(ctrl, method: str, t: float, X: np.ndarray, n_x: int, event: str,
                            f"units) {where}")
     raise IntegratorError(f"the integrator ({method}) {event}: {reason}, "
                           f"{_state_text(ctrl, t, X, n_x)}")
+
+
+def _stop_events(where: str, stop_beyond: dict[str, float] | None, actuator) -> list:
+    """The terminal events of ``stop_beyond`` (checked), one per state, in its order."""
+    if stop_beyond is None:
+        return []
+    if not isinstance(stop_beyond, dict) or not stop_beyond:
+        raise val.fail(where, "stop_beyond", stop_beyond,
+                       "a non-empty dict state name -> bound, or None")
+    if actuator is not None:
+        raise val.fail(where, "stop_beyond", stop_beyond, "None with an actuator (the "
+                       "delayed loop has no terminal events)")
+    events = []
+    for name, bound in stop_beyond.items():
+        val.text(name, "stop_beyond key", where, choices=STATE_NAMES)
+        bound = val.positive(bound, f"stop_beyond[{name!r}]", where)
+        j = STATE_NAMES.index(name)
+
+        def event(t, X, j=j, bound=bound):
+            return bound - abs(X[j])
+        event.terminal, event.direction = True, -1
+        event.state, event.bound = name, bound
+        events.append(event)
+    return events
+
+
+def _stopped_by(sol, events: list) -> dict | None:
+    """Which event of :func:`_stop_events` ended the run (the earliest), or None."""
+    hits = [(float(te[0]), e) for te, e in zip(sol.t_events or [], events) if len(te)]
+    if not hits:
+        return None
+    t, e = min(hits, key=lambda h: h[0])
+    return {"state": e.state, "bound": e.bound, "t": t}
 
 
 def _check_solution(sol, ctrl, method: str, n_x: int) -> None:
