@@ -230,7 +230,10 @@ def _wait_for_chunks(d: Path, k: int, proc, timeout=120):
 @pytest.mark.slow
 def test_interrupted_client_resumes_without_redoing_chunks(local_run, tmp_path):
     out = tmp_path / "c"
-    p = subprocess.Popen([QPID, "campaign", *SMALL, "--workers", "2", "--out", str(out)], env=ENV,
+    # one worker: the 9 chunks of about a second come one at a time, so 7 are still to come
+    # when the second is seen (with two, a client starved on a busy machine could record
+    # them all at once, and the Ctrl-C would land after the last)
+    p = subprocess.Popen([QPID, "campaign", *SMALL, "--workers", "1", "--out", str(out)], env=ENV,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         _wait_for_chunks(out, 2, p)

@@ -206,25 +206,34 @@ def student_design(shared_build):
 
 
 @pytest.fixture(scope="session")
-def student_tuned(student_design, tmp_path_factory):
-    """(design, baselines, origin, cache folder): the four baselines tuned for it, in a
-    cache folder of this run."""
+def student_tuned(student_design, shared_build):
+    """(design, baselines, origin, cache folder): the four baselines tuned for it once for
+    the whole run, in a cache folder of this run the workers share; ``origin`` is the
+    tuning's own ("tuned now, cached in ..."), the baselines are read back from the cache."""
+    import json
     import os
 
     from fmu_qpid.artifacts.resolve import load_design
     from toolbox.design.classical import tuned_baselines
-    cache = tmp_path_factory.mktemp("qpid-cache")
-    old = os.environ.get("QPID_CACHE_DIR")
-    os.environ["QPID_CACHE_DIR"] = str(cache)
-    try:
-        d = load_design(student_design)
-        b, origin = tuned_baselines(d)
-        yield d, b, origin, cache
-    finally:
-        if old is None:
-            os.environ.pop("QPID_CACHE_DIR", None)
-        else:
-            os.environ["QPID_CACHE_DIR"] = old
+
+    def in_cache(cache):
+        old = os.environ.get("QPID_CACHE_DIR")
+        os.environ["QPID_CACHE_DIR"] = str(cache)
+        try:
+            return tuned_baselines(load_design(student_design))
+        finally:
+            if old is None:
+                os.environ.pop("QPID_CACHE_DIR", None)
+            else:
+                os.environ["QPID_CACHE_DIR"] = old
+
+    def build(out):
+        _, origin = in_cache(out.with_suffix(""))
+        out.write_text(json.dumps({"origin": origin}))
+    record = shared_build("student-tuned.json", build)
+    cache = record.with_suffix("")
+    baselines, _ = in_cache(cache)
+    yield load_design(student_design), baselines, json.loads(record.read_text())["origin"], cache
 
 
 @pytest.mark.slow
