@@ -150,6 +150,48 @@ def test_a_design_with_sample_time_records_a_test_that_passed_and_loads(tested):
     assert "untested" in back.sample_time_label(1e-3)
 
 
+@pytest.mark.slow
+def test_the_fmu_of_a_tested_design_flies_its_tested_law_and_period_by_default(tested, tmp_path):
+    """Built with no parameter set, the controller FMU is the loop the sampled test flew:
+    the semi-implicit law with the declared 5 ms, steps of 5 ms accepted and longer ones
+    refused, the commands those of the test's controller, and the default experiment's
+    step the tested period (a design without a test keeps the explicit law and 1 ms)."""
+    pytest.importorskip("fmpy")
+    pytest.importorskip("pythonfmu")
+    from fmpy import read_model_description
+    from fmu_qpid.fmu.slave import ControllerAdapter, default_parameters
+    from fmu_qpid.params import STATE_NAMES
+    from toolbox.fmi.controller_fmu import build_controller_fmu
+    from toolbox.studies.sampled_check import controller, starts
+
+    d, path = tested
+    h = d.sampled_test["h"]
+    par = default_parameters(d)
+    assert par["discretization"] == "semi_implicit" and par["sample_time"] == h
+    assert default_parameters(load_design("paper-pid"))["discretization"] == "explicit"
+    a = ControllerAdapter(str(path))
+    a.exit_initialization()
+    assert a.safe_dt == pytest.approx(h, rel=1e-12)
+    ref = controller(d, h, "semi_implicit")
+    sigma = np.asarray(starts(d, 0, 0)["sigma0"][0], dtype=float)
+    for k in range(20):                      # (states moving in, as a stand-in for a plant)
+        s = sigma * math.exp(-2.0 * k * h)
+        for name, v in zip(STATE_NAMES, s):
+            a.set(name, float(v))
+        cmd = ref.step(k * h, s)
+        assert a.get("u1") == pytest.approx(cmd.u1, rel=1e-13)
+        assert [a.get(n) for n in ("tau_phi", "tau_theta", "tau_psi")] == pytest.approx(
+            list(cmd.tau), rel=1e-12, abs=1e-15)
+        assert a.do_step(k * h, h), a.messages
+    assert not a.do_step(20 * h, 2 * h)
+    assert "exceeds" in a.messages[-1][1]
+    fmu = build_controller_fmu(str(path), tmp_path / "tested.fmu")
+    md = read_model_description(str(fmu))
+    assert float(md.defaultExperiment.stepSize) == h
+    start = {v.name: v.start for v in md.modelVariables}
+    assert start["discretization"] == "semi_implicit" and float(start["sample_time"]) == h
+
+
 def _edited(path: Path, edit) -> dict:
     data = json.loads(path.read_text())
     edit(data)

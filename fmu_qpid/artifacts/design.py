@@ -159,6 +159,13 @@ class Design:
         v = self.sample_time.get("safe_dt") if self.sample_time else None
         return None if v is None else float(v)
 
+    @property
+    def sampled_test(self) -> dict[str, Any] | None:
+        """The record of the design's passed sampled test (``sample_time["tested"]``:
+        period ``h`` in s, ``law``, the flights' worst values), or None without one; a
+        design is written only with a test that passed, and the loader re-checks it."""
+        return (self.sample_time or {}).get("tested")
+
     def sample_time_label(self, h: float | None = None) -> str:
         """What the stored sample time is, in words: ``"tested sample time <h> s
         (<what tested it>)"``; ``h`` defaults to the sampled test's period if the design
@@ -172,7 +179,7 @@ class Design:
         numerical test, not a guarantee for the sampled loop whose V moves and whose
         integral runs, so every message calls it tested and says how large the test was.
         """
-        tested = (self.sample_time or {}).get("tested")
+        tested = self.sampled_test
         if tested is not None and (h is None or abs(h - tested["h"]) <= 1e-12 * tested["h"]):
             return f"tested sample time {tested['h']:.4g} s ({tested_words(tested)})"
         if tested is not None:

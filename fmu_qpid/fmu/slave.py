@@ -117,8 +117,10 @@ def variables() -> tuple[Variable, ...]:
                  "the declared hold period h of the semi-implicit law (0: none declared); "
                  "longer communication steps are refused", "fixed", 0.0),
         Variable("safe_dt", "calculatedParameter", "Real", "s",
-                 "the largest safe zero-order-hold period of the configuration in force "
-                 "(the design's until exitInitializationMode); longer steps are refused",
+                 "the longest communication step of the configuration in force (the "
+                 "design's until exitInitializationMode): c V_hi for the semi-implicit law, "
+                 "capped by sample_time; the frozen-V screen's bound for the explicit law "
+                 "(a screen, not a guarantee); longer steps are refused",
                  "fixed"),
     ]
     return tuple(out)
@@ -136,16 +138,20 @@ def baseline_variables() -> tuple[Variable, ...]:
 def default_parameters(design: Design) -> dict[str, Any]:
     """The parameters' start values for a design: its integral switch and saturation;
     for an unsaturated design, V_floor = the lower end of the V range over which its
-    safe sample time was computed (below it the hold is not certified)."""
+    safe sample time was computed (below it the hold is not certified); the law and
+    declared period of its passed sampled test (``Design.sampled_test``) if it has one,
+    so that the FMU as built flies the loop the test flew, else the explicit law."""
     sat = design.saturation
+    tested = design.sampled_test
+    law = tested["law"] if tested else "explicit"
     return {
         "integral": bool(design.integral),
         "saturation": sat is not None,
         "V_a": float(sat[0]) if sat else 0.0,
         "V_b": float(sat[1]) if sat else 0.0,
         "V_floor": design.V_floor or 0.0,
-        "discretization": "explicit",
-        "sample_time": 0.0,
+        "discretization": law,
+        "sample_time": float(tested["h"]) if tested and law == "semi_implicit" else 0.0,
     }
 
 

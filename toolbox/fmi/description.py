@@ -85,7 +85,8 @@ def controller_model_description(design: Design | None, *, certified: bool, guid
     variables : the interface, value reference = position (default: an implicit
         design's, :data:`fmu_qpid.fmu.slave.VARIABLES`)
     defaults : the parameters' start values (default: :func:`default_parameters`)
-    safe_dt : the safe sample time, s, for the default experiment (default: the design's)
+    safe_dt : the safe sample time, s, for the default experiment (default: the design's;
+        a design with a passed sampled test has its period instead)
     label : what the description names (default: ``design 'NAME'``)
     description : the whole description attribute instead (default: the implicit PID's
         with ``label``)
@@ -94,7 +95,11 @@ def controller_model_description(design: Design | None, *, certified: bool, guid
         raise ValueError(f"fmi_version = {fmi_version!r}; expected '2.0' or '3.0'")
     fmi3 = fmi_version == "3.0"
     defaults = default_parameters(design) if defaults is None else defaults
-    step = default_step(design.safe_dt if safe_dt is None and design is not None else safe_dt)
+    tested = design.sampled_test if design is not None else None
+    # (a design's passed sampled test: its period, which the default parameters' law
+    # accepts: the test flew the runtime that refuses a longer step)
+    step = float(tested["h"]) if tested is not None else default_step(
+        design.safe_dt if safe_dt is None and design is not None else safe_dt)
     label = f"design {design.name!r}" if label is None and design is not None else label
     head = [
         '<?xml version="1.0" encoding="UTF-8"?>',
