@@ -179,9 +179,12 @@ def test_the_fmu_of_a_tested_design_flies_its_tested_law_and_period_by_default(t
         for name, v in zip(STATE_NAMES, s):
             a.set(name, float(v))
         cmd = ref.step(k * h, s)
-        assert a.get("u1") == pytest.approx(cmd.u1, rel=1e-13)
+        # (the same code on the same inputs; the clocks differ in the last bit. The
+        # explicit law's commands differ from these by about 3 %)
+        scale = max(abs(v) for v in cmd.tau)
+        assert a.get("u1") == pytest.approx(cmd.u1, rel=1e-10)
         assert [a.get(n) for n in ("tau_phi", "tau_theta", "tau_psi")] == pytest.approx(
-            list(cmd.tau), rel=1e-12, abs=1e-15)
+            list(cmd.tau), rel=1e-10, abs=1e-10 * scale)
         assert a.do_step(k * h, h), a.messages
     assert not a.do_step(20 * h, 2 * h)
     assert "exceeds" in a.messages[-1][1]
