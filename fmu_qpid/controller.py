@@ -398,11 +398,12 @@ class ImplicitPID:
 
     @property
     def safe_dt(self) -> float:
-        """The largest safe zero-order-hold period (s) of this configuration: from the
+        """The longest zero-order-hold period (s) this configuration accepts: from the
         design's sample-time table for the explicit law
         (:meth:`fmu_qpid.artifacts.design.Design.safe_dt_for`; 0.0 for the unsaturated law
         without a V floor); c V_hi for the semi-implicit law (its floor h/c then
-        stays within the analysed range)."""
+        stays within the analysed range). A screen, not a guarantee: only the design's
+        sampled test backs a period (docs/sample-time.md)."""
         return self.safe_dt_by(self.design)
 
     def safe_dt_by(self, design: Design) -> float:

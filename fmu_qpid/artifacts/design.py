@@ -154,8 +154,9 @@ class Design:
 
     @property
     def safe_dt(self) -> float | None:
-        """The largest safe zero-order-hold period of the design's own V range, s,
-        or None if not computed."""
+        """The frozen-V screen's longest zero-order-hold period over the design's own V
+        range, s, or None if not computed (a screen, not a guarantee: only a sampled
+        test, :attr:`sampled_test`, backs a period; docs/sample-time.md)."""
         v = self.sample_time.get("safe_dt") if self.sample_time else None
         return None if v is None else float(v)
 
@@ -240,7 +241,7 @@ class Design:
         table = (self.sample_time or {}).get("table")
         if not table:
             raise SampleTimeError(f"{self.label} has no sample-time table "
-                                  "(sample_time.table): its safe sample time is unknown; "
+                                  "(sample_time.table): no hold period of it was screened; "
                                   "re-certify it with qpid certify --out or qpid design --out")
         return table_safe_dt(table, V_lo, V_hi)
 

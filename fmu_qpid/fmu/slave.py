@@ -130,7 +130,8 @@ def baseline_variables() -> tuple[Variable, ...]:
     """A baseline's interface, in value-reference order."""
     out = _outputs("the controller's step", COMMAND_OUTPUTS, BASELINE_BOOLEAN_OUTPUTS)
     out.append(Variable("safe_dt", "calculatedParameter", "Real", "s",
-                        "the baseline's safe zero-order-hold period; longer steps are refused",
+                        "the baseline's hover-loop bound on the zero-order-hold period (its "
+                        "linearisation at hover); longer steps are refused",
                         "fixed"))
     return tuple(out)
 

@@ -570,8 +570,8 @@ def compare(out_dir: str | Path | None = None, *, controllers: Sequence[Any] = D
             try:
                 ctrl, law = build_for(e, sc, paper_sat)
                 if sc.mode == "sampled" and sc.dt > _safe_dt(ctrl) * (1 + 1e-9):
-                    law += (f" [dt = {sc.dt:g} s beyond its safe sample time "
-                            f"{_safe_dt(ctrl):.3g} s]")
+                    law += (f" [dt = {sc.dt:g} s beyond the longest hold its screen "
+                            f"accepts, {_safe_dt(ctrl):.3g} s: untested]")
                 row["law"] = law
                 timed.setdefault(e.label, ctrl)
             except (ValueError, RuntimeError, SampleTimeError) as exc:
@@ -817,7 +817,8 @@ def write_markdown(c: Comparison, path: Path, ref: Design, scenarios, table) -> 
         keys = {k: t[k] for k in ("rho", "lambda", "gamma", "gamma_max", "V_sigma0")
                 if k in t}
         text.append(f"- `{name}`: " + ", ".join(f"{k} = {_fmt(v, 4)}" for k, v in keys.items())
-                    + (f"; safe sample time {_fmt(b.safe_dt, 3)} s" if b.safe_dt else ""))
+                    + (f"; hover-loop bound on the sample time {_fmt(b.safe_dt, 3)} s"
+                       if b.safe_dt else ""))
     if c.claims:
         text += ["", f"## Claims of `{ref.name}` that do not hold\n"]
         text += [f"- {x}" for x in c.claims]
