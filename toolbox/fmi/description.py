@@ -85,8 +85,8 @@ def controller_model_description(design: Design | None, *, certified: bool, guid
     variables : the interface, value reference = position (default: an implicit
         design's, :data:`fmu_qpid.fmu.slave.VARIABLES`)
     defaults : the parameters' start values (default: :func:`default_parameters`)
-    safe_dt : the safe sample time, s, for the default experiment (default: the design's;
-        a design with a passed sampled test has its period instead)
+    safe_dt : the longest accepted step, s, for the default experiment (default: the
+        design's frozen-V bound; a design with a passed sampled test has its period instead)
     label : what the description names (default: ``design 'NAME'``)
     description : the whole description attribute instead (default: the implicit PID's
         with ``label``)
