@@ -195,6 +195,41 @@ def test_the_fmu_of_a_tested_design_flies_its_tested_law_and_period_by_default(t
     assert start["discretization"] == "semi_implicit" and float(start["sample_time"]) == h
 
 
+@pytest.mark.slow
+def test_verify_flies_the_sampled_claim_again_from_starts_the_test_did_not_fly(tested):
+    """qpid verify judges the sampled claim by a flight of its own: 12 boundary starts
+    drawn with another seed than the test's, at the tested 5 ms and law; the claim holds.
+    A record whose horizon is too short for V to fall below the test's level (edited in
+    memory: the loader would refuse it) is a counterexample naming the start."""
+    from dataclasses import replace
+
+    from toolbox.studies.sampled_check import reflight, starts
+    from toolbox.verify.check import SAMPLED_RUNS_PER_START, STARTS, verify
+
+    d, _ = tested
+    rep = verify(d, models=("paper",), sampled_flight=reflight)
+    (chk,) = [c for c in rep.checks if c.kind == "sampled"]
+    assert chk.claim and chk.held and chk.name == "sampled:paper", chk.detail
+    assert chk.detail["runs"] == SAMPLED_RUNS_PER_START * STARTS
+    assert chk.detail["seed"] != d.sampled_test["seed"] and chk.detail["h"] == 5e-3
+    assert 0 < chk.value <= chk.bound == d.sampled_test["V_end_level"]
+    fresh = starts(d, chk.detail["runs"], chk.detail["seed"])["sigma0"][-chk.detail["runs"]:]
+    tested_starts = starts(d, 2, d.sampled_test["seed"])["sigma0"]
+    assert not any(np.allclose(f, t) for f in fresh for t in tested_starts)
+    rec = {**d.sampled_test, "horizon": 0.05}
+    short = replace(d, sample_time={**d.sample_time, "tested": rec})
+    rep = verify(short, models=("paper",), sampled_flight=reflight)
+    (chk,) = [c for c in rep.checks if c.kind == "sampled"]
+    assert not chk.held and chk.value > chk.bound
+    assert "at the end, above 0.05" in chk.detail["counterexamples"][0], chk.detail
+    assert "boundary point" in chk.detail["counterexamples"][0]
+    # without the flight (the library call of a layer below studies) it is not judged,
+    # and a claim not judged does not pass
+    rep = verify(d, models=("paper",))
+    (chk,) = [c for c in rep.checks if c.kind == "sampled"]
+    assert chk.claim and not chk.held and "sampled_flight" in chk.detail["skipped"]
+
+
 def _edited(path: Path, edit) -> dict:
     data = json.loads(path.read_text())
     edit(data)

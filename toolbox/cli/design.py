@@ -389,6 +389,7 @@ def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
     try:
         from toolbox.verify.check import (format_report, load_for_verify, preflight, verdict_lines,
                                     verify)
+        from toolbox.studies.sampled_check import reflight
     except ImportError as exc:
         bad(f"qpid verify needs casadi: {exc} (pip install 'fmu-qpid[symbolic]')")
     from toolbox.design.spec import load_spec
@@ -400,7 +401,7 @@ def verify_cmd(design_arg, spec_path, as_json, seed, starts) -> None:
     except ValueError as exc:
         bad(str(exc))
     with _progress(f"qpid verify {design.name}", console=err, quiet=as_json) as update:
-        rep = verify(design, seed=seed, starts=starts,
+        rep = verify(design, seed=seed, starts=starts, sampled_flight=reflight,
                      progress=lambda s: update(description=f"verify {design.name}: {s}"))
     if as_json:
         click.echo(rep.to_json())

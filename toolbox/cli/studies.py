@@ -176,6 +176,7 @@ def _demo_verify(out: Path, synthesised: Design) -> list[dict] | None:
     reports (JSON) as a list, None without casadi."""
     try:
         from toolbox.verify.check import verify
+        from toolbox.studies.sampled_check import reflight
     except ImportError as exc:  # pragma: no cover - casadi is missing
         _notice(f"qpid verify skipped: {exc} (pip install 'fmu-qpid[symbolic]')")
         return None
@@ -183,7 +184,8 @@ def _demo_verify(out: Path, synthesised: Design) -> list[dict] | None:
     docs = []
     for label, design in (("paper-pid", "paper-pid"), ("paper.toml", synthesised)):
         with _progress(f"verify {label}", console=err) as update:
-            rep = verify(design, progress=lambda s: update(description=f"verify {label}: {s}"))
+            rep = verify(design, sampled_flight=reflight,
+                         progress=lambda s: update(description=f"verify {label}: {s}"))
         doc = rep.to_dict()
         docs.append(doc)
         atomic.write_text(out / f"{doc['design']}.json", val.finite_json(doc, indent=1) + "\n",

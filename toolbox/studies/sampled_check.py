@@ -117,6 +117,36 @@ def starts(design, runs: int, seed: int) -> dict[str, Any]:
     return {"sigma0": np.array(S), "d": np.array(Dd), "label": np.array(lab), "plants": plants}
 
 
+def fresh_starts(design, runs: int, seed: int) -> dict[str, Any]:
+    """The ``runs`` random boundary starts of :func:`starts` alone (no sigma0, no extreme
+    points), with their d corners and plants: another sample of {Vbar(0) = 1} for a flight
+    with a seed other than the test's (``qpid verify``)."""
+    if runs < 1:
+        raise ValueError(f"fresh_starts: runs = {runs!r}; expected an integer >= 1")
+    st = starts(design, runs, seed)
+    return {k: v[-runs:] for k, v in st.items()}
+
+
+def reflight(design, runs: int, seed: int, model: str) -> dict[str, Any]:
+    """The design's passed sampled test flown again from :func:`fresh_starts` (``runs``
+    starts drawn with ``seed``) on ``model`` ("paper" or "rigid_body"), at the test's
+    period, law and horizon, judged by :func:`fly`: its dict, with ``labels`` (runs,) and
+    ``sigma0`` (runs, 12) of the starts. ``qpid verify`` judges the ``sampled`` claim with
+    it (``toolbox.verify.check.verify``'s ``sampled_flight``).
+
+    Raises
+    ------
+    SampleTimeError
+        If the runtime refuses the tested period.
+    """
+    rec = design.sampled_test
+    if rec is None:
+        raise ValueError(f"reflight: {design.label} has no passed sampled test")
+    st = fresh_starts(design, runs, seed)
+    flown = fly(design, float(rec["h"]), str(rec["law"]), st, float(rec["horizon"]), model)
+    return {**flown, "labels": st["label"].tolist(), "sigma0": st["sigma0"]}
+
+
 def controller(design, h: float, law: str):
     """The controller the runtime and the FMUs fly at period ``h`` with ``law``: the
     design's saturation, its V floor if unsaturated, the integral on."""
@@ -169,7 +199,7 @@ def sampled_test(design, h: float, law: str, runs: int, seed: int = 0) -> dict[s
         "V_end_level": V_END_LEVEL, "fingerprint": gains_fingerprint(design)}
     t0 = time.perf_counter()
     try:
-        flown = _fly(design, h, law, st, horizon, MODEL)
+        flown = fly(design, h, law, st, horizon, MODEL)
     except SampleTimeError as exc:
         rec.update({"passed": False, "wall_time_s": time.perf_counter() - t0,
                     "failure": {"start": None, "t": 0.0, "what": f"the runtime refuses it: {exc}"},
@@ -179,7 +209,7 @@ def sampled_test(design, h: float, law: str, runs: int, seed: int = 0) -> dict[s
     rec.update(flown)
     if spec.rigid_body and not fails:
         # a spec that asks for the rigid body: the same starts on it (docs/sample-time.md)
-        rb = _fly(design, h, law, st, horizon, RIGID_BODY)
+        rb = fly(design, h, law, st, horizon, RIGID_BODY)
         rb_fails = rb.pop("fails")
         rec["rigid_body"] = {**rb, "model": RIGID_BODY, "passed": not rb_fails}
         fails = [(t, i, f"on the rigid body: {what}") for t, i, what in rb_fails]
@@ -192,10 +222,17 @@ def sampled_test(design, h: float, law: str, runs: int, seed: int = 0) -> dict[s
     return rec
 
 
-def _fly(design, h: float, law: str, st: dict[str, Any], horizon: float, model: str
-         ) -> dict[str, Any]:
-    """Fly the starts ``st`` on ``model`` and judge them: the record's worst values and
-    ``fails``, a list of (time or inf, run, what)."""
+def fly(design, h: float, law: str, st: dict[str, Any], horizon: float, model: str
+        ) -> dict[str, Any]:
+    """Fly the starts ``st`` (:func:`starts`) on ``model`` at period ``h`` (s) with
+    ``law`` for ``horizon`` (s), and judge them as the test does: the record's worst values
+    and ``fails``, a list of (time or inf, run, what).
+
+    Raises
+    ------
+    SampleTimeError
+        If the runtime refuses ``h`` for ``law``.
+    """
     from toolbox.design.claims import design_claims
     from toolbox.sim.batch import simulate_batch
     from toolbox.studies.campaign import CampaignConfig, evaluate_claims, plant_scale_of

@@ -1526,8 +1526,10 @@ def _initial_checks(cs: ClaimSearch, claim: Claim | None) -> list[Check]:
 
 def claim_checks(design: Design, spec: DesignSpec, claims: Sequence[Claim], *,
                  seed: int = SEED, starts: int = STARTS, models=("paper", "rigid_body"),
-                 timings: dict | None = None) -> list[Check]:
-    """Part 2 of the module docstring, one Check per search."""
+                 timings: dict | None = None, sampled_flight: Callable | None = None
+                 ) -> list[Check]:
+    """Part 2 of the module docstring, one Check per search (``sampled_flight``: see
+    :func:`verify`)."""
     by_name = {c.name: c for c in claims}
 
     def rng_for(tag: str):
@@ -1571,6 +1573,70 @@ def claim_checks(design: Design, spec: DesignSpec, claims: Sequence[Claim], *,
     t0 = time.perf_counter()
     out.extend(_noise_checks(design, claims, rng_for, starts))
     timings["noise"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    out.extend(_sampled_checks(design, claims, rng_for, starts, models, sampled_flight))
+    timings["sampled"] = time.perf_counter() - t0
+    return out
+
+
+#: Fresh boundary starts per start of part 2 that the sampled re-flight draws.
+SAMPLED_RUNS_PER_START = 2
+
+
+def _sampled_checks(design: Design, claims: Sequence[Claim], rng_for, starts: int,
+                    models, flight: Callable | None) -> list[Check]:
+    """The claim of a passed sampled test, flown again from starts the test did not fly.
+
+    ``flight(design, runs, seed, model)`` (the CLI passes
+    :func:`toolbox.studies.sampled_check.reflight`, a layer above this one) flies
+    ``SAMPLED_RUNS_PER_START * starts`` random points of {Vbar(0) = 1} drawn with a seed
+    from verify's own (never the test's), each with a corner of the d box (and of the
+    parameter box), at the tested period and law with the integral for the test's horizon,
+    on Eq. (17) and, if the test flew it and ``models`` has it, on the rigid body. A run
+    that diverges, breaks a state, thrust or rotor claim, or ends above the test's V level
+    is a counterexample (the test's own judge); so is a period the runtime refuses. Without
+    ``flight`` the claim is not judged, and a claim not judged does not pass.
+    """
+    from fmu_qpid.artifacts.design import SampleTimeError
+
+    claim = next((c for c in claims if c.kind == "sampled"), None)
+    if claim is None:
+        return []
+    rec = design.sampled_test
+    runs = SAMPLED_RUNS_PER_START * starts
+    seed = int(rng_for("sampled").integers(1, 2 ** 31))
+    if seed == int(rec["seed"]):
+        seed += 1
+    h, law, horizon = float(rec["h"]), str(rec["law"]), float(rec["horizon"])
+    flown_models = ["paper"] + (["rigid_body"] if rec.get("rigid_body") and "rigid_body" in models
+                                else [])
+    out = []
+    for model in flown_models:
+        detail = {"runs": runs, "seed": seed, "h": h, "law": law, "horizon": horizon,
+                  "model": model}
+        name, bound = f"sampled:{model}", float(claim.bound)
+        if flight is None:
+            out.append(Check(name, "sampled", None, bound, False, 0.0, True, block=claim.block,
+                             detail={**detail, "skipped": "not flown: verify() was called "
+                                     "without sampled_flight (qpid verify passes "
+                                     "toolbox.studies.sampled_check.reflight)"}))
+            continue
+        try:
+            flown = dict(flight(design, runs, seed, model))
+        except SampleTimeError as exc:
+            out.append(Check(name, "sampled", None, bound, False, 0.0, True, block=claim.block,
+                             detail={**detail, "skipped": f"the runtime refuses it: {exc}"}))
+            continue
+        fails = sorted(flown.pop("fails"))
+        labels, sigma0 = flown.pop("labels"), flown.pop("sigma0")
+        detail.update(flown)
+        detail["counterexamples"] = [
+            f"{labels[i]}: {what}" + ("" if math.isinf(t) else f" (t = {t:.4g} s)")
+            for t, i, what in fails[:3]]
+        out.append(Check(name, "sampled", flown["V_end_max"], bound, not fails, 0.0, True,
+                         block=claim.block,
+                         state=_state(sigma_to_zeta(sigma0[fails[0][1]])) if fails else None,
+                         detail=detail))
     return out
 
 
@@ -1655,7 +1721,8 @@ def record_checks(design: Design) -> list[Check]:
 
 def verify(design: Design | str, spec: DesignSpec | None = None, *, seed: int = SEED,
            starts: int = STARTS, models=("paper", "rigid_body"),
-           progress: Callable[[str], None] | None = None) -> Report:
+           progress: Callable[[str], None] | None = None,
+           sampled_flight: Callable | None = None) -> Report:
     """Run every check of the module docstring on ``design``; the :class:`Report`.
 
     Parameters
@@ -1666,6 +1733,10 @@ def verify(design: Design | str, spec: DesignSpec | None = None, *, seed: int = 
     seed, starts : the multistart of part 2 (every search draws its starts from
         ``numpy.random.default_rng([seed, *name])``).
     models : nonlinear plants of part 2 ("paper": Eq. 17, "rigid_body").
+    sampled_flight : ``f(design, runs, seed, model) -> dict`` that flies a passed sampled
+        test again from fresh starts (:func:`toolbox.studies.sampled_check.reflight`,
+        which ``qpid verify`` passes; it lives a layer above), or None: then the
+        ``sampled`` claim of a tested design is not judged and does not pass.
     """
     wall = time.perf_counter()
     overridden = spec is not None      # (the records are the design's own spec's)
@@ -1686,7 +1757,7 @@ def verify(design: Design | str, spec: DesignSpec | None = None, *, seed: int = 
         checks = record_checks(d) + checks
     say("the claims by optimisation (IPOPT)")
     checks += claim_checks(d, spec, claims, seed=seed, starts=starts, models=models,
-                           timings=timings)
+                           timings=timings, sampled_flight=sampled_flight)
     return Report(d.name, checks, claims, seed, starts, time.perf_counter() - wall, timings)
 
 
