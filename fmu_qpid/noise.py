@@ -27,11 +27,14 @@ NOISE_RATE_FRACTION = 0.5
 #: The largest ln(V_1 / V_floor) allowed: a noisy measurement of a state with V >= V_1
 #: keeps the whole segment between them in {V >= V_floor}; V_1 <= 2 V_floor.
 NOISE_LOG_SPREAD = math.log(2.0)
-#: Where no floor admits the sound claim: V_floor = this * V_noise (the level of the
-#: noise box), at most 1 (docs/theory/noise.md, "The rule"; tested, not derived).
-V_FLOOR_FACTOR = 2.0
-#: The claimed ultimate level of V, V_claim = min(1, this * V_floor) (tested, not derived:
-#: docs/theory/noise.md says by which flights).
+#: The rule of a record (``certificate["noise"]["rule"]``): 2 keeps the design's own floor
+#: where no floor admits the sound claim; records without the key are rule 1's, which
+#: raised it to min(1, V_FLOOR_FACTOR_RULE1 V_noise) (docs/theory/noise.md, "The rule").
+RULE = 2
+V_FLOOR_FACTOR_RULE1 = 2.0
+#: The level V of the true state is claimed to stay below from the settling bound on,
+#: V_claim = min(1, this * max(V_floor, V_noise)) (rule 1: this * V_floor); tested by the
+#: sampled test's noisy flights, not derived (docs/theory/noise.md).
 V_CLAIM_FACTOR = 2.0
 #: Relative tolerance of the re-check of a stored record (eigenvalues and norms of P).
 RECHECK_RTOL = 1e-6
@@ -166,10 +169,10 @@ def noise_record(design, lower: float) -> dict[str, Any]:
     (docs/theory/noise.md, "The rule").
 
     ``V_sound`` is :func:`choose_V_floor`'s V, or None where no floor in (0, 1] admits
-    the sound decrease claim; V_floor = max(``lower``, V_sound) then, else
-    max(``lower``, min(1, V_FLOOR_FACTOR V_noise)) with ``decrease`` "not claimed".
-    The constants of :func:`noise_bounds` at V_floor, the rate left (gamma - cost), V_noise
-    and the tested V_claim are stored with it.
+    the sound decrease claim; V_floor = max(``lower``, V_sound), else ``lower`` (the
+    design's own floor) with ``decrease`` "not claimed". The constants of
+    :func:`noise_bounds` at V_floor, the rate left (gamma - cost), V_noise and V_claim are
+    stored with it, and ``rule`` = :data:`RULE`.
     """
     spec = design.design_spec()
     nz = zeta_noise(spec.noise, design.P)
@@ -178,18 +181,22 @@ def noise_record(design, lower: float) -> dict[str, Any]:
         sound = choose_V_floor(*args, design.gamma, design.integral)
     except InputError:
         sound = None
-    return _record(design, spec.noise, nz, sound, lower)
+    return _record(design, spec.noise, nz, sound, lower, RULE)
 
 
-def _floor(sound: float | None, V_noise: float, lower: float) -> float:
+def _floor(sound: float | None, V_noise: float, lower: float, rule: int) -> float:
     if sound is not None:
         return max(lower, sound)
-    return max(lower, min(1.0, V_FLOOR_FACTOR * V_noise))
+    return lower if rule == 2 else max(lower, min(1.0, V_FLOOR_FACTOR_RULE1 * V_noise))
 
 
-def _record(design, noise, nz, sound, lower) -> dict[str, Any]:
+def _claim_level(V_floor: float, V_noise: float, rule: int) -> float:
+    return min(1.0, V_CLAIM_FACTOR * (max(V_floor, V_noise) if rule == 2 else V_floor))
+
+
+def _record(design, noise, nz, sound, lower, rule: int) -> dict[str, Any]:
     V_noise = noise_level(design.P, design.weights, nz)
-    V_floor = _floor(sound, V_noise, lower)
+    V_floor = _floor(sound, V_noise, lower, rule)
     b = noise_bounds(design.K, design.P, design.q, design.weights, design.input_scaling, nz,
                      V_floor, design.integral)
     return {"noise": list(noise), "zeta_noise": nz.tolist(), "V_noise": V_noise,
@@ -197,7 +204,8 @@ def _record(design, noise, nz, sound, lower) -> dict[str, Any]:
             "rate": design.gamma - b["cost"], "fraction": NOISE_RATE_FRACTION,
             "V_1": V_floor * math.exp(min(b["beta"], 600.0)),     # (capped: finite in JSON)
             "decrease": "sound" if sound is not None else "not claimed",
-            "V_claim": min(1.0, V_CLAIM_FACTOR * V_floor), "V_claim_status": "tested"}
+            "V_claim": _claim_level(V_floor, V_noise, rule), "V_claim_status": "tested",
+            **({"rule": rule} if rule != 1 else {})}
 
 
 def check_noise_record(design) -> str | None:
@@ -215,8 +223,11 @@ def check_noise_record(design) -> str | None:
     Vf, sound, lower = design.V_floor, rec.get("V_sound"), rec.get("lower")
     if not (_real(lower) and lower >= 0 and (sound is None or _real(sound) and sound > 0)):
         return f"its noise record's lower = {lower!r} or V_sound = {sound!r} is not a number >= 0"
+    rule = rec.get("rule", 1)
+    if isinstance(rule, bool) or rule not in (1, 2):
+        return f"its noise record's rule = {rule!r}; expected 1 or 2"
     nz = zeta_noise(spec.noise, design.P)
-    fresh = _record(design, spec.noise, nz, sound, lower)
+    fresh = _record(design, spec.noise, nz, sound, lower, rule)
     if Vf is None or abs(Vf - fresh["V_floor"]) > RECHECK_RTOL * fresh["V_floor"]:
         return (f"its V floor {Vf!r} (the lower end of its sample-time V range) is not the "
                 f"rule's {fresh['V_floor']!r}")

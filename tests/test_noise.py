@@ -3,6 +3,7 @@ slopes of the law, the design's noise record and its re-check on load."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -141,14 +142,28 @@ def test_a_noise_bound_the_sound_bound_admits_sets_the_floor_and_is_rechecked():
 
 
 @pytest.mark.slow
-def test_compare_noise_is_beyond_the_sound_bound_and_the_floor_falls_back_to_the_rule():
+def test_compare_noise_is_beyond_the_sound_bound_and_the_floor_falls_back_to_the_rule(
+        monkeypatch):
     d, rec = _noisy_paper_pid(NOISE)
     assert rec["decrease"] == "not claimed" and rec["V_sound"] is None and rec["rate"] < 0
-    assert rec["V_floor"] == pytest.approx(min(1.0, N.V_FLOOR_FACTOR * rec["V_noise"]))
+    # rule 2: the design's own floor; V_claim from the noise box's level
+    assert rec["rule"] == 2 and rec["V_floor"] == 0.05 == d.V_floor
+    assert rec["V_claim"] == pytest.approx(min(1.0, N.V_CLAIM_FACTOR * rec["V_noise"]))
     assert check_certificate(d).problem is None
     with pytest.raises(InputError, match="no V floor"):
         N.choose_V_floor(d.K, d.P, d.q, d.weights, d.input_scaling,
                          N.zeta_noise(NOISE, d.P), d.gamma)
+    # a record of rule 1 (no "rule" key: the floor raised to min(1, 2 V_noise)) still loads
+    monkeypatch.setattr(N, "RULE", 1)
+    old, rec1 = _noisy_paper_pid(np.array(NOISE) * 1e-2)
+    assert "rule" not in rec1
+    assert rec1["V_floor"] == pytest.approx(min(1.0, N.V_FLOOR_FACTOR_RULE1 * rec1["V_noise"]))
+    assert rec1["V_floor"] > 0.05 and rec1["V_claim"] == pytest.approx(2 * rec1["V_floor"])
+    assert check_certificate(Design.from_dict(old.to_dict())).problem is None
+    # and a rule-1 record that claims to be rule 2 is refused (its floor is not rule 2's)
+    edited = old.to_dict()
+    edited["certificate"]["noise"]["rule"] = 2
+    assert "V floor" in check_certificate(Design.from_dict(edited)).problem
 
 
 def test_designs_without_a_noise_bound_are_unchanged():
@@ -163,11 +178,12 @@ def test_the_noise_claims_come_from_the_record_and_verify_searches_them():
     from toolbox.design.claims import design_claims
     from toolbox.verify.check import _noise_checks
 
-    d, rec = _noisy_paper_pid(np.array(NOISE) * 1e-2)
+    d, rec = _noisy_paper_pid(np.array(NOISE) * 1e-2, lower=0.3)
     claims = {c.name: c for c in design_claims(d)}
     assert claims["noise:command"].bound == rec["L_u"]
     assert claims["noise:integral_rate"].bound == rec["L_rho"]
-    assert claims["noise:level"].bound == rec["V_claim"]
+    # V_claim is a level of the sampled loop: not claimed without a noisy sampled test
+    assert "noise:level" not in claims
     assert not any(c.kind.startswith("noise") for c in design_claims(load_design("paper-pid")))
     checks = _noise_checks(d, tuple(claims.values()),
                            lambda tag: np.random.default_rng([0, *tag.encode()]), 2)
@@ -185,8 +201,9 @@ def test_design_summary_rows_name_the_floor_and_the_claim():
 
     d, rec = _noisy_paper_pid(NOISE)
     rows = dict(_noise_rows(d))
-    assert "1" in rows["noise: V floor"] and "not claimed" in rows["noise: decrease"]
-    assert "tested" in rows["noise: V_claim"]
+    assert "0.05 (noise box at V = 0.538)" in rows["noise: V floor"]
+    assert "not claimed" in rows["noise: decrease"]
+    assert "not claimed: no sampled test flew the noise" in rows["noise: V_claim"]
     assert _noise_rows(load_design("paper-pid")) == []
     flight = {"saturated_fraction": 0.25, "V_max_settled": 2.0, "diverged": False, "dt": 1e-3,
               "law": "semi_implicit"}
@@ -218,23 +235,23 @@ def test_uniform_noise_stays_in_its_box_and_is_reproducible_per_run():
 
 
 @pytest.mark.slow
-def test_a_noisy_campaign_stays_within_V_claim_and_the_floor_saturates_less():
+def test_a_noisy_campaign_stays_within_V_claim_and_a_higher_floor_saturates_less():
     """4 runs from Theorem 2's set, semi-implicit at 1 ms, noise uniform in compare's levels
-    (as a bound): the rule's floor against the default 0.05 under the same noise."""
+    (as a bound): rule 1's floor (1) against the default 0.05 under the same noise. Without
+    a noisy sampled test the design makes no noise:level claim, so none is counted."""
     from toolbox.studies import campaign as camp
 
     d, rec = _noisy_paper_pid(NOISE)
     reps = {}
-    for Vf in (rec["V_floor"], 0.05):
+    for Vf in (1.0, 0.05):
         cfg = camp.CampaignConfig.make(d, 4, noise_box=True, dt=1e-3, V_floor=Vf,
                                        discretization="semi_implicit")
         R = camp.run_chunk(cfg.to_dict(), 0)
         reps[Vf] = (camp.evaluate(cfg, R), R)
-    rep, R = reps[rec["V_floor"]]
-    level = rep["claims"]["noise:level"]
-    assert level["violations_covered"] + level["violations_uncovered"] == 0
-    assert np.all(R["V_max_settled"] <= rec["V_claim"]) and rep["diverged"] == 0
-    assert rep["rotor_saturated"]["sample_fraction"] < \
+    for rep, R in reps.values():
+        assert "noise:level" not in rep["claims"] and not rep["covered"]
+        assert np.all(R["V_max_settled"] <= rec["V_claim"]) and rep["diverged"] == 0
+    assert reps[1.0][0]["rotor_saturated"]["sample_fraction"] < \
         reps[0.05][0]["rotor_saturated"]["sample_fraction"]
 
 
@@ -251,10 +268,139 @@ def test_a_record_without_its_numbers_is_named_not_a_key_error():
 def test_qpid_design_flies_a_noise_bound_once_and_reports_the_saturated_fraction():
     from toolbox.cli.design import _noise_flight
 
-    d, rec = _noisy_paper_pid(np.array(NOISE) * 1e-2)
+    d, rec = _noisy_paper_pid(np.array(NOISE) * 1e-2, lower=0.3)
     f = _noise_flight(d)
     assert f["law"] == "semi_implicit" and f["dt"] == 1e-3 and not f["diverged"]
     # from Section 7's sigma0 (Vbar(0) > 1): 10.9 %; the default floor 0.05 saturates 56 % of
     # the samples of 64 campaign runs at this noise (noise.md)
     assert 0 <= f["saturated_fraction"] < 0.5
     assert f["V_max_settled"] is not None and f["V_max_settled"] <= rec["V_claim"]
+
+
+# -- the noisy sampled test: V_claim is the sampled loop's level, flown with the noise ------
+@pytest.fixture(scope="module")
+def noisy_tested(tmp_path_factory):
+    """rotors.toml at a 5 ms semi-implicit hold with compare's noise levels as its bound
+    (2 random starts besides the 26 fixed ones): its sampled test flies the starts twice,
+    without and with the noise."""
+    from test_sampled_design import ROTORS_TOML, _spec
+    from toolbox.cli.design import _synthesised_design
+    from toolbox.design.lmi.synthesis import synthesize
+
+    spec = _spec(ROTORS_TOML, sample_time=5e-3, law="semi_implicit", sample_runs=2,
+                 noise=list(NOISE))
+    d = _synthesised_design(spec, synthesize(spec), "rotors_noisy")
+    path = tmp_path_factory.mktemp("noisy") / "rotors_noisy.json"
+    d.to_json(path)
+    return d, path
+
+
+@pytest.mark.slow
+def test_a_noisy_spec_is_flown_with_its_noise_and_claims_the_level_it_kept(noisy_tested):
+    from toolbox.design.claims import design_claims
+
+    d, path = noisy_tested
+    rec, noise = d.sampled_test, d.certificate["noise"]
+    nz = rec["noise"]
+    assert rec["passed"] and nz["passed"] and list(nz["flights"]) == ["paper"]
+    assert nz["bound"] == list(NOISE) and nz["V_claim"] == noise["V_claim"]
+    f = nz["flights"]["paper"]
+    assert 0 < f["V_max_settled_max"] <= noise["V_claim"] and f["diverged"] == 0
+    assert 0 <= f["saturated_fraction"] <= 1 and f["command_ratio"] <= 1
+    # physical sense: the noise keeps V up; without it V ends below the clean level
+    assert rec["V_end_max"] <= rec["V_end_level"] == 0.05 < f["V_end_max"]
+    claims = {c.name: c for c in design_claims(d)}
+    level = claims["noise:level"]
+    assert level.bound == noise["V_claim"] and "tested, not derived" in level.description
+    assert "h = 0.005 s" in level.description and f"{rec['runs']} runs" in level.description
+    assert claims["sampled"].bound == 0.05
+    assert check_certificate(Design.from_dict(json.loads(path.read_text()))).problem is None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("edit, words", [
+    (lambda t: t["noise"]["flights"]["paper"].__setitem__("V_max_settled_max", 1.5),
+     "V_max_settled_max <= V_claim"),
+    (lambda t: t["noise"].__setitem__("V_claim", 2.0), "the certificate's"),
+    (lambda t: t["noise"]["flights"].pop("paper"), "flights \\['paper'\\]"),
+    (lambda t: t["noise"].__setitem__("passed", False), "expected a passed record"),
+    (lambda t: t.__setitem__("V_end_level", 0.5), "V_end_level"),
+])
+def test_a_noisy_record_edited_after_the_fact_is_refused(noisy_tested, edit, words):
+    _, path = noisy_tested
+    data = json.loads(path.read_text())
+    edit(data["sample_time"]["tested"])
+    with pytest.raises(InputError, match=words):
+        Design.from_dict(data, where="edited.json")
+
+
+@pytest.mark.slow
+def test_a_noise_box_campaign_at_the_tested_period_counts_the_level(noisy_tested):
+    """Covered, judged on noise:level in place of the clean end level; a run above V_claim
+    is a covered violation (the count can fail); at another period it is not covered."""
+    from toolbox.studies.campaign import CampaignConfig, evaluate, run_chunk
+
+    d, _ = noisy_tested
+    rec = d.sampled_test
+    cfg = CampaignConfig.make(d, 4, dt=rec["h"], discretization=rec["law"], noise_box=True)
+    assert cfg.covered(), cfg.uncovered_because()
+    R = run_chunk(cfg.to_dict(), 0)
+    report = evaluate(cfg, R)
+    assert "noise:level" in report["claims"] and "sampled" not in report["claims"]
+    assert report["violations_covered"] == 0, report["claims"]
+    bad = dict(R)
+    bad["V_max_settled"] = np.array(R["V_max_settled"], copy=True)
+    bad["V_max_settled"][1] = 1.01 * d.certificate["noise"]["V_claim"]
+    assert evaluate(cfg, bad)["claims"]["noise:level"]["violations_covered"] == 1
+    other = CampaignConfig.make(d, 4, dt=rec["h"] / 2, discretization=rec["law"],
+                                noise_box=True)
+    assert not other.covered() and any("noisy flight" in w for w in other.uncovered_because())
+    # Gaussian noise (not the box the test flew) is not covered either
+    assert not CampaignConfig.make(d, 4, dt=rec["h"], discretization=rec["law"],
+                                   noise=0.005).covered()
+
+
+@pytest.mark.slow
+def test_verify_flies_the_noise_level_again_and_a_louder_noise_breaks_it(noisy_tested,
+                                                                         monkeypatch):
+    from toolbox.studies.sampled_check import reflight
+    from toolbox.verify.check import verify
+
+    d, _ = noisy_tested
+    rep = verify(d, models=("paper",), sampled_flight=reflight)
+    chk = rep.check("sampled:noise:paper")
+    assert chk.claim and chk.held and chk.kind == "noise_level", chk.detail
+    assert 0 < chk.value <= chk.bound == d.certificate["noise"]["V_claim"]
+    assert chk.detail["seed"] != d.sampled_test["seed"]
+    assert rep.check("sampled:paper").held
+    # the same flight with a noise 40 times louder than the record's (the flight's noise
+    # class scaled: the record stays as the loader wants it) is judged and refused
+    from toolbox.sim import batch
+
+    class Louder(batch.UniformNoise):
+        def __init__(self, bound, seed, run_ids):
+            super().__init__(40 * np.asarray(bound), seed, run_ids)
+
+    monkeypatch.setattr(batch, "UniformNoise", Louder)
+    rep = verify(d, models=("paper",), sampled_flight=reflight)
+    chk = rep.check("sampled:noise:paper")
+    assert not chk.held and chk.detail["counterexamples"]
+    assert any(w in chk.detail["counterexamples"][0]
+               for w in ("above V_claim", "beyond its bound", "diverged")), chk.detail
+    assert rep.check("sampled:paper").held          # (the flight without noise is unchanged)
+
+
+@pytest.mark.slow
+def test_a_noise_the_sampled_loop_cannot_keep_fails_the_design_naming_it():
+    """20 times compare's levels: the runs without noise pass, one with it ends above
+    V_claim; qpid design's error names the noise and says what to try."""
+    from test_sampled_design import ROTORS_TOML, _spec
+    from toolbox.cli.design import _synthesised_design
+    from toolbox.design.lmi.synthesis import synthesize
+    from toolbox.studies.sampled_check import SampledLoopError
+
+    spec = _spec(ROTORS_TOML, sample_time=5e-3, law="semi_implicit", sample_runs=2,
+                 noise=[20 * v for v in NOISE])
+    with pytest.raises(SampledLoopError, match=r"with noise in \[design\] noise: .*"
+                       r"a smaller \[design\] noise"):
+        _synthesised_design(spec, synthesize(spec), "too_noisy")

@@ -349,6 +349,18 @@ def _check_sample_time(design: Design) -> None:
         _check_tested(design, st["tested"], f"{where}.tested")
 
 
+#: The level V of the true state (not floored) a sampled run must end below
+#: (toolbox.studies.sampled_check): the sampled loop converges practically, to a set that
+#: shrinks with h, and no faster than to the V floor, below which the law is linear.
+V_END_LEVEL = 0.05
+
+
+def sampled_end_level(design: Design) -> float:
+    """The level a sampled test of ``design`` judges V at the end against: V_END_LEVEL, or
+    the design's V floor where that is higher (a floor from ``[design] noise``)."""
+    return max(V_END_LEVEL, design.V_floor or 0.0)
+
+
 #: Keys of ``sample_time["tested"]`` (toolbox.studies.sampled_check.sampled_test) a loader needs.
 TESTED_KEYS = ("h", "law", "runs", "horizon", "seed", "integral", "model", "passed",
                "fingerprint", "max_abs", "V_end_max", "V_end_level")
@@ -388,6 +400,9 @@ def _check_tested(design: Design, rec: Any, where: str) -> None:
     if rec["passed"] is not True or rec["V_end_max"] > rec["V_end_level"]:
         raise bad("passed", "true with V_end_max <= V_end_level (a design is written only "
                   "when its sampled test passed)")
+    if rec["V_end_level"] > sampled_end_level(design) * (1 + 1e-12):
+        raise bad("V_end_level", f"at most {sampled_end_level(design)!r} (the larger of "
+                  f"{V_END_LEVEL:g} and the design's V floor); the file was edited")
     spec = design.spec.get("design", {}) if design.spec else {}
     rb = rec.get("rigid_body")
     if rb is not None:
@@ -402,6 +417,8 @@ def _check_tested(design: Design, rec: Any, where: str) -> None:
                 and 0 <= rb["V_end_max"] <= rec["V_end_level"]):
             raise bad("rigid_body", "a passed flight on model 'rigid_body' (model, passed "
                       "true, max_abs of finite numbers, V_end_max <= V_end_level)")
+    if rec.get("noise") is not None:
+        _check_noisy(design, rec["noise"], spec, f"{where}.noise")
     if spec.get("sample_time") != h or spec.get("law") != rec["law"]:
         raise InputError(f"{where}: h = {h!r}, law = {rec['law']!r} are not the spec's "
                          f"[design] sample_time = {spec.get('sample_time')!r}, law = "
@@ -419,6 +436,32 @@ def _check_tested(design: Design, rec: Any, where: str) -> None:
                          "changed after the sampled test; run qpid design again")
 
 
+def _check_noisy(design: Design, rec: Any, spec: Mapping[str, Any], where: str) -> None:
+    """The noisy flights of a sampled test (``sample_time["tested"]["noise"]``): for a spec
+    with ``[design] noise``, passed on Eq. (17) and, where the test flew it, the rigid body,
+    each below the V_claim of the certificate's noise record (which the certificate check
+    recomputes)."""
+    claim = ((design.certificate or {}).get("noise") or {}).get("V_claim")
+    if not spec.get("noise") or not _is_real(claim):
+        raise InputError(f"{where}: no such record: the spec has no [design] noise bound or "
+                         "the certificate no noise record with V_claim")
+    flights = rec.get("flights") if isinstance(rec, Mapping) else None
+    want = ["paper"] + (["rigid_body"] if spec.get("rigid_body") else [])
+    if not (isinstance(flights, Mapping) and sorted(flights) == sorted(want)
+            and rec.get("passed") is True and rec.get("V_claim") == claim):
+        raise InputError(f"{where} = {rec!r}; expected a passed record with V_claim = "
+                         f"{claim!r} (the certificate's) and flights {want}")
+    for model, f in flights.items():
+        ma = f.get("max_abs") if isinstance(f, Mapping) else None
+        vs = f.get("V_max_settled_max") if isinstance(f, Mapping) else None
+        if not (f.get("passed") is True and isinstance(ma, Mapping)
+                and all(_is_real(v) and 0 <= v < math.inf for v in ma.values())
+                and _is_real(vs) and 0 <= vs <= claim):
+            raise InputError(f"{where}.flights.{model} = {f!r}; expected a passed flight "
+                             f"(max_abs of finite numbers, 0 <= V_max_settled_max <= V_claim "
+                             f"= {claim!r})")
+
+
 def tested_words(rec: Mapping[str, Any]) -> str:
     """A sampled test's record (``sample_time["tested"]``) in words: law, integral, runs
     and their horizon, model, plants, disturbance, and that it is not a proof."""
@@ -426,9 +469,11 @@ def tested_words(rec: Mapping[str, Any]) -> str:
     plants = (" at the corners of [uncertainty]"
               if str(rec.get("plants", "")).startswith("the corners") else "")
     models = "Eq. (17) and the rigid body" if rec.get("rigid_body") else "Eq. (17)"
+    noisy = (", again with measurement noise uniform in [design] noise"
+             if (rec.get("noise") or {}).get("passed") else "")
     return (f"{law}, integral {'on' if rec.get('integral', True) else 'off'}, {rec['runs']} "
             f"sampled runs of {rec['horizon']:.3g} s on {models}{plants} from the certified "
-            "set's boundary, d at its bound; not a proof")
+            f"set's boundary, d at its bound{noisy}; not a proof")
 
 
 def gains_fingerprint(design: Design) -> str:

@@ -205,9 +205,12 @@ def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
     summary = {**res.summary(), "wall_time_s": wall, "safe_dt": d.safe_dt,
                "sample_time": dict(d.sample_time),
                "integral_sweep_time_s": sweep.tolist()}
-    if "noise" in d.certificate:
+    if "noise" in d.certificate and not (d.sampled_test or {}).get("noise"):
+        # (a design whose sampled test flew the noise reports those flights instead)
         with _progress("a flight with the noise bound", console=err, quiet=as_json):
             summary["noise"] = {**d.certificate["noise"], "flight": _noise_flight(d)}
+    elif "noise" in d.certificate:
+        summary["noise"] = {**d.certificate["noise"], "tested": d.sampled_test["noise"]}
     if cross is not None:
         summary["cross_check"] = cross
     if out_path:
@@ -313,9 +316,23 @@ def _noise_rows(d: Design, flight: dict | None = None) -> list[tuple[str, str]]:
     claim = (f"sound: dVbar/dt <= -{rec['rate']:.3g} 1/s while V >= {rec['V_floor'] * 2:.3g}"
              if rec["decrease"] == "sound" else
              f"not claimed: the sound bound costs {rec['cost']:.3g} 1/s of gamma")
+    tested = (d.sampled_test or {}).get("noise")
+    if tested:
+        fl = tested["flights"]
+        level = (f"{rec['V_claim']:.3g}, tested, not derived: the sampled test's "
+                 f"{d.sampled_test['runs']} runs with the noise on "
+                 + " and ".join({"paper": "Eq. (17)", "rigid_body": "the rigid body"}[m]
+                                for m in fl) + ": max V after 1/gamma "
+                 + ", ".join(f"{f['V_max_settled_max']:.3g}" for f in fl.values())
+                 + "; a rotor clipped at "
+                 + ", ".join(f"{f['saturated_fraction']:.2%}" for f in fl.values())
+                 + " of samples")
+    else:
+        level = (f"{rec['V_claim']:.3g}, not claimed: no sampled test flew the noise "
+                 "([design] sample_time asks for one)")
     return [("noise: V floor", f"{rec['V_floor']:.4g} (noise box at V = {rec['V_noise']:.3g})"),
             ("noise: decrease", claim),
-            ("noise: V_claim", f"{rec['V_claim']:.3g} ({rec['V_claim_status']}, not derived)")
+            ("noise: V_claim", level)
             ] + ([] if flight is None else [("noise: one flight", _flight_text(flight, rec))])
 
 

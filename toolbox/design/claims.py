@@ -246,7 +246,7 @@ def _noise_claims(design: Design) -> list[Claim]:
     rec = (design.certificate or {}).get("noise")
     if not rec:
         return []
-    keys = ("V_floor", "L_u", "L_rho", "V_1", "V_claim")
+    keys = ("V_floor", "L_u", "L_rho", "V_1", "V_claim")   # (V_claim: claimed if tested)
     bad = [k for k in keys if not isinstance(rec, dict) or isinstance(rec.get(k), bool)
            or not isinstance(rec.get(k), (int, float))]
     if bad:
@@ -264,8 +264,18 @@ def _noise_claims(design: Design) -> list[Claim]:
         out.append(Claim("noise:integral_rate", "n:noise", "noise", float(rec["L_rho"]),
                          f"|zeta_I'(zeta_m) - zeta_I'(zeta)|_2 <= L_rho = {rec['L_rho']:.6g} "
                          + where.replace(f"[{Vf:.4g}, 1]", f"[V_1, 1] = [{V1:.4g}, 1]")))
-    out.append(Claim("noise:level", "n:noise", "noise_level", float(rec["V_claim"]),
-                     f"V(zeta) <= V_claim = {rec['V_claim']:.6g} after the run's settling bound "
-                     "Vbar(0)/gamma, with the measurement error uniform in [design] noise "
-                     f"(tested, not derived; the decrease under noise is {rec['decrease']})"))
+    tested = (design.sampled_test or {}).get("noise") or {}
+    if tested.get("passed"):
+        # (V_claim is a level of the sampled loop: claimed only where the sampled test
+        # flew it with the noise, docs/theory/noise.md "The tested level")
+        t = design.sampled_test
+        models = " and ".join({"paper": "Eq. (17)", "rigid_body": "the rigid body"}[m]
+                              for m in tested["flights"])
+        out.append(Claim(
+            "noise:level", "n:noise+sample_time:tested", "noise_level", float(rec["V_claim"]),
+            f"tested, not derived: V(zeta) <= V_claim = {rec['V_claim']:.6g} from the run's "
+            f"settling bound Vbar(0)/gamma on, under the {t['law'].replace('_', '-')} law at "
+            f"h = {t['h']:g} s with the integral and the measurement error uniform in "
+            f"[design] noise, from {{Vbar <= 1}} on {models} (the test flew {t['runs']} runs "
+            f"to t = {t['horizon']:.4g} s; the decrease under noise is {rec['decrease']})"))
     return out

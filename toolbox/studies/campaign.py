@@ -309,15 +309,19 @@ class CampaignConfig:
     def tested_record(self) -> dict | None:
         """The design's sampled-test record (``sample_time["tested"]``) if this campaign flies
         what it tested: its law at its period on Eq. (17) (or on the rigid body, where the
-        record has a passed ``rigid_body`` flight) with the integral, exact measurements
-        (plants of the spec's ``[uncertainty]`` included); else None. Such runs are
-        covered for the claims a sampled run can judge (:data:`SAMPLED_KINDS`)."""
+        record has a passed ``rigid_body`` flight) with the integral, exact measurements or,
+        with ``noise_box``, the noise of a passed noisy flight on that plant (plants of the
+        spec's ``[uncertainty]`` included); else None. Such runs are covered for the claims
+        a sampled run can judge (:data:`SAMPLED_KINDS`; under noise ``noise_level`` in place
+        of ``sampled``)."""
         rec = (self.design_obj().sample_time or {}).get("tested")
         plant_tested = self.plant == "paper" or (
             self.plant == "rigid_body" and bool((rec or {}).get("rigid_body", {}).get("passed")))
+        noise_tested = not self.noise_box or self.plant in (
+            ((rec or {}).get("noise") or {}).get("flights") or {})
         if (not rec or not rec.get("passed") or self.discretization != rec["law"]
                 or abs(self.dt - float(rec["h"])) > 1e-9 * float(rec["h"])
-                or not plant_tested or self.mismatch or self.noisy or self.noise_box
+                or not plant_tested or self.mismatch or self.noisy or not noise_tested
                 or self.controller != "design"):
             return None
         return rec
@@ -354,9 +358,10 @@ class CampaignConfig:
             why.append(f"plant mismatch +-{self.mismatch:g}")
         if self.noisy:
             why.append(f"measurement noise {noise_text(self.noise)}")
-        if self.noise_box:
-            why.append("bounded measurement noise (the certificate is for exact measurements; "
-                       "the noise claims are docs/theory/noise.md's)")
+        if self.noise_box and tested is None:
+            why.append("bounded measurement noise without a noisy flight of a passed sampled "
+                       "test at this law, period and plant (the certificate is for exact "
+                       "measurements; the noise claims are docs/theory/noise.md's)")
         safe = c.safe_dt
         if tested is None:
             if self.dt > safe * (1 + 1e-9):
@@ -959,7 +964,9 @@ def evaluate(cfg: CampaignConfig, R: Mapping[str, np.ndarray], claims=None,
 
     claims = design_claims(cfg.design_obj()) if claims is None else claims
     if cfg.tested_record() is not None:       # (Theorem 2's decrease is not the sampled loop's)
-        claims = [c for c in claims if c.kind in SAMPLED_KINDS]
+        kinds = (set(SAMPLED_KINDS) - {"sampled"} | {"noise_level"} if cfg.noise_box
+                 else set(SAMPLED_KINDS))     # (under noise V_claim stands for the end level)
+        claims = [c for c in claims if c.kind in kinds]
     else:
         claims = [c for c in claims if c.kind != "sampled"]
     ev = evaluate_claims(cfg, claims, R)

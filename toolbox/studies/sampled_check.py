@@ -22,16 +22,20 @@ from typing import Any
 
 import numpy as np
 
-from fmu_qpid.artifacts.design import SampleTimeError, gains_fingerprint, tested_words
+from fmu_qpid.artifacts.design import (V_END_LEVEL, SampleTimeError, gains_fingerprint,
+                                       sampled_end_level, tested_words)
 from fmu_qpid.coordinates import dilation, zeta_to_sigma
 from fmu_qpid.errors import QpidError
 from fmu_qpid.params import STATE_NAMES, q_norm2
 
+__all__ = ["V_END_LEVEL", "SampledLoopError", "fly", "fresh_starts", "reflight",
+           "require_sampled", "sampled_test", "starts", "with_sampled_test"]
+
 #: The test's horizon in settling bounds 1/gamma.
 HORIZON_FACTOR = 2.0
-#: The level V (of the true state, not floored) must be below at the end of every run:
-#: the sampled loop converges practically (to a set that shrinks with h), not exactly.
-V_END_LEVEL = 0.05
+#: The noise signal of the noisy flights, as the record names it.
+NOISE_SIGNAL = ("uniform in the box of [design] noise, independent per sample, state and "
+                "run (toolbox.sim.batch.UniformNoise)")
 #: The claims a sampled run is judged on (those a trajectory measures; the decrease and
 #: the settling time are the continuous loop's, the level V_END_LEVEL stands for them).
 JUDGED_KINDS = ("state_bound", "pair_bound", "thrust", "rotor", "torque")
@@ -127,12 +131,14 @@ def fresh_starts(design, runs: int, seed: int) -> dict[str, Any]:
     return {k: v[-runs:] for k, v in st.items()}
 
 
-def reflight(design, runs: int, seed: int, model: str) -> dict[str, Any]:
+def reflight(design, runs: int, seed: int, model: str, noise: bool = False) -> dict[str, Any]:
     """The design's passed sampled test flown again from :func:`fresh_starts` (``runs``
     starts drawn with ``seed``) on ``model`` ("paper" or "rigid_body"), at the test's
-    period, law and horizon, judged by :func:`fly`: its dict, with ``labels`` (runs,) and
-    ``sigma0`` (runs, 12) of the starts. ``qpid verify`` judges the ``sampled`` claim with
-    it (``toolbox.verify.check.verify``'s ``sampled_flight``).
+    period, law and horizon, judged by :func:`fly`; with ``noise``, as its noisy flight
+    (noise uniform in [design] noise, streams seeded by ``seed``, judged against V_claim):
+    its dict, with ``labels`` (runs,) and ``sigma0`` (runs, 12) of the starts. ``qpid
+    verify`` judges the ``sampled`` and ``noise:level`` claims with it
+    (``toolbox.verify.check.verify``'s ``sampled_flight``).
 
     Raises
     ------
@@ -142,8 +148,11 @@ def reflight(design, runs: int, seed: int, model: str) -> dict[str, Any]:
     rec = design.sampled_test
     if rec is None:
         raise ValueError(f"reflight: {design.label} has no passed sampled test")
+    if noise and not (rec.get("noise") or {}).get("passed"):
+        raise ValueError(f"reflight: {design.label}'s sampled test has no noisy flight")
     st = fresh_starts(design, runs, seed)
-    flown = fly(design, float(rec["h"]), str(rec["law"]), st, float(rec["horizon"]), model)
+    flown = fly(design, float(rec["h"]), str(rec["law"]), st, float(rec["horizon"]), model,
+                noise_seed=seed if noise else None)
     return {**flown, "labels": st["label"].tolist(), "sigma0": st["sigma0"]}
 
 
@@ -196,7 +205,7 @@ def sampled_test(design, h: float, law: str, runs: int, seed: int = 0) -> dict[s
         "disturbance": "constant, a corner of the spec's d box",
         "start_set": "sigma0, extreme points and random points of Vbar(0) = 1",
         "plants": ("the corners of [uncertainty] in turn" if ranged else "the nominal plant"),
-        "V_end_level": V_END_LEVEL, "fingerprint": gains_fingerprint(design)}
+        "V_end_level": sampled_end_level(design), "fingerprint": gains_fingerprint(design)}
     t0 = time.perf_counter()
     try:
         flown = fly(design, h, law, st, horizon, MODEL)
@@ -213,20 +222,45 @@ def sampled_test(design, h: float, law: str, runs: int, seed: int = 0) -> dict[s
         rb_fails = rb.pop("fails")
         rec["rigid_body"] = {**rb, "model": RIGID_BODY, "passed": not rb_fails}
         fails = [(t, i, f"on the rigid body: {what}") for t, i, what in rb_fails]
+    if spec.noise is not None and not fails:
+        # a spec that bounds the noise: the same starts again with noise in its box, on each
+        # model flown, judged against V_claim (docs/theory/noise.md, "The tested level")
+        models = [MODEL] + ([RIGID_BODY] if spec.rigid_body else [])
+        flights, noisy_fails = {}, []
+        for model in models:
+            nf = fly(design, h, law, st, horizon, model, noise_seed=int(seed))
+            f_model = nf.pop("fails")
+            flights[model] = {**nf, "passed": not f_model}
+            noisy_fails += [(t, i, f"{'on the rigid body ' if model == RIGID_BODY else ''}"
+                            f"with noise in [design] noise: {what}") for t, i, what in f_model]
+            if f_model:
+                break
+        rec["noise"] = {"bound": list(spec.noise), "signal": NOISE_SIGNAL, "seed": int(seed),
+                        "V_claim": float(design.certificate["noise"]["V_claim"]),
+                        "flights": flights, "passed": not noisy_fails}
+        fails = noisy_fails
     rec.update({"passed": not fails, "wall_time_s": time.perf_counter() - t0})
     if fails:
         t, i, what = min(fails)
         rec["failure"] = {"start": st["label"][i], "sigma0": st["sigma0"][i].tolist(),
                           "d": st["d"][i].tolist(), "t": None if math.isinf(t) else t,
-                          "what": what, "runs_failed": len({f[1] for f in fails})}
+                          "what": what, "runs_failed": len({f[1] for f in fails}),
+                          "noise": "noise" in rec and not rec["noise"]["passed"]}
     return rec
 
 
-def fly(design, h: float, law: str, st: dict[str, Any], horizon: float, model: str
-        ) -> dict[str, Any]:
+def fly(design, h: float, law: str, st: dict[str, Any], horizon: float, model: str,
+        noise_seed: int | None = None) -> dict[str, Any]:
     """Fly the starts ``st`` (:func:`starts`) on ``model`` at period ``h`` (s) with
     ``law`` for ``horizon`` (s), and judge them as the test does: the record's worst values
     and ``fails``, a list of (time or inf, run, what).
+
+    Without ``noise_seed`` the controller measures the true state and V must end below
+    :func:`fmu_qpid.artifacts.design.sampled_end_level`; with it, it measures the state
+    plus noise uniform in the spec's ``[design] noise`` box (run i's stream from
+    ``noise_seed`` and i), and V of the true state must stay below the noise record's
+    V_claim from the settling bound Vbar(0)/gamma to the end (``V_max_settled_max``;
+    ``saturated_fraction`` is the share of samples with a rotor clipped by the mixer).
 
     Raises
     ------
@@ -234,16 +268,19 @@ def fly(design, h: float, law: str, st: dict[str, Any], horizon: float, model: s
         If the runtime refuses ``h`` for ``law``.
     """
     from toolbox.design.claims import design_claims
-    from toolbox.sim.batch import simulate_batch
+    from toolbox.sim.batch import UniformNoise, simulate_batch
     from toolbox.studies.campaign import CampaignConfig, evaluate_claims, plant_scale_of
 
-    ranged = design.design_spec().uncertainty is not None
+    spec = design.design_spec()
+    ranged = spec.uncertainty is not None
     N = st["sigma0"].shape[0]
     ctrl = controller(design, h, law)
+    noise = None if noise_seed is None else UniformNoise(spec.noise, int(noise_seed), range(N))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         res = simulate_batch(ctrl, st["sigma0"], horizon, h, d=st["d"], model=model,
-                             plant_scale=plant_scale_of(st["plants"]) if ranged else None)
+                             plant_scale=plant_scale_of(st["plants"]) if ranged else None,
+                             noise=noise)
     R = dict(res.stats)
     R["run"] = np.arange(N)
     # (the campaign's judge of the claims; its config only gives gamma and the horizon here)
@@ -259,18 +296,31 @@ def fly(design, h: float, law: str, st: dict[str, Any], horizon: float, model: s
             if not R["diverged"][i]:
                 fails.append((math.inf, int(i), f"{e['what']} beyond its bound "
                               f"(margin {float(np.max(e['margin'][i])):.3g})"))
-    for i in np.flatnonzero(~(R["V_final"] <= V_END_LEVEL)):
-        if not R["diverged"][i]:
-            fails.append((horizon, int(i), f"V = {R['V_final'][i]:.3g} at the end, above "
-                          f"{V_END_LEVEL:g}"))
+    if noise is None:
+        level = sampled_end_level(design)
+        for i in np.flatnonzero(~(R["V_final"] <= level)):
+            if not R["diverged"][i]:
+                fails.append((horizon, int(i), f"V = {R['V_final'][i]:.3g} at the end, above "
+                              f"{level:g}"))
+    else:
+        claim = float(design.certificate["noise"]["V_claim"])
+        for i in np.flatnonzero(~(R["V_max_settled"] <= claim)):
+            if not R["diverged"][i]:
+                fails.append((horizon, int(i), f"V = {R['V_max_settled'][i]:.3g} after the "
+                              f"settling bound 1/gamma, above V_claim = {claim:g}"))
     ratios = [float(np.max(e["margin"])) + 1 for e in ev.values()
               if e["kind"] in ("rotor", "torque", "thrust")]
     ma = R["max_abs"]
-    return {"max_abs": {nm: float(np.max(ma[:, STATE_NAMES.index(nm)]))
-                        for nm in ("phi", "theta", "psi_dot")},
-            "V_end_max": float(np.max(R["V_final"])),
-            "command_ratio": max(ratios) if ratios else None,
-            "diverged": int(np.sum(R["diverged"])), "fails": fails}
+    out = {"max_abs": {nm: float(np.max(ma[:, STATE_NAMES.index(nm)]))
+                       for nm in ("phi", "theta", "psi_dot")},
+           "V_end_max": float(np.max(R["V_final"])),
+           "command_ratio": max(ratios) if ratios else None,
+           "diverged": int(np.sum(R["diverged"])), "fails": fails}
+    if noise is not None:
+        out["V_max_settled_max"] = float(np.nanmax(R["V_max_settled"]))
+        out["saturated_fraction"] = float(np.sum(R["rotor_saturated_samples"])
+                                          / (res.meta["n_samples"] * N))
+    return out
 
 
 #: Boundary points :func:`integral_sweep_times` searches.
@@ -346,6 +396,9 @@ def require_sampled(rec: dict[str, Any], design=None) -> None:
     n_failed = f.get("runs_failed")
     of = "" if n_failed is None else f" ({n_failed} of {rec['runs']} runs failed)"
     hint = "" if design is None else _sweep_hint(design, float(rec["h"]))
+    if f.get("noise"):
+        try_other += (" or a smaller [design] noise (the runs without noise passed; "
+                      "docs/theory/noise.md)")
     raise SampledLoopError(
         f"the sampled loop fails at sample_time = {rec['h']:g} s with law = {rec['law']!r} "
         f"(integral on, Eq. 17, d at its bound){start}{at}: {f['what']}{of}; try a shorter "

@@ -1595,13 +1595,17 @@ def _sampled_checks(design: Design, claims: Sequence[Claim], rng_for, starts: in
     on Eq. (17) and, if the test flew it and ``models`` has it, on the rigid body. A run
     that diverges, breaks a state, thrust or rotor claim, or ends above the test's V level
     is a counterexample (the test's own judge); so is a period the runtime refuses. Without
-    ``flight`` the claim is not judged, and a claim not judged does not pass.
+    ``flight`` the claim is not judged, and a claim not judged does not pass. A
+    ``noise:level`` claim (a passed noisy flight of the test) is flown the same way with
+    ``flight(..., noise=True)``: noise uniform in [design] noise, judged against V_claim
+    (``sampled:noise:<model>``).
     """
     from fmu_qpid.artifacts.design import SampleTimeError
 
     claim = next((c for c in claims if c.kind == "sampled"), None)
     if claim is None:
         return []
+    level = next((c for c in claims if c.kind == "noise_level"), None)
     rec = design.sampled_test
     runs = SAMPLED_RUNS_PER_START * starts
     seed = int(rng_for("sampled").integers(1, 2 ** 31))
@@ -1610,21 +1614,28 @@ def _sampled_checks(design: Design, claims: Sequence[Claim], rng_for, starts: in
     h, law, horizon = float(rec["h"]), str(rec["law"]), float(rec["horizon"])
     flown_models = ["paper"] + (["rigid_body"] if rec.get("rigid_body") and "rigid_body" in models
                                 else [])
+    # (noise:level is the noisy flights' claim: flown again on the models the test flew)
+    flights = [(m, False, claim) for m in flown_models] + (
+        [] if level is None else
+        [(m, True, level) for m in rec["noise"]["flights"] if m in flown_models])
     out = []
-    for model in flown_models:
+    for model, noisy, cl in flights:
         detail = {"runs": runs, "seed": seed, "h": h, "law": law, "horizon": horizon,
-                  "model": model}
-        name, bound = f"sampled:{model}", float(claim.bound)
+                  "model": model, **({"noise": "uniform in [design] noise"} if noisy else {})}
+        name, bound = f"sampled:{'noise:' if noisy else ''}{model}", float(cl.bound)
+        claim_block = cl.block
+        kind = cl.kind
         if flight is None:
-            out.append(Check(name, "sampled", None, bound, False, 0.0, True, block=claim.block,
+            out.append(Check(name, kind, None, bound, False, 0.0, True, block=claim_block,
                              detail={**detail, "skipped": "not flown: verify() was called "
                                      "without sampled_flight (qpid verify passes "
                                      "toolbox.studies.sampled_check.reflight)"}))
             continue
         try:
-            flown = dict(flight(design, runs, seed, model))
+            flown = dict(flight(design, runs, seed, model, noise=noisy) if noisy
+                         else flight(design, runs, seed, model))
         except SampleTimeError as exc:
-            out.append(Check(name, "sampled", None, bound, False, 0.0, True, block=claim.block,
+            out.append(Check(name, kind, None, bound, False, 0.0, True, block=claim_block,
                              detail={**detail, "skipped": f"the runtime refuses it: {exc}"}))
             continue
         fails = sorted(flown.pop("fails"))
@@ -1633,8 +1644,9 @@ def _sampled_checks(design: Design, claims: Sequence[Claim], rng_for, starts: in
         detail["counterexamples"] = [
             f"{labels[i]}: {what}" + ("" if math.isinf(t) else f" (t = {t:.4g} s)")
             for t, i, what in fails[:3]]
-        out.append(Check(name, "sampled", flown["V_end_max"], bound, not fails, 0.0, True,
-                         block=claim.block,
+        value = flown["V_max_settled_max"] if noisy else flown["V_end_max"]
+        out.append(Check(name, kind, value, bound, not fails, 0.0, True,
+                         block=claim_block,
                          state=_state(sigma_to_zeta(sigma0[fails[0][1]])) if fails else None,
                          detail=detail))
     return out
