@@ -501,8 +501,8 @@ def test_the_sampled_test_flies_the_corners_of_the_range(robust_design):
 
 def test_every_example_spec_loads_and_robust_toml_asks_for_what_issue_19_names():
     """Each spec under examples/specs/ passes the strict reader; robust.toml has the
-    ranges (mass and inertias +-20 % of Table 1's), the rotors, the rigid body and the 1 ms
-    semi-implicit sampled test."""
+    ranges (mass and inertias +-20 % of Table 1's), the rotors, the rigid body, the 1 ms
+    semi-implicit sampled test and compare's noise."""
     from pathlib import Path
 
     from toolbox.design.spec import load_spec
@@ -518,3 +518,5 @@ def test_every_example_spec_loads_and_robust_toml_asks_for_what_issue_19_names()
         assert hi == pytest.approx(1.2 * nominal, rel=1e-3)
     assert r.rotors and r.rigid_body and r.sample_time == 1e-3 and r.law == "semi_implicit"
     assert r.integral_share() < 1
+    from toolbox.design.classical import NOISE_LEVELS
+    assert r.noise == tuple(NOISE_LEVELS)           # compare's noise level, as a box bound
