@@ -280,15 +280,15 @@ def test_qpid_design_flies_a_noise_bound_once_and_reports_the_saturated_fraction
 # -- the noisy sampled test: V_claim is the sampled loop's level, flown with the noise ------
 @pytest.fixture(scope="module")
 def noisy_tested(tmp_path_factory):
-    """rotors.toml at a 5 ms semi-implicit hold with compare's noise levels as its bound
-    (2 random starts besides the 26 fixed ones): its sampled test flies the starts twice,
-    without and with the noise."""
+    """rotors.toml with the rigid body at a 5 ms semi-implicit hold with compare's noise
+    levels as its bound (2 random starts besides the 26 fixed ones): its sampled test flies
+    the starts on both models, without and with the noise."""
     from test_sampled_design import ROTORS_TOML, _spec
     from toolbox.cli.design import _synthesised_design
     from toolbox.design.lmi.synthesis import synthesize
 
     spec = _spec(ROTORS_TOML, sample_time=5e-3, law="semi_implicit", sample_runs=2,
-                 noise=list(NOISE))
+                 noise=list(NOISE), rigid_body=True, rigid_body_level=1e-5)
     d = _synthesised_design(spec, synthesize(spec), "rotors_noisy")
     path = tmp_path_factory.mktemp("noisy") / "rotors_noisy.json"
     d.to_json(path)
@@ -302,13 +302,17 @@ def test_a_noisy_spec_is_flown_with_its_noise_and_claims_the_level_it_kept(noisy
     d, path = noisy_tested
     rec, noise = d.sampled_test, d.certificate["noise"]
     nz = rec["noise"]
-    assert rec["passed"] and nz["passed"] and list(nz["flights"]) == ["paper"]
+    assert rec["passed"] and nz["passed"] and list(nz["flights"]) == ["paper", "rigid_body"]
     assert nz["bound"] == list(NOISE) and nz["V_claim"] == noise["V_claim"]
-    f = nz["flights"]["paper"]
-    assert 0 < f["V_max_settled_max"] <= noise["V_claim"] and f["diverged"] == 0
-    assert 0 <= f["saturated_fraction"] <= 1 and f["command_ratio"] <= 1
-    # physical sense: the noise keeps V up; without it V ends below the clean level
-    assert rec["V_end_max"] <= rec["V_end_level"] == 0.05 < f["V_end_max"]
+    for f in nz["flights"].values():
+        assert 0 < f["V_max_settled_max"] <= noise["V_claim"] and f["diverged"] == 0
+        assert 0 <= f["saturated_fraction"] <= 1 and f["command_ratio"] <= 1
+        # physical sense: the noise keeps V up; without it V ends below the clean level
+        assert rec["V_end_max"] <= rec["V_end_level"] == 0.05 < f["V_end_max"]
+    # the rigid body's couplings are small at these angles: its noisy flight is Eq. (17)'s
+    # to within a few per cent (the same starts, plants and noise streams)
+    p, r = nz["flights"]["paper"], nz["flights"]["rigid_body"]
+    assert r["V_max_settled_max"] == pytest.approx(p["V_max_settled_max"], rel=0.05)
     claims = {c.name: c for c in design_claims(d)}
     level = claims["noise:level"]
     assert level.bound == noise["V_claim"] and "tested, not derived" in level.description
@@ -322,7 +326,7 @@ def test_a_noisy_spec_is_flown_with_its_noise_and_claims_the_level_it_kept(noisy
     (lambda t: t["noise"]["flights"]["paper"].__setitem__("V_max_settled_max", 1.5),
      "V_max_settled_max <= V_claim"),
     (lambda t: t["noise"].__setitem__("V_claim", 2.0), "the certificate's"),
-    (lambda t: t["noise"]["flights"].pop("paper"), "flights \\['paper'\\]"),
+    (lambda t: t["noise"]["flights"].pop("rigid_body"), "flights \\['paper', 'rigid_body'\\]"),
     (lambda t: t["noise"].__setitem__("passed", False), "expected a passed record"),
     (lambda t: t.__setitem__("V_end_level", 0.5), "V_end_level"),
 ])
@@ -352,6 +356,9 @@ def test_a_noise_box_campaign_at_the_tested_period_counts_the_level(noisy_tested
     bad["V_max_settled"] = np.array(R["V_max_settled"], copy=True)
     bad["V_max_settled"][1] = 1.01 * d.certificate["noise"]["V_claim"]
     assert evaluate(cfg, bad)["claims"]["noise:level"]["violations_covered"] == 1
+    rb = CampaignConfig.make(d, 4, dt=rec["h"], discretization=rec["law"], noise_box=True,
+                             plant="rigid_body")
+    assert rb.covered(), rb.uncovered_because()       # (the test flew the noise there too)
     other = CampaignConfig.make(d, 4, dt=rec["h"] / 2, discretization=rec["law"],
                                 noise_box=True)
     assert not other.covered() and any("noisy flight" in w for w in other.uncovered_because())
