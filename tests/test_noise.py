@@ -399,15 +399,16 @@ def test_verify_flies_the_noise_level_again_and_a_louder_noise_breaks_it(noisy_t
 
 @pytest.mark.slow
 def test_a_noise_the_sampled_loop_cannot_keep_fails_the_design_naming_it():
-    """20 times compare's levels: the runs without noise pass, one with it ends above
-    V_claim; qpid design's error names the noise and says what to try."""
+    """40 times compare's levels (at 20 times one run of 28 ends at V = 1.01, too near
+    V_claim = 1 to test on): the runs without noise pass, every one with it diverges;
+    qpid design's error names the noise and says what to try."""
     from test_sampled_design import ROTORS_TOML, _spec
     from toolbox.cli.design import _synthesised_design
     from toolbox.design.lmi.synthesis import synthesize
     from toolbox.studies.sampled_check import SampledLoopError
 
     spec = _spec(ROTORS_TOML, sample_time=5e-3, law="semi_implicit", sample_runs=2,
-                 noise=[20 * v for v in NOISE])
+                 noise=[40 * v for v in NOISE])
     with pytest.raises(SampledLoopError, match=r"with noise in \[design\] noise: .*"
                        r"a smaller \[design\] noise"):
         _synthesised_design(spec, synthesize(spec), "too_noisy")
