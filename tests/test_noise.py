@@ -283,16 +283,11 @@ def noisy_tested(tmp_path_factory):
     """rotors.toml with the rigid body at a 5 ms semi-implicit hold with compare's noise
     levels as its bound (2 random starts besides the 26 fixed ones): its sampled test flies
     the starts on both models, without and with the noise."""
-    from test_sampled_design import ROTORS_TOML, _spec
-    from toolbox.cli.design import _synthesised_design
-    from toolbox.design.lmi.synthesis import synthesize
+    from test_sampled_design import ROTORS_TOML, designed
 
-    spec = _spec(ROTORS_TOML, sample_time=5e-3, law="semi_implicit", sample_runs=2,
-                 noise=list(NOISE), rigid_body=True, rigid_body_level=1e-5)
-    d = _synthesised_design(spec, synthesize(spec), "rotors_noisy")
-    path = tmp_path_factory.mktemp("noisy") / "rotors_noisy.json"
-    d.to_json(path)
-    return d, path
+    return designed(ROTORS_TOML, "rotors_noisy", tmp_path_factory.mktemp("noisy"),
+                    sample_time=5e-3, law="semi_implicit", sample_runs=2, noise=list(NOISE),
+                    rigid_body=True, rigid_body_level=1e-5)
 
 
 @pytest.mark.slow
@@ -402,13 +397,10 @@ def test_a_noise_the_sampled_loop_cannot_keep_fails_the_design_naming_it():
     """40 times compare's levels (at 20 times one run of 28 ends at V = 1.01, too near
     V_claim = 1 to test on): the runs without noise pass, every one with it diverges;
     qpid design's error names the noise and says what to try."""
-    from test_sampled_design import ROTORS_TOML, _spec
-    from toolbox.cli.design import _synthesised_design
-    from toolbox.design.lmi.synthesis import synthesize
+    from test_sampled_design import ROTORS_TOML, designed
     from toolbox.studies.sampled_check import SampledLoopError
 
-    spec = _spec(ROTORS_TOML, sample_time=5e-3, law="semi_implicit", sample_runs=2,
-                 noise=[40 * v for v in NOISE])
     with pytest.raises(SampledLoopError, match=r"with noise in \[design\] noise: .*"
                        r"a smaller \[design\] noise"):
-        _synthesised_design(spec, synthesize(spec), "too_noisy")
+        designed(ROTORS_TOML, "too_noisy", sample_time=5e-3, law="semi_implicit",
+                 sample_runs=2, noise=[40 * v for v in NOISE])

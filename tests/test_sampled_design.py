@@ -39,6 +39,21 @@ def _spec(base: Path, params: dict | None = None, **design) -> DesignSpec:
     return DesignSpec.from_dict(data, where="spec")
 
 
+def designed(base: Path, name: str, folder: Path | None = None, **design):
+    """The spec ``base`` with ``design`` keys set, synthesised and tested as ``qpid design``
+    does (SampledLoopError if its test fails); with ``folder``, also written to
+    folder/name.json. Returns (Design, path or None)."""
+    from toolbox.cli.design import _synthesised_design
+    from toolbox.design.lmi.synthesis import synthesize
+
+    spec = _spec(base, **design)
+    d = _synthesised_design(spec, synthesize(spec), name)
+    path = None if folder is None else folder / f"{name}.json"
+    if path is not None:
+        d.to_json(path)
+    return d, path
+
+
 # -- the spec keys -------------------------------------------------------------------------
 def test_without_sample_time_the_spec_and_its_file_are_unchanged():
     spec = _spec(PAPER_TOML)
@@ -118,14 +133,8 @@ def test_the_starts_lie_on_the_certified_set_boundary():
 def tested(tmp_path_factory):
     """rotors.toml at a 5 ms semi-implicit hold, 2 random starts besides the 26 fixed ones
     (it passes there: the check below re-flies one start independently)."""
-    from toolbox.cli.design import _synthesised_design
-    from toolbox.design.lmi.synthesis import synthesize
-
-    spec = _spec(ROTORS_TOML, sample_time=5e-3, law="semi_implicit", sample_runs=2)
-    d = _synthesised_design(spec, synthesize(spec), "rotors_sampled")
-    path = tmp_path_factory.mktemp("sampled") / "rotors_sampled.json"
-    d.to_json(path)
-    return d, path
+    return designed(ROTORS_TOML, "rotors_sampled", tmp_path_factory.mktemp("sampled"),
+                    sample_time=5e-3, law="semi_implicit", sample_runs=2)
 
 
 @pytest.mark.slow
