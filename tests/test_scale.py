@@ -6,12 +6,14 @@ design loads with the tables it wrote."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from conftest import spec_toml
+from fmu_qpid.artifacts.resolve import load_design
 from fmu_qpid.params import DesignSpec
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -143,3 +145,45 @@ def test_the_30g_rotor_design_fails_its_sampled_test_and_is_not_written(tmp_path
     # the message names the cause: the yaw integral sweeps the PD range within a sample
     assert "whole command range within 2 periods in tau_psi" in words, out
     assert not (tmp_path / "s.json").exists()
+
+
+def small_with_slow_yaw(mass: float, yaw: float, **design) -> str:
+    """:func:`similar_with_rotors` at ``mass``, with the torque channels' q as J^-2 and the
+    torque disturbances as J (q_j d_j^2 unchanged, the integral's rate in accelerations as
+    at 1.07 kg), then the yaw q multiplied by ``yaw`` and its disturbance divided by
+    sqrt(yaw) (q_psi d_psi^2 unchanged again): the yaw integral ``yaw`` times slower."""
+    import tomllib
+
+    doc = tomllib.loads(similar_with_rotors(mass, **design))
+    j = (mass / 1.07) ** (5 / 3)                       # the inertias' factor
+    base = tomllib.loads(ROTORS_TOML.read_text())["design"]
+    q, d = base["q"], base["disturbance"]
+    doc["design"]["q"] = [q / j ** 2, q / j ** 2, q, q / j ** 2 * yaw]
+    doc["design"]["disturbance"] = [d[0] * j, d[1] * j, d[2], d[3] * j / math.sqrt(yaw)]
+    return spec_toml(doc)
+
+
+@pytest.mark.slow
+def test_a_30g_design_whose_yaw_integral_is_slowed_flies_its_1ms_test(tmp_path, qpid):
+    """The 30 g airframe's design passes a 1 ms semi-implicit sampled test once its yaw
+    integral is slowed (q_psi x 20, d_psi / sqrt(20)): the yaw sweep time is then about 8
+    periods, where the test above fails at 0.009. A campaign at the tested period is
+    covered and breaks nothing: no divergence, no run leaving the set, no rotor clipped."""
+    import json
+
+    from toolbox.studies.sampled_check import integral_sweep_times
+
+    (tmp_path / "s.toml").write_text(small_with_slow_yaw(
+        0.03, 20.0, sample_time=1e-3, law="semi_implicit", sample_runs=4))
+    code, out = qpid("design", "--spec", tmp_path / "s.toml", "--out", tmp_path / "s.json")
+    assert code == 0, out
+    d = load_design(tmp_path / "s.json")
+    T = integral_sweep_times(d)
+    assert T.min() == T[3] > 2e-3, T                  # yaw is the fastest, beyond 2 periods
+    code, out = qpid("campaign", "--design", tmp_path / "s.json", "--n", "16", "--workers", "1",
+                     "--out", tmp_path / "camp")
+    assert code == 0, out
+    rep = json.loads((tmp_path / "camp" / "report.json").read_text())
+    assert rep["covered"] and rep["dt"] == 1e-3 and rep["violations_covered"] == 0, out
+    assert rep["diverged"] == 0 and rep["left_certified_set"]["runs"] == 0, out
+    assert rep["rotor_saturated"]["runs"] == 0, out
