@@ -404,3 +404,24 @@ def test_a_noise_the_sampled_loop_cannot_keep_fails_the_design_naming_it():
                        r"a smaller \[design\] noise"):
         designed(ROTORS_TOML, "too_noisy", sample_time=5e-3, law="semi_implicit",
                  sample_runs=2, noise=[40 * v for v in NOISE])
+
+
+@pytest.mark.slow
+def test_one_batch_flies_the_runs_with_and_without_noise_as_two_would(noisy_tested):
+    """fly_both shares one batch between the noise-free runs and the noisy ones (its cost is
+    mostly per step): each half equals its own flight to round-off amplified over 2 s
+    (measured 1e-15 relative), and the noisy half is not the clean one."""
+    from toolbox.studies.sampled_check import fly, fly_both, starts
+
+    d, _ = noisy_tested
+    st = starts(d, 2, 0)
+    both = fly_both(d, 5e-3, "semi_implicit", st, 2.0, "paper", 7)
+    alone = [fly(d, 5e-3, "semi_implicit", st, 2.0, "paper"),
+             fly(d, 5e-3, "semi_implicit", st, 2.0, "paper", noise_seed=7)]
+    for a, b in zip(both, alone):
+        assert a["V_end_max"] == pytest.approx(b["V_end_max"], rel=1e-8)
+        assert a["max_abs"] == pytest.approx(b["max_abs"], rel=1e-8)
+        assert a["diverged"] == b["diverged"] == 0
+    # (the noise reached the second half: at 2 s V is still far above its noise level)
+    assert both[1]["V_end_max"] != pytest.approx(both[0]["V_end_max"], rel=1e-4)
+    assert "V_max_settled_max" in both[1] and "V_max_settled_max" not in both[0]

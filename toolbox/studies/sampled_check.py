@@ -131,12 +131,13 @@ def fresh_starts(design, runs: int, seed: int) -> dict[str, Any]:
     return {k: v[-runs:] for k, v in st.items()}
 
 
-def reflight(design, runs: int, seed: int, model: str, noise: bool = False) -> dict[str, Any]:
+def reflight(design, runs: int, seed: int, model: str) -> dict[str, Any]:
     """The design's passed sampled test flown again from :func:`fresh_starts` (``runs``
     starts drawn with ``seed``) on ``model`` ("paper" or "rigid_body"), at the test's
-    period, law and horizon, judged by :func:`fly`; with ``noise``, as its noisy flight
-    (noise uniform in [design] noise, streams seeded by ``seed``, judged against V_claim):
-    its dict, with ``labels`` (runs,) and ``sigma0`` (runs, 12) of the starts. ``qpid
+    period, law and horizon, judged by :func:`fly`: its dict, with ``labels`` (runs,) and
+    ``sigma0`` (runs, 12) of the starts, and, where the test flew the noise on ``model``,
+    ``noise``: the same starts with noise uniform in [design] noise (streams seeded by
+    ``seed``), judged against V_claim (:func:`fly_both`, in the same batch). ``qpid
     verify`` judges the ``sampled`` and ``noise:level`` claims with it
     (``toolbox.verify.check.verify``'s ``sampled_flight``).
 
@@ -148,12 +149,14 @@ def reflight(design, runs: int, seed: int, model: str, noise: bool = False) -> d
     rec = design.sampled_test
     if rec is None:
         raise ValueError(f"reflight: {design.label} has no passed sampled test")
-    if noise and not (rec.get("noise") or {}).get("passed"):
-        raise ValueError(f"reflight: {design.label}'s sampled test has no noisy flight")
+    noisy = model in (((rec.get("noise") or {}).get("flights")) or {})
     st = fresh_starts(design, runs, seed)
-    flown = fly(design, float(rec["h"]), str(rec["law"]), st, float(rec["horizon"]), model,
-                noise_seed=seed if noise else None)
-    return {**flown, "labels": st["label"].tolist(), "sigma0": st["sigma0"]}
+    flown = fly_both(design, float(rec["h"]), str(rec["law"]), st, float(rec["horizon"]),
+                     model, seed if noisy else None)
+    out = {**flown[0], "labels": st["label"].tolist(), "sigma0": st["sigma0"]}
+    if noisy:
+        out["noise"] = flown[1]
+    return out
 
 
 def controller(design, h: float, law: str):
@@ -207,45 +210,50 @@ def sampled_test(design, h: float, law: str, runs: int, seed: int = 0) -> dict[s
         "plants": ("the corners of [uncertainty] in turn" if ranged else "the nominal plant"),
         "V_end_level": sampled_end_level(design), "fingerprint": gains_fingerprint(design)}
     t0 = time.perf_counter()
+    # a spec that bounds the noise: every start flown again with noise in its box, in the
+    # same batch, on each model, judged against V_claim (docs/theory/noise.md)
+    noise_seed = int(seed) if spec.noise is not None else None
     try:
-        flown = fly(design, h, law, st, horizon, MODEL)
+        clean, *noisy = fly_both(design, h, law, st, horizon, MODEL, noise_seed)
     except SampleTimeError as exc:
         rec.update({"passed": False, "wall_time_s": time.perf_counter() - t0,
                     "failure": {"start": None, "t": 0.0, "what": f"the runtime refuses it: {exc}"},
                     "max_abs": None, "V_end_max": None, "command_ratio": None})
         return rec
-    fails = flown.pop("fails")
-    rec.update(flown)
-    if spec.rigid_body and not fails:
+    fails = clean.pop("fails")
+    rec.update(clean)
+    noisy_flights: dict[str, Any] = {}
+    noisy_fails: list[tuple[float, int, str]] = []
+
+    def take_noisy(model: str, flight: dict[str, Any]) -> None:
+        f_model = flight.pop("fails")
+        noisy_flights[model] = {**flight, "passed": not f_model}
+        noisy_fails.extend((t, i, f"{'on the rigid body ' if model == RIGID_BODY else ''}"
+                            f"with noise in [design] noise: {what}") for t, i, what in f_model)
+
+    if noisy:
+        take_noisy(MODEL, noisy[0])
+    if spec.rigid_body and not fails and not noisy_fails:
         # a spec that asks for the rigid body: the same starts on it (docs/sample-time.md)
-        rb = fly(design, h, law, st, horizon, RIGID_BODY)
+        rb, *rb_noisy = fly_both(design, h, law, st, horizon, RIGID_BODY, noise_seed)
         rb_fails = rb.pop("fails")
         rec["rigid_body"] = {**rb, "model": RIGID_BODY, "passed": not rb_fails}
         fails = [(t, i, f"on the rigid body: {what}") for t, i, what in rb_fails]
-    if spec.noise is not None and not fails:
-        # a spec that bounds the noise: the same starts again with noise in its box, on each
-        # model flown, judged against V_claim (docs/theory/noise.md, "The tested level")
-        models = [MODEL] + ([RIGID_BODY] if spec.rigid_body else [])
-        flights, noisy_fails = {}, []
-        for model in models:
-            nf = fly(design, h, law, st, horizon, model, noise_seed=int(seed))
-            f_model = nf.pop("fails")
-            flights[model] = {**nf, "passed": not f_model}
-            noisy_fails += [(t, i, f"{'on the rigid body ' if model == RIGID_BODY else ''}"
-                            f"with noise in [design] noise: {what}") for t, i, what in f_model]
-            if f_model:
-                break
-        rec["noise"] = {"bound": list(spec.noise), "signal": NOISE_SIGNAL, "seed": int(seed),
+        if rb_noisy:
+            take_noisy(RIGID_BODY, rb_noisy[0])
+    if noise_seed is not None:
+        rec["noise"] = {"bound": list(spec.noise), "signal": NOISE_SIGNAL, "seed": noise_seed,
                         "V_claim": float(design.certificate["noise"]["V_claim"]),
-                        "flights": flights, "passed": not noisy_fails}
-        fails = noisy_fails
+                        "flights": noisy_flights, "passed": not noisy_fails}
+    noise_failed = not fails and bool(noisy_fails)
+    fails = fails or noisy_fails           # (a failure without noise is named first)
     rec.update({"passed": not fails, "wall_time_s": time.perf_counter() - t0})
     if fails:
         t, i, what = min(fails)
         rec["failure"] = {"start": st["label"][i], "sigma0": st["sigma0"][i].tolist(),
                           "d": st["d"][i].tolist(), "t": None if math.isinf(t) else t,
                           "what": what, "runs_failed": len({f[1] for f in fails}),
-                          "noise": "noise" in rec and not rec["noise"]["passed"]}
+                          "noise": noise_failed}
     return rec
 
 
@@ -267,25 +275,70 @@ def fly(design, h: float, law: str, st: dict[str, Any], horizon: float, model: s
     SampleTimeError
         If the runtime refuses ``h`` for ``law``.
     """
+    return fly_both(design, h, law, st, horizon, model, noise_seed, clean=noise_seed is None)[0]
+
+
+class _HalfNoise:
+    """Noise uniform in ``bound`` on the second half of a batch of 2N runs (run N + i takes
+    run i's stream of :class:`toolbox.sim.batch.UniformNoise`), none on the first half."""
+
+    def __init__(self, bound, seed: int, N: int) -> None:
+        from toolbox.sim.batch import UniformNoise
+
+        self._noise = UniformNoise(bound, seed, range(N))
+
+    def block(self, n: int) -> np.ndarray:
+        half = self._noise.block(n)
+        return np.concatenate([np.zeros_like(half), half], axis=2)
+
+
+def fly_both(design, h: float, law: str, st: dict[str, Any], horizon: float, model: str,
+             noise_seed: int | None, clean: bool = True) -> list[dict[str, Any]]:
+    """:func:`fly` without noise (if ``clean``) and with the noise of ``noise_seed`` (if not
+    None), in one batch: a batch's cost is mostly per step, not per run (a batch of 84
+    runs costs 1.1-1.2 times one of 42), so the two flights cost little more than one.
+    Returns their dicts in that order."""
     from toolbox.design.claims import design_claims
     from toolbox.sim.batch import UniformNoise, simulate_batch
-    from toolbox.studies.campaign import CampaignConfig, evaluate_claims, plant_scale_of
+    from toolbox.studies.campaign import CampaignConfig, plant_scale_of
 
     spec = design.design_spec()
     ranged = spec.uncertainty is not None
     N = st["sigma0"].shape[0]
+    modes = ([None] if clean else []) + ([int(noise_seed)] if noise_seed is not None else [])
+    if not modes:
+        raise ValueError("fly_both: nothing to fly (clean = False and no noise_seed)")
+    reps = len(modes)
+    noise = (None if modes == [None] else
+             UniformNoise(spec.noise, modes[0], range(N)) if reps == 1 else
+             _HalfNoise(spec.noise, modes[1], N))
     ctrl = controller(design, h, law)
-    noise = None if noise_seed is None else UniformNoise(spec.noise, int(noise_seed), range(N))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        res = simulate_batch(ctrl, st["sigma0"], horizon, h, d=st["d"], model=model,
-                             plant_scale=plant_scale_of(st["plants"]) if ranged else None,
-                             noise=noise)
-    R = dict(res.stats)
-    R["run"] = np.arange(N)
+        res = simulate_batch(ctrl, np.tile(st["sigma0"], (reps, 1)), horizon, h,
+                             d=np.tile(st["d"], (reps, 1)), model=model,
+                             plant_scale=plant_scale_of(np.tile(st["plants"], (reps, 1)))
+                             if ranged else None, noise=noise)
+    claims = [c for c in design_claims(design) if c.kind in JUDGED_KINDS]
     # (the campaign's judge of the claims; its config only gives gamma and the horizon here)
     cfg = CampaignConfig(design=design.to_dict(), n=N, dt=h, t_end=horizon, discretization=law)
-    claims = [c for c in design_claims(design) if c.kind in JUDGED_KINDS]
+    out = []
+    for k, seed in enumerate(modes):
+        part = slice(k * N, (k + 1) * N)
+        R = {key: (v[part] if isinstance(v, np.ndarray) and v.shape[:1] == (reps * N,) else v)
+             for key, v in res.stats.items()}
+        R["run"] = np.arange(N)
+        out.append(_judge(design, cfg, claims, R, horizon, noisy=seed is not None,
+                          n_samples=res.meta["n_samples"]))
+    return out
+
+
+def _judge(design, cfg, claims, R, horizon: float, noisy: bool, n_samples: int
+           ) -> dict[str, Any]:
+    """The record's worst values and ``fails`` of one flight's stats ``R`` (:func:`fly`)."""
+    from toolbox.studies.campaign import evaluate_claims
+
+    N = len(R["run"])
     ev = evaluate_claims(cfg, claims, R)
     fails: list[tuple[float, int, str]] = []
     for i in np.flatnonzero(R["diverged"]):
@@ -296,7 +349,7 @@ def fly(design, h: float, law: str, st: dict[str, Any], horizon: float, model: s
             if not R["diverged"][i]:
                 fails.append((math.inf, int(i), f"{e['what']} beyond its bound "
                               f"(margin {float(np.max(e['margin'][i])):.3g})"))
-    if noise is None:
+    if not noisy:
         level = sampled_end_level(design)
         for i in np.flatnonzero(~(R["V_final"] <= level)):
             if not R["diverged"][i]:
@@ -316,10 +369,11 @@ def fly(design, h: float, law: str, st: dict[str, Any], horizon: float, model: s
            "V_end_max": float(np.max(R["V_final"])),
            "command_ratio": max(ratios) if ratios else None,
            "diverged": int(np.sum(R["diverged"])), "fails": fails}
-    if noise is not None:
-        out["V_max_settled_max"] = float(np.nanmax(R["V_max_settled"]))
+    if noisy:
+        Vs = R["V_max_settled"]             # (NaN: a horizon before 1/gamma, a failed run)
+        out["V_max_settled_max"] = float(np.nanmax(Vs)) if np.any(~np.isnan(Vs)) else math.nan
         out["saturated_fraction"] = float(np.sum(R["rotor_saturated_samples"])
-                                          / (res.meta["n_samples"] * N))
+                                          / (n_samples * N))
     return out
 
 

@@ -1596,8 +1596,8 @@ def _sampled_checks(design: Design, claims: Sequence[Claim], rng_for, starts: in
     that diverges, breaks a state, thrust or rotor claim, or ends above the test's V level
     is a counterexample (the test's own judge); so is a period the runtime refuses. Without
     ``flight`` the claim is not judged, and a claim not judged does not pass. A
-    ``noise:level`` claim (a passed noisy flight of the test) is flown the same way with
-    ``flight(..., noise=True)``: noise uniform in [design] noise, judged against V_claim
+    ``noise:level`` claim (a passed noisy flight of the test) is judged on the flight's
+    ``noise`` entry, the same starts with noise uniform in [design] noise, against V_claim
     (``sampled:noise:<model>``).
     """
     from fmu_qpid.artifacts.design import SampleTimeError
@@ -1615,40 +1615,47 @@ def _sampled_checks(design: Design, claims: Sequence[Claim], rng_for, starts: in
     flown_models = ["paper"] + (["rigid_body"] if rec.get("rigid_body") and "rigid_body" in models
                                 else [])
     # (noise:level is the noisy flights' claim: flown again on the models the test flew)
-    flights = [(m, False, claim) for m in flown_models] + (
-        [] if level is None else
-        [(m, True, level) for m in rec["noise"]["flights"] if m in flown_models])
+    noisy_models = set() if level is None else set(rec["noise"]["flights"])
     out = []
-    for model, noisy, cl in flights:
+    for model in flown_models:
         detail = {"runs": runs, "seed": seed, "h": h, "law": law, "horizon": horizon,
-                  "model": model, **({"noise": "uniform in [design] noise"} if noisy else {})}
-        name, bound = f"sampled:{'noise:' if noisy else ''}{model}", float(cl.bound)
-        claim_block = cl.block
-        kind = cl.kind
+                  "model": model}
+        judged = [(f"sampled:{model}", claim, None)] + (
+            [(f"sampled:noise:{model}", level, "noise")] if model in noisy_models else [])
         if flight is None:
-            out.append(Check(name, kind, None, bound, False, 0.0, True, block=claim_block,
-                             detail={**detail, "skipped": "not flown: verify() was called "
-                                     "without sampled_flight (qpid verify passes "
-                                     "toolbox.studies.sampled_check.reflight)"}))
+            out.extend(Check(name, cl.kind, None, float(cl.bound), False, 0.0, True,
+                             block=cl.block, detail={**detail, "skipped": "not flown: verify() "
+                                                     "was called without sampled_flight (qpid "
+                                                     "verify passes toolbox.studies."
+                                                     "sampled_check.reflight)"})
+                       for name, cl, _ in judged)
             continue
         try:
-            flown = dict(flight(design, runs, seed, model, noise=noisy) if noisy
-                         else flight(design, runs, seed, model))
+            flown = dict(flight(design, runs, seed, model))
         except SampleTimeError as exc:
-            out.append(Check(name, kind, None, bound, False, 0.0, True, block=claim_block,
-                             detail={**detail, "skipped": f"the runtime refuses it: {exc}"}))
+            out.extend(Check(name, cl.kind, None, float(cl.bound), False, 0.0, True,
+                             block=cl.block,
+                             detail={**detail, "skipped": f"the runtime refuses it: {exc}"})
+                       for name, cl, _ in judged)
             continue
-        fails = sorted(flown.pop("fails"))
         labels, sigma0 = flown.pop("labels"), flown.pop("sigma0")
-        detail.update(flown)
-        detail["counterexamples"] = [
-            f"{labels[i]}: {what}" + ("" if math.isinf(t) else f" (t = {t:.4g} s)")
-            for t, i, what in fails[:3]]
-        value = flown["V_max_settled_max"] if noisy else flown["V_end_max"]
-        out.append(Check(name, kind, value, bound, not fails, 0.0, True,
-                         block=claim_block,
-                         state=_state(sigma_to_zeta(sigma0[fails[0][1]])) if fails else None,
-                         detail=detail))
+        for name, cl, key in judged:
+            f = dict(flown if key is None else flown.get(key) or {})
+            if not f:
+                out.append(Check(name, cl.kind, None, float(cl.bound), False, 0.0, True,
+                                 block=cl.block, detail={**detail, "skipped": "the flight "
+                                                         "returned no noisy runs"}))
+                continue
+            f.pop("noise", None)
+            fails = sorted(f.pop("fails"))
+            value = f["V_max_settled_max"] if key else f["V_end_max"]
+            out.append(Check(
+                name, cl.kind, value, float(cl.bound), not fails, 0.0, True, block=cl.block,
+                state=_state(sigma_to_zeta(sigma0[fails[0][1]])) if fails else None,
+                detail={**detail, **({"noise": "uniform in [design] noise"} if key else {}),
+                        **f, "counterexamples": [
+                            f"{labels[i]}: {what}" + ("" if math.isinf(t) else f" (t = {t:.4g} s)")
+                            for t, i, what in fails[:3]]}))
     return out
 
 
