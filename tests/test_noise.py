@@ -323,6 +323,7 @@ def test_a_noisy_spec_is_flown_with_its_noise_and_claims_the_level_it_kept(noisy
     (lambda t: t["noise"].__setitem__("V_claim", 2.0), "the certificate's"),
     (lambda t: t["noise"]["flights"].pop("rigid_body"), "flights \\['paper', 'rigid_body'\\]"),
     (lambda t: t["noise"].__setitem__("passed", False), "expected a passed record"),
+    (lambda t: t["noise"]["flights"].__setitem__("paper", 3), "expected a passed flight"),
     (lambda t: t.__setitem__("V_end_level", 0.5), "V_end_level"),
 ])
 def test_a_noisy_record_edited_after_the_fact_is_refused(noisy_tested, edit, words):

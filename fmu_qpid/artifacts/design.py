@@ -454,7 +454,7 @@ def _check_noisy(design: Design, rec: Any, spec: Mapping[str, Any], where: str) 
     for model, f in flights.items():
         ma = f.get("max_abs") if isinstance(f, Mapping) else None
         vs = f.get("V_max_settled_max") if isinstance(f, Mapping) else None
-        if not (f.get("passed") is True and isinstance(ma, Mapping)
+        if not (isinstance(f, Mapping) and f.get("passed") is True and isinstance(ma, Mapping)
                 and all(_is_real(v) and 0 <= v < math.inf for v in ma.values())
                 and _is_real(vs) and 0 <= vs <= claim):
             raise InputError(f"{where}.flights.{model} = {f!r}; expected a passed flight "

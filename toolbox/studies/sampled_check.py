@@ -22,14 +22,11 @@ from typing import Any
 
 import numpy as np
 
-from fmu_qpid.artifacts.design import (V_END_LEVEL, SampleTimeError, gains_fingerprint,
-                                       sampled_end_level, tested_words)
+from fmu_qpid.artifacts.design import (SampleTimeError, gains_fingerprint, sampled_end_level,
+                                       tested_words)
 from fmu_qpid.coordinates import dilation, zeta_to_sigma
 from fmu_qpid.errors import QpidError
 from fmu_qpid.params import STATE_NAMES, q_norm2
-
-__all__ = ["V_END_LEVEL", "SampledLoopError", "fly", "fresh_starts", "reflight",
-           "require_sampled", "sampled_test", "starts", "with_sampled_test"]
 
 #: The test's horizon in settling bounds 1/gamma.
 HORIZON_FACTOR = 2.0
@@ -37,7 +34,8 @@ HORIZON_FACTOR = 2.0
 NOISE_SIGNAL = ("uniform in the box of [design] noise, independent per sample, state and "
                 "run (toolbox.sim.batch.UniformNoise)")
 #: The claims a sampled run is judged on (those a trajectory measures; the decrease and
-#: the settling time are the continuous loop's, the level V_END_LEVEL stands for them).
+#: the settling time are the continuous loop's, the end level stands for them:
+#: fmu_qpid.artifacts.design.sampled_end_level).
 JUDGED_KINDS = ("state_bound", "pair_bound", "thrust", "rotor", "torque")
 #: The model the runs fly, as the record names it.
 MODEL = "paper"
