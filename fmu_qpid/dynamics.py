@@ -22,6 +22,7 @@ from fmu_qpid.params import QuadrotorParams
 
 __all__ = [
     "MODELS",
+    "MODEL_WORDS",
     "rhs",
     "rhs_paper",
     "rhs_rigid_body",
@@ -38,6 +39,8 @@ __all__ = [
 
 #: Names accepted by :func:`rhs`.
 MODELS: tuple[str, ...] = ("paper", "rigid_body")
+#: Each model in words, as claims and summaries name it.
+MODEL_WORDS: dict[str, str] = {"paper": "Eq. (17)", "rigid_body": "the rigid body"}
 
 
 # ---------------------------------------------------------------------------

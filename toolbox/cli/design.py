@@ -316,13 +316,14 @@ def _noise_rows(d: Design, flight: dict | None = None) -> list[tuple[str, str]]:
     claim = (f"sound: dVbar/dt <= -{rec['rate']:.3g} 1/s while V >= {rec['V_floor'] * 2:.3g}"
              if rec["decrease"] == "sound" else
              f"not claimed: the sound bound costs {rec['cost']:.3g} 1/s of gamma")
+    from fmu_qpid.dynamics import MODEL_WORDS
+
     tested = (d.sampled_test or {}).get("noise")
     if tested:
         fl = tested["flights"]
         level = (f"{rec['V_claim']:.3g}, tested, not derived: the sampled test's "
                  f"{d.sampled_test['runs']} runs with the noise on "
-                 + " and ".join({"paper": "Eq. (17)", "rigid_body": "the rigid body"}[m]
-                                for m in fl) + ": max V after 1/gamma "
+                 + " and ".join(MODEL_WORDS[m] for m in fl) + ": max V after 1/gamma "
                  + ", ".join(f"{f['V_max_settled_max']:.3g}" for f in fl.values())
                  + "; a rotor clipped at "
                  + ", ".join(f"{f['saturated_fraction']:.2%}" for f in fl.values())

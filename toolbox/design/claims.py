@@ -22,6 +22,7 @@ import numpy as np
 
 from fmu_qpid.coordinates import sigma_to_zeta
 from fmu_qpid.artifacts.design import Design
+from fmu_qpid.dynamics import MODEL_WORDS
 from fmu_qpid.homogeneous import solve_V
 from fmu_qpid.params import TORQUE_NAMES
 
@@ -269,8 +270,7 @@ def _noise_claims(design: Design) -> list[Claim]:
         # (V_claim is a level of the sampled loop: claimed only where the sampled test
         # flew it with the noise, docs/theory/noise.md "The tested level")
         t = design.sampled_test
-        models = " and ".join({"paper": "Eq. (17)", "rigid_body": "the rigid body"}[m]
-                              for m in tested["flights"])
+        models = " and ".join(MODEL_WORDS[m] for m in tested["flights"])
         out.append(Claim(
             "noise:level", "n:noise+sample_time:tested", "noise_level", float(rec["V_claim"]),
             f"tested, not derived: V(zeta) <= V_claim = {rec['V_claim']:.6g} from the run's "

@@ -347,18 +347,13 @@ def _judge(design, cfg, claims, R, horizon: float, noisy: bool, n_samples: int
             if not R["diverged"][i]:
                 fails.append((math.inf, int(i), f"{e['what']} beyond its bound "
                               f"(margin {float(np.max(e['margin'][i])):.3g})"))
-    if not noisy:
-        level = sampled_end_level(design)
-        for i in np.flatnonzero(~(R["V_final"] <= level)):
-            if not R["diverged"][i]:
-                fails.append((horizon, int(i), f"V = {R['V_final'][i]:.3g} at the end, above "
-                              f"{level:g}"))
-    else:
-        claim = float(design.certificate["noise"]["V_claim"])
-        for i in np.flatnonzero(~(R["V_max_settled"] <= claim)):
-            if not R["diverged"][i]:
-                fails.append((horizon, int(i), f"V = {R['V_max_settled'][i]:.3g} after the "
-                              f"settling bound 1/gamma, above V_claim = {claim:g}"))
+    # the level judged: the end level without noise, V_claim from 1/gamma on with it
+    V, level, words = ((R["V_max_settled"], float(design.certificate["noise"]["V_claim"]),
+                        "after the settling bound 1/gamma, above V_claim =") if noisy else
+                       (R["V_final"], sampled_end_level(design), "at the end, above"))
+    for i in np.flatnonzero(~(V <= level)):
+        if not R["diverged"][i]:
+            fails.append((horizon, int(i), f"V = {V[i]:.3g} {words} {level:g}"))
     ratios = [float(np.max(e["margin"])) + 1 for e in ev.values()
               if e["kind"] in ("rotor", "torque", "thrust")]
     ma = R["max_abs"]

@@ -1622,29 +1622,29 @@ def _sampled_checks(design: Design, claims: Sequence[Claim], rng_for, starts: in
                   "model": model}
         judged = [(f"sampled:{model}", claim, None)] + (
             [(f"sampled:noise:{model}", level, "noise")] if model in noisy_models else [])
+
+        def unjudged(name: str, cl: Claim, why: str) -> Check:
+            # (a claim not judged does not pass)
+            return Check(name, cl.kind, None, float(cl.bound), False, 0.0, True,
+                         block=cl.block, detail={**detail, "skipped": why})
+
         if flight is None:
-            out.extend(Check(name, cl.kind, None, float(cl.bound), False, 0.0, True,
-                             block=cl.block, detail={**detail, "skipped": "not flown: verify() "
-                                                     "was called without sampled_flight (qpid "
-                                                     "verify passes toolbox.studies."
-                                                     "sampled_check.reflight)"})
+            out.extend(unjudged(name, cl, "not flown: verify() was called without "
+                                "sampled_flight (qpid verify passes "
+                                "toolbox.studies.sampled_check.reflight)")
                        for name, cl, _ in judged)
             continue
         try:
             flown = dict(flight(design, runs, seed, model))
         except SampleTimeError as exc:
-            out.extend(Check(name, cl.kind, None, float(cl.bound), False, 0.0, True,
-                             block=cl.block,
-                             detail={**detail, "skipped": f"the runtime refuses it: {exc}"})
+            out.extend(unjudged(name, cl, f"the runtime refuses it: {exc}")
                        for name, cl, _ in judged)
             continue
         labels, sigma0 = flown.pop("labels"), flown.pop("sigma0")
         for name, cl, key in judged:
             f = dict(flown if key is None else flown.get(key) or {})
             if not f:
-                out.append(Check(name, cl.kind, None, float(cl.bound), False, 0.0, True,
-                                 block=cl.block, detail={**detail, "skipped": "the flight "
-                                                         "returned no noisy runs"}))
+                out.append(unjudged(name, cl, "the flight returned no noisy runs"))
                 continue
             f.pop("noise", None)
             fails = sorted(f.pop("fails"))
@@ -1754,8 +1754,9 @@ def verify(design: Design | str, spec: DesignSpec | None = None, *, seed: int = 
     models : nonlinear plants of part 2 ("paper": Eq. 17, "rigid_body").
     sampled_flight : ``f(design, runs, seed, model) -> dict`` that flies a passed sampled
         test again from fresh starts (:func:`toolbox.studies.sampled_check.reflight`,
-        which ``qpid verify`` passes; it lives a layer above), or None: then the
-        ``sampled`` claim of a tested design is not judged and does not pass.
+        which ``qpid verify`` passes; it lives a layer above), with its noisy flight under
+        ``"noise"`` where the test flew one, or None: then the ``sampled`` (and
+        ``noise:level``) claim of a tested design is not judged and does not pass.
     """
     wall = time.perf_counter()
     overridden = spec is not None      # (the records are the design's own spec's)
