@@ -143,7 +143,7 @@ def test_the_30g_rotor_design_fails_its_sampled_test_and_is_not_written(tmp_path
     words = " ".join(out.split())
     assert code == 1 and "the sampled loop fails at sample_time = 0.001 s" in words, out
     # the message names the cause: the yaw integral sweeps the PD range within a sample
-    assert "whole command range within 2 periods in tau_psi" in words, out
+    assert "whole command range within 5 periods in tau_psi" in words, out
     assert not (tmp_path / "s.json").exists()
 
 

@@ -205,6 +205,9 @@ def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
     summary = {**res.summary(), "wall_time_s": wall, "safe_dt": d.safe_dt,
                "sample_time": dict(d.sample_time),
                "integral_sweep_time_s": sweep.tolist()}
+    rest = _rest_points(d)
+    if rest is not None:
+        summary["rest_points"] = rest
     if "noise" in d.certificate and not (d.sampled_test or {}).get("noise"):
         # (a design whose sampled test flew the noise reports those flights instead)
         with _progress("a flight with the noise bound", console=err, quiet=as_json):
@@ -234,6 +237,7 @@ def design(spec_path, out_path, as_json, cross_check, tol, route) -> None:
             ("condition of P", f"{summary['P_condition']:.3g}"),
             ("sample time", d.sample_time_label()),
             ("integral sweep time", _sweep_words(sweep)),
+            *([("rest points", _rest_words(rest))] if rest is not None else []),
             *_noise_rows(d, summary.get("noise", {}).get("flight")),
             ("min margin", f"{res.min_margin:.3g}"),
             *([("vertices of (a)", f"{summary['vertices']['pairs']} pairs (A_i, B_j): "
@@ -296,6 +300,36 @@ def _noise_flight(d: Design) -> dict | None:
     return {"law": law, "dt": dt, "t_end": t_end, "runs": 1, "seed": 0,
             "saturated_fraction": float(st["rotor_saturated_samples"][0]) / res.meta["n_samples"],
             "V_max_settled": None if math.isnan(V) else V, "diverged": bool(st["diverged"][0])}
+
+
+def _rest_points(d: Design) -> dict | None:
+    """The rest points of a design's tested semi-implicit loop away from the origin
+    (:func:`toolbox.sim.rest.rest_points`; the test refused any inside the set above its
+    end level): ``h``, ``V_range`` scanned and ``found``, each with V, Vbar, d_ratio,
+    sigma and balance. None without a tested semi-implicit period."""
+    tested = d.sampled_test
+    if not tested or tested["law"] != "semi_implicit":
+        return None
+    from toolbox.sim.rest import rest_points
+
+    h = float(tested["h"])
+    found = rest_points(d, h)
+    return {"h": h, "V_range": [max(d.V_floor or 0.0, h / d.semi_implicit_c), 1.0],
+            "found": [{"V": r.V, "Vbar": r.Vbar, "d_ratio": r.d_ratio,
+                       "sigma": r.sigma.tolist(), "balance": r.balance.tolist()}
+                      for r in found]}
+
+
+def _rest_words(rest: dict) -> str:
+    """:func:`_rest_points` in words."""
+    lo = rest["V_range"][0]
+    if not rest["found"]:
+        return (f"none found for V in [{lo:.3g}, 1] at h = {rest['h']:g} s (a scan of "
+                "det B^T P (I - hF/V)^-1 E_pos: docs/sample-time.md)")
+    where = ", ".join(f"V = {r['V']:.3g} (Vbar {r['Vbar']:.3g}"
+                      f"{', outside the set' if r['Vbar'] > 1 else ''})" for r in rest["found"])
+    return (f"{where} at h = {rest['h']:g} s: the loop can rest there with a position error "
+            "(none inside the set above the end level: the test refuses those)")
 
 
 def _sweep_words(sweep) -> str:

@@ -208,6 +208,8 @@ def sampled_test(design, h: float, law: str, runs: int, seed: int = 0) -> dict[s
         "plants": ("the corners of [uncertainty] in turn" if ranged else "the nominal plant"),
         "V_end_level": sampled_end_level(design), "fingerprint": gains_fingerprint(design)}
     t0 = time.perf_counter()
+    # a rest point in the set above the end level fails the test whatever the flights do
+    trapped = _trapping_rest_point(design, h, law, rec["V_end_level"])
     # a spec that bounds the noise: every start flown again with noise in its box, in the
     # same batch, on each model, judged against V_claim (docs/theory/noise.md)
     noise_seed = int(seed) if spec.noise is not None else None
@@ -245,14 +247,50 @@ def sampled_test(design, h: float, law: str, runs: int, seed: int = 0) -> dict[s
                         "flights": noisy_flights, "passed": not noisy_fails}
     noise_failed = not fails and bool(noisy_fails)
     fails = fails or noisy_fails           # (a failure without noise is named first)
-    rec.update({"passed": not fails, "wall_time_s": time.perf_counter() - t0})
+    rec.update({"passed": not fails and trapped is None,
+                "wall_time_s": time.perf_counter() - t0})
     if fails:
         t, i, what = min(fails)
         rec["failure"] = {"start": st["label"][i], "sigma0": st["sigma0"][i].tolist(),
                           "d": st["d"][i].tolist(), "t": None if math.isinf(t) else t,
                           "what": what, "runs_failed": len({f[1] for f in fails}),
                           "noise": noise_failed}
+        if trapped is not None:
+            rec["failure"]["rest_point"] = f"{trapped['start']}: {trapped['what']}"
+    elif trapped is not None:
+        rec["failure"] = trapped
     return rec
+
+
+#: How a failure names a rest point of the loop (:func:`_trapping_rest_point`).
+REST_START = "the rest point at"
+
+
+def _trapping_rest_point(design, h: float, law: str, level: float) -> dict[str, Any] | None:
+    """The failure of a semi-implicit loop that has a rest point in Theorem 2's set
+    ({Vbar <= 1}) above ``level`` (:func:`toolbox.sim.rest.rest_points`): from that state it
+    stays at rest, away from the origin, under every d of the box (zeta_I = balance - d), so
+    no flight is needed; None if there is none (or the law is explicit: its rate takes y)."""
+    if law != "semi_implicit" or design.semi_implicit_c is None:
+        return None
+    from toolbox.sim.rest import rest_points
+
+    found = [r for r in rest_points(design, h) if r.Vbar <= 1.0 and r.V > level]
+    if not found:
+        return None
+    r = found[-1]
+    return {"start": (f"{REST_START} V = {r.V:.4g} with zeta_I + d = "
+                      f"{np.round(r.balance, 6).tolist()}"),
+            "sigma0": r.sigma.tolist(), "d": [0.0] * 4, "t": None, "runs_failed": None,
+            "noise": False,
+            "what": (f"the sampled loop stays at rest there (with zeta_I = that balance - d, "
+                     f"for any d), at V above the end level {level:g}, and Vbar = {r.Vbar:.3g} "
+                     f"<= 1 puts it in the certified set: the semi-implicit integral stands "
+                     f"still where "
+                     f"B^T P (I - sF)^-1 y = 0, and at s = h/V = {h / r.V:.4g} that has a "
+                     f"solution with the position error != 0 (exact, toolbox.sim.rest, not a "
+                     f"flight; docs/sample-time.md); V at rest scales with h, so this rest "
+                     f"point lies below the end level for h < {h * level / r.V:.3g} s")}
 
 
 def fly(design, h: float, law: str, st: dict[str, Any], horizon: float, model: str,
@@ -372,8 +410,9 @@ def _judge(design, cfg, claims, R, horizon: float, noisy: bool, n_samples: int
 
 #: Boundary points :func:`integral_sweep_times` searches.
 SWEEP_POINTS = 20_000
-#: A channel whose sweep time is below this many periods is named in a failed test's message.
-SWEEP_PERIODS = 2.0
+#: A channel whose sweep time is below this many periods is named in a failed test's message
+#: (every failure measured had one below 2.5 h, every pass all above 5.6 h: docs/sample-time.md).
+SWEEP_PERIODS = 5.0
 
 
 def integral_sweep_times(design, points: int = SWEEP_POINTS, seed: int = 0,
@@ -413,7 +452,8 @@ def _sweep_hint(design, h: float) -> str:
     words = ", ".join(f"{INPUT_NAMES[j]} {T[j]:.3g} s = {T[j] / h:.3g} h" for j in fast)
     return (f"; the integral covers the PD part's whole command range within "
             f"{SWEEP_PERIODS:g} periods in {words} (max |K_j y| / max |zeta_I_dot_j| on "
-            f"the set): a larger q there slows it")
+            f"the set): a larger q there slows it at the same P (the new synthesis "
+            f"changes P: its design prints the sweep time)")
 
 
 def describe(rec: dict[str, Any]) -> str:
@@ -446,6 +486,11 @@ def require_sampled(rec: dict[str, Any], design=None) -> None:
     if f.get("noise"):
         try_other += (" or a smaller [design] noise (the runs without noise passed; "
                       "docs/theory/noise.md)")
+    if f.get("rest_point"):
+        of += f"; and the loop has {f['rest_point']}"
+    if f["start"] is not None and f["start"].startswith(REST_START):
+        of += f" (its {rec['runs']} flights passed)"
+
     raise SampledLoopError(
         f"the sampled loop fails at sample_time = {rec['h']:g} s with law = {rec['law']!r} "
         f"(integral on, Eq. 17, d at its bound){start}{at}: {f['what']}{of}; try a shorter "

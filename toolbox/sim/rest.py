@@ -1,0 +1,149 @@
+"""Rest points of the sampled semi-implicit loop away from the origin.
+
+Under a hold of period h the semi-implicit law (:class:`fmu_qpid.controller.SemiImplicit`)
+applies ubar = K x + zeta_I and integrates zeta_I_dot = -P_I^-1 B^T P x / den, with the
+prediction x = (I - s F)^-1 y, y = D_r(1/V) zeta, s = h / V and F = A_0 + B K. Take the
+plant at rest with only position errors e = (x, y, z, psi): the angles, velocities and
+rates are zero, so Eq. (17) and the rigid body are at their hover point A_0, and they stay
+there under a held input that balances the disturbance. The sampled loop is then at rest
+wherever
+
+    B^T P x = 0   (the integral stands still)   and   K x + zeta_I + d = 0   (balance),
+
+and y = E_pos D_r(1/V) e, so the first condition reads N(s) v = 0 with
+N(s) = B^T P (I - s F)^-1 E_pos (4 x 4) and v = D_r(1/V) e restricted to the positions.
+At s = 0 (continuous time, or the explicit law, whose rate takes y) N is B^T P E_pos and,
+where that is nonsingular, the only rest point is e = 0, zeta_I = -d: the constant
+disturbance is rejected. Under the hold N(s) can be singular at some s* = h / V*: then the
+loop has a rest point at V = V*, with e != 0 and zeta_I + d = -K x* != 0, for every d
+(docs/sample-time.md, "Rest points of the semi-implicit law").
+
+:func:`rest_points` finds the sign changes of det N(s) over the V the law uses inside the
+certified set, V in [max(V_floor, h/c), 1]. A rest point found is exact (checked by its
+residual); a root of even multiplicity is not found, so an empty list is no proof that
+none exists.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.optimize
+
+from fmu_qpid.coordinates import dilation, zeta_to_sigma
+from fmu_qpid.params import STATE_NAMES
+
+#: The position errors of zeta that can be nonzero at rest.
+POSITIONS = tuple(STATE_NAMES.index(n) for n in ("x", "y", "z", "psi"))
+#: Points of the log-spaced scan of V for sign changes of det N(h/V).
+SCAN_POINTS = 4000
+
+
+@dataclass(frozen=True)
+class RestPoint:
+    """A rest point of the sampled semi-implicit loop at period ``h``.
+
+    Attributes
+    ----------
+    V : float
+        V(zeta) at the rest point (the V the law uses there: above its floors).
+    sigma : ndarray, shape (12,)
+        The state, SI units, sigma order: only x, y, z and psi are nonzero.
+    balance : ndarray, shape (4,)
+        zeta_I + d at rest, = -K x (units of ubar): with zeta_I(0) = 0 the loop is at rest
+        from ``sigma`` under the constant disturbance d = ``balance``.
+    Vbar : float
+        V + balance^T P_I balance: the start (sigma, zeta_I = 0, d = balance) lies in
+        Theorem 2's set where this is <= 1.
+    d_ratio : float
+        max_j |balance_j| / dbar_j: that start's d lies in the spec's box where this is <= 1.
+    residual : float
+        max |B^T P x| / max |B^T P| over the rest point, relative (round-off only).
+    """
+
+    V: float
+    sigma: np.ndarray
+    balance: np.ndarray
+    Vbar: float
+    d_ratio: float
+    residual: float
+
+    @property
+    def in_start_set(self) -> bool:
+        """The start (sigma, zeta_I = 0, d = balance) is one the sampled claim covers."""
+        return self.Vbar <= 1.0 and self.d_ratio <= 1.0
+
+
+def _law_parts(design, h: float):
+    from fmu_qpid.controller import SemiImplicit
+
+    si = SemiImplicit(design, h)
+    Z = np.vstack([np.asarray(design.K), np.asarray(design.input_scaling)[:, None]
+                   * np.asarray(design.P)[8:12]])       # [K; B^T P], (8, 12)
+    return si, Z
+
+
+def rest_points(design, h: float, points: int = SCAN_POINTS) -> list[RestPoint]:
+    """The rest points of ``design``'s semi-implicit loop at hold period ``h`` (s) away from
+    the origin, inside the certified set (V in [max(V_floor, h/c), 1]), one per sign change
+    of det N(h/V) (module docstring), the sign of e chosen so that balance_1 >= 0 (the
+    other sign is a rest point too, with -balance).
+
+    Parameters
+    ----------
+    design : Design
+        With its semi-implicit analysis (``sample_time.semi_implicit``).
+    h : float
+        The hold period, s.
+    points : int
+        Points of the scan of V (log-spaced).
+
+    Returns
+    -------
+    list of RestPoint, by increasing V.
+    """
+    si, Z = _law_parts(design, h)
+    P = np.asarray(design.P)
+    w = np.asarray(design.weights, dtype=float)
+    V_lo = max(design.V_floor or 0.0, si.V_min)
+    if not V_lo < 1.0:
+        return []
+    F = si.F
+    E = np.eye(12)[:, POSITIONS]                          # (12, 4)
+    lam, W = np.linalg.eig(F)
+    Wi_E, ZW = np.linalg.solve(W, E), Z[4:] @ W
+
+    def N(s: float) -> np.ndarray:
+        return (ZW / (1.0 - s * lam)[None, :]) @ Wi_E
+
+    def det(s: float) -> float:
+        return float(np.linalg.det(N(s)).real)
+
+    Vs = np.geomspace(V_lo, 1.0, points)
+    dets = np.array([det(h / V) for V in Vs])
+    scale = float(np.max(np.abs(Z[4:])))
+    out = []
+    for i in np.nonzero(np.sign(dets[1:]) != np.sign(dets[:-1]))[0]:
+        s_star = scipy.optimize.brentq(det, h / Vs[i + 1], h / Vs[i], xtol=1e-15, rtol=1e-14)
+        V_star = h / s_star
+        M = N(s_star).real
+        v = np.linalg.svd(M)[2][-1]                       # the kernel direction
+        y = E @ v
+        y /= math.sqrt(float(y @ P @ y))                  # y^T P y = 1: V(zeta) = V_star
+        x = np.linalg.solve(np.eye(12) - s_star * F, y)
+        balance = -(np.asarray(design.K) @ x)
+        if balance[0] < 0:
+            y, x, balance = -y, -x, -balance
+        zeta = dilation(V_star, w) @ y
+        dbar = np.abs(np.asarray(design.design_spec().disturbance, dtype=float))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratios = np.where(dbar > 0, np.abs(balance) / dbar,
+                              np.where(np.abs(balance) > 0, math.inf, 0.0))
+        out.append(RestPoint(
+            V=float(V_star), sigma=zeta_to_sigma(zeta), balance=balance,
+            Vbar=float(V_star + balance @ (np.asarray(design.q_vec) * balance)),
+            d_ratio=float(np.max(ratios)),
+            residual=float(np.max(np.abs(Z[4:] @ x)) / scale)))
+    return out
