@@ -39,6 +39,8 @@ from fmu_qpid.params import STATE_NAMES
 POSITIONS = tuple(STATE_NAMES.index(n) for n in ("x", "y", "z", "psi"))
 #: Points of the log-spaced scan of V for sign changes of det N(h/V).
 SCAN_POINTS = 4000
+#: The largest relative |B^T P x| of a rest point kept (a root is at round-off, ~1e-14).
+RESIDUAL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -112,23 +114,22 @@ def rest_points(design, h: float, points: int = SCAN_POINTS) -> list[RestPoint]:
         return []
     F = si.F
     E = np.eye(12)[:, POSITIONS]                          # (12, 4)
-    lam, W = np.linalg.eig(F)
-    Wi_E, ZW = np.linalg.solve(W, E), Z[4:] @ W
+    BtP = Z[4:]
 
     def N(s: float) -> np.ndarray:
-        return (ZW / (1.0 - s * lam)[None, :]) @ Wi_E
+        return BtP @ np.linalg.solve(np.eye(12) - s * F, E)
 
     def det(s: float) -> float:
-        return float(np.linalg.det(N(s)).real)
+        return float(np.linalg.det(N(s)))
 
     Vs = np.geomspace(V_lo, 1.0, points)
     dets = np.array([det(h / V) for V in Vs])
-    scale = float(np.max(np.abs(Z[4:])))
+    scale = float(np.max(np.abs(BtP)))
     out = []
     for i in np.nonzero(np.sign(dets[1:]) != np.sign(dets[:-1]))[0]:
         s_star = scipy.optimize.brentq(det, h / Vs[i + 1], h / Vs[i], xtol=1e-15, rtol=1e-14)
         V_star = h / s_star
-        M = N(s_star).real
+        M = N(s_star)
         v = np.linalg.svd(M)[2][-1]                       # the kernel direction
         y = E @ v
         y /= math.sqrt(float(y @ P @ y))                  # y^T P y = 1: V(zeta) = V_star
@@ -141,9 +142,11 @@ def rest_points(design, h: float, points: int = SCAN_POINTS) -> list[RestPoint]:
         with np.errstate(divide="ignore", invalid="ignore"):
             ratios = np.where(dbar > 0, np.abs(balance) / dbar,
                               np.where(np.abs(balance) > 0, math.inf, 0.0))
+        residual = float(np.max(np.abs(BtP @ x)) / scale)
+        if not residual <= RESIDUAL:      # a sign change through a pole, not a root
+            continue
         out.append(RestPoint(
             V=float(V_star), sigma=zeta_to_sigma(zeta), balance=balance,
             Vbar=float(V_star + balance @ (np.asarray(design.q_vec) * balance)),
-            d_ratio=float(np.max(ratios)),
-            residual=float(np.max(np.abs(Z[4:] @ x)) / scale)))
+            d_ratio=float(np.max(ratios)), residual=residual))
     return out
