@@ -50,6 +50,7 @@ def test_the_runtime_stays_at_a_rest_point_it_finds(slow_yaw):
         # zeta_I(0) = 0 and d = zeta_I + d at rest: the loop stays there
         res = _sampled(slow_yaw, r.sigma, 300 * H, r.balance)
         V = res["V"]
+        # (measured drift ~1e-14 over 3 000 samples: the V solve's round-off; 1e-9 leaves room)
         assert np.max(np.abs(V - r.V)) <= 1e-9 * r.V, (r.V, V.min(), V.max())
         zI = np.array([res[f"zeta_I_{n}"][-1] for n in ("tau_phi", "tau_theta", "a_z",
                                                          "tau_psi")])

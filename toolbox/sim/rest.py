@@ -60,7 +60,8 @@ class RestPoint:
         V + balance^T P_I balance: the start (sigma, zeta_I = 0, d = balance) lies in
         Theorem 2's set where this is <= 1.
     d_ratio : float
-        max_j |balance_j| / dbar_j: that start's d lies in the spec's box where this is <= 1.
+        max_j |balance_j| / dbar_j: the d of that start lies in the spec's box where this is
+        <= 1 (with zeta_I(0) = 0 a start of the sampled test's kind).
     residual : float
         max |B^T P x| / max |B^T P| over the rest point, relative (round-off only).
     """
@@ -71,20 +72,6 @@ class RestPoint:
     Vbar: float
     d_ratio: float
     residual: float
-
-    @property
-    def in_start_set(self) -> bool:
-        """The start (sigma, zeta_I = 0, d = balance) is one the sampled claim covers."""
-        return self.Vbar <= 1.0 and self.d_ratio <= 1.0
-
-
-def _law_parts(design, h: float):
-    from fmu_qpid.controller import SemiImplicit
-
-    si = SemiImplicit(design, h)
-    Z = np.vstack([np.asarray(design.K), np.asarray(design.input_scaling)[:, None]
-                   * np.asarray(design.P)[8:12]])       # [K; B^T P], (8, 12)
-    return si, Z
 
 
 def rest_points(design, h: float, points: int = SCAN_POINTS) -> list[RestPoint]:
@@ -106,15 +93,17 @@ def rest_points(design, h: float, points: int = SCAN_POINTS) -> list[RestPoint]:
     -------
     list of RestPoint, by increasing V.
     """
-    si, Z = _law_parts(design, h)
-    P = np.asarray(design.P)
-    w = np.asarray(design.weights, dtype=float)
+    from fmu_qpid.controller import SemiImplicit
+
+    si = SemiImplicit(design, h)                          # F = A_0 + B K and h/c
     V_lo = max(design.V_floor or 0.0, si.V_min)
     if not V_lo < 1.0:
         return []
-    F = si.F
+    P, K, F = np.asarray(design.P), np.asarray(design.K), si.F
+    w = np.asarray(design.weights, dtype=float)
+    BtP = design.B.T @ P                                  # (4, 12)
     E = np.eye(12)[:, POSITIONS]                          # (12, 4)
-    BtP = Z[4:]
+    dbar = np.abs(np.asarray(design.design_spec().disturbance, dtype=float))
 
     def N(s: float) -> np.ndarray:
         return BtP @ np.linalg.solve(np.eye(12) - s * F, E)
@@ -134,11 +123,10 @@ def rest_points(design, h: float, points: int = SCAN_POINTS) -> list[RestPoint]:
         y = E @ v
         y /= math.sqrt(float(y @ P @ y))                  # y^T P y = 1: V(zeta) = V_star
         x = np.linalg.solve(np.eye(12) - s_star * F, y)
-        balance = -(np.asarray(design.K) @ x)
+        balance = -(K @ x)
         if balance[0] < 0:
             y, x, balance = -y, -x, -balance
         zeta = dilation(V_star, w) @ y
-        dbar = np.abs(np.asarray(design.design_spec().disturbance, dtype=float))
         with np.errstate(divide="ignore", invalid="ignore"):
             ratios = np.where(dbar > 0, np.abs(balance) / dbar,
                               np.where(np.abs(balance) > 0, math.inf, 0.0))

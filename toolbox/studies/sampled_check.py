@@ -269,8 +269,8 @@ REST_START = "the rest point at"
 def _trapping_rest_point(design, h: float, law: str, level: float) -> dict[str, Any] | None:
     """The failure of a semi-implicit loop that has a rest point in Theorem 2's set
     ({Vbar <= 1}) above ``level`` (:func:`toolbox.sim.rest.rest_points`): from that state it
-    stays at rest, away from the origin, under every d of the box (zeta_I = balance - d), so
-    no flight is needed; None if there is none (or the law is explicit: its rate takes y)."""
+    stays at rest, away from the origin, under every d of the box (zeta_I = balance - d),
+    whatever the flights do; None if there is none (or the law is explicit: its rate takes y)."""
     if law != "semi_implicit" or design.semi_implicit_c is None:
         return None
     from toolbox.sim.rest import rest_points
@@ -411,7 +411,7 @@ def _judge(design, cfg, claims, R, horizon: float, noisy: bool, n_samples: int
 #: Boundary points :func:`integral_sweep_times` searches.
 SWEEP_POINTS = 20_000
 #: A channel whose sweep time is below this many periods is named in a failed test's message
-#: (every failure measured had one below 2.5 h, every pass all above 5.6 h: docs/sample-time.md).
+#: (every failure measured had one below 2.5 h, every pass all above 5.1 h: docs/sample-time.md).
 SWEEP_PERIODS = 5.0
 
 
@@ -490,7 +490,6 @@ def require_sampled(rec: dict[str, Any], design=None) -> None:
         of += f"; and the loop has {f['rest_point']}"
     if f["start"] is not None and f["start"].startswith(REST_START):
         of += f" (its {rec['runs']} flights passed)"
-
     raise SampledLoopError(
         f"the sampled loop fails at sample_time = {rec['h']:g} s with law = {rec['law']!r} "
         f"(integral on, Eq. 17, d at its bound){start}{at}: {f['what']}{of}; try a shorter "
