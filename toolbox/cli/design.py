@@ -310,11 +310,11 @@ def _rest_points(d: Design) -> dict | None:
     tested = d.sampled_test
     if not tested or tested["law"] != "semi_implicit":
         return None
-    from toolbox.sim.rest import rest_points
+    from toolbox.sim.rest import rest_points, scan_range
 
     h = float(tested["h"])
     found = rest_points(d, h)
-    return {"h": h, "V_range": [max(d.V_floor or 0.0, h / d.semi_implicit_c), 1.0],
+    return {"h": h, "V_range": list(scan_range(d, h)),
             "found": [{"V": r.V, "Vbar": r.Vbar, "d_ratio": r.d_ratio,
                        "sigma": r.sigma.tolist(), "balance": r.balance.tolist()}
                       for r in found]}

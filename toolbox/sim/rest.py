@@ -74,6 +74,12 @@ class RestPoint:
     residual: float
 
 
+def scan_range(design, h: float) -> tuple[float, float]:
+    """The V range :func:`rest_points` scans at period ``h`` (s): from the V the law uses at
+    least, max(V_floor, h/c), to the certified set's boundary, 1."""
+    return max(design.V_floor or 0.0, h / design.semi_implicit_c), 1.0
+
+
 def rest_points(design, h: float, points: int = SCAN_POINTS) -> list[RestPoint]:
     """The rest points of ``design``'s semi-implicit loop at hold period ``h`` (s) away from
     the origin, inside the certified set (V in [max(V_floor, h/c), 1]), one per sign change
@@ -95,11 +101,11 @@ def rest_points(design, h: float, points: int = SCAN_POINTS) -> list[RestPoint]:
     """
     from fmu_qpid.controller import SemiImplicit
 
-    si = SemiImplicit(design, h)                          # F = A_0 + B K and h/c
-    V_lo = max(design.V_floor or 0.0, si.V_min)
-    if not V_lo < 1.0:
+    F = SemiImplicit(design, h).F        # (F = A_0 + B K; an InputError without c)
+    V_lo, V_hi = scan_range(design, h)
+    if not V_lo < V_hi:
         return []
-    P, K, F = np.asarray(design.P), np.asarray(design.K), si.F
+    P, K = np.asarray(design.P), np.asarray(design.K)
     w = np.asarray(design.weights, dtype=float)
     BtP = design.B.T @ P                                  # (4, 12)
     E = np.eye(12)[:, POSITIONS]                          # (12, 4)
@@ -111,7 +117,7 @@ def rest_points(design, h: float, points: int = SCAN_POINTS) -> list[RestPoint]:
     def det(s: float) -> float:
         return float(np.linalg.det(N(s)))
 
-    Vs = np.geomspace(V_lo, 1.0, points)
+    Vs = np.geomspace(V_lo, V_hi, points)
     dets = np.array([det(h / V) for V in Vs])
     scale = float(np.max(np.abs(BtP)))
     out = []

@@ -286,8 +286,7 @@ def _trapping_rest_point(design, h: float, law: str, level: float) -> dict[str, 
             "what": (f"the sampled loop stays at rest there (with zeta_I = that balance - d, "
                      f"for any d), at V above the end level {level:g}, and Vbar = {r.Vbar:.3g} "
                      f"<= 1 puts it in the certified set: the semi-implicit integral stands "
-                     f"still where "
-                     f"B^T P (I - sF)^-1 y = 0, and at s = h/V = {h / r.V:.4g} that has a "
+                     f"still where B^T P (I - sF)^-1 y = 0, and at s = h/V = {h / r.V:.4g} that has a "
                      f"solution with the position error != 0 (exact, toolbox.sim.rest, not a "
                      f"flight; docs/sample-time.md); V at rest scales with h, so this rest "
                      f"point lies below the end level for h < {h * level / r.V:.3g} s")}
