@@ -111,3 +111,30 @@ def test_the_explicit_law_has_no_such_rest_point(slow_yaw):
     pos = [STATE_NAMES.index(n) for n in ("x", "y", "z", "psi")]
     s = np.linalg.svd(BtP[:, pos], compute_uv=False)
     assert s[-1] > 1e-8 * s[0]
+
+
+@pytest.mark.slow
+def test_verify_counts_a_rest_point_in_the_set_against_a_passed_record(slow_yaw):
+    """A record that says the 1 ms test passed (edited in memory, as a file written before
+    the test looked for rest points could say): qpid verify's rest-point check is a
+    counterexample, exact and without a flight, naming V at rest and the balance."""
+    from dataclasses import replace
+
+    from toolbox.studies.sampled_check import reflight
+    from toolbox.verify.check import verify
+
+    from fmu_qpid.artifacts.design import gains_fingerprint
+
+    spec = slow_yaw.design_spec().to_dict()
+    spec["design"] = {**spec["design"], "sample_time": H, "law": "semi_implicit"}
+    asked = replace(slow_yaw, spec=spec)
+    rec = {"h": H, "law": "semi_implicit", "runs": 26, "horizon": math.ceil(2.0 / slow_yaw.gamma / H) * H,
+           "seed": 0, "integral": True, "model": "paper", "passed": True, "V_end_level": 0.05,
+           "fingerprint": gains_fingerprint(asked), "max_abs": {}, "V_end_max": 0.04}
+    forged = replace(asked, sample_time={**asked.sample_time, "tested": rec})
+    rep = verify(forged, models=("paper",), starts=1, sampled_flight=reflight)
+    chk = rep.check("sampled:rest_points")
+    assert chk.claim and not chk.held and "sampled:rest_points" in [c.name for c in rep.failed()]
+    assert chk.value == pytest.approx(0.1013, rel=1e-3) and chk.bound == 0.05
+    assert "the loop rests at V = 0.1013" in chk.detail["counterexamples"][-1], chk.detail
+    assert not rep.ok

@@ -217,8 +217,14 @@ def test_verify_flies_the_sampled_claim_again_from_starts_the_test_did_not_fly(t
 
     d, _ = tested
     rep = verify(d, models=("paper",), sampled_flight=reflight)
-    (chk,) = [c for c in rep.checks if c.kind == "sampled"]
-    assert chk.claim and chk.held and chk.name == "sampled:paper", chk.detail
+    assert sorted(c.name for c in rep.checks if c.kind == "sampled") == [
+        "sampled:paper", "sampled:rest_points"]
+    chk = rep.check("sampled:paper")
+    assert chk.claim and chk.held, chk.detail
+    # its one rest point at 5 ms (V 0.074) lies outside the set (Vbar 3.3): no counterexample
+    rest = rep.check("sampled:rest_points")
+    assert rest.claim and rest.held and rest.value == 0.0, rest.detail
+    assert [r["Vbar"] > 1 for r in rest.detail["rest_points"]] == [True]
     assert chk.detail["runs"] == SAMPLED_RUNS_PER_START * STARTS
     assert chk.detail["seed"] != d.sampled_test["seed"] and chk.detail["h"] == 5e-3
     assert 0 < chk.value <= chk.bound == d.sampled_test["V_end_level"]
@@ -228,14 +234,14 @@ def test_verify_flies_the_sampled_claim_again_from_starts_the_test_did_not_fly(t
     rec = {**d.sampled_test, "horizon": 0.05}
     short = replace(d, sample_time={**d.sample_time, "tested": rec})
     rep = verify(short, models=("paper",), sampled_flight=reflight)
-    (chk,) = [c for c in rep.checks if c.kind == "sampled"]
+    chk = rep.check("sampled:paper")
     assert not chk.held and chk.value > chk.bound
     assert "at the end, above 0.05" in chk.detail["counterexamples"][0], chk.detail
     assert "boundary point" in chk.detail["counterexamples"][0]
     # without the flight (the library call of a layer below studies) it is not judged,
     # and a claim not judged does not pass
     rep = verify(d, models=("paper",))
-    (chk,) = [c for c in rep.checks if c.kind == "sampled"]
+    chk = rep.check("sampled:paper")
     assert chk.claim and not chk.held and "sampled_flight" in chk.detail["skipped"]
 
 

@@ -144,3 +144,12 @@ def rest_points(design, h: float, points: int = SCAN_POINTS) -> list[RestPoint]:
             Vbar=float(V_star + balance @ (np.asarray(design.q_vec) * balance)),
             d_ratio=float(np.max(ratios)), residual=residual))
     return out
+
+
+
+def trapping(found: list[RestPoint], level: float) -> list[RestPoint]:
+    """The rest points of ``found`` (:func:`rest_points` at a period h) that no sampled test
+    at h can pass: inside Theorem 2's set (Vbar <= 1) with V above ``level``, the V a test's
+    flights must end below. From such a point the loop stays at rest away from the origin,
+    with zeta_I = balance - d for every d (docs/sample-time.md)."""
+    return [r for r in found if r.Vbar <= 1.0 and r.V > level]

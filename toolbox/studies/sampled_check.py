@@ -268,14 +268,14 @@ REST_START = "the rest point at"
 
 def _trapping_rest_point(design, h: float, law: str, level: float) -> dict[str, Any] | None:
     """The failure of a semi-implicit loop that has a rest point in Theorem 2's set
-    ({Vbar <= 1}) above ``level`` (:func:`toolbox.sim.rest.rest_points`): from that state it
+    ({Vbar <= 1}) above ``level`` (:func:`toolbox.sim.rest.trapping`): from that state it
     stays at rest, away from the origin, under every d of the box (zeta_I = balance - d),
     whatever the flights do; None if there is none (or the law is explicit: its rate takes y)."""
     if law != "semi_implicit" or design.semi_implicit_c is None:
         return None
-    from toolbox.sim.rest import rest_points
+    from toolbox.sim.rest import rest_points, trapping
 
-    found = [r for r in rest_points(design, h) if r.Vbar <= 1.0 and r.V > level]
+    found = trapping(rest_points(design, h), level)
     if not found:
         return None
     r = found[-1]

@@ -17,7 +17,7 @@ import json
 import math
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -1612,11 +1612,11 @@ def _sampled_checks(design: Design, claims: Sequence[Claim], rng_for, starts: in
     if seed == int(rec["seed"]):
         seed += 1
     h, law, horizon = float(rec["h"]), str(rec["law"]), float(rec["horizon"])
+    out = [_rest_point_check(design, claim, rec)] if law == "semi_implicit" else []
     flown_models = ["paper"] + (["rigid_body"] if rec.get("rigid_body") and "rigid_body" in models
                                 else [])
     # (noise:level is the noisy flights' claim: flown again on the models the test flew)
     noisy_models = set() if level is None else set(rec["noise"]["flights"])
-    out = []
     for model in flown_models:
         detail = {"runs": runs, "seed": seed, "h": h, "law": law, "horizon": horizon,
                   "model": model}
@@ -1657,6 +1657,31 @@ def _sampled_checks(design: Design, claims: Sequence[Claim], rng_for, starts: in
                             f"{labels[i]}: {what}" + ("" if math.isinf(t) else f" (t = {t:.4g} s)")
                             for t, i, what in fails[:3]]}))
     return out
+
+
+def _rest_point_check(design: Design, claim: Claim, rec: Mapping[str, Any]) -> Check:
+    """The sampled claim against the semi-implicit loop's rest points at the tested period
+    (:func:`toolbox.sim.rest.trapping`, exact, no flight): one inside Theorem 2's
+    set above the test's V level is a start (zeta_I(0) = 0, d = its balance) from which
+    the loop never gets below that level, a counterexample whatever the flights show. The
+    value is the largest V at rest inside the set (0, the origin, if none is found; a root
+    of det N of even multiplicity is not found, docs/sample-time.md)."""
+    from toolbox.sim.rest import rest_points, scan_range, trapping
+
+    h, level = float(rec["h"]), float(rec["V_end_level"])
+    found = rest_points(design, h)
+    bad = trapping(found, level)
+    worst = max(trapping(found, 0.0), key=lambda r: r.V, default=None)   # inside the set
+    return Check(
+        "sampled:rest_points", claim.kind, 0.0 if worst is None else worst.V, level,
+        not bad, 0.0, True, block=claim.block,
+        state=None if worst is None else _state(sigma_to_zeta(worst.sigma)),
+        detail={"h": h, "law": "semi_implicit", "V_range": list(scan_range(design, h)),
+                "rest_points": [{"V": r.V, "Vbar": r.Vbar, "d_ratio": r.d_ratio,
+                                 "balance": r.balance.tolist()} for r in found],
+                "counterexamples": [
+                    f"the loop rests at V = {r.V:.4g} (Vbar {r.Vbar:.3g}) with zeta_I + d = "
+                    f"{np.round(r.balance, 6).tolist()}" for r in bad[-3:]]})
 
 
 #: Pairs (zeta, zeta + Delta) per start that the noise search draws.
