@@ -234,6 +234,48 @@ def test_uniform_noise_stays_in_its_box_and_is_reproducible_per_run():
     assert np.abs(a).max(axis=(0, 2)) == pytest.approx(NOISE, rel=0.05)   # fills the box
 
 
+def test_a_bias_is_a_constant_corner_of_the_box_reproducible_per_run():
+    from toolbox.sim.batch import BiasNoise
+
+    a = BiasNoise(NOISE, 3, [5, 6]).block(50)
+    b = BiasNoise(NOISE, 3, [6]).block(7)
+    assert a.shape == (50, 12, 2) and np.all(a == a[:1])               # constant in time
+    assert np.array_equal(np.abs(a[0]), np.tile(np.array(NOISE)[:, None], (1, 2)))
+    assert np.array_equal(a[0, :, 1], b[0, :, 0])                      # run 6's own corner
+    assert not np.array_equal(a[0, :, 0], a[0, :, 1])
+    half = np.full((1, 12), 0.5)
+    assert np.array_equal(BiasNoise(NOISE, 0, [0], corners=half).block(2)[1, :, 0],
+                          0.5 * np.array(NOISE))
+    with pytest.raises(ValueError, match=r"corners of shape \(1, 12\); expected \(2, 12\)"):
+        BiasNoise(NOISE, 0, [0, 1], corners=half)
+    with pytest.raises(ValueError, match="values in \\[-1, 1\\]"):
+        BiasNoise(NOISE, 0, [0], corners=3 * half)
+
+
+def test_a_position_bias_is_the_noise_free_loop_shifted():
+    """Eq. (17) does not read x, y, z: a loop whose sensor reads the positions b too high
+    is the noise-free loop started at sigma0 + b, shifted by -b, sample for sample (the
+    noise reaches the controller only, and stays constant)."""
+    from fmu_qpid.params import SECTION7_SIGMA0, STATE_NAMES
+    from toolbox.sim.batch import BiasNoise, simulate_batch
+
+    d = load_design("paper-pid")
+    ctrl = ImplicitPID(d, integral=True, V_floor=d.V_floor, discretization="semi_implicit",
+                       sample_time=1e-3)
+    b = np.zeros(12)
+    b[[STATE_NAMES.index(n) for n in ("x", "y", "z")]] = [0.004, -0.003, 0.002]
+    s0, dist = 0.5 * np.asarray(SECTION7_SIGMA0, dtype=float), np.array([0.01, 0.01, 0.05, 0.01])
+    biased = simulate_batch(ctrl, s0[None], 2.0, 1e-3, d=dist, record=True,
+                            noise=BiasNoise(np.abs(b), 0, [0], corners=np.sign(b)[None]))
+    shifted = simulate_batch(ctrl, (s0 + b)[None], 2.0, 1e-3, d=dist, record=True)
+    a, c = biased.traj["sigma"][0], shifted.traj["sigma"][0]
+    # (round-off of adding b at each of 2 000 samples: measured 9e-15 of a state of 9)
+    assert np.max(np.abs(a + b - c)) <= 1e-10 * np.max(np.abs(c))
+    assert np.max(np.abs(biased.traj["ubar"] - shifted.traj["ubar"])) <= 1e-10 * np.max(
+        np.abs(shifted.traj["ubar"]))
+    assert np.max(np.abs(a[-1] - a[0])) > 0.1 * np.max(np.abs(s0))     # (not a loop at rest)
+
+
 @pytest.mark.slow
 def test_a_noisy_campaign_stays_within_V_claim_and_a_higher_floor_saturates_less():
     """4 runs from Theorem 2's set, semi-implicit at 1 ms, noise uniform in compare's levels

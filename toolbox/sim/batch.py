@@ -498,6 +498,37 @@ class UniformNoise(GaussianNoise):
         return out
 
 
+class BiasNoise(GaussianNoise):
+    """A constant measurement error per run, at a corner of the box |nu_i| <= bound_i (a
+    sensor bias, the other extreme of what a ``[design] noise`` bound admits besides
+    :class:`UniformNoise`): run i's signs from ``SeedSequence(seed, spawn_key=(run_ids[i],
+    3))``, or ``corners`` given.
+
+    Parameters
+    ----------
+    bound : array of shape (12,)
+        The half-widths, sigma units (m, m/s, rad, rad/s).
+    seed, run_ids : as :class:`GaussianNoise`.
+    corners : array of shape (N, 12) of +-1 (or any values in [-1, 1]), optional
+        The error of each run as a fraction of ``bound``, in place of the random corners.
+    """
+
+    def __init__(self, bound, seed: int, run_ids: Sequence[int], corners=None) -> None:
+        super().__init__(bound, seed, run_ids)
+        if corners is None:
+            corners = [np.where(np.random.default_rng(np.random.SeedSequence(
+                int(seed), spawn_key=(int(r), 3))).random(12) < 0.5, -1.0, 1.0) for r in run_ids]
+        c = np.asarray(corners, dtype=float)
+        if c.shape != (len(self._rngs), 12) or not np.all(np.abs(c) <= 1.0):
+            raise ValueError(f"corners of shape {c.shape}; expected ({len(self._rngs)}, 12) "
+                             "values in [-1, 1] (fractions of the bound)")
+        self.error = (c * self.level).T                     # (12, N)
+
+    def block(self, n: int) -> np.ndarray:
+        """The next n samples of every run, shape (n, 12, N): the same error each time."""
+        return np.broadcast_to(self.error, (n, *self.error.shape)).copy()
+
+
 # ---------------------------------------------------------------------------
 # plants under a zero-order hold
 # ---------------------------------------------------------------------------
