@@ -350,9 +350,19 @@ def test_a_noisy_spec_is_flown_with_its_noise_and_claims_the_level_it_kept(noisy
     # to within a few per cent (the same starts, plants and noise streams)
     p, r = nz["flights"]["paper"], nz["flights"]["rigid_body"]
     assert r["V_max_settled_max"] == pytest.approx(p["V_max_settled_max"], rel=0.05)
+    # the same starts again with a constant bias at a corner of the box, on both models
+    bias = nz["bias"]
+    assert bias["passed"] and list(bias["flights"]) == ["paper", "rigid_body"]
+    assert "constant bias at a corner" in bias["signal"]
+    for f in bias["flights"].values():
+        assert 0 < f["V_max_settled_max"] <= noise["V_claim"] and f["diverged"] == 0
+        assert f["command_ratio"] <= 1
+        # a bias is a wrong set point: the loop settles there, V stays away from 0
+        assert f["V_end_max"] > rec["V_end_level"]
     claims = {c.name: c for c in design_claims(d)}
     level = claims["noise:level"]
     assert level.bound == noise["V_claim"] and "tested, not derived" in level.description
+    assert "uniform in [design] noise or constant at a corner of it" in level.description
     assert "h = 0.005 s" in level.description and f"{rec['runs']} runs" in level.description
     assert claims["sampled"].bound == 0.05
     assert check_certificate(Design.from_dict(json.loads(path.read_text()))).problem is None
@@ -367,6 +377,10 @@ def test_a_noisy_spec_is_flown_with_its_noise_and_claims_the_level_it_kept(noisy
     (lambda t: t["noise"].__setitem__("passed", False), "expected a passed record"),
     (lambda t: t["noise"]["flights"].__setitem__("paper", 3), "expected a passed flight"),
     (lambda t: t.__setitem__("V_end_level", 0.5), "V_end_level"),
+    (lambda t: t["noise"]["bias"]["flights"]["paper"].__setitem__("V_max_settled_max", 1.5),
+     "noise.bias.flights.paper"),
+    (lambda t: t["noise"]["bias"]["flights"].pop("rigid_body"), "noise.bias = "),
+    (lambda t: t["noise"]["bias"].__setitem__("passed", False), "noise.bias = "),
 ])
 def test_a_noisy_record_edited_after_the_fact_is_refused(noisy_tested, edit, words):
     _, path = noisy_tested
@@ -374,6 +388,20 @@ def test_a_noisy_record_edited_after_the_fact_is_refused(noisy_tested, edit, wor
     edit(data["sample_time"]["tested"])
     with pytest.raises(InputError, match=words):
         Design.from_dict(data, where="edited.json")
+
+
+@pytest.mark.slow
+def test_a_noisy_record_from_before_the_bias_flights_loads_and_claims_uniform_noise(
+        noisy_tested):
+    from toolbox.design.claims import design_claims
+
+    _, path = noisy_tested
+    data = json.loads(path.read_text())
+    del data["sample_time"]["tested"]["noise"]["bias"]
+    old = Design.from_dict(data, where="older.json")
+    level = {c.name: c for c in design_claims(old)}["noise:level"]
+    assert "uniform in [design] noise, from" in level.description
+    assert "constant" not in level.description
 
 
 @pytest.mark.slow
@@ -417,6 +445,9 @@ def test_verify_flies_the_noise_level_again_and_a_louder_noise_breaks_it(noisy_t
     assert chk.claim and chk.held and chk.kind == "noise_level", chk.detail
     assert 0 < chk.value <= chk.bound == d.certificate["noise"]["V_claim"]
     assert chk.detail["seed"] != d.sampled_test["seed"]
+    bias = rep.check("sampled:bias:paper")
+    assert bias.claim and bias.held and bias.kind == "noise_level", bias.detail
+    assert 0 < bias.value <= bias.bound and "constant bias" in bias.detail["noise"]
     assert rep.check("sampled:paper").held
     # the same flight with a noise 40 times louder than the record's (the flight's noise
     # class scaled: the record stays as the loader wants it) is judged and refused
@@ -443,8 +474,9 @@ def test_a_noise_the_sampled_loop_cannot_keep_fails_the_design_naming_it():
     from test_sampled_design import ROTORS_TOML, designed
     from toolbox.studies.sampled_check import SampledLoopError
 
-    with pytest.raises(SampledLoopError, match=r"with noise in \[design\] noise: .*"
-                       r"a smaller \[design\] noise"):
+    # (the first failure is named: here a bias run's, at 3.4 s)
+    with pytest.raises(SampledLoopError, match=r"with (noise in|a constant bias at a corner "
+                       r"of) \[design\] noise: .*a smaller \[design\] noise"):
         designed(ROTORS_TOML, "too_noisy", sample_time=5e-3, law="semi_implicit",
                  sample_runs=2, noise=[40 * v for v in NOISE])
 
@@ -468,3 +500,9 @@ def test_one_batch_flies_the_runs_with_and_without_noise_as_two_would(noisy_test
     # (the noise reached the second half: at 2 s V is still far above its noise level)
     assert both[1]["V_end_max"] != pytest.approx(both[0]["V_end_max"], rel=1e-4)
     assert "V_max_settled_max" in both[1] and "V_max_settled_max" not in both[0]
+    # a third part with a constant bias: the first two as before, the bias as its own flight
+    three = fly_both(d, 5e-3, "semi_implicit", st, 2.0, "paper", 7, bias=True)
+    bias = fly_both(d, 5e-3, "semi_implicit", st, 2.0, "paper", 7, clean=False, bias=True)
+    for a, b in zip(three, both + bias[1:]):
+        assert a["V_end_max"] == pytest.approx(b["V_end_max"], rel=1e-8)
+    assert three[2]["V_end_max"] != pytest.approx(three[1]["V_end_max"], rel=1e-4)

@@ -440,17 +440,31 @@ def _check_noisy(design: Design, rec: Any, spec: Mapping[str, Any], where: str) 
     """The noisy flights of a sampled test (``sample_time["tested"]["noise"]``): for a spec
     with ``[design] noise``, passed on Eq. (17) and, where the test flew it, the rigid body,
     each below the V_claim of the certificate's noise record (which the certificate check
-    recomputes)."""
+    recomputes); and so are its bias flights (``["bias"]``, in records written from
+    2026-12-24 on; older records have none and claim uniform noise only)."""
     claim = ((design.certificate or {}).get("noise") or {}).get("V_claim")
     if not spec.get("noise") or not _is_real(claim):
         raise InputError(f"{where}: no such record: the spec has no [design] noise bound or "
                          "the certificate no noise record with V_claim")
-    flights = rec.get("flights") if isinstance(rec, Mapping) else None
     want = ["paper"] + (["rigid_body"] if spec.get("rigid_body") else [])
+    flights = rec.get("flights") if isinstance(rec, Mapping) else None
     if not (isinstance(flights, Mapping) and sorted(flights) == sorted(want)
             and rec.get("passed") is True and rec.get("V_claim") == claim):
         raise InputError(f"{where} = {rec!r}; expected a passed record with V_claim = "
                          f"{claim!r} (the certificate's) and flights {want}")
+    _check_noisy_flights(flights, claim, where)
+    if "bias" in rec:
+        bias = rec["bias"]
+        flights = bias.get("flights") if isinstance(bias, Mapping) else None
+        if not (isinstance(flights, Mapping) and sorted(flights) == sorted(want)
+                and bias.get("passed") is True):
+            raise InputError(f"{where}.bias = {bias!r}; expected a passed record with "
+                             f"flights {want}")
+        _check_noisy_flights(flights, claim, f"{where}.bias")
+
+
+def _check_noisy_flights(flights: Mapping[str, Any], claim: float, where: str) -> None:
+    """Each noisy flight passed, with finite worst values and V below ``claim`` (V_claim)."""
     for model, f in flights.items():
         ma = f.get("max_abs") if isinstance(f, Mapping) else None
         vs = f.get("V_max_settled_max") if isinstance(f, Mapping) else None
@@ -469,8 +483,11 @@ def tested_words(rec: Mapping[str, Any]) -> str:
     plants = (" at the corners of [uncertainty]"
               if str(rec.get("plants", "")).startswith("the corners") else "")
     models = "Eq. (17) and the rigid body" if rec.get("rigid_body") else "Eq. (17)"
-    noisy = (", again with measurement noise uniform in [design] noise"
-             if (rec.get("noise") or {}).get("passed") else "")
+    noise = rec.get("noise") or {}
+    noisy = ((", again with measurement noise uniform in [design] noise"
+              + (" and again with a constant bias at a corner of it"
+                 if (noise.get("bias") or {}).get("passed") else ""))
+             if noise.get("passed") else "")
     return (f"{law}, integral {'on' if rec.get('integral', True) else 'off'}, {rec['runs']} "
             f"sampled runs of {rec['horizon']:.3g} s on {models}{plants} from the certified "
             f"set's boundary, d at its bound{noisy}; not a proof")

@@ -362,6 +362,12 @@ def _noise_rows(d: Design, flight: dict | None = None) -> list[tuple[str, str]]:
                  + "; a rotor clipped at "
                  + ", ".join(f"{f['saturated_fraction']:.2%}" for f in fl.values())
                  + " of samples")
+        bias = (tested.get("bias") or {}).get("flights")
+        if bias:
+            level += ("; with a constant bias at a corner of the box: max V after 1/gamma "
+                      + ", ".join(f"{f['V_max_settled_max']:.3g}" for f in bias.values())
+                      + ", a rotor clipped at "
+                      + ", ".join(f"{f['saturated_fraction']:.2%}" for f in bias.values()))
     else:
         level = (f"{rec['V_claim']:.3g}, not claimed: no sampled test flew the noise "
                  "([design] sample_time asks for one)")

@@ -271,11 +271,13 @@ def _noise_claims(design: Design) -> list[Claim]:
         # flew it with the noise, docs/theory/noise.md "The tested level")
         t = design.sampled_test
         models = " and ".join(MODEL_WORDS[m] for m in tested["flights"])
+        bias = (" or constant at a corner of it" if (tested.get("bias") or {}).get("passed")
+                else "")
         out.append(Claim(
             "noise:level", "n:noise+sample_time:tested", "noise_level", float(rec["V_claim"]),
             f"tested, not derived: V(zeta) <= V_claim = {rec['V_claim']:.6g} from the run's "
             f"settling bound Vbar(0)/gamma on, under the {t['law'].replace('_', '-')} law at "
             f"h = {t['h']:g} s with the integral and the measurement error uniform in "
-            f"[design] noise, from {{Vbar <= 1}} on {models} (the test flew {t['runs']} runs "
+            f"[design] noise{bias}, from {{Vbar <= 1}} on {models} (the test flew {t['runs']} runs "
             f"to t = {t['horizon']:.4g} s; the decrease under noise is {rec['decrease']})"))
     return out

@@ -33,6 +33,9 @@ HORIZON_FACTOR = 2.0
 #: The noise signal of the noisy flights, as the record names it.
 NOISE_SIGNAL = ("uniform in the box of [design] noise, independent per sample, state and "
                 "run (toolbox.sim.batch.UniformNoise)")
+#: The second noise signal of the noisy flights (``["noise"]["bias"]``), as the record names it.
+BIAS_SIGNAL = ("a constant bias at a corner of the box of [design] noise, the signs drawn per "
+               "run (toolbox.sim.batch.BiasNoise)")
 #: The claims a sampled run is judged on (those a trajectory measures; the decrease and
 #: the settling time are the continuous loop's, the end level stands for them:
 #: fmu_qpid.artifacts.design.sampled_end_level).
@@ -135,7 +138,8 @@ def reflight(design, runs: int, seed: int, model: str) -> dict[str, Any]:
     period, law and horizon, judged by :func:`fly`: its dict, with ``labels`` (runs,) and
     ``sigma0`` (runs, 12) of the starts, and, where the test flew the noise on ``model``,
     ``noise``: the same starts with noise uniform in [design] noise (streams seeded by
-    ``seed``), judged against V_claim (:func:`fly_both`, in the same batch). ``qpid
+    ``seed``), and ``bias`` where it flew a bias too (corners seeded by ``seed``), judged
+    against V_claim (:func:`fly_both`, in the same batch). ``qpid
     verify`` judges the ``sampled`` and ``noise:level`` claims with it
     (``toolbox.verify.check.verify``'s ``sampled_flight``).
 
@@ -147,13 +151,17 @@ def reflight(design, runs: int, seed: int, model: str) -> dict[str, Any]:
     rec = design.sampled_test
     if rec is None:
         raise ValueError(f"reflight: {design.label} has no passed sampled test")
-    noisy = model in (((rec.get("noise") or {}).get("flights")) or {})
+    noise = rec.get("noise") or {}
+    noisy = model in (noise.get("flights") or {})
+    bias = noisy and model in ((noise.get("bias") or {}).get("flights") or {})
     st = fresh_starts(design, runs, seed)
     flown = fly_both(design, float(rec["h"]), str(rec["law"]), st, float(rec["horizon"]),
-                     model, seed if noisy else None)
+                     model, seed if noisy else None, bias=bias)
     out = {**flown[0], "labels": st["label"].tolist(), "sigma0": st["sigma0"]}
     if noisy:
         out["noise"] = flown[1]
+    if bias:
+        out["bias"] = flown[2]
     return out
 
 
@@ -214,7 +222,7 @@ def sampled_test(design, h: float, law: str, runs: int, seed: int = 0) -> dict[s
     # same batch, on each model, judged against V_claim (docs/theory/noise.md)
     noise_seed = int(seed) if spec.noise is not None else None
     try:
-        clean, *noisy = fly_both(design, h, law, st, horizon, MODEL, noise_seed)
+        clean, *noisy = fly_both(design, h, law, st, horizon, MODEL, noise_seed, bias=True)
     except SampleTimeError as exc:
         rec.update({"passed": False, "wall_time_s": time.perf_counter() - t0,
                     "failure": {"start": None, "t": 0.0, "what": f"the runtime refuses it: {exc}"},
@@ -223,28 +231,35 @@ def sampled_test(design, h: float, law: str, runs: int, seed: int = 0) -> dict[s
     fails = clean.pop("fails")
     rec.update(clean)
     noisy_flights: dict[str, Any] = {}
+    bias_flights: dict[str, Any] = {}
     noisy_fails: list[tuple[float, int, str]] = []
 
-    def take_noisy(model: str, flight: dict[str, Any]) -> None:
-        f_model = flight.pop("fails")
-        noisy_flights[model] = {**flight, "passed": not f_model}
-        noisy_fails.extend((t, i, f"{'on the rigid body ' if model == RIGID_BODY else ''}"
-                            f"with noise in [design] noise: {what}") for t, i, what in f_model)
+    def take_noisy(model: str, uniform: dict[str, Any], bias: dict[str, Any]) -> None:
+        on = "on the rigid body " if model == RIGID_BODY else ""
+        for flights, flight, words in ((noisy_flights, uniform, "with noise in [design] noise"),
+                                       (bias_flights, bias, "with a constant bias at a corner "
+                                        "of [design] noise")):
+            f_model = flight.pop("fails")
+            flights[model] = {**flight, "passed": not f_model}
+            noisy_fails.extend((t, i, f"{on}{words}: {what}") for t, i, what in f_model)
 
     if noisy:
-        take_noisy(MODEL, noisy[0])
+        take_noisy(MODEL, *noisy)
     if spec.rigid_body and not fails and not noisy_fails:
         # a spec that asks for the rigid body: the same starts on it (docs/sample-time.md)
-        rb, *rb_noisy = fly_both(design, h, law, st, horizon, RIGID_BODY, noise_seed)
+        rb, *rb_noisy = fly_both(design, h, law, st, horizon, RIGID_BODY, noise_seed, bias=True)
         rb_fails = rb.pop("fails")
         rec["rigid_body"] = {**rb, "model": RIGID_BODY, "passed": not rb_fails}
         fails = [(t, i, f"on the rigid body: {what}") for t, i, what in rb_fails]
         if rb_noisy:
-            take_noisy(RIGID_BODY, rb_noisy[0])
+            take_noisy(RIGID_BODY, *rb_noisy)
     if noise_seed is not None:
+        bias_passed = all(f["passed"] for f in bias_flights.values())
         rec["noise"] = {"bound": list(spec.noise), "signal": NOISE_SIGNAL, "seed": noise_seed,
                         "V_claim": float(design.certificate["noise"]["V_claim"]),
-                        "flights": noisy_flights, "passed": not noisy_fails}
+                        "flights": noisy_flights, "passed": not noisy_fails,
+                        "bias": {"signal": BIAS_SIGNAL, "flights": bias_flights,
+                                 "passed": bias_passed}}
     noise_failed = not fails and bool(noisy_fails)
     fails = fails or noisy_fails           # (a failure without noise is named first)
     rec.update({"passed": not fails and trapped is None,
@@ -313,40 +328,46 @@ def fly(design, h: float, law: str, st: dict[str, Any], horizon: float, model: s
     return fly_both(design, h, law, st, horizon, model, noise_seed, clean=noise_seed is None)[0]
 
 
-class _HalfNoise:
-    """Noise uniform in ``bound`` on the second half of a batch of 2N runs (run N + i takes
-    run i's stream of :class:`toolbox.sim.batch.UniformNoise`), none on the first half."""
+class _SegmentNoise:
+    """The noise of a batch of len(signals) N runs: segment k (runs k N to (k + 1) N - 1)
+    measures without noise (None), with noise uniform in ``bound`` ("uniform", run k N + i
+    takes run i's stream of :class:`toolbox.sim.batch.UniformNoise`) or with a constant
+    bias at a corner of it ("bias", run i's corner of :class:`toolbox.sim.batch.BiasNoise`)."""
 
-    def __init__(self, bound, seed: int, N: int) -> None:
-        from toolbox.sim.batch import UniformNoise
+    def __init__(self, bound, seed: int, N: int, signals) -> None:
+        from toolbox.sim.batch import BiasNoise, UniformNoise
 
-        self._noise = UniformNoise(bound, seed, range(N))
+        kinds = {"uniform": UniformNoise, "bias": BiasNoise}
+        self._parts = [None if sig is None else kinds[sig](bound, seed, range(N))
+                       for sig in signals]
+        self._N = N
 
     def block(self, n: int) -> np.ndarray:
-        half = self._noise.block(n)
-        return np.concatenate([np.zeros_like(half), half], axis=2)
+        return np.concatenate([np.zeros((n, 12, self._N)) if p is None else p.block(n)
+                               for p in self._parts], axis=2)
 
 
 def fly_both(design, h: float, law: str, st: dict[str, Any], horizon: float, model: str,
-             noise_seed: int | None, clean: bool = True) -> list[dict[str, Any]]:
-    """:func:`fly` without noise (if ``clean``) and with the noise of ``noise_seed`` (if not
-    None), in one batch: a batch's cost is mostly per step, not per run (a batch of 84
-    runs costs 1.1-1.2 times one of 42), so the two flights cost little more than one.
-    Returns their dicts in that order."""
+             noise_seed: int | None, clean: bool = True, bias: bool = False
+             ) -> list[dict[str, Any]]:
+    """:func:`fly` without noise (if ``clean``), with the noise of ``noise_seed`` (if not
+    None) and, if also ``bias``, with a constant sensor bias at a corner of the noise box
+    (each run's corner seeded by ``noise_seed``), in one batch: a batch's cost is mostly per
+    step, not per run (a batch of 84 runs costs 1.1-1.2 times one of 42), so the flights
+    cost little more than one. Returns their dicts in that order."""
     from toolbox.design.claims import design_claims
-    from toolbox.sim.batch import UniformNoise, simulate_batch
+    from toolbox.sim.batch import simulate_batch
     from toolbox.studies.campaign import CampaignConfig, plant_scale_of
 
     spec = design.design_spec()
     ranged = spec.uncertainty is not None
     N = st["sigma0"].shape[0]
-    modes = ([None] if clean else []) + ([int(noise_seed)] if noise_seed is not None else [])
-    if not modes:
+    signals = ([None] if clean else []) + (
+        ["uniform"] + (["bias"] if bias else []) if noise_seed is not None else [])
+    if not signals:
         raise ValueError("fly_both: nothing to fly (clean = False and no noise_seed)")
-    reps = len(modes)
-    noise = (None if modes == [None] else
-             UniformNoise(spec.noise, modes[0], range(N)) if reps == 1 else
-             _HalfNoise(spec.noise, modes[1], N))
+    reps = len(signals)
+    noise = None if signals == [None] else _SegmentNoise(spec.noise, int(noise_seed), N, signals)
     ctrl = controller(design, h, law)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -358,12 +379,12 @@ def fly_both(design, h: float, law: str, st: dict[str, Any], horizon: float, mod
     # (the campaign's judge of the claims; its config only gives gamma and the horizon here)
     cfg = CampaignConfig(design=design.to_dict(), n=N, dt=h, t_end=horizon, discretization=law)
     out = []
-    for k, seed in enumerate(modes):
+    for k, signal in enumerate(signals):
         part = slice(k * N, (k + 1) * N)
         R = {key: (v[part] if isinstance(v, np.ndarray) and v.shape[:1] == (reps * N,) else v)
              for key, v in res.stats.items()}
         R["run"] = np.arange(N)
-        out.append(_judge(design, cfg, claims, R, horizon, noisy=seed is not None,
+        out.append(_judge(design, cfg, claims, R, horizon, noisy=signal is not None,
                           n_samples=res.meta["n_samples"]))
     return out
 

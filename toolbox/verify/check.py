@@ -1583,6 +1583,11 @@ def claim_checks(design: Design, spec: DesignSpec, claims: Sequence[Claim], *,
 SAMPLED_RUNS_PER_START = 2
 
 
+#: The noise of verify's noisy sampled flights, by the key of :func:`_sampled_checks`.
+NOISE_WORDS = {"noise": "uniform in [design] noise",
+               "bias": "a constant bias at a corner of [design] noise"}
+
+
 def _sampled_checks(design: Design, claims: Sequence[Claim], rng_for, starts: int,
                     models, flight: Callable | None) -> list[Check]:
     """The claim of a passed sampled test, flown again from starts the test did not fly.
@@ -1598,7 +1603,9 @@ def _sampled_checks(design: Design, claims: Sequence[Claim], rng_for, starts: in
     ``flight`` the claim is not judged, and a claim not judged does not pass. A
     ``noise:level`` claim (a passed noisy flight of the test) is judged on the flight's
     ``noise`` entry, the same starts with noise uniform in [design] noise, against V_claim
-    (``sampled:noise:<model>``).
+    (``sampled:noise:<model>``), and where the test flew a bias too, on its ``bias`` entry
+    (``sampled:bias:<model>``). For the semi-implicit law the loop's rest points are judged
+    as well (:func:`_rest_point_check`).
     """
     from fmu_qpid.artifacts.design import SampleTimeError
 
@@ -1617,11 +1624,14 @@ def _sampled_checks(design: Design, claims: Sequence[Claim], rng_for, starts: in
                                 else [])
     # (noise:level is the noisy flights' claim: flown again on the models the test flew)
     noisy_models = set() if level is None else set(rec["noise"]["flights"])
+    bias_models = set() if level is None else set(
+        (rec["noise"].get("bias") or {}).get("flights") or ())
     for model in flown_models:
         detail = {"runs": runs, "seed": seed, "h": h, "law": law, "horizon": horizon,
                   "model": model}
         judged = [(f"sampled:{model}", claim, None)] + (
-            [(f"sampled:noise:{model}", level, "noise")] if model in noisy_models else [])
+            [(f"sampled:noise:{model}", level, "noise")] if model in noisy_models else []) + (
+            [(f"sampled:bias:{model}", level, "bias")] if model in bias_models else [])
 
         def unjudged(name: str, cl: Claim, why: str) -> Check:
             # (a claim not judged does not pass)
@@ -1647,12 +1657,13 @@ def _sampled_checks(design: Design, claims: Sequence[Claim], rng_for, starts: in
                 out.append(unjudged(name, cl, "the flight returned no noisy runs"))
                 continue
             f.pop("noise", None)
+            f.pop("bias", None)
             fails = sorted(f.pop("fails"))
             value = f["V_max_settled_max"] if key else f["V_end_max"]
             out.append(Check(
                 name, cl.kind, value, float(cl.bound), not fails, 0.0, True, block=cl.block,
                 state=_state(sigma_to_zeta(sigma0[fails[0][1]])) if fails else None,
-                detail={**detail, **({"noise": "uniform in [design] noise"} if key else {}),
+                detail={**detail, **({"noise": NOISE_WORDS[key]} if key else {}),
                         **f, "counterexamples": [
                             f"{labels[i]}: {what}" + ("" if math.isinf(t) else f" (t = {t:.4g} s)")
                             for t, i, what in fails[:3]]}))
