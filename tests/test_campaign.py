@@ -105,6 +105,12 @@ def test_cli_bad_input_exits_2(tmp_path, qpid):
                      "--dt", "0.003", "--out", tmp_path / "x")
     assert code == 2 and "t_end = 5 s is not a whole number of samples dt = 0.003 s" in " ".join(
         out.split())
+    code, out = qpid("campaign", "--design", "paper-sat", "--n", "3", "--noise-box",
+                     "--noise-bias", "--out", tmp_path / "y")
+    assert code == 2 and "choose one signal" in out
+    code, out = qpid("campaign", "--design", "paper-sat", "--n", "3", "--noise-bias",
+                     "--out", tmp_path / "z")
+    assert code == 2 and "no [design] noise bound" in out
 
 
 def test_a_short_horizon_takes_the_default_dt():

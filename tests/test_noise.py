@@ -434,6 +434,39 @@ def test_a_noise_box_campaign_at_the_tested_period_counts_the_level(noisy_tested
 
 
 @pytest.mark.slow
+def test_a_bias_campaign_at_the_tested_period_counts_the_level_and_replays(noisy_tested,
+                                                                          tmp_path):
+    """--noise-bias: a constant corner of the box per run, covered where the test flew the
+    bias, judged on noise:level; the stored runs replay; a record without bias flights
+    (written before them) does not cover it; the default signal keeps earlier digests."""
+    from toolbox.studies.campaign import CampaignConfig, replay, run_campaign
+
+    d, _ = noisy_tested
+    rec = d.sampled_test
+    cfg = CampaignConfig.make(d, 4, dt=rec["h"], discretization=rec["law"], noise_box=True,
+                              noise_signal="bias", t_end=rec["horizon"])
+    assert cfg.covered(), cfg.uncovered_because()
+    assert cfg.to_dict()["noise_signal"] == "bias"
+    uniform = CampaignConfig.make(d, 4, dt=rec["h"], discretization=rec["law"], noise_box=True)
+    assert "noise_signal" not in uniform.to_dict()
+    report = run_campaign(cfg, tmp_path / "bias", workers=1)
+    level = report["claims"]["noise:level"]
+    assert report["violations_covered"] == 0 and report["diverged"] == 0, report["claims"]
+    assert "constant bias" in level["what"] and report["noise_signal"] == "bias"
+    assert -1 < level["max_margin"] < 0
+    r = replay(tmp_path / "bias", 2)
+    assert r["max_difference"] <= 1e-9, r
+    older = {**rec, "noise": {k: v for k, v in rec["noise"].items() if k != "bias"}}
+    old = replace(d, sample_time={**d.sample_time, "tested": older})
+    cfg_old = CampaignConfig.make(old, 4, dt=rec["h"], discretization=rec["law"],
+                                  noise_box=True, noise_signal="bias")
+    assert not cfg_old.covered()
+    assert any("a constant bias" in w for w in cfg_old.uncovered_because())
+    with pytest.raises(ValueError, match="noise_signal = 'bias' without noise_box"):
+        CampaignConfig.make(d, 4, noise_signal="bias")
+
+
+@pytest.mark.slow
 def test_verify_flies_the_noise_level_again_and_a_louder_noise_breaks_it(noisy_tested,
                                                                          monkeypatch):
     from toolbox.studies.sampled_check import reflight

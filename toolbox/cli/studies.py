@@ -299,6 +299,9 @@ def _demo_cosim(out: Path) -> dict | None:
               help="Bounded measurement noise, uniform in the design's [design] noise box "
                    "(seeded per run), and the noise level claim counted "
                    "(docs/theory/noise.md).")
+@click.option("--noise-bias", is_flag=True,
+              help="As --noise-box, with a constant bias at a corner of the box instead "
+                   "(the corner seeded per run).")
 @click.option("--dt", type=float, help="Sample time, s (default: the period of the design's "
                                         "sampled test, else the largest of 1, 0.5, 0.4, "
                                         "0.25, 0.2, 0.1 ms ... at most half the frozen-V "
@@ -319,7 +322,7 @@ def _demo_cosim(out: Path) -> dict | None:
               help="Refuse (exit 2) a chunk on disk that does not match its checksum in "
                    "campaign.json instead of recomputing it.")
 def campaign(design_arg, n_runs, controller, discretization, plant, mismatch, plant_ranges,
-             noise_arg, noise_box, dt, t_end, scheduler, workers, seed, chunk_size, out_dir,
+             noise_arg, noise_box, noise_bias, dt, t_end, scheduler, workers, seed, chunk_size, out_dir,
              replay_dir, run_index, strict) -> None:
     """Monte Carlo campaign of a design's claims on dask (resumable), or --replay one run.
 
@@ -345,10 +348,14 @@ def campaign(design_arg, n_runs, controller, discretization, plant, mismatch, pl
     if design_arg is None or n_runs is None or out_dir is None:
         _fail("qpid campaign needs --design, --n and --out (or --replay DIR --run K)")
     noise = _noise_levels(noise_arg)
+    if noise_box and noise_bias:
+        _fail("--noise-box and --noise-bias: choose one signal of the [design] noise box")
     try:
         cfg = camp.CampaignConfig.make(load_design(design_arg), n_runs, seed=seed, controller=controller,
                                        discretization=discretization, plant=plant,
-                                       mismatch=mismatch, noise=noise, noise_box=noise_box,
+                                       mismatch=mismatch, noise=noise,
+                                       noise_box=noise_box or noise_bias,
+                                       noise_signal="bias" if noise_bias else "uniform",
                                        dt=dt, t_end=t_end,
                                        chunk=chunk_size, plant_ranges=plant_ranges)
     except ValueError as exc:

@@ -104,6 +104,20 @@ def noise_text(noise: float | tuple[float, ...]) -> str:
     return f"{noise:g}"
 
 
+#: The signals of ``noise_box`` (``CampaignConfig.noise_signal``), in words.
+NOISE_SIGNALS = {"uniform": "noise uniform in [design] noise",
+                 "bias": "a constant bias at a corner of [design] noise"}
+
+
+def box_noise(cfg: "CampaignConfig", bound, runs):
+    """The noise of a ``noise_box`` campaign's runs ``runs`` (global indices): uniform in
+    ``bound`` or a constant bias at a corner of it (``cfg.noise_signal``), seeded per run."""
+    from toolbox.sim.batch import BiasNoise, UniformNoise
+
+    kind = {"uniform": UniformNoise, "bias": BiasNoise}[cfg.noise_signal]
+    return kind(bound, cfg.seed, runs)
+
+
 @dataclass(frozen=True)
 class CampaignConfig:
     """Everything that decides a campaign's results (and nothing else).
@@ -112,7 +126,8 @@ class CampaignConfig:
     workers); ``t_end`` and ``dt`` in s; ``noise`` the standard deviation of
     the measurement noise (sigma units), one number or 12 (one per state); ``noise_box``
     adds instead the bounded noise of the design's ``[design] noise``, uniform in its box
-    (seeded per run; docs/theory/noise.md);
+    (seeded per run; docs/theory/noise.md), or with ``noise_signal = "bias"`` a constant
+    bias at a corner of that box (the corner seeded per run, :class:`toolbox.sim.batch.BiasNoise`);
     ``mismatch`` the half-width of the plant's mass and inertia factors; ``plant_ranges``
     draws each run's plant uniformly over the design spec's ``[uncertainty]`` (:func:`draw_plants`).
     """
@@ -125,6 +140,7 @@ class CampaignConfig:
     mismatch: float = 0.0
     noise: float | tuple[float, ...] = 0.0
     noise_box: bool = False
+    noise_signal: str = "uniform"
     dt: float = 1e-3
     t_end: float = 5.0
     chunk: int = 16
@@ -160,6 +176,12 @@ class CampaignConfig:
             raise ValueError(f"noise = {self.noise!r} and noise_box = true: choose one noise")
         if self.noise_box and not (self.design.get("spec", {}).get("design", {}) or {}).get("noise"):
             raise ValueError("noise_box = true but the design's spec has no [design] noise bound")
+        if self.noise_signal not in NOISE_SIGNALS:
+            raise ValueError(f"noise_signal = {self.noise_signal!r}; expected one of "
+                             f"{list(NOISE_SIGNALS)}")
+        if self.noise_signal != "uniform" and not self.noise_box:
+            raise ValueError(f"noise_signal = {self.noise_signal!r} without noise_box: the "
+                             "signal is of the [design] noise box")
         if not (math.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"dt = {self.dt!r}; expected a sample time > 0")
         if not (math.isfinite(self.t_end) and self.t_end >= self.dt):
@@ -250,6 +272,8 @@ class CampaignConfig:
         for key in ("noise_box", "plant_ranges"):   # (only when set: the digests of
             if out[key] is False:                   # earlier campaigns stay what they were)
                 del out[key]
+        if out["noise_signal"] == "uniform":
+            del out["noise_signal"]
         return out
 
     @classmethod
@@ -310,15 +334,16 @@ class CampaignConfig:
         """The design's sampled-test record (``sample_time["tested"]``) if this campaign flies
         what it tested: its law at its period on Eq. (17) (or on the rigid body, where the
         record has a passed ``rigid_body`` flight) with the integral, exact measurements or,
-        with ``noise_box``, the noise of a passed noisy flight on that plant (plants of the
+        with ``noise_box``, the noise of a passed noisy flight of that signal on that plant (plants of the
         spec's ``[uncertainty]`` included); else None. Such runs are covered for the claims
         a sampled run can judge (:data:`SAMPLED_KINDS`; under noise ``noise_level`` in place
         of ``sampled``)."""
         rec = (self.design_obj().sample_time or {}).get("tested")
         plant_tested = self.plant == "paper" or (
             self.plant == "rigid_body" and bool((rec or {}).get("rigid_body", {}).get("passed")))
-        noise_tested = not self.noise_box or self.plant in (
-            ((rec or {}).get("noise") or {}).get("flights") or {})
+        noise = (rec or {}).get("noise") or {}
+        flown = noise if self.noise_signal == "uniform" else noise.get(self.noise_signal) or {}
+        noise_tested = not self.noise_box or self.plant in (flown.get("flights") or {})
         if (not rec or not rec.get("passed") or self.discretization != rec["law"]
                 or abs(self.dt - float(rec["h"])) > 1e-9 * float(rec["h"])
                 or not plant_tested or self.mismatch or self.noisy or not noise_tested
@@ -359,8 +384,9 @@ class CampaignConfig:
         if self.noisy:
             why.append(f"measurement noise {noise_text(self.noise)}")
         if self.noise_box and tested is None:
-            why.append("bounded measurement noise without a noisy flight of a passed sampled "
-                       "test at this law, period and plant (the certificate is for exact "
+            why.append(f"bounded measurement noise ({NOISE_SIGNALS[self.noise_signal]}) "
+                       "without a noisy flight of that signal in a passed sampled test at "
+                       "this law, period and plant (the certificate is for exact "
                        "measurements; the noise claims are docs/theory/noise.md's)")
         safe = c.safe_dt
         if tested is None:
@@ -442,7 +468,7 @@ def run_chunk(config: Mapping[str, Any], index: int) -> dict[str, np.ndarray]:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     import warnings
 
-    from toolbox.sim.batch import GaussianNoise, UniformNoise, simulate_batch
+    from toolbox.sim.batch import GaussianNoise, simulate_batch
     from toolbox.sim.initial_sets import sample_initial_set
 
     cfg = CampaignConfig.from_dict(config)
@@ -459,7 +485,7 @@ def run_chunk(config: Mapping[str, Any], index: int) -> dict[str, np.ndarray]:
         scale = plant_scale_of(factors)
     noise = GaussianNoise(cfg.noise, cfg.seed, runs) if cfg.noisy else None
     if cfg.noise_box:
-        noise = UniformNoise(ctrl.design.design_spec().noise, cfg.seed, runs)
+        noise = box_noise(cfg, ctrl.design.design_spec().noise, runs)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # a dt above the safe one is a finding, not an error
         res = simulate_batch(ctrl, s.sigma0, cfg.t_end, cfg.dt, d=s.d, model=cfg.plant,
@@ -953,7 +979,8 @@ def evaluate_claims(cfg: CampaignConfig, claims, R: Mapping[str, np.ndarray]
                            "undecided": int(np.sum(undecided)),
                            "violated": ~undecided & (val > b * (1 + TOL_BOUND)),
                            "what": "max V of the true state from the run's Vbar(0)/gamma on, "
-                                   "under noise uniform in [design] noise (NaN: t_end before it)"}
+                                   f"under {NOISE_SIGNALS[cfg.noise_signal]} (NaN: t_end "
+                                   "before it)"}
     return out
 
 
@@ -1014,7 +1041,8 @@ def evaluate(cfg: CampaignConfig, R: Mapping[str, np.ndarray], claims=None,
         "design": cfg.design.get("name"), "n": int(len(R["run"])), "seed": cfg.seed,
         "controller": cfg.controller, "plant": cfg.plant, "mismatch": cfg.mismatch,
         "plant_ranges": cfg.plant_ranges,
-        "noise": cfg.to_dict()["noise"], "noise_box": cfg.noise_box, "dt": cfg.dt,
+        "noise": cfg.to_dict()["noise"], "noise_box": cfg.noise_box,
+        "noise_signal": cfg.noise_signal if cfg.noise_box else None, "dt": cfg.dt,
         "safe_dt": cfg.controller_obj().safe_dt, "t_end": cfg.t_end,
         "chunk": cfg.chunk, "n_chunks": cfg.n_chunks, "covered": bool(covered_cfg),
         "covered_runs": int(covered.sum()),
@@ -1055,7 +1083,7 @@ def replay(out: str | Path, run: int, dest: str | Path | None = None) -> dict[st
     """
     import warnings
 
-    from toolbox.sim.batch import GaussianNoise, UniformNoise, simulate_batch
+    from toolbox.sim.batch import GaussianNoise, simulate_batch
     from toolbox.studies.plots import plot_comparison
 
     out = Path(out)
@@ -1081,7 +1109,7 @@ def replay(out: str | Path, run: int, dest: str | Path | None = None) -> dict[st
         scale = plant_scale_of(data["plant_factors"][j:j + 1])
     noise = GaussianNoise(cfg.noise, cfg.seed, [run]) if cfg.noisy else None
     if cfg.noise_box:
-        noise = UniformNoise(cfg.design_obj().design_spec().noise, cfg.seed, [run])
+        noise = box_noise(cfg, cfg.design_obj().design_spec().noise, [run])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = simulate_batch(ctrl, data["sigma0"][j:j + 1], cfg.t_end, cfg.dt,
