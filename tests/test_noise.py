@@ -250,6 +250,11 @@ def test_a_bias_is_a_constant_corner_of_the_box_reproducible_per_run():
         BiasNoise(NOISE, 0, [0, 1], corners=half)
     with pytest.raises(ValueError, match="values in \\[-1, 1\\]"):
         BiasNoise(NOISE, 0, [0], corners=3 * half)
+    from toolbox.sim.batch import box_noise
+
+    assert np.array_equal(box_noise("bias", NOISE, 3, [6]).block(7), b)
+    with pytest.raises(ValueError, match="noise signal 'pink'; expected one of"):
+        box_noise("pink", NOISE, 3, [6])
 
 
 def test_a_position_bias_is_the_noise_free_loop_shifted():

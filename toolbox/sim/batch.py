@@ -529,6 +529,20 @@ class BiasNoise(GaussianNoise):
         return np.broadcast_to(self.error, (n, *self.error.shape)).copy()
 
 
+#: The signals a ``[design] noise`` box is flown with (:func:`box_noise`), in words.
+BOX_SIGNALS = {"uniform": "noise uniform in [design] noise",
+               "bias": "a constant bias at a corner of [design] noise"}
+
+
+def box_noise(signal: str, bound, seed: int, run_ids: Sequence[int]) -> GaussianNoise:
+    """The measurement error of runs ``run_ids`` within the box ``bound`` (shape (12,)) for
+    ``signal`` ("uniform": :class:`UniformNoise`; "bias": :class:`BiasNoise`), seeded per run."""
+    kinds = {"uniform": UniformNoise, "bias": BiasNoise}
+    if signal not in kinds:
+        raise ValueError(f"noise signal {signal!r}; expected one of {list(BOX_SIGNALS)}")
+    return kinds[signal](bound, seed, run_ids)
+
+
 # ---------------------------------------------------------------------------
 # plants under a zero-order hold
 # ---------------------------------------------------------------------------

@@ -104,20 +104,6 @@ def noise_text(noise: float | tuple[float, ...]) -> str:
     return f"{noise:g}"
 
 
-#: The signals of ``noise_box`` (``CampaignConfig.noise_signal``), in words.
-NOISE_SIGNALS = {"uniform": "noise uniform in [design] noise",
-                 "bias": "a constant bias at a corner of [design] noise"}
-
-
-def box_noise(cfg: "CampaignConfig", bound, runs):
-    """The noise of a ``noise_box`` campaign's runs ``runs`` (global indices): uniform in
-    ``bound`` or a constant bias at a corner of it (``cfg.noise_signal``), seeded per run."""
-    from toolbox.sim.batch import BiasNoise, UniformNoise
-
-    kind = {"uniform": UniformNoise, "bias": BiasNoise}[cfg.noise_signal]
-    return kind(bound, cfg.seed, runs)
-
-
 @dataclass(frozen=True)
 class CampaignConfig:
     """Everything that decides a campaign's results (and nothing else).
@@ -176,9 +162,11 @@ class CampaignConfig:
             raise ValueError(f"noise = {self.noise!r} and noise_box = true: choose one noise")
         if self.noise_box and not (self.design.get("spec", {}).get("design", {}) or {}).get("noise"):
             raise ValueError("noise_box = true but the design's spec has no [design] noise bound")
-        if self.noise_signal not in NOISE_SIGNALS:
+        from toolbox.sim.batch import BOX_SIGNALS
+
+        if self.noise_signal not in BOX_SIGNALS:
             raise ValueError(f"noise_signal = {self.noise_signal!r}; expected one of "
-                             f"{list(NOISE_SIGNALS)}")
+                             f"{list(BOX_SIGNALS)}")
         if self.noise_signal != "uniform" and not self.noise_box:
             raise ValueError(f"noise_signal = {self.noise_signal!r} without noise_box: the "
                              "signal is of the [design] noise box")
@@ -384,7 +372,9 @@ class CampaignConfig:
         if self.noisy:
             why.append(f"measurement noise {noise_text(self.noise)}")
         if self.noise_box and tested is None:
-            why.append(f"bounded measurement noise ({NOISE_SIGNALS[self.noise_signal]}) "
+            from toolbox.sim.batch import BOX_SIGNALS
+
+            why.append(f"bounded measurement noise ({BOX_SIGNALS[self.noise_signal]}) "
                        "without a noisy flight of that signal in a passed sampled test at "
                        "this law, period and plant (the certificate is for exact "
                        "measurements; the noise claims are docs/theory/noise.md's)")
@@ -468,7 +458,7 @@ def run_chunk(config: Mapping[str, Any], index: int) -> dict[str, np.ndarray]:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     import warnings
 
-    from toolbox.sim.batch import GaussianNoise, simulate_batch
+    from toolbox.sim.batch import GaussianNoise, box_noise, simulate_batch
     from toolbox.sim.initial_sets import sample_initial_set
 
     cfg = CampaignConfig.from_dict(config)
@@ -485,7 +475,7 @@ def run_chunk(config: Mapping[str, Any], index: int) -> dict[str, np.ndarray]:
         scale = plant_scale_of(factors)
     noise = GaussianNoise(cfg.noise, cfg.seed, runs) if cfg.noisy else None
     if cfg.noise_box:
-        noise = box_noise(cfg, ctrl.design.design_spec().noise, runs)
+        noise = box_noise(cfg.noise_signal, ctrl.design.design_spec().noise, cfg.seed, runs)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # a dt above the safe one is a finding, not an error
         res = simulate_batch(ctrl, s.sigma0, cfg.t_end, cfg.dt, d=s.d, model=cfg.plant,
@@ -970,6 +960,8 @@ def evaluate_claims(cfg: CampaignConfig, claims, R: Mapping[str, np.ndarray]
                            "what": f"V of the true state at t_end (>= the tested horizon "
                                    f"{float(rec['horizon']):.4g} s; inf: diverged)"}
         elif c.kind == "noise_level" and cfg.noise_box:
+            from toolbox.sim.batch import BOX_SIGNALS
+
             # (without the bounded noise the claim is not exercised: not counted)
             b = float(c.bound)
             val = R["V_max_settled"]
@@ -979,7 +971,7 @@ def evaluate_claims(cfg: CampaignConfig, claims, R: Mapping[str, np.ndarray]
                            "undecided": int(np.sum(undecided)),
                            "violated": ~undecided & (val > b * (1 + TOL_BOUND)),
                            "what": "max V of the true state from the run's Vbar(0)/gamma on, "
-                                   f"under {NOISE_SIGNALS[cfg.noise_signal]} (NaN: t_end "
+                                   f"under {BOX_SIGNALS[cfg.noise_signal]} (NaN: t_end "
                                    "before it)"}
     return out
 
@@ -1083,7 +1075,7 @@ def replay(out: str | Path, run: int, dest: str | Path | None = None) -> dict[st
     """
     import warnings
 
-    from toolbox.sim.batch import GaussianNoise, simulate_batch
+    from toolbox.sim.batch import GaussianNoise, box_noise, simulate_batch
     from toolbox.studies.plots import plot_comparison
 
     out = Path(out)
@@ -1109,7 +1101,8 @@ def replay(out: str | Path, run: int, dest: str | Path | None = None) -> dict[st
         scale = plant_scale_of(data["plant_factors"][j:j + 1])
     noise = GaussianNoise(cfg.noise, cfg.seed, [run]) if cfg.noisy else None
     if cfg.noise_box:
-        noise = box_noise(cfg, cfg.design_obj().design_spec().noise, [run])
+        noise = box_noise(cfg.noise_signal, cfg.design_obj().design_spec().noise, cfg.seed,
+                          [run])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = simulate_batch(ctrl, data["sigma0"][j:j + 1], cfg.t_end, cfg.dt,

@@ -335,10 +335,9 @@ class _SegmentNoise:
     bias at a corner of it ("bias", run i's corner of :class:`toolbox.sim.batch.BiasNoise`)."""
 
     def __init__(self, bound, seed: int, N: int, signals) -> None:
-        from toolbox.sim.batch import BiasNoise, UniformNoise
+        from toolbox.sim.batch import box_noise
 
-        kinds = {"uniform": UniformNoise, "bias": BiasNoise}
-        self._parts = [None if sig is None else kinds[sig](bound, seed, range(N))
+        self._parts = [None if sig is None else box_noise(sig, bound, seed, range(N))
                        for sig in signals]
         self._N = N
 

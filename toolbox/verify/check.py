@@ -1583,11 +1583,6 @@ def claim_checks(design: Design, spec: DesignSpec, claims: Sequence[Claim], *,
 SAMPLED_RUNS_PER_START = 2
 
 
-#: The noise of verify's noisy sampled flights, by the key of :func:`_sampled_checks`.
-NOISE_WORDS = {"noise": "uniform in [design] noise",
-               "bias": "a constant bias at a corner of [design] noise"}
-
-
 def _sampled_checks(design: Design, claims: Sequence[Claim], rng_for, starts: int,
                     models, flight: Callable | None) -> list[Check]:
     """The claim of a passed sampled test, flown again from starts the test did not fly.
@@ -1608,6 +1603,7 @@ def _sampled_checks(design: Design, claims: Sequence[Claim], rng_for, starts: in
     as well (:func:`_rest_point_check`).
     """
     from fmu_qpid.artifacts.design import SampleTimeError
+    from toolbox.sim import batch
 
     claim = next((c for c in claims if c.kind == "sampled"), None)
     if claim is None:
@@ -1663,7 +1659,8 @@ def _sampled_checks(design: Design, claims: Sequence[Claim], rng_for, starts: in
             out.append(Check(
                 name, cl.kind, value, float(cl.bound), not fails, 0.0, True, block=cl.block,
                 state=_state(sigma_to_zeta(sigma0[fails[0][1]])) if fails else None,
-                detail={**detail, **({"noise": NOISE_WORDS[key]} if key else {}),
+                detail={**detail, **({"noise": batch.BOX_SIGNALS[
+                    "uniform" if key == "noise" else key]} if key else {}),
                         **f, "counterexamples": [
                             f"{labels[i]}: {what}" + ("" if math.isinf(t) else f" (t = {t:.4g} s)")
                             for t, i, what in fails[:3]]}))
