@@ -200,7 +200,10 @@ def sampled_test(design, h: float, law: str, runs: int, seed: int = 0) -> dict[s
         ``passed``, ``fingerprint`` (of the gains it flew) and, if it failed, ``failure``;
         for a spec with ``rigid_body = true`` whose Eq. (17) runs passed, ``rigid_body``:
         the same starts flown on the rigid body (Eq. 5-14), its worst values, ``model``
-        and ``passed`` (the record passes only if both do).
+        and ``passed`` (the record passes only if both do); for a spec with ``[design]
+        noise``, ``noise``: the same starts with noise uniform in the box (``flights`` per
+        model) and, under ``bias``, with a constant bias at a corner of it, each judged
+        against V_claim (the record passes only if they do too).
     """
     st = starts(design, runs, seed)
     spec = design.design_spec()
