@@ -245,6 +245,22 @@ def test_verify_flies_the_sampled_claim_again_from_starts_the_test_did_not_fly(t
     assert chk.claim and not chk.held and "sampled_flight" in chk.detail["skipped"]
 
 
+@pytest.mark.slow
+def test_qpid_design_lists_the_rest_points_of_the_tested_period(tested):
+    """The summary's row "rest points" (--json: rest_points) of the 5 ms design: one, outside
+    the set, each as the exact scan gives it."""
+    from toolbox.cli.design import _rest_points, _rest_words
+    from toolbox.sim.rest import rest_points
+
+    d, _ = tested
+    rest = _rest_points(d)
+    assert rest["h"] == 5e-3 and rest["V_range"][1] == 1.0
+    assert rest["found"] == [r.to_dict() for r in rest_points(d, 5e-3)]
+    (r,) = rest["found"]
+    assert r["Vbar"] > 1 and "outside the set" in _rest_words(rest)
+    assert json.loads(json.dumps(rest)) == rest
+
+
 def _edited(path: Path, edit) -> dict:
     data = json.loads(path.read_text())
     edit(data)

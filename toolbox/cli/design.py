@@ -315,9 +315,7 @@ def _rest_points(d: Design) -> dict | None:
     h = float(tested["h"])
     found = rest_points(d, h)
     return {"h": h, "V_range": list(scan_range(d, h)),
-            "found": [{"V": r.V, "Vbar": r.Vbar, "d_ratio": r.d_ratio,
-                       "sigma": r.sigma.tolist(), "balance": r.balance.tolist()}
-                      for r in found]}
+            "found": [r.to_dict() for r in found]}
 
 
 def _rest_words(rest: dict) -> str:

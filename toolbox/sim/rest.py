@@ -73,6 +73,11 @@ class RestPoint:
     d_ratio: float
     residual: float
 
+    def to_dict(self) -> dict[str, float | list[float]]:
+        """V, Vbar, d_ratio, sigma and balance, JSON-ready (what the reports keep)."""
+        return {"V": self.V, "Vbar": self.Vbar, "d_ratio": self.d_ratio,
+                "sigma": self.sigma.tolist(), "balance": self.balance.tolist()}
+
 
 def scan_range(design, h: float) -> tuple[float, float]:
     """The V range :func:`rest_points` scans at period ``h`` (s): from the V the law uses at
@@ -144,7 +149,6 @@ def rest_points(design, h: float, points: int = SCAN_POINTS) -> list[RestPoint]:
             Vbar=float(V_star + balance @ (np.asarray(design.q_vec) * balance)),
             d_ratio=float(np.max(ratios)), residual=residual))
     return out
-
 
 
 def trapping(found: list[RestPoint], level: float) -> list[RestPoint]:

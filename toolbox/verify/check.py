@@ -1685,8 +1685,7 @@ def _rest_point_check(design: Design, claim: Claim, rec: Mapping[str, Any]) -> C
         not bad, 0.0, True, block=claim.block,
         state=None if worst is None else _state(sigma_to_zeta(worst.sigma)),
         detail={"h": h, "law": "semi_implicit", "V_range": list(scan_range(design, h)),
-                "rest_points": [{"V": r.V, "Vbar": r.Vbar, "d_ratio": r.d_ratio,
-                                 "balance": r.balance.tolist()} for r in found],
+                "rest_points": [r.to_dict() for r in found],
                 "counterexamples": [
                     f"the loop rests at V = {r.V:.4g} (Vbar {r.Vbar:.3g}) with zeta_I + d = "
                     f"{np.round(r.balance, 6).tolist()}" for r in bad[-3:]]})
