@@ -460,7 +460,10 @@ def test_a_bias_campaign_at_the_tested_period_counts_the_level_and_replays(noisy
     assert "constant bias" in level["what"] and report["noise_signal"] == "bias"
     assert -1 < level["max_margin"] < 0
     r = replay(tmp_path / "bias", 2)
-    assert r["max_difference"] <= 1e-9, r
+    # (the same run alone: round-off of another batch width at most; the settling time, a
+    # first crossing of a band the biased state may approach slowly, is left out)
+    for key in ("V_max", "u1_eff_max", "u1_eff_min", "Vbar0"):
+        assert r["replayed"][key] == pytest.approx(r["stored"][key], rel=1e-9), (key, r)
     older = {**rec, "noise": {k: v for k, v in rec["noise"].items() if k != "bias"}}
     old = replace(d, sample_time={**d.sample_time, "tested": older})
     cfg_old = CampaignConfig.make(old, 4, dt=rec["h"], discretization=rec["law"],
