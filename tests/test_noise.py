@@ -327,13 +327,13 @@ def test_qpid_design_flies_a_noise_bound_once_and_reports_the_saturated_fraction
 # -- the noisy sampled test: V_claim is the sampled loop's level, flown with the noise ------
 @pytest.fixture(scope="module")
 def noisy_tested(tmp_path_factory):
-    """rotors.toml with the rigid body at a 5 ms semi-implicit hold with compare's noise
+    """rotors.toml with the rigid body at a 2.5 ms semi-implicit hold with compare's noise
     levels as its bound (2 random starts besides the 26 fixed ones): its sampled test flies
     the starts on both models, without and with the noise."""
     from test_sampled_design import ROTORS_TOML, designed
 
     return designed(ROTORS_TOML, "rotors_noisy", tmp_path_factory.mktemp("noisy"),
-                    sample_time=5e-3, law="semi_implicit", sample_runs=2, noise=list(NOISE),
+                    sample_time=2.5e-3, law="semi_implicit", sample_runs=2, noise=list(NOISE),
                     rigid_body=True, rigid_body_level=1e-5)
 
 
@@ -368,7 +368,7 @@ def test_a_noisy_spec_is_flown_with_its_noise_and_claims_the_level_it_kept(noisy
     level = claims["noise:level"]
     assert level.bound == noise["V_claim"] and "tested, not derived" in level.description
     assert "uniform in [design] noise or constant at a corner of it" in level.description
-    assert "h = 0.005 s" in level.description and f"{rec['runs']} runs" in level.description
+    assert "h = 0.0025 s" in level.description and f"{rec['runs']} runs" in level.description
     assert claims["sampled"].bound == 0.05
     assert check_certificate(Design.from_dict(json.loads(path.read_text()))).problem is None
 
@@ -518,7 +518,7 @@ def test_a_noise_the_sampled_loop_cannot_keep_fails_the_design_naming_it():
     # (the first failure is named: here a bias run's, at 3.4 s)
     with pytest.raises(SampledLoopError, match=r"with (noise in|a constant bias at a corner "
                        r"of) \[design\] noise: .*a smaller \[design\] noise"):
-        designed(ROTORS_TOML, "too_noisy", sample_time=5e-3, law="semi_implicit",
+        designed(ROTORS_TOML, "too_noisy", sample_time=2.5e-3, law="semi_implicit",
                  sample_runs=2, noise=[40 * v for v in NOISE])
 
 

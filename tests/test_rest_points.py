@@ -138,3 +138,47 @@ def test_verify_counts_a_rest_point_in_the_set_against_a_passed_record(slow_yaw)
     assert chk.value == pytest.approx(0.1013, rel=1e-3) and chk.bound == 0.05
     assert "the loop rests at V = 0.1013" in chk.detail["counterexamples"][-1], chk.detail
     assert not rep.ok
+
+
+@pytest.fixture(scope="module")
+def rotors():
+    """rotors.toml's design (no sampled test in its spec)."""
+    from test_sampled_design import ROTORS_TOML
+    from toolbox.cli.design import _synthesised_design
+    from toolbox.design.lmi.synthesis import synthesize
+
+    spec = _spec(ROTORS_TOML)
+    return _synthesised_design(spec, synthesize(spec), "rotors")
+
+
+@pytest.mark.slow
+def test_an_attracting_rest_point_outside_the_set_is_where_the_loop_ends(rotors):
+    """rotors.toml at 5 ms: its one rest point (V* 0.074) lies outside Theorem 2's set (Vbar
+    3.3) but attracts (spectral radius of the one-period map just below 1). A flight from the
+    spec's sigma0 is below the test's level 0.05 at 2/gamma, and climbs back towards the
+    rest point afterwards; so the sampled test refuses 5 ms although its flights pass."""
+    from toolbox.sim.rest import rest_points, trapping
+    from toolbox.studies.sampled_check import REST_START, sampled_test
+
+    h = 5e-3
+    (r,) = rest_points(rotors, h)
+    assert r.Vbar > 1 and r.attracting and 0.999 < r.rho < 1 and trapping([r], 0.05) == [r]
+    from fmu_qpid.controller import ImplicitPID
+    from toolbox.sim.simulate import simulate_sampled
+
+    spec = rotors.design_spec()
+    ctrl = ImplicitPID(rotors, integral=True, V_floor=rotors.V_floor,
+                       discretization="semi_implicit", sample_time=h)
+    T = math.ceil(2.0 / rotors.gamma / h) * h
+    res = simulate_sampled(ctrl, spec.sigma0, 250.0, h, d=np.array(spec.disturbance))
+    V = res["V"]
+    k = int(round(T / h))
+    # (measured: 0.044 at 2/gamma, 0.0712 at 250 s)
+    assert V[k] < 0.05 < V[-1] < r.V
+    assert np.all(np.diff(V[k::1000]) > 0)          # rising towards the rest point
+    rec = sampled_test(rotors, h, "semi_implicit", 0)
+    assert rec["passed"] is False and rec["V_end_max"] <= rec["V_end_level"]
+    assert rec["failure"]["start"].startswith(REST_START)
+    assert "it attracts" in rec["failure"]["what"]
+    # at half the period the rest point lies below the V floor: no rest point, the test passes
+    assert rest_points(rotors, h / 2) == []

@@ -131,10 +131,11 @@ def test_the_starts_lie_on_the_certified_set_boundary():
 # -- a design that passes ------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def tested(tmp_path_factory):
-    """rotors.toml at a 5 ms semi-implicit hold, 2 random starts besides the 26 fixed ones
-    (it passes there: the check below re-flies one start independently)."""
+    """rotors.toml at a 2.5 ms semi-implicit hold, 2 random starts besides the 26 fixed ones
+    (it passes there: the check below re-flies one start independently; at 5 ms its loop has
+    an attracting rest point above the level, tests/test_rest_points.py)."""
     return designed(ROTORS_TOML, "rotors_sampled", tmp_path_factory.mktemp("sampled"),
-                    sample_time=5e-3, law="semi_implicit", sample_runs=2)
+                    sample_time=2.5e-3, law="semi_implicit", sample_runs=2)
 
 
 @pytest.mark.slow
@@ -143,7 +144,7 @@ def test_a_design_with_sample_time_records_a_test_that_passed_and_loads(tested):
 
     d, path = tested
     rec = d.sample_time["tested"]
-    assert rec["passed"] is True and rec["h"] == 5e-3 and rec["law"] == "semi_implicit"
+    assert rec["passed"] is True and rec["h"] == 2.5e-3 and rec["law"] == "semi_implicit"
     assert rec["runs"] == 28 and rec["integral"] is True and rec["diverged"] == 0
     spec = d.design_spec()
     assert rec["max_abs"]["phi"] <= spec.constraints.eps_phi
@@ -154,7 +155,7 @@ def test_a_design_with_sample_time_records_a_test_that_passed_and_loads(tested):
     assert check_certificate(back).certified
     assert rec["fingerprint"] == gains_fingerprint(back) == gains_fingerprint(d)
     label = back.sample_time_label()
-    assert label.startswith("tested sample time 0.005 s (semi-implicit, integral on, 28 sampled "
+    assert label.startswith("tested sample time 0.0025 s (semi-implicit, integral on, 28 sampled "
                             "runs of ") and "not a proof" in label and "safe" not in label
     assert "untested" in back.sample_time_label(1e-3)
 
@@ -162,7 +163,7 @@ def test_a_design_with_sample_time_records_a_test_that_passed_and_loads(tested):
 @pytest.mark.slow
 def test_the_fmu_of_a_tested_design_flies_its_tested_law_and_period_by_default(tested, tmp_path):
     """Built with no parameter set, the controller FMU is the loop the sampled test flew:
-    the semi-implicit law with the declared 5 ms, steps of 5 ms accepted and longer ones
+    the semi-implicit law with the declared period, steps of that length accepted and longer ones
     refused, the commands those of the test's controller, and the default experiment's
     step the tested period (a design without a test keeps the explicit law and 1 ms)."""
     pytest.importorskip("fmpy")
@@ -207,7 +208,7 @@ def test_the_fmu_of_a_tested_design_flies_its_tested_law_and_period_by_default(t
 @pytest.mark.slow
 def test_verify_flies_the_sampled_claim_again_from_starts_the_test_did_not_fly(tested):
     """qpid verify judges the sampled claim by a flight of its own: 12 boundary starts
-    drawn with another seed than the test's, at the tested 5 ms and law; the claim holds.
+    drawn with another seed than the test's, at the tested 2.5 ms and law; the claim holds.
     A record whose horizon is too short for V to fall below the test's level (edited in
     memory: the loader would refuse it) is a counterexample naming the start."""
     from dataclasses import replace
@@ -221,12 +222,12 @@ def test_verify_flies_the_sampled_claim_again_from_starts_the_test_did_not_fly(t
         "sampled:paper", "sampled:rest_points"]
     chk = rep.check("sampled:paper")
     assert chk.claim and chk.held, chk.detail
-    # its one rest point at 5 ms (V 0.074) lies outside the set (Vbar 3.3): no counterexample
+    # at 2.5 ms its rest point (V 0.074 at 5 ms, V ~ h) lies below the V floor: none found
     rest = rep.check("sampled:rest_points")
     assert rest.claim and rest.held and rest.value == 0.0, rest.detail
-    assert [r["Vbar"] > 1 for r in rest.detail["rest_points"]] == [True]
+    assert rest.detail["rest_points"] == [] and rest.detail["V_range"][0] == d.V_floor
     assert chk.detail["runs"] == SAMPLED_RUNS_PER_START * STARTS
-    assert chk.detail["seed"] != d.sampled_test["seed"] and chk.detail["h"] == 5e-3
+    assert chk.detail["seed"] != d.sampled_test["seed"] and chk.detail["h"] == 2.5e-3
     assert 0 < chk.value <= chk.bound == d.sampled_test["V_end_level"]
     fresh = starts(d, chk.detail["runs"], chk.detail["seed"])["sigma0"][-chk.detail["runs"]:]
     tested_starts = starts(d, 2, d.sampled_test["seed"])["sigma0"]
@@ -247,17 +248,22 @@ def test_verify_flies_the_sampled_claim_again_from_starts_the_test_did_not_fly(t
 
 @pytest.mark.slow
 def test_qpid_design_lists_the_rest_points_of_the_tested_period(tested):
-    """The summary's row "rest points" (--json: rest_points) of the 5 ms design: one, outside
-    the set, each as the exact scan gives it."""
+    """The summary's row "rest points" (--json: rest_points) of the 2.5 ms design: none in
+    the V range the law uses; at 10 ms (not tested) the same gains have two, one repelling
+    inside the set and one attracting outside it, each as the exact scan gives it."""
     from toolbox.cli.design import _rest_points, _rest_words
     from toolbox.sim.rest import rest_points
 
     d, _ = tested
     rest = _rest_points(d)
-    assert rest["h"] == 5e-3 and rest["V_range"][1] == 1.0
-    assert rest["found"] == [r.to_dict() for r in rest_points(d, 5e-3)]
-    (r,) = rest["found"]
-    assert r["Vbar"] > 1 and "outside the set" in _rest_words(rest)
+    assert rest["h"] == 2.5e-3 and rest["V_range"] == [d.V_floor, 1.0] and rest["found"] == []
+    assert "none found" in _rest_words(rest)
+    rest = {"h": 1e-2, "V_range": [d.V_floor, 1.0],
+            "found": [r.to_dict() for r in rest_points(d, 1e-2)]}
+    inside, outside = rest["found"]
+    assert inside["Vbar"] <= 1 < outside["Vbar"] and not inside["attracting"]
+    assert outside["attracting"] and outside["rho"] < 1 < inside["rho"]
+    assert "outside the set" in _rest_words(rest)
     assert json.loads(json.dumps(rest)) == rest
 
 

@@ -325,9 +325,11 @@ def _rest_words(rest: dict) -> str:
         return (f"none found for V in [{lo:.3g}, 1] at h = {rest['h']:g} s (a scan of "
                 "det B^T P (I - hF/V)^-1 E_pos: docs/sample-time.md)")
     where = ", ".join(f"V = {r['V']:.3g} (Vbar {r['Vbar']:.3g}"
-                      f"{', outside the set' if r['Vbar'] > 1 else ''})" for r in rest["found"])
+                      f"{', outside the set' if r['Vbar'] > 1 else ''}, "
+                      f"{'attracting' if r['attracting'] else 'repelling'}: rho {r['rho']:.6g})"
+                      for r in rest["found"])
     return (f"{where} at h = {rest['h']:g} s: the loop can rest there with a position error "
-            "(none inside the set above the end level: the test refuses those)")
+            "(none above the end level inside the set or attracting: the test refuses those)")
 
 
 def _sweep_words(sweep) -> str:

@@ -41,6 +41,15 @@ POSITIONS = tuple(STATE_NAMES.index(n) for n in ("x", "y", "z", "psi"))
 SCAN_POINTS = 4000
 #: The largest relative |B^T P x| of a rest point kept (a root is at round-off, ~1e-14).
 RESIDUAL = 1e-9
+#: The step of the central differences of :func:`step_jacobian` (sigma and zeta_I + d
+#: units): the differences' round-off ~1e-16 |x| / STEP with |x| <= 1 is ~1e-10, their
+#: truncation ~STEP^2 ~1e-12.
+STEP = 1e-6
+#: A rest point is attracting where the spectral radius of the sampled map is below
+#: 1 + RHO_TOL: within the differences' error of 1 it is counted as attracting (it is not
+#: shown to repel). Measured radii: 0.999978 and 1.00022 (rotors.toml at 5 and 10 ms),
+#: 1 - 5e-8 and 1 + 5e-8 (the pair of paper-pid at 1 ms).
+RHO_TOL = 1e-8
 
 
 @dataclass(frozen=True)
@@ -64,6 +73,10 @@ class RestPoint:
         <= 1 (with zeta_I(0) = 0 a start of the sampled test's kind).
     residual : float
         max |B^T P x| / max |B^T P| over the rest point, relative (round-off only).
+    rho : float
+        The spectral radius of the sampled loop's one-period map at the rest point, in the
+        state (sigma, zeta_I + d) (:func:`step_jacobian`): below 1 the rest point attracts
+        the flights near it, above 1 it repels them.
     """
 
     V: float
@@ -72,11 +85,19 @@ class RestPoint:
     Vbar: float
     d_ratio: float
     residual: float
+    rho: float
 
-    def to_dict(self) -> dict[str, float | list[float]]:
-        """V, Vbar, d_ratio, sigma and balance, JSON-ready (what the reports keep)."""
-        return {"V": self.V, "Vbar": self.Vbar, "d_ratio": self.d_ratio,
-                "sigma": self.sigma.tolist(), "balance": self.balance.tolist()}
+    @property
+    def attracting(self) -> bool:
+        """Whether the rest point is not shown to repel: ``rho`` < 1 + RHO_TOL."""
+        return self.rho < 1.0 + RHO_TOL
+
+    def to_dict(self) -> dict[str, float | bool | list[float]]:
+        """V, Vbar, d_ratio, rho, attracting, sigma and balance, JSON-ready (what the
+        reports keep)."""
+        return {"V": self.V, "Vbar": self.Vbar, "d_ratio": self.d_ratio, "rho": self.rho,
+                "attracting": self.attracting, "sigma": self.sigma.tolist(),
+                "balance": self.balance.tolist()}
 
 
 def scan_range(design, h: float) -> tuple[float, float]:
@@ -144,16 +165,48 @@ def rest_points(design, h: float, points: int = SCAN_POINTS) -> list[RestPoint]:
         residual = float(np.max(np.abs(BtP @ x)) / scale)
         if not residual <= RESIDUAL:      # a sign change through a pole, not a root
             continue
+        sigma = zeta_to_sigma(zeta)
+        J = step_jacobian(design, h, sigma, balance)
         out.append(RestPoint(
-            V=float(V_star), sigma=zeta_to_sigma(zeta), balance=balance,
+            V=float(V_star), sigma=sigma, balance=balance,
             Vbar=float(V_star + balance @ (np.asarray(design.q_vec) * balance)),
-            d_ratio=float(np.max(ratios)), residual=residual))
+            d_ratio=float(np.max(ratios)), residual=residual,
+            rho=float(np.max(np.abs(np.linalg.eigvals(J))))))
     return out
+
+
+def step_jacobian(design, h: float, sigma: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The Jacobian, shape (16, 16), of the sampled semi-implicit loop's map over one period
+    ``h`` (s) on Eq. (17), in the state (sigma, w = zeta_I + d), at (``sigma``, ``w``), by
+    central differences of step STEP of the runtime's own batch loop
+    (:func:`toolbox.sim.batch.simulate_batch`, one sample, zeta_I(0) = 0 and d = w: the law
+    and the plant read zeta_I and d only as their sum). At a rest point the rigid body has
+    the same Jacobian: its extra terms are quadratic in the rates, which are 0 there."""
+    import warnings
+
+    from fmu_qpid.controller import ImplicitPID
+    from toolbox.sim.batch import simulate_batch
+
+    ctrl = ImplicitPID(design, integral=True, V_floor=design.V_floor,
+                       discretization="semi_implicit", sample_time=h)
+    x0 = np.concatenate([np.asarray(sigma, dtype=float), np.asarray(w, dtype=float)])
+    X = np.tile(x0, (32, 1))
+    X[0::2] += STEP * np.eye(16)
+    X[1::2] -= STEP * np.eye(16)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = simulate_batch(ctrl, X[:, :12], h, h, d=X[:, 12:], record=True,
+                             allow_unsafe=True)
+    Y = np.concatenate([res.traj["sigma"][:, 1, :], res.traj["zeta_I"][:, 1, :] + X[:, 12:]],
+                       axis=1)
+    return ((Y[0::2] - Y[1::2]) / (2.0 * STEP)).T
 
 
 def trapping(found: list[RestPoint], level: float) -> list[RestPoint]:
     """The rest points of ``found`` (:func:`rest_points` at a period h) that no sampled test
-    at h can pass: inside Theorem 2's set (Vbar <= 1) with V above ``level``, the V a test's
-    flights must end below. From such a point the loop stays at rest away from the origin,
-    with zeta_I = balance - d for every d (docs/sample-time.md)."""
-    return [r for r in found if r.Vbar <= 1.0 and r.V > level]
+    at h can pass: with V above ``level``, the V a test's flights must end below, and
+    either inside Theorem 2's set (Vbar <= 1: a start there stays at rest, with
+    zeta_I = balance - d for every d) or attracting (flights from the set that come near
+    it end there, however slowly: rotors.toml at 5 ms climbs back from V 0.04 at 2/gamma
+    to its rest point at V 0.074; docs/sample-time.md)."""
+    return [r for r in found if r.V > level and (r.Vbar <= 1.0 or r.attracting)]

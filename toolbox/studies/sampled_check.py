@@ -297,17 +297,21 @@ def _trapping_rest_point(design, h: float, law: str, level: float) -> dict[str, 
     if not found:
         return None
     r = found[-1]
+    why = (f"Vbar = {r.Vbar:.3g} <= 1 puts it in the certified set" if r.Vbar <= 1.0 else
+           f"it attracts (the sampled map's spectral radius there is {r.rho:.6g} < 1), so "
+           f"flights from the set that come near it end there although Vbar = {r.Vbar:.3g} "
+           "> 1")
     return {"start": (f"{REST_START} V = {r.V:.4g} with zeta_I + d = "
                       f"{np.round(r.balance, 6).tolist()}"),
             "sigma0": r.sigma.tolist(), "d": [0.0] * 4, "t": None, "runs_failed": None,
             "noise": False,
             "what": (f"the sampled loop stays at rest there (with zeta_I = that balance - d, "
-                     f"for any d), at V above the end level {level:g}, and Vbar = {r.Vbar:.3g} "
-                     f"<= 1 puts it in the certified set: the semi-implicit integral stands "
-                     f"still where B^T P (I - sF)^-1 y = 0, and at s = h/V = {h / r.V:.4g} that has a "
-                     f"solution with the position error != 0 (exact, toolbox.sim.rest, not a "
-                     f"flight; docs/sample-time.md); V at rest scales with h, so this rest "
-                     f"point lies below the end level for h < {h * level / r.V:.3g} s")}
+                     f"for any d), at V above the end level {level:g}, and {why}: the "
+                     f"semi-implicit integral stands still where B^T P (I - sF)^-1 y = 0, and "
+                     f"at s = h/V = {h / r.V:.4g} that has a solution with the position error "
+                     f"!= 0 (exact, toolbox.sim.rest, not a flight; docs/sample-time.md); V at "
+                     f"rest scales with h, so this rest point lies below the end level for "
+                     f"h < {h * level / r.V:.3g} s")}
 
 
 def fly(design, h: float, law: str, st: dict[str, Any], horizon: float, model: str,
