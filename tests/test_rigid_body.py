@@ -348,7 +348,7 @@ def test_verify_searches_a_rigid_body_level_below_its_default_V_min(rigid_design
 
 @pytest.mark.slow
 def test_a_sampled_test_of_a_rigid_body_spec_flies_the_rigid_body_too(tmp_path, qpid):
-    """rotors.toml asking for the rigid body (on {Vbar <= 1e-5}) and a 5 ms semi-implicit
+    """rotors.toml asking for the rigid body (on {Vbar <= 1e-5}) and a 2.5 ms semi-implicit
     sampled test: the test flies its starts on Eq. (17) and on the rigid body, the design
     keeps both and says so; a campaign on the rigid body at the tested period is then
     covered (drawn from the whole set, judged on the sampled claims) with no violation,
@@ -357,7 +357,7 @@ def test_a_sampled_test_of_a_rigid_body_spec_flies_the_rigid_body_too(tmp_path, 
 
     text = (ROOT / "examples" / "specs" / "rotors.toml").read_text().replace(
         "rotors = true", 'rotors = true\nrigid_body = true\nrigid_body_level = 1e-5\n'
-        'sample_time = 5e-3\nlaw = "semi_implicit"\nsample_runs = 0')
+        'sample_time = 2.5e-3\nlaw = "semi_implicit"\nsample_runs = 0')
     (tmp_path / "rb.toml").write_text(text)
     code, out = qpid("design", "--spec", tmp_path / "rb.toml", "--out", tmp_path / "rb.json")
     assert code == 0, out
@@ -367,12 +367,12 @@ def test_a_sampled_test_of_a_rigid_body_spec_flies_the_rigid_body_too(tmp_path, 
     assert rec["rigid_body"]["V_end_max"] <= rec["V_end_level"]
     assert "on Eq. (17) and the rigid body" in d.sample_time_label()
     cfg = CampaignConfig.make(d, 8, plant="rigid_body")
-    assert (cfg.dt, cfg.discretization) == (5e-3, "semi_implicit")
+    assert (cfg.dt, cfg.discretization) == (2.5e-3, "semi_implicit")
     assert cfg.covered() and cfg.claim_level() == 1.0, cfg.uncovered_because()
     rep = evaluate(cfg, run_chunk(cfg.to_dict(), 0))
     assert rep["covered_runs"] == 8 and rep["violations_covered"] == 0, rep["claims"]
     assert "sampled" in rep["claims"] and "rigid_body" not in rep["claims"]
-    assert not CampaignConfig.make(d, 8, plant="rigid_body", dt=2.5e-3,
+    assert not CampaignConfig.make(d, 8, plant="rigid_body", dt=1.25e-3,
                                    discretization="semi_implicit").covered()
     data = json.loads((tmp_path / "rb.json").read_text())
     data["sample_time"]["tested"]["rigid_body"]["passed"] = False

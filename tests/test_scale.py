@@ -107,7 +107,9 @@ def similar_with_rotors(mass: float, **design) -> str:
 @pytest.mark.parametrize("mass", [0.5, 2.0])
 def test_rotor_designs_of_other_sizes_fly_their_campaign_within_the_rotors(mass, tmp_path, qpid):
     """Issue 19's goal for airframes of other sizes, at 0.5 and 2 kg: the design of
-    rotors.toml scaled to that mass, asked for a 2 ms semi-implicit sampled test, returns;
+    rotors.toml scaled to that mass, asked for a 1 ms semi-implicit sampled test, returns
+    (at 2 ms the 2 kg loop has an attracting rest point at V 0.058, which it approaches
+    after the test's horizon, tests/test_rest_points.py);
     a campaign from its certified set then flies that tested period by default, covered,
     with the integral on: no divergence, no run leaving the set, no rotor clipped and no
     covered violation (docs/sample-time.md; at 30 g the integral's rate makes the test
@@ -115,7 +117,7 @@ def test_rotor_designs_of_other_sizes_fly_their_campaign_within_the_rotors(mass,
     import json
 
     (tmp_path / "s.toml").write_text(similar_with_rotors(
-        mass, sample_time=2e-3, law="semi_implicit", sample_runs=4))
+        mass, sample_time=1e-3, law="semi_implicit", sample_runs=4))
     code, out = qpid("design", "--spec", tmp_path / "s.toml", "--out", tmp_path / "s.json")
     assert code == 0, out
     assert "integral sweep time" in out and "(tau_psi)" in out, out   # yaw is the fastest
@@ -124,7 +126,7 @@ def test_rotor_designs_of_other_sizes_fly_their_campaign_within_the_rotors(mass,
     assert code == 0, out
     rep = json.loads((tmp_path / "camp" / "report.json").read_text())
     assert rep["covered"] and rep["n"] == 16, rep["why_not_covered"]
-    assert rep["dt"] == 2e-3 and "sampled" in rep["claims"], rep["claims"].keys()
+    assert rep["dt"] == 1e-3 and "sampled" in rep["claims"], rep["claims"].keys()
     assert rep["diverged"] == 0 and rep["left_certified_set"]["runs"] == 0, out
     assert rep["rotor_saturated"]["runs"] == 0 and rep["violations_covered"] == 0, out
     rotor = [c for name, c in rep["claims"].items() if name.startswith("rotor")]
@@ -164,17 +166,20 @@ def small_with_slow_yaw(mass: float, yaw: float, **design) -> str:
 
 
 @pytest.mark.slow
-def test_a_30g_design_whose_yaw_integral_is_slowed_flies_its_1ms_test(tmp_path, qpid):
-    """The 30 g airframe's design passes a 1 ms semi-implicit sampled test once its yaw
+def test_a_30g_design_whose_yaw_integral_is_slowed_flies_its_tested_period(tmp_path, qpid):
+    """The 30 g airframe's design passes a 0.3 ms semi-implicit sampled test once its yaw
     integral is slowed (q_psi x 20, d_psi / sqrt(20)): the yaw sweep time is then about 8
-    periods, where the test above fails at 0.009. A campaign at the tested period is
-    covered and breaks nothing: no divergence, no run leaving the set, no rotor clipped."""
+    ms, where the test above fails at 1 ms with 0.009 ms. (Its flights pass at 1 ms too, but
+    there the loop has an attracting rest point at V 0.147, far outside the set, which the
+    test refuses conservatively; at 0.3 ms it lies at V 0.044, below the level.) A campaign
+    at the tested period is covered and breaks nothing: no divergence, no run leaving the
+    set, no rotor clipped."""
     import json
 
     from toolbox.studies.sampled_check import integral_sweep_times
 
     (tmp_path / "s.toml").write_text(small_with_slow_yaw(
-        0.03, 20.0, sample_time=1e-3, law="semi_implicit", sample_runs=4))
+        0.03, 20.0, sample_time=3e-4, law="semi_implicit", sample_runs=4))
     code, out = qpid("design", "--spec", tmp_path / "s.toml", "--out", tmp_path / "s.json")
     assert code == 0, out
     d = load_design(tmp_path / "s.json")
@@ -184,6 +189,6 @@ def test_a_30g_design_whose_yaw_integral_is_slowed_flies_its_1ms_test(tmp_path, 
                      "--out", tmp_path / "camp")
     assert code == 0, out
     rep = json.loads((tmp_path / "camp" / "report.json").read_text())
-    assert rep["covered"] and rep["dt"] == 1e-3 and rep["violations_covered"] == 0, out
+    assert rep["covered"] and rep["dt"] == 3e-4 and rep["violations_covered"] == 0, out
     assert rep["diverged"] == 0 and rep["left_certified_set"]["runs"] == 0, out
     assert rep["rotor_saturated"]["runs"] == 0, out
