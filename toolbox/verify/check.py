@@ -1669,17 +1669,18 @@ def _sampled_checks(design: Design, claims: Sequence[Claim], rng_for, starts: in
 
 def _rest_point_check(design: Design, claim: Claim, rec: Mapping[str, Any]) -> Check:
     """The sampled claim against the semi-implicit loop's rest points at the tested period
-    (:func:`toolbox.sim.rest.trapping`, exact, no flight): one inside Theorem 2's
-    set above the test's V level is a start (zeta_I(0) = 0, d = its balance) from which
-    the loop never gets below that level, a counterexample whatever the flights show. The
-    value is the largest V at rest inside the set (0, the origin, if none is found; a root
-    of det N of even multiplicity is not found, docs/sample-time.md)."""
+    (:func:`toolbox.sim.rest.trapping`, no flight): one above the test's V level that lies
+    inside Theorem 2's set (a start, zeta_I(0) = 0 and d = its balance, from which the loop
+    never gets below that level) or attracts (flights near it end there) is a
+    counterexample whatever the flights show. The value is the largest V of such a rest
+    point or of one inside the set (0, the origin, if none is found; a root of det N of
+    even multiplicity is not found, docs/sample-time.md)."""
     from toolbox.sim.rest import rest_points, scan_range, trapping
 
     h, level = float(rec["h"]), float(rec["V_end_level"])
     found = rest_points(design, h)
     bad = trapping(found, level)
-    worst = max(trapping(found, 0.0), key=lambda r: r.V, default=None)   # inside the set
+    worst = max(trapping(found, 0.0), key=lambda r: r.V, default=None)   # (any V: the value)
     return Check(
         "sampled:rest_points", claim.kind, 0.0 if worst is None else worst.V, level,
         not bad, 0.0, True, block=claim.block,
