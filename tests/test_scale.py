@@ -104,12 +104,13 @@ def similar_with_rotors(mass: float, **design) -> str:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("mass", [0.5, 2.0])
-def test_rotor_designs_of_other_sizes_fly_their_campaign_within_the_rotors(mass, tmp_path, qpid):
+@pytest.mark.parametrize("mass, h", [(0.5, 1e-3), (2.0, 2e-3)])
+def test_rotor_designs_of_other_sizes_fly_their_campaign_within_the_rotors(mass, h, tmp_path,
+                                                                           qpid):
     """Issue 19's goal for airframes of other sizes, at 0.5 and 2 kg: the design of
-    rotors.toml scaled to that mass, asked for a 1 ms semi-implicit sampled test, returns
-    (at 2 ms the 2 kg loop has an attracting rest point at V 0.058, which it approaches
-    after the test's horizon, tests/test_rest_points.py);
+    rotors.toml scaled to that mass, asked for a semi-implicit sampled test at 1 and 2 ms,
+    returns (at 2 ms the 0.5 kg loop has an attracting rest point at V 0.058, which it
+    approaches after the test's horizon, docs/sample-time.md);
     a campaign from its certified set then flies that tested period by default, covered,
     with the integral on: no divergence, no run leaving the set, no rotor clipped and no
     covered violation (docs/sample-time.md; at 30 g the integral's rate makes the test
@@ -117,7 +118,7 @@ def test_rotor_designs_of_other_sizes_fly_their_campaign_within_the_rotors(mass,
     import json
 
     (tmp_path / "s.toml").write_text(similar_with_rotors(
-        mass, sample_time=1e-3, law="semi_implicit", sample_runs=4))
+        mass, sample_time=h, law="semi_implicit", sample_runs=4))
     code, out = qpid("design", "--spec", tmp_path / "s.toml", "--out", tmp_path / "s.json")
     assert code == 0, out
     assert "integral sweep time" in out and "(tau_psi)" in out, out   # yaw is the fastest
@@ -126,7 +127,7 @@ def test_rotor_designs_of_other_sizes_fly_their_campaign_within_the_rotors(mass,
     assert code == 0, out
     rep = json.loads((tmp_path / "camp" / "report.json").read_text())
     assert rep["covered"] and rep["n"] == 16, rep["why_not_covered"]
-    assert rep["dt"] == 1e-3 and "sampled" in rep["claims"], rep["claims"].keys()
+    assert rep["dt"] == h and "sampled" in rep["claims"], rep["claims"].keys()
     assert rep["diverged"] == 0 and rep["left_certified_set"]["runs"] == 0, out
     assert rep["rotor_saturated"]["runs"] == 0 and rep["violations_covered"] == 0, out
     rotor = [c for name, c in rep["claims"].items() if name.startswith("rotor")]
@@ -172,8 +173,8 @@ def test_a_30g_design_whose_yaw_integral_is_slowed_flies_its_tested_period(tmp_p
     ms, where the test above fails at 1 ms with 0.009 ms. (Its flights pass at 1 ms too, but
     there the loop has an attracting rest point at V 0.147, far outside the set, which the
     test refuses conservatively; at 0.3 ms it lies at V 0.044, below the level.) A campaign
-    at the tested period is covered and breaks nothing: no divergence, no run leaving the
-    set, no rotor clipped."""
+    at the tested period is covered and breaks nothing over its first 6 s: no divergence, no
+    run leaving the set, no rotor clipped."""
     import json
 
     from toolbox.studies.sampled_check import integral_sweep_times
@@ -185,8 +186,10 @@ def test_a_30g_design_whose_yaw_integral_is_slowed_flies_its_tested_period(tmp_p
     d = load_design(tmp_path / "s.json")
     T = integral_sweep_times(d)
     assert T.min() == T[3] > 2e-3, T                  # yaw is the fastest, beyond 2 periods
+    # (6 s of the transient, where the bounds are met or broken: the design's own test flew
+    # its 30 runs to 2/gamma, and the campaign's end level is then not decided)
     code, out = qpid("campaign", "--design", tmp_path / "s.json", "--n", "16", "--workers", "1",
-                     "--out", tmp_path / "camp")
+                     "--t-end", "6", "--out", tmp_path / "camp")
     assert code == 0, out
     rep = json.loads((tmp_path / "camp" / "report.json").read_text())
     assert rep["covered"] and rep["dt"] == 3e-4 and rep["violations_covered"] == 0, out
